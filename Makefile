@@ -1,0 +1,91 @@
+# nbtf -- the one build entry point.
+#   make            bin/nbtf, lib/libnbtf.a
+#   make test       build and run every test (tests/run.sh)
+#   make bench      benchmarks (not part of make test)
+#   make asan|ubsan the tests under AddressSanitizer / UBSan (own build dirs)
+#   make install PREFIX=/usr/local
+#
+# No -march=native and no -ffast-math: files named *_avx2.c and *_avx512.c
+# are compiled with their ISA's flags and chosen at run time (core/cpu.c).
+
+PREFIX  ?= /usr/local
+BUILD   ?= build/release
+OPT     ?= -O2
+SAN     ?=
+CC      ?= cc
+
+PKGS    := OpenEXR libpng libjpeg
+CFLAGS  := $(OPT) -g -std=gnu11 -Wall -Wextra -Wshadow -Wno-unused-parameter \
+           -fopenmp -fPIC -Icore -Iproto $(SAN) $(shell pkg-config --cflags $(PKGS))
+LDLIBS  := $(shell pkg-config --libs $(PKGS)) -fopenmp -lm -lpthread
+LDFLAGS := $(SAN)
+
+ISA_avx2   := -mavx2 -mfma -mf16c
+ISA_avx512 := -mavx512f -mavx512bw -mavx512dq -mavx512vl -mfma -mf16c
+
+CORE_SRC  := $(wildcard core/*.c) $(wildcard proto/*.c)
+CLI_SRC   := $(wildcard client/cli/*.c)
+TEST_SRC  := $(wildcard tests/unit/test_*.c)
+
+CORE_OBJ  := $(CORE_SRC:%.c=$(BUILD)/%.o)
+CLI_OBJ   := $(CLI_SRC:%.c=$(BUILD)/%.o)
+TEST_BIN  := $(TEST_SRC:tests/unit/%.c=$(BUILD)/tests/%)
+
+LIB := $(BUILD)/lib/libnbtf.a
+NBTF := $(BUILD)/bin/nbtf
+
+.PHONY: all test bench asan ubsan install clean models
+all: $(LIB) $(NBTF) $(TEST_BIN)
+	@mkdir -p bin lib
+	@ln -sf ../$(NBTF) bin/nbtf
+	@ln -sf ../$(LIB) lib/libnbtf.a
+
+$(BUILD)/%_avx2.o: %_avx2.c
+	@mkdir -p $(dir $@)
+	$(CC) $(CFLAGS) $(ISA_avx2) -MMD -MP -c $< -o $@
+
+$(BUILD)/%_avx512.o: %_avx512.c
+	@mkdir -p $(dir $@)
+	$(CC) $(CFLAGS) $(ISA_avx512) -MMD -MP -c $< -o $@
+
+$(BUILD)/%.o: %.c
+	@mkdir -p $(dir $@)
+	$(CC) $(CFLAGS) -MMD -MP -c $< -o $@
+
+$(LIB): $(CORE_OBJ)
+	@mkdir -p $(dir $@)
+	rm -f $@ && ar rcs $@ $^
+
+$(NBTF): $(CLI_OBJ) $(LIB)
+	@mkdir -p $(dir $@)
+	$(CC) $(LDFLAGS) -o $@ $(CLI_OBJ) $(LIB) $(LDLIBS)
+
+$(BUILD)/tests/%: tests/unit/%.c $(LIB) tests/harness.h
+	@mkdir -p $(dir $@)
+	$(CC) $(CFLAGS) -Itests -MMD -MP -o $@ $< $(LIB) $(LDFLAGS) $(LDLIBS)
+
+test: all
+	BUILD=$(BUILD) sh tests/run.sh
+
+bench: all
+	sh tests/bench/run.sh $(NBTF)
+
+asan:
+	$(MAKE) BUILD=build/asan OPT=-O1 SAN="-fsanitize=address -fno-omit-frame-pointer" test
+
+ubsan:
+	$(MAKE) BUILD=build/ubsan OPT=-O1 SAN="-fsanitize=undefined -fno-sanitize-recover=undefined" test
+
+install: all
+	install -d $(DESTDIR)$(PREFIX)/bin $(DESTDIR)$(PREFIX)/lib $(DESTDIR)$(PREFIX)/include/nbtf
+	install -m 755 $(NBTF) $(DESTDIR)$(PREFIX)/bin/nbtf
+	install -m 644 $(LIB) $(DESTDIR)$(PREFIX)/lib/libnbtf.a
+	install -m 644 core/nbtf.h core/dirs.h core/decoder.h core/adam.h core/image.h \
+	    core/synth.h core/ubo.h $(DESTDIR)$(PREFIX)/include/nbtf/
+	install -d $(DESTDIR)$(PREFIX)/include/proto
+	install -m 644 proto/errors.def $(DESTDIR)$(PREFIX)/include/proto/
+
+clean:
+	rm -rf build bin lib
+
+-include $(shell find build -name '*.d' 2>/dev/null)

@@ -1,0 +1,39 @@
+/* main.c -- nbtf command dispatch. */
+#include <stdio.h>
+#include <string.h>
+#include "cli.h"
+
+static const struct {
+    const char *name;
+    int (*fn)(int, char **);
+    const char *help;
+} commands[] = {
+    { "bench",      cmd_bench,      "benchmark the decoder kernels (JSON lines)" },
+    { "synth",      cmd_synth,      "generate a synthetic BTF sample set / capture set" },
+    { "import-ubo", cmd_import_ubo, "sample a UBO2014 (Bonn) .btf file into a sample set" },
+};
+
+int cli_fail(const char *cmd, const char *what, int rc) {
+    const char *d = nbtf_errdetail();
+    fprintf(stderr, "nbtf %s: %s: %s%s%s%s\n", cmd, what, nbtf_errstr(rc),
+            d[0] ? " (" : "", d, d[0] ? ")" : "");
+    return 1;
+}
+
+static void usage(FILE *f) {
+    fprintf(f, "usage: nbtf COMMAND [options]   (nbtf COMMAND --help for each)\n\n");
+    for (size_t i = 0; i < sizeof commands / sizeof commands[0]; i++)
+        fprintf(f, "  %-12s %s\n", commands[i].name, commands[i].help);
+}
+
+int main(int argc, char **argv) {
+    if (argc < 2) { usage(stderr); return 2; }
+    if (!strcmp(argv[1], "--help") || !strcmp(argv[1], "-h")) { usage(stdout); return 0; }
+    int rc = nbtf_init();
+    if (rc != NBTF_OK) return cli_fail(argv[1], "init", rc);
+    for (size_t i = 0; i < sizeof commands / sizeof commands[0]; i++)
+        if (!strcmp(argv[1], commands[i].name)) return commands[i].fn(argc - 1, argv + 1);
+    fprintf(stderr, "nbtf: unknown command '%s'\n", argv[1]);
+    usage(stderr);
+    return 2;
+}

@@ -1,0 +1,72 @@
+/* decoder.h -- the universal decoder MLP (DESIGN.md §1), its kernels and
+ * dispatch. Included by nbtf.h; do not include directly.
+ *
+ * Input (14 floats per query): U-plane features [0..5], H-plane features
+ * [6..11], d.x [12], d.y [13].
+ * Output: z (3 floats per query), the decoder's raw output in log space:
+ *   rho = expm1(max(z, 0))           (exactly 0 for z <= 0, HDR above)
+ * and training/fitting losses compare z against log1p(target), so the
+ * gradient never dies on zero targets and peaks of 100+ are z ~ 4.6.
+ *
+ * Layers ("paper" tier, H = 256, B = 128):
+ *   x0 = lrelu(W0 inp + b0)                     14 -> H
+ *   for k in 0,1:  t = lrelu(W1k x + b1k)        H -> B
+ *                  x = lrelu(x + W2k t + b2k)    B -> H   (residual)
+ *   z  = Wout x + bout                           H -> 3
+ * lrelu slope NBTF_LRELU_SLOPE. "medium": H=128, B=64; "small": H=64, B=32.
+ *
+ * Flat parameter layout (float32, nbtf_decoder_nparams floats), in order:
+ *   W0 (H,14) b0 (H) | W10 (B,H) b10 (B) W20 (H,B) b20 (H) |
+ *   W11 (B,H) b11 (B) W21 (H,B) b21 (H) | Wout (3,H) bout (3)
+ * Weights are row-major (out, in), as in PyTorch's nn.Linear. */
+
+#define NBTF_DEC_IN  14
+#define NBTF_DEC_OUT 3
+#define NBTF_LRELU_SLOPE 0.01f
+
+enum nbtf_tier { NBTF_TIER_PAPER = 0, NBTF_TIER_MEDIUM = 1, NBTF_TIER_SMALL = 2 };
+const char *nbtf_tier_name(enum nbtf_tier t);                /* "paper", ... */
+int         nbtf_tier_parse(const char *s, enum nbtf_tier *out);
+void        nbtf_tier_dims(enum nbtf_tier t, int *H, int *B);
+size_t      nbtf_tier_nparams(enum nbtf_tier t);              /* paper: 136451 */
+double      nbtf_tier_flops(enum nbtf_tier t);                /* forward FLOPs per query */
+
+typedef struct nbtf_decoder nbtf_decoder;
+
+/* New decoder with weights initialised for training (He-uniform, seeded,
+ * deterministic across ISAs and thread counts). */
+int  nbtf_decoder_new(enum nbtf_tier tier, uint64_t seed, nbtf_decoder **out);
+/* New decoder from a flat parameter block (copied). */
+int  nbtf_decoder_from_params(enum nbtf_tier tier, const float *params,
+                              size_t nparams, nbtf_decoder **out);
+void nbtf_decoder_free(nbtf_decoder *dec);
+enum nbtf_tier nbtf_decoder_tier(const nbtf_decoder *dec);
+size_t nbtf_decoder_nparams(const nbtf_decoder *dec);
+/* The flat parameter block. After writing to it (an optimiser step), call
+ * nbtf_decoder_params_changed so packed copies used by kernels are rebuilt. */
+float *nbtf_decoder_params(nbtf_decoder *dec);
+const float *nbtf_decoder_params_const(const nbtf_decoder *dec);
+void   nbtf_decoder_params_changed(nbtf_decoder *dec);
+
+/* z (N,3) = decoder(inp (N,14)). Any N >= 0. Thread-safe on a shared
+ * decoder; uses the OpenMP pool (nbtf_set_threads). */
+int nbtf_decoder_forward(const nbtf_decoder *dec, const float *inp,
+                         float *z, size_t N);
+
+/* Fused forward + backward, block by block so activations stay in cache.
+ * For each block of queries [n0, n0+nb) the kernel computes z, then calls
+ * grad(user, n0, nb, z, dz) which must write dL/dz (nb,3) for those queries
+ * (it may also record the loss; calls for different blocks can run
+ * concurrently on different threads, for disjoint ranges), then backprops:
+ *   dinp (N,14): if not NULL, dL/dinp is WRITTEN (=) for every query;
+ *   dparams:     if not NULL, dL/dparams is ACCUMULATED (+=).
+ * Results do not depend on the thread count beyond float summation order
+ * of dparams. */
+typedef void (*nbtf_dec_grad_fn)(void *user, size_t n0, size_t nb,
+                                 const float *z, float *dz);
+int nbtf_decoder_fwd_bwd(const nbtf_decoder *dec, const float *inp, size_t N,
+                         nbtf_dec_grad_fn grad, void *user,
+                         float *dinp, float *dparams);
+
+/* Output activation and its use by callers. */
+static inline float nbtf_z_to_rho(float z) { return z > 0.0f ? __builtin_expm1f(z) : 0.0f; }

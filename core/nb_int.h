@@ -1,0 +1,53 @@
+/* nb_int.h -- private helpers shared by the core's .c files. Not installed.
+ *
+ * Shape letters used in kernel comments, fixed project-wide:
+ *   N batch (queries), I input width, O output width, H hidden width,
+ *   L layers, F feature channels, T texels, C colour channels.
+ */
+#ifndef NB_INT_H
+#define NB_INT_H
+
+#include <stddef.h>
+#include <stdint.h>
+#include "nbtf.h"
+
+typedef uint8_t  u8;
+typedef uint16_t u16;
+typedef uint32_t u32;
+typedef uint64_t u64;
+typedef int32_t  i32;
+typedef int64_t  i64;
+
+#ifdef NDEBUG
+#define NB_ASSERT(x) ((void)0)
+#else
+#include <assert.h>
+#define NB_ASSERT(x) assert(x)
+#endif
+
+/* Branch hints in the sqlite sense: ALWAYS(x) is a condition we believe is
+ * always true but still handle when it is not. */
+#define ALWAYS(x) (__builtin_expect(!!(x), 1))
+#define NEVER(x)  (__builtin_expect(!!(x), 0))
+
+#define NB_MIN(a, b) ((a) < (b) ? (a) : (b))
+#define NB_MAX(a, b) ((a) > (b) ? (a) : (b))
+#define NB_COUNTOF(a) (sizeof(a) / sizeof((a)[0]))
+
+/* Sets the calling thread's error detail (see nbtf_errdetail) and returns
+ * rc, so a failure path reads:  return nb_err(NBTF_CORRUPT, "count %zu ...", n); */
+int nb_err(int rc, const char *fmt, ...) __attribute__((format(printf, 2, 3)));
+
+/* Allocation with usage accounting and fault injection (nb_mem.c). Memory
+ * that the core hands to callers is allocated here and released with
+ * nbtf_free(). Sizes are checked for overflow by nb_malloc_array. */
+void  *nb_malloc(size_t size);
+void  *nb_calloc(size_t n, size_t size);
+void  *nb_malloc_array(size_t n, size_t size);
+void  *nb_aligned_alloc(size_t align, size_t size);  /* free with nb_free */
+void   nb_free(void *p);
+size_t nb_mem_used(void);
+void   nb_fault_fail_alloc_after(long n);  /* n-th future allocation fails; -1 off */
+void   nb_fault_off(void);
+
+#endif
