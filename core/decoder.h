@@ -70,3 +70,16 @@ int nbtf_decoder_fwd_bwd(const nbtf_decoder *dec, const float *inp, size_t N,
 
 /* Output activation and its use by callers. */
 static inline float nbtf_z_to_rho(float z) { return z > 0.0f ? __builtin_expm1f(z) : 0.0f; }
+
+/* Additions (issue 2), kernel-table control, declared here because the
+ * decoder is what the tables serve:
+ * nbtf_isa_set forces a table at run time ("ref", "avx2", "avx512"; tests
+ * and benchmarks): NBTF_INVALID for an unknown name, NBTF_UNSUPPORTED if
+ * this CPU/OS lacks it (the active table is then unchanged). It is
+ * process-wide; do not call it while other threads evaluate.
+ * nbtf_isa_note is "" or why NBTF_ISA was not honoured.
+ * nbtf_cpu_model is the CPU's brand string (static). */
+int         nbtf_isa_set(const char *name);
+int         nbtf_isa_supported(const char *name);  /* 1 if usable here */
+const char *nbtf_isa_note(void);
+const char *nbtf_cpu_model(void);

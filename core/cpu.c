@@ -1,0 +1,162 @@
+/* cpu.c -- CPU feature probe and kernel-table dispatch, and the thread count.
+ *
+ * A table is usable only if the CPU has every instruction set it was built
+ * for AND the OS saves the matching register state (XGETBV): a CPU with
+ * AVX-512 under an OS or hypervisor that does not enable ZMM state would
+ * fault on the first zmm instruction. NBTF_ISA=ref|avx2|avx512 forces a
+ * table; a value that is unknown, or not supported here, falls back to the
+ * best supported table and nbtf_isa_note() says why. */
+#include <stdatomic.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#ifdef _OPENMP
+#include <omp.h>
+#endif
+#include "nb_int.h"
+#include "kern.h"
+
+#if defined(__x86_64__) || defined(__i386__)
+#include <cpuid.h>
+#define NB_X86 1
+#endif
+
+enum { F_AVX2 = 1, F_AVX512 = 2 };
+
+static const nb_kern *_Atomic active;
+static int threads;
+static char note[160];
+static int feats = -1;
+
+#ifdef NB_X86
+static unsigned long long xgetbv0(void) {
+    unsigned lo, hi;
+    __asm__ volatile("xgetbv" : "=a"(lo), "=d"(hi) : "c"(0));
+    return ((unsigned long long)hi << 32) | lo;
+}
+#endif
+
+static int probe(void) {
+    int f = 0;
+#ifdef NB_X86
+    unsigned a, b, c, d;
+    if (!__get_cpuid(1, &a, &b, &c, &d)) return 0;
+    int osxsave = (c >> 27) & 1, avx = (c >> 28) & 1, fma = (c >> 12) & 1,
+        f16c = (c >> 29) & 1;
+    if (!osxsave || !avx) return 0;
+    unsigned long long xcr0 = xgetbv0();
+    int os_avx = (xcr0 & 0x6) == 0x6;            /* XMM + YMM state */
+    int os_avx512 = (xcr0 & 0xe6) == 0xe6;       /* + opmask, ZMM_Hi256, Hi16_ZMM */
+    if (__get_cpuid_max(0, NULL) < 7) return 0;
+    __cpuid_count(7, 0, a, b, c, d);
+    int avx2 = (b >> 5) & 1, avx512f = (b >> 16) & 1, avx512dq = (b >> 17) & 1,
+        avx512bw = (b >> 30) & 1, avx512vl = (b >> 31) & 1;
+    if (os_avx && avx2 && fma && f16c) f |= F_AVX2;
+    if ((f & F_AVX2) && os_avx512 && avx512f && avx512dq && avx512bw && avx512vl)
+        f |= F_AVX512;
+#endif
+    return f;
+}
+
+static int features(void) {
+    if (feats < 0) feats = probe();
+    return feats;
+}
+
+const nb_kern *nb_kern_lookup(const char *name) {
+    int f = features();
+    if (!strcmp(name, "ref")) return &nb_kern_ref;
+    const nb_kern *k = NULL;
+    if (!strcmp(name, "avx2") && (f & F_AVX2)) k = &nb_kern_avx2;
+    if (!strcmp(name, "avx512") && (f & F_AVX512)) k = &nb_kern_avx512;
+    return k && k->gemm ? k : NULL;         /* a table without kernels is not built here */
+}
+
+static const nb_kern *best(void) {
+    const nb_kern *k = nb_kern_lookup("avx512");
+    if (!k) k = nb_kern_lookup("avx2");
+    return k ? k : &nb_kern_ref;
+}
+
+static int known(const char *s) {
+    return !strcmp(s, "ref") || !strcmp(s, "avx2") || !strcmp(s, "avx512");
+}
+
+int nbtf_init(void) {
+    if (atomic_load(&active)) return NBTF_OK;
+    const char *env = getenv("NBTF_ISA");
+    const nb_kern *k = NULL;
+    note[0] = 0;
+    if (env && env[0]) {
+        if (!known(env))
+            snprintf(note, sizeof note, "NBTF_ISA=%.32s is unknown (ref|avx2|avx512)", env);
+        else if (!(k = nb_kern_lookup(env)))
+            snprintf(note, sizeof note, "NBTF_ISA=%.32s is not supported by this CPU/OS", env);
+    }
+    if (!k) {
+        k = best();
+        if (note[0]) {
+            size_t l = strlen(note);
+            snprintf(note + l, sizeof note - l, "; using %s", k->name);
+        }
+    }
+    atomic_store(&active, k);
+    return NBTF_OK;
+}
+
+int nbtf_isa_set(const char *name) {
+    nbtf_init();
+    if (!name || !known(name))
+        return nb_err(NBTF_INVALID, "isa '%s' is unknown (ref|avx2|avx512)", name ? name : "");
+    const nb_kern *k = nb_kern_lookup(name);
+    if (!k) return nb_err(NBTF_UNSUPPORTED, "isa '%s' is not supported by this CPU/OS", name);
+    atomic_store(&active, k);
+    return NBTF_OK;
+}
+
+int nbtf_isa_supported(const char *name) {
+    return name && nb_kern_lookup(name) != NULL;
+}
+
+const char *nbtf_isa_note(void) {
+    nbtf_init();
+    return note;
+}
+
+const nb_kern *nb_kern_active(void) {
+    const nb_kern *k = atomic_load(&active);
+    if (NEVER(!k)) { nbtf_init(); k = atomic_load(&active); }
+    return k;
+}
+
+const char *nbtf_isa_name(void) { return nb_kern_active()->name; }
+
+const char *nbtf_cpu_model(void) {
+    static char model[49];
+#ifdef NB_X86
+    if (!model[0]) {
+        unsigned r[12] = {0};
+        if (__get_cpuid_max(0x80000000u, NULL) >= 0x80000004u) {
+            for (unsigned i = 0; i < 3; i++)
+                __cpuid(0x80000002u + i, r[4*i], r[4*i+1], r[4*i+2], r[4*i+3]);
+            memcpy(model, r, 48);
+            model[48] = 0;
+        }
+        char *s = model;                    /* trim leading and trailing blanks */
+        while (*s == ' ') s++;
+        memmove(model, s, strlen(s) + 1);
+        for (size_t l = strlen(model); l && model[l-1] == ' '; l--) model[l-1] = 0;
+    }
+#endif
+    return model[0] ? model : "unknown";
+}
+
+void nbtf_set_threads(int n) { threads = n > 0 ? n : 0; }
+
+int nbtf_get_threads(void) {
+#ifdef _OPENMP
+    return threads > 0 ? threads : omp_get_max_threads();
+#else
+    return 1;
+#endif
+}
