@@ -1,5 +1,7 @@
-/* kern_avx512.c -- placeholder: the avx512 table delegates to the scalar kernels
- * until the vector kernels land. */
+/* kern_avx512.c -- the avx512 kernel table: kern_tmpl.h built with this file's
+ * ISA flags (Makefile: *_avx512.c). core/cpu.c selects it only if the CPU and
+ * the OS support every instruction set those flags enable. */
 #include "nb_int.h"
-#include "kern.h"
-const nb_kern nb_kern_avx512 = { "avx512", NULL, NULL };
+#include "kern_tmpl.h"
+
+const nb_kern nb_kern_avx512 = { NB_ISA_NAME, gemm_v, colsum_v };

@@ -1,9 +1,232 @@
-/* bench.c -- nbtf bench decoder: minimal version (timings follow). */
+/* bench.c -- nbtf bench decoder: times the decoder kernels and prints one
+ * JSON line per case (tier x isa). Each case first validates the selected
+ * table against the scalar reference on a few hundred queries, then times
+ * forward, fit step (forward + backward to the inputs) and train step
+ * (forward + backward to inputs and weights): a warm-up pass, then --reps
+ * passes over --batch queries, median reported. The reference table is
+ * timed on a smaller batch to give the speed-up.
+ *
+ * --dump-weights FILE writes the tier's flat parameters (raw float32, the
+ * decoder.h layout); --dump-io FILE writes, for --dump-n queries of the
+ * timed input: inp (n,14), z (n,3), then for the loss L = sum(z) dinp
+ * (n,14) and dparams (nparams), all raw float32 -- what
+ * tests/bench/torch_ref.py loads to check PyTorch against us. */
 #include <stdio.h>
+#include <stdlib.h>
 #include <string.h>
+#include <time.h>
 #include "cli.h"
 
+static double now(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return ts.tv_sec + ts.tv_nsec * 1e-9;
+}
+
+static int cmp_d(const void *a, const void *b) {
+    double x = *(const double *)a, y = *(const double *)b;
+    return x < y ? -1 : x > y;
+}
+
+static void ones_grad(void *user, size_t n0, size_t nb, const float *z, float *dz) {
+    for (size_t i = 0; i < nb * NBTF_DEC_OUT; i++) dz[i] = 1.0f;
+}
+
+/* dL/dz for a log-space L2 loss against a fixed target, like fitting does */
+static void l2_grad(void *user, size_t n0, size_t nb, const float *z, float *dz) {
+    const float *tgt = (const float *)user + n0 * NBTF_DEC_OUT;
+    for (size_t i = 0; i < nb * NBTF_DEC_OUT; i++) dz[i] = z[i] - tgt[i];
+}
+
+enum op { OP_FWD, OP_FIT, OP_TRAIN };
+
+static int run_op(enum op op, const nbtf_decoder *d, const float *inp, float *z, size_t N,
+                  float *dinp, float *dp, float *tgt) {
+    if (op == OP_FWD) return nbtf_decoder_forward(d, inp, z, N);
+    return nbtf_decoder_fwd_bwd(d, inp, N, l2_grad, tgt, dinp, op == OP_TRAIN ? dp : NULL);
+}
+
+/* median seconds per pass over reps passes (after one warm-up) */
+static int time_op(enum op op, const nbtf_decoder *d, const float *inp, float *z, size_t N,
+                   float *dinp, float *dp, float *tgt, int reps, double *sec) {
+    double t[64];
+    int rc;
+    if (reps > 64) reps = 64;
+    if ((rc = run_op(op, d, inp, z, N, dinp, dp, tgt)) != NBTF_OK) return rc;
+    for (int r = 0; r < reps; r++) {
+        double t0 = now();
+        if ((rc = run_op(op, d, inp, z, N, dinp, dp, tgt)) != NBTF_OK) return rc;
+        t[r] = now() - t0;
+    }
+    qsort(t, (size_t)reps, sizeof t[0], cmp_d);
+    *sec = t[reps / 2];
+    return NBTF_OK;
+}
+
+static int write_raw(const char *path, const float *const *bufs, const size_t *ns, int nbuf) {
+    FILE *f = fopen(path, "wb");
+    if (!f) return NBTF_IOERR;
+    int ok = 1;
+    for (int i = 0; i < nbuf; i++) ok &= fwrite(bufs[i], sizeof(float), ns[i], f) == ns[i];
+    ok &= fclose(f) == 0;
+    return ok ? NBTF_OK : NBTF_IOERR;
+}
+
+static void usage(FILE *f) {
+    fprintf(f,
+        "usage: nbtf bench decoder [--tier paper|medium|small|all] [--threads N]\n"
+        "                          [--isa ref|avx2|avx512|best|all] [--batch N] [--reps N]\n"
+        "                          [--ref-batch N] [--dump-weights FILE] [--dump-io FILE]\n"
+        "                          [--dump-n N] [--seed S]\n"
+        "One JSON line per (tier, isa): fwd_qps, fit_qps (forward + backward to the\n"
+        "inputs), train_qps (+ backward to the weights), gflops (forward), and the\n"
+        "scalar reference's forward speed on --ref-batch queries.\n");
+}
+
+struct opts {
+    const char *tier, *isa, *dump_w, *dump_io;
+    int threads, reps;
+    size_t batch, ref_batch, dump_n;
+    unsigned long long seed;
+};
+
+static int bench_case(const struct opts *o, enum nbtf_tier tier, const char *isa) {
+    int rc = NBTF_OK;
+    nbtf_decoder *d = NULL;
+    float *inp = NULL, *z = NULL, *zr = NULL, *dinp = NULL, *dp = NULL, *tgt = NULL;
+    size_t N = o->batch, np = nbtf_tier_nparams(tier);
+    size_t nr = o->ref_batch < N ? o->ref_batch : N;
+    if ((rc = nbtf_decoder_new(tier, o->seed, &d)) != NBTF_OK) goto done;
+    inp = malloc(N * 14 * sizeof(float));
+    z = malloc(N * 3 * sizeof(float));
+    zr = malloc(N * 3 * sizeof(float));
+    dinp = malloc(N * 14 * sizeof(float));
+    tgt = malloc(N * 3 * sizeof(float));
+    dp = calloc(np, sizeof(float));
+    if (!inp || !z || !zr || !dinp || !tgt || !dp) { rc = NBTF_NOMEM; goto done; }
+    unsigned long long s = o->seed * 2654435761ull + 1;
+    for (size_t i = 0; i < N * 14; i++) {
+        s = s * 6364136223846793005ull + 1442695040888963407ull;
+        inp[i] = (float)((double)(s >> 40) / 8388608.0 - 1.0);
+    }
+    for (size_t i = 0; i < N * 3; i++) tgt[i] = 0.5f;
+    nbtf_set_threads(o->threads);
+
+    /* validate against the reference first */
+    size_t nv = N < 300 ? N : 300;
+    if ((rc = nbtf_isa_set("ref")) != NBTF_OK) goto done;
+    if ((rc = nbtf_decoder_forward(d, inp, zr, nv)) != NBTF_OK) goto done;
+    if ((rc = nbtf_isa_set(isa)) != NBTF_OK) goto done;
+    if ((rc = nbtf_decoder_forward(d, inp, z, nv)) != NBTF_OK) goto done;
+    double maxdiff = 0, scale = 0;
+    for (size_t i = 0; i < nv * 3; i++) {
+        double df = z[i] > zr[i] ? z[i] - zr[i] : zr[i] - z[i];
+        if (!(df <= maxdiff)) maxdiff = df;
+        if (zr[i] > scale) scale = zr[i]; else if (-zr[i] > scale) scale = -zr[i];
+    }
+
+    double tf, tfit, ttr, tref = 0;
+    if ((rc = time_op(OP_FWD, d, inp, z, N, dinp, dp, tgt, o->reps, &tf)) != NBTF_OK) goto done;
+    if ((rc = time_op(OP_FIT, d, inp, z, N, dinp, dp, tgt, o->reps, &tfit)) != NBTF_OK) goto done;
+    if ((rc = time_op(OP_TRAIN, d, inp, z, N, dinp, dp, tgt, o->reps, &ttr)) != NBTF_OK) goto done;
+    if (nr) {
+        if ((rc = nbtf_isa_set("ref")) != NBTF_OK) goto done;
+        if ((rc = time_op(OP_FWD, d, inp, zr, nr, dinp, dp, tgt, 3, &tref)) != NBTF_OK) goto done;
+        if ((rc = nbtf_isa_set(isa)) != NBTF_OK) goto done;
+    }
+    double flops = nbtf_tier_flops(tier), fq = N / tf, rq = nr ? nr / tref : 0;
+    const char *env = getenv("OMP_NUM_THREADS");
+    printf("{\"bench\":\"decoder\",\"tier\":\"%s\",\"isa\":\"%s\",\"threads\":%d,\"batch\":%zu,"
+           "\"cpu\":\"%s\",\"omp_num_threads\":\"%s\",\"nparams\":%zu,\"flops_per_query\":%.0f,"
+           "\"max_abs_diff_vs_ref\":%.3g,\"out_scale\":%.3g,"
+           "\"fwd_qps\":%.0f,\"fit_qps\":%.0f,\"train_qps\":%.0f,\"gflops\":%.1f,"
+           "\"fit_gflops\":%.1f,\"train_gflops\":%.1f,"
+           "\"ref_batch\":%zu,\"ref_fwd_qps\":%.0f,\"speedup_vs_ref\":%.1f}\n",
+           nbtf_tier_name(tier), isa, nbtf_get_threads(), N, nbtf_cpu_model(), env ? env : "",
+           np, flops, maxdiff, scale, fq, N / tfit, N / ttr, fq * flops * 1e-9,
+           N / tfit * 2 * flops * 1e-9,
+           N / ttr * 3 * flops * 1e-9, nr, rq, rq > 0 ? fq / rq : 0);
+    fflush(stdout);
+
+    if (o->dump_w) {
+        const float *b[1] = { nbtf_decoder_params_const(d) };
+        size_t n[1] = { np };
+        if ((rc = write_raw(o->dump_w, b, n, 1)) != NBTF_OK) goto done;
+    }
+    if (o->dump_io) {
+        size_t n = o->dump_n < N ? o->dump_n : N;
+        memset(dp, 0, np * sizeof(float));
+        if ((rc = nbtf_decoder_forward(d, inp, z, n)) != NBTF_OK) goto done;
+        if ((rc = nbtf_decoder_fwd_bwd(d, inp, n, ones_grad, NULL, dinp, dp)) != NBTF_OK) goto done;
+        const float *b[4] = { inp, z, dinp, dp };
+        size_t ns[4] = { n * 14, n * 3, n * 14, np };
+        if ((rc = write_raw(o->dump_io, b, ns, 4)) != NBTF_OK) goto done;
+    }
+done:
+    nbtf_decoder_free(d);
+    free(inp); free(z); free(zr); free(dinp); free(dp); free(tgt);
+    return rc;
+}
+
 int cmd_bench(int argc, char **argv) {
-    fprintf(stderr, "nbtf bench: not implemented yet\n");
-    return 2;
+    struct opts o = { "paper", "best", NULL, NULL, 0, 5, 262144, 2048, 1024, 1 };
+    int i = 1;
+    if (argc < 2 || strcmp(argv[1], "decoder")) {
+        if (argc >= 2 && (!strcmp(argv[1], "--help") || !strcmp(argv[1], "-h"))) { usage(stdout); return 0; }
+        usage(stderr);
+        return 2;
+    }
+    for (i = 2; i < argc; i++) {
+        const char *a = argv[i], *v = i + 1 < argc ? argv[i + 1] : NULL;
+        if (!strcmp(a, "--help") || !strcmp(a, "-h")) { usage(stdout); return 0; }
+        if (!v) { fprintf(stderr, "nbtf bench: %s needs a value\n", a); return 2; }
+        i++;
+        if (!strcmp(a, "--tier")) o.tier = v;
+        else if (!strcmp(a, "--isa")) o.isa = v;
+        else if (!strcmp(a, "--threads")) o.threads = atoi(v);
+        else if (!strcmp(a, "--batch")) o.batch = strtoull(v, NULL, 10);
+        else if (!strcmp(a, "--ref-batch")) o.ref_batch = strtoull(v, NULL, 10);
+        else if (!strcmp(a, "--reps")) o.reps = atoi(v);
+        else if (!strcmp(a, "--seed")) o.seed = strtoull(v, NULL, 10);
+        else if (!strcmp(a, "--dump-weights")) o.dump_w = v;
+        else if (!strcmp(a, "--dump-io")) o.dump_io = v;
+        else if (!strcmp(a, "--dump-n")) o.dump_n = strtoull(v, NULL, 10);
+        else { fprintf(stderr, "nbtf bench: unknown option %s\n", a); usage(stderr); return 2; }
+    }
+    if (o.batch == 0 || o.reps < 1 || o.threads < 0) {
+        fprintf(stderr, "nbtf bench: --batch and --reps must be >= 1, --threads >= 0\n");
+        return 2;
+    }
+    const char *note = nbtf_isa_note();
+    if (note[0]) fprintf(stderr, "nbtf bench: %s\n", note);
+    static const char *all_tiers[] = { "paper", "medium", "small" };
+    static const char *all_isas[] = { "ref", "avx2", "avx512" };
+    const char *best = nbtf_isa_name();
+    if ((o.dump_w || o.dump_io) && (!strcmp(o.tier, "all") || !strcmp(o.isa, "all"))) {
+        fprintf(stderr, "nbtf bench: --dump-* need one --tier and one --isa\n");
+        return 2;
+    }
+    for (int t = 0; t < 3; t++) {
+        if (strcmp(o.tier, "all") && strcmp(o.tier, all_tiers[t])) continue;
+        enum nbtf_tier tier;
+        nbtf_tier_parse(all_tiers[t], &tier);
+        for (int k = 0; k < 3; k++) {
+            const char *isa = all_isas[k];
+            if (!strcmp(o.isa, "all")) {
+                if (!nbtf_isa_supported(isa)) continue;
+            } else if (strcmp(o.isa, "best") ? strcmp(o.isa, isa) : strcmp(best, isa)) {
+                continue;
+            }
+            int rc = bench_case(&o, tier, isa);
+            if (rc != NBTF_OK) return cli_fail("bench", isa, rc);
+        }
+    }
+    if (strcmp(o.tier, "all")) {
+        enum nbtf_tier tier;
+        int rc = nbtf_tier_parse(o.tier, &tier);
+        if (rc != NBTF_OK) return cli_fail("bench", "--tier", rc);
+    }
+    if (strcmp(o.isa, "all") && strcmp(o.isa, "best") && !nbtf_isa_supported(o.isa))
+        return cli_fail("bench", o.isa, nbtf_isa_set(o.isa));
+    return 0;
 }
