@@ -8,9 +8,11 @@
 #include <omp.h>
 #include <stdio.h>
 #include <string.h>
+#include <sys/wait.h>
 #include <unistd.h>
 #include "harness.h"
 #include "nb_int.h"
+#include "frames.h"
 #include "ubo_writer.h"
 
 #define PI 3.14159265358979323846
@@ -529,6 +531,64 @@ static void test_corrupt(void) {
     CHECK(nb_mem_used() == m0);
 }
 
+
+/* End to end through the nbtf binary (run.sh sets NBTF_BIN): the file it
+ * writes must hold exactly the records nbtf_ubo_samples gives. */
+static int run_cli(const char *args) {
+    char cmd[1024];
+    snprintf(cmd, sizeof cmd, "%s import-ubo %s >/dev/null 2>&1", getenv("NBTF_BIN"), args);
+    int st = system(cmd);
+    return WIFEXITED(st) ? WEXITSTATUS(st) : -1;
+}
+
+static void test_cli(void) {
+    const char *bin = getenv("NBTF_BIN");
+    if (!bin || access(bin, X_OK) != 0) { printf("test_cli: skipped (no NBTF_BIN)\n"); return; }
+    spec_t t; ubo_buf buf;
+    spec_init(&t, 4, 1, 11, 2, 2, 2, 0, 3, 2, 0, 2, 2, 2);
+    ubo_w_build(&t.s, &buf);
+    char in[64], out[64], args[256];
+    snprintf(in, sizeof in, "/tmp/test_ubo_cli_%d.btf", (int)getpid());
+    snprintf(out, sizeof out, "/tmp/test_ubo_cli_%d.nbs", (int)getpid());
+    CHECK(ubo_w_file(in, &buf, buf.n) == 0);
+    nbtf_ubo *b = NULL;
+    CHECK_RC(nbtf_ubo_open(in, &b), NBTF_OK);
+    static const struct { int res, measured; } modes[] = { { 0, 0 }, { 5, 0 }, { 0, 1 } };
+    for (size_t m = 0; b && m < NB_COUNTOF(modes); m++) {
+        int rw = modes[m].res ? modes[m].res : 3, rh = modes[m].res ? modes[m].res : 2, spt = 3;
+        snprintf(args, sizeof args, "%s -o %s --spt %d --seed 5 --quiet%s%s%s", in, out, spt,
+                 modes[m].measured ? " --measured" : "", modes[m].res ? " --res " : "",
+                 modes[m].res ? "5" : "");
+        CHECK(run_cli(args) == 0);
+        size_t n = (size_t)rw * rh * spt;
+        float *want = malloc(n * 11 * sizeof(float)), *got = malloc((n + 1) * 11 * sizeof(float));
+        nbtf_ubo_samples(b, rw, rh, spt, 5, modes[m].measured, 0, (size_t)rw * rh, want);
+        nbtf_nbs_reader *r = NULL;
+        CHECK_RC(nbtf_nbs_open(out, &r), NBTF_OK);
+        if (r) {
+            uint32_t w, h; uint64_t cnt; size_t gotn = 0;
+            nbtf_nbs_header(r, &w, &h, &cnt);
+            CHECK(w == (uint32_t)rw && h == (uint32_t)rh && cnt == n);
+            CHECK_RC(nbtf_nbs_read(r, got, n + 1, &gotn), NBTF_OK);
+            CHECK(gotn == n && memcmp(got, want, n * 11 * sizeof(float)) == 0);
+            nbtf_nbs_close(r);
+        }
+        free(want); free(got);
+    }
+    nbtf_ubo_close(b);
+    /* failures: a corrupt file is exit 1, bad usage exit 2 */
+    CHECK(ubo_w_file(in, &buf, buf.n / 2) == 0);
+    snprintf(args, sizeof args, "%s -o %s --spt 2 --quiet", in, out);
+    CHECK(run_cli(args) == 1);
+    snprintf(args, sizeof args, "%s -o %s", in, out);
+    CHECK(run_cli(args) == 2);
+    snprintf(args, sizeof args, "%s -o %s --spt 0", in, out);
+    CHECK(run_cli(args) == 2);
+    unlink(in); unlink(out);
+    free(buf.p);
+    spec_free(&t);
+}
+
 static void test_std(void) {
     float a[151 * 2], c[151 * 2];
     CHECK(nbtf_ubo_std_dirs(NULL) == 151);
@@ -544,6 +604,7 @@ int main(void) {
     test_interp();
     test_samples();
     test_corrupt();
+    test_cli();
     CHECK(nb_mem_used() == m0);
     TEST_MAIN_END();
 }
