@@ -7,10 +7,10 @@
 #include <stdlib.h>
 #include "nbtf.h"
 
-static double dr_lrelu(double x) { return x > 0 ? x : x * (double)NBTF_LRELU_SLOPE; }
+static inline double dr_lrelu(double x) { return x > 0 ? x : x * (double)NBTF_LRELU_SLOPE; }
 
 /* y (O) = W (O,I) x (I) + b (O) */
-static void dr_lin(double *y, const double *W, const double *b, const double *x, int O, int I) {
+static inline void dr_lin(double *y, const double *W, const double *b, const double *x, int O, int I) {
     for (int o = 0; o < O; o++) {
         double s = b[o];
         for (int i = 0; i < I; i++) s += W[(size_t)o*I + i] * x[i];
@@ -20,7 +20,7 @@ static void dr_lin(double *y, const double *W, const double *b, const double *x,
 
 /* z (3) = decoder(inp (14)) for one query; P: the flat params (decoder.h
  * layout) in double. */
-static void dr_fwd1(enum nbtf_tier tier, const double *P, const double *inp, double *z) {
+static inline void dr_fwd1(enum nbtf_tier tier, const double *P, const double *inp, double *z) {
     int H, B;
     nbtf_tier_dims(tier, &H, &B);
     double x[256], t[128], u[256];
@@ -38,18 +38,18 @@ static void dr_fwd1(enum nbtf_tier tier, const double *P, const double *inp, dou
 
 /* Deterministic test data: uniform in [lo, hi). */
 static uint64_t dr_state = 12345;
-static double dr_uni(double lo, double hi) {
+static inline double dr_uni(double lo, double hi) {
     dr_state = dr_state * 6364136223846793005ull + 1442695040888963407ull;
     return lo + (hi - lo) * (double)(dr_state >> 11) * (1.0 / 9007199254740992.0);
 }
 
 /* Plausible decoder inputs: features in [-1,1], d.xy in the unit disc-ish. */
-static void dr_inputs(float *inp, size_t N) {
+static inline void dr_inputs(float *inp, size_t N) {
     for (size_t i = 0; i < N * 14; i++) inp[i] = (float)dr_uni(-1, 1);
 }
 
 /* A decoder with small random biases too, so every code path sees them. */
-static nbtf_decoder *dr_decoder(enum nbtf_tier tier, uint64_t seed) {
+static inline nbtf_decoder *dr_decoder(enum nbtf_tier tier, uint64_t seed) {
     nbtf_decoder *d = NULL;
     if (nbtf_decoder_new(tier, seed, &d) != NBTF_OK) return NULL;
     float *p = nbtf_decoder_params(d);
@@ -60,7 +60,7 @@ static nbtf_decoder *dr_decoder(enum nbtf_tier tier, uint64_t seed) {
     return d;
 }
 /* The params of d as doubles; caller frees with free(). */
-static double *dr_params(const nbtf_decoder *d) {
+static inline double *dr_params(const nbtf_decoder *d) {
     size_t n = nbtf_decoder_nparams(d);
     const float *p = nbtf_decoder_params_const(d);
     double *q = malloc(n * sizeof *q);
@@ -69,7 +69,7 @@ static double *dr_params(const nbtf_decoder *d) {
 }
 
 /* z (N,3) in double from float inputs (N,14). */
-static void dr_fwd(enum nbtf_tier tier, const double *P, const float *inp, double *z, size_t N) {
+static inline void dr_fwd(enum nbtf_tier tier, const double *P, const float *inp, double *z, size_t N) {
     for (size_t n = 0; n < N; n++) {
         double x[14];
         for (int i = 0; i < 14; i++) x[i] = inp[n*14 + i];
