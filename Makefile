@@ -15,9 +15,12 @@ SAN     ?=
 CC      ?= cc
 
 PKGS    := OpenEXR libpng libjpeg
+NET_PKGS := libmicrohttpd jansson libcurl
 CFLAGS  := $(OPT) -g -std=gnu11 -Wall -Wextra -Wshadow -Wno-unused-parameter \
-           -fopenmp -fPIC -Icore -Iproto $(SAN) $(shell pkg-config --cflags $(PKGS))
+           -fopenmp -fPIC -Icore -Iproto -Iclient/lib $(SAN) \
+           $(shell pkg-config --cflags $(PKGS) $(NET_PKGS))
 LDLIBS  := $(shell pkg-config --libs $(PKGS)) -fopenmp -lm -lpthread
+NET_LIBS := $(shell pkg-config --libs $(NET_PKGS))
 LDFLAGS := $(SAN)
 
 ISA_avx2   := -mavx2 -mfma -mf16c
@@ -25,20 +28,28 @@ ISA_avx512 := -mavx512f -mavx512bw -mavx512dq -mavx512vl -mfma -mf16c
 
 CORE_SRC  := $(wildcard core/*.c) $(wildcard proto/*.c)
 CLI_SRC   := $(wildcard client/cli/*.c)
-TEST_SRC  := $(wildcard tests/unit/test_*.c)
+SRV_SRC   := $(wildcard server/*.c)
+CLIB_SRC  := $(wildcard client/lib/*.c)
+TEST_SRC  := $(wildcard tests/unit/test_*.c tests/http/test_*.c)
 
 CORE_OBJ  := $(CORE_SRC:%.c=$(BUILD)/%.o)
 CLI_OBJ   := $(CLI_SRC:%.c=$(BUILD)/%.o)
-TEST_BIN  := $(TEST_SRC:tests/unit/%.c=$(BUILD)/tests/%)
+SRV_OBJ   := $(SRV_SRC:%.c=$(BUILD)/%.o)
+CLIB_OBJ  := $(CLIB_SRC:%.c=$(BUILD)/%.o)
+TEST_BIN  := $(patsubst %.c,$(BUILD)/tests/%,$(notdir $(TEST_SRC)))
 
 LIB := $(BUILD)/lib/libnbtf.a
+CLIB := $(BUILD)/lib/libnbtfclient.a
 NBTF := $(BUILD)/bin/nbtf
+NBTFD := $(if $(SRV_SRC),$(BUILD)/bin/nbtfd)
 
 .PHONY: all test bench asan ubsan install clean models
-all: $(LIB) $(NBTF) $(TEST_BIN)
+all: $(LIB) $(CLIB) $(NBTF) $(NBTFD) $(TEST_BIN)
 	@mkdir -p bin lib
 	@ln -sf ../$(NBTF) bin/nbtf
+	@$(if $(NBTFD),ln -sf ../$(NBTFD) bin/nbtfd)
 	@ln -sf ../$(LIB) lib/libnbtf.a
+	@ln -sf ../$(CLIB) lib/libnbtfclient.a
 
 $(BUILD)/%_avx2.o: %_avx2.c
 	@mkdir -p $(dir $@)
@@ -56,13 +67,26 @@ $(LIB): $(CORE_OBJ)
 	@mkdir -p $(dir $@)
 	rm -f $@ && ar rcs $@ $^
 
-$(NBTF): $(CLI_OBJ) $(LIB)
+$(CLIB): $(CLIB_OBJ)
 	@mkdir -p $(dir $@)
-	$(CC) $(LDFLAGS) -o $@ $(CLI_OBJ) $(LIB) $(LDLIBS)
+	rm -f $@ && ar rcs $@ $^
 
-$(BUILD)/tests/%: tests/unit/%.c $(LIB) tests/harness.h
+$(NBTF): $(CLI_OBJ) $(CLIB) $(LIB)
 	@mkdir -p $(dir $@)
-	$(CC) $(CFLAGS) -Itests -MMD -MP -o $@ $< $(LIB) $(LDFLAGS) $(LDLIBS)
+	$(CC) $(LDFLAGS) -o $@ $(CLI_OBJ) $(CLIB) $(LIB) $(LDLIBS) $(NET_LIBS)
+
+$(BUILD)/bin/nbtfd: $(SRV_OBJ) $(LIB)
+	@mkdir -p $(dir $@)
+	$(CC) $(LDFLAGS) -o $@ $(SRV_OBJ) $(LIB) $(LDLIBS) $(NET_LIBS)
+
+# Unit tests (tests/unit) and integration tests against a real nbtfd (tests/http).
+$(BUILD)/tests/%: tests/unit/%.c $(CLIB) $(LIB) tests/harness.h
+	@mkdir -p $(dir $@)
+	$(CC) $(CFLAGS) -Itests -MMD -MP -o $@ $< $(CLIB) $(LIB) $(LDFLAGS) $(LDLIBS) $(NET_LIBS)
+
+$(BUILD)/tests/%: tests/http/%.c $(CLIB) $(LIB) tests/harness.h $(NBTFD)
+	@mkdir -p $(dir $@)
+	$(CC) $(CFLAGS) -Itests -MMD -MP -o $@ $< $(CLIB) $(LIB) $(LDFLAGS) $(LDLIBS) $(NET_LIBS)
 
 test: all
 	BUILD=$(BUILD) sh tests/run.sh

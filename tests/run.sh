@@ -10,7 +10,7 @@ for t in "$BUILD"/tests/test_* tests/*/test_*.sh; do
     log="$BUILD/tests/$name.log"
     mkdir -p "$BUILD/tests"
     if [ "${t%.sh}" != "$t" ]; then cmd="sh $t"; else cmd="$t"; fi
-    if NBTF_BIN="$BUILD/bin/nbtf" $cmd >"$log" 2>&1; then
+    if NBTF_BIN="$BUILD/bin/nbtf" NBTFD_BIN="$BUILD/bin/nbtfd" $cmd >"$log" 2>&1; then
         pass=$((pass + 1)); echo "ok    $name"
     else
         fail=$((fail + 1)); failed="$failed $name"; echo "FAIL  $name (log: $log)"
