@@ -12,8 +12,10 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <time.h>
 #include "cli.h"
 #include "frames.h"
+#include "progress.h"
 
 #define CHUNK_RECORDS (1u << 18)    /* 11 MiB of records per write */
 #define SPT_MAX (1 << 20)
@@ -28,6 +30,12 @@ static void usage(FILE *f) {
         "  --measured   texel centres and measured (light, view) pairs only, no\n"
         "               angular interpolation (exact stored values at the file's res)\n"
         "  --quiet      no progress on stderr\n");
+}
+
+static double mono(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return ts.tv_sec + ts.tv_nsec * 1e-9;
 }
 
 static int parse_long(const char *s, long lo, long hi, long *out) {
@@ -94,6 +102,9 @@ int cmd_import_ubo(int argc, char **argv) {
         ret = cli_fail("import-ubo", out, rc);
         goto done;
     }
+    nb_progress pr;
+    double start = mono();
+    if (!quiet) nb_progress_init(&pr, "import-ubo");
     for (size_t t0 = 0; t0 < nt; t0 += per) {
         size_t n = per < nt - t0 ? per : nt - t0;
         nbtf_ubo_samples(b, rw, rh, (int)spt, (uint64_t)seed, measured, t0, n, rec);
@@ -101,11 +112,14 @@ int cmd_import_ubo(int argc, char **argv) {
             ret = cli_fail("import-ubo", out, rc);
             goto done;
         }
-        if (!quiet)
-            fprintf(stderr, "\rimport-ubo: %3d%% (%zu/%zu texels)", (int)(100 * (t0 + n) / nt),
-                    t0 + n, nt);
+        if (!quiet) {
+            double frac = (double)(t0 + n) / nt, el = mono() - start;
+            char msg[64];
+            snprintf(msg, sizeof msg, "%zu/%zu texels", t0 + n, nt);
+            nb_progress_update(&pr, frac, el * (1 - frac) / frac, msg);
+        }
     }
-    if (!quiet) fputc('\n', stderr);
+    if (!quiet) nb_progress_done(&pr);
     rc = nbtf_nbs_finish(w);
     w = NULL;                               /* finish frees it, success or not */
     if (rc != NBTF_OK) { ret = cli_fail("import-ubo", out, rc); goto done; }
