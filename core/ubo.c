@@ -629,10 +629,15 @@ void nbtf_ubo_texel_uv(const nbtf_ubo *b, int x, int y, float uv[2]) {
 }
 
 /* ---- evaluation ---- */
+/* Eight independent partial sums: the compiler can vectorise them without
+ * -ffast-math (which we never use), and K is in the hundreds. */
 static float dotk(const float *restrict a, const float *restrict b, int K) {
-    float s = 0;
-    for (int k = 0; k < K; k++) s += a[k] * b[k];
-    return s;
+    float acc[8] = { 0 }, s = 0;
+    int k = 0;
+    for (; k + 8 <= K; k += 8)
+        for (int j = 0; j < 8; j++) acc[j] += a[k + j] * b[k + j];
+    for (; k < K; k++) s += a[k] * b[k];
+    return s + (((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7])));
 }
 
 /* Decodes the three stored channel values c of one (row, col) to RGB. */
