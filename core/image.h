@@ -15,14 +15,19 @@ enum nbtf_encoding {    /* transfer curve of 8/16-bit files */
     NBTF_ENC_LINEAR = 2,
 };
 int nbtf_encoding_parse(const char *s, enum nbtf_encoding *out); /* "srgb", "gamma2.2", "linear" */
+const char *nbtf_encoding_name(enum nbtf_encoding enc);          /* the inverse */
 
 typedef struct {        /* limits for untrusted files; 0 = default */
     int max_side;       /* default 16384 */
     size_t max_pixels;  /* default 64M */
 } nbtf_image_limits;
 
-int  nbtf_image_alloc(nbtf_image *img, int w, int h, int c);   /* zeroed */
-void nbtf_image_free(nbtf_image *img);
+int  nbtf_image_alloc(nbtf_image *img, int w, int h, int c);   /* zeroed; c in 1..4 */
+void nbtf_image_free(nbtf_image *img);   /* NULL or an empty image is fine */
+/* NBTF_NONFINITE naming the first NaN/Inf pixel (column, row, channel).
+ * Readers pass stored values through, NaN and Inf included (EXR can hold
+ * them); call this where they would do harm (acquisition input). */
+int  nbtf_image_check_finite(const nbtf_image *img);
 
 /* Reads by content (magic), not by name. EXR: channels looked up by name
  * (R,G,B[,A] or Y; layer prefixes like "diffuse.R" accepted if unique),
@@ -31,6 +36,15 @@ void nbtf_image_free(nbtf_image *img);
 int nbtf_image_read(const char *path, enum nbtf_encoding enc,
                     const nbtf_image_limits *lim, nbtf_image *out);
 int nbtf_exr_read(const char *path, const nbtf_image_limits *lim, nbtf_image *out);
+/* nbtf_exr_read with an explicit layer ("diffuse" or "diffuse." picks
+ * diffuse.R, ...; NULL or "" = choose as above). Reads part 0 of multi-part
+ * files; deep files, DWAA/DWAB under OpenEXR < 3.2 and subsampled channels
+ * give NBTF_UNSUPPORTED; no usable channel NBTF_FORMAT; several candidate
+ * layers NBTF_INVALID. Channel choice: R,G,B(+A) -> c = 3 or 4; else Y ->
+ * c = 1 (A dropped); else a lone R, G or B -> c = 1. Pixel (0,0) is the
+ * data window's min corner; the display window is ignored. */
+int nbtf_exr_read_layer(const char *path, const char *layer,
+                        const nbtf_image_limits *lim, nbtf_image *out);
 int nbtf_png_read(const char *path, enum nbtf_encoding enc,
                   const nbtf_image_limits *lim, nbtf_image *out);
 int nbtf_jpeg_read(const char *path, enum nbtf_encoding enc,
@@ -40,9 +54,22 @@ int nbtf_jpeg_read(const char *path, enum nbtf_encoding enc,
  * clamping to [0,1] (tone-map first if you want highlights). By extension:
  * .exr (half), .png, .jpg/.jpeg. */
 int nbtf_image_write(const char *path, const nbtf_image *img);
-int nbtf_exr_write(const char *path, const nbtf_image *img, int half);
+int nbtf_exr_write(const char *path, const nbtf_image *img, int half);  /* ZIP */
+enum nbtf_exr_compression { NBTF_EXR_ZIP = 0, NBTF_EXR_NONE = 1 };
+/* Scanline, data window = display window = (0,0)-(w-1,h-1); channels Y,
+ * Y+A, R,G,B or R,G,B,A for c = 1..4. half: finite values beyond +-65504
+ * saturate. All writers are atomic: path.tmp + fsync + rename. */
+int nbtf_exr_write_opts(const char *path, const nbtf_image *img, int half,
+                        enum nbtf_exr_compression compression);
 int nbtf_png_write(const char *path, const nbtf_image *img, enum nbtf_encoding enc);
 int nbtf_jpeg_write(const char *path, const nbtf_image *img, enum nbtf_encoding enc, int quality);
+/* PNG: 8-bit gray (c=1), gray+alpha (2), RGB (3), RGBA (4); alpha is stored
+ * linear. JPEG: gray (c=1, 2) or RGB (3, 4); alpha is dropped; quality
+ * 1..100. PNG/JPEG readers: 8/16-bit gray, gray+alpha, RGB, RGBA, palette
+ * (PNG) -> c = 1, 3 or 4 (gray+alpha becomes RGBA); the caller's enc wins
+ * over gAMA/sRGB/iCCP chunks; JPEG EXIF orientation is not applied; damaged
+ * or truncated files give NBTF_CORRUPT (libjpeg "corrupt data" warnings
+ * included), CMYK JPEGs NBTF_UNSUPPORTED. */
 
 /* Transfer curves. */
 float nbtf_srgb_to_linear(float v);

@@ -1,0 +1,533 @@
+/* exr.c -- OpenEXR read/write through OpenEXRCore (the C API of OpenEXR 3).
+ *
+ * Reading is meant for untrusted files (captures uploaded to the server):
+ * the header is checked against nbtf_image_limits before any pixel buffer is
+ * allocated, every chunk's placement is checked against the data window, and
+ * the library's own allocations go through nb_malloc (so they are accounted
+ * and fault-injectable) and its messages into nbtf_errdetail(), never to
+ * stderr.
+ *
+ * What is read: part 0 of the file (scanline or tiled; for mip/rip-mapped
+ * files the full-resolution level), its data window only (the image
+ * returned is data-window sized, pixel (0,0) = data window min; the display
+ * window is ignored), channels picked by name (see pick_channels), any pixel
+ * type (half, float, uint) converted to float. Values are passed through as
+ * stored, including NaN and Inf (nbtf_image_check_finite finds them). */
+#include <errno.h>
+#include <math.h>
+#include <stdio.h>
+#include <string.h>
+#include <sys/stat.h>
+#include <unistd.h>
+#include <OpenEXR/openexr.h>
+#include "image_int.h"
+#include "frames.h"     /* nbtf_f32_to_f16 */
+
+/* OpenEXRCore reports errors through a callback on the failing thread; keep
+ * the last message so the nbtf detail can carry it. */
+static _Thread_local char exr_msg[256];
+
+static void on_exr_error(exr_const_context_t ctxt, exr_result_t code, const char *msg) {
+    (void)ctxt; (void)code;
+    snprintf(exr_msg, sizeof exr_msg, "%s", msg ? msg : "");
+}
+
+static void *exr_alloc(size_t n) { return nb_malloc(n); }
+static void exr_free(void *p) { nb_free(p); }
+
+static int exr_code(exr_result_t r, int reading) {
+    switch (r) {
+    case EXR_ERR_SUCCESS: return NBTF_OK;
+    case EXR_ERR_OUT_OF_MEMORY: return NBTF_NOMEM;
+    case EXR_ERR_FEATURE_NOT_IMPLEMENTED: return NBTF_UNSUPPORTED;
+    case EXR_ERR_FILE_ACCESS: case EXR_ERR_WRITE_IO: return NBTF_IOERR;
+    case EXR_ERR_READ_IO: return NBTF_CORRUPT;     /* a short read: truncated file */
+    default: return reading ? NBTF_CORRUPT : NBTF_INTERNAL;
+    }
+}
+
+/* Sets the detail from an OpenEXR failure and returns our code. */
+static int exr_fail(exr_result_t r, int reading, const char *path, const char *what) {
+    const char *m = exr_msg[0] ? exr_msg : exr_get_default_error_message(r);
+    return nb_err(exr_code(r, reading), "%s: OpenEXR %s: %s", path, what, m);
+}
+
+static void exr_init(exr_context_initializer_t *init) {
+    exr_context_initializer_t d = EXR_DEFAULT_CONTEXT_INITIALIZER;
+    *init = d;
+    init->error_handler_fn = on_exr_error;
+    init->alloc_fn = exr_alloc;
+    init->free_fn = exr_free;
+}
+
+static const char *compression_name(exr_compression_t c) {
+    static const char *const n[] = { "NONE", "RLE", "ZIPS", "ZIP", "PIZ", "PXR24", "B44",
+                                     "B44A", "DWAA", "DWAB" };
+    return (unsigned)c < NB_COUNTOF(n) ? n[c] : "unknown";
+}
+
+/* ---- channel choice ---- */
+
+/* Index of the channel named prefix + base, or -1. */
+static int find_channel(const exr_attr_chlist_t *cl, const char *prefix, size_t plen,
+                        const char *base) {
+    size_t blen = strlen(base);
+    for (int i = 0; i < cl->num_channels; i++) {
+        const exr_attr_string_t *s = &cl->entries[i].name;
+        if ((size_t)s->length == plen + blen && !memcmp(s->str, prefix, plen) &&
+            !memcmp(s->str + plen, base, blen))
+            return i;
+    }
+    return -1;
+}
+
+/* Finds the layer for a set of bases (e.g. R,G,B): the unprefixed names if
+ * all exist, else the one layer prefix ("diffuse.") that has them all.
+ * Returns 1 found (prefix in *p, *plen), 0 none, -1 ambiguous (detail set). */
+static int find_layer(const exr_attr_chlist_t *cl, const char *const *bases, int nb,
+                      const char *want, const char *path, const char **p, size_t *plen) {
+    int found = 0;
+    const char *fp = NULL;
+    size_t fl = 0;
+    size_t blen = strlen(bases[0]);
+    for (int i = 0; i < cl->num_channels; i++) {
+        const exr_attr_string_t *s = &cl->entries[i].name;
+        size_t len = (size_t)s->length;
+        if (len < blen || memcmp(s->str + len - blen, bases[0], blen) != 0) continue;
+        size_t pl = len - blen;
+        if (pl > 0 && s->str[pl - 1] != '.') continue;         /* "XR" is not layer "X" */
+        if (want && (strlen(want) != pl || memcmp(want, s->str, pl) != 0)) continue;
+        int all = 1;
+        for (int b = 1; b < nb && all; b++) all = find_channel(cl, s->str, pl, bases[b]) >= 0;
+        if (!all) continue;
+        if (pl == 0) { *p = s->str; *plen = 0; return 1; }    /* unprefixed wins */
+        if (found && (fl != pl || memcmp(fp, s->str, pl) != 0)) {
+            if (found == 1)
+                nb_err(NBTF_INVALID, "%s: several layers hold %s (\"%.*s\", \"%.*s\", ...): "
+                       "name one with nbtf_exr_read_layer", path, bases[0], (int)fl, fp,
+                       (int)pl, s->str);
+            found = 2;
+            continue;
+        }
+        found = found ? found : 1;
+        fp = s->str;
+        fl = pl;
+    }
+    if (found == 2) return -1;
+    if (found) { *p = fp; *plen = fl; }
+    return found;
+}
+
+/* Picks the channels to read into an image with c channels: R,G,B (+A) as
+ * 3 or 4 channels; else Y as 1 (A dropped); else a lone R, G or B as 1.
+ * idx[k] = chlist index of output channel k. layer NULL = choose. */
+static int pick_channels(const exr_attr_chlist_t *cl, const char *layer, const char *path,
+                         int idx[4], int *c) {
+    static const char *const rgb[] = { "R", "G", "B" }, *const y[] = { "Y" };
+    const char *p = NULL;
+    size_t pl = 0;
+    char want[128];
+    const char *w = NULL;
+    if (layer && layer[0]) {
+        size_t n = strlen(layer);
+        if (n + 2 > sizeof want) return nb_err(NBTF_INVALID, "layer name too long");
+        memcpy(want, layer, n);
+        if (layer[n - 1] != '.') want[n++] = '.';
+        want[n] = 0;
+        w = want;
+    }
+    int r = find_layer(cl, rgb, 3, w, path, &p, &pl);
+    if (r < 0) return NBTF_INVALID;
+    if (r > 0) {
+        for (int k = 0; k < 3; k++) idx[k] = find_channel(cl, p, pl, rgb[k]);
+        idx[3] = find_channel(cl, p, pl, "A");
+        *c = idx[3] >= 0 ? 4 : 3;
+        return NBTF_OK;
+    }
+    if ((r = find_layer(cl, y, 1, w, path, &p, &pl)) < 0) return NBTF_INVALID;
+    if (r > 0) { idx[0] = find_channel(cl, p, pl, "Y"); *c = 1; return NBTF_OK; }
+    /* a lone colour channel (e.g. a G-only depth/colour pair like sample.exr) */
+    int lone = -1, count = 0;
+    for (int k = 0; k < 3; k++) {
+        const char *one[] = { rgb[k] };
+        if ((r = find_layer(cl, one, 1, w, path, &p, &pl)) < 0) return NBTF_INVALID;
+        if (r > 0) { lone = find_channel(cl, p, pl, rgb[k]); count++; }
+    }
+    if (count == 1) { idx[0] = lone; *c = 1; return NBTF_OK; }
+    char names[160];
+    size_t k = 0;
+    names[0] = 0;
+    for (int i = 0; i < cl->num_channels && k + 4 < sizeof names; i++)
+        k += (size_t)snprintf(names + k, sizeof names - k, "%s%s", i ? ", " : "",
+                              cl->entries[i].name.str);
+    if (k >= sizeof names) k = sizeof names - 1;
+    if (count > 1)
+        return nb_err(NBTF_FORMAT, "%s: incomplete RGB channel set (channels: %s)", path, names);
+    return nb_err(NBTF_FORMAT, "%s: no R,G,B or Y channels%s%s (channels: %s)", path,
+                  w ? " in layer " : "", w ? w : "", names);
+}
+
+/* ---- reading ---- */
+
+/* Where the unpacker puts one chunk (decoding_user_data). */
+struct unpack_dst {
+    nbtf_image *img;
+    int64_t x0, y0;             /* chunk corner, relative to the data window */
+    int chan[4];                /* decoder channel index of output channel o */
+};
+
+/* Our own unpack step. OpenEXR 3.1.5's specialised interleaving unpackers
+ * get the order wrong for A,B,G,R files decoded into R,G,B,A (they came out
+ * reversed), and later versions had a planar one reading the wrong plane, so
+ * we do not use them: the library reads and decompresses, this converts.
+ * The unpacked buffer holds, per line, each channel's samples in channel
+ * list order, little-endian; subsampled channels only on their lines. */
+static exr_result_t unpack_chunk(exr_decode_pipeline_t *d) {
+    const struct unpack_dst *u = d->decoding_user_data;
+    const nbtf_image *img = u->img;
+    const u8 *src = d->unpacked_buffer;
+    size_t left = (size_t)d->chunk.unpacked_size;
+    const size_t c = (size_t)img->c;
+    if (!src && left) return EXR_ERR_CORRUPT_CHUNK;
+    for (int y = 0; y < d->chunk.height; y++) {
+        int64_t cury = (int64_t)y + d->chunk.start_y;
+        for (int k = 0; k < d->channel_count; k++) {
+            const exr_coding_channel_info_t *ch = &d->channels[k];
+            if (ch->y_samples > 1 && cury % ch->y_samples != 0) continue;
+            size_t n = (size_t)(ch->width > 0 ? ch->width : 0), bpe = (size_t)ch->bytes_per_element;
+            if (bpe != 2 && bpe != 4) return EXR_ERR_CORRUPT_CHUNK;
+            if (n * bpe > left) return EXR_ERR_CORRUPT_CHUNK;
+            int o = 0;
+            while (o < img->c && u->chan[o] != k) o++;
+            if (o < img->c) {
+                if (n != (size_t)d->chunk.width) return EXR_ERR_CORRUPT_CHUNK;
+                float *dst = img->px + ((size_t)(u->y0 + y) * (size_t)img->w + (size_t)u->x0) * c + (size_t)o;
+                if (ch->data_type == EXR_PIXEL_HALF) {
+                    for (size_t x = 0; x < n; x++)
+                        dst[x * c] = nbtf_f16_to_f32((u16)(src[2 * x] | src[2 * x + 1] << 8));
+                } else if (ch->data_type == EXR_PIXEL_FLOAT) {
+                    for (size_t x = 0; x < n; x++) memcpy(dst + x * c, src + 4 * x, 4);
+                } else {
+                    for (size_t x = 0; x < n; x++) {
+                        u32 v;
+                        memcpy(&v, src + 4 * x, 4);
+                        dst[x * c] = (float)v;
+                    }
+                }
+            }
+            src += n * bpe;
+            left -= n * bpe;
+        }
+    }
+    return EXR_ERR_SUCCESS;
+}
+
+/* Decodes one chunk into img at (x0, y0) relative to the data window. */
+static int decode_chunk(exr_context_t ctx, const exr_chunk_info_t *ci, exr_decode_pipeline_t *dec,
+                        int *inited, const exr_attr_chlist_t *cl, const int idx[4],
+                        nbtf_image *img, int64_t x0, int64_t y0, const char *path) {
+    struct unpack_dst u;
+    exr_result_t r;
+    if (x0 < 0 || y0 < 0 || ci->width < 1 || ci->height < 1 ||
+        x0 + ci->width > img->w || y0 + ci->height > img->h)
+        return nb_err(NBTF_CORRUPT, "%s: chunk %d (%dx%d at %lld,%lld) lies outside the data "
+                      "window", path, ci->idx, ci->width, ci->height, (long long)x0,
+                      (long long)y0);
+    if (!*inited) {
+        if ((r = exr_decoding_initialize(ctx, 0, ci, dec)) != EXR_ERR_SUCCESS)
+            return exr_fail(r, 1, path, "decoder");
+        *inited = 1;
+        /* choose_default_routines is the only way to get the library's read
+         * and decompress steps. Give it a layout that never qualifies for
+         * its read-straight-into-the-output shortcut (pixel stride != element
+         * size), then replace its unpacker with ours. */
+        for (int k = 0; k < dec->channel_count; k++) {
+            exr_coding_channel_info_t *ch = &dec->channels[k];
+            ch->decode_to_ptr = (uint8_t *)img->px;
+            ch->user_data_type = ch->data_type;
+            ch->user_bytes_per_element = ch->bytes_per_element;
+            ch->user_pixel_stride = 2 * ch->bytes_per_element;
+            ch->user_line_stride = 0;
+        }
+        if ((r = exr_decoding_choose_default_routines(ctx, 0, dec)) != EXR_ERR_SUCCESS)
+            return exr_fail(r, 1, path, "decoder");
+        dec->unpack_and_convert_fn = unpack_chunk;
+    } else if ((r = exr_decoding_update(ctx, 0, ci, dec)) != EXR_ERR_SUCCESS) {
+        return exr_fail(r, 1, path, "decoder");
+    }
+    u.img = img;
+    u.x0 = x0;
+    u.y0 = y0;
+    for (int o = 0; o < img->c; o++) {
+        u.chan[o] = -1;
+        for (int k = 0; k < dec->channel_count; k++)
+            if (!strcmp(dec->channels[k].channel_name, cl->entries[idx[o]].name.str)) u.chan[o] = k;
+        if (u.chan[o] < 0)
+            return nb_err(NBTF_INTERNAL, "%s: decoder lacks channel %s", path,
+                          cl->entries[idx[o]].name.str);
+    }
+    dec->decoding_user_data = &u;
+    r = exr_decoding_run(ctx, 0, dec);
+    dec->decoding_user_data = NULL;
+    if (r != EXR_ERR_SUCCESS) return exr_fail(r, 1, path, "decoding");
+    return NBTF_OK;
+}
+
+int nbtf_exr_read_layer(const char *path, const char *layer, const nbtf_image_limits *lim,
+                        nbtf_image *out) {
+    exr_context_t ctx = NULL;
+    exr_decode_pipeline_t dec = EXR_DECODE_PIPELINE_INITIALIZER;
+    exr_context_initializer_t init;
+    nbtf_image img = { 0, 0, 0, NULL };
+    int rc = NBTF_OK, inited = 0, idx[4] = { -1, -1, -1, -1 }, c = 0;
+    exr_result_t r;
+    unsigned char magic[4] = {0};
+    if (!path || !out) return nb_err(NBTF_MISUSE, "nbtf_exr_read: NULL argument");
+    out->w = out->h = out->c = 0;
+    out->px = NULL;
+    exr_msg[0] = 0;
+
+    /* Our own magic check first: it tells "not an EXR" (FORMAT) from a
+     * damaged one (CORRUPT), and gives NOTFOUND for a missing file. */
+    FILE *f = fopen(path, "rb");
+    if (!f) return nb_image_open_err(path);
+    size_t got = fread(magic, 1, 4, f);
+    fclose(f);
+    if (got < 4 || magic[0] != 0x76 || magic[1] != 0x2f || magic[2] != 0x31 || magic[3] != 0x01)
+        return nb_err(got < 4 ? NBTF_CORRUPT : NBTF_FORMAT,
+                      "%s: not an OpenEXR file (bad magic number)", path);
+
+    exr_init(&init);
+    if ((r = exr_start_read(&ctx, path, &init)) != EXR_ERR_SUCCESS) {
+        rc = exr_fail(r, 1, path, "header");
+        goto done;
+    }
+    int parts = 0;
+    exr_storage_t storage;
+    exr_compression_t comp;
+    exr_attr_box2i_t dw;
+    const exr_attr_chlist_t *cl = NULL;
+    if ((r = exr_get_count(ctx, &parts)) != EXR_ERR_SUCCESS || parts < 1 ||
+        (r = exr_get_storage(ctx, 0, &storage)) != EXR_ERR_SUCCESS ||
+        (r = exr_get_compression(ctx, 0, &comp)) != EXR_ERR_SUCCESS ||
+        (r = exr_get_data_window(ctx, 0, &dw)) != EXR_ERR_SUCCESS ||
+        (r = exr_get_channels(ctx, 0, &cl)) != EXR_ERR_SUCCESS || !cl) {
+        rc = exr_fail(r ? r : EXR_ERR_MISSING_REQ_ATTR, 1, path, "header");
+        goto done;
+    }
+    if (storage == EXR_STORAGE_DEEP_SCANLINE || storage == EXR_STORAGE_DEEP_TILED) {
+        rc = nb_err(NBTF_UNSUPPORTED, "%s: deep OpenEXR images are not supported", path);
+        goto done;
+    }
+    if (storage != EXR_STORAGE_SCANLINE && storage != EXR_STORAGE_TILED) {
+        rc = nb_err(NBTF_CORRUPT, "%s: unknown OpenEXR storage type %d", path, (int)storage);
+        goto done;
+    }
+    /* OpenEXRCore learned DWA only in 3.2; 3.1 (Debian 12 ships 3.1.5) parses
+     * the header and then fails each chunk, so say why up front. */
+    int vmaj = 0, vmin = 0, vpatch = 0;
+    exr_get_library_version(&vmaj, &vmin, &vpatch, NULL);
+    if ((comp == EXR_COMPRESSION_DWAA || comp == EXR_COMPRESSION_DWAB) &&
+        (vmaj < 3 || (vmaj == 3 && vmin < 2))) {
+        rc = nb_err(NBTF_UNSUPPORTED, "%s: %s compression: the OpenEXR %d.%d.%d C library in "
+                    "this build cannot decode DWAA/DWAB (support arrived in 3.2); re-save the "
+                    "file with ZIP, PIZ or no compression", path, compression_name(comp),
+                    vmaj, vmin, vpatch);
+        goto done;
+    }
+    int64_t w = (int64_t)dw.max.x - dw.min.x + 1, h = (int64_t)dw.max.y - dw.min.y + 1;
+    if ((rc = nb_image_check_size(path, w, h, lim)) != NBTF_OK) goto done;
+    if ((rc = pick_channels(cl, layer, path, idx, &c)) != NBTF_OK) goto done;
+    for (int k = 0; k < c; k++) {
+        const exr_attr_chlist_entry_t *e = &cl->entries[idx[k]];
+        if (e->x_sampling != 1 || e->y_sampling != 1) {
+            rc = nb_err(NBTF_UNSUPPORTED, "%s: channel %s is subsampled (%dx%d)", path,
+                        e->name.str, e->x_sampling, e->y_sampling);
+            goto done;
+        }
+        if ((unsigned)e->pixel_type >= EXR_PIXEL_LAST_TYPE) {
+            rc = nb_err(NBTF_CORRUPT, "%s: channel %s has pixel type %d", path, e->name.str,
+                        (int)e->pixel_type);
+            goto done;
+        }
+    }
+    if (storage == EXR_STORAGE_TILED) {
+        int32_t tw = 0, th = 0;
+        if ((r = exr_get_tile_sizes(ctx, 0, 0, 0, &tw, &th)) != EXR_ERR_SUCCESS) {
+            rc = exr_fail(r, 1, path, "tile description");
+            goto done;
+        }
+        if ((rc = nb_image_check_size(path, tw, th, lim)) != NBTF_OK) goto done;
+    }
+    if ((rc = nbtf_image_alloc(&img, (int)w, (int)h, c)) != NBTF_OK) goto done;
+
+    if (storage == EXR_STORAGE_SCANLINE) {
+        int32_t spc = 0;
+        if ((r = exr_get_scanlines_per_chunk(ctx, 0, &spc)) != EXR_ERR_SUCCESS || spc < 1) {
+            rc = exr_fail(r ? r : EXR_ERR_INVALID_ATTR, 1, path, "scanlines per chunk");
+            goto done;
+        }
+        for (int64_t y = dw.min.y; y <= dw.max.y; y += spc) {
+            exr_chunk_info_t ci;
+            if ((r = exr_read_scanline_chunk_info(ctx, 0, (int)y, &ci)) != EXR_ERR_SUCCESS) {
+                rc = exr_fail(r, 1, path, "scanline chunk");
+                goto done;
+            }
+            if (ci.width != w) {
+                rc = nb_err(NBTF_CORRUPT, "%s: scanline chunk %d is %d wide, the data window "
+                            "%lld", path, ci.idx, ci.width, (long long)w);
+                goto done;
+            }
+            if ((rc = decode_chunk(ctx, &ci, &dec, &inited, cl, idx, &img, 0,
+                                   (int64_t)ci.start_y - dw.min.y, path)) != NBTF_OK)
+                goto done;
+        }
+    } else {
+        int32_t tw = 0, th = 0;
+        exr_get_tile_sizes(ctx, 0, 0, 0, &tw, &th);
+        int64_t ntx = (w + tw - 1) / tw, nty = (h + th - 1) / th;
+        for (int64_t ty = 0; ty < nty; ty++)
+            for (int64_t tx = 0; tx < ntx; tx++) {
+                exr_chunk_info_t ci;
+                r = exr_read_tile_chunk_info(ctx, 0, (int)tx, (int)ty, 0, 0, &ci);
+                if (r != EXR_ERR_SUCCESS) {
+                    rc = exr_fail(r, 1, path, "tile chunk");
+                    goto done;
+                }
+                if ((rc = decode_chunk(ctx, &ci, &dec, &inited, cl, idx, &img, tx * tw,
+                                       ty * th, path)) != NBTF_OK)
+                    goto done;
+            }
+    }
+done:
+    if (inited) exr_decoding_destroy(ctx, &dec);
+    if (ctx) exr_finish(&ctx);
+    if (rc == NBTF_OK) *out = img; else nbtf_image_free(&img);
+    return rc;
+}
+
+int nbtf_exr_read(const char *path, const nbtf_image_limits *lim, nbtf_image *out) {
+    return nbtf_exr_read_layer(path, NULL, lim, out);
+}
+
+/* ---- writing ---- */
+
+int nbtf_exr_write_opts(const char *path, const nbtf_image *img, int half,
+                        enum nbtf_exr_compression compression) {
+    static const char *const names[4][4] = {
+        { "Y" }, { "Y", "A" }, { "R", "G", "B" }, { "R", "G", "B", "A" } };
+    exr_context_t ctx = NULL;
+    exr_encode_pipeline_t enc = EXR_ENCODE_PIPELINE_INITIALIZER;
+    exr_context_initializer_t init;
+    uint16_t *hbuf = NULL;
+    char *tmp = NULL;
+    int rc = NBTF_OK, inited = 0, part = 0;
+    exr_result_t r;
+    if (!path || !img || !img->px) return nb_err(NBTF_MISUSE, "nbtf_exr_write: NULL argument");
+    if (img->w < 1 || img->h < 1 || img->c < 1 || img->c > 4)
+        return nb_err(NBTF_INVALID, "exr write %s: image %dx%d with %d channels", path,
+                      img->w, img->h, img->c);
+    if (compression != NBTF_EXR_ZIP && compression != NBTF_EXR_NONE)
+        return nb_err(NBTF_INVALID, "exr write %s: unknown compression %d", path, (int)compression);
+    exr_msg[0] = 0;
+    const int c = img->c;
+    const size_t n = (size_t)img->w * img->h * (size_t)c, es = half ? 2 : 4;
+    if (half) {
+        /* Convert here rather than in OpenEXR so that HDR values beyond the
+         * half range saturate at 65504 instead of becoming Inf. */
+        if ((hbuf = nb_malloc_array(n, sizeof *hbuf)) == NULL) {
+            rc = nb_err(NBTF_NOMEM, "exr write %s: %zu halves", path, n);
+            goto done;
+        }
+        for (size_t i = 0; i < n; i++) {
+            float v = img->px[i];
+            if (v > 65504.0f && v < INFINITY) v = 65504.0f;
+            if (v < -65504.0f && v > -INFINITY) v = -65504.0f;
+            hbuf[i] = nbtf_f32_to_f16(v);
+        }
+    }
+    const uint8_t *base = half ? (const uint8_t *)hbuf : (const uint8_t *)img->px;
+    if ((tmp = nb_image_tmp_path(path)) == NULL) { rc = nb_err(NBTF_NOMEM, "exr write"); goto done; }
+    exr_init(&init);
+    if ((r = exr_start_write(&ctx, tmp, EXR_WRITE_FILE_DIRECTLY, &init)) != EXR_ERR_SUCCESS) {
+        rc = exr_fail(r, 0, tmp, "open");
+        if (rc == NBTF_INTERNAL) rc = NBTF_IOERR;
+        goto done;
+    }
+    exr_compression_t ct = compression == NBTF_EXR_ZIP ? EXR_COMPRESSION_ZIP : EXR_COMPRESSION_NONE;
+    if ((r = exr_add_part(ctx, NULL, EXR_STORAGE_SCANLINE, &part)) != EXR_ERR_SUCCESS ||
+        (r = exr_initialize_required_attr_simple(ctx, part, img->w, img->h, ct)) != EXR_ERR_SUCCESS) {
+        rc = exr_fail(r, 0, path, "header");
+        goto done;
+    }
+    for (int k = 0; k < c; k++) {
+        /* colour channels are perceptually logarithmic, alpha linear (this
+         * only steers lossy codecs) */
+        exr_perceptual_treatment_t pt = names[c - 1][k][0] == 'A' ? EXR_PERCEPTUALLY_LINEAR
+                                                                    : EXR_PERCEPTUALLY_LOGARITHMIC;
+        if ((r = exr_add_channel(ctx, part, names[c - 1][k], half ? EXR_PIXEL_HALF : EXR_PIXEL_FLOAT,
+                                 pt, 1, 1)) != EXR_ERR_SUCCESS) {
+            rc = exr_fail(r, 0, path, "channel");
+            goto done;
+        }
+    }
+    if ((r = exr_write_header(ctx)) != EXR_ERR_SUCCESS) {
+        rc = exr_fail(r, 0, path, "header");
+        goto done;
+    }
+    int32_t spc = 0;
+    if ((r = exr_get_scanlines_per_chunk(ctx, part, &spc)) != EXR_ERR_SUCCESS || spc < 1) {
+        rc = exr_fail(r ? r : EXR_ERR_INVALID_ATTR, 0, path, "scanlines per chunk");
+        goto done;
+    }
+    for (int y = 0; y < img->h; y += spc) {
+        exr_chunk_info_t ci;
+        if ((r = exr_write_scanline_chunk_info(ctx, part, y, &ci)) != EXR_ERR_SUCCESS) {
+            rc = exr_fail(r, 0, path, "chunk");
+            goto done;
+        }
+        if (!inited) {
+            if ((r = exr_encoding_initialize(ctx, part, &ci, &enc)) != EXR_ERR_SUCCESS) {
+                rc = exr_fail(r, 0, path, "encoder");
+                goto done;
+            }
+            inited = 1;
+        } else if ((r = exr_encoding_update(ctx, part, &ci, &enc)) != EXR_ERR_SUCCESS) {
+            rc = exr_fail(r, 0, path, "encoder");
+            goto done;
+        }
+        for (int k = 0; k < enc.channel_count; k++) {
+            exr_coding_channel_info_t *ch = &enc.channels[k];
+            int o = 0;
+            while (o < c && strcmp(ch->channel_name, names[c - 1][o]) != 0) o++;
+            NB_ASSERT(o < c);
+            ch->encode_from_ptr = base + ((size_t)y * img->w * c + (size_t)o) * es;
+            ch->user_pixel_stride = (int32_t)(c * es);
+            ch->user_line_stride = (int32_t)((size_t)img->w * c * es);
+            ch->user_data_type = half ? EXR_PIXEL_HALF : EXR_PIXEL_FLOAT;
+            ch->user_bytes_per_element = (int16_t)es;
+        }
+        if ((r = exr_encoding_choose_default_routines(ctx, part, &enc)) != EXR_ERR_SUCCESS ||
+            (r = exr_encoding_run(ctx, part, &enc)) != EXR_ERR_SUCCESS) {
+            rc = exr_fail(r, 0, path, "encoding");
+            goto done;
+        }
+    }
+done:
+    if (inited) exr_encoding_destroy(ctx, &enc);
+    if (ctx) {
+        r = exr_finish(&ctx);
+        if (rc == NBTF_OK && r != EXR_ERR_SUCCESS) rc = exr_fail(r, 0, path, "finish");
+    }
+    if (tmp) {
+        if (rc == NBTF_OK) rc = nb_image_commit(tmp, path);
+        else unlink(tmp);
+    }
+    nb_free(tmp);
+    nb_free(hbuf);
+    return rc;
+}
+
+int nbtf_exr_write(const char *path, const nbtf_image *img, int half) {
+    return nbtf_exr_write_opts(path, img, half, NBTF_EXR_ZIP);
+}

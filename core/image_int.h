@@ -1,0 +1,32 @@
+/* image_int.h -- private helpers shared by the image codecs (image.c, exr.c,
+ * png.c, jpeg.c). Not installed. */
+#ifndef NB_IMAGE_INT_H
+#define NB_IMAGE_INT_H
+#include "nb_int.h"
+
+#define NB_IMAGE_MAX_SIDE   16384
+#define NB_IMAGE_MAX_PIXELS ((size_t)64 << 20)
+
+/* Checks a w x h image (as read from an untrusted header, hence 64-bit)
+ * against lim (NULL or 0 fields = defaults): NBTF_CORRUPT for w or h < 1,
+ * NBTF_TOOBIG over a limit, with the detail naming path and the limit. */
+int nb_image_check_size(const char *path, int64_t w, int64_t h,
+                        const nbtf_image_limits *lim);
+
+/* errno of a failed open -> NBTF_NOTFOUND or NBTF_IOERR, with the detail. */
+int nb_image_open_err(const char *path);
+
+/* path + ".tmp", nb_malloc'd (nb_free). */
+char *nb_image_tmp_path(const char *path);
+
+/* Makes a finished temp file durable and visible: fsync tmp, rename it to
+ * path, fsync the directory. Removes tmp on failure. */
+int nb_image_commit(const char *tmp, const char *path);
+
+/* Decoding LUTs for 8/16-bit samples: lut[i] = curve(i / maxval). */
+void nb_image_lut(float *lut, int n, enum nbtf_encoding enc);
+
+/* Encodes one linear value to an n-bit code (0..maxval) after clamping to
+ * [0,1]; NaN becomes 0. */
+unsigned nb_image_encode(float v, enum nbtf_encoding enc, unsigned maxval);
+#endif
