@@ -11,15 +11,69 @@ size_t      nbtf_synth_family_count(void);
 const char *nbtf_synth_family_name(size_t i);
 const char *nbtf_synth_family_desc(size_t i);
 
+/* Family kinds, for grouping accuracy reports:
+ *   "separable"   rho(u, wi, wo) = a(u) f(wi, wo) (only the albedo varies);
+ *   "nonsep"      normal-mapped, spatially varying roughness / anisotropy /
+ *                 layers: not a product of a texture and one BRDF;
+ *   "heightfield" ray-marched height: parallax, masking, cast shadows;
+ *   "reference"   calibration material (white Lambert), not for corpora.
+ * Flags say the same as bits, plus whether the family is reciprocal. */
+#define NBTF_SYNTH_HEIGHTFIELD 1u   /* ray-marched height (parallax, shadows) */
+#define NBTF_SYNTH_NONSEP      2u   /* normal maps, varying roughness/anisotropy */
+#define NBTF_SYNTH_RECIPROCAL  4u   /* rho(u, wi, wo) == rho(u, wo, wi) */
+#define NBTF_SYNTH_REFERENCE   8u   /* not a corpus material (tests, calibration) */
+const char *nbtf_synth_family_kind(size_t i);
+unsigned    nbtf_synth_family_flags(size_t i);
+int         nbtf_synth_family_find(const char *name);   /* index, or -1 */
+
+/* NBTF_NOTFOUND for an unknown family, NBTF_RANGE for res outside
+ * [1, 65536], NBTF_NOMEM. Heightfield families bake their height into a
+ * grid of clamp(2 res, 256, 1024)^2 floats here (a few hundred ms). *out
+ * is freed with nbtf_synth_free. */
 int  nbtf_synth_new(const char *family, uint64_t seed, int res, nbtf_synth **out);
 void nbtf_synth_free(nbtf_synth *s);
 int  nbtf_synth_res(const nbtf_synth *s);
+size_t nbtf_synth_family(const nbtf_synth *s);          /* family index */
 
 /* rho for N queries q (N,8) = [u, v, wi.xyz, wo.xyz] -> rgb (N,3): linear
- * HDR, cosine excluded, 0 below the horizon, finite. Thread-safe. */
+ * HDR, cosine excluded, 0 below the horizon, finite. Thread-safe.
+ * u, v wrap (any finite value; the patterns have period 1, so the texture
+ * tiles seamlessly). Directions need not be unit (they are normalised);
+ * a zero, non-finite or below-horizon (z < 0) direction gives exactly 0.
+ * Grazing (z = 0) is finite: heightfields divide by max(wi.z, 0.03), the
+ * rest never divide by a cosine. Parallel (OpenMP) over the queries. */
 void nbtf_synth_eval(const nbtf_synth *s, const float *q, size_t N, float *rgb);
 
 /* spt random samples per texel, as NBS1 records (11 floats: u, v, wi, wo,
  * rgb): u, v uniform inside each texel, wi and wo uniform over the
- * hemisphere. rec holds res*res*spt*11 floats. */
+ * hemisphere in solid angle (cos theta uniform in [0, 1): no cap on theta,
+ * grazing included). rec holds res*res*spt*11 floats. Texel t = y*res + x
+ * covers u in [x/res, (x+1)/res), v in [y/res, (y+1)/res). Each record
+ * comes from a counter-based hash of (seed, texel, sample), so the output
+ * does not depend on the thread count or on how the texels are chunked. */
 void nbtf_synth_samples(const nbtf_synth *s, int spt, uint64_t seed, float *rec);
+/* The same for texels [t0, t0 + nt) only (streaming in chunks): rec holds
+ * nt*spt*11 floats and equals that slice of nbtf_synth_samples' output. */
+void nbtf_synth_samples_range(const nbtf_synth *s, int spt, uint64_t seed,
+                              size_t t0, size_t nt, float *rec);
+
+/* Renders for people (contact sheets). n x n RGB image, row-major, row 0
+ * at the top: pixel (col j, row i) is u = (j + 0.5)/n, v = 1 - (i + 0.5)/n
+ * (v up, as in the capture geometry). Value = rho * wi.z: the flat sample
+ * lit by a distant light of unit irradiance at normal incidence. */
+void nbtf_synth_render_view(const nbtf_synth *s, int n, const float wi[3],
+                            const float wo[3], float *rgb);
+
+/* Capture geometry (DESIGN.md §4): a size_cm square centred at the origin
+ * in z = 0, the tile [0,1)^2 stretched over it once (u = x/size + 0.5,
+ * v = y/size + 0.5). For pixel (col j, row i) of an n x n rectified image:
+ * q (8 floats) gets the query [u, v, wi, wo] with wi toward light[] and wo
+ * toward cam[] (cm), and the return value is cos(theta_i) / dist^2 (cm^-2,
+ * 0 when the light is below the plane): the pixel value is then
+ * intensity * that * rho(q). One point sample at the pixel centre. */
+float nbtf_synth_photo_pixel(float size_cm, int n, int j, int i, const float cam[3],
+                             const float light[3], float q[8]);
+/* A whole rectified collocated-or-not flash photo, n x n x 3 linear. */
+void nbtf_synth_render_photo(const nbtf_synth *s, float size_cm, int n,
+                             const float cam[3], const float light[3],
+                             const float intensity[3], float *rgb);
