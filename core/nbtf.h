@@ -45,6 +45,8 @@ void nbtf_free(void *p);                /* frees memory the core returned */
 #include "image.h"
 #include "synth.h"
 #include "ubo.h"
+#include "material.h"
+#include "train.h"
 
 #ifdef __cplusplus
 }

@@ -1,0 +1,249 @@
+/* material.c -- the biplane material object (material.h): its one-block
+ * parameter layout, construction, the decoder it belongs to, and batched
+ * evaluation through the lookups of planes.c and the decoder. */
+#include <math.h>
+#include <stdio.h>
+#include <string.h>
+#include "nb_int.h"
+
+/* Declared here rather than in a header: only matfile.c and planes.c use
+ * them. */
+void   nb_material_set_hash(nbtf_material *m, uint64_t h);
+int    nb_material_adopt_decoder(nbtf_material *m, nbtf_decoder *dec);
+size_t nb_mat_batch_bad_index(const nbtf_mat_batch *b);
+
+/* Evaluation runs in chunks so the scratch (taps, decoder input, output:
+ * ~150 bytes per query) stays a few MB whatever N the caller passes. */
+#define EVAL_CHUNK 16384
+
+struct nbtf_material {
+    int W, H, has_offset;
+    enum nbtf_tier tier;
+    uint64_t dec_hash;              /* 0: unset */
+    nbtf_material_layout lay;
+    float *p;                       /* lay.n floats, 64-byte aligned */
+    nbtf_decoder *dec;              /* embedded copy, or NULL */
+};
+
+static size_t round16(size_t n) { return (n + 15) & ~(size_t)15; }
+
+static void layout_make(int W, int H, int ofs, nbtf_material_layout *l) {
+    size_t T = (size_t)W * H, at = 0;
+    memset(l, 0, sizeof *l);
+    l->n_uplane = T * NBTF_PLANE_F;
+    l->n_hplane = (size_t)NBTF_HPLANE_RES * NBTF_HPLANE_RES * NBTF_PLANE_F;
+    l->n_oplane = ofs ? T * NBTF_PLANE_F : 0;
+    l->n_omlp = ofs ? NBTF_OMLP_NPARAMS : 0;
+    l->n_adapter = T * NBTF_ADAPTER_F;
+    l->uplane = at; at = round16(at + l->n_uplane);
+    l->hplane = at; at = round16(at + l->n_hplane);
+    l->oplane = at; at = round16(at + l->n_oplane);
+    l->omlp = at;   at = round16(at + l->n_omlp);
+    l->adapter = at; at = round16(at + l->n_adapter);
+    l->n = at;
+    l->n_planes = l->adapter;
+}
+
+static uint64_t splitmix(uint64_t *s) {
+    uint64_t z = (*s += 0x9e3779b97f4a7c15ull);
+    z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ull;
+    z = (z ^ (z >> 27)) * 0x94d049bb133111ebull;
+    return z ^ (z >> 31);
+}
+
+static float uniform_pm1(uint64_t *s) {     /* [-1, 1) */
+    return (float)((double)(splitmix(s) >> 11) * (2.0 / 9007199254740992.0) - 1.0);
+}
+
+static void grey_adapter(float *a, size_t T) {
+    for (size_t t = 0; t < T; t++) {
+        float *x = a + t * NBTF_ADAPTER_F;
+        for (int k = 0; k < 9; k++) x[k] = 1.0f / 3.0f;
+        x[9] = x[10] = x[11] = 0.0f;
+    }
+}
+
+/* He-uniform hidden layers, zero output layer: depth starts at exactly 0,
+ * so a fresh offset module changes nothing until it has learned. */
+static void omlp_init(float *w, uint64_t seed) {
+    uint64_t s = seed ^ 0x6f66667365746d6cull;
+    const int OI = NBTF_OMLP_IN, OH = NBTF_OMLP_HID;
+    float a1 = sqrtf(6.0f / OI), a2 = sqrtf(6.0f / OH);
+    size_t k = 0;
+    for (int i = 0; i < OH * OI; i++) w[k++] = a1 * uniform_pm1(&s);
+    for (int i = 0; i < OH; i++) w[k++] = 0.0f;
+    for (int i = 0; i < OH * OH; i++) w[k++] = a2 * uniform_pm1(&s);
+    for (int i = 0; i < OH; i++) w[k++] = 0.0f;
+    for (int i = 0; i < OH + 1; i++) w[k++] = 0.0f;
+}
+
+static int mat_alloc(int W, int H, int ofs, enum nbtf_tier tier, nbtf_material **out) {
+    nbtf_material *m = NULL;
+    if (W < 1 || H < 1 || W > NBTF_MAT_SIDE_MAX || H > NBTF_MAT_SIDE_MAX ||
+        (size_t)W * H > NBTF_MAT_TEXELS_MAX)
+        return nb_err(NBTF_RANGE, "material size %dx%d outside 1..%d per side, %zu texels",
+                      W, H, NBTF_MAT_SIDE_MAX, NBTF_MAT_TEXELS_MAX);
+    if ((int)tier < 0 || tier > NBTF_TIER_SMALL) return nb_err(NBTF_INVALID, "tier %d", (int)tier);
+    if ((m = nb_calloc(1, sizeof *m)) == NULL) return nb_err(NBTF_NOMEM, "material");
+    m->W = W; m->H = H; m->has_offset = ofs != 0; m->tier = tier;
+    layout_make(W, H, m->has_offset, &m->lay);
+    if ((m->p = nb_aligned_alloc(64, m->lay.n * sizeof(float))) == NULL) {
+        nb_free(m);
+        return nb_err(NBTF_NOMEM, "material parameters (%zu floats)", m->lay.n);
+    }
+    memset(m->p, 0, m->lay.n * sizeof(float));
+    *out = m;
+    return NBTF_OK;
+}
+
+int nbtf_material_new(int width, int height, int offset, enum nbtf_tier tier,
+                      uint64_t seed, nbtf_material **out) {
+    nbtf_material *m = NULL;
+    int rc = mat_alloc(width, height, offset, tier, &m);
+    if (rc != NBTF_OK) return rc;
+    grey_adapter(m->p + m->lay.adapter, (size_t)width * height);
+    if (m->has_offset) omlp_init(m->p + m->lay.omlp, seed);
+    *out = m;
+    return NBTF_OK;
+}
+
+void nbtf_material_free(nbtf_material *m) {
+    if (!m) return;
+    nbtf_decoder_free(m->dec);
+    nb_free(m->p);
+    nb_free(m);
+}
+
+int nbtf_material_clone(const nbtf_material *m, nbtf_material **out) {
+    nbtf_material *c = NULL;
+    int rc = mat_alloc(m->W, m->H, m->has_offset, m->tier, &c);
+    if (rc != NBTF_OK) return rc;
+    memcpy(c->p, m->p, m->lay.n * sizeof(float));
+    c->dec_hash = m->dec_hash;
+    if (m->dec && (rc = nbtf_decoder_from_params(m->tier, nbtf_decoder_params_const(m->dec),
+                                                 nbtf_decoder_nparams(m->dec), &c->dec)) != NBTF_OK)
+        goto done;
+done:
+    if (rc == NBTF_OK) *out = c; else nbtf_material_free(c);
+    return rc;
+}
+
+int nbtf_material_drop_offset(const nbtf_material *m, nbtf_material **out) {
+    nbtf_material *c = NULL;
+    int rc = mat_alloc(m->W, m->H, 0, m->tier, &c);
+    if (rc != NBTF_OK) return rc;
+    memcpy(c->p + c->lay.uplane, m->p + m->lay.uplane, m->lay.n_uplane * sizeof(float));
+    memcpy(c->p + c->lay.hplane, m->p + m->lay.hplane, m->lay.n_hplane * sizeof(float));
+    memcpy(c->p + c->lay.adapter, m->p + m->lay.adapter, m->lay.n_adapter * sizeof(float));
+    c->dec_hash = m->dec_hash;
+    if (m->dec && (rc = nbtf_decoder_from_params(m->tier, nbtf_decoder_params_const(m->dec),
+                                                 nbtf_decoder_nparams(m->dec), &c->dec)) != NBTF_OK)
+        goto done;
+done:
+    if (rc == NBTF_OK) *out = c; else nbtf_material_free(c);
+    return rc;
+}
+
+int nbtf_material_width(const nbtf_material *m) { return m->W; }
+int nbtf_material_height(const nbtf_material *m) { return m->H; }
+int nbtf_material_has_offset(const nbtf_material *m) { return m->has_offset; }
+enum nbtf_tier nbtf_material_tier(const nbtf_material *m) { return m->tier; }
+uint64_t nbtf_material_decoder_hash(const nbtf_material *m) { return m->dec_hash; }
+void nbtf_material_layout_get(const nbtf_material *m, nbtf_material_layout *lay) { *lay = m->lay; }
+float *nbtf_material_params(nbtf_material *m) { return m->p; }
+const float *nbtf_material_params_const(const nbtf_material *m) { return m->p; }
+const nbtf_decoder *nbtf_material_embedded_decoder(const nbtf_material *m) { return m->dec; }
+
+size_t nbtf_material_floats_per_texel(const nbtf_material *m) {
+    return NBTF_PLANE_F + NBTF_ADAPTER_F + (m->has_offset ? NBTF_PLANE_F : 0);
+}
+
+void nb_material_set_hash(nbtf_material *m, uint64_t h) { m->dec_hash = h; }
+
+/* Takes ownership of dec (also on failure). */
+int nb_material_adopt_decoder(nbtf_material *m, nbtf_decoder *dec) {
+    if (nbtf_decoder_tier(dec) != m->tier) {
+        nbtf_decoder_free(dec);
+        return nb_err(NBTF_CORRUPT, "embedded decoder tier %s, material tier %s",
+                      nbtf_tier_name(nbtf_decoder_tier(dec)), nbtf_tier_name(m->tier));
+    }
+    nbtf_decoder_free(m->dec);
+    m->dec = dec;
+    return NBTF_OK;
+}
+
+int nbtf_material_set_decoder(nbtf_material *m, const nbtf_decoder *dec, int embed) {
+    nbtf_decoder *copy = NULL;
+    int rc;
+    if (nbtf_decoder_tier(dec) != m->tier)
+        return nb_err(NBTF_CONFLICT, "decoder tier %s, material tier %s",
+                      nbtf_tier_name(nbtf_decoder_tier(dec)), nbtf_tier_name(m->tier));
+    if (embed) {
+        rc = nbtf_decoder_from_params(m->tier, nbtf_decoder_params_const(dec),
+                                      nbtf_decoder_nparams(dec), &copy);
+        if (rc != NBTF_OK) return rc;
+    }
+    m->dec_hash = nbtf_decfile_hash(dec);
+    nbtf_decoder_free(m->dec);
+    m->dec = copy;
+    return NBTF_OK;
+}
+
+int nbtf_material_check_decoder(const nbtf_material *m, const nbtf_decoder *dec) {
+    if (nbtf_decoder_tier(dec) != m->tier)
+        return nb_err(NBTF_CONFLICT, "decoder tier %s, material needs %s",
+                      nbtf_tier_name(nbtf_decoder_tier(dec)), nbtf_tier_name(m->tier));
+    if (m->dec_hash) {
+        uint64_t h = nbtf_decfile_hash(dec);
+        if (h != m->dec_hash)
+            return nb_err(NBTF_CONFLICT, "decoder hash %016llx, material needs %016llx",
+                          (unsigned long long)h, (unsigned long long)m->dec_hash);
+    }
+    return NBTF_OK;
+}
+
+int nbtf_material_eval(const nbtf_material *m, const nbtf_decoder *dec,
+                       const float *q, size_t N, float *rgb) {
+    nbtf_mat_batch *b = NULL;
+    float *z = NULL;
+    int rc = NBTF_OK;
+    if (!dec) dec = m->dec;
+    if (!dec) return nb_err(NBTF_MISUSE, "material has no embedded decoder and none was given");
+    if (nbtf_decoder_tier(dec) != m->tier)
+        return nb_err(NBTF_CONFLICT, "decoder tier %s, material needs %s",
+                      nbtf_tier_name(nbtf_decoder_tier(dec)), nbtf_tier_name(m->tier));
+    if (N == 0) return NBTF_OK;
+    size_t chunk = NB_MIN(N, (size_t)EVAL_CHUNK);
+    if ((rc = nbtf_mat_batch_new(chunk, &b)) != NBTF_OK) goto done;
+    if ((z = nb_malloc_array(chunk, 6 * sizeof(float))) == NULL) { rc = nb_err(NBTF_NOMEM, "eval"); goto done; }
+    float *zp = z + 3 * chunk;
+    const nbtf_material *mats[1] = { m };
+    for (size_t n0 = 0; n0 < N; n0 += chunk) {
+        size_t nb = NB_MIN(chunk, N - n0);
+        rc = nbtf_mat_batch_fwd(b, mats, 1, NULL, q + n0 * 8, nb);
+        if (rc != NBTF_OK) {
+            if (rc == NBTF_NONFINITE || rc == NBTF_INVALID) {
+                /* Re-anchor the index to the caller's array. */
+                char why[200];
+                const char *d = nbtf_errdetail(), *colon = strchr(d, ':');
+                snprintf(why, sizeof why, "%s", colon ? colon + 2 : d);
+                rc = nb_err(rc, "query %zu: %s", n0 + nb_mat_batch_bad_index(b), why);
+            }
+            goto done;
+        }
+        if ((rc = nbtf_decoder_forward(dec, nbtf_mat_batch_inp(b), z, nb)) != NBTF_OK) goto done;
+        const uint8_t *below = nbtf_mat_batch_below(b);
+        #pragma omp parallel for schedule(static)
+        for (size_t k = 0; k < nb; k += 256) {
+            size_t e = NB_MIN(nb, k + 256);
+            nbtf_mat_batch_adapt(b, k, e - k, z + 3 * k, zp + 3 * k);
+            for (size_t j = k; j < e; j++)
+                for (int c = 0; c < 3; c++)
+                    rgb[(n0 + j) * 3 + c] = below[j] ? 0.0f : nbtf_z_to_rho(zp[3 * j + c]);
+        }
+    }
+done:
+    nb_free(z);
+    nbtf_mat_batch_free(b);
+    return rc;
+}

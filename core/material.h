@@ -1,0 +1,260 @@
+/* material.h -- the biplane material (DESIGN.md §1): U-plane, H-plane,
+ * colour adapter and the optional offset (parallax) module; batched
+ * evaluation; the lookups and their backward passes that compression
+ * (core/fit.c) and joint training reuse; material and decoder files
+ * (proto/MATERIAL_FORMAT.md). Included by nbtf.h.
+ *
+ * Evaluation of one query (u, wi, wo):
+ *   h, d      = nbtf_dir_halfdiff(wi, wo)            (0 below the horizon)
+ *   u'        = u                                   (no offset module)
+ *             = u - depth * wo.xy / max(wo.z, NBTF_OFFSET_EPS) / (W, H)
+ *     depth   = mlp(O(u), wo.x, wo.y)   in U-plane texels, O = offset plane
+ *   z         = D(U(u'), H(h.xy), d.xy)              decoder log space
+ *   z'        = A(u') z + B(u')                      colour adapter
+ *   rho       = expm1(max(z', 0))
+ * The adapter acts in the decoder's log space, not on rho: the decoder's
+ * output is only linear-ish there, the loss lives there ((z' - log1p(y))^2)
+ * so stage 2 is a linear least-squares fit, and the max(., 0) clamp stays
+ * the last step, keeping rho >= 0 for any adapter. The "grey" adapter
+ * (every entry of A = 1/3, B = 0) makes each output channel the mean of the
+ * decoder's three channels; it is what compression starts from.
+ * The adapter is sampled at u' (the point actually seen through parallax),
+ * bilinearly like the planes, so a texel centre returns its stored values.
+ *
+ * Plane layouts (float, row-major, channel fastest):
+ *   U-plane (H, W, 6)    texel (x, y) at (y*W + x)*6; wraps in u and v
+ *   H-plane (20, 20, 6)  cell (i, j) over h.x = -1 + (i+0.5)/10, h.y alike,
+ *                        at (j*20 + i)*6; clamped at the border
+ *   offset plane (H, W, 6), wraps; adapter (H, W, 12): A row-major, then B
+ *   offset MLP 8-32-32-1, lrelu (NBTF_LRELU_SLOPE) on the hidden layers:
+ *     W1 (32,8) b1 (32) W2 (32,32) b2 (32) W3 (1,32) b3 (1); input
+ *     [O(u) (6), wo.x, wo.y]
+ * All tensors of a material live in one 64-byte aligned parameter block,
+ * in the order U, H, offset plane, offset MLP, adapter (each starting on a
+ * 16-float boundary), so an optimiser over "everything but the adapter" or
+ * "only the adapter" is one flat range. */
+
+#define NBTF_PLANE_F     6      /* feature channels of U-, H- and offset planes */
+#define NBTF_HPLANE_RES  20     /* the H-plane is 20 x 20 */
+#define NBTF_ADAPTER_F   12     /* 3x3 matrix + bias per texel */
+#define NBTF_OMLP_IN     8
+#define NBTF_OMLP_HID    32
+#define NBTF_OMLP_NPARAMS (32 * 8 + 32 + 32 * 32 + 32 + 32 + 1)   /* 1377 */
+#define NBTF_OFFSET_EPS  0.1f   /* wo.z floor: tan(theta_o) <= ~10 at grazing */
+#define NBTF_MAT_SIDE_MAX 16384 /* width and height limit (files and API) */
+#define NBTF_MAT_TEXELS_MAX ((size_t)1 << 26)
+
+typedef struct nbtf_material nbtf_material;
+
+typedef struct {        /* float offsets into the parameter block */
+    size_t uplane, hplane, oplane, omlp, adapter;
+    size_t n_uplane, n_hplane, n_oplane, n_omlp, n_adapter;
+    size_t n;           /* whole block */
+    size_t n_planes;    /* = adapter: U, H and offset module come first */
+} nbtf_material_layout;
+
+/* New material with planes at zero, the grey adapter and (offset != 0) an
+ * offset module whose MLP is initialised from seed with a zero last layer
+ * (depth starts at exactly 0). The decoder tier is recorded; the hash is
+ * unset (0) until nbtf_material_set_decoder. Free with nbtf_material_free. */
+int  nbtf_material_new(int width, int height, int offset, enum nbtf_tier tier,
+                       uint64_t seed, nbtf_material **out);
+void nbtf_material_free(nbtf_material *m);
+/* Deep copy (embedded decoder included). */
+int  nbtf_material_clone(const nbtf_material *m, nbtf_material **out);
+/* Copy without the offset module (planes and adapter kept): what
+ * compression keeps when the offset does not pay for itself. */
+int  nbtf_material_drop_offset(const nbtf_material *m, nbtf_material **out);
+
+int    nbtf_material_width(const nbtf_material *m);
+int    nbtf_material_height(const nbtf_material *m);
+int    nbtf_material_has_offset(const nbtf_material *m);
+enum nbtf_tier nbtf_material_tier(const nbtf_material *m);
+uint64_t nbtf_material_decoder_hash(const nbtf_material *m);
+void   nbtf_material_layout_get(const nbtf_material *m, nbtf_material_layout *lay);
+float *nbtf_material_params(nbtf_material *m);            /* the block (layout.n) */
+const float *nbtf_material_params_const(const nbtf_material *m);
+/* Floats stored per texel (6 + 12, + 6 with the offset module). */
+size_t nbtf_material_floats_per_texel(const nbtf_material *m);
+
+/* Records which decoder the material needs (tier + content hash). With
+ * embed != 0 the material also keeps its own copy, written into its file,
+ * so it travels alone. */
+int  nbtf_material_set_decoder(nbtf_material *m, const nbtf_decoder *dec, int embed);
+/* The embedded decoder, or NULL. Owned by the material. */
+const nbtf_decoder *nbtf_material_embedded_decoder(const nbtf_material *m);
+/* NBTF_OK when dec is the decoder the material was made with (tier and
+ * hash); NBTF_CONFLICT otherwise, with both named in the detail. A
+ * material whose hash is unset accepts any decoder of its tier. */
+int  nbtf_material_check_decoder(const nbtf_material *m, const nbtf_decoder *dec);
+
+/* rgb (N,3) = rho of N queries q (N,8) = [u, v, wi.xyz, wo.xyz]. dec NULL
+ * means the embedded decoder. Rejects a NaN/Inf query with NBTF_NONFINITE
+ * (its index in nbtf_errdetail), a zero-length direction with NBTF_INVALID;
+ * queries below the horizon give exactly 0. Thread-safe on a shared
+ * material and decoder; uses the OpenMP pool; any N. */
+int nbtf_material_eval(const nbtf_material *m, const nbtf_decoder *dec,
+                       const float *q, size_t N, float *rgb);
+
+/* ---- Batched lookups with backward passes (fit, joint training) ----
+ *
+ * A batch holds, for up to max_n queries, everything the backward pass
+ * needs: the taps of every lookup, the offset MLP activations, and per
+ * query the decoder output z and dL/dz' handed in by the loss. Queries of
+ * one batch may belong to different materials (mats[mid[n]]), all of the
+ * same tier; the materials need not have the same size. Use:
+ *   nbtf_mat_batch_fwd       taps + decoder input (N,14)
+ *   nbtf_decoder_fwd_bwd     with a grad callback that calls
+ *   nbtf_mat_batch_adapt_bwd   (z -> z', and dL/dz' -> dL/dz, per block)
+ *   nbtf_mat_batch_bwd       dL/dinp and the stored dL/dz' -> parameter
+ *                            gradients, ACCUMULATED (+=) into grads[m],
+ *                            blocks of each material's layout.n floats.
+ * The backward scatter is serial and in query order, so plane and adapter
+ * gradients are bitwise independent of the thread count (the offset MLP's
+ * weight gradients are summed per thread); it costs a few hundred FLOPs
+ * per query against ~5e5 for the paper decoder's forward + backward. */
+enum {
+    NBTF_GRAD_UPLANE  = 1,
+    NBTF_GRAD_HPLANE  = 2,
+    NBTF_GRAD_OFFSET  = 4,      /* offset plane + MLP (through u') */
+    NBTF_GRAD_ADAPTER = 8,
+    NBTF_GRAD_PLANES  = 7,
+};
+typedef struct nbtf_mat_batch nbtf_mat_batch;
+int  nbtf_mat_batch_new(size_t max_n, nbtf_mat_batch **out);
+void nbtf_mat_batch_free(nbtf_mat_batch *b);
+/* mid may be NULL (every query of mats[0]); nmats bounds mid. The batch
+ * copies the pointer array; the materials themselves must stay alive and
+ * unchanged until nbtf_mat_batch_bwd. */
+int  nbtf_mat_batch_fwd(nbtf_mat_batch *b, const nbtf_material *const *mats,
+                        size_t nmats, const uint32_t *mid, const float *q, size_t N);
+size_t        nbtf_mat_batch_count(const nbtf_mat_batch *b);
+const float  *nbtf_mat_batch_inp(const nbtf_mat_batch *b);     /* (N,14) */
+const uint8_t *nbtf_mat_batch_below(const nbtf_mat_batch *b);  /* (N) 1: rho = 0 */
+/* Queries [n0, n0+nb): zp (nb,3) = A z + B for z (nb,3). */
+void nbtf_mat_batch_adapt(const nbtf_mat_batch *b, size_t n0, size_t nb,
+                          const float *z, float *zp);
+/* Given z (nb,3) and dzp = dL/dz' (nb,3): writes dz = dL/dz (nb,3) and
+ * keeps z and dzp for nbtf_mat_batch_bwd. Disjoint ranges may run
+ * concurrently (it is meant to be called from a decoder grad callback). */
+void nbtf_mat_batch_adapt_bwd(nbtf_mat_batch *b, size_t n0, size_t nb,
+                              const float *z, const float *dzp, float *dz);
+/* dinp (N,14) may be NULL when only the adapter learns. */
+int  nbtf_mat_batch_bwd(nbtf_mat_batch *b, float *const *grads, const float *dinp,
+                        unsigned what);
+
+/* ---- Plane helpers (core/planes.c) ---- */
+/* Separable Gaussian blur of a (H,W,F) plane, standard deviation sigma
+ * texels, kernel radius ceil(3 sigma); wrap != 0 wraps (U/offset planes),
+ * 0 replicates the border (H-plane). out must not alias in. sigma < 1e-3
+ * copies. nbtf_plane_blur_adj applies the adjoint (transpose) and
+ * ACCUMULATES into din: the gradient of a loss on the blurred plane. */
+int nbtf_plane_blur(const float *in, float *out, int W, int H, int F,
+                    float sigma, int wrap);
+int nbtf_plane_blur_adj(const float *dout, float *din, int W, int H, int F,
+                        float sigma, int wrap);
+
+/* ---- Compression (core/fit.c) ---- */
+
+/* A stream of NBS1 records (11 floats: u, v, wi.xyz, wo.xyz, r, g, b).
+ * read fills up to max records and sets *got (0 at the end). The CLI wraps
+ * proto's NBS reader; nbtf_sample_src_mem wraps an array. */
+typedef struct {
+    uint32_t width, height;     /* texels */
+    uint64_t count;             /* records, for progress; may be 0 */
+    int (*read)(void *user, float *rec, size_t max, size_t *got);
+    void *user;
+} nbtf_sample_src;
+/* A source over rec (count*11 floats); *state must outlive the source. */
+typedef struct { const float *rec; uint64_t count, pos; } nbtf_sample_mem;
+void nbtf_sample_src_mem(nbtf_sample_src *src, nbtf_sample_mem *state,
+                         uint32_t width, uint32_t height,
+                         const float *rec, uint64_t count);
+
+enum nbtf_offset_mode { NBTF_OFFSET_AUTO = 0, NBTF_OFFSET_ON = 1, NBTF_OFFSET_OFF = 2 };
+int nbtf_offset_mode_parse(const char *s, enum nbtf_offset_mode *out);
+
+typedef struct {
+    int stage;                  /* 0 loading, 1 planes, 2 adapter, 3 offset check */
+    int epoch, epochs;          /* within the stage */
+    uint64_t step, steps;       /* within the whole fit (all stages) */
+    double loss;                /* running training loss (log space, per channel) */
+    double elapsed_s, eta_s;
+    uint64_t records_read;      /* stage 0 */
+} nbtf_fit_progress;
+/* Return nonzero to cancel: the fit then fails with NBTF_CANCELLED. */
+typedef int (*nbtf_fit_progress_fn)(void *user, const nbtf_fit_progress *p);
+
+typedef struct {
+    int epochs;                 /* stage 1 passes over the kept samples (default 4) */
+    int epochs_adapter;         /* stage 2 passes (default 10; cheap: z is cached) */
+    int spt;                    /* keep at most spt samples per texel (default 100;
+                                   a per-texel reservoir, one streaming pass) */
+    size_t batch;               /* queries per step (default 16384) */
+    float lr_planes;            /* stage 1 start (default 0.02) */
+    float lr_adapter;           /* stage 2 start (default 0.01) */
+    float lr_decay;             /* lr at the end / lr at the start (default 0.1) */
+    float blur_sigma;           /* initial blur, U-plane texels (default 20/3: a
+                                   radius of ~20 texels); reaches 0 at 70% of stage 1 */
+    float holdout;              /* fraction of samples held out (default 0.02) */
+    enum nbtf_offset_mode offset;
+    float offset_gain;          /* auto: keep offset if held-out loss drops by this
+                                   fraction (default 0.02) */
+    int threads;                /* 0 = current OpenMP setting */
+    uint64_t seed;
+    const char *checkpoint;     /* written after every epoch (NULL: none) */
+    const char *resume;         /* checkpoint to continue from (NULL: none) */
+    size_t mem_max;             /* bytes for kept samples (default 4 GiB) */
+    nbtf_fit_progress_fn progress;
+    void *progress_user;
+} nbtf_fit_opts;
+
+typedef struct {
+    uint64_t records_read, records_kept, records_below, records_holdout;
+    double loss_train;          /* last stage-1 epoch, log space */
+    double loss_holdout;        /* final material on held-out samples */
+    double loss_holdout_nooffset; /* auto mode: the alternative (0 if not run) */
+    int offset_kept;
+    double seconds[4];          /* load, stage 1, stage 2, offset check */
+    uint64_t steps;
+} nbtf_fit_report;
+
+nbtf_fit_opts nbtf_fit_defaults(void);
+/* Compresses the samples of src into a new material for the frozen decoder
+ * dec (recorded by hash; not embedded). The samples are read in one pass
+ * and subsampled per texel, so memory is bounded by W*H*spt*44 bytes, not
+ * by the input size. rep may be NULL. */
+int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src,
+             const nbtf_fit_opts *opts, nbtf_material **out, nbtf_fit_report *rep);
+
+/* ---- Files (proto/MATERIAL_FORMAT.md) ---- */
+enum { NBTF_SAVE_F16 = 1 };     /* planes and adapter as float16 */
+/* Encodes to memory: *buf nb_malloc'd (nbtf_free), *len bytes. */
+int nbtf_material_save_mem(const nbtf_material *m, unsigned flags, void **buf, size_t *len);
+int nbtf_material_load_mem(const void *buf, size_t len, nbtf_material **out);
+/* Files (write is atomic: path.tmp + rename). */
+int nbtf_material_save(const nbtf_material *m, const char *path, unsigned flags);
+int nbtf_material_load(const char *path, nbtf_material **out);
+/* Header facts without loading the planes (for `nbtf info`). */
+typedef struct {
+    uint32_t read_version, write_version;
+    uint32_t width, height, flags, plane_dtype;
+    enum nbtf_tier tier;
+    uint64_t decoder_hash, file_bytes;
+    int has_offset, has_decoder;
+} nbtf_material_info;
+int nbtf_material_info_mem(const void *buf, size_t len, nbtf_material_info *info);
+
+/* Decoder files (.nbd): tier + float32 parameters, hashed and checksummed. */
+uint64_t nbtf_decfile_hash(const nbtf_decoder *dec);  /* FNV-1a 64, see the spec */
+int nbtf_decfile_save_mem(const nbtf_decoder *dec, void **buf, size_t *len);
+int nbtf_decfile_load_mem(const void *buf, size_t len, nbtf_decoder **out);
+int nbtf_decfile_save(const nbtf_decoder *dec, const char *path);
+int nbtf_decfile_load(const char *path, nbtf_decoder **out);
+/* Finds models/TIER.nbd: $NBTF_MODELS/TIER.nbd, then dir_hint/TIER.nbd,
+ * dir_hint/../models, dir_hint/../../models, dir_hint/../share/nbtf/models
+ * (dir_hint: the binary's directory, may be NULL). */
+int nbtf_decfile_find(enum nbtf_tier tier, const char *dir_hint, nbtf_decoder **out);
+
+/* Internal to the file code, shared by decoder/material files. */
+uint32_t nbtf_crc32(uint32_t crc, const void *p, size_t n);

@@ -1,0 +1,353 @@
+/* matfile.c -- material files (.nbtf, proto/MATERIAL_FORMAT.md §1).
+ *
+ * The reader checks, in this order: size of the fixed header, magic,
+ * byte-order mark, header CRC, read version, every header field against
+ * its limit, the tensor table's size against the bytes left, the table
+ * CRC, and for every tensor its dtype, its element count against what the
+ * header implies and its extent against the file length -- all before the
+ * material is allocated. Then each tensor's CRC is checked as it is
+ * copied, and every value must be finite. Any failure is NBTF_CORRUPT or
+ * NBTF_FORMAT with a detail naming the field. */
+#include <string.h>
+#include "nb_int.h"
+
+void nb_material_set_hash(nbtf_material *m, uint64_t h);
+int  nb_material_adopt_decoder(nbtf_material *m, nbtf_decoder *dec);
+int  nb_file_slurp(const char *path, size_t max, void **out, size_t *len);
+int  nb_file_write_atomic(const char *path, const void *buf, size_t len);
+
+#define MAT_MAGIC "NBTFMAT"         /* + NUL: 8 bytes */
+#define MAT_HDR 96
+#define MAT_VERSION 1
+#define BYTE_ORDER_MARK 0x01020304u
+#define MAT_ALIGN 64
+#define TENSORS_MAX 16
+#define ENTRY 32
+#define FLAG_OFFSET 1u
+#define FLAG_DECODER 2u
+#define DT_F32 0u
+#define DT_F16 1u
+
+enum { T_UPLANE, T_HPLANE, T_OPLANE, T_OMLP, T_ADAPTER, T_DECODER, T_COUNT };
+static const char *tnames[T_COUNT] = { "uplane", "hplane", "oplane", "omlp", "adapter", "decoder" };
+/* tensors that may be stored as float16 */
+static const int tf16ok[T_COUNT] = { 1, 1, 1, 0, 1, 0 };
+
+static void put32(u8 *p, u32 v) { for (int i = 0; i < 4; i++) p[i] = (u8)(v >> (8 * i)); }
+static void put64(u8 *p, u64 v) { for (int i = 0; i < 8; i++) p[i] = (u8)(v >> (8 * i)); }
+static u32 get32(const u8 *p) { u32 v = 0; for (int i = 3; i >= 0; i--) v = v << 8 | p[i]; return v; }
+static u64 get64(const u8 *p) { u64 v = 0; for (int i = 7; i >= 0; i--) v = v << 8 | p[i]; return v; }
+
+/* IEEE binary16, round to nearest even (core does not link proto/). */
+static u16 f32_to_f16(float f) {
+    u32 x;
+    memcpy(&x, &f, 4);
+    u32 sign = (x >> 16) & 0x8000u, e = (x >> 23) & 0xff, m = x & 0x7fffffu;
+    if (e == 0xff) return (u16)(sign | 0x7c00u | (m ? 0x200u : 0));
+    int ex = (int)e - 127 + 15;
+    if (ex >= 31) return (u16)(sign | 0x7c00u);
+    if (ex <= 0) {
+        if (ex < -10) return (u16)sign;
+        m |= 0x800000u;
+        int sh = 14 - ex;
+        u32 hm = m >> sh, rem = m & ((1u << sh) - 1), half = 1u << (sh - 1);
+        if (rem > half || (rem == half && (hm & 1))) hm++;
+        return (u16)(sign | hm);
+    }
+    u32 hm = m >> 13, rem = m & 0x1fffu;
+    u32 h = sign | ((u32)ex << 10) | hm;
+    if (rem > 0x1000u || (rem == 0x1000u && (hm & 1))) h++;
+    return (u16)h;
+}
+
+static float f16_to_f32(u16 h) {
+    u32 sign = (u32)(h & 0x8000u) << 16, e = (h >> 10) & 0x1f, m = h & 0x3ffu, x;
+    if (e == 0) {
+        if (m == 0) x = sign;
+        else {
+            int k = -1;
+            do { k++; m <<= 1; } while (!(m & 0x400u));
+            x = sign | ((u32)(127 - 15 - k) << 23) | ((m & 0x3ffu) << 13);
+        }
+    } else if (e == 31) x = sign | 0x7f800000u | (m << 13);
+    else x = sign | ((e + 127 - 15) << 23) | (m << 13);
+    float f;
+    memcpy(&f, &x, 4);
+    return f;
+}
+
+typedef struct { const float *src; size_t count; u32 dtype; int present; } wtensor;
+
+int nbtf_material_save_mem(const nbtf_material *m, unsigned flags, void **buf, size_t *len) {
+    nbtf_material_layout lay;
+    wtensor t[T_COUNT];
+    const float *p = nbtf_material_params_const(m);
+    const nbtf_decoder *dec = nbtf_material_embedded_decoder(m);
+    int rc = NBTF_OK, ofs = nbtf_material_has_offset(m);
+    u8 *b = NULL;
+    nbtf_material_layout_get(m, &lay);
+    memset(t, 0, sizeof t);
+    t[T_UPLANE] = (wtensor){ p + lay.uplane, lay.n_uplane, 0, 1 };
+    t[T_HPLANE] = (wtensor){ p + lay.hplane, lay.n_hplane, 0, 1 };
+    t[T_OPLANE] = (wtensor){ p + lay.oplane, lay.n_oplane, 0, ofs };
+    t[T_OMLP] = (wtensor){ p + lay.omlp, lay.n_omlp, 0, ofs };
+    t[T_ADAPTER] = (wtensor){ p + lay.adapter, lay.n_adapter, 0, 1 };
+    if (dec) t[T_DECODER] = (wtensor){ nbtf_decoder_params_const(dec), nbtf_decoder_nparams(dec), 0, 1 };
+    u32 tc = 0;
+    for (int k = 0; k < T_COUNT; k++) {
+        if (!t[k].present) continue;
+        tc++;
+        if ((flags & NBTF_SAVE_F16) && tf16ok[k]) t[k].dtype = DT_F16;
+    }
+    size_t table_end = MAT_HDR + (size_t)tc * ENTRY + 4, at = (table_end + MAT_ALIGN - 1) & ~(size_t)(MAT_ALIGN - 1);
+    size_t offs[T_COUNT] = { 0 };
+    for (int k = 0; k < T_COUNT; k++) {
+        if (!t[k].present) continue;
+        offs[k] = at;
+        at += t[k].count * (t[k].dtype == DT_F16 ? 2 : 4);
+        at = (at + MAT_ALIGN - 1) & ~(size_t)(MAT_ALIGN - 1);
+    }
+    size_t total = at;
+    if ((b = nb_calloc(total, 1)) == NULL) { rc = nb_err(NBTF_NOMEM, "material file of %zu bytes", total); goto done; }
+    memcpy(b, MAT_MAGIC, 8);
+    put32(b + 8, MAT_VERSION);
+    put32(b + 12, MAT_VERSION);
+    put32(b + 16, BYTE_ORDER_MARK);
+    put32(b + 20, MAT_HDR);
+    put32(b + 24, (u32)nbtf_material_width(m));
+    put32(b + 28, (u32)nbtf_material_height(m));
+    put32(b + 32, NBTF_PLANE_F);
+    put32(b + 36, NBTF_HPLANE_RES);
+    put32(b + 40, (ofs ? FLAG_OFFSET : 0) | (dec ? FLAG_DECODER : 0));
+    put32(b + 44, (u32)nbtf_material_tier(m));
+    put64(b + 48, nbtf_material_decoder_hash(m));
+    put32(b + 56, tc);
+    put32(b + 60, MAT_ALIGN);
+    put64(b + 64, total);
+    put32(b + 72, NBTF_OMLP_HID);
+    put32(b + 92, nbtf_crc32(0, b, 92));
+    u8 *e = b + MAT_HDR;
+    for (int k = 0; k < T_COUNT; k++) {
+        if (!t[k].present) continue;
+        u8 *d = b + offs[k];
+        if (t[k].dtype == DT_F16) {
+            for (size_t i = 0; i < t[k].count; i++) {
+                u16 h = f32_to_f16(t[k].src[i]);
+                if ((h & 0x7c00u) == 0x7c00u) {
+                    rc = nb_err(NBTF_RANGE, "%s value %g does not fit float16", tnames[k], t[k].src[i]);
+                    goto done;
+                }
+                d[2 * i] = (u8)h; d[2 * i + 1] = (u8)(h >> 8);
+            }
+        } else {
+            memcpy(d, t[k].src, t[k].count * 4);
+        }
+        size_t nbytes = t[k].count * (t[k].dtype == DT_F16 ? 2 : 4);
+        memset(e, 0, ENTRY);
+        memcpy(e, tnames[k], strlen(tnames[k]));
+        put32(e + 8, t[k].dtype);
+        put32(e + 12, nbtf_crc32(0, d, nbytes));
+        put64(e + 16, offs[k]);
+        put64(e + 24, t[k].count);
+        e += ENTRY;
+    }
+    put32(e, nbtf_crc32(0, b + MAT_HDR, (size_t)tc * ENTRY));
+done:
+    if (rc == NBTF_OK) { *buf = b; *len = total; } else nb_free(b);
+    return rc;
+}
+
+typedef struct { u64 off, count; u32 dtype, crc; int seen; } rtensor;
+
+/* Everything up to (not including) the tensor data: header + table. */
+static int parse_head(const u8 *b, size_t len, nbtf_material_info *info, rtensor *rt) {
+    memset(info, 0, sizeof *info);
+    if (len < MAT_HDR) return nb_err(NBTF_CORRUPT, "material file: %zu bytes, header needs %d", len, MAT_HDR);
+    if (memcmp(b, MAT_MAGIC, 8) != 0) return nb_err(NBTF_FORMAT, "material file: bad magic");
+    u32 bom = get32(b + 16);
+    if (bom != BYTE_ORDER_MARK)
+        return nb_err(bom == 0x04030201u ? NBTF_FORMAT : NBTF_CORRUPT,
+                      "material file: byte-order mark %08x (%s)", bom,
+                      bom == 0x04030201u ? "big-endian file" : "damaged");
+    if (get32(b + 92) != nbtf_crc32(0, b, 92)) return nb_err(NBTF_CORRUPT, "material file: header CRC mismatch");
+    info->read_version = get32(b + 8);
+    info->write_version = get32(b + 12);
+    if (info->read_version > MAT_VERSION || info->read_version == 0)
+        return nb_err(NBTF_FORMAT, "material file: read version %u, this build reads %d",
+                      info->read_version, MAT_VERSION);
+    if (get32(b + 20) != MAT_HDR) return nb_err(NBTF_CORRUPT, "material file: header size %u", get32(b + 20));
+    info->width = get32(b + 24);
+    info->height = get32(b + 28);
+    if (info->width < 1 || info->height < 1 || info->width > NBTF_MAT_SIDE_MAX ||
+        info->height > NBTF_MAT_SIDE_MAX || (u64)info->width * info->height > NBTF_MAT_TEXELS_MAX)
+        return nb_err(NBTF_CORRUPT, "material file: size %ux%u out of range", info->width, info->height);
+    if (get32(b + 32) != NBTF_PLANE_F || get32(b + 36) != NBTF_HPLANE_RES || get32(b + 72) != NBTF_OMLP_HID)
+        return nb_err(NBTF_FORMAT, "material file: features %u, H-plane %u, offset MLP %u (want %d, %d, %d)",
+                      get32(b + 32), get32(b + 36), get32(b + 72), NBTF_PLANE_F, NBTF_HPLANE_RES, NBTF_OMLP_HID);
+    info->flags = get32(b + 40);
+    if (info->flags & ~(FLAG_OFFSET | FLAG_DECODER))
+        return nb_err(NBTF_FORMAT, "material file: unknown flags %08x", info->flags);
+    info->has_offset = !!(info->flags & FLAG_OFFSET);
+    info->has_decoder = !!(info->flags & FLAG_DECODER);
+    u32 tier = get32(b + 44);
+    if (tier > NBTF_TIER_SMALL) return nb_err(NBTF_FORMAT, "material file: unknown tier %u", tier);
+    info->tier = (enum nbtf_tier)tier;
+    info->decoder_hash = get64(b + 48);
+    u32 tc = get32(b + 56);
+    if (tc < 3 || tc > TENSORS_MAX) return nb_err(NBTF_CORRUPT, "material file: %u tensors", tc);
+    if (get32(b + 60) != MAT_ALIGN) return nb_err(NBTF_CORRUPT, "material file: alignment %u", get32(b + 60));
+    info->file_bytes = get64(b + 64);
+    if (info->file_bytes != len)
+        return nb_err(NBTF_CORRUPT, "material file: header says %llu bytes, file has %zu",
+                      (unsigned long long)info->file_bytes, len);
+    for (int i = 76; i < 92; i++)
+        if (b[i]) return nb_err(NBTF_CORRUPT, "material file: reserved byte %d is not 0", i);
+    size_t tbytes = (size_t)tc * ENTRY;
+    if (len - MAT_HDR < tbytes + 4)
+        return nb_err(NBTF_CORRUPT, "material file: tensor table (%u entries) past the end", tc);
+    if (get32(b + MAT_HDR + tbytes) != nbtf_crc32(0, b + MAT_HDR, tbytes))
+        return nb_err(NBTF_CORRUPT, "material file: tensor table CRC mismatch");
+    size_t T = (size_t)info->width * info->height;
+    u64 want[T_COUNT] = { T * NBTF_PLANE_F, (u64)NBTF_HPLANE_RES * NBTF_HPLANE_RES * NBTF_PLANE_F,
+                          T * NBTF_PLANE_F, NBTF_OMLP_NPARAMS, T * NBTF_ADAPTER_F,
+                          nbtf_tier_nparams(info->tier) };
+    int need[T_COUNT] = { 1, 1, info->has_offset, info->has_offset, 1, info->has_decoder };
+    memset(rt, 0, sizeof(rtensor) * T_COUNT);
+    size_t data_start = MAT_HDR + tbytes + 4;
+    int pd = -1;            /* dtype shared by the plane tensors */
+    u64 eo[TENSORS_MAX], ee[TENSORS_MAX];   /* extents of every entry, known or not */
+    for (u32 i = 0; i < tc; i++) {
+        const u8 *e = b + MAT_HDR + (size_t)i * ENTRY;
+        char name[9];
+        memcpy(name, e, 8);
+        name[8] = 0;
+        for (int k = (int)strlen(name); k < 8; k++)
+            if (e[k]) return nb_err(NBTF_CORRUPT, "material file: tensor %u name not NUL padded", i);
+        u32 dt = get32(e + 8);
+        u64 off = get64(e + 16), cnt = get64(e + 24);
+        if (dt > DT_F16) return nb_err(NBTF_FORMAT, "material file: tensor '%s' dtype %u", name, dt);
+        u64 es = dt == DT_F16 ? 2 : 4;
+        if (off < data_start || off > len || off % MAT_ALIGN || cnt > (len - off) / es)
+            return nb_err(NBTF_CORRUPT, "material file: tensor '%s' (%llu elements at %llu) outside the file",
+                          name, (unsigned long long)cnt, (unsigned long long)off);
+        eo[i] = off;
+        ee[i] = off + cnt * es;
+        int k = 0;
+        while (k < T_COUNT && strcmp(name, tnames[k])) k++;
+        if (k == T_COUNT) continue;          /* from a newer writer: ignored */
+        if (rt[k].seen) return nb_err(NBTF_CORRUPT, "material file: tensor '%s' twice", name);
+        if (!need[k]) return nb_err(NBTF_CORRUPT, "material file: tensor '%s' not announced by the flags", name);
+        if (cnt != want[k])
+            return nb_err(NBTF_CORRUPT, "material file: tensor '%s' has %llu elements, %llu expected",
+                          name, (unsigned long long)cnt, (unsigned long long)want[k]);
+        if (dt == DT_F16 && !tf16ok[k]) return nb_err(NBTF_FORMAT, "material file: tensor '%s' must be float32", name);
+        if (k != T_OMLP && k != T_DECODER) {
+            if (pd >= 0 && (u32)pd != dt) return nb_err(NBTF_CORRUPT, "material file: planes of mixed dtype");
+            pd = (int)dt;
+        }
+        rt[k] = (rtensor){ off, cnt, dt, get32(e + 12), 1 };
+    }
+    for (int k = 0; k < T_COUNT; k++)
+        if (need[k] && !rt[k].seen) return nb_err(NBTF_CORRUPT, "material file: tensor '%s' missing", tnames[k]);
+    /* tensors must not overlap */
+    for (int a = 0; a < T_COUNT; a++)
+        for (int c = a + 1; c < T_COUNT; c++) {
+            if (!rt[a].seen || !rt[c].seen) continue;
+            u64 ea = rt[a].off + rt[a].count * (rt[a].dtype == DT_F16 ? 2 : 4);
+            u64 ec = rt[c].off + rt[c].count * (rt[c].dtype == DT_F16 ? 2 : 4);
+            if (rt[a].off < ec && rt[c].off < ea)
+                return nb_err(NBTF_CORRUPT, "material file: tensors '%s' and '%s' overlap", tnames[a], tnames[c]);
+        }
+    /* Every byte past the table is a tensor byte or zero padding: then no
+     * single flipped bit anywhere goes unnoticed (the CRCs cover the rest). */
+    u64 at = data_start;
+    for (;;) {
+        int next = -1;
+        for (u32 i = 0; i < tc; i++)
+            if (ee[i] > eo[i] && eo[i] >= at && (next < 0 || eo[i] < eo[next])) next = (int)i;
+        u64 stop = next < 0 ? len : eo[next];
+        for (u64 i = at; i < stop; i++)
+            if (b[i]) return nb_err(NBTF_CORRUPT, "material file: padding byte %llu is not 0", (unsigned long long)i);
+        if (next < 0) break;
+        at = ee[next];
+    }
+    info->plane_dtype = pd < 0 ? 0 : (u32)pd;
+    return NBTF_OK;
+}
+
+int nbtf_material_info_mem(const void *buf, size_t len, nbtf_material_info *info) {
+    rtensor rt[T_COUNT];
+    return parse_head(buf, len, info, rt);
+}
+
+static int read_tensor(const u8 *b, const rtensor *t, const char *name, float *dst) {
+    const u8 *s = b + t->off;
+    size_t nbytes = t->count * (t->dtype == DT_F16 ? 2 : 4);
+    if (nbtf_crc32(0, s, nbytes) != t->crc) return nb_err(NBTF_CORRUPT, "material file: tensor '%s' CRC mismatch", name);
+    if (t->dtype == DT_F16)
+        for (size_t i = 0; i < t->count; i++) dst[i] = f16_to_f32((u16)(s[2 * i] | s[2 * i + 1] << 8));
+    else
+        memcpy(dst, s, nbytes);
+    for (size_t i = 0; i < t->count; i++)
+        if (!__builtin_isfinite(dst[i]))
+            return nb_err(NBTF_CORRUPT, "material file: tensor '%s' value %zu is not finite", name, i);
+    return NBTF_OK;
+}
+
+int nbtf_material_load_mem(const void *buf, size_t len, nbtf_material **out) {
+    const u8 *b = buf;
+    nbtf_material_info info;
+    rtensor rt[T_COUNT];
+    nbtf_material *m = NULL;
+    nbtf_decoder *dec = NULL;
+    float *dp = NULL;
+    nbtf_material_layout lay;
+    int rc;
+    if ((rc = parse_head(b, len, &info, rt)) != NBTF_OK) return rc;
+    if ((rc = nbtf_material_new((int)info.width, (int)info.height, info.has_offset, info.tier, 0, &m)) != NBTF_OK)
+        goto done;
+    nbtf_material_layout_get(m, &lay);
+    float *p = nbtf_material_params(m);
+    size_t dst[T_COUNT] = { lay.uplane, lay.hplane, lay.oplane, lay.omlp, lay.adapter, 0 };
+    for (int k = 0; k < T_DECODER; k++)
+        if (rt[k].seen && (rc = read_tensor(b, &rt[k], tnames[k], p + dst[k])) != NBTF_OK) goto done;
+    nb_material_set_hash(m, info.decoder_hash);
+    if (info.has_decoder) {
+        if ((dp = nb_malloc_array(rt[T_DECODER].count, sizeof(float))) == NULL) {
+            rc = nb_err(NBTF_NOMEM, "embedded decoder");
+            goto done;
+        }
+        if ((rc = read_tensor(b, &rt[T_DECODER], "decoder", dp)) != NBTF_OK) goto done;
+        if ((rc = nbtf_decoder_from_params(info.tier, dp, rt[T_DECODER].count, &dec)) != NBTF_OK) goto done;
+        if (nbtf_decfile_hash(dec) != info.decoder_hash) {
+            rc = nb_err(NBTF_CORRUPT, "material file: embedded decoder does not match the decoder hash");
+            goto done;
+        }
+        rc = nb_material_adopt_decoder(m, dec);
+        dec = NULL;
+    }
+done:
+    nb_free(dp);
+    nbtf_decoder_free(dec);
+    if (rc == NBTF_OK) *out = m; else nbtf_material_free(m);
+    return rc;
+}
+
+int nbtf_material_save(const nbtf_material *m, const char *path, unsigned flags) {
+    void *b = NULL;
+    size_t n = 0;
+    int rc = nbtf_material_save_mem(m, flags, &b, &n);
+    if (rc == NBTF_OK) rc = nb_file_write_atomic(path, b, n);
+    nb_free(b);
+    return rc;
+}
+
+int nbtf_material_load(const char *path, nbtf_material **out) {
+    void *b = NULL;
+    size_t n = 0;
+    /* The largest legal file: 2^26 texels x 30 floats + decoder. */
+    int rc = nb_file_slurp(path, (size_t)NBTF_MAT_TEXELS_MAX * 30 * 4 + ((size_t)64 << 20), &b, &n);
+    if (rc == NBTF_OK) rc = nbtf_material_load_mem(b, n, out);
+    nb_free(b);
+    return rc;
+}

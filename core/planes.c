@@ -1,0 +1,576 @@
+/* planes.c -- feature-plane lookups of the biplane material, forward and
+ * backward, for a batch whose queries may belong to different materials
+ * (compression fits one, joint training fits M at once), and the separable
+ * Gaussian blur (and its adjoint) used by the compression blur schedule.
+ *
+ * Cost model: everything here is a few hundred FLOPs per query, against
+ * ~3e5 for one forward of the paper decoder, so the code favours being
+ * simple and deterministic: the gather is parallel (independent per
+ * query), the scatter is serial in query order (no atomics, no per-thread
+ * copies of the planes, bitwise independent of the thread count). Only the
+ * offset MLP backward (~8 kFLOP per query) runs in parallel, with
+ * per-thread weight-gradient buffers reduced in a fixed order. */
+#include <math.h>
+#include <stdio.h>
+#include <string.h>
+#ifdef _OPENMP
+#include <omp.h>
+#endif
+#include "nb_int.h"
+
+/* Bilinear taps on a (H,W) texel grid: corner texel indices and weights'
+ * fractions. value = (1-ty)((1-tx) a00 + tx a10) + ty((1-tx) a01 + tx a11) */
+typedef struct { u32 i00, i10, i01, i11; float tx, ty; } btap;
+
+#define OH NBTF_OMLP_HID
+#define OI NBTF_OMLP_IN
+/* offset MLP parameter offsets within its block */
+#define OW1 0
+#define OB1 (OW1 + OH * OI)
+#define OW2 (OB1 + OH)
+#define OB2 (OW2 + OH * OH)
+#define OW3 (OB2 + OH)
+#define OB3 (OW3 + OH)
+
+struct nbtf_mat_batch {
+    size_t max_n, n;
+    size_t bad;                 /* index of the first rejected query */
+    u32 *mid;                   /* (N) material of each query */
+    btap *ut, *ht, *ot;         /* U/adapter at u', H at h, offset plane at u */
+    u8 *below;
+    u8 *has_ofs;                /* (N) the query went through an offset module */
+    float *inp;                 /* (N,14) decoder input */
+    float *oin;                 /* (N,8)  offset MLP input */
+    float *oh1, *oh2;           /* (N,32) offset MLP hidden outputs */
+    float *sxy;                 /* (N,2)  du'/d(-depth): wo.xy / max(wo.z,eps) / (W,H) */
+    float *z, *dzp;             /* (N,3)  decoder output and dL/dz' from the loss */
+    float *dpos;                /* (N,2)  dL/du' from the adapter (filled in adapt_bwd) */
+    float *dmlp;                /* per-thread offset MLP gradients, nthr * NPARAMS */
+    int nthr;
+    const nbtf_material **mats;   /* copied at fwd: adapt and bwd use them */
+    size_t nmats, cap_mats;
+};
+
+void nbtf_mat_batch_free(nbtf_mat_batch *b) {
+    if (!b) return;
+    nb_free(b->mid); nb_free(b->ut); nb_free(b->ht); nb_free(b->ot);
+    nb_free(b->below); nb_free(b->has_ofs); nb_free(b->inp); nb_free(b->oin);
+    nb_free(b->oh1); nb_free(b->oh2); nb_free(b->sxy); nb_free(b->z);
+    nb_free(b->dzp); nb_free(b->dpos); nb_free(b->dmlp); nb_free(b->mats);
+    nb_free(b);
+}
+
+int nbtf_mat_batch_new(size_t max_n, nbtf_mat_batch **out) {
+    nbtf_mat_batch *b = NULL;
+    int rc = NBTF_OK;
+    if (max_n == 0 || max_n > ((size_t)1 << 26))
+        return nb_err(NBTF_INVALID, "batch size %zu outside [1, 2^26]", max_n);
+    if ((b = nb_calloc(1, sizeof *b)) == NULL) { rc = NBTF_NOMEM; goto done; }
+    b->max_n = max_n;
+#ifdef _OPENMP
+    b->nthr = omp_get_max_threads();
+#else
+    b->nthr = 1;
+#endif
+    if (b->nthr < 1) b->nthr = 1;
+    b->mid = nb_malloc_array(max_n, sizeof *b->mid);
+    b->ut = nb_malloc_array(max_n, sizeof *b->ut);
+    b->ht = nb_malloc_array(max_n, sizeof *b->ht);
+    b->ot = nb_malloc_array(max_n, sizeof *b->ot);
+    b->below = nb_malloc_array(max_n, 1);
+    b->has_ofs = nb_malloc_array(max_n, 1);
+    b->inp = nb_malloc_array(max_n, NBTF_DEC_IN * sizeof(float));
+    b->sxy = nb_malloc_array(max_n, 2 * sizeof(float));
+    b->z = nb_malloc_array(max_n, 3 * sizeof(float));
+    b->dzp = nb_malloc_array(max_n, 3 * sizeof(float));
+    b->dpos = nb_malloc_array(max_n, 2 * sizeof(float));
+    if (!b->mid || !b->ut || !b->ht || !b->ot || !b->below || !b->has_ofs || !b->inp ||
+        !b->sxy || !b->z || !b->dzp || !b->dpos) rc = NBTF_NOMEM;
+done:
+    if (rc == NBTF_OK) *out = b; else nbtf_mat_batch_free(b);
+    return rc == NBTF_NOMEM ? nb_err(rc, "batch of %zu queries", max_n) : rc;
+}
+
+/* The offset MLP buffers only exist once a material with an offset module
+ * comes through: most batches never need them. */
+static int batch_need_offset(nbtf_mat_batch *b) {
+    if (b->oin) return NBTF_OK;
+    b->oin = nb_malloc_array(b->max_n, OI * sizeof(float));
+    b->oh1 = nb_malloc_array(b->max_n, OH * sizeof(float));
+    b->oh2 = nb_malloc_array(b->max_n, OH * sizeof(float));
+    b->dmlp = nb_malloc_array((size_t)b->nthr, NBTF_OMLP_NPARAMS * sizeof(float));
+    if (!b->oin || !b->oh1 || !b->oh2 || !b->dmlp) {
+        nb_free(b->oin); nb_free(b->oh1); nb_free(b->oh2); nb_free(b->dmlp);
+        b->oin = b->oh1 = b->oh2 = b->dmlp = NULL;
+        return nb_err(NBTF_NOMEM, "offset buffers for %zu queries", b->max_n);
+    }
+    return NBTF_OK;
+}
+
+size_t nbtf_mat_batch_count(const nbtf_mat_batch *b) { return b->n; }
+const float *nbtf_mat_batch_inp(const nbtf_mat_batch *b) { return b->inp; }
+const uint8_t *nbtf_mat_batch_below(const nbtf_mat_batch *b) { return b->below; }
+size_t nb_mat_batch_bad_index(const nbtf_mat_batch *b) { return b->bad; }
+
+static int batch_bind(nbtf_mat_batch *b, const nbtf_material *const *mats, size_t nmats);
+
+static btap tap_wrap2(float u, float v, int W, int H) {
+    nbtf_tap a = nbtf_tap_wrap(u, W), c = nbtf_tap_wrap(v, H);
+    btap t;
+    t.i00 = (u32)(c.i0 * W + a.i0); t.i10 = (u32)(c.i0 * W + a.i1);
+    t.i01 = (u32)(c.i1 * W + a.i0); t.i11 = (u32)(c.i1 * W + a.i1);
+    t.tx = a.t; t.ty = c.t;
+    return t;
+}
+
+static btap tap_clamp2(float x, float y, int R) {
+    nbtf_tap a = nbtf_tap_clamp(x, R), c = nbtf_tap_clamp(y, R);
+    btap t;
+    t.i00 = (u32)(c.i0 * R + a.i0); t.i10 = (u32)(c.i0 * R + a.i1);
+    t.i01 = (u32)(c.i1 * R + a.i0); t.i11 = (u32)(c.i1 * R + a.i1);
+    t.tx = a.t; t.ty = c.t;
+    return t;
+}
+
+/* out (F) = bilinear of plane (texels, F) at t */
+static inline void gather(const float *restrict p, btap t, int F, float *restrict out) {
+    float w00 = (1 - t.tx) * (1 - t.ty), w10 = t.tx * (1 - t.ty);
+    float w01 = (1 - t.tx) * t.ty, w11 = t.tx * t.ty;
+    const float *a = p + (size_t)t.i00 * F, *b = p + (size_t)t.i10 * F;
+    const float *c = p + (size_t)t.i01 * F, *d = p + (size_t)t.i11 * F;
+    for (int k = 0; k < F; k++) out[k] = w00 * a[k] + w10 * b[k] + w01 * c[k] + w11 * d[k];
+}
+
+/* dplane (texels, F) += bilinear^T (dout (F)) */
+static inline void scatter(float *restrict dp, btap t, int F, const float *restrict dout) {
+    float w00 = (1 - t.tx) * (1 - t.ty), w10 = t.tx * (1 - t.ty);
+    float w01 = (1 - t.tx) * t.ty, w11 = t.tx * t.ty;
+    float *a = dp + (size_t)t.i00 * F, *b = dp + (size_t)t.i10 * F;
+    float *c = dp + (size_t)t.i01 * F, *d = dp + (size_t)t.i11 * F;
+    for (int k = 0; k < F; k++) {
+        a[k] += w00 * dout[k]; b[k] += w10 * dout[k];
+        c[k] += w01 * dout[k]; d[k] += w11 * dout[k];
+    }
+}
+
+/* d value / d tx and d value / d ty of the bilinear lookup, (F) each */
+static inline void gather_dt(const float *restrict p, btap t, int F,
+                             float *restrict dx, float *restrict dy) {
+    const float *a = p + (size_t)t.i00 * F, *b = p + (size_t)t.i10 * F;
+    const float *c = p + (size_t)t.i01 * F, *d = p + (size_t)t.i11 * F;
+    for (int k = 0; k < F; k++) {
+        dx[k] = (1 - t.ty) * (b[k] - a[k]) + t.ty * (d[k] - c[k]);
+        dy[k] = (1 - t.tx) * (c[k] - a[k]) + t.tx * (d[k] - b[k]);
+    }
+}
+
+static inline float lrelu(float x) { return x > 0 ? x : NBTF_LRELU_SLOPE * x; }
+
+/* depth = mlp(in (8)); h1, h2 (32) keep the hidden outputs. */
+static float omlp_fwd(const float *restrict w, const float *restrict in,
+                      float *restrict h1, float *restrict h2) {
+    for (int o = 0; o < OH; o++) {
+        float s = w[OB1 + o];
+        for (int i = 0; i < OI; i++) s += w[OW1 + o * OI + i] * in[i];
+        h1[o] = lrelu(s);
+    }
+    for (int o = 0; o < OH; o++) {
+        float s = w[OB2 + o];
+        for (int i = 0; i < OH; i++) s += w[OW2 + o * OH + i] * h1[i];
+        h2[o] = lrelu(s);
+    }
+    float s = w[OB3];
+    for (int i = 0; i < OH; i++) s += w[OW3 + i] * h2[i];
+    return s;
+}
+
+/* Given dL/ddepth g: accumulates dw (NPARAMS) and writes din (8). */
+static void omlp_bwd(const float *restrict w, const float *restrict in,
+                     const float *restrict h1, const float *restrict h2, float g,
+                     float *restrict dw, float *restrict din) {
+    float d2[OH], d1[OH];
+    dw[OB3] += g;
+    for (int i = 0; i < OH; i++) {
+        dw[OW3 + i] += g * h2[i];
+        d2[i] = g * w[OW3 + i] * (h2[i] > 0 ? 1.0f : NBTF_LRELU_SLOPE);
+    }
+    for (int i = 0; i < OH; i++) d1[i] = 0;
+    for (int o = 0; o < OH; o++) {
+        dw[OB2 + o] += d2[o];
+        for (int i = 0; i < OH; i++) {
+            dw[OW2 + o * OH + i] += d2[o] * h1[i];
+            d1[i] += d2[o] * w[OW2 + o * OH + i];
+        }
+    }
+    for (int i = 0; i < OH; i++) d1[i] *= h1[i] > 0 ? 1.0f : NBTF_LRELU_SLOPE;
+    for (int i = 0; i < OI; i++) din[i] = 0;
+    for (int o = 0; o < OH; o++) {
+        dw[OB1 + o] += d1[o];
+        for (int i = 0; i < OI; i++) {
+            dw[OW1 + o * OI + i] += d1[o] * in[i];
+            din[i] += d1[o] * w[OW1 + o * OI + i];
+        }
+    }
+}
+
+int nbtf_mat_batch_fwd(nbtf_mat_batch *b, const nbtf_material *const *mats,
+                       size_t nmats, const uint32_t *mid, const float *q, size_t N) {
+    int rc = NBTF_OK, any_ofs = 0;
+    if (N > b->max_n) return nb_err(NBTF_MISUSE, "%zu queries for a batch of %zu", N, b->max_n);
+    if (nmats == 0 || !mats) return nb_err(NBTF_MISUSE, "no materials");
+    for (size_t k = 0; k < nmats; k++) {
+        if (nbtf_material_tier(mats[k]) != nbtf_material_tier(mats[0]))
+            return nb_err(NBTF_MISUSE, "materials of one batch must share a decoder tier");
+        any_ofs |= nbtf_material_has_offset(mats[k]);
+    }
+    if (any_ofs && (rc = batch_need_offset(b)) != NBTF_OK) return rc;
+    if (mid)
+        for (size_t n = 0; n < N; n++)
+            if (mid[n] >= nmats)
+                return nb_err(NBTF_INVALID, "query %zu: material %u of %zu", n, mid[n], nmats);
+    b->n = 0;
+    if ((rc = batch_bind(b, mats, nmats)) != NBTF_OK) return rc;
+    size_t bad = SIZE_MAX;
+    #pragma omp parallel for schedule(static) reduction(min:bad)
+    for (size_t n = 0; n < N; n++) {
+        const float *qn = q + n * 8;
+        u32 m = mid ? mid[n] : 0;
+        const nbtf_material *mt = mats[m];
+        const float *p = nbtf_material_params_const(mt);
+        nbtf_material_layout lay;
+        float h[3], d[3], *in = b->inp + n * NBTF_DEC_IN;
+        int below = 0, W = nbtf_material_width(mt), H = nbtf_material_height(mt);
+        b->mid[n] = m;
+        if (!isfinite(qn[0]) || !isfinite(qn[1]) ||
+            nbtf_dir_halfdiff(qn + 2, qn + 5, h, d, &below) != NBTF_OK) {
+            bad = NB_MIN(bad, n);
+            memset(in, 0, NBTF_DEC_IN * sizeof(float));
+            b->below[n] = 1;
+            b->has_ofs[n] = 0;
+            continue;
+        }
+        nbtf_material_layout_get(mt, &lay);
+        float u = nbtf_wrap01(qn[0]), v = nbtf_wrap01(qn[1]);
+        b->below[n] = (u8)below;
+        b->has_ofs[n] = (u8)nbtf_material_has_offset(mt);
+        if (b->has_ofs[n]) {
+            /* Parallax: the MLP reads the offset feature at u and the view
+             * direction; wo is normalised (queries need not be unit). The
+             * mirrored wo of a below-horizon query keeps this finite. */
+            float wx = qn[5], wy = qn[6], wz = qn[7];
+            float wn = sqrtf(wx * wx + wy * wy + wz * wz);
+            wx /= wn; wy /= wn; wz = fabsf(wz / wn);
+            float *oi = b->oin + n * OI;
+            b->ot[n] = tap_wrap2(u, v, W, H);
+            gather(p + lay.oplane, b->ot[n], NBTF_PLANE_F, oi);
+            oi[6] = wx; oi[7] = wy;
+            float depth = omlp_fwd(p + lay.omlp, oi, b->oh1 + n * OH, b->oh2 + n * OH);
+            float iz = 1.0f / NB_MAX(wz, NBTF_OFFSET_EPS);
+            b->sxy[2 * n] = wx * iz / (float)W;
+            b->sxy[2 * n + 1] = wy * iz / (float)H;
+            u -= depth * b->sxy[2 * n];
+            v -= depth * b->sxy[2 * n + 1];
+        }
+        b->ut[n] = tap_wrap2(u, v, W, H);
+        b->ht[n] = tap_clamp2(h[0], h[1], NBTF_HPLANE_RES);
+        gather(p + lay.uplane, b->ut[n], NBTF_PLANE_F, in);
+        gather(p + lay.hplane, b->ht[n], NBTF_PLANE_F, in + NBTF_PLANE_F);
+        in[12] = d[0];
+        in[13] = d[1];
+    }
+    if (bad != SIZE_MAX) {
+        /* Redo the failing query on this thread: the detail is per thread. */
+        const float *qn = q + bad * 8;
+        float h[3], d[3];
+        int below;
+        b->bad = bad;
+        if (!isfinite(qn[0]) || !isfinite(qn[1]))
+            return nb_err(NBTF_NONFINITE, "query %zu: u or v is NaN or infinite", bad);
+        rc = nbtf_dir_halfdiff(qn + 2, qn + 5, h, d, &below);
+        char why[160];
+        snprintf(why, sizeof why, "%s", nbtf_errdetail());
+        return nb_err(rc != NBTF_OK ? rc : NBTF_INTERNAL, "query %zu: %s", bad, why);
+    }
+    b->n = N;
+    return NBTF_OK;
+}
+
+static int batch_bind(nbtf_mat_batch *b, const nbtf_material *const *mats, size_t nmats) {
+    if (nmats > b->cap_mats) {
+        const nbtf_material **m = nb_malloc_array(nmats, sizeof *m);
+        if (!m) return nb_err(NBTF_NOMEM, "batch of %zu materials", nmats);
+        nb_free(b->mats);
+        b->mats = m;
+        b->cap_mats = nmats;
+    }
+    memcpy(b->mats, mats, nmats * sizeof *mats);
+    b->nmats = nmats;
+    return NBTF_OK;
+}
+
+/* A (12) of query n: the adapter block at u' */
+static inline void adapter_at(const nbtf_mat_batch *b, size_t n, float A[NBTF_ADAPTER_F]) {
+    const nbtf_material *mt = b->mats[b->mid[n]];
+    nbtf_material_layout lay;
+    nbtf_material_layout_get(mt, &lay);
+    gather(nbtf_material_params_const(mt) + lay.adapter, b->ut[n], NBTF_ADAPTER_F, A);
+}
+
+/* zp (nb,3) = A z + B */
+void nbtf_mat_batch_adapt(const nbtf_mat_batch *b, size_t n0, size_t nb,
+                          const float *z, float *zp) {
+    for (size_t k = 0; k < nb; k++) {
+        float A[NBTF_ADAPTER_F];
+        const float *zk = z + 3 * k;
+        adapter_at(b, n0 + k, A);
+        for (int c = 0; c < 3; c++)
+            zp[3 * k + c] = A[3 * c] * zk[0] + A[3 * c + 1] * zk[1] + A[3 * c + 2] * zk[2] + A[9 + c];
+    }
+}
+
+void nbtf_mat_batch_adapt_bwd(nbtf_mat_batch *b, size_t n0, size_t nb,
+                              const float *z, const float *dzp, float *dz) {
+    for (size_t k = 0; k < nb; k++) {
+        size_t n = n0 + k;
+        float A[NBTF_ADAPTER_F];
+        const float *zk = z + 3 * k, *gk = dzp + 3 * k;
+        adapter_at(b, n, A);
+        for (int j = 0; j < 3; j++)
+            dz[3 * k + j] = A[j] * gk[0] + A[3 + j] * gk[1] + A[6 + j] * gk[2];
+        memcpy(b->z + 3 * n, zk, 3 * sizeof(float));
+        memcpy(b->dzp + 3 * n, gk, 3 * sizeof(float));
+        b->dpos[2 * n] = b->dpos[2 * n + 1] = 0;
+        if (b->has_ofs[n]) {
+            /* The adapter moves with u' too: its share of dL/du'. */
+            const nbtf_material *mt = b->mats[b->mid[n]];
+            nbtf_material_layout lay;
+            float ax[NBTF_ADAPTER_F], ay[NBTF_ADAPTER_F], gx = 0, gy = 0;
+            nbtf_material_layout_get(mt, &lay);
+            gather_dt(nbtf_material_params_const(mt) + lay.adapter, b->ut[n],
+                      NBTF_ADAPTER_F, ax, ay);
+            for (int c = 0; c < 3; c++) {
+                gx += gk[c] * (ax[3 * c] * zk[0] + ax[3 * c + 1] * zk[1] + ax[3 * c + 2] * zk[2] + ax[9 + c]);
+                gy += gk[c] * (ay[3 * c] * zk[0] + ay[3 * c + 1] * zk[1] + ay[3 * c + 2] * zk[2] + ay[9 + c]);
+            }
+            b->dpos[2 * n] = gx * (float)nbtf_material_width(mt);
+            b->dpos[2 * n + 1] = gy * (float)nbtf_material_height(mt);
+        }
+    }
+}
+
+/* Offset chain of query n: dL/du' (U-plane and adapter shares) -> dL/ddepth
+ * -> MLP weights (dw) and the offset feature (dfeat, 6). */
+static void offset_bwd(const nbtf_mat_batch *b, size_t n, const float *dinp,
+                       float *dw, float dfeat[NBTF_PLANE_F]) {
+    const nbtf_material *mt = b->mats[b->mid[n]];
+    const float *p = nbtf_material_params_const(mt);
+    nbtf_material_layout lay;
+    float ux[NBTF_PLANE_F], uy[NBTF_PLANE_F], din[OI];
+    nbtf_material_layout_get(mt, &lay);
+    gather_dt(p + lay.uplane, b->ut[n], NBTF_PLANE_F, ux, uy);
+    float gx = 0, gy = 0;
+    if (dinp)
+        for (int k = 0; k < NBTF_PLANE_F; k++) {
+            gx += dinp[n * NBTF_DEC_IN + k] * ux[k];
+            gy += dinp[n * NBTF_DEC_IN + k] * uy[k];
+        }
+    float du = gx * (float)nbtf_material_width(mt) + b->dpos[2 * n];
+    float dv = gy * (float)nbtf_material_height(mt) + b->dpos[2 * n + 1];
+    float gdepth = -(du * b->sxy[2 * n] + dv * b->sxy[2 * n + 1]);
+    omlp_bwd(p + lay.omlp, b->oin + n * OI, b->oh1 + n * OH, b->oh2 + n * OH,
+             gdepth, dw, din);
+    memcpy(dfeat, din, NBTF_PLANE_F * sizeof(float));
+}
+
+int nbtf_mat_batch_bwd(nbtf_mat_batch *b, float *const *grads, const float *dinp,
+                       unsigned what) {
+    size_t N = b->n;
+    if ((what & (NBTF_GRAD_UPLANE | NBTF_GRAD_HPLANE)) && !dinp)
+        return nb_err(NBTF_MISUSE, "plane gradients need dL/dinp");
+    int want_ofs = (what & NBTF_GRAD_OFFSET) && b->oin;
+    if (want_ofs) {
+        /* Parallel over queries when every offset query has one material
+         * (compression); the offset features' gradients go to oin[0..5]
+         * (no longer needed) and are scattered serially below. */
+        int parallel = b->nmats == 1;
+        if (parallel) {
+            memset(b->dmlp, 0, (size_t)b->nthr * NBTF_OMLP_NPARAMS * sizeof(float));
+            #pragma omp parallel num_threads(b->nthr)
+            {
+                int t = 0;
+#ifdef _OPENMP
+                t = omp_get_thread_num();
+#endif
+                float *dw = b->dmlp + (size_t)t * NBTF_OMLP_NPARAMS;
+                #pragma omp for schedule(static)
+                for (size_t n = 0; n < N; n++) {
+                    if (b->below[n] || !b->has_ofs[n]) continue;
+                    float df[NBTF_PLANE_F];
+                    offset_bwd(b, n, dinp, dw, df);
+                    memcpy(b->oin + n * OI, df, sizeof df);
+                }
+            }
+            const nbtf_material *mt = b->mats[0];
+            nbtf_material_layout lay;
+            nbtf_material_layout_get(mt, &lay);
+            if (nbtf_material_has_offset(mt))
+                for (int t = 0; t < b->nthr; t++) {
+                    float *g = grads[0] + lay.omlp;
+                    const float *dw = b->dmlp + (size_t)t * NBTF_OMLP_NPARAMS;
+                    for (int k = 0; k < NBTF_OMLP_NPARAMS; k++) g[k] += dw[k];
+                }
+        } else {
+            for (size_t n = 0; n < N; n++) {
+                if (b->below[n] || !b->has_ofs[n]) continue;
+                nbtf_material_layout lay;
+                float df[NBTF_PLANE_F];
+                nbtf_material_layout_get(b->mats[b->mid[n]], &lay);
+                offset_bwd(b, n, dinp, grads[b->mid[n]] + lay.omlp, df);
+                memcpy(b->oin + n * OI, df, sizeof df);
+            }
+        }
+    }
+    for (size_t n = 0; n < N; n++) {
+        if (b->below[n]) continue;
+        nbtf_material_layout lay;
+        float *g = grads[b->mid[n]];
+        nbtf_material_layout_get(b->mats[b->mid[n]], &lay);
+        if (what & NBTF_GRAD_UPLANE)
+            scatter(g + lay.uplane, b->ut[n], NBTF_PLANE_F, dinp + n * NBTF_DEC_IN);
+        if (what & NBTF_GRAD_HPLANE)
+            scatter(g + lay.hplane, b->ht[n], NBTF_PLANE_F, dinp + n * NBTF_DEC_IN + NBTF_PLANE_F);
+        if (what & NBTF_GRAD_ADAPTER) {
+            float dA[NBTF_ADAPTER_F];
+            const float *zn = b->z + 3 * n, *gn = b->dzp + 3 * n;
+            for (int c = 0; c < 3; c++) {
+                for (int j = 0; j < 3; j++) dA[3 * c + j] = gn[c] * zn[j];
+                dA[9 + c] = gn[c];
+            }
+            scatter(g + lay.adapter, b->ut[n], NBTF_ADAPTER_F, dA);
+        }
+        if (want_ofs && b->has_ofs[n])
+            scatter(g + lay.oplane, b->ot[n], NBTF_PLANE_F, b->oin + n * OI);
+    }
+    return NBTF_OK;
+}
+
+/* ---- Blur ---- */
+
+static int blur_radius(float sigma) { return (int)ceilf(3.0f * sigma); }
+
+/* One 1-D pass along an axis of length L for `lines` lines: element e of
+ * line l at base(l) + e*es, F channels contiguous. adj = 0: out = g * in
+ * (reads padded input); adj = 1: in += g^T out. pad holds (L + 2R) * F. */
+static void pass1d(const float *src, float *dst, int L, size_t es, size_t base,
+                   int F, const float *g, int R, int wrap, int adj, float *pad) {
+    int P = L + 2 * R;
+    if (!adj) {
+        for (int p = 0; p < P; p++) {
+            int e = p - R;
+            if (wrap) e = ((e % L) + L) % L;
+            else e = e < 0 ? 0 : e >= L ? L - 1 : e;
+            memcpy(pad + (size_t)p * F, src + base + (size_t)e * es, (size_t)F * sizeof(float));
+        }
+        for (int e = 0; e < L; e++) {
+            float *o = dst + base + (size_t)e * es;
+            for (int c = 0; c < F; c++) o[c] = 0;
+            for (int k = -R; k <= R; k++) {
+                const float *pp = pad + (size_t)(e + R + k) * F;
+                float w = g[k + R];
+                for (int c = 0; c < F; c++) o[c] += w * pp[c];
+            }
+        }
+    } else {
+        memset(pad, 0, (size_t)P * F * sizeof(float));
+        for (int e = 0; e < L; e++) {
+            const float *o = src + base + (size_t)e * es;
+            for (int k = -R; k <= R; k++) {
+                float *pp = pad + (size_t)(e + R + k) * F;
+                float w = g[k + R];
+                for (int c = 0; c < F; c++) pp[c] += w * o[c];
+            }
+        }
+        for (int p = 0; p < P; p++) {
+            int e = p - R;
+            if (wrap) e = ((e % L) + L) % L;
+            else e = e < 0 ? 0 : e >= L ? L - 1 : e;
+            float *d = dst + base + (size_t)e * es;
+            for (int c = 0; c < F; c++) d[c] += pad[(size_t)p * F + c];
+        }
+    }
+}
+
+/* forward: out = By(Bx(in)); adjoint: din += Bx^T(By^T(dout)) */
+static int blur2d(const float *in, float *out, int W, int H, int F, float sigma,
+                  int wrap, int adj) {
+    size_t T = (size_t)W * H;
+    float *tmp = NULL, *g = NULL, *pads = NULL;
+    int rc = NBTF_OK, nthr = 1;
+    if (W < 1 || H < 1 || F < 1) return nb_err(NBTF_INVALID, "blur of an empty plane");
+    if (!(sigma >= 1e-3f)) {
+        if (adj) for (size_t i = 0; i < T * F; i++) out[i] += in[i];
+        else memcpy(out, in, T * F * sizeof(float));
+        return NBTF_OK;
+    }
+    if (sigma > 1e4f) sigma = 1e4f;
+    int R = blur_radius(sigma);
+#ifdef _OPENMP
+    nthr = omp_get_max_threads();
+#endif
+    size_t padn = (size_t)(NB_MAX(W, H) + 2 * R) * F;
+    tmp = nb_calloc(T * F, sizeof(float));
+    g = nb_malloc_array((size_t)2 * R + 1, sizeof(float));
+    pads = nb_malloc_array(padn * nthr, sizeof(float));
+    if (!tmp || !g || !pads) { rc = nb_err(NBTF_NOMEM, "blur buffers"); goto done; }
+    double s = 0;
+    for (int k = -R; k <= R; k++) s += exp(-0.5 * (double)k * k / ((double)sigma * sigma));
+    for (int k = -R; k <= R; k++)
+        g[k + R] = (float)(exp(-0.5 * (double)k * k / ((double)sigma * sigma)) / s);
+    if (!adj) {
+        #pragma omp parallel for schedule(static) num_threads(nthr)
+        for (int y = 0; y < H; y++) {
+            int t = 0;
+#ifdef _OPENMP
+            t = omp_get_thread_num();
+#endif
+            pass1d(in, tmp, W, F, (size_t)y * W * F, F, g, R, wrap, 0, pads + padn * t);
+        }
+        #pragma omp parallel for schedule(static) num_threads(nthr)
+        for (int x = 0; x < W; x++) {
+            int t = 0;
+#ifdef _OPENMP
+            t = omp_get_thread_num();
+#endif
+            pass1d(tmp, out, H, (size_t)W * F, (size_t)x * F, F, g, R, wrap, 0, pads + padn * t);
+        }
+    } else {
+        #pragma omp parallel for schedule(static) num_threads(nthr)
+        for (int x = 0; x < W; x++) {
+            int t = 0;
+#ifdef _OPENMP
+            t = omp_get_thread_num();
+#endif
+            pass1d(in, tmp, H, (size_t)W * F, (size_t)x * F, F, g, R, wrap, 1, pads + padn * t);
+        }
+        #pragma omp parallel for schedule(static) num_threads(nthr)
+        for (int y = 0; y < H; y++) {
+            int t = 0;
+#ifdef _OPENMP
+            t = omp_get_thread_num();
+#endif
+            pass1d(tmp, out, W, F, (size_t)y * W * F, F, g, R, wrap, 1, pads + padn * t);
+        }
+    }
+done:
+    nb_free(tmp); nb_free(g); nb_free(pads);
+    return rc;
+}
+
+int nbtf_plane_blur(const float *in, float *out, int W, int H, int F, float sigma, int wrap) {
+    return blur2d(in, out, W, H, F, sigma, wrap, 0);
+}
+
+int nbtf_plane_blur_adj(const float *dout, float *din, int W, int H, int F,
+                        float sigma, int wrap) {
+    return blur2d(dout, din, W, H, F, sigma, wrap, 1);
+}

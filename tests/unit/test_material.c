@@ -1,0 +1,253 @@
+/* test_material.c -- the material object and batched evaluation: exact
+ * texel-centre lookups against a hand-built decoder input, the adapter in
+ * log space, below-horizon zeros, NaN/Inf rejection with the caller's
+ * index (across evaluation chunks), thread-count independence, a fresh
+ * offset module being a no-op, decoder matching, allocation faults. */
+#include <string.h>
+#include "harness.h"
+#include "nb_int.h"
+
+static uint64_t rs = 99;
+static float rndpm(float a) {
+    rs ^= rs << 13; rs ^= rs >> 7; rs ^= rs << 17;
+    return (float)(((double)(rs >> 11) / 9007199254740992.0 * 2 - 1) * a);
+}
+
+static void fill(nbtf_material *m) {
+    nbtf_material_layout l;
+    nbtf_material_layout_get(m, &l);
+    float *p = nbtf_material_params(m);
+    for (size_t i = 0; i < l.n_uplane; i++) p[l.uplane + i] = rndpm(1);
+    for (size_t i = 0; i < l.n_hplane; i++) p[l.hplane + i] = rndpm(1);
+    for (size_t i = 0; i < l.n_oplane; i++) p[l.oplane + i] = rndpm(1);
+    for (size_t i = 0; i < l.n_adapter; i++) p[l.adapter + i] = rndpm(0.7f);
+}
+
+static void dir(float th, float ph, float *w) {
+    w[0] = sinf(th) * cosf(ph); w[1] = sinf(th) * sinf(ph); w[2] = cosf(th);
+}
+
+static void test_texel_centre(nbtf_decoder *dec) {
+    nbtf_material *m = NULL;
+    const int W = 7, H = 5;
+    CHECK_RC(nbtf_material_new(W, H, 0, NBTF_TIER_SMALL, 0, &m), NBTF_OK);
+    fill(m);
+    nbtf_material_layout l;
+    nbtf_material_layout_get(m, &l);
+    const float *p = nbtf_material_params_const(m);
+    /* wi = wo = normal: h = (0,0,1), the H-plane lookup at the centre of
+     * the 20x20 grid (between cells 9 and 10), d = wi -> d.xy = 0. */
+    for (int y = 0; y < H; y++)
+        for (int x = 0; x < W; x++) {
+            float q[8] = { (x + 0.5f) / W + 3, (y + 0.5f) / H - 2, 0, 0, 1, 0, 0, 1 };
+            float rgb[3], inp[14], z[3];
+            CHECK_RC(nbtf_material_eval(m, dec, q, 1, rgb), NBTF_OK);
+            const float *u = p + l.uplane + (size_t)(y * W + x) * 6;
+            for (int k = 0; k < 6; k++) {
+                inp[k] = u[k];
+                const float *h = p + l.hplane;
+                inp[6 + k] = 0.25f * (h[(9 * 20 + 9) * 6 + k] + h[(9 * 20 + 10) * 6 + k] +
+                                      h[(10 * 20 + 9) * 6 + k] + h[(10 * 20 + 10) * 6 + k]);
+            }
+            inp[12] = inp[13] = 0;
+            CHECK_RC(nbtf_decoder_forward(dec, inp, z, 1), NBTF_OK);
+            const float *A = p + l.adapter + (size_t)(y * W + x) * 12;
+            for (int c = 0; c < 3; c++) {
+                float zp = A[3 * c] * z[0] + A[3 * c + 1] * z[1] + A[3 * c + 2] * z[2] + A[9 + c];
+                CHECK_NEAR(rgb[c], zp > 0 ? expm1f(zp) : 0.0f, 1e-5, 1e-4);
+            }
+        }
+    nbtf_material_free(m);
+}
+
+static void test_grey_and_below(nbtf_decoder *dec) {
+    nbtf_material *m = NULL;
+    CHECK_RC(nbtf_material_new(4, 4, 0, NBTF_TIER_SMALL, 0, &m), NBTF_OK);
+    nbtf_material_layout l;
+    nbtf_material_layout_get(m, &l);
+    float *p = nbtf_material_params(m);
+    for (size_t i = 0; i < l.n_planes; i++) p[i] = rndpm(1);
+    enum { N = 64 };
+    float q[N * 8], rgb[N * 3], z[N * 3];
+    for (int n = 0; n < N; n++) {
+        q[8 * n] = rndpm(2); q[8 * n + 1] = rndpm(2);
+        dir(0.1f + 1.4f * (n % 8) / 8, n * 0.7f, q + 8 * n + 2);
+        dir(0.05f + 1.4f * (n / 8) / 8, n * 1.3f, q + 8 * n + 5);
+    }
+    q[8 * 5 + 4] = -0.2f;           /* wi below */
+    q[8 * 9 + 7] = -1e-3f;          /* wo just below */
+    CHECK_RC(nbtf_material_eval(m, dec, q, N, rgb), NBTF_OK);
+    for (int n = 0; n < N; n++) {
+        CHECK(rgb[3 * n] == rgb[3 * n + 1] && rgb[3 * n] == rgb[3 * n + 2]);  /* grey */
+        CHECK(rgb[3 * n] >= 0 && isfinite(rgb[3 * n]));
+    }
+    CHECK(rgb[15] == 0 && rgb[16] == 0 && rgb[17] == 0);
+    CHECK(rgb[27] == 0 && rgb[28] == 0 && rgb[29] == 0);
+    /* the grey channel is the mean of the decoder's z */
+    nbtf_mat_batch *b = NULL;
+    const nbtf_material *mm[1] = { m };
+    CHECK_RC(nbtf_mat_batch_new(N, &b), NBTF_OK);
+    CHECK_RC(nbtf_mat_batch_fwd(b, mm, 1, NULL, q, N), NBTF_OK);
+    CHECK_RC(nbtf_decoder_forward(dec, nbtf_mat_batch_inp(b), z, N), NBTF_OK);
+    for (int n = 0; n < N; n++) {
+        if (n == 5 || n == 9) continue;
+        float mz = (z[3 * n] + z[3 * n + 1] + z[3 * n + 2]) / 3;
+        CHECK_NEAR(rgb[3 * n], mz > 0 ? expm1f(mz) : 0, 1e-5, 1e-4);
+    }
+    nbtf_mat_batch_free(b);
+    nbtf_material_free(m);
+}
+
+static void test_bad_queries(nbtf_decoder *dec) {
+    nbtf_material *m = NULL;
+    size_t N = 40000;              /* spans three evaluation chunks */
+    float *q = malloc(N * 8 * 4), *rgb = malloc(N * 3 * 4);
+    CHECK_RC(nbtf_material_new(8, 8, 1, NBTF_TIER_SMALL, 3, &m), NBTF_OK);
+    fill(m);
+    for (size_t n = 0; n < N; n++) {
+        q[8 * n] = rndpm(1e3f); q[8 * n + 1] = rndpm(5);
+        dir(0.3f, (float)n, q + 8 * n + 2);
+        dir(0.7f, (float)n * 0.3f, q + 8 * n + 5);
+    }
+    CHECK_RC(nbtf_material_eval(m, dec, q, N, rgb), NBTF_OK);
+    float keep = q[8 * 33333 + 6];
+    q[8 * 33333 + 6] = NAN;
+    CHECK_RC(nbtf_material_eval(m, dec, q, N, rgb), NBTF_NONFINITE);
+    CHECK(strstr(nbtf_errdetail(), "query 33333") != NULL);
+    q[8 * 33333 + 6] = keep;
+    q[8 * 20001] = INFINITY;
+    CHECK_RC(nbtf_material_eval(m, dec, q, N, rgb), NBTF_NONFINITE);
+    CHECK(strstr(nbtf_errdetail(), "query 20001") != NULL);
+    q[8 * 20001] = 0.5f;
+    q[8 * 7 + 2] = q[8 * 7 + 3] = q[8 * 7 + 4] = 0;
+    CHECK_RC(nbtf_material_eval(m, dec, q, N, rgb), NBTF_INVALID);
+    CHECK(strstr(nbtf_errdetail(), "query 7") != NULL);
+    dir(0.3f, 7.0f, q + 8 * 7 + 2);
+    /* results do not depend on the thread count or on N */
+    float *r1 = malloc(N * 3 * 4);
+    CHECK_RC(nbtf_material_eval(m, dec, q, N, rgb), NBTF_OK);
+    int nt = nbtf_get_threads();
+    nbtf_set_threads(1);
+    CHECK_RC(nbtf_material_eval(m, dec, q, N, r1), NBTF_OK);
+    nbtf_set_threads(nt);
+    CHECK(memcmp(rgb, r1, N * 3 * 4) == 0);
+    CHECK_RC(nbtf_material_eval(m, dec, q + 8 * 1000, 17, r1), NBTF_OK);
+    CHECK(memcmp(rgb + 3 * 1000, r1, 17 * 3 * 4) == 0);
+    CHECK_RC(nbtf_material_eval(m, dec, q, 0, r1), NBTF_OK);
+    free(q); free(rgb); free(r1);
+    nbtf_material_free(m);
+}
+
+static void test_offset_noop(nbtf_decoder *dec) {
+    /* a fresh offset module has depth 0: same values as without one */
+    nbtf_material *a = NULL, *b = NULL;
+    CHECK_RC(nbtf_material_new(6, 6, 1, NBTF_TIER_SMALL, 11, &a), NBTF_OK);
+    fill(a);
+    CHECK_RC(nbtf_material_drop_offset(a, &b), NBTF_OK);
+    CHECK(nbtf_material_has_offset(a) && !nbtf_material_has_offset(b));
+    CHECK(nbtf_material_floats_per_texel(a) == 24 && nbtf_material_floats_per_texel(b) == 18);
+    enum { N = 200 };
+    float q[N * 8], ra[N * 3], rb[N * 3];
+    for (int n = 0; n < N; n++) {
+        q[8 * n] = rndpm(3); q[8 * n + 1] = rndpm(3);
+        dir(1.2f * n / N, n * 0.37f, q + 8 * n + 2);
+        dir(1.5f * (N - n) / N, n * 0.91f, q + 8 * n + 5);
+    }
+    CHECK_RC(nbtf_material_eval(a, dec, q, N, ra), NBTF_OK);
+    CHECK_RC(nbtf_material_eval(b, dec, q, N, rb), NBTF_OK);
+    CHECK(memcmp(ra, rb, sizeof ra) == 0);
+    /* a nonzero depth moves the lookup along wo: the result changes */
+    nbtf_material_layout l;
+    nbtf_material_layout_get(a, &l);
+    nbtf_material_params(a)[l.omlp + NBTF_OMLP_NPARAMS - 1] = 2.0f;   /* b3: depth 2 texels */
+    CHECK_RC(nbtf_material_eval(a, dec, q, N, ra), NBTF_OK);
+    CHECK(memcmp(ra, rb, sizeof ra) != 0);
+    /* ... and equals a shifted lookup without offset: u' = u - 2 wo.xy/wo.z/W */
+    float q2[8 * 4], r2[3 * 4], r3[3 * 4];
+    for (int n = 0; n < 4; n++) {
+        memcpy(q2 + 8 * n, q + 8 * (n * 40 + 5), 32);
+        float *wo = q2 + 8 * n + 5;
+        float nn = sqrtf(wo[0] * wo[0] + wo[1] * wo[1] + wo[2] * wo[2]);
+        float iz = 1 / fmaxf(wo[2] / nn, NBTF_OFFSET_EPS);
+        q2[8 * n] = nbtf_wrap01(q2[8 * n]) - 2 * wo[0] / nn * iz / 6;
+        q2[8 * n + 1] = nbtf_wrap01(q2[8 * n + 1]) - 2 * wo[1] / nn * iz / 6;
+    }
+    /* b's adapter equals a's, and a samples the adapter at u' too */
+    CHECK_RC(nbtf_material_eval(b, dec, q2, 4, r2), NBTF_OK);
+    for (int n = 0; n < 4; n++) memcpy(r3 + 3 * n, ra + 3 * (n * 40 + 5), 12);
+    for (int i = 0; i < 12; i++) CHECK_NEAR(r2[i], r3[i], 1e-4, 1e-3);
+    nbtf_material_free(a);
+    nbtf_material_free(b);
+}
+
+static void test_decoder_binding(void) {
+    nbtf_decoder *d1 = NULL, *d2 = NULL, *dp = NULL;
+    nbtf_material *m = NULL, *c = NULL;
+    CHECK_RC(nbtf_decoder_new(NBTF_TIER_SMALL, 1, &d1), NBTF_OK);
+    CHECK_RC(nbtf_decoder_new(NBTF_TIER_SMALL, 2, &d2), NBTF_OK);
+    CHECK_RC(nbtf_decoder_new(NBTF_TIER_MEDIUM, 1, &dp), NBTF_OK);
+    CHECK_RC(nbtf_material_new(2, 3, 0, NBTF_TIER_SMALL, 0, &m), NBTF_OK);
+    CHECK_RC(nbtf_material_check_decoder(m, d2), NBTF_OK);      /* unset hash: any */
+    CHECK_RC(nbtf_material_set_decoder(m, d1, 0), NBTF_OK);
+    CHECK(nbtf_material_decoder_hash(m) == nbtf_decfile_hash(d1));
+    CHECK(nbtf_decfile_hash(d1) != nbtf_decfile_hash(d2));
+    CHECK_RC(nbtf_material_check_decoder(m, d1), NBTF_OK);
+    CHECK_RC(nbtf_material_check_decoder(m, d2), NBTF_CONFLICT);
+    CHECK_RC(nbtf_material_check_decoder(m, dp), NBTF_CONFLICT);
+    CHECK_RC(nbtf_material_set_decoder(m, dp, 0), NBTF_CONFLICT);
+    float q[8] = { 0.1f, 0.2f, 0, 0, 1, 0.3f, 0, 0.9f }, rgb[3];
+    CHECK_RC(nbtf_material_eval(m, NULL, q, 1, rgb), NBTF_MISUSE);
+    CHECK_RC(nbtf_material_eval(m, dp, q, 1, rgb), NBTF_CONFLICT);
+    CHECK_RC(nbtf_material_set_decoder(m, d1, 1), NBTF_OK);
+    CHECK(nbtf_material_embedded_decoder(m) != NULL);
+    CHECK_RC(nbtf_material_eval(m, NULL, q, 1, rgb), NBTF_OK);
+    CHECK_RC(nbtf_material_clone(m, &c), NBTF_OK);
+    float rgb2[3];
+    CHECK_RC(nbtf_material_eval(c, NULL, q, 1, rgb2), NBTF_OK);
+    CHECK(memcmp(rgb, rgb2, 12) == 0);
+    CHECK_RC(nbtf_material_new(0, 3, 0, NBTF_TIER_SMALL, 0, &c), NBTF_RANGE);
+    CHECK_RC(nbtf_material_new(20000, 3, 0, NBTF_TIER_SMALL, 0, &c), NBTF_RANGE);
+    nbtf_material_free(c);
+    nbtf_material_free(m);
+    nbtf_decoder_free(d1); nbtf_decoder_free(d2); nbtf_decoder_free(dp);
+}
+
+static void test_faults(nbtf_decoder *dec) {
+    size_t used0 = nb_mem_used();
+    float q[8 * 3] = { 0.1f, 0.2f, 0, 0, 1, 0.3f, 0, 0.9f, 0.5f, 0.5f, 0.3f, 0, 0.9f, 0, 0, 1,
+                       0.9f, 0.1f, 0, 0.1f, 1, 0.3f, 0.3f, 0.9f }, rgb[9];
+    for (int k = 0; ; k++) {
+        nbtf_material *m = NULL, *c = NULL;
+        nb_fault_fail_alloc_after(k);
+        int rc = nbtf_material_new(5, 5, 1, NBTF_TIER_SMALL, 0, &m);
+        if (rc == NBTF_OK) rc = nbtf_material_set_decoder(m, dec, 1);
+        if (rc == NBTF_OK) rc = nbtf_material_clone(m, &c);
+        if (rc == NBTF_OK) rc = nbtf_material_eval(c, NULL, q, 3, rgb);
+        nb_fault_off();
+        nbtf_material_free(m);
+        nbtf_material_free(c);
+        CHECK(nb_mem_used() == used0);
+        if (rc == NBTF_OK) break;
+        CHECK(rc == NBTF_NOMEM);
+        if (k > 100) { CHECK(0); break; }
+    }
+}
+
+int main(void) {
+    nbtf_decoder *dec = NULL;
+    nbtf_init();
+    CHECK_RC(nbtf_decoder_new(NBTF_TIER_SMALL, 42, &dec), NBTF_OK);
+    /* a random decoder outputs z near 0; lift it so expm1 is exercised */
+    float *p = nbtf_decoder_params(dec);
+    size_t np = nbtf_decoder_nparams(dec);
+    p[np - 3] = 1.0f; p[np - 2] = 0.5f; p[np - 1] = 0.8f;
+    nbtf_decoder_params_changed(dec);
+    test_texel_centre(dec);
+    test_grey_and_below(dec);
+    test_bad_queries(dec);
+    test_offset_noop(dec);
+    test_decoder_binding();
+    test_faults(dec);
+    nbtf_decoder_free(dec);
+    TEST_MAIN_END();
+}
