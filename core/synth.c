@@ -159,6 +159,14 @@ static void eval_hf(const nbtf_synth *s, float u, float v, const float wi[3],
     float hit[3], n[3];
     nb_hf_trace(&s->hf, u, v, wo, hit);
     nb_hf_normal(&s->hf, hit[0], hit[1], n);
+    /* A grazing ray can hit just behind a crest where the (one-cell
+     * smoothed) normal faces away from it: bend the normal until it faces
+     * the viewer a little, instead of leaving a black speck. */
+    float nwo = nb_dot3(n, wo);
+    if (nwo < 0.05f) {
+        for (int c = 0; c < 3; c++) n[c] += (0.05f - nwo) * wo[c];
+        nb_norm3(n);
+    }
     float ndl = nb_dot3(n, wi);
     if (ndl <= 0.0f) return;
     float vis = nb_hf_shadow(&s->hf, hit, n, wi);

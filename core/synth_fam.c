@@ -344,7 +344,9 @@ void nb_fam_velvet_point(const nbtf_synth *s, float u, float v, nb_sp *sp) {
     sp->sheen_a = nb_lerpf(p->a_lo, p->a_hi, g);
     nb_fbm(u, v, p->p0 * 2, 4, s->ns + 2, d);     /* crushed pile */
     float a = p->bump / (float)(p->p0 * 2) * (motif > 0.5f ? -0.5f : 1.0f);
-    bump(sp, a * d[0], a * d[1], p->bump);
+    /* The pile tilts fibres, it is not a bumpy surface: little masking,
+     * so the grazing sheen (the point of velvet) survives. */
+    bump(sp, a * d[0], a * d[1], 0.1f);
     sp->sigma = 0.5f;
 }
 
@@ -431,7 +433,9 @@ void nb_fam_metallic_flakes_point(const nbtf_synth *s, float u, float v, nb_sp *
  * yarn is a cylinder (normal tilts across it), fibres twisted about the
  * yarn axis give an anisotropic lobe along the fibre, gaps darken */
 void nb_fam_woven_init(nbtf_synth *s, nb_rng *r) {
-    palette_any(r, s->p.c);
+    float h = nb_rng_f(r);
+    colour(r, s->p.c[0], h, h + 0.05f, 0.3f, 0.9f, 0.5f, 0.95f);            /* warp */
+    colour(r, s->p.c[1], h + 0.3f, h + 0.7f, 0.1f, 0.9f, 0.4f, 0.95f);      /* weft */
     s->p.mode = nb_rng_int(r, 0, 2);
     s->p.p0 = nb_rng_int(r, 8, 24);
     s->p.a_lo = nb_rng_in(r, 0.05f, 0.15f);
@@ -524,8 +528,8 @@ void nb_fam_leather_point(const nbtf_synth *s, float u, float v, nb_sp *sp) {
 /* stones: cobbles (Worley cells, domed) in sand/mortar */
 void nb_fam_stones_init(nbtf_synth *s, nb_rng *r) {
     float h = nb_rng_in(r, 0.0f, 0.15f);
-    colour(r, s->p.c[0], h, h + 0.1f, 0.05f, 0.35f, 0.3f, 0.7f);
-    colour(r, s->p.c[1], h + 0.5f, h + 0.6f, 0.05f, 0.3f, 0.3f, 0.7f);
+    colour(r, s->p.c[0], h, h + 0.1f, 0.05f, 0.35f, 0.5f, 0.85f);
+    colour(r, s->p.c[1], h + 0.5f, h + 0.6f, 0.05f, 0.3f, 0.45f, 0.8f);
     colour(r, s->p.c[2], 0.08f, 0.12f, 0.2f, 0.4f, 0.4f, 0.7f);   /* sand */
     s->p.p0 = nb_rng_int(r, 4, 9);
     s->p.k[0] = nb_rng_in(r, 0.025f, 0.05f);     /* height of a stone */
@@ -536,8 +540,10 @@ float nb_fam_stones_height(const nbtf_synth *s, float u, float v) {
     nb_cell c;
     nb_worley(u, v, s->p.p0, s->ns, 0.8f, &c);
     float e = c.f2 - c.f1;
-    float dome = nb_smooth(s->p.k[1] * 0.5f, s->p.k[1] * 0.5f + 0.45f, e);
-    dome = sqrtf(dome);
+    /* Rounded top (distance to the seed) times a soft rim (distance to the
+     * cell edge): the product keeps the F2-F1 creases off the tops. */
+    float rim = sqrtf(nb_smooth(s->p.k[1] * 0.5f, s->p.k[1] * 0.5f + 0.3f, e));
+    float dome = rim * (1.0f - 0.6f * nb_clampf(c.f1 * c.f1, 0.0f, 1.0f));
     float rough = nb_fbm(u, v, s->p.p0 * 4, 3, s->ns + 1, NULL);
     float hs = 0.7f + 0.3f * hash01(s->ns, c.id, 5);
     return s->p.k[0] * (dome * hs * (0.9f + 0.1f * rough) + 0.05f * rough);

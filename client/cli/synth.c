@@ -1,0 +1,377 @@
+/* synth.c -- nbtf synth: synthetic BTF sample sets, contact sheets and
+ * synthetic capture sets (DESIGN.md §4) from the families of core/synth.h.
+ *
+ *   nbtf synth --list
+ *   nbtf synth FAMILY [--res N] [--spt K] [--seed S] [-o out.nbs]
+ *                     [--views DIR_OR_PREFIX]
+ *                     [--capture N_PHOTOS --out DIR [--size-cm 6.848]
+ *                      [--photo-res 256] [--cameras FILE] [--intensity I]]
+ *
+ * Sample sets are generated and written in chunks of texels, so memory
+ * stays at one chunk whatever the size. */
+#include <errno.h>
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/stat.h>
+#include <time.h>
+#include "cli.h"
+#include "frames.h"
+
+#define CHUNK_RECORDS (1u << 20)        /* 44 MiB of records per chunk */
+#define MAX_PHOTOS 256
+
+static void usage(FILE *f) {
+    fprintf(f,
+        "usage: nbtf synth --list\n"
+        "       nbtf synth FAMILY [--res N] [--spt K] [--seed S] [-o out.nbs]\n"
+        "                  [--views DIR_OR_PREFIX]\n"
+        "                  [--capture N_PHOTOS --out DIR [--size-cm 6.848] [--photo-res 256]\n"
+        "                   [--cameras FILE] [--intensity I]] [--quiet]\n"
+        "  --res N         texels per side (default 128)\n"
+        "  --spt K         random samples per texel (default 64)\n"
+        "  --seed S        material seed (default 1); samples use a stream derived from it\n"
+        "  -o FILE         write the NBS1 sample set\n"
+        "  --views P       contact sheet: P.exr + P.png (P a directory: P/FAMILY_views.*)\n"
+        "  --capture N     N rectified flash photos + capture.json + truth.nbs into --out\n"
+        "  --cameras FILE  lines 'cx cy cz [lx ly lz]' in cm (default: a spiral, theta\n"
+        "                  5..60 deg, 30..50 cm, light collocated with the camera)\n"
+        "  --intensity I   point-light intensity (default 2500: white Lambert ~0.5 at 40 cm)\n");
+}
+
+static double now(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return ts.tv_sec + ts.tv_nsec * 1e-9;
+}
+
+static int parse_long(const char *s, long lo, long hi, long *out) {
+    char *e;
+    errno = 0;
+    long v = strtol(s, &e, 0);
+    if (errno || e == s || *e || v < lo || v > hi) return 0;
+    *out = v;
+    return 1;
+}
+
+static int parse_float(const char *s, float lo, float hi, float *out) {
+    char *e;
+    errno = 0;
+    float v = strtof(s, &e);
+    if (errno || e == s || *e || !(v >= lo && v <= hi)) return 0;
+    *out = v;
+    return 1;
+}
+
+static void list(void) {
+    for (size_t i = 0; i < nbtf_synth_family_count(); i++)
+        printf("%-16s %-12s %s\n", nbtf_synth_family_name(i), nbtf_synth_family_kind(i),
+               nbtf_synth_family_desc(i));
+}
+
+/* Samples in chunks of texels straight into the writer. */
+static int write_samples(const nbtf_synth *s, int spt, uint64_t seed, const char *path,
+                         int quiet, const char *fam) {
+    nbtf_nbs_writer *w = NULL;
+    float *rec = NULL;
+    int rc, res = nbtf_synth_res(s);
+    size_t nt = (size_t)res * res, per = CHUNK_RECORDS / (size_t)spt;
+    if (per < 1) per = 1;
+    if (per > nt) per = nt;
+    if ((rec = malloc(per * (size_t)spt * NBTF_NBS_RECORD * sizeof(float))) == NULL) {
+        rc = NBTF_NOMEM;
+        cli_fail("synth", "chunk buffer", rc);
+        goto done;
+    }
+    if ((rc = nbtf_nbs_create(path, (uint32_t)res, (uint32_t)res, &w)) != NBTF_OK) {
+        cli_fail("synth", path, rc);
+        goto done;
+    }
+    double t0 = now(), tgen = 0;
+    for (size_t t = 0; t < nt; t += per) {
+        size_t n = nt - t < per ? nt - t : per;
+        double g0 = now();
+        nbtf_synth_samples_range(s, spt, seed, t, n, rec);
+        tgen += now() - g0;
+        if ((rc = nbtf_nbs_write(w, rec, n * (size_t)spt)) != NBTF_OK) {
+            cli_fail("synth", path, rc);
+            goto done;
+        }
+    }
+    rc = nbtf_nbs_finish(w);
+    w = NULL;
+    if (rc != NBTF_OK) { cli_fail("synth", path, rc); goto done; }
+    if (!quiet) {
+        double ns = (double)nt * spt;
+        fprintf(stderr, "synth %s: %dx%d texels x %d = %.0f samples in %.2f s "
+                "(generation %.3g samples/s, total %.3g samples/s) -> %s\n",
+                fam, res, res, spt, ns, now() - t0, ns / (tgen > 0 ? tgen : 1e-9),
+                ns / (now() - t0), path);
+    }
+done:
+    if (w) nbtf_nbs_abort(w);
+    free(rec);
+    return rc;
+}
+
+/* ---- contact sheet ---- */
+
+static const struct { float ti, pi, to, po; const char *what; } views[] = {
+    {  0,   0,  0,   0, "normal incidence (mirror, wi = wo)" },
+    { 30,   0, 30, 180, "specular 30" },
+    { 60,   0, 60, 180, "specular 60" },
+    { 80,   0, 80, 180, "grazing specular 80" },
+    { 45,   0,  0,   0, "light 45, view normal" },
+    {  0,   0, 45,   0, "light normal, view 45" },
+    { 80,   0,  0,   0, "grazing light 80, view normal (shadows)" },
+    { 45,   0, 80,   0, "grazing view 80 (parallax, masking)" },
+    { 45,  90, 45,  90, "wi = wo 45 (retro)" },
+    { 70,  45, 70,  45, "wi = wo 70" },
+    { 45,   0, 45,  90, "light 45 az 0, view 45 az 90" },
+    { 60,   0, 30, 120, "light 60, view 30 az 120" },
+};
+#define SHEET_COLS 4
+
+static void dir_of(float theta_deg, float phi_deg, float w[3]) {
+    float t = theta_deg * (float)M_PI / 180.0f, p = phi_deg * (float)M_PI / 180.0f;
+    w[0] = sinf(t) * cosf(p);
+    w[1] = sinf(t) * sinf(p);
+    w[2] = cosf(t);
+}
+
+static int is_dir(const char *p) {
+    struct stat st;
+    size_t n = strlen(p);
+    return (n && p[n - 1] == '/') || (stat(p, &st) == 0 && S_ISDIR(st.st_mode));
+}
+
+static int write_views(const nbtf_synth *s, const char *arg, const char *fam, int quiet) {
+    nbtf_image img = { 0 }, png = { 0 };
+    float *tile = NULL;
+    char path[4096];
+    int rc;
+    int nv = (int)(sizeof views / sizeof views[0]), rows = (nv + SHEET_COLS - 1) / SHEET_COLS;
+    int res = nbtf_synth_res(s), t = res < 64 ? 64 : res > 256 ? 256 : res, gap = 4;
+    int W = SHEET_COLS * t + (SHEET_COLS + 1) * gap, H = rows * t + (rows + 1) * gap;
+    if ((rc = nbtf_image_alloc(&img, W, H, 3)) != NBTF_OK ||
+        (rc = nbtf_image_alloc(&png, W, H, 3)) != NBTF_OK ||
+        (tile = malloc((size_t)t * t * 3 * sizeof(float))) == NULL) {
+        if (rc == NBTF_OK) rc = NBTF_NOMEM;
+        cli_fail("synth", "contact sheet", rc);
+        goto done;
+    }
+    for (int k = 0; k < nv; k++) {
+        float wi[3], wo[3];
+        dir_of(views[k].ti, views[k].pi, wi);
+        dir_of(views[k].to, views[k].po, wo);
+        nbtf_synth_render_view(s, t, wi, wo, tile);
+        int x0 = gap + (k % SHEET_COLS) * (t + gap), y0 = gap + (k / SHEET_COLS) * (t + gap);
+        for (int i = 0; i < t; i++)
+            for (int j = 0; j < t; j++)
+                for (int c = 0; c < 3; c++) {
+                    float v = tile[((size_t)i * t + j) * 3 + c];
+                    size_t o = ((size_t)(y0 + i) * W + x0 + j) * 3 + c;
+                    img.px[o] = v;
+                    png.px[o] = nbtf_tonemap(v);    /* already display-encoded */
+                }
+    }
+    if (is_dir(arg)) snprintf(path, sizeof path, "%s/%s_views", arg, fam);
+    else snprintf(path, sizeof path, "%s", arg);
+    size_t n = strlen(path);
+    snprintf(path + n, sizeof path - n, ".exr");
+    if ((rc = nbtf_exr_write(path, &img, 1)) != NBTF_OK) { cli_fail("synth", path, rc); goto done; }
+    snprintf(path + n, sizeof path - n, ".png");
+    if ((rc = nbtf_png_write(path, &png, NBTF_ENC_LINEAR)) != NBTF_OK) {
+        cli_fail("synth", path, rc);
+        goto done;
+    }
+    if (!quiet) {
+        path[n] = 0;
+        printf("contact sheet %s.{exr,png}: %d x %d tiles of %d px, row-major; "
+               "pixel = rho * cos(theta_i), PNG tone-mapped (x/(1+x))^(1/2.2)\n",
+               path, SHEET_COLS, rows, t);
+        for (int k = 0; k < nv; k++)
+            printf("  tile %2d  wi (%2.0f, %3.0f)  wo (%2.0f, %3.0f)  %s\n", k, views[k].ti,
+                   views[k].pi, views[k].to, views[k].po, views[k].what);
+    }
+done:
+    free(tile);
+    nbtf_image_free(&img);
+    nbtf_image_free(&png);
+    return rc;
+}
+
+/* ---- capture sets ---- */
+
+static int read_cameras(const char *path, float cam[][3], float light[][3], int max, int *n) {
+    FILE *f = fopen(path, "r");
+    char line[512];
+    int k = 0;
+    if (!f) { fprintf(stderr, "nbtf synth: %s: %s\n", path, strerror(errno)); return 0; }
+    while (fgets(line, sizeof line, f)) {
+        char *p = line;
+        while (*p == ' ' || *p == '\t') p++;
+        if (*p == '#' || *p == '\n' || *p == 0) continue;
+        float v[6];
+        int got = sscanf(p, "%f %f %f %f %f %f", v, v + 1, v + 2, v + 3, v + 4, v + 5);
+        if ((got != 3 && got != 6) || k >= max || !(v[2] > 0) || (got == 6 && !(v[5] > 0))) {
+            fprintf(stderr, "nbtf synth: %s: bad camera line %d (want 'cx cy cz [lx ly lz]',"
+                    " z > 0, at most %d)\n", path, k + 1, max);
+            fclose(f);
+            return 0;
+        }
+        for (int c = 0; c < 3; c++) { cam[k][c] = v[c]; light[k][c] = got == 6 ? v[3 + c] : v[c]; }
+        k++;
+    }
+    fclose(f);
+    *n = k;
+    return 1;
+}
+
+/* A spiral over the cap theta in [5, 60] degrees, uniform in solid angle,
+ * golden-angle azimuths, distances cycling through 30..50 cm. */
+static void spiral_cameras(int n, float cam[][3], float light[][3]) {
+    const float t0 = 5.0f * (float)M_PI / 180.0f, t1 = 60.0f * (float)M_PI / 180.0f;
+    for (int k = 0; k < n; k++) {
+        float f = ((float)k + 0.5f) / (float)n;
+        float ct = cosf(t0) - f * (cosf(t0) - cosf(t1)), st = sqrtf(1.0f - ct * ct);
+        float ph = (float)k * 2.39996323f;
+        float fr = (float)k * 0.618034f;
+        float d = 30.0f + 20.0f * (fr - floorf(fr));
+        cam[k][0] = d * st * cosf(ph);
+        cam[k][1] = d * st * sinf(ph);
+        cam[k][2] = d * ct;
+        for (int c = 0; c < 3; c++) light[k][c] = cam[k][c];
+    }
+}
+
+static int write_json(const char *path, float size_cm, const char *enc, float I, const char *ext,
+                      int n, float cam[][3], float light[][3]) {
+    FILE *f = fopen(path, "w");
+    if (!f) { fprintf(stderr, "nbtf synth: %s: %s\n", path, strerror(errno)); return NBTF_IOERR; }
+    fprintf(f, "{ \"format\": \"nbtf-capture-1\",\n  \"size_cm\": %.9g,\n  \"encoding\": \"%s\",\n"
+            "  \"light_intensity\": [%.9g, %.9g, %.9g],\n  \"images\": [\n", size_cm, enc, I, I, I);
+    for (int k = 0; k < n; k++)
+        fprintf(f, "    { \"file\": \"%02d.%s\", \"camera\": [%.9g, %.9g, %.9g], "
+                "\"light\": [%.9g, %.9g, %.9g] }%s\n", k, ext, cam[k][0], cam[k][1], cam[k][2],
+                light[k][0], light[k][1], light[k][2], k + 1 < n ? "," : "");
+    fprintf(f, "  ] }\n");
+    return fclose(f) == 0 ? NBTF_OK : NBTF_IOERR;
+}
+
+static int write_capture(const nbtf_synth *s, int nphoto, const char *dir, float size_cm,
+                         int pres, const char *cams, float I, int quiet) {
+    static float cam[MAX_PHOTOS][3], light[MAX_PHOTOS][3];
+    nbtf_image img = { 0 };
+    char path[4096];
+    int rc = NBTF_OK, n = nphoto;
+    if (cams) {
+        if (!read_cameras(cams, cam, light, MAX_PHOTOS, &n)) return 2;
+        if (n == 0) { fprintf(stderr, "nbtf synth: %s: no cameras\n", cams); return 2; }
+    } else {
+        spiral_cameras(n, cam, light);
+    }
+    if (mkdir(dir, 0777) != 0 && errno != EEXIST) {
+        fprintf(stderr, "nbtf synth: %s: %s\n", dir, strerror(errno));
+        return 1;
+    }
+    if ((rc = nbtf_image_alloc(&img, pres, pres, 3)) != NBTF_OK) return cli_fail("synth", "photo", rc);
+    float inten[3] = { I, I, I };
+    for (int k = 0; k < n; k++) {
+        nbtf_synth_render_photo(s, size_cm, pres, cam[k], light[k], inten, img.px);
+        snprintf(path, sizeof path, "%s/%02d.exr", dir, k);
+        if ((rc = nbtf_exr_write(path, &img, 0)) != NBTF_OK) { cli_fail("synth", path, rc); goto done; }
+        snprintf(path, sizeof path, "%s/%02d.png", dir, k);
+        if ((rc = nbtf_png_write(path, &img, NBTF_ENC_SRGB)) != NBTF_OK) {
+            cli_fail("synth", path, rc);
+            goto done;
+        }
+    }
+    /* Two descriptions of the same photos: sRGB PNGs (what a phone gives)
+     * and the linear EXRs (no clipping of the highlights). */
+    snprintf(path, sizeof path, "%s/capture.json", dir);
+    if ((rc = write_json(path, size_cm, "srgb", I, "png", n, cam, light)) != NBTF_OK) goto done;
+    snprintf(path, sizeof path, "%s/capture_exr.json", dir);
+    if ((rc = write_json(path, size_cm, "linear", I, "exr", n, cam, light)) != NBTF_OK) goto done;
+    if (!quiet)
+        printf("capture %s: %d photos %dx%d of %.4g cm, capture.json (png, srgb), "
+               "capture_exr.json (exr, linear)\n", dir, n, pres, pres, size_cm);
+done:
+    nbtf_image_free(&img);
+    return rc == NBTF_OK ? 0 : 1;
+}
+
+int cmd_synth(int argc, char **argv) {
+    const char *fam = NULL, *out = NULL, *views_arg = NULL, *cap_dir = NULL, *cams = NULL;
+    long res = 128, spt = 64, seed = 1, ncap = 0, pres = 256;
+    float size_cm = 6.848f, inten = 2500.0f;
+    int quiet = 0, ret = 0, rc;
+    nbtf_synth *s = NULL;
+    for (int i = 1; i < argc; i++) {
+        const char *a = argv[i];
+        int more = i + 1 < argc;
+        if (!strcmp(a, "--help") || !strcmp(a, "-h")) { usage(stdout); return 0; }
+        else if (!strcmp(a, "--list")) { list(); return 0; }
+        else if (!strcmp(a, "-o") && more) out = argv[++i];
+        else if (!strcmp(a, "--views") && more) views_arg = argv[++i];
+        else if (!strcmp(a, "--out") && more) cap_dir = argv[++i];
+        else if (!strcmp(a, "--cameras") && more) cams = argv[++i];
+        else if (!strcmp(a, "--quiet")) quiet = 1;
+        else if (!strcmp(a, "--res") && more) {
+            if (!parse_long(argv[++i], 1, 65536, &res)) goto bad;
+        } else if (!strcmp(a, "--spt") && more) {
+            if (!parse_long(argv[++i], 1, 1 << 20, &spt)) goto bad;
+        } else if (!strcmp(a, "--seed") && more) {
+            if (!parse_long(argv[++i], 0, 0x7fffffffL, &seed)) goto bad;
+        } else if (!strcmp(a, "--capture") && more) {
+            if (!parse_long(argv[++i], 1, MAX_PHOTOS, &ncap)) goto bad;
+        } else if (!strcmp(a, "--photo-res") && more) {
+            if (!parse_long(argv[++i], 8, 8192, &pres)) goto bad;
+        } else if (!strcmp(a, "--size-cm") && more) {
+            if (!parse_float(argv[++i], 1e-3f, 1e4f, &size_cm)) goto bad;
+        } else if (!strcmp(a, "--intensity") && more) {
+            if (!parse_float(argv[++i], 1e-9f, 1e12f, &inten)) goto bad;
+        } else if (a[0] != '-' && !fam) fam = a;
+        else {
+            fprintf(stderr, "nbtf synth: unknown or incomplete option '%s'\n", a);
+            usage(stderr);
+            return 2;
+        }
+        continue;
+bad:
+        fprintf(stderr, "nbtf synth: bad value for %s: '%s'\n", a, argv[i]);
+        return 2;
+    }
+    if (!fam) { usage(stderr); return 2; }
+    if (nbtf_synth_family_find(fam) < 0) {
+        fprintf(stderr, "nbtf synth: unknown family '%s' (nbtf synth --list)\n", fam);
+        return 2;
+    }
+    if ((ncap || cams) && !cap_dir) {
+        fprintf(stderr, "nbtf synth: --capture needs --out DIR\n");
+        return 2;
+    }
+    if (!out && !views_arg && !cap_dir) {
+        fprintf(stderr, "nbtf synth: nothing to do (give -o, --views or --capture)\n");
+        return 2;
+    }
+    if ((rc = nbtf_synth_new(fam, (uint64_t)seed, (int)res, &s)) != NBTF_OK)
+        return cli_fail("synth", fam, rc);
+    /* The sample stream is derived from the material seed, not equal to
+     * it, so that a set never correlates with the material's own noise. */
+    uint64_t sseed = (uint64_t)seed * 0x9e3779b97f4a7c15ULL + 0x5a5a;
+    if (out && write_samples(s, (int)spt, sseed, out, quiet, fam) != NBTF_OK) { ret = 1; goto done; }
+    if (views_arg && write_views(s, views_arg, fam, quiet) != NBTF_OK) { ret = 1; goto done; }
+    if (cap_dir) {
+        if ((ret = write_capture(s, ncap ? (int)ncap : 12, cap_dir, size_cm, (int)pres, cams,
+                                 inten, quiet)) != 0)
+            goto done;
+        char path[4096];
+        snprintf(path, sizeof path, "%s/truth.nbs", cap_dir);
+        if (write_samples(s, (int)spt, sseed, path, quiet, fam) != NBTF_OK) { ret = 1; goto done; }
+    }
+done:
+    nbtf_synth_free(s);
+    return ret;
+}
