@@ -32,7 +32,16 @@ static void on_exr_error(exr_const_context_t ctxt, exr_result_t code, const char
     snprintf(exr_msg, sizeof exr_msg, "%s", msg ? msg : "");
 }
 
-static void *exr_alloc(size_t n) { return nb_malloc(n); }
+/* Set when an OpenEXR allocation fails: the library reports some of those
+ * as other errors (a failed chunk-table allocation reads as a bad header),
+ * and the caller must see NBTF_NOMEM. */
+static _Thread_local int exr_oom;
+
+static void *exr_alloc(size_t n) {
+    void *p = nb_malloc(n);
+    if (!p) exr_oom = 1;
+    return p;
+}
 static void exr_free(void *p) { nb_free(p); }
 
 static int exr_code(exr_result_t r, int reading) {
@@ -49,6 +58,7 @@ static int exr_code(exr_result_t r, int reading) {
 /* Sets the detail from an OpenEXR failure and returns our code. */
 static int exr_fail(exr_result_t r, int reading, const char *path, const char *what) {
     const char *m = exr_msg[0] ? exr_msg : exr_get_default_error_message(r);
+    if (exr_oom) return nb_err(NBTF_NOMEM, "%s: OpenEXR %s: out of memory (%s)", path, what, m);
     return nb_err(exr_code(r, reading), "%s: OpenEXR %s: %s", path, what, m);
 }
 
@@ -286,6 +296,7 @@ int nbtf_exr_read_layer(const char *path, const char *layer, const nbtf_image_li
     out->w = out->h = out->c = 0;
     out->px = NULL;
     exr_msg[0] = 0;
+    exr_oom = 0;
 
     /* Our own magic check first: it tells "not an EXR" (FORMAT) from a
      * damaged one (CORRUPT), and gives NOTFOUND for a missing file. */
@@ -412,6 +423,26 @@ int nbtf_exr_read(const char *path, const nbtf_image_limits *lim, nbtf_image *ou
 
 /* ---- writing ---- */
 
+/* Around the library's compressor. When compression does not pay off, the
+ * chunk is stored raw (compressed size == unpacked size is how readers tell).
+ * OpenEXRCore 3.1.5's ZIP path then stores its byte-reordered, delta-coded
+ * scratch copy instead of the raw bytes, so every such chunk reads back as
+ * garbage (in our reader and in the C++ library alike); noise-like HDR data
+ * hits this often. We put the raw bytes back. */
+struct compress_guard {
+    exr_result_t (*compress)(exr_encode_pipeline_t *);
+};
+
+static exr_result_t guarded_compress(exr_encode_pipeline_t *e) {
+    const struct compress_guard *g = e->encoding_user_data;
+    exr_result_t r = g->compress(e);
+    if (r == EXR_ERR_SUCCESS && e->compressed_buffer && e->packed_buffer &&
+        e->compressed_bytes == e->packed_bytes &&
+        memcmp(e->compressed_buffer, e->packed_buffer, e->packed_bytes) != 0)
+        memcpy(e->compressed_buffer, e->packed_buffer, e->packed_bytes);
+    return r;
+}
+
 int nbtf_exr_write_opts(const char *path, const nbtf_image *img, int half,
                         enum nbtf_exr_compression compression) {
     static const char *const names[4][4] = {
@@ -421,6 +452,7 @@ int nbtf_exr_write_opts(const char *path, const nbtf_image *img, int half,
     exr_context_initializer_t init;
     uint16_t *hbuf = NULL;
     char *tmp = NULL;
+    struct compress_guard guard = { NULL };
     int rc = NBTF_OK, inited = 0, part = 0;
     exr_result_t r;
     if (!path || !img || !img->px) return nb_err(NBTF_MISUSE, "nbtf_exr_write: NULL argument");
@@ -430,6 +462,7 @@ int nbtf_exr_write_opts(const char *path, const nbtf_image *img, int half,
     if (compression != NBTF_EXR_ZIP && compression != NBTF_EXR_NONE)
         return nb_err(NBTF_INVALID, "exr write %s: unknown compression %d", path, (int)compression);
     exr_msg[0] = 0;
+    exr_oom = 0;
     const int c = img->c;
     const size_t n = (size_t)img->w * img->h * (size_t)c, es = half ? 2 : 4;
     if (half) {
@@ -507,8 +540,16 @@ int nbtf_exr_write_opts(const char *path, const nbtf_image *img, int half,
             ch->user_data_type = half ? EXR_PIXEL_HALF : EXR_PIXEL_FLOAT;
             ch->user_bytes_per_element = (int16_t)es;
         }
-        if ((r = exr_encoding_choose_default_routines(ctx, part, &enc)) != EXR_ERR_SUCCESS ||
-            (r = exr_encoding_run(ctx, part, &enc)) != EXR_ERR_SUCCESS) {
+        if ((r = exr_encoding_choose_default_routines(ctx, part, &enc)) != EXR_ERR_SUCCESS) {
+            rc = exr_fail(r, 0, path, "encoding");
+            goto done;
+        }
+        if (enc.compress_fn && enc.compress_fn != guarded_compress) {
+            guard.compress = enc.compress_fn;
+            enc.compress_fn = guarded_compress;
+            enc.encoding_user_data = &guard;
+        }
+        if ((r = exr_encoding_run(ctx, part, &enc)) != EXR_ERR_SUCCESS) {
             rc = exr_fail(r, 0, path, "encoding");
             goto done;
         }
