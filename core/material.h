@@ -131,6 +131,7 @@ int  nbtf_mat_batch_fwd(nbtf_mat_batch *b, const nbtf_material *const *mats,
 size_t        nbtf_mat_batch_count(const nbtf_mat_batch *b);
 const float  *nbtf_mat_batch_inp(const nbtf_mat_batch *b);     /* (N,14) */
 const uint8_t *nbtf_mat_batch_below(const nbtf_mat_batch *b);  /* (N) 1: rho = 0 */
+const float  *nbtf_mat_batch_uvp(const nbtf_mat_batch *b);     /* (N,2) u' in [0,1) */
 /* Queries [n0, n0+nb): zp (nb,3) = A z + B for z (nb,3). */
 void nbtf_mat_batch_adapt(const nbtf_mat_batch *b, size_t n0, size_t nb,
                           const float *z, float *zp);
@@ -213,7 +214,8 @@ typedef struct {
     uint64_t records_read, records_kept, records_below, records_holdout;
     double loss_train;          /* last stage-1 epoch, log space */
     double loss_holdout;        /* final material on held-out samples */
-    double loss_holdout_nooffset; /* auto mode: the alternative (0 if not run) */
+    double loss_holdout_offset;   /* auto mode, after stage 1 (grey adapter): with */
+    double loss_holdout_nooffset; /* ... and without the offset module (0 if not run) */
     int offset_kept;
     double seconds[4];          /* load, stage 1, stage 2, offset check */
     uint64_t steps;

@@ -43,6 +43,7 @@ struct nbtf_mat_batch {
     float *oin;                 /* (N,8)  offset MLP input */
     float *oh1, *oh2;           /* (N,32) offset MLP hidden outputs */
     float *sxy;                 /* (N,2)  du'/d(-depth): wo.xy / max(wo.z,eps) / (W,H) */
+    float *uvp;                 /* (N,2)  u' (wrapped) of each query */
     float *z, *dzp;             /* (N,3)  decoder output and dL/dz' from the loss */
     float *dpos;                /* (N,2)  dL/du' from the adapter (filled in adapt_bwd) */
     float *dmlp;                /* per-thread offset MLP gradients, nthr * NPARAMS */
@@ -55,7 +56,7 @@ void nbtf_mat_batch_free(nbtf_mat_batch *b) {
     if (!b) return;
     nb_free(b->mid); nb_free(b->ut); nb_free(b->ht); nb_free(b->ot);
     nb_free(b->below); nb_free(b->has_ofs); nb_free(b->inp); nb_free(b->oin);
-    nb_free(b->oh1); nb_free(b->oh2); nb_free(b->sxy); nb_free(b->z);
+    nb_free(b->oh1); nb_free(b->oh2); nb_free(b->sxy); nb_free(b->uvp); nb_free(b->z);
     nb_free(b->dzp); nb_free(b->dpos); nb_free(b->dmlp); nb_free(b->mats);
     nb_free(b);
 }
@@ -81,11 +82,12 @@ int nbtf_mat_batch_new(size_t max_n, nbtf_mat_batch **out) {
     b->has_ofs = nb_malloc_array(max_n, 1);
     b->inp = nb_malloc_array(max_n, NBTF_DEC_IN * sizeof(float));
     b->sxy = nb_malloc_array(max_n, 2 * sizeof(float));
+    b->uvp = nb_malloc_array(max_n, 2 * sizeof(float));
     b->z = nb_malloc_array(max_n, 3 * sizeof(float));
     b->dzp = nb_malloc_array(max_n, 3 * sizeof(float));
     b->dpos = nb_malloc_array(max_n, 2 * sizeof(float));
     if (!b->mid || !b->ut || !b->ht || !b->ot || !b->below || !b->has_ofs || !b->inp ||
-        !b->sxy || !b->z || !b->dzp || !b->dpos) rc = NBTF_NOMEM;
+        !b->sxy || !b->uvp || !b->z || !b->dzp || !b->dpos) rc = NBTF_NOMEM;
 done:
     if (rc == NBTF_OK) *out = b; else nbtf_mat_batch_free(b);
     return rc == NBTF_NOMEM ? nb_err(rc, "batch of %zu queries", max_n) : rc;
@@ -110,6 +112,7 @@ static int batch_need_offset(nbtf_mat_batch *b) {
 size_t nbtf_mat_batch_count(const nbtf_mat_batch *b) { return b->n; }
 const float *nbtf_mat_batch_inp(const nbtf_mat_batch *b) { return b->inp; }
 const uint8_t *nbtf_mat_batch_below(const nbtf_mat_batch *b) { return b->below; }
+const float *nbtf_mat_batch_uvp(const nbtf_mat_batch *b) { return b->uvp; }
 size_t nb_mat_batch_bad_index(const nbtf_mat_batch *b) { return b->bad; }
 
 static int batch_bind(nbtf_mat_batch *b, const nbtf_material *const *mats, size_t nmats);
@@ -271,6 +274,8 @@ int nbtf_mat_batch_fwd(nbtf_mat_batch *b, const nbtf_material *const *mats,
             u -= depth * b->sxy[2 * n];
             v -= depth * b->sxy[2 * n + 1];
         }
+        b->uvp[2 * n] = nbtf_wrap01(u);
+        b->uvp[2 * n + 1] = nbtf_wrap01(v);
         b->ut[n] = tap_wrap2(u, v, W, H);
         b->ht[n] = tap_clamp2(h[0], h[1], NBTF_HPLANE_RES);
         gather(p + lay.uplane, b->ut[n], NBTF_PLANE_F, in);

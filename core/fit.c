@@ -1,0 +1,680 @@
+/* fit.c -- compression: fits a material to the samples of one BTF with the
+ * decoder frozen (DESIGN.md §2, the paper's two stages).
+ *
+ *   stage 0  one streaming pass over the samples: a per-texel reservoir
+ *            keeps at most spt records per texel (memory W*H*spt*44 bytes
+ *            whatever the input size), below-horizon records are dropped
+ *            (rho is 0 there by definition, nothing can be learned), a
+ *            seeded 2% is held out.
+ *   stage 1  U-, H-plane (and offset module) from zero, adapter frozen at
+ *            the grey average; the planes the decoder sees are a Gaussian
+ *            blur of the parameters whose sigma decays linearly from
+ *            blur_sigma to 0 at 70% of the stage (coarse-to-fine: early
+ *            gradients reach every texel, not only the sampled ones); the
+ *            last 30% fit the unblurred planes the material will store.
+ *   check    (offset auto) the fit ran with the offset module; a copy
+ *            without it is fine-tuned for 15% of the stage-1 steps and the
+ *            offset is kept only if it lowers the held-out loss by
+ *            offset_gain (relative).
+ *   stage 2  the adapter alone. The planes are frozen, so the decoder's z
+ *            and u' of every sample are computed once and cached; each
+ *            Adam step is then ~100 FLOPs per sample (the loss is linear
+ *            least squares in A, B).
+ * Loss: mean over samples and channels of (z' - log1p(y))^2, the decoder's
+ * log space. Adam (nbtf_adam_*) with exponential lr decay.
+ *
+ * Per stage-1 step the work outside the decoder is: gather (parallel),
+ * scatter (serial, ~100 FLOPs/query), blur + adjoint of the planes while
+ * sigma > 0 (separable, parallel) and a dense Adam over the planes; all are
+ * small next to the decoder's ~5e5 FLOPs per query (forward + input
+ * gradient, paper tier). */
+#include <math.h>
+#include <stdio.h>
+#include <string.h>
+#include <time.h>
+#ifdef _OPENMP
+#include <omp.h>
+#endif
+#include "nb_int.h"
+
+#define REC 11                       /* u v wi wo r g b */
+#define READ_CHUNK 65536
+#define BLUR_END 0.7                 /* fraction of stage 1 where sigma reaches 0 */
+#define CHECK_FRAC 0.15              /* offset check: fine-tune steps / stage-1 steps */
+#define STAGE2_BATCH 65536
+#define CK_MAGIC "NBTFFIT"           /* checkpoint, + NUL */
+#define CK_VERSION 1
+
+int  nb_file_slurp(const char *path, size_t max, void **out, size_t *len);
+int  nb_file_write_atomic(const char *path, const void *buf, size_t len);
+
+nbtf_fit_opts nbtf_fit_defaults(void) {
+    nbtf_fit_opts o;
+    memset(&o, 0, sizeof o);
+    o.epochs = 4;
+    o.epochs_adapter = 10;
+    o.spt = 100;
+    o.batch = 16384;
+    o.lr_planes = 0.02f;
+    o.lr_adapter = 0.01f;
+    o.lr_decay = 0.1f;
+    o.blur_sigma = 20.0f / 3.0f;
+    o.holdout = 0.02f;
+    o.offset = NBTF_OFFSET_AUTO;
+    o.offset_gain = 0.02f;
+    o.seed = 1;
+    o.mem_max = (size_t)4 << 30;
+    return o;
+}
+
+int nbtf_offset_mode_parse(const char *s, enum nbtf_offset_mode *out) {
+    if (s && !strcmp(s, "auto")) { *out = NBTF_OFFSET_AUTO; return NBTF_OK; }
+    if (s && !strcmp(s, "on")) { *out = NBTF_OFFSET_ON; return NBTF_OK; }
+    if (s && !strcmp(s, "off")) { *out = NBTF_OFFSET_OFF; return NBTF_OK; }
+    return nb_err(NBTF_INVALID, "offset mode '%s' (auto|on|off)", s ? s : "");
+}
+
+static int mem_read(void *user, float *rec, size_t max, size_t *got) {
+    nbtf_sample_mem *s = user;
+    size_t n = (size_t)NB_MIN((uint64_t)max, s->count - s->pos);
+    memcpy(rec, s->rec + s->pos * REC, n * REC * sizeof(float));
+    s->pos += n;
+    *got = n;
+    return NBTF_OK;
+}
+
+void nbtf_sample_src_mem(nbtf_sample_src *src, nbtf_sample_mem *state, uint32_t width,
+                         uint32_t height, const float *rec, uint64_t count) {
+    state->rec = rec; state->count = count; state->pos = 0;
+    src->width = width; src->height = height; src->count = count;
+    src->read = mem_read; src->user = state;
+}
+
+static u64 mix64(u64 z) {
+    z += 0x9e3779b97f4a7c15ull;
+    z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ull;
+    z = (z ^ (z >> 27)) * 0x94d049bb133111ebull;
+    return z ^ (z >> 31);
+}
+
+static double now_s(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return ts.tv_sec + ts.tv_nsec * 1e-9;
+}
+
+typedef struct {
+    const nbtf_decoder *dec;
+    nbtf_fit_opts o;
+    int W, H;
+    size_t T;
+    float *rec;                 /* kept records: q (8) + log1p target (3) */
+    size_t nrec;
+    u32 *train, *hold;          /* indices into rec */
+    size_t ntrain, nhold;
+    nbtf_mat_batch *b;
+    float *qb, *yb, *dinp;      /* batch buffers */
+    double t0;
+    uint64_t step, steps;       /* progress over stage 1 + check */
+    nbtf_fit_progress pr;
+    nbtf_fit_report *rep;
+} fit;
+
+typedef struct { nbtf_mat_batch *b; const float *y; float scale; double loss; } loss_ctx;
+
+/* dL/dz' = 2 (z' - y) / (3 N), mean over the batch and channels */
+static void loss_grad(void *user, size_t n0, size_t nb, const float *z, float *dz) {
+    loss_ctx *c = user;
+    float zp[3 * 256], g[3 * 256];
+    double s = 0;
+    for (size_t o = 0; o < nb; o += 256) {
+        size_t k = NB_MIN((size_t)256, nb - o);
+        const float *y = c->y + 3 * (n0 + o);
+        nbtf_mat_batch_adapt(c->b, n0 + o, k, z + 3 * o, zp);
+        for (size_t i = 0; i < 3 * k; i++) {
+            float e = zp[i] - y[i];
+            s += (double)e * e;
+            g[i] = 2 * e * c->scale;
+        }
+        nbtf_mat_batch_adapt_bwd(c->b, n0 + o, k, z + 3 * o, g, dz + 3 * o);
+    }
+    #pragma omp atomic
+    c->loss += s;
+}
+
+static int report(fit *f) {
+    f->pr.elapsed_s = now_s() - f->t0;
+    f->pr.step = f->step;
+    f->pr.steps = f->steps;
+    if (f->o.progress && f->o.progress(f->o.progress_user, &f->pr))
+        return nb_err(NBTF_CANCELLED, "compression cancelled");
+    return NBTF_OK;
+}
+
+/* Train / held-out split, in ascending order. Rebuilt before every
+ * shuffle, so an epoch's order depends only on (seed, epoch): a resumed
+ * fit sees the same batches as one that never stopped. */
+static void split(fit *f) {
+    u64 thr = (u64)(f->o.holdout * 1e6);
+    f->ntrain = f->nhold = 0;
+    for (size_t i = 0; i < f->nrec; i++) {
+        if (mix64(f->o.seed * 0x9E3779B97F4A7C15ull + i) % 1000000 < thr) f->hold[f->nhold++] = (u32)i;
+        else f->train[f->ntrain++] = (u32)i;
+    }
+    if (f->ntrain == 0) f->train[f->ntrain++] = f->hold[--f->nhold];
+}
+
+/* ---- stage 0: one pass, per-texel reservoir ---- */
+static int load_samples(fit *f, nbtf_sample_src *src) {
+    const nbtf_fit_opts *o = &f->o;
+    float *chunk = NULL, *slots = NULL;
+    u32 *seen = NULL;
+    int rc = NBTF_OK;
+    size_t spt = (size_t)o->spt, T = f->T;
+    if (spt > SIZE_MAX / REC / sizeof(float) / T || T * spt * REC * sizeof(float) > o->mem_max)
+        return nb_err(NBTF_TOOBIG, "%dx%d texels x %zu samples per texel needs %.1f GB, limit %.1f GB: "
+                      "lower --spt", f->W, f->H, spt, (double)T * spt * REC * 4 / 1e9, o->mem_max / 1e9);
+    chunk = nb_malloc_array(READ_CHUNK, REC * sizeof(float));
+    slots = nb_malloc_array(T * spt, REC * sizeof(float));
+    seen = nb_calloc(T, sizeof(u32));
+    if (!chunk || !slots || !seen) { rc = nb_err(NBTF_NOMEM, "sample reservoir (%zu x %zu)", T, spt); goto done; }
+    u64 idx = 0;
+    f->pr.stage = 0;
+    for (;;) {
+        size_t got = 0;
+        if ((rc = src->read(src->user, chunk, READ_CHUNK, &got)) != NBTF_OK) goto done;
+        if (got == 0) break;
+        for (size_t k = 0; k < got; k++, idx++) {
+            const float *r = chunk + k * REC;
+            for (int j = 0; j < REC; j++)
+                if (!isfinite(r[j])) { rc = nb_err(NBTF_NONFINITE, "sample %llu: field %d is NaN or infinite",
+                                                   (unsigned long long)idx, j); goto done; }
+            if (r[4] <= 0 || r[7] <= 0) { f->rep->records_below++; continue; }
+            int x = (int)(nbtf_wrap01(r[0]) * f->W), y = (int)(nbtf_wrap01(r[1]) * f->H);
+            x = NB_MIN(x, f->W - 1); y = NB_MIN(y, f->H - 1);
+            size_t t = (size_t)y * f->W + x;
+            u32 c = seen[t] < UINT32_MAX ? ++seen[t] : UINT32_MAX;
+            size_t slot;
+            if (c <= spt) slot = c - 1;
+            else {
+                u64 j = mix64(o->seed ^ (idx * 0x2545F4914F6CDD1Dull)) % c;
+                if (j >= spt) continue;
+                slot = (size_t)j;
+            }
+            memcpy(slots + (t * spt + slot) * REC, r, REC * sizeof(float));
+        }
+        f->rep->records_read = idx;
+        f->pr.records_read = idx;
+        if ((rc = report(f)) != NBTF_OK) goto done;
+    }
+    /* compact in place (texel order) and turn targets into log space */
+    size_t n = 0;
+    for (size_t t = 0; t < T; t++) {
+        size_t k = NB_MIN((size_t)seen[t], spt);
+        memmove(slots + n * REC, slots + t * spt * REC, k * REC * sizeof(float));
+        n += k;
+    }
+    if (n == 0) {
+        rc = nb_err(NBTF_INVALID, "sample set has no usable records (%llu read, %llu below the horizon)",
+                    (unsigned long long)idx, (unsigned long long)f->rep->records_below);
+        goto done;
+    }
+    if (n > UINT32_MAX) { rc = nb_err(NBTF_TOOBIG, "%zu kept samples", n); goto done; }
+    for (size_t i = 0; i < n; i++)
+        for (int c = 8; c < 11; c++) slots[i * REC + c] = log1pf(NB_MAX(slots[i * REC + c], 0.0f));
+    f->rec = slots;
+    slots = NULL;
+    f->nrec = n;
+    f->rep->records_kept = n;
+    if ((f->train = nb_malloc_array(n, sizeof(u32))) == NULL ||
+        (f->hold = nb_malloc_array(n, sizeof(u32))) == NULL) { rc = nb_err(NBTF_NOMEM, "sample index"); goto done; }
+    split(f);
+    f->rep->records_holdout = f->nhold;
+done:
+    nb_free(chunk);
+    nb_free(slots);
+    nb_free(seen);
+    return rc;
+}
+
+static void split(fit *f);
+
+static void shuffle(fit *f, u64 seed) {
+    u32 *a = f->train;
+    size_t n = f->ntrain;
+    split(f);
+    u64 s = seed;
+    for (size_t i = n; i > 1; i--) {
+        s = mix64(s);
+        size_t j = (size_t)(s % i);
+        u32 t = a[i - 1]; a[i - 1] = a[j]; a[j] = t;
+    }
+}
+
+static void gather_batch(fit *f, const u32 *idx, size_t nb) {
+    #pragma omp parallel for schedule(static)
+    for (size_t k = 0; k < nb; k++) {
+        const float *r = f->rec + (size_t)idx[k] * REC;
+        memcpy(f->qb + k * 8, r, 8 * sizeof(float));
+        memcpy(f->yb + k * 3, r + 8, 3 * sizeof(float));
+    }
+}
+
+/* ---- stage 1 machinery: a material being fitted, its blurred view ---- */
+typedef struct {
+    nbtf_material *m, *work;    /* parameters; what the decoder sees while blurring */
+    float *g, *gw;              /* gradients of m and of work */
+    nbtf_adam *adam;            /* over the planes range [0, n_planes) */
+    nbtf_material_layout lay;
+} pfit;
+
+static void pfit_free(pfit *p) {
+    nbtf_material_free(p->m); nbtf_material_free(p->work);
+    nb_free(p->g); nb_free(p->gw); nbtf_adam_free(p->adam);
+    memset(p, 0, sizeof *p);
+}
+
+/* Takes ownership of m. */
+static int pfit_init(pfit *p, nbtf_material *m) {
+    int rc;
+    memset(p, 0, sizeof *p);
+    p->m = m;
+    nbtf_material_layout_get(m, &p->lay);
+    if ((rc = nbtf_material_clone(m, &p->work)) != NBTF_OK) goto done;
+    p->g = nb_aligned_alloc(64, p->lay.n * sizeof(float));
+    p->gw = nb_aligned_alloc(64, p->lay.n * sizeof(float));
+    if (!p->g || !p->gw) { rc = nb_err(NBTF_NOMEM, "gradients"); goto done; }
+    nbtf_adam_cfg cfg = nbtf_adam_defaults();
+    cfg.weight_decay = 0;
+    rc = nbtf_adam_new(p->lay.n_planes, cfg, &p->adam);
+done:
+    if (rc != NBTF_OK) pfit_free(p);
+    return rc;
+}
+
+/* work = blur(m) for the planes; the offset MLP is copied. */
+static int blur_view(fit *f, pfit *p, float sigma) {
+    const float *s = nbtf_material_params_const(p->m);
+    float *d = nbtf_material_params(p->work);
+    const nbtf_material_layout *l = &p->lay;
+    float sh = sigma * NBTF_HPLANE_RES / (float)NB_MAX(f->W, f->H);
+    int rc = nbtf_plane_blur(s + l->uplane, d + l->uplane, f->W, f->H, NBTF_PLANE_F, sigma, 1);
+    if (rc == NBTF_OK) rc = nbtf_plane_blur(s + l->hplane, d + l->hplane, NBTF_HPLANE_RES,
+                                            NBTF_HPLANE_RES, NBTF_PLANE_F, sh, 0);
+    if (rc == NBTF_OK && l->n_oplane) {
+        rc = nbtf_plane_blur(s + l->oplane, d + l->oplane, f->W, f->H, NBTF_PLANE_F, sigma, 1);
+        memcpy(d + l->omlp, s + l->omlp, l->n_omlp * sizeof(float));
+    }
+    return rc;
+}
+
+static int blur_grad(fit *f, pfit *p, float sigma) {
+    const nbtf_material_layout *l = &p->lay;
+    float sh = sigma * NBTF_HPLANE_RES / (float)NB_MAX(f->W, f->H);
+    int rc = nbtf_plane_blur_adj(p->gw + l->uplane, p->g + l->uplane, f->W, f->H, NBTF_PLANE_F, sigma, 1);
+    if (rc == NBTF_OK) rc = nbtf_plane_blur_adj(p->gw + l->hplane, p->g + l->hplane, NBTF_HPLANE_RES,
+                                                NBTF_HPLANE_RES, NBTF_PLANE_F, sh, 0);
+    if (rc == NBTF_OK && l->n_oplane) {
+        rc = nbtf_plane_blur_adj(p->gw + l->oplane, p->g + l->oplane, f->W, f->H, NBTF_PLANE_F, sigma, 1);
+        memcpy(p->g + l->omlp, p->gw + l->omlp, l->n_omlp * sizeof(float));
+    }
+    return rc;
+}
+
+/* One stage-1 step on the nb queries already in qb/yb. *loss: batch mean. */
+static int plane_step(fit *f, pfit *p, size_t nb, float sigma, float lr, double *loss) {
+    int rc, blur = sigma > 0.05f;
+    const nbtf_material *mm[1] = { blur ? p->work : p->m };
+    if (blur && (rc = blur_view(f, p, sigma)) != NBTF_OK) return rc;
+    if ((rc = nbtf_mat_batch_fwd(f->b, mm, 1, NULL, f->qb, nb)) != NBTF_OK) return rc;
+    loss_ctx c = { f->b, f->yb, 1.0f / (3.0f * nb), 0 };
+    if ((rc = nbtf_decoder_fwd_bwd(f->dec, nbtf_mat_batch_inp(f->b), nb, loss_grad, &c, f->dinp, NULL)) != NBTF_OK)
+        return rc;
+    float *g = blur ? p->gw : p->g;
+    memset(g, 0, p->lay.n_planes * sizeof(float));
+    unsigned what = NBTF_GRAD_UPLANE | NBTF_GRAD_HPLANE | (p->lay.n_oplane ? NBTF_GRAD_OFFSET : 0);
+    if ((rc = nbtf_mat_batch_bwd(f->b, &g, f->dinp, what)) != NBTF_OK) return rc;
+    if (blur) {
+        memset(p->g, 0, p->lay.n_planes * sizeof(float));
+        if ((rc = blur_grad(f, p, sigma)) != NBTF_OK) return rc;
+    }
+    nbtf_adam_step(p->adam, nbtf_material_params(p->m), p->g, lr);
+    *loss = c.loss / (3.0 * nb);
+    return NBTF_OK;
+}
+
+/* Mean loss of a material (current adapter) over a set of samples. */
+static int eval_loss(fit *f, const nbtf_material *m, const u32 *idx, size_t n, double *out) {
+    float *z = NULL, *zp = NULL;
+    int rc = NBTF_OK;
+    double s = 0;
+    size_t B = f->o.batch;
+    const nbtf_material *mm[1] = { m };
+    z = nb_malloc_array(B, 3 * sizeof(float));
+    zp = nb_malloc_array(B, 3 * sizeof(float));
+    if (!z || !zp) { rc = nb_err(NBTF_NOMEM, "loss buffers"); goto done; }
+    for (size_t k0 = 0; k0 < n; k0 += B) {
+        size_t nb = NB_MIN(B, n - k0);
+        gather_batch(f, idx + k0, nb);
+        if ((rc = nbtf_mat_batch_fwd(f->b, mm, 1, NULL, f->qb, nb)) != NBTF_OK) goto done;
+        if ((rc = nbtf_decoder_forward(f->dec, nbtf_mat_batch_inp(f->b), z, nb)) != NBTF_OK) goto done;
+        nbtf_mat_batch_adapt(f->b, 0, nb, z, zp);
+        for (size_t i = 0; i < 3 * nb; i++) s += ((double)zp[i] - f->yb[i]) * ((double)zp[i] - f->yb[i]);
+    }
+    *out = n ? s / (3.0 * n) : 0;
+done:
+    nb_free(z);
+    nb_free(zp);
+    return rc;
+}
+
+/* ---- checkpoints: options fingerprint, epoch, material, Adam state ---- */
+static u64 opts_print(const fit *f) {
+    u64 h = mix64((u64)f->W << 32 | (u64)f->H);
+    h = mix64(h ^ f->o.seed);
+    h = mix64(h ^ (u64)f->o.spt << 8 ^ (u64)f->o.epochs << 40);
+    h = mix64(h ^ f->o.batch);
+    h = mix64(h ^ nbtf_decfile_hash(f->dec));
+    h = mix64(h ^ (u64)f->o.offset);
+    return h;
+}
+
+static int ck_save(fit *f, pfit *p, int epoch_done) {
+    void *mb = NULL;
+    size_t ml = 0;
+    u8 *b = NULL;
+    int rc;
+    if ((rc = nbtf_material_save_mem(p->m, 0, &mb, &ml)) != NBTF_OK) return rc;
+    size_t na = p->lay.n_planes, n = 48 + ml + 2 * na * 4 + 4;
+    if ((b = nb_malloc(n)) == NULL) { rc = nb_err(NBTF_NOMEM, "checkpoint"); goto done; }
+    memset(b, 0, 48);
+    memcpy(b, CK_MAGIC, 8);
+    u32 v32[4] = { CK_VERSION, (u32)epoch_done, (u32)ml, 0 };
+    memcpy(b + 8, v32, 16);
+    u64 v64[3] = { opts_print(f), nbtf_adam_steps(p->adam), f->step };
+    memcpy(b + 24, v64, 24);
+    memcpy(b + 48, mb, ml);
+    memcpy(b + 48 + ml, nbtf_adam_m(p->adam), na * 4);
+    memcpy(b + 48 + ml + na * 4, nbtf_adam_v(p->adam), na * 4);
+    u32 crc = nbtf_crc32(0, b, n - 4);
+    memcpy(b + n - 4, &crc, 4);
+    rc = nb_file_write_atomic(f->o.checkpoint, b, n);
+done:
+    nb_free(mb);
+    nb_free(b);
+    return rc;
+}
+
+/* On success p is re-initialised from the checkpoint's material. */
+static int ck_load(fit *f, pfit *p, int *epoch_done) {
+    u8 *b = NULL;
+    size_t n = 0;
+    nbtf_material *m = NULL;
+    int rc = nb_file_slurp(f->o.resume, (size_t)16 << 30, (void **)&b, &n);
+    if (rc != NBTF_OK) return rc;
+    u32 v32[4], crc;
+    u64 v64[3];
+    if (n < 52 || memcmp(b, CK_MAGIC, 8)) { rc = nb_err(NBTF_FORMAT, "%s is not a compression checkpoint", f->o.resume); goto done; }
+    memcpy(&crc, b + n - 4, 4);
+    if (crc != nbtf_crc32(0, b, n - 4)) { rc = nb_err(NBTF_CORRUPT, "checkpoint CRC mismatch"); goto done; }
+    memcpy(v32, b + 8, 16);
+    memcpy(v64, b + 24, 24);
+    if (v32[0] != CK_VERSION) { rc = nb_err(NBTF_FORMAT, "checkpoint version %u", v32[0]); goto done; }
+    if (v64[0] != opts_print(f)) {
+        rc = nb_err(NBTF_CONFLICT, "checkpoint was made with other samples, options or decoder");
+        goto done;
+    }
+    if ((size_t)v32[2] > n - 52) { rc = nb_err(NBTF_CORRUPT, "checkpoint material size"); goto done; }
+    if ((rc = nbtf_material_load_mem(b + 48, v32[2], &m)) != NBTF_OK) goto done;
+    pfit_free(p);
+    if ((rc = pfit_init(p, m)) != NBTF_OK) { m = NULL; goto done; }
+    m = NULL;
+    size_t na = p->lay.n_planes;
+    if (n != 48 + (size_t)v32[2] + 2 * na * 4 + 4) { rc = nb_err(NBTF_CORRUPT, "checkpoint size"); goto done; }
+    memcpy(nbtf_adam_m(p->adam), b + 48 + v32[2], na * 4);
+    memcpy(nbtf_adam_v(p->adam), b + 48 + v32[2] + na * 4, na * 4);
+    nbtf_adam_set_steps(p->adam, v64[1]);
+    f->step = v64[2];
+    *epoch_done = (int)v32[1];
+done:
+    nbtf_material_free(m);
+    nb_free(b);
+    return rc;
+}
+
+/* ---- stage 2: the adapter on cached z and u' ---- */
+static int fit_adapter(fit *f, nbtf_material *m) {
+    float *cache = NULL, *z = NULL, *g = NULL;
+    nbtf_adam *adam = NULL;
+    nbtf_material_layout l;
+    int rc = NBTF_OK;
+    size_t B = f->o.batch, n = f->nrec;
+    const nbtf_material *mm[1] = { m };
+    nbtf_material_layout_get(m, &l);
+    /* per kept sample: u', v', z (3) */
+    cache = nb_malloc_array(n, 5 * sizeof(float));
+    z = nb_malloc_array(B, 3 * sizeof(float));
+    g = nb_aligned_alloc(64, l.n_adapter * sizeof(float));
+    if (!cache || !z || !g) { rc = nb_err(NBTF_NOMEM, "adapter stage cache (%zu samples)", n); goto done; }
+    f->pr.stage = 2;
+    for (size_t k0 = 0; k0 < n; k0 += B) {
+        size_t nb = NB_MIN(B, n - k0);
+        #pragma omp parallel for schedule(static)
+        for (size_t k = 0; k < nb; k++) memcpy(f->qb + 8 * k, f->rec + (k0 + k) * REC, 8 * sizeof(float));
+        if ((rc = nbtf_mat_batch_fwd(f->b, mm, 1, NULL, f->qb, nb)) != NBTF_OK) goto done;
+        if ((rc = nbtf_decoder_forward(f->dec, nbtf_mat_batch_inp(f->b), z, nb)) != NBTF_OK) goto done;
+        const float *uvp = nbtf_mat_batch_uvp(f->b);
+        for (size_t k = 0; k < nb; k++) {
+            float *c = cache + (k0 + k) * 5;
+            c[0] = uvp[2 * k]; c[1] = uvp[2 * k + 1];
+            c[2] = z[3 * k]; c[3] = z[3 * k + 1]; c[4] = z[3 * k + 2];
+        }
+        if ((rc = report(f)) != NBTF_OK) goto done;
+    }
+    nbtf_adam_cfg cfg = nbtf_adam_defaults();
+    cfg.weight_decay = 0;
+    if ((rc = nbtf_adam_new(l.n_adapter, cfg, &adam)) != NBTF_OK) goto done;
+    size_t B2 = NB_MIN((size_t)STAGE2_BATCH, f->ntrain);
+    size_t per_epoch = (f->ntrain + B2 - 1) / B2;
+    uint64_t S = (uint64_t)per_epoch * f->o.epochs_adapter, s = 0;
+    float *A = nbtf_material_params(m) + l.adapter;
+    int W = f->W, H = f->H;
+    for (int e = 0; e < f->o.epochs_adapter; e++) {
+        shuffle(f, f->o.seed ^ (0xada0000ull + e));
+        double eloss = 0;
+        for (size_t k0 = 0; k0 < f->ntrain; k0 += B2, s++) {
+            size_t nb = NB_MIN(B2, f->ntrain - k0);
+            memset(g, 0, l.n_adapter * sizeof(float));
+            double bl = 0;
+            float sc = 2.0f / (3.0f * nb);
+            for (size_t k = 0; k < nb; k++) {
+                size_t i = f->train[k0 + k];
+                const float *c = cache + i * 5, *y = f->rec + i * REC + 8;
+                nbtf_tap tx = nbtf_tap_wrap(c[0], W), ty = nbtf_tap_wrap(c[1], H);
+                size_t t4[4] = { (size_t)ty.i0 * W + tx.i0, (size_t)ty.i0 * W + tx.i1,
+                                 (size_t)ty.i1 * W + tx.i0, (size_t)ty.i1 * W + tx.i1 };
+                float w4[4] = { (1 - tx.t) * (1 - ty.t), tx.t * (1 - ty.t), (1 - tx.t) * ty.t, tx.t * ty.t };
+                float a[12] = { 0 };
+                for (int j = 0; j < 4; j++)
+                    for (int q = 0; q < 12; q++) a[q] += w4[j] * A[t4[j] * 12 + q];
+                float d[12];
+                for (int ch = 0; ch < 3; ch++) {
+                    float zp = a[3 * ch] * c[2] + a[3 * ch + 1] * c[3] + a[3 * ch + 2] * c[4] + a[9 + ch];
+                    float err = zp - y[ch];
+                    bl += (double)err * err;
+                    float ge = err * sc;
+                    d[3 * ch] = ge * c[2]; d[3 * ch + 1] = ge * c[3]; d[3 * ch + 2] = ge * c[4];
+                    d[9 + ch] = ge;
+                }
+                for (int j = 0; j < 4; j++)
+                    for (int q = 0; q < 12; q++) g[t4[j] * 12 + q] += w4[j] * d[q];
+            }
+            float lr = f->o.lr_adapter * powf(f->o.lr_decay, (float)s / (float)NB_MAX(S, 1));
+            nbtf_adam_step(adam, A, g, lr);
+            eloss += bl;
+            f->pr.loss = bl / (3.0 * nb);
+        }
+        f->pr.epoch = e + 1;
+        f->pr.epochs = f->o.epochs_adapter;
+        f->pr.loss = eloss / (3.0 * f->ntrain);
+        if ((rc = report(f)) != NBTF_OK) goto done;
+    }
+done:
+    nb_free(cache); nb_free(z); nb_free(g);
+    nbtf_adam_free(adam);
+    return rc;
+}
+
+/* Runs stage-1 steps [s_from, s_to) of a schedule of S steps; when
+ * ckpt_epochs, writes a checkpoint at each epoch end. */
+static int run_planes(fit *f, pfit *p, int epoch0, int epochs, float sigma0, float lr0,
+                      float decay, u64 shuffle_salt, int ckpt) {
+    size_t B = NB_MIN(f->o.batch, f->ntrain);
+    size_t per_epoch = (f->ntrain + B - 1) / B;
+    uint64_t S = (uint64_t)per_epoch * epochs;
+    int rc = NBTF_OK;
+    for (int e = epoch0; e < epochs; e++) {
+        shuffle(f, f->o.seed ^ shuffle_salt ^ ((u64)e << 20));
+        double eloss = 0;
+        for (size_t k = 0; k < per_epoch; k++) {
+            uint64_t s = (uint64_t)e * per_epoch + k;
+            double frac = (double)s / (double)S, bl = 0;
+            float sigma = sigma0 * (float)NB_MAX(0.0, 1.0 - frac / BLUR_END);
+            float lr = lr0 * powf(decay, (float)frac);
+            size_t k0 = k * B, nb = NB_MIN(B, f->ntrain - k0);
+            gather_batch(f, f->train + k0, nb);
+            if ((rc = plane_step(f, p, nb, sigma, lr, &bl)) != NBTF_OK) return rc;
+            eloss += bl * nb;
+            f->step++;
+            f->pr.loss = bl;
+            f->pr.epoch = e;
+            f->pr.epochs = epochs;
+            if ((rc = report(f)) != NBTF_OK) return rc;
+        }
+        f->rep->loss_train = eloss / f->ntrain;
+        f->pr.epoch = e + 1;
+        if (ckpt && f->o.checkpoint && (rc = ck_save(f, p, e + 1)) != NBTF_OK) return rc;
+    }
+    return rc;
+}
+
+int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src, const nbtf_fit_opts *opts,
+             nbtf_material **out, nbtf_fit_report *rep) {
+    fit f;
+    pfit p, q;
+    nbtf_fit_report rep_local;
+    nbtf_material *m = NULL;
+    int rc = NBTF_OK, threads_before = nbtf_get_threads();
+    memset(&f, 0, sizeof f);
+    memset(&p, 0, sizeof p);
+    memset(&q, 0, sizeof q);
+    if (!rep) rep = &rep_local;
+    memset(rep, 0, sizeof *rep);
+    f.dec = dec;
+    f.o = opts ? *opts : nbtf_fit_defaults();
+    f.rep = rep;
+    f.t0 = now_s();
+    const nbtf_fit_opts *o = &f.o;
+    if (!dec || !src || !src->read || !out) return nb_err(NBTF_MISUSE, "nbtf_fit: missing argument");
+    if (src->width < 1 || src->height < 1 || src->width > NBTF_MAT_SIDE_MAX || src->height > NBTF_MAT_SIDE_MAX ||
+        (size_t)src->width * src->height > NBTF_MAT_TEXELS_MAX)
+        return nb_err(NBTF_RANGE, "sample set size %ux%u out of range", src->width, src->height);
+    if (o->epochs < 1 || o->epochs > 100000 || o->epochs_adapter < 0 || o->spt < 1 || o->spt > 1000000 ||
+        o->batch < 16 || o->batch > ((size_t)1 << 22) || !(o->lr_planes > 0) || !(o->lr_adapter > 0) ||
+        !(o->lr_decay > 0 && o->lr_decay <= 1) || !(o->blur_sigma >= 0 && o->blur_sigma <= 1000) ||
+        !(o->holdout >= 0 && o->holdout < 0.5f) || (int)o->offset < 0 || o->offset > NBTF_OFFSET_OFF)
+        return nb_err(NBTF_INVALID, "fit options out of range");
+    if (o->threads > 0) nbtf_set_threads(o->threads);
+    f.W = (int)src->width;
+    f.H = (int)src->height;
+    f.T = (size_t)f.W * f.H;
+    double t = now_s();
+    if ((rc = load_samples(&f, src)) != NBTF_OK) goto done;
+    rep->seconds[0] = now_s() - t;
+    if ((rc = nbtf_mat_batch_new(o->batch, &f.b)) != NBTF_OK) goto done;
+    f.qb = nb_malloc_array(o->batch, 8 * sizeof(float));
+    f.yb = nb_malloc_array(o->batch, 3 * sizeof(float));
+    f.dinp = nb_malloc_array(o->batch, NBTF_DEC_IN * sizeof(float));
+    if (!f.qb || !f.yb || !f.dinp) { rc = nb_err(NBTF_NOMEM, "batch buffers"); goto done; }
+
+    int ofs = o->offset != NBTF_OFFSET_OFF;
+    if ((rc = nbtf_material_new(f.W, f.H, ofs, nbtf_decoder_tier(dec), o->seed, &m)) != NBTF_OK) goto done;
+    if ((rc = nbtf_material_set_decoder(m, dec, 0)) != NBTF_OK) goto done;
+    rc = pfit_init(&p, m);
+    m = NULL;
+    if (rc != NBTF_OK) goto done;
+
+    size_t B = NB_MIN(o->batch, f.ntrain);
+    size_t per_epoch = (f.ntrain + B - 1) / B;
+    uint64_t S1 = (uint64_t)per_epoch * o->epochs;
+    uint64_t SC = o->offset == NBTF_OFFSET_AUTO ? (uint64_t)ceil(S1 * CHECK_FRAC) : 0;
+    f.steps = S1 + SC;
+    int epoch0 = 0;
+    if (o->resume && (rc = ck_load(&f, &p, &epoch0)) != NBTF_OK) goto done;
+    t = now_s();
+    f.pr.stage = 1;
+    if ((rc = run_planes(&f, &p, epoch0, o->epochs, o->blur_sigma, o->lr_planes, o->lr_decay, 0, 1)) != NBTF_OK)
+        goto done;
+    rep->seconds[1] = now_s() - t;
+    rep->offset_kept = ofs;
+
+    if (o->offset == NBTF_OFFSET_AUTO) {
+        /* Fine-tune a copy without the offset at the final learning rate,
+         * then keep whichever predicts the held-out samples better (the
+         * offset must earn offset_gain: model only what the material needs). */
+        t = now_s();
+        f.pr.stage = 3;
+        double lon = 0, loff = 0;
+        const u32 *hidx = f.nhold ? f.hold : f.train;
+        size_t hn = f.nhold ? f.nhold : f.ntrain;
+        if ((rc = eval_loss(&f, p.m, hidx, hn, &lon)) != NBTF_OK) goto done;
+        if ((rc = nbtf_material_drop_offset(p.m, &m)) != NBTF_OK) goto done;
+        rc = pfit_init(&q, m);
+        m = NULL;
+        if (rc != NBTF_OK) goto done;
+        int ce = (int)NB_MAX((uint64_t)1, (SC + per_epoch - 1) / per_epoch);
+        float lr_end = o->lr_planes * o->lr_decay;
+        /* the check's epochs are shorter when SC < an epoch: cap steps */
+        uint64_t stop = f.step + SC;
+        for (int e = 0; e < ce && f.step < stop; e++) {
+            shuffle(&f, o->seed ^ 0xc4ec4ull ^ ((u64)e << 20));
+            for (size_t k = 0; k < per_epoch && f.step < stop; k++) {
+                size_t k0 = k * B, nb = NB_MIN(B, f.ntrain - k0);
+                double bl;
+                gather_batch(&f, f.train + k0, nb);
+                if ((rc = plane_step(&f, &q, nb, 0, lr_end, &bl)) != NBTF_OK) goto done;
+                f.step++;
+                f.pr.loss = bl;
+                if ((rc = report(&f)) != NBTF_OK) goto done;
+            }
+        }
+        if ((rc = eval_loss(&f, q.m, hidx, hn, &loff)) != NBTF_OK) goto done;
+        rep->loss_holdout_nooffset = loff;
+        rep->loss_holdout_offset = lon;
+        rep->offset_kept = lon < loff * (1.0 - o->offset_gain);
+        if (!rep->offset_kept) {
+            pfit_free(&p);
+            p = q;
+            memset(&q, 0, sizeof q);
+        }
+        rep->seconds[3] = now_s() - t;
+    }
+    t = now_s();
+    if (o->epochs_adapter > 0 && (rc = fit_adapter(&f, p.m)) != NBTF_OK) goto done;
+    rep->seconds[2] = now_s() - t;
+    if (f.nhold) {
+        if ((rc = eval_loss(&f, p.m, f.hold, f.nhold, &rep->loss_holdout)) != NBTF_OK) goto done;
+    }
+    rep->steps = f.step;
+    m = p.m;
+    p.m = NULL;
+done:
+    if (o->threads > 0) nbtf_set_threads(threads_before);
+    pfit_free(&p);
+    pfit_free(&q);
+    nbtf_mat_batch_free(f.b);
+    nb_free(f.qb); nb_free(f.yb); nb_free(f.dinp);
+    nb_free(f.rec); nb_free(f.train); nb_free(f.hold);
+    if (rc == NBTF_OK) *out = m; else nbtf_material_free(m);
+    return rc;
+}

@@ -1,0 +1,252 @@
+/* test_fit.c -- compression end to end on small problems: a "teacher"
+ * material made with the same (random, small-tier) decoder generates the
+ * samples, so a good fit can get close to it; held-out error must drop far
+ * below the untrained material's. Also: bad inputs, the per-texel
+ * reservoir, the memory limit, checkpoint + resume reproducing an
+ * uninterrupted fit bit for bit, offset modes, cancel, allocation faults. */
+#include <string.h>
+#include <unistd.h>
+#include "harness.h"
+#include "nb_int.h"
+
+static uint64_t rs = 2024;
+static double rnd(void) {
+    rs ^= rs << 13; rs ^= rs >> 7; rs ^= rs << 17;
+    return (double)(rs >> 11) / 9007199254740992.0;
+}
+
+static void rand_dir(float *w) {
+    double z = rnd() * 0.98 + 0.02, ph = rnd() * 6.2831853, r = sqrt(1 - z * z);
+    w[0] = (float)(r * cos(ph)); w[1] = (float)(r * sin(ph)); w[2] = (float)z;
+}
+
+/* spt samples per texel of teacher t, as NBS records */
+static float *make_samples(const nbtf_material *t, const nbtf_decoder *dec, int spt, size_t *count) {
+    int W = nbtf_material_width(t), H = nbtf_material_height(t);
+    size_t n = (size_t)W * H * spt;
+    float *rec = malloc(n * 11 * 4), *q = malloc(n * 8 * 4), *rgb = malloc(n * 3 * 4);
+    for (size_t i = 0; i < n; i++) {
+        size_t tx = i / spt;
+        q[8 * i] = (float)((tx % W + rnd()) / W);
+        q[8 * i + 1] = (float)((tx / W + rnd()) / H);
+        rand_dir(q + 8 * i + 2);
+        rand_dir(q + 8 * i + 5);
+    }
+    CHECK_RC(nbtf_material_eval(t, dec, q, n, rgb), NBTF_OK);
+    for (size_t i = 0; i < n; i++) {
+        memcpy(rec + 11 * i, q + 8 * i, 32);
+        memcpy(rec + 11 * i + 8, rgb + 3 * i, 12);
+    }
+    free(q); free(rgb);
+    *count = n;
+    return rec;
+}
+
+static nbtf_material *make_teacher(int W, int H, nbtf_decoder *dec) {
+    nbtf_material *t = NULL;
+    CHECK_RC(nbtf_material_new(W, H, 0, NBTF_TIER_SMALL, 1, &t), NBTF_OK);
+    nbtf_material_layout l;
+    nbtf_material_layout_get(t, &l);
+    float *p = nbtf_material_params(t);
+    /* smooth spatial pattern + a colour tint through the adapter */
+    for (int y = 0; y < H; y++)
+        for (int x = 0; x < W; x++)
+            for (int k = 0; k < 6; k++)
+                p[l.uplane + (size_t)(y * W + x) * 6 + k] =
+                    (float)(0.8 * sin(6.2831853 * (x * (k + 1) / (double)W + y / (double)H + k)));
+    for (size_t i = 0; i < l.n_hplane; i++) p[l.hplane + i] = (float)(rnd() - 0.5);
+    for (size_t t2 = 0; t2 < (size_t)W * H; t2++) {
+        float *a = p + l.adapter + t2 * 12;
+        a[0] = 0.5f; a[4] = 0.35f; a[8] = 0.25f;
+        a[9] = 0.05f; a[10] = 0.02f; a[11] = 0.0f;
+    }
+    return t;
+}
+
+static nbtf_decoder *make_decoder(void) {
+    nbtf_decoder *dec = NULL;
+    CHECK_RC(nbtf_decoder_new(NBTF_TIER_SMALL, 77, &dec), NBTF_OK);
+    float *p = nbtf_decoder_params(dec);
+    size_t np = nbtf_decoder_nparams(dec);
+    p[np - 3] = p[np - 2] = p[np - 1] = 1.0f;      /* z around 1: rho ~ 1.7 */
+    nbtf_decoder_params_changed(dec);
+    return dec;
+}
+
+static double holdout_rmse(const nbtf_material *m, const nbtf_decoder *dec, const nbtf_material *t) {
+    size_t n = 4000;
+    float *q = malloc(n * 32), *a = malloc(n * 12), *b = malloc(n * 12);
+    for (size_t i = 0; i < n; i++) {
+        q[8 * i] = (float)rnd(); q[8 * i + 1] = (float)rnd();
+        rand_dir(q + 8 * i + 2); rand_dir(q + 8 * i + 5);
+    }
+    nbtf_material_eval(m, dec, q, n, a);
+    nbtf_material_eval(t, dec, q, n, b);
+    double s = 0;
+    for (size_t i = 0; i < 3 * n; i++) { double e = log1p(a[i]) - log1p(b[i]); s += e * e; }
+    free(q); free(a); free(b);
+    return sqrt(s / (3 * n));
+}
+
+static void test_fit_quality(nbtf_decoder *dec) {
+    nbtf_material *t = make_teacher(16, 16, dec), *m = NULL, *zero = NULL;
+    size_t n;
+    float *rec = make_samples(t, dec, 48, &n);
+    nbtf_sample_src src;
+    nbtf_sample_mem st;
+    nbtf_sample_src_mem(&src, &st, 16, 16, rec, n);
+    nbtf_fit_opts o = nbtf_fit_defaults();
+    o.epochs = 25; o.batch = 1024; o.offset = NBTF_OFFSET_OFF; o.blur_sigma = 3;
+    nbtf_fit_report rep;
+    CHECK_RC(nbtf_fit(dec, &src, &o, &m, &rep), NBTF_OK);
+    CHECK_RC(nbtf_material_new(16, 16, 0, NBTF_TIER_SMALL, 0, &zero), NBTF_OK);
+    double e0 = holdout_rmse(zero, dec, t), e1 = holdout_rmse(m, dec, t);
+    printf("fit 16x16: rmse log1p untrained %.4f fitted %.4f, held-out loss %.5f, kept %llu of %llu, %.2fs\n",
+           e0, e1, rep.loss_holdout, (unsigned long long)rep.records_kept,
+           (unsigned long long)rep.records_read, rep.seconds[1] + rep.seconds[2]);
+    CHECK(m && nbtf_material_decoder_hash(m) == nbtf_decfile_hash(dec));
+    /* The teacher's colour comes from a diagonal adapter on the decoder's
+     * three channels; the two-stage recipe (grey planes, then a linear
+     * adapter on the student's z) recovers it only approximately with a
+     * random decoder, so the bar is a halving of the error. */
+    CHECK(e1 < 0.5 * e0);
+    CHECK(rep.records_kept == n && rep.records_read == n);
+    CHECK(rep.records_holdout > 0 && rep.records_holdout < n / 10);
+    /* spt subsamples: at most 10 per texel kept */
+    nbtf_material *m2 = NULL;
+    nbtf_sample_src_mem(&src, &st, 16, 16, rec, n);
+    o.spt = 10; o.epochs = 1; o.epochs_adapter = 1;
+    CHECK_RC(nbtf_fit(dec, &src, &o, &m2, &rep), NBTF_OK);
+    CHECK(rep.records_kept == 16 * 16 * 10);
+    nbtf_material_free(m2);
+    /* memory limit */
+    nbtf_sample_src_mem(&src, &st, 16, 16, rec, n);
+    o.mem_max = 1000;
+    CHECK_RC(nbtf_fit(dec, &src, &o, &m2, &rep), NBTF_TOOBIG);
+    CHECK(strstr(nbtf_errdetail(), "--spt") != NULL);
+    nbtf_material_free(m);
+    nbtf_material_free(zero);
+    nbtf_material_free(t);
+    free(rec);
+}
+
+static void test_bad_input(nbtf_decoder *dec) {
+    float rec[11 * 4] = { 0 };
+    nbtf_sample_src src;
+    nbtf_sample_mem st;
+    nbtf_material *m = NULL;
+    nbtf_fit_opts o = nbtf_fit_defaults();
+    o.epochs = 1;
+    nbtf_sample_src_mem(&src, &st, 4, 4, rec, 0);
+    CHECK_RC(nbtf_fit(dec, &src, &o, &m, NULL), NBTF_INVALID);          /* empty */
+    for (int i = 0; i < 4; i++) { rec[11 * i + 4] = -0.5f; rec[11 * i + 7] = 1; }
+    nbtf_sample_src_mem(&src, &st, 4, 4, rec, 4);
+    CHECK_RC(nbtf_fit(dec, &src, &o, &m, NULL), NBTF_INVALID);          /* all below */
+    CHECK(strstr(nbtf_errdetail(), "below") != NULL);
+    rec[11 * 2 + 9] = NAN;
+    nbtf_sample_src_mem(&src, &st, 4, 4, rec, 4);
+    CHECK_RC(nbtf_fit(dec, &src, &o, &m, NULL), NBTF_NONFINITE);
+    CHECK(strstr(nbtf_errdetail(), "sample 2") != NULL);
+    nbtf_sample_src_mem(&src, &st, 0, 4, rec, 4);
+    CHECK_RC(nbtf_fit(dec, &src, &o, &m, NULL), NBTF_RANGE);
+    o.epochs = 0;
+    nbtf_sample_src_mem(&src, &st, 4, 4, rec, 4);
+    CHECK_RC(nbtf_fit(dec, &src, &o, &m, NULL), NBTF_INVALID);
+    CHECK(m == NULL);
+}
+
+static int cancel_at;
+static int cancel_cb(void *user, const nbtf_fit_progress *p) {
+    (void)user;
+    return p->stage == 1 && (int)p->step >= cancel_at;
+}
+
+static void test_resume(nbtf_decoder *dec) {
+    nbtf_material *t = make_teacher(8, 8, dec), *a = NULL, *b = NULL;
+    size_t n;
+    float *rec = make_samples(t, dec, 20, &n);
+    nbtf_sample_src src;
+    nbtf_sample_mem st;
+    char ck[64];
+    snprintf(ck, sizeof ck, "/tmp/test_fit_%d.ck", (int)getpid());
+    nbtf_fit_opts o = nbtf_fit_defaults();
+    o.epochs = 4; o.batch = 256; o.offset = NBTF_OFFSET_ON; o.epochs_adapter = 2;
+    nbtf_sample_src_mem(&src, &st, 8, 8, rec, n);
+    CHECK_RC(nbtf_fit(dec, &src, &o, &a, NULL), NBTF_OK);
+    /* stop after the second epoch's checkpoint, then resume */
+    size_t per_epoch = (n - n / 50 + 255) / 256;   /* ~2% held out */
+    cancel_at = (int)(2 * per_epoch + 1);
+    o.checkpoint = ck;
+    o.progress = cancel_cb;
+    nbtf_sample_src_mem(&src, &st, 8, 8, rec, n);
+    CHECK_RC(nbtf_fit(dec, &src, &o, &b, NULL), NBTF_CANCELLED);
+    CHECK(b == NULL);
+    o.progress = NULL;
+    o.resume = ck;
+    nbtf_sample_src_mem(&src, &st, 8, 8, rec, n);
+    CHECK_RC(nbtf_fit(dec, &src, &o, &b, NULL), NBTF_OK);
+    if (a && b) {
+        nbtf_material_layout l;
+        nbtf_material_layout_get(a, &l);
+        CHECK(nbtf_material_has_offset(a) && nbtf_material_has_offset(b));
+        CHECK(memcmp(nbtf_material_params_const(a), nbtf_material_params_const(b), l.n * 4) == 0);
+    }
+    /* a checkpoint of other options is refused */
+    nbtf_material *c = NULL;
+    o.seed = 99;
+    nbtf_sample_src_mem(&src, &st, 8, 8, rec, n);
+    CHECK_RC(nbtf_fit(dec, &src, &o, &c, NULL), NBTF_CONFLICT);
+    unlink(ck);
+    /* offset auto on a flat (no parallax) teacher drops the module */
+    o = nbtf_fit_defaults();
+    o.epochs = 3; o.batch = 256; o.epochs_adapter = 1;
+    nbtf_fit_report rep;
+    nbtf_sample_src_mem(&src, &st, 8, 8, rec, n);
+    CHECK_RC(nbtf_fit(dec, &src, &o, &c, &rep), NBTF_OK);
+    printf("offset auto on a flat material: kept %d (held-out with %.5f, without %.5f)\n",
+           rep.offset_kept, rep.loss_holdout_offset, rep.loss_holdout_nooffset);
+    CHECK(c && nbtf_material_has_offset(c) == rep.offset_kept);
+    nbtf_material_free(c);
+    nbtf_material_free(a);
+    nbtf_material_free(b);
+    nbtf_material_free(t);
+    free(rec);
+}
+
+static void test_faults(nbtf_decoder *dec) {
+    float rec[11 * 64];
+    for (int i = 0; i < 64; i++) {
+        float *r = rec + 11 * i;
+        r[0] = (float)rnd(); r[1] = (float)rnd();
+        rand_dir(r + 2); rand_dir(r + 5);
+        r[8] = r[9] = r[10] = 0.5f;
+    }
+    nbtf_fit_opts o = nbtf_fit_defaults();
+    o.epochs = 1; o.batch = 32; o.epochs_adapter = 1;
+    size_t used0 = nb_mem_used();
+    for (int k = 0; ; k++) {
+        nbtf_sample_src src;
+        nbtf_sample_mem st;
+        nbtf_material *m = NULL;
+        nbtf_sample_src_mem(&src, &st, 4, 4, rec, 64);
+        nb_fault_fail_alloc_after(k);
+        int rc = nbtf_fit(dec, &src, &o, &m, NULL);
+        nb_fault_off();
+        nbtf_material_free(m);
+        CHECK(nb_mem_used() == used0);
+        if (rc == NBTF_OK) break;
+        CHECK(rc == NBTF_NOMEM);
+        if (k > 300) { CHECK(0); break; }
+    }
+}
+
+int main(void) {
+    nbtf_init();
+    nbtf_decoder *dec = make_decoder();
+    test_bad_input(dec);
+    test_fit_quality(dec);
+    test_resume(dec);
+    test_faults(dec);
+    nbtf_decoder_free(dec);
+    TEST_MAIN_END();
+}
