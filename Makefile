@@ -94,6 +94,10 @@ test: all
 bench: all
 	sh tests/bench/run.sh $(NBTF)
 
+# Regenerates the corpus and retrains the shipped decoders (hours; resumable).
+models: all
+	sh models/make_models.sh
+
 asan:
 	$(MAKE) BUILD=build/asan OPT=-O1 SAN="-fsanitize=address -fno-omit-frame-pointer" test
 

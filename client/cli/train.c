@@ -86,14 +86,29 @@ static int load_corpus(nbtf_trainer *tr, const char *dir) {
     return rc;
 }
 
-typedef struct { nb_progress bar; double last_loss; } run_ctx;
+typedef struct {
+    nb_progress bar;
+    double last_loss;
+    double t0;                  /* this run's start (monotonic seconds) */
+    uint64_t step0;             /* step at this run's start */
+} run_ctx;
+
+static double mono_s(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return ts.tv_sec + ts.tv_nsec * 1e-9;
+}
 
 static int on_progress(void *user, const nbtf_train_progress *p) {
     run_ctx *c = user;
     char msg[128];
     c->last_loss = p->loss;
-    snprintf(msg, sizeof msg, "loss %.5f  %.2fM samples", p->loss, p->samples_seen / 1e6);
-    nb_progress_update(&c->bar, (double)p->step / (double)p->steps, p->eta_s, msg);
+    snprintf(msg, sizeof msg, "step %llu  loss %.5f  %.1fM samples", (unsigned long long)p->step,
+             p->loss, p->samples_seen / 1e6);
+    /* ETA to the end of the schedule, from this run's own rate. */
+    double done = (double)(p->step - c->step0), el = mono_s() - c->t0;
+    double eta = done > 0 ? el / done * (double)(p->steps - p->step) : NAN;
+    nb_progress_update(&c->bar, (double)p->step / (double)p->steps, eta, msg);
     return 0;
 }
 
@@ -150,10 +165,8 @@ int cmd_train(int argc, char **argv) {
         if (fresh) fprintf(log, "step,samples_seen,train_loss,holdout_loss,seconds\n");
     }
 
-    struct timespec ts;
-    clock_gettime(CLOCK_MONOTONIC, &ts);
-    double t0 = ts.tv_sec + ts.tv_nsec * 1e-9;
-    run_ctx ctx = { .last_loss = NAN };
+    double t0 = mono_s();
+    run_ctx ctx = { .last_loss = NAN, .t0 = t0, .step0 = nbtf_train_step_count(tr) };
     nb_progress_init(&ctx.bar, "train");
     rc = NBTF_OK;
     while (rc == NBTF_OK && nbtf_train_step_count(tr) < steps) {
@@ -163,8 +176,7 @@ int cmd_train(int argc, char **argv) {
         if (rc != NBTF_OK) break;
         double hold = NAN;
         if ((rc = nbtf_train_holdout(tr, &hold, NULL)) != NBTF_OK) break;
-        clock_gettime(CLOCK_MONOTONIC, &ts);
-        double el = ts.tv_sec + ts.tv_nsec * 1e-9 - t0;
+        double el = mono_s() - t0;
         if (log) {
             fprintf(log, "%llu,%llu,%.6g,%.6g,%.1f\n", (unsigned long long)nbtf_train_step_count(tr),
                     (unsigned long long)nbtf_train_samples_seen(tr), ctx.last_loss, hold, el);
