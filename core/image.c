@@ -102,9 +102,8 @@ done:
 }
 
 void nb_image_lut(float *lut, int n, enum nbtf_encoding enc) {
-    float scale = 1.0f / (float)(n - 1);
     for (int i = 0; i < n; i++) {
-        float v = (float)i * scale;
+        float v = (float)i / (float)(n - 1);
         lut[i] = enc == NBTF_ENC_SRGB ? nbtf_srgb_to_linear(v)
                : enc == NBTF_ENC_GAMMA22 ? powf(v, 2.2f) : v;
     }

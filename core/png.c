@@ -55,9 +55,9 @@ static int png_read_body(struct png_state *st, enum nbtf_encoding enc,
     png_infop info = st->info;
     if (setjmp(png_jmpbuf(png))) return -1;
     png_init_io(png, st->f);
-    /* reject huge images inside png_read_info, before libpng allocates rows */
-    int side = lim && lim->max_side > 0 ? lim->max_side : NB_IMAGE_MAX_SIDE;
-    png_set_user_limits(png, (png_uint_32)side, (png_uint_32)side);
+    /* png_read_info only parses the header chunks; rows are allocated after
+     * our size check below, so libpng's own size limits (which would report
+     * as a generic error) are not needed. */
     png_set_chunk_malloc_max(png, (png_alloc_size_t)8 << 20);  /* text/ICC chunks */
     png_read_info(png, info);
     png_uint_32 w = png_get_image_width(png, info), h = png_get_image_height(png, info);
