@@ -178,7 +178,7 @@ void nb_fam_ggx_aniso_point(const nbtf_synth *s, float u, float v, nb_sp *sp) {
     sp->tang = p->ang + p->k[0] * (sw - 0.5f) * 2.0f;
     float t = nb_fbm(u, v, p->p0 * 2, 4, s->ns + 1, NULL);
     nb_mix3(sp->kd, p->c[0], p->c[1], nb_smooth(0.3f, 0.7f, t));
-    for (int c = 0; c < 3; c++) { sp->kd[c] *= 0.6f; sp->ks[c] = 1.0f; }
+    for (int c = 0; c < 3; c++) { sp->kd[c] *= 0.85f; sp->ks[c] = 1.0f; }
     float m = nb_fbm(u, v, p->p1, 3, s->ns + 2, NULL);
     sp->ax = p->a_lo;
     sp->ay = nb_lerpf(p->a_lo * 1.5f, p->a_hi, m);
@@ -337,7 +337,6 @@ void nb_fam_velvet_point(const nbtf_synth *s, float u, float v, nb_sp *sp) {
     float motif = 1.0f - nb_smooth(0.32f, 0.38f, c.f1);
     nb_mix3(sp->kd, p->c[0], p->c[2], motif);
     for (int k = 0; k < 3; k++) {
-        sp->kd[k] *= 0.7f;
         sp->sheen[k] = nb_lerpf(p->c[1][k], p->c[2][k] * 1.5f, motif) * 0.8f;
     }
     float g = nb_fbm_warp(u, v, p->p0, 4, 0.6f, s->ns + 1);
@@ -492,8 +491,8 @@ void nb_fam_woven_point(const nbtf_synth *s, float u, float v, nb_sp *sp) {
  * and darker, the grain bumps the normal */
 void nb_fam_leather_init(nbtf_synth *s, nb_rng *r) {
     float h = nb_rng_in(r, 0.0f, 0.12f);
-    colour(r, s->p.c[0], h, h + 0.03f, 0.3f, 0.8f, 0.15f, 0.6f);
-    colour(r, s->p.c[1], h, h + 0.03f, 0.4f, 0.9f, 0.05f, 0.3f);
+    colour(r, s->p.c[0], h, h + 0.03f, 0.3f, 0.8f, 0.3f, 0.8f);
+    colour(r, s->p.c[1], h, h + 0.03f, 0.4f, 0.9f, 0.1f, 0.4f);
     s->p.p0 = nb_rng_int(r, 10, 28);
     s->p.p1 = nb_rng_int(r, 2, 5);
     s->p.a_lo = nb_rng_in(r, 0.12f, 0.25f);
@@ -652,7 +651,10 @@ void nb_fam_bark_point(const nbtf_synth *s, float u, float v, nb_sp *sp) {
 /* knit: stockinette; each stitch is a V of two slanted yarn legs (tubes),
  * ply ridges along the legs; colour stripes or a per-stitch motif */
 void nb_fam_knit_init(nbtf_synth *s, nb_rng *r) {
-    palette_any(r, s->p.c);
+    float h = nb_rng_f(r);
+    colour(r, s->p.c[0], h, h + 0.05f, 0.2f, 0.8f, 0.6f, 0.95f);
+    colour(r, s->p.c[1], h + 0.3f, h + 0.7f, 0.2f, 0.8f, 0.5f, 0.95f);
+    colour(r, s->p.c[2], h + 0.4f, h + 0.6f, 0.3f, 0.9f, 0.5f, 0.9f);
     s->p.mode = nb_rng_int(r, 0, 1);
     s->p.p0 = nb_rng_int(r, 6, 12);              /* columns */
     s->p.p1 = s->p.p0 + nb_rng_int(r, 1, 4);     /* rows */
@@ -702,7 +704,7 @@ void nb_fam_knit_point(const nbtf_synth *s, float u, float v, nb_sp *sp) {
     if (p->mode == 0) ci = (row / 2) % 2;
     else ci = hash01(s->ns, (u32)i, (u32)row) < 0.3f ? 2 : 0;
     for (int c = 0; c < 3; c++) {
-        sp->kd[c] = p->c[ci][c] * (0.4f + 0.6f * best);
+        sp->kd[c] = p->c[ci][c] * (0.6f + 0.4f * best);
         sp->sheen[c] = p->k[1] * p->c[ci][c];
         sp->ks[c] = 0.3f;
     }

@@ -246,15 +246,21 @@ static void spiral_cameras(int n, float cam[][3], float light[][3]) {
     }
 }
 
+static float snap(float x) {
+    char b[32];
+    snprintf(b, sizeof b, "%.7g", x);
+    return strtof(b, NULL);
+}
+
 static int write_json(const char *path, float size_cm, const char *enc, float I, const char *ext,
                       int n, float cam[][3], float light[][3]) {
     FILE *f = fopen(path, "w");
     if (!f) { fprintf(stderr, "nbtf synth: %s: %s\n", path, strerror(errno)); return NBTF_IOERR; }
-    fprintf(f, "{ \"format\": \"nbtf-capture-1\",\n  \"size_cm\": %.9g,\n  \"encoding\": \"%s\",\n"
-            "  \"light_intensity\": [%.9g, %.9g, %.9g],\n  \"images\": [\n", size_cm, enc, I, I, I);
+    fprintf(f, "{ \"format\": \"nbtf-capture-1\",\n  \"size_cm\": %.7g,\n  \"encoding\": \"%s\",\n"
+            "  \"light_intensity\": [%.7g, %.7g, %.7g],\n  \"images\": [\n", size_cm, enc, I, I, I);
     for (int k = 0; k < n; k++)
-        fprintf(f, "    { \"file\": \"%02d.%s\", \"camera\": [%.9g, %.9g, %.9g], "
-                "\"light\": [%.9g, %.9g, %.9g] }%s\n", k, ext, cam[k][0], cam[k][1], cam[k][2],
+        fprintf(f, "    { \"file\": \"%02d.%s\", \"camera\": [%.7g, %.7g, %.7g], "
+                "\"light\": [%.7g, %.7g, %.7g] }%s\n", k, ext, cam[k][0], cam[k][1], cam[k][2],
                 light[k][0], light[k][1], light[k][2], k + 1 < n ? "," : "");
     fprintf(f, "  ] }\n");
     return fclose(f) == 0 ? NBTF_OK : NBTF_IOERR;
@@ -272,6 +278,10 @@ static int write_capture(const nbtf_synth *s, int nphoto, const char *dir, float
     } else {
         spiral_cameras(n, cam, light);
     }
+    /* Render with exactly the numbers capture.json will say (7 digits). */
+    for (int k = 0; k < n; k++)
+        for (int c = 0; c < 3; c++) { cam[k][c] = snap(cam[k][c]); light[k][c] = snap(light[k][c]); }
+    size_cm = snap(size_cm);
     if (mkdir(dir, 0777) != 0 && errno != EEXIST) {
         fprintf(stderr, "nbtf synth: %s: %s\n", dir, strerror(errno));
         return 1;

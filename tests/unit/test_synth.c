@@ -8,7 +8,11 @@
 #include <stdint.h>
 #include <string.h>
 #include "harness.h"
+#include <stdlib.h>
+#include <sys/wait.h>
+#include <unistd.h>
 #include "nbtf.h"
+#include "frames.h"
 
 #define PI 3.14159265358979
 
@@ -369,6 +373,119 @@ static void test_capture_geometry(void) {
     }
 }
 
+/* Pulls the n-th "name": [a, b, c] triple out of capture.json text. */
+static int json_triple(const char *txt, const char *name, int nth, double v[3]) {
+    char key[64];
+    const char *p = txt;
+    snprintf(key, sizeof key, "\"%s\": [", name);
+    for (int k = 0; k <= nth; k++) {
+        p = strstr(p, key);
+        if (!p) return 0;
+        p += strlen(key);
+    }
+    return sscanf(p, "%lf, %lf, %lf", v, v + 1, v + 2) == 3;
+}
+
+/* End to end through the CLI: nbtf synth --capture writes photos whose
+ * pixels are I * cos / d^2 * rho at the geometry capture.json states, and a
+ * truth sample set of the same material. Needs NBTF_BIN (tests/run.sh). */
+static void test_capture_cli(void) {
+    const char *bin = getenv("NBTF_BIN");
+    if (!bin || access(bin, X_OK) != 0) {
+        fprintf(stderr, "test_capture_cli: NBTF_BIN not set or not executable, skipped\n");
+        return;
+    }
+    char dir[] = "/tmp/test_synth_XXXXXX", cmd[2048], path[1200];
+    if (!mkdtemp(dir)) { CHECK(0); return; }
+    snprintf(path, sizeof path, "%s/cams.txt", dir);
+    FILE *f = fopen(path, "w");
+    fprintf(f, "# camera, light\n3 4 40\n-10 2 30 5 -5 35\n");
+    fclose(f);
+    const char *fams[] = { "white", "ggx_conductor" };
+    for (int fi = 0; fi < 2; fi++) {
+        snprintf(cmd, sizeof cmd, "%s synth %s --res 16 --spt 4 --seed 9 --capture 2 --out %s/c%d "
+                 "--photo-res 24 --cameras %s/cams.txt --quiet", bin, fams[fi], dir, fi, dir);
+        CHECK(system(cmd) == 0);
+        snprintf(path, sizeof path, "%s/c%d/capture_exr.json", dir, fi);
+        void *txt = NULL;
+        size_t len = 0;
+        CHECK_RC(nbtf_file_read_all(path, 1 << 20, &txt, &len), NBTF_OK);
+        if (!txt) continue;
+        char *js = malloc(len + 1);
+        memcpy(js, txt, len); js[len] = 0;
+        nbtf_free(txt);
+        CHECK(strstr(js, "\"format\": \"nbtf-capture-1\"") != NULL);
+        CHECK(strstr(js, "\"encoding\": \"linear\"") != NULL);
+        CHECK(strstr(js, "\"file\": \"01.exr\"") != NULL);
+        double I[3], cam[3], light[3], size = 0;
+        const char *sp = strstr(js, "\"size_cm\": ");
+        CHECK(sp && sscanf(sp, "\"size_cm\": %lf", &size) == 1);
+        CHECK(json_triple(js, "light_intensity", 0, I));
+        CHECK(json_triple(js, "camera", 1, cam) && json_triple(js, "light", 1, light));
+        CHECK(fabs(cam[0] + 10) < 1e-6 && fabs(light[2] - 35) < 1e-6);
+        nbtf_synth *s = NULL;
+        CHECK_RC(nbtf_synth_new(fams[fi], 9, 16, &s), NBTF_OK);
+        nbtf_image img = { 0 };
+        snprintf(path, sizeof path, "%s/c%d/01.exr", dir, fi);
+        CHECK_RC(nbtf_exr_read(path, NULL, &img), NBTF_OK);
+        if (s && img.px && img.w == 24 && img.h == 24) {
+            int ok = 1, N = 24;
+            for (int i = 0; i < N; i += 5)
+                for (int j = 0; j < N; j += 3) {
+                    double x = ((j + 0.5) / N - 0.5) * size, y = -((i + 0.5) / N - 0.5) * size;
+                    double L[3] = { light[0] - x, light[1] - y, light[2] };
+                    double V[3] = { cam[0] - x, cam[1] - y, cam[2] };
+                    double dl = sqrt(L[0] * L[0] + L[1] * L[1] + L[2] * L[2]);
+                    double dv = sqrt(V[0] * V[0] + V[1] * V[1] + V[2] * V[2]);
+                    float q[8] = { (float)(x / size + 0.5), (float)(y / size + 0.5),
+                                   (float)(L[0] / dl), (float)(L[1] / dl), (float)(L[2] / dl),
+                                   (float)(V[0] / dv), (float)(V[1] / dv), (float)(V[2] / dv) };
+                    float rho[3];
+                    nbtf_synth_eval(s, q, 1, rho);
+                    double g = L[2] / (dl * dl * dl);
+                    for (int c = 0; c < 3; c++) {
+                        double want = I[c] * g * rho[c], got = img.px[(i * N + j) * img.c + c];
+                        ok &= fabs(got - want) <= 2e-4 * fabs(want) + 1e-6;
+                    }
+                }
+            CHECK(ok);
+        } else {
+            CHECK(0);
+        }
+        nbtf_image_free(&img);
+        /* the ground truth: NBS1 of the same material, 16 x 16 x 4 */
+        nbtf_nbs_reader *r = NULL;
+        snprintf(path, sizeof path, "%s/c%d/truth.nbs", dir, fi);
+        CHECK_RC(nbtf_nbs_open(path, &r), NBTF_OK);
+        if (r && s) {
+            uint32_t w, h;
+            uint64_t cnt;
+            float rec[64 * 11], rho[3];
+            size_t got = 0;
+            nbtf_nbs_header(r, &w, &h, &cnt);
+            CHECK(w == 16 && h == 16 && cnt == 16 * 16 * 4);
+            CHECK_RC(nbtf_nbs_read(r, rec, 64, &got), NBTF_OK);
+            int ok = got == 64;
+            for (size_t k = 0; k < got; k++) {
+                nbtf_synth_eval(s, rec + k * 11, 1, rho);
+                ok &= rho[0] == rec[k * 11 + 8] && rho[1] == rec[k * 11 + 9] && rho[2] == rec[k * 11 + 10];
+            }
+            CHECK(ok);
+        }
+        nbtf_nbs_close(r);
+        nbtf_synth_free(s);
+        free(js);
+    }
+    snprintf(cmd, sizeof cmd, "rm -rf %s", dir);
+    CHECK(system(cmd) == 0);
+    /* usage errors exit 2 */
+    snprintf(cmd, sizeof cmd, "%s synth no_such_family -o /dev/null 2>/dev/null", bin);
+    int st = system(cmd);
+    CHECK(WIFEXITED(st) && WEXITSTATUS(st) == 2);
+    snprintf(cmd, sizeof cmd, "%s synth --list > /dev/null", bin);
+    CHECK(system(cmd) == 0);
+}
+
 int main(void) {
     nbtf_init();
     test_table();
@@ -391,5 +508,6 @@ int main(void) {
             test_heightfield(nbtf_synth_family_name(i), 1);
     test_heightfield("lambert", 0);
     test_capture_geometry();
+    test_capture_cli();
     TEST_MAIN_END();
 }
