@@ -2,12 +2,18 @@
  * layout and initialisation, and the batched forward and fused
  * forward+backward passes built from the kernel table (kern.h).
  *
- * Queries are processed in blocks of NB_BLOCK rows so that a block's
- * activations stay in L2 next to the weights; OpenMP hands whole blocks to
- * threads (static schedule: a block always runs the same kernels, so the
- * forward result is independent of the thread count, bitwise). The forward
- * GEMMs read W^T (I,O) row-major, a packed copy rebuilt by
- * nbtf_decoder_params_changed; the backward GEMMs read W (O,I) as stored.
+ * Queries are processed in blocks (FWD_BLOCK, BWD_BLOCK rows) so that a
+ * block's activations stay in L2 next to the weights; OpenMP hands whole
+ * blocks to threads (static schedule). Inside a block activations are
+ * feature-major, X^T (features, nb): every layer is then
+ *   Y^T (O,nb) = epi(W (O,I) . X^T (I,nb))      forward
+ *   dX^T (I,nb) = epi(W^T (I,O) . G^T (O,nb))   backward to the inputs
+ * with the weights as the GEMM's A operand, pre-packed once (W and W^T) by
+ * nbtf_decoder_params_changed, so forward and fit steps never repack; the
+ * queries run along the vector lanes. Only the weight gradients,
+ * dW (O,I) += G^T (O,nb) . X (nb,I), need a transposed copy of X per layer.
+ * Each query's result is computed by the same FMA sequence wherever it
+ * falls, so forward results do not depend on the thread count, bitwise.
  *
  * Activations kept for backward are the post-lrelu outputs only: with a
  * positive slope the output has the sign of the pre-activation, so it is
@@ -30,9 +36,9 @@ struct nbtf_decoder {
     size_t np;
     int in[NL], out[NL];
     size_t off_w[NL], off_b[NL];   /* into params */
-    size_t off_t[NL];              /* W^T (in,out) into packed */
+    size_t off_p[NL], off_pt[NL];  /* packed W (out,in) and W^T (in,out), into packed */
     float *params;                 /* np floats, the flat block of decoder.h */
-    float *packed;                 /* transposed weights for the forward GEMMs */
+    float *packed;                 /* the weights in the kernels' A layout (kern.h) */
 };
 
 const char *nbtf_tier_name(enum nbtf_tier t) {
@@ -111,7 +117,8 @@ static int alloc(enum nbtf_tier tier, nbtf_decoder **out) {
     for (int l = 0; l < NL; l++) {
         d->off_w[l] = o; o += (size_t)d->out[l] * d->in[l];
         d->off_b[l] = o; o += (size_t)d->out[l];
-        d->off_t[l] = t; t += (size_t)d->out[l] * d->in[l];
+        d->off_p[l] = t; t += nb_pack_size((size_t)d->out[l], (size_t)d->in[l]);
+        d->off_pt[l] = t; t += nb_pack_size((size_t)d->in[l], (size_t)d->out[l]);
     }
     d->np = o;
     d->params = nb_malloc_array(d->np, sizeof(float));
@@ -171,10 +178,9 @@ const float *nbtf_decoder_params_const(const nbtf_decoder *d) { return d->params
 void nbtf_decoder_params_changed(nbtf_decoder *d) {
     for (int l = 0; l < NL; l++) {
         const float *w = d->params + d->off_w[l];      /* W (O,I) */
-        float *wt = d->packed + d->off_t[l];           /* W^T (I,O) */
         size_t I = (size_t)d->in[l], O = (size_t)d->out[l];
-        for (size_t o = 0; o < O; o++)
-            for (size_t i = 0; i < I; i++) wt[i*O + o] = w[o*I + i];
+        nb_pack_a(d->packed + d->off_p[l], w, I, 1, O, I);
+        nb_pack_a(d->packed + d->off_pt[l], w, 1, I, I, O);
     }
 }
 
@@ -182,34 +188,61 @@ void nbtf_decoder_params_changed(nbtf_decoder *d) {
 static inline void mm(const nb_kern *k, size_t M, size_t N, size_t K,
                       const float *A, size_t ars, size_t acs, const float *B, size_t ldb,
                       float *C, size_t ldc, const float *res, size_t ldr,
-                      const float *bias, int act, const float *mask, size_t ldm) {
-    nb_epi e = { res, ldr, bias, act, mask, ldm };
+                      const float *rbias, int act, const float *mask, size_t ldm) {
+    nb_epi e = { res, ldr, NULL, rbias, act, mask, ldm };
     k->gemm(M, N, K, A, ars, acs, B, ldb, C, ldc, &e);
 }
 
-/* Forward of one block. inp (nb,14) -> z (nb,3) with row stride 3.
- * x0 = lrelu(inp W0^T + b0); t = lrelu(x W1k^T + b1k); x' = lrelu(x + t W2k^T + b2k);
- * z = x2 Wout^T + bout. With keep, the five activations go to
- * x0 (nb,H) t1 (nb,B) x1 (nb,H) t2 (nb,B) x2 (nb,H) consecutively in act;
- * without, x is updated in place: act holds x (nb,H) then t (nb,B). */
-static void fwd_block(const nbtf_decoder *d, const nb_kern *k, const float *inp,
-                      size_t nb, float *z, float *act, int keep) {
+/* Per-block scratch, feature-major, row stride nb (see the top comment). */
+typedef struct {
+    float *inT;     /* (14,nb) */
+    float *act;     /* keep: x0 (H,nb) t1 (B,nb) x1 (H,nb) t2 (B,nb) x2 (H,nb); else x, t */
+    float *zT;      /* (3,nb) */
+    float *z, *dz;  /* (nb,3) */
+    float *dzT;     /* (3,nb) */
+    float *g, *dt;  /* (H,nb), (B,nb): dL/d(pre-activation) */
+    float *xt;      /* (nb,H): a transposed activation for the weight gradients */
+    float *dinT;    /* (14,nb) */
+} blk;
+
+/* floats of scratch per thread; carves s out of base when base != NULL */
+static size_t blk_carve(const nbtf_decoder *d, size_t bs, int fused, float *base, blk *s) {
+    size_t H = (size_t)d->H, B = (size_t)d->B, o = 0;
+    float *p = base;
+#define TAKE(field, n) do { if (p) s->field = p + o; o += ((n) + 15) & ~(size_t)15; } while (0)
+    TAKE(inT, 14 * bs);
+    TAKE(act, (fused ? 3*H + 2*B : H + B) * bs);
+    TAKE(zT, 3 * bs);
+    if (fused) {
+        TAKE(z, 3 * bs); TAKE(dz, 3 * bs); TAKE(dzT, 3 * bs);
+        TAKE(g, H * bs); TAKE(dt, B * bs); TAKE(xt, H * bs); TAKE(dinT, 14 * bs);
+    }
+#undef TAKE
+    return o;
+}
+
+/* Forward of one block: inp (nb,14) -> z (nb,3), row stride 3.
+ * x0 = lrelu(W0 inp + b0); t = lrelu(W1k x + b1k); x' = lrelu(x + W2k t + b2k);
+ * z = Wout x2 + bout, all feature-major in s. With keep the five activations
+ * stay (layout in blk), else x is updated in place. */
+static void fwd_block(const nbtf_decoder *d, const nb_kern *k, const float *inp, size_t nb,
+                      float *z, const blk *s, int keep) {
     size_t H = (size_t)d->H, B = (size_t)d->B;
-    const float *P = d->params, *T = d->packed;
-    float *x = act, *t = act + nb*H;
-    mm(k, nb, H, NBTF_DEC_IN, inp, NBTF_DEC_IN, 1, T + d->off_t[0], H, x, H,
+    const float *P = d->params, *W = d->packed;
+    float *x = s->act, *t = s->act + H*nb;
+    k->transpose(s->inT, nb, inp, NBTF_DEC_IN, nb, NBTF_DEC_IN);
+    mm(k, H, nb, NBTF_DEC_IN, W + d->off_p[0], 0, NBTF_DEC_IN, s->inT, nb, x, nb,
        NULL, 0, P + d->off_b[0], 1, NULL, 0);
     for (int r = 0; r < 2; r++) {
         int l1 = 1 + 2*r, l2 = 2 + 2*r;
-        float *xn = keep ? t + nb*B : x;
-        mm(k, nb, B, H, x, H, 1, T + d->off_t[l1], B, t, B,
-           NULL, 0, P + d->off_b[l1], 1, NULL, 0);
-        mm(k, nb, H, B, t, B, 1, T + d->off_t[l2], H, xn, H,
-           x, H, P + d->off_b[l2], 1, NULL, 0);
-        if (keep) { x = xn; t = xn + nb*H; }
+        float *xn = keep ? t + B*nb : x;
+        mm(k, B, nb, H, W + d->off_p[l1], 0, H, x, nb, t, nb, NULL, 0, P + d->off_b[l1], 1, NULL, 0);
+        mm(k, H, nb, B, W + d->off_p[l2], 0, B, t, nb, xn, nb, x, nb, P + d->off_b[l2], 1, NULL, 0);
+        if (keep) { x = xn; t = xn + H*nb; }
     }
-    mm(k, nb, NBTF_DEC_OUT, H, x, H, 1, T + d->off_t[5], NBTF_DEC_OUT, z, NBTF_DEC_OUT,
+    mm(k, NBTF_DEC_OUT, nb, H, W + d->off_p[5], 0, H, x, nb, s->zT, nb,
        NULL, 0, P + d->off_b[5], 0, NULL, 0);
+    k->transpose(z, NBTF_DEC_OUT, s->zT, nb, NBTF_DEC_OUT, nb);
 }
 
 static int nthreads_for(size_t nblocks) {
@@ -227,20 +260,21 @@ int nbtf_decoder_forward(const nbtf_decoder *d, const float *inp, float *z, size
     const nb_kern *k = nb_kern_active();
     size_t nblk = (N + FWD_BLOCK - 1) / FWD_BLOCK;
     int nt = nthreads_for(nblk);
-    size_t per = (size_t)FWD_BLOCK * (d->H + d->B);
-    per = (per + 15) & ~(size_t)15;                       /* keep each thread's slice aligned */
+    size_t per = blk_carve(d, FWD_BLOCK, 0, NULL, NULL);
     if (!(scratch = nb_malloc_array((size_t)nt * per, sizeof(float)))) { rc = NBTF_NOMEM; goto done; }
     #pragma omp parallel num_threads(nt) if (nt > 1)
     {
 #ifdef _OPENMP
-        float *act = scratch + (size_t)omp_get_thread_num() * per;
+        int tid = omp_get_thread_num();
 #else
-        float *act = scratch;
+        int tid = 0;
 #endif
+        blk s;
+        blk_carve(d, FWD_BLOCK, 0, scratch + (size_t)tid * per, &s);
         #pragma omp for schedule(static)
         for (size_t b = 0; b < nblk; b++) {
             size_t n0 = b * FWD_BLOCK, nb = NB_MIN((size_t)FWD_BLOCK, N - n0);
-            fwd_block(d, k, inp + n0*NBTF_DEC_IN, nb, z + n0*NBTF_DEC_OUT, act, 0);
+            fwd_block(d, k, inp + n0*NBTF_DEC_IN, nb, z + n0*NBTF_DEC_OUT, &s, 0);
         }
     }
 done:
@@ -248,53 +282,59 @@ done:
     return rc;
 }
 
-/* Backward of one block after fwd_block(keep=1). dz (nb,3) is dL/dz; act as
- * fwd_block left it. dinp (nb,14) is written if not NULL; dp (np) gets the
- * weight and bias gradients added if not NULL. dx (nb,H), dt (nb,B) scratch. */
+/* Backward of one block after fwd_block(keep=1); s->dz (nb,3) holds dL/dz.
+ * dinp (nb,14) is written if not NULL; dp (np) gets the weight and bias
+ * gradients added if not NULL. */
 static void bwd_block(const nbtf_decoder *d, const nb_kern *k, const float *inp, size_t nb,
-                      const float *dz, const float *act, float *dx, float *dt,
-                      float *dinp, float *dp) {
+                      const blk *s, float *dinp, float *dp) {
     size_t H = (size_t)d->H, B = (size_t)d->B;
-    const float *P = d->params;
+    const float *W = d->packed, *act = s->act;
     const float *xs[3] = { act, act + nb*(H + B), act + nb*(2*H + 2*B) };  /* x0 x1 x2 */
     const float *ts[2] = { act + nb*H, act + nb*(2*H + B) };               /* t1 t2 */
     const size_t C3 = NBTF_DEC_OUT;
-    /* output layer: dx = (dz Wout) * lrelu'(x2); dWout (3,H) += dz^T x2 */
-    mm(k, nb, H, C3, dz, C3, 1, P + d->off_w[5], H, dx, H, NULL, 0, NULL, 0, xs[2], H);
+    float *g = s->g, *dt = s->dt, *xt = s->xt;
+    k->transpose(s->dzT, nb, s->dz, C3, nb, C3);
+    /* output layer: g = (Wout^T dz) * lrelu'(x2); dWout (3,H) += dz^T x2^T */
+    mm(k, H, nb, C3, W + d->off_pt[5], 0, C3, s->dzT, nb, g, nb, NULL, 0, NULL, 0, xs[2], nb);
     if (dp) {
-        mm(k, C3, H, nb, dz, 1, C3, xs[2], H, dp + d->off_w[5], H,
-           dp + d->off_w[5], H, NULL, 0, NULL, 0);
-        k->colsum(dp + d->off_b[5], dz, nb, C3, C3);
+        k->transpose(xt, H, xs[2], nb, H, nb);
+        mm(k, C3, H, nb, s->dzT, nb, 1, xt, H, dp + d->off_w[5], H, dp + d->off_w[5], H,
+           NULL, 0, NULL, 0);
+        k->rowsum(dp + d->off_b[5], s->dzT, C3, nb, nb);
     }
     for (int r = 1; r >= 0; r--) {
         int l1 = 1 + 2*r, l2 = 2 + 2*r;
         const float *xin = xs[r], *t = ts[r];
-        /* x' = lrelu(x + t W2^T + b2); dx holds g = dL/dpre(x') */
-        if (dp) {
-            mm(k, H, B, nb, dx, 1, H, t, B, dp + d->off_w[l2], B,
-               dp + d->off_w[l2], B, NULL, 0, NULL, 0);          /* dW2 (H,B) += g^T t */
-            k->colsum(dp + d->off_b[l2], dx, nb, H, H);
+        /* x' = lrelu(x + W2 t + b2); g = dL/dpre(x') */
+        if (dp) {                                  /* dW2 (H,B) += g t^T */
+            k->transpose(xt, B, t, nb, B, nb);
+            mm(k, H, B, nb, g, nb, 1, xt, B, dp + d->off_w[l2], B, dp + d->off_w[l2], B,
+               NULL, 0, NULL, 0);
+            k->rowsum(dp + d->off_b[l2], g, H, nb, nb);
         }
-        mm(k, nb, B, H, dx, H, 1, P + d->off_w[l2], B, dt, B,
-           NULL, 0, NULL, 0, t, B);                               /* dt = (g W2) * lrelu'(t) */
-        /* t = lrelu(x W1^T + b1) */
-        if (dp) {
-            mm(k, B, H, nb, dt, 1, B, xin, H, dp + d->off_w[l1], H,
-               dp + d->off_w[l1], H, NULL, 0, NULL, 0);          /* dW1 (B,H) += gt^T x */
-            k->colsum(dp + d->off_b[l1], dt, nb, B, B);
+        mm(k, B, nb, H, W + d->off_pt[l2], 0, H, g, nb, dt, nb,
+           NULL, 0, NULL, 0, t, nb);               /* dt = (W2^T g) * lrelu'(t) */
+        /* t = lrelu(W1 x + b1) */
+        if (dp) {                                  /* dW1 (B,H) += dt x^T */
+            k->transpose(xt, H, xin, nb, H, nb);
+            mm(k, B, H, nb, dt, nb, 1, xt, H, dp + d->off_w[l1], H, dp + d->off_w[l1], H,
+               NULL, 0, NULL, 0);
+            k->rowsum(dp + d->off_b[l1], dt, B, nb, nb);
         }
-        mm(k, nb, H, B, dt, B, 1, P + d->off_w[l1], H, dx, H,
-           dx, H, NULL, 0, xin, H);                               /* dx = (g + gt W1) * lrelu'(x) */
+        mm(k, H, nb, B, W + d->off_pt[l1], 0, B, dt, nb, g, nb,
+           g, nb, NULL, 0, xin, nb);               /* g = (g + W1^T dt) * lrelu'(x) */
     }
-    /* input layer: x0 = lrelu(inp W0^T + b0); dx holds g0 */
-    if (dp) {
-        mm(k, H, NBTF_DEC_IN, nb, dx, 1, H, inp, NBTF_DEC_IN, dp + d->off_w[0], NBTF_DEC_IN,
+    /* input layer: x0 = lrelu(W0 inp + b0); g = g0 */
+    if (dp) {                                      /* dW0 (H,14) += g inp */
+        mm(k, H, NBTF_DEC_IN, nb, g, nb, 1, inp, NBTF_DEC_IN, dp + d->off_w[0], NBTF_DEC_IN,
            dp + d->off_w[0], NBTF_DEC_IN, NULL, 0, NULL, 0);
-        k->colsum(dp + d->off_b[0], dx, nb, H, H);
+        k->rowsum(dp + d->off_b[0], g, H, nb, nb);
     }
-    if (dinp)
-        mm(k, nb, NBTF_DEC_IN, H, dx, H, 1, P + d->off_w[0], NBTF_DEC_IN, dinp, NBTF_DEC_IN,
+    if (dinp) {
+        mm(k, NBTF_DEC_IN, nb, H, W + d->off_pt[0], 0, H, g, nb, s->dinT, nb,
            NULL, 0, NULL, 0, NULL, 0);
+        k->transpose(dinp, NBTF_DEC_IN, s->dinT, nb, NBTF_DEC_IN, nb);
+    }
 }
 
 int nbtf_decoder_fwd_bwd(const nbtf_decoder *d, const float *inp, size_t N,
@@ -305,12 +345,10 @@ int nbtf_decoder_fwd_bwd(const nbtf_decoder *d, const float *inp, size_t N,
     if (N == 0) return NBTF_OK;
     if (N > SIZE_MAX / (NBTF_DEC_IN * sizeof(float))) return nb_err(NBTF_TOOBIG, "batch %zu", N);
     const nb_kern *k = nb_kern_active();
-    size_t H = (size_t)d->H, B = (size_t)d->B, np = d->np;
+    size_t np = d->np;
     size_t nblk = (N + BWD_BLOCK - 1) / BWD_BLOCK;
     int nt = nthreads_for(nblk);
-    size_t nact = (size_t)BWD_BLOCK * (3*H + 2*B);
-    size_t per = nact + (size_t)BWD_BLOCK * (2*NBTF_DEC_OUT + H + B);
-    per = (per + 15) & ~(size_t)15;
+    size_t per = blk_carve(d, BWD_BLOCK, 1, NULL, NULL);
     size_t npa = (np + 15) & ~(size_t)15;
     if (!(scratch = nb_malloc_array((size_t)nt * per, sizeof(float)))) { rc = NBTF_NOMEM; goto done; }
     if (dparams && !(dpt = nb_calloc((size_t)nt * npa, sizeof(float)))) { rc = NBTF_NOMEM; goto done; }
@@ -321,25 +359,23 @@ int nbtf_decoder_fwd_bwd(const nbtf_decoder *d, const float *inp, size_t N,
 #else
         int tid = 0;
 #endif
-        float *act = scratch + (size_t)tid * per;
-        float *z = act + nact, *dz = z + BWD_BLOCK*NBTF_DEC_OUT;
-        float *dx = dz + BWD_BLOCK*NBTF_DEC_OUT, *dt = dx + BWD_BLOCK*H;
+        blk s;
+        blk_carve(d, BWD_BLOCK, 1, scratch + (size_t)tid * per, &s);
         float *dp = dpt ? dpt + (size_t)tid * npa : NULL;
         #pragma omp for schedule(static)
         for (size_t b = 0; b < nblk; b++) {
             size_t n0 = b * BWD_BLOCK, nb = NB_MIN((size_t)BWD_BLOCK, N - n0);
             const float *in = inp + n0*NBTF_DEC_IN;
-            fwd_block(d, k, in, nb, z, act, 1);
-            grad(user, n0, nb, z, dz);
-            bwd_block(d, k, in, nb, dz, act, dx, dt,
-                      dinp ? dinp + n0*NBTF_DEC_IN : NULL, dp);
+            fwd_block(d, k, in, nb, s.z, &s, 1);
+            grad(user, n0, nb, s.z, s.dz);
+            bwd_block(d, k, in, nb, &s, dinp ? dinp + n0*NBTF_DEC_IN : NULL, dp);
         }
         if (dpt) {                       /* implicit barrier above; reduce by slices */
             #pragma omp for schedule(static)
             for (size_t i = 0; i < np; i++) {
-                float s = 0.0f;
-                for (int t = 0; t < nt; t++) s += dpt[(size_t)t * npa + i];
-                dparams[i] += s;
+                float sum = 0.0f;
+                for (int t = 0; t < nt; t++) sum += dpt[(size_t)t * npa + i];
+                dparams[i] += sum;
             }
         }
     }

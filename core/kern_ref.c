@@ -1,8 +1,26 @@
 /* kern_ref.c -- the scalar kernel table, the ground truth every other table
- * is tested against. Plain loops, no vector code; kern.h says what each
- * primitive computes. */
+ * is tested against, and the A packing shared by all tables. Plain loops, no
+ * vector code; kern.h says what each primitive computes. */
 #include "nb_int.h"
 #include "kern.h"
+
+size_t nb_pack_size(size_t M, size_t K) {
+    return (M + NB_PACK - 1) / NB_PACK * NB_PACK * K;
+}
+
+/* dst (packed) = A (M,K) */
+void nb_pack_a(float *dst, const float *A, size_t ars, size_t acs, size_t M, size_t K) {
+    size_t Mp = (M + NB_PACK - 1) / NB_PACK * NB_PACK;
+    for (size_t i = 0; i < Mp; i++)
+        for (size_t k = 0; k < K; k++)
+            dst[(i / NB_PACK) * NB_PACK * K + k * NB_PACK + i % NB_PACK] =
+                i < M ? A[i*ars + k*acs] : 0.0f;
+}
+
+static inline float a_at(const float *A, size_t ars, size_t acs, size_t i, size_t k) {
+    if (ars == 0) return A[(i / NB_PACK) * NB_PACK * acs + k * NB_PACK + i % NB_PACK];
+    return A[i*ars + k*acs];
+}
 
 /* C (M,N) = epi(A (M,K) . B (K,N)) */
 static void gemm_ref(size_t M, size_t N, size_t K,
@@ -13,20 +31,29 @@ static void gemm_ref(size_t M, size_t N, size_t K,
         for (size_t j = 0; j < N; j++) {
             float acc = 0.0f;
             for (size_t k = 0; k < K; k++)
-                acc += A[i*ars + k*acs] * B[k*ldb + j];
+                acc += a_at(A, ars, acs, i, k) * B[k*ldb + j];
             if (e->res) acc += e->res[i*e->ldr + j];
             if (e->bias) acc += e->bias[j];
+            if (e->rbias) acc += e->rbias[i];
             if (e->act) acc = acc > 0.0f ? acc : acc * NBTF_LRELU_SLOPE;
             if (e->mask && !(e->mask[i*e->ldm + j] > 0.0f)) acc *= NBTF_LRELU_SLOPE;
             C[i*ldc + j] = acc;
         }
 }
 
-/* db (N) += colsum g (M,N) */
-static void colsum_ref(float *db, const float *g, size_t M, size_t N, size_t ldg) {
-    for (size_t i = 0; i < M; i++)
-        for (size_t j = 0; j < N; j++)
-            db[j] += g[i*ldg + j];
+/* db (M) += rowsum g (M,N) */
+static void rowsum_ref(float *db, const float *g, size_t M, size_t N, size_t ldg) {
+    for (size_t i = 0; i < M; i++) {
+        float s = 0.0f;
+        for (size_t j = 0; j < N; j++) s += g[i*ldg + j];
+        db[i] += s;
+    }
 }
 
-const nb_kern nb_kern_ref = { "ref", gemm_ref, colsum_ref };
+/* dst (C,R) = src (R,C)^T */
+static void transpose_ref(float *dst, size_t ldd, const float *src, size_t lds, size_t R, size_t C) {
+    for (size_t r = 0; r < R; r++)
+        for (size_t c = 0; c < C; c++) dst[c*ldd + r] = src[r*lds + c];
+}
+
+const nb_kern nb_kern_ref = { "ref", gemm_ref, rowsum_ref, transpose_ref };

@@ -1,18 +1,18 @@
 /* kern_tmpl.h -- the vector kernels, written once in the simd.h vocabulary
  * and included by each kern_<isa>.c (which is compiled with that ISA's
- * flags). Defines the table nb_kern_<NB_TABLE>.
+ * flags).
  *
  * GEMM: C (M,N) = epi(A (M,K) . B (K,N)), see kern.h. The register tile is
- * NB_MR rows x NR = 2 vectors: for every k one or two B vectors are loaded
- * and each of the NB_MR A values is broadcast into 2 FMAs. A is read from a
- * packed copy (a[k*NB_MR + r], NB_MR x KC floats, L1-resident) unless its
- * rows are already adjacent (ars == 1, the A^T case of the weight
- * gradients), in which case it is read in place. The i-tile loop is outside
- * the j-panel loop so one packed A tile serves the whole row of C, and B
- * (at most K x N = 256 x 256 floats here) streams from L2. The last column
+ * NB_MR rows x NR = 2 vectors: for every k two B vectors are loaded and
+ * each of the NB_MR A values is broadcast into 2 FMAs. A is read k-major
+ * (a[k*ak + r]): from the caller's pre-packed copy (ars == 0, the
+ * decoder's weights), in place when its rows are adjacent (ars == 1), or
+ * else from a tile packed here (NB_MR x KC floats, L1-resident). The i-tile
+ * loop is outside the j-panel loop so one A tile serves a whole row of C
+ * while B (at most 256 x 256 floats here) streams from L2. The last column
  * panel uses masked loads/stores for N not a multiple of the vector width;
- * the last row tile is the same code with fewer rows. Every row sums k in
- * order with one FMA per term, whichever tile it falls in. */
+ * the last row tile is the same code with fewer rows. Every element sums k
+ * in order with one FMA per term, whichever tile or lane it falls in. */
 #include "simd.h"
 #include "kern.h"
 
@@ -26,7 +26,8 @@
 ALWAYS_INLINE void tile(const int mr, const int nv, const int tail, nb_m mt, size_t K,
                         const float *restrict a, size_t ak, const float *restrict b, size_t ldb,
                         float *c, size_t ldc, const float *res, size_t ldr,
-                        const float *bias, int act, const float *mask, size_t ldm) {
+                        const float *bias, const float *rbias, int act,
+                        const float *mask, size_t ldm) {
     nb_v acc[NB_MR][NV];
 #pragma GCC unroll 16
     for (int r = 0; r < mr; r++)
@@ -56,6 +57,7 @@ ALWAYS_INLINE void tile(const int mr, const int nv, const int tail, nb_m mt, siz
             size_t o = (size_t)v * NB_VL;
             if (res) x = nb_vadd(x, part ? nb_vloadm(res + r*ldr + o, mt) : nb_vload(res + r*ldr + o));
             if (bias) x = nb_vadd(x, part ? nb_vloadm(bias + o, mt) : nb_vload(bias + o));
+            if (rbias) x = nb_vadd(x, nb_vset1(rbias[r]));
             if (act) x = nb_vmax(x, nb_vmul(x, slope));
             if (mask) {
                 nb_v y = part ? nb_vloadm(mask + r*ldm + o, mt) : nb_vload(mask + r*ldm + o);
@@ -70,12 +72,13 @@ ALWAYS_INLINE void tile(const int mr, const int nv, const int tail, nb_m mt, siz
 #define TILE_FN(MRV, NVV, TL) \
     static void tile_##MRV##_##NVV##_##TL(nb_m mt, size_t K, const float *a, size_t ak, \
         const float *b, size_t ldb, float *c, size_t ldc, const float *res, size_t ldr, \
-        const float *bias, int act, const float *mask, size_t ldm) { \
-        tile(MRV, NVV, TL, mt, K, a, ak, b, ldb, c, ldc, res, ldr, bias, act, mask, ldm); }
+        const float *bias, const float *rbias, int act, const float *mask, size_t ldm) { \
+        tile(MRV, NVV, TL, mt, K, a, ak, b, ldb, c, ldc, res, ldr, bias, rbias, act, mask, ldm); }
 #define TILE_FNS(MRV) TILE_FN(MRV, 1, 0) TILE_FN(MRV, 1, 1) TILE_FN(MRV, 2, 0) TILE_FN(MRV, 2, 1)
 
 typedef void (*tile_fn)(nb_m, size_t, const float *, size_t, const float *, size_t, float *,
-                        size_t, const float *, size_t, const float *, int, const float *, size_t);
+                        size_t, const float *, size_t, const float *, const float *, int,
+                        const float *, size_t);
 
 TILE_FNS(1) TILE_FNS(2) TILE_FNS(3) TILE_FNS(4) TILE_FNS(5) TILE_FNS(6)
 #if NB_MR == 12
@@ -92,26 +95,78 @@ static const tile_fn tiles[NB_MR + 1][4] = { { 0 }, TILE_ROW(1), TILE_ROW(2), TI
 #error "kern_tmpl.h: NB_MR must be 6 or 12"
 #endif
 
+/* ap[k*NB_MR + r] = A[r*ars + k*acs], r < mr, k < K: an A tile made k-major
+ * so the micro-kernel broadcasts adjacent floats. With AVX-512 and acs == 1
+ * it goes 16 columns at a time through a 16x16 register transpose (the
+ * scalar loop costs a quarter of the GEMM time at K = 256). */
+#if NB_VL == 16
+ALWAYS_INLINE void tr16(__m512 r[16]) {
+    __m512 t[16];
+    for (int i = 0; i < 8; i++) {
+        t[2*i] = _mm512_unpacklo_ps(r[2*i], r[2*i + 1]);
+        t[2*i + 1] = _mm512_unpackhi_ps(r[2*i], r[2*i + 1]);
+    }
+    for (int i = 0; i < 4; i++) {          /* r[4i+c], lane L: rows 4i..4i+3 of column 4L+c */
+        __m512d a = _mm512_castps_pd(t[4*i]), b = _mm512_castps_pd(t[4*i + 1]);
+        __m512d c = _mm512_castps_pd(t[4*i + 2]), d = _mm512_castps_pd(t[4*i + 3]);
+        r[4*i]     = _mm512_castpd_ps(_mm512_unpacklo_pd(a, c));
+        r[4*i + 1] = _mm512_castpd_ps(_mm512_unpackhi_pd(a, c));
+        r[4*i + 2] = _mm512_castpd_ps(_mm512_unpacklo_pd(b, d));
+        r[4*i + 3] = _mm512_castpd_ps(_mm512_unpackhi_pd(b, d));
+    }
+    for (int c = 0; c < 4; c++) {
+        __m512 u0 = _mm512_shuffle_f32x4(r[c], r[4 + c], 0x88);
+        __m512 u1 = _mm512_shuffle_f32x4(r[c], r[4 + c], 0xdd);
+        __m512 u2 = _mm512_shuffle_f32x4(r[8 + c], r[12 + c], 0x88);
+        __m512 u3 = _mm512_shuffle_f32x4(r[8 + c], r[12 + c], 0xdd);
+        t[c]      = _mm512_shuffle_f32x4(u0, u2, 0x88);
+        t[c + 8]  = _mm512_shuffle_f32x4(u0, u2, 0xdd);
+        t[c + 4]  = _mm512_shuffle_f32x4(u1, u3, 0x88);
+        t[c + 12] = _mm512_shuffle_f32x4(u1, u3, 0xdd);
+    }
+    for (int i = 0; i < 16; i++) r[i] = t[i];
+}
+#endif
+
+static void pack_a(float *restrict ap, const float *restrict A, size_t ars, size_t acs,
+                   size_t mr, size_t K) {
+    size_t k0 = 0;
+#if NB_VL == 16
+    if (acs == 1) {
+        const __mmask16 keep = (__mmask16)((1u << NB_MR) - 1u);
+        for (; k0 + 16 <= K; k0 += 16) {
+            __m512 r[16];
+            for (size_t i = 0; i < 16; i++)
+                r[i] = i < mr ? _mm512_loadu_ps(A + i*ars + k0) : _mm512_setzero_ps();
+            tr16(r);
+            for (int j = 0; j < 16; j++) _mm512_mask_storeu_ps(ap + (k0 + j)*NB_MR, keep, r[j]);
+        }
+    }
+#endif
+    for (size_t r = 0; r < mr; r++)
+        for (size_t k = k0; k < K; k++) ap[k*NB_MR + r] = A[r*ars + k*acs];
+}
+
 /* C (M,N) = epi(A (M,K) . B (K,N)) for K <= KC */
 static void gemm_kc(size_t M, size_t N, size_t K, const float *A, size_t ars, size_t acs,
                     const float *B, size_t ldb, float *C, size_t ldc,
-                    const float *res, size_t ldr, const float *bias, int act,
-                    const float *mask, size_t ldm) {
-    float apack[NB_MR * KC] __attribute__((aligned(64)));
+                    const float *res, size_t ldr, const float *bias, const float *rbias,
+                    int act, const float *mask, size_t ldm) {
+    float apack[NB_MR * KC + 16] __attribute__((aligned(64)));
     size_t rem = N % NB_VL;
     nb_m mt = nb_vmask(rem ? (int)rem : NB_VL);
     for (size_t i0 = 0; i0 < M; i0 += NB_MR) {
         size_t mr = NB_MIN((size_t)NB_MR, M - i0);
         const float *a;
         size_t ak;
-        if (ars == 1) {
+        if (ars == 0) {                             /* pre-packed (kern.h) */
+            a = A + (i0 / NB_PACK) * NB_PACK * acs + i0 % NB_PACK;
+            ak = NB_PACK;
+        } else if (ars == 1) {
             a = A + i0;
             ak = acs;
         } else {
-            for (size_t r = 0; r < mr; r++) {
-                const float *src = A + (i0 + r) * ars;
-                for (size_t k = 0; k < K; k++) apack[k*NB_MR + r] = src[k*acs];
-            }
+            pack_a(apack, A + i0*ars, ars, acs, mr, K);
             a = apack;
             ak = NB_MR;
         }
@@ -120,8 +175,8 @@ static void gemm_kc(size_t M, size_t N, size_t K, const float *A, size_t ars, si
             int nv = (int)((nw + NB_VL - 1) / NB_VL), tl = nw % NB_VL != 0;
             tiles[mr][(nv - 1) * 2 + tl](mt, K, a, ak, B + j0, ldb, C + i0*ldc + j0, ldc,
                                          res ? res + i0*ldr + j0 : NULL, ldr,
-                                         bias ? bias + j0 : NULL, act,
-                                         mask ? mask + i0*ldm + j0 : NULL, ldm);
+                                         bias ? bias + j0 : NULL, rbias ? rbias + i0 : NULL,
+                                         act, mask ? mask + i0*ldm + j0 : NULL, ldm);
         }
     }
 }
@@ -130,31 +185,54 @@ static void gemm_kc(size_t M, size_t N, size_t K, const float *A, size_t ars, si
 static void gemm_v(size_t M, size_t N, size_t K, const float *A, size_t ars, size_t acs,
                    const float *B, size_t ldb, float *C, size_t ldc, const nb_epi *e) {
     if (K <= KC) {
-        gemm_kc(M, N, K, A, ars, acs, B, ldb, C, ldc, e->res, e->ldr, e->bias, e->act,
-                e->mask, e->ldm);
+        gemm_kc(M, N, K, A, ars, acs, B, ldb, C, ldc, e->res, e->ldr, e->bias, e->rbias,
+                e->act, e->mask, e->ldm);
         return;
     }
     for (size_t k0 = 0; k0 < K; k0 += KC) {
         size_t kc = NB_MIN((size_t)KC, K - k0);
         int first = k0 == 0, last = k0 + kc == K;
-        gemm_kc(M, N, kc, A + k0*acs, ars, acs, B + k0*ldb, ldb, C, ldc,
+        gemm_kc(M, N, kc, A + k0 * (ars == 0 ? NB_PACK : acs), ars, acs, B + k0*ldb, ldb, C, ldc,
                 first ? e->res : C, first ? e->ldr : ldc,
-                last ? e->bias : NULL, last ? e->act : 0,
+                last ? e->bias : NULL, last ? e->rbias : NULL, last ? e->act : 0,
                 last ? e->mask : NULL, e->ldm);
     }
 }
 
-/* db (N) += colsum g (M,N) */
-static void colsum_v(float *db, const float *g, size_t M, size_t N, size_t ldg) {
-    size_t j = 0;
-    for (; j + NB_VL <= N; j += NB_VL) {
-        nb_v s = nb_vzero();
-        for (size_t i = 0; i < M; i++) s = nb_vadd(s, nb_vload(g + i*ldg + j));
-        nb_vstore(db + j, nb_vadd(nb_vload(db + j), s));
+/* db (M) += rowsum g (M,N) */
+static void rowsum_v(float *db, const float *g, size_t M, size_t N, size_t ldg) {
+    size_t nv = N - N % NB_VL;
+    nb_m mt = nb_vmask(N % NB_VL ? (int)(N % NB_VL) : NB_VL);
+    for (size_t i = 0; i < M; i++) {
+        const float *r = g + i*ldg;
+        nb_v s0 = nb_vzero(), s1 = nb_vzero();
+        size_t j = 0;
+        for (; j + 2*NB_VL <= nv; j += 2*NB_VL) {
+            s0 = nb_vadd(s0, nb_vload(r + j));
+            s1 = nb_vadd(s1, nb_vload(r + j + NB_VL));
+        }
+        for (; j < nv; j += NB_VL) s0 = nb_vadd(s0, nb_vload(r + j));
+        if (nv < N) s1 = nb_vadd(s1, nb_vloadm(r + nv, mt));
+        db[i] += nb_vsum(nb_vadd(s0, s1));
     }
-    for (; j < N; j++) {
-        float s = 0.0f;
-        for (size_t i = 0; i < M; i++) s += g[i*ldg + j];
-        db[j] += s;
+}
+
+/* dst (C,R) = src (R,C)^T; 16x16 register transposes where they fit */
+static void transpose_v(float *dst, size_t ldd, const float *src, size_t lds, size_t R, size_t C) {
+    size_t r0 = 0;
+#if NB_VL == 16
+    for (; r0 + 16 <= R; r0 += 16) {
+        size_t c0 = 0;
+        for (; c0 + 16 <= C; c0 += 16) {
+            __m512 v[16];
+            for (int i = 0; i < 16; i++) v[i] = _mm512_loadu_ps(src + (r0 + i)*lds + c0);
+            tr16(v);
+            for (int i = 0; i < 16; i++) _mm512_storeu_ps(dst + (c0 + i)*ldd + r0, v[i]);
+        }
+        for (size_t r = r0; r < r0 + 16; r++)
+            for (size_t c = c0; c < C; c++) dst[c*ldd + r] = src[r*lds + c];
     }
+#endif
+    for (size_t r = r0; r < R; r++)
+        for (size_t c = 0; c < C; c++) dst[c*ldd + r] = src[r*lds + c];
 }
