@@ -282,10 +282,6 @@ static int write_capture(const nbtf_synth *s, int nphoto, const char *dir, float
     for (int k = 0; k < n; k++)
         for (int c = 0; c < 3; c++) { cam[k][c] = snap(cam[k][c]); light[k][c] = snap(light[k][c]); }
     size_cm = snap(size_cm);
-    if (mkdir(dir, 0777) != 0 && errno != EEXIST) {
-        fprintf(stderr, "nbtf synth: %s: %s\n", dir, strerror(errno));
-        return 1;
-    }
     if ((rc = nbtf_image_alloc(&img, pres, pres, 3)) != NBTF_OK) return cli_fail("synth", "photo", rc);
     float inten[3] = { I, I, I };
     for (int k = 0; k < n; k++) {
@@ -365,6 +361,11 @@ bad:
     if (!out && !views_arg && !cap_dir) {
         fprintf(stderr, "nbtf synth: nothing to do (give -o, --views or --capture)\n");
         return 2;
+    }
+    /* The capture folder first, so that -o and --views may point into it. */
+    if (cap_dir && mkdir(cap_dir, 0777) != 0 && errno != EEXIST) {
+        fprintf(stderr, "nbtf synth: %s: %s\n", cap_dir, strerror(errno));
+        return 1;
     }
     if ((rc = nbtf_synth_new(fam, (uint64_t)seed, (int)res, &s)) != NBTF_OK)
         return cli_fail("synth", fam, rc);
