@@ -1,0 +1,73 @@
+#!/bin/sh
+# tests/bench/run.sh NBTF -- the decoder benchmark (make bench): nbtf bench
+# decoder for each tier (fastest table, then AVX2 for comparison), the same
+# network in PyTorch with the same weights (tests/bench/torch_ref.py: checks
+# the outputs and gradients agree, times it at the same batch and thread
+# count), and a summary table. JSON lines go to stdout as they come and to
+# $BENCH_OUT (default build/bench/decoder.jsonl).
+#
+# OPENBLAS_CORETYPE / OPENBLAS_L2_SIZE, which this environment sets and
+# which slow OpenBLAS-backed code down, are unset for these commands only.
+# Knobs: THREADS (2), BATCH (65536), TIERS ("paper medium small"), REPS (5).
+set -u
+NBTF=${1:?usage: tests/bench/run.sh PATH_TO_NBTF}
+THREADS=${THREADS:-2}
+BATCH=${BATCH:-65536}
+TIERS=${TIERS:-"paper medium small"}
+REPS=${REPS:-5}
+HERE=$(dirname "$0")
+OUTDIR=$(dirname "${BENCH_OUT:-build/bench/decoder.jsonl}")
+OUT=${BENCH_OUT:-build/bench/decoder.jsonl}
+mkdir -p "$OUTDIR"
+TMP=$(mktemp -d)
+trap 'rm -rf "$TMP"' EXIT
+: > "$OUT"
+RUN="env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE"
+PY=/usr/bin/python3
+have_torch=0
+$PY -c 'import torch' 2>/dev/null && have_torch=1
+fail=0
+
+echo "# cpu: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2-)  threads=$THREADS batch=$BATCH"
+for t in $TIERS; do
+    if ! $RUN "$NBTF" bench decoder --tier "$t" --threads "$THREADS" --batch "$BATCH" \
+            --reps "$REPS" --dump-weights "$TMP/w.bin" --dump-io "$TMP/io.bin" > "$TMP/nb.json"; then
+        echo "nbtf bench decoder --tier $t failed" >&2; fail=1; continue
+    fi
+    cat "$TMP/nb.json" | tee -a "$OUT"
+    if $RUN "$NBTF" bench decoder --tier "$t" --isa avx2 --threads "$THREADS" --batch "$BATCH" \
+            --reps "$REPS" --ref-batch 0 > "$TMP/avx2.json" 2>/dev/null; then
+        cat "$TMP/avx2.json" | tee -a "$OUT"
+    fi
+    if [ $have_torch = 1 ]; then
+        if $RUN OMP_NUM_THREADS="$THREADS" $PY "$HERE/torch_ref.py" --tier "$t" --weights "$TMP/w.bin" \
+                --io "$TMP/io.bin" --nbtf-json "$TMP/nb.json" --threads "$THREADS" \
+                --batch "$BATCH" --reps 3 > "$TMP/torch.json"; then
+            cat "$TMP/torch.json" | tee -a "$OUT"
+        else
+            echo "torch_ref.py --tier $t: outputs differ or it failed" >&2; fail=1
+            cat "$TMP/torch.json" >> "$OUT"
+        fi
+    else
+        echo "# PyTorch not importable by $PY: skipping the PyTorch comparison" >&2
+    fi
+done
+
+echo
+echo "# summary (queries/s; GFLOP/s is the forward's; ratio = nbtf / PyTorch, same run)"
+$PY - "$OUT" <<'PYEOF'
+import json, sys
+rows = [json.loads(l) for l in open(sys.argv[1]) if l.strip()]
+nb = [r for r in rows if r.get("bench") == "decoder"]
+tr = {r["tier"]: r for r in rows if r.get("bench") == "torch_ref"}
+print(f"{'tier':7s} {'isa':7s} {'thr':>3s} {'fwd q/s':>11s} {'fit q/s':>11s} {'train q/s':>11s}"
+      f" {'GFLOP/s':>8s} {'vs ref':>7s} {'torch fwd':>10s} {'ratio fwd/fit/train':>20s}")
+for r in nb:
+    t = tr.get(r["tier"]) if r["isa"] != "avx2" else None
+    ratio = f"{t['ratio_fwd']}/{t['ratio_fit']}/{t['ratio_train']}" if t and "ratio_fwd" in t else "-"
+    tq = f"{t['torch_fwd_qps']:,}" if t else "-"
+    ref = f"{r['speedup_vs_ref']:.0f}x" if r.get("ref_fwd_qps") else "-"
+    print(f"{r['tier']:7s} {r['isa']:7s} {r['threads']:3d} {r['fwd_qps']:11,.0f} {r['fit_qps']:11,.0f}"
+          f" {r['train_qps']:11,.0f} {r['gflops']:8.1f} {ref:>7s} {tq:>10s} {ratio:>20s}")
+PYEOF
+exit $fail
