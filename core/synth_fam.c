@@ -166,7 +166,7 @@ void nb_fam_ggx_aniso_init(nbtf_synth *s, nb_rng *r) {
     s->p.eta = nb_rng_in(r, 1.4f, 1.7f);
     s->p.ang = nb_rng_in(r, 0.0f, NB_PI);
     s->p.k[0] = nb_rng_in(r, 0.3f, 2.0f);       /* swirl strength, radians */
-    s->p.bump = nb_rng_in(r, 0.05f, 0.2f);
+    s->p.bump = nb_rng_in(r, 0.02f, 0.08f);
 }
 void nb_fam_ggx_aniso_point(const nbtf_synth *s, float u, float v, nb_sp *sp) {
     const nb_synth_par *p = &s->p;
@@ -182,8 +182,10 @@ void nb_fam_ggx_aniso_point(const nbtf_synth *s, float u, float v, nb_sp *sp) {
     float m = nb_fbm(u, v, p->p1, 3, s->ns + 2, NULL);
     sp->ax = p->a_lo;
     sp->ay = nb_lerpf(p->a_lo * 1.5f, p->a_hi, m);
-    nb_fbm(u, v, p->p1, 3, s->ns + 3, d);
-    float a = p->bump / (float)p->p1;
+    /* Gentle, low-frequency bumps: the highlight's shape should come from
+     * the anisotropy, not from texel-scale normal noise. */
+    nb_fbm(u, v, p->p0 * 4, 2, s->ns + 3, d);
+    float a = p->bump / (float)(p->p0 * 4);
     bump(sp, a * d[0], a * d[1], p->bump);
 }
 
@@ -568,9 +570,9 @@ void nb_fam_stones_point(const nbtf_synth *s, float u, float v, nb_sp *sp) {
 
 /* bricks: running bond, bevelled bricks over recessed mortar */
 void nb_fam_bricks_init(nbtf_synth *s, nb_rng *r) {
-    colour(r, s->p.c[0], 0.0f, 0.06f, 0.5f, 0.8f, 0.45f, 0.75f);
-    colour(r, s->p.c[1], 0.02f, 0.1f, 0.3f, 0.7f, 0.25f, 0.55f);
-    colour(r, s->p.c[2], 0.08f, 0.15f, 0.0f, 0.15f, 0.55f, 0.8f);   /* mortar */
+    colour(r, s->p.c[0], 0.0f, 0.06f, 0.45f, 0.75f, 0.6f, 0.9f);
+    colour(r, s->p.c[1], 0.02f, 0.1f, 0.3f, 0.7f, 0.4f, 0.75f);
+    colour(r, s->p.c[2], 0.08f, 0.15f, 0.0f, 0.15f, 0.65f, 0.9f);   /* mortar */
     s->p.p0 = 2 * nb_rng_int(r, 3, 6);           /* rows: even, so the bond wraps */
     s->p.p1 = NB_MAX(2, s->p.p0 / 2 + nb_rng_int(r, -1, 1));   /* bricks per row */
     s->p.k[0] = nb_rng_in(r, 0.012f, 0.025f);    /* brick height above mortar */
@@ -617,8 +619,8 @@ void nb_fam_bricks_point(const nbtf_synth *s, float u, float v, nb_sp *sp) {
 /* bark: vertical ridges (stretched, warped noise), deep dark crevices,
  * lichen patches */
 void nb_fam_bark_init(nbtf_synth *s, nb_rng *r) {
-    colour(r, s->p.c[0], 0.05f, 0.1f, 0.2f, 0.5f, 0.35f, 0.6f);
-    colour(r, s->p.c[1], 0.05f, 0.1f, 0.3f, 0.6f, 0.08f, 0.2f);
+    colour(r, s->p.c[0], 0.05f, 0.1f, 0.15f, 0.45f, 0.5f, 0.8f);
+    colour(r, s->p.c[1], 0.05f, 0.1f, 0.3f, 0.6f, 0.12f, 0.3f);
     colour(r, s->p.c[2], 0.2f, 0.3f, 0.3f, 0.6f, 0.4f, 0.7f);     /* lichen */
     s->p.p0 = nb_rng_int(r, 6, 12);              /* ridges across */
     s->p.p1 = nb_rng_int(r, 1, 3);               /* along */
