@@ -1,0 +1,235 @@
+/* http.c -- the libmicrohttpd front: daemon setup with every connection
+ * limit set (the library's default idle timeout is none), the access
+ * handler that streams bodies in (STYLE.md §9 D), the request-completed
+ * hook that logs, counts and frees, and the drain on shutdown.
+ *
+ * One thread per connection: a handler may sleep on its eval task while
+ * the compute pool works, and no connection can stall another. The
+ * connection count is bounded by http.max_connections. */
+#include <arpa/inet.h>
+#include <netdb.h>
+#include <stdatomic.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/socket.h>
+#include <unistd.h>
+#include "nbtfd.h"
+
+volatile int nb_draining;
+static struct MHD_Daemon *daemon_;
+static _Atomic int inflight, nconn;
+static _Atomic uint64_t req_seq;
+static int port_;
+
+int nb_http_port(void) { return port_; }
+int nb_http_inflight(void) { return atomic_load(&inflight); }
+int nb_http_connections(void) { return atomic_load(&nconn); }
+
+static unsigned method_bit(const char *m) {
+    if (!strcmp(m, "GET")) return M_GET;
+    if (!strcmp(m, "PUT")) return M_PUT;
+    if (!strcmp(m, "POST")) return M_POST;
+    if (!strcmp(m, "DELETE")) return M_DELETE;
+    if (!strcmp(m, "HEAD")) return M_HEAD;
+    return 0;
+}
+
+static void fail(nb_req *r, int rc, int status) {
+    if (r->fail_rc) return;
+    r->fail_rc = rc;
+    r->fail_status = status ? status : nbtf_err_http_status(rc);
+    snprintf(r->fail_detail, sizeof r->fail_detail, "%s", nbtf_errdetail());
+}
+
+static int is_json(nb_req *r) {
+    const char *ct = nb_req_header(r, MHD_HTTP_HEADER_CONTENT_TYPE);
+    return ct && !strncmp(ct, "application/json", 16);
+}
+
+/* First call: route, auth, limits; the body is not read yet. */
+static enum MHD_Result begin(nb_req *r) {
+    char allow[64];
+    int rc = nb_route_match(r, allow, sizeof allow);
+    if (rc == NBTF_MISUSE) { nb_reply_header(r, "Allow", allow); fail(r, rc, 405); }
+    else if (rc != NBTF_OK) fail(r, rc, 0);
+    else if (r->route->fn != h_healthz && r->route->fn != h_readyz && nb_draining) {
+        nb_err(NBTF_BUSY, "the server is shutting down");
+        fail(r, NBTF_BUSY, 0);
+    } else if ((rc = nb_auth_check(r)) != NBTF_OK) fail(r, rc, 0);
+    if (r->head) r->mbit = M_GET;
+
+    const char *cl = nb_req_header(r, MHD_HTTP_HEADER_CONTENT_LENGTH);
+    size_t max = is_json(r) ? cfg.json_body_max : cfg.body_max;
+    if (cl && !r->fail_rc) {
+        char *end;
+        unsigned long long n = strtoull(cl, &end, 10);
+        if (*end || end == cl) { nb_err(NBTF_INVALID, "bad Content-Length"); fail(r, NBTF_INVALID, 0); }
+        else if (n > max) {
+            /* Refuse before reading: a 1 GB upload is not read to say 413.
+             * MHD closes the connection after this reply. */
+            return (enum MHD_Result)nb_reply_err(r, NBTF_TOOBIG, "body of %llu bytes, limit %zu%s",
+                                                 n, max, is_json(r) ? " (http.json_body_max)" : " (http.body_max)");
+        } else if (n > 0) {
+            if ((rc = nb_body_init(&r->body, (size_t)n, max)) != NBTF_OK) {
+                char d[320];
+                snprintf(d, sizeof d, "%s", nbtf_errdetail());
+                return (enum MHD_Result)nb_reply_err_status(r, nbtf_err_http_status(rc), rc, d);
+            }
+            r->body_started = 1;
+        }
+    }
+    return MHD_YES;
+}
+
+static enum MHD_Result on_request(void *cls, struct MHD_Connection *conn, const char *url,
+                                  const char *method, const char *version, const char *data,
+                                  size_t *size, void **con_cls) {
+    nb_req *r = *con_cls;
+    int rc;
+    if (!r) {
+        if ((r = calloc(1, sizeof *r)) == NULL) return MHD_NO;
+        *con_cls = r;
+        atomic_fetch_add(&inflight, 1);
+        r->conn = conn;
+        r->url = url;
+        r->method = method;
+        r->t0 = nb_now();
+        r->mbit = method_bit(method);
+        r->head = r->mbit == M_HEAD;
+        const char *id = MHD_lookup_connection_value(conn, MHD_HEADER_KIND, "X-Request-Id");
+        if (id && strlen(id) < sizeof r->req_id && strlen(id) > 0) strcpy(r->req_id, id);
+        else snprintf(r->req_id, sizeof r->req_id, "%x-%llx", (unsigned)getpid(),
+                      (unsigned long long)atomic_fetch_add(&req_seq, 1));
+        return begin(r);
+    }
+    if (*size) {
+        if (!r->fail_rc) {
+            if (nb_now() - r->t0 > cfg.request_timeout_s) {
+                /* a slow client: close rather than hold a thread and memory */
+                nb_log("closing %s %s: upload slower than http.request_timeout_s", method, url);
+                r->status = 408;
+                return MHD_NO;
+            }
+            rc = NBTF_OK;
+            if (!r->body_started) {
+                rc = nb_body_init(&r->body, 0, is_json(r) ? cfg.json_body_max : cfg.body_max);
+                r->body_started = 1;
+            }
+            if (rc == NBTF_OK) rc = nb_body_append(&r->body, data, *size);
+            if (rc != NBTF_OK) { fail(r, rc, 0); nb_body_free(&r->body); }
+        } else if (r->fail_rc == NBTF_TOOBIG && r->body.len == 0 && nb_now() - r->t0 > 5) {
+            return MHD_NO;      /* discarding a chunked giant: stop reading */
+        }
+        *size = 0;
+        return MHD_YES;
+    }
+    if (r->fail_rc) return (enum MHD_Result)nb_reply_err_status(r, r->fail_status, r->fail_rc, r->fail_detail);
+    if (r->body.len < r->body.cap && r->body.cap && nb_req_header(r, MHD_HTTP_HEADER_CONTENT_LENGTH))
+        return (enum MHD_Result)nb_reply_err(r, NBTF_CORRUPT, "truncated body: %zu of %zu bytes", r->body.len, r->body.cap);
+    return (enum MHD_Result)r->route->fn(r);
+}
+
+static void on_completed(void *cls, struct MHD_Connection *conn, void **con_cls,
+                         enum MHD_RequestTerminationCode toe) {
+    nb_req *r = *con_cls;
+    if (!r) return;
+    double dt = nb_now() - r->t0;
+    if (toe != MHD_REQUEST_TERMINATED_COMPLETED_OK && r->status == 0) r->status = 499;
+    nb_metrics_request(r, dt);
+    if (cfg.log_requests)
+        nb_log("%s %s %d %llu bytes %.3f ms%s", r->method, r->url, r->status,
+               (unsigned long long)r->bytes_out, dt * 1e3,
+               toe == MHD_REQUEST_TERMINATED_COMPLETED_OK ? "" : " (connection closed early)");
+    nb_body_free(&r->body);
+    free(r);
+    *con_cls = NULL;
+    atomic_fetch_sub(&inflight, 1);
+}
+
+static void on_connection(void *cls, struct MHD_Connection *conn, void **socket_context,
+                          enum MHD_ConnectionNotificationCode code) {
+    if (code == MHD_CONNECTION_NOTIFY_STARTED) atomic_fetch_add(&nconn, 1);
+    else atomic_fetch_sub(&nconn, 1);
+}
+
+static void on_mhd_log(void *cls, const char *fmt, va_list ap) {
+    char msg[512];
+    vsnprintf(msg, sizeof msg, fmt, ap);
+    size_t n = strlen(msg);
+    while (n && (msg[n - 1] == '\n' || msg[n - 1] == '\r')) msg[--n] = 0;
+    nb_log("http: %s", msg);
+}
+
+/* "host:port", "[v6]:port" or ":port" -> sockaddr */
+static int parse_listen(const char *s, struct sockaddr_storage *ss, socklen_t *sl, int *v6) {
+    char host[256];
+    const char *port;
+    if (s[0] == '[') {
+        const char *e = strchr(s, ']');
+        if (!e || e[1] != ':' || (size_t)(e - s) >= sizeof host) goto bad;
+        memcpy(host, s + 1, (size_t)(e - s - 1));
+        host[e - s - 1] = 0;
+        port = e + 2;
+    } else {
+        const char *c = strrchr(s, ':');
+        if (!c || (size_t)(c - s) >= sizeof host) goto bad;
+        memcpy(host, s, (size_t)(c - s));
+        host[c - s] = 0;
+        port = c + 1;
+    }
+    struct addrinfo hints = { 0 }, *res = NULL;
+    hints.ai_family = AF_UNSPEC;
+    hints.ai_socktype = SOCK_STREAM;
+    hints.ai_flags = AI_PASSIVE | AI_NUMERICSERV;
+    if (getaddrinfo(host[0] ? host : NULL, port, &hints, &res) != 0 || !res) goto bad;
+    memcpy(ss, res->ai_addr, res->ai_addrlen);
+    *sl = res->ai_addrlen;
+    *v6 = res->ai_family == AF_INET6;
+    freeaddrinfo(res);
+    return NBTF_OK;
+bad:
+    return nb_err(NBTF_INVALID, "listen address '%s': want HOST:PORT", s);
+}
+
+int nb_http_start(void) {
+    struct sockaddr_storage ss;
+    socklen_t sl;
+    int v6 = 0, rc;
+    if ((rc = parse_listen(cfg.listen, &ss, &sl, &v6)) != NBTF_OK) return rc;
+    unsigned flags = MHD_USE_THREAD_PER_CONNECTION | MHD_USE_INTERNAL_POLLING_THREAD |
+                     MHD_USE_POLL | MHD_USE_ITC | MHD_USE_ERROR_LOG | (v6 ? MHD_USE_IPv6 : 0);
+    struct MHD_OptionItem ops[] = {
+        { MHD_OPTION_SOCK_ADDR, 0, &ss },
+        { MHD_OPTION_CONNECTION_LIMIT, cfg.max_connections, NULL },
+        { MHD_OPTION_CONNECTION_TIMEOUT, cfg.connection_timeout_s, NULL },
+        { MHD_OPTION_PER_IP_CONNECTION_LIMIT, cfg.per_ip_connections, NULL },
+        { MHD_OPTION_NOTIFY_COMPLETED, (intptr_t)on_completed, NULL },
+        { MHD_OPTION_NOTIFY_CONNECTION, (intptr_t)on_connection, NULL },
+        { MHD_OPTION_LISTENING_ADDRESS_REUSE, 1, NULL },
+        { MHD_OPTION_END, 0, NULL },
+    };
+    daemon_ = MHD_start_daemon(flags, 0, NULL, NULL, on_request, NULL,
+                               MHD_OPTION_EXTERNAL_LOGGER, on_mhd_log, NULL,
+                               MHD_OPTION_ARRAY, ops, MHD_OPTION_END);
+    if (!daemon_) return nb_err(NBTF_IOERR, "cannot listen on %s", cfg.listen);
+    const union MHD_DaemonInfo *di = MHD_get_daemon_info(daemon_, MHD_DAEMON_INFO_BIND_PORT);
+    port_ = di ? di->port : 0;
+    return NBTF_OK;
+}
+
+/* Stop accepting, then let in-flight requests finish (bounded). */
+void nb_http_quiesce(void) {
+    nb_draining = 1;
+    if (!daemon_) return;
+    MHD_socket s = MHD_quiesce_daemon(daemon_);
+    if (s != MHD_INVALID_SOCKET) close(s);
+    double t0 = nb_now();
+    while (atomic_load(&inflight) > 0 && nb_now() - t0 < cfg.shutdown_timeout_s) usleep(10000);
+    if (atomic_load(&inflight) > 0)
+        nb_log("shutdown: %d requests still in flight after %d s", atomic_load(&inflight), cfg.shutdown_timeout_s);
+}
+
+void nb_http_stop(void) {
+    if (daemon_) MHD_stop_daemon(daemon_);
+    daemon_ = NULL;
+}

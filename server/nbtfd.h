@@ -1,0 +1,237 @@
+/* nbtfd.h -- the daemon's internal interfaces, one section per file of
+ * server/. The HTTP API these implement is proto/PROTOCOL.md.
+ *
+ * Threads: MHD runs one thread per connection; a connection thread parses
+ * and validates a request, hands evaluation to the scheduler (sched.c) and
+ * sleeps until its task is done. Only scheduler workers run the decoder.
+ * The store (store.c) is shared by all of them under its own lock.
+ *
+ * Memory: large buffers (request bodies, replies) go through the core's
+ * allocator (nb_malloc & co., core/nb_int.h) so /metrics and /v1/info see
+ * one usage figure for the whole process. */
+#ifndef NBTFD_H
+#define NBTFD_H
+
+#include <stdarg.h>
+#include <stdio.h>
+#include <pthread.h>
+#include <microhttpd.h>
+#include <jansson.h>
+#include "nbtf.h"
+#include "frames.h"
+#include "nb_int.h"
+
+#define NBTFD_VERSION "0.1.0"
+#define NB_NAME_MAX 128         /* material and scene names (PROTOCOL.md §2) */
+
+/* ---- config.c: every option in one table (deploy/nbtfd.conf) ---- */
+typedef struct {
+    char listen[256], store[1024], token_file[1024], models[1024];
+    int insecure, system, demo, auth_all, log_requests;
+    size_t body_max, json_body_max, body_mem_max;
+    int max_connections, per_ip_connections, connection_timeout_s, request_timeout_s;
+    int shutdown_timeout_s;
+    size_t max_queries, json_max_queries, max_materials, queue_max_queries;
+    size_t batch_max, batch_min;
+    int batch_delay_us, workers, threads, eval_timeout_s;
+    size_t mem_budget;
+} nb_config;
+extern nb_config cfg;
+
+void nb_config_defaults(void);
+int  nb_config_set(const char *key, const char *val);  /* NBTF_INVALID/RANGE + detail */
+int  nb_config_load_file(const char *path);
+int  nb_config_load_env(void);                          /* NBTFD_<KEY> */
+void nb_config_dump(FILE *f);
+void nb_config_help(FILE *f);
+
+/* ---- log.c ---- */
+void nb_log(const char *fmt, ...) __attribute__((format(printf, 1, 2)));
+double nb_now(void);                                    /* monotonic seconds */
+
+/* ---- body.c: a bounded request body in one aligned buffer ---- */
+typedef struct {
+    unsigned char *p;   /* 64-byte aligned (frames are parsed in place) */
+    size_t len, cap, max;
+    size_t reserved;    /* bytes counted against http.body_mem_max */
+} nb_body;
+/* expect: Content-Length (preallocated exactly) or 0 when unknown
+ * (chunked: grows by doubling up to max). TOOBIG past max, BUSY when the
+ * process-wide body budget is spent, NOMEM. */
+int  nb_body_init(nb_body *b, size_t expect, size_t max);
+int  nb_body_append(nb_body *b, const void *d, size_t n);
+void nb_body_free(nb_body *b);
+size_t nb_body_mem_used(void);
+
+/* ---- http.c / route.c / reply.c: requests ---- */
+enum { M_GET = 1, M_PUT = 2, M_POST = 4, M_DELETE = 8, M_HEAD = 16 };
+#define NB_MAX_PARAMS 2
+#define NB_MAX_XHDR 4
+
+typedef struct nb_req nb_req;
+typedef int (*nb_handler)(nb_req *r);
+
+typedef struct {
+    const char *pattern;        /* '*' captures one segment without '/' or ':' */
+    unsigned methods;           /* M_* accepted */
+    unsigned mut;               /* methods that need the token when auth is on */
+    nb_handler fn;
+    int id;                     /* index, for metrics */
+} nb_route;
+
+/* Per-request state: created on MHD's first callback, freed only in the
+ * request-completed callback (http.c). */
+struct nb_req {
+    struct MHD_Connection *conn;
+    const char *method, *url;
+    unsigned mbit;
+    const nb_route *route;
+    char param[NB_MAX_PARAMS][NB_NAME_MAX + 32];
+    int nparam;
+    nb_body body;
+    int body_started;
+    int fail_rc;                /* set while reading: answered on the last call */
+    int fail_status;            /* HTTP status when not the table's (405) */
+    int head;                   /* a HEAD request, routed as GET */
+    char fail_detail[320];
+    double t0;
+    int status;
+    uint64_t bytes_out;
+    char req_id[48];
+    const char *xhdr[NB_MAX_XHDR][2];
+    char xhdr_buf[NB_MAX_XHDR][96];
+    int nxhdr;
+};
+
+extern const nb_route nb_routes[];
+extern const int nb_nroutes;
+/* Finds the route for r->url: sets r->route and the captures. Otherwise
+ * returns NOTFOUND, or MISUSE with the Allow list written into allow. */
+int nb_route_match(nb_req *r, char *allow, size_t allow_cap);
+const char *nb_route_label(const nb_req *r);
+
+int nb_http_start(void);
+void nb_http_quiesce(void);
+void nb_http_stop(void);
+int nb_http_port(void);
+int nb_http_inflight(void);
+int nb_http_connections(void);
+int nb_auth_check(nb_req *r);                          /* 0 ok, else replied? no: rc */
+int nb_auth_load(void);
+int nb_listen_is_loopback(const char *listen);
+extern volatile int nb_draining;
+
+/* Replies. Each queues one response and returns MHD_YES/MHD_NO for the
+ * access handler to return. */
+void nb_reply_header(nb_req *r, const char *name, const char *value);
+int  nb_reply_json(nb_req *r, int status, json_t *j);  /* steals j */
+int  nb_reply_err(nb_req *r, int rc, const char *fmt, ...) __attribute__((format(printf, 3, 4)));
+int  nb_reply_err_status(nb_req *r, int status, int rc, const char *detail);
+/* Takes buf (freed with nb_free when sent, or now on failure). */
+int  nb_reply_owned(nb_req *r, int status, const char *ctype, void *buf, size_t len);
+int  nb_reply_text(nb_req *r, int status, const char *ctype, const char *text);
+int  nb_reply_empty(nb_req *r, int status);
+/* Header or query-string value, or NULL. */
+const char *nb_req_header(nb_req *r, const char *name);
+const char *nb_req_arg(nb_req *r, const char *name);
+/* Parses the body as JSON (JSON_REJECT_DUPLICATES); on failure replies 400
+ * and returns NULL with *ret set to what the handler returns. */
+json_t *nb_req_json(nb_req *r, int *ret);
+int nb_name_ok(const char *s);
+
+/* ---- store.c: the store directory and resident objects ---- */
+typedef struct nb_dec nb_dec;
+typedef struct nb_mat {
+    char name[NB_NAME_MAX + 1];
+    nbtf_material *m;
+    nb_dec *dec;                /* the decoder this material evaluates with */
+    size_t bytes;               /* resident bytes (planes + embedded decoder) */
+    int refs, pinned, stale, loading, load_rc;
+    uint64_t last_use, evals;
+    struct nb_mat *next;
+} nb_mat;
+
+int  nb_store_open(const char *dir, int demo);
+void nb_store_close(void);
+const char *nb_store_dir(void);
+/* A counted handle on a loaded material (lazily loaded; may evict others).
+ * NOTFOUND, CONFLICT (decoder missing), CORRUPT... with detail. */
+int  nb_store_mat_get(const char *name, nb_mat **out);
+void nb_store_mat_put(nb_mat *m);
+const nbtf_decoder *nb_mat_decoder(const nb_mat *m);
+const char *nb_mat_decoder_name(const nb_mat *m);
+int  nb_store_mat_upload(const char *name, const void *buf, size_t len, int *created, json_t **info);
+int  nb_store_mat_delete(const char *name);
+int  nb_store_mat_info(const char *name, json_t **out);
+int  nb_store_mat_list(json_t **out);
+int  nb_store_mat_path(const char *name, char *path, size_t cap);
+int  nb_store_dec_upload(const char *name, const void *buf, size_t len, int *created, json_t **info);
+int  nb_store_dec_delete(const char *name);
+int  nb_store_dec_info(const char *name, json_t **out);
+int  nb_store_dec_list(json_t **out);
+int  nb_store_scene_put(json_t *spec, int *created, json_t **status);
+int  nb_store_scene_get(const char *name, json_t **status);
+int  nb_store_scene_list(json_t **out);
+int  nb_store_scene_delete(const char *name);
+void nb_store_stats(size_t *bytes, int *nmat, int *ndec, uint64_t *evictions);
+int  nb_demo_write(const char *path);                   /* demo.c */
+
+/* ---- sched.c: the eval queue, dynamic batching, the compute workers ---- */
+typedef struct nb_task {
+    const float *q;             /* (n,8), in the request body */
+    size_t n;
+    float *rgb;                 /* (n,3) OUT */
+    const nbtf_material **mats; /* nmats materials; mid NULL: all mats[0] */
+    size_t nmats;
+    const uint32_t *mid;
+    const nbtf_decoder *dec;    /* batching key: tasks with one decoder coalesce */
+    int rc, done;
+    char detail[300];
+    double t_enq;
+    pthread_cond_t cv;
+    struct nb_task *next;
+} nb_task;
+int  nb_sched_start(void);
+void nb_sched_stop(void);
+void nb_task_init(nb_task *t);
+/* Queues t (BUSY when the queue is full or the server drains). */
+int  nb_sched_submit(nb_task *t);
+/* Waits for t; returns t->rc (t->detail says why). */
+int  nb_sched_wait(nb_task *t);
+void nb_sched_stats(size_t *depth, size_t *queries);
+
+/* ---- metrics.c ---- */
+void nb_metrics_request(const nb_req *r, double seconds);
+void nb_metrics_batch(size_t queries, size_t requests);
+void nb_metrics_rejected(void);
+void nb_metrics_eviction(void);
+char *nb_metrics_render(size_t *len);                   /* nb_malloc'd text */
+uint64_t nb_metrics_queries(void);
+
+/* ---- handlers (h_*.c) ---- */
+int h_healthz(nb_req *r);
+int h_readyz(nb_req *r);
+int h_metrics(nb_req *r);
+int h_info(nb_req *r);
+int h_materials(nb_req *r);
+int h_material(nb_req *r);
+int h_material_file(nb_req *r);
+int h_material_eval(nb_req *r);
+int h_eval_multi(nb_req *r);
+int h_decoders(nb_req *r);
+int h_decoder(nb_req *r);
+int h_scenes(nb_req *r);
+int h_scene(nb_req *r);
+int h_jobs(nb_req *r);
+int h_v2_server(nb_req *r);
+int h_v2_live(nb_req *r);
+int h_v2_ready(nb_req *r);
+int h_v2_model(nb_req *r);
+int h_v2_model_ready(nb_req *r);
+int h_v2_infer(nb_req *r);
+
+/* h_eval.c helpers shared with h_kserve.c: evaluates n queries of one
+ * material into rgb through the scheduler. */
+int nb_eval_one(nb_mat *m, const float *q, size_t n, float *rgb, char *detail, size_t cap);
+double nb_uptime(void);
+#endif

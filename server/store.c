@@ -1,0 +1,890 @@
+/* store.c -- the store directory (PROTOCOL.md §11) and the objects resident
+ * in memory: materials and decoders, refcounted, loaded lazily and evicted
+ * least-recently-used under store.mem_budget.
+ *
+ * Handles: nb_store_mat_get gives a counted handle; eviction, replacement
+ * and deletion never free a material with refs > 0 -- a replaced or deleted
+ * one is marked stale (invisible to lookups) and freed by its last put. A
+ * material being loaded is a placeholder (loading = 1) so that the file is
+ * read and parsed without the lock, and a second request for the same
+ * name waits for the first load instead of loading it twice.
+ *
+ * Decoders: every resident material points at a decoder entry named
+ * TIER-HASH, shared by all materials that name that decoder -- which is
+ * what lets the scheduler batch their queries together. A material that
+ * embeds its decoder gets an entry cloned from the embedded copy, shared
+ * with any other material embedding the same weights. Shipped decoders
+ * (models/TIER.nbd) are loaded at start and stay. */
+#include <dirent.h>
+#include <errno.h>
+#include <fcntl.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/mman.h>
+#include <sys/stat.h>
+#include <unistd.h>
+#include "nbtfd.h"
+
+enum { SRC_EMBEDDED, SRC_STORE, SRC_SHIPPED };
+static const char *src_name[] = { "embedded", "store", "shipped" };
+
+struct nb_dec {
+    char name[48];              /* TIER-HASH */
+    nbtf_decoder *d;
+    uint64_t hash;
+    int source, refs;
+    size_t bytes;
+    nb_dec *next;
+};
+
+typedef struct scene {
+    char name[NB_NAME_MAX + 1];
+    json_t *spec;               /* {"name", "materials": [...], "tiers": [...]} */
+    struct scene *next;
+} scene;
+
+static struct {
+    char dir[1024];
+    pthread_mutex_t mu;
+    pthread_cond_t cv;
+    nb_mat *mats;
+    nb_dec *decs;
+    scene *scenes;
+    size_t bytes;
+    uint64_t tick, evictions;
+} S = { .mu = PTHREAD_MUTEX_INITIALIZER, .cv = PTHREAD_COND_INITIALIZER };
+
+const char *nb_store_dir(void) { return S.dir; }
+
+static void dec_name(enum nbtf_tier t, uint64_t h, char *out, size_t cap) {
+    snprintf(out, cap, "%s-%016llx", nbtf_tier_name(t), (unsigned long long)h);
+}
+
+/* ---- files ---- */
+
+static int path_of(char *out, size_t cap, const char *sub, const char *name, const char *ext) {
+    int n = snprintf(out, cap, "%s/%s/%s%s", S.dir, sub, name, ext);
+    return n > 0 && (size_t)n < cap ? NBTF_OK : nb_err(NBTF_RANGE, "path too long");
+}
+
+int nb_store_mat_path(const char *name, char *path, size_t cap) {
+    return path_of(path, cap, "materials", name, ".nbtf");
+}
+
+static int fsync_dir(const char *dir) {
+    int fd = open(dir, O_RDONLY | O_DIRECTORY);
+    if (fd < 0) return NBTF_IOERR;
+    int ok = fsync(fd) == 0;
+    close(fd);
+    return ok ? NBTF_OK : NBTF_IOERR;
+}
+
+/* STORE/tmp/XXXX, fsync, rename into sub/NAME.ext, fsync the directory: a
+ * crash leaves either the old file or the new one, never half of one. */
+static int write_atomic(const char *sub, const char *name, const char *ext, const void *buf, size_t len) {
+    char tmp[1200], dst[1200], dir[1100];
+    int fd, rc = NBTF_OK;
+    snprintf(tmp, sizeof tmp, "%s/tmp/%s%s.XXXXXX", S.dir, name, ext);
+    if ((rc = path_of(dst, sizeof dst, sub, name, ext)) != NBTF_OK) return rc;
+    if ((fd = mkstemp(tmp)) < 0) return nb_err(NBTF_IOERR, "store: cannot create %s: %s", tmp, strerror(errno));
+    const char *p = buf;
+    size_t left = len;
+    while (left) {
+        ssize_t w = write(fd, p, left);
+        if (w < 0 && errno == EINTR) continue;
+        if (w <= 0) { rc = nb_err(NBTF_IOERR, "store: write %s: %s", tmp, strerror(errno)); break; }
+        p += w;
+        left -= (size_t)w;
+    }
+    if (rc == NBTF_OK && fsync(fd) != 0) rc = nb_err(NBTF_IOERR, "store: fsync %s: %s", tmp, strerror(errno));
+    if (close(fd) != 0 && rc == NBTF_OK) rc = nb_err(NBTF_IOERR, "store: close %s", tmp);
+    if (rc == NBTF_OK && rename(tmp, dst) != 0) rc = nb_err(NBTF_IOERR, "store: rename to %s: %s", dst, strerror(errno));
+    if (rc != NBTF_OK) { unlink(tmp); return rc; }
+    snprintf(dir, sizeof dir, "%s/%s", S.dir, sub);
+    return fsync_dir(dir) == NBTF_OK ? NBTF_OK : nb_err(NBTF_IOERR, "store: fsync %s", dir);
+}
+
+/* A read-only mapping of a store file: only the pages a parser touches are
+ * read, so header facts of a large material cost a page or two. */
+typedef struct { void *p; size_t len; } mapping;
+
+static int map_file(const char *path, mapping *m) {
+    struct stat st;
+    int fd = open(path, O_RDONLY);
+    m->p = NULL;
+    m->len = 0;
+    if (fd < 0) return errno == ENOENT ? NBTF_NOTFOUND : nb_err(NBTF_IOERR, "open %s: %s", path, strerror(errno));
+    if (fstat(fd, &st) != 0 || !S_ISREG(st.st_mode)) { close(fd); return nb_err(NBTF_IOERR, "%s is not a file", path); }
+    m->len = (size_t)st.st_size;
+    if (m->len) {
+        m->p = mmap(NULL, m->len, PROT_READ, MAP_PRIVATE, fd, 0);
+        if (m->p == MAP_FAILED) { m->p = NULL; close(fd); return nb_err(NBTF_IOERR, "mmap %s", path); }
+    }
+    close(fd);
+    return NBTF_OK;
+}
+
+static void unmap_file(mapping *m) {
+    if (m->p) munmap(m->p, m->len);
+    m->p = NULL;
+}
+
+/* ---- decoders (lock held) ---- */
+
+static nb_dec *dec_find(const char *name) {
+    for (nb_dec *d = S.decs; d; d = d->next)
+        if (!strcmp(d->name, name)) return d;
+    return NULL;
+}
+
+static nb_dec *dec_add(nbtf_decoder *d, int source) {
+    nb_dec *e = calloc(1, sizeof *e);
+    if (!e) return NULL;
+    e->d = d;
+    e->hash = nbtf_decfile_hash(d);
+    e->source = source;
+    e->bytes = nbtf_decoder_nparams(d) * sizeof(float) * 2;    /* params + packed copy */
+    dec_name(nbtf_decoder_tier(d), e->hash, e->name, sizeof e->name);
+    e->next = S.decs;
+    S.decs = e;
+    S.bytes += e->bytes;
+    return e;
+}
+
+static void dec_unref(nb_dec *e) {
+    if (!e || --e->refs > 0 || e->source == SRC_SHIPPED) return;
+    for (nb_dec **pp = &S.decs; *pp; pp = &(*pp)->next)
+        if (*pp == e) { *pp = e->next; break; }
+    S.bytes -= e->bytes;
+    nbtf_decoder_free(e->d);
+    free(e);
+}
+
+static nb_dec *shipped(enum nbtf_tier t) {
+    for (nb_dec *d = S.decs; d; d = d->next)
+        if (d->source == SRC_SHIPPED && nbtf_decoder_tier(d->d) == t) return d;
+    return NULL;
+}
+
+/* Which decoder entry m evaluates with; takes a reference. */
+static int dec_resolve(const nbtf_material *m, nb_dec **out) {
+    enum nbtf_tier t = nbtf_material_tier(m);
+    uint64_t h = nbtf_material_decoder_hash(m);
+    const nbtf_decoder *emb = nbtf_material_embedded_decoder(m);
+    char name[48], path[1200];
+    nb_dec *e = NULL;
+    nbtf_decoder *d = NULL;
+    int rc;
+    if (emb) {
+        dec_name(t, nbtf_decfile_hash(emb), name, sizeof name);
+        e = dec_find(name);
+        if (e && memcmp(nbtf_decoder_params_const(e->d), nbtf_decoder_params_const(emb),
+                        nbtf_decoder_nparams(emb) * sizeof(float)) != 0) e = NULL;
+        if (!e) {
+            if ((rc = nbtf_decoder_from_params(t, nbtf_decoder_params_const(emb),
+                                               nbtf_decoder_nparams(emb), &d)) != NBTF_OK) return rc;
+            if (!(e = dec_add(d, SRC_EMBEDDED))) { nbtf_decoder_free(d); return nb_err(NBTF_NOMEM, "decoder entry"); }
+        }
+    } else if (h) {
+        dec_name(t, h, name, sizeof name);
+        if (!(e = dec_find(name))) {
+            if ((rc = path_of(path, sizeof path, "decoders", name, ".nbd")) != NBTF_OK) return rc;
+            rc = nbtf_decfile_load(path, &d);
+            if (rc == NBTF_OK && nbtf_decfile_hash(d) != h) {
+                nbtf_decoder_free(d);
+                return nb_err(NBTF_CORRUPT, "store decoder %s does not hash to its name", name);
+            }
+            if (rc == NBTF_OK) {
+                if (!(e = dec_add(d, SRC_STORE))) { nbtf_decoder_free(d); return nb_err(NBTF_NOMEM, "decoder entry"); }
+            } else if (access(path, F_OK) == 0) {
+                return rc;
+            } else {
+                return nb_err(NBTF_CONFLICT, "material needs decoder %s, which this server lacks; "
+                              "upload it first (POST /v1/decoders) or embed it in the material", name);
+            }
+        }
+    } else if (!(e = shipped(t))) {
+        return nb_err(NBTF_CONFLICT, "material names no decoder hash and this server ships no %s "
+                      "decoder; embed the decoder in the material", nbtf_tier_name(t));
+    }
+    e->refs++;
+    *out = e;
+    return NBTF_OK;
+}
+
+/* ---- materials (lock held) ---- */
+
+static nb_mat *mat_find(const char *name) {
+    for (nb_mat *m = S.mats; m; m = m->next)
+        if (!m->stale && !strcmp(m->name, name)) return m;
+    return NULL;
+}
+
+static void mat_unlink_free(nb_mat *e) {
+    for (nb_mat **pp = &S.mats; *pp; pp = &(*pp)->next)
+        if (*pp == e) { *pp = e->next; break; }
+    S.bytes -= e->bytes;
+    dec_unref(e->dec);
+    nbtf_material_free(e->m);
+    free(e);
+}
+
+static int scene_pins(const char *name) {
+    int n = 0;
+    for (scene *s = S.scenes; s; s = s->next) {
+        json_t *v;
+        size_t i;
+        json_array_foreach(json_object_get(s->spec, "materials"), i, v)
+            if (json_is_string(v) && !strcmp(json_string_value(v), name)) n++;
+    }
+    return n;
+}
+
+static void repin(void) {
+    for (nb_mat *m = S.mats; m; m = m->next) m->pinned = scene_pins(m->name);
+}
+
+static void evict(void) {
+    while (S.bytes > cfg.mem_budget) {
+        nb_mat *lru = NULL;
+        for (nb_mat *m = S.mats; m; m = m->next)
+            if (!m->refs && !m->pinned && !m->loading && (!lru || m->last_use < lru->last_use)) lru = m;
+        if (!lru) break;        /* everything in use: the budget is exceeded until puts */
+        mat_unlink_free(lru);
+        S.evictions++;
+        nb_metrics_eviction();
+    }
+}
+
+static size_t mat_bytes(const nbtf_material *m) {
+    nbtf_material_layout lay;
+    nbtf_material_layout_get(m, &lay);
+    const nbtf_decoder *emb = nbtf_material_embedded_decoder(m);
+    return lay.n * sizeof(float) + (emb ? nbtf_decoder_nparams(emb) * sizeof(float) * 2 : 0) + 256;
+}
+
+/* Replaces any resident copy named like e (the old one goes stale) and
+ * inserts e. */
+static void mat_insert(nb_mat *e) {
+    nb_mat *old = mat_find(e->name);
+    if (old) {
+        if (old->refs == 0 && !old->loading) mat_unlink_free(old);
+        else old->stale = 1;
+    }
+    e->next = S.mats;
+    S.mats = e;
+}
+
+static int load_file(const char *name, nbtf_material **out) {
+    char path[1200];
+    mapping mp;
+    int rc;
+    if ((rc = nb_store_mat_path(name, path, sizeof path)) != NBTF_OK) return rc;
+    if ((rc = map_file(path, &mp)) != NBTF_OK)
+        return rc == NBTF_NOTFOUND ? nb_err(rc, "material '%s' is not in the store", name) : rc;
+    rc = nbtf_material_load_mem(mp.p, mp.len, out);
+    unmap_file(&mp);
+    return rc;
+}
+
+int nb_store_mat_get(const char *name, nb_mat **out) {
+    nb_mat *e;
+    nbtf_material *m = NULL;
+    int rc;
+    if (!nb_name_ok(name)) return nb_err(NBTF_INVALID, "bad material name '%s'", name);
+    pthread_mutex_lock(&S.mu);
+    for (;;) {
+        e = mat_find(name);
+        if (!e || !e->loading) break;
+        pthread_cond_wait(&S.cv, &S.mu);
+    }
+    if (e) {
+        e->refs++;
+        e->last_use = ++S.tick;
+        pthread_mutex_unlock(&S.mu);
+        *out = e;
+        return NBTF_OK;
+    }
+    if ((e = calloc(1, sizeof *e)) == NULL) { pthread_mutex_unlock(&S.mu); return nb_err(NBTF_NOMEM, "material entry"); }
+    snprintf(e->name, sizeof e->name, "%s", name);
+    e->loading = 1;
+    e->refs = 1;
+    mat_insert(e);
+    pthread_mutex_unlock(&S.mu);
+
+    rc = load_file(name, &m);           /* without the lock: I/O and parsing */
+
+    pthread_mutex_lock(&S.mu);
+    if (rc == NBTF_OK) rc = dec_resolve(m, &e->dec);
+    if (rc != NBTF_OK) {
+        char d[512];
+        snprintf(d, sizeof d, "%s", nbtf_errdetail());
+        e->m = NULL;
+        mat_unlink_free(e);
+        nbtf_material_free(m);
+        pthread_cond_broadcast(&S.cv);
+        pthread_mutex_unlock(&S.mu);
+        return nb_err(rc, "%s", d);
+    }
+    e->m = m;
+    e->bytes = mat_bytes(m);
+    S.bytes += e->bytes;
+    e->loading = 0;
+    e->last_use = ++S.tick;
+    e->pinned = scene_pins(name);
+    evict();
+    pthread_cond_broadcast(&S.cv);
+    pthread_mutex_unlock(&S.mu);
+    *out = e;
+    return NBTF_OK;
+}
+
+void nb_store_mat_put(nb_mat *e) {
+    if (!e) return;
+    pthread_mutex_lock(&S.mu);
+    if (--e->refs == 0) {
+        if (e->stale) mat_unlink_free(e);
+        else evict();
+    }
+    pthread_mutex_unlock(&S.mu);
+}
+
+const nbtf_decoder *nb_mat_decoder(const nb_mat *m) { return m->dec->d; }
+const char *nb_mat_decoder_name(const nb_mat *m) { return m->dec->name; }
+
+/* ---- JSON views ---- */
+
+static const char *dec_source_for(const nbtf_material_info *in) {
+    char name[48], path[1200];
+    if (in->has_decoder) return "embedded";
+    if (!in->decoder_hash) return shipped(in->tier) ? "shipped" : "missing";
+    dec_name(in->tier, in->decoder_hash, name, sizeof name);
+    nb_dec *d = dec_find(name);
+    if (d) return src_name[d->source];
+    if (path_of(path, sizeof path, "decoders", name, ".nbd") == NBTF_OK && access(path, F_OK) == 0) return "store";
+    return "missing";
+}
+
+/* lock held */
+static json_t *mat_json(const char *name, const nbtf_material_info *in) {
+    char dn[48];
+    nb_mat *e = mat_find(name);
+    int resident = e && !e->loading;
+    if (in->decoder_hash) dec_name(in->tier, in->decoder_hash, dn, sizeof dn);
+    else snprintf(dn, sizeof dn, "%s", resident ? e->dec->name : nbtf_tier_name(in->tier));
+    return json_pack("{s:s, s:i, s:i, s:s, s:s, s:s, s:b, s:s, s:I, s:i, s:b, s:I, s:b, s:I}",
+        "name", name, "width", (int)in->width, "height", (int)in->height,
+        "tier", nbtf_tier_name(in->tier), "decoder", dn, "decoder_source", dec_source_for(in),
+        "has_offset", in->has_offset, "plane_dtype", in->plane_dtype ? "f16" : "f32",
+        "file_bytes", (json_int_t)in->file_bytes, "floats_per_texel", 18 + (in->has_offset ? 6 : 0),
+        "resident", resident, "resident_bytes", (json_int_t)(resident ? e->bytes : 0),
+        "pinned", scene_pins(name) > 0, "evaluations", (json_int_t)(e ? e->evals : 0));
+}
+
+int nb_store_mat_info(const char *name, json_t **out) {
+    char path[1200];
+    mapping mp;
+    nbtf_material_info in;
+    int rc;
+    if (!nb_name_ok(name)) return nb_err(NBTF_INVALID, "bad material name '%s'", name);
+    if ((rc = nb_store_mat_path(name, path, sizeof path)) != NBTF_OK) return rc;
+    if ((rc = map_file(path, &mp)) != NBTF_OK)
+        return rc == NBTF_NOTFOUND ? nb_err(rc, "material '%s' is not in the store", name) : rc;
+    rc = nbtf_material_info_mem(mp.p, mp.len, &in);
+    unmap_file(&mp);
+    if (rc != NBTF_OK) return rc;
+    pthread_mutex_lock(&S.mu);
+    *out = mat_json(name, &in);
+    pthread_mutex_unlock(&S.mu);
+    return *out ? NBTF_OK : nb_err(NBTF_NOMEM, "info");
+}
+
+static int cmp_str(const void *a, const void *b) { return strcmp(*(char *const *)a, *(char *const *)b); }
+
+/* Sorted names of sub/ *.ext with valid names; *names malloc'd (free each). */
+static int list_dir(const char *sub, const char *ext, char ***names, size_t *n) {
+    char dir[1100];
+    size_t cap = 0, el = strlen(ext);
+    snprintf(dir, sizeof dir, "%s/%s", S.dir, sub);
+    DIR *d = opendir(dir);
+    struct dirent *de;
+    *names = NULL;
+    *n = 0;
+    if (!d) return nb_err(NBTF_IOERR, "store: cannot list %s", dir);
+    while ((de = readdir(d)) != NULL) {
+        size_t l = strlen(de->d_name);
+        if (l <= el || strcmp(de->d_name + l - el, ext) != 0) continue;
+        char base[NB_NAME_MAX + 64];
+        if (l - el >= sizeof base) continue;
+        memcpy(base, de->d_name, l - el);
+        base[l - el] = 0;
+        if (!nb_name_ok(base)) continue;
+        if (*n == cap) {
+            cap = cap ? cap * 2 : 16;
+            char **nn = realloc(*names, cap * sizeof *nn);
+            if (!nn) break;
+            *names = nn;
+        }
+        (*names)[(*n)++] = strdup(base);
+    }
+    closedir(d);
+    qsort(*names, *n, sizeof **names, cmp_str);
+    return NBTF_OK;
+}
+
+static void free_names(char **names, size_t n) {
+    for (size_t i = 0; i < n; i++) free(names[i]);
+    free(names);
+}
+
+int nb_store_mat_list(json_t **out) {
+    char **names;
+    size_t n;
+    int rc = list_dir("materials", ".nbtf", &names, &n);
+    if (rc != NBTF_OK) return rc;
+    json_t *arr = json_array();
+    for (size_t i = 0; i < n; i++) {
+        json_t *j = NULL;
+        if (nb_store_mat_info(names[i], &j) == NBTF_OK) json_array_append_new(arr, j);
+    }
+    free_names(names, n);
+    *out = json_pack("{s:o}", "materials", arr);
+    return NBTF_OK;
+}
+
+int nb_store_mat_upload(const char *name, const void *buf, size_t len, int *created, json_t **info) {
+    nbtf_material *m = NULL;
+    nb_mat *e = NULL;
+    char path[1200];
+    int rc;
+    if (!nb_name_ok(name)) return nb_err(NBTF_INVALID, "bad material name '%s' (want 1..%d of [A-Za-z0-9._-], not starting with '.')", name, NB_NAME_MAX);
+    if ((rc = nbtf_material_load_mem(buf, len, &m)) != NBTF_OK) return rc;
+    if ((e = calloc(1, sizeof *e)) == NULL) { nbtf_material_free(m); return nb_err(NBTF_NOMEM, "entry"); }
+    pthread_mutex_lock(&S.mu);
+    if ((rc = dec_resolve(m, &e->dec)) != NBTF_OK) goto done;
+    nb_store_mat_path(name, path, sizeof path);
+    *created = access(path, F_OK) != 0;
+    /* under the lock: two uploads of one name must not interleave rename and insert */
+    if ((rc = write_atomic("materials", name, ".nbtf", buf, len)) != NBTF_OK) goto done;
+    snprintf(e->name, sizeof e->name, "%s", name);
+    e->m = m;
+    e->bytes = mat_bytes(m);
+    e->last_use = ++S.tick;
+    S.bytes += e->bytes;
+    mat_insert(e);
+    e->pinned = scene_pins(name);
+    evict();
+done:
+    if (rc != NBTF_OK) {
+        if (e && e->dec) dec_unref(e->dec);
+        free(e);
+        nbtf_material_free(m);
+    }
+    pthread_mutex_unlock(&S.mu);
+    if (rc == NBTF_OK) rc = nb_store_mat_info(name, info);
+    return rc;
+}
+
+int nb_store_mat_delete(const char *name) {
+    char path[1200];
+    int rc = NBTF_OK;
+    if (!nb_name_ok(name)) return nb_err(NBTF_INVALID, "bad material name '%s'", name);
+    nb_store_mat_path(name, path, sizeof path);
+    pthread_mutex_lock(&S.mu);
+    if (unlink(path) != 0)
+        rc = errno == ENOENT ? nb_err(NBTF_NOTFOUND, "material '%s' is not in the store", name)
+                             : nb_err(NBTF_IOERR, "unlink %s: %s", path, strerror(errno));
+    nb_mat *e = mat_find(name);
+    if (e) {
+        if (e->refs == 0 && !e->loading) mat_unlink_free(e);
+        else e->stale = 1;
+    }
+    pthread_mutex_unlock(&S.mu);
+    return rc;
+}
+
+/* ---- decoders API ---- */
+
+static json_t *dec_json(const char *name, enum nbtf_tier t, uint64_t h, size_t np, const char *src) {
+    char hx[24];
+    snprintf(hx, sizeof hx, "%016llx", (unsigned long long)h);
+    return json_pack("{s:s, s:s, s:s, s:I, s:s, s:b}", "name", name, "tier", nbtf_tier_name(t),
+                     "hash", hx, "nparams", (json_int_t)np, "source", src, "resident", dec_find(name) != NULL);
+}
+
+int nb_store_dec_upload(const char *name, const void *buf, size_t len, int *created, json_t **info) {
+    nbtf_decoder *d = NULL;
+    char nm[48], path[1200];
+    int rc;
+    if ((rc = nbtf_decfile_load_mem(buf, len, &d)) != NBTF_OK) return rc;
+    uint64_t h = nbtf_decfile_hash(d);
+    dec_name(nbtf_decoder_tier(d), h, nm, sizeof nm);
+    if (name && strcmp(name, nm) != 0) {
+        rc = nb_err(NBTF_CONFLICT, "decoder name '%s' does not match its content, which is %s", name, nm);
+        goto done;
+    }
+    pthread_mutex_lock(&S.mu);
+    path_of(path, sizeof path, "decoders", nm, ".nbd");
+    *created = access(path, F_OK) != 0;
+    if (*created) rc = write_atomic("decoders", nm, ".nbd", buf, len);
+    if (rc == NBTF_OK) *info = dec_json(nm, nbtf_decoder_tier(d), h, nbtf_decoder_nparams(d), "store");
+    pthread_mutex_unlock(&S.mu);
+done:
+    nbtf_decoder_free(d);
+    return rc;
+}
+
+/* name = TIER-HASH; *t, *h parsed */
+static int dec_name_parse(const char *name, enum nbtf_tier *t, uint64_t *h) {
+    const char *dash = strrchr(name, '-');
+    char tier[16], *end;
+    if (!dash || (size_t)(dash - name) >= sizeof tier || strlen(dash + 1) != 16) goto bad;
+    memcpy(tier, name, (size_t)(dash - name));
+    tier[dash - name] = 0;
+    if (nbtf_tier_parse(tier, t) != NBTF_OK) goto bad;
+    *h = strtoull(dash + 1, &end, 16);
+    if (*end) goto bad;
+    return NBTF_OK;
+bad:
+    return nb_err(NBTF_NOTFOUND, "no decoder '%s' (decoder names are TIER-HASH, 16 hex digits)", name);
+}
+
+int nb_store_dec_info(const char *name, json_t **out) {
+    enum nbtf_tier t;
+    uint64_t h;
+    char path[1200];
+    int rc;
+    if ((rc = dec_name_parse(name, &t, &h)) != NBTF_OK) return rc;
+    pthread_mutex_lock(&S.mu);
+    nb_dec *e = dec_find(name);
+    rc = NBTF_OK;
+    if (e && e->source == SRC_SHIPPED) {
+        *out = dec_json(name, t, h, nbtf_decoder_nparams(e->d), "shipped");
+    } else if (path_of(path, sizeof path, "decoders", name, ".nbd") == NBTF_OK && access(path, F_OK) == 0) {
+        *out = dec_json(name, t, h, nbtf_tier_nparams(t), "store");
+    } else if (e) {
+        *out = dec_json(name, t, h, nbtf_decoder_nparams(e->d), src_name[e->source]);
+    } else {
+        rc = nb_err(NBTF_NOTFOUND, "no decoder '%s'", name);
+    }
+    pthread_mutex_unlock(&S.mu);
+    return rc;
+}
+
+int nb_store_dec_list(json_t **out) {
+    char **names;
+    size_t n;
+    int rc = list_dir("decoders", ".nbd", &names, &n);
+    if (rc != NBTF_OK) return rc;
+    json_t *arr = json_array();
+    pthread_mutex_lock(&S.mu);
+    for (nb_dec *e = S.decs; e; e = e->next)
+        if (e->source == SRC_SHIPPED)
+            json_array_append_new(arr, dec_json(e->name, nbtf_decoder_tier(e->d), e->hash,
+                                                nbtf_decoder_nparams(e->d), "shipped"));
+    for (size_t i = 0; i < n; i++) {
+        enum nbtf_tier t;
+        uint64_t h;
+        if (dec_name_parse(names[i], &t, &h) == NBTF_OK)
+            json_array_append_new(arr, dec_json(names[i], t, h, nbtf_tier_nparams(t), "store"));
+    }
+    pthread_mutex_unlock(&S.mu);
+    free_names(names, n);
+    *out = json_pack("{s:o}", "decoders", arr);
+    return NBTF_OK;
+}
+
+int nb_store_dec_delete(const char *name) {
+    enum nbtf_tier t;
+    uint64_t h;
+    char path[1200];
+    int rc;
+    if ((rc = dec_name_parse(name, &t, &h)) != NBTF_OK) return rc;
+    pthread_mutex_lock(&S.mu);
+    nb_dec *e = dec_find(name);
+    path_of(path, sizeof path, "decoders", name, ".nbd");
+    if (e && e->source == SRC_SHIPPED) rc = nb_err(NBTF_CONFLICT, "decoder %s is shipped with the server and cannot be deleted", name);
+    else if (unlink(path) != 0)
+        rc = errno == ENOENT ? nb_err(NBTF_NOTFOUND, "no decoder '%s' in the store", name)
+                             : nb_err(NBTF_IOERR, "unlink %s: %s", path, strerror(errno));
+    pthread_mutex_unlock(&S.mu);
+    return rc;
+}
+
+/* ---- scenes ---- */
+
+static scene *scene_find(const char *name) {
+    for (scene *s = S.scenes; s; s = s->next)
+        if (!strcmp(s->name, name)) return s;
+    return NULL;
+}
+
+/* lock held */
+static json_t *scene_json(const scene *s) {
+    json_t *mats = json_array(), *tiers = json_array(), *v;
+    size_t i, total = 0;
+    int ready = 1;
+    json_array_foreach(json_object_get(s->spec, "materials"), i, v) {
+        const char *n = json_string_value(v);
+        nb_mat *e = mat_find(n);
+        const char *st = e && !e->loading ? "resident" : "missing";
+        char path[1200];
+        if (!e && nb_store_mat_path(n, path, sizeof path) == NBTF_OK && access(path, F_OK) == 0) st = "stored";
+        if (strcmp(st, "resident")) ready = 0;
+        if (e) total += e->bytes;
+        json_array_append_new(mats, json_pack("{s:s, s:s, s:I}", "name", n, "state", st,
+                                              "bytes", (json_int_t)(e ? e->bytes : 0)));
+    }
+    json_array_foreach(json_object_get(s->spec, "tiers"), i, v) {
+        enum nbtf_tier t;
+        int ok = nbtf_tier_parse(json_string_value(v), &t) == NBTF_OK && shipped(t);
+        if (!ok) ready = 0;
+        json_array_append_new(tiers, json_pack("{s:s, s:s}", "tier", json_string_value(v),
+                                               "state", ok ? "resident" : "missing"));
+    }
+    return json_pack("{s:s, s:s, s:I, s:o, s:o}", "name", s->name, "state", ready ? "ready" : "degraded",
+                     "bytes", (json_int_t)total, "materials", mats, "tiers", tiers);
+}
+
+static int scene_validate(json_t *spec, const char **name) {
+    json_t *n = json_object_get(spec, "name"), *m = json_object_get(spec, "materials");
+    json_t *t = json_object_get(spec, "tiers"), *v;
+    size_t i;
+    if (!json_is_string(n) || !nb_name_ok(json_string_value(n)))
+        return nb_err(NBTF_INVALID, "scene: \"name\" must be a name of [A-Za-z0-9._-]");
+    if (m && !json_is_array(m)) return nb_err(NBTF_INVALID, "scene: \"materials\" must be an array of names");
+    if (t && !json_is_array(t)) return nb_err(NBTF_INVALID, "scene: \"tiers\" must be an array of tier names");
+    if (json_array_size(m) > cfg.max_materials) return nb_err(NBTF_TOOBIG, "scene: more than %zu materials", cfg.max_materials);
+    json_array_foreach(m, i, v)
+        if (!json_is_string(v) || !nb_name_ok(json_string_value(v)))
+            return nb_err(NBTF_INVALID, "scene: materials[%zu] is not a material name", i);
+    json_array_foreach(t, i, v) {
+        enum nbtf_tier tt;
+        if (!json_is_string(v) || nbtf_tier_parse(json_string_value(v), &tt) != NBTF_OK)
+            return nb_err(NBTF_INVALID, "scene: tiers[%zu] is not paper, medium or small", i);
+    }
+    *name = json_string_value(n);
+    return NBTF_OK;
+}
+
+/* Loads everything the scene names, then pins it. persist = 0 at start
+ * (the file is already there). */
+static int scene_declare(json_t *spec, int persist, int *created, json_t **status) {
+    const char *name = NULL;
+    json_t *m, *t, *v, *keep = NULL;
+    nb_mat **hs = NULL;
+    size_t i, nm = 0, total = 0;
+    int rc;
+    if ((rc = scene_validate(spec, &name)) != NBTF_OK) return rc;
+    m = json_object_get(spec, "materials");
+    t = json_object_get(spec, "tiers");
+    json_array_foreach(t, i, v) {
+        enum nbtf_tier tt;
+        nbtf_tier_parse(json_string_value(v), &tt);
+        pthread_mutex_lock(&S.mu);
+        int have = shipped(tt) != NULL;
+        pthread_mutex_unlock(&S.mu);
+        if (!have) return nb_err(NBTF_NOTFOUND, "scene: this server ships no %s decoder", json_string_value(v));
+    }
+    if ((hs = calloc(json_array_size(m) + 1, sizeof *hs)) == NULL) return nb_err(NBTF_NOMEM, "scene");
+    json_array_foreach(m, i, v) {
+        if ((rc = nb_store_mat_get(json_string_value(v), &hs[nm])) != NBTF_OK) goto done;
+        total += hs[nm++]->bytes;
+    }
+    if (total > cfg.mem_budget) {
+        rc = nb_err(NBTF_TOOBIG, "scene needs %zu bytes resident, store.mem_budget is %zu", total, cfg.mem_budget);
+        goto done;
+    }
+    keep = json_pack("{s:s, s:O, s:O}", "name", name, "materials", m ? m : json_array(), "tiers", t ? t : json_array());
+    if (!m) json_decref(json_object_get(keep, "materials"));
+    if (!t) json_decref(json_object_get(keep, "tiers"));
+    if (!keep) { rc = nb_err(NBTF_NOMEM, "scene"); goto done; }
+    pthread_mutex_lock(&S.mu);
+    if (persist) {
+        char *txt = json_dumps(keep, JSON_INDENT(1));
+        rc = txt ? write_atomic("scenes", name, ".json", txt, strlen(txt)) : nb_err(NBTF_NOMEM, "scene");
+        free(txt);
+    }
+    if (rc == NBTF_OK) {
+        scene *s = scene_find(name);
+        *created = !s;
+        if (!s && (s = calloc(1, sizeof *s)) != NULL) {
+            snprintf(s->name, sizeof s->name, "%s", name);
+            s->next = S.scenes;
+            S.scenes = s;
+        }
+        if (!s) rc = nb_err(NBTF_NOMEM, "scene");
+        else { json_decref(s->spec); s->spec = keep; keep = NULL; repin(); *status = scene_json(s); }
+    }
+    pthread_mutex_unlock(&S.mu);
+done:
+    json_decref(keep);
+    for (i = 0; i < nm; i++) nb_store_mat_put(hs[i]);
+    free(hs);
+    return rc;
+}
+
+int nb_store_scene_put(json_t *spec, int *created, json_t **status) {
+    return scene_declare(spec, 1, created, status);
+}
+
+int nb_store_scene_get(const char *name, json_t **status) {
+    int rc = NBTF_OK;
+    pthread_mutex_lock(&S.mu);
+    scene *s = scene_find(name);
+    if (s) *status = scene_json(s);
+    else rc = nb_err(NBTF_NOTFOUND, "no scene '%s'", name);
+    pthread_mutex_unlock(&S.mu);
+    return rc;
+}
+
+int nb_store_scene_list(json_t **out) {
+    json_t *arr = json_array();
+    pthread_mutex_lock(&S.mu);
+    for (scene *s = S.scenes; s; s = s->next) json_array_append_new(arr, scene_json(s));
+    pthread_mutex_unlock(&S.mu);
+    *out = json_pack("{s:o}", "scenes", arr);
+    return NBTF_OK;
+}
+
+int nb_store_scene_delete(const char *name) {
+    char path[1200];
+    int rc = NBTF_OK;
+    pthread_mutex_lock(&S.mu);
+    scene **pp = &S.scenes;
+    while (*pp && strcmp((*pp)->name, name)) pp = &(*pp)->next;
+    if (!*pp) rc = nb_err(NBTF_NOTFOUND, "no scene '%s'", name);
+    else {
+        scene *s = *pp;
+        *pp = s->next;
+        json_decref(s->spec);
+        free(s);
+        path_of(path, sizeof path, "scenes", name, ".json");
+        unlink(path);
+        repin();
+        evict();
+    }
+    pthread_mutex_unlock(&S.mu);
+    return rc;
+}
+
+/* ---- open / close ---- */
+
+static int mkdir_p(const char *path) {
+    char tmp[1100];
+    snprintf(tmp, sizeof tmp, "%s", path);
+    for (char *p = tmp + 1; *p; p++)
+        if (*p == '/') { *p = 0; mkdir(tmp, 0755); *p = '/'; }
+    if (mkdir(tmp, 0755) != 0 && errno != EEXIST)
+        return nb_err(NBTF_IOERR, "cannot create %s: %s", path, strerror(errno));
+    return NBTF_OK;
+}
+
+static void clean_tmp(void) {
+    char dir[1100], p[1400];
+    snprintf(dir, sizeof dir, "%s/tmp", S.dir);
+    DIR *d = opendir(dir);
+    struct dirent *de;
+    if (!d) return;
+    while ((de = readdir(d)) != NULL)
+        if (de->d_name[0] != '.') { snprintf(p, sizeof p, "%s/%s", dir, de->d_name); unlink(p); }
+    closedir(d);
+}
+
+static void load_shipped(void) {
+    char exe[1024], *slash;
+    ssize_t n = readlink("/proc/self/exe", exe, sizeof exe - 1);
+    exe[n > 0 ? n : 0] = 0;
+    if ((slash = strrchr(exe, '/')) != NULL) *slash = 0;
+    if (cfg.models[0]) setenv("NBTF_MODELS", cfg.models, 1);
+    for (int t = NBTF_TIER_PAPER; t <= NBTF_TIER_SMALL; t++) {
+        nbtf_decoder *d = NULL;
+        if (nbtf_decfile_find((enum nbtf_tier)t, exe[0] ? exe : NULL, &d) != NBTF_OK) continue;
+        nb_dec *e = dec_add(d, SRC_SHIPPED);
+        if (e) nb_log("shipped decoder %s", e->name);
+        else nbtf_decoder_free(d);
+    }
+}
+
+static void load_scenes(void) {
+    char **names;
+    size_t n;
+    if (list_dir("scenes", ".json", &names, &n) != NBTF_OK) return;
+    for (size_t i = 0; i < n; i++) {
+        char path[1200];
+        json_error_t e;
+        json_t *spec, *st = NULL;
+        int created;
+        path_of(path, sizeof path, "scenes", names[i], ".json");
+        if (!(spec = json_load_file(path, JSON_REJECT_DUPLICATES, &e))) {
+            nb_log("scene %s: bad file: %s", names[i], e.text);
+            continue;
+        }
+        if (scene_declare(spec, 0, &created, &st) != NBTF_OK)
+            nb_log("scene %s: not re-pinned: %s", names[i], nbtf_errdetail());
+        else nb_log("scene %s re-pinned", names[i]);
+        json_decref(st);
+        json_decref(spec);
+    }
+    free_names(names, n);
+}
+
+int nb_store_open(const char *dir, int demo) {
+    char p[1200];
+    int rc, fresh;
+    snprintf(S.dir, sizeof S.dir, "%s", dir);
+    snprintf(p, sizeof p, "%s/store.json", dir);
+    fresh = access(p, F_OK) != 0;
+    static const char *subs[] = { "", "/materials", "/decoders", "/scenes", "/jobs", "/tmp" };
+    for (size_t i = 0; i < NB_COUNTOF(subs); i++) {
+        char d[1100];
+        snprintf(d, sizeof d, "%s%s", dir, subs[i]);
+        if ((rc = mkdir_p(d)) != NBTF_OK) return rc;
+    }
+    clean_tmp();
+    load_shipped();
+    if (fresh) {
+        const char *txt = "{\"format\": \"nbtf-store-1\"}\n";
+        if (demo) {
+            char mp[1200];
+            nb_store_mat_path("demo", mp, sizeof mp);
+            if ((rc = nb_demo_write(mp)) != NBTF_OK) return rc;
+            nb_log("new store %s: wrote the demo material", dir);
+        }
+        if ((rc = nbtf_file_write_atomic(p, txt, strlen(txt))) != NBTF_OK)
+            return nb_err(rc, "cannot write %s", p);
+    }
+    load_scenes();
+    return NBTF_OK;
+}
+
+void nb_store_close(void) {
+    pthread_mutex_lock(&S.mu);
+    while (S.scenes) {
+        scene *s = S.scenes;
+        S.scenes = s->next;
+        json_decref(s->spec);
+        free(s);
+    }
+    while (S.mats) mat_unlink_free(S.mats);
+    while (S.decs) {
+        nb_dec *d = S.decs;
+        S.decs = d->next;
+        nbtf_decoder_free(d->d);
+        free(d);
+    }
+    S.bytes = 0;
+    pthread_mutex_unlock(&S.mu);
+}
+
+void nb_store_stats(size_t *bytes, int *nmat, int *ndec, uint64_t *evictions) {
+    int a = 0, b = 0;
+    pthread_mutex_lock(&S.mu);
+    for (nb_mat *m = S.mats; m; m = m->next) a += !m->loading && !m->stale;
+    for (nb_dec *d = S.decs; d; d = d->next) b++;
+    *bytes = S.bytes;
+    *evictions = S.evictions;
+    pthread_mutex_unlock(&S.mu);
+    *nmat = a;
+    *ndec = b;
+}
