@@ -161,8 +161,14 @@ float nbtf_f16_to_f32(uint16_t h) {
 
 /* ---- NBS1 reader ---- */
 
+/* Both directions buffer 1 MiB: callers that move a few records at a time
+ * then still make large system calls, and the memory stays small whatever
+ * the file size (sample sets can be gigabytes). */
+#define NBS_IOBUF ((size_t)1 << 20)
+
 struct nbtf_nbs_reader {
     FILE *f;
+    char *iobuf;        /* stdio buffer, nb_malloc'd; freed after fclose */
     u32 width, height;
     u64 count;          /* records in the file */
     u64 next;           /* index of the next record to read */
@@ -240,10 +246,14 @@ int nbtf_nbs_open(const char *path, nbtf_nbs_reader **out) {
     if ((rc = nbs_check_header(hd, got < sizeof hd ? got : (u64)st.st_size, path,
                                &w, &h, &n)) != NBTF_OK)
         goto done;
-    if ((r = nb_calloc(1, sizeof *r)) == NULL) {
+    if ((r = nb_calloc(1, sizeof *r)) == NULL || (r->iobuf = nb_malloc(NBS_IOBUF)) == NULL) {
+        if (r) nb_free(r);
+        r = NULL;
         rc = nb_err(NBTF_NOMEM, "nbtf_nbs_open: reader");
         goto done;
     }
+    /* still at offset 32 after the header read: the buffer starts empty */
+    setvbuf(f, r->iobuf, _IOFBF, NBS_IOBUF);
     r->f = f; r->width = w; r->height = h; r->count = n; r->next = 0; r->rc = NBTF_OK;
     f = NULL;
 done:
@@ -302,6 +312,7 @@ int nbtf_nbs_rewind(nbtf_nbs_reader *r) {
 void nbtf_nbs_close(nbtf_nbs_reader *r) {
     if (!r) return;
     fclose(r->f);
+    nb_free(r->iobuf);
     nb_free(r);
 }
 
@@ -310,6 +321,8 @@ void nbtf_nbs_close(nbtf_nbs_reader *r) {
 struct nbtf_nbs_writer {
     int fd;
     char *path, *tmp;
+    u8 *buf;            /* NBS_IOBUF bytes of records not yet written */
+    size_t fill;
     u32 width, height;
     u64 count;
     int rc;             /* sticky I/O failure: finish refuses to commit */
@@ -328,6 +341,7 @@ static void nbs_header_bytes(u8 *hd, u32 w, u32 h, u64 count) {
 static void nbs_writer_free(nbtf_nbs_writer *w) {
     if (!w) return;
     if (w->fd >= 0) close(w->fd);
+    nb_free(w->buf);
     nb_free(w->path);
     nb_free(w->tmp);
     nb_free(w);
@@ -351,7 +365,8 @@ int nbtf_nbs_create(const char *path, uint32_t width, uint32_t height,
     if ((w = nb_calloc(1, sizeof *w)) == NULL) { rc = nb_err(NBTF_NOMEM, "nbs writer"); goto done; }
     w->fd = -1;
     size_t n = strlen(path);
-    if ((w->path = nb_malloc(n + 1)) == NULL || (w->tmp = tmp_name(path)) == NULL) {
+    if ((w->path = nb_malloc(n + 1)) == NULL || (w->tmp = tmp_name(path)) == NULL ||
+        (w->buf = nb_malloc(NBS_IOBUF)) == NULL) {
         rc = nb_err(NBTF_NOMEM, "nbs writer: path");
         goto done;
     }
@@ -383,9 +398,21 @@ int nbtf_nbs_write(nbtf_nbs_writer *w, const float *rec, size_t n) {
      * file stays consistent and the caller may go on. */
     int rc = check_records(rec, n, NBTF_NBS_RECORD, w->count, nbs_field, "nbs write:");
     if (rc != NBTF_OK) return rc;
-    if ((rc = write_full(w->fd, rec, n * NBTF_NBS_RECORD * 4, w->tmp)) != NBTF_OK) {
-        w->rc = rc;                     /* part of the batch may be on disk */
-        return rc;
+    size_t bytes = n * NBTF_NBS_RECORD * 4;
+    if (w->fill + bytes <= NBS_IOBUF) {
+        memcpy(w->buf + w->fill, rec, bytes);
+        w->fill += bytes;
+    } else {
+        /* flush what is buffered, then write a large batch straight through */
+        if ((rc = write_full(w->fd, w->buf, w->fill, w->tmp)) == NBTF_OK) {
+            w->fill = 0;
+            if (bytes < NBS_IOBUF) { memcpy(w->buf, rec, bytes); w->fill = bytes; }
+            else rc = write_full(w->fd, rec, bytes, w->tmp);
+        }
+        if (rc != NBTF_OK) {
+            w->rc = rc;                 /* part of the data may be on disk */
+            return rc;
+        }
     }
     w->count += n;
     return NBTF_OK;
@@ -396,6 +423,8 @@ int nbtf_nbs_finish(nbtf_nbs_writer *w) {
     int rc = NBTF_OK;
     if (!w) return nb_err(NBTF_MISUSE, "nbtf_nbs_finish: NULL writer");
     if (w->rc != NBTF_OK) { rc = nb_err(w->rc, "nbs finish: an earlier write failed"); goto done; }
+    if ((rc = write_full(w->fd, w->buf, w->fill, w->tmp)) != NBTF_OK) goto done;
+    w->fill = 0;
     st64(cnt, w->count);
     if (pwrite(w->fd, cnt, 8, 16) != 8) {
         rc = nb_err(NBTF_IOERR, "%s: writing the count: %s", w->tmp, strerror(errno));

@@ -180,6 +180,33 @@ static void test_nbs_roundtrip(void) {
         }
         nbtf_nbs_close(r);
     }
+    /* more than the writer's 1 MiB buffer: small batches crossing it, then
+     * one batch larger than it */
+    {
+        enum { M = 30011, S = 25013 };
+        static float big[(M + S) * 11], got_back[(M + S) * 11];
+        for (size_t i = 0; i < NB_COUNTOF(big); i++) big[i] = (float)(i % 1009) - 500.0f;
+        CHECK_RC(nbtf_nbs_create(p, 64, 64, &w), NBTF_OK);
+        size_t at = 0;
+        while (at < S) {
+            size_t k = NB_MIN((size_t)7, (size_t)S - at);
+            CHECK_RC(nbtf_nbs_write(w, big + at * 11, k), NBTF_OK);
+            at += k;
+        }
+        CHECK_RC(nbtf_nbs_write(w, big + at * 11, M), NBTF_OK);
+        CHECK_RC(nbtf_nbs_finish(w), NBTF_OK);
+        CHECK_RC(nbtf_nbs_open(p, &r), NBTF_OK);
+        if (r) {
+            size_t got = 0, total = 0;
+            do {
+                CHECK_RC(nbtf_nbs_read(r, got_back + total * 11, 4999, &got), NBTF_OK);
+                total += got;
+            } while (got && total < M + S);
+            CHECK(total == M + S && memcmp(big, got_back, sizeof big) == 0);
+            nbtf_nbs_close(r);
+        }
+        r = NULL;
+    }
     /* zero-count file */
     CHECK_RC(nbtf_nbs_create(p, 1, 1, &w), NBTF_OK);
     CHECK_RC(nbtf_nbs_finish(w), NBTF_OK);
