@@ -13,6 +13,8 @@
  * 4. Damage: truncation at many lengths, byte flips, allocation faults. */
 #include <stdint.h>
 #include <string.h>
+#include <signal.h>
+#include <sys/resource.h>
 #include <sys/stat.h>
 #include <unistd.h>
 #include <OpenEXR/openexr.h>
@@ -484,6 +486,32 @@ static void test_damage(void) {
     CHECK(nb_mem_used() == m0);
 }
 
+/* A write that fails (file-size limit -> EFBIG) returns IOERR and leaves
+ * neither the target nor the temp file. */
+static void test_write_ioerr(void) {
+    size_t m0 = nb_mem_used();
+    struct rlimit old, lim;
+    if (getrlimit(RLIMIT_FSIZE, &old) != 0) return;
+    nbtf_image big;
+    CHECK_RC(nbtf_image_alloc(&big, 300, 300, 3), NBTF_OK);
+    uint64_t r = 88172645463325252ull;      /* xorshift: incompressible */
+    for (size_t i = 0; i < 300 * 300 * 3; i++) {
+        r ^= r << 13; r ^= r >> 7; r ^= r << 17;
+        big.px[i] = (float)(r % 1000) / 999.0f;
+    }
+    const char *q = tpath("full.exr");
+    signal(SIGXFSZ, SIG_IGN);
+    lim = old;
+    lim.rlim_cur = 4000;
+    setrlimit(RLIMIT_FSIZE, &lim);
+    CHECK_RC(nbtf_exr_write(q, &big, 0), NBTF_IOERR);
+    setrlimit(RLIMIT_FSIZE, &old);
+    signal(SIGXFSZ, SIG_DFL);
+    CHECK(access(q, F_OK) != 0 && access(tpath("full.exr.tmp"), F_OK) != 0);
+    nbtf_image_free(&big);
+    CHECK(nb_mem_used() == m0);
+}
+
 int main(void) {
     snprintf(dir, sizeof dir, "/tmp/nbtf_exr.XXXXXX");
     if (!mkdtemp(dir)) { perror("mkdtemp"); return 1; }
@@ -491,6 +519,7 @@ int main(void) {
     test_custom_files();
     test_writer();
     test_damage();
+    test_write_ioerr();
     char cmd[128];
     snprintf(cmd, sizeof cmd, "rm -rf '%s'", dir);
     if (system(cmd) != 0) fprintf(stderr, "could not remove %s\n", dir);

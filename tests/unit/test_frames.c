@@ -4,6 +4,8 @@
 #include <stdint.h>
 #include <string.h>
 #include <unistd.h>
+#include <signal.h>
+#include <sys/resource.h>
 #include <sys/stat.h>
 #include "harness.h"
 #include "nb_int.h"
@@ -343,6 +345,41 @@ static void test_nbs_faults(void) {
     CHECK(nb_mem_used() == m0);
 }
 
+/* Write failures (a file-size limit makes write() fail with EFBIG): the
+ * error is sticky, finish fails, and neither the temp file nor the target
+ * is left behind. */
+static void test_nbs_ioerr(void) {
+    size_t m0 = nb_mem_used();
+    struct rlimit old, lim;
+    if (getrlimit(RLIMIT_FSIZE, &old) != 0) return;
+    signal(SIGXFSZ, SIG_IGN);
+    static float rec[40000 * 11];
+    for (size_t i = 0; i < NB_COUNTOF(rec); i++) rec[i] = 0.5f;
+    const char *p = tpath("full.nbs");
+    nbtf_nbs_writer *w = NULL;
+    CHECK_RC(nbtf_nbs_create(p, 4, 4, &w), NBTF_OK);
+    lim = old;
+    lim.rlim_cur = 200000;
+    setrlimit(RLIMIT_FSIZE, &lim);
+    int rc = nbtf_nbs_write(w, rec, 40000);             /* 1.7 MB: written through */
+    CHECK_RC(rc, NBTF_IOERR);
+    CHECK_RC(nbtf_nbs_write(w, rec, 1), NBTF_IOERR);    /* sticky */
+    CHECK_RC(nbtf_nbs_finish(w), NBTF_IOERR);
+    CHECK(!exists(p) && !exists(tpath("full.nbs.tmp")));
+    /* the same when the failure comes at finish (buffered records) */
+    setrlimit(RLIMIT_FSIZE, &old);
+    CHECK_RC(nbtf_nbs_create(p, 4, 4, &w), NBTF_OK);
+    CHECK_RC(nbtf_nbs_write(w, rec, 20000), NBTF_OK);   /* 880 KB, still buffered */
+    setrlimit(RLIMIT_FSIZE, &lim);
+    CHECK_RC(nbtf_nbs_finish(w), NBTF_IOERR);
+    CHECK(!exists(p) && !exists(tpath("full.nbs.tmp")));
+    CHECK_RC(nbtf_file_write_atomic(p, rec, sizeof rec), NBTF_IOERR);
+    CHECK(!exists(p) && !exists(tpath("full.nbs.tmp")));
+    setrlimit(RLIMIT_FSIZE, &old);
+    signal(SIGXFSZ, SIG_DFL);
+    CHECK(nb_mem_used() == m0);
+}
+
 static void test_nbq(void) {
     size_t m0 = nb_mem_used();
     float q[3 * 8];
@@ -512,6 +549,7 @@ int main(void) {
     test_nbs_roundtrip();
     test_nbs_reject();
     test_nbs_faults();
+    test_nbs_ioerr();
     test_nbq();
     test_nbr();
     test_files();

@@ -9,6 +9,8 @@
 #include <fcntl.h>
 #include <stdint.h>
 #include <string.h>
+#include <signal.h>
+#include <sys/resource.h>
 #include <sys/stat.h>
 #include <unistd.h>
 #include <png.h>
@@ -405,6 +407,32 @@ static void test_damage(void) {
     damage(tpath("src.jpg"), 1);
 }
 
+/* A write that fails (file-size limit -> EFBIG) returns IOERR and leaves
+ * neither the target nor the temp file. */
+static void test_write_ioerr(void) {
+    size_t m0 = nb_mem_used();
+    struct rlimit old, lim;
+    if (getrlimit(RLIMIT_FSIZE, &old) != 0) return;
+    nbtf_image big;
+    CHECK_RC(nbtf_image_alloc(&big, 300, 300, 3), NBTF_OK);
+    uint64_t r = 88172645463325252ull;      /* xorshift: incompressible */
+    for (size_t i = 0; i < 300 * 300 * 3; i++) {
+        r ^= r << 13; r ^= r >> 7; r ^= r << 17;
+        big.px[i] = (float)(r % 1000) / 999.0f;
+    }
+    const char *q = tpath("full.png");
+    signal(SIGXFSZ, SIG_IGN);
+    lim = old;
+    lim.rlim_cur = 4000;
+    setrlimit(RLIMIT_FSIZE, &lim);
+    CHECK_RC(nbtf_png_write(q, &big, NBTF_ENC_SRGB), NBTF_IOERR);
+    setrlimit(RLIMIT_FSIZE, &old);
+    signal(SIGXFSZ, SIG_DFL);
+    CHECK(access(q, F_OK) != 0 && access(tpath("full.png.tmp"), F_OK) != 0);
+    nbtf_image_free(&big);
+    CHECK(nb_mem_used() == m0);
+}
+
 int main(void) {
     snprintf(dir, sizeof dir, "/tmp/nbtf_png.XXXXXX");
     if (!mkdtemp(dir)) { perror("mkdtemp"); return 1; }
@@ -413,6 +441,7 @@ int main(void) {
     test_png_types();
     test_jpeg();
     test_damage();
+    test_write_ioerr();
     char cmd[128];
     snprintf(cmd, sizeof cmd, "rm -rf '%s'", dir);
     if (system(cmd) != 0) fprintf(stderr, "could not remove %s\n", dir);
