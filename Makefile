@@ -40,16 +40,21 @@ TEST_BIN  := $(patsubst %.c,$(BUILD)/tests/%,$(notdir $(TEST_SRC)))
 
 LIB := $(BUILD)/lib/libnbtf.a
 CLIB := $(BUILD)/lib/libnbtfclient.a
+# The shared client library: it links libcurl, jansson and pthreads only (not
+# libnbtf), exports only nbtfc_* (client/lib/nbtfc.map); SONAME = ABI major.
+CLIB_SONAME := libnbtfclient.so.0
+CLIB_SO := $(BUILD)/lib/$(CLIB_SONAME).1.0
 NBTF := $(BUILD)/bin/nbtf
 NBTFD := $(if $(SRV_SRC),$(BUILD)/bin/nbtfd)
 
 .PHONY: all test bench asan ubsan install clean models
-all: $(LIB) $(CLIB) $(NBTF) $(NBTFD) $(TEST_BIN)
+all: $(LIB) $(CLIB) $(CLIB_SO) $(NBTF) $(NBTFD) $(TEST_BIN)
 	@mkdir -p bin lib
 	@ln -sf ../$(NBTF) bin/nbtf
 	@$(if $(NBTFD),ln -sf ../$(NBTFD) bin/nbtfd)
 	@ln -sf ../$(LIB) lib/libnbtf.a
 	@ln -sf ../$(CLIB) lib/libnbtfclient.a
+	@ln -sf ../$(CLIB_SO) lib/$(CLIB_SONAME) && ln -sf $(CLIB_SONAME) lib/libnbtfclient.so
 
 $(BUILD)/%_avx2.o: %_avx2.c
 	@mkdir -p $(dir $@)
@@ -70,6 +75,11 @@ $(LIB): $(CORE_OBJ)
 $(CLIB): $(CLIB_OBJ)
 	@mkdir -p $(dir $@)
 	rm -f $@ && ar rcs $@ $^
+
+$(CLIB_SO): $(CLIB_OBJ) client/lib/nbtfc.map
+	@mkdir -p $(dir $@)
+	$(CC) $(LDFLAGS) -shared -Wl,-soname,$(CLIB_SONAME) -Wl,--version-script=client/lib/nbtfc.map \
+	    -o $@ $(CLIB_OBJ) $(shell pkg-config --libs libcurl jansson) -lpthread
 
 $(NBTF): $(CLI_OBJ) $(CLIB) $(LIB)
 	@mkdir -p $(dir $@)
@@ -111,6 +121,13 @@ install: all
 	install -m 644 core/nbtf.h core/dirs.h core/decoder.h core/adam.h core/image.h \
 	    core/synth.h core/ubo.h $(DESTDIR)$(PREFIX)/include/nbtf/
 	install -d $(DESTDIR)$(PREFIX)/include/proto
+	install -d $(DESTDIR)$(PREFIX)/lib/pkgconfig
+	install -m 644 $(CLIB) $(DESTDIR)$(PREFIX)/lib/libnbtfclient.a
+	install -m 755 $(CLIB_SO) $(DESTDIR)$(PREFIX)/lib/
+	ln -sf $(notdir $(CLIB_SO)) $(DESTDIR)$(PREFIX)/lib/$(CLIB_SONAME)
+	ln -sf $(CLIB_SONAME) $(DESTDIR)$(PREFIX)/lib/libnbtfclient.so
+	install -m 644 client/lib/nbtfc.h $(DESTDIR)$(PREFIX)/include/nbtf/
+	sed 's|@PREFIX@|$(PREFIX)|' client/lib/nbtfclient.pc.in > $(DESTDIR)$(PREFIX)/lib/pkgconfig/nbtfclient.pc
 	install -m 644 proto/errors.def $(DESTDIR)$(PREFIX)/include/proto/
 
 clean:

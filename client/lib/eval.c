@@ -1,0 +1,221 @@
+/* eval.c -- evaluation: one material (NBQ1 -> NBR1, PROTOCOL.md §4.5) and
+ * many materials in one request (NBM1, §4.6), synchronous and on the
+ * connection's worker thread. A batch larger than the server accepts is
+ * split into requests of at most batch_max queries; each chunk's reply is
+ * streamed into its slice of rgb, so nothing is copied on either side. */
+#include <stdlib.h>
+#include <string.h>
+#include "client_int.h"
+
+typedef struct {
+    const char *material;           /* one material, or */
+    const char *const *names;       /* a name table (NBM1) */
+    size_t nmat;
+    const uint32_t *index;
+    const float *q;
+    float *rgb;
+    size_t n;
+    unsigned flags;
+} eval_args;
+
+static size_t chunk_max(const nbtfc_conn *c, size_t head) {
+    size_t m = c->opts.batch_max ? c->opts.batch_max : c->max_queries ? c->max_queries : (size_t)1 << 20;
+    if (c->body_max > head + 64) {      /* also keep each body under http.body_max */
+        size_t by_body = (c->body_max - head - 8) / 36;
+        if (by_body < m) m = by_body;
+    }
+    return m ? m : 1;
+}
+
+/* Runs every chunk; t accumulates; detail gets the first failure. */
+static int eval_run(nbtfc_conn *c, const eval_args *a, nbtfc_timing *t, char *detail, int *http) {
+    static const unsigned char zeros[8];
+    unsigned char hdr[16], *head = NULL;
+    size_t head_len = 16, pad = 0;
+    int rc = NBTFC_OK;
+    memset(t, 0, sizeof *t);
+    detail[0] = 0;
+    *http = 0;
+    if (a->names) {
+        size_t nb = 0;
+        for (size_t i = 0; i < a->nmat; i++) nb += a->names[i] ? strlen(a->names[i]) + 1 : 0;
+        head_len = 24 + nb + 8;
+    }
+    size_t step = chunk_max(c, head_len);
+    size_t off = 0;
+    do {
+        size_t k = a->n - off < step ? a->n - off : step;
+        nc_xfer x;
+        nc_nbr_sink sink;
+        if (a->names) {
+            nc_xfer_init(&x, "POST", "/v1/eval");
+            free(head);
+            head = NULL;
+            if ((rc = nc_nbm_head(a->names, a->nmat, k, &head, &head_len, &pad)) != NBTFC_OK) {
+                snprintf(detail, NC_DETAIL_MAX, "%s", nbtfc_errdetail());
+                break;
+            }
+            x.seg[0] = (nc_seg){ head, head_len };
+            x.seg[1] = (nc_seg){ a->index + off, 4 * k };
+            x.seg[2] = (nc_seg){ zeros, pad };
+            x.seg[3] = (nc_seg){ a->q + 8 * off, 32 * k };
+            x.nseg = 4;
+        } else {
+            nc_xfer_init(&x, "POST", "/v1/materials/%s:eval", a->material);
+            nc_nbq_header(hdr, k);
+            x.seg[0] = (nc_seg){ hdr, 16 };
+            x.seg[1] = (nc_seg){ a->q + 8 * off, 32 * k };
+            x.nseg = 2;
+        }
+        x.ctype = "application/octet-stream";
+        if (a->flags & NBTFC_EVAL_F16) x.accept = "application/x-nbr1-f16";
+        nc_nbr_sink_init(&sink, a->rgb + 3 * off, k);
+        x.nbr = &sink;
+        rc = nc_xfer_run(c, &x);
+        t->total_s += x.t.total_s; t->connect_s += x.t.connect_s; t->upload_s += x.t.upload_s;
+        t->server_s += x.t.server_s; t->download_s += x.t.download_s;
+        t->bytes_up += x.t.bytes_up; t->bytes_down += x.t.bytes_down;
+        t->requests += x.t.requests; t->retries += x.t.retries;
+        *http = (int)x.status;
+        if (rc != NBTFC_OK) {
+            /* the server names a query by its index in the request; make it
+             * the caller's index when the batch was split */
+            if (off) snprintf(detail, NC_DETAIL_MAX, "%s (in the chunk starting at query %zu)", x.detail, off);
+            else snprintf(detail, NC_DETAIL_MAX, "%s", x.detail);
+        }
+        nc_xfer_free(&x);
+        off += k;
+    } while (rc == NBTFC_OK && off < a->n);
+    free(head);
+    return rc;
+}
+
+static int check_args(nbtfc_conn *c, const eval_args *a) {
+    if (!c || (a->n && (!a->q || !a->rgb))) return nc_err(NBTFC_INVALID, "NULL connection or buffer");
+    if (a->names) {
+        if (a->nmat == 0) return nc_err(NBTFC_INVALID, "no materials");
+        for (size_t i = 0; i < a->nmat; i++)
+            if (!nc_name_ok(a->names[i])) return nc_err(NBTFC_INVALID, "bad material name '%s'", a->names[i] ? a->names[i] : "(null)");
+        if (a->n && !a->index) return nc_err(NBTFC_INVALID, "NULL index");
+    } else if (!nc_name_ok(a->material))
+        return nc_err(NBTFC_INVALID, "bad material name '%s'", a->material ? a->material : "(null)");
+    return NBTFC_OK;
+}
+
+static int eval_sync(nbtfc_conn *c, const eval_args *a) {
+    nbtfc_timing t;
+    char detail[NC_DETAIL_MAX];
+    int http, rc;
+    nc_clear_last();
+    if ((rc = check_args(c, a)) != NBTFC_OK) return rc;
+    rc = eval_run(c, a, &t, detail, &http);
+    nc_set_last(rc, detail, http, &t);
+    return rc;
+}
+
+int nbtfc_eval(nbtfc_conn *c, const char *material, const float *q, size_t n,
+               float *rgb, unsigned flags) {
+    eval_args a = { .material = material, .q = q, .rgb = rgb, .n = n, .flags = flags };
+    return eval_sync(c, &a);
+}
+
+int nbtfc_eval_multi(nbtfc_conn *c, const char *const *materials, size_t nmat,
+                     const uint32_t *index, const float *q, size_t n, float *rgb, unsigned flags) {
+    eval_args a = { .names = materials, .nmat = nmat, .index = index, .q = q, .rgb = rgb,
+                    .n = n, .flags = flags };
+    if (!materials) return nc_err(NBTFC_INVALID, "no materials");
+    return eval_sync(c, &a);
+}
+
+/* ---- asynchronous requests ---- */
+
+void nc_req_finish(nbtfc_req *r, int rc, const char *detail, int http, const nbtfc_timing *t) {
+    pthread_mutex_lock(&r->lock);
+    r->rc = rc;
+    r->http = http;
+    snprintf(r->detail, sizeof r->detail, "%s", detail ? detail : "");
+    if (t) r->t = *t;
+    r->done = 1;
+    pthread_cond_broadcast(&r->cv);
+    pthread_mutex_unlock(&r->lock);     /* r may be freed by the waiter from here on */
+}
+
+static int run_eval(nbtfc_conn *c, nc_job *j) {
+    nbtfc_req *r = j->req;
+    eval_args a = { .material = r->names ? NULL : r->material, .names = (const char *const *)r->names,
+                    .nmat = r->nmat, .index = r->index, .q = r->q, .rgb = r->rgb, .n = r->n,
+                    .flags = r->flags };
+    nbtfc_timing t;
+    char detail[NC_DETAIL_MAX];
+    int http, rc = eval_run(c, &a, &t, detail, &http);
+    nc_req_finish(r, rc, detail, http, &t);
+    return rc;
+}
+
+static void req_free(nbtfc_req *r) {
+    if (!r) return;
+    for (size_t i = 0; r->names && i < r->nmat; i++) free(r->names[i]);
+    free(r->names);
+    pthread_mutex_destroy(&r->lock);
+    pthread_cond_destroy(&r->cv);
+    free(r);
+}
+
+static int eval_start(nbtfc_conn *c, const eval_args *a, nbtfc_req **out) {
+    nbtfc_req *r = NULL;
+    int rc;
+    nc_clear_last();
+    if ((rc = check_args(c, a)) != NBTFC_OK) return rc;
+    if ((r = calloc(1, sizeof *r)) == NULL) return nc_err(NBTFC_NOMEM, "request");
+    pthread_mutex_init(&r->lock, NULL);
+    pthread_cond_init(&r->cv, NULL);
+    r->job.run = run_eval;
+    r->job.req = r;
+    r->q = a->q; r->rgb = a->rgb; r->n = a->n; r->flags = a->flags; r->index = a->index;
+    if (a->names) {
+        /* the name table is copied: a renderer's strings may be temporaries */
+        if ((r->names = calloc(a->nmat, sizeof *r->names)) == NULL) { rc = nc_err(NBTFC_NOMEM, "names"); goto done; }
+        r->nmat = a->nmat;
+        for (size_t i = 0; i < a->nmat; i++)
+            if ((r->names[i] = strdup(a->names[i])) == NULL) { rc = nc_err(NBTFC_NOMEM, "names"); goto done; }
+    } else snprintf(r->material, sizeof r->material, "%s", a->material);
+    rc = nc_conn_submit(c, &r->job);
+done:
+    if (rc == NBTFC_OK) *out = r; else req_free(r);
+    return rc;
+}
+
+int nbtfc_eval_start(nbtfc_conn *c, const char *material, const float *q, size_t n,
+                     float *rgb, unsigned flags, nbtfc_req **out) {
+    eval_args a = { .material = material, .q = q, .rgb = rgb, .n = n, .flags = flags };
+    return eval_start(c, &a, out);
+}
+
+int nbtfc_eval_multi_start(nbtfc_conn *c, const char *const *materials, size_t nmat,
+                           const uint32_t *index, const float *q, size_t n,
+                           float *rgb, unsigned flags, nbtfc_req **out) {
+    eval_args a = { .names = materials, .nmat = nmat, .index = index, .q = q, .rgb = rgb,
+                    .n = n, .flags = flags };
+    if (!materials) return nc_err(NBTFC_INVALID, "no materials");
+    return eval_start(c, &a, out);
+}
+
+int nbtfc_req_done(const nbtfc_req *r) {
+    nbtfc_req *w = (nbtfc_req *)r;
+    pthread_mutex_lock(&w->lock);
+    int d = w->done;
+    pthread_mutex_unlock(&w->lock);
+    return d;
+}
+
+int nbtfc_req_wait(nbtfc_req *r, nbtfc_timing *t) {
+    if (!r) return nc_err(NBTFC_INVALID, "NULL request");
+    pthread_mutex_lock(&r->lock);
+    while (!r->done) pthread_cond_wait(&r->cv, &r->lock);
+    pthread_mutex_unlock(&r->lock);
+    int rc = r->rc;
+    nc_set_last(rc, r->detail, r->http, &r->t);
+    if (t) *t = r->t;
+    req_free(r);
+    return rc;
+}
