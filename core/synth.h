@@ -4,7 +4,18 @@
  * A synth material is a family plus a seed: the seed draws the family's
  * parameters (colours, roughness ranges, pattern scales) and the noise that
  * varies them in space. Everything is deterministic for (family, seed, res)
- * and independent of the thread count. */
+ * and independent of the thread count.
+ *
+ * Model, in short (core/synth_*.c): non-heightfield families are one
+ * layered point model per (u, v) -- diffuse or Oren-Nayar, a GGX dielectric
+ * or Schlick-conductor lobe (anisotropic, separable Smith), Charlie sheen, a
+ * back-vector retro lobe, mirror flakes, a clear coat with its own normal --
+ * times a symmetric macro masking term for the normal map, so they are
+ * reciprocal. Heightfield families bake a periodic height (u units) and
+ * ray-march it: the macro surface is the top plane, so rho(u, wi, wo) is
+ * what the view ray entering the top plane at u sees (parallax, masking),
+ * shaded at the hit and shadow-marched toward wi (cast shadows). The tile
+ * averaged albedo int rho cos dwi stays below 1 (test_synth's furnace). */
 typedef struct nbtf_synth nbtf_synth;
 
 size_t      nbtf_synth_family_count(void);
@@ -53,7 +64,8 @@ void nbtf_synth_eval(const nbtf_synth *s, const float *q, size_t N, float *rgb);
  * does not depend on the thread count or on how the texels are chunked. */
 void nbtf_synth_samples(const nbtf_synth *s, int spt, uint64_t seed, float *rec);
 /* The same for texels [t0, t0 + nt) only (streaming in chunks): rec holds
- * nt*spt*11 floats and equals that slice of nbtf_synth_samples' output. */
+ * nt*spt*11 floats and equals that slice of nbtf_synth_samples' output.
+ * Requires t0 + nt <= res*res; spt <= 0 writes nothing. */
 void nbtf_synth_samples_range(const nbtf_synth *s, int spt, uint64_t seed,
                               size_t t0, size_t nt, float *rec);
 
