@@ -27,8 +27,12 @@
 #include "kern.h"
 
 #define NL 6                 /* linear layers: in, (down, up) x 2, out */
+#ifndef FWD_BLOCK
 #define FWD_BLOCK 256        /* rows per block, forward only: x (H) + t (B) per row */
-#define BWD_BLOCK 128        /* rows per block, fused: 3H + 2B kept + dx, dt per row */
+#endif
+#ifndef BWD_BLOCK
+#define BWD_BLOCK 128        /* rows per block, fused: 3H + 2B kept + g, dt, xt per row */
+#endif
 
 struct nbtf_decoder {
     enum nbtf_tier tier;
@@ -245,10 +249,19 @@ static void fwd_block(const nbtf_decoder *d, const nb_kern *k, const float *inp,
     k->transpose(z, NBTF_DEC_OUT, s->zT, nb, NBTF_DEC_OUT, nb);
 }
 
-static int nthreads_for(size_t nblocks) {
+/* Block size and thread count for N queries: blocks of at most maxb rows,
+ * but no larger than an even share per thread (rounded up to the vector
+ * width) so that a small batch still keeps every thread busy. */
+static size_t plan(size_t N, size_t maxb, int *nt_out, size_t *nblk_out) {
     int nt = nbtf_get_threads();
-    if ((size_t)nt > nblocks) nt = (int)nblocks;
-    return nt < 1 ? 1 : nt;
+    if (nt < 1) nt = 1;
+    size_t share = (N + (size_t)nt - 1) / (size_t)nt;
+    share = (share + 15) & ~(size_t)15;
+    size_t bs = NB_MIN(maxb, share), nblk = (N + bs - 1) / bs;
+    if ((size_t)nt > nblk) nt = (int)nblk;
+    *nt_out = nt;
+    *nblk_out = nblk;
+    return bs;
 }
 
 int nbtf_decoder_forward(const nbtf_decoder *d, const float *inp, float *z, size_t N) {
@@ -258,9 +271,9 @@ int nbtf_decoder_forward(const nbtf_decoder *d, const float *inp, float *z, size
     if (N == 0) return NBTF_OK;
     if (N > SIZE_MAX / (NBTF_DEC_IN * sizeof(float))) return nb_err(NBTF_TOOBIG, "batch %zu", N);
     const nb_kern *k = nb_kern_active();
-    size_t nblk = (N + FWD_BLOCK - 1) / FWD_BLOCK;
-    int nt = nthreads_for(nblk);
-    size_t per = blk_carve(d, FWD_BLOCK, 0, NULL, NULL);
+    int nt;
+    size_t nblk, bs = plan(N, FWD_BLOCK, &nt, &nblk);
+    size_t per = blk_carve(d, bs, 0, NULL, NULL);
     if (!(scratch = nb_malloc_array((size_t)nt * per, sizeof(float)))) { rc = NBTF_NOMEM; goto done; }
     #pragma omp parallel num_threads(nt) if (nt > 1)
     {
@@ -270,10 +283,10 @@ int nbtf_decoder_forward(const nbtf_decoder *d, const float *inp, float *z, size
         int tid = 0;
 #endif
         blk s;
-        blk_carve(d, FWD_BLOCK, 0, scratch + (size_t)tid * per, &s);
+        blk_carve(d, bs, 0, scratch + (size_t)tid * per, &s);
         #pragma omp for schedule(static)
         for (size_t b = 0; b < nblk; b++) {
-            size_t n0 = b * FWD_BLOCK, nb = NB_MIN((size_t)FWD_BLOCK, N - n0);
+            size_t n0 = b * bs, nb = NB_MIN(bs, N - n0);
             fwd_block(d, k, inp + n0*NBTF_DEC_IN, nb, z + n0*NBTF_DEC_OUT, &s, 0);
         }
     }
@@ -346,9 +359,9 @@ int nbtf_decoder_fwd_bwd(const nbtf_decoder *d, const float *inp, size_t N,
     if (N > SIZE_MAX / (NBTF_DEC_IN * sizeof(float))) return nb_err(NBTF_TOOBIG, "batch %zu", N);
     const nb_kern *k = nb_kern_active();
     size_t np = d->np;
-    size_t nblk = (N + BWD_BLOCK - 1) / BWD_BLOCK;
-    int nt = nthreads_for(nblk);
-    size_t per = blk_carve(d, BWD_BLOCK, 1, NULL, NULL);
+    int nt;
+    size_t nblk, bs = plan(N, BWD_BLOCK, &nt, &nblk);
+    size_t per = blk_carve(d, bs, 1, NULL, NULL);
     size_t npa = (np + 15) & ~(size_t)15;
     if (!(scratch = nb_malloc_array((size_t)nt * per, sizeof(float)))) { rc = NBTF_NOMEM; goto done; }
     if (dparams && !(dpt = nb_calloc((size_t)nt * npa, sizeof(float)))) { rc = NBTF_NOMEM; goto done; }
@@ -360,11 +373,11 @@ int nbtf_decoder_fwd_bwd(const nbtf_decoder *d, const float *inp, size_t N,
         int tid = 0;
 #endif
         blk s;
-        blk_carve(d, BWD_BLOCK, 1, scratch + (size_t)tid * per, &s);
+        blk_carve(d, bs, 1, scratch + (size_t)tid * per, &s);
         float *dp = dpt ? dpt + (size_t)tid * npa : NULL;
         #pragma omp for schedule(static)
         for (size_t b = 0; b < nblk; b++) {
-            size_t n0 = b * BWD_BLOCK, nb = NB_MIN((size_t)BWD_BLOCK, N - n0);
+            size_t n0 = b * bs, nb = NB_MIN(bs, N - n0);
             const float *in = inp + n0*NBTF_DEC_IN;
             fwd_block(d, k, in, nb, s.z, &s, 1);
             grad(user, n0, nb, s.z, s.dz);
