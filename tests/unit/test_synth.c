@@ -308,8 +308,9 @@ static void test_heightfield(const char *name, int expect_hf) {
     dir(20 * PI / 180, 0.7, l20);
     for (int k = 0; k < 4000; k++) {
         float u = (float)rnd(), v = (float)rnd();
-        dark80 += eval1(s, u, v, l80, z, c) == 0;
-        dark20 += eval1(s, u, v, l20, z, c) == 0;
+        float r80 = eval1(s, u, v, l80, z, c), r20 = eval1(s, u, v, l20, z, c);
+        dark80 += r80 == 0;
+        dark20 += r20 == 0;
         n++;
     }
     if (expect_hf) {
