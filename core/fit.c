@@ -41,7 +41,8 @@
 #define READ_CHUNK 65536
 #define BLUR_END 0.7                 /* fraction of stage 1 where sigma reaches 0 */
 #define CHECK_FRAC 0.15              /* offset check: fine-tune steps / stage-1 steps */
-#define STAGE2_BATCH 65536
+#define STEPS_TARGET 2000             /* auto batch: about this many stage-1 steps */
+#define STEPS2_TARGET 800             /* ... and stage-2 steps */
 #define CK_MAGIC "NBTFFIT"           /* checkpoint, + NUL */
 #define CK_VERSION 1
 
@@ -54,7 +55,7 @@ nbtf_fit_opts nbtf_fit_defaults(void) {
     o.epochs = 4;
     o.epochs_adapter = 10;
     o.spt = 100;
-    o.batch = 16384;
+    o.batch = 0;
     o.lr_planes = 0.02f;
     o.lr_adapter = 0.01f;
     o.lr_decay = 0.1f;
@@ -252,7 +253,7 @@ static void shuffle(fit *f, u64 seed) {
 }
 
 static void gather_batch(fit *f, const u32 *idx, size_t nb) {
-    #pragma omp parallel for schedule(static)
+    #pragma omp parallel for schedule(static) num_threads(nbtf_get_threads()) if (nb >= 8192)
     for (size_t k = 0; k < nb; k++) {
         const float *r = f->rec + (size_t)idx[k] * REC;
         memcpy(f->qb + k * 8, r, 8 * sizeof(float));
@@ -443,71 +444,94 @@ done:
 }
 
 /* ---- stage 2: the adapter on cached z and u' ---- */
+
+/* Per kept sample, fixed while the planes are frozen: the adapter's
+ * bilinear taps at u' and the decoder output z. */
+typedef struct { u32 t[4]; float w[4]; float z[3]; } a_rec;
+
 static int fit_adapter(fit *f, nbtf_material *m) {
-    float *cache = NULL, *z = NULL, *g = NULL;
+    a_rec *cache = NULL;
+    float *z = NULL, *g = NULL, *d = NULL;
     nbtf_adam *adam = NULL;
     nbtf_material_layout l;
     int rc = NBTF_OK;
     size_t B = f->o.batch, n = f->nrec;
     const nbtf_material *mm[1] = { m };
     nbtf_material_layout_get(m, &l);
-    /* per kept sample: u', v', z (3) */
-    cache = nb_malloc_array(n, 5 * sizeof(float));
+    /* Adam moves each parameter by about lr per step, so what matters is
+     * the step count, not the batch: aim at STEPS2_TARGET steps. */
+    size_t B2 = (size_t)((double)f->ntrain * NB_MAX(f->o.epochs_adapter, 1) / STEPS2_TARGET);
+    B2 = NB_MIN(NB_MAX(B2, (size_t)1024), (size_t)65536);
+    B2 = NB_MIN(B2, f->ntrain);
+    cache = nb_malloc_array(n, sizeof *cache);
     z = nb_malloc_array(B, 3 * sizeof(float));
     g = nb_aligned_alloc(64, l.n_adapter * sizeof(float));
-    if (!cache || !z || !g) { rc = nb_err(NBTF_NOMEM, "adapter stage cache (%zu samples)", n); goto done; }
+    d = nb_malloc_array(B2, 12 * sizeof(float));
+    if (!cache || !z || !g || !d) { rc = nb_err(NBTF_NOMEM, "adapter stage cache (%zu samples)", n); goto done; }
     f->pr.stage = 2;
+    f->pr.epoch = 0;
+    f->pr.epochs = f->o.epochs_adapter;
+    int W = f->W, H = f->H;
     for (size_t k0 = 0; k0 < n; k0 += B) {
         size_t nb = NB_MIN(B, n - k0);
-        #pragma omp parallel for schedule(static)
+        #pragma omp parallel for schedule(static) num_threads(nbtf_get_threads())
         for (size_t k = 0; k < nb; k++) memcpy(f->qb + 8 * k, f->rec + (k0 + k) * REC, 8 * sizeof(float));
         if ((rc = nbtf_mat_batch_fwd(f->b, mm, 1, NULL, f->qb, nb)) != NBTF_OK) goto done;
         if ((rc = nbtf_decoder_forward(f->dec, nbtf_mat_batch_inp(f->b), z, nb)) != NBTF_OK) goto done;
         const float *uvp = nbtf_mat_batch_uvp(f->b);
+        #pragma omp parallel for schedule(static) num_threads(nbtf_get_threads())
         for (size_t k = 0; k < nb; k++) {
-            float *c = cache + (k0 + k) * 5;
-            c[0] = uvp[2 * k]; c[1] = uvp[2 * k + 1];
-            c[2] = z[3 * k]; c[3] = z[3 * k + 1]; c[4] = z[3 * k + 2];
+            a_rec *c = cache + k0 + k;
+            nbtf_tap tx = nbtf_tap_wrap(uvp[2 * k], W), ty = nbtf_tap_wrap(uvp[2 * k + 1], H);
+            c->t[0] = (u32)(ty.i0 * W + tx.i0); c->t[1] = (u32)(ty.i0 * W + tx.i1);
+            c->t[2] = (u32)(ty.i1 * W + tx.i0); c->t[3] = (u32)(ty.i1 * W + tx.i1);
+            c->w[0] = (1 - tx.t) * (1 - ty.t); c->w[1] = tx.t * (1 - ty.t);
+            c->w[2] = (1 - tx.t) * ty.t; c->w[3] = tx.t * ty.t;
+            memcpy(c->z, z + 3 * k, 3 * sizeof(float));
         }
         if ((rc = report(f)) != NBTF_OK) goto done;
     }
     nbtf_adam_cfg cfg = nbtf_adam_defaults();
     cfg.weight_decay = 0;
     if ((rc = nbtf_adam_new(l.n_adapter, cfg, &adam)) != NBTF_OK) goto done;
-    size_t B2 = NB_MIN((size_t)STAGE2_BATCH, f->ntrain);
     size_t per_epoch = (f->ntrain + B2 - 1) / B2;
     uint64_t S = (uint64_t)per_epoch * f->o.epochs_adapter, s = 0;
     float *A = nbtf_material_params(m) + l.adapter;
-    int W = f->W, H = f->H;
     for (int e = 0; e < f->o.epochs_adapter; e++) {
         shuffle(f, f->o.seed ^ (0xada0000ull + e));
         double eloss = 0;
         for (size_t k0 = 0; k0 < f->ntrain; k0 += B2, s++) {
             size_t nb = NB_MIN(B2, f->ntrain - k0);
-            memset(g, 0, l.n_adapter * sizeof(float));
             double bl = 0;
             float sc = 2.0f / (3.0f * nb);
+            /* per sample, in parallel: z' and dL/d(A, B) (12) ... */
+            #pragma omp parallel for schedule(static) reduction(+:bl) num_threads(nbtf_get_threads()) if (nb >= 8192)
             for (size_t k = 0; k < nb; k++) {
                 size_t i = f->train[k0 + k];
-                const float *c = cache + i * 5, *y = f->rec + i * REC + 8;
-                nbtf_tap tx = nbtf_tap_wrap(c[0], W), ty = nbtf_tap_wrap(c[1], H);
-                size_t t4[4] = { (size_t)ty.i0 * W + tx.i0, (size_t)ty.i0 * W + tx.i1,
-                                 (size_t)ty.i1 * W + tx.i0, (size_t)ty.i1 * W + tx.i1 };
-                float w4[4] = { (1 - tx.t) * (1 - ty.t), tx.t * (1 - ty.t), (1 - tx.t) * ty.t, tx.t * ty.t };
-                float a[12] = { 0 };
-                for (int j = 0; j < 4; j++)
-                    for (int q = 0; q < 12; q++) a[q] += w4[j] * A[t4[j] * 12 + q];
-                float d[12];
-                for (int ch = 0; ch < 3; ch++) {
-                    float zp = a[3 * ch] * c[2] + a[3 * ch + 1] * c[3] + a[3 * ch + 2] * c[4] + a[9 + ch];
-                    float err = zp - y[ch];
-                    bl += (double)err * err;
-                    float ge = err * sc;
-                    d[3 * ch] = ge * c[2]; d[3 * ch + 1] = ge * c[3]; d[3 * ch + 2] = ge * c[4];
-                    d[9 + ch] = ge;
+                const a_rec *c = cache + i;
+                const float *y = f->rec + i * REC + 8;
+                float a[12] = { 0 }, *dk = d + 12 * k;
+                for (int j = 0; j < 4; j++) {
+                    const float *Aj = A + (size_t)c->t[j] * 12;
+                    for (int q = 0; q < 12; q++) a[q] += c->w[j] * Aj[q];
                 }
-                for (int j = 0; j < 4; j++)
-                    for (int q = 0; q < 12; q++) g[t4[j] * 12 + q] += w4[j] * d[q];
+                for (int ch = 0; ch < 3; ch++) {
+                    float zp = a[3 * ch] * c->z[0] + a[3 * ch + 1] * c->z[1] + a[3 * ch + 2] * c->z[2] + a[9 + ch];
+                    float err = zp - y[ch], ge = err * sc;
+                    bl += (double)err * err;
+                    dk[3 * ch] = ge * c->z[0]; dk[3 * ch + 1] = ge * c->z[1]; dk[3 * ch + 2] = ge * c->z[2];
+                    dk[9 + ch] = ge;
+                }
+            }
+            /* ... then the scatter, serial and in order (deterministic) */
+            memset(g, 0, l.n_adapter * sizeof(float));
+            for (size_t k = 0; k < nb; k++) {
+                const a_rec *c = cache + f->train[k0 + k];
+                const float *dk = d + 12 * k;
+                for (int j = 0; j < 4; j++) {
+                    float *gj = g + (size_t)c->t[j] * 12, w = c->w[j];
+                    for (int q = 0; q < 12; q++) gj[q] += w * dk[q];
+                }
             }
             float lr = f->o.lr_adapter * powf(f->o.lr_decay, (float)s / (float)NB_MAX(S, 1));
             nbtf_adam_step(adam, A, g, lr);
@@ -515,12 +539,11 @@ static int fit_adapter(fit *f, nbtf_material *m) {
             f->pr.loss = bl / (3.0 * nb);
         }
         f->pr.epoch = e + 1;
-        f->pr.epochs = f->o.epochs_adapter;
         f->pr.loss = eloss / (3.0 * f->ntrain);
         if ((rc = report(f)) != NBTF_OK) goto done;
     }
 done:
-    nb_free(cache); nb_free(z); nb_free(g);
+    nb_free(cache); nb_free(z); nb_free(g); nb_free(d);
     nbtf_adam_free(adam);
     return rc;
 }
@@ -580,7 +603,7 @@ int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src, const nbtf_fit_opts 
         (size_t)src->width * src->height > NBTF_MAT_TEXELS_MAX)
         return nb_err(NBTF_RANGE, "sample set size %ux%u out of range", src->width, src->height);
     if (o->epochs < 1 || o->epochs > 100000 || o->epochs_adapter < 0 || o->spt < 1 || o->spt > 1000000 ||
-        o->batch < 16 || o->batch > ((size_t)1 << 22) || !(o->lr_planes > 0) || !(o->lr_adapter > 0) ||
+        (o->batch && (o->batch < 16 || o->batch > ((size_t)1 << 22))) || !(o->lr_planes > 0) || !(o->lr_adapter > 0) ||
         !(o->lr_decay > 0 && o->lr_decay <= 1) || !(o->blur_sigma >= 0 && o->blur_sigma <= 1000) ||
         !(o->holdout >= 0 && o->holdout < 0.5f) || (int)o->offset < 0 || o->offset > NBTF_OFFSET_OFF)
         return nb_err(NBTF_INVALID, "fit options out of range");
@@ -591,6 +614,14 @@ int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src, const nbtf_fit_opts 
     double t = now_s();
     if ((rc = load_samples(&f, src)) != NBTF_OK) goto done;
     rep->seconds[0] = now_s() - t;
+    if (!o->batch) {
+        /* auto: ~STEPS_TARGET stage-1 steps (Adam needs steps to move planes
+         * from zero), within [1024, 16384] queries: the decoder's kernels
+         * run at full speed from a few hundred rows, and per-step costs
+         * (blur, dense Adam over the planes) stay small beside it. */
+        double b = (double)f.ntrain * o->epochs / STEPS_TARGET;
+        f.o.batch = (size_t)NB_MIN(NB_MAX(b, 1024.0), 16384.0);
+    }
     if ((rc = nbtf_mat_batch_new(o->batch, &f.b)) != NBTF_OK) goto done;
     f.qb = nb_malloc_array(o->batch, 8 * sizeof(float));
     f.yb = nb_malloc_array(o->batch, 3 * sizeof(float));

@@ -233,7 +233,7 @@ int nbtf_material_eval(const nbtf_material *m, const nbtf_decoder *dec,
         }
         if ((rc = nbtf_decoder_forward(dec, nbtf_mat_batch_inp(b), z, nb)) != NBTF_OK) goto done;
         const uint8_t *below = nbtf_mat_batch_below(b);
-        #pragma omp parallel for schedule(static)
+        #pragma omp parallel for schedule(static) num_threads(nbtf_get_threads()) if (nb >= 4096)
         for (size_t k = 0; k < nb; k += 256) {
             size_t e = NB_MIN(nb, k + 256);
             nbtf_mat_batch_adapt(b, k, e - k, z + 3 * k, zp + 3 * k);

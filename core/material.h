@@ -191,7 +191,8 @@ typedef struct {
     int epochs_adapter;         /* stage 2 passes (default 10; cheap: z is cached) */
     int spt;                    /* keep at most spt samples per texel (default 100;
                                    a per-texel reservoir, one streaming pass) */
-    size_t batch;               /* queries per step (default 16384) */
+    size_t batch;               /* queries per step; 0 (default) = auto: about 2000
+                                   stage-1 steps, within [1024, 16384] */
     float lr_planes;            /* stage 1 start (default 0.02) */
     float lr_adapter;           /* stage 2 start (default 0.01) */
     float lr_decay;             /* lr at the end / lr at the start (default 0.1) */

@@ -50,6 +50,7 @@ struct nbtf_mat_batch {
     int nthr;
     const nbtf_material **mats;   /* copied at fwd: adapt and bwd use them */
     size_t nmats, cap_mats;
+    float *wt;                    /* per material: its offset MLP transposed (OWT) */
 };
 
 void nbtf_mat_batch_free(nbtf_mat_batch *b) {
@@ -57,7 +58,7 @@ void nbtf_mat_batch_free(nbtf_mat_batch *b) {
     nb_free(b->mid); nb_free(b->ut); nb_free(b->ht); nb_free(b->ot);
     nb_free(b->below); nb_free(b->has_ofs); nb_free(b->inp); nb_free(b->oin);
     nb_free(b->oh1); nb_free(b->oh2); nb_free(b->sxy); nb_free(b->uvp); nb_free(b->z);
-    nb_free(b->dzp); nb_free(b->dpos); nb_free(b->dmlp); nb_free(b->mats);
+    nb_free(b->dzp); nb_free(b->dpos); nb_free(b->dmlp); nb_free(b->mats); nb_free(b->wt);
     nb_free(b);
 }
 
@@ -69,7 +70,7 @@ int nbtf_mat_batch_new(size_t max_n, nbtf_mat_batch **out) {
     if ((b = nb_calloc(1, sizeof *b)) == NULL) { rc = NBTF_NOMEM; goto done; }
     b->max_n = max_n;
 #ifdef _OPENMP
-    b->nthr = omp_get_max_threads();
+    b->nthr = NB_MAX(omp_get_max_threads(), nbtf_get_threads());
 #else
     b->nthr = 1;
 #endif
@@ -169,22 +170,37 @@ static inline void gather_dt(const float *restrict p, btap t, int F,
 
 static inline float lrelu(float x) { return x > 0 ? x : NBTF_LRELU_SLOPE * x; }
 
-/* depth = mlp(in (8)); h1, h2 (32) keep the hidden outputs. */
-static float omlp_fwd(const float *restrict w, const float *restrict in,
-                      float *restrict h1, float *restrict h2) {
-    for (int o = 0; o < OH; o++) {
-        float s = w[OB1 + o];
-        for (int i = 0; i < OI; i++) s += w[OW1 + o * OI + i] * in[i];
-        h1[o] = lrelu(s);
+/* depth = mlp(in (8)); h1, h2 (32) keep the hidden outputs. wt holds
+ * W1^T (8,32) and W2^T (32,32) so the inner loops run over output units,
+ * contiguous and vectorisable without reassociation. */
+static float omlp_fwd(const float *restrict w, const float *restrict wt,
+                      const float *restrict in, float *restrict h1, float *restrict h2) {
+    float a1[OH], a2[OH];
+    for (int o = 0; o < OH; o++) a1[o] = w[OB1 + o];
+    for (int i = 0; i < OI; i++) {
+        const float *c = wt + i * OH;
+        float x = in[i];
+        #pragma omp simd
+        for (int o = 0; o < OH; o++) a1[o] += c[o] * x;
     }
-    for (int o = 0; o < OH; o++) {
-        float s = w[OB2 + o];
-        for (int i = 0; i < OH; i++) s += w[OW2 + o * OH + i] * h1[i];
-        h2[o] = lrelu(s);
+    for (int o = 0; o < OH; o++) { h1[o] = lrelu(a1[o]); a2[o] = w[OB2 + o]; }
+    for (int i = 0; i < OH; i++) {
+        const float *c = wt + OI * OH + i * OH;
+        float x = h1[i];
+        #pragma omp simd
+        for (int o = 0; o < OH; o++) a2[o] += c[o] * x;
     }
     float s = w[OB3];
-    for (int i = 0; i < OH; i++) s += w[OW3 + i] * h2[i];
+    for (int o = 0; o < OH; o++) { h2[o] = lrelu(a2[o]); s += w[OW3 + o] * h2[o]; }
     return s;
+}
+
+#define OWT (OI * OH + OH * OH)         /* floats of the transposed copy */
+static void omlp_transpose(const float *w, float *wt) {
+    for (int o = 0; o < OH; o++)
+        for (int i = 0; i < OI; i++) wt[i * OH + o] = w[OW1 + o * OI + i];
+    for (int o = 0; o < OH; o++)
+        for (int i = 0; i < OH; i++) wt[OI * OH + i * OH + o] = w[OW2 + o * OH + i];
 }
 
 /* Given dL/ddepth g: accumulates dw (NPARAMS) and writes din (8). */
@@ -199,10 +215,14 @@ static void omlp_bwd(const float *restrict w, const float *restrict in,
     }
     for (int i = 0; i < OH; i++) d1[i] = 0;
     for (int o = 0; o < OH; o++) {
-        dw[OB2 + o] += d2[o];
+        float g2 = d2[o];
+        float *dwo = dw + OW2 + o * OH;
+        const float *wo = w + OW2 + o * OH;
+        dw[OB2 + o] += g2;
+        #pragma omp simd
         for (int i = 0; i < OH; i++) {
-            dw[OW2 + o * OH + i] += d2[o] * h1[i];
-            d1[i] += d2[o] * w[OW2 + o * OH + i];
+            dwo[i] += g2 * h1[i];
+            d1[i] += g2 * wo[i];
         }
     }
     for (int i = 0; i < OH; i++) d1[i] *= h1[i] > 0 ? 1.0f : NBTF_LRELU_SLOPE;
@@ -234,7 +254,7 @@ int nbtf_mat_batch_fwd(nbtf_mat_batch *b, const nbtf_material *const *mats,
     b->n = 0;
     if ((rc = batch_bind(b, mats, nmats)) != NBTF_OK) return rc;
     size_t bad = SIZE_MAX;
-    #pragma omp parallel for schedule(static) reduction(min:bad)
+    #pragma omp parallel for schedule(static) reduction(min:bad) num_threads(nbtf_get_threads()) if (N >= 2048)
     for (size_t n = 0; n < N; n++) {
         const float *qn = q + n * 8;
         u32 m = mid ? mid[n] : 0;
@@ -267,7 +287,7 @@ int nbtf_mat_batch_fwd(nbtf_mat_batch *b, const nbtf_material *const *mats,
             b->ot[n] = tap_wrap2(u, v, W, H);
             gather(p + lay.oplane, b->ot[n], NBTF_PLANE_F, oi);
             oi[6] = wx; oi[7] = wy;
-            float depth = omlp_fwd(p + lay.omlp, oi, b->oh1 + n * OH, b->oh2 + n * OH);
+            float depth = omlp_fwd(p + lay.omlp, b->wt + (size_t)m * OWT, oi, b->oh1 + n * OH, b->oh2 + n * OH);
             float iz = 1.0f / NB_MAX(wz, NBTF_OFFSET_EPS);
             b->sxy[2 * n] = wx * iz / (float)W;
             b->sxy[2 * n + 1] = wy * iz / (float)H;
@@ -303,13 +323,22 @@ int nbtf_mat_batch_fwd(nbtf_mat_batch *b, const nbtf_material *const *mats,
 static int batch_bind(nbtf_mat_batch *b, const nbtf_material *const *mats, size_t nmats) {
     if (nmats > b->cap_mats) {
         const nbtf_material **m = nb_malloc_array(nmats, sizeof *m);
-        if (!m) return nb_err(NBTF_NOMEM, "batch of %zu materials", nmats);
+        float *wt = nb_malloc_array(nmats, OWT * sizeof(float));
+        if (!m || !wt) { nb_free(m); nb_free(wt); return nb_err(NBTF_NOMEM, "batch of %zu materials", nmats); }
         nb_free(b->mats);
+        nb_free(b->wt);
         b->mats = m;
+        b->wt = wt;
         b->cap_mats = nmats;
     }
     memcpy(b->mats, mats, nmats * sizeof *mats);
     b->nmats = nmats;
+    for (size_t k = 0; k < nmats; k++)
+        if (nbtf_material_has_offset(mats[k])) {
+            nbtf_material_layout lay;
+            nbtf_material_layout_get(mats[k], &lay);
+            omlp_transpose(nbtf_material_params_const(mats[k]) + lay.omlp, b->wt + k * OWT);
+        }
     return NBTF_OK;
 }
 
@@ -400,7 +429,7 @@ int nbtf_mat_batch_bwd(nbtf_mat_batch *b, float *const *grads, const float *dinp
         int parallel = b->nmats == 1;
         if (parallel) {
             memset(b->dmlp, 0, (size_t)b->nthr * NBTF_OMLP_NPARAMS * sizeof(float));
-            #pragma omp parallel num_threads(b->nthr)
+            #pragma omp parallel num_threads(NB_MIN(b->nthr, nbtf_get_threads())) if (N >= 1024)
             {
                 int t = 0;
 #ifdef _OPENMP
@@ -463,52 +492,51 @@ int nbtf_mat_batch_bwd(nbtf_mat_batch *b, float *const *grads, const float *dinp
 
 static int blur_radius(float sigma) { return (int)ceilf(3.0f * sigma); }
 
-/* One 1-D pass along an axis of length L for `lines` lines: element e of
- * line l at base(l) + e*es, F channels contiguous. adj = 0: out = g * in
- * (reads padded input); adj = 1: in += g^T out. pad holds (L + 2R) * F. */
-static void pass1d(const float *src, float *dst, int L, size_t es, size_t base,
-                   int F, const float *g, int R, int wrap, int adj, float *pad) {
-    int P = L + 2 * R;
-    if (!adj) {
-        for (int p = 0; p < P; p++) {
-            int e = p - R;
-            if (wrap) e = ((e % L) + L) % L;
-            else e = e < 0 ? 0 : e >= L ? L - 1 : e;
-            memcpy(pad + (size_t)p * F, src + base + (size_t)e * es, (size_t)F * sizeof(float));
-        }
-        for (int e = 0; e < L; e++) {
-            float *o = dst + base + (size_t)e * es;
-            for (int c = 0; c < F; c++) o[c] = 0;
-            for (int k = -R; k <= R; k++) {
-                const float *pp = pad + (size_t)(e + R + k) * F;
-                float w = g[k + R];
-                for (int c = 0; c < F; c++) o[c] += w * pp[c];
-            }
-        }
-    } else {
-        memset(pad, 0, (size_t)P * F * sizeof(float));
-        for (int e = 0; e < L; e++) {
-            const float *o = src + base + (size_t)e * es;
-            for (int k = -R; k <= R; k++) {
-                float *pp = pad + (size_t)(e + R + k) * F;
-                float w = g[k + R];
-                for (int c = 0; c < F; c++) pp[c] += w * o[c];
-            }
-        }
-        for (int p = 0; p < P; p++) {
-            int e = p - R;
-            if (wrap) e = ((e % L) + L) % L;
-            else e = e < 0 ? 0 : e >= L ? L - 1 : e;
-            float *d = dst + base + (size_t)e * es;
-            for (int c = 0; c < F; c++) d[c] += pad[(size_t)p * F + c];
-        }
+static inline int bidx(int e, int L, int wrap) {
+    if (wrap) return ((e % L) + L) % L;
+    return e < 0 ? 0 : e >= L ? L - 1 : e;
+}
+
+/* Both passes are written as sums of shifted rows, out += g[k] * shifted
+ * input, so the inner loops are contiguous axpys over W*F floats that the
+ * compiler vectorises without reassociating anything (a per-element dot
+ * product over taps would not vectorise under our no-fast-math rule). */
+
+/* x pass of row y: out = g * in along x; pad holds (W + 2R) * F */
+static void xpass(const float *in, float *out, int W, int F, const float *g, int R,
+                  int wrap, float *pad) {
+    size_t n = (size_t)W * F;
+    for (int p = 0; p < W + 2 * R; p++)
+        memcpy(pad + (size_t)p * F, in + (size_t)bidx(p - R, W, wrap) * F, (size_t)F * sizeof(float));
+    for (size_t j = 0; j < n; j++) out[j] = 0;
+    for (int k = 0; k <= 2 * R; k++) {
+        const float *src = pad + (size_t)k * F;
+        float w = g[k];
+        #pragma omp simd
+        for (size_t j = 0; j < n; j++) out[j] += w * src[j];
+    }
+}
+
+/* adjoint of xpass: din += g^T dout */
+static void xpass_adj(const float *dout, float *din, int W, int F, const float *g, int R,
+                      int wrap, float *pad) {
+    size_t n = (size_t)W * F;
+    memset(pad, 0, (size_t)(W + 2 * R) * F * sizeof(float));
+    for (int k = 0; k <= 2 * R; k++) {
+        float *dst = pad + (size_t)k * F, w = g[k];
+        #pragma omp simd
+        for (size_t j = 0; j < n; j++) dst[j] += w * dout[j];
+    }
+    for (int p = 0; p < W + 2 * R; p++) {
+        float *d = din + (size_t)bidx(p - R, W, wrap) * F;
+        for (int c = 0; c < F; c++) d[c] += pad[(size_t)p * F + c];
     }
 }
 
 /* forward: out = By(Bx(in)); adjoint: din += Bx^T(By^T(dout)) */
 static int blur2d(const float *in, float *out, int W, int H, int F, float sigma,
                   int wrap, int adj) {
-    size_t T = (size_t)W * H;
+    size_t T = (size_t)W * H, rown = (size_t)W * F;
     float *tmp = NULL, *g = NULL, *pads = NULL;
     int rc = NBTF_OK, nthr = 1;
     if (W < 1 || H < 1 || F < 1) return nb_err(NBTF_INVALID, "blur of an empty plane");
@@ -519,10 +547,8 @@ static int blur2d(const float *in, float *out, int W, int H, int F, float sigma,
     }
     if (sigma > 1e4f) sigma = 1e4f;
     int R = blur_radius(sigma);
-#ifdef _OPENMP
-    nthr = omp_get_max_threads();
-#endif
-    size_t padn = (size_t)(NB_MAX(W, H) + 2 * R) * F;
+    nthr = nbtf_get_threads();
+    size_t padn = (size_t)(W + 2 * R) * F;
     tmp = nb_calloc(T * F, sizeof(float));
     g = nb_malloc_array((size_t)2 * R + 1, sizeof(float));
     pads = nb_malloc_array(padn * nthr, sizeof(float));
@@ -532,38 +558,57 @@ static int blur2d(const float *in, float *out, int W, int H, int F, float sigma,
     for (int k = -R; k <= R; k++)
         g[k + R] = (float)(exp(-0.5 * (double)k * k / ((double)sigma * sigma)) / s);
     if (!adj) {
-        #pragma omp parallel for schedule(static) num_threads(nthr)
+        #pragma omp parallel for schedule(static) num_threads(nthr) if (T * F >= 65536)
         for (int y = 0; y < H; y++) {
             int t = 0;
 #ifdef _OPENMP
             t = omp_get_thread_num();
 #endif
-            pass1d(in, tmp, W, F, (size_t)y * W * F, F, g, R, wrap, 0, pads + padn * t);
+            xpass(in + y * rown, tmp + y * rown, W, F, g, R, wrap, pads + padn * t);
         }
-        #pragma omp parallel for schedule(static) num_threads(nthr)
-        for (int x = 0; x < W; x++) {
-            int t = 0;
-#ifdef _OPENMP
-            t = omp_get_thread_num();
-#endif
-            pass1d(tmp, out, H, (size_t)W * F, (size_t)x * F, F, g, R, wrap, 0, pads + padn * t);
+        #pragma omp parallel for schedule(static) num_threads(nthr) if (T * F >= 65536)
+        for (int y = 0; y < H; y++) {
+            float *o = out + y * rown;
+            for (size_t j = 0; j < rown; j++) o[j] = 0;
+            for (int k = 0; k <= 2 * R; k++) {
+                const float *src = tmp + (size_t)bidx(y - R + k, H, wrap) * rown;
+                float w = g[k];
+                #pragma omp simd
+                for (size_t j = 0; j < rown; j++) o[j] += w * src[j];
+            }
         }
     } else {
-        #pragma omp parallel for schedule(static) num_threads(nthr)
-        for (int x = 0; x < W; x++) {
-            int t = 0;
-#ifdef _OPENMP
-            t = omp_get_thread_num();
-#endif
-            pass1d(in, tmp, H, (size_t)W * F, (size_t)x * F, F, g, R, wrap, 1, pads + padn * t);
+        /* By^T: with wrap a row's adjoint is a gather over the same taps
+         * (the kernel is symmetric); with replicate borders several taps
+         * land on the edge rows, so scatter serially (the H-plane is tiny). */
+        if (wrap) {
+            #pragma omp parallel for schedule(static) num_threads(nthr) if (T * F >= 65536)
+            for (int r = 0; r < H; r++) {
+                float *o = tmp + r * rown;
+                for (int k = 0; k <= 2 * R; k++) {
+                    const float *src = in + (size_t)bidx(r + R - k, H, 1) * rown;
+                    float w = g[k];
+                    #pragma omp simd
+                for (size_t j = 0; j < rown; j++) o[j] += w * src[j];
+                }
+            }
+        } else {
+            for (int y = 0; y < H; y++)
+                for (int k = 0; k <= 2 * R; k++) {
+                    float *o = tmp + (size_t)bidx(y - R + k, H, 0) * rown;
+                    const float *src = in + y * rown;
+                    float w = g[k];
+                    #pragma omp simd
+                for (size_t j = 0; j < rown; j++) o[j] += w * src[j];
+                }
         }
-        #pragma omp parallel for schedule(static) num_threads(nthr)
+        #pragma omp parallel for schedule(static) num_threads(nthr) if (T * F >= 65536)
         for (int y = 0; y < H; y++) {
             int t = 0;
 #ifdef _OPENMP
             t = omp_get_thread_num();
 #endif
-            pass1d(tmp, out, W, F, (size_t)y * W * F, F, g, R, wrap, 1, pads + padn * t);
+            xpass_adj(tmp + y * rown, out + y * rown, W, F, g, R, wrap, pads + padn * t);
         }
     }
 done:

@@ -8,6 +8,19 @@
 int cmd_bench(int argc, char **argv);
 int cmd_synth(int argc, char **argv);
 int cmd_import_ubo(int argc, char **argv);
+int cmd_train(int argc, char **argv);
+int cmd_compress(int argc, char **argv);
+int cmd_eval(int argc, char **argv);
+int cmd_info(int argc, char **argv);
+int cmd_render(int argc, char **argv);
+int cmd_compare(int argc, char **argv);
+
+/* compress.c: the decoder of a spec (TIER: models/TIER.nbd, FILE, or
+ * random:TIER[:SEED]); a material file with the decoder it names (its
+ * embedded one unless dec_spec overrides), hash-checked. */
+int cli_decoder_open(const char *spec, nbtf_decoder **out, int *is_random);
+int cli_material_open(const char *path, const char *dec_spec, nbtf_material **m,
+                      nbtf_decoder **dec_owned, const nbtf_decoder **dec);
 
 /* Prints "nbtf CMD: <what>: <errstr> (<detail>)" to stderr; returns 1. */
 int cli_fail(const char *cmd, const char *what, int rc);

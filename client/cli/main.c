@@ -11,6 +11,12 @@ static const struct {
     { "bench",      cmd_bench,      "benchmark the decoder kernels (JSON lines)" },
     { "synth",      cmd_synth,      "generate a synthetic BTF sample set / capture set" },
     { "import-ubo", cmd_import_ubo, "sample a UBO2014 (Bonn) .btf file into a sample set" },
+    { "train",      cmd_train,      "train a universal decoder on a corpus of sample sets" },
+    { "compress",   cmd_compress,   "fit a material to a sample set (frozen decoder)" },
+    { "eval",       cmd_eval,       "evaluate a material on a query frame (NBQ1 -> NBR1)" },
+    { "info",       cmd_info,       "describe a material file (JSON)" },
+    { "render",     cmd_render,     "render a material on a plane or sphere (PNG/EXR)" },
+    { "compare",    cmd_compare,    "accuracy figures of a material against a reference" },
 };
 
 int cli_fail(const char *cmd, const char *what, int rc) {

@@ -1,0 +1,233 @@
+/* compress.c -- nbtf compress: fit a material to a sample set with a frozen
+ * decoder (core/fit.c), plus the decoder/material opening helpers the
+ * other material commands share (eval, info, render, compare).
+ *
+ * Memory: the NBS1 file is streamed once and subsampled to at most --spt
+ * records per texel (a per-texel reservoir), so 400x400 texels x 400 spt
+ * (64M records, 2.8 GB) needs 400*400*spt*44 bytes: 0.7 GB at --spt 100. */
+#include <errno.h>
+#include <limits.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <unistd.h>
+#include "cli.h"
+#include "frames.h"
+#include "progress.h"
+
+static void usage(FILE *f) {
+    fprintf(f,
+        "usage: nbtf compress SAMPLES.nbs -o MAT.nbtf [options]\n"
+        "  --decoder D       TIER (paper|medium|small: models/TIER.nbd, found in\n"
+        "                    $NBTF_MODELS, next to the binary or ./models), a .nbd FILE,\n"
+        "                    or random:TIER[:SEED] (untrained, for tests; embedded)\n"
+        "                    (default: paper)\n"
+        "  --epochs N        stage 1 (planes) passes over the kept samples (default 4)\n"
+        "  --epochs-adapter N  stage 2 passes (default 10; cheap, decoder output cached)\n"
+        "  --spt K           keep at most K samples per texel (default 100). The input is\n"
+        "                    streamed once through a per-texel reservoir: memory is\n"
+        "                    W*H*K*44 bytes whatever the file size\n"
+        "  --batch N         queries per step (default auto: ~2000 steps, 1024..16384)\n"
+        "  --lr X            stage 1 learning rate (default 0.02)\n"
+        "  --blur S          initial blur sigma in texels (default 6.67 = radius ~20)\n"
+        "  --offset M        auto|on|off (default auto: keep the parallax module only if\n"
+        "                    it lowers the held-out loss by 2%%)\n"
+        "  --threads N       worker threads (default: all)\n"
+        "  --seed S          subsampling, split and initialisation seed (default 1)\n"
+        "  --checkpoint F    write a checkpoint after every stage-1 epoch\n"
+        "  --resume F        continue from a checkpoint (same samples and options)\n"
+        "  --f16             store planes and adapter as float16 (half the size)\n"
+        "  --embed           embed the decoder so the file travels alone\n"
+        "  --quiet           no progress output\n");
+}
+
+/* ---- shared helpers ---- */
+
+static void exe_dir(char *buf, size_t n) {
+    ssize_t k = readlink("/proc/self/exe", buf, n - 1);
+    if (k <= 0) { buf[0] = 0; return; }
+    buf[k] = 0;
+    char *s = strrchr(buf, '/');
+    if (s) *s = 0;
+}
+
+int cli_decoder_open(const char *spec, nbtf_decoder **out, int *is_random) {
+    enum nbtf_tier tier;
+    char dir[PATH_MAX];
+    if (is_random) *is_random = 0;
+    if (!spec) spec = "paper";
+    if (!strncmp(spec, "random:", 7)) {
+        char t[32];
+        const char *c = strchr(spec + 7, ':');
+        size_t l = c ? (size_t)(c - spec - 7) : strlen(spec + 7);
+        if (l >= sizeof t) l = sizeof t - 1;
+        memcpy(t, spec + 7, l);
+        t[l] = 0;
+        int rc = nbtf_tier_parse(t, &tier);
+        if (rc != NBTF_OK) return rc;
+        if (is_random) *is_random = 1;
+        return nbtf_decoder_new(tier, c ? strtoull(c + 1, NULL, 0) : 1, out);
+    }
+    if (nbtf_tier_parse(spec, &tier) == NBTF_OK) {
+        exe_dir(dir, sizeof dir);
+        return nbtf_decfile_find(tier, dir[0] ? dir : NULL, out);
+    }
+    return nbtf_decfile_load(spec, out);
+}
+
+int cli_material_open(const char *path, const char *dec_spec, nbtf_material **m,
+                      nbtf_decoder **dec_owned, const nbtf_decoder **dec) {
+    int rc = nbtf_material_load(path, m);
+    *dec_owned = NULL;
+    if (rc != NBTF_OK) return rc;
+    if (!dec_spec && nbtf_material_embedded_decoder(*m)) {
+        *dec = nbtf_material_embedded_decoder(*m);
+        return NBTF_OK;
+    }
+    rc = cli_decoder_open(dec_spec ? dec_spec : nbtf_tier_name(nbtf_material_tier(*m)), dec_owned, NULL);
+    if (rc == NBTF_OK) rc = nbtf_material_check_decoder(*m, *dec_owned);
+    if (rc != NBTF_OK) {
+        nbtf_decoder_free(*dec_owned);
+        nbtf_material_free(*m);
+        *dec_owned = NULL;
+        *m = NULL;
+        return rc;
+    }
+    *dec = *dec_owned;
+    return NBTF_OK;
+}
+
+static int nbs_read(void *user, float *rec, size_t max, size_t *got) {
+    return nbtf_nbs_read(user, rec, max, got);
+}
+
+typedef struct { nb_progress bar; uint64_t count; int quiet, last_stage; } prog;
+
+static int on_progress(void *user, const nbtf_fit_progress *p) {
+    prog *g = user;
+    char msg[160];
+    if (g->quiet) return 0;
+    if (p->stage != g->last_stage && p->stage == 2)
+        nb_progress_note(&g->bar, "planes done after %.1fs; fitting the adapter", p->elapsed_s);
+    g->last_stage = p->stage;
+    /* one bar for the whole fit: reading ~2%, planes (+ offset check) ~90%,
+     * adapter ~8% (it runs on cached decoder outputs) */
+    double frac, eta = -1;
+    switch (p->stage) {
+    case 0:
+        frac = 0.02 * (g->count ? (double)p->records_read / g->count : 0);
+        snprintf(msg, sizeof msg, "reading %llu records", (unsigned long long)p->records_read);
+        break;
+    case 2:
+        frac = 0.92 + 0.08 * (p->epochs ? (double)p->epoch / p->epochs : 0);
+        snprintf(msg, sizeof msg, "adapter epoch %d/%d loss %.5f", p->epoch, p->epochs, p->loss);
+        break;
+    default:
+        frac = 0.02 + 0.9 * (p->steps ? (double)p->step / p->steps : 0);
+        snprintf(msg, sizeof msg, "%s epoch %d/%d step %llu/%llu loss %.5f",
+                 p->stage == 3 ? "offset check" : "planes", p->epoch + (p->stage == 1),
+                 p->epochs, (unsigned long long)p->step, (unsigned long long)p->steps, p->loss);
+    }
+    if (frac > 0.04) eta = p->elapsed_s / frac * (1 - frac);
+    nb_progress_update(&g->bar, frac > 1 ? 1 : frac, eta, msg);
+    return 0;
+}
+
+static int parse_num(const char *s, double lo, double hi, double *out) {
+    char *e;
+    errno = 0;
+    double v = strtod(s, &e);
+    if (errno || e == s || *e || !(v >= lo && v <= hi)) return 0;
+    *out = v;
+    return 1;
+}
+
+int cmd_compress(int argc, char **argv) {
+    const char *in = NULL, *outp = NULL, *dspec = NULL;
+    unsigned save_flags = 0;
+    int embed = 0, quiet = 0, threads = 0, rc, is_random = 0;
+    nbtf_fit_opts o = nbtf_fit_defaults();
+    for (int i = 1; i < argc; i++) {
+        const char *a = argv[i], *v = i + 1 < argc ? argv[i + 1] : NULL;
+        double x;
+#define NUM(lo, hi) (v && parse_num(v, lo, hi, &x) && ++i)
+        if (!strcmp(a, "--help") || !strcmp(a, "-h")) { usage(stdout); return 0; }
+        else if (!strcmp(a, "-o") && v) { outp = v; i++; }
+        else if (!strcmp(a, "--decoder") && v) { dspec = v; i++; }
+        else if (!strcmp(a, "--epochs") && NUM(1, 100000)) o.epochs = (int)x;
+        else if (!strcmp(a, "--epochs-adapter") && NUM(0, 100000)) o.epochs_adapter = (int)x;
+        else if (!strcmp(a, "--spt") && NUM(1, 1000000)) o.spt = (int)x;
+        else if (!strcmp(a, "--batch") && NUM(16, 1 << 22)) o.batch = (size_t)x;
+        else if (!strcmp(a, "--lr") && NUM(1e-6, 10)) o.lr_planes = (float)x;
+        else if (!strcmp(a, "--blur") && NUM(0, 1000)) o.blur_sigma = (float)x;
+        else if (!strcmp(a, "--threads") && NUM(1, 1024)) threads = (int)x;
+        else if (!strcmp(a, "--seed") && NUM(0, 1e18)) o.seed = (uint64_t)x;
+        else if (!strcmp(a, "--offset") && v) {
+            if (nbtf_offset_mode_parse(v, &o.offset) != NBTF_OK) { usage(stderr); return 2; }
+            i++;
+        }
+        else if (!strcmp(a, "--checkpoint") && v) { o.checkpoint = v; i++; }
+        else if (!strcmp(a, "--resume") && v) { o.resume = v; i++; }
+        else if (!strcmp(a, "--f16")) save_flags |= NBTF_SAVE_F16;
+        else if (!strcmp(a, "--embed")) embed = 1;
+        else if (!strcmp(a, "--quiet")) quiet = 1;
+        else if (a[0] != '-' && !in) in = a;
+        else { fprintf(stderr, "nbtf compress: bad option '%s'\n", a); usage(stderr); return 2; }
+#undef NUM
+    }
+    if (!in || !outp) { usage(stderr); return 2; }
+    if (threads) nbtf_set_threads(threads);
+    nbtf_decoder *dec = NULL;
+    nbtf_nbs_reader *r = NULL;
+    nbtf_material *m = NULL;
+    int ret = 1;
+    if ((rc = cli_decoder_open(dspec, &dec, &is_random)) != NBTF_OK) {
+        cli_fail("compress", dspec ? dspec : "decoder paper", rc);
+        if (!dspec) fprintf(stderr, "  (no shipped decoder yet? pass --decoder FILE or random:TIER)\n");
+        goto done;
+    }
+    if ((rc = nbtf_nbs_open(in, &r)) != NBTF_OK) { cli_fail("compress", in, rc); goto done; }
+    uint32_t W, H;
+    uint64_t count;
+    nbtf_nbs_header(r, &W, &H, &count);
+    nbtf_sample_src src = { W, H, count, nbs_read, r };
+    prog g;
+    memset(&g, 0, sizeof g);
+    g.count = count;
+    g.quiet = quiet;
+    g.last_stage = -1;
+    nb_progress_init(&g.bar, "compress");
+    o.progress = on_progress;
+    o.progress_user = &g;
+    if (!quiet)
+        nb_progress_note(&g.bar, "%s: %ux%u texels, %llu records; decoder %s%s, %d threads", in, W, H,
+                         (unsigned long long)count, nbtf_tier_name(nbtf_decoder_tier(dec)),
+                         is_random ? " (random, untrained)" : "", nbtf_get_threads());
+    nbtf_fit_report rep;
+    rc = nbtf_fit(dec, &src, &o, &m, &rep);
+    if (!quiet) nb_progress_done(&g.bar);
+    if (rc != NBTF_OK) { cli_fail("compress", in, rc); goto done; }
+    if ((embed || is_random) && (rc = nbtf_material_set_decoder(m, dec, 1)) != NBTF_OK) {
+        cli_fail("compress", "embedding the decoder", rc);
+        goto done;
+    }
+    if ((rc = nbtf_material_save(m, outp, save_flags)) != NBTF_OK) { cli_fail("compress", outp, rc); goto done; }
+    if (!quiet) {
+        fprintf(stderr, "nbtf compress: %s: kept %llu of %llu records (%llu below the horizon, %llu held out)\n",
+                outp, (unsigned long long)rep.records_kept, (unsigned long long)rep.records_read,
+                (unsigned long long)rep.records_below, (unsigned long long)rep.records_holdout);
+        fprintf(stderr, "  time: read %.1fs, planes %.1fs, offset check %.1fs, adapter %.1fs; %llu steps\n",
+                rep.seconds[0], rep.seconds[1], rep.seconds[3], rep.seconds[2], (unsigned long long)rep.steps);
+        fprintf(stderr, "  loss (log1p space, per channel): train %.5f, held-out %.5f\n",
+                rep.loss_train, rep.loss_holdout);
+        if (o.offset == NBTF_OFFSET_AUTO)
+            fprintf(stderr, "  offset: %s (held-out after stage 1: %.5f with, %.5f without)\n",
+                    rep.offset_kept ? "kept" : "dropped", rep.loss_holdout_offset, rep.loss_holdout_nooffset);
+    }
+    ret = 0;
+done:
+    nbtf_nbs_close(r);
+    nbtf_material_free(m);
+    nbtf_decoder_free(dec);
+    return ret;
+}
