@@ -222,6 +222,7 @@ int main(void) {
     nbtf_init();
     CHECK_RC(nbtf_decoder_new(NBTF_TIER_SMALL, 42, &dec), NBTF_OK);
     size_t used0 = nb_mem_used();
+    CHECK(nbtf_crc32(0, "123456789", 9) == 0xCBF43926u);   /* the check value in the spec */
     test_roundtrip(dec);
     test_corruption(dec);
     test_faults_and_files(dec);
