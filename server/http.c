@@ -21,6 +21,10 @@ static _Atomic int inflight, nconn;
 static _Atomic uint64_t req_seq;
 static int port_;
 
+/* An oversized body up to this much past the limit is read and dropped
+ * so that the 413 arrives cleanly; beyond it the connection is cut. */
+#define DISCARD_MAX ((size_t)16 << 20)
+
 int nb_http_port(void) { return port_; }
 int nb_http_inflight(void) { return atomic_load(&inflight); }
 int nb_http_connections(void) { return atomic_load(&nconn); }
@@ -57,6 +61,11 @@ static enum MHD_Result begin(nb_req *r) {
         fail(r, NBTF_BUSY, 0);
     } else if ((rc = nb_auth_check(r)) != NBTF_OK) fail(r, rc, 0);
     if (r->head) r->mbit = M_GET;
+    if (!r->fail_rc && (r->route->fn == h_material_eval || r->route->fn == h_eval_multi ||
+                        r->route->fn == h_v2_infer)) {
+        r->incoming = 1;
+        __atomic_add_fetch(&nb_eval_incoming, 1, __ATOMIC_RELAXED);
+    }
 
     const char *cl = nb_req_header(r, MHD_HTTP_HEADER_CONTENT_LENGTH);
     size_t max = is_json(r) ? cfg.json_body_max : cfg.body_max;
@@ -64,9 +73,15 @@ static enum MHD_Result begin(nb_req *r) {
         char *end;
         unsigned long long n = strtoull(cl, &end, 10);
         if (*end || end == cl) { nb_err(NBTF_INVALID, "bad Content-Length"); fail(r, NBTF_INVALID, 0); }
-        else if (n > max) {
-            /* Refuse before reading: a 1 GB upload is not read to say 413.
-             * MHD closes the connection after this reply. */
+        else if (n > max && n - max <= DISCARD_MAX) {
+            /* Read and drop the body, then answer: a client still sending
+             * when the connection closes sees a reset, not our 413. */
+            nb_err(NBTF_TOOBIG, "body of %llu bytes, limit %zu%s", n, max,
+                   is_json(r) ? " (http.json_body_max)" : " (http.body_max)");
+            fail(r, NBTF_TOOBIG, 0);
+        } else if (n > max) {
+            /* Far too big: refuse before reading; MHD closes the connection
+             * after this reply. */
             return (enum MHD_Result)nb_reply_err(r, NBTF_TOOBIG, "body of %llu bytes, limit %zu%s",
                                                  n, max, is_json(r) ? " (http.json_body_max)" : " (http.body_max)");
         } else if (n > 0) {
@@ -79,6 +94,12 @@ static enum MHD_Result begin(nb_req *r) {
         }
     }
     return MHD_YES;
+}
+
+int nb_eval_incoming;
+
+static void not_incoming(nb_req *r) {
+    if (r->incoming) { r->incoming = 0; __atomic_sub_fetch(&nb_eval_incoming, 1, __ATOMIC_RELAXED); }
 }
 
 static enum MHD_Result on_request(void *cls, struct MHD_Connection *conn, const char *url,
@@ -117,12 +138,13 @@ static enum MHD_Result on_request(void *cls, struct MHD_Connection *conn, const 
             }
             if (rc == NBTF_OK) rc = nb_body_append(&r->body, data, *size);
             if (rc != NBTF_OK) { fail(r, rc, 0); nb_body_free(&r->body); }
-        } else if (r->fail_rc == NBTF_TOOBIG && r->body.len == 0 && nb_now() - r->t0 > 5) {
-            return MHD_NO;      /* discarding a chunked giant: stop reading */
+        } else if (nb_now() - r->t0 > cfg.request_timeout_s) {
+            return MHD_NO;      /* discarding, but too slowly: stop reading */
         }
         *size = 0;
         return MHD_YES;
     }
+    not_incoming(r);
     if (r->fail_rc) return (enum MHD_Result)nb_reply_err_status(r, r->fail_status, r->fail_rc, r->fail_detail);
     if (r->body.len < r->body.cap && r->body.cap && nb_req_header(r, MHD_HTTP_HEADER_CONTENT_LENGTH))
         return (enum MHD_Result)nb_reply_err(r, NBTF_CORRUPT, "truncated body: %zu of %zu bytes", r->body.len, r->body.cap);
@@ -135,6 +157,7 @@ static void on_completed(void *cls, struct MHD_Connection *conn, void **con_cls,
     if (!r) return;
     double dt = nb_now() - r->t0;
     if (toe != MHD_REQUEST_TERMINATED_COMPLETED_OK && r->status == 0) r->status = 499;
+    not_incoming(r);
     nb_metrics_request(r, dt);
     if (cfg.log_requests)
         nb_log("%s %s %d %llu bytes %.3f ms%s", r->method, r->url, r->status,

@@ -93,6 +93,7 @@ struct nb_req {
     int fail_rc;                /* set while reading: answered on the last call */
     int fail_status;            /* HTTP status when not the table's (405) */
     int head;                   /* a HEAD request, routed as GET */
+    int incoming;               /* counted in nb_eval_incoming until dispatched */
     char fail_detail[320];
     double t0;
     int status;
@@ -199,6 +200,9 @@ int  nb_sched_submit(nb_task *t);
 /* Waits for t; returns t->rc (t->detail says why). */
 int  nb_sched_wait(nb_task *t);
 void nb_sched_stats(size_t *depth, size_t *queries);
+/* Eval requests whose bodies are still arriving: a small batch waits for
+ * company only while this is non-zero (a lone client pays no delay). */
+extern int nb_eval_incoming;
 
 /* ---- metrics.c ---- */
 void nb_metrics_request(const nb_req *r, double seconds);

@@ -5,7 +5,8 @@
  * materials that share a decoder) and sleep on them. A worker takes the
  * oldest task and every queued task with the same decoder, up to
  * eval.batch_max queries; a batch under eval.batch_min waits up to
- * eval.batch_delay_us for more. The batch then runs in chunks of CH
+ * eval.batch_delay_us for more, but only while other eval requests are
+ * queued or still arriving, so a lone client pays no delay. The batch then runs in chunks of CH
  * queries through the core's batched lookups and one decoder forward per
  * chunk, on the OpenMP pool. A chunk inside one task reads the task's
  * queries and writes its results in place; a chunk spanning several small
@@ -233,6 +234,8 @@ static void *worker(void *arg) {
         for (;;) {
             collect(&w, dec, &n, &total);
             if (total >= cfg.batch_min || total >= cfg.batch_max || Q.stop) break;
+            /* no other eval request arriving: waiting only adds latency */
+            if (!__atomic_load_n(&nb_eval_incoming, __ATOMIC_RELAXED)) break;
             double now = nb_now();
             if (now >= deadline) break;
             struct timespec ts;
