@@ -1,0 +1,149 @@
+/* test_material_cli.c -- the material commands end to end through the
+ * binary ($NBTF_BIN): synth -> compress -> info / eval / render / compare,
+ * eval's numbers equal to the library call, checkpoint + resume, and
+ * clean failures (exit 1 and a message) on missing, truncated and
+ * NaN-bearing sample sets. */
+#include <string.h>
+#include <sys/stat.h>
+#include <unistd.h>
+#include "harness.h"
+#include "frames.h"
+
+static const char *bin;
+static char dir[64];
+
+static int run(const char *fmt, const char *a, const char *b) {
+    char cmd[1024], args[900];
+    snprintf(args, sizeof args, fmt, a ? a : "", b ? b : "");
+    snprintf(cmd, sizeof cmd, "cd %s && %s %s", dir, bin, args);
+    int st = system(cmd);
+    return WIFEXITED(st) ? WEXITSTATUS(st) : -1;
+}
+
+static int file_has(const char *name, const char *needle) {
+    char path[128], buf[8192];
+    snprintf(path, sizeof path, "%s/%s", dir, name);
+    FILE *f = fopen(path, "rb");
+    if (!f) return 0;
+    size_t n = fread(buf, 1, sizeof buf - 1, f);
+    fclose(f);
+    buf[n] = 0;
+    return strstr(buf, needle) != NULL;
+}
+
+static int exists(const char *name) {
+    char path[128];
+    struct stat st;
+    snprintf(path, sizeof path, "%s/%s", dir, name);
+    return stat(path, &st) == 0 && st.st_size > 0;
+}
+
+int main(void) {
+    bin = getenv("NBTF_BIN");
+    if (!bin) bin = "build/release/bin/nbtf";
+    char absbin[1024];
+    if (bin[0] != '/' && getcwd(absbin, sizeof absbin)) {
+        strncat(absbin, "/", sizeof absbin - strlen(absbin) - 1);
+        strncat(absbin, bin, sizeof absbin - strlen(absbin) - 1);
+        bin = absbin;
+    }
+    snprintf(dir, sizeof dir, "/tmp/test_mat_cli_%d", (int)getpid());
+    mkdir(dir, 0755);
+    nbtf_init();
+
+    CHECK(run("synth lambert --res 16 --spt 32 --seed 3 -o s.nbs --quiet > /dev/null 2>&1", 0, 0) == 0);
+    CHECK(run("compress s.nbs -o m.nbtf --decoder random:small --epochs 2 --epochs-adapter 2 --quiet", 0, 0) == 0);
+    CHECK(run("info m.nbtf > info.json", 0, 0) == 0);
+    CHECK(file_has("info.json", "\"width\": 16"));
+    CHECK(file_has("info.json", "\"embedded\": true"));
+    CHECK(file_has("info.json", "\"tier\": \"small\""));
+    CHECK(run("compress s.nbs -o m16.nbtf --decoder random:small --epochs 1 --f16 --offset on --quiet", 0, 0) == 0);
+    CHECK(run("info m16.nbtf > info16.json", 0, 0) == 0);
+    CHECK(file_has("info16.json", "\"plane_dtype\": \"float16\""));
+    CHECK(file_has("info16.json", "\"offset\": true"));
+
+    /* eval: the binary and the library give the same numbers */
+    enum { N = 300 };
+    float q[N * 8];
+    for (int n = 0; n < N; n++) {
+        q[8 * n] = n * 0.0137f; q[8 * n + 1] = n * 0.029f;
+        q[8 * n + 2] = 0.3f * sinf(n); q[8 * n + 3] = 0.2f; q[8 * n + 4] = 0.9f;
+        q[8 * n + 5] = -0.4f; q[8 * n + 6] = 0.3f * cosf(n); q[8 * n + 7] = 0.8f;
+    }
+    void *buf = NULL, *rbuf = NULL;
+    size_t len = 0, rlen = 0;
+    char path[128];
+    CHECK_RC(nbtf_nbq_encode(q, N, &buf, &len), NBTF_OK);
+    snprintf(path, sizeof path, "%s/q.nbq", dir);
+    CHECK_RC(nbtf_file_write_atomic(path, buf, len), NBTF_OK);
+    nbtf_free(buf);
+    CHECK(run("eval m.nbtf q.nbq -o r.nbr", 0, 0) == 0);
+    snprintf(path, sizeof path, "%s/r.nbr", dir);
+    CHECK_RC(nbtf_file_read_all(path, 0, &rbuf, &rlen), NBTF_OK);
+    float *rgb = NULL, want[N * 3];
+    uint64_t cnt = 0;
+    uint32_t flags = 7;
+    CHECK_RC(nbtf_nbr_parse(rbuf, rlen, &rgb, &cnt, &flags), NBTF_OK);
+    nbtf_material *m = NULL;
+    snprintf(path, sizeof path, "%s/m.nbtf", dir);
+    CHECK_RC(nbtf_material_load(path, &m), NBTF_OK);
+    CHECK_RC(nbtf_material_eval(m, NULL, q, N, want), NBTF_OK);
+    CHECK(cnt == N && flags == 0 && rgb && memcmp(rgb, want, sizeof want) == 0);
+    nbtf_free(rgb);
+    nbtf_free(rbuf);
+    nbtf_material_free(m);
+    CHECK(run("eval m.nbtf q.nbq -o r16.nbr --f16", 0, 0) == 0);
+
+    CHECK(run("render m.nbtf -o a.png --size 64x48 2> /dev/null", 0, 0) == 0);
+    CHECK(exists("a.png"));
+    CHECK(run("render m.nbtf -o b.exr --scene plane --env --size 40x40 --light 0,0,3 2> /dev/null", 0, 0) == 0);
+    CHECK(exists("b.exr"));
+    CHECK(run("compare m.nbtf --synth lambert:3 --pca 6 -o c.png > c.json", 0, 0) == 0);
+    CHECK(file_has("c.json", "\"grazing\""));
+    CHECK(file_has("c.json", "\"pca\""));
+    CHECK(exists("c.png"));
+    CHECK(run("compare m.nbtf s.nbs > d.json", 0, 0) == 0);
+    CHECK(file_has("d.json", "\"core\""));
+
+    /* checkpoint + resume through the CLI */
+    CHECK(run("compress s.nbs -o k.nbtf --decoder random:small --epochs 2 --epochs-adapter 1 --checkpoint k.ck --quiet", 0, 0) == 0);
+    CHECK(exists("k.ck"));
+    CHECK(run("compress s.nbs -o k2.nbtf --decoder random:small --epochs 2 --epochs-adapter 1 --resume k.ck --quiet", 0, 0) == 0);
+    CHECK(run("compress s.nbs -o k3.nbtf --decoder random:small --epochs 3 --resume k.ck --quiet 2> err.txt", 0, 0) == 1);
+    CHECK(file_has("err.txt", "checkpoint"));
+
+    /* bad input: exit 1 with a message naming the problem */
+    CHECK(run("compress missing.nbs -o x.nbtf --decoder random:small --quiet 2> err.txt", 0, 0) == 1);
+    snprintf(path, sizeof path, "cd %s && head -c 1000 s.nbs > t.nbs", dir);
+    CHECK(system(path) == 0);
+    CHECK(run("compress t.nbs -o x.nbtf --decoder random:small --quiet 2> err.txt", 0, 0) == 1);
+    CHECK(file_has("err.txt", "nbtf compress"));
+    {
+        /* a NaN in record 5 */
+        float rec[11 * 8];
+        for (int i = 0; i < 8; i++) {
+            float *r = rec + 11 * i;
+            r[0] = 0.1f * i; r[1] = 0.5f; r[2] = 0; r[3] = 0; r[4] = 1; r[5] = 0.3f; r[6] = 0; r[7] = 0.9f;
+            r[8] = r[9] = r[10] = 0.2f;
+        }
+        rec[11 * 5 + 9] = NAN;
+        nbtf_nbs_writer *w = NULL;
+        snprintf(path, sizeof path, "%s/nan.nbs", dir);
+        if (nbtf_nbs_create(path, 4, 4, &w) == NBTF_OK) {
+            /* the writer may itself refuse NaN; either way compress must fail */
+            if (nbtf_nbs_write(w, rec, 8) == NBTF_OK) nbtf_nbs_finish(w); else nbtf_nbs_abort(w);
+        }
+        if (exists("nan.nbs")) {
+            CHECK(run("compress nan.nbs -o x.nbtf --decoder random:small --quiet 2> err.txt", 0, 0) == 1);
+            CHECK(file_has("err.txt", "NaN"));
+        }
+    }
+    CHECK(run("compress s.nbs -o x.nbtf --offset sideways 2> /dev/null", 0, 0) == 2);
+    CHECK(run("eval m.nbtf missing.nbq -o x.nbr 2> /dev/null", 0, 0) == 1);
+    CHECK(run("info s.nbs > /dev/null 2>&1", 0, 0) == 1);       /* not a material */
+    CHECK(!exists("x.nbtf"));
+
+    snprintf(path, sizeof path, "rm -rf %s", dir);
+    if (system(path) != 0) fprintf(stderr, "cleanup of %s failed\n", dir);
+    TEST_MAIN_END();
+}
