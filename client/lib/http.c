@@ -115,6 +115,10 @@ static int from_curl(nbtfc_conn *c, nc_xfer *x, CURLcode e, const char *ebuf) {
                  x->method, x->path, c->opts.timeout_ms, msg);
         return rc;
     case CURLE_COULDNT_CONNECT: case CURLE_COULDNT_RESOLVE_HOST:
+        if (x->rsent > 0) {     /* curl's reconnect after the server went away */
+            snprintf(x->detail, sizeof x->detail, "%s %s: connection lost (%s)", x->method, x->path, msg);
+            return NBTFC_IOERR;
+        }
         snprintf(x->detail, sizeof x->detail, "cannot connect to %s: %s", c->base, msg);
         return NBTFC_IOERR;
     case CURLE_GOT_NOTHING: case CURLE_RECV_ERROR: case CURLE_SEND_ERROR: case CURLE_PARTIAL_FILE:

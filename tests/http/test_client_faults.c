@@ -1,0 +1,252 @@
+/* test_client_faults.c -- libnbtfclient when things go wrong on the wire:
+ * a server that accepts and never answers (the total timeout fires, no
+ * hang), one that answers 503 + Retry-After (bounded retries, the cap on
+ * each wait honoured, then BUSY with the server's message), one that drops
+ * the connection half-way through a reply, and a real nbtfd killed with
+ * SIGKILL in the middle of an evaluation (a clean IOERR, then "cannot
+ * connect"). The fake server also checks what the client sends on every
+ * request: the bearer token, no "Expect: 100-continue", one keep-alive
+ * connection for many requests. */
+#define _GNU_SOURCE                 /* strcasestr */
+#include <arpa/inet.h>
+#include <netinet/in.h>
+#include <pthread.h>
+#include <sys/socket.h>
+#include <poll.h>
+#include <math.h>
+#include "harness.h"
+#include "nbtf.h"
+#include "nbtfc.h"
+#include "util.h"
+
+#pragma GCC diagnostic ignored "-Wunused-function"   /* util.h helpers not used here */
+
+static double now(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return ts.tv_sec + ts.tv_nsec * 1e-9;
+}
+
+/* ---- a tiny scripted HTTP/1.1 server ---- */
+enum { F_OK_JSON, F_HANG, F_BUSY, F_CUT };
+static struct {
+    int lfd, port;
+    volatile int stop;
+    volatile int mode;          /* what requests after /v1/info get */
+    volatile int busy_left;     /* F_BUSY: 503s before a 200 */
+    volatile int requests, accepts, saw_expect, saw_no_auth;
+    pthread_t th;
+} F;
+
+static const char *INFO = "{\"server\":\"fake\",\"limits\":{\"max_queries\":1000000,\"body_max\":268435456}}";
+
+static void send_all(int fd, const char *s, size_t n) {
+    while (n) {
+        ssize_t k = send(fd, s, n, MSG_NOSIGNAL);
+        if (k <= 0) return;
+        s += k;
+        n -= (size_t)k;
+    }
+}
+
+static void reply(int fd, int status, const char *extra, const char *body) {
+    char h[512];
+    int n = snprintf(h, sizeof h, "HTTP/1.1 %d X\r\nContent-Type: application/json\r\n%sContent-Length: %zu\r\n\r\n",
+                     status, extra, strlen(body));
+    send_all(fd, h, (size_t)n);
+    send_all(fd, body, strlen(body));
+}
+
+/* Reads one request (headers + Content-Length body); 0 at EOF. */
+static int read_request(int fd, char *hdr, size_t cap) {
+    size_t n = 0;
+    while (n + 1 < cap) {
+        struct pollfd p = { fd, POLLIN, 0 };
+        if (poll(&p, 1, 100) == 0) { if (F.stop) return 0; continue; }
+        ssize_t k = recv(fd, hdr + n, 1, 0);
+        if (k <= 0) return 0;
+        n++;
+        hdr[n] = 0;
+        if (n >= 4 && !memcmp(hdr + n - 4, "\r\n\r\n", 4)) break;
+    }
+    const char *cl = strcasestr(hdr, "Content-Length:");
+    long body = cl ? strtol(cl + 15, NULL, 10) : 0;
+    char buf[4096];
+    while (body > 0) {
+        ssize_t k = recv(fd, buf, body < (long)sizeof buf ? (size_t)body : sizeof buf, 0);
+        if (k <= 0) return 0;
+        body -= k;
+    }
+    return 1;
+}
+
+static void *fake_main(void *arg) {
+    while (!F.stop) {
+        struct pollfd p = { F.lfd, POLLIN, 0 };
+        if (poll(&p, 1, 100) <= 0) continue;
+        int fd = accept(F.lfd, NULL, NULL);
+        if (fd < 0) continue;
+        F.accepts++;
+        char hdr[8192];
+        while (!F.stop && read_request(fd, hdr, sizeof hdr)) {
+            F.requests++;
+            if (strcasestr(hdr, "Expect:")) F.saw_expect++;
+            if (!strstr(hdr, "Authorization: Bearer fake-token-0123456789")) F.saw_no_auth++;
+            if (!strncmp(hdr, "GET /v1/info ", 13)) { reply(fd, 200, "", INFO); continue; }
+            if (F.mode == F_HANG) {
+                while (!F.stop) { struct pollfd q = { fd, POLLIN, 0 }; if (poll(&q, 1, 50) > 0) { char b; if (recv(fd, &b, 1, 0) <= 0) break; } }
+                break;
+            }
+            if (F.mode == F_BUSY && F.busy_left > 0) {
+                F.busy_left--;
+                reply(fd, 503, "Retry-After: 30\r\n",
+                      "{\"code\":8,\"error\":\"busy\",\"hint\":\"busy, retry later\",\"detail\":\"eval queue full (fake)\"}");
+                continue;
+            }
+            if (F.mode == F_CUT) {
+                const char *h = "HTTP/1.1 200 OK\r\nContent-Type: application/octet-stream\r\nContent-Length: 100016\r\n\r\nNBR1";
+                send_all(fd, h, strlen(h));
+                break;                          /* and close mid-body */
+            }
+            reply(fd, 200, "", "{\"name\":\"x\",\"width\":4,\"height\":4,\"tier\":\"small\"}");
+        }
+        close(fd);
+    }
+    return NULL;
+}
+
+static int fake_start(void) {
+    struct sockaddr_in a = { .sin_family = AF_INET, .sin_addr.s_addr = htonl(INADDR_LOOPBACK) };
+    socklen_t al = sizeof a;
+    F.lfd = socket(AF_INET, SOCK_STREAM, 0);
+    if (F.lfd < 0 || bind(F.lfd, (struct sockaddr *)&a, sizeof a) || listen(F.lfd, 8)) return -1;
+    getsockname(F.lfd, (struct sockaddr *)&a, &al);
+    F.port = ntohs(a.sin_port);
+    return pthread_create(&F.th, NULL, fake_main, NULL);
+}
+
+static void fake_stop(void) {
+    F.stop = 1;
+    pthread_join(F.th, NULL);
+    close(F.lfd);
+}
+
+static void test_fake(void) {
+    char url[64];
+    nbtfc_conn *c = NULL;
+    nbtfc_opts o;
+    nbtfc_material_info mi;
+    nbtfc_timing t;
+    snprintf(url, sizeof url, "http://127.0.0.1:%d/", F.port);
+    nbtfc_opts_init(&o);
+    o.timeout_ms = 600;
+    o.retries = 3;
+    o.retry_wait_max_ms = 150;          /* the fake asks for 30 s: the cap wins */
+    CHECK_RC(nbtfc_connect(url, "fake-token-0123456789", &o, &c), NBTFC_OK);
+    if (!c) return;
+    /* many requests, one TCP connection, token on each, never Expect */
+    F.mode = F_OK_JSON;
+    for (int i = 0; i < 10; i++) CHECK_RC(nbtfc_material_info_get(c, "x", &mi), NBTFC_OK);
+    CHECK(mi.width == 4);
+    static float q[8 * 40000], rgb[3 * 40000];
+    for (int i = 0; i < 40000; i++) q[8 * i + 4] = q[8 * i + 7] = 1;
+    /* a 1.2 MB body: curl would send Expect: 100-continue by default */
+    F.mode = F_BUSY; F.busy_left = 0;
+    CHECK(F.accepts == 1);
+    CHECK(F.saw_expect == 0 && F.saw_no_auth == 0);
+    /* 503 twice, then 200: two retries, each wait capped at 150 ms */
+    F.busy_left = 2;
+    double t0 = now();
+    CHECK_RC(nbtfc_material_info_get(c, "x", &mi), NBTFC_OK);
+    double dt = now() - t0;
+    nbtfc_last_timing(&t);
+    CHECK(t.retries == 2 && t.requests == 3);
+    CHECK(dt >= 0.28 && dt < 2.0);
+    /* more 503s than retries: BUSY with the server's message */
+    F.busy_left = 10;
+    CHECK_RC(nbtfc_material_info_get(c, "x", &mi), NBTFC_BUSY);
+    CHECK(strstr(nbtfc_errdetail(), "eval queue full (fake)") != NULL);
+    CHECK(nbtfc_last_http() == 503);
+    nbtfc_last_timing(&t);
+    CHECK(t.retries == 3);
+    F.busy_left = 0;
+    /* the eval body went out without Expect too */
+    F.mode = F_OK_JSON;
+    CHECK(nbtfc_eval(c, "x", q, 40000, rgb, 0) != NBTFC_OK);   /* the fake's JSON is no frame */
+    CHECK(F.saw_expect == 0);
+    /* a server that accepts and never answers: TIMEOUT after ~600 ms */
+    F.mode = F_HANG;
+    t0 = now();
+    CHECK_RC(nbtfc_material_info_get(c, "x", &mi), NBTFC_TIMEOUT);
+    dt = now() - t0;
+    CHECK(dt >= 0.5 && dt < 3.0);
+    fprintf(stderr, "timeout after %.3f s: %s\n", dt, nbtfc_errdetail());
+    /* the same on the worker thread */
+    nbtfc_req *r = NULL;
+    t0 = now();
+    CHECK_RC(nbtfc_eval_start(c, "x", q, 1000, rgb, 0, &r), NBTFC_OK);
+    CHECK_RC(nbtfc_req_wait(r, NULL), NBTFC_TIMEOUT);
+    CHECK(now() - t0 < 3.0);
+    /* a reply cut off half-way: IOERR, never a partial success */
+    F.mode = F_CUT;
+    CHECK_RC(nbtfc_eval(c, "x", q, 8334, rgb, 0), NBTFC_IOERR);   /* 16 + 12 * 8334 = 100024 */
+    fprintf(stderr, "cut reply: %s\n", nbtfc_errdetail());
+    /* and the connection recovers afterwards */
+    F.mode = F_OK_JSON;
+    CHECK_RC(nbtfc_material_info_get(c, "x", &mi), NBTFC_OK);
+    nbtfc_close(c);
+}
+
+/* a real daemon killed in the middle of a big evaluation */
+static void test_kill(void) {
+    nbd d;
+    nbtf_decoder *dec = NULL;
+    nbtf_material *m = NULL;
+    void *f = NULL;
+    size_t fl = 0, n = (size_t)1 << 20;
+    nbtfc_conn *c = NULL;
+    if (nbd_start(&d, NULL) != 0) { CHECK(!"nbtfd starts"); return; }
+    CHECK_RC(nbtf_decoder_new(NBTF_TIER_SMALL, 3, &dec), NBTF_OK);
+    CHECK_RC(nbtf_material_new(32, 32, 0, NBTF_TIER_SMALL, 1, &m), NBTF_OK);
+    CHECK_RC(nbtf_material_set_decoder(m, dec, 1), NBTF_OK);
+    CHECK_RC(nbtf_material_save_mem(m, 0, &f, &fl), NBTF_OK);
+    CHECK_RC(nbtfc_connect(d.base, NULL, NULL, &c), NBTFC_OK);
+    CHECK_RC(nbtfc_material_upload(c, "k", f, fl, NULL, NULL), NBTFC_OK);
+    float *q = calloc(n, 32), *rgb = malloc(n * 12);
+    for (size_t i = 0; i < n; i++) { q[8 * i] = (float)(i % 1000) / 1000; q[8 * i + 4] = q[8 * i + 7] = 1; }
+    nbtfc_req *r = NULL;
+    /* several requests queued: the kill lands in one of them */
+    double t0 = now();
+    CHECK_RC(nbtfc_eval_start(c, "k", q, n, rgb, 0, &r), NBTFC_OK);
+    nbd_sleep_ms(150);
+    kill(d.pid, SIGKILL);
+    int st;
+    waitpid(d.pid, &st, 0);
+    d.pid = 0;
+    int rc = nbtfc_req_wait(r, NULL);
+    double dt = now() - t0;
+    fprintf(stderr, "killed mid-request: rc %d (%s) after %.3f s: %s\n", rc, nbtfc_errname(rc), dt, nbtfc_errdetail());
+    CHECK(rc == NBTFC_IOERR);
+    CHECK(dt < 10);
+    /* the next call: cannot connect, at once */
+    t0 = now();
+    CHECK_RC(nbtfc_eval(c, "k", q, 10, rgb, 0), NBTFC_IOERR);
+    CHECK(strstr(nbtfc_errdetail(), "cannot connect") != NULL);
+    CHECK(now() - t0 < 2);
+    nbtfc_close(c);
+    nbd_cleanup(&d);
+    free(q); free(rgb);
+    nbtf_free(f);
+    nbtf_material_free(m);
+    nbtf_decoder_free(dec);
+}
+
+int main(void) {
+    CHECK_RC(nbtf_init(), NBTF_OK);
+    signal(SIGPIPE, SIG_IGN);
+    if (fake_start() != 0) { fprintf(stderr, "cannot start the fake server\n"); return 1; }
+    test_fake();
+    fake_stop();
+    test_kill();
+    TEST_MAIN_END();
+}
