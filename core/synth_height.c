@@ -18,10 +18,7 @@ float nb_hf_at(const nb_hfield *hf, float x, float y) {
     float fx = x * (float)n, fy = y * (float)n;
     float ix = floorf(fx), iy = floorf(fy);
     float tx = fx - ix, ty = fy - iy;
-    /* Rays wander a few tiles at most, but reduce in double to stay exact. */
-    int i0 = (int)fmod((double)ix, (double)n), j0 = (int)fmod((double)iy, (double)n);
-    if (i0 < 0) i0 += n;
-    if (j0 < 0) j0 += n;
+    int i0 = nb_cellmod(ix, n), j0 = nb_cellmod(iy, n);
     int i1 = i0 + 1 == n ? 0 : i0 + 1, j1 = j0 + 1 == n ? 0 : j0 + 1;
     const float *r0 = hf->h + (size_t)j0 * n, *r1 = hf->h + (size_t)j1 * n;
     float a = r0[i0] + (r0[i1] - r0[i0]) * tx;

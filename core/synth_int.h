@@ -39,6 +39,19 @@ static inline int   nb_rng_int(nb_rng *r, int a, int b) {   /* [a, b] */
     return a + (int)(nb_rng_next(r) % (u64)(b - a + 1));
 }
 
+/* Lattice index f (an integer-valued float, e.g. floorf(x)) modulo p, in
+ * [0, p). Integer arithmetic for the common case: fmod costs more than the
+ * rest of a noise lookup. */
+static inline int nb_cellmod(float f, int p) {
+    if (f > -1e9f && f < 1e9f) {
+        long long i = (long long)f % p;
+        return (int)(i < 0 ? i + p : i);
+    }
+    double r = fmod((double)f, (double)p);
+    if (r < 0) r += p;
+    return (int)r % p;
+}
+
 static inline float nb_clampf(float x, float a, float b) { return x < a ? a : x > b ? b : x; }
 static inline float nb_lerpf(float a, float b, float t) { return a + (b - a) * t; }
 static inline float nb_smooth(float a, float b, float x) {

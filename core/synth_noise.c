@@ -19,10 +19,9 @@ float nb_vnoise(float u, float v, int p, u32 seed, float d[2]) {
     if (p < 1) p = 1;
     float x = u * (float)p, y = v * (float)p;
     float fx = floorf(x), fy = floorf(y);
-    /* Keep the lattice index small: x may be far from [0, p) when a ray
-     * marches across tiles; reducing it first keeps the int conversion safe. */
-    double ox = fmod((double)fx, (double)p), oy = fmod((double)fy, (double)p);
-    int i = (int)ox, j = (int)oy;
+    /* Reduce the lattice index first: x may be far from [0, p) when a ray
+     * marches across tiles, and the int conversion must stay safe. */
+    int i = nb_cellmod(fx, p), j = nb_cellmod(fy, p);
     float tx = x - fx, ty = y - fy;
     float sx = tx * tx * tx * (tx * (tx * 6.0f - 15.0f) + 10.0f);
     float sy = ty * ty * ty * (ty * (ty * 6.0f - 15.0f) + 10.0f);
@@ -43,8 +42,7 @@ float nb_vnoise_xy(float u, float v, int px, int py, u32 seed) {
     if (py < 1) py = 1;
     float x = u * (float)px, y = v * (float)py;
     float fx = floorf(x), fy = floorf(y);
-    int i = wrapi((int)fmod((double)fx, (double)px), px);
-    int j = wrapi((int)fmod((double)fy, (double)py), py);
+    int i = nb_cellmod(fx, px), j = nb_cellmod(fy, py);
     float tx = x - fx, ty = y - fy;
     float sx = tx * tx * (3.0f - 2.0f * tx), sy = ty * ty * (3.0f - 2.0f * ty);
     u64 s2 = (u64)seed * 0x100000001b3ULL;
@@ -79,11 +77,8 @@ void nb_worley(float u, float v, int p, u32 seed, float jitter, nb_cell *c) {
     if (p < 1) p = 1;
     float x = u * (float)p, y = v * (float)p;
     float fx = floorf(x), fy = floorf(y);
-    double ox = fmod((double)fx, (double)p), oy = fmod((double)fy, (double)p);
-    if (ox < 0) ox += p;
-    if (oy < 0) oy += p;
     /* Work in the cell's local frame so the distances stay small and exact. */
-    int i = (int)ox, j = (int)oy;
+    int i = nb_cellmod(fx, p), j = nb_cellmod(fy, p);
     float lx = x - fx, ly = y - fy;
     float b1 = 1e9f, b2 = 1e9f;
     c->dx = c->dy = 0;
