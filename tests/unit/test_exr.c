@@ -267,6 +267,74 @@ static int holds(const nbtf_image *im, int w, int h, const int *ks, int c) {
     return 1;
 }
 
+/* Luminance/chroma files: Y full resolution, BY and RY subsampled 2x2 (the
+ * unpacker must skip their samples on the lines that carry them). With
+ * names "R","G","B" instead, a chosen channel is subsampled: UNSUPPORTED. */
+static int write_subsampled(const char *path, exr_compression_t comp, int rgb) {
+    exr_context_initializer_t init = EXR_DEFAULT_CONTEXT_INITIALIZER;
+    exr_context_t ctx = NULL;
+    exr_encode_pipeline_t enc = EXR_ENCODE_PIPELINE_INITIALIZER;
+    int part = 0, ok, inited = 0;
+    enum { W = 8, H = 6 };
+    uint16_t full[W * H], sub[2][(W / 2) * (H / 2)];
+    const char *n_full = rgb ? "G" : "Y", *n_sub[2] = { rgb ? "B" : "BY", rgb ? "R" : "RY" };
+    init.error_handler_fn = on_err;
+    for (int i = 0; i < W * H; i++) full[i] = nbtf_f32_to_f16((float)i);
+    for (int i = 0; i < (W / 2) * (H / 2); i++) {
+        sub[0][i] = nbtf_f32_to_f16(100.0f + i);
+        sub[1][i] = nbtf_f32_to_f16(200.0f + i);
+    }
+    ok = exr_start_write(&ctx, path, EXR_WRITE_FILE_DIRECTLY, &init) == 0 &&
+         exr_add_part(ctx, NULL, EXR_STORAGE_SCANLINE, &part) == 0 &&
+         exr_initialize_required_attr_simple(ctx, part, W, H, comp) == 0 &&
+         exr_add_channel(ctx, part, n_sub[0], EXR_PIXEL_HALF, EXR_PERCEPTUALLY_LOGARITHMIC, 2, 2) == 0 &&
+         exr_add_channel(ctx, part, n_sub[1], EXR_PIXEL_HALF, EXR_PERCEPTUALLY_LOGARITHMIC, 2, 2) == 0 &&
+         exr_add_channel(ctx, part, n_full, EXR_PIXEL_HALF, EXR_PERCEPTUALLY_LOGARITHMIC, 1, 1) == 0 &&
+         exr_write_header(ctx) == 0;
+    int32_t spc = 1;
+    if (ok) exr_get_scanlines_per_chunk(ctx, part, &spc);
+    for (int y = 0; ok && y < H; y += spc) {
+        exr_chunk_info_t ci;
+        ok = exr_write_scanline_chunk_info(ctx, part, y, &ci) == 0 &&
+             (inited ? exr_encoding_update(ctx, part, &ci, &enc)
+                     : exr_encoding_initialize(ctx, part, &ci, &enc)) == 0;
+        if (!ok) break;
+        inited = 1;
+        for (int k = 0; k < enc.channel_count; k++) {
+            exr_coding_channel_info_t *c = &enc.channels[k];
+            int is_full = !strcmp(c->channel_name, n_full), si = !strcmp(c->channel_name, n_sub[1]);
+            c->encode_from_ptr = (const uint8_t *)(is_full ? full + y * W : sub[si] + (y / 2) * (W / 2));
+            c->user_pixel_stride = 2;
+            c->user_line_stride = (is_full ? W : W / 2) * 2;
+            c->user_data_type = EXR_PIXEL_HALF;
+            c->user_bytes_per_element = 2;
+        }
+        ok = exr_encoding_choose_default_routines(ctx, part, &enc) == 0 &&
+             exr_encoding_run(ctx, part, &enc) == 0;
+    }
+    if (inited) exr_encoding_destroy(ctx, &enc);
+    if (ctx && exr_finish(&ctx) != 0) ok = 0;
+    return ok;
+}
+
+static void test_subsampled(void) {
+    size_t m0 = nb_mem_used();
+    nbtf_image im = { 0, 0, 0, NULL };
+    exr_compression_t comps[] = { EXR_COMPRESSION_NONE, EXR_COMPRESSION_ZIP };
+    for (int i = 0; i < 2; i++) {
+        CHECK(write_subsampled(tpath("ry.exr"), comps[i], 0));
+        CHECK_RC(nbtf_exr_read(tpath("ry.exr"), NULL, &im), NBTF_OK);
+        int bad = im.c != 1 || im.w != 8 || im.h != 6;
+        for (int k = 0; !bad && k < 48; k++) bad = im.px[k] != (float)k;
+        CHECK(!bad);
+        nbtf_image_free(&im);
+        CHECK(write_subsampled(tpath("rgbsub.exr"), comps[i], 1));
+        CHECK_RC(nbtf_exr_read(tpath("rgbsub.exr"), NULL, &im), NBTF_UNSUPPORTED);
+        CHECK(strstr(nbtf_errdetail(), "subsampled") != NULL);
+    }
+    CHECK(nb_mem_used() == m0);
+}
+
 static void test_custom_files(void) {
     size_t m0 = nb_mem_used();
     nbtf_image im = { 0, 0, 0, NULL };
@@ -517,6 +585,7 @@ int main(void) {
     if (!mkdtemp(dir)) { perror("mkdtemp"); return 1; }
     test_real_files();
     test_custom_files();
+    test_subsampled();
     test_writer();
     test_damage();
     test_write_ioerr();
