@@ -149,6 +149,7 @@ typedef struct nb_mat {
     size_t bytes;               /* resident bytes (planes + embedded decoder) */
     int refs, pinned, stale, loading, load_rc;
     uint64_t last_use, evals;
+    uint64_t file_id[3];        /* inode, mtime ns, size of the file it came from */
     struct nb_mat *next;
 } nb_mat;
 

@@ -22,6 +22,7 @@
 #include <string.h>
 #include <sys/mman.h>
 #include <sys/stat.h>
+#include <time.h>
 #include <unistd.h>
 #include "nbtfd.h"
 
@@ -127,6 +128,19 @@ static int map_file(const char *path, mapping *m) {
 static void unmap_file(mapping *m) {
     if (m->p) munmap(m->p, m->len);
     m->p = NULL;
+}
+
+/* Identity of a store file: a resident copy is used only while the file
+ * is the one it was loaded from, so a store shared by several replicas
+ * (or edited by hand) never serves a replaced or deleted material. */
+static int file_identity(const char *name, uint64_t id[3]) {
+    char path[1200];
+    struct stat st;
+    if (nb_store_mat_path(name, path, sizeof path) != NBTF_OK || stat(path, &st) != 0) return 0;
+    id[0] = (uint64_t)st.st_ino;
+    id[1] = (uint64_t)st.st_mtim.tv_sec * 1000000000ull + (uint64_t)st.st_mtim.tv_nsec;
+    id[2] = (uint64_t)st.st_size;
+    return 1;
 }
 
 /* ---- decoders (lock held) ---- */
@@ -275,11 +289,13 @@ static void mat_insert(nb_mat *e) {
     S.mats = e;
 }
 
-static int load_file(const char *name, nbtf_material **out) {
+static int load_file(const char *name, nbtf_material **out, uint64_t id[3]) {
     char path[1200];
     mapping mp;
     int rc;
     if ((rc = nb_store_mat_path(name, path, sizeof path)) != NBTF_OK) return rc;
+    /* identity first: a file replaced while we read gives a mismatch later, never a stale hit */
+    if (!file_identity(name, id)) return nb_err(NBTF_NOTFOUND, "material '%s' is not in the store", name);
     if ((rc = map_file(path, &mp)) != NBTF_OK)
         return rc == NBTF_NOTFOUND ? nb_err(rc, "material '%s' is not in the store", name) : rc;
     rc = nbtf_material_load_mem(mp.p, mp.len, out);
@@ -299,6 +315,14 @@ int nb_store_mat_get(const char *name, nb_mat **out) {
         pthread_cond_wait(&S.cv, &S.mu);
     }
     if (e) {
+        uint64_t id[3];
+        if (!file_identity(name, id) || memcmp(id, e->file_id, sizeof id) != 0) {
+            /* replaced or deleted behind our back: drop the copy, reload */
+            if (e->refs == 0) mat_unlink_free(e); else e->stale = 1;
+            e = NULL;
+        }
+    }
+    if (e) {
         e->refs++;
         e->last_use = ++S.tick;
         pthread_mutex_unlock(&S.mu);
@@ -312,7 +336,7 @@ int nb_store_mat_get(const char *name, nb_mat **out) {
     mat_insert(e);
     pthread_mutex_unlock(&S.mu);
 
-    rc = load_file(name, &m);           /* without the lock: I/O and parsing */
+    rc = load_file(name, &m, e->file_id);       /* without the lock: I/O and parsing */
 
     pthread_mutex_lock(&S.mu);
     if (rc == NBTF_OK) rc = dec_resolve(m, &e->dec);
@@ -470,6 +494,7 @@ int nb_store_mat_upload(const char *name, const void *buf, size_t len, int *crea
     e->m = m;
     e->bytes = mat_bytes(m);
     e->last_use = ++S.tick;
+    file_identity(name, e->file_id);
     S.bytes += e->bytes;
     mat_insert(e);
     e->pinned = scene_pins(name);
@@ -786,8 +811,14 @@ static void clean_tmp(void) {
     DIR *d = opendir(dir);
     struct dirent *de;
     if (!d) return;
-    while ((de = readdir(d)) != NULL)
-        if (de->d_name[0] != '.') { snprintf(p, sizeof p, "%s/%s", dir, de->d_name); unlink(p); }
+    time_t now = time(NULL);
+    struct stat st;
+    /* only old leftovers: replicas sharing a store write here too */
+    while ((de = readdir(d)) != NULL) {
+        if (de->d_name[0] == '.') continue;
+        snprintf(p, sizeof p, "%s/%s", dir, de->d_name);
+        if (stat(p, &st) == 0 && now - st.st_mtime > 600) unlink(p);
+    }
     closedir(d);
 }
 

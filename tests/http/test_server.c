@@ -247,6 +247,20 @@ static void test_eval(void) {
             CHECK((float)json_number_value(json_array_get(json_array_get(rgb, i), c)) == want[i * 3 + c]);
     json_decref(j);
     resp_free(&r);
+    /* the store file replaced behind the server's back (a store shared by
+     * replicas): the resident copy is not served any more */
+    CHECK(http_bin(&A, "PUT", "/v1/materials/sw", f1, n1, &r) == 201); resp_free(&r);
+    CHECK(http_bin(&A, "POST", "/v1/materials/sw:eval", b, len, &r) == 200 && check_nbr(&r, m1, NULL, q, n)); resp_free(&r);
+    char tmp[400], dst[400];
+    snprintf(tmp, sizeof tmp, "%s/store/tmp/sw.swap", A.dir);
+    snprintf(dst, sizeof dst, "%s/store/materials/sw.nbtf", A.dir);
+    FILE *f = fopen(tmp, "wb");
+    CHECK(f && fwrite(f3, 1, n3, f) == n3);
+    if (f) fclose(f);
+    CHECK(rename(tmp, dst) == 0);
+    CHECK(http_bin(&A, "POST", "/v1/materials/sw:eval", b, len, &r) == 200 && check_nbr(&r, m3, NULL, q, n)); resp_free(&r);
+    CHECK(unlink(dst) == 0);
+    CHECK(http_bin(&A, "POST", "/v1/materials/sw:eval", b, len, &r) == 404); resp_free(&r);
     free(want);
     nbtf_free(b);
     free(q);
