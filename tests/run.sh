@@ -5,10 +5,10 @@ BUILD=${BUILD:-build/release}
 pass=0; fail=0; failed=""
 for t in "$BUILD"/tests/test_* tests/*/test_*.sh; do
     [ -e "$t" ] || continue
-    case "$t" in *.d) continue;; esac
+    case "$t" in *.d|*.log*) continue;; esac
     name=$(basename "$t")
-    log="$BUILD/tests/$name.log"
-    mkdir -p "$BUILD/tests"
+    log="$BUILD/test-logs/$name.log"
+    mkdir -p "$BUILD/test-logs"
     if [ "${t%.sh}" != "$t" ]; then cmd="sh $t"; else cmd="$t"; fi
     if NBTF_BIN="$BUILD/bin/nbtf" NBTFD_BIN="$BUILD/bin/nbtfd" $cmd >"$log" 2>&1; then
         pass=$((pass + 1)); echo "ok    $name"
