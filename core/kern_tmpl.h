@@ -96,9 +96,9 @@ static const tile_fn tiles[NB_MR + 1][4] = { { 0 }, TILE_ROW(1), TILE_ROW(2), TI
 #endif
 
 /* ap[k*NB_MR + r] = A[r*ars + k*acs], r < mr, k < K: an A tile made k-major
- * so the micro-kernel broadcasts adjacent floats. With AVX-512 and acs == 1
- * it goes 16 columns at a time through a 16x16 register transpose (the
- * scalar loop costs a quarter of the GEMM time at K = 256). */
+ * so the micro-kernel broadcasts adjacent floats. With acs == 1 it goes
+ * NB_VL columns at a time through a register transpose (AVX-512 16x16; the
+ * scalar loop costs a quarter of the GEMM time at K = 256); AVX2 8x8. */
 #if NB_VL == 16
 ALWAYS_INLINE void tr16(__m512 r[16]) {
     __m512 t[16];
@@ -128,21 +128,42 @@ ALWAYS_INLINE void tr16(__m512 r[16]) {
 }
 #endif
 
+#if NB_VL == 8
+ALWAYS_INLINE void tr8(__m256 r[8]) {
+    __m256 t[8], u[8];
+    for (int i = 0; i < 4; i++) {
+        t[2*i] = _mm256_unpacklo_ps(r[2*i], r[2*i + 1]);
+        t[2*i + 1] = _mm256_unpackhi_ps(r[2*i], r[2*i + 1]);
+    }
+    for (int i = 0; i < 2; i++) {          /* u[4i+c], lane L: rows 4i..4i+3 of column 4L+c */
+        u[4*i]     = _mm256_shuffle_ps(t[4*i], t[4*i + 2], 0x44);
+        u[4*i + 1] = _mm256_shuffle_ps(t[4*i], t[4*i + 2], 0xee);
+        u[4*i + 2] = _mm256_shuffle_ps(t[4*i + 1], t[4*i + 3], 0x44);
+        u[4*i + 3] = _mm256_shuffle_ps(t[4*i + 1], t[4*i + 3], 0xee);
+    }
+    for (int c = 0; c < 4; c++) {
+        r[c]     = _mm256_permute2f128_ps(u[c], u[4 + c], 0x20);
+        r[c + 4] = _mm256_permute2f128_ps(u[c], u[4 + c], 0x31);
+    }
+}
+#define NB_TR(r) tr8(r)
+#elif NB_VL == 16
+#define NB_TR(r) tr16(r)
+#endif
+
 static void pack_a(float *restrict ap, const float *restrict A, size_t ars, size_t acs,
                    size_t mr, size_t K) {
     size_t k0 = 0;
-#if NB_VL == 16
-    if (acs == 1) {
-        const __mmask16 keep = (__mmask16)((1u << NB_MR) - 1u);
-        for (; k0 + 16 <= K; k0 += 16) {
-            __m512 r[16];
-            for (size_t i = 0; i < 16; i++)
-                r[i] = i < mr ? _mm512_loadu_ps(A + i*ars + k0) : _mm512_setzero_ps();
-            tr16(r);
-            for (int j = 0; j < 16; j++) _mm512_mask_storeu_ps(ap + (k0 + j)*NB_MR, keep, r[j]);
+    if (acs == 1) {                             /* NB_VL columns at a time */
+        const nb_m keep = nb_vmask(NB_MR);
+        for (; k0 + NB_VL <= K; k0 += NB_VL) {
+            nb_v r[NB_VL];
+            for (size_t i = 0; i < NB_VL; i++)
+                r[i] = i < mr ? nb_vload(A + i*ars + k0) : nb_vzero();
+            NB_TR(r);
+            for (int j = 0; j < NB_VL; j++) nb_vstorem(ap + (k0 + j)*NB_MR, keep, r[j]);
         }
     }
-#endif
     for (size_t r = 0; r < mr; r++)
         for (size_t k = k0; k < K; k++) ap[k*NB_MR + r] = A[r*ars + k*acs];
 }
@@ -217,22 +238,20 @@ static void rowsum_v(float *db, const float *g, size_t M, size_t N, size_t ldg) 
     }
 }
 
-/* dst (C,R) = src (R,C)^T; 16x16 register transposes where they fit */
+/* dst (C,R) = src (R,C)^T; NB_VL x NB_VL register transposes where they fit */
 static void transpose_v(float *dst, size_t ldd, const float *src, size_t lds, size_t R, size_t C) {
     size_t r0 = 0;
-#if NB_VL == 16
-    for (; r0 + 16 <= R; r0 += 16) {
+    for (; r0 + NB_VL <= R; r0 += NB_VL) {
         size_t c0 = 0;
-        for (; c0 + 16 <= C; c0 += 16) {
-            __m512 v[16];
-            for (int i = 0; i < 16; i++) v[i] = _mm512_loadu_ps(src + (r0 + i)*lds + c0);
-            tr16(v);
-            for (int i = 0; i < 16; i++) _mm512_storeu_ps(dst + (c0 + i)*ldd + r0, v[i]);
+        for (; c0 + NB_VL <= C; c0 += NB_VL) {
+            nb_v v[NB_VL];
+            for (int i = 0; i < NB_VL; i++) v[i] = nb_vload(src + (r0 + i)*lds + c0);
+            NB_TR(v);
+            for (int i = 0; i < NB_VL; i++) nb_vstore(dst + (c0 + i)*ldd + r0, v[i]);
         }
-        for (size_t r = r0; r < r0 + 16; r++)
+        for (size_t r = r0; r < r0 + NB_VL; r++)
             for (size_t c = c0; c < C; c++) dst[c*ldd + r] = src[r*lds + c];
     }
-#endif
     for (size_t r = r0; r < R; r++)
         for (size_t c = 0; c < C; c++) dst[c*ldd + r] = src[r*lds + c];
 }
