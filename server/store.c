@@ -452,7 +452,7 @@ static int list_dir(const char *sub, const char *ext, char ***names, size_t *n) 
         (*names)[(*n)++] = strdup(base);
     }
     closedir(d);
-    qsort(*names, *n, sizeof **names, cmp_str);
+    if (*n) qsort(*names, *n, sizeof **names, cmp_str);
     return NBTF_OK;
 }
 

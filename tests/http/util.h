@@ -83,8 +83,10 @@ static void nbd_dump_log(const nbd *d, int lines) {
     if (system(cmd)) {}
 }
 
+/* NBTFD_TEST_KEEP=1 keeps the store and log (to read a sanitizer report) */
 static void nbd_cleanup(const nbd *d) {
     char cmd[400];
+    if (getenv("NBTFD_TEST_KEEP")) { fprintf(stderr, "kept %s\n", d->dir); return; }
     snprintf(cmd, sizeof cmd, "rm -rf %s", d->dir);
     if (system(cmd)) {}
 }
