@@ -14,8 +14,9 @@
  * reply is checked for status 200 and length. Reported per case, one JSON
  * line: requests/s, queries/s, p50 and p99 latency. Then the material file
  * is downloaded and evaluated in process (nbtf_material_eval, same
- * queries, 1M per call, median of --inproc-reps) and the ratio of the
- * best 1M-query server throughput to it is printed. */
+ * queries, 1M per call, median of --inproc-reps), before and after the
+ * server cases, and the ratio of the 1M-query server throughput (one
+ * client, and the best client count) to their mean is printed. */
 #include <curl/curl.h>
 #include <pthread.h>
 #include <stdio.h>
@@ -225,6 +226,9 @@ int main(int argc, char **argv) {
     }
     printf("{\"case\":\"setup\",\"server\":\"%s\",\"material\":\"%s\",\"cpu\":\"%s\",\"isa\":\"%s\",\"threads\":%d}\n",
            base_url, material, nbtf_cpu_model(), nbtf_isa_name(), nbtf_get_threads());
+    /* in process before and after the server cases: the machine may be
+     * shared, so the ratio uses the mean of the two */
+    double ip0 = inprocess(1048576, reps);
     double best_1m = 0, one_1m = 0;
     for (int i = 0; i < ns; i++)
         for (int k = 0; k < nc; k++) {
@@ -234,7 +238,7 @@ int main(int argc, char **argv) {
                 if (clients[k] == 1) one_1m = qps;
             }
         }
-    double ip = inprocess(1048576, reps);
+    double ip1 = inprocess(1048576, reps), ip = 0.5 * (ip0 + ip1);
     if (ip > 0 && best_1m > 0)
         printf("{\"case\":\"ratio_1m\",\"inprocess_qps\":%.0f,\"server_qps_1client\":%.0f,\"server_qps_best\":%.0f,"
                "\"ratio_1client\":%.3f,\"ratio_best\":%.3f}\n", ip, one_1m, best_1m, one_1m / ip, best_1m / ip);
