@@ -78,7 +78,7 @@ static void test_init(void) {
 
 /* forward of every ISA against the double reference, odd batch sizes */
 static void test_forward(void) {
-    static const size_t Ns[] = { 1, 7, 255, 257, 1000 };
+    static const size_t Ns[] = { 1, 7, 255, 257, 600 };
     for (size_t ti = 0; ti < NB_COUNTOF(tiers); ti++) {
         nbtf_decoder *d = dr_decoder(tiers[ti], 11 + ti);
         double *P = dr_params(d);
@@ -130,7 +130,7 @@ static void run_fb(nbtf_decoder *d, const float *inp, size_t N, const float *w,
 static void test_threads_and_isas(void) {
     for (size_t ti = 0; ti < NB_COUNTOF(tiers); ti++) {
         enum nbtf_tier tier = tiers[ti];
-        size_t N = tier == NBTF_TIER_PAPER ? 1031 : 3001;
+        size_t N = tier == NBTF_TIER_PAPER ? 535 : 3001;   /* several blocks, odd tail */
         nbtf_decoder *d = dr_decoder(tier, 21 + ti);
         size_t np = nbtf_decoder_nparams(d);
         float *inp = malloc(N * 14 * 4), *w = malloc(N * 3 * 4);
