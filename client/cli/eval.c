@@ -5,6 +5,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include "cli.h"
+#include "remote.h"
 #include "frames.h"
 
 static void usage(FILE *f) {
@@ -14,6 +15,7 @@ static void usage(FILE *f) {
 }
 
 int cmd_eval(int argc, char **argv) {
+    if (remote_wanted(argc, argv)) return cmd_eval_remote(argc, argv);     /* remote.c */
     const char *mp = NULL, *qp = NULL, *op = NULL, *dspec = NULL;
     uint32_t flags = 0;
     for (int i = 1; i < argc; i++) {

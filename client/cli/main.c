@@ -2,6 +2,7 @@
 #include <stdio.h>
 #include <string.h>
 #include "cli.h"
+#include "remote.h"
 
 static const struct {
     const char *name;
@@ -17,6 +18,13 @@ static const struct {
     { "info",       cmd_info,       "describe a material file (JSON)" },
     { "render",     cmd_render,     "render a material on a plane or sphere (PNG/EXR)" },
     { "compare",    cmd_compare,    "accuracy figures of a material against a reference" },
+    /* remote.c: commands that reach a server (--server URL or $NBTF_SERVER) */
+    { "materials",  cmd_materials,  "list a server's materials" },
+    { "decoders",   cmd_decoders,   "list a server's decoders" },
+    { "upload",     cmd_upload,     "upload a material or decoder file to a server" },
+    { "download",   cmd_download,   "download a material file from a server" },
+    { "delete",     cmd_delete,     "delete a material, decoder or scene on a server" },
+    { "jobs",       cmd_jobs,       "fit jobs on a server: submit, watch, list, get, cancel, delete" },
 };
 
 int cli_fail(const char *cmd, const char *what, int rc) {

@@ -11,6 +11,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include "cli.h"
+#include "remote.h"
 
 #define ENV_DIRS 24
 
@@ -81,6 +82,8 @@ static v3 sky(v3 w) {
 }
 
 int cmd_render(int argc, char **argv) {
+    /* --server URL, and the mesh scenes: remote_render.c (same image) */
+    if (render_remote_wanted(argc, argv)) return cmd_render_remote(argc, argv);
     const char *mp = NULL, *op = NULL, *dspec = NULL;
     int sphere = 1, W = 512, H = 512, env = 0;
     double tiles = 2, inten = 12, expo = 1;

@@ -82,7 +82,7 @@ typedef struct {
     int rseg;
     size_t roff;
     uint64_t rsent;
-    double t_start, t_upload_done;
+    double t_start, t_upload_done, t_first;   /* perform start, last body byte out, first reply byte */
     long retry_after_s;
 } nc_xfer;
 

@@ -59,6 +59,7 @@ static size_t on_read(char *dst, size_t size, size_t nitems, void *user) {
 static size_t on_header(char *p, size_t size, size_t n, void *user) {
     nc_xfer *x = user;
     size_t len = size * n;
+    if (x->t_first == 0) x->t_first = nc_now();
     if (len > 12 && !strncasecmp(p, "Retry-After:", 12)) x->retry_after_s = strtol(p + 12, NULL, 10);
     return len;
 }
@@ -204,23 +205,24 @@ static void sleep_ms(long ms) {
 }
 
 static void add_timing(nbtfc_conn *c, nc_xfer *x) {
-    curl_off_t conn = 0, pre = 0, start = 0, total = 0, up = 0, down = 0;
+    curl_off_t conn = 0, pre = 0, up = 0, down = 0;
+    double end = nc_now();
     curl_easy_getinfo(c->curl, CURLINFO_CONNECT_TIME_T, &conn);
     curl_easy_getinfo(c->curl, CURLINFO_PRETRANSFER_TIME_T, &pre);
-    curl_easy_getinfo(c->curl, CURLINFO_STARTTRANSFER_TIME_T, &start);
-    curl_easy_getinfo(c->curl, CURLINFO_TOTAL_TIME_T, &total);
     curl_easy_getinfo(c->curl, CURLINFO_SIZE_UPLOAD_T, &up);
     curl_easy_getinfo(c->curl, CURLINFO_SIZE_DOWNLOAD_T, &down);
-    /* curl's times are microseconds from the start of the perform; our
-     * upload-done stamp splits "pretransfer .. first reply byte" into the
-     * upload and the server's work */
-    double done = x->t_upload_done > 0 ? x->t_upload_done - x->t_start : pre * 1e-6;
-    if (done < pre * 1e-6) done = pre * 1e-6;
-    if (done > start * 1e-6) done = start * 1e-6;
+    /* Our own stamps: the last body byte handed to curl (it may still sit
+     * in the socket buffer, so "server" includes the tail of the upload) and
+     * the first reply byte (curl's STARTTRANSFER is not that for uploads). */
+    double t_pre = x->t_start + pre * 1e-6;
+    double t_up = x->t_upload_done > 0 ? x->t_upload_done : t_pre;
+    double t_first = x->t_first > 0 ? x->t_first : end;
+    if (t_up < t_pre) t_up = t_pre;
+    if (t_up > t_first) t_up = t_first;
     x->t.connect_s += conn * 1e-6;
-    x->t.upload_s += done - pre * 1e-6;
-    x->t.server_s += start * 1e-6 - done;
-    x->t.download_s += (total - start) * 1e-6;
+    x->t.upload_s += t_up - t_pre;
+    x->t.server_s += t_first - t_up;
+    x->t.download_s += end - t_first;
     x->t.bytes_up += (uint64_t)up;
     x->t.bytes_down += (uint64_t)down;
 }
@@ -236,7 +238,7 @@ int nc_xfer_run(nbtfc_conn *c, nc_xfer *x) {
         struct curl_slist *hl = NULL;
         void *ctx[2] = { x, c->curl };
         x->rseg = 0; x->roff = 0; x->rsent = 0;
-        x->status = 0; x->retry_after_s = -1; x->resp.len = 0; x->t_upload_done = 0;
+        x->status = 0; x->retry_after_s = -1; x->resp.len = 0; x->t_upload_done = 0; x->t_first = 0;
         x->detail[0] = 0;
         if (x->nbr) nc_nbr_sink_init(x->nbr, x->nbr->rgb, x->nbr->want);
         if (x->file && fseek(x->file, 0, SEEK_SET) != 0) {

@@ -14,10 +14,8 @@
 #include "nbtf.h"
 #include "frames.h"
 #include "nbtfc.h"
+#pragma GCC diagnostic ignored "-Wunused-function"   /* util.h helpers not used here */
 #include "util.h"
-
-/* util.h helpers this test does not use */
-#pragma GCC diagnostic ignored "-Wunused-function"
 
 static nbd A, B;
 static const char *TOKEN = "client-token-0123456789abcdef";

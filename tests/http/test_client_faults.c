@@ -17,9 +17,8 @@
 #include "harness.h"
 #include "nbtf.h"
 #include "nbtfc.h"
-#include "util.h"
-
 #pragma GCC diagnostic ignored "-Wunused-function"   /* util.h helpers not used here */
+#include "util.h"
 
 static double now(void) {
     struct timespec ts;

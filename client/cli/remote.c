@@ -1,0 +1,377 @@
+/* remote.c -- nbtf commands that talk to a server through libnbtfclient:
+ * materials, decoders, upload, download, delete, jobs (submit, watch with a
+ * progress bar, list, get, cancel, delete) and `nbtf eval --server`. Errors
+ * print the server's code name and message. */
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <strings.h>
+#include "cli.h"
+#include "frames.h"
+#include "progress.h"
+#include "remote.h"
+
+int remote_fail(const char *cmd, const char *what, int rc) {
+    const char *d = nbtfc_errdetail();
+    fprintf(stderr, "nbtf %s: %s: %s [%s]%s%s%s\n", cmd, what, nbtfc_errstr(rc), nbtfc_errname(rc),
+            d[0] ? " (" : "", d, d[0] ? ")" : "");
+    return 1;
+}
+
+int remote_wanted(int argc, char **argv) {
+    for (int i = 1; i < argc; i++)
+        if (!strcmp(argv[i], "--server")) return 1;
+    return 0;
+}
+
+static int read_token_file(const char *cmd, const char *path, char *dst, size_t cap) {
+    FILE *f = fopen(path, "r");
+    if (!f || !fgets(dst, (int)cap, f)) {
+        fprintf(stderr, "nbtf %s: cannot read the token file %s\n", cmd, path);
+        if (f) fclose(f);
+        return 2;
+    }
+    fclose(f);
+    /* the server trims white space around the token: so do we */
+    size_t n = strlen(dst);
+    while (n && (dst[n - 1] == '\n' || dst[n - 1] == '\r' || dst[n - 1] == ' ' || dst[n - 1] == '\t')) dst[--n] = 0;
+    size_t s = strspn(dst, " \t");
+    memmove(dst, dst + s, n - s + 1);
+    return 0;
+}
+
+int remote_opts_take(const char *cmd, int *argc, char **argv, remote_opts *o) {
+    int k = 1;
+    memset(o, 0, sizeof *o);
+    o->url = getenv("NBTF_SERVER");
+    if (getenv("NBTF_TOKEN")) snprintf(o->token, sizeof o->token, "%s", getenv("NBTF_TOKEN"));
+    for (int i = 1; i < *argc; i++) {
+        const char *a = argv[i], *v = i + 1 < *argc ? argv[i + 1] : NULL;
+        if (!strcmp(a, "--server") && v) { o->url = v; i++; }
+        else if (!strcmp(a, "--token") && v) { snprintf(o->token, sizeof o->token, "%s", v); i++; }
+        else if (!strcmp(a, "--token-file") && v) {
+            if (read_token_file(cmd, v, o->token, sizeof o->token)) return 2;
+            i++;
+        } else if (!strcmp(a, "--timeout") && v && atof(v) > 0) { o->timeout_s = atof(v); i++; }
+        else argv[k++] = argv[i];
+    }
+    *argc = k;
+    argv[k] = NULL;
+    if (!o->url || !o->url[0]) {
+        fprintf(stderr, "nbtf %s: no server: pass --server URL or set NBTF_SERVER\n", cmd);
+        return 2;
+    }
+    return 0;
+}
+
+int remote_connect(const char *cmd, const remote_opts *o, nbtfc_conn **out) {
+    nbtfc_opts opts;
+    nbtfc_opts_init(&opts);
+    if (o->timeout_s > 0) opts.timeout_ms = (long)(o->timeout_s * 1000);
+    int rc = nbtfc_connect(o->url, o->token[0] ? o->token : NULL, &opts, out);
+    return rc == NBTFC_OK ? 0 : remote_fail(cmd, o->url, rc);
+}
+
+/* ---- nbtf materials / decoders ---- */
+
+int cmd_materials(int argc, char **argv) {
+    remote_opts ro;
+    nbtfc_conn *c = NULL;
+    nbtfc_material_info *m = NULL;
+    size_t n = 0;
+    int ret = 1, json = 0;
+    if (remote_opts_take("materials", &argc, argv, &ro)) return 2;
+    for (int i = 1; i < argc; i++) {
+        if (!strcmp(argv[i], "--json")) json = 1;
+        else {
+            fprintf(stderr, "usage: nbtf materials --server URL [--json]   (list the server's materials)\n");
+            return strcmp(argv[i], "--help") ? 2 : 0;
+        }
+    }
+    if (remote_connect("materials", &ro, &c)) return 1;
+    if (json) {
+        char *s = NULL;
+        int rc = nbtfc_get(c, "/v1/materials", &s, NULL);
+        if (rc != NBTFC_OK) { remote_fail("materials", "list", rc); goto done; }
+        printf("%s\n", s);
+        nbtfc_free(s);
+        ret = 0;
+        goto done;
+    }
+    int rc = nbtfc_material_list(c, &m, &n);
+    if (rc != NBTFC_OK) { remote_fail("materials", "list", rc); goto done; }
+    printf("%-24s %11s %-6s %-28s %-8s %10s %s\n", "name", "size", "tier", "decoder", "source", "bytes", "resident");
+    for (size_t i = 0; i < n; i++) {
+        char sz[32];
+        snprintf(sz, sizeof sz, "%ux%u", m[i].width, m[i].height);
+        printf("%-24s %11s %-6s %-28s %-8s %10llu %s\n", m[i].name, sz, m[i].tier, m[i].decoder,
+               m[i].decoder_source, (unsigned long long)m[i].file_bytes, m[i].resident ? "yes" : "no");
+    }
+    ret = 0;
+done:
+    nbtfc_free(m);
+    nbtfc_close(c);
+    return ret;
+}
+
+int cmd_decoders(int argc, char **argv) {
+    remote_opts ro;
+    nbtfc_conn *c = NULL;
+    nbtfc_decoder_info *d = NULL;
+    size_t n = 0;
+    int ret = 1;
+    if (remote_opts_take("decoders", &argc, argv, &ro)) return 2;
+    if (argc > 1) { fprintf(stderr, "usage: nbtf decoders --server URL   (list the server's decoders)\n"); return 2; }
+    if (remote_connect("decoders", &ro, &c)) return 1;
+    int rc = nbtfc_decoder_list(c, &d, &n);
+    if (rc != NBTFC_OK) { remote_fail("decoders", "list", rc); goto done; }
+    printf("%-28s %-6s %-8s %9s %s\n", "name", "tier", "source", "params", "resident");
+    for (size_t i = 0; i < n; i++)
+        printf("%-28s %-6s %-8s %9llu %s\n", d[i].name, d[i].tier, d[i].source,
+               (unsigned long long)d[i].nparams, d[i].resident ? "yes" : "no");
+    ret = 0;
+done:
+    nbtfc_free(d);
+    nbtfc_close(c);
+    return ret;
+}
+
+/* ---- nbtf upload / download / delete ---- */
+
+static int has_ext(const char *p, const char *ext) {
+    size_t n = strlen(p), e = strlen(ext);
+    return n > e && !strcasecmp(p + n - e, ext);
+}
+
+int cmd_upload(int argc, char **argv) {
+    remote_opts ro;
+    nbtfc_conn *c = NULL;
+    const char *path = NULL, *name = NULL;
+    char defname[129];
+    int decoder = 0, created = 0, rc;
+    if (remote_opts_take("upload", &argc, argv, &ro)) return 2;
+    for (int i = 1; i < argc; i++) {
+        if (!strcmp(argv[i], "--name") && i + 1 < argc) name = argv[++i];
+        else if (!strcmp(argv[i], "--decoder")) decoder = 1;
+        else if (argv[i][0] != '-' && !path) path = argv[i];
+        else {
+            fprintf(stderr, "usage: nbtf upload FILE.nbtf [--name NAME] --server URL   (create or replace a material)\n"
+                            "       nbtf upload FILE.nbd [--decoder] --server URL      (a decoder, named TIER-HASH)\n");
+            return 2;
+        }
+    }
+    if (!path) { fprintf(stderr, "nbtf upload: no file\n"); return 2; }
+    decoder |= has_ext(path, ".nbd");
+    if (!name && !decoder) {      /* the file's base name without its extension */
+        const char *b = strrchr(path, '/');
+        snprintf(defname, sizeof defname, "%s", b ? b + 1 : path);
+        char *dot = strrchr(defname, '.');
+        if (dot && dot != defname) *dot = 0;
+        name = defname;
+    }
+    if (remote_connect("upload", &ro, &c)) return 1;
+    if (decoder) {
+        nbtfc_decoder_info di;
+        rc = nbtfc_decoder_upload_file(c, path, &created, &di);
+        if (rc == NBTFC_OK) printf("%s decoder %s (tier %s, %llu parameters)\n", created ? "created" : "kept",
+                                   di.name, di.tier, (unsigned long long)di.nparams);
+    } else {
+        nbtfc_material_info mi;
+        rc = nbtfc_material_upload_file(c, name, path, &created, &mi);
+        if (rc == NBTFC_OK) printf("%s material %s (%ux%u, tier %s, decoder %s)\n", created ? "created" : "replaced",
+                                   mi.name, mi.width, mi.height, mi.tier, mi.decoder);
+    }
+    nbtfc_close(c);
+    return rc == NBTFC_OK ? 0 : remote_fail("upload", path, rc);
+}
+
+int cmd_download(int argc, char **argv) {
+    remote_opts ro;
+    nbtfc_conn *c = NULL;
+    const char *name = NULL, *out = NULL;
+    void *buf = NULL;
+    size_t len = 0;
+    if (remote_opts_take("download", &argc, argv, &ro)) return 2;
+    for (int i = 1; i < argc; i++) {
+        if (!strcmp(argv[i], "-o") && i + 1 < argc) out = argv[++i];
+        else if (argv[i][0] != '-' && !name) name = argv[i];
+        else { fprintf(stderr, "usage: nbtf download NAME -o FILE.nbtf --server URL\n"); return 2; }
+    }
+    if (!name || !out) { fprintf(stderr, "usage: nbtf download NAME -o FILE.nbtf --server URL\n"); return 2; }
+    if (remote_connect("download", &ro, &c)) return 1;
+    int rc = nbtfc_material_download(c, name, &buf, &len);
+    nbtfc_close(c);
+    if (rc != NBTFC_OK) return remote_fail("download", name, rc);
+    rc = nbtf_file_write_atomic(out, buf, len);
+    nbtfc_free(buf);
+    return rc == NBTF_OK ? 0 : cli_fail("download", out, rc);
+}
+
+int cmd_delete(int argc, char **argv) {
+    remote_opts ro;
+    nbtfc_conn *c = NULL;
+    const char *name = NULL, *what = "material";
+    if (remote_opts_take("delete", &argc, argv, &ro)) return 2;
+    for (int i = 1; i < argc; i++) {
+        if (!strcmp(argv[i], "--decoder")) what = "decoder";
+        else if (!strcmp(argv[i], "--scene")) what = "scene";
+        else if (argv[i][0] != '-' && !name) name = argv[i];
+        else { fprintf(stderr, "usage: nbtf delete NAME [--decoder|--scene] --server URL\n"); return 2; }
+    }
+    if (!name) { fprintf(stderr, "usage: nbtf delete NAME [--decoder|--scene] --server URL\n"); return 2; }
+    if (remote_connect("delete", &ro, &c)) return 1;
+    int rc = what[0] == 'd' ? nbtfc_decoder_delete(c, name)
+           : what[0] == 's' ? nbtfc_scene_delete(c, name) : nbtfc_material_delete(c, name);
+    nbtfc_close(c);
+    if (rc != NBTFC_OK) return remote_fail("delete", name, rc);
+    printf("deleted %s %s\n", what, name);
+    return 0;
+}
+
+/* ---- nbtf eval --server ---- */
+
+int cmd_eval_remote(int argc, char **argv) {
+    remote_opts ro;
+    nbtfc_conn *c = NULL;
+    const char *name = NULL, *qp = NULL, *op = NULL;
+    unsigned flags = 0;
+    void *qbuf = NULL, *obuf = NULL;
+    float *rgb = NULL;
+    size_t qlen = 0, olen = 0;
+    const float *q = NULL;
+    uint64_t n = 0;
+    int rc, ret = 1;
+    if (remote_opts_take("eval", &argc, argv, &ro)) return 2;
+    for (int i = 1; i < argc; i++) {
+        const char *a = argv[i];
+        if (!strcmp(a, "-o") && i + 1 < argc) op = argv[++i];
+        else if (!strcmp(a, "--f16")) flags |= NBTFC_EVAL_F16;
+        else if (a[0] != '-' && !name) name = a;
+        else if (a[0] != '-' && !qp) qp = a;
+        else { name = NULL; break; }
+    }
+    if (!name || !qp || !op) {
+        fprintf(stderr, "usage: nbtf eval --server URL MATERIAL QUERIES.nbq -o RESULT.nbr [--f16]\n"
+                        "  MATERIAL is a name on the server (nbtf materials --server URL)\n");
+        return 2;
+    }
+    if ((rc = nbtf_file_read_all(qp, 0, &qbuf, &qlen)) != NBTF_OK) { cli_fail("eval", qp, rc); goto done; }
+    if ((rc = nbtf_nbq_parse(qbuf, qlen, &q, &n)) != NBTF_OK) { cli_fail("eval", qp, rc); goto done; }
+    if ((rgb = malloc(n ? n * 12 : 1)) == NULL) { cli_fail("eval", "results", NBTF_NOMEM); goto done; }
+    if (remote_connect("eval", &ro, &c)) goto done;
+    if ((rc = nbtfc_eval(c, name, q, n, rgb, flags)) != NBTFC_OK) { remote_fail("eval", name, rc); goto done; }
+    nbtfc_timing t;
+    nbtfc_last_timing(&t);
+    fprintf(stderr, "nbtf eval: %llu queries on %s: %.3f s (upload %.3f, server %.3f, download %.3f; %d request%s)\n",
+            (unsigned long long)n, ro.url, t.total_s, t.upload_s, t.server_s, t.download_s, t.requests,
+            t.requests == 1 ? "" : "s");
+    /* the reply is written as the local command writes it: f16 values stay f16 */
+    if ((rc = nbtf_nbr_encode(rgb, n, flags & NBTFC_EVAL_F16 ? NBTF_NBR_F16 : 0, &obuf, &olen)) != NBTF_OK) {
+        cli_fail("eval", "encoding", rc);
+        goto done;
+    }
+    if ((rc = nbtf_file_write_atomic(op, obuf, olen)) != NBTF_OK) { cli_fail("eval", op, rc); goto done; }
+    ret = 0;
+done:
+    nbtfc_close(c);
+    free(rgb);
+    nbtf_free(qbuf);
+    nbtf_free(obuf);
+    return ret;
+}
+
+/* ---- nbtf jobs ---- */
+
+static void job_print(const nbtfc_job *j) {
+    printf("%-24s %-10s %-9s %5.1f%%  %-12s material %s", j->id, j->kind[0] ? j->kind : "-",
+           nbtfc_job_state_name(j->state), j->progress * 100, j->stage[0] ? j->stage : "-",
+           j->material[0] ? j->material : "-");
+    if (j->error_code) printf("  error %s: %s", nbtfc_errname(j->error_code), j->error_detail);
+    printf("\n");
+}
+
+static int watch_cb(void *user, const nbtfc_job *j) {
+    nb_progress *p = user;
+    char msg[160];
+    snprintf(msg, sizeof msg, "%s %s epoch %d/%d loss %.4g", nbtfc_job_state_name(j->state),
+             j->stage[0] ? j->stage : "", j->epoch, j->epochs, j->loss);
+    nb_progress_update(p, j->progress, j->eta_s > 0 ? j->eta_s : -1, msg);
+    return 0;
+}
+
+static int job_watch(nbtfc_conn *c, const char *id, double every) {
+    nb_progress p;
+    nbtfc_job j;
+    char label[128];
+    snprintf(label, sizeof label, "job %s", id);
+    nb_progress_init(&p, label);
+    int rc = nbtfc_job_watch(c, id, every, watch_cb, &p, &j);
+    nb_progress_done(&p);
+    if (rc != NBTFC_OK) return remote_fail("jobs", id, rc);
+    printf("job %s %s: material %s\n", id, nbtfc_job_state_name(j.state), j.material);
+    return 0;
+}
+
+static void jobs_usage(FILE *f) {
+    fprintf(f, "usage: nbtf jobs COMMAND --server URL [--token-file F]\n"
+               "  submit INPUT --material NAME [--param KEY=VALUE]... [--watch]\n"
+               "         INPUT: an NBS1 sample set (compression) or a capture-set tar (acquisition)\n"
+               "  watch ID [--every S]     progress bar until the job finishes\n"
+               "  list [--state STATE]     queued|running|succeeded|failed|cancelled\n"
+               "  get ID | cancel ID | delete ID\n");
+}
+
+int cmd_jobs(int argc, char **argv) {
+    remote_opts ro;
+    nbtfc_conn *c = NULL;
+    const char *sub = argc > 1 ? argv[1] : NULL, *arg = NULL, *material = NULL, *state = NULL;
+    char params[1024] = "";
+    int watch = 0, ret = 1, rc;
+    double every = 1;
+    if (sub && (!strcmp(sub, "--help") || !strcmp(sub, "-h"))) { jobs_usage(stdout); return 0; }
+    if (remote_opts_take("jobs", &argc, argv, &ro)) return 2;
+    for (int i = 2; i < argc; i++) {
+        const char *a = argv[i], *v = i + 1 < argc ? argv[i + 1] : NULL;
+        if (!strcmp(a, "--material") && v) { material = v; i++; }
+        else if (!strcmp(a, "--param") && v && strchr(v, '=')) {
+            size_t n = strlen(params);
+            snprintf(params + n, sizeof params - n, "%s%s", n ? "&" : "", v);
+            i++;
+        } else if (!strcmp(a, "--state") && v) { state = v; i++; }
+        else if (!strcmp(a, "--every") && v && atof(v) > 0) { every = atof(v); i++; }
+        else if (!strcmp(a, "--watch")) watch = 1;
+        else if (a[0] != '-' && !arg) arg = a;
+        else { jobs_usage(stderr); return 2; }
+    }
+    if (!sub) { jobs_usage(stderr); return 2; }
+    int needs_arg = strcmp(sub, "list") != 0;
+    if (needs_arg != (arg != NULL) || (!strcmp(sub, "submit") && !material)) { jobs_usage(stderr); return 2; }
+    if (remote_connect("jobs", &ro, &c)) return 1;
+    nbtfc_job j;
+    if (!strcmp(sub, "submit")) {
+        if ((rc = nbtfc_job_submit_file(c, material, arg, params, &j)) != NBTFC_OK) { remote_fail("jobs", "submit", rc); goto done; }
+        printf("submitted job %s (material %s)\n", j.id, material);
+        ret = watch ? job_watch(c, j.id, every) : 0;
+    } else if (!strcmp(sub, "watch")) {
+        ret = job_watch(c, arg, every);
+    } else if (!strcmp(sub, "list")) {
+        nbtfc_job *list = NULL;
+        size_t n = 0;
+        if ((rc = nbtfc_job_list(c, state, &list, &n)) != NBTFC_OK) { remote_fail("jobs", "list", rc); goto done; }
+        for (size_t i = 0; i < n; i++) job_print(&list[i]);
+        nbtfc_free(list);
+        ret = 0;
+    } else if (!strcmp(sub, "get") || !strcmp(sub, "cancel")) {
+        rc = sub[0] == 'g' ? nbtfc_job_get(c, arg, &j) : nbtfc_job_cancel(c, arg, &j);
+        if (rc != NBTFC_OK) { remote_fail("jobs", arg, rc); goto done; }
+        job_print(&j);
+        ret = 0;
+    } else if (!strcmp(sub, "delete")) {
+        if ((rc = nbtfc_job_delete(c, arg)) != NBTFC_OK) { remote_fail("jobs", arg, rc); goto done; }
+        printf("deleted job %s\n", arg);
+        ret = 0;
+    } else { jobs_usage(stderr); ret = 2; }
+done:
+    nbtfc_close(c);
+    return ret;
+}
