@@ -96,7 +96,9 @@ static int eval_chunk(scratch *w, const nbtf_decoder *dec, const nbtf_material *
     const uint8_t *below = nbtf_mat_batch_below(w->b);
     float *z = w->z, *zp = w->zp;
     nbtf_mat_batch *b = w->b;
-    #pragma omp parallel for schedule(static)
+    /* a small chunk is not worth waking the team: under CPU contention a
+     * fork/join costs milliseconds, the work microseconds */
+    #pragma omp parallel for schedule(static) if (N >= 4096)
     for (size_t k = 0; k < N; k += 256) {
         size_t e = NB_MIN(N, k + 256);
         nbtf_mat_batch_adapt(b, k, e - k, z + 3 * k, zp + 3 * k);
