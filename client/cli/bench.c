@@ -4,7 +4,11 @@
  * forward, fit step (forward + backward to the inputs) and train step
  * (forward + backward to inputs and weights): a warm-up pass, then --reps
  * passes over --batch queries, median reported. The reference table is
- * timed on a smaller batch to give the speed-up.
+ * timed on a smaller batch to give the speed-up. On a shared machine the
+ * wall-clock rates understate the kernels; *_qps_cpu are the same rates
+ * from the process CPU time of the cheapest pass (times the thread count),
+ * i.e. what the passes cost while they ran, and loadavg says how shared
+ * the machine was.
  *
  * --dump-weights FILE writes the tier's flat parameters (raw float32, the
  * decoder.h layout); --dump-io FILE writes, for --dump-n queries of the
@@ -20,6 +24,12 @@
 static double now(void) {
     struct timespec ts;
     clock_gettime(CLOCK_MONOTONIC, &ts);
+    return ts.tv_sec + ts.tv_nsec * 1e-9;
+}
+
+static double cpu_now(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
     return ts.tv_sec + ts.tv_nsec * 1e-9;
 }
 
@@ -46,20 +56,24 @@ static int run_op(enum op op, const nbtf_decoder *d, const float *inp, float *z,
     return nbtf_decoder_fwd_bwd(d, inp, N, l2_grad, tgt, dinp, op == OP_TRAIN ? dp : NULL);
 }
 
-/* median seconds per pass over reps passes (after one warm-up) */
+/* median wall seconds per pass over reps passes (after one warm-up); and
+ * the least process CPU seconds of a pass, which on a shared machine says
+ * what the passes cost while they actually ran */
 static int time_op(enum op op, const nbtf_decoder *d, const float *inp, float *z, size_t N,
-                   float *dinp, float *dp, float *tgt, int reps, double *sec) {
-    double t[64];
+                   float *dinp, float *dp, float *tgt, int reps, double *sec, double *cpu) {
+    double t[64], c = 1e300;
     int rc;
     if (reps > 64) reps = 64;
     if ((rc = run_op(op, d, inp, z, N, dinp, dp, tgt)) != NBTF_OK) return rc;
     for (int r = 0; r < reps; r++) {
-        double t0 = now();
+        double t0 = now(), c0 = cpu_now();
         if ((rc = run_op(op, d, inp, z, N, dinp, dp, tgt)) != NBTF_OK) return rc;
         t[r] = now() - t0;
+        if (cpu_now() - c0 < c) c = cpu_now() - c0;
     }
     qsort(t, (size_t)reps, sizeof t[0], cmp_d);
     *sec = t[reps / 2];
+    if (cpu) *cpu = c;
     return NBTF_OK;
 }
 
@@ -125,27 +139,31 @@ static int bench_case(const struct opts *o, enum nbtf_tier tier, const char *isa
         if (zr[i] > scale) scale = zr[i]; else if (-zr[i] > scale) scale = -zr[i];
     }
 
-    double tf, tfit, ttr, tref = 0;
-    if ((rc = time_op(OP_FWD, d, inp, z, N, dinp, dp, tgt, o->reps, &tf)) != NBTF_OK) goto done;
-    if ((rc = time_op(OP_FIT, d, inp, z, N, dinp, dp, tgt, o->reps, &tfit)) != NBTF_OK) goto done;
-    if ((rc = time_op(OP_TRAIN, d, inp, z, N, dinp, dp, tgt, o->reps, &ttr)) != NBTF_OK) goto done;
+    double tf, tfit, ttr, tref = 0, cf, cfit, ctr, load[1] = { -1 };
+    if ((rc = time_op(OP_FWD, d, inp, z, N, dinp, dp, tgt, o->reps, &tf, &cf)) != NBTF_OK) goto done;
+    if ((rc = time_op(OP_FIT, d, inp, z, N, dinp, dp, tgt, o->reps, &tfit, &cfit)) != NBTF_OK) goto done;
+    if ((rc = time_op(OP_TRAIN, d, inp, z, N, dinp, dp, tgt, o->reps, &ttr, &ctr)) != NBTF_OK) goto done;
+    getloadavg(load, 1);
     if (nr) {
         if ((rc = nbtf_isa_set("ref")) != NBTF_OK) goto done;
-        if ((rc = time_op(OP_FWD, d, inp, zr, nr, dinp, dp, tgt, 3, &tref)) != NBTF_OK) goto done;
+        if ((rc = time_op(OP_FWD, d, inp, zr, nr, dinp, dp, tgt, 3, &tref, NULL)) != NBTF_OK) goto done;
         if ((rc = nbtf_isa_set(isa)) != NBTF_OK) goto done;
     }
     double flops = nbtf_tier_flops(tier), fq = N / tf, rq = nr ? nr / tref : 0;
+    int nt = nbtf_get_threads();
     const char *env = getenv("OMP_NUM_THREADS");
     printf("{\"bench\":\"decoder\",\"tier\":\"%s\",\"isa\":\"%s\",\"threads\":%d,\"batch\":%zu,"
            "\"cpu\":\"%s\",\"omp_num_threads\":\"%s\",\"nparams\":%zu,\"flops_per_query\":%.0f,"
            "\"max_abs_diff_vs_ref\":%.3g,\"out_scale\":%.3g,"
            "\"fwd_qps\":%.0f,\"fit_qps\":%.0f,\"train_qps\":%.0f,\"gflops\":%.1f,"
            "\"fit_gflops\":%.1f,\"train_gflops\":%.1f,"
-           "\"ref_batch\":%zu,\"ref_fwd_qps\":%.0f,\"speedup_vs_ref\":%.1f}\n",
+           "\"ref_batch\":%zu,\"ref_fwd_qps\":%.0f,\"speedup_vs_ref\":%.1f,"
+           "\"loadavg\":%.2f,\"fwd_qps_cpu\":%.0f,\"fit_qps_cpu\":%.0f,\"train_qps_cpu\":%.0f}\n",
            nbtf_tier_name(tier), isa, nbtf_get_threads(), N, nbtf_cpu_model(), env ? env : "",
            np, flops, maxdiff, scale, fq, N / tfit, N / ttr, fq * flops * 1e-9,
            N / tfit * 2 * flops * 1e-9,
-           N / ttr * 3 * flops * 1e-9, nr, rq, rq > 0 ? fq / rq : 0);
+           N / ttr * 3 * flops * 1e-9, nr, rq, rq > 0 ? fq / rq : 0,
+           load[0], N * nt / cf, N * nt / cfit, N * nt / ctr);
     fflush(stdout);
 
     if (o->dump_w) {
