@@ -54,20 +54,25 @@ for t in $TIERS; do
 done
 
 echo
-echo "# summary (queries/s; GFLOP/s is the forward's; ratio = nbtf / PyTorch, same run)"
+echo "# summary (queries/s; GFLOP/s is the forward's; ratio = nbtf / PyTorch, same run;"
+echo "#  *_cpu: the same rates from process CPU time, i.e. as if the threads had the cores"
+echo "#  to themselves -- compare with wall clock when loadavg is well above the thread count)"
 $PY - "$OUT" <<'PYEOF'
 import json, sys
 rows = [json.loads(l) for l in open(sys.argv[1]) if l.strip()]
 nb = [r for r in rows if r.get("bench") == "decoder"]
 tr = {r["tier"]: r for r in rows if r.get("bench") == "torch_ref"}
-print(f"{'tier':7s} {'isa':7s} {'thr':>3s} {'fwd q/s':>11s} {'fit q/s':>11s} {'train q/s':>11s}"
-      f" {'GFLOP/s':>8s} {'vs ref':>7s} {'torch fwd':>10s} {'ratio fwd/fit/train':>20s}")
+print(f"{'tier':7s} {'isa':7s} {'thr':>3s} {'fwd q/s':>11s} {'fit q/s':>10s} {'train q/s':>10s}"
+      f" {'GFLOP/s':>7s} {'fwd_cpu':>11s} {'fit_cpu':>10s} {'train_cpu':>10s} {'load':>5s}"
+      f" {'vs ref':>6s} {'torch fwd':>9s} {'ratio fwd/fit/train':>19s}")
 for r in nb:
     t = tr.get(r["tier"]) if r["isa"] != "avx2" else None
     ratio = f"{t['ratio_fwd']}/{t['ratio_fit']}/{t['ratio_train']}" if t and "ratio_fwd" in t else "-"
     tq = f"{t['torch_fwd_qps']:,}" if t else "-"
     ref = f"{r['speedup_vs_ref']:.0f}x" if r.get("ref_fwd_qps") else "-"
-    print(f"{r['tier']:7s} {r['isa']:7s} {r['threads']:3d} {r['fwd_qps']:11,.0f} {r['fit_qps']:11,.0f}"
-          f" {r['train_qps']:11,.0f} {r['gflops']:8.1f} {ref:>7s} {tq:>10s} {ratio:>20s}")
+    print(f"{r['tier']:7s} {r['isa']:7s} {r['threads']:3d} {r['fwd_qps']:11,.0f} {r['fit_qps']:10,.0f}"
+          f" {r['train_qps']:10,.0f} {r['gflops']:7.1f} {r.get('fwd_qps_cpu', 0):11,.0f}"
+          f" {r.get('fit_qps_cpu', 0):10,.0f} {r.get('train_qps_cpu', 0):10,.0f}"
+          f" {r.get('loadavg', -1):5.1f} {ref:>6s} {tq:>9s} {ratio:>19s}")
 PYEOF
 exit $fail
