@@ -2,7 +2,7 @@
  * ratio to in-process evaluation (issue 6's figures). Not part of make test.
  *
  *   server_bench [--server URL] [--material NAME] [--sizes 1000,65536,1048576]
- *                [--clients 1,8,64] [--seconds S] [--inproc-reps N] [--f16]
+ *                [--clients 1,8,64] [--seconds S] [--inproc-reps N] [--pairs N] [--f16]
  *
  * Without --server it starts $NBTFD_BIN (default build/release/bin/nbtfd)
  * on 127.0.0.1:0 with a temporary store (the demo material) and limits
@@ -16,12 +16,15 @@
  * is downloaded and evaluated in process (nbtf_material_eval, same
  * queries, 1M per call, median of --inproc-reps), before and after the
  * server cases, and the ratio of the 1M-query server throughput (one
- * client, and the best client count) to their mean is printed. */
+ * client, and the best client count) to their mean is printed. Last,
+ * --pairs alternating in-process / server runs of 1M queries (one client)
+ * give the ratio that a shared, noisy machine cannot blur. */
 #include <curl/curl.h>
 #include <pthread.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <math.h>
 #include "nbtf.h"
 #include "frames.h"
 #include "../http/util.h"
@@ -141,7 +144,8 @@ static double run_case(size_t n, int clients, double seconds) {
     size_t k = 0;
     for (int i = 0; i < clients; i++) { memcpy(all + k, a[i].lat, a[i].nlat * sizeof *all); k += a[i].nlat; free(a[i].lat); }
     qsort(all, total, sizeof *all, cmp_d);
-    double p50 = total ? all[total / 2] : 0, p99 = total ? all[(size_t)((double)(total - 1) * 0.99)] : 0;
+    /* nearest rank */
+    double p50 = total ? all[(total - 1) / 2] : 0, p99 = total ? all[(size_t)ceil(0.99 * (double)total) - 1] : 0;
     double qps = (double)total * (double)n / dt;
     printf("{\"case\":\"server\",\"queries\":%zu,\"clients\":%d,\"requests\":%zu,\"errors\":%zu,\"seconds\":%.3f,"
            "\"req_per_s\":%.2f,\"queries_per_s\":%.0f,\"p50_ms\":%.3f,\"p99_ms\":%.3f,\"f16\":%s}\n",
@@ -186,6 +190,67 @@ static double inprocess(size_t n, int reps) {
     return qps;
 }
 
+/* One client, alternating: one in-process evaluation, one server request
+ * of the same n queries, reps times. On a shared machine the load drifts
+ * over seconds; pairs see the same load, so the median of the per-pair
+ * ratios is the figure to trust. */
+static void paired(size_t n, int reps) {
+    char url[512];
+    sink s = { 0 }, f = { 0 };
+    CURL *c = curl_easy_init();
+    nbtf_material *m = NULL;
+    snprintf(url, sizeof url, "%s/v1/materials/%s/file", base_url, material);
+    curl_easy_setopt(c, CURLOPT_URL, url);
+    curl_easy_setopt(c, CURLOPT_WRITEFUNCTION, on_data);
+    curl_easy_setopt(c, CURLOPT_WRITEDATA, &f);
+    if (curl_easy_perform(c) != CURLE_OK || nbtf_material_load_mem(f.p, f.len, &m) != NBTF_OK) return;
+    free(f.p);
+    float *q = make_queries(n), *rgb = malloc(n * 12);
+    void *body = NULL;
+    size_t blen = 0;
+    nbtf_nbq_encode(q, n, &body, &blen);
+    struct curl_slist *h = curl_slist_append(NULL, "Expect:");
+    snprintf(url, sizeof url, "%s/v1/materials/%s:eval", base_url, material);
+    curl_easy_setopt(c, CURLOPT_URL, url);
+    curl_easy_setopt(c, CURLOPT_HTTPHEADER, h);
+    curl_easy_setopt(c, CURLOPT_POSTFIELDS, body);
+    curl_easy_setopt(c, CURLOPT_POSTFIELDSIZE_LARGE, (curl_off_t)blen);
+    curl_easy_setopt(c, CURLOPT_WRITEDATA, &s);
+    curl_easy_setopt(c, CURLOPT_TCP_NODELAY, 1L);
+    double ti[64], ts[64], rr[64];
+    if (reps > 64) reps = 64;
+    nbtf_material_eval(m, NULL, q, n, rgb);
+    int k = 0;
+    for (int r = 0; r < reps; r++) {
+        double t0 = now_s();
+        nbtf_material_eval(m, NULL, q, n, rgb);
+        double t1 = now_s();
+        s.len = 0;
+        long st = 0;
+        CURLcode cc = curl_easy_perform(c);
+        double t2 = now_s();
+        curl_easy_getinfo(c, CURLINFO_RESPONSE_CODE, &st);
+        if (cc != CURLE_OK || st != 200 || s.len != 16 + n * 12) continue;
+        /* and the server's answer is the in-process one, bit for bit */
+        if (memcmp(s.p + 16, rgb, n * 12) != 0) fprintf(stderr, "paired: server result differs from in-process\n");
+        ti[k] = t1 - t0; ts[k] = t2 - t1; rr[k] = ti[k] / ts[k]; k++;
+    }
+    if (!k) return;
+    qsort(ti, (size_t)k, sizeof ti[0], cmp_d);
+    qsort(ts, (size_t)k, sizeof ts[0], cmp_d);
+    qsort(rr, (size_t)k, sizeof rr[0], cmp_d);
+    printf("{\"case\":\"paired\",\"queries\":%zu,\"pairs\":%d,\"inprocess_median_s\":%.4f,\"server_median_s\":%.4f,"
+           "\"inprocess_qps\":%.0f,\"server_qps\":%.0f,\"ratio_median_of_pairs\":%.3f,\"ratio_min\":%.3f,\"ratio_max\":%.3f}\n",
+           n, k, ti[(k - 1) / 2], ts[(k - 1) / 2], (double)n / ti[(k - 1) / 2], (double)n / ts[(k - 1) / 2],
+           rr[(k - 1) / 2], rr[0], rr[k - 1]);
+    fflush(stdout);
+    curl_slist_free_all(h);
+    curl_easy_cleanup(c);
+    free(s.p); free(q); free(rgb);
+    nbtf_free(body);
+    nbtf_material_free(m);
+}
+
 static int parse_list(const char *s, size_t *out, int max) {
     int n = 0;
     while (*s && n < max) {
@@ -199,7 +264,7 @@ static int parse_list(const char *s, size_t *out, int max) {
 
 int main(int argc, char **argv) {
     size_t sizes[8] = { 1000, 65536, 1048576 }, clients[8] = { 1, 8, 64 };
-    int ns = 3, nc = 3, reps = 5;
+    int ns = 3, nc = 3, reps = 5, pairs = 5;
     double seconds = 2.0;
     const char *server = NULL;
     nbd d = { 0 };
@@ -212,6 +277,7 @@ int main(int argc, char **argv) {
         else if (!strcmp(argv[i], "--seconds")) { seconds = atof(v); i++; }
         else if (!strcmp(argv[i], "--inproc-reps")) { reps = atoi(v); i++; }
         else if (!strcmp(argv[i], "--f16")) use_f16 = 1;
+        else if (!strcmp(argv[i], "--pairs")) { pairs = atoi(v); i++; }
         else { fprintf(stderr, "usage: see tests/bench/server_bench.c\n"); return 2; }
     }
     curl_global_init(CURL_GLOBAL_DEFAULT);
@@ -242,6 +308,7 @@ int main(int argc, char **argv) {
     if (ip > 0 && best_1m > 0)
         printf("{\"case\":\"ratio_1m\",\"inprocess_qps\":%.0f,\"server_qps_1client\":%.0f,\"server_qps_best\":%.0f,"
                "\"ratio_1client\":%.3f,\"ratio_best\":%.3f}\n", ip, one_1m, best_1m, one_1m / ip, best_1m / ip);
+    if (pairs > 0) paired(1048576, pairs);
     if (!server) {
         int st = nbd_stop(&d);
         nbd_cleanup(&d);
