@@ -1,0 +1,116 @@
+#!/bin/sh
+# test_client_render.sh -- the remote renderer and the CLI's remote commands
+# against a real nbtfd: `nbtf render --server` must write the same bytes as
+# local `nbtf render` (plane, sphere with the sky environment, the cloth
+# mesh, an OBJ; PNG and EXR; overlapped and --sync wavefronts), and
+# `nbtf eval --server` the same NBR1 file as local `nbtf eval`. The server's
+# evaluation is bit-identical to the core's (PROTOCOL.md §4.5), and the
+# remote renderer repeats the local scene arithmetic, so the tolerance is
+# zero. Also: materials, upload, download, delete, jobs (501 before issue 7),
+# a bad token, a dead server.
+set -u
+NBTF=${NBTF_BIN:-build/release/bin/nbtf}
+NBTFD=${NBTFD_BIN:-build/release/bin/nbtfd}
+T=$(mktemp -d /tmp/nbtf-render-XXXXXX)
+fails=0
+pid=
+cleanup() { [ -n "$pid" ] && kill "$pid" 2>/dev/null && wait "$pid" 2>/dev/null; rm -rf "$T"; }
+trap cleanup EXIT
+ok() { echo "ok   $*"; }
+bad() { echo "FAIL $*"; fails=$((fails + 1)); }
+check() { desc=$1; shift; if "$@"; then ok "$desc"; else bad "$desc"; fi; }
+
+echo "token-for-the-render-test-0123456789" > "$T/token"
+"$NBTFD" --listen 127.0.0.1:0 --store "$T/store" --ready-file "$T/port" --token-file "$T/token" 2>"$T/log" &
+pid=$!
+for i in $(seq 1 500); do [ -s "$T/port" ] && break; sleep 0.02; done
+[ -s "$T/port" ] || { echo "nbtfd did not start"; cat "$T/log"; exit 1; }
+S=http://127.0.0.1:$(cat "$T/port")
+TK="--token-file $T/token"
+
+check "download demo" "$NBTF" download demo -o "$T/demo.nbtf" --server "$S"
+# render: local file vs the server's copy (uploaded by the renderer under its base name)
+cp "$T/demo.nbtf" "$T/mat.nbtf"
+cat > "$T/cube.obj" <<'OBJ'
+# a unit cube with a UV square on every face
+v -1 -1 -1
+v  1 -1 -1
+v  1  1 -1
+v -1  1 -1
+v -1 -1  1
+v  1 -1  1
+v  1  1  1
+v -1  1  1
+vt 0 0
+vt 1 0
+vt 1 1
+vt 0 1
+f 1/1 2/2 3/3 4/4
+f 5/1 8/4 7/3 6/2
+f 1/1 5/2 6/3 2/4
+f 2/1 6/2 7/3 3/4
+f 3/1 7/2 8/3 4/4
+f 4/1 8/2 5/3 1/4
+OBJ
+n=0
+while read -r scene opts; do
+    n=$((n + 1))
+    for ext in png exr; do
+        "$NBTF" render "$T/mat.nbtf" --scene "$scene" $opts -o "$T/l$n.$ext" 2>"$T/l$n.err" || bad "local render $scene $opts"
+        "$NBTF" render "$T/mat.nbtf" --server "$S" $TK --scene "$scene" $opts --wavefront 5000 \
+            --timing-json "$T/t$n.json" -o "$T/r$n.$ext" 2>"$T/r$n.err" || { bad "remote render $scene $opts"; cat "$T/r$n.err"; }
+        check "render $scene $opts .$ext: remote = local, byte for byte" cmp -s "$T/l$n.$ext" "$T/r$n.$ext"
+    done
+    cat "$T/r$n.err"
+done <<CASES
+plane --size 120x90 --tiles 3
+sphere --size 96x96 --env
+cloth --size 100x80 --light 1,-2,2.5
+obj:$T/cube.obj --size 80x80 --camera 2.5,-3,2
+CASES
+"$NBTF" render "$T/mat.nbtf" --scene "obj:$T/cube.obj" --size 80x80 --camera 2.5,-3,2 -o "$T/lo.png" 2>/dev/null
+"$NBTF" render mat --server "$S" --scene "obj:$T/cube.obj" --size 80x80 --camera 2.5,-3,2 --sync -o "$T/ro.png" 2>/dev/null
+check "render obj (--sync, by name): remote = local" cmp -s "$T/lo.png" "$T/ro.png"
+check "timing split written" grep -q '"server_s"' "$T/t1.json"
+"$NBTF" render mat --server "$S" --size 64x64 --f16 -o "$T/f16.png" 2>/dev/null
+check "render --f16 runs" test -s "$T/f16.png"
+
+# eval: two queries (0.5,0.5, wi=(0,0,1), wo=(0,0,1)) and (0.25,0.5, wi=(0,0,1), wo=(0,0,1))
+printf 'NBQ1\000\000\000\000\002\000\000\000\000\000\000\000' > "$T/q.nbq"
+printf '\000\000\000\077\000\000\000\077\000\000\000\000\000\000\000\000\000\000\200\077\000\000\000\000\000\000\000\000\000\000\200\077' >> "$T/q.nbq"
+printf '\000\000\200\076\000\000\000\077\000\000\000\000\000\000\000\000\000\000\200\077\000\000\000\000\000\000\000\000\000\000\200\077' >> "$T/q.nbq"
+check "local eval" "$NBTF" eval "$T/demo.nbtf" "$T/q.nbq" -o "$T/l.nbr"
+check "remote eval" "$NBTF" eval --server "$S" demo "$T/q.nbq" -o "$T/r.nbr"
+check "eval: remote = local, byte for byte" cmp -s "$T/l.nbr" "$T/r.nbr"
+"$NBTF" eval --server "$S" demo "$T/q.nbq" -o "$T/r16.nbr" --f16 && "$NBTF" eval "$T/demo.nbtf" "$T/q.nbq" -o "$T/l16.nbr" --f16
+check "eval --f16: remote = local" cmp -s "$T/l16.nbr" "$T/r16.nbr"
+"$NBTF" eval --server "$S" nosuch "$T/q.nbq" -o "$T/x.nbr" 2>"$T/e"
+check "eval of an unknown material fails with the server's message" grep -q "notfound.*nosuch" "$T/e"
+
+# materials, upload, download, delete
+check "materials lists demo and mat" sh -c "'$NBTF' materials --server '$S' | grep -q '^demo ' && '$NBTF' materials --server '$S' | grep -q '^mat '"
+check "materials --json" sh -c "'$NBTF' materials --server '$S' --json | grep -q '\"materials\"'"
+"$NBTF" upload "$T/demo.nbtf" --name copy --server "$S" 2>"$T/e"
+check "upload without the token: unauthorized" grep -q "unauthorized" "$T/e"
+"$NBTF" upload "$T/demo.nbtf" --name copy --server "$S" --token wrong-token-wrong-token 2>"$T/e"
+check "upload with a wrong token: unauthorized" grep -q "unauthorized" "$T/e"
+check "upload with the token" sh -c "'$NBTF' upload '$T/demo.nbtf' --name copy --server '$S' $TK | grep -q 'created material copy'"
+check "download = upload" sh -c "'$NBTF' download copy -o '$T/copy.nbtf' --server '$S' && cmp -s '$T/copy.nbtf' '$T/demo.nbtf'"
+check "delete" "$NBTF" delete copy --server "$S" $TK
+"$NBTF" delete copy --server "$S" $TK 2>"$T/e"
+check "delete again: notfound" grep -q "notfound" "$T/e"
+check "decoders" "$NBTF" decoders --server "$S"
+"$NBTF" jobs list --server "$S" $TK >"$T/o" 2>"$T/e"
+if grep -q unsupported "$T/e"; then ok "jobs list: the server's 501 comes back cleanly ($(cat "$T/e"))"
+elif [ $? -eq 0 ]; then ok "jobs list"; else bad "jobs list"; cat "$T/e"; fi
+check "jobs usage" sh -c "! '$NBTF' jobs submit --server '$S' 2>/dev/null"
+
+# a dead server: a clean failure, no hang
+kill "$pid"; wait "$pid" 2>/dev/null; pid=
+"$NBTF" materials --server "$S" 2>"$T/e"
+check "server gone: cannot connect" grep -q "cannot connect" "$T/e"
+"$NBTF" materials 2>"$T/e"
+check "no server: usage" grep -q "no server" "$T/e"
+
+echo "test_client_render.sh: $fails failed"
+[ "$fails" -eq 0 ]
