@@ -5,6 +5,7 @@
 #include <dirent.h>
 #include <errno.h>
 #include <math.h>
+#include <signal.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -99,8 +100,14 @@ static double mono_s(void) {
     return ts.tv_sec + ts.tv_nsec * 1e-9;
 }
 
+/* SIGINT/SIGTERM stop training at the next report: the run then
+ * checkpoints and writes what it has, like an expired --minutes budget. */
+static volatile sig_atomic_t stop_requested;
+static void on_signal(int sig) { (void)sig; stop_requested = 1; }
+
 static int on_progress(void *user, const nbtf_train_progress *p) {
     run_ctx *c = user;
+    if (stop_requested) return 1;
     char msg[128];
     c->last_loss = p->loss;
     snprintf(msg, sizeof msg, "step %llu  loss %.5f  %.1fM samples", (unsigned long long)p->step,
@@ -167,12 +174,19 @@ int cmd_train(int argc, char **argv) {
 
     double t0 = mono_s();
     run_ctx ctx = { .last_loss = NAN, .t0 = t0, .step0 = nbtf_train_step_count(tr) };
+    int partial = 0;
+    signal(SIGINT, on_signal);
+    signal(SIGTERM, on_signal);
     nb_progress_init(&ctx.bar, "train");
     rc = NBTF_OK;
     while (rc == NBTF_OK && nbtf_train_step_count(tr) < steps) {
         uint64_t s = nbtf_train_step_count(tr);
         uint64_t until = (s / every + 1) * every < steps ? (s / every + 1) * every : steps;
         rc = nbtf_train_run(tr, until, steps, every >= 20 ? every / 20 : 1, on_progress, &ctx);
+        if (rc == NBTF_CANCELLED && stop_requested) {
+            rc = NBTF_OK;
+            partial = 1;
+        }
         if (rc != NBTF_OK) break;
         double hold = NAN;
         if ((rc = nbtf_train_holdout(tr, &hold, NULL)) != NBTF_OK) break;
@@ -185,17 +199,16 @@ int cmd_train(int argc, char **argv) {
         nb_progress_note(&ctx.bar, "step %llu: held-out loss %.5f",
                          (unsigned long long)nbtf_train_step_count(tr), hold);
         if ((rc = nbtf_train_save(tr, ckpt)) != NBTF_OK) break;
-        if (minutes > 0 && el > minutes * 60 && nbtf_train_step_count(tr) < steps) {
-            nb_progress_done(&ctx.bar);
-            fprintf(stderr, "nbtf train: time budget spent at step %llu of %llu; checkpoint %s "
-                    "(run the same command to continue)\n",
-                    (unsigned long long)nbtf_train_step_count(tr), (unsigned long long)steps, ckpt);
-            if (log) fclose(log);
-            nbtf_train_free(tr);
-            return 0;
+        if (partial || (minutes > 0 && el > minutes * 60 && nbtf_train_step_count(tr) < steps)) {
+            partial = 1;
+            break;
         }
     }
     nb_progress_done(&ctx.bar);
+    if (rc == NBTF_OK && partial)
+        fprintf(stderr, "nbtf train: stopped at step %llu of %llu; checkpoint %s (run the same "
+                "command to continue); writing the decoder as it is now\n",
+                (unsigned long long)nbtf_train_step_count(tr), (unsigned long long)steps, ckpt);
     if (rc == NBTF_OK) rc = nbtf_decfile_save(nbtf_train_decoder(tr), out);
     if (rc == NBTF_OK && hplanes) rc = nbtf_train_save_hplanes(tr, hplanes);
     if (rc == NBTF_OK && report) {
@@ -204,9 +217,9 @@ int cmd_train(int argc, char **argv) {
         FILE *f = fopen(report, "w");
         rc = (!losses || !f) ? NBTF_IOERR : nbtf_train_holdout(tr, &mean, losses);
         if (rc == NBTF_OK) {
-            fprintf(f, "{\"tier\": \"%s\", \"steps\": %llu, \"samples_seen\": %llu, \"holdout_loss\": %.6g,\n \"materials\": {",
+            fprintf(f, "{\"tier\": \"%s\", \"steps\": %llu, \"schedule_steps\": %llu, \"samples_seen\": %llu, \"holdout_loss\": %.6g,\n \"materials\": {",
                     nbtf_tier_name(o.tier), (unsigned long long)nbtf_train_step_count(tr),
-                    (unsigned long long)nbtf_train_samples_seen(tr), mean);
+                    (unsigned long long)steps, (unsigned long long)nbtf_train_samples_seen(tr), mean);
             for (size_t i = 0; i < m; i++)
                 fprintf(f, "%s\n  \"%s\": %.6g", i ? "," : "", nbtf_train_name(tr, i), losses[i]);
             fprintf(f, "}}\n");
