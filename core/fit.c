@@ -16,8 +16,9 @@
  *            without it is fine-tuned for 15% of the stage-1 steps and the
  *            offset is kept only if it lowers the held-out loss by
  *            offset_gain (relative).
- *   stage 2  the adapter alone. The planes are frozen, so the decoder's z
- *            and u' of every sample are computed once and cached; each
+ *   stage 2  the adapter alone, on at most ADAPTER_SPT (32) training samples
+ *            per texel. The planes are frozen, so the decoder's z and the
+ *            adapter taps at u' of those samples are computed once; each
  *            Adam step is then ~100 FLOPs per sample (the loss is linear
  *            least squares in A, B).
  * Loss: mean over samples and channels of (z' - log1p(y))^2, the decoder's
@@ -43,6 +44,7 @@
 #define CHECK_FRAC 0.15              /* offset check: fine-tune steps / stage-1 steps */
 #define STEPS_TARGET 2000             /* auto batch: about this many stage-1 steps */
 #define STEPS2_TARGET 800             /* ... and stage-2 steps */
+#define ADAPTER_SPT 32                /* stage 2 uses at most this many samples per texel */
 #define CK_MAGIC "NBTFFIT"           /* checkpoint, + NUL */
 #define CK_VERSION 1
 
@@ -112,6 +114,7 @@ typedef struct {
     float *rec;                 /* kept records: q (8) + log1p target (3) */
     size_t nrec;
     u32 *train, *hold;          /* indices into rec */
+    u32 *tcnt;                  /* (T) kept records of each texel (rec is texel-sorted) */
     size_t ntrain, nhold;
     nbtf_mat_batch *b;
     float *qb, *yb, *dinp;      /* batch buffers */
@@ -155,11 +158,14 @@ static int report(fit *f) {
 /* Train / held-out split, in ascending order. Rebuilt before every
  * shuffle, so an epoch's order depends only on (seed, epoch): a resumed
  * fit sees the same batches as one that never stopped. */
+static int is_held_out(const fit *f, size_t i) {
+    return mix64(f->o.seed * 0x9E3779B97F4A7C15ull + i) % 1000000 < (u64)(f->o.holdout * 1e6);
+}
+
 static void split(fit *f) {
-    u64 thr = (u64)(f->o.holdout * 1e6);
     f->ntrain = f->nhold = 0;
     for (size_t i = 0; i < f->nrec; i++) {
-        if (mix64(f->o.seed * 0x9E3779B97F4A7C15ull + i) % 1000000 < thr) f->hold[f->nhold++] = (u32)i;
+        if (is_held_out(f, i)) f->hold[f->nhold++] = (u32)i;
         else f->train[f->ntrain++] = (u32)i;
     }
     if (f->ntrain == 0) f->train[f->ntrain++] = f->hold[--f->nhold];
@@ -214,7 +220,10 @@ static int load_samples(fit *f, nbtf_sample_src *src) {
         size_t k = NB_MIN((size_t)seen[t], spt);
         memmove(slots + n * REC, slots + t * spt * REC, k * REC * sizeof(float));
         n += k;
+        seen[t] = (u32)k;
     }
+    f->tcnt = seen;
+    seen = NULL;
     if (n == 0) {
         rc = nb_err(NBTF_INVALID, "sample set has no usable records (%llu read, %llu below the horizon)",
                     (unsigned long long)idx, (unsigned long long)f->rep->records_below);
@@ -451,23 +460,34 @@ typedef struct { u32 t[4]; float w[4]; float z[3]; } a_rec;
 
 static int fit_adapter(fit *f, nbtf_material *m) {
     a_rec *cache = NULL;
+    u32 *sel = NULL, *perm = NULL;
     float *z = NULL, *g = NULL, *d = NULL;
     nbtf_adam *adam = NULL;
     nbtf_material_layout l;
     int rc = NBTF_OK;
-    size_t B = f->o.batch, n = f->nrec;
+    size_t B = f->o.batch, n = 0;
     const nbtf_material *mm[1] = { m };
     nbtf_material_layout_get(m, &l);
+    /* 12 unknowns per texel need far fewer than 100 samples: stage 2 takes
+     * the first ADAPTER_SPT training samples of each texel (the reservoir
+     * already made them a random subset), which cuts the caching forward
+     * pass and the random memory traffic of every epoch. */
+    if ((sel = nb_malloc_array(f->nrec, sizeof(u32))) == NULL) { rc = nb_err(NBTF_NOMEM, "adapter stage"); goto done; }
+    for (size_t t = 0, i0 = 0; t < f->T; i0 += f->tcnt[t], t++)
+        for (size_t i = i0, k = 0; i < i0 + f->tcnt[t] && k < ADAPTER_SPT; i++)
+            if (!is_held_out(f, i)) { sel[n++] = (u32)i; k++; }
+    if (n == 0) sel[n++] = f->train[0];
     /* Adam moves each parameter by about lr per step, so what matters is
      * the step count, not the batch: aim at STEPS2_TARGET steps. */
-    size_t B2 = (size_t)((double)f->ntrain * NB_MAX(f->o.epochs_adapter, 1) / STEPS2_TARGET);
+    size_t B2 = (size_t)((double)n * NB_MAX(f->o.epochs_adapter, 1) / STEPS2_TARGET);
     B2 = NB_MIN(NB_MAX(B2, (size_t)1024), (size_t)65536);
-    B2 = NB_MIN(B2, f->ntrain);
+    B2 = NB_MIN(B2, n);
     cache = nb_malloc_array(n, sizeof *cache);
+    perm = nb_malloc_array(n, sizeof(u32));
     z = nb_malloc_array(B, 3 * sizeof(float));
     g = nb_aligned_alloc(64, l.n_adapter * sizeof(float));
     d = nb_malloc_array(B2, 12 * sizeof(float));
-    if (!cache || !z || !g || !d) { rc = nb_err(NBTF_NOMEM, "adapter stage cache (%zu samples)", n); goto done; }
+    if (!cache || !perm || !z || !g || !d) { rc = nb_err(NBTF_NOMEM, "adapter stage cache (%zu samples)", n); goto done; }
     f->pr.stage = 2;
     f->pr.epoch = 0;
     f->pr.epochs = f->o.epochs_adapter;
@@ -475,7 +495,7 @@ static int fit_adapter(fit *f, nbtf_material *m) {
     for (size_t k0 = 0; k0 < n; k0 += B) {
         size_t nb = NB_MIN(B, n - k0);
         #pragma omp parallel for schedule(static) num_threads(nbtf_get_threads())
-        for (size_t k = 0; k < nb; k++) memcpy(f->qb + 8 * k, f->rec + (k0 + k) * REC, 8 * sizeof(float));
+        for (size_t k = 0; k < nb; k++) memcpy(f->qb + 8 * k, f->rec + (size_t)sel[k0 + k] * REC, 8 * sizeof(float));
         if ((rc = nbtf_mat_batch_fwd(f->b, mm, 1, NULL, f->qb, nb)) != NBTF_OK) goto done;
         if ((rc = nbtf_decoder_forward(f->dec, nbtf_mat_batch_inp(f->b), z, nb)) != NBTF_OK) goto done;
         const float *uvp = nbtf_mat_batch_uvp(f->b);
@@ -494,22 +514,29 @@ static int fit_adapter(fit *f, nbtf_material *m) {
     nbtf_adam_cfg cfg = nbtf_adam_defaults();
     cfg.weight_decay = 0;
     if ((rc = nbtf_adam_new(l.n_adapter, cfg, &adam)) != NBTF_OK) goto done;
-    size_t per_epoch = (f->ntrain + B2 - 1) / B2;
+    size_t per_epoch = (n + B2 - 1) / B2;
     uint64_t S = (uint64_t)per_epoch * f->o.epochs_adapter, s = 0;
     float *A = nbtf_material_params(m) + l.adapter;
     for (int e = 0; e < f->o.epochs_adapter; e++) {
-        shuffle(f, f->o.seed ^ (0xada0000ull + e));
+        /* positions into sel/cache, identity then a seeded shuffle */
+        u64 rs = f->o.seed ^ (0xada0000ull + e);
+        for (size_t i = 0; i < n; i++) perm[i] = (u32)i;
+        for (size_t i = n; i > 1; i--) {
+            rs = mix64(rs);
+            size_t j = (size_t)(rs % i);
+            u32 t = perm[i - 1]; perm[i - 1] = perm[j]; perm[j] = t;
+        }
         double eloss = 0;
-        for (size_t k0 = 0; k0 < f->ntrain; k0 += B2, s++) {
-            size_t nb = NB_MIN(B2, f->ntrain - k0);
+        for (size_t k0 = 0; k0 < n; k0 += B2, s++) {
+            size_t nb = NB_MIN(B2, n - k0);
             double bl = 0;
             float sc = 2.0f / (3.0f * nb);
             /* per sample, in parallel: z' and dL/d(A, B) (12) ... */
             #pragma omp parallel for schedule(static) reduction(+:bl) num_threads(nbtf_get_threads()) if (nb >= 8192)
             for (size_t k = 0; k < nb; k++) {
-                size_t i = f->train[k0 + k];
+                size_t i = perm[k0 + k];
                 const a_rec *c = cache + i;
-                const float *y = f->rec + i * REC + 8;
+                const float *y = f->rec + (size_t)sel[i] * REC + 8;
                 float a[12] = { 0 }, *dk = d + 12 * k;
                 for (int j = 0; j < 4; j++) {
                     const float *Aj = A + (size_t)c->t[j] * 12;
@@ -526,7 +553,7 @@ static int fit_adapter(fit *f, nbtf_material *m) {
             /* ... then the scatter, serial and in order (deterministic) */
             memset(g, 0, l.n_adapter * sizeof(float));
             for (size_t k = 0; k < nb; k++) {
-                const a_rec *c = cache + f->train[k0 + k];
+                const a_rec *c = cache + perm[k0 + k];
                 const float *dk = d + 12 * k;
                 for (int j = 0; j < 4; j++) {
                     float *gj = g + (size_t)c->t[j] * 12, w = c->w[j];
@@ -539,11 +566,11 @@ static int fit_adapter(fit *f, nbtf_material *m) {
             f->pr.loss = bl / (3.0 * nb);
         }
         f->pr.epoch = e + 1;
-        f->pr.loss = eloss / (3.0 * f->ntrain);
+        f->pr.loss = eloss / (3.0 * n);
         if ((rc = report(f)) != NBTF_OK) goto done;
     }
 done:
-    nb_free(cache); nb_free(z); nb_free(g); nb_free(d);
+    nb_free(cache); nb_free(sel); nb_free(perm); nb_free(z); nb_free(g); nb_free(d);
     nbtf_adam_free(adam);
     return rc;
 }
@@ -705,7 +732,7 @@ done:
     pfit_free(&q);
     nbtf_mat_batch_free(f.b);
     nb_free(f.qb); nb_free(f.yb); nb_free(f.dinp);
-    nb_free(f.rec); nb_free(f.train); nb_free(f.hold);
+    nb_free(f.rec); nb_free(f.train); nb_free(f.hold); nb_free(f.tcnt);
     if (rc == NBTF_OK) *out = m; else nbtf_material_free(m);
     return rc;
 }
