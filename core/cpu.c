@@ -6,6 +6,7 @@
  * fault on the first zmm instruction. NBTF_ISA=ref|avx2|avx512 forces a
  * table; a value that is unknown, or not supported here, falls back to the
  * best supported table and nbtf_isa_note() says why. */
+#include <pthread.h>
 #include <stdatomic.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -25,8 +26,9 @@ enum { F_AVX2 = 1, F_AVX512 = 2 };
 
 static const nb_kern *_Atomic active;
 static int threads;
-static char note[160];
-static int feats = -1;
+static char note[160];            /* written once, under init_once */
+static int feats;
+static pthread_once_t once = PTHREAD_ONCE_INIT;
 
 #ifdef NB_X86
 static unsigned long long xgetbv0(void) {
@@ -58,13 +60,16 @@ static int probe(void) {
     return f;
 }
 
+static void init_once(void);
+static void brand(void);
+
 static int features(void) {
-    if (feats < 0) feats = probe();
+    pthread_once(&once, init_once);
     return feats;
 }
 
-const nb_kern *nb_kern_lookup(const char *name) {
-    int f = features();
+/* the table for name if probed features allow it (no init: init_once uses it) */
+static const nb_kern *lookup(const char *name, int f) {
     if (!strcmp(name, "ref")) return &nb_kern_ref;
     const nb_kern *k = NULL;
     if (!strcmp(name, "avx2") && (f & F_AVX2)) k = &nb_kern_avx2;
@@ -72,9 +77,13 @@ const nb_kern *nb_kern_lookup(const char *name) {
     return k && k->gemm ? k : NULL;         /* a table without kernels is not built here */
 }
 
-static const nb_kern *best(void) {
-    const nb_kern *k = nb_kern_lookup("avx512");
-    if (!k) k = nb_kern_lookup("avx2");
+const nb_kern *nb_kern_lookup(const char *name) {
+    return lookup(name, features());
+}
+
+static const nb_kern *best(int f) {
+    const nb_kern *k = lookup("avx512", f);
+    if (!k) k = lookup("avx2", f);
     return k ? k : &nb_kern_ref;
 }
 
@@ -82,25 +91,32 @@ static int known(const char *s) {
     return !strcmp(s, "ref") || !strcmp(s, "avx2") || !strcmp(s, "avx512");
 }
 
-int nbtf_init(void) {
-    if (atomic_load(&active)) return NBTF_OK;
+/* Probe once per process (pthread_once: nbtf_init may race from several
+ * threads); the environment is read here and only here. */
+static void init_once(void) {
     const char *env = getenv("NBTF_ISA");
     const nb_kern *k = NULL;
+    feats = probe();
+    brand();
     note[0] = 0;
     if (env && env[0]) {
         if (!known(env))
             snprintf(note, sizeof note, "NBTF_ISA=%.32s is unknown (ref|avx2|avx512)", env);
-        else if (!(k = nb_kern_lookup(env)))
+        else if (!(k = lookup(env, feats)))
             snprintf(note, sizeof note, "NBTF_ISA=%.32s is not supported by this CPU/OS", env);
     }
     if (!k) {
-        k = best();
+        k = best(feats);
         if (note[0]) {
             size_t l = strlen(note);
             snprintf(note + l, sizeof note - l, "; using %s", k->name);
         }
     }
     atomic_store(&active, k);
+}
+
+int nbtf_init(void) {
+    pthread_once(&once, init_once);
     return NBTF_OK;
 }
 
@@ -131,23 +147,26 @@ const nb_kern *nb_kern_active(void) {
 
 const char *nbtf_isa_name(void) { return nb_kern_active()->name; }
 
-const char *nbtf_cpu_model(void) {
-    static char model[49];
+static char model[49];            /* the CPU brand string, set by init_once */
+
+static void brand(void) {
 #ifdef NB_X86
-    if (!model[0]) {
-        unsigned r[12] = {0};
-        if (__get_cpuid_max(0x80000000u, NULL) >= 0x80000004u) {
-            for (unsigned i = 0; i < 3; i++)
-                __cpuid(0x80000002u + i, r[4*i], r[4*i+1], r[4*i+2], r[4*i+3]);
-            memcpy(model, r, 48);
-            model[48] = 0;
-        }
-        char *s = model;                    /* trim leading and trailing blanks */
-        while (*s == ' ') s++;
-        memmove(model, s, strlen(s) + 1);
-        for (size_t l = strlen(model); l && model[l-1] == ' '; l--) model[l-1] = 0;
+    unsigned r[12] = {0};
+    if (__get_cpuid_max(0x80000000u, NULL) >= 0x80000004u) {
+        for (unsigned i = 0; i < 3; i++)
+            __cpuid(0x80000002u + i, r[4*i], r[4*i+1], r[4*i+2], r[4*i+3]);
+        memcpy(model, r, 48);
+        model[48] = 0;
     }
+    char *s = model;                        /* trim leading and trailing blanks */
+    while (*s == ' ') s++;
+    memmove(model, s, strlen(s) + 1);
+    for (size_t l = strlen(model); l && model[l-1] == ' '; l--) model[l-1] = 0;
 #endif
+}
+
+const char *nbtf_cpu_model(void) {
+    nbtf_init();
     return model[0] ? model : "unknown";
 }
 
