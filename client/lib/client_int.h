@@ -68,6 +68,7 @@ typedef struct {
     char path[512];             /* below the base URL, already escaped */
     const char *ctype;          /* request body type, or NULL */
     const char *accept;         /* Accept header, or NULL */
+    int expect;                 /* send "Expect: 100-continue" (job uploads) */
     nc_seg seg[NC_MAX_SEGS];    /* body from memory, in pieces (no copy) */
     int nseg;
     FILE *file;                 /* or a body streamed from a file */

@@ -167,7 +167,10 @@ static int setup(nbtfc_conn *c, nc_xfer *x, struct curl_slist **hl, void **ctx, 
     curl_easy_setopt(h, CURLOPT_WRITEFUNCTION, on_write);
     curl_easy_setopt(h, CURLOPT_WRITEDATA, ctx);
     for (struct curl_slist *s = c->hdrs; s; s = s->next)
-        if (!(l = curl_slist_append(l, s->data))) goto nomem;
+        if (!(x->expect && !strcmp(s->data, "Expect:")) && !(l = curl_slist_append(l, s->data))) goto nomem;
+    /* a job upload may be gigabytes: let the server refuse it (full queue,
+     * bad option) before the body is sent, at the price of one round trip */
+    if (x->expect && !(l = curl_slist_append(l, "Expect: 100-continue"))) goto nomem;
     if (x->ctype) {
         snprintf(line, sizeof line, "Content-Type: %s", x->ctype);
         if (!(l = curl_slist_append(l, line))) goto nomem;

@@ -52,6 +52,7 @@ int nbtfc_job_submit_file(nbtfc_conn *c, const char *material, const char *path,
     x.ctype = nbs ? "application/octet-stream" : "application/x-tar";
     x.file = f;
     x.file_len = (uint64_t)st.st_size;
+    x.expect = 1;
     rc = job_request(c, &x, out);
     fclose(f);
     return rc;

@@ -200,8 +200,7 @@ int nbtfc_req_done(const nbtfc_req *r);
 int nbtfc_req_wait(nbtfc_req *r, nbtfc_timing *t);
 
 /* ---- fit jobs (issue 7; PROTOCOL.md §4.8: long-running operations) ----
- * Until the server implements jobs these return its NBTFC_UNSUPPORTED
- * (501) with its message. */
+ * A server without jobs answers 501: NBTFC_UNSUPPORTED with its message. */
 enum nbtfc_job_state {
     NBTFC_JOB_UNKNOWN = 0, NBTFC_JOB_QUEUED, NBTFC_JOB_RUNNING,
     NBTFC_JOB_SUCCEEDED, NBTFC_JOB_FAILED, NBTFC_JOB_CANCELLED,
@@ -222,11 +221,15 @@ typedef struct {
     char error_detail[256];
 } nbtfc_job;
 
-/* Submits a fit: the input file is streamed (never read whole: sample sets
- * can be gigabytes). An NBS1 sample set is a compression job; anything else
+/* Submits a fit: POST /v1/jobs?kind=compress|acquire&material=NAME&PARAMS
+ * with the input file as the body, streamed (never read whole: sample sets
+ * can be gigabytes), sent after "Expect: 100-continue" so that a bad option
+ * or a full queue (429, retried per nbtfc_opts, then NBTFC_BUSY) is refused
+ * before the upload. An NBS1 sample set is a compression job; anything else
  * is sent as a capture-set archive (application/x-tar) for acquisition.
- * params: extra query parameters ("epochs=4&tier=small"), or NULL.
- * material: the name of the material the job will store. */
+ * params: the fit options as a query string ("epochs=4&decoder=small"), or
+ * NULL. material: the name of the material the job will store. The reply
+ * (202) is the job as accepted. */
 int nbtfc_job_submit_file(nbtfc_conn *c, const char *material, const char *path,
                           const char *params, nbtfc_job *out);
 int nbtfc_job_get(nbtfc_conn *c, const char *id, nbtfc_job *out);
