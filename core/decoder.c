@@ -381,7 +381,8 @@ int nbtf_decoder_fwd_bwd(const nbtf_decoder *d, const float *inp, size_t N,
             const float *in = inp + n0*NBTF_DEC_IN;
             fwd_block(d, k, in, nb, s.z, &s, 1);
             grad(user, n0, nb, s.z, s.dz);
-            bwd_block(d, k, in, nb, &s, dinp ? dinp + n0*NBTF_DEC_IN : NULL, dp);
+            if (dinp || dp)              /* neither: a loss evaluation, no backward */
+                bwd_block(d, k, in, nb, &s, dinp ? dinp + n0*NBTF_DEC_IN : NULL, dp);
         }
         if (dpt) {                       /* implicit barrier above; reduce by slices */
             #pragma omp for schedule(static)
