@@ -78,7 +78,13 @@ static inline float nbtf_z_to_rho(float z) { return z > 0.0f ? __builtin_expm1f(
  * this CPU/OS lacks it (the active table is then unchanged). It is
  * process-wide; do not call it while other threads evaluate.
  * nbtf_isa_note is "" or why NBTF_ISA was not honoured.
- * nbtf_cpu_model is the CPU's brand string (static). */
+ * nbtf_cpu_model is the CPU's brand string (static).
+ *
+ * Numerics across tables: the vector tables use FMA and the reference does
+ * not, so outputs differ by a few ulp per summed term (tests/unit state
+ * the tolerances: 2e-5 of the output scale for z, 1e-4 for gradients).
+ * Within one table, forward z and dinp are bitwise independent of the
+ * thread count and of the batch a query is part of. */
 int         nbtf_isa_set(const char *name);
 int         nbtf_isa_supported(const char *name);  /* 1 if usable here */
 const char *nbtf_isa_note(void);
