@@ -1,5 +1,4 @@
-/* h_health.c -- /healthz, /readyz, /metrics, /v1/info, and the routes
- * reserved for fit jobs (issue 7), which answer 501 until jobs land. */
+/* h_health.c -- /healthz, /readyz, /metrics, /v1/info. */
 #include <string.h>
 #include "nbtfd.h"
 
@@ -37,9 +36,4 @@ int h_info(nb_req *r) {
         "store", nb_store_dir(), "limits", lim, "memory", mem, "auth", cfg.token_file[0] != 0,
         "uptime_s", nb_uptime(), "queries_evaluated", (json_int_t)nb_metrics_queries());
     return nb_reply_json(r, 200, j);
-}
-
-int h_jobs(nb_req *r) {
-    return nb_reply_err(r, NBTF_UNSUPPORTED, "fit jobs are not implemented by this server yet "
-                        "(the routes are reserved: PROTOCOL.md §4.8)");
 }

@@ -60,7 +60,9 @@ static enum MHD_Result begin(nb_req *r) {
         nb_err(NBTF_BUSY, "the server is shutting down");
         fail(r, NBTF_BUSY, 0);
     } else if ((rc = nb_auth_check(r)) != NBTF_OK) fail(r, rc, 0);
+    else if ((rc = nb_stream_open(r)) != NBTF_OK) fail(r, rc, r->fail_status);
     if (r->head) r->mbit = M_GET;
+    if (r->sink.write) return MHD_YES;      /* streamed: no buffer, the sink's own limits */
     if (!r->fail_rc && (r->route->fn == h_material_eval || r->route->fn == h_eval_multi ||
                         r->route->fn == h_v2_infer)) {
         r->incoming = 1;
@@ -132,11 +134,12 @@ static enum MHD_Result on_request(void *cls, struct MHD_Connection *conn, const 
                 return MHD_NO;
             }
             rc = NBTF_OK;
-            if (!r->body_started) {
+            if (r->sink.write) rc = r->sink.write(r->sink.ctx, data, *size);
+            else if (!r->body_started) {
                 rc = nb_body_init(&r->body, 0, is_json(r) ? cfg.json_body_max : cfg.body_max);
                 r->body_started = 1;
             }
-            if (rc == NBTF_OK) rc = nb_body_append(&r->body, data, *size);
+            if (rc == NBTF_OK && !r->sink.write) rc = nb_body_append(&r->body, data, *size);
             if (rc != NBTF_OK) { fail(r, rc, 0); nb_body_free(&r->body); }
         } else if (nb_now() - r->t0 > cfg.request_timeout_s) {
             return MHD_NO;      /* discarding, but too slowly: stop reading */
@@ -164,6 +167,7 @@ static void on_completed(void *cls, struct MHD_Connection *conn, void **con_cls,
                (unsigned long long)r->bytes_out, dt * 1e3,
                toe == MHD_REQUEST_TERMINATED_COMPLETED_OK ? "" : " (connection closed early)");
     nb_body_free(&r->body);
+    if (r->sink.close) r->sink.close(r->sink.ctx);
     free(r);
     *con_cls = NULL;
     atomic_fetch_sub(&inflight, 1);

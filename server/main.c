@@ -14,6 +14,7 @@
 #include <string.h>
 #include <unistd.h>
 #include "nbtfd.h"
+#include "jobs.h"
 
 static double t_start;
 double nb_uptime(void) { return nb_now() - t_start; }
@@ -110,6 +111,7 @@ int main(int argc, char **argv) {
 
     if ((rc = nb_store_open(cfg.store, cfg.demo)) != NBTF_OK) return die("store", rc);
     if ((rc = nb_sched_start()) != NBTF_OK) return die("scheduler", rc);
+    if ((rc = nb_jobs_start()) != NBTF_OK) { nb_sched_stop(); return die("jobs", rc); }
     if ((rc = nb_http_start()) != NBTF_OK) { nb_sched_stop(); return die("http", rc); }
     nb_log("nbtfd %s listening on %s (port %d), store %s, isa %s, %d threads, auth %s",
            NBTFD_VERSION, cfg.listen, nb_http_port(), cfg.store, nbtf_isa_name(), nbtf_get_threads(),
@@ -128,6 +130,7 @@ int main(int argc, char **argv) {
         break;
     }
     nb_http_quiesce();
+    nb_jobs_stop();
     nb_http_stop();
     nb_sched_stop();
     nb_store_close();

@@ -35,6 +35,8 @@ typedef struct {
     size_t batch_max, batch_min;
     int batch_delay_us, workers, threads, eval_timeout_s;
     size_t mem_budget;
+    int jobs_workers, jobs_queue_max, jobs_threads, jobs_nice;    /* jobs.c */
+    size_t jobs_input_max;
 } nb_config;
 extern nb_config cfg;
 
@@ -71,6 +73,19 @@ enum { M_GET = 1, M_PUT = 2, M_POST = 4, M_DELETE = 8, M_HEAD = 16 };
 typedef struct nb_req nb_req;
 typedef int (*nb_handler)(nb_req *r);
 
+/* A body taken as a stream instead of a buffer (job inputs can be
+ * gigabytes): nb_stream_open (h_jobs.c) sets r->sink for the routes that
+ * stream, before any byte is read; http.c then hands it each chunk as it
+ * arrives and calls close from the request-completed hook unless the
+ * handler took ownership (set close to NULL). nb_stream_open may preset
+ * r->fail_status (429) with its error. */
+typedef struct {
+    int (*write)(void *ctx, const void *d, size_t n);
+    void (*close)(void *ctx);
+    void *ctx;
+} nb_sink;
+int nb_stream_open(nb_req *r);
+
 typedef struct {
     const char *pattern;        /* '*' captures one segment without '/' or ':' */
     unsigned methods;           /* M_* accepted */
@@ -89,6 +104,7 @@ struct nb_req {
     char param[NB_MAX_PARAMS][NB_NAME_MAX + 32];
     int nparam;
     nb_body body;
+    nb_sink sink;               /* streamed body (nb_stream_open), else body */
     int body_started;
     int fail_rc;                /* set while reading: answered on the last call */
     int fail_status;            /* HTTP status when not the table's (405) */

@@ -1,0 +1,767 @@
+/* jobs.c -- the fit-job queue (jobs.h, PROTOCOL.md §4.8): records and their
+ * persistence, recovery at start, the worker threads and the state machine
+ *   queued -> running -> succeeded | failed | cancelled
+ * (running -> queued only across a restart).
+ *
+ * Crash safety rests on three orderings:
+ *   1. submit: input fsynced and renamed, then job.json (temp, fsync,
+ *      rename, fsync folder), then fsync of STORE/jobs -- then the 202;
+ *   2. success: the material is committed through the store (temp, fsync,
+ *      rename, fsync), then job.json says succeeded, then the input and
+ *      checkpoint go -- a crash between the first two reruns the job from
+ *      its last checkpoint and stores the same material again;
+ *   3. a job.json write snapshots the job under the queue lock while it
+ *      holds the write lock, so the last write is always the latest state.
+ *
+ * Fits must not starve evaluation: a worker lowers its own priority
+ * (setpriority on its thread id; the OpenMP team it then creates inherits
+ * it) and sets its OpenMP thread budget (omp_set_num_threads is per
+ * thread, and nbtf_get_threads follows it while eval.threads is 0). */
+#include <dirent.h>
+#include <errno.h>
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/resource.h>
+#include <sys/stat.h>
+#include <sys/syscall.h>
+#include <time.h>
+#include <unistd.h>
+#ifdef _OPENMP
+#include <omp.h>
+#endif
+#include "jobs.h"
+
+#define RECORD "job.json"
+#define CHECKPOINT "checkpoint.nbck"
+#define PERSIST_EVERY_S 2.0     /* progress reaches job.json at most this often */
+#define WORKERS_MAX 64
+
+/* One job. Fields below `state` change under J.mu; spec and opts are fixed
+ * once the job is queued. Freed only by DELETE (finished jobs) or at stop. */
+typedef struct nb_job {
+    char id[NB_JOB_ID_MAX];
+    nb_job_spec spec;
+    json_t *opts;                   /* normalised options, as persisted */
+    enum nb_job_state state;
+    double created, started, finished;      /* wall clock, 0: not yet */
+    uint64_t input_bytes, input_records;
+    int attempts;                   /* times a worker started it */
+    char recovery[16];              /* "", "resumed", "restarted" */
+    int resumed_epoch;              /* -1: not resumed */
+    char stage[16];
+    int epoch, epochs;
+    double progress, loss, eta_s;   /* eta < 0: unknown */
+    double run_s;                   /* running time of earlier attempts */
+    double t_attempt;               /* monotonic start of this attempt */
+    double frac0;                   /* progress when this attempt began stage 1 */
+    int frac0_set;
+    uint64_t records_read;
+    int cancel;                     /* requested by the client */
+    int err_rc;
+    char err_detail[400];
+    json_t *response;               /* succeeded */
+    double persisted;               /* monotonic time of the last progress write */
+    struct nb_job *next;            /* sorted by id */
+} nb_job;
+
+static struct {
+    pthread_mutex_t mu, wmu;        /* the queue; job.json writes */
+    pthread_cond_t cv;
+    nb_job *jobs;
+    int reserved;                   /* uploads in progress */
+    int stopping;
+    pthread_t th[WORKERS_MAX];
+    int nth;
+    char dir[1100];                 /* STORE/jobs */
+    unsigned long long last_ms;
+} J = { .mu = PTHREAD_MUTEX_INITIALIZER, .wmu = PTHREAD_MUTEX_INITIALIZER, .cv = PTHREAD_COND_INITIALIZER };
+
+static const char *state_name[] = { "queued", "running", "succeeded", "failed", "cancelled" };
+
+static double wall_now(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_REALTIME, &ts);
+    return ts.tv_sec + ts.tv_nsec * 1e-9;
+}
+
+static json_t *rfc3339(double t) {
+    char b[40];
+    time_t s = (time_t)t;
+    struct tm tm;
+    if (t <= 0) return json_null();
+    gmtime_r(&s, &tm);
+    strftime(b, sizeof b, "%Y-%m-%dT%H:%M:%SZ", &tm);
+    return json_string(b);
+}
+
+static int finished_state(enum nb_job_state s) { return s >= NB_JOB_SUCCEEDED; }
+
+static nb_job *find(const char *id) {
+    for (nb_job *j = J.jobs; j; j = j->next)
+        if (!strcmp(j->id, id)) return j;
+    return NULL;
+}
+
+static void insert(nb_job *j) {
+    nb_job **pp = &J.jobs;
+    while (*pp && strcmp((*pp)->id, j->id) < 0) pp = &(*pp)->next;
+    j->next = *pp;
+    *pp = j;
+}
+
+static void job_free(nb_job *j) {
+    if (!j) return;
+    json_decref(j->opts);
+    json_decref(j->response);
+    free(j);
+}
+
+/* STORE/jobs/ID/FILE, or the folder itself for file "" */
+static void job_path(const char *id, const char *file, char *out, size_t cap) {
+    snprintf(out, cap, "%s/%s%s%s", J.dir, id, *file ? "/" : "", file);
+}
+
+static double elapsed(const nb_job *j) {
+    return j->run_s + (j->state == NB_JOB_RUNNING && j->t_attempt > 0 ? nb_now() - j->t_attempt : 0);
+}
+
+static json_t *error_json(int rc, const char *detail) {
+    return json_pack("{s:i, s:s, s:s, s:s}", "code", rc, "error", nbtf_errname(rc),
+                     "hint", nbtf_errstr(rc), "detail", detail);
+}
+
+/* The resource of PROTOCOL.md §4.8 (lock held). */
+static json_t *resource(const nb_job *j) {
+    json_t *md = json_pack("{s:s, s:s, s:s, s:s, s:s, s:i, s:i, s:f, s:f, s:f, s:o, s:o, s:o, s:o, "
+                           "s:i, s:s, s:I, s:I, s:I, s:O}",
+        "state", state_name[j->state], "kind", j->spec.kind == NB_JOB_ACQUIRE ? "acquire" : "compress",
+        "material", j->spec.material, "decoder", j->spec.decoder, "stage", j->stage,
+        "epoch", j->epoch, "epochs", j->epochs, "progress", j->progress, "loss", j->loss,
+        "elapsed_s", elapsed(j), "eta_s", j->eta_s >= 0 ? json_real(j->eta_s) : json_null(),
+        "created", rfc3339(j->created), "started", rfc3339(j->started), "finished", rfc3339(j->finished),
+        "attempts", j->attempts, "recovery", j->recovery, "resumed_from_epoch", (json_int_t)j->resumed_epoch,
+        "input_bytes", (json_int_t)j->input_bytes, "input_records", (json_int_t)j->input_records,
+        "options", j->opts);
+    char name[NB_JOB_ID_MAX + 8];
+    snprintf(name, sizeof name, "jobs/%s", j->id);
+    json_t *o = json_pack("{s:s, s:b, s:o}", "name", name, "done", finished_state(j->state), "metadata", md);
+    if (j->state == NB_JOB_SUCCEEDED && j->response) json_object_set(o, "response", j->response);
+    else if (j->state == NB_JOB_FAILED || j->state == NB_JOB_CANCELLED)
+        json_object_set_new(o, "error", error_json(j->err_rc, j->err_detail));
+    return o;
+}
+
+/* What job.json holds (lock held): enough to rebuild the job exactly. */
+static char *record_text(const nb_job *j) {
+    json_t *o = json_pack("{s:s, s:s, s:O, s:s, s:f, s:f, s:f, s:I, s:I, s:i, s:s, s:i, "
+                          "s:{s:s, s:i, s:i, s:f, s:f, s:f}}",
+        "format", "nbtf-job-1", "id", j->id, "options", j->opts, "state", state_name[j->state],
+        "created", j->created, "started", j->started, "finished", j->finished,
+        "input_bytes", (json_int_t)j->input_bytes, "input_records", (json_int_t)j->input_records,
+        "attempts", j->attempts, "recovery", j->recovery, "resumed_from_epoch", j->resumed_epoch,
+        "progress", "stage", j->stage, "epoch", j->epoch, "epochs", j->epochs,
+        "progress", j->progress, "loss", j->loss, "run_s", elapsed(j));
+    if (!o) return NULL;
+    if (j->response) json_object_set(o, "response", j->response);
+    if (j->err_rc) json_object_set_new(o, "error", error_json(j->err_rc, j->err_detail));
+    char *s = json_dumps(o, JSON_INDENT(1) | JSON_REAL_PRECISION(17));
+    json_decref(o);
+    return s;
+}
+
+static int write_text(const char *id, const char *text) {
+    char tmp[1400], dst[1400], dir[1300];
+    FILE *f;
+    int rc = NBTF_OK;
+    job_path(id, "", dir, sizeof dir);
+    job_path(id, RECORD ".tmp", tmp, sizeof tmp);
+    job_path(id, RECORD, dst, sizeof dst);
+    if ((f = fopen(tmp, "w")) == NULL) return nb_err(NBTF_IOERR, "create %s: %s", tmp, strerror(errno));
+    if (fputs(text, f) < 0 || fflush(f) != 0 || fsync(fileno(f)) != 0)
+        rc = nb_err(NBTF_IOERR, "write %s: %s", tmp, strerror(errno));
+    if (fclose(f) != 0 && rc == NBTF_OK) rc = nb_err(NBTF_IOERR, "close %s", tmp);
+    if (rc == NBTF_OK && rename(tmp, dst) != 0) rc = nb_err(NBTF_IOERR, "rename %s: %s", dst, strerror(errno));
+    if (rc == NBTF_OK) rc = nb_fsync_dir(dir);
+    if (rc != NBTF_OK) unlink(tmp);
+    return rc;
+}
+
+/* Writes the job's current state (ordering 3 above). */
+static int persist(const char *id) {
+    char *text = NULL;
+    int rc;
+    pthread_mutex_lock(&J.wmu);
+    pthread_mutex_lock(&J.mu);
+    nb_job *j = find(id);
+    if (j) { text = record_text(j); j->persisted = nb_now(); }
+    pthread_mutex_unlock(&J.mu);
+    if (!j) rc = NBTF_OK;       /* deleted meanwhile */
+    else if (!text) rc = nb_err(NBTF_NOMEM, "job record");
+    else rc = write_text(id, text);
+    pthread_mutex_unlock(&J.wmu);
+    free(text);
+    if (rc != NBTF_OK) nb_log("job %s: cannot persist: %s", id, nbtf_errdetail());
+    return rc;
+}
+
+/* The input and checkpoint of a finished job (it keeps only job.json). */
+static void drop_files(const char *id) {
+    static const char *files[] = { "input.nbs", "input.tar", "input.nbs.part", "input.tar.part",
+                                   CHECKPOINT, CHECKPOINT ".tmp", RECORD ".tmp" };
+    char p[1400];
+    for (size_t i = 0; i < NB_COUNTOF(files); i++) {
+        job_path(id, files[i], p, sizeof p);
+        unlink(p);
+    }
+}
+
+/* ---- running a fit ---- */
+
+typedef struct { nb_job *j; uint64_t count; } run_ctx;
+
+static int on_progress(void *user, const nbtf_fit_progress *p) {
+    run_ctx *c = user;
+    nb_job *j = c->j;
+    static const char *stages[] = { "loading", "planes", "adapter", "offset_check" };
+    double frac;
+    int stop, due;
+    /* one fraction for the whole fit, as `nbtf compress` shows it: reading
+     * ~2%, planes (+ offset check) ~90%, adapter ~8% (cached z, cheap) */
+    if (p->stage == 0) frac = 0.02 * (c->count ? (double)p->records_read / c->count : 0);
+    else if (p->stage == 2) frac = 0.92 + 0.08 * (p->epochs ? (double)p->epoch / p->epochs : 0);
+    else frac = 0.02 + 0.9 * (p->steps ? (double)p->step / p->steps : 0);
+    frac = NB_MIN(NB_MAX(frac, 0.0), 0.99);
+    pthread_mutex_lock(&J.mu);
+    due = strcmp(j->stage, stages[p->stage & 3]) != 0;
+    snprintf(j->stage, sizeof j->stage, "%s", stages[p->stage & 3]);
+    int ep = p->stage == 1 || p->stage == 3 ? NB_MIN(p->epoch + 1, NB_MAX(p->epochs, 1)) : p->epoch;
+    due |= ep != j->epoch;
+    j->epoch = ep;
+    j->epochs = p->epochs;
+    j->loss = p->loss;
+    j->records_read = p->records_read;
+    if (p->stage == 1 && !j->frac0_set) {
+        /* a resumed fit starts stage 1 past its checkpointed epochs */
+        j->frac0 = frac;
+        j->frac0_set = 1;
+        if (!strcmp(j->recovery, "resumed") && j->resumed_epoch < 0) j->resumed_epoch = p->epoch;
+    }
+    j->progress = frac;
+    double t = nb_now() - j->t_attempt, done = j->frac0_set ? frac - j->frac0 : frac;
+    j->eta_s = done > 0.02 && t > 0.5 ? t / done * (1 - frac) : -1;
+    stop = j->cancel || J.stopping;
+    due = due && nb_now() - j->persisted > PERSIST_EVERY_S;
+    pthread_mutex_unlock(&J.mu);
+    if (due) persist(j->id);
+    return stop;
+}
+
+static int nbs_read(void *user, float *rec, size_t max, size_t *got) {
+    return nbtf_nbs_read(user, rec, max, got);
+}
+
+/* Fits, then commits the material through the store. *resp on success. */
+static int run_compress(nb_job *j, json_t **resp) {
+    char in[1400], ck[1400];
+    nbtf_decoder *dec = NULL;
+    nbtf_nbs_reader *r = NULL;
+    nbtf_material *m = NULL;
+    nbtf_fit_report rep;
+    void *buf = NULL;
+    size_t len = 0;
+    json_t *info = NULL;
+    int rc, created = 0;
+    run_ctx ctx = { j, j->input_records };
+    job_path(j->id, "input.nbs", in, sizeof in);
+    job_path(j->id, CHECKPOINT, ck, sizeof ck);
+    if ((rc = nb_job_decoder_load(j->spec.decoder, &dec)) != NBTF_OK) goto done;
+    for (int attempt = 0; attempt < 2; attempt++) {
+        uint32_t W, H;
+        uint64_t count;
+        if ((rc = nbtf_nbs_open(in, &r)) != NBTF_OK) goto done;
+        nbtf_nbs_header(r, &W, &H, &count);
+        nbtf_sample_src src = { W, H, count, nbs_read, r };
+        nbtf_fit_opts o = j->spec.fit;
+        int resume = access(ck, F_OK) == 0;
+        o.checkpoint = ck;
+        o.resume = resume ? ck : NULL;
+        o.progress = on_progress;
+        o.progress_user = &ctx;
+        rc = nbtf_fit(dec, &src, &o, &m, &rep);
+        nbtf_nbs_close(r);
+        r = NULL;
+        if (!(resume && (rc == NBTF_CORRUPT || rc == NBTF_FORMAT || rc == NBTF_CONFLICT))) break;
+        /* a checkpoint this fit cannot use: start over, and say so */
+        nb_log("job %s: checkpoint unusable (%s): restarting the fit", j->id, nbtf_errdetail());
+        unlink(ck);
+        pthread_mutex_lock(&J.mu);
+        snprintf(j->recovery, sizeof j->recovery, "restarted");
+        j->resumed_epoch = -1;
+        j->frac0_set = 0;
+        pthread_mutex_unlock(&J.mu);
+    }
+    if (rc != NBTF_OK) goto done;
+    pthread_mutex_lock(&J.mu);
+    snprintf(j->stage, sizeof j->stage, "saving");
+    j->progress = 0.99;
+    pthread_mutex_unlock(&J.mu);
+    if (j->spec.embed && (rc = nbtf_material_set_decoder(m, dec, 1)) != NBTF_OK) goto done;
+    if ((rc = nbtf_material_save_mem(m, j->spec.f16 ? NBTF_SAVE_F16 : 0, &buf, &len)) != NBTF_OK) goto done;
+    if ((rc = nb_store_mat_upload(j->spec.material, buf, len, &created, &info)) != NBTF_OK) goto done;
+    *resp = json_pack("{s:s, s:o, s:f, s:f, s:b, s:I, s:I, s:I, s:[f,f,f,f]}",
+        "material", j->spec.material, "material_info", info, "loss_train", rep.loss_train,
+        "loss_holdout", rep.loss_holdout, "offset_kept", rep.offset_kept,
+        "records_read", (json_int_t)rep.records_read, "records_kept", (json_int_t)rep.records_kept,
+        "steps", (json_int_t)rep.steps, "seconds", rep.seconds[0], rep.seconds[1], rep.seconds[2], rep.seconds[3]);
+    info = NULL;
+    if (!*resp) rc = nb_err(NBTF_NOMEM, "job response");
+    else nb_log("job %s: material %s %s (%zu bytes)", j->id, j->spec.material, created ? "created" : "replaced", len);
+done:
+    nbtf_nbs_close(r);
+    nbtf_decoder_free(dec);
+    nbtf_material_free(m);
+    nb_free(buf);
+    json_decref(info);
+    return rc;
+}
+
+/* The terminal fields of a job that ended with rc (resp: borrowed). */
+static void set_outcome(nb_job *j, int rc, json_t *resp) {
+    if (rc == NBTF_OK) {
+        j->state = NB_JOB_SUCCEEDED;
+        j->response = resp;
+        j->progress = 1;
+        j->eta_s = 0;
+        snprintf(j->stage, sizeof j->stage, "done");
+    } else {
+        j->state = rc == NBTF_CANCELLED ? NB_JOB_CANCELLED : NB_JOB_FAILED;
+        j->err_rc = rc;
+        snprintf(j->err_detail, sizeof j->err_detail, "%s",
+                 rc == NBTF_CANCELLED ? "cancelled by request while running" : nbtf_errdetail());
+        j->eta_s = -1;
+    }
+    j->finished = wall_now();
+}
+
+static void run(nb_job *j) {
+    json_t *resp = NULL;
+    char *text = NULL;
+    nb_job fin;
+    int rc;
+    if (j->spec.kind == NB_JOB_ACQUIRE)
+        rc = nb_err(NBTF_UNSUPPORTED, "acquisition fits are not in this build yet: the capture set was "
+                    "accepted and stored (%llu bytes) but cannot be fitted", (unsigned long long)j->input_bytes);
+    else rc = run_compress(j, &resp);
+    pthread_mutex_lock(&J.wmu);
+    pthread_mutex_lock(&J.mu);
+    j->run_s += nb_now() - j->t_attempt;
+    j->t_attempt = 0;
+    if (rc == NBTF_CANCELLED && J.stopping && !j->cancel) {
+        /* shutdown, not a cancel: job.json still says running, and the
+         * next start resumes it from its checkpoint */
+        pthread_mutex_unlock(&J.mu);
+        pthread_mutex_unlock(&J.wmu);
+        nb_log("job %s: stopped by shutdown at %s epoch %d; resumes at the next start", j->id, j->stage, j->epoch);
+        return;
+    }
+    /* The outcome reaches job.json before clients can see it: whoever
+     * reads "done" may rely on it surviving a crash. */
+    fin = *j;
+    set_outcome(&fin, rc, resp);
+    text = record_text(&fin);
+    pthread_mutex_unlock(&J.mu);
+    if (!text || write_text(j->id, text) != NBTF_OK)
+        nb_log("job %s: cannot persist its outcome: it reruns after a restart", j->id);
+    else drop_files(j->id);
+    free(text);
+    pthread_mutex_lock(&J.mu);
+    j->state = fin.state;
+    j->response = fin.response;
+    j->progress = fin.progress;
+    j->eta_s = fin.eta_s;
+    j->err_rc = fin.err_rc;
+    j->finished = fin.finished;
+    memcpy(j->stage, fin.stage, sizeof j->stage);
+    memcpy(j->err_detail, fin.err_detail, sizeof j->err_detail);
+    j->persisted = nb_now();
+    pthread_mutex_unlock(&J.mu);
+    pthread_mutex_unlock(&J.wmu);
+    nb_log("job %s: %s%s%s", j->id, state_name[j->state], rc ? ": " : "", rc ? j->err_detail : "");
+}
+
+static void *worker(void *arg) {
+    int nice_ok = setpriority(PRIO_PROCESS, (id_t)syscall(SYS_gettid), cfg.jobs_nice) == 0;
+#ifdef _OPENMP
+    int nt = cfg.jobs_threads > 0 ? cfg.jobs_threads : NB_MAX(1, omp_get_num_procs() / 2);
+    omp_set_num_threads(nt);
+#else
+    int nt = 1;
+#endif
+    nb_log("job worker %d: %d threads, nice %d%s", (int)(intptr_t)arg, nt, cfg.jobs_nice,
+           nice_ok ? "" : " (setpriority failed)");
+    pthread_mutex_lock(&J.mu);
+    for (;;) {
+        nb_job *j = NULL;
+        while (!J.stopping) {
+            for (j = J.jobs; j && j->state != NB_JOB_QUEUED; j = j->next) {}
+            if (j) break;
+            pthread_cond_wait(&J.cv, &J.mu);
+        }
+        if (J.stopping) break;
+        j->state = NB_JOB_RUNNING;
+        j->attempts++;
+        if (!j->started) j->started = wall_now();
+        j->t_attempt = nb_now();
+        j->frac0_set = 0;
+        j->eta_s = -1;
+        snprintf(j->stage, sizeof j->stage, "loading");
+        pthread_mutex_unlock(&J.mu);
+        nb_log("job %s: running (attempt %d%s%s) -> material %s", j->id, j->attempts,
+               j->recovery[0] ? ", " : "", j->recovery, j->spec.material);
+        persist(j->id);
+        run(j);
+        pthread_mutex_lock(&J.mu);
+    }
+    pthread_mutex_unlock(&J.mu);
+    return NULL;
+}
+
+/* ---- recovery ---- */
+
+static int load_record(const char *id, nb_job **out) {
+    char path[1400];
+    json_error_t e;
+    json_t *o = NULL, *v;
+    nb_job *j = NULL;
+    int rc = NBTF_OK;
+    job_path(id, RECORD, path, sizeof path);
+    if ((o = json_load_file(path, JSON_REJECT_DUPLICATES, &e)) == NULL) {
+        rc = nb_err(NBTF_CORRUPT, "%s: %s", path, e.text);
+        goto done;
+    }
+    if ((j = calloc(1, sizeof *j)) == NULL) { rc = nb_err(NBTF_NOMEM, "job"); goto done; }
+    const char *st = json_string_value(json_object_get(o, "state"));
+    size_t s = 0;
+    while (st && s < NB_COUNTOF(state_name) && strcmp(state_name[s], st)) s++;
+    if (!st || s == NB_COUNTOF(state_name) || !json_is_object(json_object_get(o, "options"))) {
+        rc = nb_err(NBTF_CORRUPT, "%s: no state or options", path);
+        goto done;
+    }
+    snprintf(j->id, sizeof j->id, "%s", id);
+    j->state = (enum nb_job_state)s;
+    j->opts = json_incref(json_object_get(o, "options"));
+    j->created = json_number_value(json_object_get(o, "created"));
+    j->started = json_number_value(json_object_get(o, "started"));
+    j->finished = json_number_value(json_object_get(o, "finished"));
+    j->input_bytes = (uint64_t)json_integer_value(json_object_get(o, "input_bytes"));
+    j->input_records = (uint64_t)json_integer_value(json_object_get(o, "input_records"));
+    j->attempts = (int)json_integer_value(json_object_get(o, "attempts"));
+    j->resumed_epoch = (v = json_object_get(o, "resumed_from_epoch")) ? (int)json_integer_value(v) : -1;
+    snprintf(j->recovery, sizeof j->recovery, "%s", json_string_value(json_object_get(o, "recovery")) ?: "");
+    json_t *p = json_object_get(o, "progress");
+    snprintf(j->stage, sizeof j->stage, "%s", json_string_value(json_object_get(p, "stage")) ?: "");
+    j->epoch = (int)json_integer_value(json_object_get(p, "epoch"));
+    j->epochs = (int)json_integer_value(json_object_get(p, "epochs"));
+    j->progress = json_number_value(json_object_get(p, "progress"));
+    j->loss = json_number_value(json_object_get(p, "loss"));
+    j->run_s = json_number_value(json_object_get(p, "run_s"));
+    j->eta_s = -1;
+    if ((v = json_object_get(o, "response")) != NULL) j->response = json_incref(v);
+    if ((v = json_object_get(o, "error")) != NULL) {
+        j->err_rc = (int)json_integer_value(json_object_get(v, "code"));
+        snprintf(j->err_detail, sizeof j->err_detail, "%s", json_string_value(json_object_get(v, "detail")) ?: "");
+    }
+    /* the options were valid when accepted; a decoder gone since fails
+     * the job when it runs, not here */
+    if (nb_job_spec_parse(j->opts, 0, &j->spec, NULL) != NBTF_OK && !finished_state(j->state)) {
+        j->state = NB_JOB_FAILED;
+        j->err_rc = NBTF_CORRUPT;
+        snprintf(j->err_detail, sizeof j->err_detail, "options in job.json unreadable: %s", nbtf_errdetail());
+        j->finished = wall_now();
+    }
+done:
+    json_decref(o);
+    if (rc == NBTF_OK) *out = j; else job_free(j);
+    return rc;
+}
+
+static void recover(void) {
+    DIR *d = opendir(J.dir);
+    struct dirent *de;
+    char path[1400], ck[1400];
+    int nq = 0, nr = 0, nf = 0, np = 0;
+    if (!d) return;
+    while ((de = readdir(d)) != NULL) {
+        struct stat st;
+        nb_job *j = NULL;
+        char id[NB_JOB_ID_MAX];
+        if (de->d_name[0] == '.' || strlen(de->d_name) >= NB_JOB_ID_MAX) continue;
+        snprintf(id, sizeof id, "%s", de->d_name);
+        job_path(id, "", path, sizeof path);
+        if (stat(path, &st) != 0 || !S_ISDIR(st.st_mode)) continue;
+        job_path(id, RECORD, path, sizeof path);
+        if (access(path, F_OK) != 0) {
+            /* an upload that never got its 202: nothing was accepted */
+            job_path(id, "", path, sizeof path);
+            nb_rm_rf(path);
+            np++;
+            continue;
+        }
+        if (load_record(id, &j) != NBTF_OK || !j) {
+            nb_log("job %s: skipped: %s", id, nbtf_errdetail());
+            continue;
+        }
+        job_path(j->id, RECORD ".tmp", path, sizeof path);
+        unlink(path);
+        if (j->state == NB_JOB_RUNNING) {
+            job_path(j->id, CHECKPOINT, ck, sizeof ck);
+            snprintf(j->recovery, sizeof j->recovery, "%s", access(ck, F_OK) == 0 ? "resumed" : "restarted");
+            j->resumed_epoch = -1;
+            j->state = NB_JOB_QUEUED;
+            nr++;
+        } else if (j->state == NB_JOB_QUEUED) nq++;
+        else { drop_files(j->id); nf++; }
+        pthread_mutex_lock(&J.mu);
+        insert(j);
+        pthread_mutex_unlock(&J.mu);
+        if (!strcmp(j->recovery, "resumed") || !strcmp(j->recovery, "restarted")) persist(j->id);
+    }
+    closedir(d);
+    nb_fsync_dir(J.dir);
+    if (nq + nr + nf + np)
+        nb_log("jobs: %d queued, %d interrupted (queued again), %d finished, %d partial uploads removed",
+               nq, nr, nf, np);
+}
+
+int nb_jobs_start(void) {
+    snprintf(J.dir, sizeof J.dir, "%s/jobs", nb_store_dir());
+    J.stopping = 0;
+    recover();
+    for (int i = 0; i < cfg.jobs_workers && i < WORKERS_MAX; i++) {
+        if (pthread_create(&J.th[i], NULL, worker, (void *)(intptr_t)i) != 0) {
+            nb_jobs_stop();
+            return nb_err(NBTF_NOMEM, "cannot start job worker %d", i);
+        }
+        J.nth++;
+    }
+    return NBTF_OK;
+}
+
+void nb_jobs_stop(void) {
+    pthread_mutex_lock(&J.mu);
+    J.stopping = 1;
+    pthread_cond_broadcast(&J.cv);
+    pthread_mutex_unlock(&J.mu);
+    /* the records stay: a request still finishing may read them */
+    for (int i = 0; i < J.nth; i++) pthread_join(J.th[i], NULL);
+    J.nth = 0;
+}
+
+/* ---- submission ---- */
+
+struct nb_submit {
+    char id[NB_JOB_ID_MAX];
+    nb_job_spec spec;
+    json_t *opts;
+    nb_upload *up;
+};
+
+/* When a full queue may have room again: the soonest estimated end of a
+ * running job, within [1, 3600] s (lock held). */
+static int retry_after(void) {
+    double best = -1;
+    for (nb_job *j = J.jobs; j; j = j->next)
+        if (j->state == NB_JOB_RUNNING && j->eta_s >= 0 && (best < 0 || j->eta_s < best)) best = j->eta_s;
+    return best < 0 ? 30 : (int)NB_MIN(NB_MAX(ceil(best), 1.0), 3600.0);
+}
+
+static void release(void) {
+    pthread_mutex_lock(&J.mu);
+    J.reserved--;
+    pthread_mutex_unlock(&J.mu);
+}
+
+int nb_jobs_submit_begin(const nb_job_spec *spec, json_t *norm, uint64_t expect, nb_submit **out,
+                         int *retry_after_s) {
+    nb_submit *s = NULL;
+    char dir[1300];
+    int rc = NBTF_OK, active = 0;
+    unsigned rnd;
+    pthread_mutex_lock(&J.mu);
+    for (nb_job *j = J.jobs; j; j = j->next) active += !finished_state(j->state);
+    if (J.stopping) rc = nb_err(NBTF_BUSY, "the server is shutting down");
+    else if (active + J.reserved >= cfg.jobs_queue_max) {
+        *retry_after_s = retry_after();
+        rc = nb_err(NBTF_BUSY, "job queue full: %d unfinished jobs and uploads (jobs.queue_max %d)",
+                    active + J.reserved, cfg.jobs_queue_max);
+    } else J.reserved++;
+    /* ids sort by submission time; strictly increasing within a process */
+    unsigned long long ms = (unsigned long long)(wall_now() * 1000);
+    if (ms <= J.last_ms) ms = J.last_ms + 1;
+    J.last_ms = ms;
+    pthread_mutex_unlock(&J.mu);
+    if (rc != NBTF_OK) return rc;
+    if ((s = calloc(1, sizeof *s)) == NULL) { rc = nb_err(NBTF_NOMEM, "submit"); goto done; }
+    if (getentropy(&rnd, sizeof rnd) != 0) rnd = (unsigned)getpid() * 2654435761u;
+    snprintf(s->id, sizeof s->id, "%013llu-%04x", ms, rnd & 0xffff);
+    s->spec = *spec;
+    s->opts = json_incref(norm);
+    job_path(s->id, "", dir, sizeof dir);
+    if (mkdir(dir, 0755) != 0) { rc = nb_err(NBTF_IOERR, "mkdir %s: %s", dir, strerror(errno)); goto done; }
+    rc = nb_upload_new(dir, spec->kind, expect, cfg.jobs_input_max, &s->up);
+done:
+    if (rc == NBTF_OK) *out = s;
+    else if (s) nb_jobs_submit_abort(s);
+    else release();
+    return rc;
+}
+
+int nb_jobs_submit_write(nb_submit *s, const void *d, size_t n) { return nb_upload_write(s->up, d, n); }
+
+void nb_jobs_submit_abort(nb_submit *s) {
+    char dir[1300];
+    if (!s) return;
+    nb_upload_free(s->up);
+    job_path(s->id, "", dir, sizeof dir);
+    nb_rm_rf(dir);
+    json_decref(s->opts);
+    free(s);
+    release();
+}
+
+int nb_jobs_submit_finish(nb_submit *s, json_t **out) {
+    nb_job *j = NULL;
+    char *text = NULL;
+    uint64_t records = 0, bytes = 0;
+    int rc;
+    if ((rc = nb_upload_finish(s->up, &records, &bytes)) != NBTF_OK) goto done;
+    if ((j = calloc(1, sizeof *j)) == NULL) { rc = nb_err(NBTF_NOMEM, "job"); goto done; }
+    snprintf(j->id, sizeof j->id, "%s", s->id);
+    j->spec = s->spec;
+    j->opts = json_incref(s->opts);
+    j->state = NB_JOB_QUEUED;
+    j->created = wall_now();
+    j->input_bytes = bytes;
+    j->input_records = records;
+    j->resumed_epoch = -1;
+    j->eta_s = -1;
+    j->epochs = j->spec.fit.epochs;
+    if ((text = record_text(j)) == NULL) { rc = nb_err(NBTF_NOMEM, "job record"); goto done; }
+    if ((rc = write_text(j->id, text)) != NBTF_OK) goto done;
+    if ((rc = nb_fsync_dir(J.dir)) != NBTF_OK) goto done;
+    pthread_mutex_lock(&J.mu);
+    insert(j);
+    J.reserved--;
+    *out = resource(j);
+    pthread_cond_signal(&J.cv);
+    pthread_mutex_unlock(&J.mu);
+    nb_log("job %s: accepted (%s, %llu bytes) -> material %s", j->id,
+           j->spec.kind == NB_JOB_ACQUIRE ? "acquire" : "compress", (unsigned long long)bytes, j->spec.material);
+    j = NULL;
+    nb_upload_free(s->up);
+    json_decref(s->opts);
+    free(s);
+    s = NULL;
+done:
+    free(text);
+    job_free(j);
+    if (s) nb_jobs_submit_abort(s);
+    return rc;
+}
+
+/* ---- the resource API ---- */
+
+static int not_found(const char *id) { return nb_err(NBTF_NOTFOUND, "job '%s' does not exist", id); }
+
+int nb_jobs_get(const char *id, json_t **out) {
+    pthread_mutex_lock(&J.mu);
+    nb_job *j = find(id);
+    if (j) *out = resource(j);
+    pthread_mutex_unlock(&J.mu);
+    return j ? NBTF_OK : not_found(id);
+}
+
+int nb_jobs_list(const char *state, size_t page_size, const char *page_token, json_t **out) {
+    int want = -1;
+    if (state) {
+        for (int s = 0; s < (int)NB_COUNTOF(state_name); s++)
+            if (!strcmp(state, state_name[s])) want = s;
+        if (want < 0) return nb_err(NBTF_INVALID, "state '%s' (want queued|running|succeeded|failed|cancelled)", state);
+    }
+    json_t *a = json_array(), *o;
+    const char *last = NULL;
+    size_t n = 0;
+    int more = 0;
+    pthread_mutex_lock(&J.mu);
+    for (nb_job *j = J.jobs; j; j = j->next) {
+        if (page_token && strcmp(j->id, page_token) <= 0) continue;
+        if (want >= 0 && (int)j->state != want) continue;
+        if (n == page_size) { more = 1; break; }
+        json_array_append_new(a, resource(j));
+        last = j->id;
+        n++;
+    }
+    o = json_pack("{s:o, s:s}", "jobs", a, "next_page_token", more && last ? last : "");
+    pthread_mutex_unlock(&J.mu);
+    if (!o) return nb_err(NBTF_NOMEM, "job list");
+    *out = o;
+    return NBTF_OK;
+}
+
+int nb_jobs_cancel(const char *id, json_t **out) {
+    int rc = NBTF_OK, queued = 0;
+    pthread_mutex_lock(&J.mu);
+    nb_job *j = find(id);
+    if (!j) rc = not_found(id);
+    else if (j->state == NB_JOB_SUCCEEDED || j->state == NB_JOB_FAILED)
+        rc = nb_err(NBTF_CONFLICT, "job %s already %s", id, state_name[j->state]);
+    else if (j->state == NB_JOB_QUEUED) {
+        j->state = NB_JOB_CANCELLED;
+        j->err_rc = NBTF_CANCELLED;
+        snprintf(j->err_detail, sizeof j->err_detail, "cancelled by request before it ran");
+        j->finished = wall_now();
+        queued = 1;
+    } else if (j->state == NB_JOB_RUNNING) j->cancel = 1;     /* the fit stops at its next step */
+    pthread_mutex_unlock(&J.mu);
+    if (rc != NBTF_OK) return rc;
+    if (queued && persist(id) == NBTF_OK) drop_files(id);
+    nb_log("job %s: cancel requested", id);
+    return nb_jobs_get(id, out);
+}
+
+int nb_jobs_delete(const char *id) {
+    char dir[1300];
+    int rc = NBTF_OK;
+    nb_job *j = NULL;
+    pthread_mutex_lock(&J.wmu);          /* no job.json write may land after the folder goes */
+    pthread_mutex_lock(&J.mu);
+    for (nb_job **pp = &J.jobs; *pp; pp = &(*pp)->next) {
+        if (strcmp((*pp)->id, id)) continue;
+        j = *pp;
+        if (!finished_state(j->state)) {
+            rc = nb_err(NBTF_CONFLICT, "job %s is %s: cancel it first (POST /v1/jobs/%s:cancel)",
+                        id, state_name[j->state], id);
+            j = NULL;
+        } else *pp = j->next;
+        break;
+    }
+    if (!j && rc == NBTF_OK) rc = not_found(id);
+    pthread_mutex_unlock(&J.mu);
+    if (j) {
+        job_path(id, "", dir, sizeof dir);
+        if ((rc = nb_rm_rf(dir)) == NBTF_OK) nb_fsync_dir(J.dir);
+        job_free(j);
+    }
+    pthread_mutex_unlock(&J.wmu);
+    return rc;
+}
+
+void nb_jobs_stats(int *queued, int *running) {
+    int q = 0, r = 0;
+    pthread_mutex_lock(&J.mu);
+    for (nb_job *j = J.jobs; j; j = j->next) { q += j->state == NB_JOB_QUEUED; r += j->state == NB_JOB_RUNNING; }
+    pthread_mutex_unlock(&J.mu);
+    *queued = q;
+    *running = r;
+}

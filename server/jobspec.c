@@ -1,0 +1,154 @@
+/* jobspec.c -- the options of a fit job (PROTOCOL.md §4.8): parsed from the
+ * query string of POST /v1/jobs before any byte of the body is read (a
+ * typo or a missing decoder must not cost a gigabyte upload), normalised
+ * into job.json, and parsed again from there at recovery, by this one
+ * function, so a recovered job runs with exactly what was accepted. */
+#include <errno.h>
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+#include <unistd.h>
+#include "jobs.h"
+
+/* A value as a string or a JSON number/bool; *s for strings. */
+static int num_of(json_t *v, const char *key, double lo, double hi, int integer, double *out) {
+    double x;
+    if (json_is_number(v)) x = json_number_value(v);
+    else if (json_is_string(v)) {
+        const char *s = json_string_value(v);
+        char *e;
+        errno = 0;
+        x = strtod(s, &e);
+        if (e == s || *e || errno) return nb_err(NBTF_INVALID, "option %s: '%s' is not a number", key, s);
+    } else return nb_err(NBTF_INVALID, "option %s: want a number", key);
+    if (!(x >= lo && x <= hi)) return nb_err(NBTF_RANGE, "option %s: %g outside [%g, %g]", key, x, lo, hi);
+    if (integer && x != floor(x)) return nb_err(NBTF_INVALID, "option %s: %g is not an integer", key, x);
+    *out = x;
+    return NBTF_OK;
+}
+
+static int bool_of(json_t *v, const char *key, int *out) {
+    const char *s = json_is_string(v) ? json_string_value(v) : NULL;
+    if (json_is_boolean(v)) *out = json_is_true(v);
+    else if (json_is_integer(v) && json_integer_value(v) >= 0 && json_integer_value(v) <= 1) *out = (int)json_integer_value(v);
+    else if (s && (!strcmp(s, "1") || !strcmp(s, "true") || !strcmp(s, "yes"))) *out = 1;
+    else if (s && (!strcmp(s, "0") || !strcmp(s, "false") || !strcmp(s, "no"))) *out = 0;
+    else return nb_err(NBTF_INVALID, "option %s: want true|false|1|0", key);
+    return NBTF_OK;
+}
+
+static const char *str_of(json_t *v) { return json_is_string(v) ? json_string_value(v) : NULL; }
+
+static void exe_dir(char *buf, size_t n) {
+    ssize_t k = readlink("/proc/self/exe", buf, n - 1);
+    buf[k > 0 ? k : 0] = 0;
+    char *s = strrchr(buf, '/');
+    if (s) *s = 0;
+}
+
+int nb_job_decoder_load(const char *name, nbtf_decoder **out) {
+    enum nbtf_tier tier;
+    char dir[1024], path[1400], tname[32];
+    nbtf_decoder *d = NULL;
+    int rc;
+    exe_dir(dir, sizeof dir);
+    if (nbtf_tier_parse(name, &tier) == NBTF_OK) {
+        if ((rc = nbtf_decfile_find(tier, dir[0] ? dir : NULL, out)) == NBTF_OK) return rc;
+        return nb_err(NBTF_CONFLICT, "this server ships no %s decoder (models/%s.nbd); name a stored one "
+                      "with decoder=TIER-HASH (GET /v1/decoders) or upload one (POST /v1/decoders)", name, name);
+    }
+    const char *dash = strrchr(name, '-');
+    char *end;
+    if (!dash || (size_t)(dash - name) >= sizeof tname || strlen(dash + 1) != 16 || !nb_name_ok(name))
+        return nb_err(NBTF_INVALID, "option decoder: '%s' is neither a tier nor TIER-HASH", name);
+    memcpy(tname, name, (size_t)(dash - name));
+    tname[dash - name] = 0;
+    unsigned long long h = strtoull(dash + 1, &end, 16);
+    if (*end || nbtf_tier_parse(tname, &tier) != NBTF_OK)
+        return nb_err(NBTF_INVALID, "option decoder: '%s' is neither a tier nor TIER-HASH", name);
+    snprintf(path, sizeof path, "%s/decoders/%s.nbd", nb_store_dir(), name);
+    if (access(path, F_OK) == 0) {
+        if ((rc = nbtf_decfile_load(path, &d)) != NBTF_OK) return rc;
+    } else if (nbtf_decfile_find(tier, dir[0] ? dir : NULL, &d) != NBTF_OK) {
+        return nb_err(NBTF_NOTFOUND, "decoder %s is neither in the store nor shipped", name);
+    }
+    if (nbtf_decfile_hash(d) != h || nbtf_decoder_tier(d) != tier) {
+        nbtf_decoder_free(d);
+        return nb_err(NBTF_NOTFOUND, "decoder %s is neither in the store nor shipped", name);
+    }
+    *out = d;
+    return NBTF_OK;
+}
+
+static const char *const keys[] = {
+    "kind", "material", "decoder", "tier", "epochs", "epochs_adapter", "spt", "batch", "lr",
+    "lr_adapter", "blur", "holdout", "offset", "seed", "f16", "embed",
+};
+
+int nb_job_spec_parse(json_t *args, int check_decoder, nb_job_spec *spec, json_t **norm) {
+    const char *k, *s;
+    json_t *v;
+    double x;
+    int rc = NBTF_OK;
+    nbtf_decoder *dec = NULL;
+    memset(spec, 0, sizeof *spec);
+    spec->fit = nbtf_fit_defaults();
+    nbtf_fit_opts *o = &spec->fit;
+    snprintf(spec->decoder, sizeof spec->decoder, "paper");
+    json_object_foreach(args, k, v) {
+        size_t i = 0;
+        while (i < NB_COUNTOF(keys) && strcmp(keys[i], k)) i++;
+        if (i == NB_COUNTOF(keys)) return nb_err(NBTF_INVALID, "unknown job option '%s'", k);
+    }
+    s = str_of(json_object_get(args, "kind"));
+    if (!s || !strcmp(s, "compress")) spec->kind = NB_JOB_COMPRESS;
+    else if (!strcmp(s, "acquire")) spec->kind = NB_JOB_ACQUIRE;
+    else return nb_err(NBTF_INVALID, "option kind: '%s' (want compress|acquire)", s);
+    s = str_of(json_object_get(args, "material"));
+    if (!s) return nb_err(NBTF_INVALID, "option material is required: the name of the material the job stores");
+    if (!nb_name_ok(s)) return nb_err(NBTF_INVALID, "option material: bad name '%s' (1..%d of [A-Za-z0-9._-], "
+                                      "not starting with '.')", s, NB_NAME_MAX);
+    snprintf(spec->material, sizeof spec->material, "%s", s);
+    if (json_object_get(args, "decoder") && json_object_get(args, "tier"))
+        return nb_err(NBTF_INVALID, "give decoder or tier, not both");
+    s = str_of(json_object_get(args, "decoder"));
+    if (!s) s = str_of(json_object_get(args, "tier"));
+    if (s) {
+        if (strlen(s) >= sizeof spec->decoder) return nb_err(NBTF_INVALID, "option decoder: too long");
+        snprintf(spec->decoder, sizeof spec->decoder, "%s", s);
+    }
+#define NUM(key, lo, hi, integer, dst, type) \
+    if ((v = json_object_get(args, key)) != NULL) { \
+        if ((rc = num_of(v, key, lo, hi, integer, &x)) != NBTF_OK) return rc; \
+        dst = (type)x; }
+    NUM("epochs", 1, 100000, 1, o->epochs, int)
+    NUM("epochs_adapter", 0, 100000, 1, o->epochs_adapter, int)
+    NUM("spt", 1, 1000000, 1, o->spt, int)
+    NUM("batch", 0, 1 << 22, 1, o->batch, size_t)
+    NUM("lr", 1e-6, 10, 0, o->lr_planes, float)
+    NUM("lr_adapter", 1e-6, 10, 0, o->lr_adapter, float)
+    NUM("blur", 0, 1000, 0, o->blur_sigma, float)
+    NUM("holdout", 0, 0.49, 0, o->holdout, float)
+    NUM("seed", 0, 9e15, 1, o->seed, uint64_t)
+#undef NUM
+    if (o->batch && o->batch < 16) return nb_err(NBTF_RANGE, "option batch: 0 (auto) or 16..4194304");
+    if ((v = json_object_get(args, "offset")) != NULL &&
+        (!str_of(v) || nbtf_offset_mode_parse(str_of(v), &o->offset) != NBTF_OK))
+        return nb_err(NBTF_INVALID, "option offset: want auto|on|off");
+    if ((v = json_object_get(args, "f16")) != NULL && (rc = bool_of(v, "f16", &spec->f16)) != NBTF_OK) return rc;
+    if ((v = json_object_get(args, "embed")) != NULL && (rc = bool_of(v, "embed", &spec->embed)) != NBTF_OK) return rc;
+    /* the decoder must exist now, not after the upload */
+    if (check_decoder && (rc = nb_job_decoder_load(spec->decoder, &dec)) != NBTF_OK) return rc;
+    nbtf_decoder_free(dec);
+    if (norm) {
+        static const char *offs[] = { "auto", "on", "off" };
+        *norm = json_pack("{s:s, s:s, s:s, s:i, s:i, s:i, s:I, s:f, s:f, s:f, s:f, s:s, s:I, s:b, s:b}",
+            "kind", spec->kind == NB_JOB_ACQUIRE ? "acquire" : "compress", "material", spec->material,
+            "decoder", spec->decoder, "epochs", o->epochs, "epochs_adapter", o->epochs_adapter, "spt", o->spt,
+            "batch", (json_int_t)o->batch, "lr", (double)o->lr_planes, "lr_adapter", (double)o->lr_adapter,
+            "blur", (double)o->blur_sigma, "holdout", (double)o->holdout, "offset", offs[o->offset],
+            "seed", (json_int_t)o->seed, "f16", spec->f16, "embed", spec->embed);
+        if (!*norm) return nb_err(NBTF_NOMEM, "job options");
+    }
+    return NBTF_OK;
+}
