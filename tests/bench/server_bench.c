@@ -89,8 +89,8 @@ static void *client(void *p) {
         curl_easy_getinfo(c, CURLINFO_RESPONSE_CODE, &st);
         if (cc != CURLE_OK || st != 200 || s.len != a->want_len) {
             if (a->errors++ < 3)
-                fprintf(stderr, "request failed: curl %d status %ld len %zu: %.200s\n", cc, st, s.len,
-                        st != 200 && s.p ? s.p : "");
+                fprintf(stderr, "request failed: curl %d status %ld len %zu: %.*s\n", cc, st, s.len,
+                        st != 200 && s.p ? (int)(s.len < 200 ? s.len : 200) : 0, s.p ? s.p : "");
             if (a->errors > 50) break;
             continue;
         }
@@ -286,7 +286,8 @@ int main(int argc, char **argv) {
     else {
         const char *args[] = { "--set", "eval.queue_max_queries=1000000000", "--set", "http.body_mem_max=17179869184",
                                "--set", "http.body_max=1073741824", "--set", "eval.max_queries=16777216",
-                               "--set", "log.requests=0", "--set", "http.max_connections=512", NULL };
+                               "--set", "log.requests=0", "--set", "http.max_connections=512",
+                               "--set", "eval.timeout_s=3600", NULL };
         if (nbd_start(&d, args) != 0) { fprintf(stderr, "cannot start nbtfd\n"); nbd_dump_log(&d, 20); return 1; }
         snprintf(base_url, sizeof base_url, "%s", d.base);
     }
