@@ -88,8 +88,9 @@ static int mat_alloc(int W, int H, int ofs, enum nbtf_tier tier, nbtf_material *
     m->W = W; m->H = H; m->has_offset = ofs != 0; m->tier = tier;
     layout_make(W, H, m->has_offset, &m->lay);
     if ((m->p = nb_aligned_alloc(64, m->lay.n * sizeof(float))) == NULL) {
+        size_t n = m->lay.n;
         nb_free(m);
-        return nb_err(NBTF_NOMEM, "material parameters (%zu floats)", m->lay.n);
+        return nb_err(NBTF_NOMEM, "material parameters (%zu floats)", n);
     }
     memset(m->p, 0, m->lay.n * sizeof(float));
     *out = m;
