@@ -99,6 +99,12 @@ static void test_forward(void) {
                 double s, m = maxdiff(what, z, zr, N * 3, &s);
                 /* float32 sums over <= 256 terms: 2e-5 of the output scale */
                 CHECK(m <= 2e-5 * (1 + s));
+                /* a query's result does not depend on the batch around it */
+                for (size_t q = 0; q < N; q += N / 3 + 1) {
+                    float z1[3];
+                    CHECK_RC(nbtf_decoder_forward(d, inp + q*14, z1, 1), NBTF_OK);
+                    CHECK(!memcmp(z1, z + q*3, sizeof z1));
+                }
             }
             free(inp); free(z); free(zr);
         }
