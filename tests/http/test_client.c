@@ -402,8 +402,10 @@ static void test_jobs(nbtfc_conn *c) {
         CHECK_RC(nbtfc_job_delete(c, "abc"), NBTFC_UNSUPPORTED);
         CHECK_RC(nbtfc_job_watch(c, "abc", 0.1, NULL, NULL, &j), NBTFC_UNSUPPORTED);
     } else {
-        /* the job route exists: the calls must at least round-trip */
-        CHECK(rc == NBTFC_OK || rc == NBTFC_INVALID || rc == NBTFC_CORRUPT);
+        /* jobs exist (tests/http/test_client_jobs.c covers them): the call
+         * round-trips, a refusal carrying the server's message */
+        fprintf(stderr, "jobs: submit gave %s (%s)\n", nbtfc_errname(rc), nbtfc_errdetail());
+        CHECK(rc == NBTFC_OK || (nbtfc_last_http() >= 400 && nbtfc_errdetail()[0]));
         if (rc == NBTFC_OK) {
             CHECK(j.id[0]);
             CHECK_RC(nbtfc_job_get(c, j.id, &j), NBTFC_OK);

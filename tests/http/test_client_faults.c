@@ -30,10 +30,10 @@ static double now(void) {
 enum { F_OK_JSON, F_HANG, F_BUSY, F_CUT };
 static struct {
     int lfd, port;
-    volatile int stop;
-    volatile int mode;          /* what requests after /v1/info get */
-    volatile int busy_left;     /* F_BUSY: 503s before a 200 */
-    volatile int requests, accepts, saw_expect, saw_no_auth;
+    _Atomic int stop;
+    _Atomic int mode;           /* what requests after /v1/info get */
+    _Atomic int busy_left;      /* F_BUSY: 503s before a 200 */
+    _Atomic int requests, accepts, saw_expect, saw_no_auth;
     pthread_t th;
 } F;
 
