@@ -20,6 +20,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <time.h>
+#include <unistd.h>
 #include "cli.h"
 #include "remote.h"
 #include "scene.h"
@@ -199,7 +200,7 @@ int cmd_render_remote(int argc, char **argv) {
     sc_mesh *mesh = NULL;
     nbtf_image img = { 0 };
     wave wv[2] = { { 0 } };
-    char name[129];
+    char name[129], scene_name[64] = "";
     int rc, ret = 1;
     double t_all = now(), t_trace = 0, t_wait = 0, t_acc = 0, t_setup = 0, t_write = 0;
     /* the scene */
@@ -228,9 +229,11 @@ int cmd_render_remote(int argc, char **argv) {
             }
         } else snprintf(name, sizeof name, "%s", mp);
         sh.name = name;
-        /* declare a scene so the material is resident before the first wavefront */
+        /* declare a scene so the material is resident (and stays so) before
+         * the first wavefront; best effort: it needs the token when auth is on */
         const char *mats[] = { name };
-        nbtfc_scene_declare(sh.c, "nbtf-render", mats, 1, NULL, 0);
+        snprintf(scene_name, sizeof scene_name, "nbtf-render-%ld", (long)getpid());
+        if (nbtfc_scene_declare(sh.c, scene_name, mats, 1, NULL, 0) != NBTFC_OK) scene_name[0] = 0;
     } else {
         const nbtf_decoder *dec = NULL;
         if ((rc = cli_material_open(mp, dspec, &m, &own, &dec)) != NBTF_OK) { cli_fail("render", mp, rc); goto done; }
@@ -324,9 +327,7 @@ done:
         if (wv[k].req) shade_wait(&sh, &wv[k]);     /* never free buffers a request still writes */
         free(wv[k].pix); free(wv[k].hits); free(wv[k].q); free(wv[k].rgb);
     }
-    if (sh.c && remote) {
-        nbtfc_scene_delete(sh.c, "nbtf-render");
-    }
+    if (sh.c && scene_name[0]) nbtfc_scene_delete(sh.c, scene_name);
     nbtfc_close(sh.c);
     nbtf_image_free(&img);
     sc_mesh_free(mesh);
