@@ -492,6 +492,20 @@ static void test_kill_run(void) {
     char jobs[400];
     snprintf(jobs, sizeof jobs, "%s/jobs", store);
     CHECK(count_entries(jobs) == 2);
+    /* no half-written material: the materials folder holds whole files only */
+    {
+        char mats[400];
+        snprintf(mats, sizeof mats, "%s/materials", store);
+        DIR *dd = opendir(mats);
+        struct dirent *de;
+        int stray = 0;
+        while (dd && (de = readdir(dd)) != NULL) {
+            size_t l = strlen(de->d_name);
+            if (de->d_name[0] != '.' && (l < 5 || strcmp(de->d_name + l - 5, ".nbtf"))) stray++;
+        }
+        if (dd) closedir(dd);
+        CHECK(stray == 0);
+    }
     j = get_job(&C2, id);
     CHECK(j && !strcmp(md_str(j, "recovery"), "resumed"));
     json_decref(j);
@@ -518,6 +532,7 @@ static void test_kill_run(void) {
     CHECK(diff == 0);
     nbtf_material_free(ma);
     nbtf_material_free(mb);
+    if (nb_t_fails || getenv("NBTF_TEST_VERBOSE")) { nbd_dump_log(&C, 60); nbd_dump_log(&C2, 60); }
     CHECK(nbd_stop(&C2) == 0);
     nbd_cleanup(&C2);
     nbd_cleanup(&C);
@@ -536,7 +551,7 @@ int main(void) {
     snprintf(query_small, sizeof query_small, "material=fit1&decoder=%s&epochs=3&epochs_adapter=2&offset=off"
              "&spt=%d", dec_name, SPT);
     /* long enough to be caught running (a checkpoint per epoch), short enough for a test */
-    snprintf(query_long, sizeof query_long, "material=long&decoder=%s&epochs=40&epochs_adapter=2&offset=off"
+    snprintf(query_long, sizeof query_long, "material=long&decoder=%s&epochs=150&epochs_adapter=2&offset=off"
              "&spt=%d&blur=2", dec_name, SPT);
 
     const char *extra[] = { "--no-demo", NULL };
@@ -547,7 +562,7 @@ int main(void) {
     test_paging(&A);
     test_cancel(&A);
     CHECK(http_get(&A, "/v1/jobs", &r) == 200); resp_free(&r);
-    if (nb_t_fails) nbd_dump_log(&A, 40);
+    if (nb_t_fails || getenv("NBTF_TEST_VERBOSE")) nbd_dump_log(&A, 400);
     CHECK(nbd_stop(&A) == 0);
     nbd_cleanup(&A);
     test_queue_full();
