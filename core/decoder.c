@@ -4,7 +4,7 @@
  *
  * Queries are processed in blocks (FWD_BLOCK, BWD_BLOCK rows) so that a
  * block's activations stay in L2 next to the weights; OpenMP hands whole
- * blocks to threads (static schedule). Inside a block activations are
+ * blocks to threads. Inside a block activations are
  * feature-major, X^T (features, nb): every layer is then
  *   Y^T (O,nb) = epi(W (O,I) . X^T (I,nb))      forward
  *   dX^T (I,nb) = epi(W^T (I,O) . G^T (O,nb))   backward to the inputs
@@ -273,7 +273,7 @@ int nbtf_decoder_forward(const nbtf_decoder *d, const float *inp, float *z, size
     const nb_kern *k = nb_kern_active();
     int nt;
     size_t nblk, bs = plan(N, FWD_BLOCK, &nt, &nblk);
-    size_t per = blk_carve(d, bs, 0, NULL, NULL);
+    size_t per = blk_carve(d, bs, 0, NULL, NULL), next = 0;
     if (!(scratch = nb_malloc_array((size_t)nt * per, sizeof(float)))) { rc = NBTF_NOMEM; goto done; }
     #pragma omp parallel num_threads(nt) if (nt > 1)
     {
@@ -284,8 +284,12 @@ int nbtf_decoder_forward(const nbtf_decoder *d, const float *inp, float *z, size
 #endif
         blk s;
         blk_carve(d, bs, 0, scratch + (size_t)tid * per, &s);
-        #pragma omp for schedule(static)
-        for (size_t b = 0; b < nblk; b++) {
+        /* blocks are taken first come, first served: on a shared machine a
+         * thread that was descheduled does not hold the others back, and no
+         * result depends on which thread ran a block */
+        for (;;) {
+            size_t b = __atomic_fetch_add(&next, 1, __ATOMIC_RELAXED);
+            if (b >= nblk) break;
             size_t n0 = b * bs, nb = NB_MIN(bs, N - n0);
             fwd_block(d, k, inp + n0*NBTF_DEC_IN, nb, z + n0*NBTF_DEC_OUT, &s, 0);
         }
@@ -361,30 +365,36 @@ int nbtf_decoder_fwd_bwd(const nbtf_decoder *d, const float *inp, size_t N,
     size_t np = d->np;
     int nt;
     size_t nblk, bs = plan(N, BWD_BLOCK, &nt, &nblk);
-    size_t per = blk_carve(d, bs, 1, NULL, NULL);
+    size_t per = blk_carve(d, bs, 1, NULL, NULL), next = 0;
     size_t npa = (np + 15) & ~(size_t)15;
     if (!(scratch = nb_malloc_array((size_t)nt * per, sizeof(float)))) { rc = NBTF_NOMEM; goto done; }
     if (dparams && !(dpt = nb_calloc((size_t)nt * npa, sizeof(float)))) { rc = NBTF_NOMEM; goto done; }
     #pragma omp parallel num_threads(nt) if (nt > 1)
     {
 #ifdef _OPENMP
-        int tid = omp_get_thread_num();
+        int tid = omp_get_thread_num(), team = omp_get_num_threads();  /* team may be < nt */
 #else
-        int tid = 0;
+        int tid = 0, team = 1;
 #endif
         blk s;
         blk_carve(d, bs, 1, scratch + (size_t)tid * per, &s);
         float *dp = dpt ? dpt + (size_t)tid * npa : NULL;
-        #pragma omp for schedule(static)
-        for (size_t b = 0; b < nblk; b++) {
+        /* With weight gradients, thread t runs blocks t, t + nt, ...: each
+         * thread's partial sums, and so dparams, come out the same run after
+         * run. Without, blocks go first come, first served (as in forward). */
+        for (size_t b = (size_t)tid;;) {
+            if (!dpt) b = __atomic_fetch_add(&next, 1, __ATOMIC_RELAXED);
+            if (b >= nblk) break;
             size_t n0 = b * bs, nb = NB_MIN(bs, N - n0);
             const float *in = inp + n0*NBTF_DEC_IN;
             fwd_block(d, k, in, nb, s.z, &s, 1);
             grad(user, n0, nb, s.z, s.dz);
             if (dinp || dp)              /* neither: a loss evaluation, no backward */
                 bwd_block(d, k, in, nb, &s, dinp ? dinp + n0*NBTF_DEC_IN : NULL, dp);
+            if (dpt) b += (size_t)team;
         }
-        if (dpt) {                       /* implicit barrier above; reduce by slices */
+        if (dpt) {                       /* every block done; reduce by slices */
+            #pragma omp barrier
             #pragma omp for schedule(static)
             for (size_t i = 0; i < np; i++) {
                 float sum = 0.0f;

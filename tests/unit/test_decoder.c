@@ -230,6 +230,40 @@ static void test_big(void) {
     nbtf_decoder_free(d);
 }
 
+/* dparams are reproducible run to run at a fixed thread count; calls from
+ * inside the caller's own parallel region (nested: a team of one) work */
+static void test_repro_nested(void) {
+    const size_t N = 2000;
+    nbtf_decoder *d = dr_decoder(NBTF_TIER_MEDIUM, 77);
+    size_t np = nbtf_decoder_nparams(d);
+    float *inp = malloc(N * 14 * 4), *w = malloc(N * 3 * 4), *z = malloc(N * 3 * 4);
+    float *a = calloc(np, 4), *b = calloc(np, 4), *di = malloc(N * 14 * 4);
+    dr_inputs(inp, N);
+    for (size_t i = 0; i < N * 3; i++) w[i] = (float)dr_uni(-1, 1);
+    int ok;
+    nbtf_set_threads(2);
+    run_fb(d, inp, N, w, di, a, &ok);
+    run_fb(d, inp, N, w, di, b, &ok);
+    CHECK(ok && !memcmp(a, b, np * 4));
+    CHECK_RC(nbtf_decoder_forward(d, inp, z, N), NBTF_OK);
+    int bad = 0;
+    #pragma omp parallel num_threads(2) reduction(+:bad)
+    {
+        float *z2 = malloc(N * 3 * 4), *dp2 = calloc(np, 4);
+        if (nbtf_decoder_forward(d, inp, z2, N) != NBTF_OK || memcmp(z, z2, N * 3 * 4)) bad++;
+        int *seen = calloc(N, sizeof(int));     /* no CHECK in here: its counters are not atomic */
+        struct lin_loss L = { w, seen, N, 0 };
+        bad += nbtf_decoder_fwd_bwd(d, inp, N, lin_grad, &L, NULL, dp2) != NBTF_OK || L.bad;
+        for (size_t i = 0; i < N; i++) bad += seen[i] != 1;
+        for (size_t i = 0; i < np; i++) bad += !(fabsf(dp2[i] - a[i]) <= 1e-4f * (1 + fabsf(a[i])));
+        free(z2); free(dp2); free(seen);
+    }
+    CHECK(bad == 0);
+    nbtf_set_threads(0);
+    free(inp); free(w); free(z); free(a); free(b); free(di);
+    nbtf_decoder_free(d);
+}
+
 static void test_args(void) {
     nbtf_decoder *d = dr_decoder(NBTF_TIER_SMALL, 3);
     float x[14] = {0}, z[3];
@@ -271,6 +305,7 @@ int main(void) {
     test_forward();
     test_threads_and_isas();
     test_big();
+    test_repro_nested();
     test_args();
     test_oom();
     TEST_MAIN_END();
