@@ -94,7 +94,8 @@ void nbtfc_opts_init(nbtfc_opts *o);
  * it). token: the bearer token, or NULL. opts may be NULL (defaults). */
 int  nbtfc_connect(const char *url, const char *token, const nbtfc_opts *opts,
                    nbtfc_conn **out);
-/* Waits for queued asynchronous requests, then closes. NULL is a no-op. */
+/* Waits for queued asynchronous requests, then closes. No other thread may
+ * be using c. NULL is a no-op. */
 void nbtfc_close(nbtfc_conn *c);
 
 /* Server facts (GET /v1/info) as JSON text, *json malloc'd (nbtfc_free). */

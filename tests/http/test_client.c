@@ -72,6 +72,9 @@ static size_t n1, n2;
 
 static void test_connect(void) {
     nbtfc_conn *c = NULL;
+    CHECK(!strcmp(nbtfc_version(), NBTFC_VERSION));
+    CHECK(!strcmp(nbtfc_errname(NBTFC_NOTFOUND), "notfound") && !strcmp(nbtfc_errname(NBTFC_TIMEOUT), "timeout"));
+    for (int rc = 0; rc <= NBTFC_TIMEOUT; rc++) CHECK(!strcmp(nbtfc_errstr(rc), nbtf_errstr(rc)));
     CHECK_RC(nbtfc_connect("ftp://x", NULL, NULL, &c), NBTFC_INVALID);
     CHECK(c == NULL);
     CHECK(strstr(nbtfc_errdetail(), "URL") != NULL);
@@ -199,14 +202,13 @@ static void test_decoders(nbtfc_conn *c) {
 
 static void test_scenes(nbtfc_conn *c) {
     const char *mats[] = { "m1", "m2" }, *bad[] = { "m1", "nosuch" }, *tiers[] = { "small" };
-    CHECK_RC(nbtfc_scene_declare(c, "frame", mats, 2, NULL, 0), NBTFC_OK);
+    CHECK_RC(nbtfc_scene_declare(c, "frame", mats, 2, tiers, 1), NBTFC_OK);
     char *s = NULL;
     CHECK_RC(nbtfc_get(c, "/v1/scenes/frame", &s, NULL), NBTFC_OK);
     CHECK(s && strstr(s, "ready"));
     nbtfc_free(s);
     CHECK_RC(nbtfc_scene_declare(c, "frame2", bad, 2, NULL, 0), NBTFC_NOTFOUND);
     CHECK(strstr(nbtfc_errdetail(), "nosuch") != NULL);
-    (void)tiers;
     CHECK_RC(nbtfc_scene_delete(c, "frame"), NBTFC_OK);
     CHECK_RC(nbtfc_scene_delete(c, "frame"), NBTFC_NOTFOUND);
 }

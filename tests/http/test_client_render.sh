@@ -101,8 +101,22 @@ check "delete" "$NBTF" delete copy --server "$S" $TK
 check "delete again: notfound" grep -q "notfound" "$T/e"
 check "decoders" "$NBTF" decoders --server "$S"
 "$NBTF" jobs list --server "$S" $TK >"$T/o" 2>"$T/e"
+jrc=$?
 if grep -q unsupported "$T/e"; then ok "jobs list: the server's 501 comes back cleanly ($(cat "$T/e"))"
-elif [ $? -eq 0 ]; then ok "jobs list"; else bad "jobs list"; cat "$T/e"; fi
+elif [ $jrc -eq 0 ]; then ok "jobs list"; else bad "jobs list"; cat "$T/e"; fi
+"$NBTF" jobs get nosuchjob --server "$S" $TK 2>"$T/e"
+check "jobs get of an unknown job: the server's error" grep -q "notfound\|unsupported" "$T/e"
+if [ $jrc -eq 0 ]; then
+    # a fit on the server, watched with the progress bar, then rendered remotely
+    "$NBTF" synth lambert --res 8 --spt 16 -o "$T/lam.nbs" --quiet
+    check "jobs submit --watch: succeeded" sh -c "'$NBTF' jobs submit '$T/lam.nbs' --material fitted --param epochs=1 \
+        --param epochs_adapter=1 --param decoder=small --watch --every 0.1 --server '$S' $TK 2>/dev/null | grep -q 'succeeded: material fitted'"
+    check "jobs list shows it" sh -c "'$NBTF' jobs list --state succeeded --server '$S' $TK | grep -q 'succeeded.*fitted'"
+    id=$("$NBTF" jobs list --server "$S" $TK | awk '/fitted/ {print $1; exit}')
+    check "jobs get" sh -c "'$NBTF' jobs get '$id' --server '$S' $TK | grep -q '$id'"
+    check "render the fitted material remotely" "$NBTF" render fitted --server "$S" --size 48x48 -o "$T/fit.png"
+    check "jobs delete" "$NBTF" jobs delete "$id" --server "$S" $TK
+fi
 check "jobs usage" sh -c "! '$NBTF' jobs submit --server '$S' 2>/dev/null"
 
 # a dead server: a clean failure, no hang
