@@ -496,8 +496,9 @@ static void recover(void) {
         struct stat st;
         nb_job *j = NULL;
         char id[NB_JOB_ID_MAX];
-        if (de->d_name[0] == '.' || strlen(de->d_name) >= NB_JOB_ID_MAX) continue;
-        snprintf(id, sizeof id, "%s", de->d_name);
+        size_t idl = strlen(de->d_name);
+        if (de->d_name[0] == '.' || idl >= NB_JOB_ID_MAX) continue;
+        memcpy(id, de->d_name, idl + 1);
         job_path(id, "", path, sizeof path);
         if (stat(path, &st) != 0 || !S_ISDIR(st.st_mode)) continue;
         job_path(id, RECORD, path, sizeof path);

@@ -94,7 +94,6 @@ int nb_job_spec_parse(json_t *args, int check_decoder, nb_job_spec *spec, json_t
     memset(spec, 0, sizeof *spec);
     spec->fit = nbtf_fit_defaults();
     nbtf_fit_opts *o = &spec->fit;
-    snprintf(spec->decoder, sizeof spec->decoder, "paper");
     json_object_foreach(args, k, v) {
         size_t i = 0;
         while (i < NB_COUNTOF(keys) && strcmp(keys[i], k)) i++;
@@ -116,7 +115,18 @@ int nb_job_spec_parse(json_t *args, int check_decoder, nb_job_spec *spec, json_t
     if (s) {
         if (strlen(s) >= sizeof spec->decoder) return nb_err(NBTF_INVALID, "option decoder: too long");
         snprintf(spec->decoder, sizeof spec->decoder, "%s", s);
-    }
+    } else if (check_decoder) {
+        /* none named: the most accurate tier this server ships, written
+         * into the options so a recovered job uses the same one */
+        static const char *tiers[] = { "paper", "medium", "small" };
+        for (size_t i = 0; i < NB_COUNTOF(tiers) && !spec->decoder[0]; i++)
+            if (nb_job_decoder_load(tiers[i], &dec) == NBTF_OK) snprintf(spec->decoder, sizeof spec->decoder, "%s", tiers[i]);
+        nbtf_decoder_free(dec);
+        dec = NULL;
+        if (!spec->decoder[0])
+            return nb_err(NBTF_CONFLICT, "this server ships no decoder (models/TIER.nbd): name a stored one "
+                          "with decoder=TIER-HASH (GET /v1/decoders) or upload one (POST /v1/decoders)");
+    } else snprintf(spec->decoder, sizeof spec->decoder, "paper");
 #define NUM(key, lo, hi, integer, dst, type) \
     if ((v = json_object_get(args, key)) != NULL) { \
         if ((rc = num_of(v, key, lo, hi, integer, &x)) != NBTF_OK) return rc; \

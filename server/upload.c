@@ -23,7 +23,7 @@
 
 struct nb_upload {
     enum nb_job_kind kind;
-    char part[1200], final[1200], dir[1100];
+    char part[1208], final[1200], dir[1100];
     int fd, rc, finished;
     unsigned char *buf;
     size_t blen;

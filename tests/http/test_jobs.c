@@ -331,7 +331,11 @@ static void test_bad_input(nbd *d) {
         snprintf(path, sizeof path, "/v1/jobs?%s", q);
         CHECK(http_req(d, "POST", path, hh, set, set_len - 100, &r) == 400 && is_err(&r, 400, NBTF_CORRUPT) &&
               detail_has(&r, "truncated")); resp_free(&r);
-        CHECK(http_req(d, "POST", path, hh, set, set_len + 8, &r) == 400 && is_err(&r, 400, NBTF_CORRUPT)); resp_free(&r);
+        unsigned char *longer = calloc(1, set_len + 8);
+        memcpy(longer, set, set_len);
+        CHECK(http_req(d, "POST", path, hh, longer, set_len + 8, &r) == 400 && is_err(&r, 400, NBTF_CORRUPT) &&
+              detail_has(&r, "longer")); resp_free(&r);
+        free(longer);
     }
     /* capture sets: a tar is accepted and stored; acquisition is not in
      * this build, so the job fails with unsupported */
