@@ -56,6 +56,30 @@ static size_t on_read(char *dst, size_t size, size_t nitems, void *user) {
     return out;
 }
 
+/* curl rewinds the body when it resends a request on a fresh connection
+ * (a keep-alive connection the server closed just as we reused it);
+ * without this that would fail with CURLE_SEND_FAIL_REWIND. */
+static int on_seek(void *user, curl_off_t off, int origin) {
+    nc_xfer *x = user;
+    if (origin != SEEK_SET || off < 0) return CURL_SEEKFUNC_CANTSEEK;
+    x->rseg = 0; x->roff = 0; x->rsent = 0; x->t_upload_done = 0;
+    if (x->file) {
+        if (fseeko(x->file, (off_t)off, SEEK_SET) != 0) return CURL_SEEKFUNC_FAIL;
+        x->rsent = (uint64_t)off;
+        return CURL_SEEKFUNC_OK;
+    }
+    for (uint64_t left = (uint64_t)off; left > 0; ) {    /* skip off bytes of segments */
+        if (x->rseg >= x->nseg) return CURL_SEEKFUNC_FAIL;
+        size_t k = x->seg[x->rseg].n - x->roff;
+        if (k > left) k = (size_t)left;
+        x->roff += k;
+        x->rsent += k;
+        left -= k;
+        if (x->roff == x->seg[x->rseg].n) { x->rseg++; x->roff = 0; }
+    }
+    return CURL_SEEKFUNC_OK;
+}
+
 static size_t on_header(char *p, size_t size, size_t n, void *user) {
     nc_xfer *x = user;
     size_t len = size * n;
@@ -123,6 +147,7 @@ static int from_curl(nbtfc_conn *c, nc_xfer *x, CURLcode e, const char *ebuf) {
         snprintf(x->detail, sizeof x->detail, "cannot connect to %s: %s", c->base, msg);
         return NBTFC_IOERR;
     case CURLE_GOT_NOTHING: case CURLE_RECV_ERROR: case CURLE_SEND_ERROR: case CURLE_PARTIAL_FILE:
+    case CURLE_SEND_FAIL_REWIND:
         snprintf(x->detail, sizeof x->detail, "%s %s: connection lost (%s)", x->method, x->path, msg);
         return NBTFC_IOERR;
     case CURLE_OUT_OF_MEMORY:
@@ -140,7 +165,7 @@ static int from_curl(nbtfc_conn *c, nc_xfer *x, CURLcode e, const char *ebuf) {
                  x->resp.max);
         return NBTFC_TOOBIG;
     default:
-        snprintf(x->detail, sizeof x->detail, "%s %s: %s", x->method, x->path, msg);
+        snprintf(x->detail, sizeof x->detail, "%s %s: %s (curl %d)", x->method, x->path, msg, (int)e);
         return NBTFC_IOERR;
     }
 }
@@ -194,6 +219,8 @@ static int setup(nbtfc_conn *c, nc_xfer *x, struct curl_slist **hl, void **ctx, 
     if (has_body) {
         curl_easy_setopt(h, CURLOPT_READFUNCTION, on_read);
         curl_easy_setopt(h, CURLOPT_READDATA, x);
+        curl_easy_setopt(h, CURLOPT_SEEKFUNCTION, on_seek);
+        curl_easy_setopt(h, CURLOPT_SEEKDATA, x);
     }
     *hl = l;
     return NBTFC_OK;

@@ -4,7 +4,8 @@
  * each wait honoured, then BUSY with the server's message), one that drops
  * the connection half-way through a reply, and a real nbtfd killed with
  * SIGKILL in the middle of an evaluation (a clean IOERR, then "cannot
- * connect"). The fake server also checks what the client sends on every
+ * connect"), and a server that closes an idle keep-alive connection (the
+ * next call reconnects by itself). The fake server also checks what the client sends on every
  * request: the bearer token, no "Expect: 100-continue", one keep-alive
  * connection for many requests. */
 #define _GNU_SOURCE                 /* strcasestr */
@@ -240,6 +241,31 @@ static void test_kill(void) {
     nbtf_decoder_free(dec);
 }
 
+/* the server closes idle keep-alive connections (http.connection_timeout_s):
+ * the next call reconnects by itself */
+static void test_idle_close(void) {
+    nbd d;
+    nbtfc_conn *c = NULL;
+    nbtfc_material_info mi;
+    nbtfc_timing t;
+    const char *args[] = { "--set", "http.connection_timeout_s=1", NULL };
+    if (nbd_start(&d, args) != 0) { CHECK(!"nbtfd starts"); return; }
+    CHECK_RC(nbtfc_connect(d.base, NULL, NULL, &c), NBTFC_OK);
+    CHECK_RC(nbtfc_material_info_get(c, "demo", &mi), NBTFC_OK);
+    nbd_sleep_ms(2500);
+    CHECK_RC(nbtfc_material_info_get(c, "demo", &mi), NBTFC_OK);
+    nbtfc_last_timing(&t);
+    CHECK(t.requests == 1);
+    /* and a request with a body after an idle close */
+    static float q[8 * 1000], rgb[3 * 1000];
+    for (int i = 0; i < 1000; i++) { q[8 * i] = i / 1000.0f; q[8 * i + 4] = q[8 * i + 7] = 1; }
+    nbd_sleep_ms(2500);
+    CHECK_RC(nbtfc_eval(c, "demo", q, 1000, rgb, 0), NBTFC_OK);
+    nbtfc_close(c);
+    CHECK(nbd_stop(&d) == 0);
+    nbd_cleanup(&d);
+}
+
 int main(void) {
     CHECK_RC(nbtf_init(), NBTF_OK);
     signal(SIGPIPE, SIG_IGN);
@@ -247,5 +273,6 @@ int main(void) {
     test_fake();
     fake_stop();
     test_kill();
+    test_idle_close();
     TEST_MAIN_END();
 }
