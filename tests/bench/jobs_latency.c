@@ -7,7 +7,8 @@
  *      the real size, uploaded to the store; a 64x64 sample set) and, once
  *      it is in stage 1, the same R requests -> p50 / p99 / max, and checks
  *      the fit was running for the whole measurement.
- * Extra arguments go to nbtfd (e.g. --set jobs.threads=2 --set jobs.nice=0
+ * Both phases alternate K times (env K, default 4) so that they share the
+ * machine's background load. Extra arguments go to nbtfd (e.g. --set jobs.threads=2 --set jobs.nice=0
  * for a fit without a budget). One JSON line per phase on stdout.
  * Not part of make test: sh tests/bench/jobs_latency.sh [nbtfd args]. */
 #include <jansson.h>
@@ -16,7 +17,7 @@
 #include "frames.h"
 #include "../http/util.h"
 
-#define R_DEFAULT 400
+#define R_DEFAULT 250
 #define Q_DEFAULT 256
 
 static uint64_t rng = 0x2545F4914F6CDD1Dull;
@@ -137,46 +138,70 @@ int main(int argc, char **argv) {
     memcpy(set + 16, &cnt, 8);
     for (size_t i = 0; i < n; i++) { memcpy(set + 32 + i * 44, sq + i * 8, 32); memcpy(set + 64 + i * 44, rgb + i * 3, 12); }
 
+    /* K rounds of (idle block, fit block): the two conditions share the
+     * machine's background load as far as possible */
+    int K = getenv("K") ? atoi(getenv("K")) : 4;
     double *lat = malloc((size_t)R * sizeof(double));
+    double *idle = malloc((size_t)R * K * sizeof(double)), *busy = malloc((size_t)R * K * sizeof(double));
+    double fit_s = 0, fit_dp = 0;
+    int bad_idle = 0, bad_busy = 0, not_running = 0;
     run_evals(&d, body, blen, 20, lat);             /* warm-up: material resident, pools up */
-    int bad = run_evals(&d, body, blen, R, lat);
-    report("idle", lat, R, bad, "");
-
-    char path[512], id[64] = "";
-    snprintf(path, sizeof path, "/v1/jobs?material=bench&decoder=paper-%016llx&epochs=1000&epochs_adapter=1"
-             "&offset=off&spt=%d", (unsigned long long)nbtf_decfile_hash(dec), SPT);
-    if (http_bin(&d, "POST", path, set, 32 + n * 44, &r) == 202) {
-        json_error_t e;
-        json_t *j = json_loadb(r.body, r.len, 0, &e);
-        snprintf(id, sizeof id, "%s", json_string_value(json_object_get(j, "name")) + 5);
-        json_decref(j);
+    char path[512], id[64];
+    for (int k = 0; k < K; k++) {
+        bad_idle += run_evals(&d, body, blen, R, idle + (size_t)k * R);
+        snprintf(path, sizeof path, "/v1/jobs?material=bench&decoder=paper-%016llx&epochs=1000&epochs_adapter=1"
+                 "&offset=off&spt=%d", (unsigned long long)nbtf_decfile_hash(dec), SPT);
+        id[0] = 0;
+        if (http_bin(&d, "POST", path, set, 32 + n * 44, &r) == 202) {
+            json_error_t e;
+            json_t *j = json_loadb(r.body, r.len, 0, &e);
+            snprintf(id, sizeof id, "%s", json_string_value(json_object_get(j, "name")) + 5);
+            json_decref(j);
+        }
+        resp_free(&r);
+        if (!id[0]) { fprintf(stderr, "submit failed\n"); nbd_stop(&d); return 1; }
+        for (int t = 0; t < 600; t++) {
+            json_t *j = job_get(&d, id);
+            const char *st = json_string_value(json_object_get(json_object_get(j, "metadata"), "stage"));
+            int ok = st && !strcmp(st, "planes");
+            json_decref(j);
+            if (ok) break;
+            nbd_sleep_ms(50);
+        }
+        json_t *j0 = job_get(&d, id);
+        double p0 = json_number_value(json_object_get(json_object_get(j0, "metadata"), "progress"));
+        json_decref(j0);
+        struct timespec a, b;
+        clock_gettime(CLOCK_MONOTONIC, &a);
+        bad_busy += run_evals(&d, body, blen, R, busy + (size_t)k * R);
+        clock_gettime(CLOCK_MONOTONIC, &b);
+        json_t *j1 = job_get(&d, id);
+        json_t *md = json_object_get(j1, "metadata");
+        not_running += strcmp(json_string_value(json_object_get(md, "state")) ?: "", "running") != 0;
+        fit_dp += json_number_value(json_object_get(md, "progress")) - p0;
+        fit_s += (b.tv_sec - a.tv_sec) + (b.tv_nsec - a.tv_nsec) * 1e-9;
+        json_decref(j1);
+        snprintf(path, sizeof path, "/v1/jobs/%s:cancel", id);
+        http_req(&d, "POST", path, NULL, NULL, 0, &r);
+        resp_free(&r);
+        for (int t = 0; t < 600; t++) {
+            json_t *j = job_get(&d, id);
+            int done = json_is_true(json_object_get(j, "done"));
+            json_decref(j);
+            if (done) break;
+            nbd_sleep_ms(20);
+        }
+        snprintf(path, sizeof path, "/v1/jobs/%s", id);
+        http_req(&d, "DELETE", path, NULL, NULL, 0, &r);
+        resp_free(&r);
     }
-    resp_free(&r);
-    if (!id[0]) { fprintf(stderr, "submit failed\n"); nbd_stop(&d); return 1; }
-    for (int t = 0; t < 600; t++) {
-        json_t *j = job_get(&d, id);
-        const char *st = json_string_value(json_object_get(json_object_get(j, "metadata"), "stage"));
-        int ok = st && !strcmp(st, "planes");
-        json_decref(j);
-        if (ok) break;
-        nbd_sleep_ms(100);
-    }
-    json_t *j0 = job_get(&d, id);
-    double p0 = json_number_value(json_object_get(json_object_get(j0, "metadata"), "progress"));
-    json_decref(j0);
-    bad = run_evals(&d, body, blen, R, lat);
-    json_t *j1 = job_get(&d, id);
-    json_t *md = json_object_get(j1, "metadata");
     char ex[200];
-    snprintf(ex, sizeof ex, ",\"fit_state\":\"%s\",\"fit_stage\":\"%s\",\"fit_progress\":[%.4f,%.4f]",
-             json_string_value(json_object_get(md, "state")) ?: "?",
-             json_string_value(json_object_get(md, "stage")) ?: "?", p0,
-             json_number_value(json_object_get(md, "progress")));
-    json_decref(j1);
-    report("fit_running", lat, R, bad, ex);
-    snprintf(path, sizeof path, "/v1/jobs/%s:cancel", id);
-    http_req(&d, "POST", path, NULL, NULL, 0, &r);
-    resp_free(&r);
+    report("idle", idle, R * K, bad_idle, "");
+    /* the fit's own pace while evals run: job progress per second (the
+     * price of the budget for fits) */
+    snprintf(ex, sizeof ex, ",\"fit_not_running\":%d,\"fit_progress_per_s\":%.6f", not_running, fit_dp / fit_s);
+    report("fit_running", busy, R * K, bad_busy, ex);
+    free(idle); free(busy);
     nbd_stop(&d);
     nbd_cleanup(&d);
     free(lat); free(set); free(sq); free(rgb); free(q);
