@@ -58,7 +58,7 @@ nbtf_fit_opts nbtf_fit_defaults(void) {
     o.epochs_adapter = 10;
     o.spt = 100;
     o.batch = 0;
-    o.lr_planes = 0.02f;
+    o.lr_planes = 0.001f;
     o.lr_adapter = 0.01f;
     o.lr_decay = 0.1f;
     o.blur_sigma = 20.0f / 3.0f;
@@ -643,11 +643,11 @@ int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src, const nbtf_fit_opts 
     rep->seconds[0] = now_s() - t;
     if (!o->batch) {
         /* auto: ~STEPS_TARGET stage-1 steps (Adam needs steps to move planes
-         * from zero), within [1024, 16384] queries: the decoder's kernels
+         * from zero), within [256, 16384] queries: the decoder's kernels
          * run at full speed from a few hundred rows, and per-step costs
          * (blur, dense Adam over the planes) stay small beside it. */
         double b = (double)f.ntrain * o->epochs / STEPS_TARGET;
-        f.o.batch = (size_t)NB_MIN(NB_MAX(b, 1024.0), 16384.0);
+        f.o.batch = (size_t)NB_MIN(NB_MAX(b, 256.0), 16384.0);
     }
     if ((rc = nbtf_mat_batch_new(o->batch, &f.b)) != NBTF_OK) goto done;
     f.qb = nb_malloc_array(o->batch, 8 * sizeof(float));

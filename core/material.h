@@ -192,8 +192,10 @@ typedef struct {
     int spt;                    /* keep at most spt samples per texel (default 100;
                                    a per-texel reservoir, one streaming pass) */
     size_t batch;               /* queries per step; 0 (default) = auto: about 2000
-                                   stage-1 steps, within [1024, 16384] */
-    float lr_planes;            /* stage 1 start (default 0.02) */
+                                   stage-1 steps, within [256, 16384] */
+    float lr_planes;            /* stage 1 start (default 0.001: higher rates sit on a
+                                   noise floor once the blur is gone, each texel sees
+                                   about one sample per step) */
     float lr_adapter;           /* stage 2 start (default 0.01) */
     float lr_decay;             /* lr at the end / lr at the start (default 0.1) */
     float blur_sigma;           /* initial blur, U-plane texels (default 20/3: a
