@@ -166,9 +166,11 @@ enum {
 typedef struct {
     double total_s;             /* wall time of the call */
     double connect_s;           /* TCP connect (0 on a reused connection) */
-    double upload_s;            /* first to last request byte handed to the socket */
-    double server_s;            /* last request byte to first reply byte: the
-                                   server's queueing and evaluation (plus one RTT) */
+    double upload_s;            /* until the last request byte is handed to the
+                                   socket (what the kernel still buffers then is
+                                   counted in server_s) */
+    double server_s;            /* from there to the first reply byte: the
+                                   server's queueing and evaluation, one RTT */
     double download_s;          /* first to last reply byte */
     uint64_t bytes_up, bytes_down;
     int requests, retries;
