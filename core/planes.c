@@ -294,6 +294,9 @@ int nbtf_mat_batch_fwd(nbtf_mat_batch *b, const nbtf_material *const *mats,
             u -= depth * b->sxy[2 * n];
             v -= depth * b->sxy[2 * n + 1];
         }
+        /* adapt_bwd adds the adapter's share; a caller that computes
+         * dL/dz itself (no adapter) must still see a defined 0 here */
+        b->dpos[2 * n] = b->dpos[2 * n + 1] = 0;
         b->uvp[2 * n] = nbtf_wrap01(u);
         b->uvp[2 * n + 1] = nbtf_wrap01(v);
         b->ut[n] = tap_wrap2(u, v, W, H);
