@@ -365,7 +365,9 @@ static void test_bad_input(nbd *d) {
         CHECK(submit(d, q, set, set_len, NULL, &r) == 400 && is_err(&r, 400, NBTF_FORMAT)); resp_free(&r);
     }
     free(b);
-    /* nothing of the refused uploads is left in the store */
+    /* nothing of the refused uploads is left in the store (the folder goes
+     * in the request-completed hook, just after the reply) */
+    for (int t = 0; t < 100 && count_entries(jobs) != before; t++) nbd_sleep_ms(20);
     CHECK(count_entries(jobs) == before);
     CHECK(http_get(d, "/healthz", &r) == 200); resp_free(&r);
 }
@@ -408,12 +410,30 @@ static void test_cancel(nbd *d) {
 }
 
 static void test_queue_full(void) {
-    nbd B;
+    nbd B, B2;
     resp r;
-    char id[3][64], path[128];
-    const char *extra[] = { "--no-demo", "--set", "jobs.queue_max=2", NULL };
+    char id[3][64], path[256], tokf[64], store[300], auth[128];
+    const char *token = "jobs-test-token-0123456789";
+    snprintf(tokf, sizeof tokf, "/tmp/nbtf-jobs-token-%d", (int)getpid());
+    FILE *f = fopen(tokf, "w");
+    fprintf(f, "%s\n", token);
+    fclose(f);
+    snprintf(auth, sizeof auth, "Authorization: Bearer %s", token);
+    const char *extra[] = { "--no-demo", "--set", "jobs.queue_max=2", "--token-file", tokf, NULL };
     CHECK(nbd_start(&B, extra) == 0);
-    CHECK(upload_decoder(&B));
+    /* mutating job routes need the token; reading them does not */
+    CHECK(submit(&B, query_small, set, set_len, NULL, &r) == 401 && is_err(&r, 401, NBTF_UNAUTHORIZED)); resp_free(&r);
+    CHECK(http_get(&B, "/v1/jobs", &r) == 200); resp_free(&r);
+    {
+        const char *h[] = { auth, NULL };
+        CHECK(http_req(&B, "POST", "/v1/decoders", h, dec_file, dec_len, &r) / 100 == 2); resp_free(&r);
+    }
+    unlink(tokf);
+    CHECK(nbd_stop(&B) == 0);
+    snprintf(store, sizeof store, "%s/store", B.dir);
+    const char *extra1[] = { "--no-demo", "--set", "jobs.queue_max=2", "--store", store, NULL };
+    nbd old = B;
+    CHECK(nbd_start(&B, extra1) == 0);
     CHECK(submit(&B, query_long, set, set_len, id[0], &r) == 202); resp_free(&r);
     CHECK(submit(&B, query_long, set, set_len, id[1], &r) == 202); resp_free(&r);
     CHECK(submit(&B, query_long, set, set_len, id[2], &r) == 429 && is_err(&r, 429, NBTF_BUSY));
@@ -424,8 +444,26 @@ static void test_queue_full(void) {
     snprintf(path, sizeof path, "/v1/jobs/%s:cancel", id[1]);
     CHECK(http_req(&B, "POST", path, NULL, NULL, 0, &r) == 200); resp_free(&r);
     CHECK(submit(&B, query_long, set, set_len, id[2], &r) == 202); resp_free(&r);
+    json_t *j = wait_job(&B, id[0], 2, 30);
+    CHECK(job_state_is(j, "running"));
+    json_decref(j);
     CHECK(nbd_stop(&B) == 0);     /* SIGTERM with a fit running: clean exit */
+    /* ... and the fit resumes at the next start; the cancelled one stays so */
+    CHECK(nbd_start(&B2, extra1) == 0);
+    j = get_job(&B2, id[0]);
+    CHECK(j && !strcmp(md_str(j, "recovery"), "resumed"));
+    json_decref(j);
+    j = get_job(&B2, id[1]);
+    CHECK(job_state_is(j, "cancelled"));
+    json_decref(j);
+    for (int i = 0; i < 3; i += 2) {
+        snprintf(path, sizeof path, "/v1/jobs/%s:cancel", id[i]);
+        CHECK(http_req(&B2, "POST", path, NULL, NULL, 0, &r) == 200); resp_free(&r);
+    }
+    CHECK(nbd_stop(&B2) == 0);
+    nbd_cleanup(&B2);
     nbd_cleanup(&B);
+    nbd_cleanup(&old);
 }
 
 /* A raw upload cut by kill -9: headers and half the body, then the kill. */
@@ -553,10 +591,10 @@ int main(void) {
     set = make_set((size_t)W * H * SPT, &set_len);
     CHECK(set != NULL);
     snprintf(query_small, sizeof query_small, "material=fit1&decoder=%s&epochs=3&epochs_adapter=2&offset=off"
-             "&spt=%d", dec_name, SPT);
+             "&spt=%d&batch=1024", dec_name, SPT);
     /* long enough to be caught running (a checkpoint per epoch), short enough for a test */
     snprintf(query_long, sizeof query_long, "material=long&decoder=%s&epochs=150&epochs_adapter=2&offset=off"
-             "&spt=%d&blur=2", dec_name, SPT);
+             "&spt=%d&blur=2&batch=1024", dec_name, SPT);
 
     const char *extra[] = { "--no-demo", NULL };
     if (nbd_start(&A, extra) != 0) { fprintf(stderr, "cannot start nbtfd\n"); return 1; }
