@@ -500,6 +500,46 @@ static void test_kill_upload(nbd *C) {
     close(s);
 }
 
+/* An input far over http.body_max and http.body_mem_max: it can only be
+ * accepted if it goes to disk as it arrives. */
+static void test_big_upload(void) {
+    nbd D;
+    resp r;
+    char id[64], q[300], path[256];
+    const char *extra[] = { "--no-demo", "--set", "http.body_max=1m", "--set", "http.body_mem_max=1m", NULL };
+    size_t reps = 100, n = (set_len - 32) / 44 * reps, len = 32 + n * 44;
+    unsigned char *big = malloc(len);
+    memcpy(big, set, 32);
+    uint64_t cnt = n;
+    memcpy(big + 16, &cnt, 8);
+    for (size_t i = 0; i < reps; i++) memcpy(big + 32 + i * (set_len - 32), set + 32, set_len - 32);
+    CHECK(nbd_start(&D, extra) == 0);
+    CHECK(upload_decoder(&D));
+    snprintf(q, sizeof q, "material=big&decoder=%s&epochs=1&epochs_adapter=1&offset=off&spt=4&batch=1024", dec_name);
+    struct timespec a, b;
+    clock_gettime(CLOCK_MONOTONIC, &a);
+    CHECK(submit(&D, q, big, len, id, &r) == 202);
+    clock_gettime(CLOCK_MONOTONIC, &b);
+    double s = (b.tv_sec - a.tv_sec) + (b.tv_nsec - a.tv_nsec) * 1e-9;
+    fprintf(stderr, "streamed upload: %.1f MB in %.2f s (%.0f MB/s, validated, fsynced) with http.body_max 1 MiB\n",
+            len / 1e6, s, len / 1e6 / s);
+    json_t *j = body_json(&r);
+    CHECK(j && md_num(j, "input_bytes") == (double)len);
+    json_decref(j);
+    resp_free(&r);
+    /* a body of that size through the buffered routes is refused */
+    CHECK(http_bin(&D, "PUT", "/v1/materials/big2", big, 2 << 20, &r) == 413); resp_free(&r);
+    j = wait_job(&D, id, 0, 60);
+    CHECK(job_state_is(j, "succeeded"));
+    CHECK(j && md_num(j, "input_records") == (double)n);
+    json_decref(j);
+    snprintf(path, sizeof path, "/v1/jobs/%s", id);
+    CHECK(http_req(&D, "DELETE", path, NULL, NULL, 0, &r) == 204); resp_free(&r);
+    CHECK(nbd_stop(&D) == 0);
+    nbd_cleanup(&D);
+    free(big);
+}
+
 static int same_params(const nbtf_material *a, const nbtf_material *b, double *maxdiff) {
     nbtf_material_layout la, lb;
     if (!a || !b) return 0;
@@ -608,6 +648,7 @@ int main(void) {
     CHECK(nbd_stop(&A) == 0);
     nbd_cleanup(&A);
     test_queue_full();
+    test_big_upload();
     test_kill_run();
 
     free(set);
