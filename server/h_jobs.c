@@ -106,7 +106,7 @@ int h_jobs(nb_req *r) {
     int rc;
     if (r->nparam == 0) return r->mbit == M_POST ? submit(r) : list(r);
     const char *id = r->param[0];
-    if (r->route->pattern[strlen(r->route->pattern) - 1] == 'l') {     /* ":cancel" */
+    if (strstr(r->route->pattern, ":cancel")) {
         if ((rc = nb_jobs_cancel(id, &j)) != NBTF_OK) return reply_rc(r, rc);
         return nb_reply_json(r, 200, j);
     }
