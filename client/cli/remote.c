@@ -13,8 +13,9 @@
 
 int remote_fail(const char *cmd, const char *what, int rc) {
     const char *d = nbtfc_errdetail();
-    fprintf(stderr, "nbtf %s: %s: %s [%s]%s%s%s\n", cmd, what, nbtfc_errstr(rc), nbtfc_errname(rc),
-            d[0] ? " (" : "", d, d[0] ? ")" : "");
+    const char *id = nbtfc_last_http() >= 500 ? nbtfc_last_request_id() : "";
+    fprintf(stderr, "nbtf %s: %s: %s [%s]%s%s%s%s%s\n", cmd, what, nbtfc_errstr(rc), nbtfc_errname(rc),
+            d[0] ? " (" : "", d, d[0] ? ")" : "", id[0] ? " request id " : "", id);
     return 1;
 }
 

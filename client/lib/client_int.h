@@ -21,6 +21,7 @@
 /* Sets the calling thread's detail and returns rc. */
 int  nc_err(int rc, const char *fmt, ...) __attribute__((format(printf, 2, 3)));
 void nc_set_last(int rc, const char *detail, int http, const nbtfc_timing *t);
+void nc_set_request_id(const char *id);
 void nc_clear_last(void);
 /* The HTTP status a code maps to and back (for replies without an envelope). */
 int  nc_rc_from_http(long status);
@@ -85,6 +86,7 @@ typedef struct {
     uint64_t rsent;
     double t_start, t_upload_done, t_first;   /* perform start, last body byte out, first reply byte */
     long retry_after_s;
+    char request_id[64];        /* the reply's X-Request-Id */
 } nc_xfer;
 
 /* Runs x on c (taking c's lock). Returns NBTFC_OK for a 2xx reply, else the

@@ -22,6 +22,7 @@ static const struct { int code, http; const char *name, *hint; } errtab[] = {
 static _Thread_local char last_detail[NC_DETAIL_MAX];
 static _Thread_local int last_http;
 static _Thread_local nbtfc_timing last_t;
+static _Thread_local char last_id[64];
 
 static int find(int rc) {
     for (size_t i = 0; i < sizeof errtab / sizeof errtab[0]; i++)
@@ -48,6 +49,8 @@ const char *nbtfc_errname(int rc) {
 const char *nbtfc_errdetail(void) { return last_detail; }
 int nbtfc_last_http(void) { return last_http; }
 void nbtfc_last_timing(nbtfc_timing *t) { if (t) *t = last_t; }
+const char *nbtfc_last_request_id(void) { return last_id; }
+void nc_set_request_id(const char *id) { snprintf(last_id, sizeof last_id, "%s", id ? id : ""); }
 const char *nbtfc_version(void) { return NBTFC_VERSION; }
 void nbtfc_free(void *p) { free(p); }
 

@@ -85,6 +85,15 @@ static size_t on_header(char *p, size_t size, size_t n, void *user) {
     size_t len = size * n;
     if (x->t_first == 0) x->t_first = nc_now();
     if (len > 12 && !strncasecmp(p, "Retry-After:", 12)) x->retry_after_s = strtol(p + 12, NULL, 10);
+    if (len > 13 && !strncasecmp(p, "X-Request-Id:", 13)) {
+        const char *v = p + 13;
+        size_t k = len - 13;
+        while (k && (*v == ' ' || *v == '\t')) { v++; k--; }
+        while (k && (v[k - 1] == '\r' || v[k - 1] == '\n' || v[k - 1] == ' ')) k--;
+        if (k >= sizeof x->request_id) k = sizeof x->request_id - 1;
+        memcpy(x->request_id, v, k);
+        x->request_id[k] = 0;
+    }
     return len;
 }
 
@@ -269,6 +278,7 @@ int nc_xfer_run(nbtfc_conn *c, nc_xfer *x) {
         void *ctx[2] = { x, c->curl };
         x->rseg = 0; x->roff = 0; x->rsent = 0;
         x->status = 0; x->retry_after_s = -1; x->resp.len = 0; x->t_upload_done = 0; x->t_first = 0;
+        x->request_id[0] = 0;
         x->detail[0] = 0;
         if (x->nbr) nc_nbr_sink_init(x->nbr, x->nbr->rgb, x->nbr->want);
         if (x->file && fseek(x->file, 0, SEEK_SET) != 0) {
@@ -305,6 +315,7 @@ int nc_xfer_run(nbtfc_conn *c, nc_xfer *x) {
     curl_easy_reset(c->curl);   /* drop pointers into x before it goes away */
     pthread_mutex_unlock(&c->lock);
     x->t.total_s += nc_now() - t0;
+    nc_set_request_id(x->request_id);
     return rc;
 }
 

@@ -66,6 +66,9 @@ const char *nbtfc_errname(int rc);      /* "notfound", "toobig", ... */
 const char *nbtfc_errdetail(void);
 /* HTTP status of the calling thread's last request (0: none reached). */
 int nbtfc_last_http(void);
+/* The X-Request-Id of the last reply this thread's request got ("" if
+ * none): the key to the server's log line, worth quoting in a bug report. */
+const char *nbtfc_last_request_id(void);
 const char *nbtfc_version(void);
 void nbtfc_free(void *p);               /* frees what the library returned */
 

@@ -98,6 +98,7 @@ static void test_connect(void) {
     nbtfc_free(body);
     CHECK_RC(nbtfc_get(c, "/nosuch", &body, &len), NBTFC_NOTFOUND);
     CHECK(nbtfc_last_http() == 404);
+    CHECK(nbtfc_last_request_id()[0] != 0);
     CHECK_RC(nbtfc_get(c, "no-slash", &body, &len), NBTFC_INVALID);
     /* keep-alive: one TCP connection for all of these */
     nbtfc_timing t;
