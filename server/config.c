@@ -40,6 +40,7 @@ static const opt opts[] = {
     Z("http.body_max", body_max, 1024, 1e12, "268435456", "largest request body (413 above)"),
     Z("http.json_body_max", json_body_max, 1024, 1e12, "16777216", "largest JSON request body (413 above)"),
     Z("http.body_mem_max", body_mem_max, 1 << 20, 1e15, "2147483648", "bytes all bodies being received may hold together (503 above)"),
+    Z("http.buffer_cache", buffer_cache, 0, 1e15, "268435456", "bytes of freed large buffers kept for reuse (saves page faults)"),
     I("http.max_connections", max_connections, 1, 100000, "256", "concurrent connections"),
     I("http.per_ip_connections", per_ip_connections, 0, 100000, "0", "connections per client address (0: no limit)"),
     I("http.connection_timeout_s", connection_timeout_s, 1, 86400, "30", "idle connection timeout"),

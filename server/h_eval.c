@@ -52,12 +52,12 @@ typedef int (*fill_fn)(void *user, float *rgb, char *detail, size_t cap);
 static int reply_nbr(nb_req *r, size_t n, fill_fn fill, void *user) {
     int f16 = want_f16(r), rc;
     size_t len = nbtf_nbr_size(n, f16 ? NBTF_NBR_F16 : 0);
-    unsigned char *out = len ? nb_aligned_alloc(64, len) : NULL;
+    unsigned char *out = len ? nb_buf_get(len) : NULL;
     float *tmp = NULL;
     char detail[320] = "";
     if (!out) return nb_reply_err(r, NBTF_NOMEM, "reply of %zu queries", n);
-    if (f16 && n && !(tmp = nb_malloc_array(n, 3 * sizeof(float)))) {
-        nb_free(out);
+    if (f16 && n && !(tmp = nb_buf_get(n * 3 * sizeof(float)))) {
+        nb_buf_put(out);
         return nb_reply_err(r, NBTF_NOMEM, "reply of %zu queries", n);
     }
     rc = fill(user, f16 ? tmp : (float *)(out + NBTF_NBR_HEADER), detail, sizeof detail);
@@ -69,9 +69,9 @@ static int reply_nbr(nb_req *r, size_t n, fill_fn fill, void *user) {
         put32(out + 4, 0);
         put64(out + 8, n);
     }
-    nb_free(tmp);
-    if (rc != NBTF_OK) { nb_free(out); return nb_reply_err(r, rc, "%s", detail); }
-    return nb_reply_owned(r, 200, "application/octet-stream", out, len);
+    nb_buf_put(tmp);
+    if (rc != NBTF_OK) { nb_buf_put(out); return nb_reply_err(r, rc, "%s", detail); }
+    return nb_reply_pooled(r, 200, "application/octet-stream", out, len);
 }
 
 /* rgb (n,3) -> [[r,g,b], ...]; NULL if a value is not finite */

@@ -175,6 +175,7 @@ char *nb_metrics_render(size_t *len) {
     sb_printf(&b, "# TYPE nbtfd_store_evictions_total counter\nnbtfd_store_evictions_total %llu\n", (unsigned long long)ev);
     sb_printf(&b, "# TYPE nbtfd_memory_used_bytes gauge\nnbtfd_memory_used_bytes %zu\n", nb_mem_used());
     sb_printf(&b, "# TYPE nbtfd_body_bytes_in_flight gauge\nnbtfd_body_bytes_in_flight %zu\n", nb_body_mem_used());
+    sb_printf(&b, "# TYPE nbtfd_buffer_cache_bytes gauge\nnbtfd_buffer_cache_bytes %zu\n", nb_buf_cached());
     sb_printf(&b, "# TYPE nbtfd_process_resident_bytes gauge\nnbtfd_process_resident_bytes %zu\n", rss_bytes());
     sb_printf(&b, "# TYPE nbtfd_build_info gauge\nnbtfd_build_info{version=\"%s\",isa=\"%s\"} 1\n",
               NBTFD_VERSION, nbtf_isa_name());

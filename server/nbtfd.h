@@ -28,7 +28,7 @@
 typedef struct {
     char listen[256], store[1024], token_file[1024], models[1024];
     int insecure, system, demo, auth_all, log_requests;
-    size_t body_max, json_body_max, body_mem_max;
+    size_t body_max, json_body_max, body_mem_max, buffer_cache;
     int max_connections, per_ip_connections, connection_timeout_s, request_timeout_s;
     int shutdown_timeout_s;
     size_t max_queries, json_max_queries, max_materials, queue_max_queries;
@@ -64,6 +64,11 @@ int  nb_body_init(nb_body *b, size_t expect, size_t max);
 int  nb_body_append(nb_body *b, const void *d, size_t n);
 void nb_body_free(nb_body *b);
 size_t nb_body_mem_used(void);
+/* Pooled 64-byte aligned buffers (body.c): nb_buf_put returns one for reuse
+ * (up to http.buffer_cache bytes are kept). */
+void  *nb_buf_get(size_t n);
+void   nb_buf_put(void *p);
+size_t nb_buf_cached(void);
 
 /* ---- http.c / route.c / reply.c: requests ---- */
 enum { M_GET = 1, M_PUT = 2, M_POST = 4, M_DELETE = 8, M_HEAD = 16 };
@@ -146,6 +151,8 @@ int  nb_reply_err(nb_req *r, int rc, const char *fmt, ...) __attribute__((format
 int  nb_reply_err_status(nb_req *r, int status, int rc, const char *detail);
 /* Takes buf (freed with nb_free when sent, or now on failure). */
 int  nb_reply_owned(nb_req *r, int status, const char *ctype, void *buf, size_t len);
+/* The same for a buffer from nb_buf_get (returned to the pool when sent). */
+int  nb_reply_pooled(nb_req *r, int status, const char *ctype, void *buf, size_t len);
 int  nb_reply_text(nb_req *r, int status, const char *ctype, const char *text);
 int  nb_reply_empty(nb_req *r, int status);
 /* Header or query-string value, or NULL. */

@@ -33,6 +33,13 @@ int nb_reply_owned(nb_req *r, int status, const char *ctype, void *buf, size_t l
     return queue(r, status, ctype, resp, len);
 }
 
+int nb_reply_pooled(nb_req *r, int status, const char *ctype, void *buf, size_t len) {
+    struct MHD_Response *resp =
+        MHD_create_response_from_buffer_with_free_callback(len, buf, nb_buf_put);
+    if (!resp) { nb_buf_put(buf); return MHD_NO; }
+    return queue(r, status, ctype, resp, len);
+}
+
 int nb_reply_text(nb_req *r, int status, const char *ctype, const char *text) {
     size_t n = strlen(text);
     struct MHD_Response *resp = MHD_create_response_from_buffer(n, (void *)text, MHD_RESPMEM_MUST_COPY);

@@ -25,6 +25,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <math.h>
+#include <sys/resource.h>
 #include "nbtf.h"
 #include "frames.h"
 #include "../http/util.h"
@@ -190,6 +191,31 @@ static double inprocess(size_t n, int reps) {
     return qps;
 }
 
+/* CPU seconds (user + system, all threads) of a process: this one (pid 0)
+ * or the daemon. Wall time on a shared machine is mostly other people's
+ * load; CPU time is the work done. */
+static pid_t daemon_pid;
+static double cpu_s(pid_t pid) {
+    char path[64], buf[1024];
+    if (!pid) {
+        struct rusage ru;
+        getrusage(RUSAGE_SELF, &ru);
+        return ru.ru_utime.tv_sec + ru.ru_utime.tv_usec * 1e-6 + ru.ru_stime.tv_sec + ru.ru_stime.tv_usec * 1e-6;
+    }
+    snprintf(path, sizeof path, "/proc/%d/stat", (int)pid);
+    FILE *f = fopen(path, "r");
+    if (!f) return 0;
+    size_t n = fread(buf, 1, sizeof buf - 1, f);
+    fclose(f);
+    buf[n] = 0;
+    char *p = strrchr(buf, ')');
+    unsigned long ut = 0, st = 0;
+    /* fields after the command: state(3) ... utime(14) stime(15) */
+    if (p && sscanf(p + 2, "%*c %*d %*d %*d %*d %*d %*u %*u %*u %*u %*u %lu %lu", &ut, &st) == 2)
+        return (double)(ut + st) / (double)sysconf(_SC_CLK_TCK);
+    return 0;
+}
+
 /* One client, alternating: one in-process evaluation, one server request
  * of the same n queries, reps times. On a shared machine the load drifts
  * over seconds; pairs see the same load, so the median of the per-pair
@@ -217,18 +243,20 @@ static void paired(size_t n, int reps) {
     curl_easy_setopt(c, CURLOPT_POSTFIELDSIZE_LARGE, (curl_off_t)blen);
     curl_easy_setopt(c, CURLOPT_WRITEDATA, &s);
     curl_easy_setopt(c, CURLOPT_TCP_NODELAY, 1L);
-    double ti[64], ts[64], rr[64];
+    double ti[64], ts[64], rr[64], ci = 0, cs = 0;
     if (reps > 64) reps = 64;
     nbtf_material_eval(m, NULL, q, n, rgb);
     int k = 0;
     for (int r = 0; r < reps; r++) {
-        double t0 = now_s();
+        double c0 = cpu_s(0), t0 = now_s();
         nbtf_material_eval(m, NULL, q, n, rgb);
-        double t1 = now_s();
+        double t1 = now_s(), c1 = cpu_s(0), d0 = cpu_s(daemon_pid);
         s.len = 0;
         long st = 0;
         CURLcode cc = curl_easy_perform(c);
-        double t2 = now_s();
+        double t2 = now_s(), d1 = cpu_s(daemon_pid);
+        ci += c1 - c0;
+        cs += d1 - d0;
         curl_easy_getinfo(c, CURLINFO_RESPONSE_CODE, &st);
         if (cc != CURLE_OK || st != 200 || s.len != 16 + n * 12) continue;
         /* and the server's answer is the in-process one, bit for bit */
@@ -243,6 +271,9 @@ static void paired(size_t n, int reps) {
            "\"inprocess_qps\":%.0f,\"server_qps\":%.0f,\"ratio_median_of_pairs\":%.3f,\"ratio_min\":%.3f,\"ratio_max\":%.3f}\n",
            n, k, ti[(k - 1) / 2], ts[(k - 1) / 2], (double)n / ti[(k - 1) / 2], (double)n / ts[(k - 1) / 2],
            rr[(k - 1) / 2], rr[0], rr[k - 1]);
+    if (daemon_pid && cs > 0)
+        printf("{\"case\":\"paired_cpu\",\"queries\":%zu,\"pairs\":%d,\"inprocess_cpu_s\":%.3f,\"server_cpu_s\":%.3f,"
+               "\"cpu_ratio\":%.3f}\n", n, k, ci / k, cs / k, ci / cs);
     fflush(stdout);
     curl_slist_free_all(h);
     curl_easy_cleanup(c);
@@ -290,6 +321,7 @@ int main(int argc, char **argv) {
                                "--set", "eval.timeout_s=3600", NULL };
         if (nbd_start(&d, args) != 0) { fprintf(stderr, "cannot start nbtfd\n"); nbd_dump_log(&d, 20); return 1; }
         snprintf(base_url, sizeof base_url, "%s", d.base);
+        daemon_pid = d.pid;
     }
     printf("{\"case\":\"setup\",\"server\":\"%s\",\"material\":\"%s\",\"cpu\":\"%s\",\"isa\":\"%s\",\"threads\":%d}\n",
            base_url, material, nbtf_cpu_model(), nbtf_isa_name(), nbtf_get_threads());
