@@ -247,6 +247,8 @@ static int on_progress(void *user, const nbtf_fit_progress *p) {
         j->frac0_set = 1;
         if (!strcmp(j->recovery, "resumed") && j->resumed_epoch < 0) j->resumed_epoch = p->epoch;
     }
+    if (p->stage >= 2 && !strcmp(j->recovery, "resumed") && j->resumed_epoch < 0)
+        j->resumed_epoch = j->spec.fit.epochs;     /* the checkpoint held every stage-1 epoch */
     j->progress = frac;
     double t = nb_now() - j->t_attempt, done = j->frac0_set ? frac - j->frac0 : frac;
     j->eta_s = done > 0.02 && t > 0.5 ? t / done * (1 - frac) : -1;
