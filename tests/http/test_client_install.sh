@@ -53,6 +53,8 @@ cat "$T/hello.out"
 check "static hello_eval runs" "$T/exs/hello_eval" "$S" demo
 check "remote_render runs" "$T/ex/remote_render" "$S" demo "$T/img.ppm" 96 64
 check "remote_render wrote a 96x64 PPM and a PFM" sh -c "head -c 15 '$T/img.ppm' | grep -q '96 64' && test \$(wc -c < '$T/img.ppm.pfm') -gt 73000"
+check "remote_render with a floor (one NBM1 request per band)" "$T/ex/remote_render" "$S" demo "$T/floor.ppm" 96 64 demo
+check "the floor changes the image" sh -c "! cmp -s '$T/img.ppm' '$T/floor.ppm'"
 "$T/ex/remote_render" "$S" nosuch "$T/x.ppm" 32 32 2>"$T/e"
 check "remote_render: an unknown material fails cleanly" grep -q "notfound" "$T/e"
 echo "test_client_install.sh: $fails failed"
