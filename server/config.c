@@ -60,7 +60,7 @@ static const opt opts[] = {
     I("jobs.workers", jobs_workers, 1, 64, "1", "fit jobs run at once (each on its own thread budget)"),
     I("jobs.queue_max", jobs_queue_max, 1, 100000, "16", "unfinished jobs (uploading, queued, running); 429 above"),
     I("jobs.threads", jobs_threads, 0, 1024, "0", "OpenMP threads per fit (0: half the cores, at least 1)"),
-    I("jobs.nice", jobs_nice, 0, 19, "10", "nice value of fit threads, so evaluation runs first"),
+    I("jobs.nice", jobs_nice, 0, 19, "10", "nice increment of fit threads over the daemon, so evaluation runs first"),
     Z("jobs.input_max", jobs_input_max, 1024, 1e15, "68719476736", "largest job input upload (413 above)"),
 };
 

@@ -393,14 +393,20 @@ static void run(nb_job *j) {
 }
 
 static void *worker(void *arg) {
-    int nice_ok = setpriority(PRIO_PROCESS, (id_t)syscall(SYS_gettid), cfg.jobs_nice) == 0;
+    /* relative to the daemon's own nice: a daemon started at -5 keeps its
+     * fits 10 below its evaluation, not at an absolute 10 */
+    errno = 0;
+    int base = getpriority(PRIO_PROCESS, 0), want = base + cfg.jobs_nice;
+    if (errno) base = 0;
+    want = NB_MIN(want, 19);
+    int nice_ok = setpriority(PRIO_PROCESS, (id_t)syscall(SYS_gettid), want) == 0;
 #ifdef _OPENMP
     int nt = cfg.jobs_threads > 0 ? cfg.jobs_threads : NB_MAX(1, omp_get_num_procs() / 2);
     omp_set_num_threads(nt);
 #else
     int nt = 1;
 #endif
-    nb_log("job worker %d: %d threads, nice %d%s", (int)(intptr_t)arg, nt, cfg.jobs_nice,
+    nb_log("job worker %d: %d threads, nice %d%s", (int)(intptr_t)arg, nt, want,
            nice_ok ? "" : " (setpriority failed)");
     pthread_mutex_lock(&J.mu);
     for (;;) {
