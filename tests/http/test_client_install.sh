@@ -19,7 +19,9 @@ check() { desc=$1; shift; if "$@"; then ok "$desc"; else bad "$desc"; fi; }
 # an ASan build's library wants the runtime first; the examples are plain
 export ASAN_OPTIONS=${ASAN_OPTIONS:-}:verify_asan_link_order=0
 
-if make -s install BUILD="$BUILD" PREFIX="$T/prefix" >"$T/install.log" 2>&1; then ok "make install PREFIX=$T/prefix"
+# -o all: install what this build made; never relink here (a tree others
+# are editing could fail to link and take bin/nbtfd with it mid-suite)
+if make -s -o all install BUILD="$BUILD" PREFIX="$T/prefix" >"$T/install.log" 2>&1; then ok "make install PREFIX=$T/prefix"
 else bad "make install"; tail -20 "$T/install.log"; exit 1; fi
 P=$T/prefix
 check "header installed" test -f "$P/include/nbtf/nbtfc.h"
