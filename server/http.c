@@ -60,7 +60,14 @@ static enum MHD_Result begin(nb_req *r) {
         nb_err(NBTF_BUSY, "the server is shutting down");
         fail(r, NBTF_BUSY, 0);
     } else if ((rc = nb_auth_check(r)) != NBTF_OK) fail(r, rc, 0);
-    else if ((rc = nb_stream_open(r)) != NBTF_OK) fail(r, rc, r->fail_status);
+    else if ((rc = nb_stream_open(r)) != NBTF_OK) {
+        const char *len = nb_req_header(r, MHD_HTTP_HEADER_CONTENT_LENGTH);
+        fail(r, rc, r->fail_status);
+        /* a refused streamed upload (gigabytes) is answered now, not read
+         * to be dropped; MHD closes the connection after this reply */
+        if (len && strtoull(len, NULL, 10) > DISCARD_MAX)
+            return (enum MHD_Result)nb_reply_err_status(r, r->fail_status, r->fail_rc, r->fail_detail);
+    }
     if (r->head) r->mbit = M_GET;
     if (r->sink.write) return MHD_YES;      /* streamed: no buffer, the sink's own limits */
     if (!r->fail_rc && (r->route->fn == h_material_eval || r->route->fn == h_eval_multi ||

@@ -24,6 +24,7 @@
 #include <string.h>
 #include <sys/resource.h>
 #include <sys/stat.h>
+#include <sys/statvfs.h>
 #include <sys/syscall.h>
 #include <time.h>
 #include <unistd.h>
@@ -616,6 +617,14 @@ int nb_jobs_submit_begin(const nb_job_spec *spec, json_t *norm, uint64_t expect,
     snprintf(s->id, sizeof s->id, "%013llu-%04x", ms, rnd & 0xffff);
     s->spec = *spec;
     s->opts = json_incref(norm);
+    /* refuse now what cannot fit on the disk, not after the upload */
+    struct statvfs vfs;
+    if (expect && statvfs(J.dir, &vfs) == 0 &&
+        (double)vfs.f_bavail * vfs.f_frsize < (double)expect + ((size_t)64 << 20)) {
+        rc = nb_err(NBTF_TOOBIG, "input of %llu bytes: the store has %.0f MB free",
+                    (unsigned long long)expect, (double)vfs.f_bavail * vfs.f_frsize / 1e6);
+        goto done;
+    }
     job_path(s->id, "", dir, sizeof dir);
     if (mkdir(dir, 0755) != 0) { rc = nb_err(NBTF_IOERR, "mkdir %s: %s", dir, strerror(errno)); goto done; }
     rc = nb_upload_new(dir, spec->kind, expect, cfg.jobs_input_max, &s->up);

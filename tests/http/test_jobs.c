@@ -24,6 +24,7 @@
 #include <math.h>
 #include <netinet/in.h>
 #include <sys/socket.h>
+#include <sys/time.h>
 #include "harness.h"
 #include "nbtf.h"
 #include "frames.h"
@@ -409,6 +410,31 @@ static void test_cancel(nbd *d) {
     CHECK(http_req(d, "DELETE", path, NULL, NULL, 0, &r) == 204); resp_free(&r);
 }
 
+/* Sends only the headers of a POST /v1/jobs with a huge Content-Length and
+ * reads what comes back within 10 s: a refused big upload must be answered
+ * without the client sending its body. Returns the status (0: none). */
+static int raw_big_post(const nbd *d, const char *query, unsigned long long cl, char *reply, size_t cap) {
+    struct sockaddr_in a = { 0 };
+    char hdr[600];
+    struct timeval tv = { 10, 0 };
+    int s = socket(AF_INET, SOCK_STREAM, 0), status = 0;
+    a.sin_family = AF_INET;
+    a.sin_port = htons((uint16_t)d->port);
+    a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+    setsockopt(s, SOL_SOCKET, SO_RCVTIMEO, &tv, sizeof tv);
+    if (connect(s, (struct sockaddr *)&a, sizeof a) != 0) { close(s); return 0; }
+    int n = snprintf(hdr, sizeof hdr, "POST /v1/jobs?%s HTTP/1.1\r\nHost: x\r\nContent-Length: %llu\r\n\r\n", query, cl);
+    size_t got = 0;
+    if (write(s, hdr, (size_t)n) == n) {
+        ssize_t k;
+        while (got + 1 < cap && (k = read(s, reply + got, cap - 1 - got)) > 0) got += (size_t)k;
+    }
+    reply[got] = 0;
+    sscanf(reply, "HTTP/1.1 %d", &status);
+    close(s);
+    return status;
+}
+
 static void test_queue_full(void) {
     nbd B, B2;
     resp r;
@@ -440,6 +466,9 @@ static void test_queue_full(void) {
     const char *ra = resp_header(&r, "Retry-After");
     CHECK(ra && atoi(ra) >= 1);
     resp_free(&r);
+    /* a 10 GB upload into a full queue is refused before its body is sent */
+    char reply[2048];
+    CHECK(raw_big_post(&B, query_long, 10ull << 30, reply, sizeof reply) == 429 && strstr(reply, "Retry-After"));
     /* room again once one is cancelled */
     snprintf(path, sizeof path, "/v1/jobs/%s:cancel", id[1]);
     CHECK(http_req(&B, "POST", path, NULL, NULL, 0, &r) == 200); resp_free(&r);
@@ -527,6 +556,9 @@ static void test_big_upload(void) {
     CHECK(j && md_num(j, "input_bytes") == (double)len);
     json_decref(j);
     resp_free(&r);
+    /* over jobs.input_max (64 GiB by default): 413 before the body */
+    char reply[2048];
+    CHECK(raw_big_post(&D, q, 100ull << 40, reply, sizeof reply) == 413 && strstr(reply, "toobig"));
     /* a body of that size through the buffered routes is refused */
     CHECK(http_bin(&D, "PUT", "/v1/materials/big2", big, 2 << 20, &r) == 413); resp_free(&r);
     j = wait_job(&D, id, 0, 60);
