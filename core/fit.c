@@ -60,6 +60,7 @@ nbtf_fit_opts nbtf_fit_defaults(void) {
     o.batch = 0;
     o.lr_planes = 0.001f;
     o.lr_adapter = 0.01f;
+    o.lr_offset_mult = 1.0f;
     o.lr_decay = 0.1f;
     o.blur_sigma = 20.0f / 3.0f;
     o.holdout = 0.02f;
@@ -274,13 +275,15 @@ static void gather_batch(fit *f, const u32 *idx, size_t nb) {
 typedef struct {
     nbtf_material *m, *work;    /* parameters; what the decoder sees while blurring */
     float *g, *gw;              /* gradients of m and of work */
-    nbtf_adam *adam;            /* over the planes range [0, n_planes) */
+    nbtf_adam *adam;            /* U- and H-plane: [0, n_uh) */
+    nbtf_adam *adam_ofs;        /* offset plane + MLP: [n_uh, n_planes), NULL without */
+    size_t n_uh;
     nbtf_material_layout lay;
 } pfit;
 
 static void pfit_free(pfit *p) {
     nbtf_material_free(p->m); nbtf_material_free(p->work);
-    nb_free(p->g); nb_free(p->gw); nbtf_adam_free(p->adam);
+    nb_free(p->g); nb_free(p->gw); nbtf_adam_free(p->adam); nbtf_adam_free(p->adam_ofs);
     memset(p, 0, sizeof *p);
 }
 
@@ -296,7 +299,9 @@ static int pfit_init(pfit *p, nbtf_material *m) {
     if (!p->g || !p->gw) { rc = nb_err(NBTF_NOMEM, "gradients"); goto done; }
     nbtf_adam_cfg cfg = nbtf_adam_defaults();
     cfg.weight_decay = 0;
-    rc = nbtf_adam_new(p->lay.n_planes, cfg, &p->adam);
+    p->n_uh = p->lay.n_oplane ? p->lay.oplane : p->lay.n_planes;
+    if ((rc = nbtf_adam_new(p->n_uh, cfg, &p->adam)) != NBTF_OK) goto done;
+    if (p->lay.n_oplane) rc = nbtf_adam_new(p->lay.n_planes - p->n_uh, cfg, &p->adam_ofs);
 done:
     if (rc != NBTF_OK) pfit_free(p);
     return rc;
@@ -349,6 +354,9 @@ static int plane_step(fit *f, pfit *p, size_t nb, float sigma, float lr, double 
         if ((rc = blur_grad(f, p, sigma)) != NBTF_OK) return rc;
     }
     nbtf_adam_step(p->adam, nbtf_material_params(p->m), p->g, lr);
+    if (p->adam_ofs)
+        nbtf_adam_step(p->adam_ofs, nbtf_material_params(p->m) + p->n_uh, p->g + p->n_uh,
+                       lr * f->o.lr_offset_mult);
     *loss = c.loss / (3.0 * nb);
     return NBTF_OK;
 }
@@ -404,8 +412,12 @@ static int ck_save(fit *f, pfit *p, int epoch_done) {
     u64 v64[3] = { opts_print(f), nbtf_adam_steps(p->adam), f->step };
     memcpy(b + 24, v64, 24);
     memcpy(b + 48, mb, ml);
-    memcpy(b + 48 + ml, nbtf_adam_m(p->adam), na * 4);
-    memcpy(b + 48 + ml + na * 4, nbtf_adam_v(p->adam), na * 4);
+    /* moments of both optimisers, m then v, each over [0, n_planes) */
+    size_t n1 = p->n_uh, n2 = na - n1;
+    memcpy(b + 48 + ml, nbtf_adam_m(p->adam), n1 * 4);
+    if (n2) memcpy(b + 48 + ml + n1 * 4, nbtf_adam_m(p->adam_ofs), n2 * 4);
+    memcpy(b + 48 + ml + na * 4, nbtf_adam_v(p->adam), n1 * 4);
+    if (n2) memcpy(b + 48 + ml + na * 4 + n1 * 4, nbtf_adam_v(p->adam_ofs), n2 * 4);
     u32 crc = nbtf_crc32(0, b, n - 4);
     memcpy(b + n - 4, &crc, 4);
     rc = nb_file_write_atomic(f->o.checkpoint, b, n);
@@ -441,9 +453,15 @@ static int ck_load(fit *f, pfit *p, int *epoch_done) {
     m = NULL;
     size_t na = p->lay.n_planes;
     if (n != 48 + (size_t)v32[2] + 2 * na * 4 + 4) { rc = nb_err(NBTF_CORRUPT, "checkpoint size"); goto done; }
-    memcpy(nbtf_adam_m(p->adam), b + 48 + v32[2], na * 4);
-    memcpy(nbtf_adam_v(p->adam), b + 48 + v32[2] + na * 4, na * 4);
+    size_t n1 = p->n_uh, n2 = na - n1;
+    memcpy(nbtf_adam_m(p->adam), b + 48 + v32[2], n1 * 4);
+    memcpy(nbtf_adam_v(p->adam), b + 48 + v32[2] + na * 4, n1 * 4);
     nbtf_adam_set_steps(p->adam, v64[1]);
+    if (n2) {
+        memcpy(nbtf_adam_m(p->adam_ofs), b + 48 + v32[2] + n1 * 4, n2 * 4);
+        memcpy(nbtf_adam_v(p->adam_ofs), b + 48 + v32[2] + na * 4 + n1 * 4, n2 * 4);
+        nbtf_adam_set_steps(p->adam_ofs, v64[1]);
+    }
     f->step = v64[2];
     *epoch_done = (int)v32[1];
 done:
@@ -631,6 +649,7 @@ int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src, const nbtf_fit_opts 
         return nb_err(NBTF_RANGE, "sample set size %ux%u out of range", src->width, src->height);
     if (o->epochs < 1 || o->epochs > 100000 || o->epochs_adapter < 0 || o->spt < 1 || o->spt > 1000000 ||
         (o->batch && (o->batch < 16 || o->batch > ((size_t)1 << 22))) || !(o->lr_planes > 0) || !(o->lr_adapter > 0) ||
+        !(o->lr_offset_mult > 0 && o->lr_offset_mult <= 1000) ||
         !(o->lr_decay > 0 && o->lr_decay <= 1) || !(o->blur_sigma >= 0 && o->blur_sigma <= 1000) ||
         !(o->holdout >= 0 && o->holdout < 0.5f) || (int)o->offset < 0 || o->offset > NBTF_OFFSET_OFF)
         return nb_err(NBTF_INVALID, "fit options out of range");

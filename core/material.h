@@ -8,7 +8,8 @@
  *   h, d      = nbtf_dir_halfdiff(wi, wo)            (0 below the horizon)
  *   u'        = u                                   (no offset module)
  *             = u - depth * wo.xy / max(wo.z, NBTF_OFFSET_EPS) / (W, H)
- *     depth   = mlp(O(u), wo.x, wo.y)   in U-plane texels, O = offset plane
+ *     depth   = D tanh(mlp(O(u), wo.x, wo.y) / D)   in U-plane texels,
+ *               D = NBTF_DEPTH_MAX, O = offset plane
  *   z         = D(U(u'), H(h.xy), d.xy)              decoder log space
  *   z'        = A(u') z + B(u')                      colour adapter
  *   rho       = expm1(max(z', 0))
@@ -41,6 +42,7 @@
 #define NBTF_OMLP_HID    32
 #define NBTF_OMLP_NPARAMS (32 * 8 + 32 + 32 * 32 + 32 + 32 + 1)   /* 1377 */
 #define NBTF_OFFSET_EPS  0.1f   /* wo.z floor: tan(theta_o) <= ~10 at grazing */
+#define NBTF_DEPTH_MAX   4.0f   /* |depth| < 4 texels (soft, tanh) */
 #define NBTF_MAT_SIDE_MAX 16384 /* width and height limit (files and API) */
 #define NBTF_MAT_TEXELS_MAX ((size_t)1 << 26)
 
@@ -197,6 +199,9 @@ typedef struct {
                                    noise floor once the blur is gone, each texel sees
                                    about one sample per step) */
     float lr_adapter;           /* stage 2 start (default 0.01) */
+    float lr_offset_mult;       /* offset plane + MLP learn at lr_planes times this
+                                   (default 1; 10 moves depth by texels but did not
+                                   lower held-out loss on bricks with the small tier) */
     float lr_decay;             /* lr at the end / lr at the start (default 0.1) */
     float blur_sigma;           /* initial blur, U-plane texels (default 20/3: a
                                    radius of ~20 texels); reaches 0 at 70% of stage 1 */

@@ -44,6 +44,7 @@ struct nbtf_mat_batch {
     float *oh1, *oh2;           /* (N,32) offset MLP hidden outputs */
     float *sxy;                 /* (N,2)  du'/d(-depth): wo.xy / max(wo.z,eps) / (W,H) */
     float *uvp;                 /* (N,2)  u' (wrapped) of each query */
+    float *ddep;                /* (N)    d depth / d mlp output (tanh bound) */
     float *z, *dzp;             /* (N,3)  decoder output and dL/dz' from the loss */
     float *dpos;                /* (N,2)  dL/du' from the adapter (filled in adapt_bwd) */
     float *dmlp;                /* per-thread offset MLP gradients, nthr * NPARAMS */
@@ -57,7 +58,7 @@ void nbtf_mat_batch_free(nbtf_mat_batch *b) {
     if (!b) return;
     nb_free(b->mid); nb_free(b->ut); nb_free(b->ht); nb_free(b->ot);
     nb_free(b->below); nb_free(b->has_ofs); nb_free(b->inp); nb_free(b->oin);
-    nb_free(b->oh1); nb_free(b->oh2); nb_free(b->sxy); nb_free(b->uvp); nb_free(b->z);
+    nb_free(b->oh1); nb_free(b->oh2); nb_free(b->sxy); nb_free(b->uvp); nb_free(b->ddep); nb_free(b->z);
     nb_free(b->dzp); nb_free(b->dpos); nb_free(b->dmlp); nb_free(b->mats); nb_free(b->wt);
     nb_free(b);
 }
@@ -84,11 +85,12 @@ int nbtf_mat_batch_new(size_t max_n, nbtf_mat_batch **out) {
     b->inp = nb_malloc_array(max_n, NBTF_DEC_IN * sizeof(float));
     b->sxy = nb_malloc_array(max_n, 2 * sizeof(float));
     b->uvp = nb_malloc_array(max_n, 2 * sizeof(float));
+    b->ddep = nb_malloc_array(max_n, sizeof(float));
     b->z = nb_malloc_array(max_n, 3 * sizeof(float));
     b->dzp = nb_malloc_array(max_n, 3 * sizeof(float));
     b->dpos = nb_malloc_array(max_n, 2 * sizeof(float));
     if (!b->mid || !b->ut || !b->ht || !b->ot || !b->below || !b->has_ofs || !b->inp ||
-        !b->sxy || !b->uvp || !b->z || !b->dzp || !b->dpos) rc = NBTF_NOMEM;
+        !b->sxy || !b->uvp || !b->ddep || !b->z || !b->dzp || !b->dpos) rc = NBTF_NOMEM;
 done:
     if (rc == NBTF_OK) *out = b; else nbtf_mat_batch_free(b);
     return rc == NBTF_NOMEM ? nb_err(rc, "batch of %zu queries", max_n) : rc;
@@ -287,7 +289,12 @@ int nbtf_mat_batch_fwd(nbtf_mat_batch *b, const nbtf_material *const *mats,
             b->ot[n] = tap_wrap2(u, v, W, H);
             gather(p + lay.oplane, b->ot[n], NBTF_PLANE_F, oi);
             oi[6] = wx; oi[7] = wy;
-            float depth = omlp_fwd(p + lay.omlp, b->wt + (size_t)m * OWT, oi, b->oh1 + n * OH, b->oh2 + n * OH);
+            float raw = omlp_fwd(p + lay.omlp, b->wt + (size_t)m * OWT, oi, b->oh1 + n * OH, b->oh2 + n * OH);
+            /* a soft bound: a parallax of more than a few texels is not a
+             * surface any more, and an unbounded depth lets the fit wander
+             * off into wrapped lookups */
+            float th = tanhf(raw / NBTF_DEPTH_MAX), depth = NBTF_DEPTH_MAX * th;
+            b->ddep[n] = 1.0f - th * th;
             float iz = 1.0f / NB_MAX(wz, NBTF_OFFSET_EPS);
             b->sxy[2 * n] = wx * iz / (float)W;
             b->sxy[2 * n + 1] = wy * iz / (float)H;
@@ -413,7 +420,7 @@ static void offset_bwd(const nbtf_mat_batch *b, size_t n, const float *dinp,
         }
     float du = gx * (float)nbtf_material_width(mt) + b->dpos[2 * n];
     float dv = gy * (float)nbtf_material_height(mt) + b->dpos[2 * n + 1];
-    float gdepth = -(du * b->sxy[2 * n] + dv * b->sxy[2 * n + 1]);
+    float gdepth = -(du * b->sxy[2 * n] + dv * b->sxy[2 * n + 1]) * b->ddep[n];
     omlp_bwd(p + lay.omlp, b->oin + n * OI, b->oh1 + n * OH, b->oh2 + n * OH,
              gdepth, dw, din);
     memcpy(dfeat, din, NBTF_PLANE_F * sizeof(float));

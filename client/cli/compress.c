@@ -30,6 +30,7 @@ static void usage(FILE *f) {
         "  --batch N         queries per step (default auto: ~2000 steps, 256..16384)\n"
         "  --lr X            stage 1 learning rate (default 0.001)\n"
         "  --blur S          initial blur sigma in texels (default 6.67 = radius ~20)\n"
+        "  --lr-offset M     offset module lr = M x the plane lr (default 1)\n"
         "  --offset M        auto|on|off (default auto: keep the parallax module only if\n"
         "                    it lowers the held-out loss by 2%%)\n"
         "  --threads N       worker threads (default: all)\n"
@@ -160,6 +161,7 @@ int cmd_compress(int argc, char **argv) {
         else if (!strcmp(a, "--batch") && NUM(16, 1 << 22)) o.batch = (size_t)x;
         else if (!strcmp(a, "--lr") && NUM(1e-6, 10)) o.lr_planes = (float)x;
         else if (!strcmp(a, "--blur") && NUM(0, 1000)) o.blur_sigma = (float)x;
+        else if (!strcmp(a, "--lr-offset") && NUM(1e-3, 1000)) o.lr_offset_mult = (float)x;
         else if (!strcmp(a, "--threads") && NUM(1, 1024)) threads = (int)x;
         else if (!strcmp(a, "--seed") && NUM(0, 1e18)) o.seed = (uint64_t)x;
         else if (!strcmp(a, "--offset") && v) {

@@ -159,7 +159,8 @@ static void test_offset_noop(nbtf_decoder *dec) {
     /* a nonzero depth moves the lookup along wo: the result changes */
     nbtf_material_layout l;
     nbtf_material_layout_get(a, &l);
-    nbtf_material_params(a)[l.omlp + NBTF_OMLP_NPARAMS - 1] = 2.0f;   /* b3: depth 2 texels */
+    /* b3: depth = D tanh(b3 / D) = 2 texels */
+    nbtf_material_params(a)[l.omlp + NBTF_OMLP_NPARAMS - 1] = NBTF_DEPTH_MAX * atanhf(2.0f / NBTF_DEPTH_MAX);
     CHECK_RC(nbtf_material_eval(a, dec, q, N, ra), NBTF_OK);
     CHECK(memcmp(ra, rb, sizeof ra) != 0);
     /* ... and equals a shifted lookup without offset: u' = u - 2 wo.xy/wo.z/W */
