@@ -584,6 +584,46 @@ static int same_params(const nbtf_material *a, const nbtf_material *b, double *m
     return 1;
 }
 
+/* kill -9 at random moments of one job's life (loading, planes, adapter,
+ * saving, bookkeeping), restarting each time: it is never lost and ends
+ * with the material of an uninterrupted run (ref). */
+static void test_kill_random(const char *store, const nbtf_material *ref) {
+    nbd E;
+    resp r;
+    char id[64], q[300];
+    const char *extra[] = { "--no-demo", "--store", store, NULL };
+    int kills = 0;
+    snprintf(q, sizeof q, "%s", query_long);
+    char *m = strstr(q, "material=long");
+    if (m) memcpy(m, "material=lrnd", 13);
+    CHECK(nbd_start(&E, extra) == 0);
+    CHECK(submit(&E, q, set, set_len, id, &r) == 202); resp_free(&r);
+    for (int k = 0; k < 6; k++) {
+        nbd_sleep_ms(100 + (int)(urand() * 500));
+        json_t *j = get_job(&E, id);
+        CHECK(j != NULL);                       /* never lost */
+        int done = j && json_is_true(json_object_get(j, "done"));
+        json_decref(j);
+        if (done) break;
+        kill(E.pid, SIGKILL);
+        waitpid(E.pid, NULL, 0);
+        kills++;
+        nbd_cleanup(&E);                        /* the daemon's own folder; the store is elsewhere */
+        CHECK(nbd_start(&E, extra) == 0);
+    }
+    json_t *j = wait_job(&E, id, 0, 60);
+    CHECK(job_state_is(j, "succeeded"));
+    fprintf(stderr, "random kill -9: %d kills, %d attempts, recovery '%s'\n", kills,
+            (int)md_num(j, "attempts"), md_str(j, "recovery"));
+    json_decref(j);
+    nbtf_material *got = fetch_material(&E, "lrnd");
+    double diff = -1;
+    CHECK(same_params(got, ref, &diff) && diff == 0);
+    nbtf_material_free(got);
+    CHECK(nbd_stop(&E) == 0);
+    nbd_cleanup(&E);
+}
+
 static void test_kill_run(void) {
     nbd C, C2;
     resp r;
@@ -645,10 +685,11 @@ static void test_kill_run(void) {
     fprintf(stderr, "kill -9 at epoch >= 3, resumed: max |param diff| vs uninterrupted = %g\n", diff);
     CHECK(diff == 0);
     nbtf_material_free(ma);
-    nbtf_material_free(mb);
     if (nb_t_fails || getenv("NBTF_TEST_VERBOSE")) { nbd_dump_log(&C, 60); nbd_dump_log(&C2, 60); }
     CHECK(nbd_stop(&C2) == 0);
     nbd_cleanup(&C2);
+    test_kill_random(store, mb);
+    nbtf_material_free(mb);
     nbd_cleanup(&C);
 }
 
