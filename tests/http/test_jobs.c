@@ -9,14 +9,21 @@
  *     (every record below the horizon) fails the job with a clear error;
  *   - cancel a running job and a queued one; 409s for deleting a running
  *     job and cancelling a finished one;
- *   - a full queue answers 429 + Retry-After before reading the body;
+ *   - a full queue answers 429 + Retry-After before reading the body (also
+ *     for a 10 GB upload whose body is never sent); 100 TB: 413 at once;
+ *   - the token guards submit; SIGTERM with a fit running exits 0 and the
+ *     fit resumes at the next start;
+ *   - a 22 MB input accepted with http.body_max and body_mem_max at 1 MiB:
+ *     it can only have been streamed to disk;
  *   - kill -9 during a run, restart on the same store: the job resumes from
  *     its checkpoint (metadata says so), a queued job behind it is not lost,
  *     and the material equals the one an uninterrupted run of the same job
  *     produces, parameter for parameter (stated tolerance: exact; the fit is
  *     deterministic for a given thread count);
  *   - kill -9 during an upload: after restart the partial upload is gone and
- *     no job appeared.
+ *     no job appeared; no stray file in STORE/materials;
+ *   - kill -9 at six random moments of one job's life, restarting each time:
+ *     it is never lost and its material equals the uninterrupted one.
  * Fits are kept tiny (the machine running the tests may be busy). */
 #include <arpa/inet.h>
 #include <dirent.h>
