@@ -96,7 +96,8 @@ static void test_fit_quality(nbtf_decoder *dec) {
     nbtf_sample_mem st;
     nbtf_sample_src_mem(&src, &st, 16, 16, rec, n);
     nbtf_fit_opts o = nbtf_fit_defaults();
-    o.epochs = 25; o.offset = NBTF_OFFSET_OFF; o.blur_sigma = 3;
+    o.epochs = 12; o.offset = NBTF_OFFSET_OFF; o.blur_sigma = 3;
+    o.lr_planes = 0.01f;        /* a small problem: ~700 steps, not the ~2000 the default is tuned for */
     nbtf_fit_report rep;
     CHECK_RC(nbtf_fit(dec, &src, &o, &m, &rep), NBTF_OK);
     CHECK_RC(nbtf_material_new(16, 16, 0, NBTF_TIER_SMALL, 0, &zero), NBTF_OK);
