@@ -32,14 +32,14 @@ static int sink_write(void *ctx, const void *d, size_t n) { return nb_jobs_submi
 static void sink_close(void *ctx) { nb_jobs_submit_abort(ctx); }
 
 int nb_stream_open(nb_req *r) {
-    args_ctx a = { json_object(), 0, "" };
+    args_ctx a = { NULL, 0, "" };
     nb_job_spec spec;
     json_t *norm = NULL;
     nb_submit *s = NULL;
     int rc, retry = 0;
     uint64_t expect = 0;
-    if (r->route->fn != h_jobs || r->mbit != M_POST || r->nparam != 0) { json_decref(a.o); return NBTF_OK; }
-    if (!a.o) return nb_err(NBTF_NOMEM, "job options");
+    if (r->route->fn != h_jobs || r->mbit != M_POST || r->nparam != 0) return NBTF_OK;     /* buffered */
+    if ((a.o = json_object()) == NULL) return nb_err(NBTF_NOMEM, "job options");
     MHD_get_connection_values(r->conn, MHD_GET_ARGUMENT_KIND, on_arg, &a);
     if (a.bad) { rc = nb_err(NBTF_INVALID, "job option '%s' repeated or not UTF-8", a.key); goto done; }
     if ((rc = nb_job_spec_parse(a.o, 1, &spec, &norm)) != NBTF_OK) goto done;
