@@ -80,13 +80,11 @@ static int fsync_dir(const char *dir) {
     return ok ? NBTF_OK : NBTF_IOERR;
 }
 
-/* STORE/tmp/XXXX, fsync, rename into sub/NAME.ext, fsync the directory: a
- * crash leaves either the old file or the new one, never half of one. */
-static int write_atomic(const char *sub, const char *name, const char *ext, const void *buf, size_t len) {
-    char tmp[1200], dst[1200], dir[1100];
+/* STORE/tmp/NAME.ext.XXXXXX, written and fsynced; tmp gets its path. The
+ * slow half of an atomic write, done without the store lock. */
+static int tmp_write(const char *name, const char *ext, const void *buf, size_t len, char *tmp, size_t cap) {
     int fd, rc = NBTF_OK;
-    snprintf(tmp, sizeof tmp, "%s/tmp/%s%s.XXXXXX", S.dir, name, ext);
-    if ((rc = path_of(dst, sizeof dst, sub, name, ext)) != NBTF_OK) return rc;
+    snprintf(tmp, cap, "%s/tmp/%s%s.XXXXXX", S.dir, name, ext);
     if ((fd = mkstemp(tmp)) < 0) return nb_err(NBTF_IOERR, "store: cannot create %s: %s", tmp, strerror(errno));
     const char *p = buf;
     size_t left = len;
@@ -99,10 +97,39 @@ static int write_atomic(const char *sub, const char *name, const char *ext, cons
     }
     if (rc == NBTF_OK && fsync(fd) != 0) rc = nb_err(NBTF_IOERR, "store: fsync %s: %s", tmp, strerror(errno));
     if (close(fd) != 0 && rc == NBTF_OK) rc = nb_err(NBTF_IOERR, "store: close %s", tmp);
-    if (rc == NBTF_OK && rename(tmp, dst) != 0) rc = nb_err(NBTF_IOERR, "store: rename to %s: %s", dst, strerror(errno));
-    if (rc != NBTF_OK) { unlink(tmp); return rc; }
+    if (rc != NBTF_OK) unlink(tmp);
+    return rc;
+}
+
+/* The fast half: rename into sub/NAME.ext (the moment the new file
+ * becomes visible, so callers do it under the lock together with what
+ * must change at the same moment). The directory fsync comes after. */
+static int tmp_commit(const char *tmp, const char *sub, const char *name, const char *ext) {
+    char dst[1200];
+    int rc;
+    if ((rc = path_of(dst, sizeof dst, sub, name, ext)) != NBTF_OK) { unlink(tmp); return rc; }
+    if (rename(tmp, dst) != 0) {
+        rc = nb_err(NBTF_IOERR, "store: rename to %s: %s", dst, strerror(errno));
+        unlink(tmp);
+        return rc;
+    }
+    return NBTF_OK;
+}
+
+static int sync_sub(const char *sub) {
+    char dir[1100];
     snprintf(dir, sizeof dir, "%s/%s", S.dir, sub);
     return fsync_dir(dir) == NBTF_OK ? NBTF_OK : nb_err(NBTF_IOERR, "store: fsync %s", dir);
+}
+
+/* temp file, fsync, rename, fsync of the directory: a crash leaves either
+ * the old file or the new one, never half of one. */
+static int write_atomic(const char *sub, const char *name, const char *ext, const void *buf, size_t len) {
+    char tmp[1200];
+    int rc;
+    if ((rc = tmp_write(name, ext, buf, len, tmp, sizeof tmp)) != NBTF_OK) return rc;
+    if ((rc = tmp_commit(tmp, sub, name, ext)) != NBTF_OK) return rc;
+    return sync_sub(sub);
 }
 
 /* A read-only mapping of a store file: only the pages a parser touches are
@@ -479,17 +506,25 @@ int nb_store_mat_list(json_t **out) {
 int nb_store_mat_upload(const char *name, const void *buf, size_t len, int *created, json_t **info) {
     nbtf_material *m = NULL;
     nb_mat *e = NULL;
-    char path[1200];
-    int rc;
+    char path[1200], tmp[1200];
+    int rc, synced = 0;
     if (!nb_name_ok(name)) return nb_err(NBTF_INVALID, "bad material name '%s' (want 1..%d of [A-Za-z0-9._-], not starting with '.')", name, NB_NAME_MAX);
     if ((rc = nbtf_material_load_mem(buf, len, &m)) != NBTF_OK) return rc;
     if ((e = calloc(1, sizeof *e)) == NULL) { nbtf_material_free(m); return nb_err(NBTF_NOMEM, "entry"); }
+    /* the write and its fsync without the lock: evaluation goes on meanwhile */
+    if ((rc = tmp_write(name, ".nbtf", buf, len, tmp, sizeof tmp)) != NBTF_OK) {
+        free(e);
+        nbtf_material_free(m);
+        return rc;
+    }
     pthread_mutex_lock(&S.mu);
-    if ((rc = dec_resolve(m, &e->dec)) != NBTF_OK) goto done;
+    if ((rc = dec_resolve(m, &e->dec)) != NBTF_OK) { unlink(tmp); goto done; }
     nb_store_mat_path(name, path, sizeof path);
     *created = access(path, F_OK) != 0;
-    /* under the lock: two uploads of one name must not interleave rename and insert */
-    if ((rc = write_atomic("materials", name, ".nbtf", buf, len)) != NBTF_OK) goto done;
+    /* rename and insert together under the lock: of two uploads of one
+     * name, the file that stays is the copy that stays resident */
+    if ((rc = tmp_commit(tmp, "materials", name, ".nbtf")) != NBTF_OK) goto done;
+    synced = 1;
     snprintf(e->name, sizeof e->name, "%s", name);
     e->m = m;
     e->bytes = mat_bytes(m);
@@ -506,6 +541,7 @@ done:
         nbtf_material_free(m);
     }
     pthread_mutex_unlock(&S.mu);
+    if (synced && rc == NBTF_OK) rc = sync_sub("materials");
     if (rc == NBTF_OK) rc = nb_store_mat_info(name, info);
     return rc;
 }
