@@ -552,6 +552,55 @@ static int raw_connect(const nbd *d) {
     return s;
 }
 
+/* A chunked upload (no Content-Length) over a raw socket, in pieces of
+ * piece bytes; returns the whole raw reply (malloc'd) or NULL. */
+static char *raw_chunked(const nbd *d, const char *path, const char *extra, const void *body, size_t len,
+                         size_t piece, size_t *rlen) {
+    int s = raw_connect(d);
+    char hdr[512];
+    if (s < 0) return NULL;
+    int hl = snprintf(hdr, sizeof hdr, "POST %s HTTP/1.1\r\nHost: x\r\nTransfer-Encoding: chunked\r\n"
+                      "Content-Type: application/octet-stream\r\n%sConnection: close\r\n\r\n", path, extra);
+    int ok = send(s, hdr, (size_t)hl, 0) == hl;
+    for (size_t at = 0; ok && at < len; at += piece) {
+        size_t k = len - at < piece ? len - at : piece;
+        char ch[32];
+        int cl = snprintf(ch, sizeof ch, "%zx\r\n", k);
+        ok = send(s, ch, (size_t)cl, MSG_NOSIGNAL) == cl && send(s, (const char *)body + at, k, MSG_NOSIGNAL) == (ssize_t)k &&
+             send(s, "\r\n", 2, MSG_NOSIGNAL) == 2;
+    }
+    if (ok) ok = send(s, "0\r\n\r\n", 5, MSG_NOSIGNAL) == 5;
+    size_t cap = 1 << 16, n = 0;
+    char *out = malloc(cap);
+    struct timeval tv = { 10, 0 };
+    setsockopt(s, SOL_SOCKET, SO_RCVTIMEO, &tv, sizeof tv);
+    for (;;) {
+        if (n + 4096 > cap) { cap *= 2; out = realloc(out, cap); }
+        ssize_t g = recv(s, out + n, cap - n - 1, 0);
+        if (g <= 0) break;
+        n += (size_t)g;
+    }
+    close(s);
+    out[n] = 0;
+    *rlen = n;
+    return out;
+}
+
+static void test_chunked(void) {
+    size_t n = 3000, len, rl = 0;
+    float *q = make_queries(n), *want = malloc(n * 12);
+    void *b = nbq(q, n, &len);
+    nbtf_material_eval(m1, NULL, q, n, want);
+    char *r = raw_chunked(&A, "/v1/materials/m1:eval", "", b, len, 7001, &rl);
+    const char *body = r ? strstr(r, "\r\n\r\n") : NULL;
+    CHECK(r && !strncmp(r, "HTTP/1.1 200", 12));
+    CHECK(body && (size_t)(r + rl - (body + 4)) == 16 + n * 12 && !memcmp(body + 4 + 16, want, n * 12));
+    free(r);
+    nbtf_free(b);
+    free(q);
+    free(want);
+}
+
 typedef struct { size_t n; long status; char retry[16]; } qarg;
 
 static void *slow_eval(void *p) {
@@ -660,6 +709,15 @@ static void test_limits(void) {
     for (int i = 0; i < 24; i++) if (cs[i] >= 0) close(cs[i]);
     nbd_sleep_ms(100);
     CHECK(http_get(&B, "/healthz", &r) == 200); resp_free(&r);
+    /* a chunked body past http.body_max: read, dropped, then 413 */
+    {
+        size_t big2 = (size_t)3 << 19, rl = 0;
+        char *junk2 = calloc(1, big2);
+        char *rr = raw_chunked(&B, "/v1/materials/demo:eval", "", junk2, big2, 65536, &rl);
+        CHECK(rr && !strncmp(rr, "HTTP/1.1 413", 12) && strstr(rr, "\"toobig\""));
+        free(rr);
+        free(junk2);
+    }
     /* a truncated upload: the client promises 1000 bytes, sends 10, hangs up */
     s = raw_connect(&B);
     if (s >= 0) {
@@ -756,6 +814,7 @@ int main(void) {
     RUN(test_errors);
     RUN(test_kserve);
     RUN(test_scenes);
+    RUN(test_chunked);
     RUN(test_concurrency);
     RUN(test_limits);
     RUN(test_refuse_open);
