@@ -10,6 +10,10 @@
  * Both phases alternate K times (env K, default 4) so that they share the
  * machine's background load. Extra arguments go to nbtfd (e.g. --set jobs.threads=2 --set jobs.nice=0
  * for a fit without a budget). One JSON line per phase on stdout.
+ * fit_progress_per_s (while evals run) against fit_alone_progress_per_s (no
+ * evals) says how much the fit yields to evaluation.
+ * On a shared machine read latencies with care: other tenants' load (and
+ * the kernel's per-session autogroup scheduling) can dominate them.
  * Not part of make test: sh tests/bench/jobs_latency.sh [nbtfd args]. */
 #include <jansson.h>
 #include <math.h>
@@ -195,11 +199,41 @@ int main(int argc, char **argv) {
         http_req(&d, "DELETE", path, NULL, NULL, 0, &r);
         resp_free(&r);
     }
-    char ex[200];
+    /* the fit's pace with no eval traffic, for comparison */
+    double alone = -1;
+    snprintf(path, sizeof path, "/v1/jobs?material=bench&decoder=paper-%016llx&epochs=1000&epochs_adapter=1"
+             "&offset=off&spt=%d", (unsigned long long)nbtf_decfile_hash(dec), SPT);
+    id[0] = 0;
+    if (http_bin(&d, "POST", path, set, 32 + n * 44, &r) == 202) {
+        json_error_t e;
+        json_t *j = json_loadb(r.body, r.len, 0, &e);
+        snprintf(id, sizeof id, "%s", json_string_value(json_object_get(j, "name")) + 5);
+        json_decref(j);
+    }
+    resp_free(&r);
+    for (int t = 0; id[0] && t < 600; t++) {
+        json_t *j = job_get(&d, id);
+        const char *st = json_string_value(json_object_get(json_object_get(j, "metadata"), "stage"));
+        int ok = st && !strcmp(st, "planes");
+        json_decref(j);
+        if (ok) break;
+        nbd_sleep_ms(50);
+    }
+    if (id[0]) {
+        json_t *j0 = job_get(&d, id);
+        double p0 = json_number_value(json_object_get(json_object_get(j0, "metadata"), "progress"));
+        json_decref(j0);
+        nbd_sleep_ms(5000);
+        json_t *j1 = job_get(&d, id);
+        alone = (json_number_value(json_object_get(json_object_get(j1, "metadata"), "progress")) - p0) / 5.0;
+        json_decref(j1);
+    }
+    char ex[300];
     report("idle", idle, R * K, bad_idle, "");
     /* the fit's own pace while evals run: job progress per second (the
      * price of the budget for fits) */
-    snprintf(ex, sizeof ex, ",\"fit_not_running\":%d,\"fit_progress_per_s\":%.6f", not_running, fit_dp / fit_s);
+    snprintf(ex, sizeof ex, ",\"fit_not_running\":%d,\"fit_progress_per_s\":%.6f,\"fit_alone_progress_per_s\":%.6f",
+             not_running, fit_dp / fit_s, alone);
     report("fit_running", busy, R * K, bad_busy, ex);
     free(idle); free(busy);
     nbd_stop(&d);
