@@ -718,6 +718,24 @@ static void test_limits(void) {
         free(rr);
         free(junk2);
     }
+    /* a slow client: a byte every 0.4 s never trips the 1 s idle timeout,
+     * but http.request_timeout_s (2) cuts the upload off */
+    s = raw_connect(&B);
+    if (s >= 0) {
+        const char *h = "POST /v1/materials/demo:eval HTTP/1.1\r\nHost: x\r\nContent-Length: 100\r\n\r\nN";
+        int cut = 0;
+        double t0 = (double)time(NULL);
+        CHECK(send(s, h, strlen(h), MSG_NOSIGNAL) == (ssize_t)strlen(h));
+        for (int i = 0; i < 20 && !cut; i++) {
+            nbd_sleep_ms(400);
+            cut = send(s, "B", 1, MSG_NOSIGNAL) != 1;
+            char c;
+            ssize_t g = recv(s, &c, 1, MSG_DONTWAIT);
+            if (g == 0) cut = 1;
+        }
+        CHECK(cut && (double)time(NULL) - t0 < 6);
+        close(s);
+    }
     /* a truncated upload: the client promises 1000 bytes, sends 10, hangs up */
     s = raw_connect(&B);
     if (s >= 0) {
@@ -799,7 +817,7 @@ int main(void) {
                             "--set", "eval.queue_max_queries=20000", "--set", "eval.batch_min=1000000",
                             "--set", "eval.batch_delay_us=400000", "--set", "store.mem_budget=1048576",
                             "--set", "http.connection_timeout_s=1", "--set", "log.requests=0",
-                            "--set", "http.max_connections=16", NULL };
+                            "--set", "http.max_connections=16", "--set", "http.request_timeout_s=2", NULL };
     if (nbd_start(&A, NULL) != 0 || nbd_start(&B, bargs) != 0) {
         fprintf(stderr, "cannot start nbtfd (NBTFD_BIN=%s)\n", getenv("NBTFD_BIN") ? getenv("NBTFD_BIN") : "");
         nbd_dump_log(&A, 20);
