@@ -11,6 +11,7 @@
 #include <stdatomic.h>
 #include <stdlib.h>
 #include <string.h>
+#include <strings.h>
 #include <sys/socket.h>
 #include <unistd.h>
 #include "nbtfd.h"
@@ -62,10 +63,12 @@ static enum MHD_Result begin(nb_req *r) {
     } else if ((rc = nb_auth_check(r)) != NBTF_OK) fail(r, rc, 0);
     else if ((rc = nb_stream_open(r)) != NBTF_OK) {
         const char *len = nb_req_header(r, MHD_HTTP_HEADER_CONTENT_LENGTH);
+        const char *ex = nb_req_header(r, MHD_HTTP_HEADER_EXPECT);
         fail(r, rc, r->fail_status);
-        /* a refused streamed upload (gigabytes) is answered now, not read
-         * to be dropped; MHD closes the connection after this reply */
-        if (len && strtoull(len, NULL, 10) > DISCARD_MAX)
+        /* a refused streamed upload is answered now, not read to be dropped,
+         * when it is big (MHD closes the connection after this reply) or
+         * when the client waits for 100 Continue (it never sends the body) */
+        if ((len && strtoull(len, NULL, 10) > DISCARD_MAX) || (ex && !strcasecmp(ex, "100-continue")))
             return (enum MHD_Result)nb_reply_err_status(r, r->fail_status, r->fail_rc, r->fail_detail);
     }
     if (r->head) r->mbit = M_GET;

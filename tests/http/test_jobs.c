@@ -420,7 +420,7 @@ static void test_cancel(nbd *d) {
 /* Sends only the headers of a POST /v1/jobs with a huge Content-Length and
  * reads what comes back within 10 s: a refused big upload must be answered
  * without the client sending its body. Returns the status (0: none). */
-static int raw_big_post(const nbd *d, const char *query, unsigned long long cl, char *reply, size_t cap) {
+static int raw_big_post(const nbd *d, const char *query, unsigned long long cl, int expect, char *reply, size_t cap) {
     struct sockaddr_in a = { 0 };
     char hdr[600];
     struct timeval tv = { 10, 0 };
@@ -430,7 +430,8 @@ static int raw_big_post(const nbd *d, const char *query, unsigned long long cl, 
     a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
     setsockopt(s, SOL_SOCKET, SO_RCVTIMEO, &tv, sizeof tv);
     if (connect(s, (struct sockaddr *)&a, sizeof a) != 0) { close(s); return 0; }
-    int n = snprintf(hdr, sizeof hdr, "POST /v1/jobs?%s HTTP/1.1\r\nHost: x\r\nContent-Length: %llu\r\n\r\n", query, cl);
+    int n = snprintf(hdr, sizeof hdr, "POST /v1/jobs?%s HTTP/1.1\r\nHost: x\r\nContent-Length: %llu\r\n%s\r\n",
+                     query, cl, expect ? "Expect: 100-continue\r\n" : "");
     size_t got = 0;
     if (write(s, hdr, (size_t)n) == n) {
         ssize_t k;
@@ -475,7 +476,9 @@ static void test_queue_full(void) {
     resp_free(&r);
     /* a 10 GB upload into a full queue is refused before its body is sent */
     char reply[2048];
-    CHECK(raw_big_post(&B, query_long, 10ull << 30, reply, sizeof reply) == 429 && strstr(reply, "Retry-After"));
+    CHECK(raw_big_post(&B, query_long, 10ull << 30, 0, reply, sizeof reply) == 429 && strstr(reply, "Retry-After"));
+    /* a small one that waits for 100 Continue gets the 429 instead */
+    CHECK(raw_big_post(&B, query_long, set_len, 1, reply, sizeof reply) == 429 && !strstr(reply, "100 Continue"));
     /* room again once one is cancelled */
     snprintf(path, sizeof path, "/v1/jobs/%s:cancel", id[1]);
     CHECK(http_req(&B, "POST", path, NULL, NULL, 0, &r) == 200); resp_free(&r);
@@ -565,7 +568,7 @@ static void test_big_upload(void) {
     resp_free(&r);
     /* over jobs.input_max (64 GiB by default): 413 before the body */
     char reply[2048];
-    CHECK(raw_big_post(&D, q, 100ull << 40, reply, sizeof reply) == 413 && strstr(reply, "toobig"));
+    CHECK(raw_big_post(&D, q, 100ull << 40, 0, reply, sizeof reply) == 413 && strstr(reply, "toobig"));
     /* a body of that size through the buffered routes is refused */
     CHECK(http_bin(&D, "PUT", "/v1/materials/big2", big, 2 << 20, &r) == 413); resp_free(&r);
     j = wait_job(&D, id, 0, 60);
