@@ -183,18 +183,48 @@ static void eval_hf(const nbtf_synth *s, float u, float v, const float wi[3],
     rgb[0] *= k; rgb[1] *= k; rgb[2] *= k;
 }
 
-static void eval_one(const nbtf_synth *s, const float *q, float rgb[3]) {
-    float wi[3], wo[3];
-    rgb[0] = rgb[1] = rgb[2] = 0.0f;
-    if (!unit_dir(q + 2, wi) || !unit_dir(q + 5, wo)) return;
-    float u = nbtf_wrap01(q[0]), v = nbtf_wrap01(q[1]);
+/* rho of the procedural pattern at (u, v) in [0,1)^2 itself. */
+static void eval_point(const nbtf_synth *s, float u, float v, const float wi[3],
+                       const float wo[3], float rgb[3]) {
     const nb_family *f = &nb_families[s->fam];
+    rgb[0] = rgb[1] = rgb[2] = 0.0f;        /* eval_hf leaves shadowed points untouched */
     if (f->height) {
         eval_hf(s, u, v, wi, wo, rgb);
     } else {
         nb_sp sp;
         f->point(s, u, v, &sp);
         nb_sp_eval(&sp, wi, wo, rgb);
+    }
+}
+
+void nbtf_synth_set_filter(nbtf_synth *s, enum nbtf_synth_filter f) { s->filter = (int)f; }
+
+int nbtf_synth_filter_parse(const char *name, enum nbtf_synth_filter *out) {
+    if (name && !strcmp(name, "bilinear")) { *out = NBTF_SYNTH_FILTER_BILINEAR; return NBTF_OK; }
+    if (name && !strcmp(name, "point")) { *out = NBTF_SYNTH_FILTER_POINT; return NBTF_OK; }
+    return nb_err(NBTF_INVALID, "unknown spatial filter '%s' (bilinear or point)", name ? name : "");
+}
+
+static void eval_one(const nbtf_synth *s, const float *q, float rgb[3]) {
+    float wi[3], wo[3];
+    rgb[0] = rgb[1] = rgb[2] = 0.0f;
+    if (!unit_dir(q + 2, wi) || !unit_dir(q + 5, wo)) return;
+    float u = nbtf_wrap01(q[0]), v = nbtf_wrap01(q[1]);
+    if (s->filter == NBTF_SYNTH_FILTER_POINT) {
+        eval_point(s, u, v, wi, wo, rgb);
+    } else {
+        /* Blend the four nearest texel centres; at a centre this is exactly
+         * the point value there (t = 0), so texel-centre scoring is exact. */
+        nbtf_tap tu = nbtf_tap_wrap(u, s->res), tv = nbtf_tap_wrap(v, s->res);
+        const int iu[2] = { tu.i0, tu.i1 }, iv[2] = { tv.i0, tv.i1 };
+        const float wu[2] = { 1.0f - tu.t, tu.t }, wv[2] = { 1.0f - tv.t, tv.t };
+        for (int b = 0; b < 2; b++)
+            for (int a = 0; a < 2; a++) {
+                float w = wu[a] * wv[b], c[3];
+                if (w == 0.0f) continue;
+                eval_point(s, (iu[a] + 0.5f) / s->res, (iv[b] + 0.5f) / s->res, wi, wo, c);
+                for (int k = 0; k < 3; k++) rgb[k] += w * c[k];
+            }
     }
     /* Last line of defence for the "every value finite, >= 0" contract. */
     for (int c = 0; c < 3; c++)

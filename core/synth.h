@@ -44,6 +44,18 @@ int         nbtf_synth_family_find(const char *name);   /* index, or -1 */
 int  nbtf_synth_new(const char *family, uint64_t seed, int res, nbtf_synth **out);
 void nbtf_synth_free(nbtf_synth *s);
 int  nbtf_synth_res(const nbtf_synth *s);
+
+/* Spatial filter: what "a BTF of res x res texels" means.
+ * BILINEAR (the default): rho at u is the bilinear blend (nbtf_tap_wrap) of
+ *   rho at the four nearest texel centres, for the same directions -- a
+ *   BTF with exactly res x res texels of spatial information, like a
+ *   measured one, which a res x res biplane material can represent.
+ * POINT: the procedural pattern evaluated at u itself, with detail finer
+ *   than a texel (which no per-texel representation can reproduce; the
+ *   corpus of the first shipped decoders was generated this way). */
+enum nbtf_synth_filter { NBTF_SYNTH_FILTER_BILINEAR = 0, NBTF_SYNTH_FILTER_POINT = 1 };
+void nbtf_synth_set_filter(nbtf_synth *s, enum nbtf_synth_filter f);
+int  nbtf_synth_filter_parse(const char *name, enum nbtf_synth_filter *out);
 size_t nbtf_synth_family(const nbtf_synth *s);          /* family index */
 
 /* rho for N queries q (N,8) = [u, v, wi.xyz, wo.xyz] -> rgb (N,3): linear

@@ -169,6 +169,7 @@ struct nbtf_synth {
     int fam;
     u64 seed;
     int res;
+    int filter;             /* enum nbtf_synth_filter */
     u32 ns;                 /* noise seed */
     nb_synth_par p;
     nb_hfield hf;           /* heightfield families only */

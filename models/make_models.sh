@@ -18,6 +18,7 @@ RES=${RES:-$(conf res)}
 SPT=${SPT:-$(conf spt)}
 SEEDS=${SEEDS:-$(conf seeds)}
 EXCLUDE=$(conf exclude_families)
+FILTER=${FILTER:-$(conf filter)}
 SEED=${SEED:-1}
 MINUTES=${MINUTES:-0}
 THREADS=${THREADS:-2}
@@ -33,7 +34,8 @@ for fam in $families; do
     case " $EXCLUDE " in *" $fam "*) continue;; esac
     for s in $SEEDS; do
         f="$CORPUS/$fam-$s.nbs"
-        [ -s "$f" ] || $NBTF synth "$fam" --res "$RES" --spt "$SPT" --seed "$s" -o "$f"
+        [ -s "$f" ] || $NBTF synth "$fam" --res "$RES" --spt "$SPT" --seed "$s" \
+            --filter "$FILTER" -o "$f"
         n=$((n + 1))
     done
 done

@@ -98,15 +98,22 @@ static int pca_fit(const float *X, size_t T, int D, int K, float *rec) {
                 for (int j = 0; j < D; j++) s += C[(size_t)i * D + j] * V[j * K + k];
                 Z[i * K + k] = s;
             }
-        for (int k = 0; k < K; k++) {           /* modified Gram-Schmidt */
-            for (int p = 0; p < k; p++) {
-                double d = 0;
-                for (int i = 0; i < D; i++) d += Z[i * K + k] * Z[i * K + p];
-                for (int i = 0; i < D; i++) Z[i * K + k] -= d * Z[i * K + p];
-            }
-            double n = 0;
+        /* Modified Gram-Schmidt, done twice ("twice is enough"). Low-rank
+         * data (a separable material has rank <= 3) leaves columns that are
+         * pure round-off after projection; normalising those would give a
+         * non-orthogonal basis and a wrong reconstruction, so a column whose
+         * norm collapsed against its norm before projection is dropped. */
+        for (int k = 0; k < K; k++) {
+            double n0 = 0, n = 0;
+            for (int i = 0; i < D; i++) n0 += Z[i * K + k] * Z[i * K + k];
+            for (int pass = 0; pass < 2; pass++)
+                for (int p = 0; p < k; p++) {
+                    double d = 0;
+                    for (int i = 0; i < D; i++) d += Z[i * K + k] * Z[i * K + p];
+                    for (int i = 0; i < D; i++) Z[i * K + k] -= d * Z[i * K + p];
+                }
             for (int i = 0; i < D; i++) n += Z[i * K + k] * Z[i * K + k];
-            n = n > 0 ? 1 / sqrt(n) : 0;
+            n = n > 1e-20 * n0 && n > 0 ? 1 / sqrt(n) : 0;
             for (int i = 0; i < D; i++) Z[i * K + k] *= n;
         }
         memcpy(V, Z, (size_t)D * K * sizeof(double));

@@ -33,6 +33,8 @@ static void usage(FILE *f) {
         "  --spt K         random samples per texel (default 64)\n"
         "  --seed S        material seed (default 1); samples use a stream derived from it\n"
         "  -o FILE         write the NBS1 sample set\n"
+        "  --filter F      spatial filter: bilinear (default; res x res texels of detail, like\n"
+        "                  a measured BTF) or point (sub-texel procedural detail)\n"
         "  --views P       contact sheet: P.exr + P.png (P a directory: P/FAMILY_views.*)\n"
         "  --capture N     N rectified flash photos + capture.json + truth.nbs into --out\n"
         "  --cameras FILE  lines 'cx cy cz [lx ly lz]' in cm (default: a spiral, theta\n"
@@ -313,6 +315,7 @@ int cmd_synth(int argc, char **argv) {
     long res = 128, spt = 64, seed = 1, ncap = 0, pres = 256;
     float size_cm = 6.848f, inten = 2500.0f;
     int quiet = 0, ret = 0, rc;
+    enum nbtf_synth_filter filter = NBTF_SYNTH_FILTER_BILINEAR;
     nbtf_synth *s = NULL;
     for (int i = 1; i < argc; i++) {
         const char *a = argv[i];
@@ -324,7 +327,9 @@ int cmd_synth(int argc, char **argv) {
         else if (!strcmp(a, "--out") && more) cap_dir = argv[++i];
         else if (!strcmp(a, "--cameras") && more) cams = argv[++i];
         else if (!strcmp(a, "--quiet")) quiet = 1;
-        else if (!strcmp(a, "--res") && more) {
+        else if (!strcmp(a, "--filter") && more) {
+            if (nbtf_synth_filter_parse(argv[++i], &filter) != NBTF_OK) goto bad;
+        } else if (!strcmp(a, "--res") && more) {
             if (!parse_long(argv[++i], 1, 65536, &res)) goto bad;
         } else if (!strcmp(a, "--spt") && more) {
             if (!parse_long(argv[++i], 1, 1 << 20, &spt)) goto bad;
@@ -367,7 +372,9 @@ bad:
         fprintf(stderr, "nbtf synth: %s: %s\n", cap_dir, strerror(errno));
         return 1;
     }
-    if ((rc = nbtf_synth_new(fam, (uint64_t)seed, (int)res, &s)) != NBTF_OK)
+    if ((rc = nbtf_synth_new(fam, (uint64_t)seed, (int)res, &s)) == NBTF_OK)
+        nbtf_synth_set_filter(s, filter);
+    if (rc != NBTF_OK)
         return cli_fail("synth", fam, rc);
     /* The sample stream is derived from the material seed, not equal to
      * it, so that a set never correlates with the material's own noise. */

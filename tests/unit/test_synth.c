@@ -284,6 +284,9 @@ static void test_heightfield(const char *name, int expect_hf) {
     nbtf_synth *s = NULL;
     CHECK_RC(nbtf_synth_new(name, 5, 128, &s), NBTF_OK);
     if (!s) return;
+    /* The ray-marched model itself: full shadow is an exact 0 only without
+     * the texel blend. */
+    nbtf_synth_set_filter(s, NBTF_SYNTH_FILTER_POINT);
     enum { W = 512, R = 24 };
     static float a[W], b[W];
     float z[3] = { 0, 0, 1 }, wo[3], c[3];
@@ -487,6 +490,47 @@ static void test_capture_cli(void) {
     CHECK(system(cmd) == 0);
 }
 
+/* The bilinear texel filter: at a texel centre it is the point value, at
+ * a texel corner the mean of the four centres around it, and it wraps. */
+static void test_filter(const char *name) {
+    enum nbtf_synth_filter f;
+    CHECK_RC(nbtf_synth_filter_parse("bilinear", &f), NBTF_OK);
+    CHECK(f == NBTF_SYNTH_FILTER_BILINEAR);
+    CHECK_RC(nbtf_synth_filter_parse("box", &f), NBTF_INVALID);
+    nbtf_synth *b = NULL, *p = NULL;
+    const int res = 8;
+    CHECK_RC(nbtf_synth_new(name, 3, res, &b), NBTF_OK);
+    CHECK_RC(nbtf_synth_new(name, 3, res, &p), NBTF_OK);
+    if (!b || !p) { nbtf_synth_free(b); nbtf_synth_free(p); return; }
+    nbtf_synth_set_filter(p, NBTF_SYNTH_FILTER_POINT);
+    float wi[3], wo[3], cb[3], cp[3], acc[3];
+    dir(0.5, 0.3, wi);
+    dir(0.7, 2.5, wo);
+    for (int y = 0; y < res; y++)
+        for (int x = 0; x < res; x++) {
+            float u = (x + 0.5f) / res, v = (y + 0.5f) / res;
+            eval1(b, u, v, wi, wo, cb);
+            eval1(p, u, v, wi, wo, cp);
+            for (int c = 0; c < 3; c++) CHECK_NEAR(cb[c], cp[c], 1e-6, 1e-5);
+        }
+    /* corner shared by texels (2,5), (3,5), (2,6), (3,6) */
+    acc[0] = acc[1] = acc[2] = 0;
+    for (int j = 5; j <= 6; j++)
+        for (int i = 2; i <= 3; i++) {
+            eval1(p, (i + 0.5f) / res, (j + 0.5f) / res, wi, wo, cp);
+            for (int c = 0; c < 3; c++) acc[c] += 0.25f * cp[c];
+        }
+    eval1(b, 3.0f / res, 6.0f / res, wi, wo, cb);
+    for (int c = 0; c < 3; c++) CHECK_NEAR(cb[c], acc[c], 1e-6, 1e-4);
+    /* the seam: u = 0 blends texels res-1 and 0 */
+    float s0[3], s1[3];
+    eval1(b, 0.0f, 0.5f / res, wi, wo, s0);
+    eval1(b, 1.0f - 1e-7f, 0.5f / res, wi, wo, s1);
+    for (int c = 0; c < 3; c++) CHECK_NEAR(s0[c], s1[c], 1e-4, 1e-3);
+    nbtf_synth_free(b);
+    nbtf_synth_free(p);
+}
+
 int main(void) {
     nbtf_init();
     test_table();
@@ -508,6 +552,8 @@ int main(void) {
         if (nbtf_synth_family_flags(i) & NBTF_SYNTH_HEIGHTFIELD)
             test_heightfield(nbtf_synth_family_name(i), 1);
     test_heightfield("lambert", 0);
+    test_filter("ggx_aniso");
+    test_filter("bricks");
     test_capture_geometry();
     test_capture_cli();
     TEST_MAIN_END();
