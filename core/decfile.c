@@ -1,4 +1,4 @@
-/* decfile.c -- decoder files (.nbd, proto/MATERIAL_FORMAT.md §2), the
+/* decfile.c -- decoder files (.nbd, proto/FORMATS.md, "Decoder file"), the
  * decoder content hash that materials use to name their decoder, CRC32,
  * and the lookup of shipped decoders in models/.
  *

@@ -2,7 +2,7 @@
  * colour adapter and the optional offset (parallax) module; batched
  * evaluation; the lookups and their backward passes that compression
  * (core/fit.c) and joint training reuse; material and decoder files
- * (proto/MATERIAL_FORMAT.md). Included by nbtf.h.
+ * (proto/FORMATS.md). Included by nbtf.h.
  *
  * Evaluation of one query (u, wi, wo):
  *   h, d      = nbtf_dir_halfdiff(wi, wo)            (0 below the horizon)
@@ -237,7 +237,7 @@ nbtf_fit_opts nbtf_fit_defaults(void);
 int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src,
              const nbtf_fit_opts *opts, nbtf_material **out, nbtf_fit_report *rep);
 
-/* ---- Files (proto/MATERIAL_FORMAT.md) ---- */
+/* ---- Files (proto/FORMATS.md) ---- */
 enum { NBTF_SAVE_F16 = 1 };     /* planes and adapter as float16 */
 /* Encodes to memory: *buf nb_malloc'd (nbtf_free), *len bytes. */
 int nbtf_material_save_mem(const nbtf_material *m, unsigned flags, void **buf, size_t *len);

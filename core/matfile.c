@@ -1,4 +1,4 @@
-/* matfile.c -- material files (.nbtf, proto/MATERIAL_FORMAT.md §1).
+/* matfile.c -- material files (.nbtf, proto/FORMATS.md, "Material file").
  *
  * The reader checks, in this order: size of the fixed header, magic,
  * byte-order mark, header CRC, read version, every header field against
