@@ -99,7 +99,7 @@ $(BUILD)/tests/%: tests/http/%.c $(CLIB) $(LIB) tests/harness.h $(NBTFD)
 	$(CC) $(CFLAGS) -Itests -MMD -MP -o $@ $< $(CLIB) $(LIB) $(LDFLAGS) $(LDLIBS) $(NET_LIBS)
 
 test: all
-	BUILD=$(BUILD) sh tests/run.sh
+	BUILD=$(BUILD) SAN="$(SAN)" sh tests/run.sh
 
 bench: all
 	sh tests/bench/run.sh $(NBTF)

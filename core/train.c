@@ -156,9 +156,9 @@ int nbtf_train_add(nbtf_trainer *t, const char *name, uint32_t width, uint32_t h
         memcpy(c.q + i * 8, r, 8 * sizeof(float));
         for (int k = 0; k < 3; k++) {
             if (!isfinite(r[8 + k]) || r[8 + k] < 0) {
-                nb_free(perm);
                 rc = nb_err(NBTF_RANGE, "material '%s' record %llu: value %g is not finite and >= 0",
                             name, (unsigned long long)perm[i], r[8 + k]);
+                nb_free(perm);
                 goto done;
             }
             c.y[i * 3 + k] = log1pf(r[8 + k]);

@@ -51,4 +51,5 @@ for tier in $TIERS; do
 done
 if /usr/bin/python3 -c 'import matplotlib' 2>/dev/null; then
     /usr/bin/python3 models/plot_training.py models
+    /usr/bin/python3 models/card.py models
 fi

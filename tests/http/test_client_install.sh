@@ -39,7 +39,9 @@ if make -s -C "$T/ex" >"$T/build.log" 2>&1; then ok "examples build against the 
 else bad "examples build"; cat "$T/build.log"; fi
 cp -r client/examples "$T/exs"
 rm -f "$T/exs/hello_eval" "$T/exs/remote_render"
-if make -s -C "$T/exs" STATIC=1 >"$T/builds.log" 2>&1; then ok "examples build STATIC=1"
+# A sanitizer build's static library needs the sanitizer runtime at link
+# time: build the static examples with the same flags (make test exports SAN).
+if make -s -C "$T/exs" STATIC=1 CC="${CC:-cc} ${SAN:-}" >"$T/builds.log" 2>&1; then ok "examples build STATIC=1"
 else bad "examples build STATIC=1"; cat "$T/builds.log"; fi
 check "the shared example needs libnbtfclient.so.0" sh -c "readelf -d '$T/ex/hello_eval' | grep -q 'NEEDED.*libnbtfclient.so.0'"
 check "the static example does not" sh -c "test -x '$T/exs/hello_eval' && ! readelf -d '$T/exs/hello_eval' | grep -q 'libnbtfclient'"
