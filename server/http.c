@@ -16,7 +16,7 @@
 #include <unistd.h>
 #include "nbtfd.h"
 
-volatile int nb_draining;
+_Atomic int nb_draining;       /* set once by the shutdown path, read by every handler */
 static struct MHD_Daemon *daemon_;
 static _Atomic int inflight, nconn;
 static _Atomic uint64_t req_seq;

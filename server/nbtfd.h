@@ -141,7 +141,7 @@ int nb_http_connections(void);
 int nb_auth_check(nb_req *r);                          /* 0 ok, else replied? no: rc */
 int nb_auth_load(void);
 int nb_listen_is_loopback(const char *listen);
-extern volatile int nb_draining;
+extern _Atomic int nb_draining;
 
 /* Replies. Each queues one response and returns MHD_YES/MHD_NO for the
  * access handler to return. */
