@@ -1,6 +1,6 @@
 /* scene.h -- what a renderer traces before it shades: the camera of
- * `nbtf render`, its plane and sphere (the same math as render.c, so both
- * make the same image), and triangle meshes with UVs: a draped cloth and
+ * `nbtf render` (local and remote use this one copy, so both make the
+ * same image), its plane and sphere, and triangle meshes with UVs: a draped cloth and
  * Wavefront OBJ files, behind a small BVH. A hit carries the tangent frame
  * (t = +u, b, n) that turns world directions into the local (wi, wo) of a
  * shading query. Scene units: z up, objects within the unit sphere. */
