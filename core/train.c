@@ -309,7 +309,8 @@ int nbtf_train_run(nbtf_trainer *t, uint64_t until, uint64_t total_steps,
             p.step = t->step; p.steps = total_steps; p.samples_seen = t->seen;
             p.loss = acc / (double)nacc; p.holdout_loss = NAN;
             p.elapsed_s = el;
-            p.eta_s = el / (double)(t->step - start) * (double)(until - t->step);
+            /* to the end of the schedule, at this call's rate */
+            p.eta_s = el / (double)(t->step - start) * (double)(total_steps - t->step);
             acc = 0; nacc = 0;
             if (fn(user, &p)) return nb_err(NBTF_CANCELLED, "training cancelled at step %llu",
                                             (unsigned long long)t->step);

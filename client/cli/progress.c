@@ -33,7 +33,7 @@ void nb_progress_update(nb_progress *p, double frac, double eta_s, const char *m
     p->last = now;
     if (!(frac >= 0)) frac = 0;
     if (frac > 1) frac = 1;
-    char el[16], eta[16];
+    char el[32], eta[32];
     fmt_time(el, sizeof el, now - p->t0);
     fmt_time(eta, sizeof eta, eta_s);
     if (p->tty) {
@@ -62,6 +62,8 @@ void nb_progress_note(nb_progress *p, const char *fmt, ...) {
     fputc('\n', stderr);
     p->last = -1e9;             /* redraw at the next update */
 }
+
+double nb_progress_elapsed(const nb_progress *p) { return mono() - p->t0; }
 
 void nb_progress_done(nb_progress *p) {
     if (p->drawn) { fputc('\n', stderr); p->drawn = 0; }

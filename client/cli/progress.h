@@ -19,4 +19,5 @@ void nb_progress_update(nb_progress *p, double frac, double eta_s, const char *m
 /* A line of its own (the bar is cleared first and redrawn by the next update). */
 void nb_progress_note(nb_progress *p, const char *fmt, ...) __attribute__((format(printf, 2, 3)));
 void nb_progress_done(nb_progress *p);
+double nb_progress_elapsed(const nb_progress *p);   /* seconds since init */
 #endif

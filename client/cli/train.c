@@ -10,7 +10,6 @@
 #include <stdlib.h>
 #include <string.h>
 #include <sys/stat.h>
-#include <time.h>
 #include <unistd.h>
 #include "cli.h"
 #include "frames.h"
@@ -90,15 +89,7 @@ static int load_corpus(nbtf_trainer *tr, const char *dir) {
 typedef struct {
     nb_progress bar;
     double last_loss;
-    double t0;                  /* this run's start (monotonic seconds) */
-    uint64_t step0;             /* step at this run's start */
 } run_ctx;
-
-static double mono_s(void) {
-    struct timespec ts;
-    clock_gettime(CLOCK_MONOTONIC, &ts);
-    return ts.tv_sec + ts.tv_nsec * 1e-9;
-}
 
 /* SIGINT/SIGTERM stop training at the next report: the run then
  * checkpoints and writes what it has, like an expired --minutes budget. */
@@ -112,10 +103,7 @@ static int on_progress(void *user, const nbtf_train_progress *p) {
     c->last_loss = p->loss;
     snprintf(msg, sizeof msg, "step %llu  loss %.5f  %.1fM samples", (unsigned long long)p->step,
              p->loss, p->samples_seen / 1e6);
-    /* ETA to the end of the schedule, from this run's own rate. */
-    double done = (double)(p->step - c->step0), el = mono_s() - c->t0;
-    double eta = done > 0 ? el / done * (double)(p->steps - p->step) : NAN;
-    nb_progress_update(&c->bar, (double)p->step / (double)p->steps, eta, msg);
+    nb_progress_update(&c->bar, (double)p->step / (double)p->steps, p->eta_s, msg);
     return 0;
 }
 
@@ -172,8 +160,7 @@ int cmd_train(int argc, char **argv) {
         if (fresh) fprintf(log, "step,samples_seen,train_loss,holdout_loss,seconds\n");
     }
 
-    double t0 = mono_s();
-    run_ctx ctx = { .last_loss = NAN, .t0 = t0, .step0 = nbtf_train_step_count(tr) };
+    run_ctx ctx = { .last_loss = NAN };
     int partial = 0;
     signal(SIGINT, on_signal);
     signal(SIGTERM, on_signal);
@@ -190,7 +177,7 @@ int cmd_train(int argc, char **argv) {
         if (rc != NBTF_OK) break;
         double hold = NAN;
         if ((rc = nbtf_train_holdout(tr, &hold, NULL)) != NBTF_OK) break;
-        double el = mono_s() - t0;
+        double el = nb_progress_elapsed(&ctx.bar);
         if (log) {
             fprintf(log, "%llu,%llu,%.6g,%.6g,%.1f\n", (unsigned long long)nbtf_train_step_count(tr),
                     (unsigned long long)nbtf_train_samples_seen(tr), ctx.last_loss, hold, el);
