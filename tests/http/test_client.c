@@ -16,46 +16,12 @@
 #include "nbtfc.h"
 #pragma GCC diagnostic ignored "-Wunused-function"   /* util.h helpers not used here */
 #include "util.h"
+#include "fixtures.h"
 
 static nbd A, B;
 static const char *TOKEN = "client-token-0123456789abcdef";
 
-static uint64_t rng = 0x9e3779b97f4a7c15ull;
-static double urand(void) {
-    rng ^= rng << 13; rng ^= rng >> 7; rng ^= rng << 17;
-    return (double)(rng >> 11) / 9007199254740992.0;
-}
-
-/* a material with random planes and adapter (every lookup matters) that
- * embeds its decoder, so the server needs nothing else */
-static nbtf_material *make_mat(int W, int H, const nbtf_decoder *dec, uint64_t seed) {
-    nbtf_material *m = NULL;
-    nbtf_material_layout lay;
-    if (nbtf_material_new(W, H, 0, nbtf_decoder_tier(dec), seed, &m) != NBTF_OK) return NULL;
-    nbtf_material_layout_get(m, &lay);
-    float *p = nbtf_material_params(m);
-    for (size_t i = 0; i < lay.n_planes; i++) p[i] = (float)(urand() * 2 - 1) * 0.8f;
-    for (size_t t = 0; t < (size_t)W * H; t++)
-        for (int k = 0; k < 12; k++)
-            p[lay.adapter + t * 12 + k] = (k < 9 ? 0.33f : 0.3f) + (float)(urand() - 0.5) * 0.2f;
-    if (nbtf_material_set_decoder(m, dec, 1) != NBTF_OK) { nbtf_material_free(m); return NULL; }
-    return m;
-}
-
-static float *make_queries(size_t n) {
-    float *q = malloc(n * 8 * sizeof(float) + 32);
-    for (size_t i = 0; i < n; i++) {
-        float *x = q + i * 8;
-        x[0] = (float)urand() * 3 - 1; x[1] = (float)urand();
-        for (int w = 0; w < 2; w++) {
-            double th = urand() * 1.5, ph = urand() * 6.283;
-            x[2 + 3 * w] = (float)(sin(th) * cos(ph));
-            x[3 + 3 * w] = (float)(sin(th) * sin(ph));
-            x[4 + 3 * w] = (float)cos(th);
-        }
-    }
-    return q;
-}
+static float *make_queries(size_t n) { return make_queries_opt(n, 0); }
 
 static double test_now(void) {
     struct timespec ts;
@@ -456,11 +422,12 @@ static void test_auth_limits(void) {
 }
 
 int main(void) {
+    rng = 0x9e3779b97f4a7c15ull;     /* this test's own stream */
     char tokf[300];
     CHECK_RC(nbtf_init(), NBTF_OK);
     CHECK_RC(nbtf_decoder_new(NBTF_TIER_SMALL, 7, &dec), NBTF_OK);
-    m1 = make_mat(16, 12, dec, 1);
-    m2 = make_mat(8, 8, dec, 2);
+    m1 = make_mat(16, 12, 0, dec, 1, 1);
+    m2 = make_mat(8, 8, 0, dec, 1, 2);
     CHECK(m1 && m2);
     CHECK_RC(nbtf_material_save_mem(m1, 0, &f1, &n1), NBTF_OK);
     CHECK_RC(nbtf_material_save_mem(m2, 0, &f2, &n2), NBTF_OK);

@@ -17,6 +17,7 @@
 #include "nbtf.h"
 #include "frames.h"
 #include "util.h"
+#include "fixtures.h"
 
 static nbd A, B;
 static nbtf_decoder *dec1, *dec2;
@@ -25,42 +26,7 @@ static void *f1, *f2, *f3;             /* their files */
 static size_t n1, n2, n3;
 static const char *TOKEN = "test-token-0123456789abcdef";
 
-static uint64_t rng = 88172645463325252ull;
-static double urand(void) {
-    rng ^= rng << 13; rng ^= rng >> 7; rng ^= rng << 17;
-    return (double)(rng >> 11) / 9007199254740992.0;
-}
-
-/* planes and adapter random, so every lookup matters */
-static nbtf_material *make_mat(int W, int H, int offset, const nbtf_decoder *dec, int embed, uint64_t seed) {
-    nbtf_material *m = NULL;
-    nbtf_material_layout lay;
-    if (nbtf_material_new(W, H, offset, nbtf_decoder_tier(dec), seed, &m) != NBTF_OK) return NULL;
-    nbtf_material_layout_get(m, &lay);
-    float *p = nbtf_material_params(m);
-    for (size_t i = 0; i < lay.n_planes; i++) p[i] = (float)(urand() * 2 - 1) * 0.8f;
-    if (offset) for (size_t i = 0; i < lay.n_omlp; i++) p[lay.omlp + i] = (float)(urand() * 2 - 1) * 0.2f;
-    for (size_t t = 0; t < (size_t)W * H; t++)
-        for (int k = 0; k < 12; k++)
-            p[lay.adapter + t * 12 + k] = (k < 9 ? 0.33f : 0.3f) + (float)(urand() - 0.5) * 0.2f;
-    if (nbtf_material_set_decoder(m, dec, embed) != NBTF_OK) { nbtf_material_free(m); return NULL; }
-    return m;
-}
-
-static float *make_queries(size_t n) {
-    float *q = malloc(n * 8 * sizeof(float) + 32);
-    for (size_t i = 0; i < n; i++) {
-        float *x = q + i * 8;
-        x[0] = (float)urand() * 3 - 1; x[1] = (float)urand();
-        for (int w = 0; w < 2; w++) {
-            double th = urand() * 1.5, ph = urand() * 6.283;
-            x[2 + 3 * w] = (float)(sin(th) * cos(ph));
-            x[3 + 3 * w] = (float)(sin(th) * sin(ph));
-            x[4 + 3 * w] = (float)cos(th) * (i % 17 == 3 && w ? -1.0f : 1.0f);   /* some below */
-        }
-    }
-    return q;
-}
+static float *make_queries(size_t n) { return make_queries_opt(n, 1); }
 
 static void *nbq(const float *q, size_t n, size_t *len) {
     void *b = NULL;
