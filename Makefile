@@ -90,7 +90,7 @@ $(BUILD)/bin/nbtfd: $(SRV_OBJ) $(LIB)
 	$(CC) $(LDFLAGS) -o $@ $(SRV_OBJ) $(LIB) $(LDLIBS) $(NET_LIBS)
 
 # Unit tests (tests/unit) and integration tests against a real nbtfd (tests/http).
-$(BUILD)/tests/%: tests/unit/%.c $(CLIB) $(LIB) tests/harness.h
+$(BUILD)/tests/%: tests/unit/%.c $(CLIB) $(LIB) tests/harness.h tests/tmpdir.h
 	@mkdir -p $(dir $@)
 	$(CC) $(CFLAGS) -Itests -MMD -MP -o $@ $< $(CLIB) $(LIB) $(LDFLAGS) $(LDLIBS) $(NET_LIBS)
 

@@ -19,24 +19,16 @@
 #include <unistd.h>
 #include <OpenEXR/openexr.h>
 #include "harness.h"
+#include "tmpdir.h"
 #include "nb_int.h"
 #include "frames.h"
 
-static char dir[64];
 
 /* Plain write, no fsync: the damage loops write hundreds of files. */
 static void put_file(const char *p, const void *b, size_t n) {
     FILE *f = fopen(p, "wb");
     if (n) fwrite(b, 1, n, f);
     fclose(f);
-}
-
-static const char *tpath(const char *name) {
-    static char buf[4][256];
-    static int k;
-    k = (k + 1) & 3;
-    snprintf(buf[k], sizeof buf[k], "%s/%s", dir, name);
-    return buf[k];
 }
 
 /* FNV-1a 64 over the float bits, NaNs canonicalised (their payloads are not
@@ -581,16 +573,13 @@ static void test_write_ioerr(void) {
 }
 
 int main(void) {
-    snprintf(dir, sizeof dir, "/tmp/nbtf_exr.XXXXXX");
-    if (!mkdtemp(dir)) { perror("mkdtemp"); return 1; }
+    if (!tmpdir_make("exr")) return 1;
     test_real_files();
     test_custom_files();
     test_subsampled();
     test_writer();
     test_damage();
     test_write_ioerr();
-    char cmd[128];
-    snprintf(cmd, sizeof cmd, "rm -rf '%s'", dir);
-    if (system(cmd) != 0) fprintf(stderr, "could not remove %s\n", dir);
+    tmpdir_remove();
     TEST_MAIN_END();
 }

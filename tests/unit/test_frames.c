@@ -8,18 +8,10 @@
 #include <sys/resource.h>
 #include <sys/stat.h>
 #include "harness.h"
+#include "tmpdir.h"
 #include "nb_int.h"
 #include "frames.h"
 
-static char dir[64];
-
-static const char *tpath(const char *name) {
-    static char buf[4][256];
-    static int k;
-    k = (k + 1) & 3;
-    snprintf(buf[k], sizeof buf[k], "%s/%s", dir, name);
-    return buf[k];
-}
 
 static int exists(const char *p) { struct stat st; return stat(p, &st) == 0; }
 
@@ -543,8 +535,7 @@ static void test_files(void) {
 }
 
 int main(void) {
-    snprintf(dir, sizeof dir, "/tmp/nbtf_frames.XXXXXX");
-    if (!mkdtemp(dir)) { perror("mkdtemp"); return 1; }
+    if (!tmpdir_make("frames")) return 1;
     test_f16();
     test_nbs_roundtrip();
     test_nbs_reject();
@@ -553,8 +544,6 @@ int main(void) {
     test_nbq();
     test_nbr();
     test_files();
-    char cmd[128];
-    snprintf(cmd, sizeof cmd, "rm -rf '%s'", dir);
-    if (system(cmd) != 0) fprintf(stderr, "could not remove %s\n", dir);
+    tmpdir_remove();
     TEST_MAIN_END();
 }

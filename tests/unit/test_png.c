@@ -16,18 +16,10 @@
 #include <png.h>
 #include <jpeglib.h>
 #include "harness.h"
+#include "tmpdir.h"
 #include "nb_int.h"
 #include "frames.h"
 
-static char dir[64];
-
-static const char *tpath(const char *name) {
-    static char buf[4][256];
-    static int k;
-    k = (k + 1) & 3;
-    snprintf(buf[k], sizeof buf[k], "%s/%s", dir, name);
-    return buf[k];
-}
 
 static void put_file(const char *p, const void *b, size_t n) {
     FILE *f = fopen(p, "wb");
@@ -434,16 +426,13 @@ static void test_write_ioerr(void) {
 }
 
 int main(void) {
-    snprintf(dir, sizeof dir, "/tmp/nbtf_png.XXXXXX");
-    if (!mkdtemp(dir)) { perror("mkdtemp"); return 1; }
+    if (!tmpdir_make("png")) return 1;
     test_curves();
     test_png_roundtrip();
     test_png_types();
     test_jpeg();
     test_damage();
     test_write_ioerr();
-    char cmd[128];
-    snprintf(cmd, sizeof cmd, "rm -rf '%s'", dir);
-    if (system(cmd) != 0) fprintf(stderr, "could not remove %s\n", dir);
+    tmpdir_remove();
     TEST_MAIN_END();
 }
