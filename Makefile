@@ -47,7 +47,16 @@ CLIB_SO := $(BUILD)/lib/$(CLIB_SONAME).1.0
 NBTF := $(BUILD)/bin/nbtf
 NBTFD := $(if $(SRV_SRC),$(BUILD)/bin/nbtfd)
 
-.PHONY: all test bench asan ubsan install clean models
+.PHONY: all test bench asan ubsan install clean models FORCE
+.DEFAULT_GOAL := all
+
+# Objects depend on the flags they were built with: a build folder once
+# filled with other flags (-O0, a sanitizer) is rebuilt, not silently reused.
+FLAGS_STAMP := $(BUILD)/.flags
+FLAGS_NOW   := $(CC) $(CFLAGS) $(ISA_avx2) $(ISA_avx512) $(LDFLAGS)
+$(FLAGS_STAMP): FORCE
+	@mkdir -p $(BUILD)
+	@echo '$(FLAGS_NOW)' | cmp -s - $@ || echo '$(FLAGS_NOW)' > $@
 all: $(LIB) $(CLIB) $(CLIB_SO) $(NBTF) $(NBTFD) $(TEST_BIN)
 	@mkdir -p bin lib
 	@ln -sf ../$(NBTF) bin/nbtf
@@ -56,15 +65,15 @@ all: $(LIB) $(CLIB) $(CLIB_SO) $(NBTF) $(NBTFD) $(TEST_BIN)
 	@ln -sf ../$(CLIB) lib/libnbtfclient.a
 	@ln -sf ../$(CLIB_SO) lib/$(CLIB_SONAME) && ln -sf $(CLIB_SONAME) lib/libnbtfclient.so
 
-$(BUILD)/%_avx2.o: %_avx2.c
+$(BUILD)/%_avx2.o: %_avx2.c $(FLAGS_STAMP)
 	@mkdir -p $(dir $@)
 	$(CC) $(CFLAGS) $(ISA_avx2) -MMD -MP -c $< -o $@
 
-$(BUILD)/%_avx512.o: %_avx512.c
+$(BUILD)/%_avx512.o: %_avx512.c $(FLAGS_STAMP)
 	@mkdir -p $(dir $@)
 	$(CC) $(CFLAGS) $(ISA_avx512) -MMD -MP -c $< -o $@
 
-$(BUILD)/%.o: %.c
+$(BUILD)/%.o: %.c $(FLAGS_STAMP)
 	@mkdir -p $(dir $@)
 	$(CC) $(CFLAGS) -MMD -MP -c $< -o $@
 
