@@ -307,7 +307,7 @@ int nbtf_train_run(nbtf_trainer *t, uint64_t until, uint64_t total_steps,
             nbtf_train_progress p;
             double el = now_s() - t0;
             p.step = t->step; p.steps = total_steps; p.samples_seen = t->seen;
-            p.loss = acc / (double)nacc; p.holdout_loss = NAN;
+            p.loss = acc / (double)nacc;
             p.elapsed_s = el;
             /* to the end of the schedule, at this call's rate */
             p.eta_s = el / (double)(t->step - start) * (double)(total_steps - t->step);

@@ -26,7 +26,6 @@ typedef struct {
     uint64_t step, steps;
     uint64_t samples_seen;
     double loss;                /* mean training loss since the last report */
-    double holdout_loss;        /* last measured (NAN if not yet) */
     double elapsed_s;           /* this nbtf_train_run call */
     double eta_s;               /* to total_steps, at this call's rate */
 } nbtf_train_progress;
