@@ -66,6 +66,7 @@ nbtf_fit_opts nbtf_fit_defaults(void) {
     o.holdout = 0.02f;
     o.offset = NBTF_OFFSET_AUTO;
     o.offset_gain = 0.02f;
+    o.loss_eps = 0.3f;    /* what the shipped decoders were trained with */
     o.seed = 1;
     o.mem_max = (size_t)4 << 30;
     return o;
@@ -125,9 +126,9 @@ typedef struct {
     nbtf_fit_report *rep;
 } fit;
 
-typedef struct { nbtf_mat_batch *b; const float *y; float scale; double loss; } loss_ctx;
+typedef struct { nbtf_mat_batch *b; const float *y; float scale, eps; double loss; } loss_ctx;
 
-/* dL/dz' = 2 (z' - y) / (3 N), mean over the batch and channels */
+/* dL/dz' = 2 w (z' - y) / (3 N), mean over the batch and channels */
 static void loss_grad(void *user, size_t n0, size_t nb, const float *z, float *dz) {
     loss_ctx *c = user;
     float zp[3 * 256], g[3 * 256];
@@ -137,9 +138,9 @@ static void loss_grad(void *user, size_t n0, size_t nb, const float *z, float *d
         const float *y = c->y + 3 * (n0 + o);
         nbtf_mat_batch_adapt(c->b, n0 + o, k, z + 3 * o, zp);
         for (size_t i = 0; i < 3 * k; i++) {
-            float e = zp[i] - y[i];
-            s += (double)e * e;
-            g[i] = 2 * e * c->scale;
+            float e = zp[i] - y[i], w = nb_loss_weight(y[i], c->eps);
+            s += (double)w * e * e;
+            g[i] = 2 * w * e * c->scale;
         }
         nbtf_mat_batch_adapt_bwd(c->b, n0 + o, k, z + 3 * o, g, dz + 3 * o);
     }
@@ -342,7 +343,7 @@ static int plane_step(fit *f, pfit *p, size_t nb, float sigma, float lr, double 
     const nbtf_material *mm[1] = { blur ? p->work : p->m };
     if (blur && (rc = blur_view(f, p, sigma)) != NBTF_OK) return rc;
     if ((rc = nbtf_mat_batch_fwd(f->b, mm, 1, NULL, f->qb, nb)) != NBTF_OK) return rc;
-    loss_ctx c = { f->b, f->yb, 1.0f / (3.0f * nb), 0 };
+    loss_ctx c = { f->b, f->yb, 1.0f / (3.0f * nb), f->o.loss_eps, 0 };
     if ((rc = nbtf_decoder_fwd_bwd(f->dec, nbtf_mat_batch_inp(f->b), nb, loss_grad, &c, f->dinp, NULL)) != NBTF_OK)
         return rc;
     float *g = blur ? p->gw : p->g;
@@ -377,7 +378,10 @@ static int eval_loss(fit *f, const nbtf_material *m, const u32 *idx, size_t n, d
         if ((rc = nbtf_mat_batch_fwd(f->b, mm, 1, NULL, f->qb, nb)) != NBTF_OK) goto done;
         if ((rc = nbtf_decoder_forward(f->dec, nbtf_mat_batch_inp(f->b), z, nb)) != NBTF_OK) goto done;
         nbtf_mat_batch_adapt(f->b, 0, nb, z, zp);
-        for (size_t i = 0; i < 3 * nb; i++) s += ((double)zp[i] - f->yb[i]) * ((double)zp[i] - f->yb[i]);
+        for (size_t i = 0; i < 3 * nb; i++) {
+            double e = (double)zp[i] - f->yb[i];
+            s += nb_loss_weight(f->yb[i], f->o.loss_eps) * e * e;
+        }
     }
     *out = n ? s / (3.0 * n) : 0;
 done:
@@ -394,6 +398,7 @@ static u64 opts_print(const fit *f) {
     h = mix64(h ^ f->o.batch);
     h = mix64(h ^ nbtf_decfile_hash(f->dec));
     h = mix64(h ^ (u64)f->o.offset);
+    h = mix64(h ^ (u64)(f->o.loss_eps * 1e6f));
     return h;
 }
 
@@ -562,8 +567,8 @@ static int fit_adapter(fit *f, nbtf_material *m) {
                 }
                 for (int ch = 0; ch < 3; ch++) {
                     float zp = a[3 * ch] * c->z[0] + a[3 * ch + 1] * c->z[1] + a[3 * ch + 2] * c->z[2] + a[9 + ch];
-                    float err = zp - y[ch], ge = err * sc;
-                    bl += (double)err * err;
+                    float err = zp - y[ch], w = nb_loss_weight(y[ch], f->o.loss_eps), ge = w * err * sc;
+                    bl += (double)w * err * err;
                     dk[3 * ch] = ge * c->z[0]; dk[3 * ch + 1] = ge * c->z[1]; dk[3 * ch + 2] = ge * c->z[2];
                     dk[9 + ch] = ge;
                 }
@@ -651,7 +656,8 @@ int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src, const nbtf_fit_opts 
         (o->batch && (o->batch < 16 || o->batch > ((size_t)1 << 22))) || !(o->lr_planes > 0) || !(o->lr_adapter > 0) ||
         !(o->lr_offset_mult > 0 && o->lr_offset_mult <= 1000) ||
         !(o->lr_decay > 0 && o->lr_decay <= 1) || !(o->blur_sigma >= 0 && o->blur_sigma <= 1000) ||
-        !(o->holdout >= 0 && o->holdout < 0.5f) || (int)o->offset < 0 || o->offset > NBTF_OFFSET_OFF)
+        !(o->holdout >= 0 && o->holdout < 0.5f) || (int)o->offset < 0 || o->offset > NBTF_OFFSET_OFF ||
+        !(o->loss_eps > 0 && o->loss_eps <= 1))
         return nb_err(NBTF_INVALID, "fit options out of range");
     if (o->threads > 0) nbtf_set_threads(o->threads);
     f.W = (int)src->width;

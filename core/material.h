@@ -209,6 +209,8 @@ typedef struct {
     enum nbtf_offset_mode offset;
     float offset_gain;          /* auto: keep offset if held-out loss drops by this
                                    fraction (default 0.02) */
+    float loss_eps;             /* loss weight ((1+y)/(y+eps))^2 (nb_loss_weight):
+                                   1 = plain log1p loss, smaller weighs darks up */
     int threads;                /* 0 = current OpenMP setting */
     uint64_t seed;
     const char *checkpoint;     /* written after every epoch (NULL: none) */

@@ -7,6 +7,7 @@
 #ifndef NB_INT_H
 #define NB_INT_H
 
+#include <math.h>
 #include <stddef.h>
 #include <stdint.h>
 #include "nbtf.h"
@@ -32,6 +33,21 @@ typedef int64_t  i64;
 
 #define NB_MIN(a, b) ((a) < (b) ? (a) : (b))
 #define NB_MAX(a, b) ((a) > (b) ? (a) : (b))
+
+/* Per-value weight of the fitting and training loss w * (z' - t)^2, t =
+ * log1p(y) the target in the decoder's log space. With
+ *   w = ((1 + y) / (y + eps))^2
+ * the loss is, to first order, the squared error of log(x + eps): eps = 1
+ * is the plain log1p loss (w = 1), a smaller eps weighs dark values up to
+ * 1/eps^2 so their relative error counts, while bright and HDR values
+ * (y >> eps) keep w ~ 1. Tone-mapped figures are mostly relative error in
+ * the darks, which the plain log1p loss leaves nearly unweighted. */
+static inline float nb_loss_weight(float t, float eps) {
+    if (eps >= 1.0f) return 1.0f;
+    float e = expf(t);                  /* 1 + y */
+    float r = e / (e - 1.0f + eps);
+    return r * r;
+}
 #define NB_COUNTOF(a) (sizeof(a) / sizeof((a)[0]))
 
 /* Sets the calling thread's error detail (see nbtf_errdetail) and returns

@@ -20,6 +20,8 @@ typedef struct {
     uint32_t w, h;
     float *q, *y;               /* (n,8) queries, (n,3) log1p targets; train first */
     uint64_t n, n_train;
+    uint64_t data_hash;         /* of the records as added: a checkpoint resumes only
+                                   onto the very samples it was trained on */
     nbtf_material *mat;
     nbtf_adam *adam;            /* over the first layout.n_planes floats */
     float *grad;                /* layout.n floats */
@@ -54,11 +56,40 @@ static double now_s(void) {
     return ts.tv_sec + ts.tv_nsec * 1e-9;
 }
 
+/* splitmix64's finaliser over the records' 32-bit words: fast (it runs over
+ * the whole corpus once) and any changed value changes it. */
+static uint64_t records_hash(const float *rec, uint64_t count) {
+    uint64_t h = 0x6e627463ull ^ count;
+    const uint32_t *wd = (const uint32_t *)rec;
+    for (uint64_t i = 0; i < count * REC_FLOATS; i++) {
+        uint64_t z = h ^ wd[i];
+        z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ull;
+        z = (z ^ (z >> 27)) * 0x94d049bb133111ebull;
+        h = z ^ (z >> 31);
+    }
+    return h;
+}
+
+/* The options a resumed run must share with the run that wrote the
+ * checkpoint (not threads, budgets or paths). */
+static uint64_t opts_hash(const nbtf_train_opts *o) {
+    float f[6] = { o->lr_weights, o->lr_planes, o->lr_final, o->weight_decay, o->holdout, o->loss_eps };
+    uint64_t h = (uint64_t)o->mats_per_step << 32 ^ (uint64_t)o->queries_per_mat ^ o->seed * 0x9E3779B97F4A7C15ull;
+    h ^= 0x6e627463ull;
+    for (int i = 0; i < 6; i++) {
+        uint32_t b;
+        memcpy(&b, &f[i], 4);
+        h = (h ^ b) * 0x100000001b3ull;
+        h ^= h >> 29;
+    }
+    return h;
+}
+
 nbtf_train_opts nbtf_train_defaults(void) {
     nbtf_train_opts o = {
         .tier = NBTF_TIER_PAPER, .mats_per_step = 4, .queries_per_mat = 8192,
         .lr_weights = 3e-4f, .lr_planes = 1e-3f, .lr_final = 0.1f,
-        .weight_decay = 0.01f, .holdout = 0.02f, .seed = 1,
+        .weight_decay = 0.01f, .holdout = 0.02f, .loss_eps = 1.0f, .seed = 1,
     };
     return o;
 }
@@ -90,8 +121,8 @@ int nbtf_train_new(const nbtf_train_opts *opts, nbtf_trainer **out) {
         return nb_err(NBTF_INVALID, "mats_per_step %d (1..64), queries_per_mat %d (1..2^20)",
                       o.mats_per_step, o.queries_per_mat);
     if (!(o.holdout >= 0 && o.holdout < 0.5f) || !(o.lr_weights > 0) || !(o.lr_planes > 0) ||
-        !(o.lr_final > 0))
-        return nb_err(NBTF_INVALID, "holdout in [0, 0.5), learning rates > 0");
+        !(o.lr_final > 0) || !(o.loss_eps > 0 && o.loss_eps <= 1))
+        return nb_err(NBTF_INVALID, "holdout in [0, 0.5), learning rates > 0, loss_eps in (0, 1]");
     if ((t = nb_calloc(1, sizeof *t)) == NULL) return NBTF_NOMEM;
     t->o = o;
     t->rng = o.seed * 0x2545f4914f6cdd1dull + 1;
@@ -165,6 +196,7 @@ int nbtf_train_add(nbtf_trainer *t, const char *name, uint32_t width, uint32_t h
         }
     }
     nb_free(perm);
+    c.data_hash = records_hash(rec, count);
     c.n_train = count - (uint64_t)(count * (double)t->o.holdout);
     if ((rc = nbtf_material_new((int)width, (int)height, 0, t->o.tier, t->o.seed + t->nm, &c.mat)) != NBTF_OK)
         goto done;
@@ -217,9 +249,9 @@ static void step_grad(void *user, size_t n0, size_t nb, const float *z, float *d
             size_t n = n0 + k0 + k;
             float l = 0;
             for (int ch = 0; ch < 3; ch++) {
-                float e = zp[3 * k + ch] - t->y[3 * n + ch];
-                l += e * e;
-                g[3 * k + ch] = (float)(2.0 * c->scale) * e;
+                float y = t->y[3 * n + ch], e = zp[3 * k + ch] - y, w = nb_loss_weight(y, t->o.loss_eps);
+                l += w * e * e;
+                g[3 * k + ch] = (float)(2.0 * c->scale) * w * e;
             }
             t->qloss[n] = l;
         }
@@ -340,7 +372,7 @@ int nbtf_train_holdout(nbtf_trainer *t, double *mean, double *losses) {
             nbtf_mat_batch_adapt(t->batch, 0, nb, z, zp);
             for (size_t n = 0; n < 3 * nb; n++) {
                 double e = zp[n] - c->y[3 * b0 + n];
-                s += e * e;
+                s += nb_loss_weight(c->y[3 * b0 + n], t->o.loss_eps) * e * e;
             }
         }
         uint64_t nh = c->n - c->n_train;
@@ -356,7 +388,7 @@ done:
 /* ---- checkpoints (layout in proto/FORMATS.md, "Training checkpoint") ---- */
 
 #define CK_MAGIC "NBTC"
-#define CK_VERSION 1u
+#define CK_VERSION 2u
 
 typedef struct { FILE *f; uint32_t crc; int err; } wstream;
 
@@ -400,6 +432,7 @@ static int ck_body(wstream *w, const void *arg) {
     wu32(w, CK_VERSION);
     wu32(w, (uint32_t)t->o.tier);
     wu32(w, (uint32_t)t->nm);
+    wu64(w, opts_hash(&t->o));
     wu64(w, t->step); wu64(w, t->rng); wu64(w, t->seen); wu64(w, np);
     wput(w, nbtf_decoder_params_const(t->dec), np * sizeof(float));
     wadam(w, t->adam, np);
@@ -409,7 +442,7 @@ static int ck_body(wstream *w, const void *arg) {
         nbtf_material_layout_get(c->mat, &lay);
         uint32_t len = (uint32_t)strlen(c->name);
         wu32(w, len); wput(w, c->name, len);
-        wu32(w, c->w); wu32(w, c->h); wu64(w, c->n);
+        wu32(w, c->w); wu32(w, c->h); wu64(w, c->n); wu64(w, c->data_hash);
         wu64(w, lay.n);
         wput(w, nbtf_material_params_const(c->mat), lay.n * sizeof(float));
         wadam(w, c->adam, lay.n_planes);
@@ -468,6 +501,12 @@ int nbtf_train_resume(nbtf_trainer *t, const char *path) {
                     tier, nm, (int)t->o.tier, t->nm);
         goto done;
     }
+    uint64_t oh = 0;
+    if (!rget(&r, &oh, 8) || oh != opts_hash(&t->o)) {
+        rc = nb_err(NBTF_CONFLICT, "checkpoint was written with other training options "
+                    "(seed, learning rates, batch shape, holdout or loss_eps)");
+        goto done;
+    }
     rget(&r, &step, 8); rget(&r, &rng, 8); rget(&r, &seen, 8);
     if (!rget(&r, &np, 8) || np != nbtf_decoder_nparams(t->dec)) {
         rc = nb_err(NBTF_CORRUPT, "checkpoint decoder size mismatch"); goto done;
@@ -480,19 +519,25 @@ int nbtf_train_resume(nbtf_trainer *t, const char *path) {
         corpus_mat *c = &t->m[i];
         nbtf_material_layout lay;
         uint32_t nlen, w, h;
-        uint64_t n, nparams;
+        uint64_t n, nparams, dh;
         char name[NAME_MAX_LEN + 1];
         nbtf_material_layout_get(c->mat, &lay);
         if (!rget(&r, &nlen, 4) || nlen > NAME_MAX_LEN || !rget(&r, name, nlen)) {
             rc = nb_err(NBTF_CORRUPT, "checkpoint material %zu: bad name", i); goto done;
         }
         name[nlen] = 0;
-        if (!rget(&r, &w, 4) || !rget(&r, &h, 4) || !rget(&r, &n, 8) || !rget(&r, &nparams, 8)) {
+        if (!rget(&r, &w, 4) || !rget(&r, &h, 4) || !rget(&r, &n, 8) || !rget(&r, &dh, 8) ||
+            !rget(&r, &nparams, 8)) {
             rc = nb_err(NBTF_CORRUPT, "checkpoint truncated at material %zu", i); goto done;
         }
         if (strcmp(name, c->name) != 0 || w != c->w || h != c->h || n != c->n || nparams != lay.n) {
             rc = nb_err(NBTF_CONFLICT, "checkpoint material %zu is '%s' %ux%u (%llu samples); corpus has '%s' %ux%u (%llu)",
                         i, name, w, h, (unsigned long long)n, c->name, c->w, c->h, (unsigned long long)c->n);
+            goto done;
+        }
+        if (dh != c->data_hash) {
+            rc = nb_err(NBTF_CONFLICT, "checkpoint material '%s' was trained on other samples "
+                        "(same name and size, different records: regenerated corpus?)", name);
             goto done;
         }
         if (!rget(&r, nbtf_material_params(c->mat), lay.n * 4) || !radam(&r, c->adam, lay.n_planes)) {

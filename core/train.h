@@ -19,6 +19,8 @@ typedef struct {
     float lr_final;             /* lr at the last step / lr at the first (0.1) */
     float weight_decay;         /* AdamW, decoder weights only (default 0.01) */
     float holdout;              /* fraction of each material's samples held out (0.02) */
+    float loss_eps;             /* loss weight ((1+y)/(y+eps))^2, nb_loss_weight
+                                   (default 1: the plain log1p loss) */
     uint64_t seed;
 } nbtf_train_opts;
 

@@ -11,7 +11,6 @@
 set -e
 NBTF=${NBTF:-bin/nbtf}
 OUT=${OUT:-build/models}
-CORPUS=${CORPUS:-$OUT/corpus}
 TIERS=${TIERS:-"small medium paper"}
 conf() { sed -n "s/^$1=//p" models/corpus.conf; }
 RES=${RES:-$(conf res)}
@@ -19,6 +18,10 @@ SPT=${SPT:-$(conf spt)}
 SEEDS=${SEEDS:-$(conf seeds)}
 EXCLUDE=$(conf exclude_families)
 FILTER=${FILTER:-$(conf filter)}
+LOSS_EPS=${LOSS_EPS:-$(conf loss_eps)}
+# The corpus folder is named by its filter: files are only regenerated when
+# missing, so a folder of another filter must never be reused.
+CORPUS=${CORPUS:-$OUT/corpus-$FILTER-$RES-$SPT}
 SEED=${SEED:-1}
 MINUTES=${MINUTES:-0}
 THREADS=${THREADS:-2}
@@ -45,7 +48,7 @@ echo "corpus: $n materials in $CORPUS (held out: $HOLDOUT_FAMILY)"
 for tier in $TIERS; do
     steps=$(conf "steps_$tier")
     $NBTF train --corpus "$CORPUS" -o "models/$tier.nbd" --tier "$tier" \
-        --steps "$steps" --minutes "$MINUTES" --seed "$SEED" --threads "$THREADS" \
+        --steps "$steps" --minutes "$MINUTES" --seed "$SEED" --threads "$THREADS" --loss-eps "$LOSS_EPS" \
         --checkpoint "models/checkpoints/$tier.ckpt" --every 500 --log "models/$tier-train.csv" \
         --hplanes "models/$tier-hplanes.nbh" --report "models/$tier-report.json"
 done

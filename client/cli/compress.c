@@ -29,6 +29,8 @@ static void usage(FILE *f) {
         "                    W*H*K*44 bytes whatever the file size\n"
         "  --batch N         queries per step (default auto: ~2000 steps, 256..16384)\n"
         "  --lr X            stage 1 learning rate (default 0.001)\n"
+        "  --loss-eps E      loss weight ((1+y)/(y+E))^2 on (z - log1p y)^2 (default 0.3,\n"
+        "                    as the shipped decoders were trained; 1 = plain log1p loss)\n"
         "  --blur S          initial blur sigma in texels (default 6.67 = radius ~20)\n"
         "  --lr-offset M     offset module lr = M x the plane lr (default 1)\n"
         "  --offset M        auto|on|off (default auto: keep the parallax module only if\n"
@@ -160,6 +162,7 @@ int cmd_compress(int argc, char **argv) {
         else if (!strcmp(a, "--spt") && NUM(1, 1000000)) o.spt = (int)x;
         else if (!strcmp(a, "--batch") && NUM(16, 1 << 22)) o.batch = (size_t)x;
         else if (!strcmp(a, "--lr") && NUM(1e-6, 10)) o.lr_planes = (float)x;
+        else if (!strcmp(a, "--loss-eps") && NUM(1e-4, 1)) o.loss_eps = (float)x;
         else if (!strcmp(a, "--blur") && NUM(0, 1000)) o.blur_sigma = (float)x;
         else if (!strcmp(a, "--lr-offset") && NUM(1e-3, 1000)) o.lr_offset_mult = (float)x;
         else if (!strcmp(a, "--threads") && NUM(1, 1024)) threads = (int)x;

@@ -28,6 +28,8 @@ static void usage(FILE *f) {
         "  --report FILE.json          per-material held-out loss at the end\n"
         "  --mats N --queries N        materials per step (4), queries per material (8192)\n"
         "  --lr-weights X --lr-planes X  (3e-4, 1e-3); --seed S; --threads N\n"
+        "  --loss-eps E                loss weight ((1+y)/(y+E))^2 on (z - log1p y)^2: 1 (default)\n"
+        "                              is the plain log1p loss, smaller weighs dark values up\n"
         "DIR holds one FAMILY-SEED.nbs per material (nbtf synth); files are read in name order.\n");
 }
 
@@ -134,6 +136,7 @@ int cmd_train(int argc, char **argv) {
         else if (!strcmp(a, "--queries")) o.queries_per_mat = atoi(v);
         else if (!strcmp(a, "--lr-weights")) o.lr_weights = (float)atof(v);
         else if (!strcmp(a, "--lr-planes")) o.lr_planes = (float)atof(v);
+        else if (!strcmp(a, "--loss-eps")) o.loss_eps = (float)atof(v);
         else if (!strcmp(a, "--seed")) o.seed = strtoull(v, NULL, 10);
         else if (!strcmp(a, "--threads")) threads = atoi(v);
         else { fprintf(stderr, "nbtf train: unknown option %s\n", a); usage(stderr); return 2; }
@@ -204,9 +207,9 @@ int cmd_train(int argc, char **argv) {
         FILE *f = fopen(report, "w");
         rc = (!losses || !f) ? NBTF_IOERR : nbtf_train_holdout(tr, &mean, losses);
         if (rc == NBTF_OK) {
-            fprintf(f, "{\"tier\": \"%s\", \"steps\": %llu, \"schedule_steps\": %llu, \"samples_seen\": %llu, \"holdout_loss\": %.6g,\n \"materials\": {",
+            fprintf(f, "{\"tier\": \"%s\", \"steps\": %llu, \"schedule_steps\": %llu, \"samples_seen\": %llu, \"holdout_loss\": %.6g, \"loss_eps\": %g,\n \"materials\": {",
                     nbtf_tier_name(o.tier), (unsigned long long)nbtf_train_step_count(tr),
-                    (unsigned long long)steps, (unsigned long long)nbtf_train_samples_seen(tr), mean);
+                    (unsigned long long)steps, (unsigned long long)nbtf_train_samples_seen(tr), mean, o.loss_eps);
             for (size_t i = 0; i < m; i++)
                 fprintf(f, "%s\n  \"%s\": %.6g", i ? "," : "", nbtf_train_name(tr, i), losses[i]);
             fprintf(f, "}}\n");

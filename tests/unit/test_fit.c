@@ -241,10 +241,38 @@ static void test_faults(nbtf_decoder *dec) {
     }
 }
 
+/* The loss weight: 1 everywhere for eps = 1 (the plain log1p loss), 1/eps^2
+ * at y = 0, ~1 for HDR values, decreasing in between; and fit refuses an eps
+ * outside (0, 1]. */
+static void test_loss_weight(nbtf_decoder *dec) {
+    CHECK(nb_loss_weight(0.0f, 1.0f) == 1.0f && nb_loss_weight(5.0f, 1.0f) == 1.0f);
+    CHECK(fabsf(nb_loss_weight(0.0f, 0.3f) - 1 / 0.09f) < 1e-3f);
+    CHECK(fabsf(nb_loss_weight(log1pf(1e4f), 0.3f) - 1.0f) < 1e-3f);
+    float prev = INFINITY;
+    for (float y = 0; y < 100; y = y * 1.5f + 0.01f) {
+        float w = nb_loss_weight(log1pf(y), 0.05f);
+        CHECK(w <= prev && w >= 1.0f);
+        prev = w;
+    }
+    nbtf_fit_opts o = nbtf_fit_defaults();
+    float rec[11] = { 0.5f, 0.5f, 0, 0, 1, 0, 0, 1, 0.1f, 0.1f, 0.1f };
+    nbtf_sample_src src;
+    nbtf_sample_mem st;
+    nbtf_material *m = NULL;
+    nbtf_sample_src_mem(&src, &st, 1, 1, rec, 1);
+    o.loss_eps = 0;
+    CHECK_RC(nbtf_fit(dec, &src, &o, &m, NULL), NBTF_INVALID);
+    o.loss_eps = 2;
+    nbtf_sample_src_mem(&src, &st, 1, 1, rec, 1);
+    CHECK_RC(nbtf_fit(dec, &src, &o, &m, NULL), NBTF_INVALID);
+    CHECK(m == NULL);
+}
+
 int main(void) {
     nbtf_init();
     nbtf_decoder *dec = make_decoder();
     test_bad_input(dec);
+    test_loss_weight(dec);
     test_fit_quality(dec);
     test_resume(dec);
     test_faults(dec);

@@ -33,15 +33,18 @@ static void make_samples(float *rec, int res, int spt, int variant) {
             }
 }
 
-static nbtf_trainer *make_trainer(const float *a, const float *b, size_t n, int res) {
+static nbtf_trainer *make_trainer_eps(const float *a, const float *b, size_t n, int res, float eps) {
     nbtf_train_opts o = nbtf_train_defaults();
     nbtf_trainer *t = NULL;
-    o.tier = NBTF_TIER_SMALL; o.mats_per_step = 2; o.queries_per_mat = 512;
+    o.tier = NBTF_TIER_SMALL; o.mats_per_step = 2; o.queries_per_mat = 512; o.loss_eps = eps;
     o.lr_weights = 3e-3f; o.lr_planes = 1e-2f; o.seed = 7;
     CHECK_RC(nbtf_train_new(&o, &t), NBTF_OK);
     CHECK_RC(nbtf_train_add(t, "a", res, res, a, n), NBTF_OK);
     CHECK_RC(nbtf_train_add(t, "b", res, res, b, n), NBTF_OK);
     return t;
+}
+static nbtf_trainer *make_trainer(const float *a, const float *b, size_t n, int res) {
+    return make_trainer_eps(a, b, n, res, 1.0f);
 }
 
 int main(void) {
@@ -51,6 +54,7 @@ int main(void) {
     make_samples(a, res, spt, 0);
     make_samples(b, res, spt, 1);
     nbtf_set_threads(2);
+    nbtf_train_opts o0;
     char ck[] = "/tmp/nbtf_test_train_XXXXXX";
     int fd = mkstemp(ck);
     close(fd);
@@ -81,6 +85,39 @@ int main(void) {
     CHECK(memcmp(nbtf_material_params_const(nbtf_train_material(t, 1)),
                  nbtf_material_params_const(nbtf_train_material(r, 1)), lay.n * sizeof(float)) == 0);
     nbtf_train_free(r);
+
+    /* The checkpoint resumes only onto the very samples and options it was
+     * written with: one changed value of material b (same name, size and
+     * count, e.g. a corpus regenerated with another filter) or another loss
+     * weighting is a conflict that says so, not a silent resume. */
+    b[11 * 17 + 8] += 0.25f;
+    r = make_trainer(a, b, n, res);
+    CHECK_RC(nbtf_train_resume(r, ck), NBTF_CONFLICT);
+    CHECK(strstr(nbtf_errdetail(), "other samples") != NULL);
+    CHECK(nbtf_train_step_count(r) == 0);
+    nbtf_train_free(r);
+    b[11 * 17 + 8] -= 0.25f;
+    r = make_trainer_eps(a, b, n, res, 0.3f);
+    CHECK_RC(nbtf_train_resume(r, ck), NBTF_CONFLICT);
+    CHECK(strstr(nbtf_errdetail(), "options") != NULL);
+    nbtf_train_free(r);
+    r = make_trainer(a, b, n, res);
+    CHECK_RC(nbtf_train_resume(r, ck), NBTF_OK);       /* the value restored: resumes */
+    nbtf_train_free(r);
+
+    /* The dark-weighted loss (loss_eps < 1) trains too. */
+    r = make_trainer_eps(a, b, n, res, 0.3f);
+    double w0, w1;
+    CHECK_RC(nbtf_train_holdout(r, &w0, NULL), NBTF_OK);
+    CHECK_RC(nbtf_train_run(r, 300, 300, 0, NULL, NULL), NBTF_OK);
+    CHECK_RC(nbtf_train_holdout(r, &w1, NULL), NBTF_OK);
+    CHECK(isfinite(w1) && w1 < 0.25 * w0);
+    nbtf_train_free(r);
+    o0 = nbtf_train_defaults();
+    o0.loss_eps = 0;
+    CHECK_RC(nbtf_train_new(&o0, &r), NBTF_INVALID);
+    o0.loss_eps = 1.5f;
+    CHECK_RC(nbtf_train_new(&o0, &r), NBTF_INVALID);
 
     /* A flipped byte fails the CRC; a truncated file is rejected; a
      * checkpoint of another corpus is a conflict. */
