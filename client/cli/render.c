@@ -5,7 +5,11 @@
  * serves. A point light (irradiance I cos / d^2) and optionally a simple
  * sky environment (fixed stratified directions, sky gradient + dim
  * ground). Scene units: the plane is [-1,1]^2 at z = 0, the sphere has
- * radius 1 at the origin, z is up. */
+ * radius 1 at the origin, z is up.
+ *
+ * --synth FAMILY:SEED renders the synthetic reference itself (nbtf synth's
+ * ground truth at --res texels) through the same scene, so a compressed
+ * material and its reference can be looked at side by side. */
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -16,7 +20,9 @@
 
 static void usage(FILE *f) {
     fprintf(f,
-        "usage: nbtf render MAT.nbtf -o out.png|out.exr [options]\n"
+        "usage: nbtf render (MAT.nbtf | --synth FAMILY:SEED) -o out.png|out.exr [options]\n"
+        "  --synth F:S           render the synthetic reference (family F, seed S) instead\n"
+        "  --res N               its texels per side (default 128; match the compressed one)\n"
         "  --scene plane|sphere  (default sphere)\n"
         "  --light x,y,z         point light position (default 2,-1.5,3)\n"
         "  --intensity I         point light intensity (default 12)\n"
@@ -37,8 +43,8 @@ static int parse_v3(const char *s, sc_v3 *o) {
 int cmd_render(int argc, char **argv) {
     /* --server URL, and the mesh scenes: remote_render.c (same image) */
     if (render_remote_wanted(argc, argv)) return cmd_render_remote(argc, argv);
-    const char *mp = NULL, *op = NULL, *dspec = NULL;
-    int sphere = 1, W = 512, H = 512, env = 0;
+    const char *mp = NULL, *op = NULL, *dspec = NULL, *synth = NULL;
+    int sphere = 1, W = 512, H = 512, env = 0, sres = 128;
     double tiles = 2, inten = 12, expo = 1;
     sc_v3 light = { 2, -1.5, 3 }, cam = { 0, -3, 2.2 };
     for (int i = 1; i < argc; i++) {
@@ -57,11 +63,14 @@ int cmd_render(int argc, char **argv) {
         else if (!strcmp(a, "--exposure") && v && (expo = atof(v)) > 0) i++;
         else if (!strcmp(a, "--env")) env = 1;
         else if (!strcmp(a, "--decoder") && v) { dspec = v; i++; }
+        else if (!strcmp(a, "--synth") && v) { synth = v; i++; }
+        else if (!strcmp(a, "--res") && v && (sres = atoi(v)) >= 1 && sres <= 4096) i++;
         else if (a[0] != '-' && !mp) mp = a;
         else { fprintf(stderr, "nbtf render: bad option '%s'\n", a); usage(stderr); return 2; }
     }
-    if (!mp || !op) { usage(stderr); return 2; }
+    if (!(mp || synth) || (mp && synth) || !op) { usage(stderr); return 2; }
     nbtf_material *m = NULL;
+    nbtf_synth *syn = NULL;
     nbtf_decoder *own = NULL;
     const nbtf_decoder *dec = NULL;
     nbtf_image img = { 0 };
@@ -69,7 +78,19 @@ int cmd_render(int argc, char **argv) {
     int *pix = NULL;
     float *q = NULL, *rgb = NULL;
     int rc, ret = 1;
-    if ((rc = cli_material_open(mp, dspec, &m, &own, &dec)) != NBTF_OK) { cli_fail("render", mp, rc); goto done; }
+    if (synth) {
+        char fam[64];
+        unsigned long long seed;
+        if (sscanf(synth, "%63[^:]:%llu", fam, &seed) != 2) {
+            fprintf(stderr, "nbtf render: --synth wants FAMILY:SEED, got '%s'\n", synth);
+            ret = 2;
+            goto done;
+        }
+        if ((rc = nbtf_synth_new(fam, seed, sres, &syn)) != NBTF_OK) { cli_fail("render", synth, rc); goto done; }
+    } else if ((rc = cli_material_open(mp, dspec, &m, &own, &dec)) != NBTF_OK) {
+        cli_fail("render", mp, rc);
+        goto done;
+    }
     if ((rc = nbtf_image_alloc(&img, W, H, 3)) != NBTF_OK) { cli_fail("render", "image", rc); goto done; }
     size_t np = (size_t)W * H;
     hits = malloc(np * sizeof *hits);
@@ -103,7 +124,8 @@ int cmd_render(int argc, char **argv) {
             qi[2] = (float)wi.x; qi[3] = (float)wi.y; qi[4] = (float)wi.z;
             qi[5] = (float)wo.x; qi[6] = (float)wo.y; qi[7] = (float)wo.z;
         }
-        if ((rc = nbtf_material_eval(m, dec, q, nh, rgb)) != NBTF_OK) { cli_fail("render", "eval", rc); goto done; }
+        if (syn) nbtf_synth_eval(syn, q, nh, rgb);
+        else if ((rc = nbtf_material_eval(m, dec, q, nh, rgb)) != NBTF_OK) { cli_fail("render", "eval", rc); goto done; }
         for (size_t i = 0; i < nh; i++) {
             const sc_hit *h = &hits[i];
             double cosi = q[8 * i + 4], e[3];
@@ -133,5 +155,6 @@ done:
     free(hits); free(pix); free(q); free(rgb);
     nbtf_decoder_free(own);
     nbtf_material_free(m);
+    nbtf_synth_free(syn);
     return ret;
 }

@@ -98,6 +98,16 @@ int main(void) {
     CHECK(exists("a.png"));
     CHECK(run("render m.nbtf -o b.exr --scene plane --env --size 40x40 --light 0,0,3 2> /dev/null", 0, 0) == 0);
     CHECK(exists("b.exr"));
+    /* the synthetic reference through the same scene; a bad spec is exit 2 */
+    CHECK(run("render --synth lambert:3 --res 8 -o ref.exr --scene plane --size 24x24 --light 0,0,3 2> /dev/null", 0, 0) == 0);
+    nbtf_image ri = { 0 };
+    snprintf(path, sizeof path, "%s/ref.exr", dir);
+    CHECK_RC(nbtf_exr_read(path, NULL, &ri), NBTF_OK);
+    CHECK(ri.w == 24 && ri.h == 24 && ri.px && ri.px[(12 * 24 + 12) * 3] > 0);   /* the lit plane's centre */
+    nbtf_image_free(&ri);
+    CHECK(run("render --synth lambert -o x.png 2> /dev/null", 0, 0) == 2);
+    CHECK(run("render --synth nosuch:1 -o x.png 2> /dev/null", 0, 0) == 1);
+    CHECK(run("render m.nbtf --synth lambert:3 -o x.png 2> /dev/null", 0, 0) == 2);
     CHECK(run("compare m.nbtf --synth lambert:3 --pca 6 -o c.png > c.json", 0, 0) == 0);
     CHECK(file_has("c.json", "\"grazing\""));
     CHECK(file_has("c.json", "\"pca\""));
