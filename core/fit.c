@@ -16,7 +16,7 @@
  *            without it is fine-tuned for 15% of the stage-1 steps and the
  *            offset is kept only if it lowers the held-out loss by
  *            offset_gain (relative).
- *   stage 2  the adapter alone, on at most ADAPTER_SPT (32) training samples
+ *   stage 2  the adapter alone, on at most ADAPTER_SPT (100) training samples
  *            per texel. The planes are frozen, so the decoder's z and the
  *            adapter taps at u' of those samples are computed once; each
  *            Adam step is then ~100 FLOPs per sample (the loss is linear
@@ -44,7 +44,8 @@
 #define CHECK_FRAC 0.15              /* offset check: fine-tune steps / stage-1 steps */
 #define STEPS_TARGET 2000             /* auto batch: about this many stage-1 steps */
 #define STEPS2_TARGET 800             /* ... and stage-2 steps */
-#define ADAPTER_SPT 32                /* stage 2 uses at most this many samples per texel */
+#define ADAPTER_SPT 100               /* stage 2 uses at most this many samples per texel
+                                         (32 overfit the 12 floats: 100 gained 0-4 dB) */
 #define CK_MAGIC "NBTFFIT"           /* checkpoint, + NUL */
 #define CK_VERSION 1
 
