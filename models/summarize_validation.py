@@ -2,24 +2,64 @@
 """Summarises models/validation-TIER.jsonl (written by models/validate.sh)
 into a markdown table per tier, printed and written to
 models/validation.md: per family, PSNR (tone-mapped) on core and grazing
-views for the material and for the per-texel PCA baseline at 18 floats per
-texel, and whether the material beats the baseline."""
+views for the material, for the UBO-style per-texel PCA baseline at 18
+floats per texel (`nbtf compare` "pca": the reference tabulated at the 151
+x 151 UBO directions, factored, read back with angular interpolation) and,
+for scale, the oracle PCA fitted at the scored views ("pca_oracle", all
+views); and whether the material beats the UBO-style baseline.
+
+Files written before the UBO-style baseline existed have only "pca", and
+that was the oracle (no "method" key): their UBO-style cells print "-"."""
 import json
 import os
+import subprocess
 import sys
 
-KIND = {}
+KIND = {}                   # family -> kind ("separable", "nonsep", ...)
+HOLDOUT = {}
 
 
 def load_kinds():
-    # Family kinds from `nbtf synth --list` are not needed at run time: the
-    # corpus config names the held-out family, the rest is in the JSON.
+    # The corpus config names the held-out family; family kinds come from
+    # `nbtf synth --list` when the binary is there (else only the two
+    # separable families we know of count as separable).
     try:
         for line in open("models/corpus.conf"):
             if line.startswith("holdout_family="):
-                KIND["holdout"] = line.split("=", 1)[1].strip()
+                HOLDOUT["family"] = line.split("=", 1)[1].strip()
     except OSError:
         pass
+    try:
+        out = subprocess.run([os.environ.get("NBTF", "bin/nbtf"), "synth", "--list"],
+                             capture_output=True, text=True, timeout=30).stdout
+        for line in out.splitlines():
+            f = line.split()
+            if len(f) >= 2:
+                KIND[f[0]] = f[1]
+    except (OSError, subprocess.SubprocessError):
+        pass
+    for f in ("white", "lambert"):
+        KIND.setdefault(f, "separable" if f == "lambert" else "reference")
+
+
+def baselines(c):
+    """(UBO-style pca or None, oracle or None) of one compare object."""
+    p, o = c.get("pca"), c.get("pca_oracle")
+    if p is not None and "method" not in p:     # an old file: "pca" was the oracle
+        return None, p
+    return p, o
+
+
+def psnr(x, *keys):
+    for k in keys:
+        if not isinstance(x, dict) or k not in x:
+            return None
+        x = x[k]
+    return x
+
+
+def fmt(v, f="%.2f"):
+    return "-" if v is None else f % v
 
 
 def main(d):
@@ -32,21 +72,46 @@ def main(d):
         rows = [json.loads(l) for l in open(path) if l.strip()]
         if not rows:
             continue
+        k = None
+        for r in rows:
+            p, o = baselines(r["compare"])
+            k = k or (p or o or {}).get("floats_per_texel")
+        k = k or 18
         out.append("### %s tier (validation seed %d, %dx%d texels, never in the corpus)\n"
                    % (tier, rows[0]["seed"], rows[0]["res"], rows[0]["res"]))
-        out.append("| family | PSNR core | PSNR grazing | PCA-18 core | PCA-18 grazing | RMSE log | beats PCA (all) | compress s |")
-        out.append("|---|---|---|---|---|---|---|---|")
-        wins = 0
+        out.append("| family | PSNR core | PSNR grazing | PCA-%d core | PCA-%d grazing "
+                   "| PCA-%d oracle (all) | RMSE log | beats PCA (all) | compress s |" % (k, k, k))
+        out.append("|---|---|---|---|---|---|---|---|---|")
+        wins, scored, losers, missing = 0, 0, [], 0
         for r in rows:
             c = r["compare"]
-            fam = r["family"] + (" (held out)" if r["family"] == KIND.get("holdout") else "")
-            win = c["all"]["psnr"] > c["pca"]["all"]["psnr"]
-            wins += win
-            out.append("| %s | %.2f | %.2f | %.2f | %.2f | %.4f | %s | %.0f |" % (
-                fam, c["core"]["psnr"], c["grazing"]["psnr"], c["pca"]["core"]["psnr"],
-                c["pca"]["grazing"]["psnr"], c["all"]["rmse_log"], "yes" if win else "no",
-                r["compress_s"]))
-        out.append("\n%d of %d families beat the PCA baseline.\n" % (wins, len(rows)))
+            p, o = baselines(c)
+            fam = r["family"] + (" (held out)" if r["family"] == HOLDOUT.get("family") else "")
+            mine, base = psnr(c, "all", "psnr"), psnr(p, "all", "psnr")
+            if mine is None or base is None:
+                win = None
+                missing += 1
+            else:
+                win = mine > base
+                scored += 1
+                wins += win
+                if not win and KIND.get(r["family"], "nonsep") not in ("separable", "reference"):
+                    losers.append(r["family"])
+            out.append("| %s | %s | %s | %s | %s | %s | %s | %s | %s |" % (
+                fam, fmt(psnr(c, "core", "psnr")), fmt(psnr(c, "grazing", "psnr")),
+                fmt(psnr(p, "core", "psnr")), fmt(psnr(p, "grazing", "psnr")),
+                fmt(psnr(o, "all", "psnr")), fmt(psnr(c, "all", "rmse_log"), "%.4f"),
+                "-" if win is None else "yes" if win else "no",
+                fmt(r.get("compress_s"), "%.0f")))
+        line = ""
+        if scored:
+            line = "%d of %d families beat the UBO-style PCA baseline (all views)." % (wins, scored)
+            line += (" Non-separable families that do not: %s." % ", ".join(losers) if losers
+                     else " Every non-separable family beats it.")
+        if missing:
+            line += ("%s%d row(s) have no UBO-style PCA figures (written before it existed; "
+                     "rerun models/validate.sh)." % (" " if line else "", missing))
+        out.append("\n" + line + "\n")
     text = "\n".join(out)
     print(text)
     if text:
