@@ -10,8 +10,10 @@ views); and whether the material beats the UBO-style baseline.
 
 Files written before the UBO-style baseline existed have only "pca", and
 that was the oracle (no "method" key): their UBO-style cells print "-"."""
+import glob
 import json
 import os
+import re
 import subprocess
 import sys
 
@@ -65,8 +67,12 @@ def fmt(v, f="%.2f"):
 def main(d):
     load_kinds()
     out = []
+    paths = []
     for tier in ("paper", "medium", "small"):
-        path = os.path.join(d, "validation-%s.jsonl" % tier)
+        paths.append(os.path.join(d, "validation-%s.jsonl" % tier))
+        paths += sorted(glob.glob(os.path.join(d, "validation-%s-*.jsonl" % tier)),
+                        key=lambda p: int(re.sub(r"\D", "", p.rsplit("-", 1)[1]) or 0))
+    for path in paths:
         if not os.path.exists(path):
             continue
         rows = [json.loads(l) for l in open(path) if l.strip()]
@@ -77,11 +83,12 @@ def main(d):
             p, o = baselines(r["compare"])
             k = k or (p or o or {}).get("floats_per_texel")
         k = k or 18
-        out.append("### %s tier (validation seed %d, %dx%d texels, never in the corpus)\n"
-                   % (tier, rows[0]["seed"], rows[0]["res"], rows[0]["res"]))
+        tier = rows[0]["tier"]
+        out.append("### %s tier (validation seed %d, %dx%d texels x %s samples, never in the corpus)\n"
+                   % (tier, rows[0]["seed"], rows[0]["res"], rows[0]["res"], rows[0].get("spt", 100)))
         out.append("| family | PSNR core | PSNR grazing | PCA-%d core | PCA-%d grazing "
-                   "| PCA-%d oracle (all) | RMSE log | beats PCA (all) | compress s |" % (k, k, k))
-        out.append("|---|---|---|---|---|---|---|---|---|")
+                   "| PCA-%d oracle (all) | RMSE log | beats PCA (all) | compress s | bytes/texel |" % (k, k, k))
+        out.append("|---|---|---|---|---|---|---|---|---|---|")
         wins, scored, losers, missing = 0, 0, [], 0
         for r in rows:
             c = r["compare"]
@@ -97,12 +104,12 @@ def main(d):
                 wins += win
                 if not win and KIND.get(r["family"], "nonsep") not in ("separable", "reference"):
                     losers.append(r["family"])
-            out.append("| %s | %s | %s | %s | %s | %s | %s | %s | %s |" % (
+            out.append("| %s | %s | %s | %s | %s | %s | %s | %s | %s | %s |" % (
                 fam, fmt(psnr(c, "core", "psnr")), fmt(psnr(c, "grazing", "psnr")),
                 fmt(psnr(p, "core", "psnr")), fmt(psnr(p, "grazing", "psnr")),
                 fmt(psnr(o, "all", "psnr")), fmt(psnr(c, "all", "rmse_log"), "%.4f"),
                 "-" if win is None else "yes" if win else "no",
-                fmt(r.get("compress_s"), "%.0f")))
+                fmt(r.get("compress_s"), "%.1f"), fmt(r.get("bytes_per_texel"), "%.1f")))
         line = ""
         if scored:
             line = "%d of %d families beat the UBO-style PCA baseline (all views)." % (wins, scored)
