@@ -157,9 +157,13 @@ int cmd_train(int argc, char **argv) {
                 (unsigned long long)nbtf_train_step_count(tr));
     }
     if (logp) {
+        /* A run from step 0 starts its log afresh: rows of an earlier
+         * schedule (another corpus, other options) would read as this one's.
+         * A resumed run appends. */
         struct stat st;
-        int fresh = stat(logp, &st) != 0 || st.st_size == 0;
-        if ((log = fopen(logp, "a")) == NULL) { nbtf_train_free(tr); return cli_fail("train", logp, NBTF_IOERR); }
+        int resumed = nbtf_train_step_count(tr) > 0;
+        int fresh = !resumed || stat(logp, &st) != 0 || st.st_size == 0;
+        if ((log = fopen(logp, resumed ? "a" : "w")) == NULL) { nbtf_train_free(tr); return cli_fail("train", logp, NBTF_IOERR); }
         if (fresh) fprintf(log, "step,samples_seen,train_loss,holdout_loss,seconds\n");
     }
 

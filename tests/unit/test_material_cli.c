@@ -31,6 +31,17 @@ static int file_has(const char *name, const char *needle) {
     return strstr(buf, needle) != NULL;
 }
 
+static int count_lines(const char *name, const char *prefix) {
+    char path[128], line[512];
+    snprintf(path, sizeof path, "%s/%s", dir, name);
+    FILE *f = fopen(path, "r");
+    int n = 0;
+    if (!f) return -1;
+    while (fgets(line, sizeof line, f)) n += !prefix || !strncmp(line, prefix, strlen(prefix));
+    fclose(f);
+    return n;
+}
+
 static int exists(const char *name) {
     char path[128];
     struct stat st;
@@ -114,6 +125,23 @@ int main(void) {
     CHECK(exists("c.png"));
     CHECK(run("compare m.nbtf s.nbs > d.json", 0, 0) == 0);
     CHECK(file_has("d.json", "\"core\""));
+
+    /* train through the CLI: the log of a run from step 0 starts afresh
+     * (no rows of an earlier schedule), a resumed run appends to it */
+    char sh[512];
+    snprintf(sh, sizeof sh, "cd %s && mkdir -p corpus && cp s.nbs corpus/lambert-3.nbs", dir);
+    CHECK(system(sh) == 0);
+    const char *tr = "train --corpus corpus -o d.nbd --tier small --steps %s --every 10 --mats 1 --queries 64 "
+                     "--threads 1 --checkpoint d.ck --log l.csv 2> /dev/null";
+    CHECK(run(tr, "20", 0) == 0);
+    CHECK(count_lines("l.csv", "step,") == 1 && count_lines("l.csv", NULL) == 3);
+    CHECK(run(tr, "40", 0) == 0);                                   /* resumes at 20 */
+    CHECK(count_lines("l.csv", "step,") == 1 && count_lines("l.csv", NULL) == 5);
+    snprintf(sh, sizeof sh, "rm %s/d.ck", dir);
+    CHECK(system(sh) == 0);
+    CHECK(run(tr, "20", 0) == 0);                                   /* from step 0 again */
+    CHECK(count_lines("l.csv", "step,") == 1 && count_lines("l.csv", NULL) == 3);
+    CHECK(exists("d.nbd"));
 
     /* checkpoint + resume through the CLI */
     CHECK(run("compress s.nbs -o k.nbtf --decoder random:small --epochs 2 --epochs-adapter 1 --checkpoint k.ck --quiet", 0, 0) == 0);
