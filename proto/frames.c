@@ -175,9 +175,9 @@ struct nbtf_nbs_reader {
     int rc;             /* sticky failure of a read; rewind clears it */
 };
 
-/* Checks a 32-byte NBS1 header against the file length. */
-static int nbs_check_header(const u8 *hd, u64 file_len, const char *path,
-                            u32 *width, u32 *height, u64 *count) {
+int nbtf_nbs_check_header(const void *hdr, uint64_t file_len, const char *path,
+                          uint32_t *width, uint32_t *height, uint64_t *count) {
+    const u8 *hd = hdr;
     if (file_len < NBTF_NBS_HEADER)
         return nb_err(NBTF_CORRUPT, "%s: short header: %llu bytes, an NBS1 header is %d",
                       path, (unsigned long long)file_len, NBTF_NBS_HEADER);
@@ -206,6 +206,10 @@ static int nbs_check_header(const u8 *hd, u64 file_len, const char *path,
         return nb_err(NBTF_TOOBIG, "%s: count %llu, the limit is %llu records", path,
                       (unsigned long long)n, (unsigned long long)NBTF_NBS_MAX_COUNT);
     u64 want = NBTF_NBS_HEADER + n * (NBTF_NBS_RECORD * 4);
+    if (file_len == NBTF_NBS_LEN_UNKNOWN) {
+        *width = w; *height = h; *count = n;
+        return NBTF_OK;
+    }
     if (file_len < want)
         return nb_err(NBTF_CORRUPT, "%s: truncated: count %llu needs %llu bytes, file has %llu",
                       path, (unsigned long long)n, (unsigned long long)want,
@@ -243,8 +247,8 @@ int nbtf_nbs_open(const char *path, nbtf_nbs_reader **out) {
         rc = nb_err(NBTF_IOERR, "%s: read: %s", path, strerror(errno));
         goto done;
     }
-    if ((rc = nbs_check_header(hd, got < sizeof hd ? got : (u64)st.st_size, path,
-                               &w, &h, &n)) != NBTF_OK)
+    if ((rc = nbtf_nbs_check_header(hd, got < sizeof hd ? got : (u64)st.st_size, path,
+                                    &w, &h, &n)) != NBTF_OK)
         goto done;
     if ((r = nb_calloc(1, sizeof *r)) == NULL || (r->iobuf = nb_malloc(NBS_IOBUF)) == NULL) {
         if (r) nb_free(r);

@@ -27,6 +27,16 @@
 #define NBTF_FRAME_MAX_COUNT ((uint64_t)1 << 32)    /* NBQ1 / NBR1 records */
 
 /* ---- NBS1 sample sets: streamed, they can be gigabytes ---- */
+/* Checks a 32-byte NBS1 header: magic, version, record_floats, reserved
+ * field, size and count limits and, when len is known, that len (the whole
+ * file or body, header included) holds exactly count records; pass
+ * NBTF_NBS_LEN_UNKNOWN for a stream without a length (its end is checked
+ * by whoever reads it). what names the source in error details. Codes as
+ * for nbtf_nbs_open; the one check that nbtf_nbs_open and nbtfd's upload
+ * share. */
+#define NBTF_NBS_LEN_UNKNOWN UINT64_MAX
+int  nbtf_nbs_check_header(const void *hdr, uint64_t len, const char *what,
+                           uint32_t *width, uint32_t *height, uint64_t *count);
 typedef struct nbtf_nbs_reader nbtf_nbs_reader;
 /* Checks the whole header against the file length (nothing is read past
  * it yet). Error codes: NOTFOUND / IOERR (open, not a regular file),

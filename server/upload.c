@@ -97,29 +97,21 @@ static int flush(nb_upload *u) {
     return NBTF_OK;
 }
 
-static uint32_t le32(const unsigned char *p) { return p[0] | p[1] << 8 | p[2] << 16 | (uint32_t)p[3] << 24; }
-static uint64_t le64(const unsigned char *p) { return le32(p) | (uint64_t)le32(p + 4) << 32; }
-
 /* The header is whole: everything it promises is checked before a record
- * is accepted, so a forged count fails in the first chunk. */
+ * is accepted, so a forged count fails in the first chunk. The format's own
+ * checks are proto's (the same as a file's); what a fit job adds: a texture
+ * a material can have, at least one record, and the jobs.input_max budget. */
 static int nbs_header(nb_upload *u) {
-    const unsigned char *h = u->hdr;
-    uint32_t W = le32(h + 8), H = le32(h + 12);
-    uint64_t count = le64(h + 16);
-    if (memcmp(h, "NBS1", 4)) return nb_err(NBTF_FORMAT, "not an NBS1 sample set (bad magic)");
-    if (le32(h + 4) != 1) return nb_err(NBTF_FORMAT, "NBS1 version %u (want 1)", le32(h + 4));
-    if (le32(h + 24) != NBTF_NBS_RECORD) return nb_err(NBTF_FORMAT, "NBS1 record_floats %u (want 11)", le32(h + 24));
-    if (le32(h + 28) != 0) return nb_err(NBTF_FORMAT, "NBS1 reserved field is %u (want 0)", le32(h + 28));
-    if (W < 1 || H < 1 || W > NBTF_MAT_SIDE_MAX || H > NBTF_MAT_SIDE_MAX ||
-        (uint64_t)W * H > NBTF_MAT_TEXELS_MAX)
-        return nb_err(NBTF_RANGE, "NBS1 size %ux%u: want 1..%d per side, at most %zu texels",
+    uint32_t W, H;
+    uint64_t count;
+    int rc = nbtf_nbs_check_header(u->hdr, u->expect ? u->expect : NBTF_NBS_LEN_UNKNOWN, "NBS1 body",
+                                   &W, &H, &count);
+    if (rc != NBTF_OK) return rc;
+    if (W > NBTF_MAT_SIDE_MAX || H > NBTF_MAT_SIDE_MAX || (uint64_t)W * H > NBTF_MAT_TEXELS_MAX)
+        return nb_err(NBTF_RANGE, "NBS1 size %ux%u: a material has 1..%d texels per side, at most %zu texels",
                       W, H, NBTF_MAT_SIDE_MAX, (size_t)NBTF_MAT_TEXELS_MAX);
     if (count == 0) return nb_err(NBTF_CORRUPT, "NBS1 count is 0: nothing to fit");
-    if (count > NBTF_NBS_MAX_COUNT) return nb_err(NBTF_TOOBIG, "NBS1 count %llu over the limit", (unsigned long long)count);
     uint64_t need = NBTF_NBS_HEADER + count * NBTF_NBS_RECORD * 4;
-    if (u->expect && u->expect != need)
-        return nb_err(NBTF_CORRUPT, "NBS1 count %llu needs %llu bytes, the body has %llu",
-                      (unsigned long long)count, (unsigned long long)need, (unsigned long long)u->expect);
     if (need > u->max) return nb_err(NBTF_TOOBIG, "NBS1 of %llu bytes, limit %llu (jobs.input_max)",
                                      (unsigned long long)need, (unsigned long long)u->max);
     u->count = count;
