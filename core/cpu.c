@@ -25,7 +25,10 @@
 enum { F_AVX2 = 1, F_AVX512 = 2 };
 
 static const nb_kern *_Atomic active;
-static int threads;
+/* The thread budget is per calling thread, as OpenMP's own nthreads-var
+ * is: a server that gives its eval workers N threads and its fit workers M
+ * sets each in its own thread, and neither overrides the other. */
+static _Thread_local int threads;
 static char note[160];            /* written once, under init_once */
 static int feats;
 static pthread_once_t once = PTHREAD_ONCE_INIT;

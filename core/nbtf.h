@@ -34,7 +34,7 @@ const char *nbtf_errdetail(void);       /* last failure's detail on this thread 
  * Safe to call more than once; other calls call it when needed. */
 int         nbtf_init(void);
 const char *nbtf_isa_name(void);        /* "ref", "avx2", "avx512" */
-void        nbtf_set_threads(int n);    /* 0 = OpenMP default */
+void        nbtf_set_threads(int n);    /* of the calling thread; 0 = its OpenMP default */
 int         nbtf_get_threads(void);
 
 void nbtf_free(void *p);                /* frees memory the core returned */

@@ -16,7 +16,8 @@
  * Fits must not starve evaluation: a worker lowers its own priority
  * (setpriority on its thread id; the OpenMP team it then creates inherits
  * it) and sets its OpenMP thread budget (omp_set_num_threads is per
- * thread, and nbtf_get_threads follows it while eval.threads is 0). */
+ * thread, and so is nbtf_set_threads: eval.threads, set in the eval
+ * workers and the main thread, never reaches a fit worker). */
 #include <dirent.h>
 #include <errno.h>
 #include <math.h>

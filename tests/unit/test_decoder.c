@@ -3,6 +3,7 @@
  * for odd batch sizes, every ISA table against ref, 1 vs 2 threads, the
  * fwd_bwd callback contract, argument errors and allocation failures.
  * Backward correctness itself is test_gradcheck.c. */
+#include <pthread.h>
 #include <string.h>
 #include "harness.h"
 #include "nbtf.h"
@@ -297,8 +298,29 @@ static void test_oom(void) {
     }
 }
 
+/* The thread budget belongs to the thread that sets it: a server's eval
+ * workers and fit workers each set their own and neither sees the other's. */
+static void *set_three(void *arg) {
+    int *seen = arg;
+    seen[0] = nbtf_get_threads();       /* this thread never set one: OpenMP's default */
+    nbtf_set_threads(3);
+    seen[1] = nbtf_get_threads();
+    return NULL;
+}
+static void test_thread_budget(void) {
+    nbtf_set_threads(5);
+    int seen[2] = { 0, 0 };
+    pthread_t th;
+    CHECK(pthread_create(&th, NULL, set_three, seen) == 0);
+    pthread_join(th, NULL);
+    CHECK(seen[0] != 5 && seen[0] >= 1 && seen[1] == 3);
+    CHECK(nbtf_get_threads() == 5);
+    nbtf_set_threads(0);
+}
+
 int main(void) {
     CHECK_RC(nbtf_init(), NBTF_OK);
+    test_thread_budget();
     printf("isa %s (%s)\n", nbtf_isa_name(), nbtf_cpu_model());
     test_tiers();
     test_init();
