@@ -17,7 +17,7 @@ SEED=${SEED:-101}
 THREADS=${THREADS:-2}
 OUT=${OUT:-build/models/offset}
 # a low light from +x, a camera looking down the plane at ~60 degrees
-VIEW=${VIEW:-"--scene plane --light 2.5,0.4,0.9 --camera 0,-1.6,1.0 --size 384x384 --tiles 1"}
+VIEW=${VIEW:-"--scene plane --light 2.5,0.4,0.9 --camera 0,-1.3,1.3 --size 384x384 --tiles 1"}
 mkdir -p "$OUT"
 s="$OUT/$FAMILY-$RES-$SEED.nbs"
 [ -s "$s" ] || $NBTF synth "$FAMILY" --res "$RES" --spt "$SPT" --seed "$SEED" -o "$s" 2>/dev/null
@@ -55,7 +55,7 @@ for a, (name, title) in zip(ax, (("ref", "reference (synthetic)"), ("off", "offs
     a.set_title(title, fontsize=10)
 r0 = next(iter(rows.values()))
 fig.suptitle("%s, %d x %d texels, %s tier: the parallax offset module" % (r0["family"], r0["res"], r0["res"], r0["tier"]))
-fig.tight_layout()
+fig.tight_layout(rect=(0, 0, 1, 0.93))
 fig.savefig(sys.argv[3])
 print("offset_demo: wrote", sys.argv[3])
 PY

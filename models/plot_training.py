@@ -34,7 +34,7 @@ def main(d):
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("training samples seen")
-    ax.set_ylabel("loss: mean (z - log(1+y))^2 per channel")
+    ax.set_ylabel("loss: mean w (z - log(1+y))^2 per channel\n(w = ((1+y)/(y+eps))^2, eps in TIER-report.json)")
     ax.set_title("nbtf universal decoders: training on the synthetic corpus")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
