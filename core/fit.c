@@ -22,7 +22,8 @@
  *            Adam step is then ~100 FLOPs per sample (the loss is linear
  *            least squares in A, B).
  * Loss: mean over samples and channels of w (z' - log1p(y))^2 in the
- * decoder's log space, w = nb_loss_weight (loss_eps: 1 = unweighted). Adam (nbtf_adam_*) with exponential lr decay.
+ * decoder's log space, w = nb_loss_weight (loss_eps: 1 = unweighted).
+ * Adam (nbtf_adam_*) with exponential lr decay.
  *
  * Per stage-1 step the work outside the decoder is: gather (parallel),
  * scatter (serial, ~100 FLOPs/query), blur + adjoint of the planes while
