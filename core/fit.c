@@ -97,12 +97,6 @@ void nbtf_sample_src_mem(nbtf_sample_src *src, nbtf_sample_mem *state, uint32_t 
     src->read = mem_read; src->user = state;
 }
 
-static u64 mix64(u64 z) {
-    z += 0x9e3779b97f4a7c15ull;
-    z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ull;
-    z = (z ^ (z >> 27)) * 0x94d049bb133111ebull;
-    return z ^ (z >> 31);
-}
 
 static double now_s(void) {
     struct timespec ts;
@@ -163,7 +157,7 @@ static int report(fit *f) {
  * shuffle, so an epoch's order depends only on (seed, epoch): a resumed
  * fit sees the same batches as one that never stopped. */
 static int is_held_out(const fit *f, size_t i) {
-    return mix64(f->o.seed * 0x9E3779B97F4A7C15ull + i) % 1000000 < (u64)(f->o.holdout * 1e6);
+    return nb_splitmix64(f->o.seed * 0x9E3779B97F4A7C15ull + i) % 1000000 < (u64)(f->o.holdout * 1e6);
 }
 
 static void split(fit *f) {
@@ -208,7 +202,7 @@ static int load_samples(fit *f, nbtf_sample_src *src) {
             size_t slot;
             if (c <= spt) slot = c - 1;
             else {
-                u64 j = mix64(o->seed ^ (idx * 0x2545F4914F6CDD1Dull)) % c;
+                u64 j = nb_splitmix64(o->seed ^ (idx * 0x2545F4914F6CDD1Dull)) % c;
                 if (j >= spt) continue;
                 slot = (size_t)j;
             }
@@ -259,7 +253,7 @@ static void shuffle(fit *f, u64 seed) {
     split(f);
     u64 s = seed;
     for (size_t i = n; i > 1; i--) {
-        s = mix64(s);
+        s = nb_splitmix64(s);
         size_t j = (size_t)(s % i);
         u32 t = a[i - 1]; a[i - 1] = a[j]; a[j] = t;
     }
@@ -394,13 +388,13 @@ done:
 
 /* ---- checkpoints: options fingerprint, epoch, material, Adam state ---- */
 static u64 opts_print(const fit *f) {
-    u64 h = mix64((u64)f->W << 32 | (u64)f->H);
-    h = mix64(h ^ f->o.seed);
-    h = mix64(h ^ (u64)f->o.spt << 8 ^ (u64)f->o.epochs << 40);
-    h = mix64(h ^ f->o.batch);
-    h = mix64(h ^ nbtf_decfile_hash(f->dec));
-    h = mix64(h ^ (u64)f->o.offset);
-    h = mix64(h ^ (u64)(f->o.loss_eps * 1e6f));
+    u64 h = nb_splitmix64((u64)f->W << 32 | (u64)f->H);
+    h = nb_splitmix64(h ^ f->o.seed);
+    h = nb_splitmix64(h ^ (u64)f->o.spt << 8 ^ (u64)f->o.epochs << 40);
+    h = nb_splitmix64(h ^ f->o.batch);
+    h = nb_splitmix64(h ^ nbtf_decfile_hash(f->dec));
+    h = nb_splitmix64(h ^ (u64)f->o.offset);
+    h = nb_splitmix64(h ^ (u64)(f->o.loss_eps * 1e6f));
     return h;
 }
 
@@ -480,8 +474,9 @@ done:
 /* ---- stage 2: the adapter on cached z and u' ---- */
 
 /* Per kept sample, fixed while the planes are frozen: the adapter's
- * bilinear taps at u' and the decoder output z. */
-typedef struct { u32 t[4]; float w[4]; float z[3]; } a_rec;
+ * bilinear taps at u', the decoder output z, and the target with its loss
+ * weight (computed once, not once per epoch). */
+typedef struct { u32 t[4]; float w[4]; float z[3], y[3], lw[3]; } a_rec;
 
 static int fit_adapter(fit *f, nbtf_material *m) {
     a_rec *cache = NULL;
@@ -533,6 +528,8 @@ static int fit_adapter(fit *f, nbtf_material *m) {
             c->w[0] = (1 - tx.t) * (1 - ty.t); c->w[1] = tx.t * (1 - ty.t);
             c->w[2] = (1 - tx.t) * ty.t; c->w[3] = tx.t * ty.t;
             memcpy(c->z, z + 3 * k, 3 * sizeof(float));
+            const float *y = f->rec + (size_t)sel[k0 + k] * REC + 8;
+            for (int ch = 0; ch < 3; ch++) { c->y[ch] = y[ch]; c->lw[ch] = nb_loss_weight(y[ch], f->o.loss_eps); }
         }
         if ((rc = report(f)) != NBTF_OK) goto done;
     }
@@ -547,7 +544,7 @@ static int fit_adapter(fit *f, nbtf_material *m) {
         u64 rs = f->o.seed ^ (0xada0000ull + e);
         for (size_t i = 0; i < n; i++) perm[i] = (u32)i;
         for (size_t i = n; i > 1; i--) {
-            rs = mix64(rs);
+            rs = nb_splitmix64(rs);
             size_t j = (size_t)(rs % i);
             u32 t = perm[i - 1]; perm[i - 1] = perm[j]; perm[j] = t;
         }
@@ -561,7 +558,6 @@ static int fit_adapter(fit *f, nbtf_material *m) {
             for (size_t k = 0; k < nb; k++) {
                 size_t i = perm[k0 + k];
                 const a_rec *c = cache + i;
-                const float *y = f->rec + (size_t)sel[i] * REC + 8;
                 float a[12] = { 0 }, *dk = d + 12 * k;
                 for (int j = 0; j < 4; j++) {
                     const float *Aj = A + (size_t)c->t[j] * 12;
@@ -569,7 +565,7 @@ static int fit_adapter(fit *f, nbtf_material *m) {
                 }
                 for (int ch = 0; ch < 3; ch++) {
                     float zp = a[3 * ch] * c->z[0] + a[3 * ch + 1] * c->z[1] + a[3 * ch + 2] * c->z[2] + a[9 + ch];
-                    float err = zp - y[ch], w = nb_loss_weight(y[ch], f->o.loss_eps), ge = w * err * sc;
+                    float err = zp - c->y[ch], w = c->lw[ch], ge = w * err * sc;
                     bl += (double)w * err * err;
                     dk[3 * ch] = ge * c->z[0]; dk[3 * ch + 1] = ge * c->z[1]; dk[3 * ch + 2] = ge * c->z[2];
                     dk[9 + ch] = ge;

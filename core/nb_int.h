@@ -34,6 +34,16 @@ typedef int64_t  i64;
 #define NB_MIN(a, b) ((a) < (b) ? (a) : (b))
 #define NB_MAX(a, b) ((a) > (b) ? (a) : (b))
 
+/* splitmix64: nb_mix64 is its finaliser (a bijective 64-bit mix, the
+ * synthetic data's counter hashes), nb_splitmix64 the full step (seeds,
+ * ids, checkpoint fingerprints). */
+static inline u64 nb_mix64(u64 z) {
+    z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ull;
+    z = (z ^ (z >> 27)) * 0x94d049bb133111ebull;
+    return z ^ (z >> 31);
+}
+static inline u64 nb_splitmix64(u64 z) { return nb_mix64(z + 0x9e3779b97f4a7c15ull); }
+
 /* Per-value weight of the fitting and training loss w * (z' - t)^2, t =
  * log1p(y) the target in the decoder's log space. With
  *   w = ((1 + y) / (y + eps))^2

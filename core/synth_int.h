@@ -17,11 +17,7 @@
 
 /* ---- counter-based hashing: results depend only on the counters, never on
  * which thread asks, so the sample sets are thread-count independent. ---- */
-static inline u64 nb_mix64(u64 x) {             /* splitmix64 finaliser */
-    x ^= x >> 30; x *= 0xbf58476d1ce4e5b9ULL;
-    x ^= x >> 27; x *= 0x94d049bb133111ebULL;
-    return x ^ (x >> 31);
-}
+/* (nb_mix64, the splitmix64 finaliser, is nb_int.h's) */
 static inline u64 nb_hash3(u64 a, u64 b, u64 c) {
     return nb_mix64(a ^ nb_mix64(b ^ nb_mix64(c + 0x9e3779b97f4a7c15ULL)));
 }

@@ -62,10 +62,7 @@ static uint64_t records_hash(const float *rec, uint64_t count) {
     uint64_t h = 0x6e627463ull ^ count;
     const uint32_t *wd = (const uint32_t *)rec;
     for (uint64_t i = 0; i < count * REC_FLOATS; i++) {
-        uint64_t z = h ^ wd[i];
-        z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ull;
-        z = (z ^ (z >> 27)) * 0x94d049bb133111ebull;
-        h = z ^ (z >> 31);
+        h = nb_mix64(h ^ wd[i]);
     }
     return h;
 }

@@ -758,17 +758,11 @@ void nbtf_ubo_eval(const nbtf_ubo *b, const float *q, size_t N, float *rgb) {
 }
 
 /* ---- sampling ---- */
-static u64 mix64(u64 z) {                       /* splitmix64 finaliser */
-    z += 0x9e3779b97f4a7c15ull;
-    z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ull;
-    z = (z ^ (z >> 27)) * 0x94d049bb133111ebull;
-    return z ^ (z >> 31);
-}
 
 /* Uniform in [0, 1) for (seed, sample id, dimension): a pure function of its
  * counter, so no generator state is shared between threads. */
 static float rnd(u64 seed, u64 id, unsigned dim) {
-    return (float)(mix64(mix64(seed) ^ mix64(id * 16 + dim)) >> 40) * (1.0f / 16777216.0f);
+    return (float)(nb_splitmix64(nb_splitmix64(seed) ^ nb_splitmix64(id * 16 + dim)) >> 40) * (1.0f / 16777216.0f);
 }
 
 static void hemi(float r1, float r2, float *w) {
