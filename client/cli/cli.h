@@ -22,6 +22,10 @@ int cli_decoder_open(const char *spec, nbtf_decoder **out, int *is_random);
 int cli_material_open(const char *path, const char *dec_spec, nbtf_material **m,
                       nbtf_decoder **dec_owned, const nbtf_decoder **dec);
 
+/* synth.c: a "FAMILY:SEED" reference spec (render and compare --synth) ->
+ * family (fam, at most 63 bytes) and seed; 0 if malformed. */
+int cli_synth_spec(const char *spec, char fam[64], uint64_t *seed);
+
 /* Prints "nbtf CMD: <what>: <errstr> (<detail>)" to stderr; returns 1. */
 int cli_fail(const char *cmd, const char *what, int rc);
 #endif

@@ -106,12 +106,11 @@ static void pca_json(const char *key, int K, const char *method, const acc *core
 static int compare_synth(const nbtf_material *m, const nbtf_decoder *dec, const char *spec,
                          int pca_k, int pca_model, const char *img_path) {
     char fam[64];
-    const char *c = strchr(spec, ':');
-    size_t fl = c ? (size_t)(c - spec) : strlen(spec);
-    if (fl >= sizeof fam) fl = sizeof fam - 1;
-    memcpy(fam, spec, fl);
-    fam[fl] = 0;
-    uint64_t seed = c ? strtoull(c + 1, NULL, 0) : 1;
+    uint64_t seed;
+    if (!cli_synth_spec(spec, fam, &seed)) {
+        fprintf(stderr, "nbtf compare: --synth wants FAMILY:SEED, got '%s'\n", spec);
+        return 2;
+    }
     int W = nbtf_material_width(m), H = nbtf_material_height(m), rc, ret = 1, k[3];
     size_t T = (size_t)W * H;
     nbtf_synth *s = NULL;

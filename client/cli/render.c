@@ -80,8 +80,8 @@ int cmd_render(int argc, char **argv) {
     int rc, ret = 1;
     if (synth) {
         char fam[64];
-        unsigned long long seed;
-        if (sscanf(synth, "%63[^:]:%llu", fam, &seed) != 2) {
+        uint64_t seed;
+        if (!cli_synth_spec(synth, fam, &seed)) {
             fprintf(stderr, "nbtf render: --synth wants FAMILY:SEED, got '%s'\n", synth);
             ret = 2;
             goto done;

@@ -310,6 +310,14 @@ done:
     return rc == NBTF_OK ? 0 : 1;
 }
 
+int cli_synth_spec(const char *spec, char fam[64], uint64_t *seed) {
+    unsigned long long sd;
+    char extra;
+    if (!spec || sscanf(spec, "%63[^:]:%llu%c", fam, &sd, &extra) != 2) return 0;
+    *seed = sd;
+    return 1;
+}
+
 int cmd_synth(int argc, char **argv) {
     const char *fam = NULL, *out = NULL, *views_arg = NULL, *cap_dir = NULL, *cams = NULL;
     long res = 128, spt = 64, seed = 1, ncap = 0, pres = 256;
