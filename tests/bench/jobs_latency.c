@@ -20,25 +20,11 @@
 #include "nbtf.h"
 #include "frames.h"
 #include "../http/util.h"
+#include "../http/fixtures.h"
 
 #define R_DEFAULT 250
 #define Q_DEFAULT 256
 
-static uint64_t rng = 0x2545F4914F6CDD1Dull;
-static double urand(void) {
-    rng ^= rng << 13; rng ^= rng >> 7; rng ^= rng << 17;
-    return (double)(rng >> 11) / 9007199254740992.0;
-}
-
-static void rand_query(float *x) {
-    x[0] = (float)urand(); x[1] = (float)urand();
-    for (int w = 0; w < 2; w++) {
-        double th = urand() * 1.3, ph = urand() * 6.283;
-        x[2 + 3 * w] = (float)(sin(th) * cos(ph));
-        x[3 + 3 * w] = (float)(sin(th) * sin(ph));
-        x[4 + 3 * w] = (float)cos(th);
-    }
-}
 
 static int cmp_d(const void *a, const void *b) {
     double x = *(const double *)a, y = *(const double *)b;
@@ -95,6 +81,24 @@ static json_t *job_get(const nbd *d, const char *id) {
     return j;
 }
 
+/* A long fit job (1000 epochs: it outlasts the measurement) of the set;
+ * id gets the job id, empty if the submission failed. */
+static void submit_fit(const nbd *d, const nbtf_decoder *dec, const void *set, size_t len, int spt,
+                       char *id, size_t idlen) {
+    char path[512];
+    resp r = { 0 };
+    snprintf(path, sizeof path, "/v1/jobs?material=bench&decoder=paper-%016llx&epochs=1000&epochs_adapter=1"
+             "&offset=off&spt=%d", (unsigned long long)nbtf_decfile_hash(dec), spt);
+    id[0] = 0;
+    if (http_bin(d, "POST", path, set, len, &r) == 202) {
+        json_error_t e;
+        json_t *j = json_loadb(r.body, r.len, 0, &e);
+        snprintf(id, idlen, "%s", json_string_value(json_object_get(j, "name")) + 5);
+        json_decref(j);
+    }
+    resp_free(&r);
+}
+
 int main(int argc, char **argv) {
     nbd d;
     resp r;
@@ -111,7 +115,7 @@ int main(int argc, char **argv) {
 
     /* the eval request */
     float *q = malloc((size_t)Q * 8 * sizeof(float));
-    for (int i = 0; i < Q; i++) rand_query(q + i * 8);
+    for (int i = 0; i < Q; i++) rand_query(q + i * 8, 1.3);
     void *body = NULL;
     size_t blen = 0;
     nbtf_nbq_encode(q, (uint64_t)Q, &body, &blen);
@@ -133,7 +137,7 @@ int main(int argc, char **argv) {
     nbtf_material_layout lay;
     nbtf_material_layout_get(m, &lay);
     for (size_t i = 0; i < lay.n_planes; i++) nbtf_material_params(m)[i] = (float)(urand() - 0.5);
-    for (size_t i = 0; i < n; i++) rand_query(sq + i * 8);
+    for (size_t i = 0; i < n; i++) rand_query(sq + i * 8, 1.3);
     nbtf_material_eval(m, dec, sq, n, rgb);
     uint32_t hdr32[8] = { 0, 1, (uint32_t)S, (uint32_t)S, 0, 0, 11, 0 };
     memcpy(hdr32, "NBS1", 4);
@@ -153,16 +157,7 @@ int main(int argc, char **argv) {
     char path[512], id[64];
     for (int k = 0; k < K; k++) {
         bad_idle += run_evals(&d, body, blen, R, idle + (size_t)k * R);
-        snprintf(path, sizeof path, "/v1/jobs?material=bench&decoder=paper-%016llx&epochs=1000&epochs_adapter=1"
-                 "&offset=off&spt=%d", (unsigned long long)nbtf_decfile_hash(dec), SPT);
-        id[0] = 0;
-        if (http_bin(&d, "POST", path, set, 32 + n * 44, &r) == 202) {
-            json_error_t e;
-            json_t *j = json_loadb(r.body, r.len, 0, &e);
-            snprintf(id, sizeof id, "%s", json_string_value(json_object_get(j, "name")) + 5);
-            json_decref(j);
-        }
-        resp_free(&r);
+        submit_fit(&d, dec, set, 32 + n * 44, SPT, id, sizeof id);
         if (!id[0]) { fprintf(stderr, "submit failed\n"); nbd_stop(&d); return 1; }
         for (int t = 0; t < 600; t++) {
             json_t *j = job_get(&d, id);
@@ -201,16 +196,7 @@ int main(int argc, char **argv) {
     }
     /* the fit's pace with no eval traffic, for comparison */
     double alone = -1;
-    snprintf(path, sizeof path, "/v1/jobs?material=bench&decoder=paper-%016llx&epochs=1000&epochs_adapter=1"
-             "&offset=off&spt=%d", (unsigned long long)nbtf_decfile_hash(dec), SPT);
-    id[0] = 0;
-    if (http_bin(&d, "POST", path, set, 32 + n * 44, &r) == 202) {
-        json_error_t e;
-        json_t *j = json_loadb(r.body, r.len, 0, &e);
-        snprintf(id, sizeof id, "%s", json_string_value(json_object_get(j, "name")) + 5);
-        json_decref(j);
-    }
-    resp_free(&r);
+    submit_fit(&d, dec, set, 32 + n * 44, SPT, id, sizeof id);
     for (int t = 0; id[0] && t < 600; t++) {
         json_t *j = job_get(&d, id);
         const char *st = json_string_value(json_object_get(json_object_get(j, "metadata"), "stage"));

@@ -36,6 +36,7 @@
 #include "nbtf.h"
 #include "frames.h"
 #include "util.h"
+#include "fixtures.h"
 
 #define W 16
 #define H 16
@@ -48,11 +49,6 @@ static size_t dec_len;
 static unsigned char *set;             /* an NBS1 sample set in memory */
 static size_t set_len;
 
-static uint64_t rng = 0x9e3779b97f4a7c15ull;
-static double urand(void) {
-    rng ^= rng << 13; rng ^= rng >> 7; rng ^= rng << 17;
-    return (double)(rng >> 11) / 9007199254740992.0;
-}
 
 /* n records of a random material seen through dec: what a fit can match */
 static unsigned char *make_set(size_t n, size_t *len) {
@@ -67,16 +63,7 @@ static unsigned char *make_set(size_t n, size_t *len) {
     nbtf_material_layout_get(m, &lay);
     float *p = nbtf_material_params(m);
     for (size_t i = 0; i < lay.n_planes; i++) p[i] = (float)(urand() * 2 - 1) * 0.5f;
-    for (size_t i = 0; i < n; i++) {
-        float *x = q + i * 8;
-        x[0] = (float)urand(); x[1] = (float)urand();
-        for (int w = 0; w < 2; w++) {
-            double th = urand() * 1.3, ph = urand() * 6.283;
-            x[2 + 3 * w] = (float)(sin(th) * cos(ph));
-            x[3 + 3 * w] = (float)(sin(th) * sin(ph));
-            x[4 + 3 * w] = (float)cos(th);
-        }
-    }
+    for (size_t i = 0; i < n; i++) rand_query(q + i * 8, 1.3);
     nbtf_material_eval(m, dec, q, n, rgb);
     memcpy(b, "NBS1", 4);
     v32 = 1; memcpy(b + 4, &v32, 4);
