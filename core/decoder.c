@@ -214,12 +214,12 @@ static size_t blk_carve(const nbtf_decoder *d, size_t bs, int fused, float *base
     size_t H = (size_t)d->H, B = (size_t)d->B, o = 0;
     float *p = base;
 #define TAKE(field, n) do { if (p) s->field = p + o; o += ((n) + 15) & ~(size_t)15; } while (0)
-    TAKE(inT, 14 * bs);
+    TAKE(inT, NBTF_DEC_IN * bs);
     TAKE(act, (fused ? 3*H + 2*B : H + B) * bs);
     TAKE(zT, 3 * bs);
     if (fused) {
         TAKE(z, 3 * bs); TAKE(dz, 3 * bs); TAKE(dzT, 3 * bs);
-        TAKE(g, H * bs); TAKE(dt, B * bs); TAKE(xt, H * bs); TAKE(dinT, 14 * bs);
+        TAKE(g, H * bs); TAKE(dt, B * bs); TAKE(xt, H * bs); TAKE(dinT, NBTF_DEC_IN * bs);
     }
 #undef TAKE
     return o;

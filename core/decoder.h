@@ -20,7 +20,9 @@
  *   W11 (B,H) b11 (B) W21 (H,B) b21 (H) | Wout (3,H) bout (3)
  * Weights are row-major (out, in), as in PyTorch's nn.Linear. */
 
+#ifndef NBTF_DEC_IN
 #define NBTF_DEC_IN  14
+#endif
 #define NBTF_DEC_OUT 3
 #define NBTF_LRELU_SLOPE 0.01f
 
