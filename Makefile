@@ -12,12 +12,14 @@ PREFIX  ?= /usr/local
 BUILD   ?= build/release
 OPT     ?= -O2
 SAN     ?=
+# extra -D defines, for ablation builds only (models/ablate.sh)
+XDEFS   ?=
 CC      ?= cc
 
 PKGS    := OpenEXR libpng libjpeg
 NET_PKGS := libmicrohttpd jansson libcurl
 CFLAGS  := $(OPT) -g -std=gnu11 -Wall -Wextra -Wshadow -Wno-unused-parameter \
-           -fopenmp -fPIC -Icore -Iproto -Iclient/lib $(SAN) \
+           -fopenmp -fPIC -Icore -Iproto -Iclient/lib $(SAN) $(XDEFS) \
            $(shell pkg-config --cflags $(PKGS) $(NET_PKGS))
 LDLIBS  := $(shell pkg-config --libs $(PKGS)) -fopenmp -lm -lpthread
 NET_LIBS := $(shell pkg-config --libs $(NET_PKGS))

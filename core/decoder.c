@@ -199,14 +199,14 @@ static inline void mm(const nb_kern *k, size_t M, size_t N, size_t K,
 
 /* Per-block scratch, feature-major, row stride nb (see the top comment). */
 typedef struct {
-    float *inT;     /* (14,nb) */
+    float *inT;     /* (NBTF_DEC_IN,nb) */
     float *act;     /* keep: x0 (H,nb) t1 (B,nb) x1 (H,nb) t2 (B,nb) x2 (H,nb); else x, t */
     float *zT;      /* (3,nb) */
     float *z, *dz;  /* (nb,3) */
     float *dzT;     /* (3,nb) */
     float *g, *dt;  /* (H,nb), (B,nb): dL/d(pre-activation) */
     float *xt;      /* (nb,H): a transposed activation for the weight gradients */
-    float *dinT;    /* (14,nb) */
+    float *dinT;    /* (NBTF_DEC_IN,nb) */
 } blk;
 
 /* floats of scratch per thread; carves s out of base when base != NULL */

@@ -21,7 +21,7 @@
  * Weights are row-major (out, in), as in PyTorch's nn.Linear. */
 
 #ifndef NBTF_DEC_IN
-#define NBTF_DEC_IN  14
+#define NBTF_DEC_IN  14     /* 2 * NBTF_PLANE_F + 2; overridden with it (ablations) */
 #endif
 #define NBTF_DEC_OUT 3
 #define NBTF_LRELU_SLOPE 0.01f

@@ -344,7 +344,7 @@ static int plane_step(fit *f, pfit *p, size_t nb, float sigma, float lr, double 
         return rc;
     float *g = blur ? p->gw : p->g;
     memset(g, 0, p->lay.n_planes * sizeof(float));
-    unsigned what = NBTF_GRAD_UPLANE | NBTF_GRAD_HPLANE | NBTF_GRAD_TILT | (p->lay.n_oplane ? NBTF_GRAD_OFFSET : 0);
+    unsigned what = NBTF_GRAD_UPLANE | NBTF_GRAD_HPLANE | (p->lay.n_oplane ? NBTF_GRAD_OFFSET : 0);
     if ((rc = nbtf_mat_batch_bwd(f->b, &g, f->dinp, what)) != NBTF_OK) return rc;
     if (blur) {
         memset(p->g, 0, p->lay.n_planes * sizeof(float));

@@ -32,13 +32,11 @@ static void layout_make(int W, int H, int ofs, nbtf_material_layout *l) {
     memset(l, 0, sizeof *l);
     l->n_uplane = T * NBTF_PLANE_F;
     l->n_hplane = (size_t)NBTF_HPLANE_RES * NBTF_HPLANE_RES * NBTF_PLANE_F;
-    l->n_tplane = NBTF_TILT ? T * NBTF_TILT_F : 0;
     l->n_oplane = ofs ? T * NBTF_PLANE_F : 0;
     l->n_omlp = ofs ? NBTF_OMLP_NPARAMS : 0;
     l->n_adapter = T * NBTF_ADAPTER_F;
     l->uplane = at; at = round16(at + l->n_uplane);
     l->hplane = at; at = round16(at + l->n_hplane);
-    l->tplane = at; at = round16(at + l->n_tplane);
     l->oplane = at; at = round16(at + l->n_oplane);
     l->omlp = at;   at = round16(at + l->n_omlp);
     l->adapter = at; at = round16(at + l->n_adapter);
@@ -137,7 +135,6 @@ int nbtf_material_drop_offset(const nbtf_material *m, nbtf_material **out) {
     if (rc != NBTF_OK) return rc;
     memcpy(c->p + c->lay.uplane, m->p + m->lay.uplane, m->lay.n_uplane * sizeof(float));
     memcpy(c->p + c->lay.hplane, m->p + m->lay.hplane, m->lay.n_hplane * sizeof(float));
-    memcpy(c->p + c->lay.tplane, m->p + m->lay.tplane, m->lay.n_tplane * sizeof(float));
     memcpy(c->p + c->lay.adapter, m->p + m->lay.adapter, m->lay.n_adapter * sizeof(float));
     c->dec_hash = m->dec_hash;
     if (m->dec && (rc = nbtf_decoder_from_params(m->tier, nbtf_decoder_params_const(m->dec),

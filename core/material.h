@@ -35,6 +35,9 @@
  * 16-float boundary), so an optimiser over "everything but the adapter" or
  * "only the adapter" is one flat range. */
 
+/* The feature count and the H-plane side may be overridden at build time
+ * (-DNBTF_PLANE_F=12, models/ablate.sh) for ablation studies only: files
+ * record both, and a build reads only files written with its own values. */
 #ifndef NBTF_PLANE_F
 #define NBTF_PLANE_F     6      /* feature channels of U-, H- and offset planes */
 #endif
@@ -42,13 +45,10 @@
 #define NBTF_HPLANE_RES  20     /* the H-plane is 20 x 20 */
 #endif
 #define NBTF_ADAPTER_F   12     /* 3x3 matrix + bias per texel */
-#ifndef NBTF_TILT
-#define NBTF_TILT        0
-#endif
-#define NBTF_TILT_F      2      /* per-texel shift of the H-plane lookup (h.xy) */
-#define NBTF_OMLP_IN     (NBTF_PLANE_F + 2)   /* offset features, wo.xy */
+#define NBTF_OMLP_IN     (NBTF_PLANE_F + 2)      /* offset features, wo.xy */
 #define NBTF_OMLP_HID    32
-#define NBTF_OMLP_NPARAMS (NBTF_OMLP_HID * NBTF_OMLP_IN + NBTF_OMLP_HID + NBTF_OMLP_HID * NBTF_OMLP_HID + NBTF_OMLP_HID + NBTF_OMLP_HID + 1)   /* 1377 */
+#define NBTF_OMLP_NPARAMS (NBTF_OMLP_HID * NBTF_OMLP_IN + NBTF_OMLP_HID + \
+                           NBTF_OMLP_HID * NBTF_OMLP_HID + NBTF_OMLP_HID + NBTF_OMLP_HID + 1) /* 1377 */
 #define NBTF_OFFSET_EPS  0.1f   /* wo.z floor: tan(theta_o) <= ~10 at grazing */
 #define NBTF_DEPTH_MAX   4.0f   /* |depth| < 4 texels (soft, tanh) */
 #define NBTF_MAT_SIDE_MAX 16384 /* width and height limit (files and API) */
@@ -57,8 +57,8 @@
 typedef struct nbtf_material nbtf_material;
 
 typedef struct {        /* float offsets into the parameter block */
-    size_t uplane, hplane, tplane, oplane, omlp, adapter;
-    size_t n_uplane, n_hplane, n_tplane, n_oplane, n_omlp, n_adapter;
+    size_t uplane, hplane, oplane, omlp, adapter;
+    size_t n_uplane, n_hplane, n_oplane, n_omlp, n_adapter;
     size_t n;           /* whole block */
     size_t n_planes;    /* = adapter: U, H and offset module come first */
 } nbtf_material_layout;
@@ -128,8 +128,7 @@ enum {
     NBTF_GRAD_HPLANE  = 2,
     NBTF_GRAD_OFFSET  = 4,      /* offset plane + MLP (through u') */
     NBTF_GRAD_ADAPTER = 8,
-    NBTF_GRAD_TILT    = 16,     /* tilt plane (through h') */
-    NBTF_GRAD_PLANES  = 23,
+    NBTF_GRAD_PLANES  = 7,
 };
 typedef struct nbtf_mat_batch nbtf_mat_batch;
 int  nbtf_mat_batch_new(size_t max_n, nbtf_mat_batch **out);

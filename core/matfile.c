@@ -28,10 +28,10 @@ int  nb_file_write_atomic(const char *path, const void *buf, size_t len);
 #define DT_F32 0u
 #define DT_F16 1u
 
-enum { T_UPLANE, T_HPLANE, T_OPLANE, T_OMLP, T_ADAPTER, T_DECODER, T_TILT, T_COUNT };
-static const char *tnames[T_COUNT] = { "uplane", "hplane", "oplane", "omlp", "adapter", "decoder", "tilt" };
+enum { T_UPLANE, T_HPLANE, T_OPLANE, T_OMLP, T_ADAPTER, T_DECODER, T_COUNT };
+static const char *tnames[T_COUNT] = { "uplane", "hplane", "oplane", "omlp", "adapter", "decoder" };
 /* tensors that may be stored as float16 */
-static const int tf16ok[T_COUNT] = { 1, 1, 1, 0, 1, 0, 1 };
+static const int tf16ok[T_COUNT] = { 1, 1, 1, 0, 1, 0 };
 
 static void put32(u8 *p, u32 v) { for (int i = 0; i < 4; i++) p[i] = (u8)(v >> (8 * i)); }
 static void put64(u8 *p, u64 v) { for (int i = 0; i < 8; i++) p[i] = (u8)(v >> (8 * i)); }
@@ -92,7 +92,6 @@ int nbtf_material_save_mem(const nbtf_material *m, unsigned flags, void **buf, s
     t[T_OPLANE] = (wtensor){ p + lay.oplane, lay.n_oplane, 0, ofs };
     t[T_OMLP] = (wtensor){ p + lay.omlp, lay.n_omlp, 0, ofs };
     t[T_ADAPTER] = (wtensor){ p + lay.adapter, lay.n_adapter, 0, 1 };
-    t[T_TILT] = (wtensor){ p + lay.tplane, lay.n_tplane, 0, lay.n_tplane > 0 };
     if (dec) t[T_DECODER] = (wtensor){ nbtf_decoder_params_const(dec), nbtf_decoder_nparams(dec), 0, 1 };
     u32 tc = 0;
     for (int k = 0; k < T_COUNT; k++) {
@@ -211,8 +210,8 @@ static int parse_head(const u8 *b, size_t len, nbtf_material_info *info, rtensor
     size_t T = (size_t)info->width * info->height;
     u64 want[T_COUNT] = { T * NBTF_PLANE_F, (u64)NBTF_HPLANE_RES * NBTF_HPLANE_RES * NBTF_PLANE_F,
                           T * NBTF_PLANE_F, NBTF_OMLP_NPARAMS, T * NBTF_ADAPTER_F,
-                          nbtf_tier_nparams(info->tier), T * NBTF_TILT_F };
-    int need[T_COUNT] = { 1, 1, info->has_offset, info->has_offset, 1, info->has_decoder, NBTF_TILT };
+                          nbtf_tier_nparams(info->tier) };
+    int need[T_COUNT] = { 1, 1, info->has_offset, info->has_offset, 1, info->has_decoder };
     memset(rt, 0, sizeof(rtensor) * T_COUNT);
     size_t data_start = MAT_HDR + tbytes + 4;
     int pd = -1;            /* dtype shared by the plane tensors */
@@ -309,9 +308,9 @@ int nbtf_material_load_mem(const void *buf, size_t len, nbtf_material **out) {
         goto done;
     nbtf_material_layout_get(m, &lay);
     float *p = nbtf_material_params(m);
-    size_t dst[T_COUNT] = { lay.uplane, lay.hplane, lay.oplane, lay.omlp, lay.adapter, 0, lay.tplane };
-    for (int k = 0; k < T_COUNT; k++)
-        if (k != T_DECODER && rt[k].seen && (rc = read_tensor(b, &rt[k], tnames[k], p + dst[k])) != NBTF_OK) goto done;
+    size_t dst[T_COUNT] = { lay.uplane, lay.hplane, lay.oplane, lay.omlp, lay.adapter, 0 };
+    for (int k = 0; k < T_DECODER; k++)
+        if (rt[k].seen && (rc = read_tensor(b, &rt[k], tnames[k], p + dst[k])) != NBTF_OK) goto done;
     nb_material_set_hash(m, info.decoder_hash);
     if (info.has_decoder) {
         if ((dp = nb_malloc_array(rt[T_DECODER].count, sizeof(float))) == NULL) {

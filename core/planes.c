@@ -22,6 +22,8 @@
  * fractions. value = (1-ty)((1-tx) a00 + tx a10) + ty((1-tx) a01 + tx a11) */
 typedef struct { u32 i00, i10, i01, i11; float tx, ty; } btap;
 
+_Static_assert(NBTF_DEC_IN == 2 * NBTF_PLANE_F + 2, "decoder input = U + H features + d.xy");
+
 #define OH NBTF_OMLP_HID
 #define OI NBTF_OMLP_IN
 /* offset MLP parameter offsets within its block */
@@ -44,7 +46,6 @@ struct nbtf_mat_batch {
     float *oh1, *oh2;           /* (N,32) offset MLP hidden outputs */
     float *sxy;                 /* (N,2)  du'/d(-depth): wo.xy / max(wo.z,eps) / (W,H) */
     float *uvp;                 /* (N,2)  u' (wrapped) of each query */
-    float *hxy;                 /* (N,2)  h' = h.xy - tilt(u'): the H-plane lookup point */
     float *ddep;                /* (N)    d depth / d mlp output (tanh bound) */
     float *z, *dzp;             /* (N,3)  decoder output and dL/dz' from the loss */
     float *dpos;                /* (N,2)  dL/du' from the adapter (filled in adapt_bwd) */
@@ -59,7 +60,7 @@ void nbtf_mat_batch_free(nbtf_mat_batch *b) {
     if (!b) return;
     nb_free(b->mid); nb_free(b->ut); nb_free(b->ht); nb_free(b->ot);
     nb_free(b->below); nb_free(b->has_ofs); nb_free(b->inp); nb_free(b->oin);
-    nb_free(b->oh1); nb_free(b->oh2); nb_free(b->sxy); nb_free(b->uvp); nb_free(b->hxy); nb_free(b->ddep); nb_free(b->z);
+    nb_free(b->oh1); nb_free(b->oh2); nb_free(b->sxy); nb_free(b->uvp); nb_free(b->ddep); nb_free(b->z);
     nb_free(b->dzp); nb_free(b->dpos); nb_free(b->dmlp); nb_free(b->mats); nb_free(b->wt);
     nb_free(b);
 }
@@ -86,13 +87,12 @@ int nbtf_mat_batch_new(size_t max_n, nbtf_mat_batch **out) {
     b->inp = nb_malloc_array(max_n, NBTF_DEC_IN * sizeof(float));
     b->sxy = nb_malloc_array(max_n, 2 * sizeof(float));
     b->uvp = nb_malloc_array(max_n, 2 * sizeof(float));
-    b->hxy = nb_malloc_array(max_n, 2 * sizeof(float));
     b->ddep = nb_malloc_array(max_n, sizeof(float));
     b->z = nb_malloc_array(max_n, 3 * sizeof(float));
     b->dzp = nb_malloc_array(max_n, 3 * sizeof(float));
     b->dpos = nb_malloc_array(max_n, 2 * sizeof(float));
     if (!b->mid || !b->ut || !b->ht || !b->ot || !b->below || !b->has_ofs || !b->inp ||
-        !b->sxy || !b->uvp || !b->hxy || !b->ddep || !b->z || !b->dzp || !b->dpos) rc = NBTF_NOMEM;
+        !b->sxy || !b->uvp || !b->ddep || !b->z || !b->dzp || !b->dpos) rc = NBTF_NOMEM;
 done:
     if (rc == NBTF_OK) *out = b; else nbtf_mat_batch_free(b);
     return rc == NBTF_NOMEM ? nb_err(rc, "batch of %zu queries", max_n) : rc;
@@ -309,30 +309,11 @@ int nbtf_mat_batch_fwd(nbtf_mat_batch *b, const nbtf_material *const *mats,
         b->uvp[2 * n] = nbtf_wrap01(u);
         b->uvp[2 * n + 1] = nbtf_wrap01(v);
         b->ut[n] = tap_wrap2(u, v, W, H);
-        float hx = h[0], hy = h[1];
-        if (lay.n_tplane) {
-            /* the tilt moves this texel's lobe over the shared H-plane,
-             * as a bumped normal moves it for a microfacet surface */
-            float tl[NBTF_TILT_F];
-            gather(p + lay.tplane, b->ut[n], NBTF_TILT_F, tl);
-            hx -= tl[0];
-            hy -= tl[1];
-        }
-        b->hxy[2 * n] = hx;
-        b->hxy[2 * n + 1] = hy;
-        b->ht[n] = tap_clamp2(hx, hy, NBTF_HPLANE_RES);
+        b->ht[n] = tap_clamp2(h[0], h[1], NBTF_HPLANE_RES);
         gather(p + lay.uplane, b->ut[n], NBTF_PLANE_F, in);
         gather(p + lay.hplane, b->ht[n], NBTF_PLANE_F, in + NBTF_PLANE_F);
         in[2 * NBTF_PLANE_F] = d[0];
         in[2 * NBTF_PLANE_F + 1] = d[1];
-#if NBTF_DEC_IN >= 2 * NBTF_PLANE_F + 6
-        {   /* EXPERIMENT: raw light and view directions */
-            float a = qn[2], bb = qn[3], c = qn[4], e = sqrtf(a*a + bb*bb + c*c);
-            in[2 * NBTF_PLANE_F + 2] = a / e; in[2 * NBTF_PLANE_F + 3] = bb / e;
-            a = qn[5]; bb = qn[6]; c = qn[7]; e = sqrtf(a*a + bb*bb + c*c);
-            in[2 * NBTF_PLANE_F + 4] = a / e; in[2 * NBTF_PLANE_F + 5] = bb / e;
-        }
-#endif
     }
     if (bad != SIZE_MAX) {
         /* Redo the failing query on this thread: the detail is per thread. */
@@ -423,25 +404,6 @@ void nbtf_mat_batch_adapt_bwd(nbtf_mat_batch *b, size_t n0, size_t nb,
     }
 }
 
-/* dL/dh' (2) of query n: the H-plane share of dL/dinp through the bilinear
- * lookup's slope; 0 on an axis where h' lies in the clamped border. */
-static void hpos_grad(const nbtf_mat_batch *b, size_t n, const float *dinp, float g[2]) {
-    const nbtf_material *mt = b->mats[b->mid[n]];
-    nbtf_material_layout lay;
-    float hx[NBTF_PLANE_F], hy[NBTF_PLANE_F];
-    const float R = (float)NBTF_HPLANE_RES, lo = -1.0f + 1.0f / R, hi = 1.0f - 1.0f / R;
-    nbtf_material_layout_get(mt, &lay);
-    gather_dt(nbtf_material_params_const(mt) + lay.hplane, b->ht[n], NBTF_PLANE_F, hx, hy);
-    g[0] = g[1] = 0;
-    for (int k = 0; k < NBTF_PLANE_F; k++) {
-        g[0] += dinp[n * NBTF_DEC_IN + NBTF_PLANE_F + k] * hx[k];
-        g[1] += dinp[n * NBTF_DEC_IN + NBTF_PLANE_F + k] * hy[k];
-    }
-    float x = b->hxy[2 * n], y = b->hxy[2 * n + 1];
-    g[0] = x >= lo && x <= hi ? g[0] * 0.5f * R : 0.0f;
-    g[1] = y >= lo && y <= hi ? g[1] * 0.5f * R : 0.0f;
-}
-
 /* Offset chain of query n: dL/du' (U-plane and adapter shares) -> dL/ddepth
  * -> MLP weights (dw) and the offset feature (dfeat, 6). */
 static void offset_bwd(const nbtf_mat_batch *b, size_t n, const float *dinp,
@@ -458,14 +420,6 @@ static void offset_bwd(const nbtf_mat_batch *b, size_t n, const float *dinp,
             gx += dinp[n * NBTF_DEC_IN + k] * ux[k];
             gy += dinp[n * NBTF_DEC_IN + k] * uy[k];
         }
-    if (dinp && lay.n_tplane) {
-        /* the tilt is read at u' as well: h' = h - tilt(u') */
-        float tx[NBTF_TILT_F], ty[NBTF_TILT_F], gh[2];
-        gather_dt(p + lay.tplane, b->ut[n], NBTF_TILT_F, tx, ty);
-        hpos_grad(b, n, dinp, gh);
-        gx -= gh[0] * tx[0] + gh[1] * tx[1];
-        gy -= gh[0] * ty[0] + gh[1] * ty[1];
-    }
     float du = gx * (float)nbtf_material_width(mt) + b->dpos[2 * n];
     float dv = gy * (float)nbtf_material_height(mt) + b->dpos[2 * n + 1];
     float gdepth = -(du * b->sxy[2 * n] + dv * b->sxy[2 * n + 1]) * b->ddep[n];
@@ -477,7 +431,7 @@ static void offset_bwd(const nbtf_mat_batch *b, size_t n, const float *dinp,
 int nbtf_mat_batch_bwd(nbtf_mat_batch *b, float *const *grads, const float *dinp,
                        unsigned what) {
     size_t N = b->n;
-    if ((what & (NBTF_GRAD_UPLANE | NBTF_GRAD_HPLANE | NBTF_GRAD_TILT)) && !dinp)
+    if ((what & (NBTF_GRAD_UPLANE | NBTF_GRAD_HPLANE)) && !dinp)
         return nb_err(NBTF_MISUSE, "plane gradients need dL/dinp");
     int want_ofs = (what & NBTF_GRAD_OFFSET) && b->oin;
     if (want_ofs) {
@@ -531,13 +485,6 @@ int nbtf_mat_batch_bwd(nbtf_mat_batch *b, float *const *grads, const float *dinp
             scatter(g + lay.uplane, b->ut[n], NBTF_PLANE_F, dinp + n * NBTF_DEC_IN);
         if (what & NBTF_GRAD_HPLANE)
             scatter(g + lay.hplane, b->ht[n], NBTF_PLANE_F, dinp + n * NBTF_DEC_IN + NBTF_PLANE_F);
-        if ((what & NBTF_GRAD_TILT) && lay.n_tplane) {
-            float gh[2];
-            hpos_grad(b, n, dinp, gh);
-            gh[0] = -gh[0];
-            gh[1] = -gh[1];
-            scatter(g + lay.tplane, b->ut[n], NBTF_TILT_F, gh);
-        }
         if (what & NBTF_GRAD_ADAPTER) {
             float dA[NBTF_ADAPTER_F];
             const float *zn = b->z + 3 * n, *gn = b->dzp + 3 * n;

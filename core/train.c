@@ -304,7 +304,7 @@ static int train_step(nbtf_trainer *t, uint64_t total, double *loss) {
         nbtf_material_layout_get(mats[k], &lay);
         memset(grads[k], 0, lay.n * sizeof(float));
     }
-    rc = nbtf_mat_batch_bwd(t->batch, grads, t->dinp, NBTF_GRAD_UPLANE | NBTF_GRAD_HPLANE | NBTF_GRAD_TILT);
+    rc = nbtf_mat_batch_bwd(t->batch, grads, t->dinp, NBTF_GRAD_UPLANE | NBTF_GRAD_HPLANE);
     if (rc != NBTF_OK) return rc;
 
     nbtf_adam_step(t->adam, nbtf_decoder_params(t->dec), t->dgrad,

@@ -32,7 +32,6 @@ static void rand_material(nbtf_material *m, float ofs_scale) {
     for (size_t i = 0; i < l.n_uplane; i++) p[l.uplane + i] = rndpm(1);
     for (size_t i = 0; i < l.n_hplane; i++) p[l.hplane + i] = rndpm(1);
     for (size_t i = 0; i < l.n_adapter; i++) p[l.adapter + i] = rndpm(1);
-    for (size_t i = 0; i < l.n_tplane; i++) p[l.tplane + i] = rndpm(0.2f);
     for (size_t i = 0; i < l.n_oplane; i++) p[l.oplane + i] = rndpm(1);
     /* Offset MLP kept away from its lrelu kinks (finite differences cannot
      * cross one): hidden biases +-3, small weights, so every unit stays on
