@@ -198,6 +198,33 @@ static void eval_point(const nbtf_synth *s, float u, float v, const float wi[3],
 }
 
 void nbtf_synth_set_filter(nbtf_synth *s, enum nbtf_synth_filter f) { s->filter = (int)f; }
+void nbtf_synth_set_positions(nbtf_synth *s, enum nbtf_synth_positions p) { s->positions = (int)p; }
+
+void nbtf_synth_set_directions(nbtf_synth *s, enum nbtf_synth_directions d) {
+    s->directions = (int)d;
+    if (d == NBTF_SYNTH_DIRS_UBO151) {
+        float tp[151 * 2];
+        nbtf_ubo_std_dirs(tp);
+        for (int i = 0; i < 151; i++) {
+            float st = sinf(tp[2 * i]);
+            s->ubo[3 * i] = st * cosf(tp[2 * i + 1]);
+            s->ubo[3 * i + 1] = st * sinf(tp[2 * i + 1]);
+            s->ubo[3 * i + 2] = cosf(tp[2 * i]);
+        }
+    }
+}
+
+int nbtf_synth_directions_parse(const char *name, enum nbtf_synth_directions *out) {
+    if (name && !strcmp(name, "uniform")) { *out = NBTF_SYNTH_DIRS_UNIFORM; return NBTF_OK; }
+    if (name && !strcmp(name, "ubo151")) { *out = NBTF_SYNTH_DIRS_UBO151; return NBTF_OK; }
+    return nb_err(NBTF_INVALID, "unknown sample directions '%s' (uniform or ubo151)", name ? name : "");
+}
+
+int nbtf_synth_positions_parse(const char *name, enum nbtf_synth_positions *out) {
+    if (name && !strcmp(name, "random")) { *out = NBTF_SYNTH_POS_RANDOM; return NBTF_OK; }
+    if (name && !strcmp(name, "centre")) { *out = NBTF_SYNTH_POS_CENTRE; return NBTF_OK; }
+    return nb_err(NBTF_INVALID, "unknown sample positions '%s' (random or centre)", name ? name : "");
+}
 
 int nbtf_synth_filter_parse(const char *name, enum nbtf_synth_filter *out) {
     if (name && !strcmp(name, "bilinear")) { *out = NBTF_SYNTH_FILTER_BILINEAR; return NBTF_OK; }
@@ -266,10 +293,18 @@ void nbtf_synth_samples_range(const nbtf_synth *s, int spt, uint64_t seed,
             u64 h = nb_hash3(seed, (u64)t, (u64)j);
             float r[6];
             for (int c = 0; c < 6; c++) r[c] = nb_u01(nb_mix64(h + 0x9e3779b97f4a7c15ULL * (u64)(c + 1)));
-            o[0] = in_texel(x, r[0], res);
-            o[1] = in_texel(y, r[1], res);
-            hemi(r[2], r[3], o + 2);
-            hemi(r[4], r[5], o + 5);
+            int c = s->positions == NBTF_SYNTH_POS_CENTRE;
+            o[0] = in_texel(x, c ? 0.5f : r[0], res);
+            o[1] = in_texel(y, c ? 0.5f : r[1], res);
+            if (s->directions == NBTF_SYNTH_DIRS_UBO151) {
+                size_t pr = spt >= 151 * 151 ? (size_t)j % (151 * 151)
+                                             : (size_t)(nb_mix64(h ^ 0x75626f31ull) % (151 * 151));
+                memcpy(o + 2, s->ubo + 3 * (pr / 151), 3 * sizeof(float));
+                memcpy(o + 5, s->ubo + 3 * (pr % 151), 3 * sizeof(float));
+            } else {
+                hemi(r[2], r[3], o + 2);
+                hemi(r[4], r[5], o + 5);
+            }
             eval_one(s, o, o + 8);
         }
     }

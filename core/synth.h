@@ -58,6 +58,27 @@ void nbtf_synth_set_filter(nbtf_synth *s, enum nbtf_synth_filter f);
 int  nbtf_synth_filter_parse(const char *name, enum nbtf_synth_filter *out);
 size_t nbtf_synth_family(const nbtf_synth *s);          /* family index */
 
+/* Where sample records lie inside their texel (nbtf_synth_samples):
+ * RANDOM (the default): u, v uniform inside the texel.
+ * CENTRE: every record of a texel at its centre, as a measured BTF gives
+ *   one value per pixel and direction pair; with the bilinear filter a
+ *   record is then exactly one texel's reflectance, never a blend of four
+ *   neighbours' lobes that no single texel's features can represent. */
+enum nbtf_synth_positions { NBTF_SYNTH_POS_RANDOM = 0, NBTF_SYNTH_POS_CENTRE = 1 };
+void nbtf_synth_set_positions(nbtf_synth *s, enum nbtf_synth_positions p);
+int  nbtf_synth_positions_parse(const char *name, enum nbtf_synth_positions *out);
+
+/* Which (wi, wo) pairs sample records carry:
+ * UNIFORM (the default): both uniform over the hemisphere (solid angle).
+ * UBO151: pairs of the 151 standard UBO directions (theta <= 75 deg), the
+ *   22,801 (light, view) pairs a Bonn UBO2014 BTF measures: with spt >=
+ *   22801 every pair in order (light-major), fewer: spt pairs drawn
+ *   uniformly. The tabulation the PCA baseline factors (nbtf compare --pca)
+ *   is exactly this set at texel centres. */
+enum nbtf_synth_directions { NBTF_SYNTH_DIRS_UNIFORM = 0, NBTF_SYNTH_DIRS_UBO151 = 1 };
+void nbtf_synth_set_directions(nbtf_synth *s, enum nbtf_synth_directions d);
+int  nbtf_synth_directions_parse(const char *name, enum nbtf_synth_directions *out);
+
 /* rho for N queries q (N,8) = [u, v, wi.xyz, wo.xyz] -> rgb (N,3): linear
  * HDR, cosine excluded, 0 below the horizon, finite. Thread-safe.
  * u, v wrap (any finite value; the patterns have period 1, so the texture

@@ -166,6 +166,9 @@ struct nbtf_synth {
     u64 seed;
     int res;
     int filter;             /* enum nbtf_synth_filter */
+    int positions;          /* enum nbtf_synth_positions */
+    int directions;         /* enum nbtf_synth_directions */
+    float ubo[151 * 3];     /* the UBO standard directions, unit vectors */
     u32 ns;                 /* noise seed */
     nb_synth_par p;
     nb_hfield hf;           /* heightfield families only */

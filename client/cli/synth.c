@@ -35,6 +35,10 @@ static void usage(FILE *f) {
         "  -o FILE         write the NBS1 sample set\n"
         "  --filter F      spatial filter: bilinear (default; res x res texels of detail, like\n"
         "                  a measured BTF) or point (sub-texel procedural detail)\n"
+        "  --positions P   where records lie in their texel: random (default) or centre\n"
+        "                  (one value per texel and direction pair, as a measured BTF)\n"
+        "  --directions D  (wi, wo) pairs: uniform (default) over the hemisphere, or ubo151:\n"
+        "                  the 151 x 151 UBO2014 pairs (all of them in order when --spt >= 22801)\n"
         "  --views P       contact sheet: P.exr + P.png (P a directory: P/FAMILY_views.*)\n"
         "  --capture N     N rectified flash photos + capture.json + truth.nbs into --out\n"
         "  --cameras FILE  lines 'cx cy cz [lx ly lz]' in cm (default: a spiral, theta\n"
@@ -324,6 +328,8 @@ int cmd_synth(int argc, char **argv) {
     float size_cm = 6.848f, inten = 2500.0f;
     int quiet = 0, ret = 0, rc;
     enum nbtf_synth_filter filter = NBTF_SYNTH_FILTER_BILINEAR;
+    enum nbtf_synth_positions positions = NBTF_SYNTH_POS_RANDOM;
+    enum nbtf_synth_directions directions = NBTF_SYNTH_DIRS_UNIFORM;
     nbtf_synth *s = NULL;
     for (int i = 1; i < argc; i++) {
         const char *a = argv[i];
@@ -337,6 +343,10 @@ int cmd_synth(int argc, char **argv) {
         else if (!strcmp(a, "--quiet")) quiet = 1;
         else if (!strcmp(a, "--filter") && more) {
             if (nbtf_synth_filter_parse(argv[++i], &filter) != NBTF_OK) goto bad;
+        } else if (!strcmp(a, "--positions") && more) {
+            if (nbtf_synth_positions_parse(argv[++i], &positions) != NBTF_OK) goto bad;
+        } else if (!strcmp(a, "--directions") && more) {
+            if (nbtf_synth_directions_parse(argv[++i], &directions) != NBTF_OK) goto bad;
         } else if (!strcmp(a, "--res") && more) {
             if (!parse_long(argv[++i], 1, 65536, &res)) goto bad;
         } else if (!strcmp(a, "--spt") && more) {
@@ -380,8 +390,11 @@ bad:
         fprintf(stderr, "nbtf synth: %s: %s\n", cap_dir, strerror(errno));
         return 1;
     }
-    if ((rc = nbtf_synth_new(fam, (uint64_t)seed, (int)res, &s)) == NBTF_OK)
+    if ((rc = nbtf_synth_new(fam, (uint64_t)seed, (int)res, &s)) == NBTF_OK) {
         nbtf_synth_set_filter(s, filter);
+        nbtf_synth_set_positions(s, positions);
+        nbtf_synth_set_directions(s, directions);
+    }
     if (rc != NBTF_OK)
         return cli_fail("synth", fam, rc);
     /* The sample stream is derived from the material seed, not equal to

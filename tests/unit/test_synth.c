@@ -531,8 +531,108 @@ static void test_filter(const char *name) {
     nbtf_synth_free(p);
 }
 
+/* Centre positions: every record of texel t lies at t's centre, its value
+ * is the reference there, and the directions are the random set's (only
+ * the position draw changes). */
+static void test_positions(void) {
+    enum nbtf_synth_positions ps;
+    CHECK_RC(nbtf_synth_positions_parse("centre", &ps), NBTF_OK);
+    CHECK(ps == NBTF_SYNTH_POS_CENTRE);
+    CHECK_RC(nbtf_synth_positions_parse("random", &ps), NBTF_OK);
+    CHECK(ps == NBTF_SYNTH_POS_RANDOM);
+    CHECK_RC(nbtf_synth_positions_parse("center", &ps), NBTF_INVALID);
+    CHECK_RC(nbtf_synth_positions_parse(NULL, &ps), NBTF_INVALID);
+    const int res = 8, spt = 6;
+    nbtf_synth *c = NULL, *r = NULL;
+    CHECK_RC(nbtf_synth_new("ggx_dielectric", 5, res, &c), NBTF_OK);
+    CHECK_RC(nbtf_synth_new("ggx_dielectric", 5, res, &r), NBTF_OK);
+    if (!c || !r) { nbtf_synth_free(c); nbtf_synth_free(r); return; }
+    nbtf_synth_set_positions(c, NBTF_SYNTH_POS_CENTRE);
+    size_t n = (size_t)res * res * spt;
+    float *rc = malloc(n * 11 * sizeof(float)), *rr = malloc(n * 11 * sizeof(float));
+    if (!rc || !rr) { free(rc); free(rr); nbtf_synth_free(c); nbtf_synth_free(r); return; }
+    nbtf_synth_samples(c, spt, 77, rc);
+    nbtf_synth_samples(r, spt, 77, rr);
+    int off = 0, moved = 0;
+    for (size_t k = 0; k < n; k++) {
+        const float *a = rc + k * 11, *b = rr + k * 11;
+        size_t t = k / spt;
+        float u = ((float)(t % res) + 0.5f) / res, v = ((float)(t / res) + 0.5f) / res;
+        off += a[0] != u || a[1] != v;
+        moved += b[0] != u || b[1] != v;
+        for (int j = 2; j < 8; j++) off += a[j] != b[j];
+        float ref[3];
+        eval1(c, u, v, a + 2, a + 5, ref);
+        for (int j = 0; j < 3; j++) CHECK_NEAR(a[8 + j], ref[j], 1e-6, 1e-5);
+    }
+    CHECK(off == 0);
+    CHECK(moved > (int)n / 2);          /* the default really is random */
+    free(rc); free(rr);
+    nbtf_synth_free(c);
+    nbtf_synth_free(r);
+}
+
+/* UBO151 directions: with spt = 22801 a texel's records are every pair of
+ * the 151 standard directions, light-major; with fewer, each record's pair
+ * is still one of them; the values are the reference's. */
+static void test_ubo_directions(void) {
+    enum nbtf_synth_directions dd;
+    CHECK_RC(nbtf_synth_directions_parse("ubo151", &dd), NBTF_OK);
+    CHECK(dd == NBTF_SYNTH_DIRS_UBO151);
+    CHECK_RC(nbtf_synth_directions_parse("uniform", &dd), NBTF_OK);
+    CHECK(dd == NBTF_SYNTH_DIRS_UNIFORM);
+    CHECK_RC(nbtf_synth_directions_parse("ubo", &dd), NBTF_INVALID);
+    float tp[151 * 2], std[151 * 3];
+    CHECK(nbtf_ubo_std_dirs(tp) == 151);
+    nbtf_ubo_std_dirs(tp);
+    for (int i = 0; i < 151; i++) {
+        std[3 * i] = (float)(sin(tp[2 * i]) * cos(tp[2 * i + 1]));
+        std[3 * i + 1] = (float)(sin(tp[2 * i]) * sin(tp[2 * i + 1]));
+        std[3 * i + 2] = (float)cos(tp[2 * i]);
+    }
+    nbtf_synth *s = NULL;
+    CHECK_RC(nbtf_synth_new("velvet", 9, 4, &s), NBTF_OK);
+    if (!s) return;
+    nbtf_synth_set_directions(s, NBTF_SYNTH_DIRS_UBO151);
+    nbtf_synth_set_positions(s, NBTF_SYNTH_POS_CENTRE);
+    const int all = 151 * 151;
+    float *r = malloc((size_t)2 * all * 11 * sizeof(float));
+    if (!r) { nbtf_synth_free(s); return; }
+    nbtf_synth_samples_range(s, all, 3, 5, 2, r);          /* texels 5 and 6 */
+    int bad = 0;
+    for (int k = 0; k < 2 * all; k++) {
+        const float *o = r + (size_t)k * 11;
+        int j = k % all, li = j / 151, vi = j % 151;
+        for (int c = 0; c < 3; c++)
+            bad += fabsf(o[2 + c] - std[3 * li + c]) > 1e-6f || fabsf(o[5 + c] - std[3 * vi + c]) > 1e-6f;
+    }
+    CHECK(bad == 0);
+    float ref[3];
+    eval1(s, r[0], r[1], r + 2, r + 5, ref);
+    for (int c = 0; c < 3; c++) CHECK_NEAR(r[8 + c], ref[c], 1e-6, 1e-5);
+    /* 64 records per texel: each pair a standard one, not all the same */
+    nbtf_synth_samples_range(s, 64, 3, 0, 2, r);
+    int off = 0, distinct = 0;
+    for (int k = 0; k < 128; k++) {
+        const float *o = r + (size_t)k * 11;
+        int hit_i = 0, hit_o = 0;
+        for (int i = 0; i < 151; i++) {
+            hit_i |= fabsf(o[2] - std[3 * i]) < 1e-6f && fabsf(o[3] - std[3 * i + 1]) < 1e-6f && fabsf(o[4] - std[3 * i + 2]) < 1e-6f;
+            hit_o |= fabsf(o[5] - std[3 * i]) < 1e-6f && fabsf(o[6] - std[3 * i + 1]) < 1e-6f && fabsf(o[7] - std[3 * i + 2]) < 1e-6f;
+        }
+        off += !hit_i || !hit_o;
+        distinct += k > 0 && (o[2] != r[2] || o[5] != r[5]);
+    }
+    CHECK(off == 0);
+    CHECK(distinct > 100);
+    free(r);
+    nbtf_synth_free(s);
+}
+
 int main(void) {
     nbtf_init();
+    test_positions();
+    test_ubo_directions();
     test_table();
     for (size_t i = 0; i < nbtf_synth_family_count(); i++) {
         nbtf_synth *s = NULL;
