@@ -94,16 +94,9 @@ double nbtf_tier_flops(enum nbtf_tier t) {
     return f;
 }
 
-/* splitmix64: tiny, seedable, and the same sequence everywhere. */
-static u64 rng_next(u64 *s) {
-    u64 z = (*s += 0x9e3779b97f4a7c15ull);
-    z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ull;
-    z = (z ^ (z >> 27)) * 0x94d049bb133111ebull;
-    return z ^ (z >> 31);
-}
-
+/* splitmix64 (nb_int.h): tiny, seedable, and the same sequence everywhere. */
 static float rng_sym(u64 *s) {                  /* uniform in [-1, 1) */
-    return (float)((double)(rng_next(s) >> 40) * (1.0 / 8388608.0) - 1.0);
+    return (float)((double)(nb_splitmix_next(s) >> 40) * (1.0 / 8388608.0) - 1.0);
 }
 
 static int alloc(enum nbtf_tier tier, nbtf_decoder **out) {

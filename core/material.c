@@ -44,15 +44,8 @@ static void layout_make(int W, int H, int ofs, nbtf_material_layout *l) {
     l->n_planes = l->adapter;
 }
 
-static uint64_t splitmix(uint64_t *s) {
-    uint64_t z = (*s += 0x9e3779b97f4a7c15ull);
-    z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ull;
-    z = (z ^ (z >> 27)) * 0x94d049bb133111ebull;
-    return z ^ (z >> 31);
-}
-
 static float uniform_pm1(uint64_t *s) {     /* [-1, 1) */
-    return (float)((double)(splitmix(s) >> 11) * (2.0 / 9007199254740992.0) - 1.0);
+    return (float)((double)(nb_splitmix_next(s) >> 11) * (2.0 / 9007199254740992.0) - 1.0);
 }
 
 static void grey_adapter(float *a, size_t T) {

@@ -43,6 +43,8 @@ static inline u64 nb_mix64(u64 z) {
     return z ^ (z >> 31);
 }
 static inline u64 nb_splitmix64(u64 z) { return nb_mix64(z + 0x9e3779b97f4a7c15ull); }
+/* the generator form: advances the state *s, returns the next value */
+static inline u64 nb_splitmix_next(u64 *s) { return nb_mix64(*s += 0x9e3779b97f4a7c15ull); }
 
 /* Per-value weight of the fitting and training loss w * (z' - t)^2, t =
  * log1p(y) the target in the decoder's log space. With

@@ -25,10 +25,7 @@ static inline u64 nb_hash3(u64 a, u64 b, u64 c) {
 static inline float nb_u01(u64 h) { return (float)(h >> 40) * (1.0f / 16777216.0f); }
 
 typedef struct { u64 s; } nb_rng;       /* sequential stream for parameter draws */
-static inline u64 nb_rng_next(nb_rng *r) {
-    r->s += 0x9e3779b97f4a7c15ULL;
-    return nb_mix64(r->s);
-}
+static inline u64 nb_rng_next(nb_rng *r) { return nb_splitmix_next(&r->s); }
 static inline float nb_rng_f(nb_rng *r) { return nb_u01(nb_rng_next(r)); }
 static inline float nb_rng_in(nb_rng *r, float a, float b) { return a + (b - a) * nb_rng_f(r); }
 static inline int   nb_rng_int(nb_rng *r, int a, int b) {   /* [a, b] */

@@ -42,13 +42,7 @@ struct nbtf_trainer {
     uint32_t *mid;
 };
 
-static uint64_t splitmix(uint64_t *s) {
-    uint64_t z = (*s += 0x9e3779b97f4a7c15ull);
-    z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ull;
-    z = (z ^ (z >> 27)) * 0x94d049bb133111ebull;
-    return z ^ (z >> 31);
-}
-static uint64_t rand_below(uint64_t *s, uint64_t n) { return splitmix(s) % n; }
+static uint64_t rand_below(uint64_t *s, uint64_t n) { return nb_splitmix_next(s) % n; }
 
 static double now_s(void) {
     struct timespec ts;
