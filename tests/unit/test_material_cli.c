@@ -63,6 +63,21 @@ int main(void) {
     nbtf_init();
 
     CHECK(run("synth lambert --res 16 --spt 32 --seed 3 -o s.nbs --quiet > /dev/null 2>&1", 0, 0) == 0);
+    /* measured-BTF layout: texel centres, the UBO pairs light-major */
+    CHECK(run("synth velvet --res 2 --spt 22801 --positions centre --directions ubo151 -o g.nbs --quiet", 0, 0) == 0);
+    {
+        char path[128];
+        float r[2][11];
+        snprintf(path, sizeof path, "%s/g.nbs", dir);
+        FILE *f = fopen(path, "rb");
+        CHECK(f && fseek(f, 32, SEEK_SET) == 0 && fread(r, sizeof r, 1, f) == 1);
+        if (f) fclose(f);
+        CHECK(r[0][0] == 0.25f && r[0][1] == 0.25f && r[1][0] == 0.25f && r[1][1] == 0.25f);
+        CHECK(r[0][4] == 1.0f && r[0][7] == 1.0f);           /* (0, 0): both at the pole */
+        CHECK(r[1][4] == 1.0f && fabsf(r[1][7] - cosf(11.0f * 3.14159265f / 180)) < 1e-6f);
+    }
+    CHECK(run("synth velvet --res 2 --positions middle -o x.nbs 2> /dev/null", 0, 0) == 2);
+    CHECK(run("synth velvet --res 2 --directions ubo -o x.nbs 2> /dev/null", 0, 0) == 2);
     CHECK(run("compress s.nbs -o m.nbtf --decoder random:small --epochs 2 --epochs-adapter 2 --quiet", 0, 0) == 0);
     CHECK(run("info m.nbtf > info.json", 0, 0) == 0);
     CHECK(file_has("info.json", "\"width\": 16"));

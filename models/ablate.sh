@@ -1,0 +1,87 @@
+#!/bin/sh
+# Ablations of the biplane representation (issue 5): is the gap to the
+# per-texel PCA baseline a matter of training, data or architecture?
+#
+# Every variant trains a small-tier decoder for the same short schedule on
+# the same corpus subset (seed 1 of each corpus family: 15 materials,
+# 64 x 64 texels, 256 samples per texel, from `make models`), then
+# compresses and scores the same validation materials (seed 101, 32 x 32,
+# 100 samples per texel, never in the corpus). Only one thing changes per
+# variant, so the differences are the variant's:
+#
+#   base     the shipped architecture
+#   hres40   H-plane 40 x 40 instead of 20 x 20        (-DNBTF_HPLANE_RES=40)
+#   feat12   12 features per U- and H-plane texel, not 6 (-DNBTF_PLANE_F=12)
+#   centre   base decoder; validation records at texel centres, as a
+#            measured BTF has them (`nbtf synth --positions centre`)
+#   spt1000  base decoder; 1000 validation records per texel, not 100
+#   ubo2000  base decoder; 2000 records per texel at texel centres on the
+#            UBO2014 151 x 151 direction pairs (the PCA's own tabulation grid)
+#
+# Build-time variants are built into build/ablate-NAME (make XDEFS=...);
+# their files are not readable by the default build (FORMATS.md records
+# the feature count and H-plane side). Writes one JSON line per variant
+# and family to $OUT/results.jsonl and prints the table
+# (summarize_ablation.py). About 10 minutes on 2 cores.
+#
+#   sh models/ablate.sh                 # all variants
+#   VARIANTS="base hres40" sh models/ablate.sh
+set -e
+VARIANTS=${VARIANTS:-"base hres40 feat12 centre spt1000 ubo2000"}
+FAMILIES=${FAMILIES:-"lambert ggx_dielectric ggx_conductor brushed_metal velvet bricks stones knit leather"}
+STEPS=${STEPS:-3000}
+THREADS=${THREADS:-2}
+OUT=${OUT:-build/models/ablate}
+CORPUS_ALL=${CORPUS_ALL:-build/models/corpus-bilinear-64-256}
+PY=/usr/bin/python3
+mkdir -p "$OUT/corpus" "$OUT/val"
+[ -x build/release/bin/nbtf ] || make -j"$THREADS" >/dev/null
+NBTF=build/release/bin/nbtf
+if [ ! -s "$CORPUS_ALL/bricks-1.nbs" ]; then
+    echo "ablate: $CORPUS_ALL has no seed-1 corpus; run make models (or sh models/make_models.sh)" >&2
+    exit 1
+fi
+for f in "$CORPUS_ALL"/*-1.nbs; do ln -sf "$(cd "$(dirname "$f")" && pwd)/$(basename "$f")" "$OUT/corpus/"; done
+
+res="$OUT/results.jsonl"
+: > "$res"
+for v in $VARIANTS; do
+    bin=$NBTF; xdefs=""; dec=base; vopt=""; spt=100
+    case $v in
+        base) ;;
+        hres40) xdefs="-DNBTF_HPLANE_RES=40"; dec=$v ;;
+        feat12) xdefs="-DNBTF_PLANE_F=12 -DNBTF_DEC_IN=26"; dec=$v ;;
+        centre) vopt="--positions centre" ;;
+        spt1000) spt=1000 ;;
+        ubo2000) vopt="--positions centre --directions ubo151"; spt=2000 ;;
+        *) echo "ablate: unknown variant $v" >&2; exit 2 ;;
+    esac
+    if [ -n "$xdefs" ]; then
+        make -j"$THREADS" BUILD="build/ablate-$v" XDEFS="$xdefs" "build/ablate-$v/bin/nbtf" >/dev/null
+        bin="build/ablate-$v/bin/nbtf"
+    fi
+    d="$OUT/dec-$dec.nbd"
+    if [ ! -s "$d" ]; then
+        echo "ablate: training $dec ($STEPS steps, small tier)"
+        rm -f "$OUT/ck-$dec.ckpt" "$OUT/log-$dec.csv"
+        $bin train --corpus "$OUT/corpus" -o "$d" --tier small --steps "$STEPS" --loss-eps 0.3 \
+            --threads "$THREADS" --checkpoint "$OUT/ck-$dec.ckpt" --log "$OUT/log-$dec.csv" --every 500 \
+            > "$OUT/train-$dec.log" 2>&1
+    fi
+    held=$(tail -1 "$OUT/log-$dec.csv" | cut -d, -f4)
+    for fam in $FAMILIES; do
+        tag=$(printf '%s' "$vopt" | tr -d ' -')
+        s="$OUT/val/$fam-101-32-$spt$tag.nbs"
+        [ -s "$s" ] || $NBTF synth "$fam" --res 32 --spt "$spt" --seed 101 $vopt -o "$s" --quiet
+        m="$OUT/val/$fam-$v.nbtf"
+        $bin compress "$s" -o "$m" --decoder "$d" --epochs 4 --threads "$THREADS" --quiet
+        $bin compare "$m" --synth "$fam:101" --decoder "$d" | $PY -c '
+import json, sys
+c = json.load(sys.stdin)
+print(json.dumps({"variant": sys.argv[1], "family": sys.argv[2], "holdout_loss": float(sys.argv[3]),
+                  "core": c["core"]["psnr"], "grazing": c["grazing"]["psnr"], "all": c["all"]["psnr"]}))' \
+            "$v" "$fam" "$held" >> "$res"
+    done
+    echo "ablate: $v done"
+done
+$PY models/summarize_ablation.py "$res"
