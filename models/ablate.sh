@@ -21,8 +21,8 @@
 # Build-time variants are built into build/ablate-NAME (make XDEFS=...);
 # their files are not readable by the default build (FORMATS.md records
 # the feature count and H-plane side). Writes one JSON line per variant
-# and family to $OUT/results.jsonl and prints the table
-# (summarize_ablation.py). About 10 minutes on 2 cores.
+# and family to models/ablation.jsonl and prints the table
+# (summarize_ablation.py). About 7 minutes on 2 cores.
 #
 #   sh models/ablate.sh                 # all variants
 #   VARIANTS="base hres40" sh models/ablate.sh
@@ -43,7 +43,7 @@ if [ ! -s "$CORPUS_ALL/bricks-1.nbs" ]; then
 fi
 for f in "$CORPUS_ALL"/*-1.nbs; do ln -sf "$(cd "$(dirname "$f")" && pwd)/$(basename "$f")" "$OUT/corpus/"; done
 
-res="$OUT/results.jsonl"
+res=models/ablation.jsonl
 : > "$res"
 for v in $VARIANTS; do
     bin=$NBTF; xdefs=""; dec=base; vopt=""; spt=100

@@ -43,4 +43,4 @@ def main(path):
 
 
 if __name__ == "__main__":
-    main(sys.argv[1] if len(sys.argv) > 1 else "build/models/ablate/results.jsonl")
+    main(sys.argv[1] if len(sys.argv) > 1 else "models/ablation.jsonl")
