@@ -584,7 +584,6 @@ static void test_ubo_directions(void) {
     CHECK_RC(nbtf_synth_directions_parse("ubo", &dd), NBTF_INVALID);
     float tp[151 * 2], std[151 * 3];
     CHECK(nbtf_ubo_std_dirs(tp) == 151);
-    nbtf_ubo_std_dirs(tp);
     for (int i = 0; i < 151; i++) {
         std[3 * i] = (float)(sin(tp[2 * i]) * cos(tp[2 * i + 1]));
         std[3 * i + 1] = (float)(sin(tp[2 * i]) * sin(tp[2 * i + 1]));
