@@ -2,13 +2,17 @@
 """Writes the figures part of the model cards from what training and
 validation left in models/: TIER-report.json (held-out loss per corpus
 material), TIER-train.csv (steps, samples, wall time), corpus.conf and
-validation.md (unseen materials vs the PCA baseline). CARD.md puts the
+validation.md (unseen materials vs the PCA baseline) and tier-order-*.jsonl
+(the tiers on the same unseen materials, several seeds). CARD.md puts the
 tiers side by side; CARD-TIER.md is the card of one tier."""
 import collections
 import csv
+import glob
 import json
 import os
 import sys
+
+import summarize_tier_order
 
 TIERS = ("paper", "medium", "small")
 PARAMS = {"paper": 136451, "medium": 35459, "small": 9539}
@@ -51,10 +55,14 @@ def main(d):
     vtext = open(val).read() if os.path.exists(val) else ""
     if vtext:
         out += ["", "## Validation on materials not in the corpus", "", vtext]
+    orders = sorted(glob.glob(os.path.join(d, "tier-order-*.jsonl")))
+    for p in orders:
+        out += ["", "## Tier order on the same unseen materials (`%s`)" % os.path.basename(p), ""]
+        out += summarize_tier_order.table(p)
     open(os.path.join(d, "CARD.md"), "w").write("\n".join(out) + "\n")
     print("card: wrote", os.path.join(d, "CARD.md"))
     for t in tiers:
-        tier_card(d, t, reports[t], vtext)
+        tier_card(d, t, reports[t], vtext, orders)
 
 
 def conf(d):
@@ -77,7 +85,7 @@ def tier_section(vtext, t):
     return "\n".join(out)
 
 
-def tier_card(d, t, r, vtext):
+def tier_card(d, t, r, vtext, orders):
     c = conf(d)
     cp = os.path.join(d, t + "-train.csv")
     rows = list(csv.DictReader(open(cp))) if os.path.exists(cp) else []
@@ -99,8 +107,14 @@ def tier_card(d, t, r, vtext):
            "| steps (schedule) | %d (%s) of 4 materials x 8192 queries |" % (r["steps"], r.get("schedule_steps", r["steps"])),
            "| samples seen | %.3g |" % r["samples_seen"],
            "| wall time | %.0f s on 2 threads (last run; a resumed run restarts its clock) |" % wall,
-           "| final held-out loss (corpus materials, 2%% of samples, weighted as trained) | %.5f |" % r["holdout_loss"],
-           ""]
+           "| final held-out loss (corpus materials, 2%% of samples, weighted as trained) | %.5f |" % r["holdout_loss"]]
+    for p in orders:
+        by, spt = summarize_tier_order.load(p)
+        m, n = summarize_tier_order.tier_means(by, t)
+        if m:
+            out.append("| unseen materials, mean PSNR core / grazing / all (%s: %d materials, %d samples per texel) "
+                       "| %.2f / %.2f / %.2f dB |" % ((os.path.basename(p), n, spt) + m))
+    out.append("")
     sec = tier_section(vtext, t)
     if sec:
         out += ["## Validation on materials not in the corpus", "", sec, ""]
