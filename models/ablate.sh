@@ -2,8 +2,8 @@
 # Ablations of the biplane representation (issue 5): is the gap to the
 # per-texel PCA baseline a matter of training, data or architecture?
 #
-# Every variant trains a small-tier decoder for the same short schedule on
-# the same corpus subset (seed 1 of each corpus family: 15 materials,
+# Every variant trains a small-tier decoder (unless it says otherwise) for
+# the same short schedule on the same corpus subset (seed 1 of each corpus family: 15 materials,
 # 64 x 64 texels, 256 samples per texel, from `make models`), then
 # compresses and scores the same validation materials (seed 101, 32 x 32,
 # 100 samples per texel, never in the corpus). Only one thing changes per
@@ -17,17 +17,22 @@
 #   spt1000  base decoder; 1000 validation records per texel, not 100
 #   ubo2000  base decoder; 2000 records per texel at texel centres on the
 #            UBO2014 151 x 151 direction pairs (the PCA's own tabulation grid)
+#   corpus60 the whole corpus (seeds 1-4: 60 materials) instead of seed 1
+#   paper    the paper tier instead of small (~5 minutes of training)
+#   paper60  the paper tier on the whole corpus
 #
 # Build-time variants are built into build/ablate-NAME (make XDEFS=...);
 # their files are not readable by the default build (FORMATS.md records
 # the feature count and H-plane side). Writes one JSON line per variant
-# and family to models/ablation.jsonl and prints the table
-# (summarize_ablation.py). About 7 minutes on 2 cores.
+# and family to models/ablation.jsonl (replacing the lines of the variants
+# it runs, keeping the others) and prints the table (summarize_ablation.py).
+# About 7 minutes on 2 cores for the small-tier variants, 12 for the paper
+# ones.
 #
 #   sh models/ablate.sh                 # all variants
 #   VARIANTS="base hres40" sh models/ablate.sh
 set -e
-VARIANTS=${VARIANTS:-"base hres40 feat12 centre spt1000 ubo2000"}
+VARIANTS=${VARIANTS:-"base hres40 feat12 centre spt1000 ubo2000 corpus60 paper paper60"}
 FAMILIES=${FAMILIES:-"lambert ggx_dielectric ggx_conductor brushed_metal velvet bricks stones knit leather"}
 STEPS=${STEPS:-3000}
 THREADS=${THREADS:-2}
@@ -44,9 +49,9 @@ fi
 for f in "$CORPUS_ALL"/*-1.nbs; do ln -sf "$(cd "$(dirname "$f")" && pwd)/$(basename "$f")" "$OUT/corpus/"; done
 
 res=models/ablation.jsonl
-: > "$res"
+touch "$res"
 for v in $VARIANTS; do
-    bin=$NBTF; xdefs=""; dec=base; vopt=""; spt=100
+    bin=$NBTF; xdefs=""; dec=base; vopt=""; spt=100; tier=small; corpus="$OUT/corpus"
     case $v in
         base) ;;
         hres40) xdefs="-DNBTF_HPLANE_RES=40"; dec=$v ;;
@@ -54,6 +59,9 @@ for v in $VARIANTS; do
         centre) vopt="--positions centre" ;;
         spt1000) spt=1000 ;;
         ubo2000) vopt="--positions centre --directions ubo151"; spt=2000 ;;
+        corpus60) corpus=$CORPUS_ALL; dec=$v ;;
+        paper) tier=paper; dec=$v ;;
+        paper60) tier=paper; corpus=$CORPUS_ALL; dec=$v ;;
         *) echo "ablate: unknown variant $v" >&2; exit 2 ;;
     esac
     if [ -n "$xdefs" ]; then
@@ -62,13 +70,15 @@ for v in $VARIANTS; do
     fi
     d="$OUT/dec-$dec.nbd"
     if [ ! -s "$d" ]; then
-        echo "ablate: training $dec ($STEPS steps, small tier)"
+        echo "ablate: training $dec ($STEPS steps, $tier tier)"
         rm -f "$OUT/ck-$dec.ckpt" "$OUT/log-$dec.csv"
-        $bin train --corpus "$OUT/corpus" -o "$d" --tier small --steps "$STEPS" --loss-eps 0.3 \
+        $bin train --corpus "$corpus" -o "$d" --tier "$tier" --steps "$STEPS" --loss-eps 0.3 \
             --threads "$THREADS" --checkpoint "$OUT/ck-$dec.ckpt" --log "$OUT/log-$dec.csv" --every 500 \
             > "$OUT/train-$dec.log" 2>&1
     fi
     held=$(tail -1 "$OUT/log-$dec.csv" | cut -d, -f4)
+    grep -v "\"variant\": \"$v\"" "$res" > "$res.tmp" || true
+    mv "$res.tmp" "$res"
     for fam in $FAMILIES; do
         tag=$(printf '%s' "$vopt" | tr -d ' -')
         s="$OUT/val/$fam-101-32-$spt$tag.nbs"
