@@ -202,16 +202,7 @@ void nbtf_synth_set_positions(nbtf_synth *s, enum nbtf_synth_positions p) { s->p
 
 void nbtf_synth_set_directions(nbtf_synth *s, enum nbtf_synth_directions d) {
     s->directions = (int)d;
-    if (d == NBTF_SYNTH_DIRS_UBO151) {
-        float tp[151 * 2];
-        nbtf_ubo_std_dirs(tp);
-        for (int i = 0; i < 151; i++) {
-            float st = sinf(tp[2 * i]);
-            s->ubo[3 * i] = st * cosf(tp[2 * i + 1]);
-            s->ubo[3 * i + 1] = st * sinf(tp[2 * i + 1]);
-            s->ubo[3 * i + 2] = cosf(tp[2 * i]);
-        }
-    }
+    if (d == NBTF_SYNTH_DIRS_UBO151) nbtf_ubo_std_vecs(s->ubo);
 }
 
 int nbtf_synth_directions_parse(const char *name, enum nbtf_synth_directions *out) {

@@ -186,6 +186,14 @@ static void sph_to_vec(float theta, float phi, float *w) {
     w[2] = cosf(theta);
 }
 
+size_t nbtf_ubo_std_vecs(float *w) {
+    float tp[151 * 2];
+    size_t n = nbtf_ubo_std_dirs(tp);
+    if (w)
+        for (size_t i = 0; i < n; i++) sph_to_vec(tp[2 * i], tp[2 * i + 1], w + 3 * i);
+    return n;
+}
+
 /* 1 when the n unit vectors w (n,3) are the 151 set (each within STD_TOL of
  * a distinct standard direction). */
 static int is_standard(const float *w, int n) {

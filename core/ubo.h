@@ -78,3 +78,5 @@ void nbtf_ubo_samples(const nbtf_ubo *b, int res_w, int res_h, int spt, uint64_t
 /* The 151 standard UBO directions (theta, phi in radians, ring by ring):
  * fills tp (151,2) when non-NULL, returns 151. */
 size_t nbtf_ubo_std_dirs(float *tp);
+/* The same directions as unit vectors (151,3), the reader's conversion. */
+size_t nbtf_ubo_std_vecs(float *w);

@@ -368,11 +368,7 @@ int pca_ubo(const nbtf_synth *s, int W, int H, int model, const int k[3], const 
     int rc = NBTF_NOMEM;
     if (!X || !qd || !vals) goto done;
     nbtf_ubo_std_dirs(tp);
-    for (int i = 0; i < UBO_N; i++) {           /* the reader's own conversion */
-        w[i][0] = sinf(tp[2 * i]) * cosf(tp[2 * i + 1]);
-        w[i][1] = sinf(tp[2 * i]) * sinf(tp[2 * i + 1]);
-        w[i][2] = cosf(tp[2 * i]);
-    }
+    nbtf_ubo_std_vecs(&w[0][0]);                /* the reader's own conversion */
     for (size_t t0 = 0; t0 < T; t0 += CH) {
         size_t nt = T - t0 < CH ? T - t0 : CH;
         for (size_t i = 0; i < nt; i++)
