@@ -112,8 +112,10 @@ int nbtf_train_new(const nbtf_train_opts *opts, nbtf_trainer **out) {
         return nb_err(NBTF_INVALID, "mats_per_step %d (1..64), queries_per_mat %d (1..2^20)",
                       o.mats_per_step, o.queries_per_mat);
     if (!(o.holdout >= 0 && o.holdout < 0.5f) || !(o.lr_weights > 0) || !(o.lr_planes > 0) ||
-        !(o.lr_final > 0) || !(o.loss_eps > 0 && o.loss_eps <= 1))
-        return nb_err(NBTF_INVALID, "holdout in [0, 0.5), learning rates > 0, loss_eps in (0, 1]");
+        !(o.lr_final > 0) || !(o.loss_eps > 0 && o.loss_eps <= 1) ||
+        !(o.weight_decay >= 0 && o.weight_decay < 1))
+        return nb_err(NBTF_INVALID, "holdout in [0, 0.5), learning rates > 0, loss_eps in (0, 1], "
+                      "weight_decay in [0, 1)");
     if ((t = nb_calloc(1, sizeof *t)) == NULL) return NBTF_NOMEM;
     t->o = o;
     t->rng = o.seed * 0x2545f4914f6cdd1dull + 1;

@@ -20,6 +20,8 @@
 #   corpus60 the whole corpus (seeds 1-4: 60 materials) instead of seed 1
 #   paper    the paper tier instead of small (~5 minutes of training)
 #   paper60  the paper tier on the whole corpus
+#   paperwd  the paper tier with ten times the weight decay (0.1): does
+#            regularising the larger decoder carry it to unseen materials?
 #
 # Build-time variants are built into build/ablate-NAME (make XDEFS=...);
 # their files are not readable by the default build (FORMATS.md records
@@ -32,7 +34,7 @@
 #   sh models/ablate.sh                 # all variants
 #   VARIANTS="base hres40" sh models/ablate.sh
 set -e
-VARIANTS=${VARIANTS:-"base hres40 feat12 centre spt1000 ubo2000 corpus60 paper paper60"}
+VARIANTS=${VARIANTS:-"base hres40 feat12 centre spt1000 ubo2000 corpus60 paper paper60 paperwd"}
 FAMILIES=${FAMILIES:-"lambert ggx_dielectric ggx_conductor brushed_metal velvet bricks stones knit leather"}
 STEPS=${STEPS:-3000}
 THREADS=${THREADS:-2}
@@ -51,7 +53,7 @@ for f in "$CORPUS_ALL"/*-1.nbs; do ln -sf "$(cd "$(dirname "$f")" && pwd)/$(base
 res=models/ablation.jsonl
 touch "$res"
 for v in $VARIANTS; do
-    bin=$NBTF; xdefs=""; dec=base; vopt=""; spt=100; tier=small; corpus="$OUT/corpus"
+    bin=$NBTF; xdefs=""; dec=base; vopt=""; spt=100; tier=small; corpus="$OUT/corpus"; targs=""
     case $v in
         base) ;;
         hres40) xdefs="-DNBTF_HPLANE_RES=40"; dec=$v ;;
@@ -62,6 +64,7 @@ for v in $VARIANTS; do
         corpus60) corpus=$CORPUS_ALL; dec=$v ;;
         paper) tier=paper; dec=$v ;;
         paper60) tier=paper; corpus=$CORPUS_ALL; dec=$v ;;
+        paperwd) tier=paper; targs="--weight-decay 0.1"; dec=$v ;;
         *) echo "ablate: unknown variant $v" >&2; exit 2 ;;
     esac
     if [ -n "$xdefs" ]; then
@@ -73,7 +76,7 @@ for v in $VARIANTS; do
         echo "ablate: training $dec ($STEPS steps, $tier tier)"
         rm -f "$OUT/ck-$dec.ckpt" "$OUT/log-$dec.csv"
         $bin train --corpus "$corpus" -o "$d" --tier "$tier" --steps "$STEPS" --loss-eps 0.3 \
-            --threads "$THREADS" --checkpoint "$OUT/ck-$dec.ckpt" --log "$OUT/log-$dec.csv" --every 500 \
+            --threads "$THREADS" --checkpoint "$OUT/ck-$dec.ckpt" --log "$OUT/log-$dec.csv" --every 500 $targs \
             > "$OUT/train-$dec.log" 2>&1
     fi
     held=$(tail -1 "$OUT/log-$dec.csv" | cut -d, -f4)

@@ -28,6 +28,7 @@ static void usage(FILE *f) {
         "  --report FILE.json          per-material held-out loss at the end\n"
         "  --mats N --queries N        materials per step (4), queries per material (8192)\n"
         "  --lr-weights X --lr-planes X  (3e-4, 1e-3); --seed S; --threads N\n"
+        "  --weight-decay W            AdamW decay of the decoder weights (default 0.01)\n"
         "  --loss-eps E                loss weight ((1+y)/(y+E))^2 on (z - log1p y)^2: 1 (default)\n"
         "                              is the plain log1p loss, smaller weighs dark values up\n"
         "DIR holds one FAMILY-SEED.nbs per material (nbtf synth); files are read in name order.\n");
@@ -137,6 +138,7 @@ int cmd_train(int argc, char **argv) {
         else if (!strcmp(a, "--lr-weights")) o.lr_weights = (float)atof(v);
         else if (!strcmp(a, "--lr-planes")) o.lr_planes = (float)atof(v);
         else if (!strcmp(a, "--loss-eps")) o.loss_eps = (float)atof(v);
+        else if (!strcmp(a, "--weight-decay")) o.weight_decay = (float)atof(v);
         else if (!strcmp(a, "--seed")) o.seed = strtoull(v, NULL, 10);
         else if (!strcmp(a, "--threads")) threads = atoi(v);
         else { fprintf(stderr, "nbtf train: unknown option %s\n", a); usage(stderr); return 2; }

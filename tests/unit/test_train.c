@@ -118,6 +118,14 @@ int main(void) {
     CHECK_RC(nbtf_train_new(&o0, &r), NBTF_INVALID);
     o0.loss_eps = 1.5f;
     CHECK_RC(nbtf_train_new(&o0, &r), NBTF_INVALID);
+    o0 = nbtf_train_defaults();
+    o0.weight_decay = -0.1f;
+    CHECK_RC(nbtf_train_new(&o0, &r), NBTF_INVALID);
+    o0.weight_decay = NAN;
+    CHECK_RC(nbtf_train_new(&o0, &r), NBTF_INVALID);
+    o0.weight_decay = 0;                 /* plain Adam is a valid choice */
+    CHECK_RC(nbtf_train_new(&o0, &r), NBTF_OK);
+    nbtf_train_free(r);
 
     /* A flipped byte fails the CRC; a truncated file is rejected; a
      * checkpoint of another corpus is a conflict. */
