@@ -28,8 +28,8 @@
 # the feature count and H-plane side). Writes one JSON line per variant
 # and family to models/ablation.jsonl (replacing the lines of the variants
 # it runs, keeping the others) and prints the table (summarize_ablation.py).
-# About 7 minutes on 2 cores for the small-tier variants, 12 for the paper
-# ones.
+# On 2 cores: about 7 minutes for the six small-tier variants, and 6 more
+# for each paper-tier one.
 #
 #   sh models/ablate.sh                 # all variants
 #   VARIANTS="base hres40" sh models/ablate.sh
