@@ -87,7 +87,7 @@ for v in $VARIANTS; do
         s="$OUT/val/$fam-101-32-$spt$tag.nbs"
         [ -s "$s" ] || $NBTF synth "$fam" --res 32 --spt "$spt" --seed 101 $vopt -o "$s" --quiet
         m="$OUT/val/$fam-$v.nbtf"
-        $bin compress "$s" -o "$m" --decoder "$d" --epochs 4 --threads "$THREADS" --quiet
+        $bin compress "$s" -o "$m" --decoder "$d" --epochs 4 --spt "$spt" --threads "$THREADS" --quiet
         $bin compare "$m" --synth "$fam:101" --decoder "$d" | $PY -c '
 import json, sys
 c = json.load(sys.stdin)

@@ -28,7 +28,7 @@ for seed in $VSEEDS; do
         [ -s "$s" ] || $NBTF synth "$fam" --res "$RES" --spt "$SPT" --seed "$seed" -o "$s" --quiet
         for tier in $TIERS; do
             m="$OUT/$fam-$seed-$RES-$SPT-$tier.nbtf"
-            $NBTF compress "$s" -o "$m" --decoder "models/$tier.nbd" --epochs "$EPOCHS" --threads "$THREADS" --quiet
+            $NBTF compress "$s" -o "$m" --decoder "models/$tier.nbd" --epochs "$EPOCHS" --spt "$SPT" --threads "$THREADS" --quiet
             j=$($NBTF compare "$m" --decoder "models/$tier.nbd" --synth "$fam:$seed" | tr -d '\n')
             echo "{\"tier\": \"$tier\", \"family\": \"$fam\", \"seed\": $seed, \"res\": $RES, \"spt\": $SPT, \"compare\": $j}" >> "$res"
         done

@@ -35,7 +35,7 @@ for tier in $TIERS; do
         [ -s "$s" ] || $NBTF synth "$fam" --res "$RES" --spt "$SPT" --seed "$VSEED" -o "$s" 2>/dev/null
         m="$OUT/$fam-$VSEED-$RES-$tier.nbtf"
         t0=$(date +%s.%N)
-        $NBTF compress "$s" -o "$m" --decoder "models/$tier.nbd" --epochs "$EPOCHS" --threads "$THREADS" --quiet
+        $NBTF compress "$s" -o "$m" --decoder "models/$tier.nbd" --epochs "$EPOCHS" --spt "$SPT" --threads "$THREADS" --quiet
         t1=$(date +%s.%N)
         secs=$(awk "BEGIN { printf \"%.1f\", $t1 - $t0 }")
         bpt=$(awk "BEGIN { printf \"%.2f\", $(stat -c %s "$m") / ($RES * $RES) }")

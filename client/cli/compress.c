@@ -217,6 +217,11 @@ int cmd_compress(int argc, char **argv) {
         goto done;
     }
     if ((rc = nbtf_material_save(m, outp, save_flags)) != NBTF_OK) { cli_fail("compress", outp, rc); goto done; }
+    uint64_t above = rep.records_read - rep.records_below;
+    if (rep.records_kept < above)   /* even when quiet: most of a dense set may be dropped */
+        fprintf(stderr, "nbtf compress: note: the per-texel reservoir kept %llu of the %llu records above "
+                "the horizon (--spt %d); a larger --spt fits more of them\n",
+                (unsigned long long)rep.records_kept, (unsigned long long)above, o.spt);
     if (!quiet) {
         fprintf(stderr, "nbtf compress: %s: kept %llu of %llu records (%llu below the horizon, %llu held out)\n",
                 outp, (unsigned long long)rep.records_kept, (unsigned long long)rep.records_read,

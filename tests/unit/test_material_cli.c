@@ -79,6 +79,11 @@ int main(void) {
     CHECK(run("synth velvet --res 2 --positions middle -o x.nbs 2> /dev/null", 0, 0) == 2);
     CHECK(run("synth velvet --res 2 --directions ubo -o x.nbs 2> /dev/null", 0, 0) == 2);
     CHECK(run("compress s.nbs -o m.nbtf --decoder random:small --epochs 2 --epochs-adapter 2 --quiet", 0, 0) == 0);
+    /* a reservoir that drops records says so, even when quiet */
+    CHECK(run("compress s.nbs -o m8.nbtf --decoder random:small --epochs 1 --spt 8 --quiet 2> spt.txt", 0, 0) == 0);
+    CHECK(file_has("spt.txt", "reservoir kept 2048 of the 8192 records"));
+    CHECK(run("compress s.nbs -o m8.nbtf --decoder random:small --epochs 1 --spt 32 --quiet 2> spt.txt", 0, 0) == 0);
+    CHECK(!file_has("spt.txt", "reservoir"));
     CHECK(run("info m.nbtf > info.json", 0, 0) == 0);
     CHECK(file_has("info.json", "\"width\": 16"));
     CHECK(file_has("info.json", "\"embedded\": true"));
