@@ -7,10 +7,14 @@ its all-view difference from base."""
 import json
 import sys
 
+# ablate.sh's order, whatever order the lines were written in
+ORDER = ["base", "hres40", "feat12", "centre", "spt1000", "ubo2000", "corpus60", "paper", "paper60", "paperwd"]
+
 
 def main(path):
     rows = [json.loads(line) for line in open(path) if line.strip()]
-    variants = list(dict.fromkeys(r["variant"] for r in rows))
+    seen = list(dict.fromkeys(r["variant"] for r in rows))
+    variants = [v for v in ORDER if v in seen] + [v for v in seen if v not in ORDER]
     families = list(dict.fromkeys(r["family"] for r in rows))
     at = {(r["variant"], r["family"]): r for r in rows}
     print("| family | " + " | ".join(variants) + " |")
