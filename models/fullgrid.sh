@@ -6,7 +6,8 @@
 # validation protocol gives the biplane 100 uniform records per texel
 # against the PCA's 22,801 tabulated ones; this removes that difference.
 # Writes models/fullgrid.jsonl (one line per family and tier, the PCA
-# figures from validate.sh's cache spliced in) and prints a table.
+# figures from validate.sh's cache spliced in; a run replaces only the
+# lines of the families and tiers it runs) and prints a table.
 #
 #   sh models/fullgrid.sh                       # 5 families, small + paper
 #   FAMILIES=bricks TIERS=paper sh models/fullgrid.sh
@@ -20,7 +21,7 @@ OUT=${OUT:-build/models/fullgrid}
 PCA=${PCA:-build/models/validation}
 mkdir -p "$OUT"
 res=models/fullgrid.jsonl
-: > "$res"
+touch "$res"
 for fam in $FAMILIES; do
     s="$OUT/$fam-$VSEED-32.nbs"
     [ -s "$s" ] || $NBTF synth "$fam" --res 32 --spt 22801 --seed "$VSEED" --positions centre \
@@ -29,6 +30,9 @@ for fam in $FAMILIES; do
         # an epoch here is 228 of the validation set's: 2 (paper) or 4 (small) suffice
         ep=4; [ "$tier" = paper ] && ep=2
         m="$OUT/$fam-$tier.nbtf"
+        # this run's (family, tier) replaces its old line; the others stay
+        grep -v "\"family\": \"$fam\", \"tier\": \"$tier\"" "$res" > "$res.tmp" || true
+        mv "$res.tmp" "$res"
         t0=$(date +%s)
         $NBTF compress "$s" -o "$m" --decoder "models/$tier.nbd" --epochs $ep --spt 22801 \
             --threads "$THREADS" --quiet
@@ -48,6 +52,9 @@ done
 /usr/bin/python3 - "$res" <<'EOF'
 import json, sys
 rows = [json.loads(l) for l in open(sys.argv[1]) if l.strip()]
+fams = list(dict.fromkeys(r["family"] for r in rows))
+order = {"small": 0, "medium": 1, "paper": 2}
+rows.sort(key=lambda r: (fams.index(r["family"]), order.get(r["tier"], 9)))
 print("| family | tier | PSNR core / grazing / all | PCA-18 core / grazing / all | compress s |")
 print("|---|---|---|---|---|")
 for r in rows:
