@@ -97,7 +97,6 @@ void nbtf_sample_src_mem(nbtf_sample_src *src, nbtf_sample_mem *state, uint32_t 
     src->read = mem_read; src->user = state;
 }
 
-
 static double now_s(void) {
     struct timespec ts;
     clock_gettime(CLOCK_MONOTONIC, &ts);

@@ -197,11 +197,10 @@ size_t nbtf_ubo_std_vecs(float *w) {
 /* 1 when the n unit vectors w (n,3) are the 151 set (each within STD_TOL of
  * a distinct standard direction). */
 static int is_standard(const float *w, int n) {
-    float tp[151 * 2], sw[151 * 3];
+    float sw[151 * 3];
     u8 used[151] = { 0 };
     if (n != 151) return 0;
-    nbtf_ubo_std_dirs(tp);
-    for (int i = 0; i < 151; i++) sph_to_vec(tp[2 * i], tp[2 * i + 1], sw + 3 * i);
+    nbtf_ubo_std_vecs(sw);
     double cmin = cos(STD_TOL);
     for (int i = 0; i < n; i++) {
         int best = -1; double bc = -2;
