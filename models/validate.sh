@@ -5,7 +5,8 @@
 # `nbtf compare` (DESIGN.md §6), next to the UBO-style per-texel PCA
 # baseline at the same floats per texel. Writes
 # models/validation-TIER.jsonl (RES=32) or models/validation-TIER-RES.jsonl,
-# one line per material, and prints the tables (summarize_validation.py).
+# one line per material (RESULTS=PREFIX writes PREFIX-TIER.jsonl instead),
+# and prints the tables (summarize_validation.py; SUMMARY=0 skips them).
 #
 # The PCA baseline depends on the reference only, not on the decoder: it is
 # computed once per family, seed and size (cached in $OUT) and spliced into
@@ -24,16 +25,18 @@ EPOCHS=${EPOCHS:-4}
 THREADS=${THREADS:-2}
 PCA=${PCA:-1}
 OUT=${OUT:-build/models/validation}
+RESULTS=${RESULTS:-models/validation}
+SUMMARY=${SUMMARY:-1}
 FAMILIES=${FAMILIES:-$($NBTF synth --list | awk '$2 != "reference" { print $1 }')}
 mkdir -p "$OUT"
 for tier in $TIERS; do
     [ -s "models/$tier.nbd" ] || { echo "validate: models/$tier.nbd missing, skipped"; continue; }
-    if [ "$RES" = 32 ]; then res="models/validation-$tier.jsonl"; else res="models/validation-$tier-$RES.jsonl"; fi
+    if [ "$RES" = 32 ]; then res="$RESULTS-$tier.jsonl"; else res="$RESULTS-$tier-$RES.jsonl"; fi
     : > "$res"
     for fam in $FAMILIES; do
-        s="$OUT/$fam-$VSEED-$RES.nbs"
+        s="$OUT/$fam-$VSEED-$RES-$SPT.nbs"     # the reference's samples: tier-independent
         [ -s "$s" ] || $NBTF synth "$fam" --res "$RES" --spt "$SPT" --seed "$VSEED" -o "$s" 2>/dev/null
-        m="$OUT/$fam-$VSEED-$RES-$tier.nbtf"
+        m="$OUT/$fam-$VSEED-$RES-$SPT-$tier.nbtf"
         t0=$(date +%s.%N)
         $NBTF compress "$s" -o "$m" --decoder "models/$tier.nbd" --epochs "$EPOCHS" --spt "$SPT" --threads "$THREADS" --quiet
         t1=$(date +%s.%N)
@@ -61,4 +64,4 @@ print(json.dumps(c))' "$pc")
         echo "validate: $tier $fam ${RES}^2 done (${secs}s)"
     done
 done
-/usr/bin/python3 models/summarize_validation.py models
+[ "$SUMMARY" = 0 ] || /usr/bin/python3 models/summarize_validation.py models
