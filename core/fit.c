@@ -58,7 +58,7 @@ nbtf_fit_opts nbtf_fit_defaults(void) {
     memset(&o, 0, sizeof o);
     o.epochs = 4;
     o.epochs_adapter = 10;
-    o.spt = 100;
+    o.spt = 0;            /* every record, within mem_max */
     o.batch = 0;
     o.lr_planes = 0.001f;
     o.lr_adapter = 0.01f;
@@ -71,6 +71,9 @@ nbtf_fit_opts nbtf_fit_defaults(void) {
     o.loss_eps = 0.3f;    /* what the shipped decoders were trained with */
     o.seed = 1;
     o.mem_max = (size_t)4 << 30;
+    o.tune_epochs = 8;
+    o.lr_tune = 5e-4f;
+    o.tune_l2 = 1e-3f;
     return o;
 }
 
@@ -116,7 +119,9 @@ typedef struct {
     nbtf_mat_batch *b;
     float *qb, *yb, *dinp;      /* batch buffers */
     double t0;
-    uint64_t step, steps;       /* progress over stage 1 + check */
+    uint64_t step, steps;       /* progress over stage 1 + check + tune */
+    uint64_t count;             /* records in the source, 0 if unknown */
+    int adapter_done;
     nbtf_fit_progress pr;
     nbtf_fit_report *rep;
 } fit;
@@ -147,6 +152,15 @@ static int report(fit *f) {
     f->pr.elapsed_s = now_s() - f->t0;
     f->pr.step = f->step;
     f->pr.steps = f->steps;
+    double fr;
+    if (f->pr.stage == 0) fr = 0.02 * (f->count ? NB_MIN(1.0, (double)f->pr.records_read / f->count) : 0);
+    else {
+        fr = 0.02 + 0.9 * (f->steps ? (double)f->step / f->steps : 0);
+        if (f->adapter_done) fr += 0.08;
+        else if (f->pr.stage == 2) fr += 0.08 * (f->pr.epochs ? (double)f->pr.epoch / f->pr.epochs : 0);
+    }
+    f->pr.frac = NB_MAX(f->pr.frac, NB_MIN(fr, 1.0));
+    f->pr.eta_s = f->pr.frac > 0.03 ? f->pr.elapsed_s / f->pr.frac * (1 - f->pr.frac) : -1;
     if (f->o.progress && f->o.progress(f->o.progress_user, &f->pr))
         return nb_err(NBTF_CANCELLED, "compression cancelled");
     return NBTF_OK;
@@ -175,6 +189,17 @@ static int load_samples(fit *f, nbtf_sample_src *src) {
     u32 *seen = NULL;
     int rc = NBTF_OK;
     size_t spt = (size_t)o->spt, T = f->T;
+    if (spt == 0) {
+        /* all of them: room for the mean count per texel and its Poisson
+         * spread (random positions put ~mean + 4 sqrt(mean) in the fullest
+         * of 10^4 texels), within the memory budget; a stream of unknown
+         * length gets 400 (the paper's compression input) */
+        double mean = src->count ? (double)src->count / T : 400.0;
+        double want = mean + 5.0 * sqrt(mean) + 8.0;
+        double fit_mem = (double)o->mem_max / ((double)T * REC * sizeof(float));
+        spt = (size_t)NB_MAX(1.0, NB_MIN(want, NB_MIN(fit_mem, 1e6)));
+        f->rep->spt_used = (int)spt;
+    } else f->rep->spt_used = o->spt;
     if (spt > SIZE_MAX / REC / sizeof(float) / T || T * spt * REC * sizeof(float) > o->mem_max)
         return nb_err(NBTF_TOOBIG, "%dx%d texels x %zu samples per texel needs %.1f GB, limit %.1f GB: "
                       "lower --spt", f->W, f->H, spt, (double)T * spt * REC * 4 / 1e9, o->mem_max / 1e9);
@@ -308,10 +333,9 @@ static int blur_view(fit *f, pfit *p, float sigma) {
     const float *s = nbtf_material_params_const(p->m);
     float *d = nbtf_material_params(p->work);
     const nbtf_material_layout *l = &p->lay;
-    float sh = sigma * NBTF_HPLANE_RES / (float)NB_MAX(f->W, f->H);
+    float sh = sigma * l->hres / (float)NB_MAX(f->W, f->H);
     int rc = nbtf_plane_blur(s + l->uplane, d + l->uplane, f->W, f->H, NBTF_PLANE_F, sigma, 1);
-    if (rc == NBTF_OK) rc = nbtf_plane_blur(s + l->hplane, d + l->hplane, NBTF_HPLANE_RES,
-                                            NBTF_HPLANE_RES, NBTF_PLANE_F, sh, 0);
+    if (rc == NBTF_OK) rc = nbtf_plane_blur(s + l->hplane, d + l->hplane, l->hres, l->hres, NBTF_PLANE_F, sh, 0);
     if (rc == NBTF_OK && l->n_oplane) {
         rc = nbtf_plane_blur(s + l->oplane, d + l->oplane, f->W, f->H, NBTF_PLANE_F, sigma, 1);
         memcpy(d + l->omlp, s + l->omlp, l->n_omlp * sizeof(float));
@@ -321,10 +345,10 @@ static int blur_view(fit *f, pfit *p, float sigma) {
 
 static int blur_grad(fit *f, pfit *p, float sigma) {
     const nbtf_material_layout *l = &p->lay;
-    float sh = sigma * NBTF_HPLANE_RES / (float)NB_MAX(f->W, f->H);
+    float sh = sigma * l->hres / (float)NB_MAX(f->W, f->H);
     int rc = nbtf_plane_blur_adj(p->gw + l->uplane, p->g + l->uplane, f->W, f->H, NBTF_PLANE_F, sigma, 1);
-    if (rc == NBTF_OK) rc = nbtf_plane_blur_adj(p->gw + l->hplane, p->g + l->hplane, NBTF_HPLANE_RES,
-                                                NBTF_HPLANE_RES, NBTF_PLANE_F, sh, 0);
+    if (rc == NBTF_OK) rc = nbtf_plane_blur_adj(p->gw + l->hplane, p->g + l->hplane, l->hres, l->hres,
+                                                NBTF_PLANE_F, sh, 0);
     if (rc == NBTF_OK && l->n_oplane) {
         rc = nbtf_plane_blur_adj(p->gw + l->oplane, p->g + l->oplane, f->W, f->H, NBTF_PLANE_F, sigma, 1);
         memcpy(p->g + l->omlp, p->gw + l->omlp, l->n_omlp * sizeof(float));
@@ -332,18 +356,22 @@ static int blur_grad(fit *f, pfit *p, float sigma) {
     return rc;
 }
 
-/* One stage-1 step on the nb queries already in qb/yb. *loss: batch mean. */
-static int plane_step(fit *f, pfit *p, size_t nb, float sigma, float lr, double *loss) {
+/* One stage-1 step on the nb queries already in qb/yb. *loss: batch mean.
+ * With dparams (tuning) the decoder's gradient is accumulated there too;
+ * the caller steps the decoder. */
+static int plane_step_dec(fit *f, pfit *p, const nbtf_decoder *dec, float *dparams, size_t nb,
+                          float sigma, float lr, double *loss, nbtf_adam *adam_a, float lr_a) {
     int rc, blur = sigma > 0.05f;
     const nbtf_material *mm[1] = { blur ? p->work : p->m };
     if (blur && (rc = blur_view(f, p, sigma)) != NBTF_OK) return rc;
     if ((rc = nbtf_mat_batch_fwd(f->b, mm, 1, NULL, f->qb, nb)) != NBTF_OK) return rc;
     loss_ctx c = { f->b, f->yb, 1.0f / (3.0f * nb), f->o.loss_eps, 0 };
-    if ((rc = nbtf_decoder_fwd_bwd(f->dec, nbtf_mat_batch_inp(f->b), nb, loss_grad, &c, f->dinp, NULL)) != NBTF_OK)
+    if ((rc = nbtf_decoder_fwd_bwd(dec, nbtf_mat_batch_inp(f->b), nb, loss_grad, &c, f->dinp, dparams)) != NBTF_OK)
         return rc;
     float *g = blur ? p->gw : p->g;
-    memset(g, 0, p->lay.n_planes * sizeof(float));
-    unsigned what = NBTF_GRAD_UPLANE | NBTF_GRAD_HPLANE | (p->lay.n_oplane ? NBTF_GRAD_OFFSET : 0);
+    memset(g, 0, (adam_a ? p->lay.n : p->lay.n_planes) * sizeof(float));
+    unsigned what = NBTF_GRAD_UPLANE | NBTF_GRAD_HPLANE | (p->lay.n_oplane ? NBTF_GRAD_OFFSET : 0) |
+                    (adam_a ? NBTF_GRAD_ADAPTER : 0);
     if ((rc = nbtf_mat_batch_bwd(f->b, &g, f->dinp, what)) != NBTF_OK) return rc;
     if (blur) {
         memset(p->g, 0, p->lay.n_planes * sizeof(float));
@@ -353,8 +381,14 @@ static int plane_step(fit *f, pfit *p, size_t nb, float sigma, float lr, double 
     if (p->adam_ofs)
         nbtf_adam_step(p->adam_ofs, nbtf_material_params(p->m) + p->n_uh, p->g + p->n_uh,
                        lr * f->o.lr_offset_mult);
+    if (adam_a)
+        nbtf_adam_step(adam_a, nbtf_material_params(p->m) + p->lay.adapter, p->g + p->lay.adapter, lr_a);
     *loss = c.loss / (3.0 * nb);
     return NBTF_OK;
+}
+
+static int plane_step(fit *f, pfit *p, size_t nb, float sigma, float lr, double *loss) {
+    return plane_step_dec(f, p, f->dec, NULL, nb, sigma, lr, loss, NULL, 0);
 }
 
 /* Mean loss of a material (current adapter) over a set of samples. */
@@ -394,6 +428,7 @@ static u64 opts_print(const fit *f) {
     h = nb_splitmix64(h ^ nbtf_decfile_hash(f->dec));
     h = nb_splitmix64(h ^ (u64)f->o.offset);
     h = nb_splitmix64(h ^ (u64)(f->o.loss_eps * 1e6f));
+    if (f->o.hres && f->o.hres != NBTF_HPLANE_RES) h = nb_splitmix64(h ^ (u64)f->o.hres << 16);
     return h;
 }
 
@@ -628,12 +663,117 @@ static int run_planes(fit *f, pfit *p, int epoch0, int epochs, float sigma0, flo
     return rc;
 }
 
+/* ---- tuning: decoder and planes jointly, early-stopped on held-out ----
+ *
+ * The universal decoder is a prior fitted to a corpus; a material whose
+ * lobes or shading it represents poorly is limited by it however long its
+ * planes are fitted (frozen fits plateau within a few epochs). Here a copy
+ * of the decoder learns with the planes. Three things keep sparse data
+ * from wrecking the prior: a low decoder learning rate, a pull toward the
+ * universal weights (tune_l2 * |w - w0|^2 / |w0|^2, relative to the
+ * weights' own size so one value suits every tier), and early stopping:
+ * the held-out loss is measured TUNE_EVALS times per epoch and the best
+ * snapshot (decoder and planes) is kept, the frozen result included, so
+ * tuning never returns a material worse on held-out samples than the
+ * frozen fit it started from. */
+#define TUNE_EVALS 2
+
+static int run_tune(fit *f, pfit *p, nbtf_decoder **out) {
+    const nbtf_fit_opts *o = &f->o;
+    nbtf_decoder *td = NULL;
+    nbtf_adam *adam = NULL, *adam_a = NULL;
+    float *w0 = NULL, *gd = NULL, *best_w = NULL, *best_p = NULL;
+    int rc;
+    size_t np = nbtf_decoder_nparams(f->dec), npl = p->lay.n;
+    const u32 *hidx = f->nhold ? f->hold : f->train;
+    size_t hn = f->nhold ? f->nhold : f->ntrain;
+    if ((rc = nbtf_decoder_from_params(nbtf_decoder_tier(f->dec), nbtf_decoder_params_const(f->dec), np, &td)) != NBTF_OK)
+        return rc;
+    w0 = nb_malloc_array(np, sizeof(float));
+    gd = nb_aligned_alloc(64, np * sizeof(float));
+    best_w = nb_malloc_array(np, sizeof(float));
+    best_p = nb_malloc_array(npl, sizeof(float));
+    if (!w0 || !gd || !best_w || !best_p) { rc = nb_err(NBTF_NOMEM, "tuning buffers"); goto done; }
+    memcpy(w0, nbtf_decoder_params_const(f->dec), np * sizeof(float));
+    memcpy(best_w, w0, np * sizeof(float));
+    memcpy(best_p, nbtf_material_params(p->m), npl * sizeof(float));
+    double w2 = 0;
+    for (size_t i = 0; i < np; i++) w2 += (double)w0[i] * w0[i];
+    float pull = (float)(2.0 * o->tune_l2 / NB_MAX(w2, 1e-12));
+    nbtf_adam_cfg cfg = nbtf_adam_defaults();
+    cfg.weight_decay = 0;
+    if ((rc = nbtf_adam_new(np, cfg, &adam)) != NBTF_OK) goto done;
+    if ((rc = nbtf_adam_new(p->lay.n_adapter, cfg, &adam_a)) != NBTF_OK) goto done;
+    double best;
+    if ((rc = eval_loss(f, p->m, hidx, hn, &best)) != NBTF_OK) goto done;
+    f->rep->loss_holdout_frozen = best;
+    f->rep->tune_best_epoch = 0;
+    size_t B = NB_MIN(o->batch, f->ntrain);
+    size_t per_epoch = (f->ntrain + B - 1) / B;
+    uint64_t S = (uint64_t)per_epoch * o->tune_epochs;
+    size_t every = NB_MAX((size_t)1, per_epoch / TUNE_EVALS);
+    /* the planes restart at the stage-1 rate's midpoint: they are already
+     * fitted, and must follow the decoder, not wander */
+    float lrp0 = o->lr_planes * sqrtf(o->lr_decay);
+    f->pr.stage = 4;
+    const nbtf_decoder *frozen = f->dec;
+    for (int e = 0; e < o->tune_epochs; e++) {
+        shuffle(f, o->seed ^ 0x7e4e0000ull ^ ((u64)e << 20));
+        f->pr.epoch = e;
+        f->pr.epochs = o->tune_epochs;
+        for (size_t k = 0; k < per_epoch; k++) {
+            uint64_t s = (uint64_t)e * per_epoch + k;
+            float frac = (float)s / (float)S, decay = powf(o->lr_decay, frac);
+            size_t k0 = k * B, nb = NB_MIN(B, f->ntrain - k0);
+            double bl;
+            gather_batch(f, f->train + k0, nb);
+            memset(gd, 0, np * sizeof(float));
+            if ((rc = plane_step_dec(f, p, td, gd, nb, 0, lrp0 * decay, &bl, adam_a,
+                                     o->lr_adapter * o->lr_decay * decay)) != NBTF_OK) goto done;
+            float *w = nbtf_decoder_params(td);
+            for (size_t i = 0; i < np; i++) gd[i] += pull * (w[i] - w0[i]);
+            nbtf_adam_step(adam, w, gd, o->lr_tune * decay);
+            nbtf_decoder_params_changed(td);
+            f->step++;
+            f->pr.loss = bl;
+            if ((rc = report(f)) != NBTF_OK) goto done;
+            if ((k + 1) % every == 0 || k + 1 == per_epoch) {
+                double l;
+                f->dec = td;
+                rc = eval_loss(f, p->m, hidx, hn, &l);
+                f->dec = frozen;
+                if (rc != NBTF_OK) goto done;
+                if (isfinite(l) && l < best) {
+                    best = l;
+                    f->rep->tune_best_epoch = e + 1;
+                    memcpy(best_w, w, np * sizeof(float));
+                    memcpy(best_p, nbtf_material_params(p->m), npl * sizeof(float));
+                }
+            }
+        }
+        f->pr.epoch = e + 1;
+    }
+    memcpy(nbtf_decoder_params(td), best_w, np * sizeof(float));
+    nbtf_decoder_params_changed(td);
+    memcpy(nbtf_material_params(p->m), best_p, npl * sizeof(float));
+    f->rep->loss_holdout_tuned = best;
+    *out = td;
+    td = NULL;
+done:
+    nbtf_decoder_free(td);
+    nbtf_adam_free(adam);
+    nbtf_adam_free(adam_a);
+    nb_free(w0); nb_free(gd); nb_free(best_w); nb_free(best_p);
+    return rc;
+}
+
 int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src, const nbtf_fit_opts *opts,
              nbtf_material **out, nbtf_fit_report *rep) {
     fit f;
     pfit p, q;
     nbtf_fit_report rep_local;
     nbtf_material *m = NULL;
+    nbtf_decoder *tuned = NULL;
     int rc = NBTF_OK, threads_before = nbtf_get_threads();
     memset(&f, 0, sizeof f);
     memset(&p, 0, sizeof p);
@@ -644,17 +784,21 @@ int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src, const nbtf_fit_opts 
     f.o = opts ? *opts : nbtf_fit_defaults();
     f.rep = rep;
     f.t0 = now_s();
+    f.count = src ? src->count : 0;
     const nbtf_fit_opts *o = &f.o;
     if (!dec || !src || !src->read || !out) return nb_err(NBTF_MISUSE, "nbtf_fit: missing argument");
     if (src->width < 1 || src->height < 1 || src->width > NBTF_MAT_SIDE_MAX || src->height > NBTF_MAT_SIDE_MAX ||
         (size_t)src->width * src->height > NBTF_MAT_TEXELS_MAX)
         return nb_err(NBTF_RANGE, "sample set size %ux%u out of range", src->width, src->height);
-    if (o->epochs < 1 || o->epochs > 100000 || o->epochs_adapter < 0 || o->spt < 1 || o->spt > 1000000 ||
+    if (o->epochs < 1 || o->epochs > 100000 || o->epochs_adapter < 0 || o->spt < 0 || o->spt > 1000000 ||
         (o->batch && (o->batch < 16 || o->batch > ((size_t)1 << 22))) || !(o->lr_planes > 0) || !(o->lr_adapter > 0) ||
         !(o->lr_offset_mult > 0 && o->lr_offset_mult <= 1000) ||
         !(o->lr_decay > 0 && o->lr_decay <= 1) || !(o->blur_sigma >= 0 && o->blur_sigma <= 1000) ||
         !(o->holdout >= 0 && o->holdout < 0.5f) || (int)o->offset < 0 || o->offset > NBTF_OFFSET_OFF ||
-        !(o->loss_eps > 0 && o->loss_eps <= 1))
+        !(o->loss_eps > 0 && o->loss_eps <= 1) ||
+        (o->hres && (o->hres < NBTF_HPLANE_RES_MIN || o->hres > NBTF_HPLANE_RES_MAX)) ||
+        (o->tune && (o->tune_epochs < 1 || o->tune_epochs > 10000 || !(o->lr_tune > 0 && o->lr_tune < 1) ||
+                     !(o->tune_l2 >= 0 && o->tune_l2 <= 1e6))))
         return nb_err(NBTF_INVALID, "fit options out of range");
     if (o->threads > 0) nbtf_set_threads(o->threads);
     f.W = (int)src->width;
@@ -678,7 +822,8 @@ int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src, const nbtf_fit_opts 
     if (!f.qb || !f.yb || !f.dinp) { rc = nb_err(NBTF_NOMEM, "batch buffers"); goto done; }
 
     int ofs = o->offset != NBTF_OFFSET_OFF;
-    if ((rc = nbtf_material_new(f.W, f.H, ofs, nbtf_decoder_tier(dec), o->seed, &m)) != NBTF_OK) goto done;
+    if ((rc = nbtf_material_new_hres(f.W, f.H, o->hres ? o->hres : NBTF_HPLANE_RES, ofs, nbtf_decoder_tier(dec),
+                                     o->seed, &m)) != NBTF_OK) goto done;
     if ((rc = nbtf_material_set_decoder(m, dec, 0)) != NBTF_OK) goto done;
     rc = pfit_init(&p, m);
     m = NULL;
@@ -688,7 +833,7 @@ int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src, const nbtf_fit_opts 
     size_t per_epoch = (f.ntrain + B - 1) / B;
     uint64_t S1 = (uint64_t)per_epoch * o->epochs;
     uint64_t SC = o->offset == NBTF_OFFSET_AUTO ? (uint64_t)ceil(S1 * CHECK_FRAC) : 0;
-    f.steps = S1 + SC;
+    f.steps = S1 + SC + (o->tune ? (uint64_t)per_epoch * o->tune_epochs : 0);
     int epoch0 = 0;
     if (o->resume && (rc = ck_load(&f, &p, &epoch0)) != NBTF_OK) goto done;
     t = now_s();
@@ -742,13 +887,25 @@ int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src, const nbtf_fit_opts 
     t = now_s();
     if (o->epochs_adapter > 0 && (rc = fit_adapter(&f, p.m)) != NBTF_OK) goto done;
     rep->seconds[2] = now_s() - t;
+    f.adapter_done = 1;
+    if (o->tune) {
+        /* after the adapter: with the grey adapter every output channel is
+         * the same, so a decoder tuned before it would only learn luminance */
+        t = now_s();
+        if ((rc = run_tune(&f, &p, &tuned)) != NBTF_OK) goto done;
+        f.dec = tuned;
+        rep->tuned = 1;
+        rep->seconds[4] = now_s() - t;
+    }
     if (f.nhold) {
         if ((rc = eval_loss(&f, p.m, f.hold, f.nhold, &rep->loss_holdout)) != NBTF_OK) goto done;
     }
     rep->steps = f.step;
+    if (tuned && (rc = nbtf_material_set_decoder(p.m, tuned, 1)) != NBTF_OK) goto done;
     m = p.m;
     p.m = NULL;
 done:
+    nbtf_decoder_free(tuned);
     if (o->threads > 0) nbtf_set_threads(threads_before);
     pfit_free(&p);
     pfit_free(&q);

@@ -17,7 +17,7 @@ size_t nb_mat_batch_bad_index(const nbtf_mat_batch *b);
 #define EVAL_CHUNK 16384
 
 struct nbtf_material {
-    int W, H, has_offset;
+    int W, H, has_offset, hres;
     enum nbtf_tier tier;
     uint64_t dec_hash;              /* 0: unset */
     nbtf_material_layout lay;
@@ -27,11 +27,12 @@ struct nbtf_material {
 
 static size_t round16(size_t n) { return (n + 15) & ~(size_t)15; }
 
-static void layout_make(int W, int H, int ofs, nbtf_material_layout *l) {
+static void layout_make(int W, int H, int R, int ofs, nbtf_material_layout *l) {
     size_t T = (size_t)W * H, at = 0;
     memset(l, 0, sizeof *l);
+    l->hres = R;
     l->n_uplane = T * NBTF_PLANE_F;
-    l->n_hplane = (size_t)NBTF_HPLANE_RES * NBTF_HPLANE_RES * NBTF_PLANE_F;
+    l->n_hplane = (size_t)R * R * NBTF_PLANE_F;
     l->n_oplane = ofs ? T * NBTF_PLANE_F : 0;
     l->n_omlp = ofs ? NBTF_OMLP_NPARAMS : 0;
     l->n_adapter = T * NBTF_ADAPTER_F;
@@ -70,16 +71,18 @@ static void omlp_init(float *w, uint64_t seed) {
     for (int i = 0; i < OH + 1; i++) w[k++] = 0.0f;
 }
 
-static int mat_alloc(int W, int H, int ofs, enum nbtf_tier tier, nbtf_material **out) {
+static int mat_alloc(int W, int H, int R, int ofs, enum nbtf_tier tier, nbtf_material **out) {
     nbtf_material *m = NULL;
     if (W < 1 || H < 1 || W > NBTF_MAT_SIDE_MAX || H > NBTF_MAT_SIDE_MAX ||
         (size_t)W * H > NBTF_MAT_TEXELS_MAX)
         return nb_err(NBTF_RANGE, "material size %dx%d outside 1..%d per side, %zu texels",
                       W, H, NBTF_MAT_SIDE_MAX, NBTF_MAT_TEXELS_MAX);
     if ((int)tier < 0 || tier > NBTF_TIER_SMALL) return nb_err(NBTF_INVALID, "tier %d", (int)tier);
+    if (R < NBTF_HPLANE_RES_MIN || R > NBTF_HPLANE_RES_MAX)
+        return nb_err(NBTF_RANGE, "H-plane side %d outside %d..%d", R, NBTF_HPLANE_RES_MIN, NBTF_HPLANE_RES_MAX);
     if ((m = nb_calloc(1, sizeof *m)) == NULL) return nb_err(NBTF_NOMEM, "material");
-    m->W = W; m->H = H; m->has_offset = ofs != 0; m->tier = tier;
-    layout_make(W, H, m->has_offset, &m->lay);
+    m->W = W; m->H = H; m->hres = R; m->has_offset = ofs != 0; m->tier = tier;
+    layout_make(W, H, R, m->has_offset, &m->lay);
     if ((m->p = nb_aligned_alloc(64, m->lay.n * sizeof(float))) == NULL) {
         size_t n = m->lay.n;
         nb_free(m);
@@ -92,8 +95,13 @@ static int mat_alloc(int W, int H, int ofs, enum nbtf_tier tier, nbtf_material *
 
 int nbtf_material_new(int width, int height, int offset, enum nbtf_tier tier,
                       uint64_t seed, nbtf_material **out) {
+    return nbtf_material_new_hres(width, height, NBTF_HPLANE_RES, offset, tier, seed, out);
+}
+
+int nbtf_material_new_hres(int width, int height, int hres, int offset, enum nbtf_tier tier,
+                           uint64_t seed, nbtf_material **out) {
     nbtf_material *m = NULL;
-    int rc = mat_alloc(width, height, offset, tier, &m);
+    int rc = mat_alloc(width, height, hres, offset, tier, &m);
     if (rc != NBTF_OK) return rc;
     grey_adapter(m->p + m->lay.adapter, (size_t)width * height);
     if (m->has_offset) omlp_init(m->p + m->lay.omlp, seed);
@@ -110,7 +118,7 @@ void nbtf_material_free(nbtf_material *m) {
 
 int nbtf_material_clone(const nbtf_material *m, nbtf_material **out) {
     nbtf_material *c = NULL;
-    int rc = mat_alloc(m->W, m->H, m->has_offset, m->tier, &c);
+    int rc = mat_alloc(m->W, m->H, m->hres, m->has_offset, m->tier, &c);
     if (rc != NBTF_OK) return rc;
     memcpy(c->p, m->p, m->lay.n * sizeof(float));
     c->dec_hash = m->dec_hash;
@@ -122,12 +130,38 @@ done:
     return rc;
 }
 
-int nbtf_material_drop_offset(const nbtf_material *m, nbtf_material **out) {
+/* Copy with another offset choice or H-plane side: U-plane, adapter and
+ * decoder carried over; the H-plane copied or resampled; with ofs the
+ * offset module too (only when m has one). */
+static int mat_copy_as(const nbtf_material *m, int R, int ofs, nbtf_material **out) {
     nbtf_material *c = NULL;
-    int rc = mat_alloc(m->W, m->H, 0, m->tier, &c);
+    int rc = mat_alloc(m->W, m->H, R, ofs && m->has_offset, m->tier, &c);
     if (rc != NBTF_OK) return rc;
     memcpy(c->p + c->lay.uplane, m->p + m->lay.uplane, m->lay.n_uplane * sizeof(float));
-    memcpy(c->p + c->lay.hplane, m->p + m->lay.hplane, m->lay.n_hplane * sizeof(float));
+    if (R == m->hres) {
+        memcpy(c->p + c->lay.hplane, m->p + m->lay.hplane, m->lay.n_hplane * sizeof(float));
+    } else {
+        const float *src = m->p + m->lay.hplane;
+        float *dst = c->p + c->lay.hplane;
+        for (int j = 0; j < R; j++)
+            for (int i = 0; i < R; i++) {
+                /* the new cell centre in h.xy, then the old plane's taps */
+                nbtf_tap a = nbtf_tap_clamp(-1.0f + 2.0f * (i + 0.5f) / R, m->hres);
+                nbtf_tap b = nbtf_tap_clamp(-1.0f + 2.0f * (j + 0.5f) / R, m->hres);
+                const float *p00 = src + ((size_t)b.i0 * m->hres + a.i0) * NBTF_PLANE_F;
+                const float *p10 = src + ((size_t)b.i0 * m->hres + a.i1) * NBTF_PLANE_F;
+                const float *p01 = src + ((size_t)b.i1 * m->hres + a.i0) * NBTF_PLANE_F;
+                const float *p11 = src + ((size_t)b.i1 * m->hres + a.i1) * NBTF_PLANE_F;
+                float *o = dst + ((size_t)j * R + i) * NBTF_PLANE_F;
+                for (int k = 0; k < NBTF_PLANE_F; k++)
+                    o[k] = (1 - a.t) * (1 - b.t) * p00[k] + a.t * (1 - b.t) * p10[k] +
+                           (1 - a.t) * b.t * p01[k] + a.t * b.t * p11[k];
+            }
+    }
+    if (c->has_offset) {
+        memcpy(c->p + c->lay.oplane, m->p + m->lay.oplane, m->lay.n_oplane * sizeof(float));
+        memcpy(c->p + c->lay.omlp, m->p + m->lay.omlp, m->lay.n_omlp * sizeof(float));
+    }
     memcpy(c->p + c->lay.adapter, m->p + m->lay.adapter, m->lay.n_adapter * sizeof(float));
     c->dec_hash = m->dec_hash;
     if (m->dec && (rc = nbtf_decoder_from_params(m->tier, nbtf_decoder_params_const(m->dec),
@@ -138,9 +172,18 @@ done:
     return rc;
 }
 
+int nbtf_material_drop_offset(const nbtf_material *m, nbtf_material **out) {
+    return mat_copy_as(m, m->hres, 0, out);
+}
+
+int nbtf_material_resample_hplane(const nbtf_material *m, int hres, nbtf_material **out) {
+    return mat_copy_as(m, hres, 1, out);
+}
+
 int nbtf_material_width(const nbtf_material *m) { return m->W; }
 int nbtf_material_height(const nbtf_material *m) { return m->H; }
 int nbtf_material_has_offset(const nbtf_material *m) { return m->has_offset; }
+int nbtf_material_hres(const nbtf_material *m) { return m->hres; }
 enum nbtf_tier nbtf_material_tier(const nbtf_material *m) { return m->tier; }
 uint64_t nbtf_material_decoder_hash(const nbtf_material *m) { return m->dec_hash; }
 void nbtf_material_layout_get(const nbtf_material *m, nbtf_material_layout *lay) { *lay = m->lay; }

@@ -24,8 +24,9 @@
  *
  * Plane layouts (float, row-major, channel fastest):
  *   U-plane (H, W, 6)    texel (x, y) at (y*W + x)*6; wraps in u and v
- *   H-plane (20, 20, 6)  cell (i, j) over h.x = -1 + (i+0.5)/10, h.y alike,
- *                        at (j*20 + i)*6; clamped at the border
+ *   H-plane (R, R, 6)    cell (i, j) over h.x = -1 + 2(i+0.5)/R, h.y alike,
+ *                        at (j*R + i)*6; clamped at the border; R = 20
+ *                        unless the material was made finer
  *   offset plane (H, W, 6), wraps; adapter (H, W, 12): A row-major, then B
  *   offset MLP 8-32-32-1, lrelu (NBTF_LRELU_SLOPE) on the hidden layers:
  *     W1 (32,8) b1 (32) W2 (32,32) b2 (32) W3 (1,32) b3 (1); input
@@ -42,8 +43,13 @@
 #define NBTF_PLANE_F     6      /* feature channels of U-, H- and offset planes */
 #endif
 #ifndef NBTF_HPLANE_RES
-#define NBTF_HPLANE_RES  20     /* the H-plane is 20 x 20 */
+#define NBTF_HPLANE_RES  20     /* the default H-plane is 20 x 20 (universal training, acquisition) */
 #endif
+/* A material may carry a finer H-plane (nbtf_material_new_hres): sharp
+ * specular lobes (GGX alpha <= 0.05, 2-3 degrees) are narrower than a
+ * 20 x 20 cell. The side is recorded in the file. */
+#define NBTF_HPLANE_RES_MIN 2
+#define NBTF_HPLANE_RES_MAX 128
 #define NBTF_ADAPTER_F   12     /* 3x3 matrix + bias per texel */
 #define NBTF_OMLP_IN     (NBTF_PLANE_F + 2)      /* offset features, wo.xy */
 #define NBTF_OMLP_HID    32
@@ -61,6 +67,7 @@ typedef struct {        /* float offsets into the parameter block */
     size_t n_uplane, n_hplane, n_oplane, n_omlp, n_adapter;
     size_t n;           /* whole block */
     size_t n_planes;    /* = adapter: U, H and offset module come first */
+    int hres;           /* H-plane side R */
 } nbtf_material_layout;
 
 /* New material with planes at zero, the grey adapter and (offset != 0) an
@@ -69,6 +76,12 @@ typedef struct {        /* float offsets into the parameter block */
  * unset (0) until nbtf_material_set_decoder. Free with nbtf_material_free. */
 int  nbtf_material_new(int width, int height, int offset, enum nbtf_tier tier,
                        uint64_t seed, nbtf_material **out);
+/* The same with an H-plane of hres x hres cells (NBTF_HPLANE_RES_MIN..MAX). */
+int  nbtf_material_new_hres(int width, int height, int hres, int offset, enum nbtf_tier tier,
+                            uint64_t seed, nbtf_material **out);
+/* Copy whose H-plane is resampled (bilinearly, at the new cell centres) to
+ * hres x hres: the same material, with room for finer lobes. */
+int  nbtf_material_resample_hplane(const nbtf_material *m, int hres, nbtf_material **out);
 void nbtf_material_free(nbtf_material *m);
 /* Deep copy (embedded decoder included). */
 int  nbtf_material_clone(const nbtf_material *m, nbtf_material **out);
@@ -79,6 +92,7 @@ int  nbtf_material_drop_offset(const nbtf_material *m, nbtf_material **out);
 int    nbtf_material_width(const nbtf_material *m);
 int    nbtf_material_height(const nbtf_material *m);
 int    nbtf_material_has_offset(const nbtf_material *m);
+int    nbtf_material_hres(const nbtf_material *m);
 enum nbtf_tier nbtf_material_tier(const nbtf_material *m);
 uint64_t nbtf_material_decoder_hash(const nbtf_material *m);
 void   nbtf_material_layout_get(const nbtf_material *m, nbtf_material_layout *lay);
@@ -186,12 +200,14 @@ enum nbtf_offset_mode { NBTF_OFFSET_AUTO = 0, NBTF_OFFSET_ON = 1, NBTF_OFFSET_OF
 int nbtf_offset_mode_parse(const char *s, enum nbtf_offset_mode *out);
 
 typedef struct {
-    int stage;                  /* 0 loading, 1 planes, 2 adapter, 3 offset check */
+    int stage;                  /* 0 loading, 1 planes, 2 adapter, 3 offset check, 4 tune */
     int epoch, epochs;          /* within the stage */
     uint64_t step, steps;       /* within the whole fit (all stages) */
     double loss;                /* running training loss (log space, per channel) */
     double elapsed_s, eta_s;
     uint64_t records_read;      /* stage 0 */
+    double frac;                /* of the whole fit, monotone: reading ~2%, planes,
+                                   offset check and tuning ~90% by steps, adapter ~8% */
 } nbtf_fit_progress;
 /* Return nonzero to cancel: the fit then fails with NBTF_CANCELLED. */
 typedef int (*nbtf_fit_progress_fn)(void *user, const nbtf_fit_progress *p);
@@ -199,8 +215,9 @@ typedef int (*nbtf_fit_progress_fn)(void *user, const nbtf_fit_progress *p);
 typedef struct {
     int epochs;                 /* stage 1 passes over the kept samples (default 4) */
     int epochs_adapter;         /* stage 2 passes (default 10; cheap: z is cached) */
-    int spt;                    /* keep at most spt samples per texel (default 100;
-                                   a per-texel reservoir, one streaming pass) */
+    int spt;                    /* keep at most spt samples per texel (a per-texel
+                                   reservoir, one streaming pass); 0 (default) = all
+                                   of them, within mem_max */
     size_t batch;               /* queries per step; 0 (default) = auto: about 2000
                                    stage-1 steps, within [256, 16384] */
     float lr_planes;            /* stage 1 start (default 0.001: higher rates sit on a
@@ -224,19 +241,34 @@ typedef struct {
     const char *checkpoint;     /* written after every epoch (NULL: none) */
     const char *resume;         /* checkpoint to continue from (NULL: none) */
     size_t mem_max;             /* bytes for kept samples (default 4 GiB) */
+    int hres;                   /* H-plane side (0: NBTF_HPLANE_RES = 20) */
+    /* Per-material fine-tuning (the accuracy variant): after the frozen
+     * stage 1, the decoder and the planes are optimised jointly on the
+     * material's own samples, pulled toward the universal weights by
+     * tune_l2 * |w - w0|^2 / |w0|^2 (relative, so tiers compare), and stopped early on
+     * the held-out samples; the material embeds the tuned decoder. */
+    int tune;                   /* 0 frozen (default), 1 tune */
+    int tune_epochs;            /* passes over the kept samples (default 8) */
+    float lr_tune;              /* decoder learning rate at the start (default 5e-4) */
+    float tune_l2;              /* pull toward the universal weights (default 1e-3) */
     nbtf_fit_progress_fn progress;
     void *progress_user;
 } nbtf_fit_opts;
 
 typedef struct {
     uint64_t records_read, records_kept, records_below, records_holdout;
+    int spt_used;               /* the reservoir's size per texel */
     double loss_train;          /* last stage-1 epoch, log space */
     double loss_holdout;        /* final material on held-out samples */
     double loss_holdout_offset;   /* auto mode, after stage 1 (grey adapter): with */
     double loss_holdout_nooffset; /* ... and without the offset module (0 if not run) */
     int offset_kept;
-    double seconds[4];          /* load, stage 1, stage 2, offset check */
+    double seconds[5];          /* load, stage 1, stage 2, offset check, tune */
     uint64_t steps;
+    int tuned;                  /* the material embeds a tuned decoder */
+    int tune_best_epoch;        /* 1-based tuning epoch whose weights were kept (0: none beat frozen) */
+    double loss_holdout_frozen; /* held-out loss before tuning (grey adapter) */
+    double loss_holdout_tuned;  /* ... after (best kept) */
 } nbtf_fit_report;
 
 nbtf_fit_opts nbtf_fit_defaults(void);
@@ -258,7 +290,7 @@ int nbtf_material_load(const char *path, nbtf_material **out);
 /* Header facts without loading the planes (for `nbtf info`). */
 typedef struct {
     uint32_t read_version, write_version;
-    uint32_t width, height, flags, plane_dtype;
+    uint32_t width, height, flags, plane_dtype, hres;
     enum nbtf_tier tier;
     uint64_t decoder_hash, file_bytes;
     int has_offset, has_decoder;

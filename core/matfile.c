@@ -117,7 +117,7 @@ int nbtf_material_save_mem(const nbtf_material *m, unsigned flags, void **buf, s
     put32(b + 24, (u32)nbtf_material_width(m));
     put32(b + 28, (u32)nbtf_material_height(m));
     put32(b + 32, NBTF_PLANE_F);
-    put32(b + 36, NBTF_HPLANE_RES);
+    put32(b + 36, (u32)nbtf_material_hres(m));
     put32(b + 40, (ofs ? FLAG_OFFSET : 0) | (dec ? FLAG_DECODER : 0));
     put32(b + 44, (u32)nbtf_material_tier(m));
     put64(b + 48, nbtf_material_decoder_hash(m));
@@ -181,9 +181,13 @@ static int parse_head(const u8 *b, size_t len, nbtf_material_info *info, rtensor
     if (info->width < 1 || info->height < 1 || info->width > NBTF_MAT_SIDE_MAX ||
         info->height > NBTF_MAT_SIDE_MAX || (u64)info->width * info->height > NBTF_MAT_TEXELS_MAX)
         return nb_err(NBTF_CORRUPT, "material file: size %ux%u out of range", info->width, info->height);
-    if (get32(b + 32) != NBTF_PLANE_F || get32(b + 36) != NBTF_HPLANE_RES || get32(b + 72) != NBTF_OMLP_HID)
-        return nb_err(NBTF_FORMAT, "material file: features %u, H-plane %u, offset MLP %u (want %d, %d, %d)",
-                      get32(b + 32), get32(b + 36), get32(b + 72), NBTF_PLANE_F, NBTF_HPLANE_RES, NBTF_OMLP_HID);
+    if (get32(b + 32) != NBTF_PLANE_F || get32(b + 72) != NBTF_OMLP_HID)
+        return nb_err(NBTF_FORMAT, "material file: features %u, offset MLP %u (want %d, %d)",
+                      get32(b + 32), get32(b + 72), NBTF_PLANE_F, NBTF_OMLP_HID);
+    info->hres = get32(b + 36);
+    if (info->hres < NBTF_HPLANE_RES_MIN || info->hres > NBTF_HPLANE_RES_MAX)
+        return nb_err(NBTF_FORMAT, "material file: H-plane side %u outside %d..%d", info->hres,
+                      NBTF_HPLANE_RES_MIN, NBTF_HPLANE_RES_MAX);
     info->flags = get32(b + 40);
     if (info->flags & ~(FLAG_OFFSET | FLAG_DECODER))
         return nb_err(NBTF_FORMAT, "material file: unknown flags %08x", info->flags);
@@ -208,7 +212,7 @@ static int parse_head(const u8 *b, size_t len, nbtf_material_info *info, rtensor
     if (get32(b + MAT_HDR + tbytes) != nbtf_crc32(0, b + MAT_HDR, tbytes))
         return nb_err(NBTF_CORRUPT, "material file: tensor table CRC mismatch");
     size_t T = (size_t)info->width * info->height;
-    u64 want[T_COUNT] = { T * NBTF_PLANE_F, (u64)NBTF_HPLANE_RES * NBTF_HPLANE_RES * NBTF_PLANE_F,
+    u64 want[T_COUNT] = { T * NBTF_PLANE_F, (u64)info->hres * info->hres * NBTF_PLANE_F,
                           T * NBTF_PLANE_F, NBTF_OMLP_NPARAMS, T * NBTF_ADAPTER_F,
                           nbtf_tier_nparams(info->tier) };
     int need[T_COUNT] = { 1, 1, info->has_offset, info->has_offset, 1, info->has_decoder };
@@ -304,7 +308,8 @@ int nbtf_material_load_mem(const void *buf, size_t len, nbtf_material **out) {
     nbtf_material_layout lay;
     int rc;
     if ((rc = parse_head(b, len, &info, rt)) != NBTF_OK) return rc;
-    if ((rc = nbtf_material_new((int)info.width, (int)info.height, info.has_offset, info.tier, 0, &m)) != NBTF_OK)
+    if ((rc = nbtf_material_new_hres((int)info.width, (int)info.height, (int)info.hres, info.has_offset,
+                                     info.tier, 0, &m)) != NBTF_OK)
         goto done;
     nbtf_material_layout_get(m, &lay);
     float *p = nbtf_material_params(m);

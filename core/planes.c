@@ -309,7 +309,7 @@ int nbtf_mat_batch_fwd(nbtf_mat_batch *b, const nbtf_material *const *mats,
         b->uvp[2 * n] = nbtf_wrap01(u);
         b->uvp[2 * n + 1] = nbtf_wrap01(v);
         b->ut[n] = tap_wrap2(u, v, W, H);
-        b->ht[n] = tap_clamp2(h[0], h[1], NBTF_HPLANE_RES);
+        b->ht[n] = tap_clamp2(h[0], h[1], lay.hres);
         gather(p + lay.uplane, b->ut[n], NBTF_PLANE_F, in);
         gather(p + lay.hplane, b->ht[n], NBTF_PLANE_F, in + NBTF_PLANE_F);
         in[2 * NBTF_PLANE_F] = d[0];

@@ -225,19 +225,18 @@ typedef struct { nb_job *j; uint64_t count; } run_ctx;
 static int on_progress(void *user, const nbtf_fit_progress *p) {
     run_ctx *c = user;
     nb_job *j = c->j;
-    static const char *stages[] = { "loading", "planes", "adapter", "offset_check" };
+    static const char *stages[] = { "loading", "planes", "adapter", "offset_check", "tune" };
     double frac;
     int stop, due;
-    /* one fraction for the whole fit, as `nbtf compress` shows it: reading
-     * ~2%, planes (+ offset check) ~90%, adapter ~8% (cached z, cheap) */
-    if (p->stage == 0) frac = 0.02 * (c->count ? (double)p->records_read / c->count : 0);
-    else if (p->stage == 2) frac = 0.92 + 0.08 * (p->epochs ? (double)p->epoch / p->epochs : 0);
-    else frac = 0.02 + 0.9 * (p->steps ? (double)p->step / p->steps : 0);
-    frac = NB_MIN(NB_MAX(frac, 0.0), 0.99);
+    /* one fraction for the whole fit, as `nbtf compress` shows it (the fit
+     * computes it: reading ~2%, steps of planes, offset check and tuning
+     * ~90%, adapter ~8%) */
+    const char *stage = p->stage >= 0 && p->stage < (int)NB_COUNTOF(stages) ? stages[p->stage] : "fitting";
+    frac = NB_MIN(NB_MAX(p->frac, 0.0), 0.99);
     pthread_mutex_lock(&J.mu);
-    due = strcmp(j->stage, stages[p->stage & 3]) != 0;
-    snprintf(j->stage, sizeof j->stage, "%s", stages[p->stage & 3]);
-    int ep = p->stage == 1 || p->stage == 3 ? NB_MIN(p->epoch + 1, NB_MAX(p->epochs, 1)) : p->epoch;
+    due = strcmp(j->stage, stage) != 0;
+    snprintf(j->stage, sizeof j->stage, "%s", stage);
+    int ep = p->stage == 1 || p->stage == 3 || p->stage == 4 ? NB_MIN(p->epoch + 1, NB_MAX(p->epochs, 1)) : p->epoch;
     due |= ep != j->epoch;
     j->epoch = ep;
     j->epochs = p->epochs;
@@ -310,14 +309,17 @@ static int run_compress(nb_job *j, json_t **resp) {
     snprintf(j->stage, sizeof j->stage, "saving");
     j->progress = 0.99;
     pthread_mutex_unlock(&J.mu);
-    if (j->spec.embed && (rc = nbtf_material_set_decoder(m, dec, 1)) != NBTF_OK) goto done;
+    /* a tuned material already embeds its own decoder */
+    if (j->spec.embed && !rep.tuned && (rc = nbtf_material_set_decoder(m, dec, 1)) != NBTF_OK) goto done;
     if ((rc = nbtf_material_save_mem(m, j->spec.f16 ? NBTF_SAVE_F16 : 0, &buf, &len)) != NBTF_OK) goto done;
     if ((rc = nb_store_mat_upload(j->spec.material, buf, len, &created, &info)) != NBTF_OK) goto done;
-    *resp = json_pack("{s:s, s:o, s:f, s:f, s:b, s:I, s:I, s:I, s:[f,f,f,f]}",
+    *resp = json_pack("{s:s, s:o, s:f, s:f, s:b, s:I, s:I, s:I, s:[f,f,f,f,f], s:b, s:f, s:f}",
         "material", j->spec.material, "material_info", info, "loss_train", rep.loss_train,
         "loss_holdout", rep.loss_holdout, "offset_kept", rep.offset_kept,
         "records_read", (json_int_t)rep.records_read, "records_kept", (json_int_t)rep.records_kept,
-        "steps", (json_int_t)rep.steps, "seconds", rep.seconds[0], rep.seconds[1], rep.seconds[2], rep.seconds[3]);
+        "steps", (json_int_t)rep.steps, "seconds", rep.seconds[0], rep.seconds[1], rep.seconds[2], rep.seconds[3],
+        rep.seconds[4], "tuned", rep.tuned, "loss_holdout_frozen", rep.loss_holdout_frozen,
+        "loss_holdout_tuned", rep.loss_holdout_tuned);
     info = NULL;
     if (!*resp) rc = nb_err(NBTF_NOMEM, "job response");
     else nb_log("job %s: material %s %s (%zu bytes)", j->id, j->spec.material, created ? "created" : "replaced", len);

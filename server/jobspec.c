@@ -82,7 +82,8 @@ int nb_job_decoder_load(const char *name, nbtf_decoder **out) {
 
 static const char *const keys[] = {
     "kind", "material", "decoder", "tier", "epochs", "epochs_adapter", "spt", "batch", "lr",
-    "lr_adapter", "blur", "holdout", "offset", "seed", "f16", "embed",
+    "lr_adapter", "blur", "holdout", "offset", "seed", "f16", "embed", "tune", "tune_epochs",
+    "lr_tune", "tune_l2", "hres",
 };
 
 int nb_job_spec_parse(json_t *args, int check_decoder, nb_job_spec *spec, json_t **norm) {
@@ -133,7 +134,11 @@ int nb_job_spec_parse(json_t *args, int check_decoder, nb_job_spec *spec, json_t
         dst = (type)x; }
     NUM("epochs", 1, 100000, 1, o->epochs, int)
     NUM("epochs_adapter", 0, 100000, 1, o->epochs_adapter, int)
-    NUM("spt", 1, 1000000, 1, o->spt, int)
+    NUM("spt", 0, 1000000, 1, o->spt, int)
+    NUM("tune_epochs", 1, 10000, 1, o->tune_epochs, int)
+    NUM("lr_tune", 1e-7, 0.1, 0, o->lr_tune, float)
+    NUM("tune_l2", 0, 1e6, 0, o->tune_l2, float)
+    NUM("hres", NBTF_HPLANE_RES_MIN, NBTF_HPLANE_RES_MAX, 1, o->hres, int)
     NUM("batch", 0, 1 << 22, 1, o->batch, size_t)
     NUM("lr", 1e-6, 10, 0, o->lr_planes, float)
     NUM("lr_adapter", 1e-6, 10, 0, o->lr_adapter, float)
@@ -147,17 +152,21 @@ int nb_job_spec_parse(json_t *args, int check_decoder, nb_job_spec *spec, json_t
         return nb_err(NBTF_INVALID, "option offset: want auto|on|off");
     if ((v = json_object_get(args, "f16")) != NULL && (rc = bool_of(v, "f16", &spec->f16)) != NBTF_OK) return rc;
     if ((v = json_object_get(args, "embed")) != NULL && (rc = bool_of(v, "embed", &spec->embed)) != NBTF_OK) return rc;
+    if ((v = json_object_get(args, "tune")) != NULL && (rc = bool_of(v, "tune", &o->tune)) != NBTF_OK) return rc;
     /* the decoder must exist now, not after the upload */
     if (check_decoder && (rc = nb_job_decoder_load(spec->decoder, &dec)) != NBTF_OK) return rc;
     nbtf_decoder_free(dec);
     if (norm) {
         static const char *offs[] = { "auto", "on", "off" };
-        *norm = json_pack("{s:s, s:s, s:s, s:i, s:i, s:i, s:I, s:f, s:f, s:f, s:f, s:s, s:I, s:b, s:b}",
+        *norm = json_pack("{s:s, s:s, s:s, s:i, s:i, s:i, s:I, s:f, s:f, s:f, s:f, s:s, s:I, s:b, s:b, "
+                          "s:b, s:i, s:f, s:f, s:i}",
             "kind", spec->kind == NB_JOB_ACQUIRE ? "acquire" : "compress", "material", spec->material,
             "decoder", spec->decoder, "epochs", o->epochs, "epochs_adapter", o->epochs_adapter, "spt", o->spt,
             "batch", (json_int_t)o->batch, "lr", (double)o->lr_planes, "lr_adapter", (double)o->lr_adapter,
             "blur", (double)o->blur_sigma, "holdout", (double)o->holdout, "offset", offs[o->offset],
-            "seed", (json_int_t)o->seed, "f16", spec->f16, "embed", spec->embed);
+            "seed", (json_int_t)o->seed, "f16", spec->f16, "embed", spec->embed,
+            "tune", o->tune, "tune_epochs", o->tune_epochs, "lr_tune", (double)o->lr_tune,
+            "tune_l2", (double)o->tune_l2, "hres", o->hres ? o->hres : NBTF_HPLANE_RES);
         if (!*norm) return nb_err(NBTF_NOMEM, "job options");
     }
     return NBTF_OK;

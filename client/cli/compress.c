@@ -24,9 +24,10 @@ static void usage(FILE *f) {
         "                    (default: paper)\n"
         "  --epochs N        stage 1 (planes) passes over the kept samples (default 4)\n"
         "  --epochs-adapter N  stage 2 passes (default 10; cheap, decoder output cached)\n"
-        "  --spt K           keep at most K samples per texel (default 100). The input is\n"
-        "                    streamed once through a per-texel reservoir: memory is\n"
-        "                    W*H*K*44 bytes whatever the file size\n"
+        "  --spt K           keep at most K samples per texel (default: all of them,\n"
+        "                    within --mem-max). The input is streamed once through a\n"
+        "                    per-texel reservoir: memory is W*H*K*44 bytes\n"
+        "  --mem-max GB      memory for kept samples (default 4)\n"
         "  --batch N         queries per step (default auto: ~2000 steps, 256..16384)\n"
         "  --lr X            stage 1 learning rate (default 0.001)\n"
         "  --loss-eps E      loss weight ((1+y)/(y+E))^2 on (z - log1p y)^2 (default 0.3,\n"
@@ -41,7 +42,15 @@ static void usage(FILE *f) {
         "  --resume F        continue from a checkpoint (same samples and options)\n"
         "  --f16             store planes and adapter as float16 (half the size)\n"
         "  --embed           embed the decoder so the file travels alone\n"
-        "  --quiet           no progress output\n");
+        "  --tune            fine-tune a copy of the decoder with the planes on this\n"
+        "                    material's samples (early-stopped on the held-out ones);\n"
+        "                    the tuned decoder is embedded in the material\n"
+        "  --tune-epochs N   tuning passes over the kept samples (default 8)\n"
+        "  --lr-tune X       decoder learning rate while tuning (default 0.0005)\n"
+        "  --tune-l2 X       pull toward the universal weights (default 0.001)\n"
+        "  --hres N          H-plane side, %d..%d (default %d); finer resolves sharper\n"
+        "                    specular lobes at 24*N*N bytes per material\n"
+        "  --quiet           no progress output\n", NBTF_HPLANE_RES_MIN, NBTF_HPLANE_RES_MAX, NBTF_HPLANE_RES);
 }
 
 /* ---- shared helpers ---- */
@@ -113,25 +122,25 @@ static int on_progress(void *user, const nbtf_fit_progress *p) {
     if (p->stage != g->last_stage && p->stage == 2)
         nb_progress_note(&g->bar, "planes done after %.1fs; fitting the adapter", p->elapsed_s);
     g->last_stage = p->stage;
-    /* one bar for the whole fit: reading ~2%, planes (+ offset check) ~90%,
-     * adapter ~8% (it runs on cached decoder outputs) */
-    double frac, eta = -1;
+    /* one bar for the whole fit; the fit computes the fraction */
+    double frac = p->frac, eta = -1;
     switch (p->stage) {
     case 0:
-        frac = 0.02 * (g->count ? (double)p->records_read / g->count : 0);
         snprintf(msg, sizeof msg, "reading %llu records", (unsigned long long)p->records_read);
         break;
+    case 4:
+        snprintf(msg, sizeof msg, "tune epoch %d/%d step %llu/%llu loss %.5f", p->epoch + 1, p->epochs,
+                 (unsigned long long)p->step, (unsigned long long)p->steps, p->loss);
+        break;
     case 2:
-        frac = 0.92 + 0.08 * (p->epochs ? (double)p->epoch / p->epochs : 0);
         snprintf(msg, sizeof msg, "adapter epoch %d/%d loss %.5f", p->epoch, p->epochs, p->loss);
         break;
     default:
-        frac = 0.02 + 0.9 * (p->steps ? (double)p->step / p->steps : 0);
         snprintf(msg, sizeof msg, "%s epoch %d/%d step %llu/%llu loss %.5f",
                  p->stage == 3 ? "offset check" : "planes", p->epoch + (p->stage == 1),
                  p->epochs, (unsigned long long)p->step, (unsigned long long)p->steps, p->loss);
     }
-    if (frac > 0.04) eta = p->elapsed_s / frac * (1 - frac);
+    eta = p->eta_s;
     nb_progress_update(&g->bar, frac > 1 ? 1 : frac, eta, msg);
     return 0;
 }
@@ -160,6 +169,7 @@ int cmd_compress(int argc, char **argv) {
         else if (!strcmp(a, "--epochs") && NUM(1, 100000)) o.epochs = (int)x;
         else if (!strcmp(a, "--epochs-adapter") && NUM(0, 100000)) o.epochs_adapter = (int)x;
         else if (!strcmp(a, "--spt") && NUM(1, 1000000)) o.spt = (int)x;
+        else if (!strcmp(a, "--mem-max") && NUM(0.001, 1024)) o.mem_max = (size_t)(x * (1 << 30));
         else if (!strcmp(a, "--batch") && NUM(16, 1 << 22)) o.batch = (size_t)x;
         else if (!strcmp(a, "--lr") && NUM(1e-6, 10)) o.lr_planes = (float)x;
         else if (!strcmp(a, "--loss-eps") && NUM(1e-4, 1)) o.loss_eps = (float)x;
@@ -175,6 +185,12 @@ int cmd_compress(int argc, char **argv) {
         else if (!strcmp(a, "--resume") && v) { o.resume = v; i++; }
         else if (!strcmp(a, "--f16")) save_flags |= NBTF_SAVE_F16;
         else if (!strcmp(a, "--embed")) embed = 1;
+        else if (!strcmp(a, "--tune")) o.tune = 1;
+        else if (!strcmp(a, "--no-tune")) o.tune = 0;
+        else if (!strcmp(a, "--tune-epochs") && NUM(1, 10000)) o.tune_epochs = (int)x;
+        else if (!strcmp(a, "--lr-tune") && NUM(1e-7, 0.1)) o.lr_tune = (float)x;
+        else if (!strcmp(a, "--tune-l2") && NUM(0, 1e6)) o.tune_l2 = (float)x;
+        else if (!strcmp(a, "--hres") && NUM(NBTF_HPLANE_RES_MIN, NBTF_HPLANE_RES_MAX)) o.hres = (int)x;
         else if (!strcmp(a, "--quiet")) quiet = 1;
         else if (a[0] != '-' && !in) in = a;
         else { fprintf(stderr, "nbtf compress: bad option '%s'\n", a); usage(stderr); return 2; }
@@ -212,7 +228,7 @@ int cmd_compress(int argc, char **argv) {
     rc = nbtf_fit(dec, &src, &o, &m, &rep);
     if (!quiet) nb_progress_done(&g.bar);
     if (rc != NBTF_OK) { cli_fail("compress", in, rc); goto done; }
-    if ((embed || is_random) && (rc = nbtf_material_set_decoder(m, dec, 1)) != NBTF_OK) {
+    if ((embed || is_random) && !rep.tuned && (rc = nbtf_material_set_decoder(m, dec, 1)) != NBTF_OK) {
         cli_fail("compress", "embedding the decoder", rc);
         goto done;
     }
@@ -220,8 +236,9 @@ int cmd_compress(int argc, char **argv) {
     uint64_t above = rep.records_read - rep.records_below;
     if (rep.records_kept < above)   /* even when quiet: most of a dense set may be dropped */
         fprintf(stderr, "nbtf compress: note: the per-texel reservoir kept %llu of the %llu records above "
-                "the horizon (--spt %d); a larger --spt fits more of them\n",
-                (unsigned long long)rep.records_kept, (unsigned long long)above, o.spt);
+                "the horizon (%d per texel); %s\n",
+                (unsigned long long)rep.records_kept, (unsigned long long)above, rep.spt_used,
+                o.spt ? "a larger --spt fits more of them" : "a larger --mem-max fits more of them");
     if (!quiet) {
         fprintf(stderr, "nbtf compress: %s: kept %llu of %llu records (%llu below the horizon, %llu held out)\n",
                 outp, (unsigned long long)rep.records_kept, (unsigned long long)rep.records_read,
@@ -230,6 +247,10 @@ int cmd_compress(int argc, char **argv) {
                 rep.seconds[0], rep.seconds[1], rep.seconds[3], rep.seconds[2], (unsigned long long)rep.steps);
         fprintf(stderr, "  loss (log1p space, per channel): train %.5f, held-out %.5f\n",
                 rep.loss_train, rep.loss_holdout);
+        if (rep.tuned)
+            fprintf(stderr, "  tune: %.1fs; held-out %.5f frozen -> %.5f tuned (best after epoch %d of %d; "
+                    "decoder embedded)\n", rep.seconds[4], rep.loss_holdout_frozen, rep.loss_holdout_tuned,
+                    rep.tune_best_epoch, o.tune_epochs);
         if (o.offset == NBTF_OFFSET_AUTO)
             fprintf(stderr, "  offset: %s (held-out after stage 1: %.5f with, %.5f without)\n",
                     rep.offset_kept ? "kept" : "dropped", rep.loss_holdout_offset, rep.loss_holdout_nooffset);

@@ -120,6 +120,14 @@ static void test_fit_quality(nbtf_decoder *dec) {
     CHECK_RC(nbtf_fit(dec, &src, &o, &m2, &rep), NBTF_OK);
     CHECK(rep.records_kept == 16 * 16 * 10);
     nbtf_material_free(m2);
+    /* the default keeps every record (48 per texel here), however they fall */
+    nbtf_sample_src_mem(&src, &st, 16, 16, rec, n);
+    o.spt = 0;
+    CHECK_RC(nbtf_fit(dec, &src, &o, &m2, &rep), NBTF_OK);
+    CHECK(rep.records_kept == n && rep.spt_used >= 48);
+    nbtf_material_free(m2);
+    m2 = NULL;
+    o.spt = 10;
     /* memory limit */
     nbtf_sample_src_mem(&src, &st, 16, 16, rec, n);
     o.mem_max = 1000;
@@ -268,6 +276,72 @@ static void test_loss_weight(nbtf_decoder *dec) {
     CHECK(m == NULL);
 }
 
+/* Tuning: a teacher whose decoder differs from the universal one (its
+ * weights perturbed), so the frozen fit is limited by the decoder; the
+ * tuned fit must predict held-out samples better, embed its own decoder
+ * (hash recorded, weights changed), keep its H-plane side through a file
+ * round trip, and evaluate from the file alone. Early stopping keeps the
+ * best snapshot: never worse on held-out samples than the frozen start. */
+static void test_tune(nbtf_decoder *dec) {
+    nbtf_decoder *tdec = NULL;
+    size_t np = nbtf_decoder_nparams(dec);
+    CHECK_RC(nbtf_decoder_from_params(NBTF_TIER_SMALL, nbtf_decoder_params_const(dec), np, &tdec), NBTF_OK);
+    float *tp = nbtf_decoder_params(tdec);
+    for (size_t i = 0; i < np; i++) tp[i] *= (float)(1.0 + 0.6 * (rnd() - 0.5));
+    nbtf_decoder_params_changed(tdec);
+    nbtf_material *t = make_teacher(8, 8, tdec), *fr = NULL, *tu = NULL, *back = NULL;
+    size_t n;
+    float *rec = make_samples(t, tdec, 200, &n);
+    nbtf_sample_src src;
+    nbtf_sample_mem st;
+    nbtf_fit_opts o = nbtf_fit_defaults();
+    o.epochs = 6; o.offset = NBTF_OFFSET_OFF; o.blur_sigma = 2; o.lr_planes = 0.01f;
+    o.holdout = 0.05f; o.hres = 24;
+    nbtf_fit_report rf, rt;
+    nbtf_sample_src_mem(&src, &st, 8, 8, rec, n);
+    CHECK_RC(nbtf_fit(dec, &src, &o, &fr, &rf), NBTF_OK);
+    o.tune = 1; o.tune_epochs = 6; o.lr_tune = 2e-3f; o.tune_l2 = 0;
+    nbtf_sample_src_mem(&src, &st, 8, 8, rec, n);
+    CHECK_RC(nbtf_fit(dec, &src, &o, &tu, &rt), NBTF_OK);
+    printf("tune 8x8: held-out frozen %.5f, tuned %.5f (start %.5f, best after epoch %d), %.2fs\n",
+           rf.loss_holdout, rt.loss_holdout, rt.loss_holdout_frozen, rt.tune_best_epoch, rt.seconds[4]);
+    CHECK(!rf.tuned && rt.tuned);
+    CHECK(rt.loss_holdout_tuned <= rt.loss_holdout_frozen);
+    CHECK(rt.tune_best_epoch > 0 && rt.loss_holdout < 0.92 * rf.loss_holdout);
+    const nbtf_decoder *emb = tu ? nbtf_material_embedded_decoder(tu) : NULL;
+    CHECK(emb != NULL && fr && nbtf_material_embedded_decoder(fr) == NULL);
+    if (emb) {
+        CHECK(nbtf_material_decoder_hash(tu) == nbtf_decfile_hash(emb));
+        CHECK(nbtf_decfile_hash(emb) != nbtf_decfile_hash(dec));
+        CHECK_RC(nbtf_material_check_decoder(tu, dec), NBTF_CONFLICT);
+    }
+    CHECK(tu && nbtf_material_hres(tu) == 24 && nbtf_material_hres(fr) == 24);
+    void *buf = NULL;
+    size_t len = 0;
+    CHECK_RC(nbtf_material_save_mem(tu, 0, &buf, &len), NBTF_OK);
+    CHECK_RC(nbtf_material_load_mem(buf, len, &back), NBTF_OK);
+    if (back && tu) {
+        float q[8] = { 0.3f, 0.6f, 0.2f, 0.1f, 0.97f, -0.3f, 0.1f, 0.95f }, a[3], b[3];
+        CHECK(nbtf_material_hres(back) == 24);
+        CHECK_RC(nbtf_material_eval(tu, NULL, q, 1, a), NBTF_OK);
+        CHECK_RC(nbtf_material_eval(back, NULL, q, 1, b), NBTF_OK);
+        CHECK(memcmp(a, b, sizeof a) == 0 && a[0] > 0);
+    }
+    nbtf_free(buf);
+    /* tuning options out of range */
+    nbtf_material *bad = NULL;
+    o.tune_epochs = 0;
+    nbtf_sample_src_mem(&src, &st, 8, 8, rec, n);
+    CHECK_RC(nbtf_fit(dec, &src, &o, &bad, NULL), NBTF_INVALID);
+    o.tune_epochs = 2; o.hres = 1;
+    nbtf_sample_src_mem(&src, &st, 8, 8, rec, n);
+    CHECK_RC(nbtf_fit(dec, &src, &o, &bad, NULL), NBTF_INVALID);
+    CHECK(bad == NULL);
+    nbtf_material_free(back); nbtf_material_free(fr); nbtf_material_free(tu); nbtf_material_free(t);
+    nbtf_decoder_free(tdec);
+    free(rec);
+}
+
 int main(void) {
     nbtf_init();
     nbtf_decoder *dec = make_decoder();
@@ -275,6 +349,7 @@ int main(void) {
     test_loss_weight(dec);
     test_fit_quality(dec);
     test_resume(dec);
+    test_tune(dec);
     test_faults(dec);
     nbtf_decoder_free(dec);
     TEST_MAIN_END();
