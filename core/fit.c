@@ -32,6 +32,7 @@
  * gradient, paper tier). */
 #include <math.h>
 #include <stdio.h>
+#include <stdlib.h>
 #include <string.h>
 #include <time.h>
 #ifdef _OPENMP
@@ -43,6 +44,7 @@
 #define READ_CHUNK 65536
 #define BLUR_END 0.7                 /* fraction of stage 1 where sigma reaches 0 */
 #define CHECK_FRAC 0.15              /* offset check: fine-tune steps / stage-1 steps */
+#define FRAME_MIN_CONFIDENT 0.05     /* frame auto: at least this fraction of texels with a peak */
 #define STEPS_TARGET 2000             /* auto batch: about this many stage-1 steps */
 #define STEPS2_TARGET 800             /* ... and stage-2 steps */
 #define ADAPTER_SPT 100               /* stage 2 uses at most this many samples per texel
@@ -72,8 +74,9 @@ nbtf_fit_opts nbtf_fit_defaults(void) {
     o.seed = 1;
     o.mem_max = (size_t)4 << 30;
     o.tune_epochs = 8;
-    o.lr_tune = 5e-4f;
-    o.tune_l2 = 1e-3f;
+    o.lr_tune = 1e-3f;
+    o.tune_l2 = 0.0f;     /* early stopping is the guard (models/ACCURACY.md) */
+    o.frame = NBTF_OFFSET_OFF;
     return o;
 }
 
@@ -427,6 +430,7 @@ static u64 opts_print(const fit *f) {
     h = nb_splitmix64(h ^ f->o.batch);
     h = nb_splitmix64(h ^ nbtf_decfile_hash(f->dec));
     h = nb_splitmix64(h ^ (u64)f->o.offset);
+    if (f->o.frame) h = nb_splitmix64(h ^ (u64)f->o.frame << 24);
     h = nb_splitmix64(h ^ (u64)(f->o.loss_eps * 1e6f));
     if (f->o.hres && f->o.hres != NBTF_HPLANE_RES) h = nb_splitmix64(h ^ (u64)f->o.hres << 16);
     return h;
@@ -663,6 +667,64 @@ static int run_planes(fit *f, pfit *p, int epoch0, int epochs, float sigma0, flo
     return rc;
 }
 
+/* ---- the shading frame, estimated from the samples ----
+ * A glossy texel's brightest samples have their half-vectors near its
+ * normal. Per texel: the training samples at >= half the brightest
+ * luminance, if the brightest is at least PEAK_RATIO times the texel's
+ * median (a lobe, not shading noise), give n as their luminance-weighted
+ * mean half-vector; other texels stay flat. Slopes are capped at 60
+ * degrees of tilt. */
+#define PEAK_RATIO 4.0
+#define SLOPE_MAX 1.732f
+
+static int cmp_float(const void *a, const void *b) {
+    float x = *(const float *)a, y = *(const float *)b;
+    return (x > y) - (x < y);
+}
+
+static int estimate_frame(fit *f, float *slopes, double *confident) {
+    size_t nconf = 0, maxc = 0;
+    for (size_t t = 0; t < f->T; t++) maxc = NB_MAX(maxc, (size_t)f->tcnt[t]);
+    float *lum = nb_malloc_array(NB_MAX(maxc, (size_t)1), sizeof(float));
+    if (!lum) return nb_err(NBTF_NOMEM, "frame estimate");
+    for (size_t t = 0, i0 = 0; t < f->T; i0 += f->tcnt[t], t++) {
+        size_t k = 0;
+        float ymax = 0;
+        slopes[2 * t] = slopes[2 * t + 1] = 0;
+        for (size_t i = i0; i < i0 + f->tcnt[t]; i++) {
+            if (is_held_out(f, i)) continue;
+            const float *r = f->rec + i * REC;
+            float y = expm1f((r[8] + r[9] + r[10]) / 3.0f);
+            lum[k++] = y;
+            ymax = NB_MAX(ymax, y);
+        }
+        if (k < 8) continue;
+        qsort(lum, k, sizeof(float), cmp_float);
+        float med = lum[k / 2];
+        if (!(ymax > PEAK_RATIO * med + 1e-6f)) continue;
+        double hx = 0, hy = 0, hz = 0;
+        for (size_t i = i0; i < i0 + f->tcnt[t]; i++) {
+            if (is_held_out(f, i)) continue;
+            const float *r = f->rec + i * REC;
+            float y = expm1f((r[8] + r[9] + r[10]) / 3.0f);
+            if (y < 0.5f * ymax) continue;
+            float h[3], d[3];
+            int below;
+            if (nbtf_dir_halfdiff(r + 2, r + 5, h, d, &below) != NBTF_OK || below) continue;
+            hx += (double)y * h[0]; hy += (double)y * h[1]; hz += (double)y * h[2];
+        }
+        if (!(hz > 1e-9)) continue;
+        float sx = (float)(hx / hz), sy = (float)(hy / hz), sl = sqrtf(sx * sx + sy * sy);
+        if (sl > SLOPE_MAX) { sx *= SLOPE_MAX / sl; sy *= SLOPE_MAX / sl; }
+        slopes[2 * t] = sx;
+        slopes[2 * t + 1] = sy;
+        nconf++;
+    }
+    nb_free(lum);
+    *confident = f->T ? (double)nconf / f->T : 0;
+    return NBTF_OK;
+}
+
 /* ---- tuning: decoder and planes jointly, early-stopped on held-out ----
  *
  * The universal decoder is a prior fitted to a corpus; a material whose
@@ -795,6 +857,7 @@ int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src, const nbtf_fit_opts 
         !(o->lr_offset_mult > 0 && o->lr_offset_mult <= 1000) ||
         !(o->lr_decay > 0 && o->lr_decay <= 1) || !(o->blur_sigma >= 0 && o->blur_sigma <= 1000) ||
         !(o->holdout >= 0 && o->holdout < 0.5f) || (int)o->offset < 0 || o->offset > NBTF_OFFSET_OFF ||
+        (int)o->frame < 0 || o->frame > NBTF_OFFSET_OFF ||
         !(o->loss_eps > 0 && o->loss_eps <= 1) ||
         (o->hres && (o->hres < NBTF_HPLANE_RES_MIN || o->hres > NBTF_HPLANE_RES_MAX)) ||
         (o->tune && (o->tune_epochs < 1 || o->tune_epochs > 10000 || !(o->lr_tune > 0 && o->lr_tune < 1) ||
@@ -835,7 +898,45 @@ int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src, const nbtf_fit_opts 
     uint64_t SC = o->offset == NBTF_OFFSET_AUTO ? (uint64_t)ceil(S1 * CHECK_FRAC) : 0;
     f.steps = S1 + SC + (o->tune ? (uint64_t)per_epoch * o->tune_epochs : 0);
     int epoch0 = 0;
-    if (o->resume && (rc = ck_load(&f, &p, &epoch0)) != NBTF_OK) goto done;
+    if (o->resume) {
+        /* the checkpoint's material says whether it has a frame */
+        if ((rc = ck_load(&f, &p, &epoch0)) != NBTF_OK) goto done;
+    } else if (o->frame != NBTF_OFFSET_OFF) {
+        float *sl = nb_malloc_array(f.T, 2 * sizeof(float));
+        if (!sl) { rc = nb_err(NBTF_NOMEM, "frame"); goto done; }
+        rc = estimate_frame(&f, sl, &rep->frame_confident);
+        if (rc == NBTF_OK && (o->frame == NBTF_OFFSET_ON || rep->frame_confident >= FRAME_MIN_CONFIDENT))
+            rc = nbtf_material_set_frame(p.m, sl, &m);
+        nb_free(sl);
+        if (rc != NBTF_OK) goto done;
+        if (m) {
+            rc = pfit_init(&q, m);
+            m = NULL;
+            if (rc != NBTF_OK) goto done;
+            if (o->frame == NBTF_OFFSET_AUTO && o->epochs > 1) {
+                /* probe: the first epoch with and without, then the better
+                 * one continues (an epoch's batches depend only on the
+                 * seed and the epoch, so the continuation is exact) */
+                const u32 *hidx = f.nhold ? f.hold : f.train;
+                size_t hn = f.nhold ? f.nhold : f.ntrain;
+                f.steps += per_epoch;
+                f.pr.stage = 1;
+                if ((rc = run_planes(&f, &p, 0, 1, o->blur_sigma, o->lr_planes, o->lr_decay, 0, 0)) != NBTF_OK ||
+                    (rc = run_planes(&f, &q, 0, 1, o->blur_sigma, o->lr_planes, o->lr_decay, 0, 0)) != NBTF_OK ||
+                    (rc = eval_loss(&f, p.m, hidx, hn, &rep->loss_probe_noframe)) != NBTF_OK ||
+                    (rc = eval_loss(&f, q.m, hidx, hn, &rep->loss_probe_frame)) != NBTF_OK)
+                    goto done;
+                epoch0 = 1;
+                if (!(rep->loss_probe_frame < rep->loss_probe_noframe)) pfit_free(&q);
+            }
+            if (q.m) {
+                pfit_free(&p);
+                p = q;
+                memset(&q, 0, sizeof q);
+            }
+        }
+    }
+    rep->frame_kept = nbtf_material_has_frame(p.m);
     t = now_s();
     f.pr.stage = 1;
     if ((rc = run_planes(&f, &p, epoch0, o->epochs, o->blur_sigma, o->lr_planes, o->lr_decay, 0, 1)) != NBTF_OK)

@@ -11,13 +11,14 @@
 void   nb_material_set_hash(nbtf_material *m, uint64_t h);
 int    nb_material_adopt_decoder(nbtf_material *m, nbtf_decoder *dec);
 size_t nb_mat_batch_bad_index(const nbtf_mat_batch *b);
+int    nb_material_new_full(int W, int H, int R, int ofs, int frame, enum nbtf_tier tier, nbtf_material **out);
 
 /* Evaluation runs in chunks so the scratch (taps, decoder input, output:
  * ~150 bytes per query) stays a few MB whatever N the caller passes. */
 #define EVAL_CHUNK 16384
 
 struct nbtf_material {
-    int W, H, has_offset, hres;
+    int W, H, has_offset, hres, has_frame;
     enum nbtf_tier tier;
     uint64_t dec_hash;              /* 0: unset */
     nbtf_material_layout lay;
@@ -27,7 +28,7 @@ struct nbtf_material {
 
 static size_t round16(size_t n) { return (n + 15) & ~(size_t)15; }
 
-static void layout_make(int W, int H, int R, int ofs, nbtf_material_layout *l) {
+static void layout_make(int W, int H, int R, int ofs, int frame, nbtf_material_layout *l) {
     size_t T = (size_t)W * H, at = 0;
     memset(l, 0, sizeof *l);
     l->hres = R;
@@ -40,6 +41,8 @@ static void layout_make(int W, int H, int R, int ofs, nbtf_material_layout *l) {
     l->hplane = at; at = round16(at + l->n_hplane);
     l->oplane = at; at = round16(at + l->n_oplane);
     l->omlp = at;   at = round16(at + l->n_omlp);
+    l->n_frame = frame ? T * 2 : 0;
+    l->frame = at;  at = round16(at + l->n_frame);
     l->adapter = at; at = round16(at + l->n_adapter);
     l->n = at;
     l->n_planes = l->adapter;
@@ -71,7 +74,7 @@ static void omlp_init(float *w, uint64_t seed) {
     for (int i = 0; i < OH + 1; i++) w[k++] = 0.0f;
 }
 
-static int mat_alloc(int W, int H, int R, int ofs, enum nbtf_tier tier, nbtf_material **out) {
+static int mat_alloc(int W, int H, int R, int ofs, int frame, enum nbtf_tier tier, nbtf_material **out) {
     nbtf_material *m = NULL;
     if (W < 1 || H < 1 || W > NBTF_MAT_SIDE_MAX || H > NBTF_MAT_SIDE_MAX ||
         (size_t)W * H > NBTF_MAT_TEXELS_MAX)
@@ -81,8 +84,8 @@ static int mat_alloc(int W, int H, int R, int ofs, enum nbtf_tier tier, nbtf_mat
     if (R < NBTF_HPLANE_RES_MIN || R > NBTF_HPLANE_RES_MAX)
         return nb_err(NBTF_RANGE, "H-plane side %d outside %d..%d", R, NBTF_HPLANE_RES_MIN, NBTF_HPLANE_RES_MAX);
     if ((m = nb_calloc(1, sizeof *m)) == NULL) return nb_err(NBTF_NOMEM, "material");
-    m->W = W; m->H = H; m->hres = R; m->has_offset = ofs != 0; m->tier = tier;
-    layout_make(W, H, R, m->has_offset, &m->lay);
+    m->W = W; m->H = H; m->hres = R; m->has_offset = ofs != 0; m->has_frame = frame != 0; m->tier = tier;
+    layout_make(W, H, R, m->has_offset, m->has_frame, &m->lay);
     if ((m->p = nb_aligned_alloc(64, m->lay.n * sizeof(float))) == NULL) {
         size_t n = m->lay.n;
         nb_free(m);
@@ -98,10 +101,20 @@ int nbtf_material_new(int width, int height, int offset, enum nbtf_tier tier,
     return nbtf_material_new_hres(width, height, NBTF_HPLANE_RES, offset, tier, seed, out);
 }
 
+/* For the file reader: every optional part as the file announces it. */
+int nb_material_new_full(int W, int H, int R, int ofs, int frame, enum nbtf_tier tier, nbtf_material **out) {
+    nbtf_material *m = NULL;
+    int rc = mat_alloc(W, H, R, ofs, frame, tier, &m);
+    if (rc != NBTF_OK) return rc;
+    grey_adapter(m->p + m->lay.adapter, (size_t)W * H);
+    *out = m;
+    return NBTF_OK;
+}
+
 int nbtf_material_new_hres(int width, int height, int hres, int offset, enum nbtf_tier tier,
                            uint64_t seed, nbtf_material **out) {
     nbtf_material *m = NULL;
-    int rc = mat_alloc(width, height, hres, offset, tier, &m);
+    int rc = mat_alloc(width, height, hres, offset, 0, tier, &m);
     if (rc != NBTF_OK) return rc;
     grey_adapter(m->p + m->lay.adapter, (size_t)width * height);
     if (m->has_offset) omlp_init(m->p + m->lay.omlp, seed);
@@ -118,7 +131,7 @@ void nbtf_material_free(nbtf_material *m) {
 
 int nbtf_material_clone(const nbtf_material *m, nbtf_material **out) {
     nbtf_material *c = NULL;
-    int rc = mat_alloc(m->W, m->H, m->hres, m->has_offset, m->tier, &c);
+    int rc = mat_alloc(m->W, m->H, m->hres, m->has_offset, m->has_frame, m->tier, &c);
     if (rc != NBTF_OK) return rc;
     memcpy(c->p, m->p, m->lay.n * sizeof(float));
     c->dec_hash = m->dec_hash;
@@ -133,9 +146,10 @@ done:
 /* Copy with another offset choice or H-plane side: U-plane, adapter and
  * decoder carried over; the H-plane copied or resampled; with ofs the
  * offset module too (only when m has one). */
-static int mat_copy_as(const nbtf_material *m, int R, int ofs, nbtf_material **out) {
+static int mat_copy_as(const nbtf_material *m, int R, int ofs, int frame, const float *slopes,
+                       nbtf_material **out) {
     nbtf_material *c = NULL;
-    int rc = mat_alloc(m->W, m->H, R, ofs && m->has_offset, m->tier, &c);
+    int rc = mat_alloc(m->W, m->H, R, ofs && m->has_offset, frame, m->tier, &c);
     if (rc != NBTF_OK) return rc;
     memcpy(c->p + c->lay.uplane, m->p + m->lay.uplane, m->lay.n_uplane * sizeof(float));
     if (R == m->hres) {
@@ -162,6 +176,8 @@ static int mat_copy_as(const nbtf_material *m, int R, int ofs, nbtf_material **o
         memcpy(c->p + c->lay.oplane, m->p + m->lay.oplane, m->lay.n_oplane * sizeof(float));
         memcpy(c->p + c->lay.omlp, m->p + m->lay.omlp, m->lay.n_omlp * sizeof(float));
     }
+    if (c->has_frame)
+        memcpy(c->p + c->lay.frame, slopes ? slopes : m->p + m->lay.frame, c->lay.n_frame * sizeof(float));
     memcpy(c->p + c->lay.adapter, m->p + m->lay.adapter, m->lay.n_adapter * sizeof(float));
     c->dec_hash = m->dec_hash;
     if (m->dec && (rc = nbtf_decoder_from_params(m->tier, nbtf_decoder_params_const(m->dec),
@@ -173,17 +189,25 @@ done:
 }
 
 int nbtf_material_drop_offset(const nbtf_material *m, nbtf_material **out) {
-    return mat_copy_as(m, m->hres, 0, out);
+    return mat_copy_as(m, m->hres, 0, m->has_frame, NULL, out);
+}
+
+int nbtf_material_set_frame(const nbtf_material *m, const float *slopes, nbtf_material **out) {
+    if (slopes)
+        for (size_t i = 0; i < (size_t)m->W * m->H * 2; i++)
+            if (!isfinite(slopes[i])) return nb_err(NBTF_NONFINITE, "frame slope %zu is not finite", i);
+    return mat_copy_as(m, m->hres, 1, slopes != NULL, slopes, out);
 }
 
 int nbtf_material_resample_hplane(const nbtf_material *m, int hres, nbtf_material **out) {
-    return mat_copy_as(m, hres, 1, out);
+    return mat_copy_as(m, hres, 1, m->has_frame, NULL, out);
 }
 
 int nbtf_material_width(const nbtf_material *m) { return m->W; }
 int nbtf_material_height(const nbtf_material *m) { return m->H; }
 int nbtf_material_has_offset(const nbtf_material *m) { return m->has_offset; }
 int nbtf_material_hres(const nbtf_material *m) { return m->hres; }
+int nbtf_material_has_frame(const nbtf_material *m) { return m->has_frame; }
 enum nbtf_tier nbtf_material_tier(const nbtf_material *m) { return m->tier; }
 uint64_t nbtf_material_decoder_hash(const nbtf_material *m) { return m->dec_hash; }
 void nbtf_material_layout_get(const nbtf_material *m, nbtf_material_layout *lay) { *lay = m->lay; }
@@ -192,7 +216,7 @@ const float *nbtf_material_params_const(const nbtf_material *m) { return m->p; }
 const nbtf_decoder *nbtf_material_embedded_decoder(const nbtf_material *m) { return m->dec; }
 
 size_t nbtf_material_floats_per_texel(const nbtf_material *m) {
-    return NBTF_PLANE_F + NBTF_ADAPTER_F + (m->has_offset ? NBTF_PLANE_F : 0);
+    return NBTF_PLANE_F + NBTF_ADAPTER_F + (m->has_offset ? NBTF_PLANE_F : 0) + (m->has_frame ? 2 : 0);
 }
 
 void nb_material_set_hash(nbtf_material *m, uint64_t h) { m->dec_hash = h; }

@@ -27,12 +27,13 @@
  *   H-plane (R, R, 6)    cell (i, j) over h.x = -1 + 2(i+0.5)/R, h.y alike,
  *                        at (j*R + i)*6; clamped at the border; R = 20
  *                        unless the material was made finer
- *   offset plane (H, W, 6), wraps; adapter (H, W, 12): A row-major, then B
+ *   offset plane (H, W, 6), wraps; adapter (H, W, 12): A row-major, then B;
+ *   frame (H, W, 2), wraps: the local normal's slope (n ~ (sx, sy, 1))
  *   offset MLP 8-32-32-1, lrelu (NBTF_LRELU_SLOPE) on the hidden layers:
  *     W1 (32,8) b1 (32) W2 (32,32) b2 (32) W3 (1,32) b3 (1); input
  *     [O(u) (6), wo.x, wo.y]
  * All tensors of a material live in one 64-byte aligned parameter block,
- * in the order U, H, offset plane, offset MLP, adapter (each starting on a
+ * in the order U, H, offset plane, offset MLP, frame, adapter (each starting on a
  * 16-float boundary), so an optimiser over "everything but the adapter" or
  * "only the adapter" is one flat range. */
 
@@ -65,6 +66,7 @@ typedef struct nbtf_material nbtf_material;
 typedef struct {        /* float offsets into the parameter block */
     size_t uplane, hplane, oplane, omlp, adapter;
     size_t n_uplane, n_hplane, n_oplane, n_omlp, n_adapter;
+    size_t frame, n_frame;  /* shading frame (W*H*2), 0 floats without */
     size_t n;           /* whole block */
     size_t n_planes;    /* = adapter: U, H and offset module come first */
     int hres;           /* H-plane side R */
@@ -93,12 +95,25 @@ int    nbtf_material_width(const nbtf_material *m);
 int    nbtf_material_height(const nbtf_material *m);
 int    nbtf_material_has_offset(const nbtf_material *m);
 int    nbtf_material_hres(const nbtf_material *m);
+int    nbtf_material_has_frame(const nbtf_material *m);
+
+/* The per-texel shading frame (optional): a slope (sx, sy) per texel, the
+ * local normal being n = normalize(sx, sy, 1); sampled bilinearly at u'
+ * (wrapping). wi and wo are rotated by
+ * the smallest rotation taking n to z before h and d are formed, so a
+ * bumped or bevelled glossy surface looks to the decoder like the flat one
+ * it knows. The macro horizon still decides "below" (rho = 0); a direction
+ * under the local horizon is lifted to a grazing one. The frame is
+ * estimated from the samples (fit.c), not learned by gradient: no backward
+ * pass reaches it. nbtf_material_set_frame copies m with slopes (W*H*2)
+ * as its frame, or without a frame when slopes is NULL. */
+int nbtf_material_set_frame(const nbtf_material *m, const float *slopes, nbtf_material **out);
 enum nbtf_tier nbtf_material_tier(const nbtf_material *m);
 uint64_t nbtf_material_decoder_hash(const nbtf_material *m);
 void   nbtf_material_layout_get(const nbtf_material *m, nbtf_material_layout *lay);
 float *nbtf_material_params(nbtf_material *m);            /* the block (layout.n) */
 const float *nbtf_material_params_const(const nbtf_material *m);
-/* Floats stored per texel (6 + 12, + 6 with the offset module). */
+/* Floats stored per texel (6 + 12, + 6 with the offset module, + 2 with a frame). */
 size_t nbtf_material_floats_per_texel(const nbtf_material *m);
 
 /* Records which decoder the material needs (tier + content hash). With
@@ -247,10 +262,16 @@ typedef struct {
      * material's own samples, pulled toward the universal weights by
      * tune_l2 * |w - w0|^2 / |w0|^2 (relative, so tiers compare), and stopped early on
      * the held-out samples; the material embeds the tuned decoder. */
+    /* Shading frame (material.h): estimated per texel from where the
+     * texel's brightest samples put their half-vectors (a glossy lobe
+     * peaks at h = n). auto: used when enough texels show a clear peak and
+     * a first-epoch probe with it beats one without on held-out samples. */
+    enum nbtf_offset_mode frame; /* auto|on|off, as for the offset (default off:
+                                    it lost on every family measured, ACCURACY.md) */
     int tune;                   /* 0 frozen (default), 1 tune */
     int tune_epochs;            /* passes over the kept samples (default 8) */
-    float lr_tune;              /* decoder learning rate at the start (default 5e-4) */
-    float tune_l2;              /* pull toward the universal weights (default 1e-3) */
+    float lr_tune;              /* decoder learning rate at the start (default 1e-3) */
+    float tune_l2;              /* pull toward the universal weights (default 0) */
     nbtf_fit_progress_fn progress;
     void *progress_user;
 } nbtf_fit_opts;
@@ -266,6 +287,9 @@ typedef struct {
     double seconds[5];          /* load, stage 1, stage 2, offset check, tune */
     uint64_t steps;
     int tuned;                  /* the material embeds a tuned decoder */
+    int frame_kept;             /* the material has a shading frame */
+    double frame_confident;     /* fraction of texels with a clear peak */
+    double loss_probe_frame, loss_probe_noframe; /* auto: held-out after the probe epoch */
     int tune_best_epoch;        /* 1-based tuning epoch whose weights were kept (0: none beat frozen) */
     double loss_holdout_frozen; /* held-out loss before tuning (grey adapter) */
     double loss_holdout_tuned;  /* ... after (best kept) */
@@ -293,7 +317,7 @@ typedef struct {
     uint32_t width, height, flags, plane_dtype, hres;
     enum nbtf_tier tier;
     uint64_t decoder_hash, file_bytes;
-    int has_offset, has_decoder;
+    int has_offset, has_decoder, has_frame;
 } nbtf_material_info;
 int nbtf_material_info_mem(const void *buf, size_t len, nbtf_material_info *info);
 

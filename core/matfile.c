@@ -25,13 +25,14 @@ int  nb_file_write_atomic(const char *path, const void *buf, size_t len);
 #define ENTRY 32
 #define FLAG_OFFSET 1u
 #define FLAG_DECODER 2u
+#define FLAG_FRAME 4u
 #define DT_F32 0u
 #define DT_F16 1u
 
-enum { T_UPLANE, T_HPLANE, T_OPLANE, T_OMLP, T_ADAPTER, T_DECODER, T_COUNT };
-static const char *tnames[T_COUNT] = { "uplane", "hplane", "oplane", "omlp", "adapter", "decoder" };
+enum { T_UPLANE, T_HPLANE, T_OPLANE, T_OMLP, T_ADAPTER, T_DECODER, T_FRAME, T_COUNT };
+static const char *tnames[T_COUNT] = { "uplane", "hplane", "oplane", "omlp", "adapter", "decoder", "frame" };
 /* tensors that may be stored as float16 */
-static const int tf16ok[T_COUNT] = { 1, 1, 1, 0, 1, 0 };
+static const int tf16ok[T_COUNT] = { 1, 1, 1, 0, 1, 0, 1 };
 
 static void put32(u8 *p, u32 v) { for (int i = 0; i < 4; i++) p[i] = (u8)(v >> (8 * i)); }
 static void put64(u8 *p, u64 v) { for (int i = 0; i < 8; i++) p[i] = (u8)(v >> (8 * i)); }
@@ -93,6 +94,8 @@ int nbtf_material_save_mem(const nbtf_material *m, unsigned flags, void **buf, s
     t[T_OMLP] = (wtensor){ p + lay.omlp, lay.n_omlp, 0, ofs };
     t[T_ADAPTER] = (wtensor){ p + lay.adapter, lay.n_adapter, 0, 1 };
     if (dec) t[T_DECODER] = (wtensor){ nbtf_decoder_params_const(dec), nbtf_decoder_nparams(dec), 0, 1 };
+    int frm = nbtf_material_has_frame(m);
+    t[T_FRAME] = (wtensor){ p + lay.frame, lay.n_frame, 0, frm };
     u32 tc = 0;
     for (int k = 0; k < T_COUNT; k++) {
         if (!t[k].present) continue;
@@ -118,7 +121,7 @@ int nbtf_material_save_mem(const nbtf_material *m, unsigned flags, void **buf, s
     put32(b + 28, (u32)nbtf_material_height(m));
     put32(b + 32, NBTF_PLANE_F);
     put32(b + 36, (u32)nbtf_material_hres(m));
-    put32(b + 40, (ofs ? FLAG_OFFSET : 0) | (dec ? FLAG_DECODER : 0));
+    put32(b + 40, (ofs ? FLAG_OFFSET : 0) | (dec ? FLAG_DECODER : 0) | (frm ? FLAG_FRAME : 0));
     put32(b + 44, (u32)nbtf_material_tier(m));
     put64(b + 48, nbtf_material_decoder_hash(m));
     put32(b + 56, tc);
@@ -189,9 +192,10 @@ static int parse_head(const u8 *b, size_t len, nbtf_material_info *info, rtensor
         return nb_err(NBTF_FORMAT, "material file: H-plane side %u outside %d..%d", info->hres,
                       NBTF_HPLANE_RES_MIN, NBTF_HPLANE_RES_MAX);
     info->flags = get32(b + 40);
-    if (info->flags & ~(FLAG_OFFSET | FLAG_DECODER))
+    if (info->flags & ~(FLAG_OFFSET | FLAG_DECODER | FLAG_FRAME))
         return nb_err(NBTF_FORMAT, "material file: unknown flags %08x", info->flags);
     info->has_offset = !!(info->flags & FLAG_OFFSET);
+    info->has_frame = !!(info->flags & FLAG_FRAME);
     info->has_decoder = !!(info->flags & FLAG_DECODER);
     u32 tier = get32(b + 44);
     if (tier > NBTF_TIER_SMALL) return nb_err(NBTF_FORMAT, "material file: unknown tier %u", tier);
@@ -214,8 +218,8 @@ static int parse_head(const u8 *b, size_t len, nbtf_material_info *info, rtensor
     size_t T = (size_t)info->width * info->height;
     u64 want[T_COUNT] = { T * NBTF_PLANE_F, (u64)info->hres * info->hres * NBTF_PLANE_F,
                           T * NBTF_PLANE_F, NBTF_OMLP_NPARAMS, T * NBTF_ADAPTER_F,
-                          nbtf_tier_nparams(info->tier) };
-    int need[T_COUNT] = { 1, 1, info->has_offset, info->has_offset, 1, info->has_decoder };
+                          nbtf_tier_nparams(info->tier), T * 2 };
+    int need[T_COUNT] = { 1, 1, info->has_offset, info->has_offset, 1, info->has_decoder, info->has_frame };
     memset(rt, 0, sizeof(rtensor) * T_COUNT);
     size_t data_start = MAT_HDR + tbytes + 4;
     int pd = -1;            /* dtype shared by the plane tensors */
@@ -279,6 +283,8 @@ static int parse_head(const u8 *b, size_t len, nbtf_material_info *info, rtensor
     return NBTF_OK;
 }
 
+int nb_material_new_full(int W, int H, int R, int ofs, int frame, enum nbtf_tier tier, nbtf_material **out);
+
 int nbtf_material_info_mem(const void *buf, size_t len, nbtf_material_info *info) {
     rtensor rt[T_COUNT];
     return parse_head(buf, len, info, rt);
@@ -308,14 +314,15 @@ int nbtf_material_load_mem(const void *buf, size_t len, nbtf_material **out) {
     nbtf_material_layout lay;
     int rc;
     if ((rc = parse_head(b, len, &info, rt)) != NBTF_OK) return rc;
-    if ((rc = nbtf_material_new_hres((int)info.width, (int)info.height, (int)info.hres, info.has_offset,
-                                     info.tier, 0, &m)) != NBTF_OK)
+    if ((rc = nb_material_new_full((int)info.width, (int)info.height, (int)info.hres, info.has_offset,
+                                   info.has_frame, info.tier, &m)) != NBTF_OK)
         goto done;
     nbtf_material_layout_get(m, &lay);
     float *p = nbtf_material_params(m);
-    size_t dst[T_COUNT] = { lay.uplane, lay.hplane, lay.oplane, lay.omlp, lay.adapter, 0 };
-    for (int k = 0; k < T_DECODER; k++)
-        if (rt[k].seen && (rc = read_tensor(b, &rt[k], tnames[k], p + dst[k])) != NBTF_OK) goto done;
+    size_t dst[T_COUNT] = { lay.uplane, lay.hplane, lay.oplane, lay.omlp, lay.adapter, 0, lay.frame };
+    for (int k = 0; k < T_COUNT; k++)
+        if (k != T_DECODER && rt[k].seen && (rc = read_tensor(b, &rt[k], tnames[k], p + dst[k])) != NBTF_OK)
+            goto done;
     nb_material_set_hash(m, info.decoder_hash);
     if (info.has_decoder) {
         if ((dp = nb_malloc_array(rt[T_DECODER].count, sizeof(float))) == NULL) {

@@ -240,6 +240,34 @@ static void omlp_bwd(const float *restrict w, const float *restrict in,
     }
 }
 
+/* h and d in the texel's shading frame: the local normal n ~ (sx, sy, 1)
+ * from the frame plane at the U-plane taps; wi, wo rotated by the smallest
+ * rotation taking n to z (Rodrigues without angles: with v = n x z and
+ * c = n.z > 0, R w = c w + v x w + v (v.w) / (1 + c), finite everywhere).
+ * A direction under the local horizon is lifted to a grazing one, so h
+ * and d stay defined; the macro horizon alone decides rho = 0. */
+static void frame_halfdiff(const float *frame, btap t, const float *wi, const float *wo, float *h, float *d) {
+    float s[2], w[2][3];
+    gather(frame, t, 2, s);
+    float inv = 1.0f / sqrtf(s[0] * s[0] + s[1] * s[1] + 1.0f);
+    float nx = s[0] * inv, ny = s[1] * inv, c = inv;
+    float vx = ny, vy = -nx, k = 1.0f / (1.0f + c);       /* v = n x z = (ny, -nx, 0) */
+    const float *src[2] = { wi, wo };
+    for (int j = 0; j < 2; j++) {
+        const float *a = src[j];
+        float vw = vx * a[0] + vy * a[1];
+        /* v x a = (vy a.z, -vx a.z, vx a.y - vy a.x) */
+        w[j][0] = c * a[0] + vy * a[2] + vx * vw * k;
+        w[j][1] = c * a[1] - vx * a[2] + vy * vw * k;
+        w[j][2] = c * a[2] + vx * a[1] - vy * a[0];
+        float len = sqrtf(w[j][0] * w[j][0] + w[j][1] * w[j][1] + w[j][2] * w[j][2]);
+        float zmin = 1e-3f * len;
+        if (w[j][2] < zmin) w[j][2] = zmin;
+    }
+    int below;
+    if (nbtf_dir_halfdiff(w[0], w[1], h, d, &below) != NBTF_OK) { h[0] = h[1] = d[0] = d[1] = 0; h[2] = 1; }
+}
+
 int nbtf_mat_batch_fwd(nbtf_mat_batch *b, const nbtf_material *const *mats,
                        size_t nmats, const uint32_t *mid, const float *q, size_t N) {
     int rc = NBTF_OK, any_ofs = 0;
@@ -309,6 +337,7 @@ int nbtf_mat_batch_fwd(nbtf_mat_batch *b, const nbtf_material *const *mats,
         b->uvp[2 * n] = nbtf_wrap01(u);
         b->uvp[2 * n + 1] = nbtf_wrap01(v);
         b->ut[n] = tap_wrap2(u, v, W, H);
+        if (lay.n_frame) frame_halfdiff(p + lay.frame, b->ut[n], qn + 2, qn + 5, h, d);
         b->ht[n] = tap_clamp2(h[0], h[1], lay.hres);
         gather(p + lay.uplane, b->ut[n], NBTF_PLANE_F, in);
         gather(p + lay.hplane, b->ht[n], NBTF_PLANE_F, in + NBTF_PLANE_F);

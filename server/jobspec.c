@@ -83,7 +83,7 @@ int nb_job_decoder_load(const char *name, nbtf_decoder **out) {
 static const char *const keys[] = {
     "kind", "material", "decoder", "tier", "epochs", "epochs_adapter", "spt", "batch", "lr",
     "lr_adapter", "blur", "holdout", "offset", "seed", "f16", "embed", "tune", "tune_epochs",
-    "lr_tune", "tune_l2", "hres",
+    "lr_tune", "tune_l2", "hres", "frame",
 };
 
 int nb_job_spec_parse(json_t *args, int check_decoder, nb_job_spec *spec, json_t **norm) {
@@ -152,6 +152,9 @@ int nb_job_spec_parse(json_t *args, int check_decoder, nb_job_spec *spec, json_t
         return nb_err(NBTF_INVALID, "option offset: want auto|on|off");
     if ((v = json_object_get(args, "f16")) != NULL && (rc = bool_of(v, "f16", &spec->f16)) != NBTF_OK) return rc;
     if ((v = json_object_get(args, "embed")) != NULL && (rc = bool_of(v, "embed", &spec->embed)) != NBTF_OK) return rc;
+    if ((v = json_object_get(args, "frame")) != NULL &&
+        (!str_of(v) || nbtf_offset_mode_parse(str_of(v), &o->frame) != NBTF_OK))
+        return nb_err(NBTF_INVALID, "option frame: want auto|on|off");
     if ((v = json_object_get(args, "tune")) != NULL && (rc = bool_of(v, "tune", &o->tune)) != NBTF_OK) return rc;
     /* the decoder must exist now, not after the upload */
     if (check_decoder && (rc = nb_job_decoder_load(spec->decoder, &dec)) != NBTF_OK) return rc;
@@ -159,14 +162,14 @@ int nb_job_spec_parse(json_t *args, int check_decoder, nb_job_spec *spec, json_t
     if (norm) {
         static const char *offs[] = { "auto", "on", "off" };
         *norm = json_pack("{s:s, s:s, s:s, s:i, s:i, s:i, s:I, s:f, s:f, s:f, s:f, s:s, s:I, s:b, s:b, "
-                          "s:b, s:i, s:f, s:f, s:i}",
+                          "s:b, s:i, s:f, s:f, s:i, s:s}",
             "kind", spec->kind == NB_JOB_ACQUIRE ? "acquire" : "compress", "material", spec->material,
             "decoder", spec->decoder, "epochs", o->epochs, "epochs_adapter", o->epochs_adapter, "spt", o->spt,
             "batch", (json_int_t)o->batch, "lr", (double)o->lr_planes, "lr_adapter", (double)o->lr_adapter,
             "blur", (double)o->blur_sigma, "holdout", (double)o->holdout, "offset", offs[o->offset],
             "seed", (json_int_t)o->seed, "f16", spec->f16, "embed", spec->embed,
             "tune", o->tune, "tune_epochs", o->tune_epochs, "lr_tune", (double)o->lr_tune,
-            "tune_l2", (double)o->tune_l2, "hres", o->hres ? o->hres : NBTF_HPLANE_RES);
+            "tune_l2", (double)o->tune_l2, "hres", o->hres ? o->hres : NBTF_HPLANE_RES, "frame", offs[o->frame]);
         if (!*norm) return nb_err(NBTF_NOMEM, "job options");
     }
     return NBTF_OK;

@@ -15,13 +15,15 @@
 #include "frames.h"
 #include "progress.h"
 
+#define TUNED_HRES 64
+
 static void usage(FILE *f) {
     fprintf(f,
         "usage: nbtf compress SAMPLES.nbs -o MAT.nbtf [options]\n"
         "  --decoder D       TIER (paper|medium|small: models/TIER.nbd, found in\n"
         "                    $NBTF_MODELS, next to the binary or ./models), a .nbd FILE,\n"
         "                    or random:TIER[:SEED] (untrained, for tests; embedded)\n"
-        "                    (default: paper)\n"
+        "                    (default: small when tuning, paper with --no-tune)\n"
         "  --epochs N        stage 1 (planes) passes over the kept samples (default 4)\n"
         "  --epochs-adapter N  stage 2 passes (default 10; cheap, decoder output cached)\n"
         "  --spt K           keep at most K samples per texel (default: all of them,\n"
@@ -36,19 +38,25 @@ static void usage(FILE *f) {
         "  --lr-offset M     offset module lr = M x the plane lr (default 1)\n"
         "  --offset M        auto|on|off (default auto: keep the parallax module only if\n"
         "                    it lowers the held-out loss by 2%%)\n"
+        "  --frame M         auto|on|off: a per-texel shading frame estimated from where\n"
+        "                    each texel's brightest samples put their half-vectors\n"
+        "                    (default off; auto: used where texels show a clear glossy\n"
+        "                    peak and a first-epoch probe with it wins on held-out samples)\n"
         "  --threads N       worker threads (default: all)\n"
         "  --seed S          subsampling, split and initialisation seed (default 1)\n"
         "  --checkpoint F    write a checkpoint after every stage-1 epoch\n"
         "  --resume F        continue from a checkpoint (same samples and options)\n"
         "  --f16             store planes and adapter as float16 (half the size)\n"
         "  --embed           embed the decoder so the file travels alone\n"
-        "  --tune            fine-tune a copy of the decoder with the planes on this\n"
-        "                    material's samples (early-stopped on the held-out ones);\n"
-        "                    the tuned decoder is embedded in the material\n"
+        "  --tune            (default) fine-tune a copy of the decoder with the planes\n"
+        "                    on this material's samples (early-stopped on the held-out\n"
+        "                    ones); the tuned decoder is embedded in the material\n"
+        "  --no-tune         the frozen fit: planes only, the shared decoder by hash\n"
         "  --tune-epochs N   tuning passes over the kept samples (default 8)\n"
-        "  --lr-tune X       decoder learning rate while tuning (default 0.0005)\n"
-        "  --tune-l2 X       pull toward the universal weights (default 0.001)\n"
-        "  --hres N          H-plane side, %d..%d (default %d); finer resolves sharper\n"
+        "  --lr-tune X       decoder learning rate while tuning (default 0.001)\n"
+        "  --tune-l2 X       pull toward the universal weights (default 0)\n"
+        "  --hres N          H-plane side, %d..%d (default 64 tuned, %d frozen); finer\n"
+        "                    resolves sharper\n"
         "                    specular lobes at 24*N*N bytes per material\n"
         "  --quiet           no progress output\n", NBTF_HPLANE_RES_MIN, NBTF_HPLANE_RES_MAX, NBTF_HPLANE_RES);
 }
@@ -159,6 +167,11 @@ int cmd_compress(int argc, char **argv) {
     unsigned save_flags = 0;
     int embed = 0, quiet = 0, threads = 0, rc, is_random = 0;
     nbtf_fit_opts o = nbtf_fit_defaults();
+    /* The command's default is the accuracy variant: the small tier tuned
+     * to the material with a 64 x 64 H-plane (models/ACCURACY.md: more
+     * accurate than the frozen paper tier on every family measured, and
+     * faster to fit and to evaluate). --no-tune gives the frozen fit. */
+    o.tune = 1;
     for (int i = 1; i < argc; i++) {
         const char *a = argv[i], *v = i + 1 < argc ? argv[i + 1] : NULL;
         double x;
@@ -181,6 +194,13 @@ int cmd_compress(int argc, char **argv) {
             if (nbtf_offset_mode_parse(v, &o.offset) != NBTF_OK) { usage(stderr); return 2; }
             i++;
         }
+        else if (!strcmp(a, "--frame") && v) {
+            if (nbtf_offset_mode_parse(v, &o.frame) != NBTF_OK) {
+                fprintf(stderr, "nbtf compress: --frame %s: expected auto|on|off\n", v);
+                return 2;
+            }
+            i++;
+        }
         else if (!strcmp(a, "--checkpoint") && v) { o.checkpoint = v; i++; }
         else if (!strcmp(a, "--resume") && v) { o.resume = v; i++; }
         else if (!strcmp(a, "--f16")) save_flags |= NBTF_SAVE_F16;
@@ -197,6 +217,8 @@ int cmd_compress(int argc, char **argv) {
 #undef NUM
     }
     if (!in || !outp) { usage(stderr); return 2; }
+    if (!dspec) dspec = o.tune ? "small" : "paper";
+    if (o.tune && !o.hres) o.hres = TUNED_HRES;
     if (threads) nbtf_set_threads(threads);
     nbtf_decoder *dec = NULL;
     nbtf_nbs_reader *r = NULL;
@@ -251,6 +273,11 @@ int cmd_compress(int argc, char **argv) {
             fprintf(stderr, "  tune: %.1fs; held-out %.5f frozen -> %.5f tuned (best after epoch %d of %d; "
                     "decoder embedded)\n", rep.seconds[4], rep.loss_holdout_frozen, rep.loss_holdout_tuned,
                     rep.tune_best_epoch, o.tune_epochs);
+        fprintf(stderr, "  frame: %s (%.0f%% of texels with a clear peak", rep.frame_kept ? "kept" : "none",
+                100 * rep.frame_confident);
+        if (rep.loss_probe_frame > 0)
+            fprintf(stderr, "; probe held-out %.5f with, %.5f without", rep.loss_probe_frame, rep.loss_probe_noframe);
+        fprintf(stderr, ")\n");
         if (o.offset == NBTF_OFFSET_AUTO)
             fprintf(stderr, "  offset: %s (held-out after stage 1: %.5f with, %.5f without)\n",
                     rep.offset_kept ? "kept" : "dropped", rep.loss_holdout_offset, rep.loss_holdout_nooffset);

@@ -234,6 +234,127 @@ static void test_faults(nbtf_decoder *dec) {
     }
 }
 
+/* A finer H-plane resampled from a 20 x 20 one is the same material up to
+ * the bilinear resampling: at the centre of the coarse cells the value is
+ * exact; everywhere the output moves little. The side survives a file round
+ * trip; a file claiming a side out of range is refused. */
+static void test_hres(nbtf_decoder *dec) {
+    nbtf_material *m = NULL, *f = NULL, *back = NULL;
+    CHECK_RC(nbtf_material_new(5, 4, 0, NBTF_TIER_SMALL, 0, &m), NBTF_OK);
+    fill(m);
+    /* a smooth H-plane (what a fit produces): bilinear resampling keeps it */
+    {
+        nbtf_material_layout l;
+        nbtf_material_layout_get(m, &l);
+        float *p = nbtf_material_params(m);
+        for (int j = 0; j < 20; j++)
+            for (int i = 0; i < 20; i++)
+                for (int k = 0; k < 6; k++)
+                    p[l.hplane + (size_t)(j * 20 + i) * 6 + k] = sinf(0.1f * i + 0.02f * k * i - 0.08f * j + k);
+    }
+    CHECK_RC(nbtf_material_resample_hplane(m, 40, &f), NBTF_OK);
+    CHECK(nbtf_material_hres(m) == 20 && f && nbtf_material_hres(f) == 40);
+    nbtf_material_layout lm, lf;
+    nbtf_material_layout_get(m, &lm);
+    nbtf_material_layout_get(f, &lf);
+    CHECK(lf.n_hplane == 40 * 40 * 6 && lf.hres == 40);
+    /* h.xy at the centre of coarse cell (3, 7): a texel-centre lookup there */
+    double worst = 0;
+    for (int k = 0; k < 50; k++) {
+        float q[8] = { (k % 5 + 0.5f) / 5, (k / 5 % 4 + 0.5f) / 4 };
+        dir(0.05f + 0.03f * k, 0.7f * k, q + 2);
+        dir(0.08f + 0.025f * k, 2.0f + 0.3f * k, q + 5);
+        float a[3], b[3];
+        CHECK_RC(nbtf_material_eval(m, dec, q, 1, a), NBTF_OK);
+        CHECK_RC(nbtf_material_eval(f, dec, q, 1, b), NBTF_OK);
+        for (int c = 0; c < 3; c++) worst = fmax(worst, fabs(log1p(a[c]) - log1p(b[c])));
+    }
+    printf("H-plane 20 -> 40: worst log1p change %.4f\n", worst);
+    CHECK(worst < 0.05);
+    void *buf = NULL;
+    size_t len = 0;
+    CHECK_RC(nbtf_material_save_mem(f, 0, &buf, &len), NBTF_OK);
+    CHECK_RC(nbtf_material_load_mem(buf, len, &back), NBTF_OK);
+    CHECK(back && nbtf_material_hres(back) == 40);
+    if (back) CHECK(memcmp(nbtf_material_params_const(back), nbtf_material_params_const(f), lf.n * 4) == 0);
+    CHECK_RC(nbtf_material_resample_hplane(m, 1, &back), NBTF_RANGE);
+    CHECK_RC(nbtf_material_resample_hplane(m, NBTF_HPLANE_RES_MAX + 1, &back), NBTF_RANGE);
+    nbtf_free(buf);
+    nbtf_material_free(back); nbtf_material_free(f); nbtf_material_free(m);
+}
+
+/* The shading frame: a zero slope changes nothing (bitwise); a slope
+ * tilting the normal to n makes (wi, wo) around n look like (wi', wo')
+ * around z of the flat material; extreme slopes and directions under the
+ * local horizon stay finite; the frame survives the file; a non-finite
+ * slope is refused. */
+static void test_frame(nbtf_decoder *dec) {
+    const int W = 3, H = 2;
+    nbtf_material *m = NULL, *z = NULL, *t = NULL, *back = NULL;
+    CHECK_RC(nbtf_material_new(W, H, 0, NBTF_TIER_SMALL, 0, &m), NBTF_OK);
+    fill(m);
+    float sl[W * H * 2];
+    memset(sl, 0, sizeof sl);
+    CHECK_RC(nbtf_material_set_frame(m, sl, &z), NBTF_OK);
+    CHECK(z && nbtf_material_has_frame(z) && !nbtf_material_has_frame(m));
+    CHECK(nbtf_material_floats_per_texel(z) == nbtf_material_floats_per_texel(m) + 2);
+    float q[4 * 8], a[4 * 3], b[4 * 3];
+    for (int k = 0; k < 4; k++) {
+        float *qk = q + 8 * k;
+        qk[0] = (k % W + 0.5f) / W; qk[1] = (k / W % H + 0.5f) / H;
+        dir(0.2f + 0.3f * k, 0.5f + k, qk + 2);
+        dir(0.6f + 0.1f * k, 2.5f + k, qk + 5);
+    }
+    CHECK_RC(nbtf_material_eval(m, dec, q, 4, a), NBTF_OK);
+    CHECK_RC(nbtf_material_eval(z, dec, q, 4, b), NBTF_OK);
+    CHECK(memcmp(a, b, sizeof a) == 0);
+    /* every texel tilted by 30 degrees about the y axis: n = (sin, 0, cos),
+     * slope (tan 30, 0). A query rotated by the rotation taking z to n, at
+     * a texel centre, must give what the flat material gives for the
+     * unrotated one. (h is kept away from the pole, where phi_h and so d.xy
+     * are undefined and rounding alone turns d.) */
+    for (int i = 0; i < W * H; i++) { sl[2 * i] = tanf(0.5235988f); sl[2 * i + 1] = 0; }
+    CHECK_RC(nbtf_material_set_frame(m, sl, &t), NBTF_OK);
+    for (int k = 0; k < 3; k++) {
+        float th = 0.1f + 0.15f * k, ph = 1.0f + k, c = cosf(0.5235988f), s = sinf(0.5235988f);
+        float wi[3], wo[3];
+        dir(th, ph, wi);
+        dir(0.5f + 0.2f * k, ph + 2.0f, wo);
+        float qf[8] = { 0.5f / W, 0.5f / H, wi[0], wi[1], wi[2], wo[0], wo[1], wo[2] };
+        /* rotate both by +30 degrees about y: z -> n */
+        float qt[8] = { qf[0], qf[1], c * wi[0] + s * wi[2], wi[1], -s * wi[0] + c * wi[2],
+                        c * wo[0] + s * wo[2], wo[1], -s * wo[0] + c * wo[2] };
+        float rf[3], rt[3];
+        CHECK_RC(nbtf_material_eval(m, dec, qf, 1, rf), NBTF_OK);
+        CHECK_RC(nbtf_material_eval(t, dec, qt, 1, rt), NBTF_OK);
+        for (int ch = 0; ch < 3; ch++) CHECK_NEAR(rt[ch], rf[ch], 1e-4, 1e-3);
+    }
+    /* extreme slopes, directions under the local horizon: finite, >= 0 */
+    for (int i = 0; i < W * H; i++) { sl[2 * i] = 1e6f * (i % 2 ? 1 : -1); sl[2 * i + 1] = -3e5f; }
+    nbtf_material_free(t);
+    CHECK_RC(nbtf_material_set_frame(m, sl, &t), NBTF_OK);
+    CHECK_RC(nbtf_material_eval(t, dec, q, 4, b), NBTF_OK);
+    for (int i = 0; i < 12; i++) CHECK(isfinite(b[i]) && b[i] >= 0);
+    void *buf = NULL;
+    size_t len = 0;
+    nbtf_material_info info;
+    CHECK_RC(nbtf_material_save_mem(t, 0, &buf, &len), NBTF_OK);
+    CHECK_RC(nbtf_material_info_mem(buf, len, &info), NBTF_OK);
+    CHECK(info.has_frame == 1);
+    CHECK_RC(nbtf_material_load_mem(buf, len, &back), NBTF_OK);
+    if (back) {
+        float c2[12];
+        CHECK_RC(nbtf_material_eval(back, dec, q, 4, c2), NBTF_OK);
+        CHECK(nbtf_material_has_frame(back) && memcmp(b, c2, sizeof c2) == 0);
+    }
+    nbtf_free(buf);
+    sl[3] = NAN;
+    nbtf_material *bad = NULL;
+    CHECK_RC(nbtf_material_set_frame(m, sl, &bad), NBTF_NONFINITE);
+    CHECK(bad == NULL);
+    nbtf_material_free(back); nbtf_material_free(t); nbtf_material_free(z); nbtf_material_free(m);
+}
+
 int main(void) {
     nbtf_decoder *dec = NULL;
     nbtf_init();
@@ -247,6 +368,8 @@ int main(void) {
     test_grey_and_below(dec);
     test_bad_queries(dec);
     test_offset_noop(dec);
+    test_hres(dec);
+    test_frame(dec);
     test_decoder_binding();
     test_faults(dec);
     nbtf_decoder_free(dec);

@@ -1,0 +1,72 @@
+#!/bin/sh
+# The accuracy study: for every synthetic family (or $FAMILIES), at each
+# RES:SPT of $CONFIGS, a material the fit never saw (seed $VSEED) is
+# compressed three ways and scored with `nbtf compare` (core / grazing /
+# all views, tone-mapped PSNR and log-RMSE), next to the UBO-style per-texel
+# PCA at 18 floats per texel fitted to the reference's dense 151 x 151
+# tabulation:
+#   frozen  the paper tier, frozen, every record (`--no-tune --decoder paper`)
+#   shipped the same with the old default of 100 records per texel
+#           (only where SPT > 100: otherwise it is "frozen")
+#   tuned   the default of `nbtf compress`: the small tier tuned to the
+#           material, 64 x 64 H-plane
+# One JSON line per family and config in models/accuracy-RES-SPT.jsonl
+# (compress seconds, bytes per texel, the compare objects); with RENDER=1
+# also sphere renders of every tuned material beside its reference
+# (models/renders-RES.png). summarize_accuracy.py writes ACCURACY.md.
+#
+#   sh models/accuracy.sh                          # 32:100, all families (~20 min)
+#   CONFIGS="64:400" FAMILIES="bricks velvet" sh models/accuracy.sh
+set -e
+NBTF=${NBTF:-bin/nbtf}
+CONFIGS=${CONFIGS:-"32:100"}
+VSEED=${VSEED:-101}
+THREADS=${THREADS:-2}
+OUT=${OUT:-build/models/accuracy}
+RENDER=${RENDER:-0}
+FAMILIES=${FAMILIES:-$($NBTF synth --list | awk '$2 != "reference" { print $1 }')}
+mkdir -p "$OUT"
+secs() { awk "BEGIN { printf \"%.1f\", $2 - $1 }"; }
+for cfg in $CONFIGS; do
+    RES=${cfg%:*}; SPT=${cfg#*:}
+    res="models/accuracy-$RES-$SPT.jsonl"
+    touch "$res"
+    for fam in $FAMILIES; do
+        s="$OUT/$fam-$VSEED-$RES-$SPT.nbs"
+        [ -s "$s" ] || $NBTF synth "$fam" --res "$RES" --spt "$SPT" --seed "$VSEED" -o "$s" 2>/dev/null
+        line="{\"family\": \"$fam\", \"seed\": $VSEED, \"res\": $RES, \"spt\": $SPT, \"threads\": $THREADS"
+        variants="frozen tuned"
+        [ "$SPT" -gt 100 ] && variants="shipped $variants"
+        for v in $variants; do
+            case $v in
+                frozen)  args="--no-tune --decoder paper" ;;
+                shipped) args="--no-tune --decoder paper --spt 100" ;;
+                tuned)   args="" ;;
+            esac
+            m="$OUT/$fam-$VSEED-$RES-$SPT-$v.nbtf"
+            t0=$(date +%s.%N)
+            # shellcheck disable=SC2086
+            $NBTF compress "$s" -o "$m" $args --threads "$THREADS" --quiet
+            t1=$(date +%s.%N)
+            bpt=$(awk "BEGIN { printf \"%.1f\", $(stat -c %s "$m") / ($RES * $RES) }")
+            c=$($NBTF compare "$m" --synth "$fam:$VSEED" | tr -d '\n')
+            line="$line, \"$v\": {\"compress_s\": $(secs "$t0" "$t1"), \"bytes_per_texel\": $bpt, \"compare\": $c}"
+            echo "accuracy: $fam ${RES}^2 x $SPT $v done ($(secs "$t0" "$t1")s)"
+        done
+        pc="$OUT/pca-$fam-$VSEED-$RES.json"
+        [ -s "$pc" ] || { $NBTF compare "$OUT/$fam-$VSEED-$RES-$SPT-frozen.nbtf" --synth "$fam:$VSEED" --pca 18 \
+                            | tr -d '\n' > "$pc.tmp" && mv "$pc.tmp" "$pc"; }
+        line="$line, \"pca\": $(/usr/bin/python3 -c 'import json,sys; print(json.dumps(json.load(open(sys.argv[1]))["pca"]))' "$pc")}"
+        # a rerun replaces this family's line
+        grep -v "\"family\": \"$fam\"," "$res" > "$res.tmp" || true
+        echo "$line" >> "$res.tmp"
+        mv "$res.tmp" "$res"
+        if [ "$RENDER" = 1 ]; then
+            $NBTF render "$OUT/$fam-$VSEED-$RES-$SPT-tuned.nbtf" -o "$OUT/render-$fam-$RES-tuned.png" --size 192x192 --tiles 1
+            $NBTF render "$OUT/$fam-$VSEED-$RES-$SPT-frozen.nbtf" -o "$OUT/render-$fam-$RES-frozen.png" --size 192x192 --tiles 1
+            $NBTF render --synth "$fam:$VSEED" --res "$RES" -o "$OUT/render-$fam-$RES-ref.png" --size 192x192 --tiles 1
+        fi
+    done
+    [ "$RENDER" = 1 ] && /usr/bin/python3 models/montage.py "$OUT" "$RES" "models/renders-$RES.png" $FAMILIES
+done
+/usr/bin/python3 models/summarize_accuracy.py models
