@@ -1,1 +1,68 @@
-print("summary pending")
+#!/usr/bin/python3
+"""Tables of the accuracy study (models/accuracy.sh): per config (texels,
+records per texel) and family, the tone-mapped PSNR (core / grazing / all
+views, as `nbtf compare` defines them) of the frozen paper tier, the tuned
+default and the UBO-style PCA-18 baseline, compression seconds and bytes
+per texel; then the counts the study is judged by. Prints the tables and
+writes them to models/accuracy-tables.md (ACCURACY.md includes them)."""
+import glob
+import json
+import os
+import sys
+
+VARIANTS = [("shipped", "shipped (frozen paper, 100 spt)"), ("frozen", "frozen paper"),
+            ("tuned", "tuned small (default)")]
+
+
+def cell(c):
+    return "%.1f / %.1f / %.1f" % (c["core"]["psnr"], c["grazing"]["psnr"], c["all"]["psnr"])
+
+
+def table(rows):
+    have = [v for v in VARIANTS if any(v[0] in r for r in rows)]
+    out = ["| family | " + " | ".join(n for _, n in have) + " | PCA-18 | best beats PCA (all) | seconds | bytes/texel |",
+           "|---|" + "---|" * (len(have) + 4)]
+    beats = 0
+    gains, gains_ship = [], []
+    for r in sorted(rows, key=lambda r: r["family"]):
+        p = r["pca"]["all"]["psnr"]
+        best = max(r[v]["compare"]["all"]["psnr"] for v, _ in have if v in r)
+        beats += best > p
+        if "tuned" in r and "frozen" in r:
+            gains.append(r["tuned"]["compare"]["all"]["psnr"] - r["frozen"]["compare"]["all"]["psnr"])
+        base = r.get("shipped", r.get("frozen"))
+        if base and "tuned" in r:
+            gains_ship.append(r["tuned"]["compare"]["all"]["psnr"] - base["compare"]["all"]["psnr"])
+        secs = " / ".join("%.0f" % r[v]["compress_s"] for v, _ in have if v in r)
+        bpt = " / ".join("%.0f" % r[v]["bytes_per_texel"] for v, _ in have if v in r)
+        out.append("| %s | %s | %s | %s | %s | %s |" % (
+            r["family"], " | ".join(cell(r[v]["compare"]) if v in r else "-" for v, _ in have),
+            cell(r["pca"]), "yes" if best > p else "no", secs, bpt))
+    n = len(rows)
+    mean = lambda x: sum(x) / len(x) if x else float("nan")  # noqa: E731
+    out.append("")
+    out.append("Best variant beats the PCA (all views) on %d of %d families; tuned minus frozen paper: "
+               "mean %+.2f dB (min %+.2f, max %+.2f); tuned minus today's shipped default: mean %+.2f dB." % (
+                   beats, n, mean(gains), min(gains or [0]), max(gains or [0]), mean(gains_ship)))
+    return "\n".join(out)
+
+
+def main():
+    d = sys.argv[1] if len(sys.argv) > 1 else "models"
+    parts = []
+    for path in sorted(glob.glob(os.path.join(d, "accuracy-*-*.jsonl"))):
+        rows = [json.loads(l) for l in open(path) if l.strip()]
+        if not rows:
+            continue
+        r0 = rows[0]
+        parts.append("### %d x %d texels, %d records per texel (%s)\n\nPSNR in dB, core / grazing / all views; "
+                     "seconds and bytes per texel in the order of the columns.\n\n%s\n" % (
+                         r0["res"], r0["res"], r0["spt"], os.path.basename(path), table(rows)))
+    text = "\n".join(parts)
+    print(text)
+    with open(os.path.join(d, "accuracy-tables.md"), "w") as f:
+        f.write("<!-- written by models/summarize_accuracy.py from models/accuracy-*.jsonl -->\n\n" + text)
+
+
+if __name__ == "__main__":
+    main()

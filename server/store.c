@@ -423,13 +423,15 @@ static json_t *mat_json(const char *name, const nbtf_material_info *in) {
     int resident = e && !e->loading;
     if (in->decoder_hash) dec_name(in->tier, in->decoder_hash, dn, sizeof dn);
     else snprintf(dn, sizeof dn, "%s", resident ? e->dec->name : nbtf_tier_name(in->tier));
-    return json_pack("{s:s, s:i, s:i, s:s, s:s, s:s, s:b, s:s, s:I, s:i, s:b, s:I, s:b, s:I}",
+    return json_pack("{s:s, s:i, s:i, s:s, s:s, s:s, s:b, s:s, s:I, s:i, s:b, s:I, s:b, s:I, s:i, s:b, s:b}",
         "name", name, "width", (int)in->width, "height", (int)in->height,
         "tier", nbtf_tier_name(in->tier), "decoder", dn, "decoder_source", dec_source_for(in),
         "has_offset", in->has_offset, "plane_dtype", in->plane_dtype ? "f16" : "f32",
-        "file_bytes", (json_int_t)in->file_bytes, "floats_per_texel", 18 + (in->has_offset ? 6 : 0),
+        "file_bytes", (json_int_t)in->file_bytes,
+        "floats_per_texel", 18 + (in->has_offset ? 6 : 0) + (in->has_frame ? 2 : 0),
         "resident", resident, "resident_bytes", (json_int_t)(resident ? e->bytes : 0),
-        "pinned", scene_pins(name) > 0, "evaluations", (json_int_t)(e ? e->evals : 0));
+        "pinned", scene_pins(name) > 0, "evaluations", (json_int_t)(e ? e->evals : 0),
+        "hplane_res", (int)in->hres, "has_frame", in->has_frame, "decoder_embedded", in->has_decoder);
 }
 
 int nb_store_mat_info(const char *name, json_t **out) {
