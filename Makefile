@@ -5,8 +5,8 @@
 #   make asan|ubsan the tests under AddressSanitizer / UBSan (own build dirs)
 #   make install PREFIX=/usr/local
 #
-# No -march=native and no -ffast-math: files named *_avx2.c and *_avx512.c
-# are compiled with their ISA's flags and chosen at run time (core/cpu.c).
+# No -march=native and no -ffast-math: files named *_avx2.c, *_avx512.c and
+# *_avx512bf16.c are compiled with their ISA's flags and chosen at run time (core/cpu.c).
 
 PREFIX  ?= /usr/local
 BUILD   ?= build/release
@@ -27,6 +27,7 @@ LDFLAGS := $(SAN)
 
 ISA_avx2   := -mavx2 -mfma -mf16c
 ISA_avx512 := -mavx512f -mavx512bw -mavx512dq -mavx512vl -mfma -mf16c
+ISA_avx512bf16 := $(ISA_avx512) -mavx512bf16
 
 CORE_SRC  := $(wildcard core/*.c) $(wildcard proto/*.c)
 CLI_SRC   := $(wildcard client/cli/*.c)
@@ -55,7 +56,7 @@ NBTFD := $(if $(SRV_SRC),$(BUILD)/bin/nbtfd)
 # Objects depend on the flags they were built with: a build folder once
 # filled with other flags (-O0, a sanitizer) is rebuilt, not silently reused.
 FLAGS_STAMP := $(BUILD)/.flags
-FLAGS_NOW   := $(CC) $(CFLAGS) $(ISA_avx2) $(ISA_avx512) $(LDFLAGS)
+FLAGS_NOW   := $(CC) $(CFLAGS) $(ISA_avx2) $(ISA_avx512) $(ISA_avx512bf16) $(LDFLAGS)
 $(FLAGS_STAMP): FORCE
 	@mkdir -p $(BUILD)
 	@echo '$(FLAGS_NOW)' | cmp -s - $@ || echo '$(FLAGS_NOW)' > $@
@@ -74,6 +75,10 @@ $(BUILD)/%_avx2.o: %_avx2.c $(FLAGS_STAMP)
 $(BUILD)/%_avx512.o: %_avx512.c $(FLAGS_STAMP)
 	@mkdir -p $(dir $@)
 	$(CC) $(CFLAGS) $(ISA_avx512) -MMD -MP -c $< -o $@
+
+$(BUILD)/%_avx512bf16.o: %_avx512bf16.c $(FLAGS_STAMP)
+	@mkdir -p $(dir $@)
+	$(CC) $(CFLAGS) $(ISA_avx512bf16) -MMD -MP -c $< -o $@
 
 $(BUILD)/%.o: %.c $(FLAGS_STAMP)
 	@mkdir -p $(dir $@)

@@ -5,7 +5,11 @@
  * AVX-512 under an OS or hypervisor that does not enable ZMM state would
  * fault on the first zmm instruction. NBTF_ISA=ref|avx2|avx512 forces a
  * table; a value that is unknown, or not supported here, falls back to the
- * best supported table and nbtf_isa_note() says why. */
+ * best supported table and nbtf_isa_note() says why. The bf16 table
+ * (kern_avx512bf16.c) needs AVX512_BF16 (CPUID 7.1 EAX bit 5) on top of
+ * the avx512 table being the active one. NBTF_PRECISION=f32|bf16 is the
+ * precision of nbtf_decoder_forward for decoders left at
+ * NBTF_PREC_DEFAULT (decoder.h). */
 #include <pthread.h>
 #include <stdatomic.h>
 #include <stdio.h>
@@ -22,14 +26,15 @@
 #define NB_X86 1
 #endif
 
-enum { F_AVX2 = 1, F_AVX512 = 2 };
+enum { F_AVX2 = 1, F_AVX512 = 2, F_AVX512BF16 = 4 };
 
 static const nb_kern *_Atomic active;
 /* The thread budget is per calling thread, as OpenMP's own nthreads-var
  * is: a server that gives its eval workers N threads and its fit workers M
  * sets each in its own thread, and neither overrides the other. */
 static _Thread_local int threads;
-static char note[160];            /* written once, under init_once */
+static char note[240];            /* written once, under init_once */
+static int prec_env;              /* NBTF_PRECISION, as enum nbtf_precision; under init_once */
 static int feats;
 static pthread_once_t once = PTHREAD_ONCE_INIT;
 
@@ -59,6 +64,8 @@ static int probe(void) {
     if (os_avx && avx2 && fma && f16c) f |= F_AVX2;
     if ((f & F_AVX2) && os_avx512 && avx512f && avx512dq && avx512bw && avx512vl)
         f |= F_AVX512;
+    __cpuid_count(7, 1, a, b, c, d);
+    if ((f & F_AVX512) && ((a >> 5) & 1)) f |= F_AVX512BF16;   /* vdpbf16ps, vcvtne2ps2bf16 */
 #endif
     return f;
 }
@@ -116,6 +123,15 @@ static void init_once(void) {
         }
     }
     atomic_store(&active, k);
+    const char *pe = getenv("NBTF_PRECISION");
+    enum nbtf_precision pv = NBTF_PREC_F32;
+    if (pe && pe[0] && nbtf_precision_parse(pe, &pv) != NBTF_OK) {
+        pv = NBTF_PREC_F32;
+        size_t l = strlen(note);
+        snprintf(note + l, sizeof note - l, "%sNBTF_PRECISION=%.32s is unknown (f32|bf16); using f32",
+                 l ? "; " : "", pe);
+    }
+    prec_env = pv == NBTF_PREC_DEFAULT ? NBTF_PREC_F32 : pv;
 }
 
 int nbtf_init(void) {
@@ -149,6 +165,16 @@ const nb_kern *nb_kern_active(void) {
 }
 
 const char *nbtf_isa_name(void) { return nb_kern_active()->name; }
+
+const nb_kern_bf16 *nb_kern_bf16_active(void) {
+    if (nb_kern_active() != &nb_kern_avx512 || !(features() & F_AVX512BF16)) return NULL;
+    return nb_kern_avx512bf16.gemm ? &nb_kern_avx512bf16 : NULL;
+}
+
+int nb_prec_env(void) {
+    nbtf_init();
+    return prec_env;
+}
 
 static char model[49];            /* the CPU brand string, set by init_once */
 

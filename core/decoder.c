@@ -43,6 +43,9 @@ struct nbtf_decoder {
     size_t off_p[NL], off_pt[NL];  /* packed W (out,in) and W^T (in,out), into packed */
     float *params;                 /* np floats, the flat block of decoder.h */
     float *packed;                 /* the weights in the kernels' A layout (kern.h) */
+    size_t off_pb[NL];             /* into packed_bf */
+    nb_bf16 *packed_bf;            /* W (out,in) in bf16, the bf16 kernels' A layout */
+    int prec;                      /* enum nbtf_precision; atomic (set while shared) */
 };
 
 const char *nbtf_tier_name(enum nbtf_tier t) {
@@ -110,17 +113,20 @@ static int alloc(enum nbtf_tier tier, nbtf_decoder **out) {
     d->tier = tier;
     nbtf_tier_dims(tier, &d->H, &d->B);
     layer_dims(tier, d->in, d->out);
-    size_t o = 0, t = 0;
+    size_t o = 0, t = 0, tb = 0;
     for (int l = 0; l < NL; l++) {
         d->off_w[l] = o; o += (size_t)d->out[l] * d->in[l];
         d->off_b[l] = o; o += (size_t)d->out[l];
         d->off_p[l] = t; t += nb_pack_size((size_t)d->out[l], (size_t)d->in[l]);
         d->off_pt[l] = t; t += nb_pack_size((size_t)d->in[l], (size_t)d->out[l]);
+        d->off_pb[l] = tb; tb += nb_pack_bf16_size((size_t)d->out[l], (size_t)d->in[l]);
+        tb = (tb + 31) & ~(size_t)31;                  /* 64-byte aligned layers */
     }
     d->np = o;
     d->params = nb_malloc_array(d->np, sizeof(float));
     d->packed = nb_malloc_array(t, sizeof(float));
-    if (!d->params || !d->packed) { rc = NBTF_NOMEM; goto done; }
+    d->packed_bf = nb_malloc_array(tb, sizeof(nb_bf16));
+    if (!d->params || !d->packed || !d->packed_bf) { rc = NBTF_NOMEM; goto done; }
 done:
     if (rc == NBTF_OK) *out = d; else nbtf_decoder_free(d);
     return rc;
@@ -164,6 +170,7 @@ void nbtf_decoder_free(nbtf_decoder *d) {
     if (!d) return;
     nb_free(d->params);
     nb_free(d->packed);
+    nb_free(d->packed_bf);
     nb_free(d);
 }
 
@@ -178,7 +185,41 @@ void nbtf_decoder_params_changed(nbtf_decoder *d) {
         size_t I = (size_t)d->in[l], O = (size_t)d->out[l];
         nb_pack_a(d->packed + d->off_p[l], w, I, 1, O, I);
         nb_pack_a(d->packed + d->off_pt[l], w, 1, I, I, O);
+        nb_pack_bf16(d->packed_bf + d->off_pb[l], w, I, 1, O, I);
     }
+}
+
+const char *nbtf_precision_name(enum nbtf_precision p) {
+    switch (p) {
+    case NBTF_PREC_DEFAULT: return "default";
+    case NBTF_PREC_F32: return "f32";
+    case NBTF_PREC_BF16: return "bf16";
+    }
+    return "unknown";
+}
+
+int nbtf_precision_parse(const char *s, enum nbtf_precision *out) {
+    static const enum nbtf_precision all[] = { NBTF_PREC_DEFAULT, NBTF_PREC_F32, NBTF_PREC_BF16 };
+    for (size_t i = 0; s && i < NB_COUNTOF(all); i++)
+        if (!strcmp(s, nbtf_precision_name(all[i]))) { *out = all[i]; return NBTF_OK; }
+    return nb_err(NBTF_INVALID, "unknown precision '%s' (f32|bf16|default)", s ? s : "");
+}
+
+enum nbtf_precision nbtf_precision_effective(enum nbtf_precision p) {
+    if (p == NBTF_PREC_DEFAULT) p = (enum nbtf_precision)nb_prec_env();
+    return p == NBTF_PREC_BF16 && nb_kern_bf16_active() ? NBTF_PREC_BF16 : NBTF_PREC_F32;
+}
+
+int nbtf_decoder_set_precision(nbtf_decoder *d, enum nbtf_precision p) {
+    if (!d) return nb_err(NBTF_INVALID, "decoder is NULL");
+    if (p != NBTF_PREC_DEFAULT && p != NBTF_PREC_F32 && p != NBTF_PREC_BF16)
+        return nb_err(NBTF_INVALID, "unknown precision %d", (int)p);
+    __atomic_store_n(&d->prec, (int)p, __ATOMIC_RELAXED);
+    return NBTF_OK;
+}
+
+enum nbtf_precision nbtf_decoder_precision(const nbtf_decoder *d) {
+    return (enum nbtf_precision)__atomic_load_n(&d->prec, __ATOMIC_RELAXED);
 }
 
 /* C (M,N) = epi(A (M,K) . B (K,N)) through the active table */
@@ -242,6 +283,48 @@ static void fwd_block(const nbtf_decoder *d, const nb_kern *k, const float *inp,
     k->transpose(z, NBTF_DEC_OUT, s->zT, nb, NBTF_DEC_OUT, nb);
 }
 
+/* Forward of one block in bf16 (decoder.h): layer 0 in float32 through k,
+ * its output rounded once into the pair layout (kern.h); then every GEMM
+ * through kb, each epilogue writing the next layer's bf16 operand. The
+ * residual stream x stays float32 (the up layers add into it in place),
+ * so only the GEMM operands are rounded. Scratch (bf16_carve): inT (14,nb)
+ * x (H,nb) float32, xb (H,nb) tb (B,nb) bf16, zT (3,nb). */
+typedef struct { float *inT, *x, *zT; nb_bf16 *xb, *tb; } blk_bf;
+
+static size_t bf16_carve(const nbtf_decoder *d, size_t bs, float *base, blk_bf *s) {
+    size_t H = (size_t)d->H, B = (size_t)d->B, o = 0;
+    float *p = base;
+#define TAKE(field, type, n) do { if (p) s->field = (type *)(p + o); o += ((n) + 15) & ~(size_t)15; } while (0)
+    TAKE(inT, float, NBTF_DEC_IN * bs);
+    TAKE(x, float, H * bs);
+    TAKE(zT, float, 3 * bs);
+    TAKE(xb, nb_bf16, H * bs / 2 + 16);      /* H, B even: (H/2) pair rows of bs columns */
+    TAKE(tb, nb_bf16, B * bs / 2 + 16);
+#undef TAKE
+    return o;
+}
+
+static void fwd_block_bf16(const nbtf_decoder *d, const nb_kern *k, const nb_kern_bf16 *kb,
+                           const float *inp, size_t nb, float *z, const blk_bf *s) {
+    size_t H = (size_t)d->H, B = (size_t)d->B;
+    const float *P = d->params;
+    const nb_bf16 *Wb = d->packed_bf;
+    k->transpose(s->inT, nb, inp, NBTF_DEC_IN, nb, NBTF_DEC_IN);
+    mm(k, H, nb, NBTF_DEC_IN, d->packed + d->off_p[0], 0, NBTF_DEC_IN, s->inT, nb, s->x, nb,
+       NULL, 0, P + d->off_b[0], 1, NULL, 0);
+    kb->cvt(s->xb, nb, s->x, nb, H, nb);
+    for (int r = 0; r < 2; r++) {
+        int l1 = 1 + 2*r, l2 = 2 + 2*r;
+        nb_epi down = { NULL, 0, NULL, P + d->off_b[l1], 1, NULL, 0 };
+        nb_epi up = { s->x, nb, NULL, P + d->off_b[l2], 1, NULL, 0 };
+        kb->gemm(B, nb, H, Wb + d->off_pb[l1], s->xb, nb, NULL, 0, s->tb, nb, &down);
+        kb->gemm(H, nb, B, Wb + d->off_pb[l2], s->tb, nb, s->x, nb, s->xb, nb, &up);
+    }
+    nb_epi out = { NULL, 0, NULL, P + d->off_b[5], 0, NULL, 0 };
+    kb->gemm(NBTF_DEC_OUT, nb, H, Wb + d->off_pb[5], s->xb, nb, s->zT, nb, NULL, 0, &out);
+    k->transpose(z, NBTF_DEC_OUT, s->zT, nb, NBTF_DEC_OUT, nb);
+}
+
 /* Block size and thread count for N queries: blocks of at most maxb rows,
  * but no larger than an even share per thread (rounded up to the vector
  * width) so that a small batch still keeps every thread busy. */
@@ -258,15 +341,24 @@ static size_t plan(size_t N, size_t maxb, int *nt_out, size_t *nblk_out) {
 }
 
 int nbtf_decoder_forward(const nbtf_decoder *d, const float *inp, float *z, size_t N) {
+    if (!d) return nb_err(NBTF_INVALID, "decoder forward: NULL argument");
+    return nbtf_decoder_forward_prec(d, inp, z, N, nbtf_decoder_precision(d));
+}
+
+int nbtf_decoder_forward_prec(const nbtf_decoder *d, const float *inp, float *z, size_t N,
+                              enum nbtf_precision prec) {
     int rc = NBTF_OK;
     float *scratch = NULL;
     if (!d || (N && (!inp || !z))) return nb_err(NBTF_INVALID, "decoder forward: NULL argument");
+    if (prec != NBTF_PREC_DEFAULT && prec != NBTF_PREC_F32 && prec != NBTF_PREC_BF16)
+        return nb_err(NBTF_INVALID, "unknown precision %d", (int)prec);
     if (N == 0) return NBTF_OK;
     if (N > SIZE_MAX / (NBTF_DEC_IN * sizeof(float))) return nb_err(NBTF_TOOBIG, "batch %zu", N);
     const nb_kern *k = nb_kern_active();
+    const nb_kern_bf16 *kb = nbtf_precision_effective(prec) == NBTF_PREC_BF16 ? nb_kern_bf16_active() : NULL;
     int nt;
     size_t nblk, bs = plan(N, FWD_BLOCK, &nt, &nblk);
-    size_t per = blk_carve(d, bs, 0, NULL, NULL), next = 0;
+    size_t per = kb ? bf16_carve(d, bs, NULL, NULL) : blk_carve(d, bs, 0, NULL, NULL), next = 0;
     if (!(scratch = nb_malloc_array((size_t)nt * per, sizeof(float)))) { rc = NBTF_NOMEM; goto done; }
     #pragma omp parallel num_threads(nt) if (nt > 1)
     {
@@ -276,7 +368,9 @@ int nbtf_decoder_forward(const nbtf_decoder *d, const float *inp, float *z, size
         int tid = 0;
 #endif
         blk s;
-        blk_carve(d, bs, 0, scratch + (size_t)tid * per, &s);
+        blk_bf sb;
+        if (kb) bf16_carve(d, bs, scratch + (size_t)tid * per, &sb);
+        else blk_carve(d, bs, 0, scratch + (size_t)tid * per, &s);
         /* blocks are taken first come, first served: on a shared machine a
          * thread that was descheduled does not hold the others back, and no
          * result depends on which thread ran a block */
@@ -284,7 +378,8 @@ int nbtf_decoder_forward(const nbtf_decoder *d, const float *inp, float *z, size
             size_t b = __atomic_fetch_add(&next, 1, __ATOMIC_RELAXED);
             if (b >= nblk) break;
             size_t n0 = b * bs, nb = NB_MIN(bs, N - n0);
-            fwd_block(d, k, inp + n0*NBTF_DEC_IN, nb, z + n0*NBTF_DEC_OUT, &s, 0);
+            if (kb) fwd_block_bf16(d, k, kb, inp + n0*NBTF_DEC_IN, nb, z + n0*NBTF_DEC_OUT, &sb);
+            else fwd_block(d, k, inp + n0*NBTF_DEC_IN, nb, z + n0*NBTF_DEC_OUT, &s, 0);
         }
     }
 done:

@@ -70,6 +70,37 @@ int nbtf_decoder_fwd_bwd(const nbtf_decoder *dec, const float *inp, size_t N,
                          nbtf_dec_grad_fn grad, void *user,
                          float *dinp, float *dparams);
 
+/* Evaluation precision (additions, issue 1). Forward evaluation can run
+ * in bf16: weights and the activations between layers are rounded to
+ * bfloat16 (8-bit mantissa, float32 range), products are exact and sums,
+ * biases, the residual stream and the first layer (14 -> H, so inputs and
+ * directions keep full precision) stay float32. It needs AVX-512 BF16 and
+ * the avx512 table; elsewhere (or under NBTF_ISA=avx2|ref) a BF16 request
+ * is evaluated in float32, bitwise as NBTF_PREC_F32, and
+ * nbtf_precision_effective says so. Backward (nbtf_decoder_fwd_bwd) is
+ * float32 always: fitting and training are not affected.
+ *   NBTF_PREC_DEFAULT  the process default: NBTF_PRECISION=f32|bf16 in the
+ *                      environment (read once, at nbtf_init), else f32
+ * The decoder's precision (set_precision; DEFAULT when new) applies to
+ * nbtf_decoder_forward, so everything that evaluates through a decoder
+ * (material eval, render, compare, the server) follows it; a per-request
+ * choice on a shared decoder calls nbtf_decoder_forward_prec instead.
+ * Accuracy cost (models/ and tests/unit/test_decoder.c): see the README's
+ * precision table. bf16 results are deterministic per host and, like f32,
+ * independent of thread count and batch split. */
+enum nbtf_precision { NBTF_PREC_DEFAULT = 0, NBTF_PREC_F32 = 1, NBTF_PREC_BF16 = 2 };
+const char *nbtf_precision_name(enum nbtf_precision p);      /* "default", "f32", "bf16" */
+int  nbtf_precision_parse(const char *s, enum nbtf_precision *out);   /* NBTF_INVALID */
+/* What a request for p is evaluated in here and now (F32 or BF16). */
+enum nbtf_precision nbtf_precision_effective(enum nbtf_precision p);
+/* Sets the decoder's forward precision; safe while other threads evaluate
+ * (each call reads it once). NBTF_INVALID for a value outside the enum. */
+int  nbtf_decoder_set_precision(nbtf_decoder *dec, enum nbtf_precision p);
+enum nbtf_precision nbtf_decoder_precision(const nbtf_decoder *dec);
+/* nbtf_decoder_forward at precision p, whatever the decoder's own. */
+int  nbtf_decoder_forward_prec(const nbtf_decoder *dec, const float *inp, float *z, size_t N,
+                               enum nbtf_precision p);
+
 /* Output activation and its use by callers. */
 static inline float nbtf_z_to_rho(float z) { return z > 0.0f ? __builtin_expm1f(z) : 0.0f; }
 

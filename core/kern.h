@@ -62,4 +62,49 @@ const nb_kern *nb_kern_lookup(const char *name);
 size_t nb_pack_size(size_t M, size_t K);
 void   nb_pack_a(float *dst, const float *A, size_t ars, size_t acs, size_t M, size_t K);
 
+/* bf16 evaluation (decoder forward at NBTF_PREC_BF16). Operands are bf16
+ * (the top half of a float32, rounded to nearest even), products exact,
+ * sums float32; the instruction (vdpbf16ps) takes K in pairs, so both
+ * operands keep each pair (k, k+1) adjacent:
+ *   B (K,N) "pair layout", row stride ldb columns:
+ *     B[k][j] = B[(k/2)*2*ldb + 2*j + k%2]
+ *   A (M,K) packed in row tiles of NB_PACK rows, pair-major, K2 = ceil(K/2):
+ *     A[i][k] = A[(i/NB_PACK)*NB_PACK*2*K2 + (k/2)*2*NB_PACK + 2*(i%NB_PACK) + k%2]
+ * Odd K is padded with a zero k. gemm computes
+ *   C (M,N) = epi(A . B), epi as kern.h's (res, bias, rbias, act; no mask)
+ * and writes C (float32, row-major, ldc) if C != NULL, and Cb (bf16, the
+ * pair layout above with stride ldcb, rows padded to even with zeros) if
+ * Cb != NULL. cvt writes a float32 (M,N) matrix into the pair layout. */
+typedef unsigned short nb_bf16;
+typedef struct nb_kern_bf16 {
+    const char *name;                /* "avx512bf16", "ref" */
+    void (*gemm)(size_t M, size_t N, size_t K, const nb_bf16 *A, const nb_bf16 *B, size_t ldb,
+                 float *C, size_t ldc, nb_bf16 *Cb, size_t ldcb, const nb_epi *e);
+    void (*cvt)(nb_bf16 *dst, size_t ldd, const float *src, size_t lds, size_t M, size_t N);
+} nb_kern_bf16;
+
+extern const nb_kern_bf16 nb_kern_bf16_ref;       /* scalar, any host (tests) */
+extern const nb_kern_bf16 nb_kern_avx512bf16;     /* gemm NULL where not built */
+
+/* The bf16 table to evaluate with, or NULL where bf16 is not available:
+ * the CPU and OS lack AVX-512 BF16, or the active f32 table is not avx512
+ * (NBTF_ISA=avx2|ref forces the whole decoder onto that ISA). cpu.c. */
+const nb_kern_bf16 *nb_kern_bf16_active(void);
+/* NBTF_PRECISION read at init, an enum nbtf_precision (never DEFAULT). */
+int nb_prec_env(void);
+
+/* float32 -> bf16, round to nearest even; NaN stays NaN (quiet). */
+static inline nb_bf16 nb_to_bf16(float x) {
+    union { float f; unsigned u; } v = { x };
+    if ((v.u & 0x7fffffffu) > 0x7f800000u) return (nb_bf16)((v.u >> 16) | 0x40u);
+    return (nb_bf16)((v.u + 0x7fffu + ((v.u >> 16) & 1u)) >> 16);
+}
+static inline float nb_from_bf16(nb_bf16 h) {
+    union { unsigned u; float f; } v = { (unsigned)h << 16 };
+    return v.f;
+}
+size_t nb_pack_bf16_size(size_t M, size_t K);    /* nb_bf16 elements */
+/* dst (packed bf16) = A (M,K), A[i][k] = A[i*ars + k*acs]; kern_ref.c */
+void   nb_pack_bf16(nb_bf16 *dst, const float *A, size_t ars, size_t acs, size_t M, size_t K);
+
 #endif

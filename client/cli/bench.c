@@ -10,11 +10,22 @@
  * i.e. what the passes cost while they ran, and loadavg says how shared
  * the machine was.
  *
+ * bf16: where the host can evaluate in bf16 (decoder.h, nbtf_precision)
+ * the avx512 case also times bf16 forward against float32 forward in the
+ * same run, passes interleaved (f32, bf16, f32, bf16, ...) so both see the
+ * same load: bf16_speedup is the median of the per-pair ratios, _min/_max
+ * their spread. bf16_z_* and bf16_rho_* are the max and mean deviation of
+ * bf16 from float32 outputs over the whole batch (rho = expm1(max(z,0))),
+ * rho_*rel relative to max(rho_f32, 1e-3). --decoder TIER|FILE|random:TIER
+ * benches a trained decoder (the accuracy figures then mean something;
+ * the default is random weights, seed --seed).
+ *
  * --dump-weights FILE writes the tier's flat parameters (raw float32, the
  * decoder.h layout); --dump-io FILE writes, for --dump-n queries of the
  * timed input: inp (n,14), z (n,3), then for the loss L = sum(z) dinp
  * (n,14) and dparams (nparams), all raw float32 -- what
  * tests/bench/torch_ref.py loads to check PyTorch against us. */
+#include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -77,6 +88,66 @@ static int time_op(enum op op, const nbtf_decoder *d, const float *inp, float *z
     return NBTF_OK;
 }
 
+/* f32 and bf16 forward passes interleaved; median seconds of each, the
+ * least process CPU seconds of a pass of each (as time_op), and the median,
+ * min and max of the per-pair ratio f32/bf16 */
+static int time_pair(const nbtf_decoder *d, const float *inp, float *z, size_t N, int reps,
+                     double t[2], double c[2], double ratio[3]) {
+    double a[64], b[64], q[64];
+    int rc;
+    if (reps > 64) reps = 64;
+    c[0] = c[1] = 1e300;
+    if ((rc = nbtf_decoder_forward_prec(d, inp, z, N, NBTF_PREC_BF16)) != NBTF_OK) return rc;
+    for (int r = 0; r < reps; r++) {
+        double t0 = now(), c0 = cpu_now();
+        if ((rc = nbtf_decoder_forward_prec(d, inp, z, N, NBTF_PREC_F32)) != NBTF_OK) return rc;
+        double t1 = now(), c1 = cpu_now();
+        if ((rc = nbtf_decoder_forward_prec(d, inp, z, N, NBTF_PREC_BF16)) != NBTF_OK) return rc;
+        double t2 = now(), c2 = cpu_now();
+        a[r] = t1 - t0;
+        b[r] = t2 - t1;
+        q[r] = a[r] / b[r];
+        if (c1 - c0 < c[0]) c[0] = c1 - c0;
+        if (c2 - c1 < c[1]) c[1] = c2 - c1;
+    }
+    qsort(a, (size_t)reps, sizeof a[0], cmp_d);
+    qsort(b, (size_t)reps, sizeof b[0], cmp_d);
+    qsort(q, (size_t)reps, sizeof q[0], cmp_d);
+    t[0] = a[reps / 2];
+    t[1] = b[reps / 2];
+    ratio[0] = q[reps / 2]; ratio[1] = q[0]; ratio[2] = q[reps - 1];
+    return NBTF_OK;
+}
+
+/* ,"bf16_...":... fields for one case: timing pairs and output deviations */
+static int bf16_fields(const nbtf_decoder *d, const float *inp, size_t N, int reps,
+                       char *out, size_t cap) {
+    float *zf = malloc(N * 3 * sizeof(float)), *zb = malloc(N * 3 * sizeof(float));
+    double t[2], c[2], q[3];
+    int rc = !zf || !zb ? NBTF_NOMEM : NBTF_OK, nt = nbtf_get_threads();
+    if (rc == NBTF_OK) rc = nbtf_decoder_forward_prec(d, inp, zf, N, NBTF_PREC_F32);
+    if (rc == NBTF_OK) rc = nbtf_decoder_forward_prec(d, inp, zb, N, NBTF_PREC_BF16);
+    double zmax = 0, zsum = 0, rmax = 0, rsum = 0;
+    for (size_t i = 0; rc == NBTF_OK && i < N * 3; i++) {
+        double dz = fabs((double)zb[i] - zf[i]);
+        double dr = fabs((double)nbtf_z_to_rho(zb[i]) - nbtf_z_to_rho(zf[i]));
+        if (!(dz <= zmax)) zmax = dz;
+        if (!(dr <= rmax)) rmax = dr;
+        zsum += dz; rsum += dr;
+    }
+    if (rc == NBTF_OK) rc = time_pair(d, inp, zf, N, reps, t, c, q);
+    if (rc == NBTF_OK)
+        snprintf(out, cap, ",\"bf16\":\"avx512bf16\",\"bf16_reps\":%d,\"pair_f32_qps\":%.0f,"
+                 "\"bf16_fwd_qps\":%.0f,\"pair_f32_qps_cpu\":%.0f,\"bf16_fwd_qps_cpu\":%.0f,"
+                 "\"bf16_speedup\":%.3f,\"bf16_speedup_min\":%.3f,\"bf16_speedup_max\":%.3f,"
+                 "\"bf16_speedup_cpu\":%.3f,\"bf16_z_maxdev\":%.3g,\"bf16_z_meandev\":%.3g,"
+                 "\"bf16_rho_maxdev\":%.3g,\"bf16_rho_meandev\":%.3g",
+                 reps, N / t[0], N / t[1], N * nt / c[0], N * nt / c[1], q[0], q[1], q[2],
+                 c[0] / c[1], zmax, zsum / (3.0 * N), rmax, rsum / (3.0 * N));
+    free(zf); free(zb);
+    return rc;
+}
+
 static int write_raw(const char *path, const float *const *bufs, const size_t *ns, int nbuf) {
     FILE *f = fopen(path, "wb");
     if (!f) return NBTF_IOERR;
@@ -91,14 +162,17 @@ static void usage(FILE *f) {
         "usage: nbtf bench decoder [--tier paper|medium|small|all] [--threads N]\n"
         "                          [--isa ref|avx2|avx512|best|all] [--batch N] [--reps N]\n"
         "                          [--ref-batch N] [--dump-weights FILE] [--dump-io FILE]\n"
-        "                          [--dump-n N] [--seed S]\n"
+        "                          [--dump-n N] [--seed S] [--decoder TIER|FILE|random:TIER]\n"
         "One JSON line per (tier, isa): fwd_qps, fit_qps (forward + backward to the\n"
         "inputs), train_qps (+ backward to the weights), gflops (forward), and the\n"
-        "scalar reference's forward speed on --ref-batch queries.\n");
+        "scalar reference's forward speed on --ref-batch queries. Where the CPU has\n"
+        "AVX-512 BF16, the avx512 line adds bf16 forward vs float32 forward timed in\n"
+        "the same run (bf16_speedup, its min/max over --reps pairs) and bf16's\n"
+        "deviation from float32 on z and rho (bf16_*dev).\n");
 }
 
 struct opts {
-    const char *tier, *isa, *dump_w, *dump_io;
+    const char *tier, *isa, *dump_w, *dump_io, *dec;
     int threads, reps;
     size_t batch, ref_batch, dump_n;
     unsigned long long seed;
@@ -110,7 +184,15 @@ static int bench_case(const struct opts *o, enum nbtf_tier tier, const char *isa
     float *inp = NULL, *z = NULL, *zr = NULL, *dinp = NULL, *dp = NULL, *tgt = NULL;
     size_t N = o->batch, np = nbtf_tier_nparams(tier);
     size_t nr = o->ref_batch < N ? o->ref_batch : N;
-    if ((rc = nbtf_decoder_new(tier, o->seed, &d)) != NBTF_OK) goto done;
+    if (o->dec) {
+        if ((rc = cli_decoder_open(o->dec, &d, NULL)) != NBTF_OK) goto done;
+        if (nbtf_decoder_tier(d) != tier) {
+            fprintf(stderr, "nbtf bench: --decoder is tier %s; pass --tier %s\n",
+                    nbtf_tier_name(nbtf_decoder_tier(d)), nbtf_tier_name(nbtf_decoder_tier(d)));
+            rc = NBTF_INVALID;
+            goto done;
+        }
+    } else if ((rc = nbtf_decoder_new(tier, o->seed, &d)) != NBTF_OK) goto done;
     inp = malloc(N * 14 * sizeof(float));
     z = malloc(N * 3 * sizeof(float));
     zr = malloc(N * 3 * sizeof(float));
@@ -149,6 +231,10 @@ static int bench_case(const struct opts *o, enum nbtf_tier tier, const char *isa
         if ((rc = time_op(OP_FWD, d, inp, zr, nr, dinp, dp, tgt, 3, &tref, NULL)) != NBTF_OK) goto done;
         if ((rc = nbtf_isa_set(isa)) != NBTF_OK) goto done;
     }
+    char bf[640] = "";
+    if (!strcmp(isa, "avx512") && nbtf_precision_effective(NBTF_PREC_BF16) == NBTF_PREC_BF16 &&
+        (rc = bf16_fields(d, inp, N, o->reps, bf, sizeof bf)) != NBTF_OK) goto done;
+    if (!bf[0]) snprintf(bf, sizeof bf, ",\"bf16\":\"unavailable\"");
     double flops = nbtf_tier_flops(tier), fq = N / tf, rq = nr ? nr / tref : 0;
     int nt = nbtf_get_threads();
     const char *env = getenv("OMP_NUM_THREADS");
@@ -158,12 +244,12 @@ static int bench_case(const struct opts *o, enum nbtf_tier tier, const char *isa
            "\"fwd_qps\":%.0f,\"fit_qps\":%.0f,\"train_qps\":%.0f,\"gflops\":%.1f,"
            "\"fit_gflops\":%.1f,\"train_gflops\":%.1f,"
            "\"ref_batch\":%zu,\"ref_fwd_qps\":%.0f,\"speedup_vs_ref\":%.1f,"
-           "\"loadavg\":%.2f,\"fwd_qps_cpu\":%.0f,\"fit_qps_cpu\":%.0f,\"train_qps_cpu\":%.0f}\n",
+           "\"loadavg\":%.2f,\"fwd_qps_cpu\":%.0f,\"fit_qps_cpu\":%.0f,\"train_qps_cpu\":%.0f%s}\n",
            nbtf_tier_name(tier), isa, nbtf_get_threads(), N, nbtf_cpu_model(), env ? env : "",
            np, flops, maxdiff, scale, fq, N / tfit, N / ttr, fq * flops * 1e-9,
            N / tfit * 2 * flops * 1e-9,
            N / ttr * 3 * flops * 1e-9, nr, rq, rq > 0 ? fq / rq : 0,
-           load[0], N * nt / cf, N * nt / cfit, N * nt / ctr);
+           load[0], N * nt / cf, N * nt / cfit, N * nt / ctr, bf);
     fflush(stdout);
 
     if (o->dump_w) {
@@ -187,7 +273,7 @@ done:
 }
 
 int cmd_bench(int argc, char **argv) {
-    struct opts o = { "paper", "best", NULL, NULL, 0, 5, 262144, 2048, 1024, 1 };
+    struct opts o = { "paper", "best", NULL, NULL, NULL, 0, 5, 262144, 2048, 1024, 1 };
     int i = 1;
     if (argc < 2 || strcmp(argv[1], "decoder")) {
         if (argc >= 2 && (!strcmp(argv[1], "--help") || !strcmp(argv[1], "-h"))) { usage(stdout); return 0; }
@@ -209,6 +295,7 @@ int cmd_bench(int argc, char **argv) {
         else if (!strcmp(a, "--dump-weights")) o.dump_w = v;
         else if (!strcmp(a, "--dump-io")) o.dump_io = v;
         else if (!strcmp(a, "--dump-n")) o.dump_n = strtoull(v, NULL, 10);
+        else if (!strcmp(a, "--decoder")) o.dec = v;
         else { fprintf(stderr, "nbtf bench: unknown option %s\n", a); usage(stderr); return 2; }
     }
     if (o.batch == 0 || o.reps < 1 || o.threads < 0) {
