@@ -858,7 +858,7 @@ int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src, const nbtf_fit_opts 
         !(o->lr_decay > 0 && o->lr_decay <= 1) || !(o->blur_sigma >= 0 && o->blur_sigma <= 1000) ||
         !(o->holdout >= 0 && o->holdout < 0.5f) || (int)o->offset < 0 || o->offset > NBTF_OFFSET_OFF ||
         (int)o->frame < 0 || o->frame > NBTF_OFFSET_OFF ||
-        !(o->loss_eps > 0 && o->loss_eps <= 1) ||
+        !(o->loss_eps >= 1e-4f && o->loss_eps <= 1) ||   /* smaller: weights past 1e8 overflow the steps */
         (o->hres && (o->hres < NBTF_HPLANE_RES_MIN || o->hres > NBTF_HPLANE_RES_MAX)) ||
         (o->tune && (o->tune_epochs < 1 || o->tune_epochs > 10000 || !(o->lr_tune > 0 && o->lr_tune < 1) ||
                      !(o->tune_l2 >= 0 && o->tune_l2 <= 1e6))))
