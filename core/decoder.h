@@ -101,8 +101,13 @@ enum nbtf_precision nbtf_decoder_precision(const nbtf_decoder *dec);
 int  nbtf_decoder_forward_prec(const nbtf_decoder *dec, const float *inp, float *z, size_t N,
                                enum nbtf_precision p);
 
-/* Output activation and its use by callers. */
-static inline float nbtf_z_to_rho(float z) { return z > 0.0f ? __builtin_expm1f(z) : 0.0f; }
+/* Output activation and its use by callers. rho saturates at FLT_MAX
+ * (z >= 88.73, an adapter gone wild) rather than turn into Inf, which no
+ * result frame accepts; NaN z gives 0 like z <= 0. */
+static inline float nbtf_z_to_rho(float z) {
+    float r = z > 0.0f ? __builtin_expm1f(z) : 0.0f;
+    return r <= 3.40282347e38f ? r : 3.40282347e38f;
+}
 
 /* Additions (issue 2), kernel-table control, declared here because the
  * decoder is what the tables serve:
