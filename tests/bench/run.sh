@@ -3,7 +3,8 @@
 # decoder for each tier (fastest table, then AVX2 for comparison), the same
 # network in PyTorch with the same weights (tests/bench/torch_ref.py: checks
 # the outputs and gradients agree, times it at the same batch and thread
-# count), and a summary table. JSON lines go to stdout as they come and to
+# count), and a summary table (and one of bf16 vs float32 forward where the
+# CPU has AVX-512 BF16). JSON lines go to stdout as they come and to
 # $BENCH_OUT (default build/bench/decoder.jsonl).
 #
 # OPENBLAS_CORETYPE / OPENBLAS_L2_SIZE, which this environment sets and
@@ -74,5 +75,18 @@ for r in nb:
           f" {r['train_qps']:10,.0f} {r['gflops']:7.1f} {r.get('fwd_qps_cpu', 0):11,.0f}"
           f" {r.get('fit_qps_cpu', 0):10,.0f} {r.get('train_qps_cpu', 0):10,.0f}"
           f" {r.get('loadavg', -1):5.1f} {ref:>6s} {tq:>9s} {ratio:>19s}")
+bf = [r for r in nb if r.get("bf16") == "avx512bf16"]
+if bf:
+    print()
+    print("# bf16 forward vs float32 forward, interleaved in the same run (speedup: median of")
+    print("#  the per-pair ratios [min, max]); deviation of bf16 from float32 on z and rho")
+    print(f"{'tier':7s} {'f32 q/s':>11s} {'bf16 q/s':>11s} {'f32_cpu':>11s} {'bf16_cpu':>11s}"
+          f" {'speedup [min, max]':>22s} {'z max/mean dev':>18s} {'rho max/mean dev':>20s}")
+    for r in bf:
+        sp = f"{r['bf16_speedup']:.2f} [{r['bf16_speedup_min']:.2f}, {r['bf16_speedup_max']:.2f}]"
+        print(f"{r['tier']:7s} {r['pair_f32_qps']:11,.0f} {r['bf16_fwd_qps']:11,.0f}"
+              f" {r['pair_f32_qps_cpu']:11,.0f} {r['bf16_fwd_qps_cpu']:11,.0f} {sp:>22s}"
+              f" {r['bf16_z_maxdev']:8.3g}/{r['bf16_z_meandev']:<9.3g}"
+              f" {r['bf16_rho_maxdev']:9.3g}/{r['bf16_rho_meandev']:<10.3g}")
 PYEOF
 exit $fail
