@@ -84,10 +84,13 @@ int nbtf_decoder_fwd_bwd(const nbtf_decoder *dec, const float *inp, size_t N,
  * The decoder's precision (set_precision; DEFAULT when new) applies to
  * nbtf_decoder_forward, so everything that evaluates through a decoder
  * (material eval, render, compare, the server) follows it; a per-request
- * choice on a shared decoder calls nbtf_decoder_forward_prec instead.
- * Accuracy cost (models/ and tests/unit/test_decoder.c): see the README's
- * precision table. bf16 results are deterministic per host and, like f32,
- * independent of thread count and batch split. */
+ * choice on a shared decoder calls nbtf_decoder_forward_prec instead
+ * (the server: nbtf_decoder_forward_prec(dec, inp, z, N, req_precision)
+ * where it now calls nbtf_decoder_forward). bf16 results are deterministic
+ * per host and, like f32, independent of thread count and batch split;
+ * their error is bf16 rounding, about 2^-9 relative per operand (the
+ * README's "Evaluation precision" has the measured cost; test_bf16.c the
+ * tolerances). */
 enum nbtf_precision { NBTF_PREC_DEFAULT = 0, NBTF_PREC_F32 = 1, NBTF_PREC_BF16 = 2 };
 const char *nbtf_precision_name(enum nbtf_precision p);      /* "default", "f32", "bf16" */
 int  nbtf_precision_parse(const char *s, enum nbtf_precision *out);   /* NBTF_INVALID */
