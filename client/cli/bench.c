@@ -16,9 +16,11 @@
  * same load: bf16_speedup is the median of the per-pair ratios, _min/_max
  * their spread. bf16_z_* and bf16_rho_* are the max and mean deviation of
  * bf16 from float32 outputs over the whole batch (rho = expm1(max(z,0))),
- * rho_*rel relative to max(rho_f32, 1e-3). --decoder TIER|FILE|random:TIER
- * benches a trained decoder (the accuracy figures then mean something;
- * the default is random weights, seed --seed).
+ * --decoder TIER|FILE|random:TIER benches a trained decoder (default:
+ * random weights, seed --seed) and --material FILE takes the decoder
+ * inputs from a material's planes at random (u, v, wi, wo) instead of
+ * uniform noise, so that the deviations are those of real evaluations
+ * (a trained decoder fed noise leaves its range: z of 80 and more).
  *
  * --dump-weights FILE writes the tier's flat parameters (raw float32, the
  * decoder.h layout); --dump-io FILE writes, for --dump-n queries of the
@@ -148,6 +150,50 @@ static int bf16_fields(const nbtf_decoder *d, const float *inp, size_t N, int re
     return rc;
 }
 
+/* The material of --material and a copy of its decoder (embedded, or
+ * --decoder, checked against the material). */
+static int mat_decoder(const char *path, const char *dec_spec, nbtf_material **m,
+                       nbtf_decoder **d) {
+    nbtf_decoder *own = NULL;
+    const nbtf_decoder *dec = NULL;
+    int rc = cli_material_open(path, dec_spec, m, &own, &dec);
+    if (rc == NBTF_OK)
+        rc = nbtf_decoder_from_params(nbtf_decoder_tier(dec), nbtf_decoder_params_const(dec),
+                                      nbtf_decoder_nparams(dec), d);
+    nbtf_decoder_free(own);
+    return rc;
+}
+
+/* inp (N,14): the decoder inputs of N random queries on m (u, v uniform,
+ * wi and wo uniform over the upper hemisphere) */
+static int mat_inputs(const nbtf_material *m, size_t N, unsigned long long seed, float *inp) {
+    enum { CH = 16384 };
+    nbtf_mat_batch *b = NULL;
+    float *q = malloc(CH * 8 * sizeof(float));
+    int rc = q ? nbtf_mat_batch_new(CH, &b) : NBTF_NOMEM;
+    unsigned long long s = seed * 0x9e3779b97f4a7c15ull + 7;
+#define UNI() (s = s * 6364136223846793005ull + 1442695040888963407ull, (double)(s >> 11) / 9007199254740992.0)
+    for (size_t n0 = 0; rc == NBTF_OK && n0 < N; n0 += CH) {
+        size_t nb = N - n0 < CH ? N - n0 : CH;
+        for (size_t i = 0; i < nb; i++) {
+            float *x = q + 8 * i;
+            x[0] = (float)UNI(); x[1] = (float)UNI();
+            for (int w = 0; w < 2; w++) {
+                double z = UNI(), ph = 6.283185307179586 * UNI(), r = sqrt(1 - z * z);
+                x[2 + 3*w] = (float)(r * cos(ph)); x[3 + 3*w] = (float)(r * sin(ph));
+                x[4 + 3*w] = (float)(z > 1e-3 ? z : 1e-3);
+            }
+        }
+        const nbtf_material *ms[1] = { m };
+        if ((rc = nbtf_mat_batch_fwd(b, ms, 1, NULL, q, nb)) == NBTF_OK)
+            memcpy(inp + n0 * 14, nbtf_mat_batch_inp(b), nb * 14 * sizeof(float));
+    }
+#undef UNI
+    nbtf_mat_batch_free(b);
+    free(q);
+    return rc;
+}
+
 static int write_raw(const char *path, const float *const *bufs, const size_t *ns, int nbuf) {
     FILE *f = fopen(path, "wb");
     if (!f) return NBTF_IOERR;
@@ -163,16 +209,18 @@ static void usage(FILE *f) {
         "                          [--isa ref|avx2|avx512|best|all] [--batch N] [--reps N]\n"
         "                          [--ref-batch N] [--dump-weights FILE] [--dump-io FILE]\n"
         "                          [--dump-n N] [--seed S] [--decoder TIER|FILE|random:TIER]\n"
+        "                          [--material FILE]\n"
         "One JSON line per (tier, isa): fwd_qps, fit_qps (forward + backward to the\n"
         "inputs), train_qps (+ backward to the weights), gflops (forward), and the\n"
         "scalar reference's forward speed on --ref-batch queries. Where the CPU has\n"
         "AVX-512 BF16, the avx512 line adds bf16 forward vs float32 forward timed in\n"
         "the same run (bf16_speedup, its min/max over --reps pairs) and bf16's\n"
-        "deviation from float32 on z and rho (bf16_*dev).\n");
+        "deviation from float32 on z and rho (bf16_*dev). --decoder benches a trained\n"
+        "decoder; --material takes the inputs from a material at random queries.\n");
 }
 
 struct opts {
-    const char *tier, *isa, *dump_w, *dump_io, *dec;
+    const char *tier, *isa, *dump_w, *dump_io, *dec, *mat;
     int threads, reps;
     size_t batch, ref_batch, dump_n;
     unsigned long long seed;
@@ -181,10 +229,19 @@ struct opts {
 static int bench_case(const struct opts *o, enum nbtf_tier tier, const char *isa) {
     int rc = NBTF_OK;
     nbtf_decoder *d = NULL;
+    nbtf_material *mat = NULL;
     float *inp = NULL, *z = NULL, *zr = NULL, *dinp = NULL, *dp = NULL, *tgt = NULL;
     size_t N = o->batch, np = nbtf_tier_nparams(tier);
     size_t nr = o->ref_batch < N ? o->ref_batch : N;
-    if (o->dec) {
+    if (o->mat) {
+        if ((rc = mat_decoder(o->mat, o->dec, &mat, &d)) != NBTF_OK) goto done;
+        if (nbtf_decoder_tier(d) != tier) {
+            fprintf(stderr, "nbtf bench: --material is tier %s; pass --tier %s\n",
+                    nbtf_tier_name(nbtf_decoder_tier(d)), nbtf_tier_name(nbtf_decoder_tier(d)));
+            rc = NBTF_INVALID;
+            goto done;
+        }
+    } else if (o->dec) {
         if ((rc = cli_decoder_open(o->dec, &d, NULL)) != NBTF_OK) goto done;
         if (nbtf_decoder_tier(d) != tier) {
             fprintf(stderr, "nbtf bench: --decoder is tier %s; pass --tier %s\n",
@@ -205,6 +262,7 @@ static int bench_case(const struct opts *o, enum nbtf_tier tier, const char *isa
         s = s * 6364136223846793005ull + 1442695040888963407ull;
         inp[i] = (float)((double)(s >> 40) / 8388608.0 - 1.0);
     }
+    if (mat && (rc = mat_inputs(mat, N, o->seed, inp)) != NBTF_OK) goto done;
     for (size_t i = 0; i < N * 3; i++) tgt[i] = 0.5f;
     nbtf_set_threads(o->threads);
 
@@ -268,12 +326,13 @@ static int bench_case(const struct opts *o, enum nbtf_tier tier, const char *isa
     }
 done:
     nbtf_decoder_free(d);
+    nbtf_material_free(mat);
     free(inp); free(z); free(zr); free(dinp); free(dp); free(tgt);
     return rc;
 }
 
 int cmd_bench(int argc, char **argv) {
-    struct opts o = { "paper", "best", NULL, NULL, NULL, 0, 5, 262144, 2048, 1024, 1 };
+    struct opts o = { "paper", "best", NULL, NULL, NULL, NULL, 0, 5, 262144, 2048, 1024, 1 };
     int i = 1;
     if (argc < 2 || strcmp(argv[1], "decoder")) {
         if (argc >= 2 && (!strcmp(argv[1], "--help") || !strcmp(argv[1], "-h"))) { usage(stdout); return 0; }
@@ -296,6 +355,7 @@ int cmd_bench(int argc, char **argv) {
         else if (!strcmp(a, "--dump-io")) o.dump_io = v;
         else if (!strcmp(a, "--dump-n")) o.dump_n = strtoull(v, NULL, 10);
         else if (!strcmp(a, "--decoder")) o.dec = v;
+        else if (!strcmp(a, "--material")) o.mat = v;
         else { fprintf(stderr, "nbtf bench: unknown option %s\n", a); usage(stderr); return 2; }
     }
     if (o.batch == 0 || o.reps < 1 || o.threads < 0) {
