@@ -17,7 +17,13 @@
  *
  * Activations kept for backward are the post-lrelu outputs only: with a
  * positive slope the output has the sign of the pre-activation, so it is
- * enough to form the derivative. */
+ * enough to form the derivative.
+ *
+ * bf16 forward (decoder.h, nbtf_precision) keeps a third packed copy of
+ * the weights, bf16 in the bf16 kernels' layout (kern.h), and runs the
+ * same blocks through fwd_block_bf16: the activations between GEMMs are
+ * bf16, written by each layer's epilogue in the layout the next one
+ * reads; backward never uses them. */
 #include <math.h>
 #include <string.h>
 #ifdef _OPENMP
