@@ -216,11 +216,13 @@ enum nbtf_precision nbtf_precision_effective(enum nbtf_precision p) {
     return p == NBTF_PREC_BF16 && nb_kern_bf16_active() ? NBTF_PREC_BF16 : NBTF_PREC_F32;
 }
 
-int nbtf_decoder_set_precision(nbtf_decoder *d, enum nbtf_precision p) {
+int nbtf_decoder_set_precision(const nbtf_decoder *d, enum nbtf_precision p) {
     if (!d) return nb_err(NBTF_INVALID, "decoder is NULL");
     if (p != NBTF_PREC_DEFAULT && p != NBTF_PREC_F32 && p != NBTF_PREC_BF16)
         return nb_err(NBTF_INVALID, "unknown precision %d", (int)p);
-    __atomic_store_n(&d->prec, (int)p, __ATOMIC_RELAXED);
+    /* decoders are always heap objects (alloc), so writing the one mutable
+     * field through the const pointer is defined */
+    __atomic_store_n(&((nbtf_decoder *)d)->prec, (int)p, __ATOMIC_RELAXED);
     return NBTF_OK;
 }
 

@@ -97,8 +97,11 @@ int  nbtf_precision_parse(const char *s, enum nbtf_precision *out);   /* NBTF_IN
 /* What a request for p is evaluated in here and now (F32 or BF16). */
 enum nbtf_precision nbtf_precision_effective(enum nbtf_precision p);
 /* Sets the decoder's forward precision; safe while other threads evaluate
- * (each call reads it once). NBTF_INVALID for a value outside the enum. */
-int  nbtf_decoder_set_precision(nbtf_decoder *dec, enum nbtf_precision p);
+ * (each call reads it once). The precision is how the decoder is run, not
+ * what it is (no hash or file holds it), so a const decoder -- a
+ * material's embedded one, a server's shared one -- takes it too.
+ * NBTF_INVALID for a value outside the enum. */
+int  nbtf_decoder_set_precision(const nbtf_decoder *dec, enum nbtf_precision p);
 enum nbtf_precision nbtf_decoder_precision(const nbtf_decoder *dec);
 /* nbtf_decoder_forward at precision p, whatever the decoder's own. */
 int  nbtf_decoder_forward_prec(const nbtf_decoder *dec, const float *inp, float *z, size_t N,

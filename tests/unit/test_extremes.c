@@ -10,8 +10,10 @@
  *               float16 result frames past 65504 (saturate, FORMATS.md)
  *   fitting     all-black, constant, HDR up to 1e4 next to exact zeros,
  *               denormal targets, a one-texel material, GGX alpha 0.001
- *               specular, grazing / wi = wo records, u far outside:
- *               every fit ends with finite losses and a finite material;
+ *               specular, grazing / wi = wo records, u far outside,
+ *               negative values, the least loss_eps; per-material tuning
+ *               with a 2x2 and a 64x64 H-plane: every fit ends with
+ *               finite losses and a finite material;
  *               degenerate input (nothing above the horizon) is an error.
  * Where bf16 runs, its results must also stay within bf16's rounding of
  * the f32 results in log space (|log1p rho_bf16 - log1p rho_f32| small). */
@@ -335,6 +337,37 @@ static void test_fits(void) {
             nbtf_material_free(m);
             free(rec);
         }
+    /* per-material tuning (the decoder fine-tuned, embedded) on the hardest
+     * data, with the smallest and a fine H-plane: finite, and the embedded
+     * decoder evaluates at every precision */
+    static const int tk[] = { F_HDR, F_GGX, F_BLACK };
+    for (size_t i = 0; i < NB_COUNTOF(tk); i++) {
+        size_t n = 4 * 4 * 60;
+        float *rec = fit_records(tk[i], 4, 4, n);
+        nbtf_sample_src src;
+        nbtf_sample_mem st;
+        nbtf_sample_src_mem(&src, &st, 4, 4, rec, n);
+        nbtf_fit_opts o = nbtf_fit_defaults();
+        o.epochs = 2; o.epochs_adapter = 2; o.offset = NBTF_OFFSET_OFF; o.holdout = 0.1f;
+        o.tune = 1; o.tune_epochs = 2; o.hres = i == 1 ? 64 : 2;
+        nbtf_fit_report rep;
+        nbtf_material *m = NULL;
+        CHECK_RC(nbtf_fit(d, &src, &o, &m, &rep), NBTF_OK);
+        CHECK(isfinite(rep.loss_train) && isfinite(rep.loss_holdout));
+        const nbtf_decoder *emb = m ? nbtf_material_embedded_decoder(m) : NULL;
+        if (m && rep.tuned) CHECK(emb != NULL);
+        for (size_t pi = 0; m && pi < NB_COUNTOF(precs); pi++) {
+            float q[8 * 8], rgb[8 * 3];
+            for (int k = 0; k < 8; k++) memcpy(q + 8 * k, rec + 11 * (k * 5), 8 * sizeof(float));
+            if (emb) CHECK_RC(nbtf_decoder_set_precision(emb, precs[pi]), NBTF_OK);
+            CHECK_RC(nbtf_material_eval(m, emb ? NULL : d, q, 8, rgb), NBTF_OK);
+            CHECK(all_finite_nonneg(rgb, 24));
+        }
+        printf("  fit+tune %-13s hres %2d: loss train %.4g holdout %.4g, tuned %d\n", fit_name[tk[i]],
+               o.hres, rep.loss_train, rep.loss_holdout, rep.tuned);
+        nbtf_material_free(m);
+        free(rec);
+    }
     /* a loss weight that would overflow (1/eps^2 past float range ran the
      * fit into NaN) is refused up front */
     {
