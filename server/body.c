@@ -5,7 +5,8 @@
  * its final place, and parsed there. Chunked uploads (no length) grow by
  * doubling. All bodies being received share one budget
  * (http.body_mem_max) so many slow large uploads cannot exhaust memory:
- * past it new uploads get 503 instead. */
+ * past it new uploads get 503 instead; a quarter of it is kept for small
+ * bodies (reserve). */
 #include <pthread.h>
 #include <stdatomic.h>
 #include <string.h>
@@ -15,12 +16,18 @@ static _Atomic size_t body_mem;
 
 size_t nb_body_mem_used(void) { return atomic_load(&body_mem); }
 
+/* Large bodies (over a sixteenth of the budget) may hold three quarters
+ * of http.body_mem_max together; the last quarter is kept for the small
+ * ones, so a few slow large uploads cannot push small evals to 503. */
 static int reserve(nb_body *b, size_t cap) {
     size_t extra = cap - b->reserved;
-    if (atomic_fetch_add(&body_mem, extra) + extra > cfg.body_mem_max) {
+    int large = cap > cfg.body_mem_max / 16;
+    size_t limit = large ? cfg.body_mem_max - cfg.body_mem_max / 4 : cfg.body_mem_max;
+    if (atomic_fetch_add(&body_mem, extra) + extra > limit) {
         atomic_fetch_sub(&body_mem, extra);
-        return nb_err(NBTF_BUSY, "request bodies in flight hold %zu bytes (http.body_mem_max %zu)",
-                      atomic_load(&body_mem), cfg.body_mem_max);
+        return nb_err(NBTF_BUSY, "request bodies in flight hold %zu bytes (http.body_mem_max %zu%s)",
+                      atomic_load(&body_mem), cfg.body_mem_max,
+                      large ? "; bodies over 1/16 of it may hold 3/4" : "");
     }
     b->reserved = cap;
     return NBTF_OK;

@@ -19,12 +19,14 @@ static enum MHD_Result on_arg(void *cls, enum MHD_ValueKind kind, const char *ke
     args_ctx *a = cls;
     json_t *v;
     if (a->bad) return MHD_NO;
-    if (json_object_get(a->o, key) || (v = json_string(value ? value : "")) == NULL) {
-        a->bad = 1;     /* a repeated option, or not UTF-8 */
-        snprintf(a->key, sizeof a->key, "%s", key);
+    /* a repeated option, or one not UTF-8 (key or value): jansson refuses
+     * such a key, and a dropped option must not pass for a default */
+    if (json_object_get(a->o, key) || (v = json_string(value ? value : "")) == NULL ||
+        json_object_set_new(a->o, key, v) != 0) {
+        a->bad = 1;
+        nb_escape(a->key, sizeof a->key, key, strlen(key));
         return MHD_NO;
     }
-    json_object_set_new(a->o, key, v);
     return MHD_YES;
 }
 

@@ -20,15 +20,39 @@ _Atomic int nb_draining;       /* set once by the shutdown path, read by every h
 static struct MHD_Daemon *daemon_;
 static _Atomic int inflight, nconn;
 static _Atomic uint64_t req_seq;
-static int port_;
 
 /* An oversized body up to this much past the limit is read and dropped
  * so that the 413 arrives cleanly; beyond it the connection is cut. */
 #define DISCARD_MAX ((size_t)16 << 20)
 
-int nb_http_port(void) { return port_; }
 int nb_http_inflight(void) { return atomic_load(&inflight); }
 int nb_http_connections(void) { return atomic_load(&nconn); }
+
+static int hexval(char c) {
+    return c >= '0' && c <= '9' ? c - '0' : c >= 'a' && c <= 'f' ? c - 'a' + 10 :
+           c >= 'A' && c <= 'F' ? c - 'A' + 10 : -1;
+}
+
+/* a control character, raw or left escaped by unescape() */
+static int has_control(const char *s) {
+    for (; *s; s++) {
+        if ((unsigned char)*s < 0x20 || *s == 0x7f) return 1;
+        if (s[0] == '%' && hexval(s[1]) >= 0 && hexval(s[2]) >= 0) {
+            int x = hexval(s[1]) * 16 + hexval(s[2]);
+            if (x < 0x20 || x == 0x7f) return 1;
+        }
+    }
+    return 0;
+}
+
+static enum MHD_Result arg_control(void *cls, enum MHD_ValueKind kind, const char *key, const char *value) {
+    if (has_control(key) || (value && has_control(value))) { *(int *)cls = 1; return MHD_NO; }
+    return MHD_YES;
+}
+
+void nb_http_req_id(char *out, size_t cap) {
+    snprintf(out, cap, "%x-%llx", (unsigned)getpid(), (unsigned long long)atomic_fetch_add(&req_seq, 1));
+}
 
 static unsigned method_bit(const char *m) {
     if (!strcmp(m, "GET")) return M_GET;
@@ -54,7 +78,15 @@ static int is_json(nb_req *r) {
 /* First call: route, auth, limits; the body is not read yet. */
 static enum MHD_Result begin(nb_req *r) {
     char allow[64];
-    int rc = nb_route_match(r, allow, sizeof allow);
+    int ctl = has_control(r->url), rc;
+    if (!ctl) MHD_get_connection_values(r->conn, MHD_GET_ARGUMENT_KIND, arg_control, &ctl);
+    if (ctl) {
+        /* before routing: the route table would cut a name at the NUL */
+        nb_err(NBTF_INVALID, "a control character in the path or query: names and paths may not hold them");
+        fail(r, NBTF_INVALID, 0);
+        return MHD_YES;
+    }
+    rc = nb_route_match(r, allow, sizeof allow);
     if (rc == NBTF_MISUSE) { nb_reply_header(r, "Allow", allow); fail(r, rc, 405); }
     else if (rc != NBTF_OK) fail(r, rc, 0);
     else if (r->route->fn != h_healthz && r->route->fn != h_readyz && nb_draining) {
@@ -131,8 +163,9 @@ static enum MHD_Result on_request(void *cls, struct MHD_Connection *conn, const 
         r->head = r->mbit == M_HEAD;
         const char *id = MHD_lookup_connection_value(conn, MHD_HEADER_KIND, "X-Request-Id");
         if (id && strlen(id) < sizeof r->req_id && strlen(id) > 0) strcpy(r->req_id, id);
-        else snprintf(r->req_id, sizeof r->req_id, "%x-%llx", (unsigned)getpid(),
-                      (unsigned long long)atomic_fetch_add(&req_seq, 1));
+        else nb_http_req_id(r->req_id, sizeof r->req_id);
+        const union MHD_ConnectionInfo *ci = MHD_get_connection_info(conn, MHD_CONNECTION_INFO_SOCKET_CONTEXT);
+        if (ci) nb_front_head_wait(ci->socket_context, 0);
         return begin(r);
     }
     if (*size) {
@@ -178,6 +211,9 @@ static void on_completed(void *cls, struct MHD_Connection *conn, void **con_cls,
                toe == MHD_REQUEST_TERMINATED_COMPLETED_OK ? "" : " (connection closed early)");
     nb_body_free(&r->body);
     if (r->sink.close) r->sink.close(r->sink.ctx);
+    /* a kept-alive connection now waits for its next head (bounded) */
+    const union MHD_ConnectionInfo *ci = MHD_get_connection_info(conn, MHD_CONNECTION_INFO_SOCKET_CONTEXT);
+    if (ci && toe == MHD_REQUEST_TERMINATED_COMPLETED_OK) nb_front_head_wait(ci->socket_context, 1);
     free(r);
     *con_cls = NULL;
     atomic_fetch_sub(&inflight, 1);
@@ -185,8 +221,14 @@ static void on_completed(void *cls, struct MHD_Connection *conn, void **con_cls,
 
 static void on_connection(void *cls, struct MHD_Connection *conn, void **socket_context,
                           enum MHD_ConnectionNotificationCode code) {
-    if (code == MHD_CONNECTION_NOTIFY_STARTED) atomic_fetch_add(&nconn, 1);
-    else atomic_fetch_sub(&nconn, 1);
+    if (code == MHD_CONNECTION_NOTIFY_STARTED) {
+        atomic_fetch_add(&nconn, 1);
+        *socket_context = nb_front_adopt(conn);
+    } else {
+        atomic_fetch_sub(&nconn, 1);
+        nb_front_release(*socket_context);
+        *socket_context = NULL;
+    }
 }
 
 static void on_mhd_log(void *cls, const char *fmt, va_list ap) {
@@ -197,69 +239,55 @@ static void on_mhd_log(void *cls, const char *fmt, va_list ap) {
     nb_log("http: %s", msg);
 }
 
-/* "host:port", "[v6]:port" or ":port" -> sockaddr */
-static int parse_listen(const char *s, struct sockaddr_storage *ss, socklen_t *sl, int *v6) {
-    char host[256];
-    const char *port;
-    if (s[0] == '[') {
-        const char *e = strchr(s, ']');
-        if (!e || e[1] != ':' || (size_t)(e - s) >= sizeof host) goto bad;
-        memcpy(host, s + 1, (size_t)(e - s - 1));
-        host[e - s - 1] = 0;
-        port = e + 2;
-    } else {
-        const char *c = strrchr(s, ':');
-        if (!c || (size_t)(c - s) >= sizeof host) goto bad;
-        memcpy(host, s, (size_t)(c - s));
-        host[c - s] = 0;
-        port = c + 1;
+/* The decoder of the path and query: percent escapes as usual, except
+ * that one standing for a control character stays as written, so no name
+ * or option value can hold a NUL (which would cut it short) or a line
+ * break; begin() then refuses the request. */
+static size_t unescape(void *cls, struct MHD_Connection *c, char *val) {
+    char *w = val;
+    for (const char *r = val; *r; ) {
+        int h, l;
+        if (r[0] == '%' && (h = hexval(r[1])) >= 0 && (l = hexval(r[2])) >= 0 && h * 16 + l >= 0x20 && h * 16 + l != 0x7f) {
+            *w++ = (char)(h * 16 + l);
+            r += 3;
+        } else *w++ = *r++;
     }
-    struct addrinfo hints = { 0 }, *res = NULL;
-    hints.ai_family = AF_UNSPEC;
-    hints.ai_socktype = SOCK_STREAM;
-    hints.ai_flags = AI_PASSIVE | AI_NUMERICSERV;
-    if (getaddrinfo(host[0] ? host : NULL, port, &hints, &res) != 0 || !res) goto bad;
-    memcpy(ss, res->ai_addr, res->ai_addrlen);
-    *sl = res->ai_addrlen;
-    *v6 = res->ai_family == AF_INET6;
-    freeaddrinfo(res);
-    return NBTF_OK;
-bad:
-    return nb_err(NBTF_INVALID, "listen address '%s': want HOST:PORT", s);
+    *w = 0;
+    return (size_t)(w - val);
 }
 
 int nb_http_start(void) {
-    struct sockaddr_storage ss;
-    socklen_t sl;
-    int v6 = 0, rc;
-    if ((rc = parse_listen(cfg.listen, &ss, &sl, &v6)) != NBTF_OK) return rc;
+    int rc;
+    /* The daemon takes connections from front.c (MHD_add_connection),
+     * whose heads are complete and checked; its memory pool is sized well
+     * above front.c's head limit, so it never answers 431/414 itself. */
     unsigned flags = MHD_USE_THREAD_PER_CONNECTION | MHD_USE_INTERNAL_POLLING_THREAD |
-                     MHD_USE_POLL | MHD_USE_ITC | MHD_USE_ERROR_LOG | (v6 ? MHD_USE_IPv6 : 0);
+                     MHD_USE_POLL | MHD_USE_ITC | MHD_USE_ERROR_LOG | MHD_USE_NO_LISTEN_SOCKET;
     struct MHD_OptionItem ops[] = {
-        { MHD_OPTION_SOCK_ADDR, 0, &ss },
         { MHD_OPTION_CONNECTION_LIMIT, cfg.max_connections, NULL },
         { MHD_OPTION_CONNECTION_TIMEOUT, cfg.connection_timeout_s, NULL },
-        { MHD_OPTION_PER_IP_CONNECTION_LIMIT, cfg.per_ip_connections, NULL },
+        { MHD_OPTION_CONNECTION_MEMORY_LIMIT, 128 * 1024, NULL },
         { MHD_OPTION_NOTIFY_COMPLETED, (intptr_t)on_completed, NULL },
         { MHD_OPTION_NOTIFY_CONNECTION, (intptr_t)on_connection, NULL },
-        { MHD_OPTION_LISTENING_ADDRESS_REUSE, 1, NULL },
+        { MHD_OPTION_UNESCAPE_CALLBACK, (intptr_t)unescape, NULL },
         { MHD_OPTION_END, 0, NULL },
     };
     daemon_ = MHD_start_daemon(flags, 0, NULL, NULL, on_request, NULL,
                                MHD_OPTION_EXTERNAL_LOGGER, on_mhd_log, NULL,
                                MHD_OPTION_ARRAY, ops, MHD_OPTION_END);
-    if (!daemon_) return nb_err(NBTF_IOERR, "cannot listen on %s", cfg.listen);
-    const union MHD_DaemonInfo *di = MHD_get_daemon_info(daemon_, MHD_DAEMON_INFO_BIND_PORT);
-    port_ = di ? di->port : 0;
-    return NBTF_OK;
+    if (!daemon_) return nb_err(NBTF_IOERR, "cannot start the HTTP daemon");
+    if ((rc = nb_front_start(daemon_)) != NBTF_OK) {
+        MHD_stop_daemon(daemon_);
+        daemon_ = NULL;
+    }
+    return rc;
 }
 
 /* Stop accepting, then let in-flight requests finish (bounded). */
 void nb_http_quiesce(void) {
     nb_draining = 1;
     if (!daemon_) return;
-    MHD_socket s = MHD_quiesce_daemon(daemon_);
-    if (s != MHD_INVALID_SOCKET) close(s);
+    nb_front_quiesce();
     double t0 = nb_now();
     while (atomic_load(&inflight) > 0 && nb_now() - t0 < cfg.shutdown_timeout_s) usleep(10000);
     if (atomic_load(&inflight) > 0)
@@ -267,6 +295,7 @@ void nb_http_quiesce(void) {
 }
 
 void nb_http_stop(void) {
+    nb_front_stop();
     if (daemon_) MHD_stop_daemon(daemon_);
     daemon_ = NULL;
 }

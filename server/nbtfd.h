@@ -30,7 +30,7 @@ typedef struct {
     int insecure, system, demo, auth_all, log_requests;
     size_t body_max, json_body_max, body_mem_max, buffer_cache;
     int max_connections, per_ip_connections, connection_timeout_s, request_timeout_s;
-    int shutdown_timeout_s;
+    int shutdown_timeout_s, header_timeout_s, reuse_port;
     size_t max_queries, json_max_queries, max_materials, queue_max_queries;
     size_t batch_max, batch_min;
     int batch_delay_us, workers, threads, eval_timeout_s;
@@ -48,7 +48,12 @@ void nb_config_dump(FILE *f);
 void nb_config_help(FILE *f);
 
 /* ---- log.c ---- */
+/* Control characters and bytes that are not UTF-8 in a line are written
+ * \xNN (a URL with %0a cannot forge a log line). */
 void nb_log(const char *fmt, ...) __attribute__((format(printf, 1, 2)));
+/* Copies s[0..n) into out as printable UTF-8: control bytes and invalid
+ * UTF-8 become \xNN. Always terminates out; returns its length. */
+size_t nb_escape(char *out, size_t cap, const char *s, size_t n);
 double nb_now(void);                                    /* monotonic seconds */
 
 /* ---- body.c: a bounded request body in one aligned buffer ---- */
@@ -131,6 +136,17 @@ extern const int nb_nroutes;
  * returns NOTFOUND, or MISUSE with the Allow list written into allow. */
 int nb_route_match(nb_req *r, char *allow, size_t allow_cap);
 const char *nb_route_label(const nb_req *r);
+
+/* front.c: the listening socket and the check of each new connection's
+ * request head before libmicrohttpd sees it (see the file's comment). */
+typedef struct nb_conn_slot nb_conn_slot;
+int  nb_front_start(struct MHD_Daemon *d);
+void nb_front_quiesce(void);
+void nb_front_stop(void);
+nb_conn_slot *nb_front_adopt(struct MHD_Connection *c);     /* NOTIFY_CONNECTION started */
+void nb_front_release(nb_conn_slot *s);                     /* ... closed */
+void nb_front_head_wait(nb_conn_slot *s, int waiting);      /* between requests: 1 */
+void nb_http_req_id(char *out, size_t cap);                 /* a fresh X-Request-Id */
 
 int nb_http_start(void);
 void nb_http_quiesce(void);

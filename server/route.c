@@ -4,6 +4,7 @@
  * cannot be taken for the material "x:eval". Order matters only between
  * patterns that could match the same path (none do today). */
 #include <string.h>
+#include <strings.h>
 #include "nbtfd.h"
 
 #define MUT (M_PUT | M_POST | M_DELETE)
@@ -134,8 +135,10 @@ int nb_auth_check(nb_req *r) {
                 (cfg.auth_all && (r->url[1] == 'v'));   /* /v1, /v2: not health or metrics */
     if (!needs) return NBTF_OK;
     const char *h = nb_req_header(r, "Authorization");
-    if (!h || strncmp(h, "Bearer ", 7) != 0) return nb_err(NBTF_UNAUTHORIZED, "this route needs Authorization: Bearer TOKEN");
+    /* the scheme is case-insensitive (RFC 9110 §11.1), then one or more spaces */
+    if (!h || strncasecmp(h, "Bearer ", 7) != 0) return nb_err(NBTF_UNAUTHORIZED, "this route needs Authorization: Bearer TOKEN");
     h += 7;
+    while (*h == ' ') h++;
     size_t n = strlen(h);
     /* constant time in the token's length: no early exit on a mismatch */
     unsigned diff = (unsigned)(n != token_len);

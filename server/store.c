@@ -20,6 +20,7 @@
 #include <fcntl.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/file.h>
 #include <sys/mman.h>
 #include <sys/stat.h>
 #include <time.h>
@@ -898,10 +899,39 @@ static void load_scenes(void) {
     free_names(names, n);
 }
 
+/* One daemon per store: two would both recover and run the same job, and
+ * race on every file. STORE/lock is held with flock for the life of the
+ * process (the kernel drops it when the process dies, however it dies)
+ * and holds the holder's pid, for the message. */
+static int lock_fd = -1;
+
+static int store_lock(const char *dir) {
+    char p[1200], pid[32] = "";
+    snprintf(p, sizeof p, "%s/lock", dir);
+    int fd = open(p, O_RDWR | O_CREAT | O_CLOEXEC, 0644);
+    if (fd < 0) return nb_err(NBTF_IOERR, "cannot open %s: %s", p, strerror(errno));
+    if (flock(fd, LOCK_EX | LOCK_NB) != 0) {
+        int e = errno;
+        ssize_t k = pread(fd, pid, sizeof pid - 1, 0);
+        pid[k > 0 ? k : 0] = 0;
+        pid[strcspn(pid, "\r\n")] = 0;
+        close(fd);
+        if (e == EWOULDBLOCK)
+            return nb_err(NBTF_CONFLICT, "store %s is in use by another nbtfd (pid %s, %s): one daemon per store",
+                          dir, pid[0] ? pid : "unknown", p);
+        return nb_err(NBTF_IOERR, "cannot lock %s: %s", p, strerror(e));
+    }
+    int n = snprintf(pid, sizeof pid, "%ld\n", (long)getpid());
+    if (ftruncate(fd, 0) != 0 || pwrite(fd, pid, (size_t)n, 0) != n) nb_log("cannot write the pid into %s", p);
+    lock_fd = fd;
+    return NBTF_OK;
+}
+
 int nb_store_open(const char *dir, int demo) {
     char p[1200];
     int rc, fresh;
     snprintf(S.dir, sizeof S.dir, "%s", dir);
+    if ((rc = mkdir_p(dir)) != NBTF_OK || (rc = store_lock(dir)) != NBTF_OK) return rc;
     snprintf(p, sizeof p, "%s/store.json", dir);
     fresh = access(p, F_OK) != 0;
     static const char *subs[] = { "", "/materials", "/decoders", "/scenes", "/jobs", "/tmp" };

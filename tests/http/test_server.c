@@ -661,15 +661,16 @@ static void test_limits(void) {
         close(s);
     }
     /* http.max_connections 16: of 24 idle connections, the ones past the
-     * limit are closed at once; the daemon then serves again */
+     * limit are refused at once (a 503 or a close); the daemon then serves again */
     int cs[24], closed = 0;
     for (int i = 0; i < 24; i++) cs[i] = raw_connect(&B);
     nbd_sleep_ms(300);
     for (int i = 0; i < 24; i++) {
-        char c;
+        char c[13] = "";
         if (cs[i] < 0) { closed++; continue; }
-        ssize_t got = recv(cs[i], &c, 1, MSG_DONTWAIT);
-        closed += got == 0 || (got < 0 && errno != EAGAIN && errno != EWOULDBLOCK);
+        ssize_t got = recv(cs[i], c, 12, MSG_DONTWAIT);
+        closed += got == 0 || (got < 0 && errno != EAGAIN && errno != EWOULDBLOCK) ||
+                  (got == 12 && !memcmp(c, "HTTP/1.1 503", 12));
     }
     CHECK(closed >= 8);
     for (int i = 0; i < 24; i++) if (cs[i] >= 0) close(cs[i]);
