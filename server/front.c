@@ -77,7 +77,7 @@ static int hexv(unsigned char c) {
 }
 
 /* ---- the head check ---- */
-typedef struct { int status, rc, close_now; char detail[300]; } verdict;
+typedef struct { int status, rc, close_now, chunked; size_t head_len; char detail[300]; } verdict;
 
 static int bad(verdict *v, int status, int rc, const char *fmt, ...) __attribute__((format(printf, 4, 5)));
 static int bad(verdict *v, int status, int rc, const char *fmt, ...) {
@@ -159,7 +159,7 @@ static int check_head(const char *b, size_t n, verdict *v) {
         if ((size_t)(e + 1 - b) > HEAD_MAX) return bad(v, 431, NBTF_TOOBIG, "request head over %d bytes", HEAD_MAX);
         size_t len = (size_t)(e - p);
         if (len && p[len - 1] == '\r') len--;
-        if (len == 0) break;
+        if (len == 0) { v->head_len = (size_t)(e + 1 - b); break; }
         if (p[0] == ' ' || p[0] == '\t') return bad(v, 400, NBTF_INVALID, "folded header line");
         size_t k = 0;
         while (k < len && tchar((unsigned char)p[k])) k++;
@@ -185,7 +185,33 @@ static int check_head(const char *b, size_t n, verdict *v) {
         return bad(v, 400, NBTF_INVALID, "both Content-Length and Transfer-Encoding: send one");
     if (nte && strcasecmp(te, "chunked"))
         return bad(v, 400, NBTF_INVALID, "Transfer-Encoding '%s': only chunked is supported", te);
+    v->chunked = nte;
     return 1;
+}
+
+/* The chunk-size lines of a chunked body, as far as they have arrived with
+ * the head: HEX[;ext] CRLF. A bad one is refused here, in the JSON shape;
+ * later ones are libmicrohttpd's to check. */
+static int check_chunks(const char *b, size_t n, verdict *v) {
+    size_t i = 0;
+    while (i < n) {
+        const char *e = memchr(b + i, '\n', n - i);
+        size_t len = e ? (size_t)(e - (b + i)) : n - i;
+        if (len > 80) return bad(v, 400, NBTF_INVALID, "bad chunk size line");
+        if (!e) return 0;
+        unsigned long long sz = 0;
+        size_t k = 0;
+        while (k < len && hexv((unsigned char)b[i + k]) >= 0 && k < 16) sz = sz * 16 + (unsigned)hexv((unsigned char)b[i + k++]);
+        if (k == 0 || (k < len && b[i + k] != ';' && b[i + k] != '\r') || (b[i + len - 1] != '\r'))
+            return bad(v, 400, NBTF_INVALID, "bad chunk size '%.*s'", (int)(len && b[i + len - 1] == '\r' ? len - 1 : len), b + i);
+        if (sz == 0) return 0;
+        if (sz > n) return 0;                   /* the rest is not here yet */
+        i += len + 1 + (size_t)sz;
+        if (i + 2 > n) return 0;
+        if (b[i] != '\r' || b[i + 1] != '\n') return bad(v, 400, NBTF_INVALID, "chunk data not followed by CRLF");
+        i += 2;
+    }
+    return 0;
 }
 
 /* ---- the slot table ---- */
@@ -282,6 +308,7 @@ static void look(nb_conn_slot *s, double now) {
     if (k < 0) return;
     verdict v;
     int ok = check_head(buf, (size_t)k, &v);
+    if (ok > 0 && v.chunked && check_chunks(buf + v.head_len, (size_t)k - v.head_len, &v) < 0) ok = -1;
     if ((size_t)k > s->seen) { s->seen = (size_t)k; s->last = now; }
     if (ok < 0) refuse(s, &v, now);
     else if (ok > 0) hand_over(s, now);
@@ -326,7 +353,7 @@ static void sweep(double now) {
         nb_conn_slot *s = &F.s[i];
         if (s->state == PENDING &&
             (now - s->t0 > cfg.header_timeout_s || now - s->last > cfg.connection_timeout_s)) {
-            verdict v = { 408, NBTF_TIMEOUT, s->seen == 0, "" };    /* nothing sent: close quietly */
+            verdict v = { .status = 408, .rc = NBTF_TIMEOUT, .close_now = s->seen == 0 };    /* nothing sent: close quietly */
             snprintf(v.detail, sizeof v.detail, "the request head did not arrive within %s",
                      now - s->t0 > cfg.header_timeout_s ? "http.header_timeout_s" : "http.connection_timeout_s");
             refuse(s, &v, now);
