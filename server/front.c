@@ -17,7 +17,8 @@
  *     a plain number: 400; a request line over URL_MAX: 414; a head over
  *     HEAD_MAX: 431 -- each with the JSON error envelope and X-Request-Id,
  *     then the connection closes;
- *   - at most http.max_connections connections wait here, and at most
+ *   - at most http.max_connections connections wait here (when full, the
+ *     one that has waited longest is dropped for the newcomer), and at most
  *     http.per_ip_connections (waiting here or in libmicrohttpd) from one
  *     address: a client that opens hundreds never takes the slots of the
  *     libmicrohttpd daemon, which only sees complete, checked requests.
@@ -321,11 +322,25 @@ static void accept_one(double now) {
     if (fd < 0) return;
     unsigned char ip[16];
     int iplen = ip_of(&ss, ip), waiting = 0;
-    nb_conn_slot *s = NULL;
+    nb_conn_slot *s = NULL, *oldest = NULL;
     for (int i = 0; i < F.n; i++) {
         if (F.s[i].state == HANDED && F.s[i].fd == fd) slot_free(&F.s[i]);    /* refused by MHD earlier */
-        if (F.s[i].state == PENDING) waiting++;
+        if (F.s[i].state == PENDING) {
+            waiting++;
+            if (!oldest || F.s[i].t0 < oldest->t0) oldest = &F.s[i];
+        }
         if (!s && F.s[i].state == FREE) s = &F.s[i];
+    }
+    if (waiting >= cfg.max_connections && oldest) {
+        /* full of heads that have not arrived: the one that has waited
+         * longest goes, not the newcomer -- a real client's head takes
+         * milliseconds, so it is the slow ones that make room */
+        verdict v = { .status = 503, .rc = NBTF_BUSY, .close_now = oldest->seen == 0 };
+        snprintf(v.detail, sizeof v.detail, "too many connections waiting for their request head "
+                 "(http.max_connections); this one waited longest");
+        refuse(oldest, &v, now);
+        waiting--;
+        if (!s && oldest->state == FREE) s = oldest;
     }
     if (!s || waiting >= cfg.max_connections) {
         send_error(fd, 503, NBTF_BUSY, "too many connections waiting for their request (http.max_connections)", 1);
