@@ -1,8 +1,18 @@
-# k8s.yaml -- nbtfd on Kubernetes: a Deployment of replicas behind a
-# Service, the config as a ConfigMap, the token as a Secret, the store on a
-# shared volume (ReadWriteMany: every replica sees every upload).
+# k8s.yaml -- nbtfd on Kubernetes: a StatefulSet behind a Service, the
+# config as a ConfigMap, the token as a Secret, the store on the pod's own
+# volume. nbtfd locks its store (STORE/lock: one daemon per store; a
+# second one refuses to start), so replicas never share a volume: each
+# pod gets its own claim (volumeClaimTemplates, ReadWriteOnce), and a
+# StatefulSet stops the old pod before its replacement mounts the volume.
+# One replica here: the Service spreads requests over pods at random, and
+# each pod serves only what was uploaded to it. For several replicas put
+# deploy/nginx-replicas.conf in front (it routes by material name and
+# sends every /v1/jobs request to one replica) and set
+# http.per_ip_connections 0 (all connections then come from the proxy).
 #   kubectl create secret generic nbtfd-token --from-file=token=./token
 #   kubectl apply -f deploy/k8s.yaml
+# The image sets no NBTFD_* variable, so this ConfigMap is what the pod runs
+# with (the environment would override it).
 apiVersion: v1
 kind: ConfigMap
 metadata:
@@ -18,23 +28,14 @@ data:
     http.shutdown_timeout_s    25
     eval.queue_max_queries     33554432
 ---
-apiVersion: v1
-kind: PersistentVolumeClaim
-metadata:
-  name: nbtf-store
-spec:
-  accessModes: [ReadWriteMany]
-  resources:
-    requests:
-      storage: 50Gi
----
 apiVersion: apps/v1
-kind: Deployment
+kind: StatefulSet
 metadata:
   name: nbtfd
   labels: { app: nbtfd }
 spec:
-  replicas: 3
+  serviceName: nbtfd
+  replicas: 1
   selector:
     matchLabels: { app: nbtfd }
   template:
@@ -47,10 +48,19 @@ spec:
     spec:
       # SIGTERM drains in-flight requests (http.shutdown_timeout_s 25)
       terminationGracePeriodSeconds: 35
+      securityContext:                  # the image's user nbtf (uid/gid 10001) owns the store
+        runAsNonRoot: true
+        runAsUser: 10001
+        runAsGroup: 10001
+        fsGroup: 10001
       containers:
         - name: nbtfd
           image: nbtfd:latest
           args: ["--config", "/etc/nbtf/nbtfd.conf"]
+          securityContext:
+            allowPrivilegeEscalation: false
+            readOnlyRootFilesystem: true    # nbtfd writes only its store
+            capabilities: { drop: [ALL] }
           ports:
             - { name: http, containerPort: 8080 }
           env:
@@ -74,8 +84,14 @@ spec:
           configMap: { name: nbtfd-config }
         - name: token
           secret: { secretName: nbtfd-token }
-        - name: store
-          persistentVolumeClaim: { claimName: nbtf-store }
+  volumeClaimTemplates:
+    - metadata:
+        name: store
+      spec:
+        accessModes: [ReadWriteOnce]
+        resources:
+          requests:
+            storage: 50Gi
 ---
 apiVersion: v1
 kind: Service
