@@ -3,6 +3,7 @@
 #   make test       build and run every test (tests/run.sh)
 #   make bench      benchmarks (not part of make test)
 #   make asan|ubsan the tests under AddressSanitizer / UBSan (own build dirs)
+#   make fuzz       the libFuzzer harnesses of tests/fuzz (clang; not in make test)
 #   make install PREFIX=/usr/local
 #
 # No -march=native and no -ffast-math: files named *_avx2.c and *_avx512.c
@@ -39,6 +40,11 @@ CLI_OBJ   := $(CLI_SRC:%.c=$(BUILD)/%.o)
 SRV_OBJ   := $(SRV_SRC:%.c=$(BUILD)/%.o)
 CLIB_OBJ  := $(CLIB_SRC:%.c=$(BUILD)/%.o)
 TEST_BIN  := $(patsubst %.c,$(BUILD)/tests/%,$(notdir $(TEST_SRC)))
+# libFuzzer harnesses: each also builds with $(CC) as tests/test_fuzz_NAME,
+# which replays tests/fuzz/corpus/NAME/ in make test (see make fuzz)
+FUZZ_SRC  := $(wildcard tests/fuzz/fuzz_*.c)
+TEST_BIN  += $(patsubst tests/fuzz/fuzz_%.c,$(BUILD)/tests/test_fuzz_%,$(FUZZ_SRC))
+SRV_LIB_OBJ = $(filter-out $(BUILD)/server/main.o,$(SRV_OBJ))
 
 LIB := $(BUILD)/lib/libnbtf.a
 CLIB := $(BUILD)/lib/libnbtfclient.a
@@ -49,7 +55,7 @@ CLIB_SO := $(BUILD)/lib/$(CLIB_SONAME).1.0
 NBTF := $(BUILD)/bin/nbtf
 NBTFD := $(if $(SRV_SRC),$(BUILD)/bin/nbtfd)
 
-.PHONY: all test bench asan ubsan install clean models FORCE
+.PHONY: all test bench asan ubsan fuzz install clean models FORCE
 .DEFAULT_GOAL := all
 
 # Objects depend on the flags they were built with: a build folder once
@@ -108,6 +114,32 @@ $(BUILD)/tests/%: tests/unit/%.c $(CLIB) $(LIB) tests/harness.h tests/tmpdir.h
 $(BUILD)/tests/%: tests/http/%.c $(CLIB) $(LIB) tests/harness.h $(NBTFD)
 	@mkdir -p $(dir $@)
 	$(CC) $(CFLAGS) -Itests -MMD -MP -o $@ $< $(CLIB) $(LIB) $(LDFLAGS) $(LDLIBS) $(NET_LIBS)
+
+$(BUILD)/tests/test_fuzz_%: tests/fuzz/fuzz_%.c tests/fuzz/replay.c $(SRV_LIB_OBJ) $(LIB) server/nbtfd.h server/jobs.h
+	@mkdir -p $(dir $@)
+	$(CC) $(CFLAGS) -Iserver -o $@ $< tests/fuzz/replay.c $(SRV_LIB_OBJ) $(LIB) $(LDFLAGS) $(LDLIBS) $(NET_LIBS)
+
+# make fuzz: the harnesses under libFuzzer + ASan + UBSan (clang: install it
+# with deploy/install-deps.sh --fuzz), each run FUZZ_SECONDS under nice from
+# its saved corpus; an input that crashes one is left in build/fuzz/ --
+# copy it into tests/fuzz/corpus/NAME/ so that make test replays it.
+FUZZ_CC      ?= clang
+FUZZ_SECONDS ?= 120
+FUZZ_FLAGS   := -g -O1 -std=gnu11 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=undefined \
+                -Icore -Iproto -Iclient/lib -Iserver $(shell pkg-config --cflags $(NET_PKGS))
+fuzz: $(LIB)
+	@mkdir -p build/fuzz
+	@for f in $(FUZZ_SRC); do n=$$(basename $$f .c | sed 's/^fuzz_//'); \
+	    echo "fuzz $$n: building"; \
+	    $(FUZZ_CC) $(FUZZ_FLAGS) -Wno-unknown-pragmas -o build/fuzz/fuzz_$$n $$f proto/frames.c \
+	        $(filter-out server/main.c,$(SRV_SRC)) $(LIB) $(shell pkg-config --libs $(PKGS) $(NET_PKGS)) \
+	        -lgomp -lm -lpthread || exit 1; \
+	    mkdir -p build/fuzz/corpus-$$n && cp tests/fuzz/corpus/$$n/* build/fuzz/corpus-$$n/; \
+	    echo "fuzz $$n: $(FUZZ_SECONDS) s"; \
+	    nice -n 10 build/fuzz/fuzz_$$n -max_total_time=$(FUZZ_SECONDS) -max_len=20000 \
+	        -artifact_prefix=build/fuzz/$$n- build/fuzz/corpus-$$n 2>build/fuzz/$$n.log || \
+	        { tail -n 30 build/fuzz/$$n.log; exit 1; }; \
+	    tail -n 1 build/fuzz/$$n.log; done
 
 test: all
 	BUILD=$(BUILD) SAN="$(SAN)" sh tests/run.sh

@@ -78,7 +78,7 @@ static int hexv(unsigned char c) {
 }
 
 /* ---- the head check ---- */
-typedef struct { int status, rc, close_now, chunked; size_t head_len; char detail[300]; } verdict;
+typedef nb_head_verdict verdict;
 
 static int bad(verdict *v, int status, int rc, const char *fmt, ...) __attribute__((format(printf, 4, 5)));
 static int bad(verdict *v, int status, int rc, const char *fmt, ...) {
@@ -215,6 +215,12 @@ static int check_chunks(const char *b, size_t n, verdict *v) {
     return 0;
 }
 
+int nb_head_check(const char *b, size_t n, nb_head_verdict *v) {
+    int ok = check_head(b, n, v);
+    if (ok > 0 && v->chunked && check_chunks(b + v->head_len, n - v->head_len, v) < 0) ok = -1;
+    return ok;
+}
+
 /* ---- the slot table ---- */
 static int ip_of(const struct sockaddr_storage *ss, unsigned char *ip) {
     if (ss->ss_family == AF_INET) { memcpy(ip, &((const struct sockaddr_in *)ss)->sin_addr, 4); return 4; }
@@ -308,8 +314,7 @@ static void look(nb_conn_slot *s, double now) {
     }
     if (k < 0) return;
     verdict v;
-    int ok = check_head(buf, (size_t)k, &v);
-    if (ok > 0 && v.chunked && check_chunks(buf + v.head_len, (size_t)k - v.head_len, &v) < 0) ok = -1;
+    int ok = nb_head_check(buf, (size_t)k, &v);
     if ((size_t)k > s->seen) { s->seen = (size_t)k; s->last = now; }
     if (ok < 0) refuse(s, &v, now);
     else if (ok > 0) hand_over(s, now);

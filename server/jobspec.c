@@ -21,7 +21,10 @@ static int num_of(json_t *v, const char *key, double lo, double hi, int integer,
         x = strtod(s, &e);
         if (e == s || *e || errno) return nb_err(NBTF_INVALID, "option %s: '%s' is not a number", key, s);
     } else return nb_err(NBTF_INVALID, "option %s: want a number", key);
-    if (!(x >= lo && x <= hi)) return nb_err(NBTF_RANGE, "option %s: %g outside [%g, %g]", key, x, lo, hi);
+    /* fractional options are floats: compared as floats, so that the value
+     * job.json holds (the float, widened) parses again at recovery */
+    int in = integer ? x >= lo && x <= hi : (float)x >= (float)lo && (float)x <= (float)hi;
+    if (!in) return nb_err(NBTF_RANGE, "option %s: %g outside [%g, %g]", key, x, lo, hi);
     if (integer && x != floor(x)) return nb_err(NBTF_INVALID, "option %s: %g is not an integer", key, x);
     *out = x;
     return NBTF_OK;

@@ -14,6 +14,10 @@ double nb_now(void) {
     return ts.tv_sec + ts.tv_nsec * 1e-9;
 }
 
+static double t_start;
+void nb_uptime_start(void) { t_start = nb_now(); }
+double nb_uptime(void) { return nb_now() - t_start; }
+
 /* length of the valid UTF-8 sequence at s (n bytes left), 0 if invalid */
 static size_t utf8_len(const unsigned char *s, size_t n) {
     size_t k;

@@ -16,8 +16,6 @@
 #include "nbtfd.h"
 #include "jobs.h"
 
-static double t_start;
-double nb_uptime(void) { return nb_now() - t_start; }
 
 static void usage(FILE *f) {
     fprintf(f,
@@ -57,7 +55,7 @@ int main(int argc, char **argv) {
     const char *config = NULL, *ready_file = NULL;
     int rc, dump = 0;
     sigset_t sigs;
-    t_start = nb_now();
+    nb_uptime_start();
     nb_config_defaults();
     for (int i = 1; i < argc; i++)
         if (!strcmp(argv[i], "--config") && i + 1 < argc) config = argv[++i];

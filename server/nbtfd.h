@@ -55,6 +55,7 @@ void nb_log(const char *fmt, ...) __attribute__((format(printf, 1, 2)));
  * UTF-8 become \xNN. Always terminates out; returns its length. */
 size_t nb_escape(char *out, size_t cap, const char *s, size_t n);
 double nb_now(void);                                    /* monotonic seconds */
+void nb_uptime_start(void);                             /* main: the start of nb_uptime */
 
 /* ---- body.c: a bounded request body in one aligned buffer ---- */
 typedef struct {
@@ -140,6 +141,16 @@ const char *nb_route_label(const nb_req *r);
 /* front.c: the listening socket and the check of each new connection's
  * request head before libmicrohttpd sees it (see the file's comment). */
 typedef struct nb_conn_slot nb_conn_slot;
+/* The check of a request head (and of the chunk-size lines that came with
+ * it) in the n bytes seen so far: 1 complete and acceptable, 0 not complete
+ * yet, -1 refused: answer status with rc and detail (printable UTF-8), or
+ * close without a reply when close_now. */
+typedef struct {
+    int status, rc, close_now, chunked;
+    size_t head_len;
+    char detail[300];
+} nb_head_verdict;
+int  nb_head_check(const char *b, size_t n, nb_head_verdict *v);
 int  nb_front_start(struct MHD_Daemon *d);
 void nb_front_quiesce(void);
 void nb_front_stop(void);
