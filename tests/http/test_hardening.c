@@ -12,6 +12,7 @@
 #define _GNU_SOURCE             /* strcasestr */
 #include <arpa/inet.h>
 #include <errno.h>
+#include <fcntl.h>
 #include <jansson.h>
 #include <netinet/in.h>
 #include <poll.h>
@@ -165,6 +166,35 @@ static void test_port_taken(void) {
     CHECK(strstr(err, "in use") != NULL);
     if (st != 2) fprintf(stderr, "  second daemon on port %d: status %d, stderr: %.300s\n", H.port, st, err);
     CHECK(healthz_from(NULL) == 200);
+    /* sharing a port is a choice (http.reuse_port on both): then it starts */
+    nbd sa, sb;
+    const char *ra[] = { "--set", "http.reuse_port=1", NULL };
+    CHECK(nbd_start(&sa, ra) == 0);
+    snprintf(listen, sizeof listen, "127.0.0.1:%d", sa.port);
+    snprintf(store, sizeof store, "%s/store-b", sa.dir);
+    const char *rb[] = { "--listen", listen, "--store", store, "--set", "http.reuse_port=1", "--ready-file", NULL, NULL };
+    char ready[300];
+    snprintf(ready, sizeof ready, "%s/port-b", sa.dir);
+    rb[7] = ready;
+    sb.pid = fork();
+    if (sb.pid == 0) {
+        const char *bin = getenv("NBTFD_BIN");
+        const char *argv[12] = { bin && *bin ? bin : "build/release/bin/nbtfd" };
+        for (int i = 0; rb[i]; i++) argv[i + 1] = rb[i];
+        int devnull = open("/dev/null", O_WRONLY);
+        dup2(devnull, 2);
+        execv(argv[0], (char *const *)argv);
+        _exit(127);
+    }
+    int up = 0;
+    for (int t = 0; t < 1000 && !up; t++) {
+        up = access(ready, F_OK) == 0;
+        if (!up) nbd_sleep_ms(10);
+    }
+    CHECK(up);
+    CHECK(nbd_stop(&sb) == 0);
+    CHECK(nbd_stop(&sa) == 0);
+    nbd_cleanup(&sa);
 }
 
 static void test_store_locked(void) {
