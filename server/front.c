@@ -296,11 +296,16 @@ static void hand_over(nb_conn_slot *s, double now) {
     socklen_t al = s->alen;
     int fd = s->fd;
     pthread_mutex_unlock(&F.mu);
-    /* closes fd itself when it cannot take it; the slot is then freed
-     * when the number is reused (accept_one) */
-    if (MHD_add_connection(F.d, fd, (struct sockaddr *)&a, al) != MHD_YES)
-        nb_log("http: the daemon refused a connection");
+    /* MHD closes fd itself when it cannot take it. Refused now: the slot
+     * goes now (only this thread accepts, so the number is not reused in
+     * between); refused later without a notification: the slot goes when
+     * the number is reused (accept_one) */
+    int ok = MHD_add_connection(F.d, fd, (struct sockaddr *)&a, al) == MHD_YES;
     pthread_mutex_lock(&F.mu);
+    if (!ok) {
+        nb_log("http: the daemon refused a connection");
+        if (s->state == HANDED && s->fd == fd) slot_free(s);
+    }
 }
 
 /* a peeked connection: refuse, hand over or wait (under F.mu) */
