@@ -16,7 +16,8 @@
  *     Content-Length with Transfer-Encoding, a Content-Length that is not
  *     a plain number: 400; a request line over URL_MAX: 414; a head over
  *     HEAD_MAX: 431 -- each with the JSON error envelope and X-Request-Id,
- *     then the connection closes;
+ *     then the connection closes (so are more than HEADERS_MAX header lines:
+ *     libmicrohttpd's per-connection pool, 32 KiB, must hold the head);
  *   - at most http.max_connections connections wait here (when full, the
  *     one that has waited longest is dropped for the newcomer), and at most
  *     http.per_ip_connections (waiting here or in libmicrohttpd) from one
@@ -41,6 +42,7 @@
 
 #define HEAD_MAX 16384          /* request line + headers; MHD's pool is sized above it */
 #define URL_MAX 8192
+#define HEADERS_MAX 100         /* header lines: each costs libmicrohttpd pool memory too */
 #define LINGER_S 2.0            /* after an error reply: drain input, then close */
 
 enum { FREE = 0, PENDING, LINGER, HANDED, OWNED };
@@ -149,7 +151,7 @@ static int check_head(const char *b, size_t n, verdict *v) {
     if (check_target(t, (size_t)(sp - t), v)) return -1;
     /* header lines up to the empty one */
     const char *p = eol + 1, *end = b + n;
-    int ncl = 0, nte = 0;
+    int ncl = 0, nte = 0, nh = 0;
     char te[64] = "";
     for (;;) {
         const char *e = memchr(p, '\n', (size_t)(end - p));
@@ -162,6 +164,7 @@ static int check_head(const char *b, size_t n, verdict *v) {
         if (len && p[len - 1] == '\r') len--;
         if (len == 0) { v->head_len = (size_t)(e + 1 - b); break; }
         if (p[0] == ' ' || p[0] == '\t') return bad(v, 400, NBTF_INVALID, "folded header line");
+        if (++nh > HEADERS_MAX) return bad(v, 431, NBTF_TOOBIG, "more than %d header lines", HEADERS_MAX);
         size_t k = 0;
         while (k < len && tchar((unsigned char)p[k])) k++;
         if (k == 0 || k == len || p[k] != ':') return bad(v, 400, NBTF_INVALID, "malformed header line");
@@ -370,6 +373,7 @@ static void accept_one(double now) {
     s->iplen = iplen;
     s->t0 = s->last = now;
     s->seen = 0;
+    look(s, now);       /* the head is often here already: no extra round through poll */
 }
 
 /* deadlines: heads that take too long, lingering closes that are done */

@@ -259,14 +259,16 @@ static size_t unescape(void *cls, struct MHD_Connection *c, char *val) {
 int nb_http_start(void) {
     int rc;
     /* The daemon takes connections from front.c (MHD_add_connection),
-     * whose heads are complete and checked; its memory pool is sized well
-     * above front.c's head limit, so it never answers 431/414 itself. */
+     * whose heads are complete and checked; its memory pool (32 KiB, the
+     * library's default: a larger one costs page faults on every
+     * connection) holds any head front.c lets through, so it never answers
+     * 431/414 itself for a first request. */
     unsigned flags = MHD_USE_THREAD_PER_CONNECTION | MHD_USE_INTERNAL_POLLING_THREAD |
                      MHD_USE_POLL | MHD_USE_ITC | MHD_USE_ERROR_LOG | MHD_USE_NO_LISTEN_SOCKET;
     struct MHD_OptionItem ops[] = {
         { MHD_OPTION_CONNECTION_LIMIT, cfg.max_connections, NULL },
         { MHD_OPTION_CONNECTION_TIMEOUT, cfg.connection_timeout_s, NULL },
-        { MHD_OPTION_CONNECTION_MEMORY_LIMIT, 128 * 1024, NULL },
+        { MHD_OPTION_CONNECTION_MEMORY_LIMIT, 32 * 1024, NULL },
         { MHD_OPTION_NOTIFY_COMPLETED, (intptr_t)on_completed, NULL },
         { MHD_OPTION_NOTIFY_CONNECTION, (intptr_t)on_connection, NULL },
         { MHD_OPTION_UNESCAPE_CALLBACK, (intptr_t)unescape, NULL },

@@ -404,6 +404,18 @@ static void test_framing(void) {
     snprintf(req + k + big, 64, " HTTP/1.1\r\nHost: x\r\n\r\n");
     raw_s(req, &r);
     CHECK(is_json_err(&r, 414, NBTF_TOOBIG)); reply_free(&r);
+    /* many small header lines (each costs the HTTP library memory too) */
+    k = snprintf(req, 256, "GET /healthz HTTP/1.1\r\nHost: x\r\n");
+    for (int i = 0; i < 3000; i++) k += snprintf(req + k, 16, "a:b\r\n");
+    snprintf(req + k, 16, "\r\n");
+    raw_s(req, &r);
+    CHECK(is_json_err(&r, 431, NBTF_TOOBIG)); reply_free(&r);
+    /* the largest head the check lets through is served, not refused by the library */
+    k = snprintf(req, 256, "GET /healthz HTTP/1.1\r\nHost: x\r\nConnection: close\r\n");
+    for (int i = 0; i < 97; i++) k += snprintf(req + k, 200, "X-H%02d: %0150d\r\n", i, 0);
+    snprintf(req + k, 16, "\r\n");
+    raw_s(req, &r);
+    CHECK(r.status == 200 && r.nstatus == 1); reply_free(&r);
     free(req);
     /* Content-Length that is not a number, negative, 26 digits */
     static const char *const cls[] = { "abc", "-5", "12345678901234567890123456", "1 2", "+4" };
