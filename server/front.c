@@ -22,7 +22,10 @@
  *     one that has waited longest is dropped for the newcomer), and at most
  *     http.per_ip_connections (waiting here or in libmicrohttpd) from one
  *     address: a client that opens hundreds never takes the slots of the
- *     libmicrohttpd daemon, which only sees complete, checked requests.
+ *     libmicrohttpd daemon, which only sees complete, checked requests; of
+ *     its slots the last eighth is kept for requests whose body is at most
+ *     RESERVE_BODY_MAX, so that slow uploads leave room for health checks
+ *     and small evals.
  * A checked connection goes to the daemon (MHD_add_connection). Later
  * requests on a kept-alive connection are read by libmicrohttpd; this
  * thread still bounds how long their heads may take: a connection that
@@ -43,6 +46,7 @@
 #define HEAD_MAX 16384          /* request line + headers; MHD's pool is sized above it */
 #define URL_MAX 8192
 #define HEADERS_MAX 100         /* header lines: each costs libmicrohttpd pool memory too */
+#define RESERVE_BODY_MAX ((unsigned long long)1 << 20)    /* a "small" body, for the reserve */
 #define LINGER_S 2.0            /* after an error reply: drain input, then close */
 
 enum { FREE = 0, PENDING, LINGER, HANDED, OWNED };
@@ -177,8 +181,10 @@ static int check_head(const char *b, size_t n, verdict *v) {
         if (k == 14 && !strncasecmp(p, "Content-Length", 14)) {
             if (++ncl > 1) return bad(v, 400, NBTF_INVALID, "more than one Content-Length header");
             if (ve == val || ve - val > 19) return bad(v, 400, NBTF_INVALID, "bad Content-Length '%.*s'", (int)(ve - val), val);
-            for (const char *q = val; q < ve; q++)
+            for (const char *q = val; q < ve; q++) {
                 if (*q < '0' || *q > '9') return bad(v, 400, NBTF_INVALID, "bad Content-Length '%.*s'", (int)(ve - val), val);
+                v->content_length = v->content_length * 10 + (unsigned)(*q - '0');
+            }
         } else if (k == 17 && !strncasecmp(p, "Transfer-Encoding", 17)) {
             if (++nte > 1) return bad(v, 400, NBTF_INVALID, "more than one Transfer-Encoding header");
             snprintf(te, sizeof te, "%.*s", (int)(ve - val), val);
@@ -285,9 +291,18 @@ static void refuse(nb_conn_slot *s, const verdict *v, double now) {
     to_linger(s, now);
 }
 
-static void hand_over(nb_conn_slot *s, double now) {
-    if (nb_http_connections() >= cfg.max_connections) {
-        send_error(s->fd, 503, NBTF_BUSY, "the server serves http.max_connections connections already", 1);
+static void hand_over(nb_conn_slot *s, const verdict *v, double now) {
+    /* the last eighth of the slots is kept for requests without a large
+     * body (health, small evals): slow uploads cannot take every slot.
+     * Counted here (handed over or served), not by the daemon, which
+     * learns of a new connection only later */
+    int busy = 0, reserve = cfg.max_connections / 8 ? cfg.max_connections / 8 : 1;
+    for (int i = 0; i < F.n; i++) busy += F.s[i].state == HANDED || F.s[i].state == OWNED;
+    int large = v->chunked || v->content_length > RESERVE_BODY_MAX;
+    if (busy >= cfg.max_connections || (large && busy >= cfg.max_connections - reserve)) {
+        send_error(s->fd, 503, NBTF_BUSY, busy >= cfg.max_connections ?
+                   "the server serves http.max_connections connections already" :
+                   "the last connections of http.max_connections are kept for requests without a large body", 1);
         to_linger(s, now);
         return;
     }
@@ -325,7 +340,7 @@ static void look(nb_conn_slot *s, double now) {
     int ok = nb_head_check(buf, (size_t)k, &v);
     if ((size_t)k > s->seen) { s->seen = (size_t)k; s->last = now; }
     if (ok < 0) refuse(s, &v, now);
-    else if (ok > 0) hand_over(s, now);
+    else if (ok > 0) hand_over(s, &v, now);
 }
 
 static void accept_one(double now) {

@@ -148,6 +148,7 @@ typedef struct nb_conn_slot nb_conn_slot;
 typedef struct {
     int status, rc, close_now, chunked;
     size_t head_len;
+    unsigned long long content_length;      /* 0 when absent */
     char detail[300];
 } nb_head_verdict;
 int  nb_head_check(const char *b, size_t n, nb_head_verdict *v);

@@ -503,6 +503,54 @@ static void test_body_reserve(void) {
     for (int i = 0; i < SLOW_UP; i++) if (s[i] >= 0) close(s[i]);
 }
 
+/* slow uploads that take every connection slot they can: the last eighth
+ * of http.max_connections stays for requests without a large body */
+static void test_slot_reserve(void) {
+    nbd R;
+    const char *args[] = { "--set", "http.max_connections=8", "--set", "http.per_ip_connections=0",
+                           "--set", "log.requests=0", NULL };
+    CHECK(nbd_start(&R, args) == 0);
+    int s[8], answered = 0;
+    const char *h = "POST /v1/materials/demo:eval HTTP/1.1\r\nHost: x\r\nContent-Type: application/octet-stream\r\n"
+                    "Content-Length: 2097152\r\n\r\nN";
+    for (int i = 0; i < 8; i++) {
+        s[i] = connect_from(R.port, NULL);
+        CHECK(s[i] >= 0 && send(s[i], h, strlen(h), MSG_NOSIGNAL) == (ssize_t)strlen(h));
+    }
+    /* each upload is either being received or was answered (503) */
+    for (int t = 0; t < 1000; t++) {
+        answered = 0;
+        for (int i = 0; i < 8; i++) {
+            struct pollfd p = { s[i], POLLIN, 0 };
+            answered += poll(&p, 1, 0) == 1;
+        }
+        resp r;
+        long conns = -1;
+        http_get(&R, "/metrics", &r);
+        const char *m = r.body ? strstr(r.body, "\nnbtfd_http_connections ") : NULL;
+        if (m) sscanf(m, " nbtfd_http_connections %ld", &conns);
+        resp_free(&r);
+        if (conns >= 1 && answered + conns - 1 == 8) break;
+        nbd_sleep_ms(10);
+    }
+    CHECK(answered >= 1);
+    int sv = H.port;
+    H.port = R.port;
+    CHECK(healthz_from("127.0.0.2") == 200);
+    H.port = sv;
+    resp r;
+    float q[8] = { 0.5f, 0.5f, 0, 0, 1, 0, 0, 1 };
+    void *b = NULL;
+    size_t len = 0;
+    CHECK_RC(nbtf_nbq_encode(q, 1, &b, &len), NBTF_OK);
+    CHECK(http_bin(&R, "POST", "/v1/materials/demo:eval", b, len, &r) == 200);
+    resp_free(&r);
+    nbtf_free(b);
+    for (int i = 0; i < 8; i++) if (s[i] >= 0) close(s[i]);
+    CHECK(nbd_stop(&R) == 0);
+    nbd_cleanup(&R);
+}
+
 /* ---- B: auth, traversal, nesting ---- */
 static void test_bearer_case(void) {
     resp r;
@@ -597,6 +645,7 @@ int main(void) {
     RUN(test_traversal);
     RUN(test_deep_json);
     RUN(test_body_reserve);
+    RUN(test_slot_reserve);
     RUN(test_slowloris);
     RUN(test_slow_second_head);
     CHECK(nbd_stop(&H) == 0);
