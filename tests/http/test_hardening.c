@@ -534,16 +534,24 @@ static void test_slot_reserve(void) {
         nbd_sleep_ms(10);
     }
     CHECK(answered >= 1);
+    /* a health check and a small eval are served (a connection of the wait
+     * above may still be closing: until it is gone, a retry) */
     int sv = H.port;
+    long st = 0, est = 0;
     H.port = R.port;
-    CHECK(healthz_from("127.0.0.2") == 200);
+    for (int t = 0; t < 500 && (st = healthz_from("127.0.0.2")) != 200; t++) nbd_sleep_ms(10);
     H.port = sv;
+    CHECK(st == 200);
     resp r;
     float q[8] = { 0.5f, 0.5f, 0, 0, 1, 0, 0, 1 };
     void *b = NULL;
     size_t len = 0;
     CHECK_RC(nbtf_nbq_encode(q, 1, &b, &len), NBTF_OK);
-    CHECK(http_bin(&R, "POST", "/v1/materials/demo:eval", b, len, &r) == 200);
+    for (int t = 0; t < 500 && (est = http_bin(&R, "POST", "/v1/materials/demo:eval", b, len, &r)) != 200; t++) {
+        resp_free(&r);
+        nbd_sleep_ms(10);
+    }
+    CHECK(est == 200);
     resp_free(&r);
     nbtf_free(b);
     for (int i = 0; i < 8; i++) if (s[i] >= 0) close(s[i]);
