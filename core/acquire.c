@@ -34,7 +34,7 @@ nbtf_acquire_opts nbtf_acquire_defaults(void) {
     memset(&o, 0, sizeof o);
     o.res = 256;
     o.epochs = 8;
-    o.steps_adapter = 600;
+    o.steps_adapter = 300;
     o.batch = 8192;
     o.max_pixels = 2500000;
     o.lr_planes = 0.01f;
@@ -45,6 +45,7 @@ nbtf_acquire_opts nbtf_acquire_defaults(void) {
     o.loss_eps = 0.3f;
     o.huber = 0.25f;
     o.adapter_decay = 1e-3f;
+    o.uplane_decay = 3.0f;
     o.exposure = 1;
     o.hplane = NBTF_HPLANE_MIX;
     o.seed = 1;
@@ -296,7 +297,9 @@ static int run_stage1(acq *a) {
     s.gw = nb_malloc_array(a->o.hbank_n + 1, sizeof(float));
     if (!s.uraw || !s.gu || !s.w || !s.gw) { rc = nb_err(NBTF_NOMEM, "stage 1"); goto done; }
     for (size_t k = 0; k < a->o.hbank_n; k++) s.w[k] = 1.0f / (float)a->o.hbank_n;
-    if ((rc = nbtf_adam_new(l->n_uplane, cfg, &s.au)) != NBTF_OK) goto done;
+    nbtf_adam_cfg cu = cfg;
+    cu.weight_decay = a->o.uplane_decay;
+    if ((rc = nbtf_adam_new(l->n_uplane, cu, &s.au)) != NBTF_OK) goto done;
     if (a->o.hplane == NBTF_HPLANE_MIX) rc = nbtf_adam_new(a->o.hbank_n, cfg, &s.aw);
     else {
         rc = nbtf_adam_new(l->n_hplane, cfg, &s.ah);
@@ -486,6 +489,12 @@ int nbtf_acquire(const nbtf_decoder *dec, const nbtf_capture *cap, const nbtf_ac
     if ((rc = nbtf_material_new(a.o.res, a.o.res, 0, nbtf_decoder_tier(dec), a.o.seed, &a.m)) != NBTF_OK) goto done;
     if ((rc = nbtf_material_set_decoder(a.m, dec, 0)) != NBTF_OK) goto done;
     nbtf_material_layout_get(a.m, &a.lay);
+    if (!a.o.adapter_grey) {
+        float *ad = nbtf_material_params(a.m) + a.lay.adapter;
+        memset(ad, 0, a.lay.n_adapter * sizeof(float));
+        for (size_t t = 0; t < a.lay.n_adapter / NBTF_ADAPTER_F; t++)
+            for (int c = 0; c < 3; c++) ad[t * NBTF_ADAPTER_F + 4 * c] = 1.0f;
+    }
     size_t B = a.o.batch;
     if ((rc = nbtf_mat_batch_new(B, &a.b)) != NBTF_OK) goto done;
     a.perm = nb_malloc_array(a.N, sizeof(u32));

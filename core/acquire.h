@@ -86,7 +86,7 @@ typedef int (*nbtf_acquire_progress_fn)(void *user, const nbtf_acquire_progress 
 typedef struct {
     int res;                    /* material side (default 256, at most the photo side) */
     int epochs;                 /* stage 1 passes over the pixels (default 8) */
-    int steps_adapter;          /* stage 2 Adam steps (default 600) */
+    int steps_adapter;          /* stage 2 Adam steps (default 300) */
     size_t batch;               /* queries per step (default 8192) */
     size_t max_pixels;          /* pixels kept over all photos (default 2.5M, strided) */
     float lr_planes;            /* default 0.01 */
@@ -98,7 +98,14 @@ typedef struct {
     float huber;                /* robust loss: quadratic below this log-space error (default 0.25) */
     float adapter_decay;        /* L2 pull of each texel's adapter toward the grey start,
                                    against that texel's share of the loss (default 1e-3) */
+    float uplane_decay;         /* AdamW weight decay of the U-plane (default 3): the photos fix
+                                   the features only along what wi = wo shows; decay keeps the
+                                   rest near 0, which generalises better to wi != wo */
     int exposure;               /* fit a gain per photo (default 1: phone exposure varies) */
+    int adapter_grey;           /* start from the grey adapter, as compression (default 0:
+                                   the identity the decoder was trained with, colour in the
+                                   U-plane; 8 photos give a texel too few values to fit its
+                                   12 adapter floats well) */
     enum nbtf_hplane_mode hplane;
     const float *hbank;         /* MIX: the corpus planes (required), M = hbank_n */
     size_t hbank_n;

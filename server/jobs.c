@@ -33,9 +33,12 @@
 #include <omp.h>
 #endif
 #include "jobs.h"
+#include "captar.h"
+#include "capture.h"
 
 #define RECORD "job.json"
 #define CHECKPOINT "checkpoint.nbck"
+#define CAPTURE_DIR "capture"
 #define PERSIST_EVERY_S 2.0     /* progress reaches job.json at most this often */
 #define WORKERS_MAX 64
 
@@ -216,6 +219,8 @@ static void drop_files(const char *id) {
         job_path(id, files[i], p, sizeof p);
         unlink(p);
     }
+    job_path(id, CAPTURE_DIR, p, sizeof p);       /* an acquire job's unpacked input */
+    nb_captar_remove(p);
 }
 
 /* ---- running a fit ---- */
@@ -332,6 +337,112 @@ done:
     return rc;
 }
 
+/* ---- acquisition (kind=acquire): no checkpoint, a fit of minutes that
+ * restarts from its input after an interruption ---- */
+
+static int on_acquire_progress(void *user, const nbtf_acquire_progress *p) {
+    nb_job *j = user;
+    static const char *stages[] = { "loading", "planes", "adapter" };
+    double frac = 0.02 + 0.97 * (p->steps ? (double)p->step / (double)p->steps : 0);
+    int stop, due;
+    frac = NB_MIN(NB_MAX(frac, 0.0), 0.99);
+    pthread_mutex_lock(&J.mu);
+    due = strcmp(j->stage, stages[NB_MIN(p->stage, 2)]) != 0;
+    snprintf(j->stage, sizeof j->stage, "%s", stages[NB_MIN(p->stage, 2)]);
+    j->epoch = 0;
+    j->epochs = 0;
+    j->loss = p->loss;
+    j->progress = frac;
+    j->eta_s = p->eta_s > 0 ? p->eta_s : -1;
+    stop = j->cancel || J.stopping;
+    due = due && nb_now() - j->persisted > PERSIST_EVERY_S;
+    pthread_mutex_unlock(&J.mu);
+    if (due) persist(j->id);
+    return stop;
+}
+
+static void exe_dir_of(char *buf, size_t n) {
+    ssize_t k = readlink("/proc/self/exe", buf, n - 1);
+    buf[k > 0 ? k : 0] = 0;
+    char *s = strrchr(buf, '/');
+    if (s) *s = 0;
+}
+
+static int run_acquire(nb_job *j, json_t **resp) {
+    char in[1400], cdir[1400], hint[1024];
+    nbtf_decoder *dec = NULL;
+    nbtf_material *m = NULL;
+    nbtf_capture cap = { 0 };
+    nbtf_acquire_report rep;
+    float *bank = NULL;
+    size_t M = 0, len = 0;
+    void *buf = NULL;
+    json_t *info = NULL, *gains = NULL;
+    uint8_t use[NBTF_CAPTURE_MAX_PHOTOS];
+    int rc, created = 0;
+    nbtf_acquire_opts o = j->spec.acq;
+    job_path(j->id, "input.tar", in, sizeof in);
+    job_path(j->id, CAPTURE_DIR, cdir, sizeof cdir);
+    if (j->attempts > 1) {
+        pthread_mutex_lock(&J.mu);
+        if (!strcmp(j->recovery, "") || !strcmp(j->recovery, "resumed")) snprintf(j->recovery, sizeof j->recovery, "restarted");
+        pthread_mutex_unlock(&J.mu);
+    }
+    nb_captar_remove(cdir);                 /* a previous attempt's, if any */
+    if ((rc = nb_captar_extract(in, cdir)) != NBTF_OK) goto done;
+    nbtf_capture_load_opts lo = { .load_pixels = 1, .max_side = o.res };
+    if ((rc = nbtf_capture_load(cdir, &lo, &cap)) != NBTF_OK) goto done;
+    for (int k = cap.n; k < NBTF_CAPTURE_MAX_PHOTOS; k++)
+        if (j->spec.acq_exclude[k]) {
+            rc = nb_err(NBTF_INVALID, "option exclude: photo %d, the capture has photos 0..%d", k, cap.n - 1);
+            goto done;
+        }
+    for (int k = 0; k < cap.n; k++) use[k] = !j->spec.acq_exclude[k];
+    if ((rc = nb_job_decoder_load(j->spec.decoder, &dec)) != NBTF_OK) goto done;
+    exe_dir_of(hint, sizeof hint);
+    rc = nbtf_hbank_find(dec, hint[0] ? hint : NULL, &bank, &M);
+    if (rc != NBTF_OK && o.hplane == NBTF_HPLANE_MIX) goto done;
+    rc = NBTF_OK;
+    if (o.res > cap.side) o.res = cap.side;
+    o.hbank = bank;
+    o.hbank_n = M;
+    o.use = use;
+    o.progress = on_acquire_progress;
+    o.progress_user = j;
+    if ((rc = nbtf_acquire(dec, &cap, &o, &m, &rep)) != NBTF_OK) goto done;
+    pthread_mutex_lock(&J.mu);
+    snprintf(j->stage, sizeof j->stage, "saving");
+    j->progress = 0.99;
+    pthread_mutex_unlock(&J.mu);
+    if (j->spec.embed && (rc = nbtf_material_set_decoder(m, dec, 1)) != NBTF_OK) goto done;
+    if ((rc = nbtf_material_save_mem(m, j->spec.f16 ? NBTF_SAVE_F16 : 0, &buf, &len)) != NBTF_OK) goto done;
+    if ((rc = nb_store_mat_upload(j->spec.material, buf, len, &created, &info)) != NBTF_OK) goto done;
+    gains = json_array();
+    for (int k = 0; gains && k < cap.n; k++) json_array_append_new(gains, json_real(rep.gain[k]));
+    *resp = json_pack("{s:s, s:o, s:i, s:i, s:i, s:[f,f,f], s:s, s:I, s:I, s:I, s:f, s:f, s:o, s:I, s:[f,f,f]}",
+        "material", j->spec.material, "material_info", info, "photos", cap.n, "photos_used", rep.photos_used,
+        "side", cap.side, "light_intensity", rep.intensity[0], rep.intensity[1], rep.intensity[2],
+        "light_intensity_source", rep.intensity_estimated ? "estimated" : "capture.json",
+        "pixels_used", (json_int_t)rep.pixels_used, "pixels_clipped", (json_int_t)rep.pixels_clipped,
+        "pixels_unlit", (json_int_t)rep.pixels_unlit, "loss_stage1", rep.loss_stage1, "loss", rep.loss_final,
+        "exposure_gain", gains, "steps", (json_int_t)rep.steps,
+        "seconds", rep.seconds[0], rep.seconds[1], rep.seconds[2]);
+    info = NULL;
+    gains = NULL;
+    if (!*resp) rc = nb_err(NBTF_NOMEM, "job response");
+    else nb_log("job %s: material %s %s (%zu bytes, acquired from %d photos)", j->id, j->spec.material,
+                created ? "created" : "replaced", len, rep.photos_used);
+done:
+    nbtf_capture_free(&cap);
+    nbtf_decoder_free(dec);
+    nbtf_material_free(m);
+    nbtf_free(bank);
+    nb_free(buf);
+    json_decref(info);
+    json_decref(gains);
+    return rc;
+}
+
 /* The terminal fields of a job that ended with rc (resp: borrowed). */
 static void set_outcome(nb_job *j, int rc, json_t *resp) {
     if (rc == NBTF_OK) {
@@ -355,9 +466,7 @@ static void run(nb_job *j) {
     char *text = NULL;
     nb_job fin;
     int rc;
-    if (j->spec.kind == NB_JOB_ACQUIRE)
-        rc = nb_err(NBTF_UNSUPPORTED, "acquisition fits are not in this build yet: the capture set was "
-                    "accepted and stored (%llu bytes) but cannot be fitted", (unsigned long long)j->input_bytes);
+    if (j->spec.kind == NB_JOB_ACQUIRE) rc = run_acquire(j, &resp);
     else rc = run_compress(j, &resp);
     pthread_mutex_lock(&J.wmu);
     pthread_mutex_lock(&J.mu);

@@ -35,6 +35,10 @@ typedef struct {
     char decoder[64];                   /* a tier (shipped) or TIER-HASH */
     nbtf_fit_opts fit;                  /* pointers (checkpoint...) unset */
     int f16, embed;
+    /* kind=acquire: options of nbtf_acquire (pointers unset) and the
+     * photos left out (exclude=4,8) */
+    nbtf_acquire_opts acq;
+    uint8_t acq_exclude[NBTF_CAPTURE_MAX_PHOTOS];
 } nb_job_spec;
 
 /* args: a JSON object of option values (strings from a query string, or

@@ -84,7 +84,79 @@ static const char *const keys[] = {
     "kind", "material", "decoder", "tier", "epochs", "epochs_adapter", "spt", "batch", "lr",
     "lr_adapter", "blur", "holdout", "offset", "seed", "f16", "embed", "tune", "tune_epochs",
     "lr_tune", "tune_l2", "hres", "frame",
+    "res", "hplane", "exclude", "exposure", "adapter_steps",     /* kind=acquire */
 };
+/* which keys each kind takes (the common ones are both) */
+static const char *const compress_only[] = { "epochs_adapter", "spt", "blur", "holdout", "offset",
+                                             "tune", "tune_epochs", "lr_tune", "tune_l2", "hres", "frame" };
+static const char *const acquire_only[] = { "res", "hplane", "exclude", "exposure", "adapter_steps" };
+
+static int key_in(const char *k, const char *const *set, size_t n) {
+    for (size_t i = 0; i < n; i++) if (!strcmp(set[i], k)) return 1;
+    return 0;
+}
+
+/* exclude: "4,8" (a string) or [4, 8] (job.json) -> flags; *list the
+ * normalised JSON array (new reference). */
+static int exclude_of(json_t *v, uint8_t *ex, json_t **list) {
+    *list = json_array();
+    if (!*list) return nb_err(NBTF_NOMEM, "job options");
+    if (json_is_array(v)) {
+        size_t i;
+        json_t *e;
+        json_array_foreach(v, i, e) {
+            if (!json_is_integer(e) || json_integer_value(e) < 0 || json_integer_value(e) >= NBTF_CAPTURE_MAX_PHOTOS)
+                return nb_err(NBTF_INVALID, "option exclude: want photo indices 0..%d", NBTF_CAPTURE_MAX_PHOTOS - 1);
+            ex[json_integer_value(e)] = 1;
+        }
+    } else if (json_is_string(v)) {
+        const char *s = json_string_value(v);
+        while (*s) {
+            char *e;
+            errno = 0;
+            long k = strtol(s, &e, 10);
+            if (errno || e == s || k < 0 || k >= NBTF_CAPTURE_MAX_PHOTOS || (*e && *e != ','))
+                return nb_err(NBTF_INVALID, "option exclude: '%s' (want photo indices like 4,8)", json_string_value(v));
+            ex[k] = 1;
+            s = *e ? e + 1 : e;
+        }
+    } else return nb_err(NBTF_INVALID, "option exclude: want photo indices like 4,8");
+    for (int k = 0; k < NBTF_CAPTURE_MAX_PHOTOS; k++)
+        if (ex[k]) json_array_append_new(*list, json_integer(k));
+    return NBTF_OK;
+}
+
+/* The numeric and mode options of kind=acquire (core/acquire.h). */
+static int acquire_opts(json_t *args, nb_job_spec *spec, json_t **exl) {
+    nbtf_acquire_opts *a = &spec->acq;
+    json_t *v;
+    double x;
+    int rc;
+    *a = nbtf_acquire_defaults();
+#define NUM(key, lo, hi, integer, dst, type) \
+    if ((v = json_object_get(args, key)) != NULL) { \
+        if ((rc = num_of(v, key, lo, hi, integer, &x)) != NBTF_OK) return rc; \
+        dst = (type)x; }
+    NUM("res", 1, 4096, 1, a->res, int)
+    NUM("epochs", 1, 10000, 1, a->epochs, int)
+    NUM("adapter_steps", 0, 1000000, 1, a->steps_adapter, int)
+    NUM("batch", 16, 1 << 22, 1, a->batch, size_t)
+    NUM("lr", 1e-6, 10, 0, a->lr_planes, float)
+    NUM("lr_adapter", 1e-6, 10, 0, a->lr_adapter, float)
+    NUM("seed", 0, 9e15, 1, a->seed, uint64_t)
+#undef NUM
+    if ((v = json_object_get(args, "hplane")) != NULL &&
+        (!str_of(v) || nbtf_hplane_mode_parse(str_of(v), &a->hplane) != NBTF_OK))
+        return nb_err(NBTF_INVALID, "option hplane: want mix|free");
+    if ((v = json_object_get(args, "exposure")) != NULL && (rc = bool_of(v, "exposure", &a->exposure)) != NBTF_OK)
+        return rc;
+    v = json_object_get(args, "exclude");
+    if (v) return exclude_of(v, spec->acq_exclude, exl);
+    json_t *none = json_array();
+    rc = exclude_of(none, spec->acq_exclude, exl);
+    json_decref(none);
+    return rc;
+}
 
 int nb_job_spec_parse(json_t *args, int check_decoder, nb_job_spec *spec, json_t **norm) {
     const char *k, *s;
@@ -104,6 +176,12 @@ int nb_job_spec_parse(json_t *args, int check_decoder, nb_job_spec *spec, json_t
     if (!s || !strcmp(s, "compress")) spec->kind = NB_JOB_COMPRESS;
     else if (!strcmp(s, "acquire")) spec->kind = NB_JOB_ACQUIRE;
     else return nb_err(NBTF_INVALID, "option kind: '%s' (want compress|acquire)", s);
+    json_object_foreach(args, k, v) {
+        if (spec->kind == NB_JOB_ACQUIRE && key_in(k, compress_only, NB_COUNTOF(compress_only)))
+            return nb_err(NBTF_INVALID, "option %s is for kind=compress, not acquire", k);
+        if (spec->kind == NB_JOB_COMPRESS && key_in(k, acquire_only, NB_COUNTOF(acquire_only)))
+            return nb_err(NBTF_INVALID, "option %s is for kind=acquire, not compress", k);
+    }
     s = str_of(json_object_get(args, "material"));
     if (!s) return nb_err(NBTF_INVALID, "option material is required: the name of the material the job stores");
     if (!nb_name_ok(s)) return nb_err(NBTF_INVALID, "option material: bad name '%s' (1..%d of [A-Za-z0-9._-], "
@@ -128,6 +206,29 @@ int nb_job_spec_parse(json_t *args, int check_decoder, nb_job_spec *spec, json_t
             return nb_err(NBTF_CONFLICT, "this server ships no decoder (models/TIER.nbd): name a stored one "
                           "with decoder=TIER-HASH (GET /v1/decoders) or upload one (POST /v1/decoders)");
     } else snprintf(spec->decoder, sizeof spec->decoder, "paper");
+    if (spec->kind == NB_JOB_ACQUIRE) {
+        json_t *exl = NULL;
+        static const char *hm[] = { "mix", "free" };
+        rc = acquire_opts(args, spec, &exl);
+        if (rc == NBTF_OK && (v = json_object_get(args, "f16")) != NULL) rc = bool_of(v, "f16", &spec->f16);
+        if (rc == NBTF_OK && (v = json_object_get(args, "embed")) != NULL) rc = bool_of(v, "embed", &spec->embed);
+        if (rc == NBTF_OK && check_decoder) {
+            rc = nb_job_decoder_load(spec->decoder, &dec);
+            nbtf_decoder_free(dec);
+        }
+        if (rc == NBTF_OK && norm) {
+            const nbtf_acquire_opts *a = &spec->acq;
+            *norm = json_pack("{s:s, s:s, s:s, s:i, s:i, s:i, s:I, s:f, s:f, s:s, s:b, s:O, s:I, s:b, s:b}",
+                "kind", "acquire", "material", spec->material, "decoder", spec->decoder, "res", a->res,
+                "epochs", a->epochs, "adapter_steps", a->steps_adapter, "batch", (json_int_t)a->batch,
+                "lr", (double)a->lr_planes, "lr_adapter", (double)a->lr_adapter, "hplane", hm[a->hplane],
+                "exposure", a->exposure, "exclude", exl, "seed", (json_int_t)a->seed, "f16", spec->f16,
+                "embed", spec->embed);
+            if (!*norm) rc = nb_err(NBTF_NOMEM, "job options");
+        }
+        json_decref(exl);
+        return rc;
+    }
 #define NUM(key, lo, hi, integer, dst, type) \
     if ((v = json_object_get(args, key)) != NULL) { \
         if ((rc = num_of(v, key, lo, hi, integer, &x)) != NBTF_OK) return rc; \

@@ -32,7 +32,11 @@ static void usage_acquire(FILE *f) {
         "  --max-side N      photos larger than N x N are resampled to it (default: the\n"
         "                    material side, one pixel per texel and photo)\n"
         "  --epochs N        passes over the pixels (default 8)\n"
-        "  --adapter-steps N adapter steps (default 600)\n"
+        "  --adapter-steps N adapter steps (default 300)\n"
+        "  --adapter-decay X pull of each texel's adapter toward its start (default 1e-3)\n"
+        "  --uplane-decay X  AdamW weight decay of the U-plane (default 3)\n"
+        "  --adapter-grey    start from the grey adapter, colour from the adapter alone\n"
+        "                    (default: the identity, colour in the U-plane)\n"
         "  --lr X            U-plane learning rate (default 0.01)\n"
         "  --no-exposure     no per-photo exposure gain (fit one when photos vary)\n"
         "  --threads N       OpenMP threads (default: all)\n"
@@ -159,6 +163,9 @@ int cmd_acquire(int argc, char **argv) {
         else if (!strcmp(a, "--threads") && NUM(1, 1024)) o.threads = (int)x;
         else if (!strcmp(a, "--seed") && NUM(0, 1e18)) o.seed = (uint64_t)x;
         else if (!strcmp(a, "--no-exposure")) o.exposure = 0;
+        else if (!strcmp(a, "--adapter-grey")) o.adapter_grey = 1;
+        else if (!strcmp(a, "--uplane-decay") && NUM(0, 1e3)) o.uplane_decay = (float)x;
+        else if (!strcmp(a, "--adapter-decay") && NUM(0, 1e6)) o.adapter_decay = (float)x;
         else if (!strcmp(a, "--embed")) embed = 1;
         else if (!strcmp(a, "--f16")) save_flags |= NBTF_SAVE_F16;
         else if (!strcmp(a, "--quiet")) quiet = 1;

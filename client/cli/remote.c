@@ -5,6 +5,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/stat.h>
 #include <strings.h>
 #include "cli.h"
 #include "frames.h"
@@ -316,7 +317,10 @@ static int job_watch(nbtfc_conn *c, const char *id, double every) {
 static void jobs_usage(FILE *f) {
     fprintf(f, "usage: nbtf jobs COMMAND --server URL [--token-file F]\n"
                "  submit INPUT --material NAME [--param KEY=VALUE]... [--watch]\n"
-               "         INPUT: an NBS1 sample set (compression) or a capture-set tar (acquisition)\n"
+               "         INPUT: an NBS1 sample set (compression), a capture-set tar or a\n"
+               "         capture folder (acquisition; --acquire packs INPUT/capture.json and its\n"
+               "         images; a folder implies it). Acquire params: res, epochs, exclude=4,8,\n"
+               "         hplane=mix|free, exposure, decoder, seed, f16, embed\n"
                "  watch ID [--every S]     progress bar until the job finishes\n"
                "  list [--state STATE]     queued|running|succeeded|failed|cancelled\n"
                "  get ID | cancel ID | delete ID\n");
@@ -327,7 +331,7 @@ int cmd_jobs(int argc, char **argv) {
     nbtfc_conn *c = NULL;
     const char *sub = argc > 1 ? argv[1] : NULL, *arg = NULL, *material = NULL, *state = NULL;
     char params[1024] = "";
-    int watch = 0, ret = 1, rc;
+    int watch = 0, ret = 1, rc, acquire = 0;
     double every = 1;
     if (sub && (!strcmp(sub, "--help") || !strcmp(sub, "-h"))) { jobs_usage(stdout); return 0; }
     if (remote_opts_take("jobs", &argc, argv, &ro)) return 2;
@@ -341,6 +345,7 @@ int cmd_jobs(int argc, char **argv) {
         } else if (!strcmp(a, "--state") && v) { state = v; i++; }
         else if (!strcmp(a, "--every") && v && atof(v) > 0) { every = atof(v); i++; }
         else if (!strcmp(a, "--watch")) watch = 1;
+        else if (!strcmp(a, "--acquire")) acquire = 1;
         else if (a[0] != '-' && !arg) arg = a;
         else { jobs_usage(stderr); return 2; }
     }
@@ -350,7 +355,15 @@ int cmd_jobs(int argc, char **argv) {
     if (remote_connect("jobs", &ro, &c)) return 1;
     nbtfc_job j;
     if (!strcmp(sub, "submit")) {
-        if ((rc = nbtfc_job_submit_file(c, material, arg, params, &j)) != NBTFC_OK) { remote_fail("jobs", "submit", rc); goto done; }
+        struct stat st;
+        int is_dir = stat(arg, &st) == 0 && S_ISDIR(st.st_mode);
+        if (acquire && !is_dir) {
+            fprintf(stderr, "nbtf jobs: --acquire: %s is not a capture folder (a tar goes without --acquire)\n", arg);
+            goto done;
+        }
+        rc = is_dir ? nbtfc_job_submit_capture(c, material, arg, params, &j)
+                    : nbtfc_job_submit_file(c, material, arg, params, &j);
+        if (rc != NBTFC_OK) { remote_fail("jobs", "submit", rc); goto done; }
         printf("submitted job %s (material %s)\n", j.id, material);
         ret = watch ? job_watch(c, j.id, every) : 0;
     } else if (!strcmp(sub, "watch")) {

@@ -43,6 +43,7 @@
 
 #include <stddef.h>
 #include <stdint.h>
+#include <stdio.h>
 
 #ifdef __cplusplus
 extern "C" {
@@ -238,6 +239,14 @@ typedef struct {
  * (202) is the job as accepted. */
 int nbtfc_job_submit_file(nbtfc_conn *c, const char *material, const char *path,
                           const char *params, nbtfc_job *out);
+/* Acquisition from a capture folder (DIR/capture.json and the images it
+ * names, proto/FORMATS.md): packs them into a ustar archive (a temporary
+ * file, removed after the upload) and submits it as kind=acquire. params:
+ * the acquire options ("res=256&exclude=4,8&decoder=paper"), or NULL.
+ * nbtfc_capture_tar writes that archive to an open file. */
+int nbtfc_job_submit_capture(nbtfc_conn *c, const char *material, const char *dir,
+                             const char *params, nbtfc_job *out);
+int nbtfc_capture_tar(const char *dir, FILE *out);
 int nbtfc_job_get(nbtfc_conn *c, const char *id, nbtfc_job *out);
 /* All jobs (pages followed), optionally filtered by state ("running", or
  * NULL). *out malloc'd (nbtfc_free). */
