@@ -198,6 +198,11 @@ int nb_job_spec_parse(json_t *args, int check_decoder, nb_job_spec *spec, json_t
         /* none named: the most accurate tier this server ships, written
          * into the options so a recovered job uses the same one */
         static const char *tiers[] = { "paper", "medium", "small" };
+        /* acquisition: the small tier first (the default of nbtf acquire) */
+        if (spec->kind == NB_JOB_ACQUIRE && nb_job_decoder_load("small", &dec) == NBTF_OK)
+            snprintf(spec->decoder, sizeof spec->decoder, "small");
+        nbtf_decoder_free(dec);
+        dec = NULL;
         for (size_t i = 0; i < NB_COUNTOF(tiers) && !spec->decoder[0]; i++)
             if (nb_job_decoder_load(tiers[i], &dec) == NBTF_OK) snprintf(spec->decoder, sizeof spec->decoder, "%s", tiers[i]);
         nbtf_decoder_free(dec);

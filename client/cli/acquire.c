@@ -24,8 +24,10 @@ static void usage_acquire(FILE *f) {
         "  Fits a material to the flash photos of a capture set (CAPTURE_DIR/capture.json,\n"
         "  proto/FORMATS.md): U-plane and colour adapter from the pixels, H-plane as a mix\n"
         "  of the corpus H-planes shipped with the decoder (models/TIER-hplanes.nbh).\n"
-        "  --decoder D       paper (default), medium, small, or a decoder FILE.nbd (its\n"
-        "                    H-planes: FILE-hplanes.nbh beside it, else the tier's)\n"
+        "  --decoder D       small (default: 9 photos of 512 x 512 in under 3 minutes on\n"
+        "                    2 cores, and the best left-out photos we measured), medium,\n"
+        "                    paper, or a decoder FILE.nbd (its H-planes: FILE-hplanes.nbh\n"
+        "                    beside it, else the tier's)\n"
         "  --res N           material side in texels (default 256, at most the photo side)\n"
         "  --exclude LIST    photos left out, by index in capture.json (\"4,8\")\n"
         "  --hplane M        mix (default: combination of the corpus H-planes) or free\n"
@@ -198,8 +200,9 @@ int cmd_acquire(int argc, char **argv) {
         }
     int nused = 0;
     for (int k = 0; k < cap.n; k++) nused += use[k] = !excl[k];
+    if (!dspec) dspec = "small";
     if ((rc = cli_decoder_open(dspec, &dec, &is_random)) != NBTF_OK) {
-        cli_fail("acquire", dspec ? dspec : "decoder paper", rc);
+        cli_fail("acquire", dspec, rc);
         goto done;
     }
     if (o.hplane == NBTF_HPLANE_MIX) {
