@@ -332,8 +332,8 @@ static void test_bad_input(nbd *d) {
               detail_has(&r, "longer")); resp_free(&r);
         free(longer);
     }
-    /* capture sets: a tar is accepted and stored; acquisition is not in
-     * this build, so the job fails with unsupported */
+    /* capture sets: a tar is accepted and stored; its capture.json ("{}")
+     * has no format, so the acquisition fails naming it */
     {
         unsigned char tar[2048];
         char id[64];
@@ -352,7 +352,8 @@ static void test_bad_input(nbd *d) {
         CHECK(submit(d, q, tar, sizeof tar, id, &r) == 202); resp_free(&r);
         json_t *j = wait_job(d, id, 0, 20);
         CHECK(job_state_is(j, "failed") &&
-              json_integer_value(json_object_get(json_object_get(j, "error"), "code")) == NBTF_UNSUPPORTED);
+              json_integer_value(json_object_get(json_object_get(j, "error"), "code")) == NBTF_FORMAT &&
+              strstr(json_string_value(json_object_get(json_object_get(j, "error"), "detail")) ?: "", "format"));
         json_decref(j);
         char path[128];
         snprintf(path, sizeof path, "/v1/jobs/%s", id);
