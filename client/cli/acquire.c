@@ -60,7 +60,8 @@ static void usage_relight(FILE *f) {
         "                    when capture.json has none, is estimated as acquisition did:\n"
         "                    from the photos other than K and these)\n"
         "  --intensity R,G,B light intensity (default: capture.json's, else estimated)\n"
-        "  --max-side N      as nbtf acquire resampled the photos (default 256, its default)\n"
+        "  --max-side N      as nbtf acquire resampled the photos (default: the material\n"
+        "                    side, its default)\n"
         "  --pair FILE       also write the photo and the prediction side by side (PNG)\n"
         "  --quiet           no PSNR line\n");
 }
@@ -281,7 +282,7 @@ int cmd_relight(int argc, char **argv) {
     long image = -1;
     int quiet = 0, ret = 1, rc, have_I = 0;
     float I[3];
-    nbtf_capture_load_opts lo = { .load_pixels = 1, .max_side = 256 };
+    nbtf_capture_load_opts lo = { .load_pixels = 1 };
     for (int i = 1; i < argc; i++) {
         const char *a = argv[i], *v = i + 1 < argc ? argv[i + 1] : NULL;
         double x;
@@ -315,13 +316,15 @@ int cmd_relight(int argc, char **argv) {
     nbtf_decoder *dec_owned = NULL;
     const nbtf_decoder *dec = NULL;
     nbtf_image out = { 0 }, real = { 0 };
+    if ((rc = cli_material_open(mpath, dspec, &m, &dec_owned, &dec)) != NBTF_OK) { cli_fail("relight", mpath, rc); goto done; }
+    /* the photos at the side acquisition used (its default: the material's) */
+    if (!lo.max_side) lo.max_side = nbtf_material_width(m);
     if ((rc = nbtf_capture_load(dir, &lo, &cap)) != NBTF_OK) { cli_fail("relight", dir, rc); goto done; }
     if (image >= cap.n) {
         fprintf(stderr, "nbtf relight: --image %ld: the capture has photos 0..%d\n", image, cap.n - 1);
         ret = 2;
         goto done;
     }
-    if ((rc = cli_material_open(mpath, dspec, &m, &dec_owned, &dec)) != NBTF_OK) { cli_fail("relight", mpath, rc); goto done; }
     const char *Isrc = "--intensity";
     if (!have_I && cap.has_intensity) { memcpy(I, cap.intensity, sizeof I); Isrc = "capture.json"; }
     else if (!have_I) {
