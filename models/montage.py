@@ -31,5 +31,5 @@ for i, fam in enumerate(fams):
         label = title if key == "ref" else "%s  %.1f dB" % (title, scores.get(fam, {}).get(key, float("nan")))
         ax.set_title(("%s\n" % fam if j == 0 else "\n") + label, fontsize=8)
 fig.tight_layout()
-fig.savefig(dst, dpi=90)
+fig.savefig(dst, dpi=60)
 print("montage: wrote", dst)
