@@ -3,6 +3,7 @@
  * against an independent reading of the contract, not against itself. */
 #ifndef NB_DEC_REF_H
 #define NB_DEC_REF_H
+#include <math.h>
 #include <stdint.h>
 #include <stdlib.h>
 #include "nbtf.h"
@@ -19,21 +20,47 @@ static inline void dr_lin(double *y, const double *W, const double *b, const dou
 }
 
 /* z (3) = decoder(inp (14)) for one query; P: the flat params (decoder.h
- * layout) in double. */
-static inline void dr_fwd1(enum nbtf_tier tier, const double *P, const double *inp, double *z) {
+ * layout) in double. mask, if not NULL, gets one byte per lrelu unit (1:
+ * positive side), 3H + 2B bytes: finite-difference checks compare it
+ * between steps to see whether a step crossed a kink; *margin gets the
+ * smallest |pre-activation|, how far the query is from any kink. */
+static inline void dr_fwd1_margin(enum nbtf_tier tier, const double *P, const double *inp,
+                                  double *z, uint8_t *mask, double *margin) {
     int H, B;
     nbtf_tier_dims(tier, &H, &B);
-    double x[256], t[128], u[256];
+    double x[256], t[128], u[256], mg = 1e300;
     const double *p = P;
     dr_lin(x, p, p + H*14, inp, H, 14); p += H*14 + H;
-    for (int o = 0; o < H; o++) x[o] = dr_lrelu(x[o]);
+    for (int o = 0; o < H; o++) {
+        if (mask) *mask++ = x[o] > 0;
+        mg = mg < fabs(x[o]) ? mg : fabs(x[o]);
+        x[o] = dr_lrelu(x[o]);
+    }
     for (int r = 0; r < 2; r++) {
         dr_lin(t, p, p + B*H, x, B, H); p += B*H + B;
-        for (int o = 0; o < B; o++) t[o] = dr_lrelu(t[o]);
+        for (int o = 0; o < B; o++) {
+            if (mask) *mask++ = t[o] > 0;
+            mg = mg < fabs(t[o]) ? mg : fabs(t[o]);
+            t[o] = dr_lrelu(t[o]);
+        }
         dr_lin(u, p, p + H*B, t, H, B); p += H*B + H;
-        for (int o = 0; o < H; o++) x[o] = dr_lrelu(x[o] + u[o]);
+        for (int o = 0; o < H; o++) {
+            if (mask) *mask++ = x[o] + u[o] > 0;
+            mg = mg < fabs(x[o] + u[o]) ? mg : fabs(x[o] + u[o]);
+            x[o] = dr_lrelu(x[o] + u[o]);
+        }
     }
     dr_lin(z, p, p + 3*H, x, 3, H);
+    *margin = mg;
+}
+
+static inline void dr_fwd1_mask(enum nbtf_tier tier, const double *P, const double *inp,
+                                double *z, uint8_t *mask) {
+    double margin;
+    dr_fwd1_margin(tier, P, inp, z, mask, &margin);
+}
+static inline void dr_fwd1(enum nbtf_tier tier, const double *P, const double *inp, double *z) {
+    dr_fwd1_mask(tier, P, inp, z, NULL);
 }
 
 /* Deterministic test data: uniform in [lo, hi). */

@@ -7,6 +7,7 @@
 #include <string.h>
 #include "harness.h"
 #include "nb_int.h"
+#include "dec_ref.h"
 
 static uint64_t rs = 12345;
 static double rnd(void) {       /* [0, 1) */
@@ -40,13 +41,232 @@ static void rand_material(nbtf_material *m, float ofs_scale) {
         float *w = p + l.omlp;
         const int OI = NBTF_OMLP_IN, OH = NBTF_OMLP_HID;
         size_t k = 0;
-        for (int i = 0; i < OH * OI; i++) w[k++] = rndpm(0.1f * ofs_scale);
+        for (int i = 0; i < OH * OI; i++) w[k++] = rndpm(0.25f * ofs_scale);
         for (int i = 0; i < OH; i++) w[k++] = i & 1 ? -3.0f : 3.0f;
-        for (int i = 0; i < OH * OH; i++) w[k++] = rndpm(0.02f * ofs_scale);
+        for (int i = 0; i < OH * OH; i++) w[k++] = rndpm(0.05f * ofs_scale);
         for (int i = 0; i < OH; i++) w[k++] = i % 3 ? 3.0f : -3.0f;
-        for (int i = 0; i < OH; i++) w[k++] = rndpm(0.1f * ofs_scale);
+        for (int i = 0; i < OH; i++) w[k++] = rndpm(0.15f * ofs_scale);
         w[k++] = 0.3f;
     }
+}
+
+/* ---- An independent reading of the lookups (material.h, DESIGN.md §1) ----
+ * Written from the contract, in double, with trigonometry where the library
+ * takes cosines from h directly, so a sign slip in the library's rotation,
+ * mirroring or parallax shows as a wrong value here. */
+
+/* Rusinkiewicz half/difference: h = |wi + wo|, d = Ry(-theta_h) Rz(-phi_h) wi;
+ * below the horizon each direction is mirrored to z >= 0 first. */
+static void ref_halfdiff(const float *wi, const float *wo, double h[3], double d[3], int *below) {
+    double a[3], b[3], na = 0, nb = 0;
+    for (int k = 0; k < 3; k++) { a[k] = wi[k]; b[k] = wo[k]; na += a[k] * a[k]; nb += b[k] * b[k]; }
+    for (int k = 0; k < 3; k++) { a[k] /= sqrt(na); b[k] /= sqrt(nb); }
+    *below = a[2] < 0 || b[2] < 0;
+    a[2] = fabs(a[2]); b[2] = fabs(b[2]);
+    double s = 0;
+    for (int k = 0; k < 3; k++) { h[k] = a[k] + b[k]; s += h[k] * h[k]; }
+    for (int k = 0; k < 3; k++) h[k] /= sqrt(s);
+    double th = acos(h[2]), ph = atan2(h[1], h[0]);
+    double x1 = cos(-ph) * a[0] - sin(-ph) * a[1], y1 = sin(-ph) * a[0] + cos(-ph) * a[1], z1 = a[2];
+    d[0] = cos(-th) * x1 + sin(-th) * z1;
+    d[1] = y1;
+    d[2] = -sin(-th) * x1 + cos(-th) * z1;
+}
+
+/* bilinear of a wrapped (H,W,F) plane at u in [0,1)^2, texel centres at i + 0.5 */
+static void ref_wrap(const float *pl, int W, int H, int F, double u, double v, double *out) {
+    double x = (u - floor(u)) * W - 0.5, y = (v - floor(v)) * H - 0.5;
+    double fx = floor(x), fy = floor(y), tx = x - fx, ty = y - fy;
+    int x0 = (((int)fx % W) + W) % W, y0 = (((int)fy % H) + H) % H;
+    int x1 = (x0 + 1) % W, y1 = (y0 + 1) % H;
+    for (int k = 0; k < F; k++)
+        out[k] = (1 - ty) * ((1 - tx) * pl[(y0 * W + x0) * F + k] + tx * pl[(y0 * W + x1) * F + k]) +
+                 ty * ((1 - tx) * pl[(y1 * W + x0) * F + k] + tx * pl[(y1 * W + x1) * F + k]);
+}
+
+/* bilinear of the clamped R x R H-plane at h.xy in [-1,1]^2 */
+static void ref_clamp(const float *pl, int R, double hx, double hy, double *out) {
+    double c[2] = { hx, hy }, t[2];
+    int i[2];
+    for (int a = 0; a < 2; a++) {
+        double p = (c[a] + 1) * 0.5 * R - 0.5;
+        p = p < 0 ? 0 : p > R - 1 ? R - 1 : p;
+        i[a] = (int)floor(p);
+        if (i[a] > R - 2) i[a] = R - 2;
+        t[a] = p - i[a];
+    }
+    const int F = NBTF_PLANE_F;
+    for (int k = 0; k < F; k++)
+        out[k] = (1 - t[1]) * ((1 - t[0]) * pl[(i[1] * R + i[0]) * F + k] + t[0] * pl[(i[1] * R + i[0] + 1) * F + k]) +
+                 t[1] * ((1 - t[0]) * pl[((i[1] + 1) * R + i[0]) * F + k] + t[0] * pl[((i[1] + 1) * R + i[0] + 1) * F + k]);
+}
+
+static double ref_lrelu(double x) { return x > 0 ? x : x * (double)NBTF_LRELU_SLOPE; }
+
+/* offset MLP 8-32-32-1 (material.h layout: W1 b1 W2 b2 W3 b3, row-major);
+ * mask, if not NULL, gets the side of each of its 64 lrelu units */
+static double ref_omlp(const float *w, const double *in, uint8_t *mask) {
+    const int I = NBTF_OMLP_IN, H = NBTF_OMLP_HID;
+    double h1[NBTF_OMLP_HID], h2[NBTF_OMLP_HID], s;
+    const float *W1 = w, *b1 = W1 + H * I, *W2 = b1 + H, *b2 = W2 + H * H, *W3 = b2 + H, *b3 = W3 + H;
+    for (int o = 0; o < H; o++) {
+        s = b1[o];
+        for (int i = 0; i < I; i++) s += W1[o * I + i] * in[i];
+        if (mask) *mask++ = s > 0;
+        h1[o] = ref_lrelu(s);
+    }
+    for (int o = 0; o < H; o++) {
+        s = b2[o];
+        for (int i = 0; i < H; i++) s += W2[o * H + i] * h1[i];
+        if (mask) *mask++ = s > 0;
+        h2[o] = ref_lrelu(s);
+    }
+    s = b3[0];
+    for (int i = 0; i < H; i++) s += W3[i] * h2[i];
+    return s;
+}
+
+/* decoder input (14) and adapter block (12) of query q on material m;
+ * omask, if not NULL, gets the offset MLP's lrelu sides (64 bytes) */
+static void ref_lookup(const nbtf_material *m, const float *q, double inp[14], double A[12],
+                       int *below, uint8_t *omask) {
+    nbtf_material_layout l;
+    nbtf_material_layout_get(m, &l);
+    const float *p = nbtf_material_params_const(m);
+    int W = nbtf_material_width(m), H = nbtf_material_height(m);
+    double h[3], d[3], u = q[0], v = q[1];
+    ref_halfdiff(q + 2, q + 5, h, d, below);
+    if (nbtf_material_has_offset(m)) {
+        double in[NBTF_OMLP_IN], wo[3], n = 0;
+        for (int k = 0; k < 3; k++) { wo[k] = q[5 + k]; n += wo[k] * wo[k]; }
+        for (int k = 0; k < 3; k++) wo[k] /= sqrt(n);
+        ref_wrap(p + l.oplane, W, H, NBTF_PLANE_F, u, v, in);
+        in[NBTF_PLANE_F] = wo[0]; in[NBTF_PLANE_F + 1] = wo[1];
+        double depth = NBTF_DEPTH_MAX * tanh(ref_omlp(p + l.omlp, in, omask) / NBTF_DEPTH_MAX);
+        double iz = 1 / fmax(fabs(wo[2]), NBTF_OFFSET_EPS);
+        u -= depth * wo[0] * iz / W;
+        v -= depth * wo[1] * iz / H;
+    }
+    ref_wrap(p + l.uplane, W, H, NBTF_PLANE_F, u, v, inp);
+    ref_clamp(p + l.hplane, NBTF_HPLANE_RES, h[0], h[1], inp + NBTF_PLANE_F);
+    inp[2 * NBTF_PLANE_F] = d[0];
+    inp[2 * NBTF_PLANE_F + 1] = d[1];
+    ref_wrap(p + l.adapter, W, H, NBTF_ADAPTER_F, u, v, A);
+}
+
+/* ---- Finite differences that never step across a kink ----
+ * A loss is a sum over queries, and each query's term comes with a
+ * signature: every discrete choice its value depends on (the bilinear cell
+ * of its u' lookup, which moves with the offset parameters; the side of
+ * every decoder lrelu). Between two steps with the same signature a term is
+ * smooth -- for plane and adapter parameters exactly linear or quadratic --
+ * so the three-point difference below is exact up to rounding, and a
+ * disagreement with the analytic gradient is an error. Per query, a step
+ * that changes its signature is not used: the difference is taken
+ * one-sided on the side that stays, or with a smaller step. (A parameter
+ * shared by every query, such as an offset-MLP weight, moves thousands of
+ * decoder units at once, so some query always crosses a kink; its other
+ * queries need not.) */
+#define NQ_MAX 64
+#define SIGQ 330                /* signature bytes per query: cell 2, offset MLP 64,
+                                   decoder 256 */
+typedef struct { double l[NQ_MAX], scale[NQ_MAX]; uint8_t sig[NQ_MAX * SIGQ]; } loss_val;
+typedef size_t (*loss_fn)(void *ctx, loss_val *v);  /* fills v, returns the query count */
+
+/* f'(0) from f(0) = l0, f(a) = la, f(b) = lb (a != b, both != 0): exact for
+ * a quadratic */
+static double deriv3(double l0, double a, double la, double b, double lb) {
+    return (b * b * (la - l0) - a * a * (lb - l0)) / (a * b * (b - a));
+}
+
+static loss_val lv0, lvs[4];
+
+/* Checks d loss / d *p against an: |fd - an| <= rtol |fd| + the rounding of
+ * the float lookups, ulps * 2^-24 * scale / step per query. Returns 1 when
+ * it agrees; *fd_out gets the difference (NAN: some query has a kink within
+ * the smallest step on both sides). */
+static int fd_agrees(loss_fn f, void *ctx, float *p, double an, double rtol, double ulps,
+                     double *fd_out) {
+    static const double epss[] = { 1e-2, 3e-3, 1e-3, 3e-4, 1e-4 };
+    static const int mult[4] = { 1, -1, 2, -2 };
+    static const int pairs[3][2] = { { 0, 1 }, { 0, 2 }, { 1, 3 } };   /* central, fwd, bwd */
+    float save = *p;
+    size_t N = f(ctx, &lv0);
+    int done[NQ_MAX] = { 0 }, left = (int)N;
+    double fd = 0, noise = 0;
+    for (size_t j = 0; j < sizeof epss / sizeof *epss && left; j++) {
+        double off[4];
+        for (int k = 0; k < 4; k++) {
+            float pk = save + (float)(mult[k] * epss[j]);
+            off[k] = (double)pk - save;
+            *p = pk;
+            f(ctx, &lvs[k]);
+        }
+        *p = save;
+        for (size_t n = 0; n < N; n++) {
+            if (done[n]) continue;
+            for (int k = 0; k < 3; k++) {
+                const loss_val *va = &lvs[pairs[k][0]], *vb = &lvs[pairs[k][1]];
+                if (memcmp(lv0.sig + n * SIGQ, va->sig + n * SIGQ, SIGQ) ||
+                    memcmp(lv0.sig + n * SIGQ, vb->sig + n * SIGQ, SIGQ)) continue;
+                fd += deriv3(lv0.l[n], off[pairs[k][0]], va->l[n], off[pairs[k][1]], vb->l[n]);
+                /* a term the step does not touch is bitwise the same */
+                if (va->l[n] != lv0.l[n] || vb->l[n] != lv0.l[n])
+                    noise += ulps * 6e-8 * lv0.scale[n] / epss[j];
+                done[n] = 1;
+                left--;
+                break;
+            }
+        }
+    }
+    if (left) {
+        if (getenv("FD_DEBUG"))
+            for (size_t n = 0; n < N; n++) if (!done[n])
+                for (int k = 0; k < SIGQ; k++)
+                    if (lv0.sig[n * SIGQ + k] != lvs[0].sig[n * SIGQ + k] || lv0.sig[n * SIGQ + k] != lvs[1].sig[n * SIGQ + k])
+                        fprintf(stderr, "query %zu byte %d: %d %d %d\n", n, k, lv0.sig[n*SIGQ+k], lvs[0].sig[n*SIGQ+k], lvs[1].sig[n*SIGQ+k]);
+        *fd_out = NAN; return 0; }
+    *fd_out = fd;
+    return fabs(fd - an) <= rtol * fabs(fd) + noise;
+}
+
+/* Every parameter of material m against the FD of f; returns how many
+ * disagree (printing the first few per block) and adds to *tested. */
+static int check_all(loss_fn f, void *ctx, nbtf_material *m, const float *g, double rtol,
+                     double ulps, int *tested) {
+    nbtf_material_layout l;
+    nbtf_material_layout_get(m, &l);
+    float *p = nbtf_material_params(m);
+    struct { const char *name; size_t at, n; } blk[5] = {
+        { "uplane", l.uplane, l.n_uplane }, { "hplane", l.hplane, l.n_hplane },
+        { "oplane", l.oplane, l.n_oplane }, { "omlp", l.omlp, l.n_omlp },
+        { "adapter", l.adapter, l.n_adapter } };
+    int bad = 0;
+    for (int k = 0; k < 5; k++) {
+        int shown = 0, nz = 0, off = 0;
+        double maxabs = 0, maxg = 0;
+        for (size_t i = blk[k].at; i < blk[k].at + blk[k].n; i++) {
+            double fd;
+            int ok = fd_agrees(f, ctx, p + i, g[i], rtol, ulps, &fd);
+            (*tested)++;
+            nz += g[i] != 0;
+            maxg = fmax(maxg, fabs(g[i]));
+            if (isfinite(fd)) maxabs = fmax(maxabs, fabs(fd - g[i]));
+            if (!ok) {
+                off++;
+                if (shown++ < 4)
+                    fprintf(stderr, "  %s[%zu]: fd %.7g analytic %.7g\n", blk[k].name,
+                            i - blk[k].at, fd, g[i]);
+            }
+        }
+        if (blk[k].n)
+            printf("  %-7s %5zu params, %5d non-zero, max |g| %.3g, max |fd - g| %.2e, %d off\n",
+                   blk[k].name, blk[k].n, nz, maxg, maxabs, off);
+        /* a block whose every gradient is zero checks nothing */
+        if (blk[k].n) CHECK(nz > 0);
+        bad += off;
+    }
+    return bad;
 }
 
 /* L = sum c . inp + sum e . zp, z fixed per query */
@@ -59,20 +279,124 @@ typedef struct {
     size_t N;
 } lin_loss;
 
-static double lin_eval(lin_loss *L) {
+static size_t lin_eval(void *ctx, loss_val *v) {
+    lin_loss *L = ctx;
     float zp[3 * 64];
-    int rc = nbtf_mat_batch_fwd(L->b, L->mats, L->nmats, L->mid, L->q, L->N);
-    if (rc != NBTF_OK) return NAN;
+    memset(v, 0, sizeof *v);
+    if (nbtf_mat_batch_fwd(L->b, L->mats, L->nmats, L->mid, L->q, L->N) != NBTF_OK) {
+        v->l[0] = NAN;
+        return L->N;
+    }
     const float *inp = nbtf_mat_batch_inp(L->b);
+    const float *uvp = nbtf_mat_batch_uvp(L->b);
     const uint8_t *below = nbtf_mat_batch_below(L->b);
     nbtf_mat_batch_adapt(L->b, 0, L->N, L->z, zp);
+    for (size_t n = 0; n < L->N; n++) {
+        const nbtf_material *m = L->mats[L->mid ? L->mid[n] : 0];
+        double s = 0, a = 0;
+        /* the cell of u' (it moves with the offset parameters) */
+        v->sig[n * SIGQ] = (uint8_t)floor(uvp[2 * n] * nbtf_material_width(m) - 0.5);
+        v->sig[n * SIGQ + 1] = (uint8_t)floor(uvp[2 * n + 1] * nbtf_material_height(m) - 0.5);
+        if (nbtf_material_has_offset(m)) {
+            double r[14], A[12];
+            int bel;
+            ref_lookup(m, L->q + 8 * n, r, A, &bel, v->sig + n * SIGQ + 2);
+        }
+        if (below[n]) continue;
+        for (int k = 0; k < 12; k++) {
+            s += (double)L->c[n * 14 + k] * inp[n * 14 + k];
+            a += fabs((double)L->c[n * 14 + k] * inp[n * 14 + k]);
+        }
+        for (int k = 0; k < 3; k++) {
+            s += (double)L->e[n * 3 + k] * zp[n * 3 + k];
+            a += fabs((double)L->e[n * 3 + k] * zp[n * 3 + k]);
+        }
+        v->l[n] = s;
+        v->scale[n] = a;
+    }
+    return L->N;
+}
+
+static double lin_total(lin_loss *L, double *scale) {
+    static loss_val v;
+    size_t N = lin_eval(L, &v);
+    double s = 0, a = 0;
+    for (size_t n = 0; n < N; n++) { s += v.l[n]; a += v.scale[n]; }
+    if (scale) *scale = a;
+    return s;
+}
+
+/* The same loss from the reference lookups, in double. */
+static double lin_ref(const lin_loss *L) {
     double s = 0;
     for (size_t n = 0; n < L->N; n++) {
-        if (below[n]) continue;
-        for (int k = 0; k < 12; k++) s += (double)L->c[n * 14 + k] * inp[n * 14 + k];
-        for (int k = 0; k < 3; k++) s += (double)L->e[n * 3 + k] * zp[n * 3 + k];
+        double inp[14], A[12];
+        int below;
+        ref_lookup(L->mats[L->mid ? L->mid[n] : 0], L->q + 8 * n, inp, A, &below, NULL);
+        if (below) continue;
+        for (int k = 0; k < 12; k++) s += L->c[n * 14 + k] * inp[k];
+        for (int c = 0; c < 3; c++)
+            s += L->e[n * 3 + c] * (A[3 * c] * L->z[3 * n] + A[3 * c + 1] * L->z[3 * n + 1] +
+                                    A[3 * c + 2] * L->z[3 * n + 2] + A[9 + c]);
     }
     return s;
+}
+
+/* 1 when query q on m sits at least 1e-3 away from every kink the finite
+ * differences could cross: the cell edges of its u' lookup (in texels) and,
+ * with a decoder P, every decoder lrelu. Queries that are not get redrawn,
+ * so a step of 1e-4 in any parameter stays on one side for every query. */
+static int far_from_kinks(nbtf_mat_batch *b, const nbtf_material *m, const double *P, float *q) {
+    const double thr = 1e-3;
+    if (nbtf_mat_batch_fwd(b, &m, 1, NULL, q, 1) != NBTF_OK) return 0;
+    const float *uvp = nbtf_mat_batch_uvp(b), *inp = nbtf_mat_batch_inp(b);
+    double x = uvp[0] * nbtf_material_width(m) - 0.5, y = uvp[1] * nbtf_material_height(m) - 0.5;
+    if (fabs(x - round(x)) < thr || fabs(y - round(y)) < thr) return 0;
+    if (P) {
+        double in[14], z[3], margin;
+        for (int k = 0; k < 14; k++) in[k] = inp[k];
+        dr_fwd1_margin(NBTF_TIER_SMALL, P, in, z, NULL, &margin);
+        if (margin < thr) return 0;
+    }
+    return 1;
+}
+
+static void draw_queries(nbtf_mat_batch *b, const nbtf_material *const *mats, const uint32_t *mid,
+                         const double *P, float *q, size_t N) {
+    int redrawn = 0;
+    for (size_t n = 0; n < N; n++) {
+        rand_query(q + 8 * n);
+        while (!far_from_kinks(b, mats[mid ? mid[n] : 0], P, q + 8 * n)) {
+            rand_query(q + 8 * n);
+            redrawn++;
+        }
+    }
+    printf("%zu queries, %d redrawn (near a kink)\n", N, redrawn);
+}
+
+/* Every query's decoder input, below-horizon ones included (mirrored
+ * directions), against the reference. */
+static void check_lookups(lin_loss *L) {
+    double scale;
+    lin_total(L, &scale);
+    const float *inp = nbtf_mat_batch_inp(L->b);
+    const uint8_t *below = nbtf_mat_batch_below(L->b);
+    double maxd = 0;
+    int nbelow = 0;
+    for (size_t n = 0; n < L->N; n++) {
+        double r[14], A[12];
+        int bel;
+        ref_lookup(L->mats[L->mid ? L->mid[n] : 0], L->q + 8 * n, r, A, &bel, NULL);
+        CHECK(bel == below[n]);
+        nbelow += bel;
+        for (int k = 0; k < 14; k++) maxd = fmax(maxd, fabs(r[k] - inp[n * 14 + k]));
+    }
+    printf("lookups vs reference: %zu queries (%d below the horizon), max |diff| %.2e\n",
+           L->N, nbelow, maxd);
+    CHECK(nbelow > 0);
+    CHECK(maxd < 2e-5);
+    double lib = lin_total(L, &scale), ref = lin_ref(L);
+    CHECK_NEAR(lib, ref, 1e-5 * scale, 0);
 }
 
 static void check_grads(lin_loss *L, nbtf_material **mats, size_t nm) {
@@ -83,43 +407,17 @@ static void check_grads(lin_loss *L, nbtf_material **mats, size_t nm) {
         nbtf_material_layout_get(mats[k], &l);
         g[k] = calloc(l.n, sizeof(float));
     }
-    CHECK(lin_eval(L) == lin_eval(L));
+    check_lookups(L);
+    CHECK(isfinite(lin_total(L, NULL)));
     nbtf_mat_batch_adapt_bwd(L->b, 0, L->N, L->z, L->e, dz);
     CHECK_RC(nbtf_mat_batch_bwd(L->b, g, L->c, NBTF_GRAD_PLANES | NBTF_GRAD_ADAPTER), NBTF_OK);
     int bad = 0, tested = 0;
-    double maxerr = 0;
     for (size_t k = 0; k < nm; k++) {
-        nbtf_material_layout_get(mats[k], &l);
-        float *p = nbtf_material_params(mats[k]);
-        for (size_t i = 0; i < l.n; i++) {
-            /* every parameter of tiny tensors, a sample of the big ones */
-            int in_omlp = l.n_omlp && i >= l.omlp && i < l.omlp + l.n_omlp;
-            if (!in_omlp && rnd() > 0.35) continue;
-            /* A real error shows at every step size; crossing a kink (texel
-             * centre under parallax) or float noise only at some. */
-            float save = p[i];
-            double an = g[k][i], err = 1e30, fd = 0;
-            static const double epss[3] = { 1e-2, 3e-3, 1e-3 };
-            for (int j = 0; j < 3 && err > 3e-3 + 2e-2 * fabs(fd); j++) {
-                double eps = epss[j];
-                p[i] = save + (float)eps; double lp = lin_eval(L);
-                p[i] = save - (float)eps; double lm = lin_eval(L);
-                p[i] = save;
-                fd = (lp - lm) / (2 * eps);
-                err = fabs(fd - an);
-            }
-            tested++;
-            if (err > 3e-3 + 2e-2 * fabs(fd)) {
-                bad++;
-                if (bad < 6) fprintf(stderr, "  mat %zu param %zu: fd %.6g analytic %.6g\n", k, i, fd, an);
-            }
-            if (err > maxerr) maxerr = err;
-        }
+        printf("gradcheck, material %zu:\n", k);
+        bad += check_all(lin_eval, L, mats[k], g[k], 1e-3, 16, &tested);
     }
-    printf("gradcheck: %d params, %d off, max abs err %.3g\n", tested, bad, maxerr);
-    /* a handful may straddle an lrelu kink or a texel edge */
-    CHECK(bad <= tested / 100);
-    CHECK(tested > 100);
+    printf("gradcheck: %d params, %d off\n", tested, bad);
+    CHECK(bad == 0);
     for (size_t k = 0; k < nm; k++) free(g[k]);
 }
 
@@ -129,12 +427,14 @@ static void test_one(int ofs) {
     float q[48 * 8], c[48 * 14], e[48 * 3], z[48 * 3];
     CHECK_RC(nbtf_material_new(5, 4, ofs, NBTF_TIER_SMALL, 7, &m), NBTF_OK);
     rand_material(m, 1.0f);
-    for (size_t n = 0; n < N; n++) rand_query(q + 8 * n);
-    q[8 * 3 + 4] = -0.3f;           /* one below the horizon: contributes nothing */
-    for (size_t i = 0; i < N * 14; i++) c[i] = rndpm(1);
-    for (size_t i = 0; i < N * 3; i++) { e[i] = rndpm(1); z[i] = rndpm(2); }
     lin_loss L = { 0 };
     CHECK_RC(nbtf_mat_batch_new(64, &L.b), NBTF_OK);
+    const nbtf_material *mm[1] = { m };
+    draw_queries(L.b, mm, NULL, NULL, q, N);
+    q[8 * 3 + 4] = -0.3f;           /* wi below the horizon: contributes nothing */
+    q[8 * 9 + 7] = -0.6f;           /* wo below */
+    for (size_t i = 0; i < N * 14; i++) c[i] = rndpm(1);
+    for (size_t i = 0; i < N * 3; i++) { e[i] = rndpm(1); z[i] = rndpm(2); }
     L.mats[0] = m; L.nmats = 1; L.q = q; L.c = c; L.e = e; L.z = z; L.N = N;
     check_grads(&L, &m, 1);
     nbtf_mat_batch_free(L.b);
@@ -150,11 +450,14 @@ static void test_two(void) {
     CHECK_RC(nbtf_material_new(4, 4, 0, NBTF_TIER_SMALL, 2, &m[1]), NBTF_OK);
     rand_material(m[0], 0.4f);
     rand_material(m[1], 0.4f);
-    for (size_t n = 0; n < N; n++) { rand_query(q + 8 * n); mid[n] = (uint32_t)(rnd() * 2); }
-    for (size_t i = 0; i < N * 14; i++) c[i] = rndpm(1);
-    for (size_t i = 0; i < N * 3; i++) { e[i] = rndpm(1); z[i] = rndpm(2); }
     lin_loss L = { 0 };
     CHECK_RC(nbtf_mat_batch_new(64, &L.b), NBTF_OK);
+    const nbtf_material *mm[2] = { m[0], m[1] };
+    for (size_t n = 0; n < N; n++) mid[n] = (uint32_t)(n % 2);
+    draw_queries(L.b, mm, mid, NULL, q, N);
+    q[8 * 4 + 7] = -0.2f;           /* one below the horizon */
+    for (size_t i = 0; i < N * 14; i++) c[i] = rndpm(1);
+    for (size_t i = 0; i < N * 3; i++) { e[i] = rndpm(1); z[i] = rndpm(2); }
     L.mats[0] = m[0]; L.mats[1] = m[1]; L.nmats = 2; L.mid = mid;
     L.q = q; L.c = c; L.e = e; L.z = z; L.N = N;
     check_grads(&L, m, 2);
@@ -169,8 +472,9 @@ static void test_two(void) {
 }
 
 /* Full chain: L = sum (z' - y)^2 through the small decoder's fused
- * forward/backward, planes and offset only (what stage 1 trains). */
-typedef struct { nbtf_mat_batch *b; const float *y; double loss; } sq_ctx;
+ * forward/backward (analytic side) and the double-precision reference
+ * decoder (finite-difference side, its lrelu sides in the signature). */
+typedef struct { nbtf_mat_batch *b; const float *y; } sq_ctx;
 
 static void sq_grad(void *user, size_t n0, size_t nb, const float *z, float *dz) {
     sq_ctx *s = user;
@@ -183,16 +487,49 @@ static void sq_grad(void *user, size_t n0, size_t nb, const float *z, float *dz)
     }
 }
 
-static double sq_loss(nbtf_mat_batch *b, const nbtf_decoder *dec, nbtf_material *m,
-                      const float *q, const float *y, size_t N) {
-    const nbtf_material *mm[1] = { m };
-    float z[3 * 64], zp[3 * 64];
-    nbtf_mat_batch_fwd(b, mm, 1, NULL, q, N);
-    nbtf_decoder_forward(dec, nbtf_mat_batch_inp(b), z, N);
-    nbtf_mat_batch_adapt(b, 0, N, z, zp);
-    double s = 0;
-    for (size_t i = 0; i < 3 * N; i++) s += ((double)zp[i] - y[i]) * ((double)zp[i] - y[i]);
-    return s;
+typedef struct {
+    nbtf_mat_batch *b;
+    const nbtf_material *m;
+    const double *P;            /* decoder params in double */
+    const float *q, *y;
+    size_t N;
+} chain_ctx;
+
+static size_t chain_eval(void *ctx, loss_val *v) {
+    chain_ctx *c = ctx;
+    int W = nbtf_material_width(c->m), H = nbtf_material_height(c->m);
+    memset(v, 0, sizeof *v);
+    if (nbtf_mat_batch_fwd(c->b, &c->m, 1, NULL, c->q, c->N) != NBTF_OK) {
+        v->l[0] = NAN;
+        return c->N;
+    }
+    const float *inp = nbtf_mat_batch_inp(c->b), *uvp = nbtf_mat_batch_uvp(c->b);
+    for (size_t n = 0; n < c->N; n++) {
+        double x[14], z[3], s = 0, a = 0;
+        float basis[4 * 3] = { 0, 0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 1 }, col[4 * 3];
+        uint8_t *sg = v->sig + n * SIGQ;
+        for (int k = 0; k < 14; k++) x[k] = inp[n * 14 + k];
+        dr_fwd1_mask(NBTF_TIER_SMALL, c->P, x, z, sg + 66);    /* 3H + 2B = 256 bytes */
+        {
+            double r[14], A[12];
+            int bel;
+            ref_lookup(c->m, c->q + 8 * n, r, A, &bel, sg + 2);
+        }
+        sg[0] = (uint8_t)floor(uvp[2 * n] * W - 0.5);
+        sg[1] = (uint8_t)floor(uvp[2 * n + 1] * H - 0.5);
+        /* the adapter at u': B = adapt(0), column j of A = adapt(e_j) - B */
+        for (int j = 0; j < 4; j++) nbtf_mat_batch_adapt(c->b, n, 1, basis + 3 * j, col + 3 * j);
+        for (int k = 0; k < 3; k++) {
+            double zp = col[k];
+            for (int j = 0; j < 3; j++) zp += ((double)col[3 * (j + 1) + k] - col[k]) * z[j];
+            double r = zp - c->y[3 * n + k];
+            s += r * r;
+            a += fabs(r) * (fabs(zp) + 1);
+        }
+        v->l[n] = s;
+        v->scale[n] = a;
+    }
+    return c->N;
 }
 
 static void test_chain(void) {
@@ -205,40 +542,24 @@ static void test_chain(void) {
     CHECK_RC(nbtf_material_new(4, 4, 1, NBTF_TIER_SMALL, 5, &m), NBTF_OK);
     CHECK_RC(nbtf_mat_batch_new(64, &b), NBTF_OK);
     rand_material(m, 0.4f);
-    for (size_t n = 0; n < N; n++) rand_query(q + 8 * n);
-    for (size_t i = 0; i < 3 * N; i++) y[i] = (float)rnd();
     const nbtf_material *mm[1] = { m };
+    double *P = dr_params(dec);
+    draw_queries(b, mm, NULL, P, q, N);
+    for (size_t i = 0; i < 3 * N; i++) y[i] = (float)rnd();
     nbtf_material_layout l;
     nbtf_material_layout_get(m, &l);
     float *g = calloc(l.n, sizeof(float));
-    sq_ctx s = { b, y, 0 };
+    sq_ctx s = { b, y };
     CHECK_RC(nbtf_mat_batch_fwd(b, mm, 1, NULL, q, N), NBTF_OK);
     CHECK_RC(nbtf_decoder_fwd_bwd(dec, nbtf_mat_batch_inp(b), N, sq_grad, &s, dinp, NULL), NBTF_OK);
-    CHECK_RC(nbtf_mat_batch_bwd(b, &g, dinp, NBTF_GRAD_PLANES), NBTF_OK);
-    float *p = nbtf_material_params(m);
-    int bad = 0, tested = 0;
-    for (size_t i = 0; i < l.n_planes; i++) {
-        if (rnd() > 0.15) continue;
-        float save = p[i];
-        double fd = 0, err = 1e30;
-        static const double epss[3] = { 1e-2, 3e-3, 1e-3 };
-        for (int j = 0; j < 3 && err > 5e-3 + 3e-2 * fabs(fd); j++) {
-            double eps = epss[j];
-            p[i] = save + (float)eps; double lp = sq_loss(b, dec, m, q, y, N);
-            p[i] = save - (float)eps; double lm = sq_loss(b, dec, m, q, y, N);
-            p[i] = save;
-            fd = (lp - lm) / (2 * eps);
-            err = fabs(fd - g[i]);
-        }
-        tested++;
-        if (err > 5e-3 + 3e-2 * fabs(fd)) {
-            bad++;
-            if (bad < 6) fprintf(stderr, "  chain param %zu: fd %.6g analytic %.6g\n", i, fd, g[i]);
-        }
-    }
+    CHECK_RC(nbtf_mat_batch_bwd(b, &g, dinp, NBTF_GRAD_PLANES | NBTF_GRAD_ADAPTER), NBTF_OK);
+    chain_ctx c = { b, m, P, q, y, N };
+    int tested = 0;
+    printf("chain gradcheck:\n");
+    int bad = check_all(chain_eval, &c, m, g, 1e-3, 64, &tested);
     printf("chain gradcheck: %d params, %d off\n", tested, bad);
-    CHECK(tested > 30);
-    CHECK(bad <= tested / 50 + 1);
+    CHECK(bad == 0);
+    free(P);
     free(g);
     nbtf_mat_batch_free(b);
     nbtf_material_free(m);
