@@ -6,9 +6,9 @@
  * (429 + Retry-After: bounded retries, then BUSY), bad ids, and a server
  * without jobs (501 -> UNSUPPORTED, checked in test_client.c).
  *
- * Whether a fit itself succeeds is the server's business (its own tests);
- * here a failed fit must come back from nbtfc_job_watch as the job's own
- * error code with its message, and the test says so. */
+ * The small fit must succeed; a fit that must fail (every sample below the
+ * horizon) must come back from nbtfc_job_watch as the job's own error code
+ * with its message. */
 #include <math.h>
 #include "harness.h"
 #include "nbtf.h"
@@ -19,8 +19,9 @@
 
 static nbd D;
 
-/* texels x texels, spt samples each, a constant grey Lambertian-ish BTF */
-static int write_set(const char *path, int texels, int spt) {
+/* texels x texels, spt samples each, a constant grey Lambertian-ish BTF;
+ * below: every wo under the horizon (a set no fit can use) */
+static int write_set_dir(const char *path, int texels, int spt, int below) {
     nbtf_nbs_writer *w = NULL;
     int rc = nbtf_nbs_create(path, (uint32_t)texels, (uint32_t)texels, &w);
     if (rc != NBTF_OK) return rc;
@@ -33,12 +34,24 @@ static int write_set(const char *path, int texels, int spt) {
             double ti = acos(sqrt(a[0])), pi = 2 * M_PI * a[1], to = acos(sqrt(a[2])), po = 2 * M_PI * a[3];
             rec[0] = (t % texels + 0.5f) / texels; rec[1] = (t / texels + 0.5f) / texels;
             rec[2] = (float)(sin(ti) * cos(pi)); rec[3] = (float)(sin(ti) * sin(pi)); rec[4] = (float)cos(ti);
-            rec[5] = (float)(sin(to) * cos(po)); rec[6] = (float)(sin(to) * sin(po)); rec[7] = (float)cos(to);
+            rec[5] = (float)(sin(to) * cos(po)); rec[6] = (float)(sin(to) * sin(po));
+            rec[7] = (float)(below ? -cos(to) - 0.01 : cos(to));
             rec[8] = 0.2f; rec[9] = 0.15f; rec[10] = 0.1f;
             rc = nbtf_nbs_write(w, rec, 1);
         }
     if (rc != NBTF_OK) { nbtf_nbs_abort(w); return rc; }
     return nbtf_nbs_finish(w);
+}
+static int write_set(const char *path, int texels, int spt) { return write_set_dir(path, texels, spt, 0); }
+
+/* polls the job until it leaves the queue (observable state, no sleep-and-hope) */
+static int wait_running(nbtfc_conn *c, const char *id, nbtfc_job *j) {
+    for (int t = 0; t < 4000; t++) {
+        if (nbtfc_job_get(c, id, j) != NBTFC_OK) return 0;
+        if (j->state != NBTFC_JOB_QUEUED) return j->state == NBTFC_JOB_RUNNING;
+        nbd_sleep_ms(5);
+    }
+    return 0;
 }
 
 typedef struct { int calls, monotone; double last; } watch_ctx;
@@ -51,7 +64,7 @@ static int on_watch(void *user, const nbtfc_job *j) {
 }
 
 int main(void) {
-    char small[300], big[300], junk[300], tokf[300];
+    char small[300], big[300], junk[300], tokf[300], under[300];
     nbtfc_conn *c = NULL;
     nbtfc_job j, *list = NULL;
     size_t n = 0;
@@ -63,6 +76,8 @@ int main(void) {
     snprintf(big, sizeof big, "%s/big.nbs", D.dir);
     snprintf(junk, sizeof junk, "%s/junk.nbs", D.dir);
     snprintf(tokf, sizeof tokf, "%s/none", D.dir);
+    snprintf(under, sizeof under, "%s/under.nbs", D.dir);
+    CHECK_RC(write_set_dir(under, 4, 8, 1), NBTF_OK);
     CHECK_RC(write_set(small, 8, 32), NBTF_OK);
     CHECK_RC(write_set(big, 32, 64), NBTF_OK);
     FILE *f = fopen(junk, "wb");
@@ -75,10 +90,6 @@ int main(void) {
     CHECK_RC(nbtfc_connect(D.base, NULL, &o, &c), NBTFC_OK);
     if (!c) goto done;
     rc = nbtfc_job_submit_file(c, "fit1", small, "epochs=1&epochs_adapter=1&decoder=small", &j);
-    if (rc == NBTFC_UNSUPPORTED) {
-        fprintf(stderr, "SKIP: this nbtfd has no jobs yet (%s)\n", nbtfc_errdetail());
-        goto done;
-    }
     CHECK_RC(rc, NBTFC_OK);
     CHECK(nbtfc_last_http() == 202);
     CHECK(j.id[0] && !strcmp(j.material, "fit1") && !strcmp(j.kind, "compress"));
@@ -90,26 +101,31 @@ int main(void) {
     watch_ctx w = { 0, 1, 0 };
     rc = nbtfc_job_watch(c, id1, 0.05, on_watch, &w, &j);
     CHECK(j.done && w.calls >= 1 && w.monotone);
-    if (j.state == NBTFC_JOB_SUCCEEDED) {
-        CHECK_RC(rc, NBTFC_OK);
-        nbtfc_material_info mi;
-        CHECK_RC(nbtfc_material_info_get(c, "fit1", &mi), NBTFC_OK);
-        CHECK(mi.width == 8 && mi.height == 8);
-    } else {
-        /* the client's part: the job's own code and message */
-        CHECK(j.state == NBTFC_JOB_FAILED && j.error_code != 0);
-        CHECK(rc == j.error_code);
-        CHECK(strstr(nbtfc_errdetail(), j.error_detail) != NULL);
-        fprintf(stderr, "NOTE: the fit failed on the server: %s: %s\n", nbtfc_errname(j.error_code), j.error_detail);
-    }
+    CHECK(j.state == NBTFC_JOB_SUCCEEDED);
+    CHECK_RC(rc, NBTFC_OK);
+    nbtfc_material_info mi;
+    CHECK_RC(nbtfc_material_info_get(c, "fit1", &mi), NBTFC_OK);
+    CHECK(mi.width == 8 && mi.height == 8);
+    /* a fit that fails on the server: the job's own code and message */
+    CHECK_RC(nbtfc_job_submit_file(c, "under", under, "epochs=1&epochs_adapter=1&decoder=small", &j), NBTFC_OK);
+    char id0[80];
+    snprintf(id0, sizeof id0, "%s", j.id);
+    rc = nbtfc_job_watch(c, id0, 0.05, NULL, NULL, &j);
+    CHECK(j.done && j.state == NBTFC_JOB_FAILED);
+    CHECK(j.error_code == NBTFC_INVALID && rc == NBTFC_INVALID);
+    CHECK(strstr(j.error_detail, "below") != NULL);
+    CHECK(strstr(nbtfc_errdetail(), j.error_detail) != NULL);
+    fprintf(stderr, "failing fit: %s: %s\n", nbtfc_errname(j.error_code), j.error_detail);
+    CHECK_RC(nbtfc_material_info_get(c, "under", &mi), NBTFC_NOTFOUND);
+    CHECK_RC(nbtfc_job_delete(c, id0), NBTFC_OK);
     CHECK_RC(nbtfc_job_list(c, NULL, &list, &n), NBTFC_OK);
     int found = 0;
     for (size_t i = 0; i < n; i++) found |= !strcmp(list[i].id, id1);
     CHECK(found);
     nbtfc_free(list);
-    CHECK_RC(nbtfc_job_list(c, nbtfc_job_state_name(j.state), &list, &n), NBTFC_OK);
-    CHECK(n >= 1);
-    for (size_t i = 0; i < n; i++) CHECK(list[i].state == j.state);
+    CHECK_RC(nbtfc_job_list(c, "succeeded", &list, &n), NBTFC_OK);
+    CHECK(n == 1);
+    for (size_t i = 0; i < n; i++) CHECK(list[i].state == NBTFC_JOB_SUCCEEDED);
     nbtfc_free(list);
     CHECK_RC(nbtfc_job_list(c, "running", &list, &n), NBTFC_OK);
     nbtfc_free(list);
@@ -117,14 +133,13 @@ int main(void) {
     CHECK_RC(nbtfc_job_submit_file(c, "fit2", big, "epochs=200&decoder=small", &j), NBTFC_OK);
     char id2[80];
     snprintf(id2, sizeof id2, "%s", j.id);
-    nbd_sleep_ms(100);
-    CHECK_RC(nbtfc_job_delete(c, id2), NBTFC_CONFLICT);       /* not finished */
+    CHECK(wait_running(c, id2, &j));
+    CHECK_RC(nbtfc_job_delete(c, id2), NBTFC_CONFLICT);       /* running: not finished */
     CHECK_RC(nbtfc_job_cancel(c, id2, &j), NBTFC_OK);
     rc = nbtfc_job_watch(c, id2, 0.05, NULL, NULL, &j);
-    CHECK(j.done);
-    CHECK(j.state == NBTFC_JOB_CANCELLED ? rc == NBTFC_CANCELLED : j.state == NBTFC_JOB_FAILED);
-    rc = nbtfc_job_cancel(c, id2, &j);      /* already finished: a no-op or a conflict */
-    CHECK((rc == NBTFC_OK && j.done) || rc == NBTFC_CONFLICT);
+    CHECK(j.done && j.state == NBTFC_JOB_CANCELLED && rc == NBTFC_CANCELLED);
+    rc = nbtfc_job_cancel(c, id2, &j);      /* already cancelled: a no-op */
+    CHECK(rc == NBTFC_OK && j.done && j.state == NBTFC_JOB_CANCELLED);
     /* errors */
     CHECK_RC(nbtfc_job_submit_file(c, "fit3", small, "epochs=banana", &j), NBTFC_INVALID);
     CHECK(strstr(nbtfc_errdetail(), "epochs") != NULL);

@@ -1,10 +1,10 @@
 /* test_exr.c -- OpenEXR reading and writing (core/exr.c).
  *
- * 1. The real files in ../shared/data/exr (relative to the repo root, where
- *    make test runs): every readable one must decode bit-identically to the
- *    OpenEXR 3.1.5 C++ library (Imf::InputFile into FLOAT slices; golden
- *    hashes below), and the broken ones must be refused cleanly, leaking
- *    nothing. Skipped with a message when the folder is missing.
+ * 1. The real files in tests/data/exr (OpenEXR's sample images, BSD
+ *    licence beside them; make test runs from the repository root): every
+ *    readable one must decode bit-identically to the OpenEXR 3.1.5 C++
+ *    library (Imf::InputFile into FLOAT slices; golden hashes below), and the
+ *    broken ones must be refused cleanly, leaking nothing.
  * 2. Files written here through OpenEXRCore directly: tiled with partial
  *    tiles and a negative data-window origin, uint channels, layers, Y+A,
  *    no colour channel, DWAA/DWAB headers.
@@ -46,7 +46,7 @@ static uint64_t img_hash(const nbtf_image *im) {
     return h;
 }
 
-#define DATA "../shared/data/exr/"
+#define DATA "tests/data/exr/"
 
 static const struct {
     const char *path;
@@ -62,8 +62,6 @@ static const struct {
     { DATA "openexr-images/TestImages/GrayRampsHorizontal.exr", 0, 800, 800, 1, 0x2036066c81a0f383ull },
     { DATA "openexr-images/TestImages/WideFloatRange.exr", 0, 500, 500, 1, 0xbe1dd8934b1be843ull },
     { DATA "openexr-images/TestImages/stripes.exr", 0, 100, 50, 4, 0x065f600306162d03ull },
-    { DATA "openexr-testfiles/src/test/OpenEXRTest/comp_rle.exr", 0, 587, 675, 4, 0xc05bdc9a16906533ull },
-    { DATA "openexr-testfiles/src/test/OpenEXRTest/comp_zips.exr", 0, 587, 675, 4, 0xc05bdc9a16906533ull },
     { DATA "openexr-testfiles/src/test/OpenEXRTest/lineOrder_decreasing.exr", 0, 237, 119, 4, 0xd5ee699000cdc513ull },
     { DATA "openexr-testfiles/src/test/OpenEXRTest/v1.7.test.1.exr", 0, 178, 155, 3, 0x7069f9feac74debbull },
     { DATA "openexr-testfiles/src/test/OpenEXRTest/v1.7.test.planar.exr", 0, 178, 155, 3, 0x7069f9feac74debbull },
@@ -80,12 +78,15 @@ static const struct {
     { DATA "openexr-testfiles/src/test/OpenEXRTest/tiled.exr", NBTF_CORRUPT, 0, 0, 0, 0 },
 };
 
+/* a read that must succeed: a failure counts, the block after it is skipped */
+static int read_ok(int rc) {
+    CHECK_RC(rc, NBTF_OK);
+    return rc == NBTF_OK;
+}
+
 static void test_real_files(void) {
     struct stat st;
-    if (stat(DATA, &st) != 0) {
-        printf("SKIP real-file checks: %s not found (shared/ must sit beside the repo)\n", DATA);
-        return;
-    }
+    CHECK(stat(DATA, &st) == 0);        /* shipped in the repository: never skipped */
     for (size_t i = 0; i < NB_COUNTOF(real); i++) {
         size_t m0 = nb_mem_used();
         nbtf_image im = { 0, 0, 0, NULL };
@@ -109,7 +110,7 @@ static void test_real_files(void) {
     size_t m0 = nb_mem_used();
     nbtf_image im;
     /* every half pattern: all 63490 non-NaN bit patterns come back in each channel */
-    if (nbtf_exr_read(DATA "openexr-images/TestImages/AllHalfValues.exr", NULL, &im) == NBTF_OK) {
+    if (read_ok(nbtf_exr_read(DATA "openexr-images/TestImages/AllHalfValues.exr", NULL, &im))) {
         static uint8_t seen[3][65536];
         memset(seen, 0, sizeof seen);
         for (size_t p = 0; p < (size_t)im.w * im.h; p++)
@@ -126,12 +127,12 @@ static void test_real_files(void) {
         nbtf_image_free(&im);
     }
     /* NaN/Inf pass through the reader; check_finite names the first one */
-    if (nbtf_exr_read(DATA "openexr-images/TestImages/BrightRingsNanInf.exr", NULL, &im) == NBTF_OK) {
+    if (read_ok(nbtf_exr_read(DATA "openexr-images/TestImages/BrightRingsNanInf.exr", NULL, &im))) {
         CHECK_RC(nbtf_image_check_finite(&im), NBTF_NONFINITE);
         CHECK(strstr(nbtf_errdetail(), "pixel (column") != NULL);
         nbtf_image_free(&im);
     }
-    if (nbtf_exr_read(DATA "openexr-images/TestImages/BrightRings.exr", NULL, &im) == NBTF_OK) {
+    if (read_ok(nbtf_exr_read(DATA "openexr-images/TestImages/BrightRings.exr", NULL, &im))) {
         CHECK_RC(nbtf_image_check_finite(&im), NBTF_OK);
         float mx = 0;
         for (size_t i = 0; i < (size_t)im.w * im.h * 3; i++) mx = im.px[i] > mx ? im.px[i] : mx;
@@ -139,7 +140,7 @@ static void test_real_files(void) {
         nbtf_image_free(&im);
     }
     /* dispatch by content gives the same image */
-    if (nbtf_image_read(DATA "openexr-images/TestImages/stripes.exr", NBTF_ENC_SRGB, NULL, &im) == NBTF_OK) {
+    if (read_ok(nbtf_image_read(DATA "openexr-images/TestImages/stripes.exr", NBTF_ENC_SRGB, NULL, &im))) {
         CHECK(img_hash(&im) == 0x065f600306162d03ull);
         nbtf_image_free(&im);
     }

@@ -127,9 +127,10 @@ static double ref_omlp(const float *w, const double *in, uint8_t *mask) {
 }
 
 /* decoder input (14) and adapter block (12) of query q on material m;
- * omask, if not NULL, gets the offset MLP's lrelu sides (64 bytes) */
+ * omask, if not NULL, gets the offset MLP's lrelu sides (64 bytes), cell
+ * the bilinear cell of u' (2 bytes) */
 static void ref_lookup(const nbtf_material *m, const float *q, double inp[14], double A[12],
-                       int *below, uint8_t *omask) {
+                       int *below, uint8_t *omask, uint8_t *cell) {
     nbtf_material_layout l;
     nbtf_material_layout_get(m, &l);
     const float *p = nbtf_material_params_const(m);
@@ -146,6 +147,10 @@ static void ref_lookup(const nbtf_material *m, const float *q, double inp[14], d
         double iz = 1 / fmax(fabs(wo[2]), NBTF_OFFSET_EPS);
         u -= depth * wo[0] * iz / W;
         v -= depth * wo[1] * iz / H;
+    }
+    if (cell) {
+        cell[0] = (uint8_t)floor((u - floor(u)) * W - 0.5);
+        cell[1] = (uint8_t)floor((v - floor(v)) * H - 0.5);
     }
     ref_wrap(p + l.uplane, W, H, NBTF_PLANE_F, u, v, inp);
     ref_clamp(p + l.hplane, NBTF_HPLANE_RES, h[0], h[1], inp + NBTF_PLANE_F);
@@ -182,12 +187,12 @@ static double deriv3(double l0, double a, double la, double b, double lb) {
 static loss_val lv0, lvs[4];
 
 /* Checks d loss / d *p against an: |fd - an| <= rtol |fd| + the rounding of
- * the float lookups, ulps * 2^-24 * scale / step per query. Returns 1 when
+ * the reference's double arithmetic, ulps * 2^-53 * scale / step per query. Returns 1 when
  * it agrees; *fd_out gets the difference (NAN: some query has a kink within
  * the smallest step on both sides). */
-static int fd_agrees(loss_fn f, void *ctx, float *p, double an, double rtol, double ulps,
-                     double *fd_out) {
-    static const double epss[] = { 1e-2, 3e-3, 1e-3, 3e-4, 1e-4 };
+static int fd_agrees(loss_fn f, void *ctx, float *p, double an, double rtol, double atol,
+                     double ulps, double *fd_out) {
+    static const double epss[] = { 1e-4, 1e-5, 1e-6 };
     static const int mult[4] = { 1, -1, 2, -2 };
     static const int pairs[3][2] = { { 0, 1 }, { 0, 2 }, { 1, 3 } };   /* central, fwd, bwd */
     float save = *p;
@@ -212,22 +217,16 @@ static int fd_agrees(loss_fn f, void *ctx, float *p, double an, double rtol, dou
                 fd += deriv3(lv0.l[n], off[pairs[k][0]], va->l[n], off[pairs[k][1]], vb->l[n]);
                 /* a term the step does not touch is bitwise the same */
                 if (va->l[n] != lv0.l[n] || vb->l[n] != lv0.l[n])
-                    noise += ulps * 6e-8 * lv0.scale[n] / epss[j];
+                    noise += ulps * 1.1e-16 * lv0.scale[n] / epss[j];
                 done[n] = 1;
                 left--;
                 break;
             }
         }
     }
-    if (left) {
-        if (getenv("FD_DEBUG"))
-            for (size_t n = 0; n < N; n++) if (!done[n])
-                for (int k = 0; k < SIGQ; k++)
-                    if (lv0.sig[n * SIGQ + k] != lvs[0].sig[n * SIGQ + k] || lv0.sig[n * SIGQ + k] != lvs[1].sig[n * SIGQ + k])
-                        fprintf(stderr, "query %zu byte %d: %d %d %d\n", n, k, lv0.sig[n*SIGQ+k], lvs[0].sig[n*SIGQ+k], lvs[1].sig[n*SIGQ+k]);
-        *fd_out = NAN; return 0; }
+    if (left) { *fd_out = NAN; return 0; }
     *fd_out = fd;
-    return fabs(fd - an) <= rtol * fabs(fd) + noise;
+    return fabs(fd - an) <= rtol * fabs(fd) + atol + noise;
 }
 
 /* Every parameter of material m against the FD of f; returns how many
@@ -245,12 +244,14 @@ static int check_all(loss_fn f, void *ctx, nbtf_material *m, const float *g, dou
     for (int k = 0; k < 5; k++) {
         int shown = 0, nz = 0, off = 0;
         double maxabs = 0, maxg = 0;
+        for (size_t i = blk[k].at; i < blk[k].at + blk[k].n; i++) maxg = fmax(maxg, fabs(g[i]));
         for (size_t i = blk[k].at; i < blk[k].at + blk[k].n; i++) {
             double fd;
-            int ok = fd_agrees(f, ctx, p + i, g[i], rtol, ulps, &fd);
+            /* the analytic side is float: sums of terms up to the block's
+             * largest gradient carry ~1e-7 of it each */
+            int ok = fd_agrees(f, ctx, p + i, g[i], rtol, 1e-5 * maxg, ulps, &fd);
             (*tested)++;
             nz += g[i] != 0;
-            maxg = fmax(maxg, fabs(g[i]));
             if (isfinite(fd)) maxabs = fmax(maxabs, fabs(fd - g[i]));
             if (!ok) {
                 off++;
@@ -279,29 +280,41 @@ typedef struct {
     size_t N;
 } lin_loss;
 
+/* per query, from the double reference (the finite-difference side) */
 static size_t lin_eval(void *ctx, loss_val *v) {
     lin_loss *L = ctx;
-    float zp[3 * 64];
     memset(v, 0, sizeof *v);
-    if (nbtf_mat_batch_fwd(L->b, L->mats, L->nmats, L->mid, L->q, L->N) != NBTF_OK) {
-        v->l[0] = NAN;
-        return L->N;
+    for (size_t n = 0; n < L->N; n++) {
+        double inp[14], A[12], s = 0, a = 0;
+        int below;
+        ref_lookup(L->mats[L->mid ? L->mid[n] : 0], L->q + 8 * n, inp, A, &below,
+                   v->sig + n * SIGQ + 2, v->sig + n * SIGQ);
+        if (below) continue;
+        for (int k = 0; k < 12; k++) {
+            s += L->c[n * 14 + k] * inp[k];
+            a += fabs(L->c[n * 14 + k] * inp[k]);
+        }
+        for (int c = 0; c < 3; c++) {
+            const float *z = L->z + 3 * n;
+            double zp = A[3 * c] * z[0] + A[3 * c + 1] * z[1] + A[3 * c + 2] * z[2] + A[9 + c];
+            s += L->e[n * 3 + c] * zp;
+            a += fabs(L->e[n * 3 + c] * zp);
+        }
+        v->l[n] = s;
+        v->scale[n] = a;
     }
+    return L->N;
+}
+
+/* the library's value of the same loss, in float lookups */
+static double lin_total(lin_loss *L, double *scale) {
+    float zp[3 * 64];
+    double s = 0, a = 0;
+    if (nbtf_mat_batch_fwd(L->b, L->mats, L->nmats, L->mid, L->q, L->N) != NBTF_OK) return NAN;
     const float *inp = nbtf_mat_batch_inp(L->b);
-    const float *uvp = nbtf_mat_batch_uvp(L->b);
     const uint8_t *below = nbtf_mat_batch_below(L->b);
     nbtf_mat_batch_adapt(L->b, 0, L->N, L->z, zp);
     for (size_t n = 0; n < L->N; n++) {
-        const nbtf_material *m = L->mats[L->mid ? L->mid[n] : 0];
-        double s = 0, a = 0;
-        /* the cell of u' (it moves with the offset parameters) */
-        v->sig[n * SIGQ] = (uint8_t)floor(uvp[2 * n] * nbtf_material_width(m) - 0.5);
-        v->sig[n * SIGQ + 1] = (uint8_t)floor(uvp[2 * n + 1] * nbtf_material_height(m) - 0.5);
-        if (nbtf_material_has_offset(m)) {
-            double r[14], A[12];
-            int bel;
-            ref_lookup(m, L->q + 8 * n, r, A, &bel, v->sig + n * SIGQ + 2);
-        }
         if (below[n]) continue;
         for (int k = 0; k < 12; k++) {
             s += (double)L->c[n * 14 + k] * inp[n * 14 + k];
@@ -311,17 +324,7 @@ static size_t lin_eval(void *ctx, loss_val *v) {
             s += (double)L->e[n * 3 + k] * zp[n * 3 + k];
             a += fabs((double)L->e[n * 3 + k] * zp[n * 3 + k]);
         }
-        v->l[n] = s;
-        v->scale[n] = a;
     }
-    return L->N;
-}
-
-static double lin_total(lin_loss *L, double *scale) {
-    static loss_val v;
-    size_t N = lin_eval(L, &v);
-    double s = 0, a = 0;
-    for (size_t n = 0; n < N; n++) { s += v.l[n]; a += v.scale[n]; }
     if (scale) *scale = a;
     return s;
 }
@@ -332,7 +335,7 @@ static double lin_ref(const lin_loss *L) {
     for (size_t n = 0; n < L->N; n++) {
         double inp[14], A[12];
         int below;
-        ref_lookup(L->mats[L->mid ? L->mid[n] : 0], L->q + 8 * n, inp, A, &below, NULL);
+        ref_lookup(L->mats[L->mid ? L->mid[n] : 0], L->q + 8 * n, inp, A, &below, NULL, NULL);
         if (below) continue;
         for (int k = 0; k < 12; k++) s += L->c[n * 14 + k] * inp[k];
         for (int c = 0; c < 3; c++)
@@ -386,7 +389,7 @@ static void check_lookups(lin_loss *L) {
     for (size_t n = 0; n < L->N; n++) {
         double r[14], A[12];
         int bel;
-        ref_lookup(L->mats[L->mid ? L->mid[n] : 0], L->q + 8 * n, r, A, &bel, NULL);
+        ref_lookup(L->mats[L->mid ? L->mid[n] : 0], L->q + 8 * n, r, A, &bel, NULL, NULL);
         CHECK(bel == below[n]);
         nbelow += bel;
         for (int k = 0; k < 14; k++) maxd = fmax(maxd, fabs(r[k] - inp[n * 14 + k]));
@@ -414,7 +417,7 @@ static void check_grads(lin_loss *L, nbtf_material **mats, size_t nm) {
     int bad = 0, tested = 0;
     for (size_t k = 0; k < nm; k++) {
         printf("gradcheck, material %zu:\n", k);
-        bad += check_all(lin_eval, L, mats[k], g[k], 1e-3, 16, &tested);
+        bad += check_all(lin_eval, L, mats[k], g[k], 1e-4, 16, &tested);
     }
     printf("gradcheck: %d params, %d off\n", tested, bad);
     CHECK(bad == 0);
@@ -497,31 +500,15 @@ typedef struct {
 
 static size_t chain_eval(void *ctx, loss_val *v) {
     chain_ctx *c = ctx;
-    int W = nbtf_material_width(c->m), H = nbtf_material_height(c->m);
     memset(v, 0, sizeof *v);
-    if (nbtf_mat_batch_fwd(c->b, &c->m, 1, NULL, c->q, c->N) != NBTF_OK) {
-        v->l[0] = NAN;
-        return c->N;
-    }
-    const float *inp = nbtf_mat_batch_inp(c->b), *uvp = nbtf_mat_batch_uvp(c->b);
     for (size_t n = 0; n < c->N; n++) {
-        double x[14], z[3], s = 0, a = 0;
-        float basis[4 * 3] = { 0, 0, 0, 1, 0, 0, 0, 1, 0, 0, 0, 1 }, col[4 * 3];
+        double x[14], A[12], z[3], s = 0, a = 0;
+        int below;
         uint8_t *sg = v->sig + n * SIGQ;
-        for (int k = 0; k < 14; k++) x[k] = inp[n * 14 + k];
+        ref_lookup(c->m, c->q + 8 * n, x, A, &below, sg + 2, sg);
         dr_fwd1_mask(NBTF_TIER_SMALL, c->P, x, z, sg + 66);    /* 3H + 2B = 256 bytes */
-        {
-            double r[14], A[12];
-            int bel;
-            ref_lookup(c->m, c->q + 8 * n, r, A, &bel, sg + 2);
-        }
-        sg[0] = (uint8_t)floor(uvp[2 * n] * W - 0.5);
-        sg[1] = (uint8_t)floor(uvp[2 * n + 1] * H - 0.5);
-        /* the adapter at u': B = adapt(0), column j of A = adapt(e_j) - B */
-        for (int j = 0; j < 4; j++) nbtf_mat_batch_adapt(c->b, n, 1, basis + 3 * j, col + 3 * j);
         for (int k = 0; k < 3; k++) {
-            double zp = col[k];
-            for (int j = 0; j < 3; j++) zp += ((double)col[3 * (j + 1) + k] - col[k]) * z[j];
+            double zp = A[3 * k] * z[0] + A[3 * k + 1] * z[1] + A[3 * k + 2] * z[2] + A[9 + k];
             double r = zp - c->y[3 * n + k];
             s += r * r;
             a += fabs(r) * (fabs(zp) + 1);
@@ -556,7 +543,7 @@ static void test_chain(void) {
     chain_ctx c = { b, m, P, q, y, N };
     int tested = 0;
     printf("chain gradcheck:\n");
-    int bad = check_all(chain_eval, &c, m, g, 1e-3, 64, &tested);
+    int bad = check_all(chain_eval, &c, m, g, 1e-4, 16, &tested);
     printf("chain gradcheck: %d params, %d off\n", tested, bad);
     CHECK(bad == 0);
     free(P);
