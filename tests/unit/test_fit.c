@@ -170,6 +170,15 @@ static int cancel_cb(void *user, const nbtf_fit_progress *p) {
     return p->stage == 1 && (int)p->step >= cancel_at;
 }
 
+/* what a run did in stage 1: steps taken, the first step and epoch seen */
+typedef struct { int calls; uint64_t first_step; int first_epoch; } stage1_log;
+static int log_cb(void *user, const nbtf_fit_progress *p) {
+    stage1_log *l = user;
+    if (p->stage != 1) return 0;
+    if (l->calls++ == 0) { l->first_step = p->step; l->first_epoch = p->epoch; }
+    return 0;
+}
+
 static void test_resume(nbtf_decoder *dec) {
     nbtf_material *t = make_teacher(8, 8, dec), *a = NULL, *b = NULL;
     size_t n;
@@ -180,8 +189,12 @@ static void test_resume(nbtf_decoder *dec) {
     snprintf(ck, sizeof ck, "/tmp/test_fit_%d.ck", (int)getpid());
     nbtf_fit_opts o = nbtf_fit_defaults();
     o.epochs = 4; o.batch = 256; o.offset = NBTF_OFFSET_ON; o.epochs_adapter = 2;
+    stage1_log full = { 0, 0, 0 }, resumed = { 0, 0, 0 };
+    o.progress = log_cb;
+    o.progress_user = &full;
     nbtf_sample_src_mem(&src, &st, 8, 8, rec, n);
     CHECK_RC(nbtf_fit(dec, &src, &o, &a, NULL), NBTF_OK);
+    o.progress_user = NULL;
     /* stop after the second epoch's checkpoint, then resume */
     size_t per_epoch = (n - n / 50 + 255) / 256;   /* ~2% held out */
     cancel_at = (int)(2 * per_epoch + 1);
@@ -190,10 +203,19 @@ static void test_resume(nbtf_decoder *dec) {
     nbtf_sample_src_mem(&src, &st, 8, 8, rec, n);
     CHECK_RC(nbtf_fit(dec, &src, &o, &b, NULL), NBTF_CANCELLED);
     CHECK(b == NULL);
-    o.progress = NULL;
+    o.progress = log_cb;
+    o.progress_user = &resumed;
     o.resume = ck;
     nbtf_sample_src_mem(&src, &st, 8, 8, rec, n);
     CHECK_RC(nbtf_fit(dec, &src, &o, &b, NULL), NBTF_OK);
+    o.progress = NULL;
+    o.progress_user = NULL;
+    /* the resumed run did only epochs 3 and 4: it continued, not restarted */
+    printf("resume: uninterrupted %d stage-1 steps, resumed %d (from step %llu, epoch %d), %zu per epoch\n",
+           full.calls, resumed.calls, (unsigned long long)resumed.first_step, resumed.first_epoch, per_epoch);
+    CHECK(full.calls == (int)(4 * per_epoch) && full.first_step == 1 && full.first_epoch == 0);
+    CHECK(resumed.calls == (int)(2 * per_epoch));
+    CHECK(resumed.first_step == 2 * per_epoch + 1 && resumed.first_epoch == 2);
     if (a && b) {
         nbtf_material_layout l;
         nbtf_material_layout_get(a, &l);
