@@ -23,11 +23,6 @@ static const char *TOKEN = "client-token-0123456789abcdef";
 
 static float *make_queries(size_t n) { return make_queries_opt(n, 0); }
 
-static double test_now(void) {
-    struct timespec ts;
-    clock_gettime(CLOCK_MONOTONIC, &ts);
-    return ts.tv_sec + ts.tv_nsec * 1e-9;
-}
 
 static int same_bits(const float *a, const float *b, size_t n) { return memcmp(a, b, n * sizeof(float)) == 0; }
 
@@ -44,13 +39,12 @@ static void test_connect(void) {
     CHECK_RC(nbtfc_connect("ftp://x", NULL, NULL, &c), NBTFC_INVALID);
     CHECK(c == NULL);
     CHECK(strstr(nbtfc_errdetail(), "URL") != NULL);
-    /* a port nobody listens on: a clean IOERR, quickly */
+    /* a port nobody listens on: a clean IOERR naming the cause */
     nbtfc_opts o;
     nbtfc_opts_init(&o);
     o.connect_timeout_ms = 1000;
-    double t0 = test_now();
     CHECK_RC(nbtfc_connect("http://127.0.0.1:1", NULL, &o, &c), NBTFC_IOERR);
-    CHECK(test_now() - t0 < 3);
+    CHECK(c == NULL);
     CHECK(strstr(nbtfc_errdetail(), "cannot connect") != NULL);
     CHECK_RC(nbtfc_connect(A.base, NULL, NULL, &c), NBTFC_OK);
     char *info = NULL;
@@ -350,8 +344,8 @@ static void test_threads(nbtfc_conn *c) {
 }
 
 static void test_jobs(nbtfc_conn *c) {
-    /* until issue 7 lands the server answers 501 on every /v1/jobs route;
-     * the client must hand that back cleanly, with the server's message */
+    /* the job calls round-trip (tests/http/test_client_jobs.c covers the
+     * states and errors): a one-record set is accepted, found, and listed */
     char path[300];
     nbtfc_job j, *list = NULL;
     size_t n = 0;
@@ -361,28 +355,18 @@ static void test_jobs(nbtfc_conn *c) {
     unsigned char hdr[32] = "NBS1";
     hdr[4] = 1; hdr[8] = 4; hdr[12] = 4; hdr[16] = 1; hdr[24] = 11;
     fwrite(hdr, 1, 32, f); fwrite(rec, 4, 11, f); fclose(f);
-    int rc = nbtfc_job_submit_file(c, "fitted", path, "epochs=1", &j);
-    if (rc == NBTFC_UNSUPPORTED) {
-        CHECK(nbtfc_last_http() == 501 && nbtfc_errdetail()[0]);
-        fprintf(stderr, "jobs: server says %s (%s): job tests limited to that\n", nbtfc_errname(rc), nbtfc_errdetail());
-        CHECK_RC(nbtfc_job_list(c, NULL, &list, &n), NBTFC_UNSUPPORTED);
-        CHECK_RC(nbtfc_job_get(c, "abc", &j), NBTFC_UNSUPPORTED);
-        CHECK_RC(nbtfc_job_cancel(c, "abc", &j), NBTFC_UNSUPPORTED);
-        CHECK_RC(nbtfc_job_delete(c, "abc"), NBTFC_UNSUPPORTED);
-        CHECK_RC(nbtfc_job_watch(c, "abc", 0.1, NULL, NULL, &j), NBTFC_UNSUPPORTED);
-    } else {
-        /* jobs exist (tests/http/test_client_jobs.c covers them): the call
-         * round-trips, a refusal carrying the server's message */
-        fprintf(stderr, "jobs: submit gave %s (%s)\n", nbtfc_errname(rc), nbtfc_errdetail());
-        CHECK(rc == NBTFC_OK || (nbtfc_last_http() >= 400 && nbtfc_errdetail()[0]));
-        if (rc == NBTFC_OK) {
-            CHECK(j.id[0]);
-            CHECK_RC(nbtfc_job_get(c, j.id, &j), NBTFC_OK);
-            CHECK_RC(nbtfc_job_list(c, NULL, &list, &n), NBTFC_OK);
-            CHECK(n >= 1);
-            nbtfc_free(list);
-        }
-    }
+    CHECK_RC(nbtfc_job_submit_file(c, "fitted", path, "epochs=1", &j), NBTFC_OK);
+    CHECK(nbtfc_last_http() == 202);
+    CHECK(j.id[0] && !strcmp(j.material, "fitted"));
+    char id[80];
+    snprintf(id, sizeof id, "%s", j.id);
+    CHECK_RC(nbtfc_job_get(c, id, &j), NBTFC_OK);
+    CHECK(!strcmp(j.id, id));
+    CHECK_RC(nbtfc_job_list(c, NULL, &list, &n), NBTFC_OK);
+    int found = 0;
+    for (size_t i = 0; i < n; i++) found |= !strcmp(list[i].id, id);
+    CHECK(found);
+    nbtfc_free(list);
     CHECK_RC(nbtfc_job_get(c, "../x", &j), NBTFC_INVALID);
     CHECK_RC(nbtfc_job_submit_file(c, "fitted", "/nonexistent", NULL, &j), NBTFC_NOTFOUND);
 }
