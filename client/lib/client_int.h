@@ -92,6 +92,8 @@ typedef struct {
 /* Runs x on c (taking c's lock). Returns NBTFC_OK for a 2xx reply, else the
  * server's code (or ours) with x->detail set. Retries 503/429 per opts. */
 int  nc_xfer_run(nbtfc_conn *c, nc_xfer *x);
+/* the wait between 429/503 retries (http.c); tests swap it for a recorder */
+extern void (*nc_retry_sleep_ms)(long ms);
 void nc_xfer_init(nc_xfer *x, const char *method, const char *fmt, ...)
     __attribute__((format(printf, 3, 4)));
 void nc_xfer_free(nc_xfer *x);

@@ -238,10 +238,14 @@ nomem:
     return NBTFC_NOMEM;
 }
 
-static void sleep_ms(long ms) {
+static void sleep_ms_real(long ms) {
     struct timespec ts = { ms / 1000, (ms % 1000) * 1000000L };
     while (nanosleep(&ts, &ts) == -1 && errno == EINTR) {}
 }
+/* The wait between retries. Not exported from the shared library
+ * (nbtfc.map); tests linked with the static one replace it to see which
+ * waits the loop chooses without measuring time. */
+void (*nc_retry_sleep_ms)(long ms) = sleep_ms_real;
 
 static void add_timing(nbtfc_conn *c, nc_xfer *x) {
     curl_off_t conn = 0, pre = 0, up = 0, down = 0;
@@ -307,7 +311,7 @@ int nc_xfer_run(nbtfc_conn *c, nc_xfer *x) {
             long ms = x->retry_after_s >= 0 ? x->retry_after_s * 1000 : 1000;
             if (ms > c->opts.retry_wait_max_ms) ms = c->opts.retry_wait_max_ms;
             x->t.retries++;
-            sleep_ms(ms);
+            nc_retry_sleep_ms(ms);
             continue;
         }
         break;

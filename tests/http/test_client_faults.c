@@ -21,11 +21,12 @@
 #pragma GCC diagnostic ignored "-Wunused-function"   /* util.h helpers not used here */
 #include "util.h"
 
-static double now(void) {
-    struct timespec ts;
-    clock_gettime(CLOCK_MONOTONIC, &ts);
-    return ts.tv_sec + ts.tv_nsec * 1e-9;
-}
+/* The client's wait between retries, replaced (client_int.h): the test
+ * sees each wait the retry loop chose, and nothing sleeps. */
+extern void (*nc_retry_sleep_ms)(long ms);
+static long waits[16];
+static int nwaits;
+static void record_wait(long ms) { if (nwaits < 16) waits[nwaits] = ms; nwaits++; }
 
 /* ---- a tiny scripted HTTP/1.1 server ---- */
 enum { F_OK_JSON, F_HANG, F_BUSY, F_CUT };
@@ -34,6 +35,7 @@ static struct {
     _Atomic int stop;
     _Atomic int mode;           /* what requests after /v1/info get */
     _Atomic int busy_left;      /* F_BUSY: 503s before a 200 */
+    _Atomic int retry_after;    /* F_BUSY: the Retry-After it sends, s */
     _Atomic int requests, accepts, saw_expect, saw_no_auth;
     pthread_t th;
 } F;
@@ -99,7 +101,9 @@ static void *fake_main(void *arg) {
             }
             if (F.mode == F_BUSY && F.busy_left > 0) {
                 F.busy_left--;
-                reply(fd, 503, "Retry-After: 30\r\n",
+                char ra[64];
+                snprintf(ra, sizeof ra, "Retry-After: %d\r\n", F.retry_after);
+                reply(fd, 503, ra,
                       "{\"code\":8,\"error\":\"busy\",\"hint\":\"busy, retry later\",\"detail\":\"eval queue full (fake)\"}");
                 continue;
             }
@@ -141,7 +145,7 @@ static void test_fake(void) {
     nbtfc_opts_init(&o);
     o.timeout_ms = 600;
     o.retries = 3;
-    o.retry_wait_max_ms = 150;          /* the fake asks for 30 s: the cap wins */
+    o.retry_wait_max_ms = 1500;
     CHECK_RC(nbtfc_connect(url, "fake-token-0123456789", &o, &c), NBTFC_OK);
     if (!c) return;
     /* many requests, one TCP connection, token on each, never Expect */
@@ -154,17 +158,27 @@ static void test_fake(void) {
     F.mode = F_BUSY; F.busy_left = 0;
     CHECK(F.accepts == 1);
     CHECK(F.saw_expect == 0 && F.saw_no_auth == 0);
-    /* 503 twice, then 200: two retries, each wait capped at 150 ms */
+    nc_retry_sleep_ms = record_wait;
+    /* 503 twice, then 200: two retries, each waiting what Retry-After asks
+     * (1 s, below the 1.5 s cap) */
+    F.retry_after = 1;
     F.busy_left = 2;
-    double t0 = now();
+    nwaits = 0;
     CHECK_RC(nbtfc_material_info_get(c, "x", &mi), NBTFC_OK);
-    double dt = now() - t0;
     nbtfc_last_timing(&t);
     CHECK(t.retries == 2 && t.requests == 3);
-    CHECK(dt >= 0.28 && dt < 2.0);
+    CHECK(nwaits == 2 && waits[0] == 1000 && waits[1] == 1000);
+    /* the server asks for 30 s: the cap wins */
+    F.retry_after = 30;
+    F.busy_left = 1;
+    nwaits = 0;
+    CHECK_RC(nbtfc_material_info_get(c, "x", &mi), NBTFC_OK);
+    CHECK(nwaits == 1 && waits[0] == 1500);
     /* more 503s than retries: BUSY with the server's message */
     F.busy_left = 10;
+    nwaits = 0;
     CHECK_RC(nbtfc_material_info_get(c, "x", &mi), NBTFC_BUSY);
+    CHECK(nwaits == 3);
     CHECK(strstr(nbtfc_errdetail(), "eval queue full (fake)") != NULL);
     CHECK(nbtfc_last_http() == 503);
     nbtfc_last_timing(&t);
@@ -174,19 +188,19 @@ static void test_fake(void) {
     F.mode = F_OK_JSON;
     CHECK(nbtfc_eval(c, "x", q, 40000, rgb, 0) != NBTFC_OK);   /* the fake's JSON is no frame */
     CHECK(F.saw_expect == 0);
-    /* a server that accepts and never answers: TIMEOUT after ~600 ms */
+    /* a server that accepts and never answers (until the test ends): only
+     * the client's own deadline ends the call, with TIMEOUT, not retried */
     F.mode = F_HANG;
-    t0 = now();
+    nwaits = 0;
+    int hang_accepts = F.accepts;
     CHECK_RC(nbtfc_material_info_get(c, "x", &mi), NBTFC_TIMEOUT);
-    dt = now() - t0;
-    CHECK(dt >= 0.5 && dt < 3.0);
-    fprintf(stderr, "timeout after %.3f s: %s\n", dt, nbtfc_errdetail());
+    CHECK(nwaits == 0);
+    fprintf(stderr, "timeout: %s\n", nbtfc_errdetail());
     /* the same on the worker thread */
     nbtfc_req *r = NULL;
-    t0 = now();
     CHECK_RC(nbtfc_eval_start(c, "x", q, 1000, rgb, 0, &r), NBTFC_OK);
     CHECK_RC(nbtfc_req_wait(r, NULL), NBTFC_TIMEOUT);
-    CHECK(now() - t0 < 3.0);
+    CHECK(F.accepts > hang_accepts);     /* the hung connection was dropped, a new one made */
     /* a reply cut off half-way: IOERR, never a partial success */
     F.mode = F_CUT;
     CHECK_RC(nbtfc_eval(c, "x", q, 8334, rgb, 0), NBTFC_IOERR);   /* 16 + 12 * 8334 = 100024 */
@@ -195,6 +209,29 @@ static void test_fake(void) {
     F.mode = F_OK_JSON;
     CHECK_RC(nbtfc_material_info_get(c, "x", &mi), NBTFC_OK);
     nbtfc_close(c);
+}
+
+/* a gauge from the daemon's /metrics, -1 when missing */
+static long long metric(const nbd *d, const char *name) {
+    resp mr = { 0 };
+    long long v = -1;
+    char key[128];
+    snprintf(key, sizeof key, "\n%s ", name);
+    if (http_get(d, "/metrics", &mr) == 200 && mr.body) {
+        const char *g = strstr(mr.body, key);
+        if (g) v = strtoll(g + strlen(key), NULL, 10);
+    }
+    resp_free(&mr);
+    return v;
+}
+
+/* waits until the daemon has closed every connection but the one asking */
+static int wait_idle_closed(const nbd *d) {
+    for (int t = 0; t < 1000; t++) {
+        if (metric(d, "nbtfd_http_connections") == 1) return 1;
+        nbd_sleep_ms(10);
+    }
+    return 0;
 }
 
 /* a real daemon killed in the middle of a big evaluation */
@@ -215,24 +252,25 @@ static void test_kill(void) {
     float *q = calloc(n, 32), *rgb = malloc(n * 12);
     for (size_t i = 0; i < n; i++) { q[8 * i] = (float)(i % 1000) / 1000; q[8 * i + 4] = q[8 * i + 7] = 1; }
     nbtfc_req *r = NULL;
-    /* several requests queued: the kill lands in one of them */
-    double t0 = now();
     CHECK_RC(nbtfc_eval_start(c, "k", q, n, rgb, 0, &r), NBTFC_OK);
-    nbd_sleep_ms(150);
+    /* the kill must land while the request is in flight: wait until the
+     * server holds its body (a gauge it reports), not for a guessed time */
+    int inflight = 0;
+    for (int t = 0; t < 2000 && !(inflight = metric(&d, "nbtfd_body_bytes_in_flight") > 0); t++)
+        nbd_sleep_ms(2);
+    CHECK(inflight);
     kill(d.pid, SIGKILL);
     int st;
     waitpid(d.pid, &st, 0);
     d.pid = 0;
     int rc = nbtfc_req_wait(r, NULL);
-    double dt = now() - t0;
-    fprintf(stderr, "killed mid-request: rc %d (%s) after %.3f s: %s\n", rc, nbtfc_errname(rc), dt, nbtfc_errdetail());
+    fprintf(stderr, "killed mid-request: rc %d (%s): %s\n", rc, nbtfc_errname(rc), nbtfc_errdetail());
     CHECK(rc == NBTFC_IOERR);
-    CHECK(dt < 10);
-    /* the next call: cannot connect, at once */
-    t0 = now();
+    /* it was connected: the failure is the cut, not a refused connect */
+    CHECK(strstr(nbtfc_errdetail(), "connection lost") != NULL && strstr(nbtfc_errdetail(), "cannot connect") == NULL);
+    /* the next call: cannot connect */
     CHECK_RC(nbtfc_eval(c, "k", q, 10, rgb, 0), NBTFC_IOERR);
     CHECK(strstr(nbtfc_errdetail(), "cannot connect") != NULL);
-    CHECK(now() - t0 < 2);
     nbtfc_close(c);
     nbd_cleanup(&d);
     free(q); free(rgb);
@@ -252,14 +290,14 @@ static void test_idle_close(void) {
     if (nbd_start(&d, args) != 0) { CHECK(!"nbtfd starts"); return; }
     CHECK_RC(nbtfc_connect(d.base, NULL, NULL, &c), NBTFC_OK);
     CHECK_RC(nbtfc_material_info_get(c, "demo", &mi), NBTFC_OK);
-    nbd_sleep_ms(2500);
+    CHECK(wait_idle_closed(&d));
     CHECK_RC(nbtfc_material_info_get(c, "demo", &mi), NBTFC_OK);
     nbtfc_last_timing(&t);
     CHECK(t.requests == 1);
     /* and a request with a body after an idle close */
     static float q[8 * 1000], rgb[3 * 1000];
     for (int i = 0; i < 1000; i++) { q[8 * i] = i / 1000.0f; q[8 * i + 4] = q[8 * i + 7] = 1; }
-    nbd_sleep_ms(2500);
+    CHECK(wait_idle_closed(&d));
     CHECK_RC(nbtfc_eval(c, "demo", q, 1000, rgb, 0), NBTFC_OK);
     nbtfc_close(c);
     CHECK(nbd_stop(&d) == 0);
