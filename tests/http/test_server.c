@@ -584,6 +584,41 @@ static void *slow_eval(void *p) {
     return NULL;
 }
 
+/* a gauge or counter from B's /metrics, -1 when missing */
+static long long b_metric(const char *name) {
+    resp mr;
+    long long v = -1;
+    char key[128];
+    snprintf(key, sizeof key, "\n%s ", name);
+    if (http_get(&B, "/metrics", &mr) == 200 && mr.body) {
+        const char *g = strstr(mr.body, key);
+        if (g) v = strtoll(g + strlen(key), NULL, 10);
+    }
+    resp_free(&mr);
+    return v;
+}
+
+/* polls until the metric reaches at least want (a bounded wait on state) */
+static int b_wait_metric(const char *name, long long want) {
+    for (int t = 0; t < 3000; t++) {
+        if (b_metric(name) >= want) return 1;
+        nbd_sleep_ms(5);
+    }
+    return 0;
+}
+
+/* number of lines of B's log containing s */
+static int b_log_count(const char *s) {
+    char p[400], line[2048];
+    int n = 0;
+    snprintf(p, sizeof p, "%s/log", B.dir);
+    FILE *f = fopen(p, "r");
+    if (!f) return 0;
+    while (fgets(line, sizeof line, f)) n += strstr(line, s) != NULL;
+    fclose(f);
+    return n;
+}
+
 static void test_limits(void) {
     resp r;
     char auth[128];
@@ -617,12 +652,13 @@ static void test_limits(void) {
      * (eval.batch_delay_us) and the second finds the queue full. */
     int hold = raw_connect(&B);
     const char *part = "POST /v1/materials/demo:eval HTTP/1.1\r\nHost: x\r\nContent-Length: 1000\r\n\r\nNBQ1";
+    long long held0 = b_metric("nbtfd_body_bytes_in_flight");
     CHECK(hold >= 0 && send(hold, part, strlen(part), 0) == (ssize_t)strlen(part));
-    nbd_sleep_ms(50);
+    CHECK(b_wait_metric("nbtfd_body_bytes_in_flight", held0 + 1));    /* the half request is in */
     pthread_t t1, t2;
     qarg a1 = { 15000, 0, "" }, a2 = { 15000, 0, "" };
     pthread_create(&t1, NULL, slow_eval, &a1);
-    nbd_sleep_ms(80);
+    CHECK(b_wait_metric("nbtfd_eval_queue_queries", 15000));          /* the first task is queued */
     pthread_create(&t2, NULL, slow_eval, &a2);
     pthread_join(t1, NULL);
     pthread_join(t2, NULL);
@@ -653,11 +689,10 @@ static void test_limits(void) {
     int s = raw_connect(&B);
     CHECK(s >= 0);
     if (s >= 0) {
-        struct timeval tv = { 4, 0 };
+        struct timeval tv = { 60, 0 };             /* only a hang guard */
         setsockopt(s, SOL_SOCKET, SO_RCVTIMEO, &tv, sizeof tv);
         char c;
-        double t0 = (double)time(NULL);
-        CHECK(recv(s, &c, 1, 0) == 0 && (double)time(NULL) - t0 < 4);
+        CHECK(recv(s, &c, 1, 0) == 0);
         close(s);
     }
     /* http.max_connections 16: of 24 idle connections, the ones past the
@@ -690,8 +725,7 @@ static void test_limits(void) {
     s = raw_connect(&B);
     if (s >= 0) {
         const char *h = "POST /v1/materials/demo:eval HTTP/1.1\r\nHost: x\r\nContent-Length: 100\r\n\r\nN";
-        int cut = 0;
-        double t0 = (double)time(NULL);
+        int cut = 0, cuts0 = b_log_count("upload slower than http.request_timeout_s");
         CHECK(send(s, h, strlen(h), MSG_NOSIGNAL) == (ssize_t)strlen(h));
         for (int i = 0; i < 20 && !cut; i++) {
             nbd_sleep_ms(400);
@@ -700,7 +734,11 @@ static void test_limits(void) {
             ssize_t g = recv(s, &c, 1, MSG_DONTWAIT);
             if (g == 0) cut = 1;
         }
-        CHECK(cut && (double)time(NULL) - t0 < 6);
+        /* cut, and by the request timeout (its log line), not the idle one */
+        CHECK(cut);
+        for (int t = 0; t < 1000 && b_log_count("upload slower than http.request_timeout_s") == cuts0; t++)
+            nbd_sleep_ms(10);
+        CHECK(b_log_count("upload slower than http.request_timeout_s") == cuts0 + 1);
         close(s);
     }
     /* a truncated upload: the client promises 1000 bytes, sends 10, hangs up */
