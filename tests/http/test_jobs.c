@@ -22,8 +22,10 @@
  *     deterministic for a given thread count);
  *   - kill -9 during an upload: after restart the partial upload is gone and
  *     no job appeared; no stray file in STORE/materials;
- *   - kill -9 at six random moments of one job's life, restarting each time:
- *     it is never lost and its material equals the uninterrupted one.
+ *   - kill -9 at three observed moments of one job's life (with a checkpoint,
+ *     with the checkpoint gone, right after a restart), restarting each time:
+ *     each restart finds it interrupted (resumed / restarted), and its
+ *     material equals the uninterrupted one.
  * Fits are kept tiny (the machine running the tests may be busy). */
 #include <arpa/inet.h>
 #include <dirent.h>
@@ -582,36 +584,93 @@ static int same_params(const nbtf_material *a, const nbtf_material *b, double *m
     return 1;
 }
 
-/* kill -9 at random moments of one job's life (loading, planes, adapter,
- * saving, bookkeeping), restarting each time: it is never lost and ends
- * with the material of an uninterrupted run (ref). */
-static void test_kill_random(const char *store, const nbtf_material *ref) {
+static void kill9(nbd *E) {
+    kill(E->pid, SIGKILL);
+    waitpid(E->pid, NULL, 0);
+    E->pid = 0;
+    nbd_cleanup(E);                 /* the daemon's own folder; the store is elsewhere */
+}
+
+/* 1 when the job's record on disk (what a restart reads) says running on
+ * attempt `attempt`: the daemon's memory runs ahead of it */
+static int disk_running(const char *store, const char *id, int attempt) {
+    char p[600];
+    snprintf(p, sizeof p, "%s/jobs/%s/job.json", store, id);
+    json_t *o = json_load_file(p, 0, NULL);
+    json_t *md = o && json_object_get(o, "metadata") ? json_object_get(o, "metadata") : o;
+    int ok = md && json_is_string(json_object_get(md, "state")) &&
+             !strcmp(json_string_value(json_object_get(md, "state")), "running") &&
+             json_integer_value(json_object_get(md, "attempts")) == attempt;
+    json_decref(o);
+    return ok;
+}
+
+/* polls until the job runs attempt `attempt`, in the daemon and on disk */
+static json_t *wait_attempt(const nbd *d, const char *store, const char *id, int attempt) {
+    json_t *j = NULL;
+    for (int t = 0; t < 6000; t++) {
+        json_decref(j);
+        if ((j = get_job(d, id)) == NULL) return NULL;
+        if (json_is_true(json_object_get(j, "done"))) return j;
+        if (!strcmp(md_str(j, "state"), "running") && md_num(j, "attempts") == attempt &&
+            disk_running(store, id, attempt)) return j;
+        nbd_sleep_ms(2);
+    }
+    return j;
+}
+
+/* kill -9 at chosen moments of one job's life, each one observed before
+ * the kill (the job is running, on the attempt the test expects):
+ *   1. planes epoch >= 3, a checkpoint on disk: the next start resumes it;
+ *   2. later in the resumed run, then the checkpoint removed (a crash
+ *      before the first checkpoint): the next start restarts from scratch;
+ *   3. as soon as the restarted attempt runs (loading or epoch 1): the
+ *      recovery then is whatever the checkpoint on disk says.
+ * Each restart must find the job interrupted (recovery set, attempts + 1),
+ * and the end result is the material of an uninterrupted run (ref). */
+static void test_kill_moments(const char *store, const nbtf_material *ref) {
     nbd E;
     resp r;
-    char id[64], q[300];
+    char id[64], q[300], ck[600];
     const char *extra[] = { "--no-demo", "--store", store, NULL };
-    int kills = 0;
     snprintf(q, sizeof q, "%s", query_long);
     char *m = strstr(q, "material=long");
     if (m) memcpy(m, "material=lrnd", 13);
     CHECK(nbd_start(&E, extra) == 0);
     CHECK(submit(&E, q, set, set_len, id, &r) == 202); resp_free(&r);
-    for (int k = 0; k < 6; k++) {
-        nbd_sleep_ms(100 + (int)(urand() * 500));
-        json_t *j = get_job(&E, id);
-        CHECK(j != NULL);                       /* never lost */
-        int done = j && json_is_true(json_object_get(j, "done"));
-        json_decref(j);
-        if (done) break;
-        kill(E.pid, SIGKILL);
-        waitpid(E.pid, NULL, 0);
-        kills++;
-        nbd_cleanup(&E);                        /* the daemon's own folder; the store is elsewhere */
-        CHECK(nbd_start(&E, extra) == 0);
-    }
-    json_t *j = wait_job(&E, id, 0, 60);
-    CHECK(job_state_is(j, "succeeded"));
-    fprintf(stderr, "random kill -9: %d kills, %d attempts, recovery '%s'\n", kills,
+    snprintf(ck, sizeof ck, "%s/jobs/%s/checkpoint.nbck", store, id);
+    /* 1 */
+    json_t *j = wait_job(&E, id, 3, 60);
+    CHECK(job_state_is(j, "running") && md_num(j, "attempts") == 1);
+    CHECK(disk_running(store, id, 1));
+    json_decref(j);
+    kill9(&E);
+    CHECK(access(ck, F_OK) == 0);
+    CHECK(nbd_start(&E, extra) == 0);
+    j = wait_attempt(&E, store, id, 2);
+    CHECK(job_state_is(j, "running") && !strcmp(md_str(j, "recovery"), "resumed"));
+    json_decref(j);
+    /* 2 */
+    j = wait_job(&E, id, 6, 60);
+    CHECK(job_state_is(j, "running") && md_num(j, "attempts") == 2);
+    CHECK(disk_running(store, id, 2));
+    json_decref(j);
+    kill9(&E);
+    CHECK(unlink(ck) == 0);
+    CHECK(nbd_start(&E, extra) == 0);
+    j = wait_attempt(&E, store, id, 3);
+    CHECK(job_state_is(j, "running") && !strcmp(md_str(j, "recovery"), "restarted"));
+    json_decref(j);
+    /* 3 */
+    kill9(&E);
+    const char *want = access(ck, F_OK) == 0 ? "resumed" : "restarted";
+    CHECK(nbd_start(&E, extra) == 0);
+    j = wait_attempt(&E, store, id, 4);
+    CHECK(job_state_is(j, "running") && !strcmp(md_str(j, "recovery"), want));
+    json_decref(j);
+    j = wait_job(&E, id, 0, 60);
+    CHECK(job_state_is(j, "succeeded") && md_num(j, "attempts") == 4);
+    fprintf(stderr, "kill -9 at 3 moments: attempts %d, last recovery '%s'\n",
             (int)md_num(j, "attempts"), md_str(j, "recovery"));
     json_decref(j);
     nbtf_material *got = fetch_material(&E, "lrnd");
@@ -686,7 +745,7 @@ static void test_kill_run(void) {
     if (nb_t_fails || getenv("NBTF_TEST_VERBOSE")) { nbd_dump_log(&C, 60); nbd_dump_log(&C2, 60); }
     CHECK(nbd_stop(&C2) == 0);
     nbd_cleanup(&C2);
-    test_kill_random(store, mb);
+    test_kill_moments(store, mb);
     nbtf_material_free(mb);
     nbd_cleanup(&C);
 }
