@@ -146,6 +146,13 @@ fuzz: $(LIB)
 	        { tail -n 30 build/fuzz/$$n.log; exit 1; }; \
 	    tail -n 1 build/fuzz/$$n.log; done
 
+# The LD_PRELOAD shim of the I/O fault loops (tests/http/faultio.c); built
+# without the sanitizer, it only forwards to the real calls.
+$(BUILD)/tests/faultio.so: tests/http/faultio.c
+	@mkdir -p $(dir $@)
+	$(CC) -O1 -g -fPIC -shared -o $@ $< -ldl -lpthread
+$(BUILD)/tests/test_store_faults: $(BUILD)/tests/faultio.so
+
 test: all
 	BUILD=$(BUILD) SAN="$(SAN)" sh tests/run.sh
 
