@@ -3,11 +3,14 @@
  * samples, so a good fit can get close to it; held-out error must drop far
  * below the untrained material's. Also: bad inputs, the per-texel
  * reservoir, the memory limit, checkpoint + resume reproducing an
- * uninterrupted fit bit for bit, offset modes, cancel, allocation faults. */
+ * uninterrupted fit bit for bit (and doing only the remaining epochs),
+ * offset modes, cancel, allocation faults; the fitted material evaluated
+ * against the double-precision reference (lookup_ref.h), end to end. */
 #include <string.h>
 #include <unistd.h>
 #include "harness.h"
 #include "nb_int.h"
+#include "lookup_ref.h"
 
 static uint64_t rs = 2024;
 static double rnd(void) {
@@ -106,6 +109,25 @@ static void test_fit_quality(nbtf_decoder *dec) {
            e0, e1, rep.loss_holdout, (unsigned long long)rep.records_kept,
            (unsigned long long)rep.records_read, rep.seconds[1] + rep.seconds[2]);
     CHECK(m && nbtf_material_decoder_hash(m) == nbtf_decfile_hash(dec));
+    /* what the fit produced means what the contract says: the library's
+     * evaluation of it agrees with the independent reference */
+    if (m) {
+        double *P = dr_params(dec), maxd = 0;
+        for (int i = 0; i < 400; i++) {
+            float q[8], rgb[3];
+            double ref[3];
+            q[0] = (float)rnd(); q[1] = (float)rnd();
+            rand_dir(q + 2); rand_dir(q + 5);
+            CHECK_RC(nbtf_material_eval(m, dec, q, 1, rgb), NBTF_OK);
+            ref_eval(m, P, q, ref);
+            for (int c = 0; c < 3; c++) {
+                CHECK_NEAR(rgb[c], ref[c], 1e-5, 1e-4);
+                maxd = fmax(maxd, fabs(rgb[c] - ref[c]));
+            }
+        }
+        printf("fitted material vs reference: max |diff| %.2e\n", maxd);
+        free(P);
+    }
     /* The teacher's colour comes from a diagonal adapter on the decoder's
      * three channels; the two-stage recipe (grey planes, then a linear
      * adapter on the student's z) recovers it only approximately with a

@@ -2,10 +2,14 @@
  * texel-centre lookups against a hand-built decoder input, the adapter in
  * log space, below-horizon zeros, NaN/Inf rejection with the caller's
  * index (across evaluation chunks), thread-count independence, a fresh
- * offset module being a no-op, decoder matching, allocation faults. */
+ * offset module being a no-op, decoder matching, allocation faults; and
+ * whole evaluations, with and without the offset module, off the normal
+ * and below the horizon, against the double-precision reference of
+ * lookup_ref.h and dec_ref.h. */
 #include <string.h>
 #include "harness.h"
 #include "nb_int.h"
+#include "lookup_ref.h"
 
 static uint64_t rs = 99;
 static float rndpm(float a) {
@@ -355,6 +359,56 @@ static void test_frame(nbtf_decoder *dec) {
     nbtf_material_free(back); nbtf_material_free(t); nbtf_material_free(z); nbtf_material_free(m);
 }
 
+/* nbtf_material_eval against the independent reference, end to end: any
+ * slip in the direction rotation, mirroring, parallax, lookups, decoder or
+ * adapter changes these values. */
+static void test_reference(nbtf_decoder *dec) {
+    double *P = dr_params(dec);
+    /* without and with the offset module, and a finer H-plane */
+    for (int cfg = 0; cfg < 3; cfg++) {
+        int ofs = cfg == 1, hres = cfg == 2 ? 33 : NBTF_HPLANE_RES;
+        nbtf_material *m = NULL;
+        CHECK_RC(nbtf_material_new_hres(6, 5, hres, ofs, NBTF_TIER_SMALL, 3, &m), NBTF_OK);
+        CHECK_RC(nbtf_material_set_decoder(m, dec, 0), NBTF_OK);
+        fill(m);
+        if (ofs) {
+            nbtf_material_layout l;
+            nbtf_material_layout_get(m, &l);
+            float *p = nbtf_material_params(m);
+            for (size_t i = 0; i < l.n_omlp; i++) p[l.omlp + i] = rndpm(0.3f);
+        }
+        enum { N = 300 };
+        float q[N * 8], rgb[N * 3];
+        int below = 0, lit = 0;
+        for (int n = 0; n < N; n++) {
+            q[8 * n] = rndpm(2); q[8 * n + 1] = rndpm(2);
+            dir(1.5f * fabsf(rndpm(1)), 3.2f * rndpm(1), q + 8 * n + 2);
+            dir(1.5f * fabsf(rndpm(1)), 3.2f * rndpm(1), q + 8 * n + 5);
+            if (n % 13 == 5) q[8 * n + 4] = -q[8 * n + 4];     /* wi below */
+            if (n % 17 == 3) q[8 * n + 7] = -q[8 * n + 7];     /* wo below */
+        }
+        CHECK_RC(nbtf_material_eval(m, dec, q, N, rgb), NBTF_OK);
+        double maxrel = 0;
+        for (int n = 0; n < N; n++) {
+            double ref[3];
+            ref_eval(m, P, q + 8 * n, ref);
+            int bel = q[8 * n + 4] < 0 || q[8 * n + 7] < 0;
+            below += bel;
+            for (int c = 0; c < 3; c++) {
+                if (bel) CHECK(rgb[3 * n + c] == 0.0f);
+                lit += ref[c] > 0;
+                CHECK_NEAR(rgb[3 * n + c], ref[c], 1e-5, 1e-4);
+                maxrel = fmax(maxrel, fabs(rgb[3 * n + c] - ref[c]) / (fabs(ref[c]) + 1e-3));
+            }
+        }
+        printf("reference eval, offset %d, H-plane %d: %d queries (%d below), %d lit channels, max rel diff %.2e\n",
+               ofs, hres, N, below, lit, maxrel);
+        CHECK(lit > N);             /* most channels are lit: the check sees values, not zeros */
+        nbtf_material_free(m);
+    }
+    free(P);
+}
+
 int main(void) {
     nbtf_decoder *dec = NULL;
     nbtf_init();
@@ -365,6 +419,7 @@ int main(void) {
     p[np - 3] = 1.0f; p[np - 2] = 0.5f; p[np - 1] = 0.8f;
     nbtf_decoder_params_changed(dec);
     test_texel_centre(dec);
+    test_reference(dec);
     test_grey_and_below(dec);
     test_bad_queries(dec);
     test_offset_noop(dec);
