@@ -71,18 +71,28 @@ static int material_width(const char *name) {
     return w;
 }
 
-/* the kinds of step a loop reached: write, file fsync, folder fsync, rename */
-typedef struct { int write, fsync_file, fsync_dir, rename, faults; } kinds;
-static void note(kinds *k, const char *f) {
-    const char *path = strchr(f, ' ');
-    struct stat st;
-    k->faults++;
-    if (!strncmp(f, "write ", 6)) k->write++;
-    if (!strncmp(f, "rename ", 7)) k->rename++;
-    if (!strncmp(f, "fsync ", 6) && path) {
-        if (stat(path + 1, &st) == 0 && S_ISDIR(st.st_mode)) k->fsync_dir++;
-        else k->fsync_file++;
+/* the faults a loop injected, "KIND PATH" each */
+typedef struct { char f[64][300]; int n; } faults;
+static void note(faults *k, const char *f) {
+    printf("  fault %d: %s\n", k->n + 1, f);
+    if (k->n < 64) snprintf(k->f[k->n++], sizeof k->f[0], "%s", f);
+}
+
+/* 1 when some fault was of kind and its path contains sub (or, with a
+ * leading '$', ends in the rest) */
+static int saw(const faults *k, const char *kind, const char *sub) {
+    size_t kl = strlen(kind);
+    for (int i = 0; i < k->n; i++) {
+        const char *f = k->f[i];
+        if (strncmp(f, kind, kl) || f[kl] != ' ') continue;
+        const char *path = f + kl + 1;
+        if (sub[0] == '$') {
+            size_t pl = strlen(path), sl = strlen(sub + 1);
+            if (pl >= sl && !strcmp(path + pl - sl, sub + 1)) return 1;
+        } else if (strstr(path, sub)) return 1;
     }
+    fprintf(stderr, "  no '%s' fault on a path with '%s'\n", kind, sub);
+    return 0;
 }
 
 static void test_replace(void) {
@@ -90,7 +100,7 @@ static void test_replace(void) {
     void *f1 = NULL, *f2 = NULL;
     size_t n1 = 0, n2 = 0;
     resp r;
-    kinds k = { 0 };
+    static faults k;
     CHECK_RC(nbtf_decoder_new(NBTF_TIER_SMALL, 9, &dec), NBTF_OK);
     nbtf_material *m1 = make_mat(8, 8, 0, dec, 1, 1), *m2 = make_mat(12, 12, 0, dec, 1, 2);
     CHECK_RC(nbtf_material_save_mem(m1, 0, &f1, &n1), NBTF_OK);
@@ -123,11 +133,12 @@ static void test_replace(void) {
         }
         resp_free(&r);
     }
-    printf("replace: %d faults (write %d, file fsync %d, folder fsync %d, rename %d), "
-           "%d after the rename (IOERR, the new material live)\n",
-           k.faults, k.write, k.fsync_file, k.fsync_dir, k.rename, post_commit);
+    printf("replace: %d faults, %d after the rename (IOERR, the new material live)\n", k.n, post_commit);
     CHECK(done);
-    CHECK(k.write >= 1 && k.fsync_file >= 1 && k.fsync_dir >= 1 && k.rename >= 1);
+    /* every step of the atomic replace was reached */
+    CHECK(saw(&k, "create", "/tmp/fx.nbtf.") && saw(&k, "write", "/tmp/fx.nbtf."));
+    CHECK(saw(&k, "fsync", "/tmp/fx.nbtf.") && saw(&k, "rename", "/tmp/fx.nbtf."));
+    CHECK(saw(&k, "fsync", "$/store/materials"));
     nbtf_free(f1); nbtf_free(f2);
     nbtf_material_free(m1); nbtf_material_free(m2);
     nbtf_decoder_free(dec);
@@ -172,7 +183,7 @@ static void test_submit(void) {
     size_t len;
     unsigned char *set = make_set(&len);
     resp r;
-    kinds k = { 0 };
+    static faults k;
     int done = 0;
     CHECK(job_count() == 0);
     for (long n = 0; n < 500 && !done; n++) {
@@ -191,10 +202,14 @@ static void test_submit(void) {
         }
         resp_free(&r);
     }
-    printf("submit: %d faults (write %d, file fsync %d, folder fsync %d, rename %d)\n",
-           k.faults, k.write, k.fsync_file, k.fsync_dir, k.rename);
+    printf("submit: %d faults\n", k.n);
     CHECK(done);
-    CHECK(k.write >= 1 && k.fsync_file >= 2 && k.fsync_dir >= 1 && k.rename >= 2);
+    /* the input: written, fsynced, renamed; job.json the same; the folders */
+    CHECK(saw(&k, "write", "input.nbs.part") && saw(&k, "fsync", "input.nbs.part") &&
+          saw(&k, "rename", "input.nbs.part"));
+    CHECK(saw(&k, "write", "job.json.tmp") && saw(&k, "fsync", "job.json.tmp") &&
+          saw(&k, "rename", "job.json.tmp"));
+    CHECK(saw(&k, "fsync", "$/store/jobs"));
     free(set);
 }
 
