@@ -4,6 +4,7 @@
 #   make bench      benchmarks (not part of make test)
 #   make asan|ubsan the tests under AddressSanitizer / UBSan (own build dirs)
 #   make fuzz       the libFuzzer harnesses of tests/fuzz (clang; not in make test)
+#   make mutate     deliberate bugs that the tests must catch (tests/mutate.sh)
 #   make install PREFIX=/usr/local
 #
 # No -march=native and no -ffast-math: files named *_avx2.c, *_avx512.c and
@@ -56,7 +57,7 @@ CLIB_SO := $(BUILD)/lib/$(CLIB_SONAME).1.0
 NBTF := $(BUILD)/bin/nbtf
 NBTFD := $(if $(SRV_SRC),$(BUILD)/bin/nbtfd)
 
-.PHONY: all test bench asan ubsan fuzz install clean models FORCE
+.PHONY: all test bench asan ubsan fuzz install clean models mutate FORCE
 .DEFAULT_GOAL := all
 
 # Objects depend on the flags they were built with: a build folder once
@@ -158,6 +159,11 @@ test: all
 
 bench: all
 	sh tests/bench/run.sh $(NBTF)
+
+# Deliberate bugs, each of which some test must catch (tests/mutate.sh; a
+# scratch copy under /tmp, tens of minutes; not part of test or CI).
+mutate:
+	sh tests/mutate.sh
 
 # Regenerates the corpus and retrains the shipped decoders (hours; resumable).
 models: all

@@ -2,9 +2,11 @@
  * (tests/http/test_store_faults.c). It makes the n-th file operation on a
  * path under $NBTF_FAULT_DIR fail with EIO, once, and says which:
  *
- *   $NBTF_FAULT_CTL  a file the test rewrites with "GEN N": from then on,
- *                    operation number N (0-based, counted afresh for each
- *                    new GEN) fails; N = -1 turns faults off;
+ *   $NBTF_FAULT_CTL  a file the test rewrites with "GEN N [SKIP]": from then
+ *                    on, operation number N (0-based, counted afresh for
+ *                    each new GEN) fails; N = -1 turns faults off; paths
+ *                    under SKIP are neither counted nor failed (the I/O of
+ *                    a job running in the background);
  *   $NBTF_FAULT_LOG  gets one line "GEN KIND PATH" for each fault injected.
  *
  * Operations counted: creating or opening a file (open, openat, mkstemp,
@@ -27,6 +29,7 @@
 static char *fd_path[FD_MAX];           /* paths of fds opened under the folder */
 static pthread_mutex_t mu = PTHREAD_MUTEX_INITIALIZER;
 static long gen = -1, target = -1, count;
+static char skip[1024];
 static int fired;
 
 static int (*r_open)(const char *, int, ...);
@@ -75,7 +78,7 @@ static int under(const char *path) {
  * a test arms a fault between two requests without signalling the daemon. */
 static int inject(const char *kind, const char *path) {
     const char *ctl = getenv("NBTF_FAULT_CTL"), *log = getenv("NBTF_FAULT_LOG");
-    char buf[64] = "";
+    char buf[1100] = "";
     int hit = 0;
     if (!ctl || !r_open) return 0;
     pthread_mutex_lock(&mu);
@@ -86,7 +89,13 @@ static int inject(const char *kind, const char *path) {
         r_close(fd);
     }
     long g = -1, n = -1;
-    if (sscanf(buf, "%ld %ld", &g, &n) == 2 && g != gen) { gen = g; target = n; count = 0; fired = 0; }
+    char sk[1024] = "";
+    if (sscanf(buf, "%ld %ld %1023s", &g, &n, sk) >= 2 && g != gen) {
+        gen = g; target = n; count = 0; fired = 0;
+        snprintf(skip, sizeof skip, "%s", sk);
+    }
+    size_t sl = strlen(skip);
+    if (sl && path && !strncmp(path, skip, sl)) { pthread_mutex_unlock(&mu); return 0; }
     if (target >= 0 && !fired && count++ == target) {
         fired = hit = 1;
         if (log && (fd = r_open(log, O_WRONLY | O_APPEND | O_CREAT | O_CLOEXEC, 0644)) >= 0) {

@@ -9,6 +9,9 @@
  *      no fault left to trigger;
  *   2. submitting a fit job (streamed input, fsync, rename, job.json, fsync
  *      of the folders): every fault answers 500 IOERR and no job appears.
+ *      A long job submitted first keeps the one worker busy, so the loop's
+ *      jobs stay queued and only the submit path does I/O (the long job's
+ *      own folder is left out of the count).
  * Each loop must also have reached every kind of step -- a file fsync, a
  * folder fsync, a rename, a write -- so that a step removed from the code
  * (an fsync that no longer happens) shows up as a missing fault kind. */
@@ -22,10 +25,11 @@
 static nbd D;
 static char ctl[400], flog[400], store[400];
 static long gen;
+static char skip[600];          /* a path the faults leave alone */
 
 static void arm(long n) {
     FILE *f = fopen(ctl, "w");
-    fprintf(f, "%ld %ld\n", ++gen, n);
+    fprintf(f, "%ld %ld %s\n", ++gen, n, skip);
     fclose(f);
 }
 
@@ -185,7 +189,29 @@ static void test_submit(void) {
     resp r;
     static faults k;
     int done = 0;
+    char busy[80] = "", path[200];
     CHECK(job_count() == 0);
+    arm(-1);
+    CHECK(http_bin(&D, "POST", "/v1/jobs?material=busy&decoder=small&epochs=100000", set, len, &r) == 202);
+    if (r.body) {
+        json_error_t e;
+        json_t *j = json_loadb(r.body, r.len, 0, &e);
+        const char *name = json_string_value(json_object_get(j, "name"));
+        if (name && !strncmp(name, "jobs/", 5)) snprintf(busy, sizeof busy, "%s", name + 5);
+        json_decref(j);
+    }
+    resp_free(&r);
+    CHECK(busy[0]);
+    snprintf(skip, sizeof skip, "%s/jobs/%s", store, busy);
+    /* running: the worker holds it from here on */
+    snprintf(path, sizeof path, "/v1/jobs/%s", busy);
+    int running = 0;
+    for (int t = 0; t < 3000 && !running; t++) {
+        running = http_get(&D, path, &r) == 200 && r.body && strstr(r.body, "\"state\":\"running\"");
+        resp_free(&r);
+        if (!running) nbd_sleep_ms(5);
+    }
+    CHECK(running);
     for (long n = 0; n < 500 && !done; n++) {
         arm(n);
         long st = http_bin(&D, "POST", "/v1/jobs?material=fj&decoder=small&epochs=1&epochs_adapter=1", set, len, &r);
@@ -194,10 +220,10 @@ static void test_submit(void) {
         if (f[0]) {
             note(&k, f);
             CHECK(is_ioerr(&r));
-            CHECK(job_count() == 0);                /* nothing half-accepted */
+            CHECK(job_count() == 1);                /* nothing half-accepted */
         } else {
             CHECK(st == 202);
-            CHECK(job_count() == 1);
+            CHECK(job_count() == 2);
             done = 1;
         }
         resp_free(&r);
@@ -210,6 +236,9 @@ static void test_submit(void) {
     CHECK(saw(&k, "write", "job.json.tmp") && saw(&k, "fsync", "job.json.tmp") &&
           saw(&k, "rename", "job.json.tmp"));
     CHECK(saw(&k, "fsync", "$/store/jobs"));
+    snprintf(path, sizeof path, "/v1/jobs/%s:cancel", busy);
+    CHECK(http_req(&D, "POST", path, NULL, NULL, 0, &r) == 200); resp_free(&r);
+    skip[0] = 0;
     free(set);
 }
 

@@ -1,0 +1,140 @@
+#!/bin/sh
+# mutate.sh -- proves the tests can fail: each mutation below is a small,
+# deliberate bug (a flipped sign, a dropped fsync, an ignored header). The
+# script copies the tree (tracked and untracked-but-not-ignored files, plus
+# the current build folder to save a full rebuild) into a scratch folder
+# under /tmp -- the real tree is never touched -- builds it, checks that the
+# tests it will use pass there unmutated, then for each mutation: applies
+# it (an exact text replacement that must match once), rebuilds the test
+# binaries named with it, runs them, and reports the mutation caught (some
+# test failed) or SURVIVED (all passed), then restores the file.
+#
+# Not the whole of `make test` per mutation: each mutation names the test
+# binaries that guard its code (several entries may repeat one mutation to
+# prove that each of several tests catches it). That keeps a run to tens of
+# minutes instead of hours.
+#
+#   sh tests/mutate.sh            every mutation; exit 1 if any survived
+#   sh tests/mutate.sh M07 M18    just those
+#   KEEP=1 sh tests/mutate.sh     keep the scratch folder
+#
+# Ends with "N caught, N survived". It runs under nice -n 19 and is not
+# part of `make test` or CI (`make mutate`).
+set -u
+ROOT=$(cd "$(dirname "$0")/.." && pwd)
+BUILD=build/release
+ONLY="$*"
+SCRATCH=$(mktemp -d /tmp/nbtf-mutate.XXXXXX)
+LOG="$SCRATCH/mutate.log"
+trap '[ -n "${KEEP:-}" ] || rm -rf "$SCRATCH"' EXIT
+NICE="nice -n 19"
+
+# ---- the mutations: ID | file | text | replacement | test binaries | what
+# (fields split on '|'; the text must occur exactly once in the file)
+MUTATIONS=$(cat <<'EOF'
+M01|core/planes.c|    dw[OB3] += g;|    dw[OB3] -= g;|test_planes|offset-MLP output-bias gradient sign flipped
+M02|core/planes.c|            din[i] += d1[o] * w[OW1 + o * OI + i];|            din[i] += 0.97f * d1[o] * w[OW1 + o * OI + i];|test_planes|offset-feature gradient 3% low
+M03|core/planes.c|        a[k] += w00 * dout[k]; b[k] += w10 * dout[k];|        a[k] += w00 * dout[k]; b[k] += w01 * dout[k];|test_planes|bilinear scatter: a corner gets the wrong weight
+M04|core/planes.c|            b->ddep[n] = 1.0f - th * th;|            b->ddep[n] = 1.0f;|test_planes|derivative of the tanh depth bound dropped
+M05|core/planes.c|            u -= depth * b->sxy[2 * n];|            u += depth * b->sxy[2 * n];|test_planes|parallax shifts u the wrong way
+M06|core/planes.c|            b->dpos[2 * n + 1] = gy * (float)nbtf_material_height(mt);|            b->dpos[2 * n + 1] = gy * (float)nbtf_material_width(mt);|test_planes|adapter share of dL/dv' scaled by the width
+M07|core/dirs.c|    double y1 = -sp * a[0] + cp * a[1];|    double y1 = sp * a[0] + cp * a[1];|test_dirs|sign error in the direction rotation (test_dirs)
+M08|core/dirs.c|    double y1 = -sp * a[0] + cp * a[1];|    double y1 = sp * a[0] + cp * a[1];|test_planes|sign error in the direction rotation (test_planes)
+M09|core/dirs.c|    double y1 = -sp * a[0] + cp * a[1];|    double y1 = sp * a[0] + cp * a[1];|test_material|sign error in the direction rotation (test_material)
+M10|core/dirs.c|    double y1 = -sp * a[0] + cp * a[1];|    double y1 = sp * a[0] + cp * a[1];|test_fit|sign error in the direction rotation (test_fit)
+M11|core/dirs.c|    if (b[2] < 0.0) b[2] = -b[2];|    ;|test_planes|below-horizon wo no longer mirrored
+M12|core/fit.c|    if ((size_t)v32[2] > n - 52) { rc = nb_err(NBTF_CORRUPT, "checkpoint material size"); goto done; }|    goto done;  /* validated: start over */|test_fit|resume validates the checkpoint, then restarts from epoch 0
+M13|core/fit.c|    f->step = v64[2];|    f->step = 0;|test_fit|resume does not restore the step counter
+M14|core/adam.c|    const float c2 = (float)(1.0 / (1.0 - pow(b2, (double)a->t)));|    const float c2 = 1.0f;|test_adam|Adam second-moment bias correction dropped
+M15|proto/frames.c|    if (memcmp(hd, "NBS1", 4) != 0)|    if (0)|test_frames|NBS1 magic not checked
+M16|proto/frames.c|        if (!is_finite_bits(x + i)) return i;|        if (0) return i;|test_frames|NaN/Inf in sample records not refused
+M17|server/h_kserve.c|            if (!isfinite(q[i])) {|            if (0) {|test_kserve_input|KServe binary input: NaN/Inf check dropped
+M18|server/store.c|(!lru \|\| m->last_use < lru->last_use)|(!lru \|\| m->last_use > lru->last_use)|test_store_evict|eviction takes the most recently used material
+M19|server/store.c|            if (!m->refs && !m->pinned && !m->loading|            if (!m->refs && !m->loading|test_store_evict|scene-pinned materials evictable
+M20|server/store.c|    if (rc == NBTF_OK && fsync(fd) != 0) rc = nb_err(NBTF_IOERR, "store: fsync %s: %s", tmp, strerror(errno));|    ;|test_store_faults|store temp file not fsynced
+M21|server/store.c|    if (synced && rc == NBTF_OK) rc = sync_sub("materials");|    ;|test_store_faults|materials folder not fsynced after the rename
+M22|server/upload.c|    if (fsync(u->fd) != 0) return nb_err(NBTF_IOERR, "fsync %s: %s", u->part, strerror(errno));|    ;|test_store_faults|job input not fsynced before its rename
+M23|server/jobs.c|    if (fputs(text, f) < 0 \|\| fflush(f) != 0 \|\| fsync(fileno(f)) != 0)|    if (fputs(text, f) < 0 \|\| fflush(f) != 0)|test_store_faults|job.json not fsynced
+M24|server/jobs.c|access(ck, F_OK) == 0 ? "resumed" : "restarted");|"resumed");|test_jobs|recovery claims a resume without a checkpoint
+M25|server/jobs.c|        j->attempts++;|        ;|test_jobs|attempts not counted
+M26|server/sched.c|Q.queries + t->n > cfg.queue_max_queries)|Q.queries + t->n > 2 * cfg.queue_max_queries)|test_server|eval queue admits twice its limit
+M27|client/lib/http.c|            long ms = x->retry_after_s >= 0 ? x->retry_after_s * 1000 : 1000;|            long ms = c->opts.retry_wait_max_ms;|test_client_faults|client ignores Retry-After below the cap
+M28|client/lib/http.c|            if (ms > c->opts.retry_wait_max_ms) ms = c->opts.retry_wait_max_ms;|            ;|test_client_faults|client does not cap Retry-After
+M29|client/lib/http.c|(x->status == 503 \|\| x->status == 429) && attempt < tries)|(x->status == 503 \|\| x->status == 429) && attempt <= tries)|test_client_faults|client retries once more than asked
+M30|client/lib/jobs.c|    return nc_err(j.error_code ? j.error_code : NBTFC_INTERNAL, "job %s failed: %s", id, j.error_detail);|    return nc_err(NBTFC_INTERNAL, "job %s failed: %s", id, j.error_detail);|test_client_jobs|a failed job's own error code replaced by INTERNAL
+M31|client/lib/conn.c|"Authorization: Bearer %s"|"Authorization: Basic %s"|test_client|client sends the token in the wrong scheme
+EOF
+)
+
+say() { echo "$*" | tee -a "$LOG"; }
+
+# ---- the scratch tree
+say "scratch tree: $SCRATCH/tree"
+mkdir -p "$SCRATCH/tree"
+(cd "$ROOT" && git ls-files -co --exclude-standard -z | xargs -0 tar -cf - 2>/dev/null) | tar -xf - -C "$SCRATCH/tree"
+[ -d "$ROOT/$BUILD" ] && mkdir -p "$SCRATCH/tree/build" && cp -a "$ROOT/$BUILD" "$SCRATCH/tree/build/"
+cd "$SCRATCH/tree" || exit 2
+if ! $NICE make -j2 all >"$SCRATCH/build.log" 2>&1; then
+    say "the unmutated scratch tree does not build (see $SCRATCH/build.log)"; KEEP=1; exit 2
+fi
+
+# selected mutations
+sel() {
+    echo "$MUTATIONS" | while IFS= read -r line; do
+        id=${line%%|*}
+        if [ -z "$ONLY" ] || echo " $ONLY " | grep -q " $id "; then echo "$line"; fi
+    done
+}
+
+run_tests() {   # test binaries...; prints the first that fails, returns 1 then
+    for t in "$@"; do
+        if ! NBTF_BIN="$BUILD/bin/nbtf" NBTFD_BIN="$BUILD/bin/nbtfd" timeout 900 $NICE "$BUILD/tests/$t" \
+                >"$SCRATCH/last-$t.log" 2>&1 </dev/null; then
+            echo "$t"; return 1
+        fi
+    done
+    return 0
+}
+
+# ---- the baseline: every test used must pass on the unmutated tree
+sel > "$SCRATCH/list"
+# (read without -r: a '\|' inside a field is a literal '|', not a separator)
+tests=$(while IFS='|' read id file old new ts what; do for t in $ts; do echo "$t"; done; done \
+        < "$SCRATCH/list" | sort -u)
+$NICE make -j2 $(for t in $tests; do printf '%s/tests/%s ' "$BUILD" "$t"; done) >>"$SCRATCH/build.log" 2>&1
+if bad=$(run_tests $tests); then say "baseline: $(echo $tests | wc -w) test binaries pass unmutated"
+else say "baseline: $bad fails on the unmutated tree (log: $SCRATCH/last-$bad.log)"; KEEP=1; exit 2; fi
+
+# ---- the mutations
+caught=0; survived=0; broken=0
+while IFS='|' read id file old new ts what; do
+    cp -p "$file" "$SCRATCH/orig"
+    if ! OLD="$old" NEW="$new" python3 - "$file" <<'PY'
+import os, sys
+p = sys.argv[1]
+old = os.environ["OLD"]
+new = os.environ["NEW"]
+s = open(p).read()
+if s.count(old) != 1:
+    sys.exit("%d matches" % s.count(old))
+open(p, "w").write(s.replace(old, new))
+PY
+    then
+        say "BROKEN   $id $file: the text to mutate is not there exactly once (update the list)"
+        broken=$((broken + 1)); continue
+    fi
+    if ! $NICE make -j2 $(for t in $ts; do printf '%s/tests/%s ' "$BUILD" "$t"; done) >"$SCRATCH/build-$id.log" 2>&1 </dev/null; then
+        say "BROKEN   $id: the mutated tree does not build (log: $SCRATCH/build-$id.log)"
+        broken=$((broken + 1))
+    elif by=$(run_tests $ts); then
+        say "SURVIVED $id $file: $what (ran: $ts)"
+        survived=$((survived + 1))
+    else
+        say "caught   $id $file: $what (by $by)"
+        caught=$((caught + 1))
+    fi
+    cp -p "$SCRATCH/orig" "$file" && touch "$file"     # newer than the mutated objects
+done < "$SCRATCH/list"
+[ "$broken" -eq 0 ] || say "$broken mutations could not be applied or built"
+say "$caught caught, $survived survived"
+[ "$survived" -eq 0 ] && [ "$broken" -eq 0 ]
