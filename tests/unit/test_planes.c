@@ -1,9 +1,15 @@
-/* test_planes.c -- backward passes of the material lookups (planes.c)
- * against central finite differences accumulated in double: U- and
- * H-plane scatter, adapter, the offset chain (offset plane, MLP, position
- * through both the U-plane and the adapter), for one material and for a
- * batch mixing two materials; the full chain through the small decoder;
- * the blur and its adjoint. */
+/* test_planes.c -- the material lookups (planes.c), forward and backward:
+ *   - every query's decoder input, below-horizon ones included, against the
+ *     independent double reference of lookup_ref.h;
+ *   - the gradient of EVERY parameter of every block (U-, H-, offset plane,
+ *     offset MLP, adapter), for one material and for a batch mixing two,
+ *     and through the small decoder (the full chain), against finite
+ *     differences of the double reference (dec_ref.h for the decoder).
+ *     Queries are drawn away from kinks, each query's difference is taken
+ *     only over steps that cross none of its kinks (lrelu sides, bilinear
+ *     cells), and no parameter may disagree: tolerance 1e-4 relative plus
+ *     1e-5 of the block's largest gradient (the analytic side is float);
+ *   - the blur and its adjoint. */
 #include <string.h>
 #include "harness.h"
 #include "nb_int.h"
