@@ -3,11 +3,14 @@
  * samples, so a good fit can get close to it; held-out error must drop far
  * below the untrained material's. Also: bad inputs, the per-texel
  * reservoir, the memory limit, checkpoint + resume reproducing an
- * uninterrupted fit bit for bit, offset modes, cancel, allocation faults. */
+ * uninterrupted fit bit for bit (and doing only the remaining epochs),
+ * offset modes, cancel, allocation faults; the fitted material evaluated
+ * against the double-precision reference (lookup_ref.h), end to end. */
 #include <string.h>
 #include <unistd.h>
 #include "harness.h"
 #include "nb_int.h"
+#include "lookup_ref.h"
 
 static uint64_t rs = 2024;
 static double rnd(void) {
@@ -106,6 +109,25 @@ static void test_fit_quality(nbtf_decoder *dec) {
            e0, e1, rep.loss_holdout, (unsigned long long)rep.records_kept,
            (unsigned long long)rep.records_read, rep.seconds[1] + rep.seconds[2]);
     CHECK(m && nbtf_material_decoder_hash(m) == nbtf_decfile_hash(dec));
+    /* what the fit produced means what the contract says: the library's
+     * evaluation of it agrees with the independent reference */
+    if (m) {
+        double *P = dr_params(dec), maxd = 0;
+        for (int i = 0; i < 400; i++) {
+            float q[8], rgb[3];
+            double ref[3];
+            q[0] = (float)rnd(); q[1] = (float)rnd();
+            rand_dir(q + 2); rand_dir(q + 5);
+            CHECK_RC(nbtf_material_eval(m, dec, q, 1, rgb), NBTF_OK);
+            ref_eval(m, P, q, ref);
+            for (int c = 0; c < 3; c++) {
+                CHECK_NEAR(rgb[c], ref[c], 1e-5, 1e-4);
+                maxd = fmax(maxd, fabs(rgb[c] - ref[c]));
+            }
+        }
+        printf("fitted material vs reference: max |diff| %.2e\n", maxd);
+        free(P);
+    }
     /* The teacher's colour comes from a diagonal adapter on the decoder's
      * three channels; the two-stage recipe (grey planes, then a linear
      * adapter on the student's z) recovers it only approximately with a
@@ -170,6 +192,15 @@ static int cancel_cb(void *user, const nbtf_fit_progress *p) {
     return p->stage == 1 && (int)p->step >= cancel_at;
 }
 
+/* what a run did in stage 1: steps taken, the first step and epoch seen */
+typedef struct { int calls; uint64_t first_step; int first_epoch; } stage1_log;
+static int log_cb(void *user, const nbtf_fit_progress *p) {
+    stage1_log *l = user;
+    if (p->stage != 1) return 0;
+    if (l->calls++ == 0) { l->first_step = p->step; l->first_epoch = p->epoch; }
+    return 0;
+}
+
 static void test_resume(nbtf_decoder *dec) {
     nbtf_material *t = make_teacher(8, 8, dec), *a = NULL, *b = NULL;
     size_t n;
@@ -180,8 +211,12 @@ static void test_resume(nbtf_decoder *dec) {
     snprintf(ck, sizeof ck, "/tmp/test_fit_%d.ck", (int)getpid());
     nbtf_fit_opts o = nbtf_fit_defaults();
     o.epochs = 4; o.batch = 256; o.offset = NBTF_OFFSET_ON; o.epochs_adapter = 2;
+    stage1_log full = { 0, 0, 0 }, resumed = { 0, 0, 0 };
+    o.progress = log_cb;
+    o.progress_user = &full;
     nbtf_sample_src_mem(&src, &st, 8, 8, rec, n);
     CHECK_RC(nbtf_fit(dec, &src, &o, &a, NULL), NBTF_OK);
+    o.progress_user = NULL;
     /* stop after the second epoch's checkpoint, then resume */
     size_t per_epoch = (n - n / 50 + 255) / 256;   /* ~2% held out */
     cancel_at = (int)(2 * per_epoch + 1);
@@ -190,10 +225,19 @@ static void test_resume(nbtf_decoder *dec) {
     nbtf_sample_src_mem(&src, &st, 8, 8, rec, n);
     CHECK_RC(nbtf_fit(dec, &src, &o, &b, NULL), NBTF_CANCELLED);
     CHECK(b == NULL);
-    o.progress = NULL;
+    o.progress = log_cb;
+    o.progress_user = &resumed;
     o.resume = ck;
     nbtf_sample_src_mem(&src, &st, 8, 8, rec, n);
     CHECK_RC(nbtf_fit(dec, &src, &o, &b, NULL), NBTF_OK);
+    o.progress = NULL;
+    o.progress_user = NULL;
+    /* the resumed run did only epochs 3 and 4: it continued, not restarted */
+    printf("resume: uninterrupted %d stage-1 steps, resumed %d (from step %llu, epoch %d), %zu per epoch\n",
+           full.calls, resumed.calls, (unsigned long long)resumed.first_step, resumed.first_epoch, per_epoch);
+    CHECK(full.calls == (int)(4 * per_epoch) && full.first_step == 1 && full.first_epoch == 0);
+    CHECK(resumed.calls == (int)(2 * per_epoch));
+    CHECK(resumed.first_step == 2 * per_epoch + 1 && resumed.first_epoch == 2);
     if (a && b) {
         nbtf_material_layout l;
         nbtf_material_layout_get(a, &l);
