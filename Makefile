@@ -175,12 +175,22 @@ asan:
 ubsan:
 	$(MAKE) BUILD=build/ubsan OPT=-O1 SAN="-fsanitize=undefined -fno-sanitize-recover=undefined" test
 
+# The public headers: nbtf.h and every header it includes (the list follows
+# nbtf.h, so a new include is installed without editing this file).
+PUB_HDR   := core/nbtf.h $(addprefix core/,$(shell sed -n 's/^\#include "\([a-z_]*\.h\)"/\1/p' core/nbtf.h))
+# What nbtfd and nbtf load at run time: the trained decoders, their H-plane
+# initialisations and the demo materials (not models/checkpoints).
+MODEL_FILES := $(wildcard models/*.nbd models/*-hplanes.nbh models/demo*.nbtf)
+DOC_FILES := README.md $(wildcard docs/*.md) proto/PROTOCOL.md proto/FORMATS.md proto/UBO.md \
+             proto/errors.def deploy/nbtfd.conf deploy/nbtfd.service $(wildcard models/CARD*.md)
+SHARE     := $(DESTDIR)$(PREFIX)/share
+
 install: all
 	install -d $(DESTDIR)$(PREFIX)/bin $(DESTDIR)$(PREFIX)/lib $(DESTDIR)$(PREFIX)/include/nbtf
 	install -m 755 $(NBTF) $(DESTDIR)$(PREFIX)/bin/nbtf
+	$(if $(NBTFD),install -m 755 $(NBTFD) $(DESTDIR)$(PREFIX)/bin/nbtfd)
 	install -m 644 $(LIB) $(DESTDIR)$(PREFIX)/lib/libnbtf.a
-	install -m 644 core/nbtf.h core/dirs.h core/decoder.h core/adam.h core/image.h \
-	    core/synth.h core/ubo.h $(DESTDIR)$(PREFIX)/include/nbtf/
+	install -m 644 $(PUB_HDR) $(DESTDIR)$(PREFIX)/include/nbtf/
 	install -d $(DESTDIR)$(PREFIX)/include/proto
 	install -d $(DESTDIR)$(PREFIX)/lib/pkgconfig
 	install -m 644 $(CLIB) $(DESTDIR)$(PREFIX)/lib/libnbtfclient.a
@@ -189,7 +199,11 @@ install: all
 	ln -sf $(CLIB_SONAME) $(DESTDIR)$(PREFIX)/lib/libnbtfclient.so
 	install -m 644 client/lib/nbtfc.h $(DESTDIR)$(PREFIX)/include/nbtf/
 	sed 's|@PREFIX@|$(PREFIX)|' client/lib/nbtfclient.pc.in > $(DESTDIR)$(PREFIX)/lib/pkgconfig/nbtfclient.pc
+	sed 's|@PREFIX@|$(PREFIX)|' core/nbtf.pc.in > $(DESTDIR)$(PREFIX)/lib/pkgconfig/nbtf.pc
 	install -m 644 proto/errors.def $(DESTDIR)$(PREFIX)/include/proto/
+	install -d $(SHARE)/nbtf/models $(SHARE)/doc/nbtf
+	install -m 644 $(MODEL_FILES) $(SHARE)/nbtf/models/
+	install -m 644 $(DOC_FILES) $(SHARE)/doc/nbtf/
 
 clean:
 	rm -rf build bin lib

@@ -1,51 +1,67 @@
-/* demo.c -- the "demo" material written into a new store, so that bin/nbtfd
- * alone serves something (PROTOCOL.md §11). It is NOT a fitted material:
- * a 64 x 64 small-tier material whose planes are smooth deterministic
- * patterns and whose decoder -- embedded, so no shipped model is needed --
- * is the untrained nbtf_decoder_new(small, seed 1). The adapter adds a warm
- * bias so most queries above the horizon give a non-zero colour. */
-#include <math.h>
+/* demo.c -- the demo materials written into a new store, so that bin/nbtfd
+ * alone serves something real (PROTOCOL.md §11): "demo" (bricks) and
+ * "demo-floor" (cobblestones), 64 x 64 synthetic materials compressed with
+ * the shipped small decoder, which each file embeds. They are shipped as
+ * models/demo.nbtf and models/demo-floor.nbtf (models/make_demo.sh makes
+ * them) and found where the shipped decoders are: $NBTF_MODELS (the
+ * "models" setting), next to the binary (../models, ../share/nbtf/models)
+ * or ./models. Each is loaded once before it is copied, so a damaged file
+ * is refused here and not served later. */
+#include <limits.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <unistd.h>
 #include "nbtfd.h"
 
-#define DEMO_SIDE 64
+static const char *const demo_names[] = { "demo", "demo-floor" };
+
+/* The path of models/NAME.nbtf in the first folder that has it, or 0. */
+static int demo_find(const char *name, char *path, size_t cap) {
+    static const char *rel[] = { "%s/%s.nbtf", "%s/../models/%s.nbtf", "%s/../../models/%s.nbtf",
+                                 "%s/../../../models/%s.nbtf", "%s/../share/nbtf/models/%s.nbtf" };
+    const char *env = getenv("NBTF_MODELS");
+    char exe[PATH_MAX];
+    ssize_t k = readlink("/proc/self/exe", exe, sizeof exe - 1);
+    exe[k > 0 ? k : 0] = 0;
+    char *slash = strrchr(exe, '/');
+    if (slash) *slash = 0;
+    if (env && env[0]) {
+        snprintf(path, cap, "%s/%s.nbtf", env, name);
+        if (access(path, R_OK) == 0) return 1;
+    }
+    for (size_t i = 0; exe[0] && i < sizeof rel / sizeof rel[0]; i++) {
+        snprintf(path, cap, rel[i], exe, name);
+        if (access(path, R_OK) == 0) return 1;
+    }
+    snprintf(path, cap, "models/%s.nbtf", name);
+    return access(path, R_OK) == 0;
+}
+
+static int demo_copy(const char *name) {
+    char src[PATH_MAX + 64], dst[1200];
+    nbtf_material *m = NULL;
+    void *buf = NULL;
+    size_t len = 0;
+    int rc;
+    if (!demo_find(name, src, sizeof src)) {
+        nb_log("no shipped demo material %s.nbtf (models folder not found): the store starts without it", name);
+        return NBTF_OK;
+    }
+    if ((rc = nbtf_material_load(src, &m)) != NBTF_OK) return nb_err(rc, "demo material %s: %s", src, nbtf_errdetail());
+    nbtf_material_free(m);
+    if ((rc = nb_store_mat_path(name, dst, sizeof dst)) != NBTF_OK) return rc;
+    if ((rc = nbtf_file_read_all(src, 0, &buf, &len)) == NBTF_OK) rc = nbtf_file_write_atomic(dst, buf, len);
+    nbtf_free(buf);
+    if (rc == NBTF_OK) nb_log("new store: demo material %s from %s", name, src);
+    return rc;
+}
 
 int nb_demo_write(const char *path) {
-    nbtf_decoder *d = NULL;
-    nbtf_material *m = NULL;
-    nbtf_material_layout lay;
-    int rc;
-    if ((rc = nbtf_decoder_new(NBTF_TIER_SMALL, 1, &d)) != NBTF_OK) goto done;
-    if ((rc = nbtf_material_new(DEMO_SIDE, DEMO_SIDE, 0, NBTF_TIER_SMALL, 1, &m)) != NBTF_OK) goto done;
-    nbtf_material_layout_get(m, &lay);
-    float *p = nbtf_material_params(m);
-    const double tau = 6.283185307179586;
-    for (int y = 0; y < DEMO_SIDE; y++)
-        for (int x = 0; x < DEMO_SIDE; x++)
-            for (int c = 0; c < NBTF_PLANE_F; c++) {
-                double u = (x + 0.5) / DEMO_SIDE, v = (y + 0.5) / DEMO_SIDE;
-                p[lay.uplane + ((size_t)y * DEMO_SIDE + x) * NBTF_PLANE_F + c] =
-                    (float)(0.8 * sin(tau * (c + 1) * u + c) * cos(tau * (1 + c % 2) * v));
-            }
-    for (int j = 0; j < NBTF_HPLANE_RES; j++)
-        for (int i = 0; i < NBTF_HPLANE_RES; i++)
-            for (int c = 0; c < NBTF_PLANE_F; c++) {
-                double hx = -1 + (i + 0.5) / 10, hy = -1 + (j + 0.5) / 10;
-                double r2 = hx * hx + hy * hy;
-                p[lay.hplane + ((size_t)j * NBTF_HPLANE_RES + i) * NBTF_PLANE_F + c] =
-                    (float)((c % 2 ? 1.0 : -1.0) * exp(-r2 * (2 + c)) + 0.1 * c * hx);
-            }
-    static const float tint[3] = { 1.2f, 0.9f, 0.6f }, bias[3] = { 0.35f, 0.25f, 0.15f };
-    for (size_t t = 0; t < (size_t)DEMO_SIDE * DEMO_SIDE; t++) {
-        float *a = p + lay.adapter + t * NBTF_ADAPTER_F;
-        for (int r = 0; r < 3; r++) {
-            for (int c = 0; c < 3; c++) a[r * 3 + c] = tint[r] / 3.0f;
-            a[9 + r] = bias[r];
-        }
+    (void)path;     /* the store's path of "demo"; demo_copy asks the store for each */
+    for (size_t i = 0; i < sizeof demo_names / sizeof demo_names[0]; i++) {
+        int rc = demo_copy(demo_names[i]);
+        if (rc != NBTF_OK) return rc;
     }
-    if ((rc = nbtf_material_set_decoder(m, d, 1)) != NBTF_OK) goto done;
-    rc = nbtf_material_save(m, path, 0);
-done:
-    nbtf_material_free(m);
-    nbtf_decoder_free(d);
-    return rc;
+    return NBTF_OK;
 }

@@ -2,7 +2,10 @@
  * materials, evaluate a few shading queries on one, evaluate two materials
  * in one request, and show what an error looks like.
  *
- *   hello_eval http://127.0.0.1:8080 [MATERIAL]     (default material: demo) */
+ *   hello_eval http://127.0.0.1:8080 [MATERIAL [SECOND]]
+ *
+ * The defaults are the two materials a new nbtfd store starts with: "demo"
+ * (bricks) and "demo-floor" (cobblestones). */
 #include <stdio.h>
 #include <stdlib.h>
 #include <nbtf/nbtfc.h>
@@ -10,6 +13,7 @@
 int main(int argc, char **argv) {
     const char *url = argc > 1 ? argv[1] : "http://127.0.0.1:8080";
     const char *mat = argc > 2 ? argv[2] : "demo";
+    const char *second = argc > 3 ? argv[3] : "demo-floor";
     nbtfc_conn *c = NULL;
     nbtfc_material_info *list = NULL;
     size_t n = 0;
@@ -37,10 +41,11 @@ int main(int argc, char **argv) {
     for (int i = 0; i < 3; i++) printf("%s query %d: rgb %.6g %.6g %.6g\n", mat, i, rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]);
 
     /* many materials in one request: query i uses names[index[i]] */
-    const char *names[] = { mat, mat };
+    const char *names[] = { mat, second };
     uint32_t index[3] = { 0, 1, 0 };
     if ((rc = nbtfc_eval_multi(c, names, 2, index, q, 3, rgb, 0)) != NBTFC_OK) goto fail;
-    printf("multi: rgb[0] %.6g\n", rgb[0]);
+    for (int i = 0; i < 3; i++)
+        printf("multi query %d (%s): rgb %.6g %.6g %.6g\n", i, names[index[i]], rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]);
 
     /* errors carry the server's code and message */
     rc = nbtfc_eval(c, "no-such-material", q, 3, rgb, 0);

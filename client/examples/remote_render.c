@@ -22,7 +22,7 @@
  *
  * so the network and the server's decoder work hide behind tracing. The
  * buffers of a request belong to it until nbtfc_req_wait returns: that is
- * why there are two sets. rho excludes the cosine (DESIGN.md §1). */
+ * why there are two sets. rho excludes the cosine (docs/CONVENTIONS.md). */
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>

@@ -1,9 +1,12 @@
 #!/bin/sh
-# test_client_install.sh -- libnbtfclient as users get it: `make install
-# PREFIX=$tmp`, then client/examples copied out of the tree and built
-# against $tmp alone through pkg-config (shared, and STATIC=1), run against
-# a real nbtfd. Also checks the shared library's SONAME and that it exports
-# nbtfc_* only.
+# test_client_install.sh -- nbtf as users get it: `make install
+# PREFIX=$tmp`, then, from outside the tree and with nothing but $tmp:
+# client/examples built through pkg-config (shared, and STATIC=1) and run
+# against the installed nbtfd, whose new store serves the shipped demo
+# materials (non-zero colours, two different materials); a program built
+# against the installed <nbtf/nbtf.h> and libnbtf.a; the installed `nbtf`
+# compressing with the installed decoders. Also checks the shared library's
+# SONAME and that it exports nbtfc_* only.
 set -u
 NBTFD=${NBTFD_BIN:-build/release/bin/nbtfd}
 BUILD=${BUILD:-build/release}
@@ -32,6 +35,47 @@ check "SONAME is libnbtfclient.so.0" sh -c "readelf -d '$P/lib/libnbtfclient.so'
 check "exports nbtfc_* only" sh -c "! nm -D --defined-only '$P/lib/libnbtfclient.so' | awk '\$2 == \"T\" || \$2 == \"D\" || \$2 == \"B\" {print \$3}' | grep -v '^nbtfc_'"
 export PKG_CONFIG_PATH="$P/lib/pkgconfig"
 check "pkg-config --cflags" sh -c "pkg-config --cflags nbtfclient | grep -q -- '-I$P/include'"
+check "nbtfd installed" test -x "$P/bin/nbtfd"
+for t in paper medium small; do
+    check "shipped $t decoder and H-planes installed" test -s "$P/share/nbtf/models/$t.nbd" -a -s "$P/share/nbtf/models/$t-hplanes.nbh"
+done
+check "demo materials installed" test -s "$P/share/nbtf/models/demo.nbtf" -a -s "$P/share/nbtf/models/demo-floor.nbtf"
+check "no training checkpoints installed" test ! -e "$P/share/nbtf/models/checkpoints"
+for d in README.md PROTOCOL.md FORMATS.md ARCHITECTURE.md CONTRIBUTING.md CONVENTIONS.md; do
+    check "doc $d installed" test -s "$P/share/doc/nbtf/$d"
+done
+# the systemd unit's binary and models folder, relative to its prefix
+check "the systemd unit's paths exist under PREFIX" sh -c "
+    b=\$(sed -n 's|^ExecStart=/usr/local/\\([^ ]*\\).*|\\1|p' deploy/nbtfd.service)
+    m=\$(sed -n 's|^Environment=NBTF_MODELS=/usr/local/||p' deploy/nbtfd.service)
+    test -n \"\$b\" -a -n \"\$m\" && test -x '$P'/\$b && test -s '$P'/\$m/paper.nbd"
+
+# a program against the installed core header and static library, built
+# and run outside the tree; it finds the installed decoder by itself
+mkdir -p "$T/core"
+cat > "$T/core/use_core.c" <<'EOC'
+#include <stdio.h>
+#include <nbtf/nbtf.h>
+int main(void) {
+    nbtf_decoder *d = NULL;
+    if (nbtf_init() != NBTF_OK) return 1;
+    if (nbtf_decfile_find(NBTF_TIER_SMALL, NULL, &d) != NBTF_OK) { printf("%s\n", nbtf_errdetail()); return 1; }
+    printf("decoder %s, %zu parameters\n", nbtf_tier_name(nbtf_decoder_tier(d)), nbtf_decoder_nparams(d));
+    nbtf_decoder_free(d);
+    return 0;
+}
+EOC
+if (cd "$T/core" && ${CC:-cc} ${SAN:-} -o use_core use_core.c $(pkg-config --cflags --libs nbtf)) >"$T/core.log" 2>&1
+then ok "a program builds against the installed <nbtf/nbtf.h> (pkg-config nbtf)"
+else bad "a program builds against the installed <nbtf/nbtf.h>"; cat "$T/core.log"; fi
+check "it runs and loads the installed small decoder" sh -c "cd '$T/core' && NBTF_MODELS='$P/share/nbtf/models' ./use_core | grep -q 'decoder small'"
+
+# the installed nbtf, outside the tree, no NBTF_MODELS: finds its decoders
+mkdir -p "$T/run"
+check "installed nbtf help runs" sh -c "cd '$T/run' && '$P/bin/nbtf' help | grep -q compress"
+check "installed nbtf synth + compress (default decoder)" sh -c "cd '$T/run' && env -u NBTF_MODELS '$P/bin/nbtf' synth lambert --res 16 --spt 20 -o l.nbs --quiet &&
+    env -u NBTF_MODELS '$P/bin/nbtf' compress l.nbs -o l.nbtf --epochs 1 --epochs-adapter 1 --quiet && test -s l.nbtf"
+check "installed nbtf info names the paper decoder" sh -c "cd '$T/run' && env -u NBTF_MODELS '$P/bin/nbtf' info l.nbtf | grep -q paper"
 
 cp -r client/examples "$T/ex"
 rm -f "$T/ex/hello_eval" "$T/ex/remote_render"
@@ -46,7 +90,9 @@ else bad "examples build STATIC=1"; cat "$T/builds.log"; fi
 check "the shared example needs libnbtfclient.so.0" sh -c "readelf -d '$T/ex/hello_eval' | grep -q 'NEEDED.*libnbtfclient.so.0'"
 check "the static example does not" sh -c "test -x '$T/exs/hello_eval' && ! readelf -d '$T/exs/hello_eval' | grep -q 'libnbtfclient'"
 
-"$NBTFD" --listen 127.0.0.1:0 --store "$T/store" --ready-file "$T/port" 2>"$T/log" &
+# the installed daemon, started outside the tree: its new store gets the
+# installed demo materials
+(cd "$T/run" && exec env -u NBTF_MODELS "$P/bin/nbtfd" --listen 127.0.0.1:0 --store "$T/store" --ready-file "$T/port" 2>"$T/log") &
 pid=$!
 for i in $(seq 1 500); do [ -s "$T/port" ] && break; sleep 0.02; done
 [ -s "$T/port" ] || { echo "nbtfd did not start"; cat "$T/log"; exit 1; }
@@ -54,10 +100,21 @@ S=http://127.0.0.1:$(cat "$T/port")
 check "hello_eval runs" sh -c "'$T/ex/hello_eval' '$S' demo > '$T/hello.out'"
 check "hello_eval lists demo and gets the server's 404" sh -c "grep -q 'material demo' '$T/hello.out' && grep -q 'notfound' '$T/hello.out'"
 cat "$T/hello.out"
+# a real material: every query above the horizon gives a colour, and the
+# multi-material request mixes two materials that differ
+check "hello_eval's demo colours are not zero" sh -c "grep '^demo query' '$T/hello.out' | awk '{ if (\$5 + \$6 + \$7 <= 0) exit 1 } END { exit NR == 3 ? 0 : 1 }'"
+check "hello_eval evaluates two different materials in one request" sh -c "grep -q '^multi query 1 (demo-floor)' '$T/hello.out' &&
+    ! [ \"\$(grep '^multi query 1' '$T/hello.out' | cut -d: -f2)\" = \"\$(grep '^demo query 1' '$T/hello.out' | cut -d: -f2)\" ]"
+# the decoder each demo material embeds is the shipped small one (same hash)
+for dm in demo demo-floor; do
+    check "$dm was compressed with the shipped small decoder" sh -c "
+        d=\$('$P/bin/nbtf' materials --server '$S' | awk '\$1 == \"$dm\" { print \$4 }')
+        test -n \"\$d\" && '$P/bin/nbtf' decoders --server '$S' | awk -v d=\"\$d\" '\$1 == d && \$3 == \"shipped\" { f = 1 } END { exit !f }'"
+done
 check "static hello_eval runs" "$T/exs/hello_eval" "$S" demo
 check "remote_render runs" "$T/ex/remote_render" "$S" demo "$T/img.ppm" 96 64
 check "remote_render wrote a 96x64 PPM and a PFM" sh -c "head -c 15 '$T/img.ppm' | grep -q '96 64' && test \$(wc -c < '$T/img.ppm.pfm') -gt 73000"
-check "remote_render with a floor (one NBM1 request per band)" "$T/ex/remote_render" "$S" demo "$T/floor.ppm" 96 64 demo
+check "remote_render with a floor (one NBM1 request per band)" "$T/ex/remote_render" "$S" demo "$T/floor.ppm" 96 64 demo-floor
 check "the floor changes the image" sh -c "! cmp -s '$T/img.ppm' '$T/floor.ppm'"
 "$T/ex/remote_render" "$S" nosuch "$T/x.ppm" 32 32 2>"$T/e"
 check "remote_render: an unknown material fails cleanly" grep -q "notfound" "$T/e"
