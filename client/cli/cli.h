@@ -3,6 +3,7 @@
  * Exit codes: 0 ok, 1 operation failed, 2 bad usage. */
 #ifndef NB_CLI_H
 #define NB_CLI_H
+#include <stdio.h>
 #include "nbtf.h"
 
 int cmd_bench(int argc, char **argv);
@@ -27,6 +28,36 @@ int cli_material_open(const char *path, const char *dec_spec, nbtf_material **m,
 /* synth.c: a "FAMILY:SEED" reference spec (render and compare --synth) ->
  * family (fam, at most 63 bytes) and seed; 0 if malformed. */
 int cli_synth_spec(const char *spec, char fam[64], uint64_t *seed);
+
+/* args.c: command-line messages. A command lists its options that take a
+ * value with what the value may be; cli_bad_arg then says "--scene cube:
+ * expected plane|sphere|..." for a rejected value, "--scene needs a value"
+ * for a missing one, "unknown option" otherwise. All return 2. */
+typedef struct { const char *opt, *expect; } cli_optspec;
+int cli_bad_arg(const char *cmd, const cli_optspec *specs, const char *a, const char *v);
+int cli_missing(const char *cmd, const char *what);     /* "missing WHAT" */
+int cli_wants_help(int argc, char **argv);               /* --help or -h anywhere */
+
+/* compress.c: after a decoder spec failed to open, which tiers are shipped
+ * where, and what else --decoder takes (stderr). */
+void cli_decoder_explain(const char *cmd, const char *spec);
+
+/* image_out.c: render/compare output images by extension. cli_image_check
+ * says what is allowed (returns 2) before the work starts; cli_image_write
+ * scales by exposure, tone-maps for PNG/JPEG unless the pixels already are,
+ * and writes. */
+enum { CLI_IMG_NONE, CLI_IMG_PNG, CLI_IMG_JPEG, CLI_IMG_EXR };
+int cli_image_kind(const char *path);
+int cli_image_check(const char *cmd, const char *path);
+int cli_image_write(const char *path, nbtf_image *img, double exposure, int tonemapped);
+
+/* render.c: the one help text of nbtf render, local and remote modes; its
+ * bad-argument message; the width of a material file (--synth at its size). */
+void render_usage(FILE *f);
+int  render_bad_arg(const char *a, const char *v);
+int  cli_material_width(const char *path, int *width);
+
+#define NBTF_CLI_VERSION "0.1.0"
 
 /* Prints "nbtf CMD: <what>: <errstr> (<detail>)" to stderr; returns 1. */
 int cli_fail(const char *cmd, const char *what, int rc);

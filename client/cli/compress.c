@@ -162,6 +162,21 @@ static int parse_num(const char *s, double lo, double hi, double *out) {
     return 1;
 }
 
+static const cli_optspec opts[] = {
+    { "-o", "the output material file (MAT.nbtf)" },
+    { "--decoder", "paper|medium|small, a .nbd file, or random:TIER[:SEED]" },
+    { "--epochs", "an integer 1..100000" }, { "--epochs-adapter", "an integer 0..100000" },
+    { "--spt", "an integer 1..1000000" }, { "--batch", "an integer 16..4194304" },
+    { "--lr", "a number 1e-6..10" }, { "--loss-eps", "a number 1e-4..1" },
+    { "--blur", "a number 0..1000 (texels)" }, { "--lr-offset", "a number 1e-3..1000" },
+    { "--threads", "an integer 1..1024" }, { "--seed", "an integer >= 0" },
+    { "--offset", "auto|on|off" }, { "--checkpoint", "a file" }, { "--resume", "a checkpoint file" },
+    { "--mem-max", "a number of GiB 0.001..1024" }, { "--frame", "auto|on|off" },
+    { "--tune-epochs", "an integer 1..10000" }, { "--lr-tune", "a number 1e-7..0.1" },
+    { "--tune-l2", "a number 0..1e6" }, { "--hres", "an integer (H-plane side, 2..128)" },
+    { NULL, NULL }
+};
+
 int cmd_compress(int argc, char **argv) {
     const char *in = NULL, *outp = NULL, *dspec = NULL;
     unsigned save_flags = 0;
@@ -191,7 +206,7 @@ int cmd_compress(int argc, char **argv) {
         else if (!strcmp(a, "--threads") && NUM(1, 1024)) threads = (int)x;
         else if (!strcmp(a, "--seed") && NUM(0, 1e18)) o.seed = (uint64_t)x;
         else if (!strcmp(a, "--offset") && v) {
-            if (nbtf_offset_mode_parse(v, &o.offset) != NBTF_OK) { usage(stderr); return 2; }
+            if (nbtf_offset_mode_parse(v, &o.offset) != NBTF_OK) return cli_bad_arg("compress", opts, a, v);
             i++;
         }
         else if (!strcmp(a, "--frame") && v) {
@@ -213,10 +228,11 @@ int cmd_compress(int argc, char **argv) {
         else if (!strcmp(a, "--hres") && NUM(NBTF_HPLANE_RES_MIN, NBTF_HPLANE_RES_MAX)) o.hres = (int)x;
         else if (!strcmp(a, "--quiet")) quiet = 1;
         else if (a[0] != '-' && !in) in = a;
-        else { fprintf(stderr, "nbtf compress: bad option '%s'\n", a); usage(stderr); return 2; }
+        else return cli_bad_arg("compress", opts, a, v);
 #undef NUM
     }
-    if (!in || !outp) { usage(stderr); return 2; }
+    if (!in) return cli_missing("compress", "the sample set SAMPLES.nbs");
+    if (!outp) return cli_missing("compress", "-o MAT.nbtf");
     if (!dspec) dspec = o.tune ? "small" : "paper";
     if (o.tune && !o.hres) o.hres = TUNED_HRES;
     if (threads) nbtf_set_threads(threads);
@@ -226,7 +242,7 @@ int cmd_compress(int argc, char **argv) {
     int ret = 1;
     if ((rc = cli_decoder_open(dspec, &dec, &is_random)) != NBTF_OK) {
         cli_fail("compress", dspec ? dspec : "decoder paper", rc);
-        if (!dspec) fprintf(stderr, "  (no shipped decoder yet? pass --decoder FILE or random:TIER)\n");
+        cli_decoder_explain("compress", dspec);
         goto done;
     }
     if ((rc = nbtf_nbs_open(in, &r)) != NBTF_OK) { cli_fail("compress", in, rc); goto done; }

@@ -37,18 +37,48 @@ int cli_fail(const char *cmd, const char *what, int rc) {
 }
 
 static void usage(FILE *f) {
-    fprintf(f, "usage: nbtf COMMAND [options]   (nbtf COMMAND --help for each)\n\n");
+    fprintf(f, "usage: nbtf COMMAND [options]     nbtf help [COMMAND]     nbtf --version\n\n");
     for (size_t i = 0; i < sizeof commands / sizeof commands[0]; i++)
         fprintf(f, "  %-12s %s\n", commands[i].name, commands[i].help);
+    fprintf(f, "\n`nbtf COMMAND --help` lists each command's options; no server is needed for it.\n"
+               "Environment:\n"
+               "  NBTF_SERVER   the server of the remote commands when --server is not given\n"
+               "                (http://HOST:PORT; a bare HOST:PORT means http://)\n"
+               "  NBTF_TOKEN    bearer token for the server when --token/--token-file are not given\n"
+               "  NBTF_MODELS   folder of the shipped decoders TIER.nbd, searched first (then next\n"
+               "                to the binary: ../models, ../share/nbtf/models; then ./models)\n"
+               "  NBTF_ISA      force the decoder kernels: ref|avx2|avx512 (default: the best the\n"
+               "                CPU has)\n"
+               "  OMP_NUM_THREADS  worker threads when --threads is not given (default: all cores)\n"
+               "Exit status: 0 done, 1 the operation failed, 2 bad usage.\n");
+}
+
+static int find_command(const char *name) {
+    for (size_t i = 0; i < sizeof commands / sizeof commands[0]; i++)
+        if (!strcmp(name, commands[i].name)) return (int)i;
+    return -1;
+}
+
+static void version(void) {
+    printf("nbtf %s (libnbtfclient %s; decoder kernels %s)\n", NBTF_CLI_VERSION, nbtfc_version(),
+           nbtf_isa_name());
 }
 
 int main(int argc, char **argv) {
     if (argc < 2) { usage(stderr); return 2; }
-    if (!strcmp(argv[1], "--help") || !strcmp(argv[1], "-h")) { usage(stdout); return 0; }
+    const char *a = argv[1];
+    if (!strcmp(a, "--help") || !strcmp(a, "-h") || (!strcmp(a, "help") && argc == 2)) { usage(stdout); return 0; }
     int rc = nbtf_init();
     if (rc != NBTF_OK) return cli_fail(argv[1], "init", rc);
-    for (size_t i = 0; i < sizeof commands / sizeof commands[0]; i++)
-        if (!strcmp(argv[1], commands[i].name)) return commands[i].fn(argc - 1, argv + 1);
+    if (!strcmp(a, "--version") || !strcmp(a, "version")) { version(); return 0; }
+    if (!strcmp(a, "help")) {                 /* nbtf help COMMAND = nbtf COMMAND --help */
+        int k = find_command(argv[2]);
+        if (k < 0) { fprintf(stderr, "nbtf help: unknown command '%s'\n", argv[2]); usage(stderr); return 2; }
+        char *hv[] = { argv[2], "--help", NULL };
+        return commands[k].fn(2, hv);
+    }
+    int k = find_command(a);
+    if (k >= 0) return commands[k].fn(argc - 1, argv + 1);
     fprintf(stderr, "nbtf: unknown command '%s'\n", argv[1]);
     usage(stderr);
     return 2;

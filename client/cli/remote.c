@@ -63,6 +63,10 @@ int remote_opts_take(const char *cmd, int *argc, char **argv, remote_opts *o) {
         fprintf(stderr, "nbtf %s: no server: pass --server URL or set NBTF_SERVER\n", cmd);
         return 2;
     }
+    if (!strstr(o->url, "://")) {       /* localhost:8080 means http://localhost:8080 */
+        snprintf(o->url_buf, sizeof o->url_buf, "http://%s", o->url);
+        o->url = o->url_buf;
+    }
     return 0;
 }
 

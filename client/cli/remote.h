@@ -10,7 +10,8 @@
  *   --server URL (default $NBTF_SERVER)   --token T (default $NBTF_TOKEN)
  *   --token-file F                        --timeout S (total, per request) */
 typedef struct {
-    const char *url;
+    const char *url;            /* HOST:PORT without a scheme becomes http://HOST:PORT */
+    char url_buf[1024];
     char token[512];
     double timeout_s;
 } remote_opts;

@@ -22,6 +22,7 @@
 #include <time.h>
 #include <unistd.h>
 #include "cli.h"
+#include "frames.h"
 #include "remote.h"
 #include "scene.h"
 
@@ -29,21 +30,6 @@ static double now(void) {
     struct timespec ts;
     clock_gettime(CLOCK_MONOTONIC, &ts);
     return ts.tv_sec + ts.tv_nsec * 1e-9;
-}
-
-static void usage(FILE *f) {
-    fprintf(f,
-        "usage: nbtf render MATERIAL -o out.png|out.exr --server URL [options]\n"
-        "       nbtf render MAT.nbtf -o out.png --scene cloth|obj:FILE [options]   (local shading)\n"
-        "  MATERIAL        a material name on the server, or a .nbtf file (uploaded under its base name)\n"
-        "  --scene S       plane | sphere (default) | cloth | obj:FILE.obj (a mesh with UVs)\n"
-        "  --light x,y,z --intensity I --camera x,y,z --size WxH --tiles N --env --exposure E\n"
-        "                  as for the local nbtf render\n"
-        "  --wavefront P   pixels traced per request (default 65536)\n"
-        "  --sync          wait for each wavefront before tracing the next (no overlap)\n"
-        "  --f16           float16 results (half the download; the image is then not exact)\n"
-        "  --timing-json F write the timing split as JSON\n"
-        "  --server URL --token T --token-file F --timeout S   the server (default $NBTF_SERVER)\n");
 }
 
 int render_remote_wanted(int argc, char **argv) {
@@ -70,13 +56,15 @@ typedef struct {
     nbtfc_req *req;
 } wave;
 
-/* Where shading happens: a server (c, name) or in process (m, dec). */
+/* Where shading happens: a server (c, name), in process (m, dec) or the
+ * synthetic reference (syn). */
 typedef struct {
     nbtfc_conn *c;
     const char *name;
     unsigned flags;
     const nbtf_material *m;
     const nbtf_decoder *dec;
+    nbtf_synth *syn;
     double local_eval_s;
     nbtfc_timing t;             /* summed over all requests */
 } shader;
@@ -85,7 +73,9 @@ static int shade_start(shader *s, wave *w, int nl) {
     size_t n = w->nh * (size_t)nl;
     if (s->c) return nbtfc_eval_start(s->c, s->name, w->q, n, w->rgb, s->flags, &w->req);
     double t0 = now();
-    int rc = nbtf_material_eval(s->m, s->dec, w->q, n, w->rgb);
+    int rc = NBTF_OK;
+    if (s->syn) nbtf_synth_eval(s->syn, w->q, n, w->rgb);
+    else rc = nbtf_material_eval(s->m, s->dec, w->q, n, w->rgb);
     s->local_eval_s += now() - t0;
     return rc;
 }
@@ -163,9 +153,43 @@ static int has_suffix(const char *s, const char *suf) {
     return n > k && !strcmp(s + n - k, suf);
 }
 
+/* A local MAT.nbtf goes to the server under its base name. A different
+ * material of that name there is not silently replaced: without --replace
+ * this refuses with a conflict naming both; the same bytes are not sent
+ * again. Returns NBTFC_OK or the failure (message printed). */
+static int upload_named(nbtfc_conn *c, const char *path, const char *name, int replace) {
+    nbtfc_material_info mi;
+    void *local = NULL, *remote = NULL;
+    size_t llen = 0, rlen = 0;
+    int rc = nbtf_file_read_all(path, 0, &local, &llen);
+    if (rc != NBTF_OK) return cli_fail("render", path, rc), rc;
+    rc = replace ? NBTFC_NOTFOUND : nbtfc_material_info_get(c, name, &mi);
+    if (rc == NBTFC_OK && mi.file_bytes == llen) {
+        rc = nbtfc_material_download(c, name, &remote, &rlen);
+        if (rc == NBTFC_OK && rlen == llen && !memcmp(local, remote, llen)) {
+            nbtfc_free(remote);
+            nbtf_free(local);
+            return NBTFC_OK;                        /* already there */
+        }
+        nbtfc_free(remote);
+    }
+    if (rc == NBTFC_OK) {
+        fprintf(stderr, "nbtf render: %s: conflict [conflict]: the server already has a different material "
+                "named '%s'; pass --replace to replace it, or upload the file under another name "
+                "(nbtf upload %s --name NEW) and render NEW\n", path, name, path);
+        nbtf_free(local);
+        return NBTFC_CONFLICT;
+    }
+    if (rc != NBTFC_NOTFOUND) { nbtf_free(local); return remote_fail("render", name, rc), rc; }
+    rc = nbtfc_material_upload(c, name, local, llen, NULL, NULL);
+    nbtf_free(local);
+    if (rc != NBTFC_OK) remote_fail("render", path, rc);
+    return rc;
+}
+
 int cmd_render_remote(int argc, char **argv) {
-    const char *mp = NULL, *op = NULL, *dspec = NULL, *scene = "sphere", *tjson = NULL;
-    int W = 512, H = 512, sync = 0, remote = remote_wanted(argc, argv);
+    const char *mp = NULL, *op = NULL, *dspec = NULL, *scene = "sphere", *tjson = NULL, *synth = NULL;
+    int W = 512, H = 512, sync = 0, remote = remote_wanted(argc, argv), replace = 0, sres = 0;
     double tiles = 2, expo = 1;
     size_t wf = 65536;
     setup S = { .light = { 2, -1.5, 3 }, .inten = 12 };
@@ -175,9 +199,13 @@ int cmd_render_remote(int argc, char **argv) {
     if (remote && remote_opts_take("render", &argc, argv, &ro)) return 2;
     for (int i = 1; i < argc; i++) {
         const char *a = argv[i], *v = i + 1 < argc ? argv[i + 1] : NULL;
-        if (!strcmp(a, "--help") || !strcmp(a, "-h")) { usage(stdout); return 0; }
+        if (!strcmp(a, "--help") || !strcmp(a, "-h")) { render_usage(stdout); return 0; }
         else if (!strcmp(a, "-o") && v) { op = v; i++; }
-        else if (!strcmp(a, "--scene") && v) { scene = v; i++; }
+        else if (!strcmp(a, "--scene") && v && (!strcmp(v, "plane") || !strcmp(v, "sphere") ||
+                 !strcmp(v, "cloth") || (!strncmp(v, "obj:", 4) && v[4]))) { scene = v; i++; }
+        else if (!strcmp(a, "--synth") && v) { synth = v; i++; }
+        else if (!strcmp(a, "--res") && v && (sres = atoi(v)) >= 1 && sres <= 4096) i++;
+        else if (!strcmp(a, "--replace")) replace = 1;
         else if (!strcmp(a, "--light") && v && parse_v3(v, &S.light)) i++;
         else if (!strcmp(a, "--camera") && v && parse_v3(v, &cam)) i++;
         else if (!strcmp(a, "--size") && v && sscanf(v, "%dx%d", &W, &H) == 2 && W > 0 && H > 0 &&
@@ -192,9 +220,15 @@ int cmd_render_remote(int argc, char **argv) {
         else if (!strcmp(a, "--f16")) sh.flags |= NBTFC_EVAL_F16;
         else if (!strcmp(a, "--timing-json") && v) { tjson = v; i++; }
         else if (a[0] != '-' && !mp) mp = a;
-        else { fprintf(stderr, "nbtf render: bad option '%s'\n", a); usage(stderr); return 2; }
+        else return render_bad_arg(a, v);
     }
-    if (!mp || !op) { usage(stderr); return 2; }
+    if (!mp && !synth) return cli_missing("render", "a material (NAME, MAT.nbtf) or --synth FAMILY:SEED");
+    if (!op) return cli_missing("render", "-o OUT.png|OUT.jpg|OUT.exr");
+    if (cli_image_check("render", op)) return 2;
+    if (synth && remote) {
+        fprintf(stderr, "nbtf render: --synth renders the reference in process; drop --server\n");
+        return 2;
+    }
     nbtf_material *m = NULL;
     nbtf_decoder *own = NULL;
     sc_mesh *mesh = NULL;
@@ -212,7 +246,7 @@ int cmd_render_remote(int argc, char **argv) {
         if (rc != NBTF_OK) { cli_fail("render", scene, rc); goto done; }
         S.scene.kind = SC_MESH;
         S.scene.mesh = mesh;
-    } else { fprintf(stderr, "nbtf render: unknown scene '%s'\n", scene); ret = 2; goto done; }
+    }
     sc_camera_init(&S.cam, cam, W, H);
     S.nl = 1 + (S.env ? SC_ENV_DIRS : 0);
     for (int l = 1; l < S.nl; l++) sc_env_light(l - 1, &S.wl[l], &S.le[l]);
@@ -223,10 +257,7 @@ int cmd_render_remote(int argc, char **argv) {
             const char *b = strrchr(mp, '/');
             snprintf(name, sizeof name, "%s", b ? b + 1 : mp);
             name[strlen(name) - 5] = 0;
-            if ((rc = nbtfc_material_upload_file(sh.c, name, mp, NULL, NULL)) != NBTFC_OK) {
-                remote_fail("render", mp, rc);
-                goto done;
-            }
+            if (upload_named(sh.c, mp, name, replace) != NBTFC_OK) goto done;
         } else snprintf(name, sizeof name, "%s", mp);
         sh.name = name;
         /* declare a scene so the material is resident (and stays so) before
@@ -234,6 +265,16 @@ int cmd_render_remote(int argc, char **argv) {
         const char *mats[] = { name };
         snprintf(scene_name, sizeof scene_name, "nbtf-render-%ld", (long)getpid());
         if (nbtfc_scene_declare(sh.c, scene_name, mats, 1, NULL, 0) != NBTFC_OK) scene_name[0] = 0;
+    } else if (synth) {
+        char fam[64];
+        uint64_t seed;
+        if (!cli_synth_spec(synth, fam, &seed)) {
+            fprintf(stderr, "nbtf render: --synth %s: expected FAMILY:SEED\n", synth);
+            ret = 2;
+            goto done;
+        }
+        if (!sres && mp && (rc = cli_material_width(mp, &sres)) != NBTF_OK) { cli_fail("render", mp, rc); goto done; }
+        if ((rc = nbtf_synth_new(fam, seed, sres ? sres : 128, &sh.syn)) != NBTF_OK) { cli_fail("render", synth, rc); goto done; }
     } else {
         const nbtf_decoder *dec = NULL;
         if ((rc = cli_material_open(mp, dspec, &m, &own, &dec)) != NBTF_OK) { cli_fail("render", mp, rc); goto done; }
@@ -286,13 +327,7 @@ int cmd_render_remote(int argc, char **argv) {
         t_acc += now() - t0;
     }
     double t0 = now();
-    const char *ext = strrchr(op, '.');
-    int is_exr = ext && (!strcmp(ext, ".exr") || !strcmp(ext, ".EXR"));
-    for (size_t i = 0; i < (size_t)W * H * 3; i++) {
-        float v = (float)(img.px[i] * expo);
-        img.px[i] = is_exr ? v : nbtf_tonemap(v);
-    }
-    rc = is_exr ? nbtf_exr_write(op, &img, 1) : nbtf_png_write(op, &img, NBTF_ENC_LINEAR);
+    rc = cli_image_write(op, &img, expo, 0);
     if (rc != NBTF_OK) { cli_fail("render", op, rc); goto done; }
     t_write = now() - t0;
     double wall = now() - t_all, xfer = sh.t.upload_s + sh.t.download_s + sh.t.connect_s;
@@ -333,5 +368,6 @@ done:
     sc_mesh_free(mesh);
     nbtf_decoder_free(own);
     nbtf_material_free(m);
+    nbtf_synth_free(sh.syn);
     return ret;
 }

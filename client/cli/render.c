@@ -8,7 +8,8 @@
  * radius 1 at the origin, z is up.
  *
  * --synth FAMILY:SEED renders the synthetic reference itself (nbtf synth's
- * ground truth at --res texels) through the same scene, so a compressed
+ * ground truth at --res texels, or at the size of a material named with
+ * it, as nbtf compare does) through the same scene, so a compressed
  * material and its reference can be looked at side by side. */
 #include <math.h>
 #include <stdio.h>
@@ -18,21 +19,60 @@
 #include "remote.h"
 #include "scene.h"
 
-static void usage(FILE *f) {
+void render_usage(FILE *f) {
     fprintf(f,
-        "usage: nbtf render (MAT.nbtf | --synth FAMILY:SEED) -o out.png|out.exr [options]\n"
-        "  --synth F:S           render the synthetic reference (family F, seed S) instead\n"
-        "  --res N               its texels per side (default 128; match the compressed one)\n"
-        "  --scene plane|sphere  (default sphere)\n"
+        "usage: nbtf render MAT.nbtf -o OUT [options]                  shade in process\n"
+        "       nbtf render --synth FAMILY:SEED -o OUT [options]       the synthetic reference\n"
+        "       nbtf render MAT.nbtf --synth FAMILY:SEED -o OUT        the reference at MAT's size\n"
+        "       nbtf render NAME|MAT.nbtf -o OUT --server URL [options] shade on a server\n"
+        "  -o OUT                out.png | out.jpg | out.exr (PNG/JPEG tone-mapped with\n"
+        "                        t(x) = (x/(1+x))^(1/2.2); EXR keeps linear HDR)\n"
+        "  --scene S             plane | sphere (default) | cloth | obj:FILE.obj (a mesh with UVs)\n"
+        "  --synth F:S           render the synthetic reference (family F, seed S; nbtf synth\n"
+        "                        --list) instead of a material, through the same scene\n"
+        "  --res N               the reference's texels per side (default: the material's\n"
+        "                        width when MAT.nbtf is given, else 128)\n"
         "  --light x,y,z         point light position (default 2,-1.5,3)\n"
         "  --intensity I         point light intensity (default 12)\n"
         "  --camera x,y,z        camera position, looking at the origin (default 0,-3,2.2)\n"
-        "  --size WxH            image size (default 512x512)\n"
+        "  --size WxH            image size (default 512x512, at most 8192x8192)\n"
         "  --tiles N             material repeats across the object (default 2)\n"
         "  --env                 add a sky environment (%d directions)\n"
         "  --exposure E          multiply radiance before writing (default 1)\n"
-        "  --decoder D           override the decoder (TIER or FILE)\n"
-        "PNG is tone-mapped with t(x) = (x/(1+x))^(1/2.2); EXR keeps linear HDR.\n", SC_ENV_DIRS);
+        "  --decoder D           override the decoder (TIER or FILE; local shading)\n"
+        "remote shading (--server), also the mesh scenes:\n"
+        "  --server URL          the server (default $NBTF_SERVER; http:// is assumed)\n"
+        "  --token T | --token-file F   bearer token (default $NBTF_TOKEN)\n"
+        "  --timeout S           per request, seconds\n"
+        "  --replace             a MAT.nbtf file is uploaded under its base name; if the\n"
+        "                        server has a different material of that name, refuse\n"
+        "                        (conflict) unless --replace is given\n"
+        "  --wavefront P         pixels traced per request (default 65536)\n"
+        "  --sync                wait for each wavefront before tracing the next (no overlap)\n"
+        "  --f16                 float16 results (half the download; the image is then not exact)\n"
+        "  --timing-json F       write the timing split as JSON\n", SC_ENV_DIRS);
+}
+
+static const cli_optspec render_opts[] = {
+    { "-o", "an output image (.png, .jpg or .exr)" },
+    { "--scene", "plane|sphere|cloth|obj:FILE.obj" },
+    { "--light", "a position x,y,z" }, { "--camera", "a position x,y,z" },
+    { "--size", "WxH, each 1..8192" }, { "--tiles", "a number > 0" },
+    { "--intensity", "a number >= 0" }, { "--exposure", "a number > 0" },
+    { "--decoder", "paper|medium|small or a .nbd file" }, { "--synth", "FAMILY:SEED" },
+    { "--res", "an integer 1..4096" }, { "--wavefront", "an integer > 0 (pixels)" },
+    { "--timing-json", "a file" },
+    { NULL, NULL }
+};
+
+int render_bad_arg(const char *a, const char *v) { return cli_bad_arg("render", render_opts, a, v); }
+
+int cli_material_width(const char *path, int *width) {
+    nbtf_material *m = NULL;
+    int rc = nbtf_material_load(path, &m);
+    if (rc == NBTF_OK) *width = nbtf_material_width(m);
+    nbtf_material_free(m);
+    return rc;
 }
 
 static int parse_v3(const char *s, sc_v3 *o) {
@@ -42,15 +82,15 @@ static int parse_v3(const char *s, sc_v3 *o) {
 
 int cmd_render(int argc, char **argv) {
     /* --server URL, and the mesh scenes: remote_render.c (same image) */
+    if (cli_wants_help(argc, argv)) { render_usage(stdout); return 0; }
     if (render_remote_wanted(argc, argv)) return cmd_render_remote(argc, argv);
     const char *mp = NULL, *op = NULL, *dspec = NULL, *synth = NULL;
-    int sphere = 1, W = 512, H = 512, env = 0, sres = 128;
+    int sphere = 1, W = 512, H = 512, env = 0, sres = 0;
     double tiles = 2, inten = 12, expo = 1;
     sc_v3 light = { 2, -1.5, 3 }, cam = { 0, -3, 2.2 };
     for (int i = 1; i < argc; i++) {
         const char *a = argv[i], *v = i + 1 < argc ? argv[i + 1] : NULL;
-        if (!strcmp(a, "--help") || !strcmp(a, "-h")) { usage(stdout); return 0; }
-        else if (!strcmp(a, "-o") && v) { op = v; i++; }
+        if (!strcmp(a, "-o") && v) { op = v; i++; }
         else if (!strcmp(a, "--scene") && v && (!strcmp(v, "plane") || !strcmp(v, "sphere"))) {
             sphere = !strcmp(v, "sphere"); i++;
         }
@@ -66,9 +106,11 @@ int cmd_render(int argc, char **argv) {
         else if (!strcmp(a, "--synth") && v) { synth = v; i++; }
         else if (!strcmp(a, "--res") && v && (sres = atoi(v)) >= 1 && sres <= 4096) i++;
         else if (a[0] != '-' && !mp) mp = a;
-        else { fprintf(stderr, "nbtf render: bad option '%s'\n", a); usage(stderr); return 2; }
+        else return render_bad_arg(a, v);
     }
-    if (!(mp || synth) || (mp && synth) || !op) { usage(stderr); return 2; }
+    if (!mp && !synth) return cli_missing("render", "a material (MAT.nbtf) or --synth FAMILY:SEED");
+    if (!op) return cli_missing("render", "-o OUT.png|OUT.jpg|OUT.exr");
+    if (cli_image_check("render", op)) return 2;
     nbtf_material *m = NULL;
     nbtf_synth *syn = NULL;
     nbtf_decoder *own = NULL;
@@ -86,7 +128,8 @@ int cmd_render(int argc, char **argv) {
             ret = 2;
             goto done;
         }
-        if ((rc = nbtf_synth_new(fam, seed, sres, &syn)) != NBTF_OK) { cli_fail("render", synth, rc); goto done; }
+        if (!sres && mp && (rc = cli_material_width(mp, &sres)) != NBTF_OK) { cli_fail("render", mp, rc); goto done; }
+        if ((rc = nbtf_synth_new(fam, seed, sres ? sres : 128, &syn)) != NBTF_OK) { cli_fail("render", synth, rc); goto done; }
     } else if ((rc = cli_material_open(mp, dspec, &m, &own, &dec)) != NBTF_OK) {
         cli_fail("render", mp, rc);
         goto done;
@@ -141,13 +184,7 @@ int cmd_render(int argc, char **argv) {
             for (int c = 0; c < 3; c++) px[c] += (float)(rgb[3 * i + c] * e[c]);
         }
     }
-    const char *ext = strrchr(op, '.');
-    int is_exr = ext && (!strcmp(ext, ".exr") || !strcmp(ext, ".EXR"));
-    for (size_t i = 0; i < np * 3; i++) {
-        float v = (float)(img.px[i] * expo);
-        img.px[i] = is_exr ? v : nbtf_tonemap(v);
-    }
-    rc = is_exr ? nbtf_exr_write(op, &img, 1) : nbtf_png_write(op, &img, NBTF_ENC_LINEAR);
+    rc = cli_image_write(op, &img, expo, 0);
     if (rc != NBTF_OK) { cli_fail("render", op, rc); goto done; }
     ret = 0;
 done:

@@ -75,6 +75,32 @@ check "timing split written" grep -q '"server_s"' "$T/t1.json"
 "$NBTF" render mat --server "$S" --size 64x64 --f16 -o "$T/f16.png" 2>/dev/null
 check "render --f16 runs" test -s "$T/f16.png"
 
+# a different local file of the same base name is not uploaded over the
+# server's material: refused (conflict, both names), the server's copy kept
+mkdir -p "$T/other"
+"$NBTF" download demo-floor -o "$T/other/mat.nbtf" --server "$S"
+"$NBTF" render "$T/other/mat.nbtf" --server "$S" $TK --size 32x32 -o "$T/c.png" 2>"$T/e"
+check "render --server: a different material of the same name is refused (exit 1)" test $? -eq 1
+check "the refusal names the conflict, the name and --replace" sh -c "grep -q 'conflict' '$T/e' && grep -q \"'mat'\" '$T/e' && grep -q -- '--replace' '$T/e'"
+check "the server's material is unchanged" sh -c "'$NBTF' download mat -o '$T/mat.now' --server '$S' && cmp -s '$T/mat.now' '$T/mat.nbtf'"
+check "render --server the same file again: no conflict" "$NBTF" render "$T/mat.nbtf" --server "$S" $TK --size 32x32 -o "$T/c.png"
+check "render --server --replace replaces it" "$NBTF" render "$T/other/mat.nbtf" --server "$S" $TK --replace --size 32x32 -o "$T/c.png"
+check "the server now has the new material" sh -c "'$NBTF' download mat -o '$T/mat.now' --server '$S' && cmp -s '$T/mat.now' '$T/other/mat.nbtf'"
+"$NBTF" upload "$T/mat.nbtf" --server "$S" $TK >/dev/null
+# --server without a scheme means http://
+check "--server HOST:PORT (no scheme) is accepted" sh -c "'$NBTF' materials --server '${S#http://}' | grep -q '^demo '"
+# output formats and the synthetic reference in every scene
+check "render -o x.jpg writes a JPEG" sh -c "'$NBTF' render '$T/mat.nbtf' --size 32x32 -o '$T/x.jpg' 2>/dev/null && head -c 3 '$T/x.jpg' | od -An -tx1 | grep -q 'ff d8 ff'"
+"$NBTF" render "$T/mat.nbtf" --size 32x32 -o "$T/x.gif" 2>"$T/e"
+check "render -o x.gif is refused, naming what is allowed" sh -c "test ! -e '$T/x.gif' && grep -q 'x.gif: expected a .png, .jpg' '$T/e'"
+for sc in plane sphere cloth "obj:$T/cube.obj"; do
+    check "render --synth --scene $sc" sh -c "'$NBTF' render --synth bricks:7 --res 16 --scene '$sc' --size 32x32 -o '$T/s.png' 2>/dev/null && test -s '$T/s.png'"
+done
+check "render MAT --synth F:S renders the reference at the material's size (= --res 64)" sh -c "
+    '$NBTF' render '$T/mat.nbtf' --synth bricks:7 --size 48x48 -o '$T/s1.exr' 2>/dev/null &&
+    '$NBTF' render --synth bricks:7 --res 64 --size 48x48 -o '$T/s2.exr' 2>/dev/null && cmp -s '$T/s1.exr' '$T/s2.exr' &&
+    '$NBTF' render --synth bricks:7 --size 48x48 -o '$T/s3.exr' 2>/dev/null && ! cmp -s '$T/s1.exr' '$T/s3.exr'"
+
 # eval: two queries (0.5,0.5, wi=(0,0,1), wo=(0,0,1)) and (0.25,0.5, wi=(0,0,1), wo=(0,0,1))
 printf 'NBQ1\000\000\000\000\002\000\000\000\000\000\000\000' > "$T/q.nbq"
 printf '\000\000\000\077\000\000\000\077\000\000\000\000\000\000\000\000\000\000\200\077\000\000\000\000\000\000\000\000\000\000\200\077' >> "$T/q.nbq"
