@@ -356,7 +356,7 @@ int cmd_bench(int argc, char **argv) {
         else if (!strcmp(a, "--dump-n")) o.dump_n = strtoull(v, NULL, 10);
         else if (!strcmp(a, "--decoder")) o.dec = v;
         else if (!strcmp(a, "--material")) o.mat = v;
-        else { fprintf(stderr, "nbtf bench: unknown option %s\n", a); usage(stderr); return 2; }
+        else return cli_bad_arg("bench", NULL, a, v);
     }
     if (o.batch == 0 || o.reps < 1 || o.threads < 0) {
         fprintf(stderr, "nbtf bench: --batch and --reps must be >= 1, --threads >= 0\n");

@@ -56,6 +56,13 @@ int cli_image_write(const char *path, nbtf_image *img, double exposure, int tone
 void render_usage(FILE *f);
 int  render_bad_arg(const char *a, const char *v);
 int  cli_material_width(const char *path, int *width);
+/* eval.c: the help of nbtf eval (both modes) and its bad-argument message. */
+void eval_usage(FILE *f);
+int  eval_bad_arg(const char *a, const char *v);
+
+/* sniff.c: the kind of a file from its first bytes, and in words (what). */
+enum { CLI_SNIFF_MISSING, CLI_SNIFF_DIR, CLI_SNIFF_NBS, CLI_SNIFF_TAR, CLI_SNIFF_UBO, CLI_SNIFF_OTHER };
+int cli_sniff(const char *path, char *what, size_t cap);
 
 #define NBTF_CLI_VERSION "0.1.0"
 

@@ -1,12 +1,13 @@
-/* compare.c -- nbtf compare: accuracy figures of a material in the form of
- * DESIGN.md §6, as JSON on stdout, and a side-by-side picture.
+/* compare.c -- nbtf compare: accuracy figures of a material (docs/
+ * CONVENTIONS.md, "Accuracy figures"), as JSON on stdout, and a
+ * side-by-side picture.
  *
  * Against a synthetic reference (--synth FAMILY:SEED) every view of a fixed
  * set is evaluated at every texel centre; views are "core" when both angles
  * are at most 60 degrees and "grazing" otherwise, and the set includes the
  * mirror configuration at normal incidence and wi = wo views. Figures:
  * PSNR of tone-mapped values t(x) = (x/(1+x))^(1/2.2) (peak 1) over all
- * texels and channels of a group, and RMSE of log(1+x).
+ * texels and channels of a group, capped at 100 dB, and RMSE of log(1+x).
  *
  * With --pca K two per-texel PCA figures at K floats per texel:
  *  - "pca": the per-texel PCA compression the UBO BTF database ships
@@ -70,8 +71,8 @@ static void usage(FILE *f) {
         "                  or 0 (RGB)\n"
         "  -o FILE.png     side-by-side image: a row per view, reference | material [| PCA]\n"
         "  --decoder D     override the decoder (TIER or FILE)\n"
-        "JSON on stdout: PSNR of tone-mapped values and RMSE of log(1+x), core (both\n"
-        "angles <= 60 deg) and grazing views separately, and per view.\n");
+        "JSON on stdout: PSNR of tone-mapped values (capped at 100 dB) and RMSE of\n"
+        "log(1+x), core (both angles <= 60 deg) and grazing views separately, and per view.\n");
 }
 
 static void dir_of(float th, float ph, float *w) {
@@ -86,7 +87,11 @@ static void acc_add(acc *a, float ref, float x) {
     double d = nbtf_tonemap(x) - nbtf_tonemap(ref), l = log1p(fmax(x, 0)) - log1p(fmax(ref, 0));
     a->se_t += d * d; a->se_l += l * l; a->n++;
 }
-static double psnr(const acc *a) { return a->n ? 10 * log10(1.0 / fmax(a->se_t / a->n, 1e-20)) : 0; }
+/* PSNR is capped at PSNR_CAP dB (an MSE of 1e-10 on tone-mapped values in
+ * [0, 1]): past it the figure only measures float rounding -- an exact
+ * per-texel PCA of a Lambertian reference scored 155.9 dB uncapped. */
+#define PSNR_CAP 100.0
+static double psnr(const acc *a) { return a->n ? fmin(PSNR_CAP, 10 * log10(1.0 / fmax(a->se_t / a->n, 1e-30))) : 0; }
 static double rmsel(const acc *a) { return a->n ? sqrt(a->se_l / a->n) : 0; }
 static void acc_json(const char *name, const acc *a, int comma) {
     printf("  \"%s\": {\"psnr\": %.3f, \"rmse_log\": %.5f, \"values\": %zu}%s\n", name, psnr(a), rmsel(a),
@@ -250,6 +255,12 @@ done:
     return ret;
 }
 
+static const cli_optspec opts[] = {
+    { "--synth", "FAMILY:SEED" }, { "--pca", "an integer 3..64 (floats per texel)" },
+    { "--pca-model", "0 (RGB) or 11 (log Y, U/Y, V/Y)" }, { "-o", "an output image (.png)" },
+    { "--decoder", "paper|medium|small or a .nbd file" }, { NULL, NULL }
+};
+
 int cmd_compare(int argc, char **argv) {
     const char *mp = NULL, *ref = NULL, *synth = NULL, *img = NULL, *dspec = NULL;
     int pca_k = 0, pca_model = 11;
@@ -266,9 +277,12 @@ int cmd_compare(int argc, char **argv) {
         else if (!strcmp(a, "--decoder") && v) { dspec = v; i++; }
         else if (a[0] != '-' && !mp) mp = a;
         else if (a[0] != '-' && !ref) ref = a;
-        else { fprintf(stderr, "nbtf compare: bad option '%s'\n", a); usage(stderr); return 2; }
+        else return cli_bad_arg("compare", opts, a, v);
     }
-    if (!mp || (!ref == !synth)) { usage(stderr); return 2; }
+    if (!mp) return cli_missing("compare", "the material MAT.nbtf");
+    if (!ref && !synth) return cli_missing("compare", "a reference: SAMPLES.nbs or --synth FAMILY:SEED");
+    if (ref && synth) { fprintf(stderr, "nbtf compare: give SAMPLES.nbs or --synth, not both\n"); return 2; }
+    if (img && cli_image_kind(img) != CLI_IMG_PNG && cli_image_check("compare", img)) return 2;
     nbtf_material *m = NULL;
     nbtf_decoder *own = NULL;
     const nbtf_decoder *dec = NULL;

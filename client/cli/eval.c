@@ -1,5 +1,5 @@
 /* eval.c -- nbtf eval: evaluate a material on a query frame (NBQ1 in,
- * NBR1 out, DESIGN.md §4) through nbtf_material_eval, the same call the
+ * NBR1 out, proto/FORMATS.md) through nbtf_material_eval, the same call the
  * server makes, so the numbers are the same. */
 #include <stdio.h>
 #include <stdlib.h>
@@ -8,28 +8,44 @@
 #include "remote.h"
 #include "frames.h"
 
-static void usage(FILE *f) {
-    fprintf(f, "usage: nbtf eval MAT.nbtf QUERIES.nbq -o RESULT.nbr [--f16] [--decoder D] [--threads N]\n"
-               "  --f16        write float16 values (NBR1 flags bit 0)\n"
-               "  --decoder D  override the decoder (TIER, FILE; must match the material's hash)\n");
+void eval_usage(FILE *f) {
+    fprintf(f, "usage: nbtf eval MAT.nbtf QUERIES.nbq -o RESULT.nbr [options]           in process\n"
+               "       nbtf eval MATERIAL QUERIES.nbq -o RESULT.nbr --server URL [options]  on a server\n"
+               "  -o RESULT.nbr  the NBR1 result frame to write\n"
+               "  --f16          float16 values (NBR1 flags bit 0; remote: half the download)\n"
+               "  --decoder D    override the decoder (TIER, FILE; must match the material's hash)\n"
+               "  --threads N    worker threads (default: all)\n"
+               "remote (MATERIAL is a name on the server: nbtf materials --server URL):\n"
+               "  --server URL   the server (default $NBTF_SERVER; HOST:PORT means http://)\n"
+               "  --token T | --token-file F   bearer token (default $NBTF_TOKEN)\n"
+               "  --timeout S    seconds per request\n");
 }
 
+static const cli_optspec eval_opts[] = {
+    { "-o", "the result file (RESULT.nbr)" }, { "--decoder", "paper|medium|small or a .nbd file" },
+    { "--threads", "an integer 1..1024" }, { NULL, NULL }
+};
+
+int eval_bad_arg(const char *a, const char *v) { return cli_bad_arg("eval", eval_opts, a, v); }
+
 int cmd_eval(int argc, char **argv) {
+    if (cli_wants_help(argc, argv)) { eval_usage(stdout); return 0; }
     if (remote_wanted(argc, argv)) return cmd_eval_remote(argc, argv);     /* remote.c */
     const char *mp = NULL, *qp = NULL, *op = NULL, *dspec = NULL;
     uint32_t flags = 0;
     for (int i = 1; i < argc; i++) {
         const char *a = argv[i], *v = i + 1 < argc ? argv[i + 1] : NULL;
-        if (!strcmp(a, "--help") || !strcmp(a, "-h")) { usage(stdout); return 0; }
-        else if (!strcmp(a, "-o") && v) { op = v; i++; }
+        if (!strcmp(a, "-o") && v) { op = v; i++; }
         else if (!strcmp(a, "--f16")) flags |= NBTF_NBR_F16;
         else if (!strcmp(a, "--decoder") && v) { dspec = v; i++; }
-        else if (!strcmp(a, "--threads") && v) { nbtf_set_threads(atoi(v)); i++; }
+        else if (!strcmp(a, "--threads") && v && atoi(v) >= 1 && atoi(v) <= 1024) { nbtf_set_threads(atoi(v)); i++; }
         else if (a[0] != '-' && !mp) mp = a;
         else if (a[0] != '-' && !qp) qp = a;
-        else { usage(stderr); return 2; }
+        else return eval_bad_arg(a, v);
     }
-    if (!mp || !qp || !op) { usage(stderr); return 2; }
+    if (!mp) return cli_missing("eval", "the material MAT.nbtf");
+    if (!qp) return cli_missing("eval", "the query frame QUERIES.nbq");
+    if (!op) return cli_missing("eval", "-o RESULT.nbr");
     nbtf_material *m = NULL;
     nbtf_decoder *own = NULL;
     const nbtf_decoder *dec = NULL;

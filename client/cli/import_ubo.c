@@ -75,8 +75,17 @@ int cmd_import_ubo(int argc, char **argv) {
         else if (a[0] != '-' && !in) in = a;
         else { fprintf(stderr, "nbtf import-ubo: unexpected argument '%s'\n", a); usage(stderr); return 2; }
     }
-    if (!in || !out || !spt) { usage(stderr); return 2; }
+    if (!in) return cli_missing("import-ubo", "the UBO2014 file FILE.btf");
+    if (!out) return cli_missing("import-ubo", "-o OUT.nbs");
+    if (!spt) return cli_missing("import-ubo", "--spt K (samples per output texel)");
 
+    /* a wrong file is named in words, never quoted */
+    char what[96];
+    int kind = cli_sniff(in, what, sizeof what);
+    if (kind != CLI_SNIFF_UBO) {
+        fprintf(stderr, "nbtf import-ubo: %s: %s, not a UBO2014 BTF file (DFMF, signature !DFMF08FC)\n", in, what);
+        return 1;
+    }
     if ((rc = nbtf_ubo_open(in, &b)) != NBTF_OK) return cli_fail("import-ubo", in, rc);
     nbtf_ubo_info info;
     nbtf_ubo_get_info(b, &info);

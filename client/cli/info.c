@@ -7,11 +7,14 @@
 #include "frames.h"
 
 int cmd_info(int argc, char **argv) {
-    if (argc != 2 || argv[1][0] == '-') {
-        FILE *f = argc == 2 && !strcmp(argv[1], "--help") ? stdout : stderr;
-        fprintf(f, "usage: nbtf info MAT.nbtf   (JSON on stdout)\n");
-        return f == stdout ? 0 : 2;
+    if (cli_wants_help(argc, argv)) {
+        printf("usage: nbtf info MAT.nbtf   the file's header facts as JSON on stdout: size, decoder\n"
+               "       (tier, hash, embedded), offset module, shading frame, H-plane side,\n"
+               "       plane_dtype (f32|f16, as the server spells it), bytes per texel\n");
+        return 0;
     }
+    if (argc < 2) return cli_missing("info", "the material MAT.nbtf");
+    if (argc > 2 || argv[1][0] == '-') return cli_bad_arg("info", NULL, argv[argc > 2 ? 2 : 1], NULL);
     void *buf = NULL;
     size_t len = 0;
     nbtf_material_info in;
@@ -36,7 +39,7 @@ int cmd_info(int argc, char **argv) {
            nbtf_tier_nparams(in.tier));
     printf(" \"offset\": %s, \"frame\": %s, \"hplane_res\": %u, \"plane_dtype\": \"%s\", \"floats_per_texel\": %d,\n",
            in.has_offset ? "true" : "false", in.has_frame ? "true" : "false", in.hres,
-           in.plane_dtype ? "float16" : "float32", fpt);
+           in.plane_dtype ? "f16" : "f32", fpt);       /* plane_dtype as the server spells it */
     printf(" \"file_bytes\": %llu, \"plane_bytes_per_texel\": %d, \"bytes_per_texel\": %.3f,"
            " \"decoder_bytes\": %zu}\n",
            (unsigned long long)in.file_bytes, fpt * es,

@@ -30,9 +30,18 @@ static const struct {
 };
 
 int cli_fail(const char *cmd, const char *what, int rc) {
-    const char *d = nbtf_errdetail();
+    /* the detail may quote bytes of a bad file: control and non-ASCII bytes
+     * are shown as \xNN, never sent to the terminal */
+    const unsigned char *d = (const unsigned char *)nbtf_errdetail();
+    char safe[1024];
+    size_t k = 0;
+    for (; *d && k + 5 < sizeof safe; d++) {
+        if (*d >= 0x20 && *d < 0x7f) safe[k++] = (char)*d;
+        else k += (size_t)snprintf(safe + k, sizeof safe - k, "\\x%02x", *d);
+    }
+    safe[k] = 0;
     fprintf(stderr, "nbtf %s: %s: %s%s%s%s\n", cmd, what, nbtf_errstr(rc),
-            d[0] ? " (" : "", d, d[0] ? ")" : "");
+            safe[0] ? " (" : "", safe, safe[0] ? ")" : "");
     return 1;
 }
 

@@ -25,16 +25,17 @@ void nb_progress_init(nb_progress *p, const char *label) {
     p->tty = isatty(STDERR_FILENO);
     p->t0 = mono();
     p->last = -1e9;
+    p->elapsed = -1;
 }
 
 void nb_progress_update(nb_progress *p, double frac, double eta_s, const char *msg) {
     double now = mono();
-    if (now - p->last < (p->tty ? 0.1 : 10.0) && frac < 1.0) return;
+    if (now - p->last < (p->tty ? 0.1 : p->every > 0 ? p->every : 10.0) && frac < 1.0) return;
     p->last = now;
     if (!(frac >= 0)) frac = 0;
     if (frac > 1) frac = 1;
     char el[32], eta[32];
-    fmt_time(el, sizeof el, now - p->t0);
+    fmt_time(el, sizeof el, p->elapsed >= 0 ? p->elapsed : now - p->t0);
     fmt_time(eta, sizeof eta, eta_s);
     if (p->tty) {
         enum { W = 30 };

@@ -11,6 +11,8 @@ typedef struct {
     int tty;
     double t0, last;            /* start, last draw (monotonic seconds) */
     int drawn;                  /* a bar is on screen and needs clearing */
+    double every;               /* seconds between plain lines off a terminal (0: 10) */
+    double elapsed;             /* >= 0: the elapsed time to show (a server's), else own clock */
 } nb_progress;
 
 void nb_progress_init(nb_progress *p, const char *label);

@@ -7,6 +7,7 @@
 #include <string.h>
 #include <sys/stat.h>
 #include <strings.h>
+#include <unistd.h>
 #include "cli.h"
 #include "frames.h"
 #include "progress.h"
@@ -78,6 +79,35 @@ int remote_connect(const char *cmd, const remote_opts *o, nbtfc_conn **out) {
     return rc == NBTFC_OK ? 0 : remote_fail(cmd, o->url, rc);
 }
 
+#define REMOTE_OPTS_HELP \
+    "  --server URL      the server (default $NBTF_SERVER); HOST:PORT means http://HOST:PORT\n" \
+    "  --token T         bearer token (default $NBTF_TOKEN); --token-file F reads it from F\n" \
+    "  --timeout S       seconds per request (default 300)\n"
+
+static void materials_usage(FILE *f) {
+    fprintf(f, "usage: nbtf materials [--json] --server URL   list the server's materials\n"
+               "  --json            the server's JSON list as is\n" REMOTE_OPTS_HELP);
+}
+static void decoders_usage(FILE *f) {
+    fprintf(f, "usage: nbtf decoders --server URL   list the server's decoders (name TIER-HASH, source\n"
+               "       shipped or store)\n" REMOTE_OPTS_HELP);
+}
+static void upload_usage(FILE *f) {
+    fprintf(f, "usage: nbtf upload FILE.nbtf [--name NAME] --server URL   create or replace a material\n"
+               "       nbtf upload FILE.nbd [--decoder] --server URL      a decoder, named TIER-HASH\n"
+               "  --name NAME       the material's name (default: the file's base name)\n"
+               "  --decoder         FILE is a decoder (implied by .nbd)\n" REMOTE_OPTS_HELP);
+}
+static void download_usage(FILE *f) {
+    fprintf(f, "usage: nbtf download NAME -o FILE.nbtf --server URL   a material file as stored\n"
+               "  -o FILE           where to write it\n" REMOTE_OPTS_HELP);
+}
+static void delete_usage(FILE *f) {
+    fprintf(f, "usage: nbtf delete NAME [--decoder|--scene] --server URL\n"
+               "  --decoder         NAME is a decoder (TIER-HASH; shipped ones cannot be deleted)\n"
+               "  --scene           NAME is a scene\n" REMOTE_OPTS_HELP);
+}
+
 /* ---- nbtf materials / decoders ---- */
 
 int cmd_materials(int argc, char **argv) {
@@ -86,13 +116,11 @@ int cmd_materials(int argc, char **argv) {
     nbtfc_material_info *m = NULL;
     size_t n = 0;
     int ret = 1, json = 0;
+    if (cli_wants_help(argc, argv)) { materials_usage(stdout); return 0; }
     if (remote_opts_take("materials", &argc, argv, &ro)) return 2;
     for (int i = 1; i < argc; i++) {
         if (!strcmp(argv[i], "--json")) json = 1;
-        else {
-            fprintf(stderr, "usage: nbtf materials --server URL [--json]   (list the server's materials)\n");
-            return strcmp(argv[i], "--help") ? 2 : 0;
-        }
+        else return cli_bad_arg("materials", NULL, argv[i], NULL);
     }
     if (remote_connect("materials", &ro, &c)) return 1;
     if (json) {
@@ -126,8 +154,9 @@ int cmd_decoders(int argc, char **argv) {
     nbtfc_decoder_info *d = NULL;
     size_t n = 0;
     int ret = 1;
+    if (cli_wants_help(argc, argv)) { decoders_usage(stdout); return 0; }
     if (remote_opts_take("decoders", &argc, argv, &ro)) return 2;
-    if (argc > 1) { fprintf(stderr, "usage: nbtf decoders --server URL   (list the server's decoders)\n"); return 2; }
+    if (argc > 1) return cli_bad_arg("decoders", NULL, argv[1], NULL);
     if (remote_connect("decoders", &ro, &c)) return 1;
     int rc = nbtfc_decoder_list(c, &d, &n);
     if (rc != NBTFC_OK) { remote_fail("decoders", "list", rc); goto done; }
@@ -155,18 +184,16 @@ int cmd_upload(int argc, char **argv) {
     const char *path = NULL, *name = NULL;
     char defname[129];
     int decoder = 0, created = 0, rc;
+    static const cli_optspec opts[] = { { "--name", "a material name" }, { NULL, NULL } };
+    if (cli_wants_help(argc, argv)) { upload_usage(stdout); return 0; }
     if (remote_opts_take("upload", &argc, argv, &ro)) return 2;
     for (int i = 1; i < argc; i++) {
         if (!strcmp(argv[i], "--name") && i + 1 < argc) name = argv[++i];
         else if (!strcmp(argv[i], "--decoder")) decoder = 1;
         else if (argv[i][0] != '-' && !path) path = argv[i];
-        else {
-            fprintf(stderr, "usage: nbtf upload FILE.nbtf [--name NAME] --server URL   (create or replace a material)\n"
-                            "       nbtf upload FILE.nbd [--decoder] --server URL      (a decoder, named TIER-HASH)\n");
-            return 2;
-        }
+        else return cli_bad_arg("upload", opts, argv[i], i + 1 < argc ? argv[i + 1] : NULL);
     }
-    if (!path) { fprintf(stderr, "nbtf upload: no file\n"); return 2; }
+    if (!path) return cli_missing("upload", "the file to upload (FILE.nbtf or FILE.nbd)");
     decoder |= has_ext(path, ".nbd");
     if (!name && !decoder) {      /* the file's base name without its extension */
         const char *b = strrchr(path, '/');
@@ -197,13 +224,16 @@ int cmd_download(int argc, char **argv) {
     const char *name = NULL, *out = NULL;
     void *buf = NULL;
     size_t len = 0;
+    static const cli_optspec opts[] = { { "-o", "the file to write (FILE.nbtf)" }, { NULL, NULL } };
+    if (cli_wants_help(argc, argv)) { download_usage(stdout); return 0; }
     if (remote_opts_take("download", &argc, argv, &ro)) return 2;
     for (int i = 1; i < argc; i++) {
         if (!strcmp(argv[i], "-o") && i + 1 < argc) out = argv[++i];
         else if (argv[i][0] != '-' && !name) name = argv[i];
-        else { fprintf(stderr, "usage: nbtf download NAME -o FILE.nbtf --server URL\n"); return 2; }
+        else return cli_bad_arg("download", opts, argv[i], i + 1 < argc ? argv[i + 1] : NULL);
     }
-    if (!name || !out) { fprintf(stderr, "usage: nbtf download NAME -o FILE.nbtf --server URL\n"); return 2; }
+    if (!name) return cli_missing("download", "the material NAME");
+    if (!out) return cli_missing("download", "-o FILE.nbtf");
     if (remote_connect("download", &ro, &c)) return 1;
     int rc = nbtfc_material_download(c, name, &buf, &len);
     nbtfc_close(c);
@@ -217,14 +247,15 @@ int cmd_delete(int argc, char **argv) {
     remote_opts ro;
     nbtfc_conn *c = NULL;
     const char *name = NULL, *what = "material";
+    if (cli_wants_help(argc, argv)) { delete_usage(stdout); return 0; }
     if (remote_opts_take("delete", &argc, argv, &ro)) return 2;
     for (int i = 1; i < argc; i++) {
         if (!strcmp(argv[i], "--decoder")) what = "decoder";
         else if (!strcmp(argv[i], "--scene")) what = "scene";
         else if (argv[i][0] != '-' && !name) name = argv[i];
-        else { fprintf(stderr, "usage: nbtf delete NAME [--decoder|--scene] --server URL\n"); return 2; }
+        else return cli_bad_arg("delete", NULL, argv[i], NULL);
     }
-    if (!name) { fprintf(stderr, "usage: nbtf delete NAME [--decoder|--scene] --server URL\n"); return 2; }
+    if (!name) return cli_missing("delete", "the NAME to delete");
     if (remote_connect("delete", &ro, &c)) return 1;
     int rc = what[0] == 'd' ? nbtfc_decoder_delete(c, name)
            : what[0] == 's' ? nbtfc_scene_delete(c, name) : nbtfc_material_delete(c, name);
@@ -254,13 +285,11 @@ int cmd_eval_remote(int argc, char **argv) {
         else if (!strcmp(a, "--f16")) flags |= NBTFC_EVAL_F16;
         else if (a[0] != '-' && !name) name = a;
         else if (a[0] != '-' && !qp) qp = a;
-        else { name = NULL; break; }
+        else return eval_bad_arg(a, i + 1 < argc ? argv[i + 1] : NULL);
     }
-    if (!name || !qp || !op) {
-        fprintf(stderr, "usage: nbtf eval --server URL MATERIAL QUERIES.nbq -o RESULT.nbr [--f16]\n"
-                        "  MATERIAL is a name on the server (nbtf materials --server URL)\n");
-        return 2;
-    }
+    if (!name) return cli_missing("eval", "the MATERIAL name on the server");
+    if (!qp) return cli_missing("eval", "the query frame QUERIES.nbq");
+    if (!op) return cli_missing("eval", "-o RESULT.nbr");
     if ((rc = nbtf_file_read_all(qp, 0, &qbuf, &qlen)) != NBTF_OK) { cli_fail("eval", qp, rc); goto done; }
     if ((rc = nbtf_nbq_parse(qbuf, qlen, &q, &n)) != NBTF_OK) { cli_fail("eval", qp, rc); goto done; }
     if ((rgb = malloc(n ? n * 12 : 1)) == NULL) { cli_fail("eval", "results", NBTF_NOMEM); goto done; }
@@ -296,12 +325,33 @@ static void job_print(const nbtfc_job *j) {
     printf("\n");
 }
 
+/* One progress line per poll: the stage in words with its own epoch count,
+ * the loss only once a step has produced one, the ETA of the whole job
+ * (from its overall progress, so it covers every stage still to come), and
+ * the server's elapsed time. */
+static void stage_words(const nbtfc_job *j, char *out, size_t cap) {
+    const char *st = j->stage;
+    if (!st[0]) snprintf(out, cap, "waiting in the queue");
+    else if (!strcmp(st, "loading")) snprintf(out, cap, "loading the input");
+    else if (!strcmp(st, "planes") || !strcmp(st, "offset_check") || !strcmp(st, "adapter")) {
+        int n = snprintf(out, cap, "%s epoch %d/%d", !strcmp(st, "planes") ? "planes" :
+                         !strcmp(st, "adapter") ? "adapter" : "offset check", j->epoch, j->epochs);
+        if (j->loss > 0 && n > 0 && (size_t)n < cap) snprintf(out + n, cap - n, " loss %.4g", j->loss);
+    } else snprintf(out, cap, "%s", st);
+}
+
+static double job_eta(const nbtfc_job *j) {
+    if (j->done) return 0;
+    if (j->progress > 0.02 && j->elapsed_s > 0) return j->elapsed_s / j->progress * (1 - j->progress);
+    return j->eta_s > 0 ? j->eta_s : -1;
+}
+
 static int watch_cb(void *user, const nbtfc_job *j) {
     nb_progress *p = user;
     char msg[160];
-    snprintf(msg, sizeof msg, "%s %s epoch %d/%d loss %.4g", nbtfc_job_state_name(j->state),
-             j->stage[0] ? j->stage : "", j->epoch, j->epochs, j->loss);
-    nb_progress_update(p, j->progress, j->eta_s > 0 ? j->eta_s : -1, msg);
+    stage_words(j, msg, sizeof msg);
+    p->elapsed = j->elapsed_s;
+    nb_progress_update(p, j->done ? 1 : j->progress, job_eta(j), msg);
     return 0;
 }
 
@@ -311,23 +361,57 @@ static int job_watch(nbtfc_conn *c, const char *id, double every) {
     char label[128];
     snprintf(label, sizeof label, "job %s", id);
     nb_progress_init(&p, label);
+    p.every = every * 0.9;          /* a line per poll off a terminal */
     int rc = nbtfc_job_watch(c, id, every, watch_cb, &p, &j);
     nb_progress_done(&p);
     if (rc != NBTFC_OK) return remote_fail("jobs", id, rc);
-    printf("job %s %s: material %s\n", id, nbtfc_job_state_name(j.state), j.material);
+    printf("job %s %s in %.1f s: material %s\n", id, nbtfc_job_state_name(j.state), j.elapsed_s, j.material);
     return 0;
 }
 
 static void jobs_usage(FILE *f) {
-    fprintf(f, "usage: nbtf jobs COMMAND --server URL [--token-file F]\n"
-               "  submit INPUT --material NAME [--param KEY=VALUE]... [--watch]\n"
-               "         INPUT: an NBS1 sample set (compression), a capture-set tar or a\n"
+    fprintf(f, "usage: nbtf jobs COMMAND [options] --server URL\n"
+               "  submit INPUT --material NAME [--param KEY=VALUE]... [--acquire] [--watch [--every S]]\n"
+               "         INPUT: an NBS1 sample set (a compression job), a capture-set tar or a\n"
                "         capture folder (acquisition; --acquire packs INPUT/capture.json and its\n"
-               "         images; a folder implies it). Acquire params: res, epochs, exclude=4,8,\n"
-               "         hplane=mix|free, exposure, decoder, seed, f16, embed\n"
-               "  watch ID [--every S]     progress bar until the job finishes\n"
-               "  list [--state STATE]     queued|running|succeeded|failed|cancelled\n"
-               "  get ID | cancel ID | delete ID\n");
+               "         images; a folder implies it); anything else is refused here, naming\n"
+               "         what it is\n"
+               "  watch ID [--every S]     progress until the job finishes (poll every S s, default 1;\n"
+               "                           off a terminal one line per poll)\n"
+               "  list [--state STATE]     STATE: queued|running|succeeded|failed|cancelled\n"
+               "  get ID [--json]          --json: the job resource as the server sends it\n"
+               "  cancel ID | delete ID\n"
+               "--param keys of an acquisition: res=N epochs=N exclude=4,8 hplane=mix|free\n"
+               "  exposure=X decoder=TIER seed=S f16=0|1 embed=0|1\n"
+               "--param keys of submit (PROTOCOL.md §4.8; defaults are nbtf compress's):\n"
+               "  kind=compress|acquire    (default: from INPUT)\n"
+               "  decoder=TIER|TIER-HASH   (or tier=TIER) the decoder, default paper\n"
+               "  epochs=N epochs_adapter=N spt=K batch=N lr=X lr_adapter=X blur=S holdout=F\n"
+               "  offset=auto|on|off seed=S f16=0|1 embed=0|1\n"
+               REMOTE_OPTS_HELP);
+}
+
+/* jobs submit INPUT: what INPUT is decides what is sent: a sample set or a
+ * tar as is, a capture folder (*is_dir) packed by the client library. 0 ok
+ * (send = INPUT), 1 refused (message printed). */
+static int submit_input(const char *in, char *send, size_t cap, int *is_dir) {
+    char what[96];
+    *is_dir = 0;
+    int kind = cli_sniff(in, what, sizeof what);
+    if (kind == CLI_SNIFF_NBS || kind == CLI_SNIFF_TAR) { snprintf(send, cap, "%s", in); return 0; }
+    if (kind == CLI_SNIFF_DIR) {
+        char cj[4200];
+        snprintf(cj, sizeof cj, "%s/capture.json", in);
+        if (access(cj, R_OK) != 0) {
+            fprintf(stderr, "nbtf jobs: %s: a folder without capture.json, not a capture set\n", in);
+            return 1;
+        }
+        snprintf(send, cap, "%s", in);
+        *is_dir = 1;                /* a folder: nbtfc_job_submit_capture packs it */
+        return 0;
+    }
+    fprintf(stderr, "nbtf jobs: %s: %s, not a sample set or capture set\n", in, what);
+    return 1;
 }
 
 int cmd_jobs(int argc, char **argv) {
@@ -335,9 +419,14 @@ int cmd_jobs(int argc, char **argv) {
     nbtfc_conn *c = NULL;
     const char *sub = argc > 1 ? argv[1] : NULL, *arg = NULL, *material = NULL, *state = NULL;
     char params[1024] = "";
-    int watch = 0, ret = 1, rc, acquire = 0;
+    int watch = 0, ret = 1, rc, acquire = 0, json = 0;
     double every = 1;
-    if (sub && (!strcmp(sub, "--help") || !strcmp(sub, "-h"))) { jobs_usage(stdout); return 0; }
+    static const cli_optspec opts[] = {
+        { "--material", "a material name" }, { "--param", "KEY=VALUE (nbtf jobs --help lists the keys)" },
+        { "--state", "queued|running|succeeded|failed|cancelled" }, { "--every", "seconds > 0" },
+        { NULL, NULL }
+    };
+    if (cli_wants_help(argc, argv)) { jobs_usage(stdout); return 0; }
     if (remote_opts_take("jobs", &argc, argv, &ro)) return 2;
     for (int i = 2; i < argc; i++) {
         const char *a = argv[i], *v = i + 1 < argc ? argv[i + 1] : NULL;
@@ -350,23 +439,44 @@ int cmd_jobs(int argc, char **argv) {
         else if (!strcmp(a, "--every") && v && atof(v) > 0) { every = atof(v); i++; }
         else if (!strcmp(a, "--watch")) watch = 1;
         else if (!strcmp(a, "--acquire")) acquire = 1;
+        else if (!strcmp(a, "--json")) json = 1;
         else if (a[0] != '-' && !arg) arg = a;
-        else { jobs_usage(stderr); return 2; }
+        else return cli_bad_arg("jobs", opts, a, v);
     }
-    if (!sub) { jobs_usage(stderr); return 2; }
+    static const char *subs[] = { "submit", "watch", "list", "get", "cancel", "delete" };
+    int known = 0;
+    for (size_t i = 0; sub && i < sizeof subs / sizeof subs[0]; i++) known |= !strcmp(sub, subs[i]);
+    if (!sub) return cli_missing("jobs", "a command: submit|watch|list|get|cancel|delete");
+    if (!known) {
+        fprintf(stderr, "nbtf jobs: %s: expected submit|watch|list|get|cancel|delete\n", sub);
+        return 2;
+    }
     int needs_arg = strcmp(sub, "list") != 0;
-    if (needs_arg != (arg != NULL) || (!strcmp(sub, "submit") && !material)) { jobs_usage(stderr); return 2; }
+    if (needs_arg && !arg) return cli_missing("jobs", !strcmp(sub, "submit") ? "the INPUT file" : "the job ID");
+    if (!needs_arg && arg) return cli_bad_arg("jobs", opts, arg, NULL);
+    if (!strcmp(sub, "submit") && !material) return cli_missing("jobs", "--material NAME");
+    char send[4200];
+    int is_dir = 0;
+    if (!strcmp(sub, "submit") && submit_input(arg, send, sizeof send, &is_dir)) return 1;
     if (remote_connect("jobs", &ro, &c)) return 1;
     nbtfc_job j;
+    if (json && strcmp(sub, "get")) { fprintf(stderr, "nbtf jobs: --json goes with get\n"); ret = 2; goto done; }
+    if (json && !strcmp(sub, "get")) {
+        char path[512], *body = NULL;
+        snprintf(path, sizeof path, "/v1/jobs/%s", arg);
+        if ((rc = nbtfc_get(c, path, &body, NULL)) != NBTFC_OK) { remote_fail("jobs", arg, rc); goto done; }
+        printf("%s\n", body);
+        nbtfc_free(body);
+        ret = 0;
+        goto done;
+    }
     if (!strcmp(sub, "submit")) {
-        struct stat st;
-        int is_dir = stat(arg, &st) == 0 && S_ISDIR(st.st_mode);
         if (acquire && !is_dir) {
             fprintf(stderr, "nbtf jobs: --acquire: %s is not a capture folder (a tar goes without --acquire)\n", arg);
             goto done;
         }
-        rc = is_dir ? nbtfc_job_submit_capture(c, material, arg, params, &j)
-                    : nbtfc_job_submit_file(c, material, arg, params, &j);
+        rc = is_dir ? nbtfc_job_submit_capture(c, material, send, params, &j)
+                    : nbtfc_job_submit_file(c, material, send, params, &j);
         if (rc != NBTFC_OK) { remote_fail("jobs", "submit", rc); goto done; }
         printf("submitted job %s (material %s)\n", j.id, material);
         ret = watch ? job_watch(c, j.id, every) : 0;

@@ -322,6 +322,17 @@ int cli_synth_spec(const char *spec, char fam[64], uint64_t *seed) {
     return 1;
 }
 
+static const cli_optspec synth_opts[] = {
+    { "-o", "the sample set to write (out.nbs)" }, { "--views", "a folder or a file prefix" },
+    { "--out", "the capture folder" }, { "--cameras", "a camera file" },
+    { "--filter", "bilinear|point" }, { "--positions", "random|centre" },
+    { "--directions", "uniform|ubo151" }, { "--res", "an integer 1..65536" },
+    { "--spt", "an integer 1..1048576" }, { "--seed", "an integer 0..2147483647" },
+    { "--capture", "a number of photos >= 1" }, { "--photo-res", "an integer 8..8192" },
+    { "--size-cm", "a number > 0 (cm)" }, { "--intensity", "a number > 0" },
+    { NULL, NULL }
+};
+
 int cmd_synth(int argc, char **argv) {
     const char *fam = NULL, *out = NULL, *views_arg = NULL, *cap_dir = NULL, *cams = NULL;
     long res = 128, spt = 64, seed = 1, ncap = 0, pres = 256;
@@ -362,17 +373,12 @@ int cmd_synth(int argc, char **argv) {
         } else if (!strcmp(a, "--intensity") && more) {
             if (!parse_float(argv[++i], 1e-9f, 1e12f, &inten)) goto bad;
         } else if (a[0] != '-' && !fam) fam = a;
-        else {
-            fprintf(stderr, "nbtf synth: unknown or incomplete option '%s'\n", a);
-            usage(stderr);
-            return 2;
-        }
+        else return cli_bad_arg("synth", synth_opts, a, more ? argv[i + 1] : NULL);
         continue;
 bad:
-        fprintf(stderr, "nbtf synth: bad value for %s: '%s'\n", a, argv[i]);
-        return 2;
+        return cli_bad_arg("synth", synth_opts, a, argv[i]);
     }
-    if (!fam) { usage(stderr); return 2; }
+    if (!fam) return cli_missing("synth", "the FAMILY (nbtf synth --list)");
     if (nbtf_synth_family_find(fam) < 0) {
         fprintf(stderr, "nbtf synth: unknown family '%s' (nbtf synth --list)\n", fam);
         return 2;

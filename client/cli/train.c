@@ -125,7 +125,7 @@ int cmd_train(int argc, char **argv) {
         i++;
         if (!strcmp(a, "--corpus")) corpus = v;
         else if (!strcmp(a, "-o")) out = v;
-        else if (!strcmp(a, "--tier")) { if (nbtf_tier_parse(v, &o.tier) != NBTF_OK) { fprintf(stderr, "nbtf train: unknown tier %s\n", v); return 2; } }
+        else if (!strcmp(a, "--tier")) { if (nbtf_tier_parse(v, &o.tier) != NBTF_OK) { fprintf(stderr, "nbtf train: --tier %s: expected paper|medium|small\n", v); return 2; } }
         else if (!strcmp(a, "--steps")) steps = strtoull(v, NULL, 10);
         else if (!strcmp(a, "--minutes")) minutes = atof(v);
         else if (!strcmp(a, "--checkpoint")) ckpt = v;
@@ -141,9 +141,12 @@ int cmd_train(int argc, char **argv) {
         else if (!strcmp(a, "--weight-decay")) o.weight_decay = (float)atof(v);
         else if (!strcmp(a, "--seed")) o.seed = strtoull(v, NULL, 10);
         else if (!strcmp(a, "--threads")) threads = atoi(v);
-        else { fprintf(stderr, "nbtf train: unknown option %s\n", a); usage(stderr); return 2; }
+        else return cli_bad_arg("train", NULL, a, v);
     }
-    if (!corpus || !out || steps == 0 || every == 0) { usage(stderr); return 2; }
+    if (!corpus) return cli_missing("train", "--corpus DIR");
+    if (!out) return cli_missing("train", "-o OUT.nbd");
+    if (steps == 0) return cli_missing("train", "--steps N (N >= 1)");
+    if (every == 0) { fprintf(stderr, "nbtf train: --every 0: expected an integer >= 1\n"); return 2; }
     if (!ckpt) { snprintf(ckbuf, sizeof ckbuf, "%s.ckpt", out); ckpt = ckbuf; }
     if (threads > 0) nbtf_set_threads(threads);
 

@@ -136,10 +136,16 @@ if [ $jrc -eq 0 ]; then
     # a fit on the server, watched with the progress bar, then rendered remotely
     "$NBTF" synth lambert --res 8 --spt 16 -o "$T/lam.nbs" --quiet
     check "jobs submit --watch: succeeded" sh -c "'$NBTF' jobs submit '$T/lam.nbs' --material fitted --param epochs=1 \
-        --param epochs_adapter=1 --param decoder=small --watch --every 0.1 --server '$S' $TK 2>/dev/null | grep -q 'succeeded: material fitted'"
+        --param epochs_adapter=1 --param decoder=small --watch --every 0.1 --server '$S' $TK 2>'$T/watch' | grep -q 'succeeded in [0-9.]* s: material fitted'"
+    # off a terminal, one line per poll: the stage with its own count, no
+    # loss before a step has produced one
+    check "watch lines that name a fitting stage give its own epoch count" sh -c "! grep 'planes\|adapter\|offset check' '$T/watch' | grep -v 'planes epoch [0-9]*/1\|adapter epoch [0-9]*/1\|offset check epoch [0-9]*/1'"
+    check "watch lines never show loss 0" sh -c "! grep -q 'loss 0\$\|loss 0 ' '$T/watch'"
+    check "the last watch line is 100%" sh -c "tail -n 1 '$T/watch' | grep -q '100.0%'"
     check "jobs list shows it" sh -c "'$NBTF' jobs list --state succeeded --server '$S' $TK | grep -q 'succeeded.*fitted'"
     id=$("$NBTF" jobs list --server "$S" $TK | awk '/fitted/ {print $1; exit}')
     check "jobs get" sh -c "'$NBTF' jobs get '$id' --server '$S' $TK | grep -q '$id'"
+    check "jobs get --json is the job resource" sh -c "'$NBTF' jobs get '$id' --json --server '$S' $TK | python3 -c 'import json,sys; d=json.load(sys.stdin); assert d[\"done\"] is True and d[\"name\"].endswith(\"$id\")'"
     check "render the fitted material remotely" "$NBTF" render fitted --server "$S" --size 48x48 -o "$T/fit.png"
     check "jobs delete" "$NBTF" jobs delete "$id" --server "$S" $TK
 fi

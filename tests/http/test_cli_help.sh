@@ -1,0 +1,100 @@
+#!/bin/sh
+# test_cli_help.sh -- the nbtf tool explains itself without a server: nbtf
+# help, --version, `nbtf COMMAND --help` for every command (exit 0, stdout)
+# listing every option its source parses; bad values name the value and
+# what is allowed; missing options are named; wrong input files are named
+# in words (never their bytes). No nbtfd is needed: the remote commands
+# must refuse locally before they connect (a dead address is given).
+set -u
+NBTF=${NBTF_BIN:-build/release/bin/nbtf}
+T=$(mktemp -d /tmp/nbtf-help-XXXXXX)
+fails=0
+trap 'rm -rf "$T"' EXIT
+ok() { echo "ok   $*"; }
+bad() { echo "FAIL $*"; fails=$((fails + 1)); }
+check() { desc=$1; shift; if "$@"; then ok "$desc"; else bad "$desc"; fi; }
+# $1 = expected exit status, $2 = text stderr must contain, then the command
+expect() { want=$1 text=$2; shift 2; "$@" >"$T/out" 2>"$T/err"; rc=$?
+    if [ $rc -eq "$want" ] && grep -qF -- "$text" "$T/err"; then ok "$* -> $want, '$text'"
+    else bad "$* -> rc $rc (want $want), stderr: $(head -c 300 "$T/err")"; fi; }
+DEAD=http://127.0.0.1:9
+
+unset NBTF_SERVER NBTF_TOKEN
+check "nbtf help lists the commands and the environment" sh -c "'$NBTF' help | grep -q '^  compress' && '$NBTF' help | grep -q NBTF_TOKEN"
+check "nbtf --version" sh -c "'$NBTF' --version | grep -q '^nbtf [0-9]'"
+check "nbtf help render = nbtf render --help" sh -c "'$NBTF' help render > '$T/a' && '$NBTF' render --help > '$T/b' && cmp -s '$T/a' '$T/b'"
+
+# every command's --help: exit 0 on stdout, and it names every option the
+# command's source compares an argument with
+cmds="bench synth import-ubo train compress eval info render compare materials decoders upload download delete jobs"
+for c in $cmds; do
+    check "nbtf $c --help (no server)" sh -c "'$NBTF' $c --help > '$T/h-$c' 2>'$T/e' && test -s '$T/h-$c' && test ! -s '$T/e'"
+done
+opts_of() { grep -o 'strcmp(a\(rgv\[i\]\)\{0,1\}, "-[-a-z0-9]*")' "$@" | sed 's/.*"\(-[^"]*\)".*/\1/' | sort -u; }
+src=client/cli
+while read -r files helps; do
+    cat $(for h in $helps; do echo "$T/h-$h"; done) > "$T/helps"
+    for o in $(cd "$src" && opts_of $files); do
+        case "$o" in -h|--help) continue;; esac
+        grep -q -- "$o\\b" "$T/helps" || bad "$o (parsed in $files) is missing from the --help of: $helps"
+    done
+    ok "every option of $files is in the --help of $helps"
+done <<MAP
+bench.c bench
+synth.c synth
+import_ubo.c import-ubo
+train.c train
+compress.c compress
+eval.c eval
+info.c info
+render.c render
+remote_render.c render
+compare.c compare
+remote.c materials decoders upload download delete jobs eval
+MAP
+for c in materials decoders upload download delete jobs eval render; do
+    for o in --server --token --token-file --timeout; do
+        grep -q -- "$o\\b" "$T/h-$c" || bad "nbtf $c --help does not list $o"
+    done
+done
+ok "the remote options are in every remote command's help"
+for k in epochs epochs_adapter spt batch lr lr_adapter blur holdout offset seed f16 embed decoder; do
+    grep -q "\\b$k=" "$T/h-jobs" || bad "nbtf jobs --help does not list --param $k="
+done
+ok "jobs --help lists the --param keys"
+
+# a bad value names it and what is allowed; a missing option is named
+expect 2 "--scene cube: expected plane|sphere|cloth|obj" "$NBTF" render x.nbtf --scene cube -o a.png
+expect 2 "--offset maybe: expected auto|on|off" "$NBTF" compress x.nbs -o y.nbtf --offset maybe
+expect 2 "--epochs 0: expected an integer 1..100000" "$NBTF" compress x.nbs -o y.nbtf --epochs 0
+expect 2 "--epochs needs a value" "$NBTF" compress x.nbs --epochs
+expect 2 "missing -o MAT.nbtf" "$NBTF" compress x.nbs
+expect 2 "missing -o" "$NBTF" render x.nbtf
+expect 2 "unknown option '--frob'" "$NBTF" compare x.nbtf --frob
+expect 2 "-o a.gif: expected a .png, .jpg/.jpeg or .exr" "$NBTF" render x.nbtf -o a.gif
+expect 2 "missing --spt K" "$NBTF" import-ubo x.btf -o y.nbs
+expect 2 "missing the material NAME" "$NBTF" download --server "$DEAD"
+expect 2 "frob: expected submit|watch|list|get|cancel|delete" "$NBTF" jobs frob --server "$DEAD"
+expect 2 "missing --material NAME" "$NBTF" jobs submit x.nbs --server "$DEAD"
+expect 2 "no server" "$NBTF" materials
+# --decoder large: which tiers exist and where the shipped files are
+"$NBTF" synth white --res 4 --spt 4 -o "$T/w.nbs" --quiet
+expect 1 "--decoder large: neither a tier nor a file" "$NBTF" compress "$T/w.nbs" -o "$T/w.nbtf" --decoder large
+check "--decoder large lists the tiers and the shipped files" sh -c "grep -q 'paper|medium|small' '$T/err' && grep -q 'small .*models/small.nbd' '$T/err'"
+# --server HOST:PORT without a scheme is taken as http:// (a dead port: the
+# connection is attempted, not the URL refused)
+expect 1 "cannot connect" "$NBTF" materials --server 127.0.0.1:9
+
+# wrong input files are named in words, never quoted
+printf '\211PNG\r\n\032\n\001\002\033[31mred' > "$T/bricks.png"
+expect 1 "bricks.png: a PNG image, not a sample set or capture set" "$NBTF" jobs submit "$T/bricks.png" --material m --server "$DEAD"
+expect 1 "bricks.png: a PNG image, not a UBO2014 BTF file" "$NBTF" import-ubo "$T/bricks.png" -o "$T/x.nbs" --spt 4
+mkdir -p "$T/empty"
+expect 1 "a folder without capture.json" "$NBTF" jobs submit "$T/empty" --material m --server "$DEAD"
+printf '!DFMF08FC\001\377\033[31m' > "$T/trunc.btf"
+"$NBTF" import-ubo "$T/trunc.btf" -o "$T/x.nbs" --spt 4 2>"$T/err"
+check "a damaged .btf: no control or non-ASCII byte reaches the terminal" sh -c "! LC_ALL=C grep -q '[^[:print:]]' '$T/err'"
+check "... and no output file" test ! -e "$T/x.nbs"
+
+echo "test_cli_help.sh: $fails failed"
+[ "$fails" -eq 0 ]
