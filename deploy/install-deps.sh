@@ -5,7 +5,7 @@
 #   --fuzz   also installs clang (libFuzzer) for make fuzz
 set -e
 PKGS="build-essential pkg-config libopenexr-dev libpng-dev libjpeg-dev
-      libopenblas-dev libmicrohttpd-dev libjansson-dev libcurl4-openssl-dev
+      libmicrohttpd-dev libjansson-dev libcurl4-openssl-dev
       python3 python3-numpy python3-matplotlib"
 [ "${1:-}" = "--bench" ] && PKGS="$PKGS python3-torch"
 [ "${1:-}" = "--fuzz" ] && PKGS="$PKGS clang"

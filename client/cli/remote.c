@@ -24,7 +24,10 @@ int remote_fail(const char *cmd, const char *what, int rc) {
 int remote_wanted(int argc, char **argv) {
     for (int i = 1; i < argc; i++)
         if (!strcmp(argv[i], "--server")) return 1;
-    return 0;
+    /* with $NBTF_SERVER set, a material argument that is no local file is
+     * a name on that server: nbtf render demo -o demo.png */
+    const char *env = getenv("NBTF_SERVER");
+    return env && env[0] && argc > 1 && argv[1][0] != '-' && access(argv[1], F_OK) != 0;
 }
 
 static int read_token_file(const char *cmd, const char *path, char *dst, size_t cap) {
@@ -479,6 +482,7 @@ int cmd_jobs(int argc, char **argv) {
                     : nbtfc_job_submit_file(c, material, send, params, &j);
         if (rc != NBTFC_OK) { remote_fail("jobs", "submit", rc); goto done; }
         printf("submitted job %s (material %s)\n", j.id, material);
+        fflush(stdout);     /* before the progress lines on stderr */
         ret = watch ? job_watch(c, j.id, every) : 0;
     } else if (!strcmp(sub, "watch")) {
         ret = job_watch(c, arg, every);

@@ -21,7 +21,9 @@ int  remote_opts_take(const char *cmd, int *argc, char **argv, remote_opts *o);
 int  remote_connect(const char *cmd, const remote_opts *o, nbtfc_conn **out);
 /* "nbtf CMD: what: <errstr> (<server's detail>)" on stderr; returns 1. */
 int  remote_fail(const char *cmd, const char *what, int rc);
-/* 1 when argv has --server (eval and render then run remotely). */
+/* 1 when argv has --server, or when $NBTF_SERVER is set and the first
+ * argument (the material) is not a local file: eval and render then run
+ * remotely. */
 int  remote_wanted(int argc, char **argv);
 
 int cmd_materials(int argc, char **argv);

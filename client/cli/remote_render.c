@@ -38,7 +38,7 @@ int render_remote_wanted(int argc, char **argv) {
         if (!strcmp(argv[i], "--scene") && i + 1 < argc &&
             (!strcmp(argv[i + 1], "cloth") || !strncmp(argv[i + 1], "obj:", 4))) return 1;
     }
-    return 0;
+    return remote_wanted(argc, argv);
 }
 
 static int parse_v3(const char *s, sc_v3 *o) {

@@ -7,7 +7,7 @@
 # CPU has AVX-512 BF16). JSON lines go to stdout as they come and to
 # $BENCH_OUT (default build/bench/decoder.jsonl).
 #
-# OPENBLAS_CORETYPE / OPENBLAS_L2_SIZE, which this environment sets and
+# OPENBLAS_CORETYPE / OPENBLAS_L2_SIZE, which some machines set and
 # which slow OpenBLAS-backed code down, are unset for these commands only.
 # Knobs: THREADS (2), BATCH (65536), TIERS ("paper medium small"), REPS (5).
 set -u

@@ -87,6 +87,9 @@ check "render --server the same file again: no conflict" "$NBTF" render "$T/mat.
 check "render --server --replace replaces it" "$NBTF" render "$T/other/mat.nbtf" --server "$S" $TK --replace --size 32x32 -o "$T/c.png"
 check "the server now has the new material" sh -c "'$NBTF' download mat -o '$T/mat.now' --server '$S' && cmp -s '$T/mat.now' '$T/other/mat.nbtf'"
 "$NBTF" upload "$T/mat.nbtf" --server "$S" $TK >/dev/null
+# with NBTF_SERVER set, a name that is no local file is shaded on the server
+check "NBTF_SERVER: render NAME goes to the server" sh -c "NBTF_SERVER='$S' '$NBTF' render demo --size 32x32 -o '$T/env.png' 2>/dev/null && test -s '$T/env.png'"
+check "NBTF_SERVER: a local file still renders locally" sh -c "NBTF_SERVER=http://127.0.0.1:9 '$NBTF' render '$T/mat.nbtf' --size 32x32 -o '$T/env2.png' 2>/dev/null"
 # --server without a scheme means http://
 check "--server HOST:PORT (no scheme) is accepted" sh -c "'$NBTF' materials --server '${S#http://}' | grep -q '^demo '"
 # output formats and the synthetic reference in every scene
