@@ -142,6 +142,15 @@ static int eval_json_one(nb_req *r, nb_mat *m) {
     return nb_reply_json(r, 200, out);
 }
 
+/* A JSON body sent without its Content-Type (curl -d sends a form type):
+ * the binary parse fails on it, and the reply says what to set. */
+static int looks_json(const nb_req *r) {
+    size_t i = 0;
+    while (i < r->body.len && (r->body.p[i] == ' ' || r->body.p[i] == '\n' || r->body.p[i] == '\r' || r->body.p[i] == '\t')) i++;
+    return i < r->body.len && r->body.p[i] == '{';
+}
+#define JSON_CT_HINT "; the body looks like JSON: send it with Content-Type: application/json"
+
 int h_material_eval(nb_req *r) {
     nb_mat *m = NULL;
     const float *q = NULL;
@@ -150,7 +159,7 @@ int h_material_eval(nb_req *r) {
     if (!is_json(r)) {
         /* validate the frame before touching the store: a bad frame is 400 even for a missing material */
         if ((rc = nbtf_nbq_parse(r->body.p ? (const void *)r->body.p : (const void *)"", r->body.len, &q, &n)) != NBTF_OK)
-            return nb_reply_err(r, rc, "%s", nbtf_errdetail());
+            return nb_reply_err(r, rc, "%s%s", nbtf_errdetail(), looks_json(r) ? JSON_CT_HINT : "");
         if (n > cfg.max_queries)
             return nb_reply_err(r, NBTF_TOOBIG, "%llu queries, limit %zu (eval.max_queries)", (unsigned long long)n, cfg.max_queries);
     }
@@ -372,7 +381,7 @@ int h_eval_multi(nb_req *r) {
     }
     goto out;
 fail:
-    ret = nb_reply_err(r, rc, "%s", nbtf_errdetail());
+    ret = nb_reply_err(r, rc, "%s%s", nbtf_errdetail(), !is_json(r) && looks_json(r) ? JSON_CT_HINT : "");
 out:
     for (i = 0; i < got && j.h; i++) nb_store_mat_put(j.h[i]);
     nb_free(j.h);

@@ -67,8 +67,10 @@ int nb_reply_err_status(nb_req *r, int status, int rc, const char *detail) {
      * are not UTF-8 cannot make the JSON encoder fail */
     char safe[1024];
     nb_escape(safe, sizeof safe, detail ? detail : "", detail ? strlen(detail) : 0);
+    /* a wrong method is no "library misuse" to the client: say what it is */
+    const char *hint = status == 405 ? "method not allowed" : nbtf_errstr(rc);
     json_t *j = json_pack("{s:i, s:s, s:s, s:s}", "code", rc, "error", nbtf_errname(rc),
-                          "hint", nbtf_errstr(rc), "detail", safe);
+                          "hint", hint, "detail", safe);
     if (status == 503) nb_reply_header(r, "Retry-After", "1");
     if (status == 401) nb_reply_header(r, "WWW-Authenticate", "Bearer realm=\"nbtfd\"");
     return nb_reply_json(r, status, j);

@@ -588,6 +588,13 @@ int nb_store_dec_upload(const char *name, const void *buf, size_t len, int *crea
         goto done;
     }
     pthread_mutex_lock(&S.mu);
+    nb_dec *sh = dec_find(nm);
+    if (sh && sh->source == SRC_SHIPPED) {      /* the shipped one again: kept, not stored twice */
+        *created = 0;
+        *info = dec_json(nm, nbtf_decoder_tier(d), h, nbtf_decoder_nparams(d), "shipped");
+        pthread_mutex_unlock(&S.mu);
+        goto done;
+    }
     path_of(path, sizeof path, "decoders", nm, ".nbd");
     *created = access(path, F_OK) != 0;
     if (*created) rc = write_atomic("decoders", nm, ".nbd", buf, len);
@@ -649,6 +656,8 @@ int nb_store_dec_list(json_t **out) {
     for (size_t i = 0; i < n; i++) {
         enum nbtf_tier t;
         uint64_t h;
+        nb_dec *e = dec_find(names[i]);
+        if (e && e->source == SRC_SHIPPED) continue;    /* listed once, as shipped */
         if (dec_name_parse(names[i], &t, &h) == NBTF_OK)
             json_array_append_new(arr, dec_json(names[i], t, h, nbtf_tier_nparams(t), "store"));
     }

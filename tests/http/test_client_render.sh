@@ -87,6 +87,15 @@ check "render --server the same file again: no conflict" "$NBTF" render "$T/mat.
 check "render --server --replace replaces it" "$NBTF" render "$T/other/mat.nbtf" --server "$S" $TK --replace --size 32x32 -o "$T/c.png"
 check "the server now has the new material" sh -c "'$NBTF' download mat -o '$T/mat.now' --server '$S' && cmp -s '$T/mat.now' '$T/other/mat.nbtf'"
 "$NBTF" upload "$T/mat.nbtf" --server "$S" $TK >/dev/null
+# a shipped decoder uploaded again is kept, and listed once
+for d in small small; do "$NBTF" upload "models/$d.nbd" --server "$S" $TK >"$T/o" 2>&1; done
+check "uploading a shipped decoder: kept" grep -q "^kept decoder small-" "$T/o"
+check "the shipped decoder is listed once" sh -c "test \$('$NBTF' decoders --server '$S' | grep -c '^small-') -eq 1"
+# a JSON body sent without its Content-Type gets a hint to set it; 405 says so
+curl -s -d '{"queries":[[0.5,0.5,0,0,1,0,0,1]]}' "$S/v1/materials/demo:eval" >"$T/o"
+check "JSON without Content-Type: the reply says to set it" grep -q "looks like JSON: send it with Content-Type: application/json" "$T/o"
+curl -s -X DELETE "$S/v1/eval" >"$T/o"
+check "405: the hint is 'method not allowed'" grep -q '"hint":"method not allowed"' "$T/o"
 # with NBTF_SERVER set, a name that is no local file is shaded on the server
 check "NBTF_SERVER: render NAME goes to the server" sh -c "NBTF_SERVER='$S' '$NBTF' render demo --size 32x32 -o '$T/env.png' 2>/dev/null && test -s '$T/env.png'"
 check "NBTF_SERVER: a local file still renders locally" sh -c "NBTF_SERVER=http://127.0.0.1:9 '$NBTF' render '$T/mat.nbtf' --size 32x32 -o '$T/env2.png' 2>/dev/null"
