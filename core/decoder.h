@@ -1,4 +1,4 @@
-/* decoder.h -- the universal decoder MLP (DESIGN.md §1), its kernels and
+/* decoder.h -- the universal decoder MLP (docs/CONVENTIONS.md), its kernels and
  * dispatch. Included by nbtf.h; do not include directly.
  *
  * Input (14 floats per query): U-plane features [0..5], H-plane features

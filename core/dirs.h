@@ -1,4 +1,4 @@
-/* dirs.h -- direction math and texture coordinates (DESIGN.md §1).
+/* dirs.h -- direction math and texture coordinates (docs/CONVENTIONS.md).
  * Included by nbtf.h; do not include directly. */
 
 /* Half and difference vectors of (wi, wo), Rusinkiewicz style:

@@ -74,6 +74,6 @@ int nbtf_jpeg_write(const char *path, const nbtf_image *img, enum nbtf_encoding 
 /* Transfer curves. */
 float nbtf_srgb_to_linear(float v);
 float nbtf_linear_to_srgb(float v);
-/* The tone map used for pictures and for PSNR (DESIGN.md §6):
+/* The tone map used for pictures and for PSNR (docs/CONVENTIONS.md, "Accuracy figures"):
  * t(x) = (x / (1 + x))^(1/2.2), 0 for x <= 0. */
 float nbtf_tonemap(float x);

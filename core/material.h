@@ -1,4 +1,4 @@
-/* material.h -- the biplane material (DESIGN.md §1): U-plane, H-plane,
+/* material.h -- the biplane material (docs/CONVENTIONS.md): U-plane, H-plane,
  * colour adapter and the optional offset (parallax) module; batched
  * evaluation; the lookups and their backward passes that compression
  * (core/fit.c) and joint training reuse; material and decoder files

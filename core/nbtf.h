@@ -5,7 +5,7 @@
  * After a failure, nbtf_errdetail() gives a message about the last failure on
  * the calling thread (which record, which field, which limit).
  *
- * Conventions (DESIGN.md §1): directions are unit vectors in the local
+ * Conventions (docs/CONVENTIONS.md): directions are unit vectors in the local
  * tangent frame, z = macro normal, x = +u; wi points to the light, wo to the
  * viewer. Values are linear HDR and exclude the cosine factor.
  */

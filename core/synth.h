@@ -109,7 +109,7 @@ void nbtf_synth_samples_range(const nbtf_synth *s, int spt, uint64_t seed,
 void nbtf_synth_render_view(const nbtf_synth *s, int n, const float wi[3],
                             const float wo[3], float *rgb);
 
-/* Capture geometry (DESIGN.md §4): a size_cm square centred at the origin
+/* Capture geometry (proto/FORMATS.md): a size_cm square centred at the origin
  * in z = 0, the tile [0,1)^2 stretched over it once (u = x/size + 0.5,
  * v = y/size + 0.5). For pixel (col j, row i) of an n x n rectified image:
  * q (8 floats) gets the query [u, v, wi, wo] with wi toward light[] and wo

@@ -49,7 +49,7 @@ typedef struct {
 } nbtf_ubo_info;
 void nbtf_ubo_get_info(const nbtf_ubo *b, nbtf_ubo_info *info);
 
-/* Measured directions as unit vectors of our frame (DESIGN.md §1). */
+/* Measured directions as unit vectors of our frame (docs/CONVENTIONS.md). */
 void nbtf_ubo_view_dir(const nbtf_ubo *b, int view, float w[3]);
 void nbtf_ubo_light_dir(const nbtf_ubo *b, int view, int light, float w[3]);
 /* Centre (u, v) of file texel (x, y). */

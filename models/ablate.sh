@@ -1,5 +1,5 @@
 #!/bin/sh
-# Ablations of the biplane representation (issue 5): is the gap to the
+# Ablations of the biplane representation: is the gap to the
 # per-texel PCA baseline a matter of training, data or architecture?
 #
 # Every variant trains a small-tier decoder (unless it says otherwise) for

@@ -2,8 +2,8 @@
 # make models: regenerate the synthetic corpus and (re)train the shipped
 # decoders, deterministically for SEED on this machine's thread count.
 #
-# Training resumes from models/checkpoints/TIER.ckpt when present, so a run
-# longer than one session continues where the last one stopped. MINUTES
+# Training resumes from models/checkpoints/TIER.ckpt when present, so a long run
+# can be stopped and continues where it stopped. MINUTES
 # bounds this invocation per tier (0 = run to the end of the schedule).
 #
 #   sh models/make_models.sh                 all tiers

@@ -2,7 +2,7 @@
 # Validation of a trained decoder on materials it never saw: for every
 # family (the held-out family included), a seed outside the corpus seeds is
 # synthesised, compressed with the frozen decoder and scored with
-# `nbtf compare` (DESIGN.md §6), next to the UBO-style per-texel PCA
+# `nbtf compare` (docs/CONVENTIONS.md, "Accuracy figures"), next to the UBO-style per-texel PCA
 # baseline at the same floats per texel. Writes
 # models/validation-TIER.jsonl (RES=32) or models/validation-TIER-RES.jsonl,
 # one line per material (RESULTS=PREFIX writes PREFIX-TIER.jsonl instead),

@@ -1,4 +1,4 @@
-/* frames.c -- the binary contracts of DESIGN.md §4: NBS1 sample sets
+/* frames.c -- the binary contracts of proto/FORMATS.md: NBS1 sample sets
  * (streamed from and to disk), NBQ1 query frames and NBR1 result frames (in
  * memory), plus the whole-file helpers and the float16 conversions they use.
  * The byte-level spec, with every check and the code it returns, is

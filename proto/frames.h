@@ -1,4 +1,4 @@
-/* frames.h -- readers and writers of the binary contracts of DESIGN.md §4:
+/* frames.h -- readers and writers of the binary contracts of proto/FORMATS.md:
  * sample sets (NBS1), query frames (NBQ1) and result frames (NBR1). Shared
  * by the CLI, the server and the client. Little-endian on disk and wire.
  *

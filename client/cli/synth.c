@@ -1,5 +1,5 @@
 /* synth.c -- nbtf synth: synthetic BTF sample sets, contact sheets and
- * synthetic capture sets (DESIGN.md §4) from the families of core/synth.h.
+ * synthetic capture sets (proto/FORMATS.md) from the families of core/synth.h.
  *
  *   nbtf synth --list
  *   nbtf synth FAMILY [--res N] [--spt K] [--seed S] [-o out.nbs]

@@ -1,7 +1,7 @@
 /* train.c -- `nbtf train`: joint training of a universal decoder on a
  * corpus directory of NBS1 sample sets (one per material). Resumable: the
  * checkpoint is rewritten every --every steps and on --minutes expiry, so
- * a run longer than a session continues with the same command. */
+ * a long run that is stopped continues with the same command. */
 #include <dirent.h>
 #include <errno.h>
 #include <math.h>

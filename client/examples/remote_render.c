@@ -54,7 +54,7 @@ typedef struct {
 } band;
 
 /* A query from a hit: directions into the frame (t, b, n), as the material
- * expects them (DESIGN.md §1: z = normal, x = +u). */
+ * expects them (docs/CONVENTIONS.md: z = normal, x = +u). */
 static void add_query(band *b, v3 p, v3 n, v3 t, double u, double v, uint32_t mat, int pix) {
     v3 bt = cross(n, t), wi = norm(sub(LIGHT, p)), wo = norm(sub(CAM, p));
     float *qi = b->q + 8 * b->n;

@@ -1,4 +1,4 @@
-/* jobs.c -- fit jobs (issue 7; PROTOCOL.md §4.8), long-running operations:
+/* jobs.c -- fit jobs (PROTOCOL.md §4.8), long-running operations:
  * submit (the input streamed from a file), get, list (all pages), cancel,
  * delete, and watch (poll until done). The submit request is the one
  * PROTOCOL.md sketches: POST /v1/jobs?kind=compress|acquire&material=NAME

@@ -156,8 +156,8 @@ int nbtfc_scene_declare(nbtfc_conn *c, const char *name, const char *const *mate
 int nbtfc_scene_delete(nbtfc_conn *c, const char *name);
 
 /* ---- evaluation (PROTOCOL.md §4.5, §4.6) ----
- * q (n,8) = u, v, wi.xyz, wo.xyz per query (local tangent frame, DESIGN.md
- * §1); rgb (n,3) receives rho, linear HDR, without the cosine. Results are
+ * q (n,8) = u, v, wi.xyz, wo.xyz per query (local tangent frame,
+ * docs/CONVENTIONS.md); rgb (n,3) receives rho, linear HDR, without the cosine. Results are
  * bit-identical to nbtf_material_eval on the server's ISA. The reply is
  * streamed straight into rgb (no intermediate copy); batches over
  * nbtfc_opts.batch_max are split into several requests. */
@@ -206,7 +206,7 @@ int nbtfc_req_done(const nbtfc_req *r);
  * becomes the calling thread's nbtfc_errdetail(). t may be NULL. */
 int nbtfc_req_wait(nbtfc_req *r, nbtfc_timing *t);
 
-/* ---- fit jobs (issue 7; PROTOCOL.md §4.8: long-running operations) ----
+/* ---- fit jobs (PROTOCOL.md §4.8: long-running operations) ----
  * A server without jobs answers 501: NBTFC_UNSUPPORTED with its message. */
 enum nbtfc_job_state {
     NBTFC_JOB_UNKNOWN = 0, NBTFC_JOB_QUEUED, NBTFC_JOB_RUNNING,
