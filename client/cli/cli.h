@@ -51,6 +51,12 @@ int cli_image_kind(const char *path);
 int cli_image_check(const char *cmd, const char *path);
 int cli_image_write(const char *path, nbtf_image *img, double exposure, int tonemapped);
 
+/* label.c: draws text (5 x 7 pixel glyphs, CLI_LABEL_W apart, upper case)
+ * with its top-left corner at (x, y) in value v on every channel; clipped. */
+#define CLI_LABEL_W 6
+#define CLI_LABEL_H 9
+void cli_label(nbtf_image *img, int x, int y, const char *text, float v);
+
 /* render.c: the one help text of nbtf render, local and remote modes; its
  * bad-argument message; the width of a material file (--synth at its size). */
 void render_usage(FILE *f);

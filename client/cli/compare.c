@@ -69,7 +69,8 @@ static void usage(FILE *f) {
         "                  not a compression method)\n"
         "  --pca-model M   colour model of the UBO-style PCA: 11 (log Y, U/Y, V/Y; default)\n"
         "                  or 0 (RGB)\n"
-        "  -o FILE.png     side-by-side image: a row per view, reference | material [| PCA]\n"
+        "  -o FILE.png     side-by-side image (.png or .jpg): a row per view, labelled with\n"
+        "                  its angles and PSNRs, reference | material [| PCA]\n"
         "  --decoder D     override the decoder (TIER or FILE)\n"
         "JSON on stdout: PSNR of tone-mapped values (capped at 100 dB) and RMSE of\n"
         "log(1+x), core (both angles <= 60 deg) and grazing views separately, and per view.\n");
@@ -187,24 +188,49 @@ static int compare_synth(const nbtf_material *m, const nbtf_decoder *dec, const 
     }
     printf("  ]}\n");
     if (img_path) {
-        /* a row per view: reference | material [| UBO-style PCA]; tiles capped at 128 px */
+        /* a header band naming the columns, then a row per view: a label
+         * strip (its angles, PSNR of each column against the reference),
+         * reference | material [| UBO-style PCA]; tiles capped at 128 px */
+        enum { GAP = 4, STRIP = 17 * CLI_LABEL_W + 2 * GAP, HEAD = CLI_LABEL_H + 2 * GAP };
         int cols = pca ? 3 : 2, tw = W > 128 ? 128 : W, thh = H > 128 ? 128 : H;
+        int rowh = (thh > 3 * CLI_LABEL_H ? thh : 3 * CLI_LABEL_H) + GAP;
         nbtf_image im = { 0 };
-        if ((rc = nbtf_image_alloc(&im, cols * tw + (cols - 1) * 4, NV * (thh + 4), 3)) != NBTF_OK) {
+        if ((rc = nbtf_image_alloc(&im, STRIP + cols * (tw + GAP), HEAD + NV * rowh, 3)) != NBTF_OK) {
             cli_fail("compare", "image", rc);
             goto done;
         }
-        for (int v = 0; v < NV; v++)
+        static const char *heads[] = { "reference", "material", "pca" };
+        for (int col = 0; col < cols; col++) cli_label(&im, STRIP + col * (tw + GAP), GAP, heads[col], 1);
+        cli_label(&im, GAP, GAP, "ti/pi to/po", 1);
+        for (int v = 0; v < NV; v++) {
+            char line[80];
+            int y0 = HEAD + v * rowh;
+            snprintf(line, sizeof line, "%g/%g %g/%g", views[v].ti, views[v].pi, views[v].to, views[v].po);
+            cli_label(&im, GAP, y0, line, is_grazing(&views[v]) ? 0.6f : 1);
+            snprintf(line, sizeof line, "mat %.1f db", psnr(&per[0][v]));
+            cli_label(&im, GAP, y0 + CLI_LABEL_H, line, 1);
+            if (pca) {
+                snprintf(line, sizeof line, "pca %.1f db", psnr(&per[1][v]));
+                cli_label(&im, GAP, y0 + 2 * CLI_LABEL_H, line, 1);
+            }
             for (int y = 0; y < thh; y++)
                 for (int x = 0; x < tw; x++) {
                     size_t t = (size_t)(y * H / thh) * W + (size_t)(x * W / tw);
                     for (int col = 0; col < cols; col++) {
-                        float *px = im.px + ((size_t)(v * (thh + 4) + y) * im.w + col * (tw + 4) + x) * 3;
+                        float *px = im.px + ((size_t)(y0 + y) * im.w + STRIP + col * (tw + GAP) + x) * 3;
                         const float *src = col == 0 ? ref : col == 1 ? got : pca;
-                        for (int ch = 0; ch < 3; ch++) px[ch] = nbtf_tonemap(src[((size_t)v * T + t) * 3 + ch]);
+                        for (int ch = 0; ch < 3; ch++) px[ch] = src[((size_t)v * T + t) * 3 + ch];
                     }
                 }
-        rc = nbtf_png_write(img_path, &im, NBTF_ENC_LINEAR);
+        }
+        /* tone-map the tiles only: the labels are already display values */
+        for (int v = 0; v < NV; v++)
+            for (int y = 0; y < thh; y++)
+                for (int x = STRIP; x < im.w; x++) {
+                    float *px = im.px + ((size_t)(HEAD + v * rowh + y) * im.w + x) * 3;
+                    for (int ch = 0; ch < 3; ch++) px[ch] = nbtf_tonemap(px[ch]);
+                }
+        rc = cli_image_write(img_path, &im, 1, 1);
         nbtf_image_free(&im);
         if (rc != NBTF_OK) { cli_fail("compare", img_path, rc); goto done; }
     }
@@ -257,7 +283,7 @@ done:
 
 static const cli_optspec opts[] = {
     { "--synth", "FAMILY:SEED" }, { "--pca", "an integer 3..64 (floats per texel)" },
-    { "--pca-model", "0 (RGB) or 11 (log Y, U/Y, V/Y)" }, { "-o", "an output image (.png)" },
+    { "--pca-model", "0 (RGB) or 11 (log Y, U/Y, V/Y)" }, { "-o", "an output image (.png or .jpg)" },
     { "--decoder", "paper|medium|small or a .nbd file" }, { NULL, NULL }
 };
 
@@ -282,7 +308,7 @@ int cmd_compare(int argc, char **argv) {
     if (!mp) return cli_missing("compare", "the material MAT.nbtf");
     if (!ref && !synth) return cli_missing("compare", "a reference: SAMPLES.nbs or --synth FAMILY:SEED");
     if (ref && synth) { fprintf(stderr, "nbtf compare: give SAMPLES.nbs or --synth, not both\n"); return 2; }
-    if (img && cli_image_kind(img) != CLI_IMG_PNG && cli_image_check("compare", img)) return 2;
+    if (img && cli_image_check("compare", img)) return 2;
     nbtf_material *m = NULL;
     nbtf_decoder *own = NULL;
     const nbtf_decoder *dec = NULL;

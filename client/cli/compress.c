@@ -126,6 +126,7 @@ typedef struct { nb_progress bar; uint64_t count; int quiet, last_stage; } prog;
 static int on_progress(void *user, const nbtf_fit_progress *p) {
     prog *g = user;
     char msg[160];
+    int n;
     if (g->quiet) return 0;
     if (p->stage != g->last_stage && p->stage == 2)
         nb_progress_note(&g->bar, "planes done after %.1fs; fitting the adapter", p->elapsed_s);
@@ -136,17 +137,20 @@ static int on_progress(void *user, const nbtf_fit_progress *p) {
     case 0:
         snprintf(msg, sizeof msg, "reading %llu records", (unsigned long long)p->records_read);
         break;
-    case 4:
-        snprintf(msg, sizeof msg, "tune epoch %d/%d step %llu/%llu loss %.5f", p->epoch + 1, p->epochs,
-                 (unsigned long long)p->step, (unsigned long long)p->steps, p->loss);
+    case 4:     /* the loss only once a step has produced one */
+        n = snprintf(msg, sizeof msg, "tune epoch %d/%d step %llu/%llu", p->epoch + 1, p->epochs,
+                     (unsigned long long)p->step, (unsigned long long)p->steps);
+        if (p->step > 0 && n > 0) snprintf(msg + n, sizeof msg - n, " loss %.5f", p->loss);
         break;
     case 2:
-        snprintf(msg, sizeof msg, "adapter epoch %d/%d loss %.5f", p->epoch, p->epochs, p->loss);
+        n = snprintf(msg, sizeof msg, "adapter epoch %d/%d", p->epoch, p->epochs);
+        if (p->epoch > 0 && n > 0) snprintf(msg + n, sizeof msg - n, " loss %.5f", p->loss);
         break;
     default:
-        snprintf(msg, sizeof msg, "%s epoch %d/%d step %llu/%llu loss %.5f",
-                 p->stage == 3 ? "offset check" : "planes", p->epoch + (p->stage == 1),
-                 p->epochs, (unsigned long long)p->step, (unsigned long long)p->steps, p->loss);
+        n = snprintf(msg, sizeof msg, "%s epoch %d/%d step %llu/%llu",
+                     p->stage == 3 ? "offset check" : "planes", p->epoch + (p->stage == 1),
+                     p->epochs, (unsigned long long)p->step, (unsigned long long)p->steps);
+        if (p->step > 0 && n > 0) snprintf(msg + n, sizeof msg - n, " loss %.5f", p->loss);
     }
     eta = p->eta_s;
     nb_progress_update(&g->bar, frac > 1 ? 1 : frac, eta, msg);

@@ -96,5 +96,18 @@ printf '!DFMF08FC\001\377\033[31m' > "$T/trunc.btf"
 check "a damaged .btf: no control or non-ASCII byte reaches the terminal" sh -c "! LC_ALL=C grep -q '[^[:print:]]' '$T/err'"
 check "... and no output file" test ! -e "$T/x.nbs"
 
+# compare: PSNR is capped at 100 dB (an exact per-texel PCA of a Lambertian
+# reference would score ~156 dB of float rounding), and its picture is
+# labelled: a strip of view angles and PSNRs left of the tiles
+"$NBTF" synth lambert --res 8 --spt 20 --seed 101 -o "$T/lm.nbs" --quiet
+"$NBTF" compress "$T/lm.nbs" -o "$T/lm.nbtf" --epochs 1 --epochs-adapter 1 --decoder small --quiet
+"$NBTF" compare "$T/lm.nbtf" --synth lambert:101 --pca 18 > "$T/cmp.json"
+check "compare: an exact PCA scores the 100 dB cap, nothing above" sh -c "grep -q '\"psnr\": 100.000' '$T/cmp.json' &&
+    ! grep -o '\"[a-z_]*psnr\": [0-9.]*' '$T/cmp.json' | awk '\$2 > 100 { f = 1 } END { exit !f }'"
+check "compare -o writes a labelled sheet (label strip + 2 tiles of 64 px)" sh -c "
+    '$NBTF' compare models/demo.nbtf --synth bricks:7 -o '$T/cmp.png' >/dev/null &&
+    file '$T/cmp.png' | grep -q 'PNG image data, 246 x'"
+check "compare -o x.jpg writes a JPEG" sh -c "'$NBTF' compare models/demo.nbtf --synth bricks:7 -o '$T/cmp.jpg' >/dev/null && file '$T/cmp.jpg' | grep -q JPEG"
+
 echo "test_cli_help.sh: $fails failed"
 [ "$fails" -eq 0 ]
