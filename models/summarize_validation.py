@@ -6,7 +6,9 @@ views for the material, for the UBO-style per-texel PCA baseline at 18
 floats per texel (`nbtf compare` "pca": the reference tabulated at the 151
 x 151 UBO directions, factored, read back with angular interpolation) and,
 for scale, the oracle PCA fitted at the scored views ("pca_oracle", all
-views); and whether the material beats the UBO-style baseline.
+views); and whether the material beats the UBO-style baseline. PSNR is
+capped at 100 dB, as `nbtf compare` does: beyond it a figure only measures
+float rounding.
 
 Files written before the UBO-style baseline existed have only "pca", and
 that was the oracle (no "method" key): their UBO-style cells print "-"."""
@@ -52,11 +54,16 @@ def baselines(c):
     return p, o
 
 
+PSNR_CAP = 100.0            # nbtf compare caps PSNR here; older files were not capped
+
+
 def psnr(x, *keys):
     for k in keys:
         if not isinstance(x, dict) or k not in x:
             return None
         x = x[k]
+    if keys and keys[-1] == "psnr" and isinstance(x, (int, float)):
+        return min(x, PSNR_CAP)
     return x
 
 
