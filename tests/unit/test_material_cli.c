@@ -90,7 +90,8 @@ int main(void) {
     CHECK(file_has("info.json", "\"tier\": \"small\""));
     CHECK(run("compress s.nbs -o m16.nbtf --decoder random:small --epochs 1 --f16 --offset on --quiet", 0, 0) == 0);
     CHECK(run("info m16.nbtf > info16.json", 0, 0) == 0);
-    CHECK(file_has("info16.json", "\"plane_dtype\": \"float16\""));
+    CHECK(file_has("info16.json", "\"plane_dtype\": \"f16\""));     /* as the server spells it */
+    CHECK(file_has("info.json", "\"plane_dtype\": \"f32\""));
     CHECK(file_has("info16.json", "\"offset\": true"));
 
     /* eval: the binary and the library give the same numbers */
@@ -138,7 +139,18 @@ int main(void) {
     nbtf_image_free(&ri);
     CHECK(run("render --synth lambert -o x.png 2> /dev/null", 0, 0) == 2);
     CHECK(run("render --synth nosuch:1 -o x.png 2> /dev/null", 0, 0) == 1);
-    CHECK(run("render m.nbtf --synth lambert:3 -o x.png 2> /dev/null", 0, 0) == 2);
+    /* a material with --synth: the reference at the material's size (16) */
+    CHECK(run("render m.nbtf --synth lambert:3 -o x1.exr --size 24x24 2> /dev/null", 0, 0) == 0);
+    CHECK(run("render --synth lambert:3 --res 16 -o x2.exr --size 24x24 2> /dev/null", 0, 0) == 0);
+    nbtf_image x1 = { 0 }, x2 = { 0 };
+    snprintf(path, sizeof path, "%s/x1.exr", dir);
+    CHECK_RC(nbtf_exr_read(path, NULL, &x1), NBTF_OK);
+    snprintf(path, sizeof path, "%s/x2.exr", dir);
+    CHECK_RC(nbtf_exr_read(path, NULL, &x2), NBTF_OK);
+    CHECK(x1.px && x2.px && x1.w == x2.w && x1.h == x2.h &&
+          !memcmp(x1.px, x2.px, (size_t)x1.w * x1.h * x1.c * sizeof(float)));
+    nbtf_image_free(&x1);
+    nbtf_image_free(&x2);
     CHECK(run("compare m.nbtf --synth lambert:3 --pca 6 -o c.png > c.json", 0, 0) == 0);
     CHECK(file_has("c.json", "\"grazing\""));
     CHECK(file_has("c.json", "\"pca\""));
