@@ -313,7 +313,11 @@ int cmd_compare(int argc, char **argv) {
     nbtf_decoder *own = NULL;
     const nbtf_decoder *dec = NULL;
     int rc = cli_material_open(mp, dspec, &m, &own, &dec), ret;
-    if (rc != NBTF_OK) return cli_fail("compare", mp, rc);
+    if (rc != NBTF_OK) {
+        cli_fail("compare", mp, rc);
+        if (dspec) cli_decoder_explain("compare", dspec);
+        return 1;
+    }
     ret = synth ? compare_synth(m, dec, synth, pca_k, pca_model, img) : compare_nbs(m, dec, ref);
     nbtf_decoder_free(own);
     nbtf_material_free(m);

@@ -41,7 +41,9 @@ void cli_decoder_explain(const char *cmd, const char *spec) {
     fprintf(stderr, "  --decoder takes a tier (paper|medium|small), a .nbd file, or random:TIER[:SEED]\n"
                     "  shipped decoders:");
     for (size_t i = 0; i < sizeof tiers / sizeof tiers[0]; i++) {
-        if (shipped_path(tiers[i], path, sizeof path)) fprintf(stderr, "\n    %-7s %s", tiers[i], path);
+        char real[PATH_MAX];
+        if (shipped_path(tiers[i], path, sizeof path))
+            fprintf(stderr, "\n    %-7s %s", tiers[i], realpath(path, real) ? real : path);
         else fprintf(stderr, "\n    %-7s not found", tiers[i]);
     }
     fprintf(stderr, "\n  (searched $NBTF_MODELS%s%s, next to the binary, ../share/nbtf/models, ./models)\n",

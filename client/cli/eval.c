@@ -55,7 +55,11 @@ int cmd_eval(int argc, char **argv) {
     const float *q = NULL;
     uint64_t n = 0;
     int rc, ret = 1;
-    if ((rc = cli_material_open(mp, dspec, &m, &own, &dec)) != NBTF_OK) { cli_fail("eval", mp, rc); goto done; }
+    if ((rc = cli_material_open(mp, dspec, &m, &own, &dec)) != NBTF_OK) {
+        cli_fail("eval", mp, rc);
+        if (dspec) cli_decoder_explain("eval", dspec);
+        goto done;
+    }
     if ((rc = nbtf_file_read_all(qp, 0, &qbuf, &qlen)) != NBTF_OK) { cli_fail("eval", qp, rc); goto done; }
     if ((rc = nbtf_nbq_parse(qbuf, qlen, &q, &n)) != NBTF_OK) { cli_fail("eval", qp, rc); goto done; }
     if ((rgb = malloc(n ? n * 12 : 1)) == NULL) { cli_fail("eval", "results", NBTF_NOMEM); goto done; }

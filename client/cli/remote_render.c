@@ -277,7 +277,11 @@ int cmd_render_remote(int argc, char **argv) {
         if ((rc = nbtf_synth_new(fam, seed, sres ? sres : 128, &sh.syn)) != NBTF_OK) { cli_fail("render", synth, rc); goto done; }
     } else {
         const nbtf_decoder *dec = NULL;
-        if ((rc = cli_material_open(mp, dspec, &m, &own, &dec)) != NBTF_OK) { cli_fail("render", mp, rc); goto done; }
+        if ((rc = cli_material_open(mp, dspec, &m, &own, &dec)) != NBTF_OK) {
+            cli_fail("render", mp, rc);
+            if (dspec) cli_decoder_explain("render", dspec);
+            goto done;
+        }
         sh.m = m;
         sh.dec = dec;
     }
