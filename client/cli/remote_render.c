@@ -226,7 +226,9 @@ int cmd_render_remote(int argc, char **argv) {
     if (!op) return cli_missing("render", "-o OUT.png|OUT.jpg|OUT.exr");
     if (cli_image_check("render", op)) return 2;
     if (synth && remote) {
-        fprintf(stderr, "nbtf render: --synth renders the reference in process; drop --server\n");
+        fprintf(stderr, "nbtf render: --synth renders the reference in process, not on a server: drop --server "
+                        "(with $NBTF_SERVER set, a material given with --synth must be a local file: %s is not)\n",
+                mp ? mp : "-");
         return 2;
     }
     nbtf_material *m = NULL;
