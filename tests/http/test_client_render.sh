@@ -6,8 +6,11 @@
 # `nbtf eval --server` the same NBR1 file as local `nbtf eval`. The server's
 # evaluation is bit-identical to the core's (PROTOCOL.md §4.5), and the
 # remote renderer repeats the local scene arithmetic, so the tolerance is
-# zero. Also: materials, upload, download, delete, jobs (501 before issue 7),
-# a bad token, a dead server.
+# zero. Also: materials, upload, download, delete, jobs (a 501 from a server
+# without them is accepted), a bad token, a dead server; uploads that would
+# replace a different material (--replace), shipped decoders uploaded again,
+# JSON without its Content-Type, NBTF_SERVER routing, JPEG output and the
+# synthetic reference in every scene.
 set -u
 NBTF=${NBTF_BIN:-build/release/bin/nbtf}
 NBTFD=${NBTFD_BIN:-build/release/bin/nbtfd}
