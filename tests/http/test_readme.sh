@@ -3,7 +3,9 @@
 # taken from README.md as written and run, line by line, in a scratch
 # folder against a real nbtfd (port 0, fresh store; the README's
 # NBTF_SERVER line is pointed at it). Only `nbtf bench` is left out (a
-# benchmark, not a check). Every command must succeed and the files the
+# benchmark, not a check), and the sample set is made at 16 instead of 64
+# texels a side so that the fits stay quick under the sanitizers (the same
+# commands, flags and files). Every command must succeed and the files the
 # block names must exist afterwards.
 set -u
 NBTF=${NBTF_BIN:-build/release/bin/nbtf}
@@ -43,7 +45,7 @@ cd "$T/tree" || exit 1
 n=0
 while IFS= read -r line; do
     case "$line" in ''|*'bin/nbtf bench'*) continue;; esac
-    cmd=$(printf '%s\n' "$line" | sed "s|NBTF_SERVER=http://127.0.0.1:8080|NBTF_SERVER=$S|")
+    cmd=$(printf '%s\n' "$line" | sed -e "s|NBTF_SERVER=http://127.0.0.1:8080|NBTF_SERVER=$S|" -e 's|--res 64 |--res 16 |')
     n=$((n + 1))
     printf '%s\n' "$cmd" >> "$T/script"
     if sh -c ". '$T/env' 2>/dev/null; $cmd" >"$T/o.$n" 2>&1; then ok "$line"
