@@ -12,7 +12,7 @@ T=$(mktemp -d /tmp/nbtf-demo-XXXXXX)
 trap 'rm -rf "$T"' EXIT
 make_one() {    # OUT FAMILY SEED
     $NBTF synth "$2" --res 64 --spt 100 --seed "$3" -o "$T/$2.nbs" --quiet
-    $NBTF compress "$T/$2.nbs" -o "$1" --decoder small --f16 --embed --seed 1 --threads 2 --quiet
+    $NBTF compress "$T/$2.nbs" -o "$1" --decoder small --no-tune --f16 --embed --seed 1 --threads 2 --quiet
     echo "$1: $2 seed $3, $(wc -c < "$1") bytes"
 }
 make_one models/demo.nbtf bricks 7

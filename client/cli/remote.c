@@ -391,6 +391,9 @@ static void jobs_usage(FILE *f) {
                "  decoder=TIER|TIER-HASH   (or tier=TIER) the decoder, default paper\n"
                "  epochs=N epochs_adapter=N spt=K batch=N lr=X lr_adapter=X blur=S holdout=F\n"
                "  offset=auto|on|off seed=S f16=0|1 embed=0|1\n"
+               "  tune=0|1 tune_epochs=N lr_tune=X tune_l2=X hres=N frame=auto|on|off\n"
+               "                           (per-material tuning, H-plane side, shading frame:\n"
+               "                           as nbtf compress --tune, --hres, --frame)\n"
                REMOTE_OPTS_HELP);
 }
 

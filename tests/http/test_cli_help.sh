@@ -58,7 +58,10 @@ for c in materials decoders upload download delete jobs eval render; do
     done
 done
 ok "the remote options are in every remote command's help"
-for k in epochs epochs_adapter spt batch lr lr_adapter blur holdout offset seed f16 embed decoder; do
+# the keys the server accepts (server/jobspec.c) must all be in the help
+keys=$(sed -n '/^static const char \*const keys\[\] = {/,/^};/p' server/jobspec.c | grep -o '"[a-z_0-9]*"' | tr -d '"' | grep -v '^material$\|^kind$\|^tier$')
+[ -n "$keys" ] || bad "no job option keys found in server/jobspec.c"
+for k in $keys; do
     grep -q "\\b$k=" "$T/h-jobs" || bad "nbtf jobs --help does not list --param $k="
 done
 ok "jobs --help lists the --param keys"

@@ -75,7 +75,7 @@ mkdir -p "$T/run"
 check "installed nbtf help runs" sh -c "cd '$T/run' && '$P/bin/nbtf' help | grep -q compress"
 check "installed nbtf synth + compress (default decoder)" sh -c "cd '$T/run' && env -u NBTF_MODELS '$P/bin/nbtf' synth lambert --res 16 --spt 20 -o l.nbs --quiet &&
     env -u NBTF_MODELS '$P/bin/nbtf' compress l.nbs -o l.nbtf --epochs 1 --epochs-adapter 1 --quiet && test -s l.nbtf"
-check "installed nbtf info names the paper decoder" sh -c "cd '$T/run' && env -u NBTF_MODELS '$P/bin/nbtf' info l.nbtf | grep -q paper"
+check "installed nbtf info names the default (small) decoder" sh -c "cd '$T/run' && env -u NBTF_MODELS '$P/bin/nbtf' info l.nbtf | grep -q '\"tier\": \"small\"'"
 
 cp -r client/examples "$T/ex"
 rm -f "$T/ex/hello_eval" "$T/ex/remote_render"
