@@ -115,7 +115,7 @@ static inline float nbtf_z_to_rho(float z) {
     return r <= 3.40282347e38f ? r : 3.40282347e38f;
 }
 
-/* Additions (issue 2), kernel-table control, declared here because the
+/* Kernel-table control, declared here because the
  * decoder is what the tables serve:
  * nbtf_isa_set forces a table at run time ("ref", "avx2", "avx512"; tests
  * and benchmarks): NBTF_INVALID for an unknown name, NBTF_UNSUPPORTED if
