@@ -58,6 +58,8 @@ static void usage(FILE *f) {
                "                to the binary: ../models, ../share/nbtf/models; then ./models)\n"
                "  NBTF_ISA      force the decoder kernels: ref|avx2|avx512 (default: the best the\n"
                "                CPU has)\n"
+               "  NBTF_PRECISION  bf16: evaluate decoders in bfloat16 where the CPU has AVX-512 BF16\n"
+               "                (default float32)\n"
                "  OMP_NUM_THREADS  worker threads when --threads is not given (default: all cores)\n"
                "Exit status: 0 done, 1 the operation failed, 2 bad usage.\n");
 }
