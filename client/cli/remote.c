@@ -368,7 +368,7 @@ static int job_watch(nbtfc_conn *c, const char *id, double every) {
     int rc = nbtfc_job_watch(c, id, every, watch_cb, &p, &j);
     nb_progress_done(&p);
     if (rc != NBTFC_OK) return remote_fail("jobs", id, rc);
-    printf("job %s %s in %.1f s: material %s\n", id, nbtfc_job_state_name(j.state), j.elapsed_s, j.material);
+    printf("job %s %s: material %s (%.1f s)\n", id, nbtfc_job_state_name(j.state), j.material, j.elapsed_s);
     return 0;
 }
 
@@ -385,7 +385,7 @@ static void jobs_usage(FILE *f) {
                "  get ID [--json]          --json: the job resource as the server sends it\n"
                "  cancel ID | delete ID\n"
                "--param keys of an acquisition: res=N epochs=N exclude=4,8 hplane=mix|free\n"
-               "  exposure=X decoder=TIER seed=S f16=0|1 embed=0|1\n"
+               "  exposure=X adapter_steps=N decoder=TIER seed=S f16=0|1 embed=0|1\n"
                "--param keys of submit (PROTOCOL.md §4.8; defaults are nbtf compress's):\n"
                "  kind=compress|acquire    (default: from INPUT)\n"
                "  decoder=TIER|TIER-HASH   (or tier=TIER) the decoder, default paper\n"

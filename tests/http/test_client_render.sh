@@ -151,7 +151,7 @@ if [ $jrc -eq 0 ]; then
     # a fit on the server, watched with the progress bar, then rendered remotely
     "$NBTF" synth lambert --res 8 --spt 16 -o "$T/lam.nbs" --quiet
     check "jobs submit --watch: succeeded" sh -c "'$NBTF' jobs submit '$T/lam.nbs' --material fitted --param epochs=1 \
-        --param epochs_adapter=1 --param decoder=small --watch --every 0.1 --server '$S' $TK 2>'$T/watch' | grep -q 'succeeded in [0-9.]* s: material fitted'"
+        --param epochs_adapter=1 --param decoder=small --watch --every 0.1 --server '$S' $TK 2>'$T/watch' | grep -q 'succeeded: material fitted ([0-9.]* s)'"
     # off a terminal, one line per poll: the stage with its own count, no
     # loss before a step has produced one
     check "watch lines that name a fitting stage give its own epoch count" sh -c "! grep 'planes\|adapter\|offset check' '$T/watch' | grep -v 'planes epoch [0-9]*/1\|adapter epoch [0-9]*/1\|offset check epoch [0-9]*/1'"
