@@ -1,5 +1,5 @@
 /* acquire.h -- acquisition: a material from a few rectified flash photos
- * of a flat sample (DESIGN.md §2, the paper's section 3.4). Included by
+ * of a flat sample (the paper's section 3.4; proto/FORMATS.md, capture sets). Included by
  * nbtf.h.
  *
  * Capture geometry (proto/FORMATS.md "Capture set"): lengths in cm, the

@@ -70,7 +70,7 @@ int nbtf_decoder_fwd_bwd(const nbtf_decoder *dec, const float *inp, size_t N,
                          nbtf_dec_grad_fn grad, void *user,
                          float *dinp, float *dparams);
 
-/* Evaluation precision (additions, issue 1). Forward evaluation can run
+/* Evaluation precision (additions). Forward evaluation can run
  * in bf16: weights and the activations between layers are rounded to
  * bfloat16 (8-bit mantissa, float32 range), products are exact and sums,
  * biases, the residual stream and the first layer (14 -> H, so inputs and

@@ -1,4 +1,4 @@
-/* dirs.c -- half/difference vectors and texture taps (DESIGN.md §1).
+/* dirs.c -- half/difference vectors and texture taps (docs/CONVENTIONS.md).
  *
  * Everything here is branch-light scalar code that the material and the
  * synthetic generators call per query; the decoder dominates cost, so the

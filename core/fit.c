@@ -1,5 +1,5 @@
 /* fit.c -- compression: fits a material to the samples of one BTF with the
- * decoder frozen (DESIGN.md §2, the paper's two stages).
+ * decoder frozen (the paper's two stages), then optionally tuned.
  *
  *   stage 0  one streaming pass over the samples: a per-texel reservoir
  *            keeps at most spt records per texel (memory W*H*spt*44 bytes

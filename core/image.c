@@ -1,6 +1,6 @@
 /* image.c -- the codec-independent part of image I/O: the nbtf_image buffer,
  * dispatch by content (read) and by extension (write), transfer curves, the
- * tone map of DESIGN.md §6, and the helpers the codecs share (size limits,
+ * tone map t(x) = (x/(1+x))^(1/2.2), and the helpers the codecs share (size limits,
  * atomic commit of written files). */
 #include <errno.h>
 #include <fcntl.h>

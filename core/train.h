@@ -46,7 +46,7 @@ size_t nbtf_train_count(const nbtf_trainer *t);
 const char *nbtf_train_name(const nbtf_trainer *t, size_t i);
 
 /* Runs steps [step, until) of a schedule of total_steps (the lr decays over
- * total_steps, so a run split across sessions follows one schedule). The
+ * total_steps, so a run split across runs follows one schedule). The
  * progress callback is called every report_every steps; nonzero cancels
  * (NBTF_CANCELLED, the state stays consistent and can be checkpointed). */
 typedef int (*nbtf_train_progress_fn)(void *user, const nbtf_train_progress *p);

@@ -29,7 +29,7 @@ RUN apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q --
     && mkdir -p /var/lib/nbtf /usr/local/share/nbtf/models \
     && chown nbtf /var/lib/nbtf
 COPY --from=build /src/build/release/bin/nbtfd /src/build/release/bin/nbtf /usr/local/bin/
-COPY --from=build /src/models/*.nbd /usr/local/share/nbtf/models/
+COPY --from=build /src/models/*.nbd /src/models/*-hplanes.nbh /src/models/demo*.nbtf /usr/local/share/nbtf/models/
 COPY --from=build /src/nbtfd-container.conf /etc/nbtf/nbtfd.conf
 ENV NBTF_MODELS=/usr/local/share/nbtf/models
 USER nbtf

@@ -1,4 +1,4 @@
-/* config.c -- every nbtfd option in one table (STYLE.md §4.4). The same
+/* config.c -- every nbtfd option in one table. The same
  * table drives the config file (`key value` per line, # comments), the
  * environment (NBTFD_<KEY>, dots as underscores: NBTFD_HTTP_BODY_MAX),
  * --set key=value on the command line, --help and --dump-config.

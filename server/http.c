@@ -1,6 +1,6 @@
 /* http.c -- the libmicrohttpd front: daemon setup with every connection
  * limit set (the library's default idle timeout is none), the access
- * handler that streams bodies in (STYLE.md §9 D), the request-completed
+ * handler that streams bodies in, the request-completed
  * hook that logs, counts and frees, and the drain on shutdown.
  *
  * One thread per connection: a handler may sleep on its eval task while

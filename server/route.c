@@ -23,7 +23,7 @@ const nb_route nb_routes[] = {
     { "/v1/decoders/*",               M_GET | M_PUT | M_DELETE, M_PUT | M_DELETE, h_decoder, 10 },
     { "/v1/scenes",                   M_GET | M_POST,  M_POST, h_scenes,        11 },
     { "/v1/scenes/*",                 M_GET | M_DELETE, M_DELETE, h_scene,      12 },
-    /* reserved for fit jobs (issue 7): the routes exist so clients get 501 */
+    /* reserved for fit jobs : the routes exist so clients get 501 */
     { "/v1/jobs",                     M_GET | M_POST,  MUT,    h_jobs,          13 },
     { "/v1/jobs/*",                   M_GET | M_DELETE, MUT,   h_jobs,          14 },
     { "/v1/jobs/*:cancel",            M_POST,          MUT,    h_jobs,          15 },

@@ -1,5 +1,5 @@
 /* jobs_latency.c -- evaluation latency with and without a fit job running
- * (issue 7: fits must not starve evaluation). Starts a real nbtfd (port 0,
+ * (fits must not starve evaluation). Starts a real nbtfd (port 0,
  * temporary store with the demo material), then:
  *   1. idle: R small eval requests (Q queries, NBQ1, one keep-alive
  *      connection, back to back) -> p50 / p99 / max;
@@ -13,7 +13,7 @@
  * fit_progress_per_s (while evals run) against fit_alone_progress_per_s (no
  * evals) says how much the fit yields to evaluation.
  * On a shared machine read latencies with care: other tenants' load (and
- * the kernel's per-session autogroup scheduling) can dominate them.
+ * the kernel's per-login autogroup scheduling) can dominate them.
  * Not part of make test: sh tests/bench/jobs_latency.sh [nbtfd args]. */
 #include <jansson.h>
 #include <math.h>

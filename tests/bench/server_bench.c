@@ -1,5 +1,5 @@
 /* server_bench.c -- nbtfd throughput and latency over loopback, and the
- * ratio to in-process evaluation (issue 6's figures). Not part of make test.
+ * ratio to in-process evaluation. Not part of make test.
  *
  *   server_bench [--server URL] [--material NAME] [--sizes 1000,65536,1048576]
  *                [--clients 1,8,64] [--seconds S] [--inproc-reps N] [--pairs N] [--f16]

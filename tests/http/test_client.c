@@ -1,7 +1,7 @@
 /* test_client.c -- libnbtfclient against a real nbtfd on 127.0.0.1: every
  * call of nbtfc.h and every error a caller meets (unknown material, bad
- * token, body too big, NaN query, bad names, corrupt uploads, jobs before
- * issue 7), results checked bit for bit against in-process
+ * token, body too big, NaN query, bad names, corrupt uploads, jobs),
+ * results checked bit for bit against in-process
  * nbtf_material_eval, float16 replies, split batches, multi-material
  * frames, asynchronous requests, and one connection shared by threads.
  *

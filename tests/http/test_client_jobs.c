@@ -1,5 +1,5 @@
 /* test_client_jobs.c -- the fit-job calls of libnbtfclient against a real
- * nbtfd (issue 7): submit a small compression job from an NBS1 file
+ * nbtfd: submit a small compression job from an NBS1 file
  * (streamed), get, watch to the end (progress callback), list (with a
  * state filter), cancel a long job, delete finished jobs, and the errors:
  * a bad option (refused before the upload), a corrupt input, a full queue

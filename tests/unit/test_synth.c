@@ -2,7 +2,7 @@
  * finiteness at random and extreme queries, zero below the horizon,
  * tiling, determinism across seeds / threads / chunking, physics (white
  * Lambert = 1/pi, furnace, reciprocity), heightfield parallax and
- * shadows, and the capture-photo geometry of DESIGN.md §4. */
+ * shadows, and the capture-photo geometry of proto/FORMATS.md (capture sets). */
 #include <math.h>
 #include <omp.h>
 #include <stdint.h>
@@ -331,7 +331,7 @@ static void test_heightfield(const char *name, int expect_hf) {
     nbtf_synth_free(s);
 }
 
-/* The photo geometry of DESIGN.md §4, recomputed independently. */
+/* The photo geometry of proto/FORMATS.md, recomputed independently. */
 static void test_capture_geometry(void) {
     const float size = 6.848f, cam[3] = { 7.5f, -4.0f, 33.0f }, light[3] = { -3.0f, 5.0f, 41.0f };
     const float I[3] = { 2500, 1200, 300 };

@@ -24,7 +24,7 @@ static double urand(void) {                 /* xorshift64, [0, 1) */
     return (double)(rng_s >> 11) * (1.0 / 9007199254740992.0);
 }
 
-/* The 151 directions typed in from issue 3, independent of core/ubo.c. */
+/* The 151 directions typed in from the UBO2014 documentation, independent of core/ubo.c. */
 static int std151(float *tp) {
     static const double th[10] = { 0, 11, 23.5, 30, 37.5, 45, 52.5, 60, 67.5, 75 };
     static const int n[10] = { 1, 6, 12, 12, 12, 18, 18, 24, 24, 24 };
