@@ -14,8 +14,11 @@ VARIANTS = [("shipped", "shipped (frozen paper, 100 spt)"), ("frozen", "frozen p
             ("tuned", "tuned small (default)")]
 
 
+CAP = 100.0     # dB, as `nbtf compare` caps PSNR (older lines may hold more)
+
+
 def cell(c):
-    return "%.1f / %.1f / %.1f" % (c["core"]["psnr"], c["grazing"]["psnr"], c["all"]["psnr"])
+    return " / ".join("%.1f" % min(c[k]["psnr"], CAP) for k in ("core", "grazing", "all"))
 
 
 def table(rows):
