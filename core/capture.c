@@ -160,22 +160,10 @@ done:
 }
 
 int nbtf_hbank_find(const nbtf_decoder *dec, const char *dir_hint, float **planes, size_t *M) {
-    char path[4096];
-    const char *env = getenv("NBTF_MODELS");
+    char path[4096], file[64];
     const char *name = nbtf_tier_name(nbtf_decoder_tier(dec));
-    static const char *rel[] = { "%s/%s-hplanes.nbh", "%s/../models/%s-hplanes.nbh",
-                                 "%s/../../models/%s-hplanes.nbh", "%s/../../../models/%s-hplanes.nbh",
-                                 "%s/../share/nbtf/models/%s-hplanes.nbh" };
-    if (env && env[0]) {
-        snprintf(path, sizeof path, "%s/%s-hplanes.nbh", env, name);
-        if (access(path, R_OK) == 0) return nbtf_hbank_load(path, dec, planes, M);
-    }
-    for (size_t i = 0; dir_hint && i < NB_COUNTOF(rel); i++) {
-        snprintf(path, sizeof path, rel[i], dir_hint, name);
-        if (access(path, R_OK) == 0) return nbtf_hbank_load(path, dec, planes, M);
-    }
-    snprintf(path, sizeof path, "models/%s-hplanes.nbh", name);
-    if (access(path, R_OK) == 0) return nbtf_hbank_load(path, dec, planes, M);
+    snprintf(file, sizeof file, "%s-hplanes.nbh", name);
+    if (nbtf_models_find(file, dir_hint, path, sizeof path)) return nbtf_hbank_load(path, dec, planes, M);
     return nb_err(NBTF_NOTFOUND, "no %s-hplanes.nbh in $NBTF_MODELS, next to the binary or in ./models", name);
 }
 

@@ -200,21 +200,34 @@ int nbtf_decfile_load(const char *path, nbtf_decoder **out) {
     return rc;
 }
 
-int nbtf_decfile_find(enum nbtf_tier tier, const char *dir_hint, nbtf_decoder **out) {
-    char path[4096];
+int nbtf_models_find(const char *file, const char *dir_hint, char *path, size_t cap) {
+    static const char *rel[] = { "%s/%s", "%s/../models/%s", "%s/../../models/%s",
+                                 "%s/../../../models/%s", "%s/../share/nbtf/models/%s" };
     const char *env = getenv("NBTF_MODELS");
-    const char *name = nbtf_tier_name(tier);
-    static const char *rel[] = { "%s/%s.nbd", "%s/../models/%s.nbd", "%s/../../models/%s.nbd",
-                                 "%s/../../../models/%s.nbd", "%s/../share/nbtf/models/%s.nbd" };
+    char exe[4096];
+    if (!dir_hint) {
+        ssize_t k = readlink("/proc/self/exe", exe, sizeof exe - 1);
+        exe[k > 0 ? k : 0] = 0;
+        char *slash = strrchr(exe, '/');
+        if (slash) *slash = 0;
+        if (exe[0]) dir_hint = exe;
+    }
     if (env && env[0]) {
-        snprintf(path, sizeof path, "%s/%s.nbd", env, name);
-        if (access(path, R_OK) == 0) return nbtf_decfile_load(path, out);
+        snprintf(path, cap, "%s/%s", env, file);
+        if (access(path, R_OK) == 0) return 1;
     }
     for (size_t i = 0; dir_hint && i < NB_COUNTOF(rel); i++) {
-        snprintf(path, sizeof path, rel[i], dir_hint, name);
-        if (access(path, R_OK) == 0) return nbtf_decfile_load(path, out);
+        snprintf(path, cap, rel[i], dir_hint, file);
+        if (access(path, R_OK) == 0) return 1;
     }
-    snprintf(path, sizeof path, "models/%s.nbd", name);
-    if (access(path, R_OK) == 0) return nbtf_decfile_load(path, out);
+    snprintf(path, cap, "models/%s", file);
+    return access(path, R_OK) == 0;
+}
+
+int nbtf_decfile_find(enum nbtf_tier tier, const char *dir_hint, nbtf_decoder **out) {
+    char path[4096], file[64];
+    const char *name = nbtf_tier_name(tier);
+    snprintf(file, sizeof file, "%s.nbd", name);
+    if (nbtf_models_find(file, dir_hint, path, sizeof path)) return nbtf_decfile_load(path, out);
     return nb_err(NBTF_NOTFOUND, "no %s.nbd in $NBTF_MODELS, next to the binary or in ./models", name);
 }

@@ -331,6 +331,10 @@ int nbtf_decfile_load(const char *path, nbtf_decoder **out);
  * dir_hint/../models, dir_hint/../../models, dir_hint/../share/nbtf/models
  * (dir_hint: the binary's directory, may be NULL). */
 int nbtf_decfile_find(enum nbtf_tier tier, const char *dir_hint, nbtf_decoder **out);
+/* The same search for any shipped file (TIER.nbd, TIER-hplanes.nbh, demo
+ * materials): the first readable one's path in path (cap bytes), 1 if
+ * found, 0 if not. dir_hint NULL: the running binary's directory. */
+int nbtf_models_find(const char *file, const char *dir_hint, char *path, size_t cap);
 
 /* Internal to the file code, shared by decoder/material files. */
 uint32_t nbtf_crc32(uint32_t crc, const void *p, size_t n);

@@ -18,24 +18,9 @@ static const char *const demo_names[] = { "demo", "demo-floor" };
 
 /* The path of models/NAME.nbtf in the first folder that has it, or 0. */
 static int demo_find(const char *name, char *path, size_t cap) {
-    static const char *rel[] = { "%s/%s.nbtf", "%s/../models/%s.nbtf", "%s/../../models/%s.nbtf",
-                                 "%s/../../../models/%s.nbtf", "%s/../share/nbtf/models/%s.nbtf" };
-    const char *env = getenv("NBTF_MODELS");
-    char exe[PATH_MAX];
-    ssize_t k = readlink("/proc/self/exe", exe, sizeof exe - 1);
-    exe[k > 0 ? k : 0] = 0;
-    char *slash = strrchr(exe, '/');
-    if (slash) *slash = 0;
-    if (env && env[0]) {
-        snprintf(path, cap, "%s/%s.nbtf", env, name);
-        if (access(path, R_OK) == 0) return 1;
-    }
-    for (size_t i = 0; exe[0] && i < sizeof rel / sizeof rel[0]; i++) {
-        snprintf(path, cap, rel[i], exe, name);
-        if (access(path, R_OK) == 0) return 1;
-    }
-    snprintf(path, cap, "models/%s.nbtf", name);
-    return access(path, R_OK) == 0;
+    char file[128];
+    snprintf(file, sizeof file, "%s.nbtf", name);
+    return nbtf_models_find(file, NULL, path, cap);
 }
 
 static int demo_copy(const char *name) {

@@ -9,26 +9,11 @@
 #include <unistd.h>
 #include "cli.h"
 
-/* The first readable DIR/TIER.nbd of the search, in path; 0 if none. */
+/* The first readable TIER.nbd of the shipped-file search, in path; 0 if none. */
 static int shipped_path(const char *tier, char *path, size_t cap) {
-    static const char *rel[] = { "%s/%s.nbd", "%s/../models/%s.nbd", "%s/../../models/%s.nbd",
-                                 "%s/../../../models/%s.nbd", "%s/../share/nbtf/models/%s.nbd" };
-    const char *env = getenv("NBTF_MODELS");
-    char exe[PATH_MAX];
-    ssize_t k = readlink("/proc/self/exe", exe, sizeof exe - 1);
-    exe[k > 0 ? k : 0] = 0;
-    char *slash = strrchr(exe, '/');
-    if (slash) *slash = 0;
-    if (env && env[0]) {
-        snprintf(path, cap, "%s/%s.nbd", env, tier);
-        if (access(path, R_OK) == 0) return 1;
-    }
-    for (size_t i = 0; exe[0] && i < sizeof rel / sizeof rel[0]; i++) {
-        snprintf(path, cap, rel[i], exe, tier);
-        if (access(path, R_OK) == 0) return 1;
-    }
-    snprintf(path, cap, "models/%s.nbd", tier);
-    return access(path, R_OK) == 0;
+    char file[64];
+    snprintf(file, sizeof file, "%s.nbd", tier);
+    return nbtf_models_find(file, NULL, path, cap);
 }
 
 void cli_decoder_explain(const char *cmd, const char *spec) {
