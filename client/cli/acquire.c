@@ -66,15 +66,6 @@ static void usage_relight(FILE *f) {
         "  --quiet           no PSNR line\n");
 }
 
-static int parse_num(const char *s, double lo, double hi, double *out) {
-    char *e;
-    errno = 0;
-    double v = strtod(s, &e);
-    if (errno || e == s || *e || !(v >= lo && v <= hi)) return 0;
-    *out = v;
-    return 1;
-}
-
 /* "4,8" -> use[4] = use[8] = 0 (indices checked later against the capture) */
 static int parse_exclude(const char *s, uint8_t *excl, int max) {
     while (*s) {
@@ -153,7 +144,7 @@ int cmd_acquire(int argc, char **argv) {
     for (int i = 1; i < argc; i++) {
         const char *a = argv[i], *v = i + 1 < argc ? argv[i + 1] : NULL;
         double x;
-#define NUM(lo_, hi_) (v && parse_num(v, lo_, hi_, &x) && ++i)
+#define NUM(lo_, hi_) (v && cli_parse_num(v, lo_, hi_, &x) && ++i)
         if (!strcmp(a, "--help") || !strcmp(a, "-h")) { usage_acquire(stdout); return 0; }
         else if (!strcmp(a, "-o") && v) { outp = v; i++; }
         else if (!strcmp(a, "--decoder") && v) { dspec = v; i++; }
@@ -291,8 +282,8 @@ int cmd_relight(int argc, char **argv) {
         else if (!strcmp(a, "--decoder") && v) { dspec = v; i++; }
         else if (!strcmp(a, "--quiet")) quiet = 1;
         else if (!strcmp(a, "--pair") && v) { pairp = v; i++; }
-        else if (!strcmp(a, "--image") && v && parse_num(v, 0, NBTF_CAPTURE_MAX_PHOTOS - 1, &x)) { image = (long)x; i++; }
-        else if (!strcmp(a, "--max-side") && v && parse_num(v, 8, 16384, &x)) { lo.max_side = (int)x; i++; }
+        else if (!strcmp(a, "--image") && v && cli_parse_num(v, 0, NBTF_CAPTURE_MAX_PHOTOS - 1, &x)) { image = (long)x; i++; }
+        else if (!strcmp(a, "--max-side") && v && cli_parse_num(v, 8, 16384, &x)) { lo.max_side = (int)x; i++; }
         else if (!strcmp(a, "--intensity") && v) {
             if (sscanf(v, "%f,%f,%f", I, I + 1, I + 2) != 3 || !(I[0] >= 0 && I[1] >= 0 && I[2] >= 0)) {
                 fprintf(stderr, "nbtf relight: --intensity '%s': want R,G,B >= 0\n", v);

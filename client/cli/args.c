@@ -1,8 +1,10 @@
 /* args.c -- the messages every nbtf command gives for a bad command line:
  * a bad value names the value and what is allowed, a missing option is
- * named, an unknown option points at --help. One place, so the commands
- * word them alike. */
+ * named, an unknown option points at --help; and the number parser they
+ * share. One place, so the commands word and check them alike. */
+#include <errno.h>
 #include <stdio.h>
+#include <stdlib.h>
 #include <string.h>
 #include "cli.h"
 
@@ -29,4 +31,13 @@ int cli_wants_help(int argc, char **argv) {
     for (int i = 1; i < argc; i++)
         if (!strcmp(argv[i], "--help") || !strcmp(argv[i], "-h")) return 1;
     return 0;
+}
+
+int cli_parse_num(const char *s, double lo, double hi, double *out) {
+    char *e;
+    errno = 0;
+    double v = strtod(s, &e);
+    if (errno || e == s || *e || !(v >= lo && v <= hi)) return 0;
+    *out = v;
+    return 1;
 }

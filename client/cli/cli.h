@@ -37,6 +37,8 @@ typedef struct { const char *opt, *expect; } cli_optspec;
 int cli_bad_arg(const char *cmd, const cli_optspec *specs, const char *a, const char *v);
 int cli_missing(const char *cmd, const char *what);     /* "missing WHAT" */
 int cli_wants_help(int argc, char **argv);               /* --help or -h anywhere */
+/* s as a number in [lo, hi] (the whole string, finite): 1 and *out, else 0 */
+int cli_parse_num(const char *s, double lo, double hi, double *out);
 
 /* compress.c: after a decoder spec failed to open, which tiers are shipped
  * where, and what else --decoder takes (stderr). */

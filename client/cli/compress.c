@@ -157,15 +157,6 @@ static int on_progress(void *user, const nbtf_fit_progress *p) {
     return 0;
 }
 
-static int parse_num(const char *s, double lo, double hi, double *out) {
-    char *e;
-    errno = 0;
-    double v = strtod(s, &e);
-    if (errno || e == s || *e || !(v >= lo && v <= hi)) return 0;
-    *out = v;
-    return 1;
-}
-
 static const cli_optspec opts[] = {
     { "-o", "the output material file (MAT.nbtf)" },
     { "--decoder", "paper|medium|small, a .nbd file, or random:TIER[:SEED]" },
@@ -194,7 +185,7 @@ int cmd_compress(int argc, char **argv) {
     for (int i = 1; i < argc; i++) {
         const char *a = argv[i], *v = i + 1 < argc ? argv[i + 1] : NULL;
         double x;
-#define NUM(lo, hi) (v && parse_num(v, lo, hi, &x) && ++i)
+#define NUM(lo, hi) (v && cli_parse_num(v, lo, hi, &x) && ++i)
         if (!strcmp(a, "--help") || !strcmp(a, "-h")) { usage(stdout); return 0; }
         else if (!strcmp(a, "-o") && v) { outp = v; i++; }
         else if (!strcmp(a, "--decoder") && v) { dspec = v; i++; }
