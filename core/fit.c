@@ -21,6 +21,12 @@
  *            adapter taps at u' of those samples are computed once; each
  *            Adam step is then ~100 FLOPs per sample (the loss is linear
  *            least squares in A, B).
+ *   tune     (opts.tune) a copy of the decoder, the planes and the adapter
+ *            jointly, early-stopped on the held-out samples (run_tune);
+ *            the material embeds the tuned decoder.
+ *   frame    (opts.frame) before stage 1: a per-texel shading frame
+ *            estimated from the samples (estimate_frame); auto probes the
+ *            first epoch with and without it.
  * Loss: mean over samples and channels of w (z' - log1p(y))^2 in the
  * decoder's log space, w = nb_loss_weight (loss_eps: 1 = unweighted).
  * Adam (nbtf_adam_*) with exponential lr decay.
