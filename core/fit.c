@@ -83,6 +83,7 @@ nbtf_fit_opts nbtf_fit_defaults(void) {
     o.lr_tune = 1e-3f;
     o.tune_l2 = 0.0f;     /* early stopping is the guard (models/ACCURACY.md) */
     o.frame = NBTF_OFFSET_OFF;
+    o.lr_frame = 1e-2f;
     return o;
 }
 
@@ -306,14 +307,16 @@ typedef struct {
     nbtf_material *m, *work;    /* parameters; what the decoder sees while blurring */
     float *g, *gw;              /* gradients of m and of work */
     nbtf_adam *adam;            /* U- and H-plane: [0, n_uh) */
-    nbtf_adam *adam_ofs;        /* offset plane + MLP: [n_uh, n_planes), NULL without */
-    size_t n_uh;
+    nbtf_adam *adam_ofs;        /* offset plane + MLP: [n_uh, n_ofs_end), NULL without */
+    nbtf_adam *adam_frame;      /* the frame's slopes, NULL without a frame */
+    size_t n_uh, n_ofs_end;
     nbtf_material_layout lay;
 } pfit;
 
 static void pfit_free(pfit *p) {
     nbtf_material_free(p->m); nbtf_material_free(p->work);
     nb_free(p->g); nb_free(p->gw); nbtf_adam_free(p->adam); nbtf_adam_free(p->adam_ofs);
+    nbtf_adam_free(p->adam_frame);
     memset(p, 0, sizeof *p);
 }
 
@@ -329,9 +332,12 @@ static int pfit_init(pfit *p, nbtf_material *m) {
     if (!p->g || !p->gw) { rc = nb_err(NBTF_NOMEM, "gradients"); goto done; }
     nbtf_adam_cfg cfg = nbtf_adam_defaults();
     cfg.weight_decay = 0;
-    p->n_uh = p->lay.n_oplane ? p->lay.oplane : p->lay.n_planes;
+    /* layout order: U, H, offset plane + MLP, frame, adapter */
+    p->n_ofs_end = p->lay.n_frame ? p->lay.frame : p->lay.n_planes;
+    p->n_uh = p->lay.n_oplane ? p->lay.oplane : p->n_ofs_end;
     if ((rc = nbtf_adam_new(p->n_uh, cfg, &p->adam)) != NBTF_OK) goto done;
-    if (p->lay.n_oplane) rc = nbtf_adam_new(p->lay.n_planes - p->n_uh, cfg, &p->adam_ofs);
+    if (p->lay.n_oplane && (rc = nbtf_adam_new(p->n_ofs_end - p->n_uh, cfg, &p->adam_ofs)) != NBTF_OK) goto done;
+    if (p->lay.n_frame) rc = nbtf_adam_new(p->lay.n_frame, cfg, &p->adam_frame);
 done:
     if (rc != NBTF_OK) pfit_free(p);
     return rc;
@@ -349,6 +355,9 @@ static int blur_view(fit *f, pfit *p, float sigma) {
         rc = nbtf_plane_blur(s + l->oplane, d + l->oplane, f->W, f->H, NBTF_PLANE_F, sigma, 1);
         memcpy(d + l->omlp, s + l->omlp, l->n_omlp * sizeof(float));
     }
+    /* the frame is not blurred: a slope field's blur is not a smoother
+     * surface's normals, and the frame starts flat anyway */
+    if (l->n_frame) memcpy(d + l->frame, s + l->frame, l->n_frame * sizeof(float));
     return rc;
 }
 
@@ -362,6 +371,7 @@ static int blur_grad(fit *f, pfit *p, float sigma) {
         rc = nbtf_plane_blur_adj(p->gw + l->oplane, p->g + l->oplane, f->W, f->H, NBTF_PLANE_F, sigma, 1);
         memcpy(p->g + l->omlp, p->gw + l->omlp, l->n_omlp * sizeof(float));
     }
+    if (l->n_frame) memcpy(p->g + l->frame, p->gw + l->frame, l->n_frame * sizeof(float));
     return rc;
 }
 
@@ -379,8 +389,9 @@ static int plane_step_dec(fit *f, pfit *p, const nbtf_decoder *dec, float *dpara
         return rc;
     float *g = blur ? p->gw : p->g;
     memset(g, 0, (adam_a ? p->lay.n : p->lay.n_planes) * sizeof(float));
+    int learn_frame = p->adam_frame && f->o.lr_frame > 0;
     unsigned what = NBTF_GRAD_UPLANE | NBTF_GRAD_HPLANE | (p->lay.n_oplane ? NBTF_GRAD_OFFSET : 0) |
-                    (adam_a ? NBTF_GRAD_ADAPTER : 0);
+                    (adam_a ? NBTF_GRAD_ADAPTER : 0) | (learn_frame ? NBTF_GRAD_FRAME : 0);
     if ((rc = nbtf_mat_batch_bwd(f->b, &g, f->dinp, what)) != NBTF_OK) return rc;
     if (blur) {
         memset(p->g, 0, p->lay.n_planes * sizeof(float));
@@ -390,6 +401,9 @@ static int plane_step_dec(fit *f, pfit *p, const nbtf_decoder *dec, float *dpara
     if (p->adam_ofs)
         nbtf_adam_step(p->adam_ofs, nbtf_material_params(p->m) + p->n_uh, p->g + p->n_uh,
                        lr * f->o.lr_offset_mult);
+    if (learn_frame)
+        nbtf_adam_step(p->adam_frame, nbtf_material_params(p->m) + p->lay.frame, p->g + p->lay.frame,
+                       lr * (f->o.lr_frame / f->o.lr_planes));
     if (adam_a)
         nbtf_adam_step(adam_a, nbtf_material_params(p->m) + p->lay.adapter, p->g + p->lay.adapter, lr_a);
     *loss = c.loss / (3.0 * nb);
@@ -442,6 +456,26 @@ static u64 opts_print(const fit *f) {
     return h;
 }
 
+/* Adam moments of the plane optimisers to (save) or from a checkpoint's
+ * m and v arrays over [0, n_planes), each optimiser at its own range. */
+static void moments_io(pfit *p, u8 *m, u8 *v, int save) {
+    struct { nbtf_adam *a; size_t at, n; } r[3] = {
+        { p->adam, 0, p->n_uh },
+        { p->adam_ofs, p->n_uh, p->n_ofs_end - p->n_uh },
+        { p->adam_frame, p->lay.frame, p->lay.n_frame },
+    };
+    for (int k = 0; k < 3; k++) {
+        if (!r[k].a || !r[k].n) continue;
+        if (save) {
+            memcpy(m + r[k].at * 4, nbtf_adam_m(r[k].a), r[k].n * 4);
+            memcpy(v + r[k].at * 4, nbtf_adam_v(r[k].a), r[k].n * 4);
+        } else {
+            memcpy(nbtf_adam_m(r[k].a), m + r[k].at * 4, r[k].n * 4);
+            memcpy(nbtf_adam_v(r[k].a), v + r[k].at * 4, r[k].n * 4);
+        }
+    }
+}
+
 static int ck_save(fit *f, pfit *p, int epoch_done) {
     void *mb = NULL;
     size_t ml = 0;
@@ -457,12 +491,9 @@ static int ck_save(fit *f, pfit *p, int epoch_done) {
     u64 v64[3] = { opts_print(f), nbtf_adam_steps(p->adam), f->step };
     memcpy(b + 24, v64, 24);
     memcpy(b + 48, mb, ml);
-    /* moments of both optimisers, m then v, each over [0, n_planes) */
-    size_t n1 = p->n_uh, n2 = na - n1;
-    memcpy(b + 48 + ml, nbtf_adam_m(p->adam), n1 * 4);
-    if (n2) memcpy(b + 48 + ml + n1 * 4, nbtf_adam_m(p->adam_ofs), n2 * 4);
-    memcpy(b + 48 + ml + na * 4, nbtf_adam_v(p->adam), n1 * 4);
-    if (n2) memcpy(b + 48 + ml + na * 4 + n1 * 4, nbtf_adam_v(p->adam_ofs), n2 * 4);
+    /* moments of the plane optimisers, m then v, each over [0, n_planes) */
+    memset(b + 48 + ml, 0, 2 * na * 4);
+    moments_io(p, b + 48 + ml, b + 48 + ml + na * 4, 1);
     u32 crc = nbtf_crc32(0, b, n - 4);
     memcpy(b + n - 4, &crc, 4);
     rc = nb_file_write_atomic(f->o.checkpoint, b, n);
@@ -498,15 +529,10 @@ static int ck_load(fit *f, pfit *p, int *epoch_done) {
     m = NULL;
     size_t na = p->lay.n_planes;
     if (n != 48 + (size_t)v32[2] + 2 * na * 4 + 4) { rc = nb_err(NBTF_CORRUPT, "checkpoint size"); goto done; }
-    size_t n1 = p->n_uh, n2 = na - n1;
-    memcpy(nbtf_adam_m(p->adam), b + 48 + v32[2], n1 * 4);
-    memcpy(nbtf_adam_v(p->adam), b + 48 + v32[2] + na * 4, n1 * 4);
+    moments_io(p, b + 48 + v32[2], b + 48 + v32[2] + na * 4, 0);
     nbtf_adam_set_steps(p->adam, v64[1]);
-    if (n2) {
-        memcpy(nbtf_adam_m(p->adam_ofs), b + 48 + v32[2] + n1 * 4, n2 * 4);
-        memcpy(nbtf_adam_v(p->adam_ofs), b + 48 + v32[2] + na * 4 + n1 * 4, n2 * 4);
-        nbtf_adam_set_steps(p->adam_ofs, v64[1]);
-    }
+    if (p->adam_ofs) nbtf_adam_set_steps(p->adam_ofs, v64[1]);
+    if (p->adam_frame) nbtf_adam_set_steps(p->adam_frame, v64[1]);
     f->step = v64[2];
     *epoch_done = (int)v32[1];
 done:
@@ -863,7 +889,7 @@ int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src, const nbtf_fit_opts 
         !(o->lr_offset_mult > 0 && o->lr_offset_mult <= 1000) ||
         !(o->lr_decay > 0 && o->lr_decay <= 1) || !(o->blur_sigma >= 0 && o->blur_sigma <= 1000) ||
         !(o->holdout >= 0 && o->holdout < 0.5f) || (int)o->offset < 0 || o->offset > NBTF_OFFSET_OFF ||
-        (int)o->frame < 0 || o->frame > NBTF_OFFSET_OFF ||
+        (int)o->frame < 0 || o->frame > NBTF_OFFSET_OFF || !(o->lr_frame >= 0 && o->lr_frame < 1) ||
         !(o->loss_eps >= 1e-4f && o->loss_eps <= 1) ||   /* smaller: weights past 1e8 overflow the steps */
         (o->hres && (o->hres < NBTF_HPLANE_RES_MIN || o->hres > NBTF_HPLANE_RES_MAX)) ||
         (o->tune && (o->tune_epochs < 1 || o->tune_epochs > 10000 || !(o->lr_tune > 0 && o->lr_tune < 1) ||
@@ -908,10 +934,13 @@ int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src, const nbtf_fit_opts 
         /* the checkpoint's material says whether it has a frame */
         if ((rc = ck_load(&f, &p, &epoch0)) != NBTF_OK) goto done;
     } else if (o->frame != NBTF_OFFSET_OFF) {
-        float *sl = nb_malloc_array(f.T, 2 * sizeof(float));
+        /* the frame starts at the macro normal (an exact no-op) and is
+         * learned with the planes; or from the per-texel peak estimate */
+        float *sl = nb_calloc(f.T, 2 * sizeof(float));
         if (!sl) { rc = nb_err(NBTF_NOMEM, "frame"); goto done; }
-        rc = estimate_frame(&f, sl, &rep->frame_confident);
-        if (rc == NBTF_OK && (o->frame == NBTF_OFFSET_ON || rep->frame_confident >= FRAME_MIN_CONFIDENT))
+        if (o->frame_estimate) rc = estimate_frame(&f, sl, &rep->frame_confident);
+        if (rc == NBTF_OK && (o->frame == NBTF_OFFSET_ON || !o->frame_estimate ||
+                              rep->frame_confident >= FRAME_MIN_CONFIDENT))
             rc = nbtf_material_set_frame(p.m, sl, &m);
         nb_free(sl);
         if (rc != NBTF_OK) goto done;

@@ -158,6 +158,8 @@ enum {
     NBTF_GRAD_OFFSET  = 4,      /* offset plane + MLP (through u') */
     NBTF_GRAD_ADAPTER = 8,
     NBTF_GRAD_PLANES  = 7,
+    NBTF_GRAD_FRAME   = 16,     /* the shading frame's slopes (through h and d);
+                                   needs q of the fwd unchanged until bwd */
 };
 typedef struct nbtf_mat_batch nbtf_mat_batch;
 int  nbtf_mat_batch_new(size_t max_n, nbtf_mat_batch **out);
@@ -268,6 +270,10 @@ typedef struct {
      * a first-epoch probe with it beats one without on held-out samples. */
     enum nbtf_offset_mode frame; /* auto|on|off, as for the offset (default off:
                                     it lost on every family measured, ACCURACY.md) */
+    float lr_frame;             /* the frame's slopes learn at this rate, decaying as
+                                   the planes (default 1e-2; 0 keeps the initial frame) */
+    int frame_estimate;         /* 1: start the frame from the peak estimate, 0: from
+                                   the macro normal (slope 0, the default) */
     int tune;                   /* 0 frozen (default), 1 tune */
     int tune_epochs;            /* passes over the kept samples (default 8) */
     float lr_tune;              /* decoder learning rate at the start (default 1e-3) */

@@ -54,6 +54,7 @@ struct nbtf_mat_batch {
     const nbtf_material **mats;   /* copied at fwd: adapt and bwd use them */
     size_t nmats, cap_mats;
     float *wt;                    /* per material: its offset MLP transposed (OWT) */
+    const float *q;               /* the caller's queries of the last fwd (frame gradients) */
 };
 
 void nbtf_mat_batch_free(nbtf_mat_batch *b) {
@@ -246,9 +247,8 @@ static void omlp_bwd(const float *restrict w, const float *restrict in,
  * c = n.z > 0, R w = c w + v x w + v (v.w) / (1 + c), finite everywhere).
  * A direction under the local horizon is lifted to a grazing one, so h
  * and d stay defined; the macro horizon alone decides rho = 0. */
-static void frame_halfdiff(const float *frame, btap t, const float *wi, const float *wo, float *h, float *d) {
-    float s[2], w[2][3];
-    gather(frame, t, 2, s);
+static void frame_halfdiff_s(const float s[2], const float *wi, const float *wo, float *h, float *d) {
+    float w[2][3];
     float inv = 1.0f / sqrtf(s[0] * s[0] + s[1] * s[1] + 1.0f);
     float nx = s[0] * inv, ny = s[1] * inv, c = inv;
     float vx = ny, vy = -nx, k = 1.0f / (1.0f + c);       /* v = n x z = (ny, -nx, 0) */
@@ -268,6 +268,57 @@ static void frame_halfdiff(const float *frame, btap t, const float *wi, const fl
     if (nbtf_dir_halfdiff(w[0], w[1], h, d, &below) != NBTF_OK) { h[0] = h[1] = d[0] = d[1] = 0; h[2] = 1; }
 }
 
+static void frame_halfdiff(const float *frame, btap t, const float *wi, const float *wo, float *h, float *d) {
+    float s[2];
+    gather(frame, t, 2, s);
+    frame_halfdiff_s(s, wi, wo, h, d);
+}
+
+/* d(h.x, h.y, d.x, d.y) / d(sx, sy) at the slope s, by central differences:
+ * the map has kinks (the horizon lift, the H-plane clamp) where an
+ * analytic derivative would be as arbitrary, and it costs four rotations
+ * against the decoder's thousands of FLOPs per query. J is row-major 4x2. */
+#define FRAME_FD_EPS 1e-3f
+static void frame_jacobian(const float s[2], const float *wi, const float *wo, float J[8]) {
+    for (int k = 0; k < 2; k++) {
+        float sp[2] = { s[0], s[1] }, sm[2] = { s[0], s[1] }, hp[3], dp[3], hm[3], dm[3];
+        sp[k] += FRAME_FD_EPS;
+        sm[k] -= FRAME_FD_EPS;
+        frame_halfdiff_s(sp, wi, wo, hp, dp);
+        frame_halfdiff_s(sm, wi, wo, hm, dm);
+        float inv2e = 0.5f / FRAME_FD_EPS;
+        J[0 * 2 + k] = (hp[0] - hm[0]) * inv2e;
+        J[1 * 2 + k] = (hp[1] - hm[1]) * inv2e;
+        J[2 * 2 + k] = (dp[0] - dm[0]) * inv2e;
+        J[3 * 2 + k] = (dp[1] - dm[1]) * inv2e;
+    }
+}
+
+/* dL/dslope of query n, scattered into the frame plane gradient gf: the
+ * H-plane lookup moves with h (bilinear derivative, W/2 cells per unit of
+ * h.xy as nbtf_tap_clamp maps it) and the decoder reads d.xy directly. */
+static void frame_bwd(const nbtf_mat_batch *b, size_t n, const nbtf_material_layout *lay,
+                      const float *p, const float *dinp, float *gf) {
+    const float *qn = b->q + n * 8, *dn = dinp + n * NBTF_DEC_IN;
+    float hx[NBTF_PLANE_F], hy[NBTF_PLANE_F], s[2], J[8], g[4] = { 0, 0, 0, 0 }, h[3], d[3];
+    gather(p + lay->frame, b->ut[n], 2, s);
+    frame_halfdiff_s(s, qn + 2, qn + 5, h, d);
+    gather_dt(p + lay->hplane, b->ht[n], NBTF_PLANE_F, hx, hy);
+    /* past the outer cell centres nbtf_tap_clamp holds the lookup still */
+    float cells = 0.5f * (float)lay->hres, lo = -1.0f + 1.0f / (float)lay->hres;
+    float cx = fabsf(h[0]) < -lo ? cells : 0, cy = fabsf(h[1]) < -lo ? cells : 0;
+    for (int k = 0; k < NBTF_PLANE_F; k++) {
+        g[0] += dn[NBTF_PLANE_F + k] * hx[k] * cx;
+        g[1] += dn[NBTF_PLANE_F + k] * hy[k] * cy;
+    }
+    g[2] = dn[2 * NBTF_PLANE_F];
+    g[3] = dn[2 * NBTF_PLANE_F + 1];
+    frame_jacobian(s, qn + 2, qn + 5, J);
+    float ds[2];
+    for (int k = 0; k < 2; k++) ds[k] = g[0] * J[k] + g[1] * J[2 + k] + g[2] * J[4 + k] + g[3] * J[6 + k];
+    if (isfinite(ds[0]) && isfinite(ds[1])) scatter(gf, b->ut[n], 2, ds);
+}
+
 int nbtf_mat_batch_fwd(nbtf_mat_batch *b, const nbtf_material *const *mats,
                        size_t nmats, const uint32_t *mid, const float *q, size_t N) {
     int rc = NBTF_OK, any_ofs = 0;
@@ -284,6 +335,7 @@ int nbtf_mat_batch_fwd(nbtf_mat_batch *b, const nbtf_material *const *mats,
             if (mid[n] >= nmats)
                 return nb_err(NBTF_INVALID, "query %zu: material %u of %zu", n, mid[n], nmats);
     b->n = 0;
+    b->q = q;
     if ((rc = batch_bind(b, mats, nmats)) != NBTF_OK) return rc;
     size_t bad = SIZE_MAX;
     #pragma omp parallel for schedule(static) reduction(min:bad) num_threads(nbtf_get_threads()) if (N >= 2048)
@@ -460,7 +512,7 @@ static void offset_bwd(const nbtf_mat_batch *b, size_t n, const float *dinp,
 int nbtf_mat_batch_bwd(nbtf_mat_batch *b, float *const *grads, const float *dinp,
                        unsigned what) {
     size_t N = b->n;
-    if ((what & (NBTF_GRAD_UPLANE | NBTF_GRAD_HPLANE)) && !dinp)
+    if ((what & (NBTF_GRAD_UPLANE | NBTF_GRAD_HPLANE | NBTF_GRAD_FRAME)) && !dinp)
         return nb_err(NBTF_MISUSE, "plane gradients need dL/dinp");
     int want_ofs = (what & NBTF_GRAD_OFFSET) && b->oin;
     if (want_ofs) {
@@ -525,6 +577,8 @@ int nbtf_mat_batch_bwd(nbtf_mat_batch *b, float *const *grads, const float *dinp
         }
         if (want_ofs && b->has_ofs[n])
             scatter(g + lay.oplane, b->ot[n], NBTF_PLANE_F, b->oin + n * OI);
+        if ((what & NBTF_GRAD_FRAME) && lay.n_frame)
+            frame_bwd(b, n, &lay, nbtf_material_params_const(b->mats[b->mid[n]]), dinp, g + lay.frame);
     }
     return NBTF_OK;
 }

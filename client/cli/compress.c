@@ -38,10 +38,13 @@ static void usage(FILE *f) {
         "  --lr-offset M     offset module lr = M x the plane lr (default 1)\n"
         "  --offset M        auto|on|off (default auto: keep the parallax module only if\n"
         "                    it lowers the held-out loss by 2%%)\n"
-        "  --frame M         auto|on|off: a per-texel shading frame estimated from where\n"
-        "                    each texel's brightest samples put their half-vectors\n"
-        "                    (default off; auto: used where texels show a clear glossy\n"
-        "                    peak and a first-epoch probe with it wins on held-out samples)\n"
+        "  --frame M         auto|on|off: a per-texel shading frame (the local normal's\n"
+        "                    slope, 2 floats per texel) learned with the planes (default\n"
+        "                    off; auto: kept if a first-epoch probe with it wins on\n"
+        "                    held-out samples)\n"
+        "  --lr-frame X      the frame's learning rate (default 0.01)\n"
+        "  --frame-init I    flat|peak: start the frame at the macro normal (default) or\n"
+        "                    at each texel's brightest half-vectors\n"
         "  --threads N       worker threads (default: all)\n"
         "  --seed S          subsampling, split and initialisation seed (default 1)\n"
         "  --checkpoint F    write a checkpoint after every stage-1 epoch\n"
@@ -167,6 +170,7 @@ static const cli_optspec opts[] = {
     { "--threads", "an integer 1..1024" }, { "--seed", "an integer >= 0" },
     { "--offset", "auto|on|off" }, { "--checkpoint", "a file" }, { "--resume", "a checkpoint file" },
     { "--mem-max", "a number of GiB 0.001..1024" }, { "--frame", "auto|on|off" },
+    { "--lr-frame", "a number 0..0.5" }, { "--frame-init", "flat|peak" },
     { "--tune-epochs", "an integer 1..10000" }, { "--lr-tune", "a number 1e-7..0.1" },
     { "--tune-l2", "a number 0..1e6" }, { "--hres", "an integer (H-plane side, 2..128)" },
     { NULL, NULL }
@@ -209,6 +213,11 @@ int cmd_compress(int argc, char **argv) {
                 fprintf(stderr, "nbtf compress: --frame %s: expected auto|on|off\n", v);
                 return 2;
             }
+            i++;
+        }
+        else if (!strcmp(a, "--lr-frame") && NUM(0, 0.5)) o.lr_frame = (float)x;
+        else if (!strcmp(a, "--frame-init") && v && (!strcmp(v, "flat") || !strcmp(v, "peak"))) {
+            o.frame_estimate = !strcmp(v, "peak");
             i++;
         }
         else if (!strcmp(a, "--checkpoint") && v) { o.checkpoint = v; i++; }
@@ -284,8 +293,9 @@ int cmd_compress(int argc, char **argv) {
             fprintf(stderr, "  tune: %.1fs; held-out %.5f frozen -> %.5f tuned (best after epoch %d of %d; "
                     "decoder embedded)\n", rep.seconds[4], rep.loss_holdout_frozen, rep.loss_holdout_tuned,
                     rep.tune_best_epoch, o.tune_epochs);
-        fprintf(stderr, "  frame: %s (%.0f%% of texels with a clear peak", rep.frame_kept ? "kept" : "none",
-                100 * rep.frame_confident);
+        fprintf(stderr, "  frame: %s (", rep.frame_kept ? "kept" : "none");
+        if (o.frame_estimate) fprintf(stderr, "%.0f%% of texels with a clear peak", 100 * rep.frame_confident);
+        else fprintf(stderr, "learned from the macro normal");
         if (rep.loss_probe_frame > 0)
             fprintf(stderr, "; probe held-out %.5f with, %.5f without", rep.loss_probe_frame, rep.loss_probe_noframe);
         fprintf(stderr, ")\n");

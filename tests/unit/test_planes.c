@@ -9,6 +9,8 @@
  *     only over steps that cross none of its kinks (lrelu sides, bilinear
  *     cells), and no parameter may disagree: tolerance 1e-4 relative plus
  *     1e-5 of the block's largest gradient (the analytic side is float);
+ *   - the shading frame's slopes through h and d against central
+ *     differences of the library's own lookups;
  *   - the blur and its adjoint. */
 #include <string.h>
 #include "harness.h"
@@ -451,6 +453,80 @@ static void test_chain(void) {
     nbtf_decoder_free(dec);
 }
 
+/* The frame's slopes through h (the H-plane lookup) and d.xy: L = sum c .
+ * inp over all 14 inputs, the library's float lookups on both sides. The
+ * H-plane is affine in its cell coordinates, so its bilinear lookup has no
+ * kinks inside the clamp, and the queries keep h well inside it: the loss
+ * is smooth in the slopes and a central difference must agree closely. */
+static double frame_loss(nbtf_mat_batch *b, const nbtf_material *m, const float *q, const float *c, size_t N) {
+    if (nbtf_mat_batch_fwd(b, &m, 1, NULL, q, N) != NBTF_OK) return NAN;
+    const float *inp = nbtf_mat_batch_inp(b);
+    double s = 0;
+    for (size_t i = 0; i < N * 14; i++) s += (double)c[i] * inp[i];
+    return s;
+}
+
+static void test_frame_grad(void) {
+    nbtf_material *m0 = NULL, *m = NULL;
+    nbtf_mat_batch *b = NULL;
+    enum { N = 48, R = 8 };
+    float q[N * 8], c[N * 14], sl[5 * 4 * 2];
+    CHECK_RC(nbtf_material_new_hres(5, 4, R, 0, NBTF_TIER_SMALL, 3, &m0), NBTF_OK);
+    rand_material(m0, 1.0f);
+    for (int k = 0; k < 5 * 4 * 2; k++) sl[k] = rndpm(0.3f);
+    CHECK_RC(nbtf_material_set_frame(m0, sl, &m), NBTF_OK);
+    nbtf_material_layout l;
+    nbtf_material_layout_get(m, &l);
+    float *p = nbtf_material_params(m);
+    for (int j = 0; j < R; j++)
+        for (int i = 0; i < R; i++)
+            for (int k = 0; k < NBTF_PLANE_F; k++)
+                p[l.hplane + ((size_t)j * R + i) * NBTF_PLANE_F + k] = 0.3f * (k + 1) * i - 0.2f * (k - 2) * j;
+    for (size_t n = 0; n < N; n++) {
+        float h[3], d[3];
+        int below;
+        do {
+            rand_query(q + 8 * n);
+            nbtf_dir_halfdiff(q + 8 * n + 2, q + 8 * n + 5, h, d, &below);
+        } while (below || q[8 * n + 4] < 0.5f || q[8 * n + 7] < 0.5f || fabsf(h[0]) > 0.4f || fabsf(h[1]) > 0.4f);
+    }
+    for (size_t i = 0; i < N * 14; i++) c[i] = rndpm(1);
+    CHECK_RC(nbtf_mat_batch_new(64, &b), NBTF_OK);
+    float *g = calloc(l.n, sizeof(float));
+    CHECK(isfinite(frame_loss(b, m, q, c, N)));
+    CHECK_RC(nbtf_mat_batch_bwd(b, &g, c, NBTF_GRAD_FRAME), NBTF_OK);
+    int off = 0, nz = 0;
+    double maxg = 0, maxd = 0;
+    for (size_t i = 0; i < l.n_frame; i++) maxg = fmax(maxg, fabs(g[l.frame + i]));
+    for (size_t i = 0; i < l.n_frame; i++) {
+        float save = p[l.frame + i], e = 2e-3f;
+        p[l.frame + i] = save + e;
+        double lp = frame_loss(b, m, q, c, N);
+        p[l.frame + i] = save - e;
+        double lm = frame_loss(b, m, q, c, N);
+        p[l.frame + i] = save;
+        double fd = (lp - lm) / (2.0 * e), an = g[l.frame + i];
+        nz += an != 0;
+        maxd = fmax(maxd, fabs(fd - an));
+        if (fabs(fd - an) > 2e-3 * fabs(fd) + 1e-3 * maxg) {
+            if (off++ < 4) fprintf(stderr, "  frame[%zu]: fd %.6g analytic %.6g\n", i, fd, an);
+        }
+    }
+    printf("frame gradcheck: %zu slopes, %d non-zero, max |g| %.3g, max |fd - g| %.2e, %d off\n",
+           l.n_frame, nz, maxg, maxd, off);
+    CHECK(nz > (int)l.n_frame / 2);
+    CHECK(off == 0);
+    /* without the flag the frame gets nothing */
+    memset(g, 0, l.n * sizeof(float));
+    CHECK(isfinite(frame_loss(b, m, q, c, N)));
+    CHECK_RC(nbtf_mat_batch_bwd(b, &g, c, NBTF_GRAD_PLANES), NBTF_OK);
+    for (size_t i = 0; i < l.n_frame; i++) CHECK(g[l.frame + i] == 0);
+    free(g);
+    nbtf_mat_batch_free(b);
+    nbtf_material_free(m);
+    nbtf_material_free(m0);
+}
+
 static void test_blur(void) {
     for (int wrap = 0; wrap < 2; wrap++) {
         int W = 13, H = 7, F = 3;
@@ -494,6 +570,7 @@ int main(void) {
     test_one(1);
     test_two();
     test_chain();
+    test_frame_grad();
     test_blur();
     TEST_MAIN_END();
 }
