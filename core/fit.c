@@ -80,6 +80,7 @@ nbtf_fit_opts nbtf_fit_defaults(void) {
     o.seed = 1;
     o.mem_max = (size_t)4 << 30;
     o.tune_epochs = 8;
+    o.tune_max_records = (uint64_t)24 << 20;
     o.lr_tune = 1e-3f;
     o.tune_l2 = 0.0f;     /* early stopping is the guard (models/ACCURACY.md) */
     o.frame = NBTF_OFFSET_OFF;
@@ -772,6 +773,17 @@ static int estimate_frame(fit *f, float *slopes, double *confident) {
  * frozen fit it started from. */
 #define TUNE_EVALS 2
 
+/* Tuning steps: tune_epochs passes, but no more than tune_max_records
+ * records in all. A decoder of ~1e4 weights converges within a few tens of
+ * millions of queries whatever the material's size; a 256^2 x 400 set
+ * would otherwise spend 200 M queries (most of the compression budget) on
+ * what 24 M buy. */
+static uint64_t tune_steps(const nbtf_fit_opts *o, size_t per_epoch, size_t B) {
+    uint64_t S = (uint64_t)per_epoch * o->tune_epochs;
+    if (o->tune_max_records) S = NB_MIN(S, NB_MAX((uint64_t)1, (o->tune_max_records + B - 1) / B));
+    return S;
+}
+
 static int run_tune(fit *f, pfit *p, nbtf_decoder **out) {
     const nbtf_fit_opts *o = &f->o;
     nbtf_decoder *td = NULL;
@@ -804,19 +816,22 @@ static int run_tune(fit *f, pfit *p, nbtf_decoder **out) {
     f->rep->tune_best_epoch = 0;
     size_t B = NB_MIN(o->batch, f->ntrain);
     size_t per_epoch = (f->ntrain + B - 1) / B;
-    uint64_t S = (uint64_t)per_epoch * o->tune_epochs;
+    uint64_t S = tune_steps(o, per_epoch, B);
+    int epochs = (int)((S + per_epoch - 1) / per_epoch);
+    f->rep->tune_epochs_run = epochs;
     size_t every = NB_MAX((size_t)1, per_epoch / TUNE_EVALS);
     /* the planes restart at the stage-1 rate's midpoint: they are already
      * fitted, and must follow the decoder, not wander */
     float lrp0 = o->lr_planes * sqrtf(o->lr_decay);
     f->pr.stage = 4;
     const nbtf_decoder *frozen = f->dec;
-    for (int e = 0; e < o->tune_epochs; e++) {
+    for (int e = 0; e < epochs; e++) {
         shuffle(f, o->seed ^ 0x7e4e0000ull ^ ((u64)e << 20));
         f->pr.epoch = e;
-        f->pr.epochs = o->tune_epochs;
+        f->pr.epochs = epochs;
         for (size_t k = 0; k < per_epoch; k++) {
             uint64_t s = (uint64_t)e * per_epoch + k;
+            if (s >= S) break;
             float frac = (float)s / (float)S, decay = powf(o->lr_decay, frac);
             size_t k0 = k * B, nb = NB_MIN(B, f->ntrain - k0);
             double bl;
@@ -831,7 +846,7 @@ static int run_tune(fit *f, pfit *p, nbtf_decoder **out) {
             f->step++;
             f->pr.loss = bl;
             if ((rc = report(f)) != NBTF_OK) goto done;
-            if ((k + 1) % every == 0 || k + 1 == per_epoch) {
+            if ((k + 1) % every == 0 || k + 1 == per_epoch || s + 1 == S) {
                 double l;
                 f->dec = td;
                 rc = eval_loss(f, p->m, hidx, hn, &l);
@@ -928,7 +943,7 @@ int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src, const nbtf_fit_opts 
     size_t per_epoch = (f.ntrain + B - 1) / B;
     uint64_t S1 = (uint64_t)per_epoch * o->epochs;
     uint64_t SC = o->offset == NBTF_OFFSET_AUTO ? (uint64_t)ceil(S1 * CHECK_FRAC) : 0;
-    f.steps = S1 + SC + (o->tune ? (uint64_t)per_epoch * o->tune_epochs : 0);
+    f.steps = S1 + SC + (o->tune ? tune_steps(o, per_epoch, B) : 0);
     int epoch0 = 0;
     if (o->resume) {
         /* the checkpoint's material says whether it has a frame */

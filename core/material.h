@@ -276,6 +276,8 @@ typedef struct {
                                    the macro normal (slope 0, the default) */
     int tune;                   /* 0 frozen (default), 1 tune */
     int tune_epochs;            /* passes over the kept samples (default 8) */
+    uint64_t tune_max_records;  /* ... but no more records than this in all (default
+                                   24 Mi; 0: no cap) */
     float lr_tune;              /* decoder learning rate at the start (default 1e-3) */
     float tune_l2;              /* pull toward the universal weights (default 0) */
     nbtf_fit_progress_fn progress;
@@ -297,6 +299,7 @@ typedef struct {
     double frame_confident;     /* fraction of texels with a clear peak */
     double loss_probe_frame, loss_probe_noframe; /* auto: held-out after the probe epoch */
     int tune_best_epoch;        /* 1-based tuning epoch whose weights were kept (0: none beat frozen) */
+    int tune_epochs_run;        /* tuning epochs run (the last maybe partial: tune_max_records) */
     double loss_holdout_frozen; /* held-out loss before tuning (grey adapter) */
     double loss_holdout_tuned;  /* ... after (best kept) */
 } nbtf_fit_report;

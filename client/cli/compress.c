@@ -56,6 +56,8 @@ static void usage(FILE *f) {
         "                    ones); the tuned decoder is embedded in the material\n"
         "  --no-tune         the frozen fit: planes only, the shared decoder by hash\n"
         "  --tune-epochs N   tuning passes over the kept samples (default 8)\n"
+        "  --tune-max M      ... but at most M million records in all (default 24; 0: no\n"
+        "                    cap): bounds the tuning time of large sets\n"
         "  --lr-tune X       decoder learning rate while tuning (default 0.001)\n"
         "  --tune-l2 X       pull toward the universal weights (default 0)\n"
         "  --hres N          H-plane side, %d..%d (default 64 tuned, %d frozen); finer\n"
@@ -171,7 +173,7 @@ static const cli_optspec opts[] = {
     { "--offset", "auto|on|off" }, { "--checkpoint", "a file" }, { "--resume", "a checkpoint file" },
     { "--mem-max", "a number of GiB 0.001..1024" }, { "--frame", "auto|on|off" },
     { "--lr-frame", "a number 0..0.5" }, { "--frame-init", "flat|peak" },
-    { "--tune-epochs", "an integer 1..10000" }, { "--lr-tune", "a number 1e-7..0.1" },
+    { "--tune-epochs", "an integer 1..10000" }, { "--tune-max", "a number 0..1e6 (million records)" }, { "--lr-tune", "a number 1e-7..0.1" },
     { "--tune-l2", "a number 0..1e6" }, { "--hres", "an integer (H-plane side, 2..128)" },
     { NULL, NULL }
 };
@@ -227,6 +229,7 @@ int cmd_compress(int argc, char **argv) {
         else if (!strcmp(a, "--tune")) o.tune = 1;
         else if (!strcmp(a, "--no-tune")) o.tune = 0;
         else if (!strcmp(a, "--tune-epochs") && NUM(1, 10000)) o.tune_epochs = (int)x;
+        else if (!strcmp(a, "--tune-max") && NUM(0, 1e6)) o.tune_max_records = (uint64_t)(x * 1048576);
         else if (!strcmp(a, "--lr-tune") && NUM(1e-7, 0.1)) o.lr_tune = (float)x;
         else if (!strcmp(a, "--tune-l2") && NUM(0, 1e6)) o.tune_l2 = (float)x;
         else if (!strcmp(a, "--hres") && NUM(NBTF_HPLANE_RES_MIN, NBTF_HPLANE_RES_MAX)) o.hres = (int)x;
@@ -292,7 +295,7 @@ int cmd_compress(int argc, char **argv) {
         if (rep.tuned)
             fprintf(stderr, "  tune: %.1fs; held-out %.5f frozen -> %.5f tuned (best after epoch %d of %d; "
                     "decoder embedded)\n", rep.seconds[4], rep.loss_holdout_frozen, rep.loss_holdout_tuned,
-                    rep.tune_best_epoch, o.tune_epochs);
+                    rep.tune_best_epoch, rep.tune_epochs_run);
         fprintf(stderr, "  frame: %s (", rep.frame_kept ? "kept" : "none");
         if (o.frame_estimate) fprintf(stderr, "%.0f%% of texels with a clear peak", 100 * rep.frame_confident);
         else fprintf(stderr, "learned from the macro normal");
