@@ -706,13 +706,23 @@ static int run_planes(fit *f, pfit *p, int epoch0, int epochs, float sigma0, flo
  * luminance, if the brightest is at least PEAK_RATIO times the texel's
  * median (a lobe, not shading noise), give n as their luminance-weighted
  * mean half-vector; other texels stay flat. Slopes are capped at 60
- * degrees of tilt. */
+ * degrees of tilt. Only samples with light and view within 60 degrees of
+ * the macro normal count: at grazing angles Fresnel and masking make the
+ * brightest samples of a smooth dielectric grazing ones, not its peak. */
 #define PEAK_RATIO 4.0
+#define PEAK_COS_MIN 0.5f
 #define SLOPE_MAX 1.732f
 
 static int cmp_float(const void *a, const void *b) {
     float x = *(const float *)a, y = *(const float *)b;
     return (x > y) - (x < y);
+}
+
+/* light and view within acos(PEAK_COS_MIN) of the macro normal (records
+ * hold unit directions) */
+static int peak_usable(const float *r) {
+    return r[4] >= PEAK_COS_MIN * sqrtf(r[2] * r[2] + r[3] * r[3] + r[4] * r[4]) &&
+           r[7] >= PEAK_COS_MIN * sqrtf(r[5] * r[5] + r[6] * r[6] + r[7] * r[7]);
 }
 
 static int estimate_frame(fit *f, float *slopes, double *confident) {
@@ -727,6 +737,7 @@ static int estimate_frame(fit *f, float *slopes, double *confident) {
         for (size_t i = i0; i < i0 + f->tcnt[t]; i++) {
             if (is_held_out(f, i)) continue;
             const float *r = f->rec + i * REC;
+            if (!peak_usable(r)) continue;
             float y = expm1f((r[8] + r[9] + r[10]) / 3.0f);
             lum[k++] = y;
             ymax = NB_MAX(ymax, y);
@@ -739,6 +750,7 @@ static int estimate_frame(fit *f, float *slopes, double *confident) {
         for (size_t i = i0; i < i0 + f->tcnt[t]; i++) {
             if (is_held_out(f, i)) continue;
             const float *r = f->rec + i * REC;
+            if (!peak_usable(r)) continue;
             float y = expm1f((r[8] + r[9] + r[10]) / 3.0f);
             if (y < 0.5f * ymax) continue;
             float h[3], d[3];
