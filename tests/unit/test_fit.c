@@ -386,6 +386,59 @@ static void test_tune(nbtf_decoder *dec) {
     free(rec);
 }
 
+/* A teacher whose texels are tilted (a smooth slope field): the fit with a
+ * learned frame must predict held-out samples better than one without,
+ * and its slopes must point where the teacher's do. */
+static void test_frame_learn(nbtf_decoder *dec) {
+    enum { W = 8, H = 8 };
+    nbtf_material *t0 = make_teacher(W, H, dec), *t = NULL, *with = NULL, *without = NULL;
+    float sl[W * H * 2];
+    for (int y = 0; y < H; y++)
+        for (int x = 0; x < W; x++) {
+            sl[2 * (y * W + x)] = (float)(0.35 * sin(6.2831853 * x / W));
+            sl[2 * (y * W + x) + 1] = (float)(0.35 * cos(6.2831853 * y / H));
+        }
+    CHECK_RC(nbtf_material_set_frame(t0, sl, &t), NBTF_OK);
+    size_t n;
+    float *rec = make_samples(t, dec, 300, &n);
+    nbtf_sample_src src;
+    nbtf_sample_mem st;
+    nbtf_fit_opts o = nbtf_fit_defaults();
+    o.epochs = 8; o.offset = NBTF_OFFSET_OFF; o.blur_sigma = 1; o.lr_planes = 0.01f; o.holdout = 0.05f;
+    nbtf_fit_report rw, ro;
+    nbtf_sample_src_mem(&src, &st, W, H, rec, n);
+    CHECK_RC(nbtf_fit(dec, &src, &o, &without, &ro), NBTF_OK);
+    o.frame = NBTF_OFFSET_ON; o.lr_frame = 0.02f;
+    nbtf_sample_src_mem(&src, &st, W, H, rec, n);
+    CHECK_RC(nbtf_fit(dec, &src, &o, &with, &rw), NBTF_OK);
+    CHECK(with && nbtf_material_has_frame(with) && rw.frame_kept && !nbtf_material_has_frame(without));
+    if (with) {
+        nbtf_material_layout l;
+        nbtf_material_layout_get(with, &l);
+        const float *g = nbtf_material_params_const(with) + l.frame;
+        double dot = 0, nn = 0, tt = 0;
+        for (int i = 0; i < W * H * 2; i++) { dot += g[i] * sl[i]; nn += g[i] * g[i]; tt += sl[i] * sl[i]; }
+        double cosine = dot / sqrt(nn * tt + 1e-30);
+        printf("frame learned on tilted texels: held-out %.5f with, %.5f without; slopes: cosine %.3f "
+               "with the teacher's, rms %.3f (teacher %.3f)\n", rw.loss_holdout, ro.loss_holdout, cosine,
+               sqrt(nn / (W * H * 2)), sqrt(tt / (W * H * 2)));
+        CHECK(rw.loss_holdout < 0.8 * ro.loss_holdout);
+        CHECK(cosine > 0.6);
+    }
+    /* tuning stops at tune_max_records: 2 epochs' worth of the ~n kept records */
+    nbtf_material *tu = NULL;
+    o.frame = NBTF_OFFSET_OFF; o.epochs = 2; o.tune = 1; o.tune_epochs = 50;
+    o.tune_max_records = (uint64_t)(2 * n * 0.95);
+    nbtf_sample_src_mem(&src, &st, W, H, rec, n);
+    CHECK_RC(nbtf_fit(dec, &src, &o, &tu, &rw), NBTF_OK);
+    printf("tune capped at %llu records: %d epochs run\n", (unsigned long long)o.tune_max_records,
+           rw.tune_epochs_run);
+    CHECK(rw.tune_epochs_run == 2);
+    nbtf_material_free(tu);
+    nbtf_material_free(with); nbtf_material_free(without); nbtf_material_free(t); nbtf_material_free(t0);
+    free(rec);
+}
+
 int main(void) {
     nbtf_init();
     nbtf_decoder *dec = make_decoder();
@@ -394,6 +447,7 @@ int main(void) {
     test_fit_quality(dec);
     test_resume(dec);
     test_tune(dec);
+    test_frame_learn(dec);
     test_faults(dec);
     nbtf_decoder_free(dec);
     TEST_MAIN_END();
