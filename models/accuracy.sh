@@ -2,9 +2,11 @@
 # The accuracy study: for every synthetic family (or $FAMILIES), at each
 # RES:SPT of $CONFIGS, a material the fit never saw (seed $VSEED) is
 # compressed three ways and scored with `nbtf compare` (core / grazing /
-# all views, tone-mapped PSNR and log-RMSE), next to the UBO-style per-texel
-# PCA at 18 floats per texel fitted to the reference's dense 151 x 151
-# tabulation:
+# all views, tone-mapped PSNR and log-RMSE), next to two UBO-style per-texel
+# PCAs at 18 floats per texel: "pca_records" fitted to the same sample set
+# the material was compressed from (the fair baseline), and "pca" fitted to
+# the reference's dense 151 x 151 tabulation (57 times the records at 400
+# per texel; an upper bound of the PCA, not a competitor on equal data):
 #   frozen  the paper tier, frozen, every record (`--no-tune --decoder paper`)
 #   shipped the same with the old default of 100 records per texel
 #           (only where SPT > 100: otherwise it is "frozen")
@@ -24,6 +26,7 @@ VSEED=${VSEED:-101}
 THREADS=${THREADS:-2}
 OUT=${OUT:-build/models/accuracy}
 RENDER=${RENDER:-0}
+REUSE=${REUSE:-0}       # 1: keep materials (and their scores) an earlier run left in $OUT
 FAMILIES=${FAMILIES:-$($NBTF synth --list | awk '$2 != "reference" { print $1 }')}
 mkdir -p "$OUT"
 secs() { awk "BEGIN { printf \"%.1f\", $2 - $1 }"; }
@@ -44,19 +47,31 @@ for cfg in $CONFIGS; do
                 tuned)   args="" ;;
             esac
             m="$OUT/$fam-$VSEED-$RES-$SPT-$v.nbtf"
-            t0=$(date +%s.%N)
-            # shellcheck disable=SC2086
-            $NBTF compress "$s" -o "$m" $args --threads "$THREADS" --quiet
-            t1=$(date +%s.%N)
-            bpt=$(awk "BEGIN { printf \"%.1f\", $(stat -c %s "$m") / ($RES * $RES) }")
-            c=$($NBTF compare "$m" --synth "$fam:$VSEED" | tr -d '\n')
-            line="$line, \"$v\": {\"compress_s\": $(secs "$t0" "$t1"), \"bytes_per_texel\": $bpt, \"compare\": $c}"
-            echo "accuracy: $fam ${RES}^2 x $SPT $v done ($(secs "$t0" "$t1")s)"
+            vj="$OUT/$fam-$VSEED-$RES-$SPT-$v.json"
+            if [ "$REUSE" = 1 ] && [ -s "$m" ] && [ -s "$vj" ]; then
+                echo "accuracy: $fam ${RES}^2 x $SPT $v kept from an earlier run"
+            else
+                t0=$(date +%s.%N)
+                # shellcheck disable=SC2086
+                $NBTF compress "$s" -o "$m" $args --threads "$THREADS" --quiet
+                t1=$(date +%s.%N)
+                bpt=$(awk "BEGIN { printf \"%.1f\", $(stat -c %s "$m") / ($RES * $RES) }")
+                c=$($NBTF compare "$m" --synth "$fam:$VSEED" | tr -d '\n')
+                echo "{\"compress_s\": $(secs "$t0" "$t1"), \"bytes_per_texel\": $bpt, \"compare\": $c}" > "$vj"
+                echo "accuracy: $fam ${RES}^2 x $SPT $v done ($(secs "$t0" "$t1")s)"
+            fi
+            line="$line, \"$v\": $(cat "$vj")"
         done
+        # the dense PCA depends on the family and size only; the PCA from
+        # the records on the sample set too
         pc="$OUT/pca-$fam-$VSEED-$RES.json"
         [ -s "$pc" ] || { $NBTF compare "$OUT/$fam-$VSEED-$RES-$SPT-frozen.nbtf" --synth "$fam:$VSEED" --pca 18 \
                             | tr -d '\n' > "$pc.tmp" && mv "$pc.tmp" "$pc"; }
-        line="$line, \"pca\": $(/usr/bin/python3 -c 'import json,sys; print(json.dumps(json.load(open(sys.argv[1]))["pca"]))' "$pc")}"
+        pr="$OUT/pca-records-$fam-$VSEED-$RES-$SPT.json"
+        [ -s "$pr" ] || { $NBTF compare "$OUT/$fam-$VSEED-$RES-$SPT-frozen.nbtf" --synth "$fam:$VSEED" --pca 18 \
+                            --pca-records "$s" --no-pca-dense | tr -d '\n' > "$pr.tmp" && mv "$pr.tmp" "$pr"; }
+        get() { /usr/bin/python3 -c 'import json,sys; print(json.dumps(json.load(open(sys.argv[1]))[sys.argv[2]]))' "$1" "$2"; }
+        line="$line, \"pca\": $(get "$pc" pca), \"pca_records\": $(get "$pr" pca_records)}"
         # a rerun replaces this family's line
         grep -v "\"family\": \"$fam\"," "$res" > "$res.tmp" || true
         echo "$line" >> "$res.tmp"

@@ -2,8 +2,9 @@
 """Tables of the accuracy study (models/accuracy.sh): per config (texels,
 records per texel) and family, the tone-mapped PSNR (core / grazing / all
 views, as `nbtf compare` defines them) of the frozen paper tier, the tuned
-default and the UBO-style PCA-18 baseline, compression seconds and bytes
-per texel; then the counts the study is judged by. Prints the tables and
+default and the UBO-style PCA-18 baselines (fitted to the same records,
+and to the dense tabulation), compression seconds and bytes per texel;
+then the counts the study is judged by. Prints the tables and
 writes them to models/accuracy-tables.md (ACCURACY.md includes them)."""
 import glob
 import json
@@ -23,14 +24,18 @@ def cell(c):
 
 def table(rows):
     have = [v for v in VARIANTS if any(v[0] in r for r in rows)]
-    out = ["| family | " + " | ".join(n for _, n in have) + " | PCA-18 | best beats PCA (all) | seconds | bytes/texel |",
-           "|---|" + "---|" * (len(have) + 4)]
-    beats = 0
+    recs = all("pca_records" in r for r in rows)
+    out = ["| family | " + " | ".join(n for _, n in have) + (" | PCA-18, same records" if recs else "") +
+           " | PCA-18, dense tabulation | best beats PCA (all): same records / dense | seconds | bytes/texel |",
+           "|---|" + "---|" * (len(have) + 4 + recs)]
+    beats = beats_rec = 0
     gains, gains_ship = [], []
     for r in sorted(rows, key=lambda r: r["family"]):
         p = r["pca"]["all"]["psnr"]
         best = max(r[v]["compare"]["all"]["psnr"] for v, _ in have if v in r)
         beats += best > p
+        pr = r["pca_records"]["all"]["psnr"] if recs else None
+        beats_rec += recs and best > pr
         if "tuned" in r and "frozen" in r:
             gains.append(r["tuned"]["compare"]["all"]["psnr"] - r["frozen"]["compare"]["all"]["psnr"])
         base = r.get("shipped", r.get("frozen"))
@@ -38,13 +43,19 @@ def table(rows):
             gains_ship.append(r["tuned"]["compare"]["all"]["psnr"] - base["compare"]["all"]["psnr"])
         secs = " / ".join("%.0f" % r[v]["compress_s"] for v, _ in have if v in r)
         bpt = " / ".join("%.0f" % r[v]["bytes_per_texel"] for v, _ in have if v in r)
-        out.append("| %s | %s | %s | %s | %s | %s |" % (
+        yn = lambda b: "yes" if b else "no"  # noqa: E731
+        out.append("| %s | %s |%s %s | %s | %s | %s |" % (
             r["family"], " | ".join(cell(r[v]["compare"]) if v in r else "-" for v, _ in have),
-            cell(r["pca"]), "yes" if best > p else "no", secs, bpt))
+            (" %s |" % cell(r["pca_records"])) if recs else "", cell(r["pca"]),
+            (yn(best > pr) + " / " if recs else "") + yn(best > p), secs, bpt))
     n = len(rows)
     mean = lambda x: sum(x) / len(x) if x else float("nan")  # noqa: E731
     out.append("")
-    out.append("Best variant beats the PCA (all views) on %d of %d families; tuned minus frozen paper: "
+    if recs:
+        out.append("Best variant beats the PCA-18 fitted to the same records (all views) on %d of %d families." % (
+            beats_rec, n))
+    out.append("Best variant beats the PCA-18 of the dense tabulation (all views) on %d of %d families; "
+               "tuned minus frozen paper: "
                "mean %+.2f dB (min %+.2f, max %+.2f); tuned minus today's shipped default: mean %+.2f dB." % (
                    beats, n, mean(gains), min(gains or [0]), max(gains or [0]), mean(gains_ship)))
     return "\n".join(out)
