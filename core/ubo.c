@@ -694,14 +694,12 @@ static void taps(double f, int n, int *i0, int *i1, float *t) {
     *i1 = (int)((i + 1) % n);
 }
 
-static void eval_one(const nbtf_ubo *b, const float *q, float *rgb) {
+int nbtf_ubo_rows(const nbtf_ubo *b, const float wi[3], const float wo[3], int row[16],
+                  float rw[16]) {
     float thi, phi_i, tho, pho;
-    rgb[0] = rgb[1] = rgb[2] = 0;
-    if (!isfinite(q[0]) || !isfinite(q[1])) return;
-    if (!to_sph(q + 2, &thi, &phi_i) || !to_sph(q + 5, &tho, &pho)) return;
-
-    /* rows: up to 4 views x 4 lights, weights with the cosine folded in */
-    int vi[4], li[4], row[16]; float vw[4], lw[4], rw[16];
+    if (!to_sph(wi, &thi, &phi_i) || !to_sph(wo, &tho, &pho)) return 0;
+    /* up to 4 views x 4 lights, weights with the cosine folded in */
+    int vi[4], li[4]; float vw[4], lw[4];
     int nvw = set_w(&b->vset, tho, pho, vi, vw), nr = 0;
     for (int a = 0; a < nvw; a++) {
         if (vw[a] == 0) continue;
@@ -713,6 +711,15 @@ static void eval_one(const nbtf_ubo *b, const float *q, float *rgb) {
             nr++;
         }
     }
+    return nr;
+}
+
+static void eval_one(const nbtf_ubo *b, const float *q, float *rgb) {
+    rgb[0] = rgb[1] = rgb[2] = 0;
+    if (!isfinite(q[0]) || !isfinite(q[1])) return;
+    int row[16]; float rw[16];
+    int nr = nbtf_ubo_rows(b, q + 2, q + 5, row, rw);
+    if (!nr) return;
     /* cols: bilinear, texel centres, wrapping; file row 0 is v = 1 */
     double u = q[0] - floor(q[0]), v = q[1] - floor(q[1]);
     int x0, x1, y0, y1; float tx, ty;

@@ -63,6 +63,13 @@ void nbtf_ubo_texel(const nbtf_ubo *b, int x, int y, int view, int light, float 
  * reconstruction noise is cut at 0), 0 below the horizon or for non-finite /
  * zero-length directions. Thread-safe; OpenMP parallel for large N. */
 void nbtf_ubo_eval(const nbtf_ubo *b, const float *q, size_t N, float *rgb);
+/* The angular interpolation nbtf_ubo_eval applies at (wi, wo): the measured
+ * rows (view * lights + light) it blends and their weights (cosine factor
+ * included), at most 16, into row and rw; returns their count, 0 when a
+ * direction is unusable (below the horizon, zero, NaN). Lets a fit target
+ * exactly what the reader will return. */
+int  nbtf_ubo_rows(const nbtf_ubo *b, const float wi[3], const float wo[3], int row[16],
+                   float rw[16]);
 
 /* Random samples as NBS1 records (11 floats: u, v, wi, wo, rgb) for output
  * texels [t0, t0 + nt) of a res_w x res_h grid (it may differ from the

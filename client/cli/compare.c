@@ -26,6 +26,12 @@
  *    anything that must interpolate (not a strict bound: on a few
  *    families the per-channel split of "pca" does better on some views).
  *
+ *  - "pca_records" (with --pca-records SET.nbs, the sample set the material
+ *    was compressed from): the same UBO-style compression fitted to the
+ *    records alone (pca_records.c), the baseline that sees what the neural
+ *    fit saw; "pca" is then its upper bound, the PCA of the dense
+ *    tabulation (about 57x the records at 400 per texel).
+ *
  * Against a sample set (SAMPLES.nbs, e.g. a held-out one) the figures are
  * computed over its records, split by each record's angles. */
 #include <math.h>
@@ -67,13 +73,23 @@ static void usage(FILE *f) {
         "                  texels x 22801 x 3 floats in memory: 1.1 GB at 64x64);\n"
         "                  \"pca_oracle\": fitted at the scored views themselves (optimistic,\n"
         "                  not a compression method)\n"
+        "  --pca-records SET.nbs  also \"pca_records\": the same UBO-style PCA fitted to the\n"
+        "                  records of SET.nbs (the set the material was compressed from)\n"
+        "                  alone, by alternating least squares; needs --pca\n"
+        "  --pca-ridge R   its ridge (default %g, chosen on held-out records)\n"
+        "  --pca-assign A  interp (default: a record is tied to the cells the reader\n"
+        "                  interpolates at its directions) or nearest (its largest-weight cell)\n"
+        "  --pca-holdout   fit to 9 records in 10, score the 10th (\"holdout\" in the JSON)\n"
+        "  --no-pca-dense  with --pca-records: leave out \"pca\" and \"pca_oracle\" (their\n"
+        "                  dense tabulation is the slow part)\n"
         "  --pca-model M   colour model of the UBO-style PCA: 11 (log Y, U/Y, V/Y; default)\n"
         "                  or 0 (RGB)\n"
         "  -o FILE.png     side-by-side image (.png or .jpg): a row per view, labelled with\n"
         "                  its angles and PSNRs, reference | material [| PCA]\n"
         "  --decoder D     override the decoder (TIER or FILE)\n"
         "JSON on stdout: PSNR of tone-mapped values (capped at 100 dB) and RMSE of\n"
-        "log(1+x), core (both angles <= 60 deg) and grazing views separately, and per view.\n");
+        "log(1+x), core (both angles <= 60 deg) and grazing views separately, and per view.\n",
+        PCA_RIDGE);
 }
 
 static void dir_of(float th, float ph, float *w) {
@@ -110,7 +126,7 @@ static void pca_json(const char *key, int K, const char *method, const acc *core
 }
 
 static int compare_synth(const nbtf_material *m, const nbtf_decoder *dec, const char *spec,
-                         int pca_k, int pca_model, const char *img_path) {
+                         int pca_k, int pca_model, const pca_rec_opts *pro, const char *img_path) {
     char fam[64];
     uint64_t seed;
     if (!cli_synth_spec(spec, fam, &seed)) {
@@ -120,7 +136,8 @@ static int compare_synth(const nbtf_material *m, const nbtf_decoder *dec, const 
     int W = nbtf_material_width(m), H = nbtf_material_height(m), rc, ret = 1, k[3];
     size_t T = (size_t)W * H;
     nbtf_synth *s = NULL;
-    float *q = NULL, *ref = NULL, *got = NULL, *pca = NULL, *orc = NULL;
+    float *q = NULL, *ref = NULL, *got = NULL, *pca = NULL, *orc = NULL, *prc = NULL;
+    pca_rec_stats pst;
     if (W != H) fprintf(stderr, "nbtf compare: material is %dx%d, the synth reference is square (%d)\n", W, H, W);
     if ((rc = nbtf_synth_new(fam, seed, W, &s)) != NBTF_OK) { cli_fail("compare", spec, rc); goto done; }
     q = malloc(T * NV * 8 * sizeof(float));
@@ -143,24 +160,34 @@ static int compare_synth(const nbtf_material *m, const nbtf_decoder *dec, const 
         orc = malloc(T * NV * 3 * sizeof(float));
         if (!pca || !orc) { cli_fail("compare", "PCA buffers", NBTF_NOMEM); goto done; }
         ubo_split(pca_model, pca_k, k);
-        if (T * UBO_D * 3 * sizeof(float) > UBO_MAX_BYTES) {
+        if (!pro->no_dense && T * UBO_D * 3 * sizeof(float) > UBO_MAX_BYTES) {
             fprintf(stderr, "nbtf compare: --pca at %dx%d texels would tabulate %.1f GB (limit %.0f GB)\n",
                     W, H, T * UBO_D * 3 * 4 / 1e9, UBO_MAX_BYTES / 1e9);
             goto done;
         }
-        if ((rc = pca_ubo(s, W, H, pca_model, k, q, NV, pca)) != NBTF_OK) { cli_fail("compare", "UBO-style PCA", rc); goto done; }
-        if ((rc = pca_oracle(s, W, H, pca_k, q, NV, orc)) != NBTF_OK) { cli_fail("compare", "oracle PCA", rc); goto done; }
+        if (!pro->no_dense) {
+            if ((rc = pca_ubo(s, W, H, pca_model, k, q, NV, pca)) != NBTF_OK) { cli_fail("compare", "UBO-style PCA", rc); goto done; }
+            if ((rc = pca_oracle(s, W, H, pca_k, q, NV, orc)) != NBTF_OK) { cli_fail("compare", "oracle PCA", rc); goto done; }
+        }
+        if (pro->path) {
+            if (!(prc = malloc(T * NV * 3 * sizeof(float)))) { cli_fail("compare", "PCA buffers", NBTF_NOMEM); goto done; }
+            if ((rc = pca_records(pro, W, H, pca_model, k, q, NV, prc, &pst)) != NBTF_OK) {
+                if (rc != NBTF_INVALID) cli_fail("compare", "PCA from the records", rc);
+                goto done;
+            }
+        }
     }
-    /* [0] material, [1] UBO-style PCA, [2] oracle PCA */
-    acc core[3], graz[3], all[3], per[3][NV];
+    /* [0] material, [1] UBO-style PCA, [2] oracle PCA, [3] UBO-style PCA of the records */
+    acc core[4], graz[4], all[4], per[4][NV];
     memset(core, 0, sizeof core); memset(graz, 0, sizeof graz); memset(all, 0, sizeof all);
     memset(per, 0, sizeof per);
     for (int v = 0; v < NV; v++)
         for (size_t t = 0; t < T; t++)
             for (int ch = 0; ch < 3; ch++) {
                 size_t i = ((size_t)v * T + t) * 3 + ch;
-                const float *val[3] = { got, pca, orc };
-                for (int j = 0; j < (pca ? 3 : 1); j++) {
+                const float *val[4] = { got, pca, orc, prc };
+                for (int j = 0; j < (prc ? 4 : pca ? 3 : 1); j++) {
+                    if ((j == 1 || j == 2) && pro->no_dense) continue;
                     acc_add(&per[j][v], ref[i], val[j][i]);
                     acc_add(is_grazing(&views[v]) ? &graz[j] : &core[j], ref[i], val[j][i]);
                     acc_add(&all[j], ref[i], val[j][i]);
@@ -175,15 +202,33 @@ static int compare_synth(const nbtf_material *m, const nbtf_decoder *dec, const 
         char meth[160];
         snprintf(meth, sizeof meth, "\"method\": \"ubo151-dfmf\", \"color_model\": %d, "
                  "\"components\": [%d, %d, %d],", pca_model, k[0], k[1], k[2]);
-        pca_json("pca", pca_k, meth, &core[1], &graz[1], &all[1]);
-        pca_json("pca_oracle", pca_k, "\"method\": \"oracle-log-pca\",", &core[2], &graz[2], &all[2]);
+        if (!pro->no_dense) {
+            pca_json("pca", pca_k, meth, &core[1], &graz[1], &all[1]);
+            pca_json("pca_oracle", pca_k, "\"method\": \"oracle-log-pca\",", &core[2], &graz[2], &all[2]);
+        }
+        if (prc) {
+            char hold[160] = "";
+            acc h = { pst.held_se_t, pst.held_se_l, pst.held * 3 };
+            if (pst.held)
+                snprintf(hold, sizeof hold, " \"holdout\": {\"records\": %zu, \"psnr\": %.3f, "
+                         "\"rmse_log\": %.5f},", pst.held, psnr(&h), rmsel(&h));
+            char rmeth[512];
+            snprintf(rmeth, sizeof rmeth, "\"method\": \"ubo151-dfmf-records\", \"color_model\": %d, "
+                     "\"components\": [%d, %d, %d], \"assign\": \"%s\", \"ridge\": %g, "
+                     "\"records\": %zu, \"fitted\": %zu, \"sweeps\": [%d, %d, %d],%s", pca_model,
+                     k[0], k[1], k[2], pro->nearest ? "nearest" : "interp", pro->ridge, pst.records,
+                     pst.fitted, pst.iters[0], pst.iters[1], pst.iters[2], hold);
+            pca_json("pca_records", pca_k, rmeth, &core[3], &graz[3], &all[3]);
+        }
     }
     printf("  \"views\": [\n");
     for (int v = 0; v < NV; v++) {
         printf("    {\"theta_i\": %g, \"phi_i\": %g, \"theta_o\": %g, \"phi_o\": %g, \"grazing\": %s, "
                "\"psnr\": %.3f, \"rmse_log\": %.5f", views[v].ti, views[v].pi, views[v].to, views[v].po,
                is_grazing(&views[v]) ? "true" : "false", psnr(&per[0][v]), rmsel(&per[0][v]));
-        if (pca) printf(", \"pca_psnr\": %.3f, \"pca_oracle_psnr\": %.3f", psnr(&per[1][v]), psnr(&per[2][v]));
+        if (pca && !pro->no_dense)
+            printf(", \"pca_psnr\": %.3f, \"pca_oracle_psnr\": %.3f", psnr(&per[1][v]), psnr(&per[2][v]));
+        if (prc) printf(", \"pca_records_psnr\": %.3f", psnr(&per[3][v]));
         printf("}%s\n", v + 1 < NV ? "," : "");
     }
     printf("  ]}\n");
@@ -192,7 +237,10 @@ static int compare_synth(const nbtf_material *m, const nbtf_decoder *dec, const 
          * strip (its angles, PSNR of each column against the reference),
          * reference | material [| UBO-style PCA]; tiles capped at 128 px */
         enum { GAP = 4, STRIP = 17 * CLI_LABEL_W + 2 * GAP, HEAD = CLI_LABEL_H + 2 * GAP };
-        int cols = pca ? 3 : 2, tw = W > 128 ? 128 : W, thh = H > 128 ? 128 : H;
+        /* the third column: the dense PCA, or the records' one without it */
+        const float *third = pro->no_dense ? prc : pca;
+        int tj = pro->no_dense ? 3 : 1;
+        int cols = third ? 3 : 2, tw = W > 128 ? 128 : W, thh = H > 128 ? 128 : H;
         int rowh = (thh > 3 * CLI_LABEL_H ? thh : 3 * CLI_LABEL_H) + GAP;
         nbtf_image im = { 0 };
         if ((rc = nbtf_image_alloc(&im, STRIP + cols * (tw + GAP), HEAD + NV * rowh, 3)) != NBTF_OK) {
@@ -209,8 +257,8 @@ static int compare_synth(const nbtf_material *m, const nbtf_decoder *dec, const 
             cli_label(&im, GAP, y0, line, is_grazing(&views[v]) ? 0.6f : 1);
             snprintf(line, sizeof line, "mat %.1f db", psnr(&per[0][v]));
             cli_label(&im, GAP, y0 + CLI_LABEL_H, line, 1);
-            if (pca) {
-                snprintf(line, sizeof line, "pca %.1f db", psnr(&per[1][v]));
+            if (third) {
+                snprintf(line, sizeof line, "pca %.1f db", psnr(&per[tj][v]));
                 cli_label(&im, GAP, y0 + 2 * CLI_LABEL_H, line, 1);
             }
             for (int y = 0; y < thh; y++)
@@ -218,7 +266,7 @@ static int compare_synth(const nbtf_material *m, const nbtf_decoder *dec, const 
                     size_t t = (size_t)(y * H / thh) * W + (size_t)(x * W / tw);
                     for (int col = 0; col < cols; col++) {
                         float *px = im.px + ((size_t)(y0 + y) * im.w + STRIP + col * (tw + GAP) + x) * 3;
-                        const float *src = col == 0 ? ref : col == 1 ? got : pca;
+                        const float *src = col == 0 ? ref : col == 1 ? got : third;
                         for (int ch = 0; ch < 3; ch++) px[ch] = src[((size_t)v * T + t) * 3 + ch];
                     }
                 }
@@ -237,7 +285,7 @@ static int compare_synth(const nbtf_material *m, const nbtf_decoder *dec, const 
     ret = 0;
 done:
     nbtf_synth_free(s);
-    free(q); free(ref); free(got); free(pca); free(orc);
+    free(q); free(ref); free(got); free(pca); free(orc); free(prc);
     return ret;
 }
 
@@ -284,12 +332,15 @@ done:
 static const cli_optspec opts[] = {
     { "--synth", "FAMILY:SEED" }, { "--pca", "an integer 3..64 (floats per texel)" },
     { "--pca-model", "0 (RGB) or 11 (log Y, U/Y, V/Y)" }, { "-o", "an output image (.png or .jpg)" },
-    { "--decoder", "paper|medium|small or a .nbd file" }, { NULL, NULL }
+    { "--decoder", "paper|medium|small or a .nbd file" },
+    { "--pca-records", "the sample set (.nbs) the material was compressed from" },
+    { "--pca-ridge", "a number 0 < R <= 1e6" }, { "--pca-assign", "interp or nearest" }, { NULL, NULL }
 };
 
 int cmd_compare(int argc, char **argv) {
     const char *mp = NULL, *ref = NULL, *synth = NULL, *img = NULL, *dspec = NULL;
     int pca_k = 0, pca_model = 11;
+    pca_rec_opts pro = { NULL, PCA_RIDGE, 0, 0, 0 };
     for (int i = 1; i < argc; i++) {
         const char *a = argv[i], *v = i + 1 < argc ? argv[i + 1] : NULL;
         if (!strcmp(a, "--help") || !strcmp(a, "-h")) { usage(stdout); return 0; }
@@ -299,6 +350,14 @@ int cmd_compare(int argc, char **argv) {
             pca_model = atoi(v);
             i++;
         }
+        else if (!strcmp(a, "--pca-records") && v) { pro.path = v; i++; }
+        else if (!strcmp(a, "--pca-ridge") && v && cli_parse_num(v, 1e-12, 1e6, &pro.ridge)) i++;
+        else if (!strcmp(a, "--pca-assign") && v && (!strcmp(v, "interp") || !strcmp(v, "nearest"))) {
+            pro.nearest = !strcmp(v, "nearest");
+            i++;
+        }
+        else if (!strcmp(a, "--pca-holdout")) pro.holdout = 1;
+        else if (!strcmp(a, "--no-pca-dense")) pro.no_dense = 1;
         else if (!strcmp(a, "-o") && v) { img = v; i++; }
         else if (!strcmp(a, "--decoder") && v) { dspec = v; i++; }
         else if (a[0] != '-' && !mp) mp = a;
@@ -309,6 +368,10 @@ int cmd_compare(int argc, char **argv) {
     if (!ref && !synth) return cli_missing("compare", "a reference: SAMPLES.nbs or --synth FAMILY:SEED");
     if (ref && synth) { fprintf(stderr, "nbtf compare: give SAMPLES.nbs or --synth, not both\n"); return 2; }
     if (img && cli_image_check("compare", img)) return 2;
+    if ((pro.path || pro.no_dense) && (!synth || !pca_k || !pro.path)) {
+        fprintf(stderr, "nbtf compare: --pca-records goes with --synth and --pca K (and --no-pca-dense with it)\n");
+        return 2;
+    }
     nbtf_material *m = NULL;
     nbtf_decoder *own = NULL;
     const nbtf_decoder *dec = NULL;
@@ -318,7 +381,7 @@ int cmd_compare(int argc, char **argv) {
         if (dspec) cli_decoder_explain("compare", dspec);
         return 1;
     }
-    ret = synth ? compare_synth(m, dec, synth, pca_k, pca_model, img) : compare_nbs(m, dec, ref);
+    ret = synth ? compare_synth(m, dec, synth, pca_k, pca_model, &pro, img) : compare_nbs(m, dec, ref);
     nbtf_decoder_free(own);
     nbtf_material_free(m);
     return ret;

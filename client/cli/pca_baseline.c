@@ -279,7 +279,7 @@ void ubo_split(int model, int K, int k[3]) {
 /* rgb -> the three values the file stores: model 0 as is; model 11
  * (log(Y + eps), U/(Y + eps), V/(Y + eps)) with Y, U, V the exact inverse
  * of the reader's YUV -> RGB matrix (proto/UBO.md). Y >= 0 for rgb >= 0. */
-static void ubo_encode(int model, const float *rgb, float *o) {
+void ubo_encode(int model, const float *rgb, float *o) {
     if (model == 0) { o[0] = rgb[0]; o[1] = rgb[1]; o[2] = rgb[2]; return; }
     const double a = 0.39465 / 2.03211, b = 0.5806 / 1.13983;
     double R = rgb[0], G = rgb[1], B = rgb[2];
@@ -306,9 +306,10 @@ static unsigned char *putf(unsigned char *p, float f) {
  * W x H texels and per channel c: dirs[c] (UBO_D, k[c]) as U, tex[c]
  * (T, k[c]) as SxV, sv[c] as S. Our texel t = y*W + x is file column
  * (H-1-y)*W + x: file row 0 is the top of the image (v near 1). */
-static unsigned char *ubo_build(int W, int H, int model, const int k[3], float *const dirs[3],
-                                float *const tex[3], float *const sv[3], const float *tp,
-                                size_t *len) {
+unsigned char *ubo_build(int W, int H, int model, const int k[3], float *const dirs[3],
+                         float *const tex[3], float *const sv[3], size_t *len) {
+    float tp[UBO_N * 2];
+    nbtf_ubo_std_dirs(tp);
     size_t T = (size_t)W * H, n = 9 + 264 + 4 + (size_t)UBO_N * (12 + UBO_N * 8) + 8 + 56;
     int maxk = 0;
     for (int c = 0; c < 3; c++) {
@@ -359,15 +360,12 @@ static unsigned char *ubo_build(int W, int H, int model, const int k[3], float *
 int pca_ubo(const nbtf_synth *s, int W, int H, int model, const int k[3], const float *q, int nv,
             float *out) {
     size_t T = (size_t)W * H, CH = 8;               /* texels per tabulation chunk */
-    float tp[UBO_N * 2], w[UBO_N][3];
+    float w[UBO_N][3];
     float *X = malloc(3 * T * UBO_D * sizeof(float));
     float *qd = malloc(CH * UBO_D * 8 * sizeof(float)), *vals = malloc(CH * UBO_D * 3 * sizeof(float));
     float *dirs[3] = { 0 }, *tex[3] = { 0 }, *sv[3] = { 0 };
-    unsigned char *file = NULL;
-    nbtf_ubo *b = NULL;
     int rc = NBTF_NOMEM;
     if (!X || !qd || !vals) goto done;
-    nbtf_ubo_std_dirs(tp);
     nbtf_ubo_std_vecs(&w[0][0]);                /* the reader's own conversion */
     for (size_t t0 = 0; t0 < T; t0 += CH) {
         size_t nt = T - t0 < CH ? T - t0 : CH;
@@ -397,14 +395,21 @@ int pca_ubo(const nbtf_synth *s, int W, int H, int model, const int k[3], const 
             goto done;
     }
     free(X); X = NULL;
-    size_t len = 0;
-    rc = NBTF_NOMEM;
-    if ((file = ubo_build(W, H, model, k, dirs, tex, sv, tp, &len)) == NULL) goto done;
-    if ((rc = nbtf_ubo_open_mem(file, len, &b)) != NBTF_OK) goto done;
-    nbtf_ubo_eval(b, q, T * nv, out);
+    rc = ubo_readback(W, H, model, k, dirs, tex, sv, q, T * nv, out);
 done:
-    nbtf_ubo_close(b);
-    free(file); free(X); free(qd); free(vals);
+    free(X); free(qd); free(vals);
     for (int c = 0; c < 3; c++) { free(dirs[c]); free(tex[c]); free(sv[c]); }
+    return rc;
+}
+
+int ubo_readback(int W, int H, int model, const int k[3], float *const dirs[3], float *const tex[3],
+                 float *const sv[3], const float *q, size_t n, float *out) {
+    size_t len = 0;
+    nbtf_ubo *b = NULL;
+    unsigned char *file = ubo_build(W, H, model, k, dirs, tex, sv, &len);
+    int rc = file ? nbtf_ubo_open_mem(file, len, &b) : NBTF_NOMEM;
+    if (rc == NBTF_OK) nbtf_ubo_eval(b, q, n, out);
+    nbtf_ubo_close(b);
+    free(file);
     return rc;
 }
