@@ -356,8 +356,9 @@ static int blur_view(fit *f, pfit *p, float sigma) {
         rc = nbtf_plane_blur(s + l->oplane, d + l->oplane, f->W, f->H, NBTF_PLANE_F, sigma, 1);
         memcpy(d + l->omlp, s + l->omlp, l->n_omlp * sizeof(float));
     }
-    /* the frame is not blurred: a slope field's blur is not a smoother
-     * surface's normals, and the frame starts flat anyway */
+    /* the frame is not blurred: the blur takes the features coarse to
+     * fine, while the slopes start at the macro normal or at the peak
+     * estimate, which a blur would only flatten */
     if (l->n_frame) memcpy(d + l->frame, s + l->frame, l->n_frame * sizeof(float));
     return rc;
 }
@@ -452,6 +453,8 @@ static u64 opts_print(const fit *f) {
     h = nb_splitmix64(h ^ nbtf_decfile_hash(f->dec));
     h = nb_splitmix64(h ^ (u64)f->o.offset);
     if (f->o.frame) h = nb_splitmix64(h ^ (u64)f->o.frame << 24);
+    if (f->o.frame != NBTF_OFFSET_OFF)
+        h = nb_splitmix64(h ^ (u64)(f->o.lr_frame * 1e6f) ^ (u64)f->o.frame_estimate << 32);
     h = nb_splitmix64(h ^ (u64)(f->o.loss_eps * 1e6f));
     if (f->o.hres && f->o.hres != NBTF_HPLANE_RES) h = nb_splitmix64(h ^ (u64)f->o.hres << 16);
     return h;
