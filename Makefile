@@ -83,6 +83,9 @@ $(BUILD)/%_avx512.o: %_avx512.c $(FLAGS_STAMP)
 	@mkdir -p $(dir $@)
 	$(CC) $(CFLAGS) $(ISA_avx512) -MMD -MP -c $< -o $@
 
+# bitwise equal to the scalar lookups it replaces: no fused multiply-adds
+$(BUILD)/core/lookup_avx512.o: CFLAGS += -ffp-contract=off
+
 $(BUILD)/%_avx512bf16.o: %_avx512bf16.c $(FLAGS_STAMP)
 	@mkdir -p $(dir $@)
 	$(CC) $(CFLAGS) $(ISA_avx512bf16) -MMD -MP -c $< -o $@

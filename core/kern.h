@@ -34,6 +34,23 @@ typedef struct {
     const float *mask; size_t ldm;   /* NULL: none */
 } nb_epi;
 
+/* Plane lookups of one material without offset module or shading frame
+ * (planes.c, nbtf_mat_batch_fwd), queries [n0, n1) of q (N,8): writes the
+ * decoder input inp (N,14), the U and H taps ut, ht, below and uvp (N,2),
+ * bitwise what the scalar code writes, and redo[n] = 0; a query it does not
+ * take (non-finite, a zero-length direction) gets redo[n] = 1 and nothing
+ * else, for the scalar code to run (and report). */
+typedef struct { unsigned i00, i10, i01, i11; float tx, ty; } nb_btap;   /* planes.c */
+typedef struct {
+    const float *q;
+    const float *uplane, *hplane;    /* (W*H, 6), (R*R, 6) */
+    int W, H, R;
+    float *inp, *uvp;
+    nb_btap *ut, *ht;
+    unsigned char *below, *redo;
+} nb_lookup_job;
+void nb_lookup_avx512(const nb_lookup_job *j, size_t n0, size_t n1);
+
 typedef struct nb_kern {
     const char *name;                /* "ref", "avx2", "avx512" */
     /* C (M,N) = epi(A (M,K) . B (K,N)); A[i][k] = A[i*ars + k*acs] or packed */
@@ -45,6 +62,8 @@ typedef struct nb_kern {
     void (*rowsum)(float *db, const float *g, size_t M, size_t N, size_t ldg);
     /* dst (C,R) = src (R,C)^T; row strides ldd, lds */
     void (*transpose)(float *dst, size_t ldd, const float *src, size_t lds, size_t R, size_t C);
+    /* the vector plane lookups above, or NULL: the scalar code of planes.c */
+    void (*lookup)(const nb_lookup_job *j, size_t n0, size_t n1);
 } nb_kern;
 
 extern const nb_kern nb_kern_ref;

@@ -17,10 +17,12 @@
 #include <omp.h>
 #endif
 #include "nb_int.h"
+#include "kern.h"
 
 /* Bilinear taps on a (H,W) texel grid: corner texel indices and weights'
- * fractions. value = (1-ty)((1-tx) a00 + tx a10) + ty((1-tx) a01 + tx a11) */
-typedef struct { u32 i00, i10, i01, i11; float tx, ty; } btap;
+ * fractions. value = (1-ty)((1-tx) a00 + tx a10) + ty((1-tx) a01 + tx a11)
+ * (kern.h: the vector lookups write the same struct) */
+typedef nb_btap btap;
 
 _Static_assert(NBTF_DEC_IN == 2 * NBTF_PLANE_F + 2, "decoder input = U + H features + d.xy");
 
@@ -41,6 +43,7 @@ struct nbtf_mat_batch {
     btap *ut, *ht, *ot;         /* U/adapter at u', H at h, offset plane at u */
     u8 *below;
     u8 *has_ofs;                /* (N) the query went through an offset module */
+    u8 *redo;                   /* (N) left by the vector lookups to the scalar code */
     float *inp;                 /* (N,14) decoder input */
     float *oin;                 /* (N,8)  offset MLP input */
     float *oh1, *oh2;           /* (N,32) offset MLP hidden outputs */
@@ -60,7 +63,7 @@ struct nbtf_mat_batch {
 void nbtf_mat_batch_free(nbtf_mat_batch *b) {
     if (!b) return;
     nb_free(b->mid); nb_free(b->ut); nb_free(b->ht); nb_free(b->ot);
-    nb_free(b->below); nb_free(b->has_ofs); nb_free(b->inp); nb_free(b->oin);
+    nb_free(b->below); nb_free(b->has_ofs); nb_free(b->redo); nb_free(b->inp); nb_free(b->oin);
     nb_free(b->oh1); nb_free(b->oh2); nb_free(b->sxy); nb_free(b->uvp); nb_free(b->ddep); nb_free(b->z);
     nb_free(b->dzp); nb_free(b->dpos); nb_free(b->dmlp); nb_free(b->mats); nb_free(b->wt);
     nb_free(b);
@@ -85,6 +88,7 @@ int nbtf_mat_batch_new(size_t max_n, nbtf_mat_batch **out) {
     b->ot = nb_malloc_array(max_n, sizeof *b->ot);
     b->below = nb_malloc_array(max_n, 1);
     b->has_ofs = nb_malloc_array(max_n, 1);
+    b->redo = nb_malloc_array(max_n, 1);
     b->inp = nb_malloc_array(max_n, NBTF_DEC_IN * sizeof(float));
     b->sxy = nb_malloc_array(max_n, 2 * sizeof(float));
     b->uvp = nb_malloc_array(max_n, 2 * sizeof(float));
@@ -92,7 +96,7 @@ int nbtf_mat_batch_new(size_t max_n, nbtf_mat_batch **out) {
     b->z = nb_malloc_array(max_n, 3 * sizeof(float));
     b->dzp = nb_malloc_array(max_n, 3 * sizeof(float));
     b->dpos = nb_malloc_array(max_n, 2 * sizeof(float));
-    if (!b->mid || !b->ut || !b->ht || !b->ot || !b->below || !b->has_ofs || !b->inp ||
+    if (!b->mid || !b->ut || !b->ht || !b->ot || !b->below || !b->has_ofs || !b->redo || !b->inp ||
         !b->sxy || !b->uvp || !b->ddep || !b->z || !b->dzp || !b->dpos) rc = NBTF_NOMEM;
 done:
     if (rc == NBTF_OK) *out = b; else nbtf_mat_batch_free(b);
@@ -319,6 +323,67 @@ static void frame_bwd(const nbtf_mat_batch *b, size_t n, const nbtf_material_lay
     if (isfinite(ds[0]) && isfinite(ds[1])) scatter(gf, b->ut[n], 2, ds);
 }
 
+/* The lookups of query n (scalar): decoder input, taps, flags. 0 when the
+ * query is rejected (non-finite, zero-length direction), else 1. */
+static int lookup_one(nbtf_mat_batch *b, const nbtf_material *const *mats, const uint32_t *mid,
+                      const float *q, size_t n) {
+    const float *qn = q + n * 8;
+    u32 m = mid ? mid[n] : 0;
+    const nbtf_material *mt = mats[m];
+    const float *p = nbtf_material_params_const(mt);
+    nbtf_material_layout lay;
+    float h[3], d[3], *in = b->inp + n * NBTF_DEC_IN;
+    int below = 0, W = nbtf_material_width(mt), H = nbtf_material_height(mt);
+    b->mid[n] = m;
+    if (!isfinite(qn[0]) || !isfinite(qn[1]) ||
+        nbtf_dir_halfdiff(qn + 2, qn + 5, h, d, &below) != NBTF_OK) {
+        memset(in, 0, NBTF_DEC_IN * sizeof(float));
+        b->below[n] = 1;
+        b->has_ofs[n] = 0;
+        return 0;
+    }
+    nbtf_material_layout_get(mt, &lay);
+    float u = nbtf_wrap01(qn[0]), v = nbtf_wrap01(qn[1]);
+    b->below[n] = (u8)below;
+    b->has_ofs[n] = (u8)nbtf_material_has_offset(mt);
+    if (b->has_ofs[n]) {
+        /* Parallax: the MLP reads the offset feature at u and the view
+         * direction; wo is normalised (queries need not be unit). The
+         * mirrored wo of a below-horizon query keeps this finite. */
+        float wx = qn[5], wy = qn[6], wz = qn[7];
+        float wn = sqrtf(wx * wx + wy * wy + wz * wz);
+        wx /= wn; wy /= wn; wz = fabsf(wz / wn);
+        float *oi = b->oin + n * OI;
+        b->ot[n] = tap_wrap2(u, v, W, H);
+        gather(p + lay.oplane, b->ot[n], NBTF_PLANE_F, oi);
+        oi[NBTF_PLANE_F] = wx; oi[NBTF_PLANE_F + 1] = wy;
+        float raw = omlp_fwd(p + lay.omlp, b->wt + (size_t)m * OWT, oi, b->oh1 + n * OH, b->oh2 + n * OH);
+        /* a soft bound: a parallax of more than a few texels is not a
+         * surface any more, and an unbounded depth lets the fit wander
+         * off into wrapped lookups */
+        float th = tanhf(raw / NBTF_DEPTH_MAX), depth = NBTF_DEPTH_MAX * th;
+        b->ddep[n] = 1.0f - th * th;
+        float iz = 1.0f / NB_MAX(wz, NBTF_OFFSET_EPS);
+        b->sxy[2 * n] = wx * iz / (float)W;
+        b->sxy[2 * n + 1] = wy * iz / (float)H;
+        u -= depth * b->sxy[2 * n];
+        v -= depth * b->sxy[2 * n + 1];
+    }
+    /* adapt_bwd adds the adapter's share; a caller that computes
+     * dL/dz itself (no adapter) must still see a defined 0 here */
+    b->dpos[2 * n] = b->dpos[2 * n + 1] = 0;
+    b->uvp[2 * n] = nbtf_wrap01(u);
+    b->uvp[2 * n + 1] = nbtf_wrap01(v);
+    b->ut[n] = tap_wrap2(u, v, W, H);
+    if (lay.n_frame) frame_halfdiff(p + lay.frame, b->ut[n], qn + 2, qn + 5, h, d);
+    b->ht[n] = tap_clamp2(h[0], h[1], lay.hres);
+    gather(p + lay.uplane, b->ut[n], NBTF_PLANE_F, in);
+    gather(p + lay.hplane, b->ht[n], NBTF_PLANE_F, in + NBTF_PLANE_F);
+    in[2 * NBTF_PLANE_F] = d[0];
+    in[2 * NBTF_PLANE_F + 1] = d[1];
+    return 1;
+}
+
 int nbtf_mat_batch_fwd(nbtf_mat_batch *b, const nbtf_material *const *mats,
                        size_t nmats, const uint32_t *mid, const float *q, size_t N) {
     int rc = NBTF_OK, any_ofs = 0;
@@ -338,63 +403,32 @@ int nbtf_mat_batch_fwd(nbtf_mat_batch *b, const nbtf_material *const *mats,
     b->q = q;
     if ((rc = batch_bind(b, mats, nmats)) != NBTF_OK) return rc;
     size_t bad = SIZE_MAX;
-    #pragma omp parallel for schedule(static) reduction(min:bad) num_threads(nbtf_get_threads()) if (N >= 2048)
-    for (size_t n = 0; n < N; n++) {
-        const float *qn = q + n * 8;
-        u32 m = mid ? mid[n] : 0;
-        const nbtf_material *mt = mats[m];
-        const float *p = nbtf_material_params_const(mt);
-        nbtf_material_layout lay;
-        float h[3], d[3], *in = b->inp + n * NBTF_DEC_IN;
-        int below = 0, W = nbtf_material_width(mt), H = nbtf_material_height(mt);
-        b->mid[n] = m;
-        if (!isfinite(qn[0]) || !isfinite(qn[1]) ||
-            nbtf_dir_halfdiff(qn + 2, qn + 5, h, d, &below) != NBTF_OK) {
-            bad = NB_MIN(bad, n);
-            memset(in, 0, NBTF_DEC_IN * sizeof(float));
-            b->below[n] = 1;
-            b->has_ofs[n] = 0;
-            continue;
+    const nb_kern *k = nb_kern_active();
+    nbtf_material_layout lay0;
+    nbtf_material_layout_get(mats[0], &lay0);
+    if (k->lookup && nmats == 1 && !nbtf_material_has_offset(mats[0]) && !lay0.n_frame) {
+        /* the common case (one material, no offset module, no frame): the
+         * table's vector lookups, bitwise equal to lookup_one; what they
+         * leave (errors) goes through lookup_one */
+        const float *p = nbtf_material_params_const(mats[0]);
+        nb_lookup_job j = { q, p + lay0.uplane, p + lay0.hplane, nbtf_material_width(mats[0]),
+                            nbtf_material_height(mats[0]), lay0.hres, b->inp, b->uvp, b->ut, b->ht,
+                            b->below, b->redo };
+        #pragma omp parallel for schedule(static) reduction(min:bad) num_threads(nbtf_get_threads()) if (N >= 2048)
+        for (size_t c = 0; c < N; c += 256) {
+            size_t e = NB_MIN(N, c + 256);
+            k->lookup(&j, c, e);
+            for (size_t n = c; n < e; n++) {
+                b->mid[n] = 0;
+                b->has_ofs[n] = 0;
+                b->dpos[2 * n] = b->dpos[2 * n + 1] = 0;
+                if (b->redo[n] && !lookup_one(b, mats, mid, q, n)) bad = NB_MIN(bad, n);
+            }
         }
-        nbtf_material_layout_get(mt, &lay);
-        float u = nbtf_wrap01(qn[0]), v = nbtf_wrap01(qn[1]);
-        b->below[n] = (u8)below;
-        b->has_ofs[n] = (u8)nbtf_material_has_offset(mt);
-        if (b->has_ofs[n]) {
-            /* Parallax: the MLP reads the offset feature at u and the view
-             * direction; wo is normalised (queries need not be unit). The
-             * mirrored wo of a below-horizon query keeps this finite. */
-            float wx = qn[5], wy = qn[6], wz = qn[7];
-            float wn = sqrtf(wx * wx + wy * wy + wz * wz);
-            wx /= wn; wy /= wn; wz = fabsf(wz / wn);
-            float *oi = b->oin + n * OI;
-            b->ot[n] = tap_wrap2(u, v, W, H);
-            gather(p + lay.oplane, b->ot[n], NBTF_PLANE_F, oi);
-            oi[NBTF_PLANE_F] = wx; oi[NBTF_PLANE_F + 1] = wy;
-            float raw = omlp_fwd(p + lay.omlp, b->wt + (size_t)m * OWT, oi, b->oh1 + n * OH, b->oh2 + n * OH);
-            /* a soft bound: a parallax of more than a few texels is not a
-             * surface any more, and an unbounded depth lets the fit wander
-             * off into wrapped lookups */
-            float th = tanhf(raw / NBTF_DEPTH_MAX), depth = NBTF_DEPTH_MAX * th;
-            b->ddep[n] = 1.0f - th * th;
-            float iz = 1.0f / NB_MAX(wz, NBTF_OFFSET_EPS);
-            b->sxy[2 * n] = wx * iz / (float)W;
-            b->sxy[2 * n + 1] = wy * iz / (float)H;
-            u -= depth * b->sxy[2 * n];
-            v -= depth * b->sxy[2 * n + 1];
-        }
-        /* adapt_bwd adds the adapter's share; a caller that computes
-         * dL/dz itself (no adapter) must still see a defined 0 here */
-        b->dpos[2 * n] = b->dpos[2 * n + 1] = 0;
-        b->uvp[2 * n] = nbtf_wrap01(u);
-        b->uvp[2 * n + 1] = nbtf_wrap01(v);
-        b->ut[n] = tap_wrap2(u, v, W, H);
-        if (lay.n_frame) frame_halfdiff(p + lay.frame, b->ut[n], qn + 2, qn + 5, h, d);
-        b->ht[n] = tap_clamp2(h[0], h[1], lay.hres);
-        gather(p + lay.uplane, b->ut[n], NBTF_PLANE_F, in);
-        gather(p + lay.hplane, b->ht[n], NBTF_PLANE_F, in + NBTF_PLANE_F);
-        in[2 * NBTF_PLANE_F] = d[0];
-        in[2 * NBTF_PLANE_F + 1] = d[1];
+    } else {
+        #pragma omp parallel for schedule(static) reduction(min:bad) num_threads(nbtf_get_threads()) if (N >= 2048)
+        for (size_t n = 0; n < N; n++)
+            if (!lookup_one(b, mats, mid, q, n)) bad = NB_MIN(bad, n);
     }
     if (bad != SIZE_MAX) {
         /* Redo the failing query on this thread: the detail is per thread. */
@@ -443,13 +477,24 @@ static inline void adapter_at(const nbtf_mat_batch *b, size_t n, float A[NBTF_AD
     gather(nbtf_material_params_const(mt) + lay.adapter, b->ut[n], NBTF_ADAPTER_F, A);
 }
 
-/* zp (nb,3) = A z + B */
+/* zp (nb,3) = A z + B. The adapter plane is looked up once per run of
+ * queries of one material (a batch is mostly one): the per-query layout
+ * copy cost more than the blend itself. */
 void nbtf_mat_batch_adapt(const nbtf_mat_batch *b, size_t n0, size_t nb,
                           const float *z, float *zp) {
+    const float *ad = NULL;
+    u32 last = UINT32_MAX;
     for (size_t k = 0; k < nb; k++) {
         float A[NBTF_ADAPTER_F];
         const float *zk = z + 3 * k;
-        adapter_at(b, n0 + k, A);
+        u32 m = b->mid[n0 + k];
+        if (m != last) {
+            nbtf_material_layout lay;
+            nbtf_material_layout_get(b->mats[m], &lay);
+            ad = nbtf_material_params_const(b->mats[m]) + lay.adapter;
+            last = m;
+        }
+        gather(ad, b->ut[n0 + k], NBTF_ADAPTER_F, A);
         for (int c = 0; c < 3; c++)
             zp[3 * k + c] = A[3 * c] * zk[0] + A[3 * c + 1] * zk[1] + A[3 * c + 2] * zk[2] + A[9 + c];
     }

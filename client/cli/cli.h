@@ -7,6 +7,7 @@
 #include "nbtf.h"
 
 int cmd_bench(int argc, char **argv);
+int cmd_bench_material(int argc, char **argv);   /* bench_material.c */
 int cmd_synth(int argc, char **argv);
 int cmd_import_ubo(int argc, char **argv);
 int cmd_train(int argc, char **argv);

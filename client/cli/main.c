@@ -9,7 +9,7 @@ static const struct {
     int (*fn)(int, char **);
     const char *help;
 } commands[] = {
-    { "bench",      cmd_bench,      "benchmark the decoder kernels (JSON lines)" },
+    { "bench",      cmd_bench,      "benchmark the decoder kernels and material evaluation (JSON lines)" },
     { "synth",      cmd_synth,      "generate a synthetic BTF sample set / capture set" },
     { "import-ubo", cmd_import_ubo, "sample a UBO2014 (Bonn) .btf file into a sample set" },
     { "train",      cmd_train,      "train a universal decoder on a corpus of sample sets" },
