@@ -11,6 +11,9 @@
  *     1e-5 of the block's largest gradient (the analytic side is float);
  *   - the shading frame's slopes through h and d against central
  *     differences of the library's own lookups;
+ *   - the vector lookups of the avx512 table (core/lookup_avx512.c) against
+ *     the scalar code, bitwise, on random and edge-case queries and odd
+ *     batch sizes, for several plane sizes;
  *   - the blur and its adjoint. */
 #include <string.h>
 #include "harness.h"
@@ -564,8 +567,100 @@ static void test_blur(void) {
     }
 }
 
+/* q (8): an edge case k of the direction math and the wrapping, cycling
+ * through the list; the rest random */
+static void edge_query(float *q, int k) {
+    static const float e[][8] = {
+        { 0.5f, 0.5f, 0, 0, 1, 0, 0, 1 },                 /* mirror at normal incidence */
+        { 0.25f, 0.75f, 0.6f, 0, 0.8f, -0.6f, 0, 0.8f },  /* specular: h = z, r = 0 */
+        { 0, 0, 1, 0, 0, -1, 0, 0 },                      /* wi = -wo on the horizon */
+        { -1e-10f, 1.0f, 0.3f, 0.4f, -0.5f, 0.1f, 0.2f, 0.9f },   /* below, u rounds to 1 */
+        { 1e7f, -3.5f, 1e-12f, 2e-12f, 3e-12f, 0, 1e-12f, 1e-12f }, /* just above NBTF_DIR_EPS */
+        { 0.999999f, -0.999999f, 1e30f, -1e30f, 1e30f, 3e29f, 0, 1e30f }, /* huge */
+        { 0.5f, 0.5f, 1e-3f, 0, -0.0f, -0.0f, 1e-3f, -0.0f }, /* signed zeros */
+        { 0.5f, 0.5f, 1, 1e-7f, 1e-7f, -1, 1e-7f, 1e-7f },/* grazing, nearly opposite */
+        { 0.5f, 0.5f, 0, 0, 0, 0, 0, 1 },                 /* zero-length wi: an error */
+        { NAN, 0.5f, 0, 0, 1, 0, 0, 1 },                  /* NaN u: an error */
+        { 0.5f, 0.5f, 0, INFINITY, 1, 0, 0, 1 },          /* inf: an error */
+        { 12345.678f, -0.001f, -0.2f, 0.9f, 0.1f, 0.7f, -0.7f, 0.05f },
+    };
+    const int ne = (int)(sizeof e / sizeof e[0]);
+    if (k % 3) { rand_query(q); if (k % 5 == 0) q[4] = -q[4]; return; }
+    memcpy(q, e[(k / 3) % ne], 8 * sizeof(float));
+}
+
+/* Runs the lookups of q on m under table isa; copies inp, uvp, below and
+ * the adapted z of a fixed z into the out buffers; returns the rc. */
+static int run_table(const char *isa, nbtf_mat_batch *b, const nbtf_material *m, const float *q,
+                     size_t N, float *inp, float *uvp, uint8_t *below, float *zp) {
+    static float z[3 * 4096];
+    for (size_t i = 0; i < 3 * N; i++) z[i] = (float)((i % 7) * 0.3 - 0.9);
+    CHECK_RC(nbtf_isa_set(isa), NBTF_OK);
+    int rc = nbtf_mat_batch_fwd(b, &m, 1, NULL, q, N);
+    if (rc == NBTF_OK) {
+        memcpy(inp, nbtf_mat_batch_inp(b), N * 14 * sizeof(float));
+        memcpy(uvp, nbtf_mat_batch_uvp(b), N * 2 * sizeof(float));
+        memcpy(below, nbtf_mat_batch_below(b), N);
+        nbtf_mat_batch_adapt(b, 0, N, z, zp);
+    }
+    return rc;
+}
+
+static void test_tables(void) {
+    if (!nbtf_isa_supported("avx512")) {
+        printf("vector lookups: no avx512 table on this host, not compared\n");
+        return;
+    }
+    const char *was = nbtf_isa_name();
+    static const int sizes[][2] = { { 1, 1 }, { 1, 3 }, { 5, 4 }, { 64, 64 }, { 300, 7 } };
+    enum { N = 4096 };
+    static float q[8 * N], in[2][14 * N], uv[2][2 * N], zp[2][3 * N];
+    static uint8_t bel[2][N];
+    nbtf_mat_batch *b = NULL;
+    CHECK_RC(nbtf_mat_batch_new(N, &b), NBTF_OK);
+    for (size_t s = 0; s < sizeof sizes / sizeof sizes[0]; s++) {
+        nbtf_material *m = NULL;
+        CHECK_RC(nbtf_material_new(sizes[s][0], sizes[s][1], 0, NBTF_TIER_SMALL, 3 + s, &m), NBTF_OK);
+        rand_material(m, 1);
+        /* the error queries (zero length, NaN, inf) sit at k = 24, 27, 30
+         * of each 36: first a batch that stops before them, then odd sizes
+         * that include them (the rc and detail must agree too) */
+        static const size_t ns[] = { 23, 1, 7, 9, 17, 4093 };
+        for (size_t t = 0; t < sizeof ns / sizeof ns[0]; t++) {
+            size_t n = ns[t];
+            for (size_t i = 0; i < n; i++) edge_query(q + 8 * i, (int)i);
+            int r0 = run_table("ref", b, m, q, n, in[0], uv[0], bel[0], zp[0]);
+            char d0[256];
+            snprintf(d0, sizeof d0, "%s", nbtf_errdetail());
+            int r1 = run_table("avx512", b, m, q, n, in[1], uv[1], bel[1], zp[1]);
+            CHECK(r0 == r1);
+            if (r0 != NBTF_OK) {
+                CHECK(strcmp(d0, nbtf_errdetail()) == 0);
+                /* the same batch without its rejected queries */
+                size_t k = 0;
+                for (size_t i = 0; i < n; i++) {
+                    int e = (int)i % 36;
+                    if (e != 24 && e != 27 && e != 30) memmove(q + 8 * k++, q + 8 * i, 8 * sizeof(float));
+                }
+                n = k;
+                CHECK_RC(run_table("ref", b, m, q, n, in[0], uv[0], bel[0], zp[0]), NBTF_OK);
+                CHECK_RC(run_table("avx512", b, m, q, n, in[1], uv[1], bel[1], zp[1]), NBTF_OK);
+            }
+            CHECK(memcmp(in[0], in[1], n * 14 * sizeof(float)) == 0);
+            CHECK(memcmp(uv[0], uv[1], n * 2 * sizeof(float)) == 0);
+            CHECK(memcmp(bel[0], bel[1], n) == 0);
+            CHECK(memcmp(zp[0], zp[1], n * 3 * sizeof(float)) == 0);
+        }
+        nbtf_material_free(m);
+    }
+    nbtf_mat_batch_free(b);
+    CHECK_RC(nbtf_isa_set(was), NBTF_OK);
+    printf("vector lookups: bitwise equal to the scalar code (5 plane sizes, edge cases, odd sizes)\n");
+}
+
 int main(void) {
     nbtf_init();
+    test_tables();
     test_one(0);
     test_one(1);
     test_two();
