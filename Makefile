@@ -56,6 +56,8 @@ CLIB_SONAME := libnbtfclient.so.0
 CLIB_SO := $(BUILD)/lib/$(CLIB_SONAME).1.0
 NBTF := $(BUILD)/bin/nbtf
 NBTFD := $(if $(SRV_SRC),$(BUILD)/bin/nbtfd)
+# the load generator (tests/load/nbtf_load.c, docs/LOAD.md): libnbtfclient only
+NBTF_LOAD := $(BUILD)/bin/nbtf_load
 
 .PHONY: all test bench asan ubsan fuzz install clean models mutate FORCE
 .DEFAULT_GOAL := all
@@ -67,7 +69,7 @@ FLAGS_NOW   := $(CC) $(CFLAGS) $(ISA_avx2) $(ISA_avx512) $(ISA_avx512bf16) $(LDF
 $(FLAGS_STAMP): FORCE
 	@mkdir -p $(BUILD)
 	@echo '$(FLAGS_NOW)' | cmp -s - $@ || echo '$(FLAGS_NOW)' > $@
-all: $(LIB) $(CLIB) $(CLIB_SO) $(NBTF) $(NBTFD) $(TEST_BIN)
+all: $(LIB) $(CLIB) $(CLIB_SO) $(NBTF) $(NBTFD) $(NBTF_LOAD) $(TEST_BIN)
 	@mkdir -p bin lib
 	@ln -sf ../$(NBTF) bin/nbtf
 	@$(if $(NBTFD),ln -sf ../$(NBTFD) bin/nbtfd)
@@ -114,6 +116,11 @@ $(NBTF): $(CLI_OBJ) $(CLIB) $(LIB)
 $(BUILD)/bin/nbtfd: $(SRV_OBJ) $(LIB)
 	@mkdir -p $(dir $@)
 	$(CC) $(LDFLAGS) -o $@ $(SRV_OBJ) $(LIB) $(LDLIBS) $(NET_LIBS)
+
+$(NBTF_LOAD): tests/load/nbtf_load.c $(CLIB) $(FLAGS_STAMP)
+	@mkdir -p $(dir $@)
+	@mkdir -p $(BUILD)/tests
+	$(CC) $(CFLAGS) -MMD -MP -MF $(BUILD)/tests/nbtf_load.d -o $@ $< $(CLIB) $(LDFLAGS) $(NET_LIBS) -lm -lpthread
 
 # Unit tests (tests/unit) and integration tests against a real nbtfd (tests/http).
 $(BUILD)/tests/%: tests/unit/%.c $(CLIB) $(LIB) tests/harness.h tests/tmpdir.h
