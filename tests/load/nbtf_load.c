@@ -1,8 +1,9 @@
 /* nbtf_load.c -- a load generator for nbtfd on libnbtfclient (docs/LOAD.md).
  *
  *   nbtf_load --server URL [--connections N] [--duration S | --requests N]
- *             [--mix SPEC] [--material NAME] [--upload FILE] [--pid PID]...
+ *             [--mix SPEC] [--material NAME[,NAME...]] [--upload FILE] [--pid PID]...
  *             [--token-file F] [--retries N] [--seed S] [--json] [--errors-ok]
+ *             [--write-frame FILE]
  *
  * N connections (one thread and one keep-alive nbtfc_conn each) send a fixed
  * request mix for a duration (or until a number of requests), then one
@@ -19,6 +20,10 @@
  * The kinds are laid out by weight into a cycle; request number i (counted
  * over all connections) is of kind cycle[i % length], so a run's mix is
  * exact, not sampled (the first --requests N requests are always the same).
+ *
+ * Connection i evaluates material i mod (number of --material names): behind
+ * a proxy that routes by material name (deploy/nginx-replicas.conf) several
+ * names spread the load over the replicas.
  *
  * Every eval kind's queries are fixed (seeded) and the first reply to them,
  * fetched before the clock starts, is the reference: every later reply must
@@ -46,6 +51,7 @@
 #define PIDS_MAX 16
 #define CODES 64              /* rc values of proto/errors.def are below this */
 #define CODE_MISMATCH (CODES - 1)
+#define MATS_MAX 64
 
 enum kind_type { K_EVAL, K_EVAL16, K_INFO, K_MATERIALS, K_HEALTH, K_GET };
 
@@ -55,7 +61,7 @@ typedef struct {
     char name[128];           /* as given in --mix, without the weight */
     const char *path;         /* K_GET: the path, in name */
     float *q;                 /* (n,8), shared, read-only */
-    void *ref;                /* the reference reply (n*3 floats) */
+    void *ref[MATS_MAX];      /* per material: the reference reply (n*3 floats) */
 } kind;
 
 typedef struct { double lat; int kind; } sample;
@@ -74,7 +80,8 @@ typedef struct {
 
 static kind kinds[KINDS_MAX];
 static int nkinds, cycle[CYCLE_MAX], ncycle;
-static const char *url, *token, *material = "demo";
+static const char *url, *token, *mats[MATS_MAX];
+static int nmats;
 static double t_end;
 static long long max_requests = -1;
 static atomic_llong claimed;        /* requests started, all connections */
@@ -170,7 +177,7 @@ static int connect_one(nbtfc_conn **c) {
 }
 
 /* one request of kind k on c; out: the eval reply buffer */
-static int request(nbtfc_conn *c, const kind *k, void *out) {
+static int request(nbtfc_conn *c, const kind *k, const char *material, void *out) {
     char *body = NULL;
     size_t len;
     int rc;
@@ -195,11 +202,12 @@ static void *run(void *arg) {
         int ki = cycle[i % ncycle];
         const kind *k = &kinds[ki];
         double t0 = now();
-        int rc = request(w->c, k, w->out[ki]);
+        int mi = w->id % nmats;
+        int rc = request(w->c, k, mats[mi], w->out[ki]);
         double lat = now() - t0;
-        if (rc == NBTFC_OK && k->ref && memcmp(w->out[ki], k->ref, reply_bytes(k)) != 0) {
+        if (rc == NBTFC_OK && k->ref[mi] && memcmp(w->out[ki], k->ref[mi], reply_bytes(k)) != 0) {
             rc = CODE_MISMATCH;
-            if (!w->first_err[0]) snprintf(w->first_err, sizeof w->first_err, "%s: reply differs from the reference", k->name);
+            if (!w->first_err[0]) snprintf(w->first_err, sizeof w->first_err, "%s on %s: reply differs from the reference", k->name, mats[mi]);
         }
         if (rc != NBTFC_OK) {
             w->errs[rc > 0 && rc < CODES ? rc : CODE_MISMATCH - 1]++;
@@ -265,23 +273,27 @@ static double pct(const double *v, size_t n, double p) {
 static void usage(FILE *f) {
     fprintf(f,
         "usage: nbtf_load --server URL [--connections N] [--duration S | --requests N]\n"
-        "                 [--mix SPEC] [--material NAME] [--upload FILE] [--pid PID]...\n"
+        "                 [--mix SPEC] [--material NAME[,NAME...]] [--upload FILE] [--pid PID]...\n"
         "                 [--token-file F] [--retries N] [--seed S] [--json] [--errors-ok]\n"
+        "                 [--write-frame FILE]\n"
         "N connections (default 4) send the request mix SPEC (default eval:1000) for\n"
         "--duration seconds (default 10) or --requests in all, then report requests/s,\n"
         "queries/s, latency p50/p90/p99/max, errors by code, and with --pid the daemon's\n"
         "resident memory against the budget of /v1/info. SPEC: comma-separated\n"
         "KIND[*WEIGHT], KIND one of eval:N eval16:N info materials health get:PATH.\n"
         "Every eval\n"
-        "reply must equal the first (bitwise). --upload FILE puts FILE as --material\n"
+        "reply must equal the first (bitwise). Connection i evaluates material i mod\n"
+        "the number of names (default demo). --upload FILE puts FILE under every name\n"
         "first. --retries: of 503/429 answers (default 0). --json: one JSON line.\n"
+        "--write-frame FILE writes the first eval kind's queries as NBQ1 and exits.\n"
         "Exit status 1 if any request failed (0 with --errors-ok), 2 on bad usage.\n");
 }
 
 int main(int argc, char **argv) {
     int nconn = 4, json = 0, errors_ok = 0, pids[PIDS_MAX], npid = 0;
     double duration = 10;
-    const char *mix = "eval:1000", *upload = NULL, *token_file = NULL;
+    const char *mix = "eval:1000", *upload = NULL, *token_file = NULL, *mat_list = "demo", *frame_out = NULL;
+    char matbuf[2048];
     unsigned long long seed = 1;
     char tok[512];
     for (int i = 1; i < argc; i++) {
@@ -297,7 +309,8 @@ int main(int argc, char **argv) {
         else if (!strcmp(a, "--duration")) duration = strtod(v, &end);
         else if (!strcmp(a, "--requests")) max_requests = strtoll(v, &end, 10);
         else if (!strcmp(a, "--mix")) mix = v;
-        else if (!strcmp(a, "--material")) material = v;
+        else if (!strcmp(a, "--material")) mat_list = v;
+        else if (!strcmp(a, "--write-frame")) frame_out = v;
         else if (!strcmp(a, "--upload")) upload = v;
         else if (!strcmp(a, "--token-file")) token_file = v;
         else if (!strcmp(a, "--retries")) retries = (int)strtol(v, &end, 10);
@@ -308,7 +321,7 @@ int main(int argc, char **argv) {
         } else die("unknown option '%s' (nbtf_load --help)", a);
         if (end && *end) die("'%s' is not a number", v);
     }
-    if (!url) die("--server URL is required (nbtf_load --help)", "");
+    if (!url && !frame_out) die("--server URL is required (nbtf_load --help)", "");
     if (nconn < 1 || nconn > 1024) die("--connections must be 1..1024", "");
     if (!(duration > 0) || max_requests == 0 || max_requests < -1) die("--duration and --requests must be positive", "");
     if (retries == 0) retries = -1;            /* nbtfc_opts: -1 is none */
@@ -320,6 +333,27 @@ int main(int argc, char **argv) {
         token = tok;
     }
     parse_mix(mix, seed);
+    snprintf(matbuf, sizeof matbuf, "%s", mat_list);
+    for (char *save = NULL, *t = strtok_r(matbuf, ",", &save); t; t = strtok_r(NULL, ",", &save)) {
+        if (nmats == MATS_MAX) die("--material: at most 64 names", "");
+        mats[nmats++] = t;
+    }
+    if (!nmats) die("--material is empty", "");
+    if (frame_out) {
+        /* the first eval kind's queries as an NBQ1 frame (proto: 16-byte
+         * header, then count x 8 float32), for other tools (wrk) */
+        int k = 0;
+        while (k < nkinds && kinds[k].type != K_EVAL && kinds[k].type != K_EVAL16) k++;
+        if (k == nkinds) die("--write-frame needs an eval kind in --mix", "");
+        unsigned char hdr[16] = { 'N', 'B', 'Q', '1' };
+        uint64_t n = kinds[k].n;
+        for (int b = 0; b < 8; b++) hdr[8 + b] = (unsigned char)(n >> (8 * b));
+        FILE *f = fopen(frame_out, "wb");
+        int okw = f && fwrite(hdr, 1, 16, f) == 16 &&
+                  fwrite(kinds[k].q, sizeof(float), kinds[k].n * 8, f) == kinds[k].n * 8;
+        if (!f || fclose(f) != 0 || !okw) die("cannot write %s", frame_out);
+        return 0;
+    }
 
     nbtfc_conn *c0 = NULL;
     int rc = connect_one(&c0);
@@ -327,26 +361,28 @@ int main(int argc, char **argv) {
         fprintf(stderr, "nbtf_load: %s: %s: %s\n", url, nbtfc_errname(rc), nbtfc_errdetail());
         return 1;
     }
-    if (upload && (rc = nbtfc_material_upload_file(c0, material, upload, NULL, NULL)) != NBTFC_OK) {
-        fprintf(stderr, "nbtf_load: upload %s: %s: %s\n", upload, nbtfc_errname(rc), nbtfc_errdetail());
-        return 1;
-    }
-    /* the references: one reply per eval kind before the clock starts */
-    for (int k = 0; k < nkinds; k++) {
-        if (kinds[k].type != K_EVAL && kinds[k].type != K_EVAL16) continue;
-        if (!(kinds[k].ref = malloc(reply_bytes(&kinds[k])))) die("out of memory", "");
-        if ((rc = request(c0, &kinds[k], kinds[k].ref)) != NBTFC_OK) {
-            fprintf(stderr, "nbtf_load: %s (the reference request): %s (HTTP %d): %s\n", kinds[k].name,
-                    nbtfc_errname(rc), nbtfc_last_http(), nbtfc_errdetail());
+    for (int m = 0; upload && m < nmats; m++)
+        if ((rc = nbtfc_material_upload_file(c0, mats[m], upload, NULL, NULL)) != NBTFC_OK) {
+            fprintf(stderr, "nbtf_load: upload %s as %s: %s: %s\n", upload, mats[m], nbtfc_errname(rc), nbtfc_errdetail());
             return 1;
         }
-    }
+    /* the references: one reply per eval kind and material before the clock starts */
+    for (int k = 0; k < nkinds; k++)
+        for (int m = 0; m < nmats && m < nconn; m++) {
+            if (kinds[k].type != K_EVAL && kinds[k].type != K_EVAL16) continue;
+            if (!(kinds[k].ref[m] = malloc(reply_bytes(&kinds[k])))) die("out of memory", "");
+            if ((rc = request(c0, &kinds[k], mats[m], kinds[k].ref[m])) != NBTFC_OK) {
+                fprintf(stderr, "nbtf_load: %s on %s (the reference request): %s (HTTP %d): %s\n", kinds[k].name,
+                        mats[m], nbtfc_errname(rc), nbtfc_last_http(), nbtfc_errdetail());
+                return 1;
+            }
+        }
     worker *ws = calloc((size_t)nconn, sizeof *ws);
     if (!ws) die("out of memory", "");
     for (int i = 0; i < nconn; i++) {
         ws[i].id = i;
         for (int k = 0; k < nkinds; k++)
-            if (kinds[k].ref && !(ws[i].out[k] = malloc(reply_bytes(&kinds[k])))) die("out of memory", "");
+            if (kinds[k].ref[0] && !(ws[i].out[k] = malloc(reply_bytes(&kinds[k])))) die("out of memory", "");
         if ((rc = connect_one(&ws[i].c)) != NBTFC_OK) {
             fprintf(stderr, "nbtf_load: connection %d: %s: %s\n", i, nbtfc_errname(rc), nbtfc_errdetail());
             return 1;
@@ -407,11 +443,11 @@ int main(int argc, char **argv) {
                "\"connections\":%d,\"wall_s\":%.3f,\"requests\":%zu,\"ok\":%zu,\"errors\":%zu,"
                "\"requests_per_s\":%.2f,\"queries\":%llu,\"queries_per_s\":%.0f,"
                "\"p50_ms\":%.3f,\"p90_ms\":%.3f,\"p99_ms\":%.3f,\"max_ms\":%.3f,\"errors_by_code\":{%s},"
-               "\"kinds\":[", url, material, mix, nconn, wall, ns + nerr, ns, nerr, rps, queries, qps,
+               "\"kinds\":[", url, mat_list, mix, nconn, wall, ns + nerr, ns, nerr, rps, queries, qps,
                pct(all, ns, .5) * 1e3, pct(all, ns, .9) * 1e3, pct(all, ns, .99) * 1e3,
                ns ? all[ns - 1] * 1e3 : 0, errtxt);
     } else {
-        printf("nbtf_load: %s, material %s, mix %s, %d connections, %.2f s\n", url, material, mix, nconn, wall);
+        printf("nbtf_load: %s, material %s, mix %s, %d connections, %.2f s\n", url, mat_list, mix, nconn, wall);
         printf("  requests %zu (%.1f/s), %zu ok, %zu errors; queries %llu (%.0f/s)\n",
                ns + nerr, rps, ns, nerr, queries, qps);
         printf("  latency ms (ok requests): p50 %.2f  p90 %.2f  p99 %.2f  max %.2f\n",
@@ -463,7 +499,10 @@ int main(int argc, char **argv) {
         free(ws[i].s);
         for (int k = 0; k < nkinds; k++) free(ws[i].out[k]);
     }
-    for (int k = 0; k < nkinds; k++) { free(kinds[k].q); free(kinds[k].ref); }
+    for (int k = 0; k < nkinds; k++) {
+        free(kinds[k].q);
+        for (int j = 0; j < nmats; j++) free(kinds[k].ref[j]);
+    }
     nbtfc_close(c0);
     free(ws); free(all); free(per);
     return nerr && !errors_ok ? 1 : 0;
