@@ -50,6 +50,9 @@ typedef struct {
     unsigned char *below, *redo;
 } nb_lookup_job;
 void nb_lookup_avx512(const nb_lookup_job *j, size_t n0, size_t n1);
+/* zp (n,3) = A z + B with A|B the (texels, 12) adapter plane blended at
+ * ut[k] (planes.c, nbtf_mat_batch_adapt), bitwise the scalar product */
+void nb_adapt_avx512(const float *adapter, const nb_btap *ut, const float *z, float *zp, size_t n);
 
 typedef struct nb_kern {
     const char *name;                /* "ref", "avx2", "avx512" */
@@ -62,8 +65,10 @@ typedef struct nb_kern {
     void (*rowsum)(float *db, const float *g, size_t M, size_t N, size_t ldg);
     /* dst (C,R) = src (R,C)^T; row strides ldd, lds */
     void (*transpose)(float *dst, size_t ldd, const float *src, size_t lds, size_t R, size_t C);
-    /* the vector plane lookups above, or NULL: the scalar code of planes.c */
+    /* the vector plane lookups and adapter product above, or NULL: the
+     * scalar code of planes.c */
     void (*lookup)(const nb_lookup_job *j, size_t n0, size_t n1);
+    void (*adapt)(const float *adapter, const nb_btap *ut, const float *z, float *zp, size_t n);
 } nb_kern;
 
 extern const nb_kern nb_kern_ref;

@@ -4,4 +4,4 @@
 #include "nb_int.h"
 #include "kern_tmpl.h"
 
-const nb_kern nb_kern_avx2 = { NB_ISA_NAME, gemm_v, rowsum_v, transpose_v, NULL };
+const nb_kern nb_kern_avx2 = { NB_ISA_NAME, gemm_v, rowsum_v, transpose_v, NULL, NULL };

@@ -4,4 +4,4 @@
 #include "nb_int.h"
 #include "kern_tmpl.h"
 
-const nb_kern nb_kern_avx512 = { NB_ISA_NAME, gemm_v, rowsum_v, transpose_v, nb_lookup_avx512 };
+const nb_kern nb_kern_avx512 = { NB_ISA_NAME, gemm_v, rowsum_v, transpose_v, nb_lookup_avx512, nb_adapt_avx512 };

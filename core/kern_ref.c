@@ -56,7 +56,7 @@ static void transpose_ref(float *dst, size_t ldd, const float *src, size_t lds, 
         for (size_t c = 0; c < C; c++) dst[c*ldd + r] = src[r*lds + c];
 }
 
-const nb_kern nb_kern_ref = { "ref", gemm_ref, rowsum_ref, transpose_ref, NULL };
+const nb_kern nb_kern_ref = { "ref", gemm_ref, rowsum_ref, transpose_ref, NULL, NULL };
 
 /* ---- bf16 (kern.h): the packing every table shares, and the scalar table
  * the vector one is tested against. */

@@ -12,6 +12,9 @@
  * depend on the table, the batch it came in or its lane, and a server's
  * answer stays bit-identical to a local nbtf_material_eval.
  *
+ * nb_adapt_avx512 is the adapter product of nbtf_mat_batch_adapt (any
+ * material: it works from the taps), bitwise the scalar one as well.
+ *
  * What the vector code does not take (non-finite values, a direction of
  * (near) zero length: everything that is an error) it flags in redo and
  * leaves untouched; planes.c runs those queries through the scalar code,
@@ -198,6 +201,36 @@ static void step8(const nb_lookup_job *j, size_t n, int k) {
 
 void nb_lookup_avx512(const nb_lookup_job *j, size_t n0, size_t n1) {
     for (size_t n = n0; n < n1; n += 8) step8(j, n, n1 - n < 8 ? (int)(n1 - n) : 8);
+}
+
+/* zp (n,3) = A z + B, A|B the 12 adapter floats blended at ut[k]: planes.c's
+ * gather (12) and 3 x 3 product, the same operations in the same order, the
+ * blend in one zmm and the product on permuted copies of it. */
+void nb_adapt_avx512(const float *adapter, const nb_btap *ut, const float *z, float *zp, size_t n) {
+    const __mmask16 m12 = 0x0fff;
+    const __m512i p0 = _mm512_setr_epi32(0, 3, 6, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0);
+    const __m512i p1 = _mm512_setr_epi32(1, 4, 7, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0);
+    const __m512i p2 = _mm512_setr_epi32(2, 5, 8, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0);
+    const __m512i pb = _mm512_setr_epi32(9, 10, 11, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0);
+    for (size_t k = 0; k < n; k++) {
+        const nb_btap *t = ut + k;
+        float tx = t->tx, ty = t->ty;
+        __m512 w00 = _mm512_set1_ps((1 - tx) * (1 - ty)), w10 = _mm512_set1_ps(tx * (1 - ty));
+        __m512 w01 = _mm512_set1_ps((1 - tx) * ty), w11 = _mm512_set1_ps(tx * ty);
+        __m512 a = _mm512_maskz_loadu_ps(m12, adapter + (size_t)t->i00 * 12);
+        __m512 b = _mm512_maskz_loadu_ps(m12, adapter + (size_t)t->i10 * 12);
+        __m512 c = _mm512_maskz_loadu_ps(m12, adapter + (size_t)t->i01 * 12);
+        __m512 d = _mm512_maskz_loadu_ps(m12, adapter + (size_t)t->i11 * 12);
+        __m512 A = _mm512_add_ps(_mm512_add_ps(_mm512_add_ps(_mm512_mul_ps(w00, a), _mm512_mul_ps(w10, b)),
+                                               _mm512_mul_ps(w01, c)), _mm512_mul_ps(w11, d));
+        const float *zk = z + 3 * k;
+        __m512 s = _mm512_add_ps(_mm512_add_ps(_mm512_add_ps(
+                       _mm512_mul_ps(_mm512_permutexvar_ps(p0, A), _mm512_set1_ps(zk[0])),
+                       _mm512_mul_ps(_mm512_permutexvar_ps(p1, A), _mm512_set1_ps(zk[1]))),
+                       _mm512_mul_ps(_mm512_permutexvar_ps(p2, A), _mm512_set1_ps(zk[2]))),
+                       _mm512_permutexvar_ps(pb, A));
+        _mm512_mask_storeu_ps(zp + 3 * k, 0x7, s);
+    }
 }
 
 #else

@@ -479,24 +479,33 @@ static inline void adapter_at(const nbtf_mat_batch *b, size_t n, float A[NBTF_AD
 
 /* zp (nb,3) = A z + B. The adapter plane is looked up once per run of
  * queries of one material (a batch is mostly one): the per-query layout
- * copy cost more than the blend itself. */
+ * copy cost more than the blend itself; the table's vector product, where
+ * there is one, is bitwise the loop below. */
 void nbtf_mat_batch_adapt(const nbtf_mat_batch *b, size_t n0, size_t nb,
                           const float *z, float *zp) {
-    const float *ad = NULL;
-    u32 last = UINT32_MAX;
-    for (size_t k = 0; k < nb; k++) {
-        float A[NBTF_ADAPTER_F];
-        const float *zk = z + 3 * k;
+    const nb_kern *kt = nb_kern_active();
+    for (size_t k = 0; k < nb;) {
+        /* a run of queries of one material */
         u32 m = b->mid[n0 + k];
-        if (m != last) {
-            nbtf_material_layout lay;
-            nbtf_material_layout_get(b->mats[m], &lay);
-            ad = nbtf_material_params_const(b->mats[m]) + lay.adapter;
-            last = m;
+        size_t e = k + 1;
+        while (e < nb && b->mid[n0 + e] == m) e++;
+        nbtf_material_layout lay;
+        nbtf_material_layout_get(b->mats[m], &lay);
+        const float *ad = nbtf_material_params_const(b->mats[m]) + lay.adapter;
+#if NBTF_ADAPTER_F == 12
+        if (kt->adapt) {
+            kt->adapt(ad, b->ut + n0 + k, z + 3 * k, zp + 3 * k, e - k);
+            k = e;
+            continue;
         }
-        gather(ad, b->ut[n0 + k], NBTF_ADAPTER_F, A);
-        for (int c = 0; c < 3; c++)
-            zp[3 * k + c] = A[3 * c] * zk[0] + A[3 * c + 1] * zk[1] + A[3 * c + 2] * zk[2] + A[9 + c];
+#endif
+        for (; k < e; k++) {
+            float A[NBTF_ADAPTER_F];
+            const float *zk = z + 3 * k;
+            gather(ad, b->ut[n0 + k], NBTF_ADAPTER_F, A);
+            for (int c = 0; c < 3; c++)
+                zp[3 * k + c] = A[3 * c] * zk[0] + A[3 * c + 1] * zk[1] + A[3 * c + 2] * zk[2] + A[9 + c];
+        }
     }
 }
 

@@ -205,8 +205,7 @@ static int write_raw(const char *path, const float *const *bufs, const size_t *n
 
 static void usage(FILE *f) {
     fprintf(f,
-        "usage: nbtf bench material ...   (nbtf bench material --help)\n"
-        "       nbtf bench decoder [--tier paper|medium|small|all] [--threads N]\n"
+        "usage: nbtf bench decoder [--tier paper|medium|small|all] [--threads N]\n"
         "                          [--isa ref|avx2|avx512|best|all] [--batch N] [--reps N]\n"
         "                          [--ref-batch N] [--dump-weights FILE] [--dump-io FILE]\n"
         "                          [--dump-n N] [--seed S] [--decoder TIER|FILE|random:TIER]\n"
@@ -337,7 +336,12 @@ int cmd_bench(int argc, char **argv) {
     int i = 1;
     if (argc >= 2 && !strcmp(argv[1], "material")) return cmd_bench_material(argc, argv);
     if (argc < 2 || strcmp(argv[1], "decoder")) {
-        if (argc >= 2 && (!strcmp(argv[1], "--help") || !strcmp(argv[1], "-h"))) { usage(stdout); return 0; }
+        if (argc >= 2 && (!strcmp(argv[1], "--help") || !strcmp(argv[1], "-h"))) {
+            usage(stdout);
+            fputc('\n', stdout);
+            cmd_bench_material_usage(stdout);
+            return 0;
+        }
         usage(stderr);
         return 2;
     }

@@ -98,7 +98,7 @@ static int pipeline(const nbtf_material *m, const nbtf_decoder *dec, enum nbtf_p
     return rc;
 }
 
-static void usage(FILE *f) {
+void cmd_bench_material_usage(FILE *f) {
     fprintf(f,
         "usage: nbtf bench material [--material FILE] [--decoder TIER|FILE] [--batch N]\n"
         "                           [--reps N] [--threads N] [--precision bf16|f32|default]\n"
@@ -122,7 +122,7 @@ int cmd_bench_material(int argc, char **argv) {
     char demo[4096];
     for (int i = 2; i < argc; i++) {
         const char *a = argv[i], *v = i + 1 < argc ? argv[i + 1] : NULL;
-        if (!strcmp(a, "--help") || !strcmp(a, "-h")) { usage(stdout); return 0; }
+        if (!strcmp(a, "--help") || !strcmp(a, "-h")) { cmd_bench_material_usage(stdout); return 0; }
         if (!v) { fprintf(stderr, "nbtf bench material: %s needs a value\n", a); return 2; }
         i++;
         if (!strcmp(a, "--material")) mpath = v;

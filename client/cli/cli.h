@@ -8,6 +8,7 @@
 
 int cmd_bench(int argc, char **argv);
 int cmd_bench_material(int argc, char **argv);   /* bench_material.c */
+void cmd_bench_material_usage(FILE *f);
 int cmd_synth(int argc, char **argv);
 int cmd_import_ubo(int argc, char **argv);
 int cmd_train(int argc, char **argv);

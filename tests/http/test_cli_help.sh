@@ -41,6 +41,7 @@ while read -r files helps; do
     ok "every option of $files is in the --help of $helps"
 done <<MAP
 bench.c bench
+bench_material.c bench
 synth.c synth
 import_ubo.c import-ubo
 train.c train

@@ -11,9 +11,9 @@
  *     1e-5 of the block's largest gradient (the analytic side is float);
  *   - the shading frame's slopes through h and d against central
  *     differences of the library's own lookups;
- *   - the vector lookups of the avx512 table (core/lookup_avx512.c) against
- *     the scalar code, bitwise, on random and edge-case queries and odd
- *     batch sizes, for several plane sizes;
+ *   - the vector lookups and adapter product of the avx512 table
+ *     (core/lookup_avx512.c) against the scalar code, bitwise, on random
+ *     and edge-case queries and odd batch sizes, for several plane sizes;
  *   - the blur and its adjoint. */
 #include <string.h>
 #include "harness.h"
@@ -620,7 +620,8 @@ static void test_tables(void) {
     CHECK_RC(nbtf_mat_batch_new(N, &b), NBTF_OK);
     for (size_t s = 0; s < sizeof sizes / sizeof sizes[0]; s++) {
         nbtf_material *m = NULL;
-        CHECK_RC(nbtf_material_new(sizes[s][0], sizes[s][1], 0, NBTF_TIER_SMALL, 3 + s, &m), NBTF_OK);
+        /* one with an offset module: scalar lookups, the vector adapter product */
+        CHECK_RC(nbtf_material_new(sizes[s][0], sizes[s][1], s == 2, NBTF_TIER_SMALL, 3 + s, &m), NBTF_OK);
         rand_material(m, 1);
         /* the error queries (zero length, NaN, inf) sit at k = 24, 27, 30
          * of each 36: first a batch that stops before them, then odd sizes
@@ -655,7 +656,8 @@ static void test_tables(void) {
     }
     nbtf_mat_batch_free(b);
     CHECK_RC(nbtf_isa_set(was), NBTF_OK);
-    printf("vector lookups: bitwise equal to the scalar code (5 plane sizes, edge cases, odd sizes)\n");
+    printf("vector lookups and adapter: bitwise equal to the scalar code (5 plane sizes, one with\n"
+           "  an offset module, edge cases, odd sizes)\n");
 }
 
 int main(void) {
