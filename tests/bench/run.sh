@@ -11,7 +11,8 @@
 # which slow OpenBLAS-backed code down, are unset for these commands only.
 # Then nbtf bench material: a 1080p frame of queries (2,073,600) through the
 # full material path stage by stage, on the demo material and on a random
-# paper-tier one, the vector lookups against the scalar ones in the same run.
+# paper-tier one (random queries, and a rendered view's), the vector lookups
+# and adapter against the scalar ones in the same run.
 # Knobs: THREADS (2), BATCH (65536), TIERS ("paper medium small"), REPS (5).
 set -u
 NBTF=${1:?usage: tests/bench/run.sh PATH_TO_NBTF}
@@ -57,7 +58,7 @@ for t in $TIERS; do
     fi
 done
 
-for m in "" "--random paper"; do
+for m in "" "--random paper" "--random paper --queries frame"; do
     # shellcheck disable=SC2086  # $m is a list of arguments
     if ! $RUN "$NBTF" bench material --threads "$THREADS" --reps "$REPS" $m > "$TMP/mat.json"; then
         echo "nbtf bench material $m failed" >&2; fail=1; continue
@@ -90,13 +91,14 @@ mat = [r for r in rows if r.get("bench") == "material"]
 if mat:
     print()
     print("# full material evaluation of a 1080p frame (2,073,600 queries), seconds, median of the")
-    print("#  repetitions; ref = the scalar lookups (the code before the vector ones), same run;")
+    print("#  repetitions; ref = the scalar lookups and adapter (the code before the vector ones),")
+    print("#  same run;")
     print("#  speedup = median of the per-repetition ratios ref / now; cpu = process CPU seconds")
-    print(f"{'material':10s} {'tier':6s} {'prec':4s} {'lookup':>7s} {'ref':>7s} {'speedup':>7s} {'decoder':>7s}"
+    print(f"{'material':10s} {'queries':7s} {'tier':6s} {'prec':4s} {'lookup':>7s} {'ref':>7s} {'speedup':>7s} {'decoder':>7s}"
           f" {'adapt':>6s} {'total':>6s} {'ref':>6s} {'speedup':>7s} {'cpu total':>9s} {'ref cpu':>8s} {'load':>5s}")
     for r in mat:
         name = r["material"].split("/")[-1]
-        print(f"{name:10s} {r['tier']:6s} {r['precision']:4s} {r['lookup_s']:7.3f} {r['ref_lookup_s']:7.3f}"
+        print(f"{name:10s} {r['queries']:7s} {r['tier']:6s} {r['precision']:4s} {r['lookup_s']:7.3f} {r['ref_lookup_s']:7.3f}"
               f" {r['lookup_speedup']:7.2f} {r['decoder_s']:7.3f} {r['adapt_s']:6.3f} {r['pipeline_s']:6.3f}"
               f" {r['ref_pipeline_s']:6.3f} {r['full_speedup']:7.2f} {r['pipeline_cpu_s']:9.3f}"
               f" {r['ref_pipeline_cpu_s']:8.3f} {r['loadavg']:5.1f}")
