@@ -203,6 +203,12 @@ void nb_lookup_avx512(const nb_lookup_job *j, size_t n0, size_t n1) {
     for (size_t n = n0; n < n1; n += 8) step8(j, n, n1 - n < 8 ? (int)(n1 - n) : 8);
 }
 
+#else
+void nb_lookup_avx512(const nb_lookup_job *j, size_t n0, size_t n1) {
+    for (size_t n = n0; n < n1; n++) j->redo[n] = 1;     /* ablation layouts: scalar */
+}
+#endif
+
 /* zp (n,3) = A z + B, A|B the 12 adapter floats blended at ut[k]: planes.c's
  * gather (12) and 3 x 3 product, the same operations in the same order, the
  * blend in one zmm and the product on permuted copies of it. */
@@ -232,9 +238,3 @@ void nb_adapt_avx512(const float *adapter, const nb_btap *ut, const float *z, fl
         _mm512_mask_storeu_ps(zp + 3 * k, 0x7, s);
     }
 }
-
-#else
-void nb_lookup_avx512(const nb_lookup_job *j, size_t n0, size_t n1) {
-    for (size_t n = n0; n < n1; n++) j->redo[n] = 1;     /* ablation layouts: scalar */
-}
-#endif

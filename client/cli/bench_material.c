@@ -63,7 +63,7 @@ static void random_queries(float *q, size_t N, unsigned long long seed) {
 #undef UNI
 }
 
-/* q (W*H,8): the queries of a W x H image of a plane under a perspective
+/* q (N,8): the first N queries of a W x H image of a plane under a perspective
  * camera and a point light, in raster order (as a renderer sends them):
  * the plane spans 4 x 2.25 material tiles, the camera sits at (0, -3, 3)
  * looking at its centre, the light at (1, 1, 2). Neighbouring pixels read
