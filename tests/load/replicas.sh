@@ -4,7 +4,7 @@
 # deploy/nginx-replicas.conf with its three upstream ports and its listen
 # port replaced by this run's; every replica gets its own temporary store
 # (with the demo material) and http.per_ip_connections 0, as that file asks.
-# Eval only: jobs and the Redis-backed cluster demo are deploy/cluster-demo.sh.
+# Eval only: fit jobs across replicas need one shared job store, not set up here.
 #
 #   sh tests/load/replicas.sh [COMMAND]
 #
