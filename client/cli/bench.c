@@ -334,8 +334,14 @@ done:
 int cmd_bench(int argc, char **argv) {
     struct opts o = { "paper", "best", NULL, NULL, NULL, NULL, 0, 5, 262144, 2048, 1024, 1 };
     int i = 1;
+    if (argc >= 2 && !strcmp(argv[1], "material")) return cmd_bench_material(argc, argv);
     if (argc < 2 || strcmp(argv[1], "decoder")) {
-        if (argc >= 2 && (!strcmp(argv[1], "--help") || !strcmp(argv[1], "-h"))) { usage(stdout); return 0; }
+        if (argc >= 2 && (!strcmp(argv[1], "--help") || !strcmp(argv[1], "-h"))) {
+            usage(stdout);
+            fputc('\n', stdout);
+            cmd_bench_material_usage(stdout);
+            return 0;
+        }
         usage(stderr);
         return 2;
     }
