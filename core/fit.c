@@ -5,7 +5,7 @@
  *            keeps at most spt records per texel (memory W*H*spt*44 bytes
  *            whatever the input size), below-horizon records are dropped
  *            (rho is 0 there by definition, nothing can be learned), a
- *            seeded 2% is held out.
+ *            seeded 5% is held out (early stopping and the figures).
  *   stage 1  U-, H-plane (and offset module) from zero, adapter frozen at
  *            the grey average; the planes the decoder sees are a Gaussian
  *            blur of the parameters whose sigma decays linearly from
@@ -60,6 +60,8 @@
 
 int  nb_file_slurp(const char *path, size_t max, void **out, size_t *len);
 int  nb_file_write_atomic(const char *path, const void *buf, size_t len);
+int  nb_figures_fit(nbtf_material *m, const nbtf_decoder *dec, const float *rec, const u32 *idx, size_t n,
+                    const nbtf_fit_opts *o, const nbtf_fit_report *rep, double seconds);
 
 nbtf_fit_opts nbtf_fit_defaults(void) {
     nbtf_fit_opts o;
@@ -73,7 +75,7 @@ nbtf_fit_opts nbtf_fit_defaults(void) {
     o.lr_offset_mult = 1.0f;
     o.lr_decay = 0.1f;
     o.blur_sigma = 20.0f / 3.0f;
-    o.holdout = 0.02f;
+    o.holdout = 0.05f;    /* one held-out set: early stopping and the stored figures */
     o.offset = NBTF_OFFSET_AUTO;
     o.offset_gain = 0.02f;
     o.loss_eps = 0.3f;    /* what the shipped decoders were trained with */
@@ -1065,6 +1067,8 @@ int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src, const nbtf_fit_opts 
     }
     rep->steps = f.step;
     if (tuned && (rc = nbtf_material_set_decoder(p.m, tuned, 1)) != NBTF_OK) goto done;
+    if (f.nhold && (rc = nb_figures_fit(p.m, f.dec, f.rec, f.hold, f.nhold, o, rep, now_s() - f.t0)) != NBTF_OK)
+        goto done;
     m = p.m;
     p.m = NULL;
 done:

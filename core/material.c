@@ -24,6 +24,7 @@ struct nbtf_material {
     nbtf_material_layout lay;
     float *p;                       /* lay.n floats, 64-byte aligned */
     nbtf_decoder *dec;              /* embedded copy, or NULL */
+    nbtf_figures *fig;              /* measured figures (figures.h), or NULL */
 };
 
 static size_t round16(size_t n) { return (n + 15) & ~(size_t)15; }
@@ -125,6 +126,7 @@ int nbtf_material_new_hres(int width, int height, int hres, int offset, enum nbt
 void nbtf_material_free(nbtf_material *m) {
     if (!m) return;
     nbtf_decoder_free(m->dec);
+    nb_free(m->fig);
     nb_free(m->p);
     nb_free(m);
 }
@@ -138,9 +140,26 @@ int nbtf_material_clone(const nbtf_material *m, nbtf_material **out) {
     if (m->dec && (rc = nbtf_decoder_from_params(m->tier, nbtf_decoder_params_const(m->dec),
                                                  nbtf_decoder_nparams(m->dec), &c->dec)) != NBTF_OK)
         goto done;
+    rc = nbtf_material_set_figures(c, m->fig);
 done:
     if (rc == NBTF_OK) *out = c; else nbtf_material_free(c);
     return rc;
+}
+
+/* The figures describe these exact parameters: a copy that changes them
+ * (mat_copy_as) starts without. */
+const nbtf_figures *nbtf_material_figures(const nbtf_material *m) { return m->fig; }
+
+int nbtf_material_set_figures(nbtf_material *m, const nbtf_figures *f) {
+    nbtf_figures *c = NULL;
+    if (f) {
+        if ((c = nb_malloc(sizeof *c)) == NULL) return nb_err(NBTF_NOMEM, "figures");
+        *c = *f;
+        c->variant[sizeof c->variant - 1] = 0;
+    }
+    nb_free(m->fig);
+    m->fig = c;
+    return NBTF_OK;
 }
 
 /* Copy with another offset choice or H-plane side: U-plane, adapter and
@@ -265,6 +284,11 @@ int nbtf_material_check_decoder(const nbtf_material *m, const nbtf_decoder *dec)
 
 int nbtf_material_eval(const nbtf_material *m, const nbtf_decoder *dec,
                        const float *q, size_t N, float *rgb) {
+    return nbtf_material_eval_prec(m, dec, q, N, rgb, NBTF_PREC_DEFAULT);
+}
+
+int nbtf_material_eval_prec(const nbtf_material *m, const nbtf_decoder *dec,
+                            const float *q, size_t N, float *rgb, enum nbtf_precision prec) {
     nbtf_mat_batch *b = NULL;
     float *z = NULL;
     int rc = NBTF_OK;
@@ -292,7 +316,8 @@ int nbtf_material_eval(const nbtf_material *m, const nbtf_decoder *dec,
             }
             goto done;
         }
-        if ((rc = nbtf_decoder_forward(dec, nbtf_mat_batch_inp(b), z, nb)) != NBTF_OK) goto done;
+        if ((rc = nbtf_decoder_forward_prec(dec, nbtf_mat_batch_inp(b), z, nb,
+                                            prec ? prec : nbtf_decoder_precision(dec))) != NBTF_OK) goto done;
         const uint8_t *below = nbtf_mat_batch_below(b);
         #pragma omp parallel for schedule(static) num_threads(nbtf_get_threads()) if (nb >= 4096)
         for (size_t k = 0; k < nb; k += 256) {

@@ -134,6 +134,10 @@ int  nbtf_material_check_decoder(const nbtf_material *m, const nbtf_decoder *dec
  * material and decoder; uses the OpenMP pool; any N. */
 int nbtf_material_eval(const nbtf_material *m, const nbtf_decoder *dec,
                        const float *q, size_t N, float *rgb);
+/* The same at precision prec (nbtf_decoder_forward_prec); DEFAULT: the
+ * decoder's own, as nbtf_material_eval. */
+int nbtf_material_eval_prec(const nbtf_material *m, const nbtf_decoder *dec,
+                            const float *q, size_t N, float *rgb, enum nbtf_precision prec);
 
 /* ---- Batched lookups with backward passes (fit, joint training) ----
  *
@@ -247,7 +251,8 @@ typedef struct {
     float lr_decay;             /* lr at the end / lr at the start (default 0.1) */
     float blur_sigma;           /* initial blur, U-plane texels (default 20/3: a
                                    radius of ~20 texels); reaches 0 at 70% of stage 1 */
-    float holdout;              /* fraction of samples held out (default 0.02) */
+    float holdout;              /* fraction of samples held out (default 0.05): early
+                                   stopping and the figures (figures.h), never fitted */
     enum nbtf_offset_mode offset;
     float offset_gain;          /* auto: keep offset if held-out loss drops by this
                                    fraction (default 0.02) */
@@ -280,6 +285,7 @@ typedef struct {
                                    24 Mi; 0: no cap) */
     float lr_tune;              /* decoder learning rate at the start (default 1e-3) */
     float tune_l2;              /* pull toward the universal weights (default 0) */
+    size_t figures_batch;       /* queries per throughput timing (0: NBTF_FIG_BATCH) */
     nbtf_fit_progress_fn progress;
     void *progress_user;
 } nbtf_fit_opts;
@@ -327,8 +333,34 @@ typedef struct {
     enum nbtf_tier tier;
     uint64_t decoder_hash, file_bytes;
     int has_offset, has_decoder, has_frame;
+    int has_figures;            /* a figures section (figures.h) */
+    uint32_t variants;          /* 1 + the nested variants (FORMATS.md 1.7) */
 } nbtf_material_info;
 int nbtf_material_info_mem(const void *buf, size_t len, nbtf_material_info *info);
+
+/* ---- Variants: one file, several fits of one material (FORMATS.md 1.7) ----
+ * The file is the default variant (the most accurate: highest f32 PSNR on
+ * the held-out core records), readable by any reader as a plain material;
+ * the others are nested in its "variants" section. A variant is named by
+ * the label of its figures (TIER or TIER-tuned). */
+typedef struct {
+    char label[32];             /* "" when the variant has no figures */
+    nbtf_material_info info;
+    int has_figures;
+    nbtf_figures figures;
+} nbtf_variant_desc;
+/* Describes every variant, the default first, without loading planes:
+ * *n = the count (1 for a plain file); at most cap are written to out. */
+int nbtf_material_variants_mem(const void *buf, size_t len, nbtf_variant_desc *out, size_t cap, size_t *n);
+/* Loads the variant labelled label (NULL or "": the default). NOTFOUND
+ * when no variant has that label. */
+int nbtf_material_load_variant_mem(const void *buf, size_t len, const char *label, nbtf_material **out);
+/* vs[0..n), each with figures (their labels distinct; 1..16 variants):
+ * the most accurate becomes the default (nbtf_material_variants_default
+ * says which), the rest are nested. */
+int nbtf_material_save_variants_mem(const nbtf_material *const *vs, size_t n, unsigned flags, void **buf, size_t *len);
+int nbtf_material_save_variants(const nbtf_material *const *vs, size_t n, const char *path, unsigned flags);
+int nbtf_material_variants_default(const nbtf_material *const *vs, size_t n);
 
 /* Decoder files (.nbd): tier + float32 parameters, hashed and checksummed. */
 uint64_t nbtf_decfile_hash(const nbtf_decoder *dec);  /* FNV-1a 64, see the spec */

@@ -8,6 +8,7 @@
  * material is allocated. Then each tensor's CRC is checked as it is
  * copied, and every value must be finite. Any failure is NBTF_CORRUPT or
  * NBTF_FORMAT with a detail naming the field. */
+#include <stdio.h>
 #include <string.h>
 #include "nb_int.h"
 
@@ -29,10 +30,21 @@ int  nb_file_write_atomic(const char *path, const void *buf, size_t len);
 #define DT_F32 0u
 #define DT_F16 1u
 
-enum { T_UPLANE, T_HPLANE, T_OPLANE, T_OMLP, T_ADAPTER, T_DECODER, T_FRAME, T_COUNT };
-static const char *tnames[T_COUNT] = { "uplane", "hplane", "oplane", "omlp", "adapter", "decoder", "frame" };
+/* figures and variants are byte sections stored as dtype-0 tensors of
+ * 4-byte words: an older reader skips them as unknown tensors and still
+ * reads the default variant. */
+enum { T_UPLANE, T_HPLANE, T_OPLANE, T_OMLP, T_ADAPTER, T_DECODER, T_FRAME, T_FIGURES, T_VARIANTS, T_COUNT };
+static const char *tnames[T_COUNT] = { "uplane", "hplane", "oplane", "omlp", "adapter", "decoder", "frame",
+                                       "figures", "variants" };
 /* tensors that may be stored as float16 */
-static const int tf16ok[T_COUNT] = { 1, 1, 1, 0, 1, 0, 1 };
+static const int tf16ok[T_COUNT] = { 1, 1, 1, 0, 1, 0, 1, 0, 0 };
+#define IS_BYTES(k) ((k) == T_FIGURES || (k) == T_VARIANTS)
+#define VAR_VERSION 1
+#define VARIANTS_MAX 15
+
+size_t nb_figures_encoded_size(const nbtf_figures *f);
+void nb_figures_encode(const nbtf_figures *f, u8 *out);
+int  nb_figures_decode(const u8 *b, size_t len, nbtf_figures *f);
 
 static void put32(u8 *p, u32 v) { for (int i = 0; i < 4; i++) p[i] = (u8)(v >> (8 * i)); }
 static void put64(u8 *p, u64 v) { for (int i = 0; i < 8; i++) p[i] = (u8)(v >> (8 * i)); }
@@ -77,9 +89,11 @@ static float f16_to_f32(u16 h) {
     return f;
 }
 
-typedef struct { const float *src; size_t count; u32 dtype; int present; } wtensor;
+typedef struct { const float *src; size_t count; u32 dtype; int present; const u8 *raw; } wtensor;
+#define WT(src, count, present) ((wtensor){ (src), (count), 0, (present), NULL })
 
-int nbtf_material_save_mem(const nbtf_material *m, unsigned flags, void **buf, size_t *len) {
+/* Writes m; vblob (vlen bytes, a multiple of 4) becomes its variants section. */
+static int save_one(const nbtf_material *m, unsigned flags, const u8 *vblob, size_t vlen, void **buf, size_t *len) {
     nbtf_material_layout lay;
     wtensor t[T_COUNT];
     const float *p = nbtf_material_params_const(m);
@@ -88,14 +102,23 @@ int nbtf_material_save_mem(const nbtf_material *m, unsigned flags, void **buf, s
     u8 *b = NULL;
     nbtf_material_layout_get(m, &lay);
     memset(t, 0, sizeof t);
-    t[T_UPLANE] = (wtensor){ p + lay.uplane, lay.n_uplane, 0, 1 };
-    t[T_HPLANE] = (wtensor){ p + lay.hplane, lay.n_hplane, 0, 1 };
-    t[T_OPLANE] = (wtensor){ p + lay.oplane, lay.n_oplane, 0, ofs };
-    t[T_OMLP] = (wtensor){ p + lay.omlp, lay.n_omlp, 0, ofs };
-    t[T_ADAPTER] = (wtensor){ p + lay.adapter, lay.n_adapter, 0, 1 };
-    if (dec) t[T_DECODER] = (wtensor){ nbtf_decoder_params_const(dec), nbtf_decoder_nparams(dec), 0, 1 };
+    t[T_UPLANE] = WT(p + lay.uplane, lay.n_uplane, 1);
+    t[T_HPLANE] = WT(p + lay.hplane, lay.n_hplane, 1);
+    t[T_OPLANE] = WT(p + lay.oplane, lay.n_oplane, ofs);
+    t[T_OMLP] = WT(p + lay.omlp, lay.n_omlp, ofs);
+    t[T_ADAPTER] = WT(p + lay.adapter, lay.n_adapter, 1);
+    if (dec) t[T_DECODER] = WT(nbtf_decoder_params_const(dec), nbtf_decoder_nparams(dec), 1);
     int frm = nbtf_material_has_frame(m);
-    t[T_FRAME] = (wtensor){ p + lay.frame, lay.n_frame, 0, frm };
+    t[T_FRAME] = WT(p + lay.frame, lay.n_frame, frm);
+    const nbtf_figures *fig = nbtf_material_figures(m);
+    u8 *figb = NULL;
+    if (fig) {
+        size_t fl = nb_figures_encoded_size(fig);
+        if ((figb = nb_malloc(fl)) == NULL) return nb_err(NBTF_NOMEM, "figures section");
+        nb_figures_encode(fig, figb);
+        t[T_FIGURES] = (wtensor){ NULL, fl / 4, 0, 1, figb };
+    }
+    if (vblob) t[T_VARIANTS] = (wtensor){ NULL, vlen / 4, 0, 1, vblob };
     u32 tc = 0;
     for (int k = 0; k < T_COUNT; k++) {
         if (!t[k].present) continue;
@@ -133,7 +156,9 @@ int nbtf_material_save_mem(const nbtf_material *m, unsigned flags, void **buf, s
     for (int k = 0; k < T_COUNT; k++) {
         if (!t[k].present) continue;
         u8 *d = b + offs[k];
-        if (t[k].dtype == DT_F16) {
+        if (t[k].raw) {
+            memcpy(d, t[k].raw, t[k].count * 4);
+        } else if (t[k].dtype == DT_F16) {
             for (size_t i = 0; i < t[k].count; i++) {
                 u16 h = f32_to_f16(t[k].src[i]);
                 if ((h & 0x7c00u) == 0x7c00u) {
@@ -156,8 +181,13 @@ int nbtf_material_save_mem(const nbtf_material *m, unsigned flags, void **buf, s
     }
     put32(e, nbtf_crc32(0, b + MAT_HDR, (size_t)tc * ENTRY));
 done:
+    nb_free(figb);
     if (rc == NBTF_OK) { *buf = b; *len = total; } else nb_free(b);
     return rc;
+}
+
+int nbtf_material_save_mem(const nbtf_material *m, unsigned flags, void **buf, size_t *len) {
+    return save_one(m, flags, NULL, 0, buf, len);
 }
 
 typedef struct { u64 off, count; u32 dtype, crc; int seen; } rtensor;
@@ -218,8 +248,9 @@ static int parse_head(const u8 *b, size_t len, nbtf_material_info *info, rtensor
     size_t T = (size_t)info->width * info->height;
     u64 want[T_COUNT] = { T * NBTF_PLANE_F, (u64)info->hres * info->hres * NBTF_PLANE_F,
                           T * NBTF_PLANE_F, NBTF_OMLP_NPARAMS, T * NBTF_ADAPTER_F,
-                          nbtf_tier_nparams(info->tier), T * 2 };
-    int need[T_COUNT] = { 1, 1, info->has_offset, info->has_offset, 1, info->has_decoder, info->has_frame };
+                          nbtf_tier_nparams(info->tier), T * 2, 0, 0 };
+    /* 2: optional (the byte sections) */
+    int need[T_COUNT] = { 1, 1, info->has_offset, info->has_offset, 1, info->has_decoder, info->has_frame, 2, 2 };
     memset(rt, 0, sizeof(rtensor) * T_COUNT);
     size_t data_start = MAT_HDR + tbytes + 4;
     int pd = -1;            /* dtype shared by the plane tensors */
@@ -245,6 +276,11 @@ static int parse_head(const u8 *b, size_t len, nbtf_material_info *info, rtensor
         if (k == T_COUNT) continue;          /* from a newer writer: ignored */
         if (rt[k].seen) return nb_err(NBTF_CORRUPT, "material file: tensor '%s' twice", name);
         if (!need[k]) return nb_err(NBTF_CORRUPT, "material file: tensor '%s' not announced by the flags", name);
+        if (IS_BYTES(k)) {
+            if (dt != DT_F32 || cnt == 0) return nb_err(NBTF_CORRUPT, "material file: section '%s' dtype %u, %llu words", name, dt, (unsigned long long)cnt);
+            rt[k] = (rtensor){ off, cnt, dt, get32(e + 12), 1 };
+            continue;
+        }
         if (cnt != want[k])
             return nb_err(NBTF_CORRUPT, "material file: tensor '%s' has %llu elements, %llu expected",
                           name, (unsigned long long)cnt, (unsigned long long)want[k]);
@@ -256,7 +292,7 @@ static int parse_head(const u8 *b, size_t len, nbtf_material_info *info, rtensor
         rt[k] = (rtensor){ off, cnt, dt, get32(e + 12), 1 };
     }
     for (int k = 0; k < T_COUNT; k++)
-        if (need[k] && !rt[k].seen) return nb_err(NBTF_CORRUPT, "material file: tensor '%s' missing", tnames[k]);
+        if (need[k] == 1 && !rt[k].seen) return nb_err(NBTF_CORRUPT, "material file: tensor '%s' missing", tnames[k]);
     /* tensors must not overlap */
     for (int a = 0; a < T_COUNT; a++)
         for (int c = a + 1; c < T_COUNT; c++) {
@@ -280,6 +316,16 @@ static int parse_head(const u8 *b, size_t len, nbtf_material_info *info, rtensor
         at = ee[next];
     }
     info->plane_dtype = pd < 0 ? 0 : (u32)pd;
+    info->has_figures = rt[T_FIGURES].seen;
+    info->variants = 1;
+    if (rt[T_VARIANTS].seen) {
+        const u8 *v = b + rt[T_VARIANTS].off;
+        u32 nv = rt[T_VARIANTS].count >= 2 ? get32(v + 4) : 0;
+        if (rt[T_VARIANTS].count < 2 || get32(v) != VAR_VERSION || nv < 1 || nv > VARIANTS_MAX)
+            return nb_err(NBTF_CORRUPT, "material file: variants section (version %u, %u entries)",
+                          rt[T_VARIANTS].count ? get32(v) : 0, nv);
+        info->variants = 1 + nv;
+    }
     return NBTF_OK;
 }
 
@@ -319,10 +365,18 @@ int nbtf_material_load_mem(const void *buf, size_t len, nbtf_material **out) {
         goto done;
     nbtf_material_layout_get(m, &lay);
     float *p = nbtf_material_params(m);
-    size_t dst[T_COUNT] = { lay.uplane, lay.hplane, lay.oplane, lay.omlp, lay.adapter, 0, lay.frame };
+    size_t dst[T_COUNT] = { lay.uplane, lay.hplane, lay.oplane, lay.omlp, lay.adapter, 0, lay.frame, 0, 0 };
     for (int k = 0; k < T_COUNT; k++)
-        if (k != T_DECODER && rt[k].seen && (rc = read_tensor(b, &rt[k], tnames[k], p + dst[k])) != NBTF_OK)
+        if (k != T_DECODER && !IS_BYTES(k) && rt[k].seen && (rc = read_tensor(b, &rt[k], tnames[k], p + dst[k])) != NBTF_OK)
             goto done;
+    if (rt[T_FIGURES].seen) {
+        nbtf_figures fig;
+        const u8 *fb = b + rt[T_FIGURES].off;
+        size_t fl = rt[T_FIGURES].count * 4;
+        if (nbtf_crc32(0, fb, fl) != rt[T_FIGURES].crc) { rc = nb_err(NBTF_CORRUPT, "material file: figures CRC mismatch"); goto done; }
+        if ((rc = nb_figures_decode(fb, fl, &fig)) != NBTF_OK) goto done;
+        if ((rc = nbtf_material_set_figures(m, &fig)) != NBTF_OK) goto done;
+    }
     nb_material_set_hash(m, info.decoder_hash);
     if (info.has_decoder) {
         if ((dp = nb_malloc_array(rt[T_DECODER].count, sizeof(float))) == NULL) {
@@ -360,6 +414,167 @@ int nbtf_material_load(const char *path, nbtf_material **out) {
     /* The largest legal file: 2^26 texels x 30 floats + decoder. */
     int rc = nb_file_slurp(path, (size_t)NBTF_MAT_TEXELS_MAX * 30 * 4 + ((size_t)64 << 20), &b, &n);
     if (rc == NBTF_OK) rc = nbtf_material_load_mem(b, n, out);
+    nb_free(b);
+    return rc;
+}
+
+/* ---- variants (FORMATS.md 1.7) ---- */
+
+/* The nested files of buf's variants section: (off, len) pairs into buf,
+ * each checked to lie inside the section, in order, without overlap. */
+static int variant_spans(const u8 *b, size_t len, size_t *off, size_t *vlen, size_t *n) {
+    nbtf_material_info info;
+    rtensor rt[T_COUNT];
+    int rc = parse_head(b, len, &info, rt);
+    *n = 0;
+    if (rc != NBTF_OK) return rc;
+    if (!rt[T_VARIANTS].seen) return NBTF_OK;
+    const u8 *v = b + rt[T_VARIANTS].off;
+    size_t vl = rt[T_VARIANTS].count * 4;
+    if (nbtf_crc32(0, v, vl) != rt[T_VARIANTS].crc) return nb_err(NBTF_CORRUPT, "material file: variants CRC mismatch");
+    u32 nv = get32(v + 4);
+    size_t at = 8 + (size_t)nv * 16;
+    if (vl < at) return nb_err(NBTF_CORRUPT, "material file: variants table past the section");
+    for (u32 i = 0; i < nv; i++) {
+        u64 o = get64(v + 8 + 16 * i), l = get64(v + 16 + 16 * i);
+        if (o < at || o % MAT_ALIGN || o > vl || l > vl - o || l < MAT_HDR)
+            return nb_err(NBTF_CORRUPT, "material file: variant %u (%llu bytes at %llu) outside its section", i + 1,
+                          (unsigned long long)l, (unsigned long long)o);
+        off[i] = (size_t)(v - b) + (size_t)o;
+        vlen[i] = (size_t)l;
+        at = (size_t)(o + l);
+    }
+    *n = nv;
+    return NBTF_OK;
+}
+
+/* Label of a material file's figures ("" without). */
+static int label_of(const u8 *b, size_t len, char *label, size_t cap, nbtf_figures *fig, int *has) {
+    nbtf_material_info info;
+    rtensor rt[T_COUNT];
+    int rc = parse_head(b, len, &info, rt);
+    label[0] = 0;
+    *has = 0;
+    if (rc != NBTF_OK) return rc;
+    if (!rt[T_FIGURES].seen) return NBTF_OK;
+    const u8 *fb = b + rt[T_FIGURES].off;
+    size_t fl = rt[T_FIGURES].count * 4;
+    if (nbtf_crc32(0, fb, fl) != rt[T_FIGURES].crc) return nb_err(NBTF_CORRUPT, "material file: figures CRC mismatch");
+    if ((rc = nb_figures_decode(fb, fl, fig)) != NBTF_OK) return rc;
+    snprintf(label, cap, "%s", fig->variant);
+    *has = 1;
+    return NBTF_OK;
+}
+
+int nbtf_material_variants_mem(const void *buf, size_t len, nbtf_variant_desc *out, size_t cap, size_t *n) {
+    const u8 *b = buf;
+    size_t off[VARIANTS_MAX + 1], vl[VARIANTS_MAX + 1], nv = 0;
+    int rc;
+    *n = 0;
+    if ((rc = variant_spans(b, len, off + 1, vl + 1, &nv)) != NBTF_OK) return rc;
+    off[0] = 0;
+    vl[0] = len;
+    for (size_t i = 0; i <= nv; i++) {
+        nbtf_variant_desc d;
+        memset(&d, 0, sizeof d);
+        rtensor rt[T_COUNT];
+        if ((rc = parse_head(b + off[i], vl[i], &d.info, rt)) != NBTF_OK) {
+            if (i) return nb_err(rc, "variant %zu: %s", i, nbtf_errdetail());
+            return rc;
+        }
+        if (i && d.info.variants != 1) return nb_err(NBTF_CORRUPT, "material file: variant %zu has variants of its own", i);
+        if ((rc = label_of(b + off[i], vl[i], d.label, sizeof d.label, &d.figures, &d.has_figures)) != NBTF_OK) return rc;
+        for (size_t j = 0; j < i && j < cap; j++)
+            if (d.label[0] && !strcmp(out[j].label, d.label))
+                return nb_err(NBTF_CORRUPT, "material file: variant label '%s' twice", d.label);
+        if (i < cap) out[i] = d;
+    }
+    *n = nv + 1;
+    return NBTF_OK;
+}
+
+int nbtf_material_load_variant_mem(const void *buf, size_t len, const char *label, nbtf_material **out) {
+    const u8 *b = buf;
+    size_t off[VARIANTS_MAX], vl[VARIANTS_MAX], nv = 0;
+    char lab[32];
+    nbtf_figures fig;
+    int rc, has;
+    if (!label || !label[0]) return nbtf_material_load_mem(buf, len, out);
+    if ((rc = label_of(b, len, lab, sizeof lab, &fig, &has)) != NBTF_OK) return rc;
+    if (!strcmp(lab, label)) return nbtf_material_load_mem(buf, len, out);
+    if ((rc = variant_spans(b, len, off, vl, &nv)) != NBTF_OK) return rc;
+    for (size_t i = 0; i < nv; i++) {
+        if ((rc = label_of(b + off[i], vl[i], lab, sizeof lab, &fig, &has)) != NBTF_OK) return rc;
+        if (strcmp(lab, label)) continue;
+        nbtf_material_info info;
+        if ((rc = nbtf_material_info_mem(b + off[i], vl[i], &info)) != NBTF_OK) return rc;
+        if (info.variants != 1) return nb_err(NBTF_CORRUPT, "material file: variant '%s' has variants of its own", label);
+        return nbtf_material_load_mem(b + off[i], vl[i], out);
+    }
+    return nb_err(NBTF_NOTFOUND, "material has no variant '%s'", label);
+}
+
+static double f32_core_psnr(const nbtf_material *m) {
+    const nbtf_figures *f = nbtf_material_figures(m);
+    const nbtf_figures_prec *p = nbtf_figures_find(f, NBTF_PREC_F32);
+    nbtf_acc core;
+    if (!p) return -1;
+    nbtf_figures_range(p, NBTF_CORE_DEG, &core, NULL);
+    return core.values ? nbtf_acc_psnr(&core) : -1;
+}
+
+int nbtf_material_variants_default(const nbtf_material *const *vs, size_t n) {
+    size_t best = 0;
+    for (size_t i = 1; i < n; i++)
+        if (f32_core_psnr(vs[i]) > f32_core_psnr(vs[best])) best = i;
+    return (int)best;
+}
+
+int nbtf_material_save_variants_mem(const nbtf_material *const *vs, size_t n, unsigned flags, void **buf, size_t *len) {
+    void *nb[VARIANTS_MAX];
+    size_t nl[VARIANTS_MAX], k = 0, at, blen;
+    u8 *blob = NULL;
+    int rc = NBTF_OK;
+    if (n < 1 || n > VARIANTS_MAX + 1) return nb_err(NBTF_INVALID, "%zu variants (1..%d)", n, VARIANTS_MAX + 1);
+    if (n == 1) return nbtf_material_save_mem(vs[0], flags, buf, len);
+    for (size_t i = 0; i < n; i++) {
+        const nbtf_figures *f = nbtf_material_figures(vs[i]);
+        if (!f || !f->variant[0]) return nb_err(NBTF_INVALID, "variant %zu has no figures to name it", i);
+        for (size_t j = 0; j < i; j++)
+            if (!strcmp(nbtf_material_figures(vs[j])->variant, f->variant))
+                return nb_err(NBTF_INVALID, "variant label '%s' twice", f->variant);
+    }
+    size_t def = (size_t)nbtf_material_variants_default(vs, n);
+    for (size_t i = 0; i < n; i++) {
+        if (i == def) continue;
+        if ((rc = nbtf_material_save_mem(vs[i], flags, &nb[k], &nl[k])) != NBTF_OK) goto done;
+        k++;
+    }
+    at = 8 + k * 16;
+    at = (at + MAT_ALIGN - 1) & ~(size_t)(MAT_ALIGN - 1);
+    blen = at;
+    for (size_t i = 0; i < k; i++) blen = ((blen + nl[i]) + MAT_ALIGN - 1) & ~(size_t)(MAT_ALIGN - 1);
+    if ((blob = nb_calloc(blen, 1)) == NULL) { rc = nb_err(NBTF_NOMEM, "variants section of %zu bytes", blen); goto done; }
+    put32(blob, VAR_VERSION);
+    put32(blob + 4, (u32)k);
+    for (size_t i = 0; i < k; i++) {
+        put64(blob + 8 + 16 * i, at);
+        put64(blob + 16 + 16 * i, nl[i]);
+        memcpy(blob + at, nb[i], nl[i]);
+        at = ((at + nl[i]) + MAT_ALIGN - 1) & ~(size_t)(MAT_ALIGN - 1);
+    }
+    rc = save_one(vs[def], flags, blob, blen, buf, len);
+done:
+    for (size_t i = 0; i < k; i++) nb_free(nb[i]);
+    nb_free(blob);
+    return rc;
+}
+
+int nbtf_material_save_variants(const nbtf_material *const *vs, size_t n, const char *path, unsigned flags) {
+    void *b = NULL;
+    size_t len = 0;
+    int rc = nbtf_material_save_variants_mem(vs, n, flags, &b, &len);
+    if (rc == NBTF_OK) rc = nb_file_write_atomic(path, b, len);
     nb_free(b);
     return rc;
 }

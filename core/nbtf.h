@@ -45,6 +45,7 @@ void nbtf_free(void *p);                /* frees memory the core returned */
 #include "image.h"
 #include "synth.h"
 #include "ubo.h"
+#include "figures.h"
 #include "material.h"
 #include "train.h"
 #include "acquire.h"

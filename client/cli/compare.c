@@ -97,22 +97,19 @@ static void dir_of(float th, float ph, float *w) {
     w[0] = (float)(sin(t) * cos(p)); w[1] = (float)(sin(t) * sin(p)); w[2] = (float)cos(t);
 }
 
-static int is_grazing(const view *v) { return v->ti > 60 || v->to > 60; }
+/* The accuracy definitions (tone map, PSNR cap, log-RMSE, the 60-degree
+ * core/grazing split) are core's (figures.h): the figures a fit stores
+ * are computed with the same ones. */
+/* the views' angles are exact degrees: the same 60-degree rule, on them */
+static int is_grazing(const view *v) { return v->ti > NBTF_CORE_DEG || v->to > NBTF_CORE_DEG; }
 
-typedef struct { double se_t, se_l; size_t n; } acc;
-static void acc_add(acc *a, float ref, float x) {
-    double d = nbtf_tonemap(x) - nbtf_tonemap(ref), l = log1p(fmax(x, 0)) - log1p(fmax(ref, 0));
-    a->se_t += d * d; a->se_l += l * l; a->n++;
-}
-/* PSNR is capped at PSNR_CAP dB (an MSE of 1e-10 on tone-mapped values in
- * [0, 1]): past it the figure only measures float rounding -- an exact
- * per-texel PCA of a Lambertian reference scored 155.9 dB uncapped. */
-#define PSNR_CAP 100.0
-static double psnr(const acc *a) { return a->n ? fmin(PSNR_CAP, 10 * log10(1.0 / fmax(a->se_t / a->n, 1e-30))) : 0; }
-static double rmsel(const acc *a) { return a->n ? sqrt(a->se_l / a->n) : 0; }
+typedef nbtf_acc acc;
+static void acc_add(acc *a, float ref, float x) { nbtf_acc_add(a, ref, x); }
+static double psnr(const acc *a) { return nbtf_acc_psnr(a); }
+static double rmsel(const acc *a) { return nbtf_acc_rmse_log(a); }
 static void acc_json(const char *name, const acc *a, int comma) {
     printf("  \"%s\": {\"psnr\": %.3f, \"rmse_log\": %.5f, \"values\": %zu}%s\n", name, psnr(a), rmsel(a),
-           a->n, comma ? "," : "");
+           (size_t)a->values, comma ? "," : "");
 }
 
 
@@ -306,9 +303,7 @@ static int compare_nbs(const nbtf_material *m, const nbtf_decoder *dec, const ch
         if ((rc = nbtf_material_eval(m, dec, q, got, rgb)) != NBTF_OK) { cli_fail("compare", "eval", rc); goto done; }
         for (size_t i = 0; i < got; i++) {
             const float *wi = rec + 11 * i + 2, *wo = rec + 11 * i + 5;
-            double ci = wi[2] / sqrt(wi[0] * wi[0] + wi[1] * wi[1] + wi[2] * wi[2]);
-            double co = wo[2] / sqrt(wo[0] * wo[0] + wo[1] * wo[1] + wo[2] * wo[2]);
-            int g = ci < 0.5 || co < 0.5;                 /* cos 60 deg */
+            int g = nbtf_view_grazing(wi, wo);
             for (int ch = 0; ch < 3; ch++) {
                 acc_add(g ? &graz : &core, rec[11 * i + 8 + ch], rgb[3 * i + ch]);
                 acc_add(&all, rec[11 * i + 8 + ch], rgb[3 * i + ch]);
@@ -317,7 +312,7 @@ static int compare_nbs(const nbtf_material *m, const nbtf_decoder *dec, const ch
     }
     printf("{\"reference\": \"");
     for (const char *s = path; *s; s++) { if (*s == '"' || *s == '\\') putchar('\\'); if ((unsigned char)*s >= 0x20) putchar(*s); }
-    printf("\", \"records\": %zu,\n", all.n / 3);
+    printf("\", \"records\": %zu,\n", (size_t)all.values / 3);
     acc_json("core", &core, 1);
     acc_json("grazing", &graz, 1);
     acc_json("all", &all, 0);
