@@ -63,7 +63,15 @@ static void usage(FILE *f) {
         "  --hres N          H-plane side, %d..%d (default 64 tuned, %d frozen); finer\n"
         "                    resolves sharper\n"
         "                    specular lobes at 24*N*N bytes per material\n"
-        "  --quiet           no progress output\n", NBTF_HPLANE_RES_MIN, NBTF_HPLANE_RES_MAX, NBTF_HPLANE_RES);
+        "  --tiers T1,T2,..  several variants in one file, one fit each: for every tier\n"
+        "                    a frozen fit (H-plane %d unless --hres), and with tuning on\n"
+        "                    (the default) also a tuned one (TUNED: H-plane 64); e.g.\n"
+        "                    small,medium,paper = 6 variants, 3 with --no-tune. Each\n"
+        "                    carries its held-out figures; the most accurate is the\n"
+        "                    default a plain reader loads (nbtf info lists them all)\n"
+        "  --holdout F       fraction of records held out for early stopping and the\n"
+        "                    figures, never fitted (default 0.05)\n"
+        "  --quiet           no progress output\n", NBTF_HPLANE_RES, NBTF_HPLANE_RES_MIN, NBTF_HPLANE_RES_MAX, NBTF_HPLANE_RES);
 }
 
 /* ---- shared helpers ---- */
@@ -175,11 +183,101 @@ static const cli_optspec opts[] = {
     { "--lr-frame", "a number 0..0.5" }, { "--frame-init", "flat|peak" },
     { "--tune-epochs", "an integer 1..10000" }, { "--tune-max", "a number 0..1e6 (million records)" }, { "--lr-tune", "a number 1e-7..0.1" },
     { "--tune-l2", "a number 0..1e6" }, { "--hres", "an integer (H-plane side, 2..128)" },
+    { "--tiers", "a list of tiers, e.g. small,medium,paper" }, { "--holdout", "a number 0.001..0.4" },
     { NULL, NULL }
 };
 
+/* One fit of the samples behind r (rewound first) with dec; reports on
+ * stderr unless quiet. *out gets the material. */
+static int fit_one(const char *in, const char *outp, nbtf_nbs_reader *r, const nbtf_decoder *dec,
+                   int is_random, int embed, int quiet, nbtf_fit_opts o, nbtf_material **out) {
+    nbtf_material *m = NULL;
+    int rc;
+    if ((rc = nbtf_nbs_rewind(r)) != NBTF_OK) return cli_fail("compress", in, rc);
+    uint32_t W, H;
+    uint64_t count;
+    nbtf_nbs_header(r, &W, &H, &count);
+    nbtf_sample_src src = { W, H, count, nbs_read, r };
+    prog g;
+    memset(&g, 0, sizeof g);
+    g.count = count;
+    g.quiet = quiet;
+    g.last_stage = -1;
+    nb_progress_init(&g.bar, "compress");
+    o.progress = on_progress;
+    o.progress_user = &g;
+    if (!quiet)
+        nb_progress_note(&g.bar, "%s: %ux%u texels, %llu records; decoder %s%s%s, %d threads", in, W, H,
+                         (unsigned long long)count, nbtf_tier_name(nbtf_decoder_tier(dec)),
+                         is_random ? " (random, untrained)" : "", o.tune ? " tuned" : "", nbtf_get_threads());
+    nbtf_fit_report rep;
+    rc = nbtf_fit(dec, &src, &o, &m, &rep);
+    if (!quiet) nb_progress_done(&g.bar);
+    if (rc != NBTF_OK) return cli_fail("compress", in, rc);
+    if ((embed || is_random) && !rep.tuned && (rc = nbtf_material_set_decoder(m, dec, 1)) != NBTF_OK) {
+        nbtf_material_free(m);
+        return cli_fail("compress", "embedding the decoder", rc);
+    }
+    uint64_t above = rep.records_read - rep.records_below;
+    if (rep.records_kept < above)   /* even when quiet: most of a dense set may be dropped */
+        fprintf(stderr, "nbtf compress: note: the per-texel reservoir kept %llu of the %llu records above "
+                "the horizon (%d per texel); %s\n",
+                (unsigned long long)rep.records_kept, (unsigned long long)above, rep.spt_used,
+                o.spt ? "a larger --spt fits more of them" : "a larger --mem-max fits more of them");
+    if (!quiet) {
+        fprintf(stderr, "nbtf compress: %s: kept %llu of %llu records (%llu below the horizon, %llu held out)\n",
+                outp, (unsigned long long)rep.records_kept, (unsigned long long)rep.records_read,
+                (unsigned long long)rep.records_below, (unsigned long long)rep.records_holdout);
+        fprintf(stderr, "  time: read %.1fs, planes %.1fs, offset check %.1fs, adapter %.1fs; %llu steps\n",
+                rep.seconds[0], rep.seconds[1], rep.seconds[3], rep.seconds[2], (unsigned long long)rep.steps);
+        fprintf(stderr, "  loss (log1p space, per channel): train %.5f, held-out %.5f\n",
+                rep.loss_train, rep.loss_holdout);
+        if (rep.tuned)
+            fprintf(stderr, "  tune: %.1fs; held-out %.5f frozen -> %.5f tuned (best after epoch %d of %d; "
+                    "decoder embedded)\n", rep.seconds[4], rep.loss_holdout_frozen, rep.loss_holdout_tuned,
+                    rep.tune_best_epoch, rep.tune_epochs_run);
+        fprintf(stderr, "  frame: %s (", rep.frame_kept ? "kept" : "none");
+        if (o.frame_estimate) fprintf(stderr, "%.0f%% of texels with a clear peak", 100 * rep.frame_confident);
+        else fprintf(stderr, "learned from the macro normal");
+        if (rep.loss_probe_frame > 0)
+            fprintf(stderr, "; probe held-out %.5f with, %.5f without", rep.loss_probe_frame, rep.loss_probe_noframe);
+        fprintf(stderr, ")\n");
+        if (o.offset == NBTF_OFFSET_AUTO)
+            fprintf(stderr, "  offset: %s (held-out after stage 1: %.5f with, %.5f without)\n",
+                    rep.offset_kept ? "kept" : "dropped", rep.loss_holdout_offset, rep.loss_holdout_nooffset);
+        const nbtf_figures *f = nbtf_material_figures(m);
+        for (int k = 0; f && k < f->nprec; k++) {
+            nbtf_acc c, gz;
+            nbtf_figures_range(&f->prec[k], NBTF_CORE_DEG, &c, &gz);
+            fprintf(stderr, "  figures %s %s: held-out PSNR core %.2f dB, grazing %.2f dB; %.3g queries/s "
+                    "(%u threads, %s)\n", f->variant, nbtf_precision_name(f->prec[k].precision),
+                    nbtf_acc_psnr(&c), nbtf_acc_psnr(&gz), f->prec[k].qps, f->prec[k].threads, f->prec[k].isa);
+        }
+    }
+    *out = m;
+    return 0;
+}
+
+/* "small,paper" -> tiers (each once, in the order given); 0 on a bad list */
+static int parse_tiers(const char *s, enum nbtf_tier *t, int *n) {
+    char buf[64];
+    *n = 0;
+    if (strlen(s) >= sizeof buf) return 0;
+    snprintf(buf, sizeof buf, "%s", s);
+    for (char *save = NULL, *tok = strtok_r(buf, ",", &save); tok; tok = strtok_r(NULL, ",", &save)) {
+        enum nbtf_tier x;
+        if (nbtf_tier_parse(tok, &x) != NBTF_OK) return 0;
+        int dup = 0;
+        for (int i = 0; i < *n; i++) dup |= t[i] == x;
+        if (!dup) t[(*n)++] = x;
+    }
+    return *n > 0;
+}
+
 int cmd_compress(int argc, char **argv) {
-    const char *in = NULL, *outp = NULL, *dspec = NULL;
+    const char *in = NULL, *outp = NULL, *dspec = NULL, *tiers = NULL;
+    enum nbtf_tier tl[3];
+    int nt = 0;
     unsigned save_flags = 0;
     int embed = 0, quiet = 0, threads = 0, rc, is_random = 0;
     nbtf_fit_opts o = nbtf_fit_defaults();
@@ -234,82 +332,74 @@ int cmd_compress(int argc, char **argv) {
         else if (!strcmp(a, "--tune-l2") && NUM(0, 1e6)) o.tune_l2 = (float)x;
         else if (!strcmp(a, "--hres") && NUM(NBTF_HPLANE_RES_MIN, NBTF_HPLANE_RES_MAX)) o.hres = (int)x;
         else if (!strcmp(a, "--quiet")) quiet = 1;
+        else if (!strcmp(a, "--tiers") && v) {
+            if (!parse_tiers(v, tl, &nt)) return cli_bad_arg("compress", opts, a, v);
+            tiers = v;
+            i++;
+        }
+        else if (!strcmp(a, "--holdout") && NUM(0.001, 0.4)) o.holdout = (float)x;
         else if (a[0] != '-' && !in) in = a;
         else return cli_bad_arg("compress", opts, a, v);
 #undef NUM
     }
     if (!in) return cli_missing("compress", "the sample set SAMPLES.nbs");
     if (!outp) return cli_missing("compress", "-o MAT.nbtf");
-    if (!dspec) dspec = o.tune ? "small" : "paper";
-    if (o.tune && !o.hres) o.hres = TUNED_HRES;
+    if (tiers && dspec) {
+        fprintf(stderr, "nbtf compress: --tiers names the decoders; give --tiers or --decoder, not both\n");
+        return 2;
+    }
+    if (tiers && (o.checkpoint || o.resume)) {
+        fprintf(stderr, "nbtf compress: --checkpoint/--resume are for a single fit, not --tiers\n");
+        return 2;
+    }
     if (threads) nbtf_set_threads(threads);
-    nbtf_decoder *dec = NULL;
     nbtf_nbs_reader *r = NULL;
-    nbtf_material *m = NULL;
-    int ret = 1;
-    if ((rc = cli_decoder_open(dspec, &dec, &is_random)) != NBTF_OK) {
-        cli_fail("compress", dspec ? dspec : "decoder paper", rc);
-        cli_decoder_explain("compress", dspec);
-        goto done;
-    }
+    nbtf_material *vs[6] = { 0 };
+    nbtf_decoder *dec = NULL;
+    int nv = 0, ret = 1, hres_given = o.hres;
     if ((rc = nbtf_nbs_open(in, &r)) != NBTF_OK) { cli_fail("compress", in, rc); goto done; }
-    uint32_t W, H;
-    uint64_t count;
-    nbtf_nbs_header(r, &W, &H, &count);
-    nbtf_sample_src src = { W, H, count, nbs_read, r };
-    prog g;
-    memset(&g, 0, sizeof g);
-    g.count = count;
-    g.quiet = quiet;
-    g.last_stage = -1;
-    nb_progress_init(&g.bar, "compress");
-    o.progress = on_progress;
-    o.progress_user = &g;
-    if (!quiet)
-        nb_progress_note(&g.bar, "%s: %ux%u texels, %llu records; decoder %s%s, %d threads", in, W, H,
-                         (unsigned long long)count, nbtf_tier_name(nbtf_decoder_tier(dec)),
-                         is_random ? " (random, untrained)" : "", nbtf_get_threads());
-    nbtf_fit_report rep;
-    rc = nbtf_fit(dec, &src, &o, &m, &rep);
-    if (!quiet) nb_progress_done(&g.bar);
-    if (rc != NBTF_OK) { cli_fail("compress", in, rc); goto done; }
-    if ((embed || is_random) && !rep.tuned && (rc = nbtf_material_set_decoder(m, dec, 1)) != NBTF_OK) {
-        cli_fail("compress", "embedding the decoder", rc);
-        goto done;
+    if (!tiers) {
+        if (!dspec) dspec = o.tune ? "small" : "paper";
+        if (o.tune && !o.hres) o.hres = TUNED_HRES;
+        if ((rc = cli_decoder_open(dspec, &dec, &is_random)) != NBTF_OK) {
+            cli_fail("compress", dspec, rc);
+            cli_decoder_explain("compress", dspec);
+            goto done;
+        }
+        if (fit_one(in, outp, r, dec, is_random, embed, quiet, o, &vs[0])) goto done;
+        nv = 1;
+    } else {
+        /* per tier: frozen, then tuned when tuning is on */
+        for (int k = 0; k < nt; k++) {
+            const char *tn = nbtf_tier_name(tl[k]);
+            nbtf_decoder_free(dec);
+            dec = NULL;
+            if ((rc = cli_decoder_open(tn, &dec, &is_random)) != NBTF_OK) {
+                cli_fail("compress", tn, rc);
+                cli_decoder_explain("compress", tn);
+                goto done;
+            }
+            for (int tune = 0; tune <= o.tune; tune++) {
+                nbtf_fit_opts ov = o;
+                ov.tune = tune;
+                ov.hres = hres_given ? hres_given : tune ? TUNED_HRES : 0;
+                if (fit_one(in, outp, r, dec, is_random, embed, quiet, ov, &vs[nv])) goto done;
+                nv++;
+            }
+        }
     }
-    if ((rc = nbtf_material_save(m, outp, save_flags)) != NBTF_OK) { cli_fail("compress", outp, rc); goto done; }
-    uint64_t above = rep.records_read - rep.records_below;
-    if (rep.records_kept < above)   /* even when quiet: most of a dense set may be dropped */
-        fprintf(stderr, "nbtf compress: note: the per-texel reservoir kept %llu of the %llu records above "
-                "the horizon (%d per texel); %s\n",
-                (unsigned long long)rep.records_kept, (unsigned long long)above, rep.spt_used,
-                o.spt ? "a larger --spt fits more of them" : "a larger --mem-max fits more of them");
-    if (!quiet) {
-        fprintf(stderr, "nbtf compress: %s: kept %llu of %llu records (%llu below the horizon, %llu held out)\n",
-                outp, (unsigned long long)rep.records_kept, (unsigned long long)rep.records_read,
-                (unsigned long long)rep.records_below, (unsigned long long)rep.records_holdout);
-        fprintf(stderr, "  time: read %.1fs, planes %.1fs, offset check %.1fs, adapter %.1fs; %llu steps\n",
-                rep.seconds[0], rep.seconds[1], rep.seconds[3], rep.seconds[2], (unsigned long long)rep.steps);
-        fprintf(stderr, "  loss (log1p space, per channel): train %.5f, held-out %.5f\n",
-                rep.loss_train, rep.loss_holdout);
-        if (rep.tuned)
-            fprintf(stderr, "  tune: %.1fs; held-out %.5f frozen -> %.5f tuned (best after epoch %d of %d; "
-                    "decoder embedded)\n", rep.seconds[4], rep.loss_holdout_frozen, rep.loss_holdout_tuned,
-                    rep.tune_best_epoch, rep.tune_epochs_run);
-        fprintf(stderr, "  frame: %s (", rep.frame_kept ? "kept" : "none");
-        if (o.frame_estimate) fprintf(stderr, "%.0f%% of texels with a clear peak", 100 * rep.frame_confident);
-        else fprintf(stderr, "learned from the macro normal");
-        if (rep.loss_probe_frame > 0)
-            fprintf(stderr, "; probe held-out %.5f with, %.5f without", rep.loss_probe_frame, rep.loss_probe_noframe);
-        fprintf(stderr, ")\n");
-        if (o.offset == NBTF_OFFSET_AUTO)
-            fprintf(stderr, "  offset: %s (held-out after stage 1: %.5f with, %.5f without)\n",
-                    rep.offset_kept ? "kept" : "dropped", rep.loss_holdout_offset, rep.loss_holdout_nooffset);
+    if (nv == 1) rc = nbtf_material_save(vs[0], outp, save_flags);
+    else rc = nbtf_material_save_variants((const nbtf_material *const *)vs, (size_t)nv, outp, save_flags);
+    if (rc != NBTF_OK) { cli_fail("compress", outp, rc); goto done; }
+    if (!quiet && nv > 1) {
+        int def = nbtf_material_variants_default((const nbtf_material *const *)vs, (size_t)nv);
+        fprintf(stderr, "nbtf compress: %s: %d variants, default %s (the most accurate on held-out core records)\n",
+                outp, nv, nbtf_material_figures(vs[def])->variant);
     }
     ret = 0;
 done:
     nbtf_nbs_close(r);
-    nbtf_material_free(m);
+    for (int k = 0; k < nv; k++) nbtf_material_free(vs[k]);
     nbtf_decoder_free(dec);
     return ret;
 }
