@@ -27,6 +27,54 @@ static int is_json(nb_req *r) {
 }
 
 int nb_eval_one(nb_mat *m, const float *q, size_t n, float *rgb, char *detail, size_t cap) {
+    return nb_eval_one_prec(m, NBTF_PREC_DEFAULT, q, n, rgb, detail, cap);
+}
+
+/* A request's own value of key: the query string, then the X-Nbtf-Key
+ * header, then (JSON bodies) the body's field. INVALID when the field is
+ * not a string. */
+static int req_opt(nb_req *r, json_t *js, const char *key, const char *hdr, const char **out) {
+    json_t *f = js ? json_object_get(js, key) : NULL;
+    *out = nb_req_arg(r, key);
+    if (!*out) *out = nb_req_header(r, hdr);
+    if (!*out && f) {
+        if (!json_is_string(f)) return nb_err(NBTF_INVALID, "\"%s\" must be a string", key);
+        *out = json_string_value(f);
+    }
+    return NBTF_OK;
+}
+
+/* What serves material mat for this request (PROTOCOL.md §4.5): the
+ * scene's choice when the request names a scene, then an explicit variant
+ * and precision, which win. */
+static int eval_choice(nb_req *r, json_t *js, const char *mat, int allow_variant, char *label, size_t cap,
+                       enum nbtf_precision *prec) {
+    const char *sc, *v, *p;
+    int rc;
+    label[0] = 0;
+    *prec = NBTF_PREC_DEFAULT;
+    if ((rc = req_opt(r, js, "scene", "X-Nbtf-Scene", &sc)) != NBTF_OK ||
+        (rc = req_opt(r, js, "variant", "X-Nbtf-Variant", &v)) != NBTF_OK ||
+        (rc = req_opt(r, js, "precision", "X-Nbtf-Precision", &p)) != NBTF_OK) return rc;
+    if (sc && (rc = nb_store_scene_choice(sc, mat, label, cap, prec)) != NBTF_OK) return rc;
+    if (v && !allow_variant)
+        return nb_err(NBTF_INVALID, "\"variant\" names one material's variant: use /v1/materials/{name}:eval, "
+                      "or a scene for several materials");
+    if (v) snprintf(label, cap, "%s", v);
+    if (p && nbtf_precision_parse(p, prec) != NBTF_OK)
+        return nb_err(NBTF_INVALID, "precision '%s' (want f32, bf16 or default)", p);
+    return NBTF_OK;
+}
+
+/* The variant and precision that served, in the reply's headers. */
+static void served_headers(nb_req *r, const nb_mat *m, enum nbtf_precision prec) {
+    enum nbtf_precision eff = nbtf_precision_effective(prec ? prec : nbtf_decoder_precision(nb_mat_decoder(m)));
+    nb_reply_header(r, "X-Nbtf-Variant", m->variant);
+    nb_reply_header(r, "X-Nbtf-Precision", nbtf_precision_name(eff));
+}
+
+int nb_eval_one_prec(nb_mat *m, enum nbtf_precision prec, const float *q, size_t n, float *rgb,
+                     char *detail, size_t cap) {
     nb_task t;
     const nbtf_material *mp = m->m;
     int rc;
@@ -35,6 +83,7 @@ int nb_eval_one(nb_mat *m, const float *q, size_t n, float *rgb, char *detail, s
     t.q = q; t.n = n; t.rgb = rgb;
     t.mats = &mp; t.nmats = 1; t.mid = NULL;
     t.dec = nb_mat_decoder(m);
+    t.prec = prec;
     if ((rc = nb_sched_submit(&t)) != NBTF_OK) {
         snprintf(detail, cap, "%s", nbtf_errdetail());
         pthread_cond_destroy(&t.cv);
@@ -110,31 +159,30 @@ static int queries_json(json_t *qs, size_t max, float **q, size_t *n) {
 
 /* ---- one material ---- */
 
-typedef struct { nb_mat *m; const float *q; size_t n; } one_job;
+typedef struct { nb_mat *m; const float *q; size_t n; enum nbtf_precision prec; } one_job;
 
 static int fill_one(void *user, float *rgb, char *detail, size_t cap) {
     one_job *j = user;
-    return nb_eval_one(j->m, j->q, j->n, rgb, detail, cap);
+    return nb_eval_one_prec(j->m, j->prec, j->q, j->n, rgb, detail, cap);
 }
 
-static int eval_json_one(nb_req *r, nb_mat *m) {
-    int ret, rc;
+/* j: the parsed body (kept by the caller) */
+static int eval_json_one(nb_req *r, nb_mat *m, json_t *j, enum nbtf_precision prec) {
+    int rc;
     float *q = NULL, *rgb = NULL;
     size_t n = 0;
     char detail[320] = "";
-    json_t *j = nb_req_json(r, &ret), *out = NULL;
-    if (!j) return ret;
-    if ((rc = queries_json(json_object_get(j, "queries"), cfg.json_max_queries, &q, &n)) != NBTF_OK) {
-        json_decref(j);
+    json_t *out = NULL;
+    if ((rc = queries_json(json_object_get(j, "queries"), cfg.json_max_queries, &q, &n)) != NBTF_OK)
         return nb_reply_err(r, rc, "%s", nbtf_errdetail());
-    }
-    json_decref(j);
     if (!(rgb = nb_malloc_array(n ? n : 1, 3 * sizeof(float)))) { nb_free(q); return nb_reply_err(r, NBTF_NOMEM, "results"); }
-    rc = nb_eval_one(m, q, n, rgb, detail, sizeof detail);
+    rc = nb_eval_one_prec(m, prec, q, n, rgb, detail, sizeof detail);
     nb_free(q);
     if (rc == NBTF_OK) {
         json_t *a = rgb_json(rgb, n);
-        out = a ? json_pack("{s:s, s:I, s:o}", "material", m->name, "count", (json_int_t)n, "rgb", a) : NULL;
+        enum nbtf_precision eff = nbtf_precision_effective(prec ? prec : nbtf_decoder_precision(nb_mat_decoder(m)));
+        out = a ? json_pack("{s:s, s:I, s:o, s:s, s:s}", "material", m->name, "count", (json_int_t)n, "rgb", a,
+                            "variant", m->variant, "precision", nbtf_precision_name(eff)) : NULL;
         if (!out) { rc = NBTF_INTERNAL; snprintf(detail, sizeof detail, "a result is not finite: use NBR1 frames"); }
     }
     nb_free(rgb);
@@ -163,12 +211,22 @@ int h_material_eval(nb_req *r) {
         if (n > cfg.max_queries)
             return nb_reply_err(r, NBTF_TOOBIG, "%llu queries, limit %zu (eval.max_queries)", (unsigned long long)n, cfg.max_queries);
     }
-    if ((rc = nb_store_mat_get(r->param[0], &m)) != NBTF_OK) return nb_reply_err(r, rc, "%s", nbtf_errdetail());
-    if (is_json(r)) ret = eval_json_one(r, m);
+    json_t *js = NULL;
+    char label[32];
+    enum nbtf_precision prec;
+    if (is_json(r) && !(js = nb_req_json(r, &ret))) return ret;
+    if ((rc = eval_choice(r, js, r->param[0], 1, label, sizeof label, &prec)) != NBTF_OK ||
+        (rc = nb_store_mat_get_variant(r->param[0], label, &m)) != NBTF_OK) {
+        json_decref(js);
+        return nb_reply_err(r, rc, "%s", nbtf_errdetail());
+    }
+    served_headers(r, m, prec);
+    if (js) ret = eval_json_one(r, m, js, prec);
     else {
-        one_job j = { m, q, (size_t)n };
+        one_job j = { m, q, (size_t)n, prec };
         ret = reply_nbr(r, (size_t)n, fill_one, &j);
     }
+    json_decref(js);
     nb_store_mat_put(m);
     return ret;
 }
@@ -178,6 +236,7 @@ int h_material_eval(nb_req *r) {
 typedef struct {
     size_t nmat, n;
     nb_mat **h;                 /* nmat handles */
+    enum nbtf_precision *prec;  /* nmat: each material's precision */
     const uint32_t *mid;        /* n */
     const float *q;             /* (n,8) */
 } multi_job;
@@ -185,6 +244,7 @@ typedef struct {
 /* One decoder's share of a multi-material request. */
 typedef struct {
     const nbtf_decoder *dec;
+    enum nbtf_precision prec;
     size_t mbase, nmat;         /* its materials: mats[mbase .. mbase+nmat) */
     size_t qbase, n;            /* its queries in the gathered arrays */
 } group;
@@ -213,8 +273,9 @@ static int fill_multi(void *user, float *rgb, char *detail, size_t cap) {
     if (!gs || !ts || !mats || !gof || !lidx || !fill) goto nomem;
     for (i = 0; i < j->nmat; i++) {
         const nbtf_decoder *d = nb_mat_decoder(j->h[i]);
-        for (g = 0; g < nd && gs[g].dec != d; g++) {}
-        if (g == nd) gs[nd++].dec = d;
+        enum nbtf_precision p = j->prec ? j->prec[i] : NBTF_PREC_DEFAULT;
+        for (g = 0; g < nd && (gs[g].dec != d || gs[g].prec != p); g++) {}
+        if (g == nd) { gs[nd].dec = d; gs[nd++].prec = p; }
         gof[i] = (uint32_t)g;
         lidx[i] = (uint32_t)gs[g].nmat++;
     }
@@ -248,6 +309,7 @@ static int fill_multi(void *user, float *rgb, char *detail, size_t cap) {
         t->mats = mats + gs[g].mbase;
         t->nmats = gs[g].nmat;
         t->dec = gs[g].dec;
+        t->prec = gs[g].prec;
     }
     for (g = 0; g < nd; g++) {
         if (ts[g].n && (rc = nb_sched_submit(&ts[g])) != NBTF_OK) { snprintf(detail, cap, "%s", nbtf_errdetail()); break; }
@@ -366,9 +428,15 @@ int h_eval_multi(nb_req *r) {
         if ((rc = nbm_parse(r->body.p, r->body.len, &names, &j)) != NBTF_OK) goto fail;
         if ((rc = check_queries(&j)) != NBTF_OK) goto fail;
     }
-    if ((j.h = nb_calloc(j.nmat, sizeof *j.h)) == NULL) { rc = nb_err(NBTF_NOMEM, "handles"); goto fail; }
-    for (got = 0; got < j.nmat; got++)
-        if ((rc = nb_store_mat_get(names[got], &j.h[got])) != NBTF_OK) goto fail;
+    if ((j.h = nb_calloc(j.nmat, sizeof *j.h)) == NULL || (j.prec = nb_calloc(j.nmat, sizeof *j.prec)) == NULL) {
+        rc = nb_err(NBTF_NOMEM, "handles");
+        goto fail;
+    }
+    for (got = 0; got < j.nmat; got++) {
+        char label[32];
+        if ((rc = eval_choice(r, js, names[got], 0, label, sizeof label, &j.prec[got])) != NBTF_OK) goto fail;
+        if ((rc = nb_store_mat_get_variant(names[got], label, &j.h[got])) != NBTF_OK) goto fail;
+    }
     if (!js) {
         ret = reply_nbr(r, j.n, fill_multi, &j);
     } else {
@@ -385,6 +453,7 @@ fail:
 out:
     for (i = 0; i < got && j.h; i++) nb_store_mat_put(j.h[i]);
     nb_free(j.h);
+    nb_free(j.prec);
     nb_free(names);
     nb_free(jq);
     nb_free(jmid);

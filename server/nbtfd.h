@@ -195,6 +195,9 @@ int nb_name_ok(const char *s);
 typedef struct nb_dec nb_dec;
 typedef struct nb_mat {
     char name[NB_NAME_MAX + 1];
+    char variant[32];           /* the loaded variant's label ("": no figures) */
+    char want[32];              /* while loading: the label asked for ("": the default) */
+    int is_default;             /* the file's default variant */
     nbtf_material *m;
     nb_dec *dec;                /* the decoder this material evaluates with */
     size_t bytes;               /* resident bytes (planes + embedded decoder) */
@@ -210,6 +213,14 @@ const char *nb_store_dir(void);
 /* A counted handle on a loaded material (lazily loaded; may evict others).
  * NOTFOUND, CONFLICT (decoder missing), CORRUPT... with detail. */
 int  nb_store_mat_get(const char *name, nb_mat **out);
+/* The same for one variant (label NULL or "": the default); NOTFOUND when
+ * the material has no such variant. */
+int  nb_store_mat_get_variant(const char *name, const char *label, nb_mat **out);
+/* What scene `scene` serves material `name` with: *label ("" = default)
+ * and *prec (DEFAULT when the scene states no target). NOTFOUND without
+ * the scene; a material the scene does not name gets the default. */
+int  nb_store_scene_choice(const char *scene, const char *name, char *label, size_t cap,
+                           enum nbtf_precision *prec);
 void nb_store_mat_put(nb_mat *m);
 const nbtf_decoder *nb_mat_decoder(const nb_mat *m);
 const char *nb_mat_decoder_name(const nb_mat *m);
@@ -238,6 +249,7 @@ typedef struct nb_task {
     size_t nmats;
     const uint32_t *mid;
     const nbtf_decoder *dec;    /* batching key: tasks with one decoder coalesce */
+    enum nbtf_precision prec;   /* ... and one precision (DEFAULT: the decoder's) */
     int rc, done;
     char detail[300];
     double t_enq;
@@ -255,6 +267,24 @@ void nb_sched_stats(size_t *depth, size_t *queries);
 /* Eval requests whose bodies are still arriving: a small batch waits for
  * company only while this is non-zero (a lone client pays no delay). */
 extern int nb_eval_incoming;
+
+/* ---- variants.c: scene targets, the variant chooser, figures as JSON ---- */
+typedef struct {
+    int any, has_db, has_qps, by_queries;
+    double target_db, min_qps, max_theta;
+    double w[NBTF_FIG_BINS];    /* by_queries: the queries' view histogram */
+    size_t nqueries;
+} nb_target;
+typedef struct {
+    char variant[32];
+    enum nbtf_precision prec;
+    double psnr, qps;           /* expected on the scene's range; psnr -1: unknown */
+    int meets, has_figures;
+} nb_choice;
+/* target_db, max_theta, queries, min_qps of a scene spec (INVALID + detail) */
+int  nb_target_parse(json_t *spec, nb_target *t);
+void nb_choose(const nbtf_variant_desc *v, size_t n, const nb_target *t, nb_choice *c);
+json_t *nb_figures_json(const nbtf_figures *f);
 
 /* ---- metrics.c ---- */
 void nb_metrics_request(const nb_req *r, double seconds);
@@ -289,5 +319,7 @@ int h_v2_infer(nb_req *r);
 /* h_eval.c helpers shared with h_kserve.c: evaluates n queries of one
  * material into rgb through the scheduler. */
 int nb_eval_one(nb_mat *m, const float *q, size_t n, float *rgb, char *detail, size_t cap);
+int nb_eval_one_prec(nb_mat *m, enum nbtf_precision prec, const float *q, size_t n, float *rgb,
+                     char *detail, size_t cap);
 double nb_uptime(void);
 #endif

@@ -3,7 +3,7 @@
  *
  * Connection threads submit tasks (a run of queries of one or several
  * materials that share a decoder) and sleep on them. A worker takes the
- * oldest task and every queued task with the same decoder, up to
+ * oldest task and every queued task with the same decoder and precision, up to
  * eval.batch_max queries; a batch under eval.batch_min waits up to
  * eval.batch_delay_us for more, but only while other eval requests are
  * queued or still arriving, so a lone client pays no delay. The batch then runs in chunks of CH
@@ -88,11 +88,14 @@ void nb_sched_stats(size_t *depth, size_t *queries) {
 }
 
 /* out (N,3) = rho of N queries; exactly nbtf_material_eval's steps */
-static int eval_chunk(scratch *w, const nbtf_decoder *dec, const nbtf_material *const *mats,
-                      size_t nmats, const uint32_t *mid, const float *q, size_t N, float *out) {
+static int eval_chunk(scratch *w, const nbtf_decoder *dec, enum nbtf_precision prec,
+                      const nbtf_material *const *mats, size_t nmats, const uint32_t *mid,
+                      const float *q, size_t N, float *out) {
     int rc;
     if ((rc = nbtf_mat_batch_fwd(w->b, mats, nmats, mid, q, N)) != NBTF_OK) return rc;
-    if ((rc = nbtf_decoder_forward(dec, nbtf_mat_batch_inp(w->b), w->z, N)) != NBTF_OK) return rc;
+    /* the request's precision wins over the decoder's own */
+    if ((rc = nbtf_decoder_forward_prec(dec, nbtf_mat_batch_inp(w->b), w->z, N,
+                                        prec ? prec : nbtf_decoder_precision(dec))) != NBTF_OK) return rc;
     const uint8_t *below = nbtf_mat_batch_below(w->b);
     float *z = w->z, *zp = w->zp;
     nbtf_mat_batch *b = w->b;
@@ -125,6 +128,7 @@ static void anchor(nb_task *t, int rc, size_t off) {
  * each is rerun alone so only the bad one fails, with its own index. */
 static void run_batch(scratch *w, nb_task **ts, size_t nt) {
     const nbtf_decoder *dec = ts[0]->dec;
+    enum nbtf_precision prec = ts[0]->prec;
     size_t ti = 0, off = 0;
     int rc = NBTF_OK;
     while (ti < nt) {
@@ -133,7 +137,7 @@ static void run_batch(scratch *w, nb_task **ts, size_t nt) {
         if (rem == 0) { ti++; off = 0; continue; }
         if (rem >= CH || ti == nt - 1) {
             size_t nb = NB_MIN(rem, (size_t)CH);
-            rc = eval_chunk(w, dec, t->mats, t->nmats, t->mid ? t->mid + off : NULL,
+            rc = eval_chunk(w, dec, prec, t->mats, t->nmats, t->mid ? t->mid + off : NULL,
                             t->q + off * 8, nb, t->rgb + off * 3);
             if (rc != NBTF_OK) { if (nt == 1) { anchor(t, rc, off); return; } break; }
             off += nb;
@@ -156,7 +160,7 @@ static void run_batch(scratch *w, nb_task **ts, size_t nt) {
             off += take;
             if (off == s->n) { ti++; off = 0; }
         }
-        rc = eval_chunk(w, dec, w->mats, nm, w->ms, w->qs, fill, w->rgbs);
+        rc = eval_chunk(w, dec, prec, w->mats, nm, w->ms, w->qs, fill, w->rgbs);
         if (rc != NBTF_OK) break;
         /* copy results back, segment by segment */
         size_t at = 0, a = ti0, o = off0;
@@ -194,12 +198,12 @@ static void scratch_free(scratch *w) {
     nb_free(w->ms); nb_free(w->map); nb_free(w->mats); nb_free(w->batch);
 }
 
-/* Lock held: moves queued tasks of decoder dec into the batch. */
-static void collect(scratch *w, const nbtf_decoder *dec, size_t *n, size_t *total) {
+/* Lock held: moves queued tasks of decoder dec at precision prec into the batch. */
+static void collect(scratch *w, const nbtf_decoder *dec, enum nbtf_precision prec, size_t *n, size_t *total) {
     nb_task **pp = &Q.head;
     while (*pp) {
         nb_task *t = *pp;
-        if (t->dec == dec && (*n == 0 || *total + t->n <= cfg.batch_max)) {
+        if (t->dec == dec && t->prec == prec && (*n == 0 || *total + t->n <= cfg.batch_max)) {
             if (*n == w->batch_cap) {
                 nb_task **nbt = nb_malloc_array(w->batch_cap * 2, sizeof *nbt);
                 if (!nbt) break;
@@ -232,9 +236,10 @@ static void *worker(void *arg) {
         if (!Q.head) break;
         size_t n = 0, total = 0;
         const nbtf_decoder *dec = Q.head->dec;
+        enum nbtf_precision prec = Q.head->prec;
         double deadline = nb_now() + cfg.batch_delay_us * 1e-6;
         for (;;) {
-            collect(&w, dec, &n, &total);
+            collect(&w, dec, prec, &n, &total);
             if (total >= cfg.batch_min || total >= cfg.batch_max || Q.stop) break;
             /* no other eval request arriving: waiting only adds latency */
             if (!__atomic_load_n(&nb_eval_incoming, __ATOMIC_RELAXED)) break;

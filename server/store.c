@@ -41,7 +41,9 @@ struct nb_dec {
 
 typedef struct scene {
     char name[NB_NAME_MAX + 1];
-    json_t *spec;               /* {"name", "materials": [...], "tiers": [...]} */
+    json_t *spec;               /* {"name", "materials": [...], "tiers": [...], targets} */
+    json_t *choice;             /* material name -> {"variant", "precision", ...} (variants.c) */
+    int targeted;               /* the spec states target_db or min_qps */
     struct scene *next;
 } scene;
 
@@ -256,11 +258,19 @@ static int dec_resolve(const nbtf_material *m, nb_dec **out) {
 
 /* ---- materials (lock held) ---- */
 
-static nb_mat *mat_find(const char *name) {
-    for (nb_mat *m = S.mats; m; m = m->next)
-        if (!m->stale && !strcmp(m->name, name)) return m;
+/* The resident entry of one variant: label NULL or "" is the file's
+ * default (an entry loaded by its label counts when it is the default). */
+static nb_mat *mat_find_v(const char *name, const char *label) {
+    int def = !label || !label[0];
+    for (nb_mat *m = S.mats; m; m = m->next) {
+        if (m->stale || strcmp(m->name, name)) continue;
+        if (m->loading ? !strcmp(m->want, def ? "" : label) : def ? m->is_default : !strcmp(m->variant, label))
+            return m;
+    }
     return NULL;
 }
+
+static nb_mat *mat_find(const char *name) { return mat_find_v(name, NULL); }
 
 static void mat_unlink_free(nb_mat *e) {
     for (nb_mat **pp = &S.mats; *pp; pp = &(*pp)->next)
@@ -271,19 +281,40 @@ static void mat_unlink_free(nb_mat *e) {
     free(e);
 }
 
+static int scene_names(const scene *s, const char *name) {
+    json_t *v;
+    size_t i;
+    json_array_foreach(json_object_get(s->spec, "materials"), i, v)
+        if (json_is_string(v) && !strcmp(json_string_value(v), name)) return 1;
+    return 0;
+}
+
+/* Scenes that name the material (any variant). */
 static int scene_pins(const char *name) {
     int n = 0;
+    for (scene *s = S.scenes; s; s = s->next) n += scene_names(s, name);
+    return n;
+}
+
+/* The variant a scene serves name with ("" = the default). */
+static const char *scene_variant(const scene *s, const char *name) {
+    const char *l = json_string_value(json_object_get(json_object_get(s->choice, name), "variant"));
+    return s->targeted && l ? l : "";
+}
+
+/* Scenes that pin this entry: they name it and serve it in this variant. */
+static int scene_pins_entry(const nb_mat *e) {
+    int n = 0;
     for (scene *s = S.scenes; s; s = s->next) {
-        json_t *v;
-        size_t i;
-        json_array_foreach(json_object_get(s->spec, "materials"), i, v)
-            if (json_is_string(v) && !strcmp(json_string_value(v), name)) n++;
+        if (!scene_names(s, e->name)) continue;
+        const char *l = scene_variant(s, e->name);
+        n += l[0] ? !strcmp(l, e->variant) : e->is_default;
     }
     return n;
 }
 
 static void repin(void) {
-    for (nb_mat *m = S.mats; m; m = m->next) m->pinned = scene_pins(m->name);
+    for (nb_mat *m = S.mats; m; m = m->next) m->pinned = m->loading ? 0 : scene_pins_entry(m);
 }
 
 static void evict(void) {
@@ -305,40 +336,56 @@ static size_t mat_bytes(const nbtf_material *m) {
     return lay.n * sizeof(float) + (emb ? nbtf_decoder_nparams(emb) * sizeof(float) * 2 : 0) + 256;
 }
 
-/* Replaces any resident copy named like e (the old one goes stale) and
- * inserts e. */
-static void mat_insert(nb_mat *e) {
-    nb_mat *old = mat_find(e->name);
-    if (old) {
-        if (old->refs == 0 && !old->loading) mat_unlink_free(old);
-        else old->stale = 1;
+/* Every resident variant of name goes (stale while in use): its file changed. */
+static void mat_drop_name(const char *name) {
+    for (nb_mat *m = S.mats, *nx; m; m = nx) {
+        nx = m->next;
+        if (m->stale || strcmp(m->name, name)) continue;
+        if (m->refs == 0 && !m->loading) mat_unlink_free(m);
+        else m->stale = 1;
     }
+}
+
+static void mat_insert(nb_mat *e) {
     e->next = S.mats;
     S.mats = e;
 }
 
-static int load_file(const char *name, nbtf_material **out, uint64_t id[3]) {
+/* Loads variant e->want of name; sets e->variant and e->is_default. */
+static int load_file(const char *name, nb_mat *e, nbtf_material **out, uint64_t id[3]) {
     char path[1200];
     mapping mp;
+    nbtf_variant_desc d0;
+    size_t nv = 0;
     int rc;
     if ((rc = nb_store_mat_path(name, path, sizeof path)) != NBTF_OK) return rc;
     /* identity first: a file replaced while we read gives a mismatch later, never a stale hit */
     if (!file_identity(name, id)) return nb_err(NBTF_NOTFOUND, "material '%s' is not in the store", name);
     if ((rc = map_file(path, &mp)) != NBTF_OK)
         return rc == NBTF_NOTFOUND ? nb_err(rc, "material '%s' is not in the store", name) : rc;
-    rc = nbtf_material_load_mem(mp.p, mp.len, out);
+    rc = nbtf_material_variants_mem(mp.p, mp.len, &d0, 1, &nv);
+    if (rc == NBTF_OK) rc = nbtf_material_load_variant_mem(mp.p, mp.len, e->want, out);
     unmap_file(&mp);
-    return rc;
+    if (rc == NBTF_NOTFOUND) return nb_err(rc, "material '%s' has no variant '%s' (GET /v1/materials/%s lists them)", name, e->want, name);
+    if (rc != NBTF_OK) return rc;
+    const nbtf_figures *f = nbtf_material_figures(*out);
+    snprintf(e->variant, sizeof e->variant, "%s", f ? f->variant : "");
+    e->is_default = !e->want[0] || !strcmp(e->want, d0.label);
+    return NBTF_OK;
 }
 
-int nb_store_mat_get(const char *name, nb_mat **out) {
+int nb_store_mat_get(const char *name, nb_mat **out) { return nb_store_mat_get_variant(name, NULL, out); }
+
+int nb_store_mat_get_variant(const char *name, const char *label, nb_mat **out) {
     nb_mat *e;
     nbtf_material *m = NULL;
     int rc;
     if (!nb_name_ok(name)) return nb_err(NBTF_INVALID, "bad material name '%s'", name);
+    if (!label) label = "";
+    if (strlen(label) >= sizeof e->want) return nb_err(NBTF_NOTFOUND, "material '%s' has no variant '%s'", name, label);
     pthread_mutex_lock(&S.mu);
     for (;;) {
-        e = mat_find(name);
+        e = mat_find_v(name, label);
         if (!e || !e->loading) break;
         pthread_cond_wait(&S.cv, &S.mu);
     }
@@ -359,12 +406,13 @@ int nb_store_mat_get(const char *name, nb_mat **out) {
     }
     if ((e = calloc(1, sizeof *e)) == NULL) { pthread_mutex_unlock(&S.mu); return nb_err(NBTF_NOMEM, "material entry"); }
     snprintf(e->name, sizeof e->name, "%s", name);
+    snprintf(e->want, sizeof e->want, "%s", label);
     e->loading = 1;
     e->refs = 1;
     mat_insert(e);
     pthread_mutex_unlock(&S.mu);
 
-    rc = load_file(name, &m, e->file_id);       /* without the lock: I/O and parsing */
+    rc = load_file(name, e, &m, e->file_id);    /* without the lock: I/O and parsing */
 
     pthread_mutex_lock(&S.mu);
     if (rc == NBTF_OK) rc = dec_resolve(m, &e->dec);
@@ -383,7 +431,7 @@ int nb_store_mat_get(const char *name, nb_mat **out) {
     S.bytes += e->bytes;
     e->loading = 0;
     e->last_use = ++S.tick;
-    e->pinned = scene_pins(name);
+    e->pinned = scene_pins_entry(e);
     evict();
     pthread_cond_broadcast(&S.cv);
     pthread_mutex_unlock(&S.mu);
@@ -417,14 +465,14 @@ static const char *dec_source_for(const nbtf_material_info *in) {
     return "missing";
 }
 
-/* lock held */
-static json_t *mat_json(const char *name, const nbtf_material_info *in) {
+/* lock held; vd: the file's variants, the default first */
+static json_t *mat_json(const char *name, const nbtf_material_info *in, const nbtf_variant_desc *vd, size_t nv) {
     char dn[48];
     nb_mat *e = mat_find(name);
     int resident = e && !e->loading;
     if (in->decoder_hash) dec_name(in->tier, in->decoder_hash, dn, sizeof dn);
     else snprintf(dn, sizeof dn, "%s", resident ? e->dec->name : nbtf_tier_name(in->tier));
-    return json_pack("{s:s, s:i, s:i, s:s, s:s, s:s, s:b, s:s, s:I, s:i, s:b, s:I, s:b, s:I, s:i, s:b, s:b}",
+    json_t *j = json_pack("{s:s, s:i, s:i, s:s, s:s, s:s, s:b, s:s, s:I, s:i, s:b, s:I, s:b, s:I, s:i, s:b, s:b}",
         "name", name, "width", (int)in->width, "height", (int)in->height,
         "tier", nbtf_tier_name(in->tier), "decoder", dn, "decoder_source", dec_source_for(in),
         "has_offset", in->has_offset, "plane_dtype", in->plane_dtype ? "f16" : "f32",
@@ -433,6 +481,21 @@ static json_t *mat_json(const char *name, const nbtf_material_info *in) {
         "resident", resident, "resident_bytes", (json_int_t)(resident ? e->bytes : 0),
         "pinned", scene_pins(name) > 0, "evaluations", (json_int_t)(e ? e->evals : 0),
         "hplane_res", (int)in->hres, "has_frame", in->has_frame, "decoder_embedded", in->has_decoder);
+    json_t *vs = json_array();
+    for (size_t i = 0; j && i < nv; i++) {
+        nb_mat *r = mat_find_v(name, vd[i].label[0] ? vd[i].label : NULL);
+        if (r && (r->loading || (i && r->is_default && !vd[i].label[0]))) r = NULL;
+        json_array_append_new(vs, json_pack("{s:s, s:b, s:s, s:b, s:b, s:i, s:b, s:o}",
+            "label", vd[i].label, "default", i == 0, "tier", nbtf_tier_name(vd[i].info.tier),
+            "decoder_embedded", vd[i].info.has_decoder, "has_offset", vd[i].info.has_offset,
+            "hplane_res", (int)vd[i].info.hres, "resident", r != NULL,
+            "figures", vd[i].has_figures ? nb_figures_json(&vd[i].figures) : json_null()));
+    }
+    if (j) {
+        json_object_set_new(j, "figures", nv && vd[0].has_figures ? nb_figures_json(&vd[0].figures) : json_null());
+        json_object_set_new(j, "variants", vs);
+    } else json_decref(vs);
+    return j;
 }
 
 int nb_store_mat_info(const char *name, json_t **out) {
@@ -444,12 +507,17 @@ int nb_store_mat_info(const char *name, json_t **out) {
     if ((rc = nb_store_mat_path(name, path, sizeof path)) != NBTF_OK) return rc;
     if ((rc = map_file(path, &mp)) != NBTF_OK)
         return rc == NBTF_NOTFOUND ? nb_err(rc, "material '%s' is not in the store", name) : rc;
+    nbtf_variant_desc *vd = nb_malloc_array(16, sizeof *vd);
+    size_t nv = 0;
+    if (!vd) { unmap_file(&mp); return nb_err(NBTF_NOMEM, "info"); }
     rc = nbtf_material_info_mem(mp.p, mp.len, &in);
+    if (rc == NBTF_OK) rc = nbtf_material_variants_mem(mp.p, mp.len, vd, 16, &nv);
     unmap_file(&mp);
-    if (rc != NBTF_OK) return rc;
+    if (rc != NBTF_OK) { nb_free(vd); return rc; }
     pthread_mutex_lock(&S.mu);
-    *out = mat_json(name, &in);
+    *out = mat_json(name, &in, vd, NB_MIN(nv, (size_t)16));
     pthread_mutex_unlock(&S.mu);
+    nb_free(vd);
     return *out ? NBTF_OK : nb_err(NBTF_NOMEM, "info");
 }
 
@@ -532,10 +600,13 @@ int nb_store_mat_upload(const char *name, const void *buf, size_t len, int *crea
     e->m = m;
     e->bytes = mat_bytes(m);
     e->last_use = ++S.tick;
+    e->is_default = 1;
+    snprintf(e->variant, sizeof e->variant, "%s", nbtf_material_figures(m) ? nbtf_material_figures(m)->variant : "");
     file_identity(name, e->file_id);
     S.bytes += e->bytes;
+    mat_drop_name(name);
     mat_insert(e);
-    e->pinned = scene_pins(name);
+    e->pinned = scene_pins_entry(e);
     evict();
 done:
     if (rc != NBTF_OK) {
@@ -558,11 +629,7 @@ int nb_store_mat_delete(const char *name) {
     if (unlink(path) != 0)
         rc = errno == ENOENT ? nb_err(NBTF_NOTFOUND, "material '%s' is not in the store", name)
                              : nb_err(NBTF_IOERR, "unlink %s: %s", path, strerror(errno));
-    nb_mat *e = mat_find(name);
-    if (e) {
-        if (e->refs == 0 && !e->loading) mat_unlink_free(e);
-        else e->stale = 1;
-    }
+    mat_drop_name(name);
     pthread_mutex_unlock(&S.mu);
     return rc;
 }
@@ -697,16 +764,20 @@ static json_t *scene_json(const scene *s) {
     json_t *mats = json_array(), *tiers = json_array(), *v;
     size_t i, total = 0;
     int ready = 1;
+    json_t *unmet = json_array();
     json_array_foreach(json_object_get(s->spec, "materials"), i, v) {
-        const char *n = json_string_value(v);
-        nb_mat *e = mat_find(n);
+        const char *n = json_string_value(v), *lab = scene_variant(s, n);
+        nb_mat *e = mat_find_v(n, lab);
         const char *st = e && !e->loading ? "resident" : "missing";
         char path[1200];
         if (!e && nb_store_mat_path(n, path, sizeof path) == NBTF_OK && access(path, F_OK) == 0) st = "stored";
         if (strcmp(st, "resident")) ready = 0;
         if (e) total += e->bytes;
-        json_array_append_new(mats, json_pack("{s:s, s:s, s:I}", "name", n, "state", st,
-                                              "bytes", (json_int_t)(e ? e->bytes : 0)));
+        json_t *mj = json_pack("{s:s, s:s, s:I}", "name", n, "state", st, "bytes", (json_int_t)(e ? e->bytes : 0));
+        json_t *c = json_object_get(s->choice, n);
+        if (c) json_object_update(mj, c);       /* variant, precision, expected figures, meets */
+        if (s->targeted && c && !json_is_true(json_object_get(c, "meets"))) json_array_append_new(unmet, json_string(n));
+        json_array_append_new(mats, mj);
     }
     json_array_foreach(json_object_get(s->spec, "tiers"), i, v) {
         enum nbtf_tier t;
@@ -715,8 +786,18 @@ static json_t *scene_json(const scene *s) {
         json_array_append_new(tiers, json_pack("{s:s, s:s}", "tier", json_string_value(v),
                                                "state", ok ? "resident" : "missing"));
     }
-    return json_pack("{s:s, s:s, s:I, s:o, s:o}", "name", s->name, "state", ready ? "ready" : "degraded",
-                     "bytes", (json_int_t)total, "materials", mats, "tiers", tiers);
+    json_t *j = json_pack("{s:s, s:s, s:I, s:o, s:o}", "name", s->name, "state", ready ? "ready" : "degraded",
+                          "bytes", (json_int_t)total, "materials", mats, "tiers", tiers);
+    if (j && s->targeted) {
+        json_t *tg = json_object();
+        static const char *keys[] = { "target_db", "min_qps", "max_theta" };
+        for (size_t k = 0; k < NB_COUNTOF(keys); k++)
+            if (json_object_get(s->spec, keys[k])) json_object_set(tg, keys[k], json_object_get(s->spec, keys[k]));
+        if (json_object_get(s->spec, "queries")) json_object_set_new(tg, "queries", json_true());
+        json_object_set_new(j, "target", tg);
+        json_object_set_new(j, "unmet", unmet);
+    } else json_decref(unmet);
+    return j;
 }
 
 static int scene_validate(json_t *spec, const char **name) {
@@ -742,13 +823,45 @@ static int scene_validate(json_t *spec, const char **name) {
 
 /* Loads everything the scene names, then pins it. persist = 0 at start
  * (the file is already there). */
+/* The variant and precision that serve material `name` under target tg,
+ * as the scene status reports it (variants.c). */
+static int scene_choose(const char *name, const nb_target *tg, json_t **out) {
+    char path[1200];
+    mapping mp;
+    nbtf_variant_desc *vd = NULL;
+    size_t nv = 0;
+    nb_choice c;
+    int rc;
+    if ((rc = nb_store_mat_path(name, path, sizeof path)) != NBTF_OK) return rc;
+    if ((rc = map_file(path, &mp)) != NBTF_OK)
+        return rc == NBTF_NOTFOUND ? nb_err(rc, "material '%s' is not in the store", name) : rc;
+    if ((vd = nb_malloc_array(16, sizeof *vd)) == NULL) { unmap_file(&mp); return nb_err(NBTF_NOMEM, "scene"); }
+    rc = nbtf_material_variants_mem(mp.p, mp.len, vd, 16, &nv);
+    unmap_file(&mp);
+    if (rc == NBTF_OK) {
+        nb_choose(vd, NB_MIN(nv, (size_t)16), tg, &c);
+        *out = json_pack("{s:s, s:s, s:b, s:b}", "variant", c.variant,
+                         "precision", c.prec ? nbtf_precision_name(c.prec) : "default",
+                         "meets", c.meets, "figures", c.has_figures);
+        if (*out && c.has_figures) {
+            json_object_set_new(*out, "expected_psnr", json_real(c.psnr));
+            json_object_set_new(*out, "expected_qps", json_real(c.qps));
+        }
+        if (!*out) rc = nb_err(NBTF_NOMEM, "scene");
+    }
+    nb_free(vd);
+    return rc;
+}
+
 static int scene_declare(json_t *spec, int persist, int *created, json_t **status) {
     const char *name = NULL;
-    json_t *m, *t, *v, *keep = NULL;
+    json_t *m, *t, *v, *keep = NULL, *choice = NULL;
     nb_mat **hs = NULL;
+    nb_target tg;
     size_t i, nm = 0, total = 0;
     int rc;
     if ((rc = scene_validate(spec, &name)) != NBTF_OK) return rc;
+    if ((rc = nb_target_parse(spec, &tg)) != NBTF_OK) return rc;
     m = json_object_get(spec, "materials");
     t = json_object_get(spec, "tiers");
     json_array_foreach(t, i, v) {
@@ -760,8 +873,16 @@ static int scene_declare(json_t *spec, int persist, int *created, json_t **statu
         if (!have) return nb_err(NBTF_NOTFOUND, "scene: this server ships no %s decoder", json_string_value(v));
     }
     if ((hs = calloc(json_array_size(m) + 1, sizeof *hs)) == NULL) return nb_err(NBTF_NOMEM, "scene");
+    if ((choice = json_object()) == NULL) { rc = nb_err(NBTF_NOMEM, "scene"); goto done; }
     json_array_foreach(m, i, v) {
-        if ((rc = nb_store_mat_get(json_string_value(v), &hs[nm])) != NBTF_OK) goto done;
+        json_t *c = NULL;
+        const char *mn = json_string_value(v);
+        if (tg.any) {
+            if ((rc = scene_choose(mn, &tg, &c)) != NBTF_OK) goto done;
+            json_object_set_new(choice, mn, c);
+        }
+        if ((rc = nb_store_mat_get_variant(mn, c ? json_string_value(json_object_get(c, "variant")) : NULL, &hs[nm])) != NBTF_OK)
+            goto done;
         total += hs[nm++]->bytes;
     }
     if (total > cfg.mem_budget) {
@@ -772,6 +893,9 @@ static int scene_declare(json_t *spec, int persist, int *created, json_t **statu
     if (!m) json_decref(json_object_get(keep, "materials"));
     if (!t) json_decref(json_object_get(keep, "tiers"));
     if (!keep) { rc = nb_err(NBTF_NOMEM, "scene"); goto done; }
+    static const char *tkeys[] = { "target_db", "min_qps", "max_theta", "queries" };
+    for (size_t k = 0; k < NB_COUNTOF(tkeys); k++)
+        if (json_object_get(spec, tkeys[k])) json_object_set(keep, tkeys[k], json_object_get(spec, tkeys[k]));
     pthread_mutex_lock(&S.mu);
     if (persist) {
         char *txt = json_dumps(keep, JSON_INDENT(1));
@@ -787,11 +911,29 @@ static int scene_declare(json_t *spec, int persist, int *created, json_t **statu
             S.scenes = s;
         }
         if (!s) rc = nb_err(NBTF_NOMEM, "scene");
-        else { json_decref(s->spec); s->spec = keep; keep = NULL; repin(); *status = scene_json(s); }
+        else {
+            json_decref(s->spec);
+            json_decref(s->choice);
+            s->spec = keep;
+            s->choice = choice;
+            s->targeted = tg.any;
+            keep = choice = NULL;
+            repin();
+            /* only the chosen variant stays: the others of these materials go
+             * unless another scene pins them or a request holds them */
+            for (size_t k = 0; k < nm; k++)
+                for (nb_mat *e = S.mats, *nx; e; e = nx) {
+                    nx = e->next;
+                    if (e != hs[k] && !e->stale && !e->loading && !e->refs && !e->pinned && !strcmp(e->name, hs[k]->name))
+                        mat_unlink_free(e);
+                }
+            *status = scene_json(s);
+        }
     }
     pthread_mutex_unlock(&S.mu);
 done:
     json_decref(keep);
+    json_decref(choice);
     for (i = 0; i < nm; i++) nb_store_mat_put(hs[i]);
     free(hs);
     return rc;
@@ -807,6 +949,24 @@ int nb_store_scene_get(const char *name, json_t **status) {
     scene *s = scene_find(name);
     if (s) *status = scene_json(s);
     else rc = nb_err(NBTF_NOTFOUND, "no scene '%s'", name);
+    pthread_mutex_unlock(&S.mu);
+    return rc;
+}
+
+int nb_store_scene_choice(const char *sname, const char *name, char *label, size_t cap,
+                          enum nbtf_precision *prec) {
+    int rc = NBTF_OK;
+    pthread_mutex_lock(&S.mu);
+    scene *s = scene_find(sname);
+    label[0] = 0;
+    *prec = NBTF_PREC_DEFAULT;
+    if (!s) rc = nb_err(NBTF_NOTFOUND, "no scene '%s' (POST /v1/scenes declares one)", sname);
+    else if (s->targeted && scene_names(s, name)) {
+        json_t *c = json_object_get(s->choice, name);
+        snprintf(label, cap, "%s", scene_variant(s, name));
+        const char *p = json_string_value(json_object_get(c, "precision"));
+        if (p && strcmp(p, "default")) nbtf_precision_parse(p, prec);
+    }
     pthread_mutex_unlock(&S.mu);
     return rc;
 }
@@ -831,6 +991,7 @@ int nb_store_scene_delete(const char *name) {
         scene *s = *pp;
         *pp = s->next;
         json_decref(s->spec);
+        json_decref(s->choice);
         free(s);
         path_of(path, sizeof path, "scenes", name, ".json");
         unlink(path);
@@ -972,6 +1133,7 @@ void nb_store_close(void) {
         scene *s = S.scenes;
         S.scenes = s->next;
         json_decref(s->spec);
+        json_decref(s->choice);
         free(s);
     }
     while (S.mats) mat_unlink_free(S.mats);
