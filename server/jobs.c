@@ -269,6 +269,77 @@ static int nbs_read(void *user, float *rec, size_t max, size_t *got) {
     return nbtf_nbs_read(user, rec, max, got);
 }
 
+/* tiers=: fit k of n reports its progress as the k-th n-th of the job's */
+typedef struct { run_ctx *c; int k, n; } tier_ctx;
+
+static int on_tier_progress(void *user, const nbtf_fit_progress *p) {
+    tier_ctx *t = user;
+    nbtf_fit_progress q = *p;
+    q.frac = (t->k + NB_MIN(NB_MAX(p->frac, 0.0), 1.0)) / t->n;
+    return on_progress(t->c, &q);
+}
+
+/* tiers=: per tier a frozen fit and, with tune on, a tuned one, no
+ * checkpoints (a recovered job fits them again), stored as the variants
+ * of one material (FORMATS.md 1.7). */
+static int run_compress_tiers(nb_job *j, json_t **resp) {
+    char in[1400];
+    nbtf_material *vs[6] = { 0 };
+    nbtf_fit_report reps[6];
+    nbtf_decoder *dec = NULL;
+    nbtf_nbs_reader *r = NULL;
+    void *buf = NULL;
+    size_t len = 0;
+    json_t *info = NULL, *list = NULL;
+    int rc = NBTF_OK, nv = 0, created = 0, nfit = j->spec.ntiers * (j->spec.fit.tune ? 2 : 1);
+    run_ctx ctx = { j, j->input_records };
+    job_path(j->id, "input.nbs", in, sizeof in);
+    for (int t = 0; t < j->spec.ntiers && rc == NBTF_OK; t++) {
+        nbtf_decoder_free(dec);
+        dec = NULL;
+        if ((rc = nb_job_decoder_load(nbtf_tier_name(j->spec.tier_list[t]), &dec)) != NBTF_OK) break;
+        for (int tune = 0; tune <= j->spec.fit.tune && rc == NBTF_OK; tune++) {
+            uint32_t W, H;
+            uint64_t count;
+            if ((rc = nbtf_nbs_open(in, &r)) != NBTF_OK) break;
+            nbtf_nbs_header(r, &W, &H, &count);
+            nbtf_sample_src src = { W, H, count, nbs_read, r };
+            nbtf_fit_opts o = j->spec.fit;
+            tier_ctx tc = { &ctx, nv, nfit };
+            o.tune = tune;
+            o.progress = on_tier_progress;
+            o.progress_user = &tc;
+            rc = nbtf_fit(dec, &src, &o, &vs[nv], &reps[nv]);
+            nbtf_nbs_close(r);
+            r = NULL;
+            if (rc == NBTF_OK && j->spec.embed && !reps[nv].tuned) rc = nbtf_material_set_decoder(vs[nv], dec, 1);
+            if (rc == NBTF_OK) nv++;
+        }
+    }
+    if (rc != NBTF_OK) goto done;
+    if ((rc = nbtf_material_save_variants_mem((const nbtf_material *const *)vs, (size_t)nv,
+                                              j->spec.f16 ? NBTF_SAVE_F16 : 0, &buf, &len)) != NBTF_OK) goto done;
+    if ((rc = nb_store_mat_upload(j->spec.material, buf, len, &created, &info)) != NBTF_OK) goto done;
+    list = json_array();
+    for (int k = 0; k < nv; k++)
+        json_array_append_new(list, json_pack("{s:s, s:f, s:b, s:b, s:f}", "variant", nbtf_material_figures(vs[k])->variant,
+            "loss_holdout", reps[k].loss_holdout, "tuned", reps[k].tuned, "offset_kept", reps[k].offset_kept,
+            "seconds", nbtf_material_figures(vs[k])->fit_seconds));
+    *resp = json_pack("{s:s, s:o, s:o}", "material", j->spec.material, "material_info", info, "variants", list);
+    info = list = NULL;
+    if (!*resp) rc = nb_err(NBTF_NOMEM, "job response");
+    else nb_log("job %s: material %s %s, %d variants (%zu bytes)", j->id, j->spec.material,
+                created ? "created" : "replaced", nv, len);
+done:
+    nbtf_nbs_close(r);
+    nbtf_decoder_free(dec);
+    for (int k = 0; k < nv; k++) nbtf_material_free(vs[k]);
+    nb_free(buf);
+    json_decref(info);
+    json_decref(list);
+    return rc;
+}
+
 /* Fits, then commits the material through the store. *resp on success. */
 static int run_compress(nb_job *j, json_t **resp) {
     char in[1400], ck[1400];
@@ -281,6 +352,7 @@ static int run_compress(nb_job *j, json_t **resp) {
     json_t *info = NULL;
     int rc, created = 0;
     run_ctx ctx = { j, j->input_records };
+    if (j->spec.ntiers) return run_compress_tiers(j, resp);
     job_path(j->id, "input.nbs", in, sizeof in);
     job_path(j->id, CHECKPOINT, ck, sizeof ck);
     if ((rc = nb_job_decoder_load(j->spec.decoder, &dec)) != NBTF_OK) goto done;

@@ -35,6 +35,11 @@ typedef struct {
     char decoder[64];                   /* a tier (shipped) or TIER-HASH */
     nbtf_fit_opts fit;                  /* pointers (checkpoint...) unset */
     int f16, embed;
+    /* tiers=small,paper: one fit per tier (and a tuned one per tier when
+     * tune is on), stored as variants of one material; ntiers 0: one fit */
+    char tiers[32];
+    int ntiers;
+    enum nbtf_tier tier_list[3];
     /* kind=acquire: options of nbtf_acquire (pointers unset) and the
      * photos left out (exclude=4,8) */
     nbtf_acquire_opts acq;

@@ -86,12 +86,13 @@ int nb_job_decoder_load(const char *name, nbtf_decoder **out) {
 static const char *const keys[] = {
     "kind", "material", "decoder", "tier", "epochs", "epochs_adapter", "spt", "batch", "lr",
     "lr_adapter", "blur", "holdout", "offset", "seed", "f16", "embed", "tune", "tune_epochs",
-    "lr_tune", "tune_l2", "hres", "frame",
+    "lr_tune", "tune_l2", "hres", "frame", "tiers",
     "res", "hplane", "exclude", "exposure", "adapter_steps",     /* kind=acquire */
 };
 /* which keys each kind takes (the common ones are both) */
 static const char *const compress_only[] = { "epochs_adapter", "spt", "blur", "holdout", "offset",
-                                             "tune", "tune_epochs", "lr_tune", "tune_l2", "hres", "frame" };
+                                             "tune", "tune_epochs", "lr_tune", "tune_l2", "hres", "frame",
+                                             "tiers" };
 static const char *const acquire_only[] = { "res", "hplane", "exclude", "exposure", "adapter_steps" };
 
 static int key_in(const char *k, const char *const *set, size_t n) {
@@ -159,6 +160,29 @@ static int acquire_opts(json_t *args, nb_job_spec *spec, json_t **exl) {
     rc = exclude_of(none, spec->acq_exclude, exl);
     json_decref(none);
     return rc;
+}
+
+/* tiers: "small,medium,paper" (each tier once); not with decoder= or tier= */
+static int tiers_of(json_t *v, nb_job_spec *spec, json_t *args) {
+    const char *s = str_of(v);
+    char buf[32];
+    if (json_object_get(args, "decoder") || json_object_get(args, "tier"))
+        return nb_err(NBTF_INVALID, "option tiers names the decoders: give tiers or decoder/tier, not both");
+    if (!s || !*s || strlen(s) >= sizeof buf) return nb_err(NBTF_INVALID, "option tiers: want a list like small,medium,paper");
+    snprintf(buf, sizeof buf, "%s", s);
+    spec->ntiers = 0;
+    for (char *save = NULL, *tok = strtok_r(buf, ",", &save); tok; tok = strtok_r(NULL, ",", &save)) {
+        enum nbtf_tier t;
+        int dup = 0;
+        if (nbtf_tier_parse(tok, &t) != NBTF_OK)
+            return nb_err(NBTF_INVALID, "option tiers: '%s' is not paper, medium or small", tok);
+        for (int i = 0; i < spec->ntiers; i++) dup |= spec->tier_list[i] == t;
+        if (!dup) spec->tier_list[spec->ntiers++] = t;
+    }
+    if (!spec->ntiers) return nb_err(NBTF_INVALID, "option tiers: want a list like small,medium,paper");
+    snprintf(spec->tiers, sizeof spec->tiers, "%s", s);
+    snprintf(spec->decoder, sizeof spec->decoder, "%s", nbtf_tier_name(spec->tier_list[0]));
+    return NBTF_OK;
 }
 
 int nb_job_spec_parse(json_t *args, int check_decoder, nb_job_spec *spec, json_t **norm) {
@@ -265,9 +289,14 @@ int nb_job_spec_parse(json_t *args, int check_decoder, nb_job_spec *spec, json_t
         (!str_of(v) || nbtf_offset_mode_parse(str_of(v), &o->frame) != NBTF_OK))
         return nb_err(NBTF_INVALID, "option frame: want auto|on|off");
     if ((v = json_object_get(args, "tune")) != NULL && (rc = bool_of(v, "tune", &o->tune)) != NBTF_OK) return rc;
-    /* the decoder must exist now, not after the upload */
-    if (check_decoder && (rc = nb_job_decoder_load(spec->decoder, &dec)) != NBTF_OK) return rc;
-    nbtf_decoder_free(dec);
+    if ((v = json_object_get(args, "tiers")) != NULL && (rc = tiers_of(v, spec, args)) != NBTF_OK) return rc;
+    /* the decoder must exist now, not after the upload (each tier's with tiers=) */
+    for (int t = 0; t < (spec->ntiers ? spec->ntiers : 1); t++) {
+        const char *dn = spec->ntiers ? nbtf_tier_name(spec->tier_list[t]) : spec->decoder;
+        if (check_decoder && (rc = nb_job_decoder_load(dn, &dec)) != NBTF_OK) return rc;
+        nbtf_decoder_free(dec);
+        dec = NULL;
+    }
     if (norm) {
         static const char *offs[] = { "auto", "on", "off" };
         *norm = json_pack("{s:s, s:s, s:s, s:i, s:i, s:i, s:I, s:f, s:f, s:f, s:f, s:s, s:I, s:b, s:b, "
@@ -280,6 +309,10 @@ int nb_job_spec_parse(json_t *args, int check_decoder, nb_job_spec *spec, json_t
             "tune", o->tune, "tune_epochs", o->tune_epochs, "lr_tune", (double)o->lr_tune,
             "tune_l2", (double)o->tune_l2, "hres", o->hres ? o->hres : NBTF_HPLANE_RES, "frame", offs[o->frame]);
         if (!*norm) return nb_err(NBTF_NOMEM, "job options");
+        if (spec->ntiers) {     /* the tiers name the decoders */
+            json_object_del(*norm, "decoder");
+            json_object_set_new(*norm, "tiers", json_string(spec->tiers));
+        }
     }
     return NBTF_OK;
 }

@@ -394,6 +394,8 @@ static void jobs_usage(FILE *f) {
                "  tune=0|1 tune_epochs=N lr_tune=X tune_l2=X hres=N frame=auto|on|off\n"
                "                           (per-material tuning, H-plane side, shading frame:\n"
                "                           as nbtf compress --tune, --hres, --frame)\n"
+               "  tiers=small,medium,...   one material of several variants, as nbtf compress\n"
+               "                           --tiers (every variant at the job's hres)\n"
                REMOTE_OPTS_HELP);
 }
 

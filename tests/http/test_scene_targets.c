@@ -9,6 +9,9 @@
  * explicit variant or precision in the request wins. After a scene is
  * declared only its chosen variant of the material is resident.
  *
+ * A fit job with tiers=small,medium stores one material of those two
+ * variants, each with its figures.
+ *
  * The throughputs of the two variants are set here (cheap 2e6, accurate
  * 5e5 queries/s, f32 only) so the choice does not hang on how loaded the
  * test machine is; the accuracies are the ones the fits measured. */
@@ -159,6 +162,56 @@ static int resident(const char *label) {
     return res;
 }
 
+/* POST /v1/jobs?material=jt&tiers=small,medium, then its material's variants */
+static void test_job_tiers(const float *rec, size_t n, int W) {
+    size_t len = 32 + n * 44;
+    unsigned char *b = malloc(len);
+    uint32_t h[8] = { 0x3153424e, 1, (uint32_t)W, (uint32_t)W, 0, 0, 11, 0 };
+    uint64_t cnt = n;
+    memcpy(b, h, 32);
+    memcpy(b + 16, &cnt, 8);
+    memcpy(b + 32, rec, n * 44);
+    resp r;
+    long st = http_bin(&D, "POST", "/v1/jobs?material=jt&tiers=small,medium&epochs=1&epochs_adapter=1&offset=off", b, len, &r);
+    free(b);
+    char id[64] = "";
+    json_t *j = st == 202 ? json_loadb(r.body, r.len, 0, NULL) : NULL;
+    const char *name = json_string_value(json_object_get(j, "name"));
+    if (name && !strncmp(name, "jobs/", 5)) snprintf(id, sizeof id, "%s", name + 5);
+    json_decref(j);
+    resp_free(&r);
+    CHECK(st == 202 && id[0]);
+    CHECK(http_bin(&D, "POST", "/v1/jobs?material=jx&tiers=small&decoder=small", "", 0, &r) == 400);
+    resp_free(&r);
+    CHECK(http_bin(&D, "POST", "/v1/jobs?material=jx&tiers=small,huge", "", 0, &r) == 400);
+    resp_free(&r);
+    char path[128];
+    snprintf(path, sizeof path, "/v1/jobs/%s", id);
+    j = NULL;
+    for (int t = 0; t < 6000 && id[0]; t++) {      /* until the job says it is done */
+        json_decref(j);
+        j = get_json(path);
+        if (!j || json_is_true(json_object_get(j, "done"))) break;
+        nbd_sleep_ms(20);
+    }
+    json_t *vl = json_object_get(json_object_get(j, "response"), "variants");
+    CHECK(json_array_size(vl) == 2);
+    json_decref(j);
+    json_t *info = get_json("/v1/materials/jt");
+    json_t *vs = json_object_get(info, "variants");
+    CHECK(json_array_size(vs) == 2);
+    int small = 0, medium = 0;
+    size_t i;
+    json_t *v;
+    json_array_foreach(vs, i, v) {
+        small += !strcmp(str(v, "label"), "small");
+        medium += !strcmp(str(v, "label"), "medium");
+        CHECK(json_is_object(json_object_get(v, "figures")));
+    }
+    CHECK(small == 1 && medium == 1);
+    json_decref(info);
+}
+
 int main(void) {
     nbtf_init();
     const int W = 8;
@@ -166,7 +219,6 @@ int main(void) {
     float *rec = samples(W, n);
     cheap = fit(NBTF_TIER_SMALL, rec, n, W, 1, 2e6);
     accurate = fit(NBTF_TIER_MEDIUM, rec, n, W, 6, 5e5);
-    free(rec);
     if (!cheap || !accurate) return 1;
     double lo = core_db(cheap), hi = core_db(accurate);
     printf("cheap (small): %.2f dB core, accurate (medium): %.2f dB\n", lo, hi);
@@ -251,6 +303,8 @@ int main(void) {
     CHECK(!eval("?variant=paper", rgb, served, prec));
     CHECK(!eval("?scene=nosuch", rgb, served, prec));
     CHECK(!eval("?precision=f64", rgb, served, prec));
+    test_job_tiers(rec, n, W);
+    free(rec);
 
     CHECK(nbd_stop(&D) == 0);
     nbd_cleanup(&D);
