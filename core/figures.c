@@ -97,6 +97,8 @@ const nbtf_figures_prec *nbtf_figures_find(const nbtf_figures *f, enum nbtf_prec
     return NULL;
 }
 
+#define FIG_TIME_S 1.5
+
 static double mono_s(void) {
     struct timespec ts;
     clock_gettime(CLOCK_MONOTONIC, &ts);
@@ -136,11 +138,14 @@ int nbtf_figures_measure(const nbtf_material *m, const nbtf_decoder *dec, const 
             nbtf_acc *a = &fp->bins[nbtf_view_bin(r + 2, r + 5)];
             for (int c = 0; c < 3; c++) nbtf_acc_add(a, r[8 + c], rgb[3 * i + c]);
         }
-        double best = 0;
-        for (int rep = 0; rep < 3; rep++) {
+        /* best of 3, or of fewer once the runs took FIG_TIME_S: a paper-tier
+         * fit on a loaded machine should not spend more on its figures */
+        double best = 0, spent = 0;
+        for (int rep = 0; rep < 3 && spent < FIG_TIME_S; rep++) {
             double t0 = mono_s();
             if ((rc = nbtf_material_eval_prec(m, dec, bq, batch, brgb, p)) != NBTF_OK) goto done;
             double dt = mono_s() - t0;
+            spent += dt;
             if (dt > 0 && (best == 0 || dt < best)) best = dt;
         }
         fp->qps = best > 0 ? batch / best : 0;

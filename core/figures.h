@@ -39,7 +39,8 @@ typedef struct {
     uint32_t threads;               /* OpenMP threads of the throughput run */
     uint32_t batch;                 /* queries per timed evaluation */
     char isa[16];                   /* kernel table ("avx512", ...) */
-    double qps;                     /* best of 3, through nbtf_material_eval_prec */
+    double qps;                     /* best of 3 (of fewer once the runs took 1.5 s),
+                                       through nbtf_material_eval_prec */
     nbtf_acc bins[NBTF_FIG_BINS];   /* held-out error per view bin */
 } nbtf_figures_prec;
 
@@ -61,7 +62,8 @@ typedef struct {
 /* Scores m with dec (NULL: embedded) on n records rec (n,11: u, v, wi, wo,
  * rgb linear) at every precision this machine runs (f32; bf16 where
  * nbtf_precision_effective says so), and times `batch` queries (0:
- * NBTF_FIG_BATCH; the records' queries cycled) best of 3 for each. Fills
+ * NBTF_FIG_BATCH; the records' queries cycled) best of 3 for each (fewer once
+ * the runs took 1.5 s). Fills
  * fig->prec and fig->records; leaves the other fields alone. */
 int nbtf_figures_measure(const nbtf_material *m, const nbtf_decoder *dec, const float *rec,
                          size_t n, size_t batch, nbtf_figures *fig);
