@@ -205,7 +205,7 @@ static int compare_synth(const nbtf_material *m, const nbtf_decoder *dec, const 
         }
         if (prc) {
             char hold[160] = "";
-            acc h = { pst.held_se_t, pst.held_se_l, pst.held * 3 };
+            acc h = { .values = pst.held * 3, .se_tone = pst.held_se_t, .se_log = pst.held_se_l };
             if (pst.held)
                 snprintf(hold, sizeof hold, " \"holdout\": {\"records\": %zu, \"psnr\": %.3f, "
                          "\"rmse_log\": %.5f},", pst.held, psnr(&h), rmsel(&h));
