@@ -7,7 +7,12 @@
  * header implies and its extent against the file length -- all before the
  * material is allocated. Then each tensor's CRC is checked as it is
  * copied, and every value must be finite. Any failure is NBTF_CORRUPT or
- * NBTF_FORMAT with a detail naming the field. */
+ * NBTF_FORMAT with a detail naming the field.
+ *
+ * Two optional byte sections ride along as tensors an older reader skips:
+ * "figures" (figures.c decodes it) and "variants", the file's other
+ * variants nested whole (FORMATS.md 1.7); the file itself is the default
+ * variant, so nbtf_material_load_mem never looks inside "variants". */
 #include <stdio.h>
 #include <string.h>
 #include "nb_int.h"

@@ -63,6 +63,10 @@ M28|client/lib/http.c|            if (ms > c->opts.retry_wait_max_ms) ms = c->op
 M29|client/lib/http.c|(x->status == 503 \|\| x->status == 429) && attempt < tries)|(x->status == 503 \|\| x->status == 429) && attempt <= tries)|test_client_faults|client retries once more than asked
 M30|client/lib/jobs.c|    return nc_err(j.error_code ? j.error_code : NBTFC_INTERNAL, "job %s failed: %s", id, j.error_detail);|    return nc_err(NBTFC_INTERNAL, "job %s failed: %s", id, j.error_detail);|test_client_jobs|a failed job's own error code replaced by INTERNAL
 M31|client/lib/conn.c|"Authorization: Bearer %s"|"Authorization: Basic %s"|test_client|client sends the token in the wrong scheme
+M32|server/variants.c|            else if (m) better = q > bqps \|\| (q == bqps && ps > bpsnr);|            else if (m) better = q < bqps \|\| (q == bqps && ps > bpsnr);|test_scene_targets|scene chooser takes the slowest variant that meets the target
+M33|server/h_eval.c|    if (v) snprintf(label, cap, "%s", v);|    if (v && !sc) snprintf(label, cap, "%s", v);|test_scene_targets|the scene's variant wins over the request's explicit one
+M34|core/matfile.c|        if (f32_core_psnr(vs[i]) > f32_core_psnr(vs[best])) best = i;|        if (f32_core_psnr(vs[i]) < f32_core_psnr(vs[best])) best = i;|test_figures test_scene_targets|the least accurate variant becomes the default
+M35|core/figures.c|    if (nbtf_view_grazing(wi, wo)) b = NB_MAX(b, core_bins);|    if (nbtf_view_grazing(wi, wo)) b = NB_MAX(b, core_bins - 1);|test_figures|a grazing record counted in the core bins
 EOF
 )
 
