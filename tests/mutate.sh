@@ -66,7 +66,7 @@ M31|client/lib/conn.c|"Authorization: Bearer %s"|"Authorization: Basic %s"|test_
 M32|server/variants.c|            else if (m) better = q > bqps \|\| (q == bqps && ps > bpsnr);|            else if (m) better = q < bqps \|\| (q == bqps && ps > bpsnr);|test_scene_targets|scene chooser takes the slowest variant that meets the target
 M33|server/h_eval.c|    if (v) snprintf(label, cap, "%s", v);|    if (v && !sc) snprintf(label, cap, "%s", v);|test_scene_targets|the scene's variant wins over the request's explicit one
 M34|core/matfile.c|        if (f32_core_psnr(vs[i]) > f32_core_psnr(vs[best])) best = i;|        if (f32_core_psnr(vs[i]) < f32_core_psnr(vs[best])) best = i;|test_figures test_scene_targets|the least accurate variant becomes the default
-M35|core/figures.c|    if (nbtf_view_grazing(wi, wo)) b = NB_MAX(b, core_bins);|    if (nbtf_view_grazing(wi, wo)) b = NB_MAX(b, core_bins - 1);|test_figures|a grazing record counted in the core bins
+M35|core/figures.c|        nbtf_acc *dst = b < nb_in ? in : out;|        nbtf_acc *dst = b <= nb_in ? in : out;|test_figures|a view range takes one bin too many
 EOF
 )
 

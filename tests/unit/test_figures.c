@@ -37,6 +37,24 @@ static void test_definitions(void) {
     CHECK(nbtf_view_bin(wi, wo) == 0);
     dir_deg(89, 0, wo);
     CHECK(nbtf_view_bin(wi, wo) == NBTF_FIG_BINS - 1);
+    /* ranges pool whole bins: max_theta 60 = bins 0..11, 30 = 0..5 */
+    nbtf_figures_prec p;
+    memset(&p, 0, sizeof p);
+    for (int k = 0; k < NBTF_FIG_BINS; k++) { p.bins[k].values = 3; p.bins[k].se_tone = 0.003 * (k + 1); }
+    nbtf_acc in, out;
+    nbtf_figures_range(&p, NBTF_CORE_DEG, &in, &out);
+    CHECK(in.values == 36 && out.values == 18);
+    CHECK_NEAR(in.se_tone, 0.003 * 78, 1e-12, 1e-12);       /* 1 + ... + 12 */
+    nbtf_figures_range(&p, 32, &in, NULL);
+    CHECK(in.values == 18);
+    /* a query mix: the bins' mean squared errors weighted by the queries */
+    double w[NBTF_FIG_BINS] = { 0 };
+    w[0] = 3; w[17] = 1;
+    CHECK_NEAR(nbtf_figures_psnr_mix(&p, w), 10 * log10(1 / ((3 * 0.001 + 1 * 0.018) / 4)), 1e-9, 0);
+    p.bins[1].values = 0;                                   /* an empty bin borrows a neighbour */
+    memset(w, 0, sizeof w);
+    w[1] = 1;
+    CHECK_NEAR(nbtf_figures_psnr_mix(&p, w), 10 * log10(1 / 0.001), 1e-9, 0);
 }
 
 /* A synthetic sample set: one family, n records, directions over the
