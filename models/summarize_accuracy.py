@@ -26,7 +26,8 @@ def table(rows):
     have = [v for v in VARIANTS if any(v[0] in r for r in rows)]
     recs = all("pca_records" in r for r in rows)
     out = ["| family | " + " | ".join(n for _, n in have) + (" | PCA-18, same records" if recs else "") +
-           " | PCA-18, dense tabulation | best beats PCA (all): same records / dense | seconds | bytes/texel |",
+           " | PCA-18, dense tabulation | best beats PCA (all)" + (": same records / dense" if recs else "") +
+           " | seconds | bytes/texel |",
            "|---|" + "---|" * (len(have) + 4 + recs)]
     beats = beats_rec = 0
     gains, gains_ship = [], []
