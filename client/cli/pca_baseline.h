@@ -35,7 +35,7 @@ typedef struct {
     int iters[3];                       /* ALS sweeps per channel */
     double held_se_t, held_se_l;        /* held-out sums: tone-mapped, log(1+x) */
 } pca_rec_stats;
-#define PCA_RIDGE 0.1       /* chosen on held-out records: models/STUDY.md */
+#define PCA_RIDGE 10.0      /* chosen on held-out records (models/STUDY.md, "PCA baselines") */
 int  pca_records(const pca_rec_opts *o, int W, int H, int model, const int k[3], const float *q,
                  int nv, float *out, pca_rec_stats *st);
 /* Shared by both: tabulated-space encoding of one rgb, the in-memory DFMF

@@ -40,8 +40,8 @@
 #include "frames.h"
 #include "pca_baseline.h"
 
-#define ALS_SWEEPS 30       /* at most; stops when the fit error gains < ALS_TOL */
-#define ALS_TOL 1e-3        /* relative gain of the training squared error per sweep */
+#define ALS_SWEEPS 20       /* at most; stops when the objective gains < ALS_TOL */
+#define ALS_TOL 3e-3        /* relative gain of the objective per sweep (more sweeps: +0.7 dB held out on bricks 32^2 x 100 for 10x the time) */
 #define CG_STEPS 12         /* per U step (warm started from the last sweep) */
 #define CG_TOL 1e-6         /* relative residual */
 #define REC_MAX_BYTES (6ull << 30)  /* records, their lists and work arrays in memory */
@@ -415,15 +415,22 @@ static int als_fit(const recs *R, const byn *XC, const byn *XT, int T, int ch, i
         blend(R, &R->tex, S, k, FB);
         a.s = &R->cell; a.X = XC; a.F = FB;
         solve_side(&a, ubar, U);
-        /* training error: sr = prediction after apply_m's first pass */
-        double se = 0;
+        /* the objective: training error (sr = prediction, apply_m's first
+         * pass) plus the ridge terms, which ALS lowers sweep by sweep */
+        double se = 0, pen = 0;
         apply_m(&a, U, wk + 4 * nm);
         for (size_t r = 0; r < R->n; r++)
             if (!R->held[r]) { double d = R->y[3 * r + ch] - sr[r]; se += d * d; }
+        for (int j = 0; j < UBO_D; j++)
+            for (int l = 0; l < k; l++) pen += (U[(size_t)j * k + l] - ubar[l]) * (U[(size_t)j * k + l] - ubar[l]);
+        for (size_t i = 0; i < ns; i++) pen += S[i] * S[i];
+        double obj = se + ridge * pen;
         *sweeps = it + 1;
-        if (getenv("NBTF_PCA_TRACE")) fprintf(stderr, "pca_records: channel %d sweep %d: rms %.6g\n", ch, it, sqrt(se / fmax(nf, 1)));
-        if (!isfinite(se) || prev - se < ALS_TOL * prev) break;
-        prev = se;
+        if (getenv("NBTF_PCA_TRACE"))
+            fprintf(stderr, "pca_records: channel %d sweep %d: rms %.6g objective %.6g\n", ch, it,
+                    sqrt(se / fmax(nf, 1)), obj);
+        if (!isfinite(obj) || prev - obj < ALS_TOL * prev) break;
+        prev = obj;
     }
     for (size_t i = 0; i < nu; i++) dirs[i] = (float)U[i];
     for (size_t i = 0; i < ns; i++) tex[i] = (float)S[i];
