@@ -59,7 +59,7 @@ NBTFD := $(if $(SRV_SRC),$(BUILD)/bin/nbtfd)
 # the load generator (tests/load/nbtf_load.c, docs/LOAD.md): libnbtfclient only
 NBTF_LOAD := $(BUILD)/bin/nbtf_load
 
-.PHONY: all test bench asan ubsan fuzz install clean models mutate FORCE
+.PHONY: all test bench asan ubsan fuzz install clean models mutate study FORCE
 .DEFAULT_GOAL := all
 
 # Objects depend on the flags they were built with: a build folder once
@@ -178,6 +178,11 @@ mutate:
 # Regenerates the corpus and retrains the shipped decoders (hours; resumable).
 models: all
 	sh models/make_models.sh
+
+# the speed/accuracy study: models/STUDY.md and models/study-*.png
+# (models/study.sh; FULL=1 for the whole grid)
+study: all
+	FULL=$(FULL) sh models/study.sh
 
 asan:
 	$(MAKE) BUILD=build/asan OPT=-O1 SAN="-fsanitize=address -fno-omit-frame-pointer" test

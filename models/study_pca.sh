@@ -20,7 +20,7 @@ FAMILIES=${FAMILIES:-"bricks ggx_dielectric ggx_conductor"}
 extra=""
 [ -n "${RIDGE:-}" ] && extra="$extra --pca-ridge $RIDGE"
 [ "${HOLDOUT:-0}" = 1 ] && extra="$extra --pca-holdout"
-mkdir -p "$OUT"
+mkdir -p "$OUT" "$DENSE"
 for cfg in $CONFIGS; do
     RES=${cfg%:*}; SPT=${cfg#*:}
     res="$OUT/pca-$RES-$SPT.jsonl"
