@@ -20,13 +20,14 @@
 # ("pca"). Intermediates go to $OUT; models/study_report.py writes
 # models/STUDY.md and models/study-*.png from them.
 #
-#   make study                 the default grid (about 20 min on 2 loaded cores)
-#   make study FULL=1          the full cross product, more families (hours)
+#   make study                 the default grid: 2 families at 16^2, 11 variants
+#                              (about 25 min on 2 cores shared with other work)
+#   make study FULL=1          the full cross product, 6 families at 32^2 (hours)
 set -e
 NBTF=${NBTF:-bin/nbtf}
 NBTFD=${NBTFD:-bin/nbtfd}
 FULL=${FULL:-0}
-RES=${RES:-32}
+RES=${RES:-$([ "$FULL" = 1 ] && echo 32 || echo 16)}    # 16: the default grid fits 30 min on 2 loaded cores
 VSEED=${VSEED:-101}
 THREADS=${THREADS:-2}
 NQ=${NQ:-1048576}
@@ -38,7 +39,7 @@ if [ "$FULL" = 1 ]; then
     VARIANTS=${VARIANTS:-$(for t in small medium paper; do for m in tuned frozen; do for s in 100 400; do
         for e in 2 4 8; do for o in auto off; do echo "$t:$m:$s:$e:$o"; done; done; done; done; done)}
 else
-    FAMILIES=${FAMILIES:-"bricks ggx_dielectric leather"}
+    FAMILIES=${FAMILIES:-"bricks ggx_dielectric"}
     # the tier x mode cross at the defaults, then one factor at a time around
     # the two defaults of nbtf compress (small tuned, paper frozen)
     VARIANTS=${VARIANTS:-"small:tuned:100:4:auto medium:tuned:100:4:auto paper:tuned:100:4:auto
