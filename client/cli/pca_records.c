@@ -41,7 +41,7 @@
 #include "pca_baseline.h"
 
 #define ALS_SWEEPS 20       /* at most; stops when the objective gains < ALS_TOL */
-#define ALS_TOL 3e-3        /* relative gain of the objective per sweep (more sweeps: +0.7 dB held out on bricks 32^2 x 100 for 10x the time) */
+#define ALS_TOL 3e-3        /* relative gain of the objective per sweep (30 sweeps instead of 3: +0.7 dB held out on bricks 32^2 x 100, 10x the time) */
 #define CG_STEPS 6          /* per half step (warm started from the last sweep) */
 #define CG_TOL 1e-6         /* relative residual */
 #define REC_MAX_BYTES (6ull << 30)  /* records, their lists and work arrays in memory */
