@@ -9,8 +9,8 @@ figures (PSNR core / grazing, log-RMSE of all views) and its worst
 material (lowest core PSNR); its speed the best of three timed runs of
 `nbtf eval` in process and through nbtfd (queries per wall second; per CPU
 second too in process, which a loaded machine blurs less). The Pareto
-front is over (in-process queries/s, mean core PSNR): no other variant is
-both faster and more accurate."""
+front is over (in-process queries per CPU second, mean core PSNR): no
+other variant is both faster and more accurate."""
 import json
 import os
 import sys
@@ -80,10 +80,12 @@ for k in sorted({key_of(g) for g in grid}, key=lambda k: (["small", "medium", "p
             "bpt": sum(g["bytes"] for g in gs) / len(gs) / T,
             "qps": q, "qps_cpu": qc, "qps_nbtfd": qd})
 
+# the front is taken on queries per CPU second: on a shared machine the wall
+# clock of one run mostly measures the other work (wall was 5-6x CPU there)
 for r in rows:
-    r["pareto"] = r["qps"] is not None and not any(
-        o is not r and o["qps"] is not None and o["qps"] >= r["qps"] and o["core"] >= r["core"]
-        and (o["qps"] > r["qps"] or o["core"] > r["core"]) for o in rows)
+    r["pareto"] = r["qps_cpu"] is not None and not any(
+        o is not r and o["qps_cpu"] is not None and o["qps_cpu"] >= r["qps_cpu"] and o["core"] >= r["core"]
+        and (o["qps_cpu"] > r["qps_cpu"] or o["core"] > r["core"]) for o in rows)
 
 
 def pca_mean(kind, spt, part):
@@ -104,13 +106,13 @@ def scatter(ax, xkey, ykey, xlabel, ylabel, pca_part=None):
         face = colours[r["key"][1]] if r["prec"] == "f32" else "none"
         ax.scatter(x, r[ykey], marker=markers[r["key"][0]], s=46, facecolors=face,
                    edgecolors=colours[r["key"][1]], linewidths=1.3, zorder=3)
-    front = sorted((r for r in rows if r["pareto"] and xkey == "qps"), key=lambda r: r["qps"])
+    front = sorted((r for r in rows if r["pareto"] and xkey == "qps_cpu"), key=lambda r: r[xkey])
     if front:
-        ax.plot([r["qps"] for r in front], [r[ykey] for r in front], "k--", lw=0.8, zorder=2,
-                label="Pareto front (in-process speed, core PSNR)")
-        for r in front:
-            ax.annotate(r["name"], (r["qps"], r[ykey]), fontsize=6, xytext=(4, 3),
-                        textcoords="offset points")
+        ax.plot([r[xkey] for r in front], [r[ykey] for r in front], "k--", lw=0.8, zorder=2,
+                label="Pareto front (in-process speed per CPU s, core PSNR)")
+        for i, r in enumerate(front):
+            ax.annotate(r["name"], (r[xkey], r[ykey]), fontsize=6, xytext=(-150, 10 + 9 * i),
+                        textcoords="offset points", arrowprops={"arrowstyle": "-", "lw": 0.4})
     if pca_part:
         styles = [("pca", None, "tab:red", "-", "PCA-18 of the dense tabulation")]
         for spt in sorted({g["spt"] for g in grid}):
@@ -127,19 +129,22 @@ def scatter(ax, xkey, ykey, xlabel, ylabel, pca_part=None):
 
 
 fig, axs = plt.subplots(2, 2, figsize=(13, 9.5))
-scatter(axs[0][0], "qps", "core", "in-process queries/s (nbtf eval, best of 3)", "PSNR core views, dB (mean)", "core")
-scatter(axs[0][1], "qps", "grazing", "in-process queries/s", "PSNR grazing views, dB (mean)", "grazing")
-scatter(axs[1][0], "qps", "worst_core", "in-process queries/s", "PSNR core of the worst material, dB")
+scatter(axs[0][0], "qps_cpu", "core", "in-process queries per CPU second (nbtf eval, best of 3)",
+        "PSNR core views, dB (mean)", "core")
+scatter(axs[0][1], "qps_cpu", "grazing", "in-process queries per CPU second", "PSNR grazing views, dB (mean)",
+        "grazing")
+scatter(axs[1][0], "qps_cpu", "worst_core", "in-process queries per CPU second",
+        "PSNR core of the worst material, dB")
 scatter(axs[1][1], "qps_nbtfd", "core", "queries/s through nbtfd on loopback (nbtf eval --server)",
         "PSNR core views, dB (mean)", "core")
 handles = [plt.Line2D([], [], marker=markers[t], ls="", color="grey", label=t) for t in markers]
 handles += [plt.Line2D([], [], marker="o", ls="", color=colours[m], label=m) for m in colours]
 handles += [plt.Line2D([], [], marker="o", ls="", mfc="none", color="grey", label="bf16 (hollow)")]
 h, l = axs[0][0].get_legend_handles_labels()
-axs[0][0].legend(handles=handles + h, fontsize=7, loc="lower left")
+fig.legend(handles=handles + h, fontsize=8, loc="lower center", ncol=5)
 fig.suptitle("Accuracy vs throughput, %d validation materials at %d^2 (seed 101): %s" %
              (len(families), res, ", ".join(families)), fontsize=10)
-fig.tight_layout()
+fig.tight_layout(rect=(0, 0.07, 1, 1))
 fig.savefig(os.path.join(models, "study-tradeoff.png"), dpi=90)
 
 fig, axs = plt.subplots(1, 2, figsize=(13, 4.8))
@@ -170,8 +175,9 @@ L.append("Written by `models/study_report.py` from `make study` (`models/study.s
          "material's core PSNR. Speed: the best of three `nbtf eval` runs of %s random queries (2 threads), "
          "in process and through an `nbtfd` on loopback (`nbtf eval --server`: the query upload and result "
          "download included); per CPU second too in process, which a loaded machine blurs less. "
-         "A variant on the Pareto front is one that no other variant beats on both in-process speed and mean "
-         "core PSNR. Timings come from a shared 2-core machine under load: compare them with each other, "
+         "A variant on the Pareto front is one that no other variant beats on both in-process queries per CPU "
+         "second and mean core PSNR (the CPU figure, because wall time on a shared machine mostly measures "
+         "the other work). Timings come from a shared 2-core machine under load: compare them with each other, "
          "not with another machine.\n" % (len(families), res, ", ".join(families),
                                              "{:,}".format(thru[0]["queries"]) if thru else "?"))
 L.append("![accuracy vs throughput](study-tradeoff.png)\n")
