@@ -12,6 +12,7 @@
  *    directions, nearest assignment too), 4000 of the UBO pairs per texel
  *    below all of them, 500 no better than 4000;
  *  - --pca-holdout scores about a tenth of the records it did not fit;
+ *    --no-pca-dense leaves "pca" and "pca_oracle" out;
  *  - the JSON shape (method, assign, ridge, records, per-view figure) and
  *    the usage errors (no --pca, a set of another size, bad values). */
 #include <jansson.h>
@@ -152,7 +153,7 @@ int main(void) {
     synth("ggx_dielectric", "gd-400.nbs", "--spt 400");
     json_t *j4 = compare("ggx_dielectric", "gd-4000.nbs", "");
     json_t *j5 = compare("ggx_dielectric", "gd-500.nbs", "");
-    json_t *jn = compare("ggx_dielectric", "gd-400.nbs", "--pca-assign nearest");
+    json_t *jn = compare("ggx_dielectric", "gd-400.nbs", "--pca-assign nearest --no-pca-dense");
     json_t *jh = compare("ggx_dielectric", "gd-400.nbs", "--pca-holdout");
     if (j4 && j5 && jn && jh) {
         double p4 = num(json_object_get(j4, "pca_records"), "all", "psnr");
@@ -165,6 +166,9 @@ int main(void) {
         CHECK(p5 > 5);
         const char *m = json_string_value(json_object_get(json_object_get(jn, "pca_records"), "assign"));
         CHECK(m && !strcmp(m, "nearest"));
+        CHECK(json_object_get(jn, "pca") == NULL && json_object_get(jn, "pca_oracle") == NULL);
+        CHECK(json_object_get(json_array_get(json_object_get(jn, "views"), 0), "pca_psnr") == NULL);
+        CHECK(json_object_get(j4, "pca") != NULL);
         json_t *h = json_object_get(json_object_get(jh, "pca_records"), "holdout");
         json_int_t held = json_integer_value(json_object_get(h, "records"));
         json_int_t fitted = json_integer_value(json_object_get(json_object_get(jh, "pca_records"), "fitted"));
@@ -178,6 +182,7 @@ int main(void) {
 
     /* usage */
     CHECK(run("compare lambert.nbtf --synth lambert:5 --pca-records lam-all.nbs > /dev/null 2>&1") == 2);
+    CHECK(run("compare lambert.nbtf --synth lambert:5 --pca 18 --no-pca-dense > /dev/null 2>&1") == 2);
     CHECK(run("compare lambert.nbtf --synth lambert:5 --pca 18 --pca-records lam-all.nbs "
               "--pca-ridge 0 > /dev/null 2>&1") == 2);
     CHECK(run("compare lambert.nbtf --synth lambert:5 --pca 18 --pca-records lam-all.nbs "
