@@ -24,19 +24,20 @@ def cell(c):
 
 def table(rows):
     have = [v for v in VARIANTS if any(v[0] in r for r in rows)]
-    recs = all("pca_records" in r for r in rows)
+    recs = any("pca_records" in r for r in rows)
     out = ["| family | " + " | ".join(n for _, n in have) + (" | PCA-18, same records" if recs else "") +
            " | PCA-18, dense tabulation | best beats PCA (all)" + (": same records / dense" if recs else "") +
            " | seconds | bytes/texel |",
            "|---|" + "---|" * (len(have) + 4 + recs)]
-    beats = beats_rec = 0
+    beats = beats_rec = n_rec = 0
     gains, gains_ship = [], []
     for r in sorted(rows, key=lambda r: r["family"]):
         p = r["pca"]["all"]["psnr"]
         best = max(r[v]["compare"]["all"]["psnr"] for v, _ in have if v in r)
         beats += best > p
-        pr = r["pca_records"]["all"]["psnr"] if recs else None
-        beats_rec += recs and best > pr
+        pr = r["pca_records"]["all"]["psnr"] if "pca_records" in r else None
+        beats_rec += pr is not None and best > pr
+        n_rec += pr is not None
         if "tuned" in r and "frozen" in r:
             gains.append(r["tuned"]["compare"]["all"]["psnr"] - r["frozen"]["compare"]["all"]["psnr"])
         base = r.get("shipped", r.get("frozen"))
@@ -47,14 +48,14 @@ def table(rows):
         yn = lambda b: "yes" if b else "no"  # noqa: E731
         out.append("| %s | %s |%s %s | %s | %s | %s |" % (
             r["family"], " | ".join(cell(r[v]["compare"]) if v in r else "-" for v, _ in have),
-            (" %s |" % cell(r["pca_records"])) if recs else "", cell(r["pca"]),
-            (yn(best > pr) + " / " if recs else "") + yn(best > p), secs, bpt))
+            (" %s |" % (cell(r["pca_records"]) if pr is not None else "-")) if recs else "", cell(r["pca"]),
+            ((yn(best > pr) if pr is not None else "-") + " / " if recs else "") + yn(best > p), secs, bpt))
     n = len(rows)
     mean = lambda x: sum(x) / len(x) if x else float("nan")  # noqa: E731
     out.append("")
     if recs:
-        out.append("Best variant beats the PCA-18 fitted to the same records (all views) on %d of %d families." % (
-            beats_rec, n))
+        out.append("Best variant beats the PCA-18 fitted to the same records (all views) on %d of the %d "
+                   "families where it was fitted." % (beats_rec, n_rec))
     out.append("Best variant beats the PCA-18 of the dense tabulation (all views) on %d of %d families; "
                "tuned minus frozen paper: "
                "mean %+.2f dB (min %+.2f, max %+.2f); tuned minus today's shipped default: mean %+.2f dB." % (
