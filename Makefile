@@ -46,7 +46,10 @@ TEST_BIN  := $(patsubst %.c,$(BUILD)/tests/%,$(notdir $(TEST_SRC)))
 # which replays tests/fuzz/corpus/NAME/ in make test (see make fuzz)
 FUZZ_SRC  := $(wildcard tests/fuzz/fuzz_*.c)
 TEST_BIN  += $(patsubst tests/fuzz/fuzz_%.c,$(BUILD)/tests/test_fuzz_%,$(FUZZ_SRC))
-SRV_LIB_OBJ = $(filter-out $(BUILD)/server/main.o,$(SRV_OBJ))
+# hiredis is linked into nbtfd alone: its main picks the Redis job queue
+# (server/jobq.h), so the harnesses that link the server's objects skip it
+SRV_LIB_OBJ = $(filter-out $(BUILD)/server/main.o $(BUILD)/server/jobq_redis.o,$(SRV_OBJ))
+SRV_LIBS := $(shell pkg-config --libs hiredis)
 
 LIB := $(BUILD)/lib/libnbtf.a
 CLIB := $(BUILD)/lib/libnbtfclient.a
@@ -115,7 +118,7 @@ $(NBTF): $(CLI_OBJ) $(CLIB) $(LIB)
 
 $(BUILD)/bin/nbtfd: $(SRV_OBJ) $(LIB)
 	@mkdir -p $(dir $@)
-	$(CC) $(LDFLAGS) -o $@ $(SRV_OBJ) $(LIB) $(LDLIBS) $(NET_LIBS)
+	$(CC) $(LDFLAGS) -o $@ $(SRV_OBJ) $(LIB) $(LDLIBS) $(NET_LIBS) $(SRV_LIBS)
 
 $(NBTF_LOAD): tests/load/nbtf_load.c $(CLIB) $(FLAGS_STAMP)
 	@mkdir -p $(dir $@)
@@ -148,7 +151,7 @@ fuzz: $(LIB)
 	@for f in $(FUZZ_SRC); do n=$$(basename $$f .c | sed 's/^fuzz_//'); \
 	    echo "fuzz $$n: building"; \
 	    $(FUZZ_CC) $(FUZZ_FLAGS) -Wno-unknown-pragmas -o build/fuzz/fuzz_$$n $$f proto/frames.c \
-	        $(filter-out server/main.c,$(SRV_SRC)) $(LIB) $(shell pkg-config --libs $(PKGS) $(NET_PKGS)) \
+	        $(filter-out server/main.c server/jobq_redis.c,$(SRV_SRC)) $(LIB) $(shell pkg-config --libs $(PKGS) $(NET_PKGS)) \
 	        -lgomp -lm -lpthread || exit 1; \
 	    mkdir -p build/fuzz/corpus-$$n && cp tests/fuzz/corpus/$$n/* build/fuzz/corpus-$$n/; \
 	    echo "fuzz $$n: $(FUZZ_SECONDS) s"; \

@@ -64,6 +64,13 @@ static const opt opts[] = {
     I("jobs.threads", jobs_threads, 0, 1024, "0", "OpenMP threads per fit (0: half the cores, at least 1)"),
     I("jobs.nice", jobs_nice, 0, 19, "10", "nice increment of fit threads over the daemon, so evaluation runs first"),
     Z("jobs.input_max", jobs_input_max, 1024, 1e15, "68719476736", "largest job input upload (413 above)"),
+    S("jobs.queue", jobs_queue, "local", "local: this daemon's own queue; redis: jobs shared by replicas through Redis Streams and jobs.dir"),
+    S("jobs.redis", jobs_redis, "127.0.0.1:6379", "jobs.queue redis: the Redis server, HOST:PORT (6.2 or later)"),
+    S("jobs.redis_stream", jobs_redis_stream, "nbtf:jobs", "jobs.queue redis: the stream of job ids"),
+    S("jobs.redis_group", jobs_redis_group, "nbtfd", "jobs.queue redis: the consumer group every replica reads in"),
+    S("jobs.replica", jobs_replica, "", "jobs.queue redis: this replica's consumer name, unique among live replicas (default HOSTNAME-PID)"),
+    S("jobs.dir", jobs_dir, "", "jobs.queue redis: the jobs folder all replicas share (required there; local: STORE/jobs)"),
+    I("jobs.claim_idle_ms", jobs_claim_idle_ms, 100, 86400000, "30000", "jobs.queue redis: a job pending this long on a replica that died is taken over by another"),
 };
 
 static int parse_size(const char *s, double *out) {

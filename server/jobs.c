@@ -32,43 +32,16 @@
 #ifdef _OPENMP
 #include <omp.h>
 #endif
-#include "jobs.h"
+#include "jobs_int.h"
 #include "captar.h"
 #include "capture.h"
 
-#define RECORD "job.json"
-#define CHECKPOINT "checkpoint.nbck"
+#define RECORD NBJ_RECORD
+#define CHECKPOINT NBJ_CHECKPOINT
 #define CAPTURE_DIR "capture"
 #define PERSIST_EVERY_S 2.0     /* progress reaches job.json at most this often */
 #define WORKERS_MAX 64
 
-/* One job. Fields below `state` change under J.mu; spec and opts are fixed
- * once the job is queued. Freed only by DELETE (finished jobs) or at stop. */
-typedef struct nb_job {
-    char id[NB_JOB_ID_MAX];
-    nb_job_spec spec;
-    json_t *opts;                   /* normalised options, as persisted */
-    enum nb_job_state state;
-    double created, started, finished;      /* wall clock, 0: not yet */
-    uint64_t input_bytes, input_records;
-    int attempts;                   /* times a worker started it */
-    char recovery[16];              /* "", "resumed", "restarted" */
-    int resumed_epoch;              /* -1: not resumed */
-    char stage[16];
-    int epoch, epochs;
-    double progress, loss, eta_s;   /* eta < 0: unknown */
-    double run_s;                   /* running time of earlier attempts */
-    double t_attempt;               /* monotonic start of this attempt */
-    double frac0;                   /* progress when this attempt began stage 1 */
-    int frac0_set;
-    uint64_t records_read;
-    int cancel;                     /* requested by the client */
-    int err_rc;
-    char err_detail[400];
-    json_t *response;               /* succeeded */
-    double persisted;               /* monotonic time of the last progress write */
-    struct nb_job *next;            /* sorted by id */
-} nb_job;
 
 static struct {
     pthread_mutex_t mu, wmu;        /* the queue; job.json writes */
@@ -82,9 +55,9 @@ static struct {
     unsigned long long last_ms;
 } J = { .mu = PTHREAD_MUTEX_INITIALIZER, .wmu = PTHREAD_MUTEX_INITIALIZER, .cv = PTHREAD_COND_INITIALIZER };
 
-static const char *state_name[] = { "queued", "running", "succeeded", "failed", "cancelled" };
+const char *const nbj_state_name[] = { "queued", "running", "succeeded", "failed", "cancelled" };
 
-static double wall_now(void) {
+double nbj_wall(void) {
     struct timespec ts;
     clock_gettime(CLOCK_REALTIME, &ts);
     return ts.tv_sec + ts.tv_nsec * 1e-9;
@@ -100,22 +73,42 @@ static json_t *rfc3339(double t) {
     return json_string(b);
 }
 
-static int finished_state(enum nb_job_state s) { return s >= NB_JOB_SUCCEEDED; }
+int nbj_finished(enum nb_job_state s) { return s >= NB_JOB_SUCCEEDED; }
 
-static nb_job *find(const char *id) {
+nb_job *nbj_find(const char *id) {
     for (nb_job *j = J.jobs; j; j = j->next)
         if (!strcmp(j->id, id)) return j;
     return NULL;
 }
 
-static void insert(nb_job *j) {
+void nbj_insert(nb_job *j) {
     nb_job **pp = &J.jobs;
     while (*pp && strcmp((*pp)->id, j->id) < 0) pp = &(*pp)->next;
     j->next = *pp;
     *pp = j;
 }
 
-static void job_free(nb_job *j) {
+void nbj_unlist(nb_job *j) {
+    for (nb_job **pp = &J.jobs; *pp; pp = &(*pp)->next)
+        if (*pp == j) { *pp = j->next; break; }
+}
+
+void nbj_lock(void) { pthread_mutex_lock(&J.mu); }
+void nbj_unlock(void) { pthread_mutex_unlock(&J.mu); }
+int nbj_stopping(void) { return J.stopping; }
+
+void nbj_wait(double seconds) {
+    struct timespec ts;
+    clock_gettime(CLOCK_REALTIME, &ts);
+    double t = ts.tv_sec + ts.tv_nsec * 1e-9 + seconds;
+    ts.tv_sec = (time_t)t;
+    ts.tv_nsec = (long)((t - (double)ts.tv_sec) * 1e9);
+    if (!J.stopping) pthread_cond_timedwait(&J.cv, &J.mu, &ts);
+}
+
+const nb_jobq_ops *nb_jobq;
+
+void nbj_free(nb_job *j) {
     if (!j) return;
     json_decref(j->opts);
     json_decref(j->response);
@@ -123,7 +116,7 @@ static void job_free(nb_job *j) {
 }
 
 /* STORE/jobs/ID/FILE, or the folder itself for file "" */
-static void job_path(const char *id, const char *file, char *out, size_t cap) {
+void nbj_path(const char *id, const char *file, char *out, size_t cap) {
     snprintf(out, cap, "%s/%s%s%s", J.dir, id, *file ? "/" : "", file);
 }
 
@@ -137,10 +130,10 @@ static json_t *error_json(int rc, const char *detail) {
 }
 
 /* The resource of PROTOCOL.md §4.8 (lock held). */
-static json_t *resource(const nb_job *j) {
+json_t *nbj_resource(const nb_job *j) {
     json_t *md = json_pack("{s:s, s:s, s:s, s:s, s:s, s:i, s:i, s:f, s:f, s:f, s:o, s:o, s:o, s:o, "
                            "s:i, s:s, s:I, s:I, s:I, s:O}",
-        "state", state_name[j->state], "kind", j->spec.kind == NB_JOB_ACQUIRE ? "acquire" : "compress",
+        "state", nbj_state_name[j->state], "kind", j->spec.kind == NB_JOB_ACQUIRE ? "acquire" : "compress",
         "material", j->spec.material, "decoder", j->spec.decoder, "stage", j->stage,
         "epoch", j->epoch, "epochs", j->epochs, "progress", j->progress, "loss", j->loss,
         "elapsed_s", elapsed(j), "eta_s", j->eta_s >= 0 ? json_real(j->eta_s) : json_null(),
@@ -150,7 +143,7 @@ static json_t *resource(const nb_job *j) {
         "options", j->opts);
     char name[NB_JOB_ID_MAX + 8];
     snprintf(name, sizeof name, "jobs/%s", j->id);
-    json_t *o = json_pack("{s:s, s:b, s:o}", "name", name, "done", finished_state(j->state), "metadata", md);
+    json_t *o = json_pack("{s:s, s:b, s:o}", "name", name, "done", nbj_finished(j->state), "metadata", md);
     if (j->state == NB_JOB_SUCCEEDED && j->response) json_object_set(o, "response", j->response);
     else if (j->state == NB_JOB_FAILED || j->state == NB_JOB_CANCELLED)
         json_object_set_new(o, "error", error_json(j->err_rc, j->err_detail));
@@ -158,10 +151,10 @@ static json_t *resource(const nb_job *j) {
 }
 
 /* What job.json holds (lock held): enough to rebuild the job exactly. */
-static char *record_text(const nb_job *j) {
+char *nbj_record_text(const nb_job *j) {
     json_t *o = json_pack("{s:s, s:s, s:O, s:s, s:f, s:f, s:f, s:I, s:I, s:i, s:s, s:i, "
                           "s:{s:s, s:i, s:i, s:f, s:f, s:f}}",
-        "format", "nbtf-job-1", "id", j->id, "options", j->opts, "state", state_name[j->state],
+        "format", "nbtf-job-1", "id", j->id, "options", j->opts, "state", nbj_state_name[j->state],
         "created", j->created, "started", j->started, "finished", j->finished,
         "input_bytes", (json_int_t)j->input_bytes, "input_records", (json_int_t)j->input_records,
         "attempts", j->attempts, "recovery", j->recovery, "resumed_from_epoch", j->resumed_epoch,
@@ -175,13 +168,13 @@ static char *record_text(const nb_job *j) {
     return s;
 }
 
-static int write_text(const char *id, const char *text) {
+int nbj_write_text(const char *id, const char *text) {
     char tmp[1400], dst[1400], dir[1300];
     FILE *f;
     int rc = NBTF_OK;
-    job_path(id, "", dir, sizeof dir);
-    job_path(id, RECORD ".tmp", tmp, sizeof tmp);
-    job_path(id, RECORD, dst, sizeof dst);
+    nbj_path(id, "", dir, sizeof dir);
+    nbj_path(id, RECORD ".tmp", tmp, sizeof tmp);
+    nbj_path(id, RECORD, dst, sizeof dst);
     if ((f = fopen(tmp, "w")) == NULL) return nb_err(NBTF_IOERR, "create %s: %s", tmp, strerror(errno));
     if (fputs(text, f) < 0 || fflush(f) != 0 || fsync(fileno(f)) != 0)
         rc = nb_err(NBTF_IOERR, "write %s: %s", tmp, strerror(errno));
@@ -193,17 +186,17 @@ static int write_text(const char *id, const char *text) {
 }
 
 /* Writes the job's current state (ordering 3 above). */
-static int persist(const char *id) {
+int nbj_persist(const char *id) {
     char *text = NULL;
     int rc;
     pthread_mutex_lock(&J.wmu);
     pthread_mutex_lock(&J.mu);
-    nb_job *j = find(id);
-    if (j) { text = record_text(j); j->persisted = nb_now(); }
+    nb_job *j = nbj_find(id);
+    if (j) { text = nbj_record_text(j); j->persisted = nb_now(); }
     pthread_mutex_unlock(&J.mu);
     if (!j) rc = NBTF_OK;       /* deleted meanwhile */
     else if (!text) rc = nb_err(NBTF_NOMEM, "job record");
-    else rc = write_text(id, text);
+    else rc = nbj_write_text(id, text);
     pthread_mutex_unlock(&J.wmu);
     free(text);
     if (rc != NBTF_OK) nb_log("job %s: cannot persist: %s", id, nbtf_errdetail());
@@ -211,19 +204,29 @@ static int persist(const char *id) {
 }
 
 /* The input and checkpoint of a finished job (it keeps only job.json). */
-static void drop_files(const char *id) {
+void nbj_drop_files(const char *id) {
     static const char *files[] = { "input.nbs", "input.tar", "input.nbs.part", "input.tar.part",
                                    CHECKPOINT, CHECKPOINT ".tmp", RECORD ".tmp" };
     char p[1400];
     for (size_t i = 0; i < NB_COUNTOF(files); i++) {
-        job_path(id, files[i], p, sizeof p);
+        nbj_path(id, files[i], p, sizeof p);
         unlink(p);
     }
-    job_path(id, CAPTURE_DIR, p, sizeof p);       /* an acquire job's unpacked input */
+    nbj_path(id, CAPTURE_DIR, p, sizeof p);       /* an acquire job's unpacked input */
     nb_captar_remove(p);
 }
 
 /* ---- running a fit ---- */
+
+/* Shared jobs: the material also goes into the job's folder, where every
+ * replica (and the operator) finds it whichever replica ran the fit and
+ * whether or not that replica still lives. */
+static int keep_result(nb_job *j, const void *buf, size_t len) {
+    char p[1400];
+    if (!nb_jobq) return NBTF_OK;
+    nbj_path(j->id, NBJ_RESULT, p, sizeof p);
+    return nbtf_file_write_atomic(p, buf, len);
+}
 
 typedef struct { nb_job *j; uint64_t count; } run_ctx;
 
@@ -237,8 +240,10 @@ static int on_progress(void *user, const nbtf_fit_progress *p) {
      * computes it: reading ~2%, steps of planes, offset check and tuning
      * ~90%, adapter ~8%) */
     const char *stage = p->stage >= 0 && p->stage < (int)NB_COUNTOF(stages) ? stages[p->stage] : "fitting";
+    int asked = nb_jobq && nbj_shared_cancel_asked(j);
     frac = NB_MIN(NB_MAX(p->frac, 0.0), 0.99);
     pthread_mutex_lock(&J.mu);
+    if (asked) j->cancel = 1;
     due = strcmp(j->stage, stage) != 0;
     snprintf(j->stage, sizeof j->stage, "%s", stage);
     int ep = p->stage == 1 || p->stage == 3 || p->stage == 4 ? NB_MIN(p->epoch + 1, NB_MAX(p->epochs, 1)) : p->epoch;
@@ -261,7 +266,7 @@ static int on_progress(void *user, const nbtf_fit_progress *p) {
     stop = j->cancel || J.stopping;
     due = due && nb_now() - j->persisted > PERSIST_EVERY_S;
     pthread_mutex_unlock(&J.mu);
-    if (due) persist(j->id);
+    if (due) nbj_persist(j->id);
     return stop;
 }
 
@@ -293,7 +298,7 @@ static int run_compress_tiers(nb_job *j, json_t **resp) {
     json_t *info = NULL, *list = NULL;
     int rc = NBTF_OK, nv = 0, created = 0, nfit = j->spec.ntiers * (j->spec.fit.tune ? 2 : 1);
     run_ctx ctx = { j, j->input_records };
-    job_path(j->id, "input.nbs", in, sizeof in);
+    nbj_path(j->id, "input.nbs", in, sizeof in);
     for (int t = 0; t < j->spec.ntiers && rc == NBTF_OK; t++) {
         nbtf_decoder_free(dec);
         dec = NULL;
@@ -320,6 +325,7 @@ static int run_compress_tiers(nb_job *j, json_t **resp) {
     if ((rc = nbtf_material_save_variants_mem((const nbtf_material *const *)vs, (size_t)nv,
                                               j->spec.f16 ? NBTF_SAVE_F16 : 0, &buf, &len)) != NBTF_OK) goto done;
     if ((rc = nb_store_mat_upload(j->spec.material, buf, len, &created, &info)) != NBTF_OK) goto done;
+    if ((rc = keep_result(j, buf, len)) != NBTF_OK) goto done;
     list = json_array();
     for (int k = 0; k < nv; k++)
         json_array_append_new(list, json_pack("{s:s, s:f, s:b, s:b, s:f}", "variant", nbtf_material_figures(vs[k])->variant,
@@ -353,8 +359,8 @@ static int run_compress(nb_job *j, json_t **resp) {
     int rc, created = 0;
     run_ctx ctx = { j, j->input_records };
     if (j->spec.ntiers) return run_compress_tiers(j, resp);
-    job_path(j->id, "input.nbs", in, sizeof in);
-    job_path(j->id, CHECKPOINT, ck, sizeof ck);
+    nbj_path(j->id, "input.nbs", in, sizeof in);
+    nbj_path(j->id, CHECKPOINT, ck, sizeof ck);
     if ((rc = nb_job_decoder_load(j->spec.decoder, &dec)) != NBTF_OK) goto done;
     for (int attempt = 0; attempt < 2; attempt++) {
         uint32_t W, H;
@@ -390,6 +396,7 @@ static int run_compress(nb_job *j, json_t **resp) {
     if (j->spec.embed && !rep.tuned && (rc = nbtf_material_set_decoder(m, dec, 1)) != NBTF_OK) goto done;
     if ((rc = nbtf_material_save_mem(m, j->spec.f16 ? NBTF_SAVE_F16 : 0, &buf, &len)) != NBTF_OK) goto done;
     if ((rc = nb_store_mat_upload(j->spec.material, buf, len, &created, &info)) != NBTF_OK) goto done;
+    if ((rc = keep_result(j, buf, len)) != NBTF_OK) goto done;
     *resp = json_pack("{s:s, s:o, s:f, s:f, s:b, s:I, s:I, s:I, s:[f,f,f,f,f], s:b, s:f, s:f}",
         "material", j->spec.material, "material_info", info, "loss_train", rep.loss_train,
         "loss_holdout", rep.loss_holdout, "offset_kept", rep.offset_kept,
@@ -417,8 +424,10 @@ static int on_acquire_progress(void *user, const nbtf_acquire_progress *p) {
     static const char *stages[] = { "loading", "planes", "adapter" };
     double frac = 0.02 + 0.97 * (p->steps ? (double)p->step / (double)p->steps : 0);
     int stop, due;
+    int asked = nb_jobq && nbj_shared_cancel_asked(j);
     frac = NB_MIN(NB_MAX(frac, 0.0), 0.99);
     pthread_mutex_lock(&J.mu);
+    if (asked) j->cancel = 1;
     due = strcmp(j->stage, stages[NB_MIN(p->stage, 2)]) != 0;
     snprintf(j->stage, sizeof j->stage, "%s", stages[NB_MIN(p->stage, 2)]);
     j->epoch = 0;
@@ -429,7 +438,7 @@ static int on_acquire_progress(void *user, const nbtf_acquire_progress *p) {
     stop = j->cancel || J.stopping;
     due = due && nb_now() - j->persisted > PERSIST_EVERY_S;
     pthread_mutex_unlock(&J.mu);
-    if (due) persist(j->id);
+    if (due) nbj_persist(j->id);
     return stop;
 }
 
@@ -453,8 +462,8 @@ static int run_acquire(nb_job *j, json_t **resp) {
     uint8_t use[NBTF_CAPTURE_MAX_PHOTOS];
     int rc, created = 0;
     nbtf_acquire_opts o = j->spec.acq;
-    job_path(j->id, "input.tar", in, sizeof in);
-    job_path(j->id, CAPTURE_DIR, cdir, sizeof cdir);
+    nbj_path(j->id, "input.tar", in, sizeof in);
+    nbj_path(j->id, CAPTURE_DIR, cdir, sizeof cdir);
     if (j->attempts > 1) {
         pthread_mutex_lock(&J.mu);
         if (!strcmp(j->recovery, "") || !strcmp(j->recovery, "resumed")) snprintf(j->recovery, sizeof j->recovery, "restarted");
@@ -489,6 +498,7 @@ static int run_acquire(nb_job *j, json_t **resp) {
     if (j->spec.embed && (rc = nbtf_material_set_decoder(m, dec, 1)) != NBTF_OK) goto done;
     if ((rc = nbtf_material_save_mem(m, j->spec.f16 ? NBTF_SAVE_F16 : 0, &buf, &len)) != NBTF_OK) goto done;
     if ((rc = nb_store_mat_upload(j->spec.material, buf, len, &created, &info)) != NBTF_OK) goto done;
+    if ((rc = keep_result(j, buf, len)) != NBTF_OK) goto done;
     gains = json_array();
     for (int k = 0; gains && k < cap.n; k++) json_array_append_new(gains, json_real(rep.gain[k]));
     *resp = json_pack("{s:s, s:o, s:i, s:i, s:i, s:[f,f,f], s:s, s:I, s:I, s:I, s:f, s:f, s:o, s:I, s:[f,f,f]}",
@@ -530,10 +540,10 @@ static void set_outcome(nb_job *j, int rc, json_t *resp) {
                  rc == NBTF_CANCELLED ? "cancelled by request while running" : nbtf_errdetail());
         j->eta_s = -1;
     }
-    j->finished = wall_now();
+    j->finished = nbj_wall();
 }
 
-static void run(nb_job *j) {
+void nbj_run(nb_job *j) {
     json_t *resp = NULL;
     char *text = NULL;
     nb_job fin;
@@ -554,13 +564,17 @@ static void run(nb_job *j) {
     }
     /* The outcome reaches job.json before clients can see it: whoever
      * reads "done" may rely on it surviving a crash. */
+    if (rc == NBTF_OK && nb_jobq && resp) {
+        json_object_set_new(resp, "replica", json_string(cfg.jobs_replica));
+        json_object_set_new(resp, "result_file", json_string(NBJ_RESULT));
+    }
     fin = *j;
     set_outcome(&fin, rc, resp);
-    text = record_text(&fin);
+    text = nbj_record_text(&fin);
     pthread_mutex_unlock(&J.mu);
-    if (!text || write_text(j->id, text) != NBTF_OK)
+    if (!text || nbj_write_text(j->id, text) != NBTF_OK)
         nb_log("job %s: cannot persist its outcome: it reruns after a restart", j->id);
-    else drop_files(j->id);
+    else nbj_drop_files(j->id);
     free(text);
     pthread_mutex_lock(&J.mu);
     j->state = fin.state;
@@ -574,7 +588,17 @@ static void run(nb_job *j) {
     j->persisted = nb_now();
     pthread_mutex_unlock(&J.mu);
     pthread_mutex_unlock(&J.wmu);
-    nb_log("job %s: %s%s%s", j->id, state_name[j->state], rc ? ": " : "", rc ? j->err_detail : "");
+    nb_log("job %s: %s%s%s", j->id, nbj_state_name[j->state], rc ? ": " : "", rc ? j->err_detail : "");
+}
+
+void nbj_attempt_begin(nb_job *j) {
+    j->state = NB_JOB_RUNNING;
+    j->attempts++;
+    if (!j->started) j->started = nbj_wall();
+    j->t_attempt = nb_now();
+    j->frac0_set = 0;
+    j->eta_s = -1;
+    snprintf(j->stage, sizeof j->stage, "loading");
 }
 
 static void *worker(void *arg) {
@@ -593,6 +617,10 @@ static void *worker(void *arg) {
 #endif
     nb_log("job worker %d: %d threads, nice %d%s", (int)(intptr_t)arg, nt, want,
            nice_ok ? "" : " (setpriority failed)");
+    if (nb_jobq) {
+        nbj_shared_worker((int)(intptr_t)arg);
+        return NULL;
+    }
     pthread_mutex_lock(&J.mu);
     for (;;) {
         nb_job *j = NULL;
@@ -602,18 +630,12 @@ static void *worker(void *arg) {
             pthread_cond_wait(&J.cv, &J.mu);
         }
         if (J.stopping) break;
-        j->state = NB_JOB_RUNNING;
-        j->attempts++;
-        if (!j->started) j->started = wall_now();
-        j->t_attempt = nb_now();
-        j->frac0_set = 0;
-        j->eta_s = -1;
-        snprintf(j->stage, sizeof j->stage, "loading");
+        nbj_attempt_begin(j);
         pthread_mutex_unlock(&J.mu);
         nb_log("job %s: running (attempt %d%s%s) -> material %s", j->id, j->attempts,
                j->recovery[0] ? ", " : "", j->recovery, j->spec.material);
-        persist(j->id);
-        run(j);
+        nbj_persist(j->id);
+        nbj_run(j);
         pthread_mutex_lock(&J.mu);
     }
     pthread_mutex_unlock(&J.mu);
@@ -622,22 +644,27 @@ static void *worker(void *arg) {
 
 /* ---- recovery ---- */
 
-static int load_record(const char *id, nb_job **out) {
+int nbj_load(const char *id, nb_job **out) {
     char path[1400];
     json_error_t e;
     json_t *o = NULL, *v;
     nb_job *j = NULL;
     int rc = NBTF_OK;
-    job_path(id, RECORD, path, sizeof path);
+    nbj_path(id, RECORD, path, sizeof path);
+    if (access(path, F_OK) != 0 && errno == ENOENT) {
+        rc = nb_err(NBTF_NOTFOUND, "job '%s' does not exist", id);
+        goto done;
+    }
     if ((o = json_load_file(path, JSON_REJECT_DUPLICATES, &e)) == NULL) {
         rc = nb_err(NBTF_CORRUPT, "%s: %s", path, e.text);
         goto done;
     }
     if ((j = calloc(1, sizeof *j)) == NULL) { rc = nb_err(NBTF_NOMEM, "job"); goto done; }
+    j->lock_fd = -1;
     const char *st = json_string_value(json_object_get(o, "state"));
     size_t s = 0;
-    while (st && s < NB_COUNTOF(state_name) && strcmp(state_name[s], st)) s++;
-    if (!st || s == NB_COUNTOF(state_name) || !json_is_object(json_object_get(o, "options"))) {
+    while (st && s < NB_COUNTOF(nbj_state_name) && strcmp(nbj_state_name[s], st)) s++;
+    if (!st || s == NB_COUNTOF(nbj_state_name) || !json_is_object(json_object_get(o, "options"))) {
         rc = nb_err(NBTF_CORRUPT, "%s: no state or options", path);
         goto done;
     }
@@ -667,15 +694,15 @@ static int load_record(const char *id, nb_job **out) {
     }
     /* the options were valid when accepted; a decoder gone since fails
      * the job when it runs, not here */
-    if (nb_job_spec_parse(j->opts, 0, &j->spec, NULL) != NBTF_OK && !finished_state(j->state)) {
+    if (nb_job_spec_parse(j->opts, 0, &j->spec, NULL) != NBTF_OK && !nbj_finished(j->state)) {
         j->state = NB_JOB_FAILED;
         j->err_rc = NBTF_CORRUPT;
         snprintf(j->err_detail, sizeof j->err_detail, "options in job.json unreadable: %s", nbtf_errdetail());
-        j->finished = wall_now();
+        j->finished = nbj_wall();
     }
 done:
     json_decref(o);
-    if (rc == NBTF_OK) *out = j; else job_free(j);
+    if (rc == NBTF_OK) *out = j; else nbj_free(j);
     return rc;
 }
 
@@ -692,34 +719,34 @@ static void recover(void) {
         size_t idl = strlen(de->d_name);
         if (de->d_name[0] == '.' || idl >= NB_JOB_ID_MAX) continue;
         memcpy(id, de->d_name, idl + 1);
-        job_path(id, "", path, sizeof path);
+        nbj_path(id, "", path, sizeof path);
         if (stat(path, &st) != 0 || !S_ISDIR(st.st_mode)) continue;
-        job_path(id, RECORD, path, sizeof path);
+        nbj_path(id, RECORD, path, sizeof path);
         if (access(path, F_OK) != 0) {
             /* an upload that never got its 202: nothing was accepted */
-            job_path(id, "", path, sizeof path);
+            nbj_path(id, "", path, sizeof path);
             nb_rm_rf(path);
             np++;
             continue;
         }
-        if (load_record(id, &j) != NBTF_OK || !j) {
+        if (nbj_load(id, &j) != NBTF_OK || !j) {
             nb_log("job %s: skipped: %s", id, nbtf_errdetail());
             continue;
         }
-        job_path(j->id, RECORD ".tmp", path, sizeof path);
+        nbj_path(j->id, RECORD ".tmp", path, sizeof path);
         unlink(path);
         if (j->state == NB_JOB_RUNNING) {
-            job_path(j->id, CHECKPOINT, ck, sizeof ck);
+            nbj_path(j->id, CHECKPOINT, ck, sizeof ck);
             snprintf(j->recovery, sizeof j->recovery, "%s", access(ck, F_OK) == 0 ? "resumed" : "restarted");
             j->resumed_epoch = -1;
             j->state = NB_JOB_QUEUED;
             nr++;
         } else if (j->state == NB_JOB_QUEUED) nq++;
-        else { drop_files(j->id); nf++; }
+        else { nbj_drop_files(j->id); nf++; }
         pthread_mutex_lock(&J.mu);
-        insert(j);
+        nbj_insert(j);
         pthread_mutex_unlock(&J.mu);
-        if (!strcmp(j->recovery, "resumed") || !strcmp(j->recovery, "restarted")) persist(j->id);
+        if (!strcmp(j->recovery, "resumed") || !strcmp(j->recovery, "restarted")) nbj_persist(j->id);
     }
     closedir(d);
     nb_fsync_dir(J.dir);
@@ -729,9 +756,12 @@ static void recover(void) {
 }
 
 int nb_jobs_start(void) {
-    snprintf(J.dir, sizeof J.dir, "%s/jobs", nb_store_dir());
+    int rc;
+    if (nb_jobq) snprintf(J.dir, sizeof J.dir, "%s", cfg.jobs_dir);
+    else snprintf(J.dir, sizeof J.dir, "%s/jobs", nb_store_dir());
     J.stopping = 0;
-    recover();
+    if (!nb_jobq) recover();
+    else if ((rc = nbj_shared_start()) != NBTF_OK) return rc;
     for (int i = 0; i < cfg.jobs_workers && i < WORKERS_MAX; i++) {
         if (pthread_create(&J.th[i], NULL, worker, (void *)(intptr_t)i) != 0) {
             nb_jobs_stop();
@@ -750,6 +780,7 @@ void nb_jobs_stop(void) {
     /* the records stay: a request still finishing may read them */
     for (int i = 0; i < J.nth; i++) pthread_join(J.th[i], NULL);
     J.nth = 0;
+    if (nb_jobq) nb_jobq->close();
 }
 
 /* ---- submission ---- */
@@ -782,8 +813,11 @@ int nb_jobs_submit_begin(const nb_job_spec *spec, json_t *norm, uint64_t expect,
     char dir[1300];
     int rc = NBTF_OK, active = 0;
     unsigned rnd;
+    long shared = nb_jobq ? nb_jobq->length() : 0;      /* unfinished jobs of every replica */
+    if (shared < 0) return nb_err(NBTF_BUSY, "%s", nbtf_errdetail());
     pthread_mutex_lock(&J.mu);
-    for (nb_job *j = J.jobs; j; j = j->next) active += !finished_state(j->state);
+    if (nb_jobq) active = (int)NB_MIN(shared, 1 << 30);
+    else for (nb_job *j = J.jobs; j; j = j->next) active += !nbj_finished(j->state);
     if (J.stopping) rc = nb_err(NBTF_BUSY, "the server is shutting down");
     else if (active + J.reserved >= cfg.jobs_queue_max) {
         *retry_after_s = retry_after();
@@ -791,7 +825,7 @@ int nb_jobs_submit_begin(const nb_job_spec *spec, json_t *norm, uint64_t expect,
                     active + J.reserved, cfg.jobs_queue_max);
     } else J.reserved++;
     /* ids sort by submission time; strictly increasing within a process */
-    unsigned long long ms = (unsigned long long)(wall_now() * 1000);
+    unsigned long long ms = (unsigned long long)(nbj_wall() * 1000);
     if (ms <= J.last_ms) ms = J.last_ms + 1;
     J.last_ms = ms;
     pthread_mutex_unlock(&J.mu);
@@ -809,7 +843,7 @@ int nb_jobs_submit_begin(const nb_job_spec *spec, json_t *norm, uint64_t expect,
                     (unsigned long long)expect, (double)vfs.f_bavail * vfs.f_frsize / 1e6);
         goto done;
     }
-    job_path(s->id, "", dir, sizeof dir);
+    nbj_path(s->id, "", dir, sizeof dir);
     if (mkdir(dir, 0755) != 0) { rc = nb_err(NBTF_IOERR, "mkdir %s: %s", dir, strerror(errno)); goto done; }
     rc = nb_upload_new(dir, spec->kind, expect, cfg.jobs_input_max, &s->up);
 done:
@@ -825,7 +859,7 @@ void nb_jobs_submit_abort(nb_submit *s) {
     char dir[1300];
     if (!s) return;
     nb_upload_free(s->up);
-    job_path(s->id, "", dir, sizeof dir);
+    nbj_path(s->id, "", dir, sizeof dir);
     nb_rm_rf(dir);
     json_decref(s->opts);
     free(s);
@@ -840,34 +874,45 @@ int nb_jobs_submit_finish(nb_submit *s, json_t **out) {
     if ((rc = nb_upload_finish(s->up, &records, &bytes)) != NBTF_OK) goto done;
     if ((j = calloc(1, sizeof *j)) == NULL) { rc = nb_err(NBTF_NOMEM, "job"); goto done; }
     snprintf(j->id, sizeof j->id, "%s", s->id);
+    j->lock_fd = -1;
     j->spec = s->spec;
     j->opts = json_incref(s->opts);
     j->state = NB_JOB_QUEUED;
-    j->created = wall_now();
+    j->created = nbj_wall();
     j->input_bytes = bytes;
     j->input_records = records;
     j->resumed_epoch = -1;
     j->eta_s = -1;
     j->epochs = j->spec.fit.epochs;
-    if ((text = record_text(j)) == NULL) { rc = nb_err(NBTF_NOMEM, "job record"); goto done; }
-    if ((rc = write_text(j->id, text)) != NBTF_OK) goto done;
+    if ((text = nbj_record_text(j)) == NULL) { rc = nb_err(NBTF_NOMEM, "job record"); goto done; }
+    if ((rc = nbj_write_text(j->id, text)) != NBTF_OK) goto done;
     if ((rc = nb_fsync_dir(J.dir)) != NBTF_OK) goto done;
+    /* shared: durable in the folder, then in the stream, then the 202 --
+     * a job the stream never got is not accepted and leaves no trace */
+    if (nb_jobq && (rc = nb_jobq->add(j->id)) != NBTF_OK) {
+        char why[300];
+        snprintf(why, sizeof why, "%s", nbtf_errdetail());
+        rc = nb_err(NBTF_BUSY, "job not accepted: %s", why);
+        goto done;                      /* the abort removes the folder */
+    }
     pthread_mutex_lock(&J.mu);
-    insert(j);
     J.reserved--;
-    *out = resource(j);
-    pthread_cond_signal(&J.cv);
+    *out = nbj_resource(j);
+    if (!nb_jobq) {
+        nbj_insert(j);
+        pthread_cond_signal(&J.cv);
+    }
     pthread_mutex_unlock(&J.mu);
     nb_log("job %s: accepted (%s, %llu bytes) -> material %s", j->id,
            j->spec.kind == NB_JOB_ACQUIRE ? "acquire" : "compress", (unsigned long long)bytes, j->spec.material);
-    j = NULL;
+    if (!nb_jobq) j = NULL;
     nb_upload_free(s->up);
     json_decref(s->opts);
     free(s);
     s = NULL;
 done:
     free(text);
-    job_free(j);
+    nbj_free(j);
     if (s) nb_jobs_submit_abort(s);
     return rc;
 }
@@ -877,9 +922,10 @@ done:
 static int not_found(const char *id) { return nb_err(NBTF_NOTFOUND, "job '%s' does not exist", id); }
 
 int nb_jobs_get(const char *id, json_t **out) {
+    if (nb_jobq) return nbj_shared_get(id, out);
     pthread_mutex_lock(&J.mu);
-    nb_job *j = find(id);
-    if (j) *out = resource(j);
+    nb_job *j = nbj_find(id);
+    if (j) *out = nbj_resource(j);
     pthread_mutex_unlock(&J.mu);
     return j ? NBTF_OK : not_found(id);
 }
@@ -887,10 +933,11 @@ int nb_jobs_get(const char *id, json_t **out) {
 int nb_jobs_list(const char *state, size_t page_size, const char *page_token, json_t **out) {
     int want = -1;
     if (state) {
-        for (int s = 0; s < (int)NB_COUNTOF(state_name); s++)
-            if (!strcmp(state, state_name[s])) want = s;
+        for (int s = 0; s < (int)NB_COUNTOF(nbj_state_name); s++)
+            if (!strcmp(state, nbj_state_name[s])) want = s;
         if (want < 0) return nb_err(NBTF_INVALID, "state '%s' (want queued|running|succeeded|failed|cancelled)", state);
     }
+    if (nb_jobq) return nbj_shared_list(want, page_size, page_token, out);
     json_t *a = json_array(), *o;
     const char *last = NULL;
     size_t n = 0;
@@ -900,7 +947,7 @@ int nb_jobs_list(const char *state, size_t page_size, const char *page_token, js
         if (page_token && strcmp(j->id, page_token) <= 0) continue;
         if (want >= 0 && (int)j->state != want) continue;
         if (n == page_size) { more = 1; break; }
-        json_array_append_new(a, resource(j));
+        json_array_append_new(a, nbj_resource(j));
         last = j->id;
         n++;
     }
@@ -913,21 +960,22 @@ int nb_jobs_list(const char *state, size_t page_size, const char *page_token, js
 
 int nb_jobs_cancel(const char *id, json_t **out) {
     int rc = NBTF_OK, queued = 0;
+    if (nb_jobq) return nbj_shared_cancel(id, out);
     pthread_mutex_lock(&J.mu);
-    nb_job *j = find(id);
+    nb_job *j = nbj_find(id);
     if (!j) rc = not_found(id);
     else if (j->state == NB_JOB_SUCCEEDED || j->state == NB_JOB_FAILED)
-        rc = nb_err(NBTF_CONFLICT, "job %s already %s", id, state_name[j->state]);
+        rc = nb_err(NBTF_CONFLICT, "job %s already %s", id, nbj_state_name[j->state]);
     else if (j->state == NB_JOB_QUEUED) {
         j->state = NB_JOB_CANCELLED;
         j->err_rc = NBTF_CANCELLED;
         snprintf(j->err_detail, sizeof j->err_detail, "cancelled by request before it ran");
-        j->finished = wall_now();
+        j->finished = nbj_wall();
         queued = 1;
     } else if (j->state == NB_JOB_RUNNING) j->cancel = 1;     /* the fit stops at its next step */
     pthread_mutex_unlock(&J.mu);
     if (rc != NBTF_OK) return rc;
-    if (queued && persist(id) == NBTF_OK) drop_files(id);
+    if (queued && nbj_persist(id) == NBTF_OK) nbj_drop_files(id);
     nb_log("job %s: cancel requested", id);
     return nb_jobs_get(id, out);
 }
@@ -936,14 +984,15 @@ int nb_jobs_delete(const char *id) {
     char dir[1300];
     int rc = NBTF_OK;
     nb_job *j = NULL;
+    if (nb_jobq) return nbj_shared_delete(id);
     pthread_mutex_lock(&J.wmu);          /* no job.json write may land after the folder goes */
     pthread_mutex_lock(&J.mu);
     for (nb_job **pp = &J.jobs; *pp; pp = &(*pp)->next) {
         if (strcmp((*pp)->id, id)) continue;
         j = *pp;
-        if (!finished_state(j->state)) {
+        if (!nbj_finished(j->state)) {
             rc = nb_err(NBTF_CONFLICT, "job %s is %s: cancel it first (POST /v1/jobs/%s:cancel)",
-                        id, state_name[j->state], id);
+                        id, nbj_state_name[j->state], id);
             j = NULL;
         } else *pp = j->next;
         break;
@@ -951,9 +1000,9 @@ int nb_jobs_delete(const char *id) {
     if (!j && rc == NBTF_OK) rc = not_found(id);
     pthread_mutex_unlock(&J.mu);
     if (j) {
-        job_path(id, "", dir, sizeof dir);
+        nbj_path(id, "", dir, sizeof dir);
         if ((rc = nb_rm_rf(dir)) == NBTF_OK) nb_fsync_dir(J.dir);
-        job_free(j);
+        nbj_free(j);
     }
     pthread_mutex_unlock(&J.wmu);
     return rc;

@@ -15,6 +15,7 @@
 #include <unistd.h>
 #include "nbtfd.h"
 #include "jobs.h"
+#include "jobq.h"
 
 
 static void usage(FILE *f) {
@@ -44,6 +45,27 @@ static int default_store(void) {
     else if (h && *h) n = snprintf(cfg.store, sizeof cfg.store, "%s/.local/share/nbtf", h);
     else return nb_err(NBTF_INVALID, "no store: set --store, $XDG_DATA_HOME or $HOME");
     return n > 0 && (size_t)n < sizeof cfg.store ? NBTF_OK : nb_err(NBTF_RANGE, "store path too long");
+}
+
+/* jobs.queue: the embedded queue, or jobs shared with other replicas
+ * through Redis and one jobs folder (server/jobs_shared.c) */
+static int pick_queue(void) {
+    if (!strcmp(cfg.jobs_queue, "local")) {
+        if (cfg.jobs_dir[0])
+            return nb_err(NBTF_INVALID, "jobs.dir is for jobs.queue redis; the local queue keeps its jobs in STORE/jobs");
+        return NBTF_OK;
+    }
+    if (strcmp(cfg.jobs_queue, "redis")) return nb_err(NBTF_INVALID, "jobs.queue '%s' (want local|redis)", cfg.jobs_queue);
+    if (!cfg.jobs_dir[0])
+        return nb_err(NBTF_INVALID, "jobs.queue redis needs jobs.dir: the jobs folder every replica shares");
+    if (!cfg.jobs_replica[0]) {
+        char host[64] = "nbtfd";
+        gethostname(host, sizeof host - 1);
+        host[sizeof host - 1] = 0;
+        snprintf(cfg.jobs_replica, sizeof cfg.jobs_replica, "%s-%ld", host, (long)getpid());
+    }
+    nb_jobq = &nb_jobq_redis;
+    return NBTF_OK;
 }
 
 static int die(const char *what, int rc) {
@@ -88,6 +110,7 @@ int main(int argc, char **argv) {
         if (rc != NBTF_OK) return die(a, rc);
     }
     if ((rc = default_store()) != NBTF_OK) return die("store", rc);
+    if ((rc = pick_queue()) != NBTF_OK) return die("jobs", rc);
     if (dump) { nb_config_dump(stdout); return 0; }
     if ((rc = nb_auth_load()) != NBTF_OK) return die("auth", rc);
     if (!nb_listen_is_loopback(cfg.listen) && !cfg.token_file[0] && !cfg.insecure) {

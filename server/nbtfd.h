@@ -37,6 +37,10 @@ typedef struct {
     size_t mem_budget;
     int jobs_workers, jobs_queue_max, jobs_threads, jobs_nice;    /* jobs.c */
     size_t jobs_input_max;
+    /* jobs.queue redis: jobs shared by replicas (jobq_redis.c) */
+    char jobs_queue[16], jobs_redis[256], jobs_redis_stream[128], jobs_redis_group[128];
+    char jobs_replica[128], jobs_dir[1024];
+    int jobs_claim_idle_ms;
 } nb_config;
 extern nb_config cfg;
 
