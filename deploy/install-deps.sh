@@ -7,7 +7,7 @@
 set -e
 PKGS="build-essential pkg-config libopenexr-dev libpng-dev libjpeg-dev
       libmicrohttpd-dev libjansson-dev libcurl4-openssl-dev libhiredis-dev
-      redis-server nginx
+      redis-server nginx jq
       python3 python3-numpy python3-matplotlib"
 [ "${1:-}" = "--bench" ] && PKGS="$PKGS python3-torch wrk nginx"
 [ "${1:-}" = "--fuzz" ] && PKGS="$PKGS clang"

@@ -143,6 +143,7 @@ json_t *nbj_resource(const nb_job *j) {
         "options", j->opts);
     char name[NB_JOB_ID_MAX + 8];
     snprintf(name, sizeof name, "jobs/%s", j->id);
+    if (j->replica[0]) json_object_set_new(md, "replica", json_string(j->replica));
     json_t *o = json_pack("{s:s, s:b, s:o}", "name", name, "done", nbj_finished(j->state), "metadata", md);
     if (j->state == NB_JOB_SUCCEEDED && j->response) json_object_set(o, "response", j->response);
     else if (j->state == NB_JOB_FAILED || j->state == NB_JOB_CANCELLED)
@@ -163,6 +164,7 @@ char *nbj_record_text(const nb_job *j) {
     if (!o) return NULL;
     if (j->response) json_object_set(o, "response", j->response);
     if (j->err_rc) json_object_set_new(o, "error", error_json(j->err_rc, j->err_detail));
+    if (j->replica[0]) json_object_set_new(o, "replica", json_string(j->replica));
     char *s = json_dumps(o, JSON_INDENT(1) | JSON_REAL_PRECISION(17));
     json_decref(o);
     return s;
@@ -679,6 +681,7 @@ int nbj_load(const char *id, nb_job **out) {
     j->attempts = (int)json_integer_value(json_object_get(o, "attempts"));
     j->resumed_epoch = (v = json_object_get(o, "resumed_from_epoch")) ? (int)json_integer_value(v) : -1;
     snprintf(j->recovery, sizeof j->recovery, "%s", json_string_value(json_object_get(o, "recovery")) ?: "");
+    snprintf(j->replica, sizeof j->replica, "%s", json_string_value(json_object_get(o, "replica")) ?: "");
     json_t *p = json_object_get(o, "progress");
     snprintf(j->stage, sizeof j->stage, "%s", json_string_value(json_object_get(p, "stage")) ?: "");
     j->epoch = (int)json_integer_value(json_object_get(p, "epoch"));

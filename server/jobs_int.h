@@ -41,6 +41,7 @@ typedef struct nb_job {
      * this replica holds while it runs the job, and the stream entry */
     int lock_fd;
     char entry[64];
+    char replica[128];              /* jobs.replica of its last runner */
     double cancel_checked;          /* monotonic time of the last look for a cancel file */
     struct nb_job *next;            /* sorted by id */
 } nb_job;

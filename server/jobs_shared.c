@@ -155,6 +155,7 @@ static void take(nb_jobq_conn *c, const nb_jobq_msg *m) {
     }
     j->lock_fd = fd;
     snprintf(j->entry, sizeof j->entry, "%s", m->entry);
+    snprintf(j->replica, sizeof j->replica, "%s", cfg.jobs_replica);
     nbj_lock();
     if (nbj_stopping()) { nbj_unlock(); goto out; }
     nbj_insert(j);

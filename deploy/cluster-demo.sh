@@ -1,0 +1,364 @@
+#!/bin/sh
+# cluster-demo.sh -- three nbtfd replicas sharing their fit jobs through
+# Redis (jobs.queue redis) behind nginx, on loopback, and what happens when
+# one of them is killed with SIGKILL in the middle of a fit.
+#
+#   sh deploy/cluster-demo.sh [--short] [--keep]
+#
+# It starts redis-server (its own port and folder, no persistence: the
+# demo never restarts it), three replicas (each its own store, one shared
+# jobs folder), nginx as the current user under a temporary prefix with
+# deploy/nginx-cluster.conf (consistent hash on the material name, failover
+# to the next replica), and a reference nbtfd with the embedded queue.
+# Then:
+#   1. uploads the materials to every replica (a failover lands on another
+#      replica, which must hold them too) and to the reference;
+#   2. runs evaluations through nginx without pause, each reply compared
+#      byte for byte with the reference daemon's reply to the same request;
+#   3. submits fit jobs through nginx, and the same jobs to the reference;
+#   4. kills -9 the replica that runs a fit once the fit is two epochs in;
+#   5. waits for every accepted job, and checks: all succeeded, the killed
+#      replica's job was taken over by another one and resumed from its
+#      checkpoint, and every job's material (result.nbtf in its folder, and
+#      the copy in the store of the replica that ran it) is byte-identical
+#      to the reference's material for the same job. Bit-exact is the
+#      right bar: a fit is deterministic for a given input, options, seed
+#      and thread count (every daemon here runs fits on one thread), and a
+#      fit resumed from its checkpoint replays the batches it would have
+#      seen (PROTOCOL.md §4.8);
+#   6. reads every job from every live replica, cancels a running job
+#      through a replica that does not run it, deletes a job through one
+#      replica and looks for it through another, and finds the stream empty.
+# It prints what it saw and exits non-zero when any check fails.
+# --short: small inputs and fewer jobs (the form tests/http/test_cluster.sh
+# runs in make test). --keep: leave the temporary folder (logs) behind.
+# Needs redis-server, redis-cli, nginx, curl, jq and python3 (install-deps.sh).
+set -u
+SHORT=0
+KEEP=0
+for a in "$@"; do
+    case "$a" in
+    --short) SHORT=1 ;;
+    --keep) KEEP=1 ;;
+    *) echo "usage: sh deploy/cluster-demo.sh [--short] [--keep]" >&2; exit 2 ;;
+    esac
+done
+BIN=${NBTFD_BIN:-build/release/bin/nbtfd}
+CLI=${NBTF_BIN:-build/release/bin/nbtf}
+MODELS=${NBTF_MODELS:-models}
+export OMP_WAIT_POLICY=passive
+for b in redis-server redis-cli nginx curl jq python3; do
+    command -v "$b" >/dev/null 2>&1 || { echo "cluster-demo: $b not found (deploy/install-deps.sh installs it)" >&2; exit 3; }
+done
+[ -x "$BIN" ] && [ -x "$CLI" ] || { echo "cluster-demo: build first (make): $BIN, $CLI" >&2; exit 2; }
+
+if [ $SHORT = 1 ]; then
+    NJOBS=3; RES=16; SPT=32; EPOCHS=16; NEVAL=2; CLAIM_MS=1500; DEADLINE=240
+else
+    NJOBS=6; RES=24; SPT=64; EPOCHS=12; NEVAL=3; CLAIM_MS=3000; DEADLINE=900
+fi
+NMAT=6
+T=$(mktemp -d /tmp/nbtf-cluster-XXXXXX)
+FAILS=0
+REPLICAS="r1 r2 r3"
+T0=$(date +%s)
+
+say() { echo "cluster-demo: $*"; }
+bad() { echo "cluster-demo: FAIL: $*"; FAILS=$((FAILS + 1)); }
+die() { echo "cluster-demo: FAIL: $*"; FAILS=$((FAILS + 1)); exit 1; }
+elapsed() { echo $(($(date +%s) - T0)); }
+out_of_time() { [ $(($(date +%s) - T0)) -gt $DEADLINE ]; }
+
+cleanup() {
+    touch "$T/stop"
+    for p in "$T"/*.pid; do
+        [ -s "$p" ] && kill "$(cat "$p")" 2>/dev/null
+    done
+    [ -s "$T/nginx/nginx.pid" ] && kill "$(cat "$T/nginx/nginx.pid")" 2>/dev/null
+    wait 2>/dev/null
+    if [ $KEEP = 1 ] || [ $FAILS -gt 0 ]; then say "logs kept in $T"; else rm -rf "$T"; fi
+}
+trap cleanup EXIT
+trap 'exit 1' INT TERM
+
+free_port() {
+    python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'
+}
+# field FILTER: a jq filter over the JSON on stdin (nothing on error)
+field() { jq -r "$1" 2>/dev/null; }
+wait_for() {   # wait_for WHAT CMD...: polls CMD until it succeeds
+    what=$1; shift
+    until "$@"; do
+        out_of_time && die "gave up waiting for $what after $(elapsed) s"
+        sleep 0.2
+    done
+}
+port_of() { cat "$T/$1.port"; }
+
+# ---- Redis ----
+RPORT=$(free_port)
+mkdir -p "$T/redis"
+redis-server --port "$RPORT" --bind 127.0.0.1 --dir "$T/redis" --save "" --appendonly no \
+    --logfile "$T/redis/redis.log" >/dev/null 2>&1 &
+echo $! > "$T/redis.pid"
+redis_up() { [ "$(redis-cli -p "$RPORT" ping 2>/dev/null)" = PONG ]; }
+wait_for "redis-server" redis_up
+say "redis-server $(redis-server --version | sed 's/.*v=\([^ ]*\).*/\1/') on port $RPORT"
+
+# ---- the replicas and the reference ----
+start_daemon() {   # start_daemon NAME [--set ...]
+    n=$1; shift
+    "$BIN" --listen 127.0.0.1:0 --store "$T/store-$n" --no-demo --ready-file "$T/$n.port" \
+        --set jobs.threads=1 --set jobs.workers=1 --set http.per_ip_connections=0 --set log.requests=0 \
+        "$@" >"$T/$n.log" 2>&1 &
+    echo $! > "$T/$n.pid"
+}
+for r in $REPLICAS; do
+    start_daemon "$r" --set jobs.queue=redis --set jobs.redis="127.0.0.1:$RPORT" --set jobs.dir="$T/jobs" \
+        --set jobs.replica="$r" --set jobs.claim_idle_ms=$CLAIM_MS
+done
+start_daemon ref
+for n in $REPLICAS ref; do
+    up() { [ -s "$T/$n.port" ] || { kill -0 "$(cat "$T/$n.pid")" 2>/dev/null || die "$n did not start: $(tail -n 3 "$T/$n.log")"; false; }; }
+    wait_for "$n" up
+done
+say "replicas r1 r2 r3 on ports $(port_of r1) $(port_of r2) $(port_of r3) (jobs.queue redis, jobs folder $T/jobs); reference on $(port_of ref) (jobs.queue local)"
+
+# ---- nginx ----
+NPORT=$(free_port)
+mkdir -p "$T/nginx/conf" "$T/nginx/tmp"
+sed -e "s/server 127.0.0.1:8081 /server 127.0.0.1:$(port_of r1) /" \
+    -e "s/server 127.0.0.1:8082 /server 127.0.0.1:$(port_of r2) /" \
+    -e "s/server 127.0.0.1:8083 /server 127.0.0.1:$(port_of r3) /" \
+    -e "s/listen 8080;/listen 127.0.0.1:$NPORT;/" deploy/nginx-cluster.conf > "$T/nginx/conf/cluster.conf"
+grep -q "127.0.0.1:$(port_of r3) " "$T/nginx/conf/cluster.conf" || die "deploy/nginx-cluster.conf: no server line to point at r3"
+{
+    [ "$(id -u)" = 0 ] && echo "user root;"     # workers as the current user, not nobody
+    cat <<EOF
+daemon off;
+worker_processes 1;
+pid $T/nginx/nginx.pid;
+error_log $T/nginx/error.log warn;
+events { worker_connections 256; }
+http {
+    access_log off;
+    client_body_temp_path $T/nginx/tmp/body;
+    proxy_temp_path $T/nginx/tmp/proxy;
+    fastcgi_temp_path $T/nginx/tmp/fastcgi;
+    uwsgi_temp_path $T/nginx/tmp/uwsgi;
+    scgi_temp_path $T/nginx/tmp/scgi;
+    include $T/nginx/conf/cluster.conf;
+}
+EOF
+} > "$T/nginx/nginx.conf"
+nginx -p "$T/nginx/" -c "$T/nginx/nginx.conf" -e "$T/nginx/error.log" >"$T/nginx/stdout.log" 2>&1 &
+NGINX_RUN=$!
+nginx_up() {
+    kill -0 $NGINX_RUN 2>/dev/null || die "nginx did not start: $(tail -n 3 "$T/nginx/error.log" "$T/nginx/stdout.log")"
+    [ "$(curl -s "http://127.0.0.1:$NPORT/nginx-health")" = ok ]
+}
+wait_for nginx nginx_up
+NGX="http://127.0.0.1:$NPORT"
+say "nginx $(nginx -v 2>&1 | sed 's/.*\///') on port $NPORT"
+
+# ---- materials, on every replica and the reference ----
+i=0
+while [ $i -lt $NMAT ]; do
+    src=$MODELS/demo.nbtf
+    [ $((i % 2)) = 1 ] && src=$MODELS/demo-floor.nbtf
+    for n in $REPLICAS ref; do
+        c=$(curl -s -o /dev/null -w '%{http_code}' -X PUT --data-binary @"$src" \
+            -H 'Content-Type: application/octet-stream' "http://127.0.0.1:$(port_of $n)/v1/materials/m$i")
+        [ "$c" = 200 ] || [ "$c" = 201 ] || die "upload m$i to $n: HTTP $c"
+    done
+    i=$((i + 1))
+done
+echo '{"queries": [[0.5, 0.5, 0, 0, 1, 0, 0, 1], [0.25, 0.75, 0.3, 0.1, 0.95, 0, 0, 1], [0.9, 0.1, -0.4, 0.2, 0.89, 0.1, 0.3, 0.95]]}' > "$T/q.json"
+i=0
+while [ $i -lt $NMAT ]; do
+    c=$(curl -s -o "$T/expect-m$i.json" -w '%{http_code}' -H 'Content-Type: application/json' \
+        --data-binary @"$T/q.json" "http://127.0.0.1:$(port_of ref)/v1/materials/m$i:eval")
+    [ "$c" = 200 ] || die "reference eval m$i: HTTP $c"
+    i=$((i + 1))
+done
+say "$NMAT materials on every replica"
+
+# ---- evaluations through nginx, all the time ----
+eval_loop() {
+    k=$1
+    i=0
+    while [ ! -e "$T/stop" ]; do
+        m=m$(((i + k) % NMAT))
+        i=$((i + 1))
+        ph=before
+        [ -e "$T/killed" ] && ph=after
+        c=$(curl -s -o "$T/ev$k.body" -w '%{http_code}' -H 'Content-Type: application/json' \
+            --data-binary @"$T/q.json" "$NGX/v1/materials/$m:eval")
+        if [ "$c" = 200 ] && cmp -s "$T/ev$k.body" "$T/expect-$m.json"; then echo "ok $ph"
+        else echo "err $ph HTTP $c $m $(head -c 200 "$T/ev$k.body" 2>/dev/null)"; fi >> "$T/ev$k.log"
+    done
+}
+k=0
+while [ $k -lt $NEVAL ]; do
+    : > "$T/ev$k.log"
+    eval_loop $k &
+    echo $! > "$T/eval$k.pid"
+    k=$((k + 1))
+done
+count_ev() { cat "$T"/ev*.log 2>/dev/null | grep -c "^$1" ; }
+
+# ---- fit jobs: through nginx, and the same ones on the reference ----
+fams="leather lambert oren_nayar ggx_dielectric"
+k=0
+for f in $fams $fams; do
+    [ $k -lt $NJOBS ] || break
+    "$CLI" synth "$f" --res $RES --spt $SPT --seed $((k + 1)) -o "$T/in$k.nbs" --quiet || die "nbtf synth $f"
+    echo "$f" > "$T/in$k.family"
+    k=$((k + 1))
+done
+opts() { echo "material=fit$1&decoder=small&epochs=$EPOCHS&epochs_adapter=2&seed=$(($1 + 1))"; }
+submit() {   # submit URL K OUT: prints the HTTP code
+    curl -s -o "$3" -w '%{http_code}' -X POST --data-binary @"$T/in$2.nbs" \
+        -H 'Content-Type: application/octet-stream' "$1/v1/jobs?$(opts $2)"
+}
+ACCEPTED=""
+k=0
+while [ $k -lt $NJOBS ]; do
+    c=$(submit "http://127.0.0.1:$(port_of ref)" $k "$T/ref$k.json")
+    [ "$c" = 202 ] || die "reference submit $k: HTTP $c $(cat "$T/ref$k.json")"
+    c=$(submit "$NGX" $k "$T/sub$k.json")
+    if [ "$c" = 202 ]; then
+        id=$(field '.name[5:]' < "$T/sub$k.json")
+        echo "$id" > "$T/job$k.id"
+        ACCEPTED="$ACCEPTED $k"
+    else
+        bad "job $k submitted through nginx: HTTP $c $(head -c 300 "$T/sub$k.json")"
+    fi
+    k=$((k + 1))
+done
+say "$(echo $ACCEPTED | wc -w) of $NJOBS fit jobs accepted through nginx ($RES x $RES texels x $SPT samples, $EPOCHS epochs)"
+
+# ---- kill -9 the replica running a fit, two epochs in ----
+VICTIM=""
+VJOB=""
+find_victim() {
+    ndone=0
+    for k in $ACCEPTED; do
+        id=$(cat "$T/job$k.id")
+        s=$(curl -s "$NGX/v1/jobs/$id" | field '.metadata | "\(.state) \(.stage) \(.epoch) \(.replica // "")"')
+        set -- $s
+        if [ $# = 4 ] && [ "$1" = running ] && [ "$2" = planes ] && [ "$3" -ge 2 ] && [ "$3" -lt $EPOCHS ]; then
+            VICTIM=$4
+            VJOB=$k
+            return 0
+        fi
+        case "$s" in succeeded*|failed*|cancelled*) ndone=$((ndone + 1)) ;; esac
+    done
+    [ $ndone -lt $(echo $ACCEPTED | wc -w) ] || die "every job finished before one could be caught two epochs in"
+    return 1
+}
+wait_for "a fit two epochs in" find_victim
+before=$(count_ev ok)
+kill -9 "$(cat "$T/$VICTIM.pid")"
+touch "$T/killed"
+rm -f "$T/$VICTIM.pid"
+ALIVE=$(echo $REPLICAS | tr ' ' '\n' | grep -v "^$VICTIM\$" | tr '\n' ' ')
+say "kill -9 $VICTIM at $(elapsed) s: it was running job $(cat "$T/job$VJOB.id") (fit$VJOB) at epoch >= 2; $before evaluations so far"
+
+# ---- every accepted job finishes ----
+all_done() {
+    for k in $ACCEPTED; do
+        [ "$(curl -s "$NGX/v1/jobs/$(cat "$T/job$k.id")" | field '.done')" = true ] || return 1
+    done
+}
+wait_for "every accepted job to finish" all_done
+# evaluations keep going a little after the kill, then stop
+enough_after() { [ "$(count_ev 'ok after')" -ge 20 ]; }
+wait_for "evaluations after the kill" enough_after
+touch "$T/stop"
+for k in $(seq 0 $((NEVAL - 1))); do wait "$(cat "$T/eval$k.pid")" 2>/dev/null; rm -f "$T/eval$k.pid"; done
+okb=$(count_ev 'ok before'); oka=$(count_ev 'ok after'); errb=$(count_ev 'err before'); erra=$(count_ev 'err after')
+say "evaluations through nginx: $okb ok and $errb failed before the kill, $oka ok and $erra failed after it"
+[ "$erra" = 0 ] && [ "$errb" = 0 ] || { bad "failed evaluations:"; grep -h '^err' "$T"/ev*.log | head -n 5; }
+[ "$oka" -gt 0 ] || bad "no evaluation succeeded after the kill"
+
+lost=0
+for k in $ACCEPTED; do
+    id=$(cat "$T/job$k.id")
+    curl -s "$NGX/v1/jobs/$id" > "$T/final$k.json"
+    line=$(field '.metadata | "\(.state) attempts=\(.attempts) recovery=\(if .recovery == "" then "-" else .recovery end) replica=\(.replica)"' < "$T/final$k.json")
+    say "job $id (fit$k, $(cat "$T/in$k.family")): $line"
+    case "$line" in succeeded*) ;; *) bad "job $id did not succeed: $(head -c 400 "$T/final$k.json")"; lost=$((lost + 1)) ;; esac
+done
+[ $lost = 0 ] && say "every accepted job finished: none lost"
+vline=$(field '.metadata | "\(.attempts) \(if .recovery == "" then "-" else .recovery end) \(.replica)"' < "$T/final$VJOB.json")
+set -- $vline
+if [ $# = 3 ] && [ "$1" -ge 2 ] && [ "$2" = resumed ] && [ "$3" != "$VICTIM" ]; then
+    say "the killed replica's job was taken over by $3 and resumed from its checkpoint (epoch $(field .metadata.resumed_from_epoch < "$T/final$VJOB.json"))"
+else
+    bad "job fit$VJOB of the killed replica: attempts, recovery, replica = '$vline' (want >= 2, resumed, not $VICTIM)"
+fi
+
+# ---- the same material as a single daemon's run of the same job ----
+ref_done() {
+    for k in $ACCEPTED; do
+        id=$(field .name < "$T/ref$k.json")
+        [ "$(curl -s "http://127.0.0.1:$(port_of ref)/v1/$id" | field .metadata.state)" = succeeded ] || return 1
+    done
+}
+wait_for "the reference jobs" ref_done
+same=0
+for k in $ACCEPTED; do
+    id=$(cat "$T/job$k.id")
+    curl -s -o "$T/ref$k.nbtf" "http://127.0.0.1:$(port_of ref)/v1/materials/fit$k/file"
+    if cmp -s "$T/jobs/$id/result.nbtf" "$T/ref$k.nbtf"; then same=$((same + 1))
+    else bad "job $id: result.nbtf differs from the reference's fit$k ($(cmp "$T/jobs/$id/result.nbtf" "$T/ref$k.nbtf" 2>&1 | head -c 200))"; fi
+    ran=$(field .metadata.replica < "$T/final$k.json")
+    if [ "$ran" != "$VICTIM" ]; then
+        curl -s -o "$T/got$k.nbtf" "http://127.0.0.1:$(port_of "$ran")/v1/materials/fit$k/file"
+        cmp -s "$T/got$k.nbtf" "$T/ref$k.nbtf" || bad "fit$k in $ran's store differs from the reference"
+    fi
+done
+say "$same of $(echo $ACCEPTED | wc -w) job materials byte-identical to the single-daemon run of the same job"
+
+# ---- any replica answers for any job ----
+disagree=0
+for k in $ACCEPTED; do
+    for r in $ALIVE; do
+        s=$(curl -s "http://127.0.0.1:$(port_of $r)/v1/jobs/$(cat "$T/job$k.id")" | field .metadata.state)
+        [ "$s" = succeeded ] || { disagree=$((disagree + 1)); bad "$r says job fit$k is '$s'"; }
+    done
+done
+n=$(curl -s "http://127.0.0.1:$(port_of ${ALIVE%% *})/v1/jobs?state=succeeded&page_size=1000" | field '.jobs | length')
+[ "$n" = "$(echo $ACCEPTED | wc -w)" ] || bad "list of succeeded jobs on ${ALIVE%% *}: $n"
+[ $disagree = 0 ] && say "every live replica reports every job (GET), and lists them"
+
+# cancel through a replica that does not run the job
+R1=${ALIVE%% *}
+c=$(curl -s -o "$T/long.json" -w '%{http_code}' -X POST --data-binary @"$T/in0.nbs" \
+    -H 'Content-Type: application/octet-stream' \
+    "http://127.0.0.1:$(port_of $R1)/v1/jobs?material=long&decoder=small&epochs=100000")
+[ "$c" = 202 ] || die "long job: HTTP $c"
+LID=$(field '.name[5:]' < "$T/long.json")
+long_running() { [ "$(curl -s "$NGX/v1/jobs/$LID" | field .metadata.stage)" = planes ]; }
+wait_for "the long job to run" long_running
+runner=$(curl -s "$NGX/v1/jobs/$LID" | field .metadata.replica)
+other=$(echo $ALIVE | tr ' ' '\n' | grep -v "^$runner\$" | head -n 1)
+c=$(curl -s -o /dev/null -w '%{http_code}' -X POST "http://127.0.0.1:$(port_of $other)/v1/jobs/$LID:cancel")
+[ "$c" = 200 ] || bad "cancel through $other: HTTP $c"
+long_cancelled() { [ "$(curl -s "$NGX/v1/jobs/$LID" | field .metadata.state)" = cancelled ]; }
+wait_for "the cancel" long_cancelled
+say "a job running on $runner was cancelled through $other"
+
+# delete through one replica, gone through the other
+DID=$(cat "$T/job$VJOB.id")
+c=$(curl -s -o /dev/null -w '%{http_code}' -X DELETE "http://127.0.0.1:$(port_of $other)/v1/jobs/$DID")
+[ "$c" = 204 ] || bad "delete through $other: HTTP $c"
+c=$(curl -s -o /dev/null -w '%{http_code}' "http://127.0.0.1:$(port_of $runner)/v1/jobs/$DID")
+[ "$c" = 404 ] || bad "deleted job through $runner: HTTP $c"
+stream_empty() { [ "$(redis-cli -p "$RPORT" xlen nbtf:jobs)" = 0 ]; }
+wait_for "the stream to empty" stream_empty
+say "deleted through $other, 404 through $runner; the stream holds no entry (every job acked)"
+
+if [ $FAILS -gt 0 ]; then say "$FAILS checks failed ($(elapsed) s)"; exit 1; fi
+say "all checks passed ($(elapsed) s)"
