@@ -53,7 +53,7 @@ done
 [ -x "$BIN" ] && [ -x "$CLI" ] || { echo "cluster-demo: build first (make): $BIN, $CLI" >&2; exit 2; }
 
 if [ $SHORT = 1 ]; then
-    NJOBS=3; RES=16; SPT=32; EPOCHS=16; NEVAL=2; CLAIM_MS=1500; DEADLINE=240
+    NJOBS=3; RES=16; SPT=32; EPOCHS=16; NEVAL=2; CLAIM_MS=1500; DEADLINE=150
 else
     NJOBS=6; RES=24; SPT=64; EPOCHS=12; NEVAL=3; CLAIM_MS=3000; DEADLINE=900
 fi
@@ -289,6 +289,9 @@ for k in $ACCEPTED; do
     line=$(field '.metadata | "\(.state) attempts=\(.attempts) recovery=\(if .recovery == "" then "-" else .recovery end) replica=\(.replica)"' < "$T/final$k.json")
     say "job $id (fit$k, $(cat "$T/in$k.family")): $line"
     case "$line" in succeeded*) ;; *) bad "job $id did not succeed: $(head -c 400 "$T/final$k.json")"; lost=$((lost + 1)) ;; esac
+    # a job no replica died under ran once, on one replica: a live
+    # replica's job is never taken from it
+    case "$k:$line" in "$VJOB:"*|*" attempts=1 recovery=- "*) ;; *) bad "job $id ran more than once: $line" ;; esac
 done
 [ $lost = 0 ] && say "every accepted job finished: none lost"
 vline=$(field '.metadata | "\(.attempts) \(if .recovery == "" then "-" else .recovery end) \(.replica)"' < "$T/final$VJOB.json")
