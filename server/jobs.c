@@ -817,7 +817,11 @@ int nb_jobs_submit_begin(const nb_job_spec *spec, json_t *norm, uint64_t expect,
     int rc = NBTF_OK, active = 0;
     unsigned rnd;
     long shared = nb_jobq ? nb_jobq->length() : 0;      /* unfinished jobs of every replica */
-    if (shared < 0) return nb_err(NBTF_BUSY, "%s", nbtf_errdetail());
+    if (shared < 0) {
+        char why[300];
+        snprintf(why, sizeof why, "%s", nbtf_errdetail());
+        return nb_err(NBTF_BUSY, "job not accepted: %s", why);
+    }
     pthread_mutex_lock(&J.mu);
     if (nb_jobq) active = (int)NB_MIN(shared, 1 << 30);
     else for (nb_job *j = J.jobs; j; j = j->next) active += !nbj_finished(j->state);

@@ -243,7 +243,10 @@ int nbj_shared_start(void) {
     if ((rc = scan(&in_dir)) != NBTF_OK) goto done;
     if ((rc = nb_jobq->each(add_id, &in_queue)) != NBTF_OK) goto done;
     if (in_queue.n) qsort(in_queue.ids, in_queue.n, sizeof *in_queue.ids, cmp_id);
-    double now = nbj_wall(), settle = 2.0 * cfg.jobs_claim_idle_ms / 1000.0 + 60;
+    /* a submission writes its entry right after its job.json, within one
+     * Redis timeout: older than this, an unfinished job without an entry
+     * will never get one from its submitter */
+    double now = nbj_wall(), settle = 2.0 * cfg.jobs_claim_idle_ms / 1000.0 + 10;
     for (size_t i = 0; i < in_dir.n; i++) {
         const char *id = in_dir.ids[i];
         struct stat st;
