@@ -13,6 +13,9 @@
  * crash; a job found "running" at start is queued again and resumes from
  * its checkpoint (or restarts when there is none, and says which).
  *
+ * With jobs.queue redis the folder is jobs.dir, shared by several replicas,
+ * and the queue is a Redis stream (jobs_shared.c, jobq.h).
+ *
  * Threads: the queue is one list under one mutex; workers (jobs.workers)
  * sleep on a condition variable. A fit reports progress every step through
  * a callback that also carries cancel and shutdown back into the fit. */
