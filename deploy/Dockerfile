@@ -14,7 +14,7 @@
 FROM debian:bookworm-slim AS build
 RUN apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends \
         build-essential pkg-config libopenexr-dev libpng-dev libjpeg-dev \
-        libmicrohttpd-dev libjansson-dev libcurl4-openssl-dev ca-certificates \
+        libmicrohttpd-dev libjansson-dev libcurl4-openssl-dev libhiredis-dev ca-certificates \
     && rm -rf /var/lib/apt/lists/*
 WORKDIR /src
 COPY . .
@@ -23,7 +23,7 @@ RUN make -j"$(nproc)" build/release/bin/nbtfd build/release/bin/nbtf \
 
 FROM debian:bookworm-slim
 RUN apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends \
-        libmicrohttpd12 libjansson4 libcurl4 libgomp1 libopenexr-3-1-30 libpng16-16 libjpeg62-turbo curl \
+        libmicrohttpd12 libjansson4 libcurl4 libhiredis0.14 libgomp1 libopenexr-3-1-30 libpng16-16 libjpeg62-turbo curl \
     && rm -rf /var/lib/apt/lists/* \
     && groupadd --system --gid 10001 nbtf && useradd --system --uid 10001 --gid nbtf --home /var/lib/nbtf nbtf \
     && mkdir -p /var/lib/nbtf /usr/local/share/nbtf/models \
