@@ -899,8 +899,13 @@ int nb_jobs_submit_finish(nb_submit *s, json_t **out) {
     if (nb_jobq && (rc = nb_jobq->add(j->id)) != NBTF_OK) {
         char why[300];
         snprintf(why, sizeof why, "%s", nbtf_errdetail());
-        rc = nb_err(NBTF_BUSY, "job not accepted: %s", why);
-        goto done;                      /* the abort removes the folder */
+        if (nbj_shared_withdraw(j->id) == NBTF_OK) {
+            rc = nb_err(NBTF_BUSY, "job not accepted: %s", why);
+            goto done;                  /* the abort removes what is left */
+        }
+        /* the entry reached Redis after all, though its reply did not */
+        nb_log("job %s: a replica runs it though XADD failed (%s): accepted", j->id, why);
+        rc = NBTF_OK;
     }
     pthread_mutex_lock(&J.mu);
     J.reserved--;

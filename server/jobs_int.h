@@ -71,6 +71,9 @@ void    nbj_wait(double seconds);                   /* lock held: sleeps, woken 
 
 /* jobs_shared.c */
 int   nbj_shared_start(void);                       /* sweep and reconcile at start */
+/* a submission whose XADD failed: removes its folder under the job's lock;
+ * CONFLICT when a replica holds that lock (the entry did arrive) */
+int   nbj_shared_withdraw(const char *id);
 void  nbj_shared_worker(int worker);                /* a worker's loop until stop */
 int   nbj_shared_cancel_asked(nb_job *j);           /* 1: a cancel file appeared */
 int   nbj_shared_get(const char *id, json_t **out);

@@ -108,6 +108,21 @@ static int cancel_now(nb_job *j, const char *detail) {
     return rc;
 }
 
+int nbj_shared_withdraw(const char *id) {
+    char dir[1300];
+    int fd = -1;
+    switch (lock_job(id, &fd)) {
+    case LK_BUSY: return NBTF_CONFLICT;
+    case LK_HELD:
+        nbj_path(id, "", dir, sizeof dir);
+        nb_rm_rf(dir);
+        nb_fsync_dir(cfg.jobs_dir);
+        close(fd);
+        return NBTF_OK;
+    default: return NBTF_OK;            /* gone already, or unreadable: not ours to keep */
+    }
+}
+
 /* ---- the workers ---- */
 
 static void ack(nb_jobq_conn *c, const nb_jobq_msg *m) {
