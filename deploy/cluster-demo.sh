@@ -31,7 +31,8 @@
 #      replica and looks for it through another, and finds the stream empty.
 # It prints what it saw and exits non-zero when any check fails.
 # --short: small inputs and fewer jobs (the form tests/http/test_cluster.sh
-# runs in make test). --keep: leave the temporary folder (logs) behind.
+# runs in make test; smaller still, with more time, when SAN names a
+# sanitizer). --keep: leave the temporary folder (logs) behind.
 # Needs redis-server, redis-cli, nginx, curl, jq and python3 (install-deps.sh).
 set -u
 SHORT=0
@@ -53,7 +54,10 @@ done
 [ -x "$BIN" ] && [ -x "$CLI" ] || { echo "cluster-demo: build first (make): $BIN, $CLI" >&2; exit 2; }
 
 if [ $SHORT = 1 ]; then
-    NJOBS=3; RES=16; SPT=32; EPOCHS=16; NEVAL=2; CLAIM_MS=1500; DEADLINE=150
+    # two jobs for three replicas: one replica is free to take over at once
+    NJOBS=2; RES=16; SPT=32; EPOCHS=16; NEVAL=2; CLAIM_MS=1500; DEADLINE=150
+    # a sanitizer build (make asan|ubsan set SAN) fits ten times slower
+    [ -n "${SAN:-}" ] && { RES=8; DEADLINE=600; }
 else
     NJOBS=6; RES=24; SPT=64; EPOCHS=12; NEVAL=3; CLAIM_MS=3000; DEADLINE=900
 fi
