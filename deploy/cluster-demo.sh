@@ -20,12 +20,14 @@
 #   5. waits for every accepted job, and checks: all succeeded, the killed
 #      replica's job was taken over by another one and resumed from its
 #      checkpoint, and every job's material (result.nbtf in its folder, and
-#      the copy in the store of the replica that ran it) is byte-identical
-#      to the reference's material for the same job. Bit-exact is the
-#      right bar: a fit is deterministic for a given input, options, seed
-#      and thread count (every daemon here runs fits on one thread), and a
-#      fit resumed from its checkpoint replays the batches it would have
-#      seen (PROTOCOL.md §4.8);
+#      the copy in the store of the replica that ran it) evaluates
+#      bit-identically to the reference's material for the same job, on 256
+#      queries. Bit-exact is the right bar: a fit is deterministic for a
+#      given input, options, seed and thread count (every daemon here runs
+#      fits on one thread), and a fit resumed from its checkpoint replays
+#      the batches it would have seen (PROTOCOL.md §4.8). The files
+#      themselves differ only in the figures they record about the fit (its
+#      running time), so their evaluations are compared, not their bytes;
 #   6. reads every job from every live replica, cancels a running job
 #      through a replica that does not run it, deletes a job through one
 #      replica and looks for it through another, and finds the stream empty.
@@ -89,7 +91,7 @@ free_port() {
     python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'
 }
 # field FILTER: a jq filter over the JSON on stdin (nothing on error)
-field() { jq -r "$1" 2>/dev/null; }
+field() { jq -r "$@" 2>/dev/null; }
 wait_for() {   # wait_for WHAT CMD...: polls CMD until it succeeds
     what=$1; shift
     until "$@"; do
@@ -178,6 +180,13 @@ while [ $i -lt $NMAT ]; do
     i=$((i + 1))
 done
 echo '{"queries": [[0.5, 0.5, 0, 0, 1, 0, 0, 1], [0.25, 0.75, 0.3, 0.1, 0.95, 0, 0, 1], [0.9, 0.1, -0.4, 0.2, 0.89, 0.1, 0.3, 0.95]]}' > "$T/q.json"
+# 256 queries spread over texels and directions, to compare fitted materials
+python3 -c 'import json, math, random
+r = random.Random(7)
+def d():
+    t, p = math.acos(r.uniform(0.05, 1)), r.uniform(0, 2 * math.pi)
+    return [math.sin(t) * math.cos(p), math.sin(t) * math.sin(p), math.cos(t)]
+print(json.dumps({"queries": [[r.random(), r.random()] + d() + d() for _ in range(256)]}))' > "$T/q256.json"
 i=0
 while [ $i -lt $NMAT ]; do
     c=$(curl -s -o "$T/expect-m$i.json" -w '%{http_code}' -H 'Content-Type: application/json' \
@@ -314,19 +323,26 @@ ref_done() {
     done
 }
 wait_for "the reference jobs" ref_done
+rgb() {   # rgb PORT MATERIAL: the material's colours for the 256 queries
+    curl -s -H 'Content-Type: application/json' --data-binary @"$T/q256.json" \
+        "http://127.0.0.1:$1/v1/materials/$2:eval" | field -c .rgb
+}
 same=0
 for k in $ACCEPTED; do
     id=$(cat "$T/job$k.id")
-    curl -s -o "$T/ref$k.nbtf" "http://127.0.0.1:$(port_of ref)/v1/materials/fit$k/file"
-    if cmp -s "$T/jobs/$id/result.nbtf" "$T/ref$k.nbtf"; then same=$((same + 1))
-    else bad "job $id: result.nbtf differs from the reference's fit$k ($(cmp "$T/jobs/$id/result.nbtf" "$T/ref$k.nbtf" 2>&1 | head -c 200))"; fi
+    c=$(curl -s -o /dev/null -w '%{http_code}' -X PUT --data-binary @"$T/jobs/$id/result.nbtf" \
+        -H 'Content-Type: application/octet-stream' "http://127.0.0.1:$(port_of ref)/v1/materials/job$k")
+    [ "$c" = 201 ] || [ "$c" = 200 ] || bad "upload of job $id's result.nbtf to the reference: HTTP $c"
+    want=$(rgb "$(port_of ref)" "fit$k")
+    [ -n "$want" ] || bad "the reference's fit$k does not evaluate"
+    if [ "$(rgb "$(port_of ref)" "job$k")" = "$want" ]; then same=$((same + 1))
+    else bad "job $id: result.nbtf evaluates differently from the reference's fit$k"; fi
     ran=$(field .metadata.replica < "$T/final$k.json")
     if [ "$ran" != "$VICTIM" ]; then
-        curl -s -o "$T/got$k.nbtf" "http://127.0.0.1:$(port_of "$ran")/v1/materials/fit$k/file"
-        cmp -s "$T/got$k.nbtf" "$T/ref$k.nbtf" || bad "fit$k in $ran's store differs from the reference"
+        [ "$(rgb "$(port_of "$ran")" "fit$k")" = "$want" ] || bad "fit$k in $ran's store evaluates differently from the reference"
     fi
 done
-say "$same of $(echo $ACCEPTED | wc -w) job materials byte-identical to the single-daemon run of the same job"
+say "$same of $(echo $ACCEPTED | wc -w) job materials evaluate bit-identically (256 queries) to the single-daemon run of the same job"
 
 # ---- any replica answers for any job ----
 disagree=0

@@ -4,7 +4,7 @@
 # a real nginx; one replica is killed with SIGKILL mid-fit. It fails unless
 # evaluations went on without an error, every accepted job succeeded, the
 # killed replica's job was taken over (XAUTOCLAIM) and resumed from its
-# checkpoint, every job's material is byte-identical to a single daemon's
+# checkpoint, every job's material evaluates bit-identically to a single daemon's
 # run of the same job, and cancel, delete and GET work across replicas.
 # Skipped (77) only when redis-server, redis-cli, nginx or jq is missing;
 # deploy/install-deps.sh installs them, so CI runs it.
