@@ -59,7 +59,7 @@ NBTFD := $(if $(SRV_SRC),$(BUILD)/bin/nbtfd)
 # the load generator (tests/load/nbtf_load.c, docs/LOAD.md): libnbtfclient only
 NBTF_LOAD := $(BUILD)/bin/nbtf_load
 
-.PHONY: all test bench asan ubsan fuzz install clean models mutate study FORCE
+.PHONY: all test bench asan ubsan fuzz fuzz-objs install clean models mutate study FORCE
 .DEFAULT_GOAL := all
 
 # Objects depend on the flags they were built with: a build folder once
@@ -131,31 +131,42 @@ $(BUILD)/tests/%: tests/http/%.c $(CLIB) $(LIB) tests/harness.h $(NBTFD)
 	@mkdir -p $(dir $@)
 	$(CC) $(CFLAGS) -Itests -MMD -MP -o $@ $< $(CLIB) $(LIB) $(LDFLAGS) $(LDLIBS) $(NET_LIBS)
 
-$(BUILD)/tests/test_fuzz_%: tests/fuzz/fuzz_%.c tests/fuzz/replay.c $(SRV_LIB_OBJ) $(LIB) server/nbtfd.h server/jobs.h
+$(BUILD)/tests/test_fuzz_%: tests/fuzz/fuzz_%.c tests/fuzz/replay.c tests/fuzz/fuzz_util.h $(SRV_LIB_OBJ) $(LIB) server/nbtfd.h server/jobs.h
 	@mkdir -p $(dir $@)
-	$(CC) $(CFLAGS) -Iserver -o $@ $< tests/fuzz/replay.c $(SRV_LIB_OBJ) $(LIB) $(LDFLAGS) $(LDLIBS) $(NET_LIBS)
+	$(CC) $(CFLAGS) -Iserver -MMD -MP -o $@ $< tests/fuzz/replay.c $(SRV_LIB_OBJ) $(LIB) $(LDFLAGS) $(LDLIBS) $(NET_LIBS)
 
 # make fuzz: the harnesses under libFuzzer + ASan + UBSan (clang: install it
-# with deploy/install-deps.sh --fuzz), each run FUZZ_SECONDS under nice from
-# its saved corpus; an input that crashes one is left in build/fuzz/ --
-# copy it into tests/fuzz/corpus/NAME/ so that make test replays it.
+# with deploy/install-deps.sh --fuzz). The core and server objects are built
+# again with clang and coverage instrumentation under build/fuzz/obj (a
+# harness over an uninstrumented parser would fuzz blind). Each harness runs
+# FUZZ_SECONDS under nice from its committed corpus plus the seeds its
+# fuzz_seed writes (valid files too large to commit); FUZZ=name picks some.
+# An input that crashes one is left in build/fuzz/ -- copy it into
+# tests/fuzz/corpus/NAME/ so that make test replays it.
 FUZZ_CC      ?= clang
 FUZZ_SECONDS ?= 120
-FUZZ_FLAGS   := -g -O1 -std=gnu11 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=undefined \
-                -Icore -Iproto -Iclient/lib -Iserver $(shell pkg-config --cflags $(NET_PKGS))
-fuzz: $(LIB)
+FUZZ         ?= $(patsubst tests/fuzz/fuzz_%.c,%,$(FUZZ_SRC))
+FUZZ_OBJ     := build/fuzz/obj
+FUZZ_SAN     := -fsanitize=address,undefined -fno-sanitize-recover=undefined
+FUZZ_FLAGS   := -g -O1 -std=gnu11 -fopenmp $(FUZZ_SAN) -fsanitize=fuzzer \
+                -Icore -Iproto -Iclient/lib -Iserver $(shell pkg-config --cflags $(PKGS) $(NET_PKGS))
+fuzz-objs: $(LIB) $(SRV_LIB_OBJ)
+fuzz: all
+	$(MAKE) BUILD=$(FUZZ_OBJ) CC=$(FUZZ_CC) OPT="-g -O1" SAN="$(FUZZ_SAN) -fsanitize=fuzzer-no-link" fuzz-objs
 	@mkdir -p build/fuzz
-	@for f in $(FUZZ_SRC); do n=$$(basename $$f .c | sed 's/^fuzz_//'); \
+	@for n in $(FUZZ); do f=tests/fuzz/fuzz_$$n.c; \
 	    echo "fuzz $$n: building"; \
-	    $(FUZZ_CC) $(FUZZ_FLAGS) -Wno-unknown-pragmas -o build/fuzz/fuzz_$$n $$f proto/frames.c \
-	        $(filter-out server/main.c,$(SRV_SRC)) $(LIB) $(shell pkg-config --libs $(PKGS) $(NET_PKGS)) \
-	        -lgomp -lm -lpthread || exit 1; \
-	    mkdir -p build/fuzz/corpus-$$n && cp tests/fuzz/corpus/$$n/* build/fuzz/corpus-$$n/; \
+	    $(FUZZ_CC) $(FUZZ_FLAGS) -Wno-unknown-pragmas -o build/fuzz/fuzz_$$n $$f \
+	        $(patsubst $(BUILD)/%,$(FUZZ_OBJ)/%,$(SRV_LIB_OBJ)) $(FUZZ_OBJ)/lib/libnbtf.a \
+	        $(shell pkg-config --libs $(PKGS) $(NET_PKGS)) -lm -lpthread || exit 1; \
+	    rm -rf build/fuzz/corpus-$$n && mkdir -p build/fuzz/corpus-$$n && cp tests/fuzz/corpus/$$n/* build/fuzz/corpus-$$n/; \
+	    $(BUILD)/tests/test_fuzz_$$n --seeds build/fuzz/corpus-$$n || exit 1; \
 	    echo "fuzz $$n: $(FUZZ_SECONDS) s"; \
-	    nice -n 10 build/fuzz/fuzz_$$n -max_total_time=$(FUZZ_SECONDS) -max_len=20000 \
+	    OMP_WAIT_POLICY=passive nice -n 15 build/fuzz/fuzz_$$n -max_total_time=$(FUZZ_SECONDS) -max_len=200000 \
+	        -timeout=20 -rss_limit_mb=3000 -print_final_stats=1 \
 	        -artifact_prefix=build/fuzz/$$n- build/fuzz/corpus-$$n 2>build/fuzz/$$n.log || \
-	        { tail -n 30 build/fuzz/$$n.log; exit 1; }; \
-	    tail -n 1 build/fuzz/$$n.log; done
+	        { tail -n 40 build/fuzz/$$n.log; exit 1; }; \
+	    grep -E '^(#[0-9]+.*DONE|stat::number_of_executed_units|stat::average_exec_per_sec)' build/fuzz/$$n.log; done
 
 # The LD_PRELOAD shim of the I/O fault loops (tests/http/faultio.c); built
 # without the sanitizer, it only forwards to the real calls.

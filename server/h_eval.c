@@ -346,8 +346,17 @@ done:
     return rc;
 }
 
+static int check_queries(const nb_nbm_frame *j) {
+    for (size_t i = 0; i < j->n; i++) {
+        if (j->mid[i] >= j->nmat) return nb_err(NBTF_RANGE, "query %zu: material index %u, the frame names %zu", i, j->mid[i], j->nmat);
+        for (int k = 0; k < 8; k++)
+            if (!isfinite(j->q[i * 8 + k])) return nb_err(NBTF_NONFINITE, "query %zu: element %d is NaN or infinite", i, k);
+    }
+    return NBTF_OK;
+}
+
 /* NBM1 (PROTOCOL.md §4.6): names point into the body */
-static int nbm_parse(const unsigned char *b, size_t len, const char ***names, multi_job *j) {
+int nb_nbm_parse(const unsigned char *b, size_t len, const char ***names, nb_nbm_frame *j) {
     if (len < 24) return nb_err(NBTF_CORRUPT, "NBM1 frame: %zu bytes, the header alone is 24", len);
     if (memcmp(b, "NBM1", 4) != 0) return nb_err(NBTF_FORMAT, "bad magic: want NBM1 (or NBQ1 on /v1/materials/{name}:eval)");
     uint32_t flags = get32(b + 4), nmat = get32(b + 16), nb = get32(b + 20);
@@ -375,16 +384,9 @@ static int nbm_parse(const unsigned char *b, size_t len, const char ***names, mu
     j->q = (const float *)(b + qat);
     j->n = (size_t)n;
     j->nmat = nmat;
+    int rc = check_queries(j);
+    if (rc != NBTF_OK) { nb_free(nm); return rc; }
     *names = nm;
-    return NBTF_OK;
-}
-
-static int check_queries(const multi_job *j) {
-    for (size_t i = 0; i < j->n; i++) {
-        if (j->mid[i] >= j->nmat) return nb_err(NBTF_RANGE, "query %zu: material index %u, the frame names %zu", i, j->mid[i], j->nmat);
-        for (int k = 0; k < 8; k++)
-            if (!isfinite(j->q[i * 8 + k])) return nb_err(NBTF_NONFINITE, "query %zu: element %d is NaN or infinite", i, k);
-    }
     return NBTF_OK;
 }
 
@@ -425,8 +427,9 @@ int h_eval_multi(nb_req *r) {
         j.mid = jmid;
         j.q = jq;
     } else {
-        if ((rc = nbm_parse(r->body.p, r->body.len, &names, &j)) != NBTF_OK) goto fail;
-        if ((rc = check_queries(&j)) != NBTF_OK) goto fail;
+        nb_nbm_frame f;
+        if ((rc = nb_nbm_parse(r->body.p, r->body.len, &names, &f)) != NBTF_OK) goto fail;
+        j.nmat = f.nmat; j.n = f.n; j.mid = f.mid; j.q = f.q;
     }
     if ((j.h = nb_calloc(j.nmat, sizeof *j.h)) == NULL || (j.prec = nb_calloc(j.nmat, sizeof *j.prec)) == NULL) {
         rc = nb_err(NBTF_NOMEM, "handles");

@@ -62,89 +62,112 @@ static int truthy(json_t *params, const char *key) {
     return json_is_true(v);
 }
 
-int h_v2_infer(nb_req *r) {
+void nb_kserve_in_free(nb_kserve_in *in) {
+    json_decref(in->req);
+    nb_free(in->qown);
+    memset(in, 0, sizeof *in);
+}
+
+int nb_kserve_parse(const unsigned char *body, size_t len, const char *hl, nb_kserve_in *k) {
     json_t *req = NULL, *in, *shape, *params, *outs;
-    const char *hl = nb_req_header(r, "Inference-Header-Content-Length");
-    size_t jlen = r->body.len, n = 0, i;
+    size_t jlen = len, n = 0, i;
     const float *q = NULL;
-    float *qown = NULL;
-    nb_mat *m = NULL;
-    int rc = NBTF_OK, binary_out = 0, ret;
-    char detail[320] = "";
+    int rc = NBTF_OK;
     json_error_t e;
-    if (!version_ok(r)) return nb_reply_err(r, NBTF_NOTFOUND, "model '%s' has one version, \"1\"", r->param[0]);
+    memset(k, 0, sizeof *k);
     if (hl) {
         char *end;
         unsigned long long v = strtoull(hl, &end, 10);
-        if (*end || v > r->body.len) return nb_reply_err(r, NBTF_CORRUPT, "Inference-Header-Content-Length %s, body has %zu bytes", hl, r->body.len);
+        if (*end || v > len) return nb_err(NBTF_CORRUPT, "Inference-Header-Content-Length %s, body has %zu bytes", hl, len);
         jlen = (size_t)v;
     }
-    if (!(req = json_loadb((const char *)r->body.p, jlen, JSON_REJECT_DUPLICATES, &e)) || !json_is_object(req)) {
+    if (!(req = json_loadb((const char *)body, jlen, JSON_REJECT_DUPLICATES, &e)) || !json_is_object(req)) {
         json_decref(req);
-        return nb_reply_err(r, NBTF_CORRUPT, "inference request header: bad JSON at line %d column %d: %s", e.line, e.column, e.text);
+        return nb_err(NBTF_CORRUPT, "inference request header: bad JSON at line %d column %d: %s", e.line, e.column, e.text);
     }
+    k->req = req;
     in = json_object_get(req, "inputs");
-    if (!json_is_array(in) || json_array_size(in) != 1) { rc = nb_err(NBTF_INVALID, "want exactly one input tensor, QUERIES"); goto fail; }
+    if (!json_is_array(in) || json_array_size(in) != 1) { rc = nb_err(NBTF_INVALID, "want exactly one input tensor, QUERIES"); goto bad; }
     in = json_array_get(in, 0);
     const char *nm = json_string_value(json_object_get(in, "name"));
     const char *dt = json_string_value(json_object_get(in, "datatype"));
-    if (!nm || strcmp(nm, "QUERIES")) { rc = nb_err(NBTF_INVALID, "input tensor '%s': the model's input is QUERIES", nm ? nm : "(no name)"); goto fail; }
-    if (!dt || strcmp(dt, "FP32")) { rc = nb_err(NBTF_FORMAT, "QUERIES datatype %s: want FP32", dt ? dt : "(none)"); goto fail; }
+    if (!nm || strcmp(nm, "QUERIES")) { rc = nb_err(NBTF_INVALID, "input tensor '%s': the model's input is QUERIES", nm ? nm : "(no name)"); goto bad; }
+    if (!dt || strcmp(dt, "FP32")) { rc = nb_err(NBTF_FORMAT, "QUERIES datatype %s: want FP32", dt ? dt : "(none)"); goto bad; }
     shape = json_object_get(in, "shape");
     if (!json_is_array(shape) || json_array_size(shape) != 2 || !json_is_integer(json_array_get(shape, 0)) ||
         json_integer_value(json_array_get(shape, 0)) < 0 || json_integer_value(json_array_get(shape, 1)) != 8) {
         rc = nb_err(NBTF_RANGE, "QUERIES shape must be [N, 8]");
-        goto fail;
+        goto bad;
     }
     n = (size_t)json_integer_value(json_array_get(shape, 0));
-    if (n > cfg.max_queries) { rc = nb_err(NBTF_TOOBIG, "%zu queries, limit %zu (eval.max_queries)", n, cfg.max_queries); goto fail; }
+    if (n > cfg.max_queries) { rc = nb_err(NBTF_TOOBIG, "%zu queries, limit %zu (eval.max_queries)", n, cfg.max_queries); goto bad; }
     params = json_object_get(in, "parameters");
     json_t *bds = json_object_get(params, "binary_data_size");
     if (bds) {
         if (!json_is_integer(bds) || (size_t)json_integer_value(bds) != n * 32) {
             rc = nb_err(NBTF_CORRUPT, "QUERIES binary_data_size must be N*32 = %zu", n * 32);
-            goto fail;
+            goto bad;
         }
-        if (r->body.len - jlen != n * 32) {
-            rc = nb_err(NBTF_CORRUPT, "binary tensor data: %zu bytes after the header, QUERIES needs %zu", r->body.len - jlen, n * 32);
-            goto fail;
+        if (len - jlen != n * 32) {
+            rc = nb_err(NBTF_CORRUPT, "binary tensor data: %zu bytes after the header, QUERIES needs %zu", len - jlen, n * 32);
+            goto bad;
         }
-        const unsigned char *bin = r->body.p + jlen;
+        const unsigned char *bin = body + jlen;
         if (((uintptr_t)bin & 3) == 0) q = (const float *)bin;        /* in place */
         else {
-            if (!(qown = nb_malloc_array(n ? n : 1, 32))) { rc = nb_err(NBTF_NOMEM, "queries"); goto fail; }
-            memcpy(qown, bin, n * 32);
-            q = qown;
+            if (!(k->qown = nb_malloc_array(n ? n : 1, 32))) { rc = nb_err(NBTF_NOMEM, "queries"); goto bad; }
+            memcpy(k->qown, bin, n * 32);
+            q = k->qown;
         }
         for (i = 0; i < n * 8; i++)
-            if (!isfinite(q[i])) { rc = nb_err(NBTF_NONFINITE, "query %zu: element %zu is NaN or infinite", i / 8, i % 8); goto fail; }
+            if (!isfinite(q[i])) { rc = nb_err(NBTF_NONFINITE, "query %zu: element %zu is NaN or infinite", i / 8, i % 8); goto bad; }
     } else {
-        if (n > cfg.json_max_queries) { rc = nb_err(NBTF_TOOBIG, "%zu queries as JSON data, limit %zu; use binary_data_size", n, cfg.json_max_queries); goto fail; }
-        if (!(qown = nb_malloc_array(n ? n : 1, 32))) { rc = nb_err(NBTF_NOMEM, "queries"); goto fail; }
+        if (n > cfg.json_max_queries) { rc = nb_err(NBTF_TOOBIG, "%zu queries as JSON data, limit %zu; use binary_data_size", n, cfg.json_max_queries); goto bad; }
+        if (!(k->qown = nb_malloc_array(n ? n : 1, 32))) { rc = nb_err(NBTF_NOMEM, "queries"); goto bad; }
         size_t at = 0;
-        if ((rc = flatten(json_object_get(in, "data"), qown, n * 8, &at)) != NBTF_OK) goto fail;
-        if (at != n * 8) { rc = nb_err(NBTF_RANGE, "QUERIES data has %zu elements, shape says %zu", at, n * 8); goto fail; }
-        q = qown;
+        if ((rc = flatten(json_object_get(in, "data"), k->qown, n * 8, &at)) != NBTF_OK) goto bad;
+        if (at != n * 8) { rc = nb_err(NBTF_RANGE, "QUERIES data has %zu elements, shape says %zu", at, n * 8); goto bad; }
+        q = k->qown;
     }
-    binary_out = truthy(json_object_get(req, "parameters"), "binary_data_output");
+    k->binary_out = truthy(json_object_get(req, "parameters"), "binary_data_output");
     outs = json_object_get(req, "outputs");
     if (outs) {
         json_t *o;
-        if (!json_is_array(outs)) { rc = nb_err(NBTF_INVALID, "\"outputs\" must be an array"); goto fail; }
+        if (!json_is_array(outs)) { rc = nb_err(NBTF_INVALID, "\"outputs\" must be an array"); goto bad; }
         json_array_foreach(outs, i, o) {
             const char *on = json_string_value(json_object_get(o, "name"));
-            if (!on || strcmp(on, "RGB")) { rc = nb_err(NBTF_INVALID, "output '%s': the model's output is RGB", on ? on : "(no name)"); goto fail; }
+            if (!on || strcmp(on, "RGB")) { rc = nb_err(NBTF_INVALID, "output '%s': the model's output is RGB", on ? on : "(no name)"); goto bad; }
             json_t *bd = json_object_get(json_object_get(o, "parameters"), "binary_data");
-            if (bd) binary_out = json_is_true(bd);
+            if (bd) k->binary_out = json_is_true(bd);
         }
     }
+    k->n = n;
+    k->q = q;
+    return NBTF_OK;
+bad:
+    nb_kserve_in_free(k);
+    return rc;
+}
+
+int h_v2_infer(nb_req *r) {
+    nb_kserve_in k;
+    nb_mat *m = NULL;
+    int rc, ret;
+    size_t i;
+    char detail[320] = "";
+    if (!version_ok(r)) return nb_reply_err(r, NBTF_NOTFOUND, "model '%s' has one version, \"1\"", r->param[0]);
+    if ((rc = nb_kserve_parse(r->body.p, r->body.len, nb_req_header(r, "Inference-Header-Content-Length"), &k)) != NBTF_OK)
+        return nb_reply_err(r, rc, "%s", nbtf_errdetail());
+    json_t *req = k.req;
+    const float *q = k.q;
+    size_t n = k.n;
     if ((rc = nb_store_mat_get(r->param[0], &m)) != NBTF_OK) goto fail;
 
     json_t *o = json_pack("{s:s, s:s, s:[I,i]}", "name", "RGB", "datatype", "FP32", "shape", (json_int_t)n, 3);
     json_t *resp = json_pack("{s:s, s:s, s:[o]}", "model_name", r->param[0], "model_version", "1", "outputs", o);
     json_t *id = json_object_get(req, "id");
     if (json_is_string(id)) json_object_set(resp, "id", id);
-    if (binary_out) {
+    if (k.binary_out) {
         json_object_set_new(o, "parameters", json_pack("{s:I}", "binary_data_size", (json_int_t)(n * 12)));
         char *hdr = json_dumps(resp, JSON_COMPACT);
         json_decref(resp);
@@ -186,7 +209,6 @@ fail_detail:
     ret = nb_reply_err(r, rc, "%s", detail);
 out:
     nb_store_mat_put(m);
-    nb_free(qown);
-    json_decref(req);
+    nb_kserve_in_free(&k);
     return ret;
 }

@@ -321,5 +321,19 @@ int h_v2_infer(nb_req *r);
 int nb_eval_one(nb_mat *m, const float *q, size_t n, float *rgb, char *detail, size_t cap);
 int nb_eval_one_prec(nb_mat *m, enum nbtf_precision prec, const float *q, size_t n, float *rgb,
                      char *detail, size_t cap);
+
+/* The request parsers of the eval routes, callable without a daemon (the
+ * fuzz harnesses of tests/fuzz): limits from cfg, errors through nb_err. */
+/* An NBM1 multi-material frame (PROTOCOL.md §4.6): *names (nb_free) and
+ * the fields point into b; every query's index and values are checked. */
+typedef struct { size_t nmat, n; const uint32_t *mid; const float *q; } nb_nbm_frame;
+int nb_nbm_parse(const unsigned char *b, size_t len, const char ***names, nb_nbm_frame *f);
+/* A KServe v2 inference request (PROTOCOL.md §6): JSON, or a JSON header of
+ * hl bytes (the Inference-Header-Content-Length value, NULL: none) then
+ * binary tensor data. On success q holds n*8 finite floats (inside body, or
+ * in qown); release with nb_kserve_in_free. */
+typedef struct { json_t *req; size_t n; const float *q; float *qown; int binary_out; } nb_kserve_in;
+int  nb_kserve_parse(const unsigned char *body, size_t len, const char *hl, nb_kserve_in *in);
+void nb_kserve_in_free(nb_kserve_in *in);
 double nb_uptime(void);
 #endif

@@ -1,0 +1,106 @@
+/* fuzz_ckpt.c -- the two checkpoint readers: compression checkpoints
+ * (core/fit.c, "NBTFFIT", read by nbtf_fit with opts.resume) and training
+ * checkpoints (core/train.c, "NBTC", nbtf_train_resume). The input's
+ * magic picks the reader; its trailing CRC32 is recomputed, so the parsing
+ * behind it is reached. Both readers compare an options fingerprint with
+ * the run's own: the runs here are fixed and tiny (a 2x2 material of the
+ * small tier, 64 records), and fuzz_seed writes checkpoints of exactly
+ * those runs. Properties: no crash, no read past the file; a resumed fit
+ * yields a material of the run's size with finite values; a resumed
+ * trainer holds finite parameters and can run a step. */
+#include <math.h>
+#include "fuzz_util.h"
+
+const char *fuzz_corpus = "tests/fuzz/corpus/ckpt";
+
+#define NREC 64
+static float recs[NREC * 11];
+static nbtf_decoder *dec;
+
+static void setup(void) {
+    if (dec) return;
+    nbtf_set_threads(1);
+    if (nbtf_decoder_new(NBTF_TIER_SMALL, 5, &dec) != NBTF_OK) abort();
+    uint64_t s = 12345;
+    for (int i = 0; i < NREC; i++) {
+        float *r = recs + i * 11;
+        for (int k = 0; k < 11; k++) { s = s * 6364136223846793005ull + 1442695040888963407ull; r[k] = (float)(s >> 40) / (float)(1 << 24); }
+        r[2] = r[2] * 0.6f - 0.3f; r[3] = r[3] * 0.6f - 0.3f; r[4] = sqrtf(1 - r[2] * r[2] - r[3] * r[3]);
+        r[5] = r[5] * 0.6f - 0.3f; r[6] = r[6] * 0.6f - 0.3f; r[7] = sqrtf(1 - r[5] * r[5] - r[6] * r[6]);
+    }
+}
+
+static nbtf_fit_opts fit_opts(void) {
+    nbtf_fit_opts o = nbtf_fit_defaults();
+    o.epochs = 2; o.epochs_adapter = 1; o.batch = 16; o.threads = 1; o.seed = 3;
+    o.offset = NBTF_OFFSET_OFF; o.frame = NBTF_OFFSET_OFF;
+    return o;
+}
+
+static int fit(const char *resume, const char *checkpoint, nbtf_material **out) {
+    nbtf_sample_src src;
+    nbtf_sample_mem st;
+    nbtf_fit_opts o = fit_opts();
+    o.resume = resume; o.checkpoint = checkpoint;
+    nbtf_sample_src_mem(&src, &st, 2, 2, recs, NREC);
+    return nbtf_fit(dec, &src, &o, out, NULL);
+}
+
+static nbtf_trainer *trainer(void) {
+    nbtf_train_opts o = nbtf_train_defaults();
+    nbtf_trainer *t = NULL;
+    o.tier = NBTF_TIER_SMALL; o.mats_per_step = 1; o.queries_per_mat = 16; o.seed = 9;
+    if (nbtf_train_new(&o, &t) != NBTF_OK || nbtf_train_add(t, "m0", 2, 2, recs, NREC) != NBTF_OK) abort();
+    return t;
+}
+
+static void finite_or_die(const float *p, size_t n) {
+    for (size_t i = 0; i < n; i++) if (!isfinite(p[i])) abort();
+}
+
+int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size) {
+    setup();
+    uint8_t *b = fz_copy(data, size);
+    fz_fix_tail_crc(b, size);
+    const char *p = fz_file("in.ckpt", b, size);
+    if (size >= 4 && !memcmp(b, "NBTC", 4)) {
+        nbtf_trainer *t = trainer();
+        if (nbtf_train_resume(t, p) == NBTF_OK) {
+            const nbtf_decoder *d = nbtf_train_decoder(t);
+            finite_or_die(nbtf_decoder_params_const(d), nbtf_decoder_nparams(d));
+            nbtf_material_layout lay;
+            nbtf_material_layout_get(nbtf_train_material(t, 0), &lay);
+            finite_or_die(nbtf_material_params_const(nbtf_train_material(t, 0)), lay.n);
+            uint64_t s0 = nbtf_train_step_count(t);
+            if (s0 < 1000000 && nbtf_train_run(t, s0 + 1, s0 + 1, 0, NULL, NULL) != NBTF_OK) abort();
+        }
+        nbtf_train_free(t);
+    } else {
+        nbtf_material *m = NULL;
+        if (fit(p, NULL, &m) == NBTF_OK) {
+            nbtf_material_layout lay;
+            if (nbtf_material_width(m) != 2 || nbtf_material_height(m) != 2) abort();
+            nbtf_material_layout_get(m, &lay);
+            finite_or_die(nbtf_material_params_const(m), lay.n);
+        } else if (m) abort();
+        nbtf_material_free(m);
+    }
+    free(b);
+    return 0;
+}
+
+/* seeds: the fit's checkpoint after each epoch, the trainer's after a step */
+int fuzz_seed(const char *dir) {
+    char p[700];
+    nbtf_material *m = NULL;
+    setup();
+    snprintf(p, sizeof p, "%s/fit-epoch2", dir);
+    if (fit(NULL, p, &m) != NBTF_OK) return -1;
+    nbtf_material_free(m);
+    nbtf_trainer *t = trainer();
+    int rc = nbtf_train_run(t, 1, 2, 0, NULL, NULL) != NBTF_OK;
+    snprintf(p, sizeof p, "%s/train-step1", dir);
+    if (!rc) rc = nbtf_train_save(t, p) != NBTF_OK;
+    nbtf_train_free(t);
+    return rc ? -1 : 0;
+}

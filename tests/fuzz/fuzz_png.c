@@ -1,0 +1,49 @@
+/* fuzz_png.c -- PNG files (core/png.c, through libpng).
+ * Properties: no crash, no read past the file, no allocation beyond the
+ * limits passed (a small side and pixel cap, so that a forged size is
+ * refused rather than allocated); an accepted image has a size within
+ * them, 1..4 channels and every pixel written (the pixel walk below reads
+ * them all under the sanitizers); a failure leaves the image empty. */
+#include "fuzz_util.h"
+
+const char *fuzz_corpus = "tests/fuzz/corpus/png";
+
+static void check(int rc, nbtf_image *img, const nbtf_image_limits *lim) {
+    if (rc != NBTF_OK) {
+        if (img->px || img->w || img->h) abort();
+        return;
+    }
+    if (img->w < 1 || img->h < 1 || img->w > lim->max_side || img->h > lim->max_side ||
+        (size_t)img->w * (size_t)img->h > lim->max_pixels || img->c < 1 || img->c > 4 || !img->px) abort();
+    volatile float s = 0;
+    for (size_t i = 0; i < (size_t)img->w * img->h * img->c; i++) s += img->px[i];
+    nbtf_image_free(img);
+}
+
+int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size) {
+    const char *p = fz_file("in.png", data, size);
+    nbtf_image_limits lim = { 512, 65536 };
+    nbtf_image img = { 0 };
+    check(nbtf_png_read(p, NBTF_ENC_SRGB, &lim, &img), &img, &lim);
+    memset(&img, 0, sizeof img);
+    check(nbtf_png_read(p, NBTF_ENC_LINEAR, &lim, &img), &img, &lim);
+    memset(&img, 0, sizeof img);
+    check(nbtf_image_read(p, NBTF_ENC_SRGB, &lim, &img), &img, &lim);
+    return 0;
+}
+
+/* seeds: 3x2 images of 1..4 channels from the project's own writer */
+int fuzz_seed(const char *dir) {
+    int rc = 0;
+    for (int c = 1; c <= 4 && !rc; c++) for (int k = 0; k < 1 && !rc; k++) {
+        nbtf_image img;
+        char p[700];
+        if (nbtf_image_alloc(&img, 3, 2, c) != NBTF_OK) return -1;
+        for (int i = 0; i < 6 * c; i++) img.px[i] = (float)i / (6.0f * c);
+        snprintf(p, sizeof p, "%s/", dir);
+        snprintf(p + strlen(p), sizeof p - strlen(p), "c%d.png", c);
+        rc = nbtf_png_write(p, &img, NBTF_ENC_SRGB) != NBTF_OK;
+        nbtf_image_free(&img);
+    }
+    return rc;
+}
