@@ -182,11 +182,11 @@ static int write_text(const char *id, const char *text) {
     job_path(id, "", dir, sizeof dir);
     job_path(id, RECORD ".tmp", tmp, sizeof tmp);
     job_path(id, RECORD, dst, sizeof dst);
-    if ((f = fopen(tmp, "w")) == NULL) return nb_err(NBTF_IOERR, "create %s: %s", tmp, strerror(errno));
+    if ((f = fopen(tmp, "w")) == NULL) return nb_err(nb_errno_rc(errno), "create %s: %s", tmp, strerror(errno));
     if (fputs(text, f) < 0 || fflush(f) != 0 || fsync(fileno(f)) != 0)
-        rc = nb_err(NBTF_IOERR, "write %s: %s", tmp, strerror(errno));
-    if (fclose(f) != 0 && rc == NBTF_OK) rc = nb_err(NBTF_IOERR, "close %s", tmp);
-    if (rc == NBTF_OK && rename(tmp, dst) != 0) rc = nb_err(NBTF_IOERR, "rename %s: %s", dst, strerror(errno));
+        rc = nb_err(nb_errno_rc(errno), "write %s: %s", tmp, strerror(errno));
+    if (fclose(f) != 0 && rc == NBTF_OK) rc = nb_err(nb_errno_rc(errno), "close %s", tmp);
+    if (rc == NBTF_OK && rename(tmp, dst) != 0) rc = nb_err(nb_errno_rc(errno), "rename %s: %s", dst, strerror(errno));
     if (rc == NBTF_OK) rc = nb_fsync_dir(dir);
     if (rc != NBTF_OK) unlink(tmp);
     return rc;
@@ -810,7 +810,7 @@ int nb_jobs_submit_begin(const nb_job_spec *spec, json_t *norm, uint64_t expect,
         goto done;
     }
     job_path(s->id, "", dir, sizeof dir);
-    if (mkdir(dir, 0755) != 0) { rc = nb_err(NBTF_IOERR, "mkdir %s: %s", dir, strerror(errno)); goto done; }
+    if (mkdir(dir, 0755) != 0) { rc = nb_err(nb_errno_rc(errno), "mkdir %s: %s", dir, strerror(errno)); goto done; }
     rc = nb_upload_new(dir, spec->kind, expect, cfg.jobs_input_max, &s->up);
 done:
     if (rc == NBTF_OK) *out = s;

@@ -190,6 +190,8 @@ const char *nb_req_arg(nb_req *r, const char *name);
  * and returns NULL with *ret set to what the handler returns. */
 json_t *nb_req_json(nb_req *r, int *ret);
 int nb_name_ok(const char *s);
+/* NOSPACE (ENOSPC, EDQUOT), READONLY (EROFS, EACCES, EPERM) or IOERR */
+int nb_errno_rc(int e);
 
 /* ---- store.c: the store directory and resident objects ---- */
 typedef struct nb_dec nb_dec;

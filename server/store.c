@@ -78,8 +78,9 @@ int nb_store_mat_path(const char *name, char *path, size_t cap) {
 static int fsync_dir(const char *dir) {
     int fd = open(dir, O_RDONLY | O_DIRECTORY);
     if (fd < 0) return NBTF_IOERR;
-    int ok = fsync(fd) == 0;
+    int ok = fsync(fd) == 0, e = errno;
     close(fd);
+    errno = e;                  /* the caller names fsync's failure */
     return ok ? NBTF_OK : NBTF_IOERR;
 }
 
@@ -88,18 +89,18 @@ static int fsync_dir(const char *dir) {
 static int tmp_write(const char *name, const char *ext, const void *buf, size_t len, char *tmp, size_t cap) {
     int fd, rc = NBTF_OK;
     snprintf(tmp, cap, "%s/tmp/%s%s.XXXXXX", S.dir, name, ext);
-    if ((fd = mkstemp(tmp)) < 0) return nb_err(NBTF_IOERR, "store: cannot create %s: %s", tmp, strerror(errno));
+    if ((fd = mkstemp(tmp)) < 0) return nb_err(nb_errno_rc(errno), "store: cannot create %s: %s", tmp, strerror(errno));
     const char *p = buf;
     size_t left = len;
     while (left) {
         ssize_t w = write(fd, p, left);
         if (w < 0 && errno == EINTR) continue;
-        if (w <= 0) { rc = nb_err(NBTF_IOERR, "store: write %s: %s", tmp, strerror(errno)); break; }
+        if (w <= 0) { rc = nb_err(nb_errno_rc(errno), "store: write %s: %s", tmp, strerror(errno)); break; }
         p += w;
         left -= (size_t)w;
     }
-    if (rc == NBTF_OK && fsync(fd) != 0) rc = nb_err(NBTF_IOERR, "store: fsync %s: %s", tmp, strerror(errno));
-    if (close(fd) != 0 && rc == NBTF_OK) rc = nb_err(NBTF_IOERR, "store: close %s", tmp);
+    if (rc == NBTF_OK && fsync(fd) != 0) rc = nb_err(nb_errno_rc(errno), "store: fsync %s: %s", tmp, strerror(errno));
+    if (close(fd) != 0 && rc == NBTF_OK) rc = nb_err(nb_errno_rc(errno), "store: close %s", tmp);
     if (rc != NBTF_OK) unlink(tmp);
     return rc;
 }
@@ -112,7 +113,7 @@ static int tmp_commit(const char *tmp, const char *sub, const char *name, const 
     int rc;
     if ((rc = path_of(dst, sizeof dst, sub, name, ext)) != NBTF_OK) { unlink(tmp); return rc; }
     if (rename(tmp, dst) != 0) {
-        rc = nb_err(NBTF_IOERR, "store: rename to %s: %s", dst, strerror(errno));
+        rc = nb_err(nb_errno_rc(errno), "store: rename to %s: %s", dst, strerror(errno));
         unlink(tmp);
         return rc;
     }
@@ -122,7 +123,7 @@ static int tmp_commit(const char *tmp, const char *sub, const char *name, const 
 static int sync_sub(const char *sub) {
     char dir[1100];
     snprintf(dir, sizeof dir, "%s/%s", S.dir, sub);
-    return fsync_dir(dir) == NBTF_OK ? NBTF_OK : nb_err(NBTF_IOERR, "store: fsync %s", dir);
+    return fsync_dir(dir) == NBTF_OK ? NBTF_OK : nb_err(nb_errno_rc(errno), "store: fsync %s: %s", dir, strerror(errno));
 }
 
 /* temp file, fsync, rename, fsync of the directory: a crash leaves either
@@ -615,9 +616,25 @@ done:
         nbtf_material_free(m);
     }
     pthread_mutex_unlock(&S.mu);
-    if (synced && rc == NBTF_OK) rc = sync_sub("materials");
-    if (rc == NBTF_OK) rc = nb_store_mat_info(name, info);
-    return rc;
+    if (rc != NBTF_OK) return rc;
+    /* From the rename on, the new material is the one served: the answer
+     * says so, whatever follows. The facts come from the bytes in hand (no
+     * read that could fail), and a failed fsync of the folder -- the
+     * rename's durability across a power cut is then unknown -- is a
+     * success marked "durable": false, not an error that would claim the
+     * old material is still there. */
+    int durable = synced && sync_sub("materials") == NBTF_OK;
+    nbtf_material_info in;
+    if (nbtf_material_info_mem(buf, len, &in) != NBTF_OK) return nb_err(NBTF_INTERNAL, "material '%s': info", name);
+    pthread_mutex_lock(&S.mu);
+    *info = mat_json(name, &in);
+    pthread_mutex_unlock(&S.mu);
+    if (!*info) return nb_err(NBTF_NOMEM, "info");
+    if (!durable) {
+        nb_log("material %s: live, but the fsync of the materials folder failed (%s)", name, nbtf_errdetail());
+        json_object_set_new(*info, "durable", json_false());
+    }
+    return NBTF_OK;
 }
 
 int nb_store_mat_delete(const char *name) {
@@ -1010,7 +1027,7 @@ static int mkdir_p(const char *path) {
     for (char *p = tmp + 1; *p; p++)
         if (*p == '/') { *p = 0; mkdir(tmp, 0755); *p = '/'; }
     if (mkdir(tmp, 0755) != 0 && errno != EEXIST)
-        return nb_err(NBTF_IOERR, "cannot create %s: %s", path, strerror(errno));
+        return nb_err(nb_errno_rc(errno), "cannot create %s: %s", path, strerror(errno));
     return NBTF_OK;
 }
 

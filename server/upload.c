@@ -40,12 +40,21 @@ const char *nb_upload_input_name(enum nb_job_kind kind) {
     return kind == NB_JOB_ACQUIRE ? "input.tar" : "input.nbs";
 }
 
+/* The code for a failed store write: a full disk (507) and a store that
+ * cannot be written (503) are the operator's to fix and the client's to
+ * retry later, unlike an I/O error (500). */
+int nb_errno_rc(int e) {
+    if (e == ENOSPC || e == EDQUOT) return NBTF_NOSPACE;
+    if (e == EROFS || e == EACCES || e == EPERM) return NBTF_READONLY;
+    return NBTF_IOERR;
+}
+
 int nb_fsync_dir(const char *dir) {
     int fd = open(dir, O_RDONLY | O_DIRECTORY | O_CLOEXEC), ok;
-    if (fd < 0) return nb_err(NBTF_IOERR, "open %s: %s", dir, strerror(errno));
+    if (fd < 0) return nb_err(nb_errno_rc(errno), "open %s: %s", dir, strerror(errno));
     ok = fsync(fd) == 0;
     close(fd);
-    return ok ? NBTF_OK : nb_err(NBTF_IOERR, "fsync %s: %s", dir, strerror(errno));
+    return ok ? NBTF_OK : nb_err(nb_errno_rc(errno), "fsync %s: %s", dir, strerror(errno));
 }
 
 int nb_rm_rf(const char *dir) {
@@ -79,7 +88,7 @@ int nb_upload_new(const char *dir, enum nb_job_kind kind, uint64_t expect, uint6
     snprintf(u->part, sizeof u->part, "%s.part", u->final);
     if ((u->buf = nb_malloc(WBUF)) == NULL) { rc = nb_err(NBTF_NOMEM, "upload buffer"); goto done; }
     if ((u->fd = open(u->part, O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644)) < 0)
-        rc = nb_err(NBTF_IOERR, "create %s: %s", u->part, strerror(errno));
+        rc = nb_err(nb_errno_rc(errno), "create %s: %s", u->part, strerror(errno));
 done:
     if (rc == NBTF_OK) *out = u; else nb_upload_free(u);
     return rc;
@@ -90,7 +99,7 @@ static int flush(nb_upload *u) {
     while (off < u->blen) {
         ssize_t w = write(u->fd, u->buf + off, u->blen - off);
         if (w < 0 && errno == EINTR) continue;
-        if (w <= 0) return nb_err(NBTF_IOERR, "write %s: %s", u->part, strerror(errno));
+        if (w <= 0) return nb_err(nb_errno_rc(errno), "write %s: %s", u->part, strerror(errno));
         off += (size_t)w;
     }
     u->blen = 0;
@@ -219,10 +228,10 @@ int nb_upload_finish(nb_upload *u, uint64_t *records, uint64_t *bytes) {
                                           (unsigned long long)u->got);
     }
     if ((rc = flush(u)) != NBTF_OK) return rc;
-    if (fsync(u->fd) != 0) return nb_err(NBTF_IOERR, "fsync %s: %s", u->part, strerror(errno));
-    if (close(u->fd) != 0) { u->fd = -1; return nb_err(NBTF_IOERR, "close %s: %s", u->part, strerror(errno)); }
+    if (fsync(u->fd) != 0) return nb_err(nb_errno_rc(errno), "fsync %s: %s", u->part, strerror(errno));
+    if (close(u->fd) != 0) { u->fd = -1; return nb_err(nb_errno_rc(errno), "close %s: %s", u->part, strerror(errno)); }
     u->fd = -1;
-    if (rename(u->part, u->final) != 0) return nb_err(NBTF_IOERR, "rename %s: %s", u->part, strerror(errno));
+    if (rename(u->part, u->final) != 0) return nb_err(nb_errno_rc(errno), "rename %s: %s", u->part, strerror(errno));
     u->finished = 1;
     if ((rc = nb_fsync_dir(u->dir)) != NBTF_OK) return rc;
     *records = u->count;

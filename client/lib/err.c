@@ -84,6 +84,7 @@ int nc_rc_from_http(long status) {
     case 501: return NBTFC_UNSUPPORTED;
     case 502: return NBTFC_IOERR;
     case 504: return NBTFC_TIMEOUT;
+    case 507: return NBTFC_NOSPACE;
     }
     return status >= 500 ? NBTFC_INTERNAL : NBTFC_INVALID;
 }

@@ -58,6 +58,7 @@ enum nbtfc_rc {
     NBTFC_BUSY = 8, NBTFC_TOOBIG = 9, NBTFC_MISUSE = 10, NBTFC_INTERNAL = 11,
     NBTFC_UNSUPPORTED = 12, NBTFC_NONFINITE = 13, NBTFC_CANCELLED = 14,
     NBTFC_CONFLICT = 15, NBTFC_UNAUTHORIZED = 16, NBTFC_TIMEOUT = 17,
+    NBTFC_NOSPACE = 18, NBTFC_READONLY = 19,
 };
 
 const char *nbtfc_errstr(int rc);       /* static text for a code */

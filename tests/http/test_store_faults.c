@@ -4,9 +4,11 @@
  * write, read, fsync or rename under the store with EIO and logs which.
  *
  *   1. replacing a material (temp file, write, fsync, rename, fsync of the
- *      folder): every injected fault answers 500 IOERR and the old material
- *      is still there, whole; the loop ends when the replace succeeds with
- *      no fault left to trigger;
+ *      folder): a fault up to the rename answers 500 IOERR and the old
+ *      material is still there, whole; a fault after it answers 200 with
+ *      "durable": false and the new material is served -- the answer
+ *      matches the state; the loop ends when the replace succeeds with no
+ *      fault left to trigger;
  *   2. submitting a fit job (streamed input, fsync, rename, job.json, fsync
  *      of the folders): every fault answers 500 IOERR and no job appears.
  *      A long job submitted first keeps the one worker busy, so the loop's
@@ -120,15 +122,19 @@ static void test_replace(void) {
         arm(-1);
         if (f[0]) {
             note(&k, f);
-            CHECK(is_ioerr(&r));
-            /* up to the rename the old material stays; a fault after it
-             * (the folder's fsync, reading the new file's facts) still
-             * answers IOERR -- the rename's durability is not known -- but
-             * the new file is already the one served, whole */
+            /* up to the rename the old material stays and the answer is
+             * IOERR; a fault after it (the folder's fsync) leaves the new
+             * file the one served, whole, and the answer says so: success,
+             * "durable": false */
             int w = material_width("fx");
-            if (!committed) CHECK(w == 8);
-            else CHECK(w == 12);
-            if (committed) post_commit++;
+            if (!committed) {
+                CHECK(is_ioerr(&r));
+                CHECK(w == 8);
+            } else {
+                CHECK(st == 200 && r.body && strstr(r.body, "\"durable\":false"));
+                CHECK(w == 12);
+                post_commit++;
+            }
             if (!strncmp(f, "rename ", 7)) committed = 1;
         } else {
             CHECK(st == 200);
@@ -137,8 +143,9 @@ static void test_replace(void) {
         }
         resp_free(&r);
     }
-    printf("replace: %d faults, %d after the rename (IOERR, the new material live)\n", k.n, post_commit);
+    printf("replace: %d faults, %d after the rename (200, durable false, the new material live)\n", k.n, post_commit);
     CHECK(done);
+    CHECK(post_commit > 0);
     /* every step of the atomic replace was reached */
     CHECK(saw(&k, "create", "/tmp/fx.nbtf.") && saw(&k, "write", "/tmp/fx.nbtf."));
     CHECK(saw(&k, "fsync", "/tmp/fx.nbtf.") && saw(&k, "rename", "/tmp/fx.nbtf."));
