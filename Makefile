@@ -35,7 +35,7 @@ CORE_SRC  := $(wildcard core/*.c) $(wildcard proto/*.c)
 CLI_SRC   := $(wildcard client/cli/*.c)
 SRV_SRC   := $(wildcard server/*.c)
 CLIB_SRC  := $(wildcard client/lib/*.c)
-TEST_SRC  := $(wildcard tests/unit/test_*.c tests/http/test_*.c)
+TEST_SRC  := $(wildcard tests/unit/test_*.c tests/http/test_*.c tests/faults/test_*.c)
 
 CORE_OBJ  := $(CORE_SRC:%.c=$(BUILD)/%.o)
 CLI_OBJ   := $(CLI_SRC:%.c=$(BUILD)/%.o)
@@ -128,6 +128,10 @@ $(BUILD)/tests/%: tests/unit/%.c $(CLIB) $(LIB) tests/harness.h tests/tmpdir.h
 	$(CC) $(CFLAGS) -Itests -MMD -MP -o $@ $< $(CLIB) $(LIB) $(LDFLAGS) $(LDLIBS) $(NET_LIBS)
 
 $(BUILD)/tests/%: tests/http/%.c $(CLIB) $(LIB) tests/harness.h $(NBTFD)
+	@mkdir -p $(dir $@)
+	$(CC) $(CFLAGS) -Itests -MMD -MP -o $@ $< $(CLIB) $(LIB) $(LDFLAGS) $(LDLIBS) $(NET_LIBS)
+
+$(BUILD)/tests/%: tests/faults/%.c $(CLIB) $(LIB) tests/harness.h $(NBTFD)
 	@mkdir -p $(dir $@)
 	$(CC) $(CFLAGS) -Itests -MMD -MP -o $@ $< $(CLIB) $(LIB) $(LDFLAGS) $(LDLIBS) $(NET_LIBS)
 

@@ -1095,7 +1095,13 @@ static int lock_fd = -1;
 static int store_lock(const char *dir) {
     char p[1200], pid[32] = "";
     snprintf(p, sizeof p, "%s/lock", dir);
-    int fd = open(p, O_RDWR | O_CREAT | O_CLOEXEC, 0644);
+    /* the lock is held through a read-only descriptor: a daemon holds no
+     * file of the store open for writing while idle, so an operator can
+     * remount the store read-only under it (it then answers 503 readonly) */
+    int wfd = open(p, O_WRONLY | O_CREAT | O_CLOEXEC, 0644);
+    if (wfd < 0) return nb_err(nb_errno_rc(errno), "cannot open %s: %s", p, strerror(errno));
+    close(wfd);
+    int fd = open(p, O_RDONLY | O_CLOEXEC);
     if (fd < 0) return nb_err(NBTF_IOERR, "cannot open %s: %s", p, strerror(errno));
     if (flock(fd, LOCK_EX | LOCK_NB) != 0) {
         int e = errno;
@@ -1109,7 +1115,9 @@ static int store_lock(const char *dir) {
         return nb_err(NBTF_IOERR, "cannot lock %s: %s", p, strerror(e));
     }
     int n = snprintf(pid, sizeof pid, "%ld\n", (long)getpid());
-    if (ftruncate(fd, 0) != 0 || pwrite(fd, pid, (size_t)n, 0) != n) nb_log("cannot write the pid into %s", p);
+    wfd = open(p, O_WRONLY | O_TRUNC | O_CLOEXEC);
+    if (wfd < 0 || write(wfd, pid, (size_t)n) != n) nb_log("cannot write the pid into %s", p);
+    if (wfd >= 0) close(wfd);
     lock_fd = fd;
     return NBTF_OK;
 }

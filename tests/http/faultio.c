@@ -7,11 +7,16 @@
  *                    each new GEN) fails; N = -1 turns faults off; paths
  *                    under SKIP are neither counted nor failed (the I/O of
  *                    a job running in the background);
+ *                    "GEN -2 ERRNO": from then on every write, flush,
+ *                    fsync, rename and file creation under the folder
+ *                    fails with errno ERRNO (28 ENOSPC: a full disk; 30
+ *                    EROFS: a read-only store), reads still work;
  *   $NBTF_FAULT_LOG  gets one line "GEN KIND PATH" for each fault injected.
  *
  * Operations counted: creating or opening a file (open, openat, mkstemp,
- * fopen), write, pwrite, read, pread, fputs, fwrite, fflush, fsync,
- * fdatasync (a directory's too) and rename. The daemon is never changed:
+ * fopen; kind "create" when opened for writing, else "open"), mkdir,
+ * write, pwrite, read, pread, fputs, fwrite, fflush, fsync, fdatasync (a
+ * directory's too) and rename. The daemon is never changed:
  * the same binary runs with and without the shim. */
 #define _GNU_SOURCE
 #include <dlfcn.h>
@@ -29,6 +34,7 @@
 static char *fd_path[FD_MAX];           /* paths of fds opened under the folder */
 static pthread_mutex_t mu = PTHREAD_MUTEX_INITIALIZER;
 static long gen = -1, target = -1, count;
+static int all_errno;                   /* target -2: the errno of every write */
 static char skip[1024];
 static int fired;
 
@@ -48,6 +54,7 @@ static int (*r_fflush)(FILE *);
 static int (*r_fsync)(int);
 static int (*r_fdatasync)(int);
 static int (*r_rename)(const char *, const char *);
+static int (*r_mkdir)(const char *, mode_t);
 
 __attribute__((constructor)) static void init(void) {
     r_open = dlsym(RTLD_NEXT, "open");
@@ -66,6 +73,7 @@ __attribute__((constructor)) static void init(void) {
     r_fsync = dlsym(RTLD_NEXT, "fsync");
     r_fdatasync = dlsym(RTLD_NEXT, "fdatasync");
     r_rename = dlsym(RTLD_NEXT, "rename");
+    r_mkdir = dlsym(RTLD_NEXT, "mkdir");
 }
 
 static int under(const char *path) {
@@ -92,7 +100,14 @@ static int inject(const char *kind, const char *path) {
     char sk[1024] = "";
     if (sscanf(buf, "%ld %ld %1023s", &g, &n, sk) >= 2 && g != gen) {
         gen = g; target = n; count = 0; fired = 0;
-        snprintf(skip, sizeof skip, "%s", sk);
+        all_errno = n == -2 ? atoi(sk) : 0;
+        snprintf(skip, sizeof skip, "%s", n == -2 ? "" : sk);
+    }
+    if (target == -2) {
+        int w = strcmp(kind, "read") && strcmp(kind, "open");
+        pthread_mutex_unlock(&mu);
+        if (w) errno = all_errno ? all_errno : EIO;
+        return w;
     }
     size_t sl = strlen(skip);
     if (sl && path && !strncmp(path, skip, sl)) { pthread_mutex_unlock(&mu); return 0; }
@@ -121,7 +136,7 @@ static const char *fdp(int fd) { return fd >= 0 && fd < FD_MAX ? fd_path[fd] : N
 int open(const char *path, int flags, ...) {
     mode_t mode = 0;
     if (flags & (O_CREAT | O_TMPFILE)) { va_list a; va_start(a, flags); mode = va_arg(a, mode_t); va_end(a); }
-    if (under(path) && inject("open", path)) return -1;
+    if (under(path) && inject(flags & (O_WRONLY | O_RDWR | O_CREAT) ? "create" : "open", path)) return -1;
     int fd = r_open(path, flags, mode);
     remember(fd, path);
     return fd;
@@ -131,7 +146,7 @@ int open64(const char *path, int flags, ...) __attribute__((alias("open")));
 int openat(int dirfd, const char *path, int flags, ...) {
     mode_t mode = 0;
     if (flags & (O_CREAT | O_TMPFILE)) { va_list a; va_start(a, flags); mode = va_arg(a, mode_t); va_end(a); }
-    if (under(path) && inject("open", path)) return -1;
+    if (under(path) && inject(flags & (O_WRONLY | O_RDWR | O_CREAT) ? "create" : "open", path)) return -1;
     int fd = r_openat(dirfd, path, flags, mode);
     remember(fd, path);
     return fd;
@@ -145,7 +160,7 @@ int mkstemp(char *tmpl) {
 }
 
 FILE *fopen(const char *path, const char *mode) {
-    if (under(path) && inject("open", path)) return NULL;
+    if (under(path) && inject(strpbrk(mode, "wa+") ? "create" : "open", path)) return NULL;
     FILE *f = r_fopen(path, mode);
     if (f) remember(fileno(f), path);
     return f;
@@ -202,4 +217,8 @@ int fdatasync(int fd) {
 int rename(const char *a, const char *b) {
     if (under(a) && inject("rename", a)) return -1;
     return r_rename(a, b);
+}
+int mkdir(const char *path, mode_t mode) {
+    if (under(path) && inject("mkdir", path)) return -1;
+    return r_mkdir(path, mode);
 }

@@ -14,9 +14,12 @@
  *      A long job submitted first keeps the one worker busy, so the loop's
  *      jobs stay queued and only the submit path does I/O (the long job's
  *      own folder is left out of the count).
+ *   3. a full store (every write fails with ENOSPC) and 4. a read-only one
+ *      (EROFS), see test_unwritable.
  * Each loop must also have reached every kind of step -- a file fsync, a
  * folder fsync, a rename, a write -- so that a step removed from the code
  * (an fsync that no longer happens) shows up as a missing fault kind. */
+#include <errno.h>
 #include <jansson.h>
 #include "harness.h"
 #include "nbtf.h"
@@ -51,6 +54,25 @@ static const char *fired(void) {
     }
     fclose(f);
     return last;
+}
+
+/* every write, fsync, rename, mkdir and file creation under the store
+ * fails with err from now on (faultio.c's "GEN -2 ERRNO") */
+static void arm_all(int err) {
+    FILE *f = fopen(ctl, "w");
+    fprintf(f, "%ld -2 %d\n", ++gen, err);
+    fclose(f);
+}
+
+/* the JSON error envelope with this status and code */
+static int is_err(const resp *r, long status, int code) {
+    json_error_t e;
+    json_t *j = r->body ? json_loadb(r->body, r->len, 0, &e) : NULL;
+    int ok = r->status == status && json_integer_value(json_object_get(j, "code")) == code &&
+             json_is_string(json_object_get(j, "error")) && json_is_string(json_object_get(j, "detail"));
+    if (!ok) fprintf(stderr, "  want %ld code %d, got %ld: %.300s\n", status, code, r->status, r->body ? r->body : "");
+    json_decref(j);
+    return ok;
 }
 
 static int is_ioerr(const resp *r) {
@@ -249,6 +271,152 @@ static void test_submit(void) {
     free(set);
 }
 
+static long file_of(const char *name, char **b, size_t *n) {
+    resp r;
+    char p[128];
+    snprintf(p, sizeof p, "/v1/materials/%s/file", name);
+    long st = http_get(&D, p, &r);
+    *b = r.body; *n = r.len;
+    return st;
+}
+
+static int tmp_files(void) {
+    char cmd[600];
+    snprintf(cmd, sizeof cmd, "ls -A %s/tmp | wc -l", store);
+    FILE *p = popen(cmd, "r");
+    int n = -1;
+    if (p) { if (fscanf(p, "%d", &n) != 1) n = -1; pclose(p); }
+    return n;
+}
+
+/* 3./4. the store full (ENOSPC: 507 nospace) or read-only (EROFS: 503
+ * readonly) under a running daemon: a new upload, a replace and a job
+ * submission get the envelope with that code, nothing changes (the old
+ * material byte for byte, the job list, no temp file left), evaluation and
+ * reads go on, and once the store is writable again an upload succeeds
+ * without a restart. */
+static void shim_block(int err) { arm_all(err); }
+static void shim_unblock(int err) { (void)err; arm(-1); }
+
+static void test_unwritable(void (*block)(int), void (*unblock)(int), int err, long status, int code,
+                            const char *what) {
+    char *before = NULL, *after = NULL;
+    size_t nb = 0, na = 0;
+    size_t len;
+    unsigned char *set = make_set(&len);
+    nbtf_decoder *dec = NULL;
+    void *f3 = NULL;
+    size_t n3 = 0;
+    resp r;
+    CHECK_RC(nbtf_decoder_new(NBTF_TIER_SMALL, 9, &dec), NBTF_OK);
+    nbtf_material *m3 = make_mat(6, 6, 0, dec, 1, 3);
+    CHECK_RC(nbtf_material_save_mem(m3, 0, &f3, &n3), NBTF_OK);
+    CHECK(file_of("fx", &before, &nb) == 200);
+    int jobs0 = job_count();
+    block(err);
+    CHECK(http_bin(&D, "PUT", "/v1/materials/fy", f3, n3, &r) == status && is_err(&r, status, code)); resp_free(&r);
+    CHECK(http_get(&D, "/v1/materials/fy", &r) == 404); resp_free(&r);
+    CHECK(http_bin(&D, "PUT", "/v1/materials/fx", f3, n3, &r) == status && is_err(&r, status, code)); resp_free(&r);
+    /* a full disk may already be refused by the free-space check (413) */
+    long js = http_bin(&D, "POST", "/v1/jobs?material=fz&decoder=small&epochs=1", set, len, &r);
+    CHECK(err == ENOSPC && js == 413 ? is_err(&r, 413, NBTF_TOOBIG) : is_err(&r, status, code)); resp_free(&r);
+    CHECK(job_count() == jobs0);
+    CHECK(http_json(&D, "POST", "/v1/materials/fx:eval", "{\"queries\":[[0.5,0.5,0,0,1,0,0,1]]}", &r) == 200); resp_free(&r);
+    CHECK(file_of("fx", &after, &na) == 200 && na == nb && !memcmp(before, after, nb));
+    CHECK(tmp_files() == 0);
+    unblock(err);
+    CHECK(http_bin(&D, "PUT", "/v1/materials/fy", f3, n3, &r) == 201); resp_free(&r);
+    CHECK(http_req(&D, "DELETE", "/v1/materials/fy", NULL, NULL, 0, &r) == 204); resp_free(&r);
+    printf("%s: uploads and replaces answered %ld %s, the job submission %ld; nothing changed; writable again: 201\n",
+           what, status, nbtf_errname(code), js);
+    free(before); free(after); free(set);
+    nbtf_free(f3);
+    nbtf_material_free(m3);
+    nbtf_decoder_free(dec);
+}
+
+/* 5. the same on a real file system, where this test may mount one (root
+ * with CAP_SYS_ADMIN): the store on a small tmpfs, filled up by a file
+ * beside it, and remounted read-only. Elsewhere it is skipped (the shim's
+ * runs above still hold). */
+static char mnt[360];
+static void fill_block(int err) {
+    char p[500];
+    (void)err;
+    snprintf(p, sizeof p, "%s/filler", mnt);
+    FILE *f = fopen(p, "wb");
+    static char chunk[1 << 16];
+    while (f && fwrite(chunk, 1, sizeof chunk, f) == sizeof chunk) {}
+    if (f) fclose(f);
+    /* what is left is less than one chunk: top it up byte-wise */
+    f = fopen(p, "ab");
+    while (f && fwrite(chunk, 1, 512, f) == 512 && fflush(f) == 0) {}
+    if (f) fclose(f);
+}
+static void fill_unblock(int err) {
+    char p[500];
+    (void)err;
+    snprintf(p, sizeof p, "%s/filler", mnt);
+    unlink(p);
+}
+static void ro_block(int err) {
+    char cmd[600];
+    (void)err;
+    snprintf(cmd, sizeof cmd, "mount -o remount,ro %s", mnt);
+    CHECK(system(cmd) == 0);
+}
+static void ro_unblock(int err) {
+    char cmd[600];
+    (void)err;
+    snprintf(cmd, sizeof cmd, "mount -o remount,rw %s", mnt);
+    CHECK(system(cmd) == 0);
+}
+
+static void test_real_fs(const char *base) {
+    char cmd[800];
+    snprintf(mnt, sizeof mnt, "%s/mnt", base);
+    mkdir(mnt, 0755);
+    /* 80 MiB: above the 64 MiB a job submission keeps free */
+    snprintf(cmd, sizeof cmd, "mount -t tmpfs -o size=80m nbtf-test %s 2>/dev/null", mnt);
+    if (geteuid() != 0 || system(cmd) != 0) {
+        printf("SKIP part 5: cannot mount a tmpfs here (not root or no CAP_SYS_ADMIN)\n");
+        return;
+    }
+    snprintf(store, sizeof store, "%s/store", mnt);
+    const char *args[] = { "--no-demo", "--store", store, NULL };
+    if (nbd_start(&D, args) != 0) { CHECK(!"nbtfd starts on the tmpfs store"); goto out; }
+    nbtf_decoder *dec = NULL;
+    void *f1 = NULL;
+    size_t n1 = 0;
+    resp r;
+    CHECK_RC(nbtf_decoder_new(NBTF_TIER_SMALL, 9, &dec), NBTF_OK);
+    nbtf_material *m1 = make_mat(8, 8, 0, dec, 1, 1);
+    CHECK_RC(nbtf_material_save_mem(m1, 0, &f1, &n1), NBTF_OK);
+    CHECK(http_bin(&D, "PUT", "/v1/materials/fx", f1, n1, &r) == 201); resp_free(&r);
+    test_unwritable(fill_block, fill_unblock, ENOSPC, 507, NBTF_NOSPACE, "tmpfs full");
+    test_unwritable(ro_block, ro_unblock, EROFS, 503, NBTF_READONLY, "tmpfs remounted read-only");
+    /* a restart on a full store: it starts and serves what it has */
+    fill_block(ENOSPC);
+    CHECK(nbd_stop(&D) == 0);
+    nbd_cleanup(&D);
+    if (nbd_start(&D, args) != 0) CHECK(!"nbtfd restarts on a full store");
+    else {
+        CHECK(http_json(&D, "POST", "/v1/materials/fx:eval", "{\"queries\":[[0.5,0.5,0,0,1,0,0,1]]}", &r) == 200);
+        resp_free(&r);
+        printf("tmpfs full: nbtfd restarts and evaluates\n");
+        if (nb_t_fails) nbd_dump_log(&D, 40);
+        CHECK(nbd_stop(&D) == 0);
+        nbd_cleanup(&D);
+    }
+    fill_unblock(ENOSPC);
+    nbtf_free(f1);
+    nbtf_material_free(m1);
+    nbtf_decoder_free(dec);
+out:
+    snprintf(cmd, sizeof cmd, "umount %s", mnt);
+    CHECK(system(cmd) == 0);
+}
+
 int main(void) {
     char shim[400], dirbuf[] = "/tmp/nbtf-faults-XXXXXX";
     const char *build = getenv("NBTF_BIN");
@@ -282,10 +450,13 @@ int main(void) {
     if (started) {
         test_replace();
         test_submit();
+        test_unwritable(shim_block, shim_unblock, ENOSPC, 507, NBTF_NOSPACE, "store full (ENOSPC, shim)");
+        test_unwritable(shim_block, shim_unblock, EROFS, 503, NBTF_READONLY, "store read-only (EROFS, shim)");
         if (nb_t_fails) nbd_dump_log(&D, 40);
         CHECK(nbd_stop(&D) == 0);
         nbd_cleanup(&D);
     }
+    test_real_fs(dirbuf);
     char cmd[600];
     snprintf(cmd, sizeof cmd, "rm -rf %s", dirbuf);
     if (system(cmd)) {}
