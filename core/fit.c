@@ -530,6 +530,20 @@ static int ck_load(fit *f, pfit *p, int *epoch_done) {
     }
     if ((size_t)v32[2] > n - 52) { rc = nb_err(NBTF_CORRUPT, "checkpoint material size"); goto done; }
     if ((rc = nbtf_material_load_mem(b + 48, v32[2], &m)) != NBTF_OK) goto done;
+    /* the fingerprint names the options, not the file: a material of
+     * another shape would be indexed with this fit's sizes */
+    if (nbtf_material_width(m) != (int)f->W || nbtf_material_height(m) != (int)f->H ||
+        nbtf_material_hres(m) != (f->o.hres ? f->o.hres : NBTF_HPLANE_RES) ||
+        nbtf_material_tier(m) != nbtf_decoder_tier(f->dec) ||
+        nbtf_material_has_offset(m) != (f->o.offset != NBTF_OFFSET_OFF) ||
+        v32[1] > (u32)f->o.epochs || v64[2] > f->steps) {
+        rc = nb_err(NBTF_CORRUPT, "checkpoint material %dx%d (H-plane %d, %s tier, offset %d) at epoch %u, "
+                    "step %llu does not fit this run (%ux%u, %d epochs)", nbtf_material_width(m),
+                    nbtf_material_height(m), nbtf_material_hres(m), nbtf_tier_name(nbtf_material_tier(m)),
+                    nbtf_material_has_offset(m), v32[1], (unsigned long long)v64[2], (unsigned)f->W,
+                    (unsigned)f->H, f->o.epochs);
+        goto done;
+    }
     pfit_free(p);
     if ((rc = pfit_init(p, m)) != NBTF_OK) { m = NULL; goto done; }
     m = NULL;

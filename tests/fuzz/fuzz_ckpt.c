@@ -1,8 +1,8 @@
 /* fuzz_ckpt.c -- the two checkpoint readers: compression checkpoints
  * (core/fit.c, "NBTFFIT", read by nbtf_fit with opts.resume) and training
  * checkpoints (core/train.c, "NBTC", nbtf_train_resume). The input's
- * magic picks the reader; its trailing CRC32 is recomputed, so the parsing
- * behind it is reached. Both readers compare an options fingerprint with
+ * magic picks the reader; its trailing CRC32 (and the embedded material's
+ * checksums) are recomputed, so the parsing behind them is reached. Both readers compare an options fingerprint with
  * the run's own: the runs here are fixed and tiny (a 2x2 material of the
  * small tier, 64 records), and fuzz_seed writes checkpoints of exactly
  * those runs. Properties: no crash, no read past the file; a resumed fit
@@ -61,6 +61,9 @@ static void finite_or_die(const float *p, size_t n) {
 int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size) {
     setup();
     uint8_t *b = fz_copy(data, size);
+    /* a compression checkpoint embeds a material file (u32 size at 16,
+     * bytes from 48): its own checksums first */
+    if (size >= 52 && !memcmp(b, "NBTFFIT", 8) && fz_get32(b + 16) <= size - 52) fz_fix_matfile_crcs(b + 48, fz_get32(b + 16));
     fz_fix_tail_crc(b, size);
     const char *p = fz_file("in.ckpt", b, size);
     if (size >= 4 && !memcmp(b, "NBTC", 4)) {
@@ -77,7 +80,9 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size) {
         nbtf_train_free(t);
     } else {
         nbtf_material *m = NULL;
-        if (fit(p, NULL, &m) == NBTF_OK) {
+        int rc = fit(p, NULL, &m);
+        if (getenv("NBTF_FUZZ_VERBOSE")) fprintf(stderr, "fit resume: %s: %s\n", nbtf_errname(rc), rc ? nbtf_errdetail() : "");
+        if (rc == NBTF_OK) {
             nbtf_material_layout lay;
             if (nbtf_material_width(m) != 2 || nbtf_material_height(m) != 2) abort();
             nbtf_material_layout_get(m, &lay);

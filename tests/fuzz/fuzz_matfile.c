@@ -8,22 +8,6 @@
 
 const char *fuzz_corpus = "tests/fuzz/corpus/matfile";
 
-/* header CRC at 92 over 0..91; table CRC after the table; each tensor's
- * CRC over its extent (when the extent lies inside the file) */
-static void fix_crcs(uint8_t *b, size_t n) {
-    if (n < 96) return;
-    fz_put32(b + 92, nbtf_crc32(0, b, 92));
-    uint32_t tc = fz_get32(b + 56);
-    if (tc > 16 || 96 + (size_t)tc * 32 + 4 > n) return;
-    for (uint32_t i = 0; i < tc; i++) {
-        uint8_t *e = b + 96 + (size_t)i * 32;
-        uint64_t off = fz_get64(e + 16), cnt = fz_get64(e + 24);
-        uint64_t es = fz_get32(e + 8) == 1 ? 2 : 4;
-        if (off <= n && cnt <= (n - off) / es) fz_put32(e + 12, nbtf_crc32(0, b + off, (size_t)(cnt * es)));
-    }
-    fz_put32(b + 96 + (size_t)tc * 32, nbtf_crc32(0, b + 96, (size_t)tc * 32));
-}
-
 static void one(const uint8_t *b, size_t n) {
     nbtf_material *m = NULL;
     nbtf_material_info info;
@@ -45,7 +29,7 @@ static void one(const uint8_t *b, size_t n) {
 int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size) {
     uint8_t *b = fz_copy(data, size);
     one(b, size);
-    fix_crcs(b, size);
+    fz_fix_matfile_crcs(b, size);
     one(b, size);
     free(b);
     return 0;

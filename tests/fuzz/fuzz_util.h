@@ -64,6 +64,23 @@ static uint8_t *fz_copy(const uint8_t *data, size_t size) {
 static void fz_fix_tail_crc(uint8_t *b, size_t n) {
     if (n >= 4) fz_put32(b + n - 4, nbtf_crc32(0, b, n - 4));
 }
+/* A material file's checksums (proto/FORMATS.md §1): the header CRC at 92
+ * over 0..91, each tensor's CRC over its extent (when that lies inside the
+ * n bytes), then the table CRC after the table. */
+static void fz_fix_matfile_crcs(uint8_t *b, size_t n) {
+    if (n < 96) return;
+    fz_put32(b + 92, nbtf_crc32(0, b, 92));
+    uint32_t tc = fz_get32(b + 56);
+    if (tc > 16 || 96 + (size_t)tc * 32 + 4 > n) return;
+    for (uint32_t i = 0; i < tc; i++) {
+        uint8_t *e = b + 96 + (size_t)i * 32;
+        uint64_t off = fz_get64(e + 16), cnt = fz_get64(e + 24);
+        uint64_t es = fz_get32(e + 8) == 1 ? 2 : 4;
+        if (off <= n && cnt <= (n - off) / es) fz_put32(e + 12, nbtf_crc32(0, b + off, (size_t)(cnt * es)));
+    }
+    fz_put32(b + 96 + (size_t)tc * 32, nbtf_crc32(0, b + 96, (size_t)tc * 32));
+}
+
 /* Seed writing (fuzz_seed): dir/name gets len bytes; 0 on success. */
 static int fz_seed_file(const char *dir, const char *name, const void *b, size_t len) {
     char p[600];
