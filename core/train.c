@@ -465,6 +465,12 @@ static int radam(rstream *r, nbtf_adam *a, size_t n) {
     return 1;
 }
 
+static int all_finite(const float *p, size_t n, const char *what) {
+    for (size_t i = 0; i < n; i++)
+        if (!isfinite(p[i])) return nb_err(NBTF_CORRUPT, "checkpoint: %s value %zu is not finite", what, i);
+    return NBTF_OK;
+}
+
 int nbtf_train_resume(nbtf_trainer *t, const char *path) {
     FILE *f = fopen(path, "rb");
     u8 *buf = NULL;
@@ -507,6 +513,11 @@ int nbtf_train_resume(nbtf_trainer *t, const char *path) {
     if (!rget(&r, nbtf_decoder_params(t->dec), np * 4) || !radam(&r, t->adam, np)) {
         rc = nb_err(NBTF_CORRUPT, "checkpoint truncated in the decoder"); goto done;
     }
+    /* a CRC only proves the bytes are the ones written: a NaN written by a
+     * diverged run (or a forged file) would train on as NaN */
+    if ((rc = all_finite(nbtf_decoder_params(t->dec), np, "decoder parameter")) != NBTF_OK ||
+        (rc = all_finite(nbtf_adam_m(t->adam), np, "decoder AdamW m")) != NBTF_OK ||
+        (rc = all_finite(nbtf_adam_v(t->adam), np, "decoder AdamW v")) != NBTF_OK) goto done;
     nbtf_decoder_params_changed(t->dec);
     for (size_t i = 0; i < t->nm; i++) {
         corpus_mat *c = &t->m[i];
@@ -536,6 +547,9 @@ int nbtf_train_resume(nbtf_trainer *t, const char *path) {
         if (!rget(&r, nbtf_material_params(c->mat), lay.n * 4) || !radam(&r, c->adam, lay.n_planes)) {
             rc = nb_err(NBTF_CORRUPT, "checkpoint truncated in material '%s'", name); goto done;
         }
+        if ((rc = all_finite(nbtf_material_params(c->mat), lay.n, name)) != NBTF_OK ||
+            (rc = all_finite(nbtf_adam_m(c->adam), lay.n_planes, name)) != NBTF_OK ||
+            (rc = all_finite(nbtf_adam_v(c->adam), lay.n_planes, name)) != NBTF_OK) goto done;
     }
     if (r.pos != r.len) { rc = nb_err(NBTF_CORRUPT, "checkpoint has %zu trailing bytes", r.len - r.pos); goto done; }
     t->step = step; t->rng = rng; t->seen = seen;

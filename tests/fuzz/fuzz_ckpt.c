@@ -7,9 +7,16 @@
  * small tier, 64 records), and fuzz_seed writes checkpoints of exactly
  * those runs. Properties: no crash, no read past the file; a resumed fit
  * yields a material of the run's size with finite values; a resumed
- * trainer holds finite parameters and can run a step. */
+ * trainer holds finite parameters and can run a step.
+ *
+ * Valid checkpoints are tens to hundreds of KB, so an input may also be a
+ * patch of one: "PATCHT" (training) or "PATCHF" (compression), then
+ * records of u32 offset, u8 length, that many bytes, written over the
+ * checkpoint fuzz_seed makes (offsets wrap at its size). Regression files
+ * stay a few bytes, and mutations land on a valid file. */
 #include <math.h>
 #include "fuzz_util.h"
+#include "frames.h"
 
 const char *fuzz_corpus = "tests/fuzz/corpus/ckpt";
 
@@ -58,9 +65,48 @@ static void finite_or_die(const float *p, size_t n) {
     for (size_t i = 0; i < n; i++) if (!isfinite(p[i])) abort();
 }
 
+int fuzz_seed(const char *dir);
+
+/* the checkpoint fuzz_seed writes, read back once (malloc'd) */
+static uint8_t *base_of(const char *name, size_t *len) {
+    static uint8_t *b[2];
+    static size_t n[2];
+    int k = !strcmp(name, "train-step1");
+    if (!b[k]) {
+        char dir[400], p[500];
+        void *buf = NULL;
+        snprintf(dir, sizeof dir, "%s/base", fz_dir());
+        mkdir(dir, 0700);
+        snprintf(p, sizeof p, "%s/%s", dir, name);
+        if (access(p, R_OK) != 0 && fuzz_seed(dir) != 0) abort();
+        if (nbtf_file_read_all(p, 0, &buf, &n[k]) != NBTF_OK) abort();
+        b[k] = fz_copy(buf, n[k]);
+        nbtf_free(buf);
+    }
+    *len = n[k];
+    return b[k];
+}
+
+/* a patch input applied to its base: a fresh malloc'd copy */
+static uint8_t *unpatch(const uint8_t *data, size_t size, size_t *out) {
+    size_t n;
+    const uint8_t *base = base_of(data[5] == 'T' ? "train-step1" : "fit-epoch2", &n);
+    uint8_t *b = fz_copy(base, n);
+    for (size_t i = 6; i + 5 <= size;) {
+        uint32_t off = fz_get32(data + i) % (uint32_t)n;
+        size_t l = data[i + 4];
+        i += 5;
+        for (size_t k = 0; k < l && i < size; k++, i++) b[(off + k) % n] = data[i];
+    }
+    *out = n;
+    return b;
+}
+
 int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size) {
     setup();
-    uint8_t *b = fz_copy(data, size);
+    uint8_t *b;
+    if (size >= 6 && !memcmp(data, "PATCH", 5) && (data[5] == 'T' || data[5] == 'F')) b = unpatch(data, size, &size);
+    else b = fz_copy(data, size);
     /* a compression checkpoint embeds a material file (u32 size at 16,
      * bytes from 48): its own checksums first */
     if (size >= 52 && !memcmp(b, "NBTFFIT", 8) && fz_get32(b + 16) <= size - 52) fz_fix_matfile_crcs(b + 48, fz_get32(b + 16));
