@@ -549,6 +549,11 @@ static int ck_load(fit *f, pfit *p, int *epoch_done) {
     m = NULL;
     size_t na = p->lay.n_planes;
     if (n != 48 + (size_t)v32[2] + 2 * na * 4 + 4) { rc = nb_err(NBTF_CORRUPT, "checkpoint size"); goto done; }
+    for (size_t i = 0; i < 2 * na; i++) {          /* m then v, as written */
+        float x;
+        memcpy(&x, b + 48 + v32[2] + i * 4, 4);
+        if (!isfinite(x)) { rc = nb_err(NBTF_CORRUPT, "checkpoint: Adam moment %zu is not finite", i % na); goto done; }
+    }
     moments_io(p, b + 48 + v32[2], b + 48 + v32[2] + na * 4, 0);
     nbtf_adam_set_steps(p->adam, v64[1]);
     if (p->adam_ofs) nbtf_adam_set_steps(p->adam_ofs, v64[1]);

@@ -44,11 +44,19 @@ static nbtf_fit_opts fit_opts(void) {
     return o;
 }
 
+/* stops the fit during its second epoch: its checkpoint then holds epoch 1
+ * of 2, so a resume goes on training the planes */
+static int stop_in_epoch2(void *user, const nbtf_fit_progress *p) {
+    (void)user;
+    return p->stage == 1 && p->epoch == 1;      /* 0-based while its steps run */
+}
+
 static int fit(const char *resume, const char *checkpoint, nbtf_material **out) {
     nbtf_sample_src src;
     nbtf_sample_mem st;
     nbtf_fit_opts o = fit_opts();
     o.resume = resume; o.checkpoint = checkpoint;
+    if (checkpoint) o.progress = stop_in_epoch2;
     nbtf_sample_src_mem(&src, &st, 2, 2, recs, NREC);
     return nbtf_fit(dec, &src, &o, out, NULL);
 }
@@ -90,7 +98,7 @@ static uint8_t *base_of(const char *name, size_t *len) {
 /* a patch input applied to its base: a fresh malloc'd copy */
 static uint8_t *unpatch(const uint8_t *data, size_t size, size_t *out) {
     size_t n;
-    const uint8_t *base = base_of(data[5] == 'T' ? "train-step1" : "fit-epoch2", &n);
+    const uint8_t *base = base_of(data[5] == 'T' ? "train-step1" : "fit-epoch1", &n);
     uint8_t *b = fz_copy(base, n);
     for (size_t i = 6; i + 5 <= size;) {
         uint32_t off = fz_get32(data + i) % (uint32_t)n;
@@ -140,13 +148,13 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size) {
     return 0;
 }
 
-/* seeds: the fit's checkpoint after each epoch, the trainer's after a step */
+/* seeds: the fit's checkpoint after its first epoch, the trainer's after a step */
 int fuzz_seed(const char *dir) {
     char p[700];
     nbtf_material *m = NULL;
     setup();
-    snprintf(p, sizeof p, "%s/fit-epoch2", dir);
-    if (fit(NULL, p, &m) != NBTF_OK) return -1;
+    snprintf(p, sizeof p, "%s/fit-epoch1", dir);
+    if (fit(NULL, p, &m) != NBTF_CANCELLED || access(p, R_OK) != 0) return -1;
     nbtf_material_free(m);
     nbtf_trainer *t = trainer();
     int rc = nbtf_train_run(t, 1, 2, 0, NULL, NULL) != NBTF_OK;
