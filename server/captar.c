@@ -37,13 +37,25 @@ static int name_ok(const char *s) {
     return 1;
 }
 
+/* A folder or file of the archive that cannot be made: a name that
+ * collides with an earlier entry (a file where a folder is wanted, or the
+ * reverse) or is too long is the archive's fault (INVALID); a full or
+ * read-only store is the server's (NOSPACE, READONLY, IOERR). */
+static int make_err(const char *what, const char *p) {
+    int e = errno;
+    if (e == EISDIR || e == ENOTDIR || e == EEXIST || e == ENAMETOOLONG || e == ELOOP)
+        return nb_err(NBTF_INVALID, "capture set: tar entry %s collides with another entry or is too long (%s)",
+                      p, strerror(e));
+    return nb_err(nb_errno_rc(e), "%s %s: %s", what, p, strerror(e));
+}
+
 /* mkdir -p of the folders in rel (below root) */
 static int make_parents(const char *root, const char *rel) {
     char p[2048];
     snprintf(p, sizeof p, "%s/%s", root, rel);
     for (char *s = p + strlen(root) + 1; (s = strchr(s, '/')) != NULL; s++) {
         *s = 0;
-        if (mkdir(p, 0755) != 0 && errno != EEXIST) return nb_err(NBTF_IOERR, "mkdir %s: %s", p, strerror(errno));
+        if (mkdir(p, 0755) != 0 && errno != EEXIST) return make_err("mkdir", p);
         *s = '/';
     }
     return NBTF_OK;
@@ -77,8 +89,8 @@ int nb_captar_extract(const char *tar, const char *dir) {
             if (type == '5' && name[0] && name_ok(name)) {
                 char p[2048];
                 snprintf(p, sizeof p, "%s/%s", dir, name);
-                make_parents(dir, name);
-                if (mkdir(p, 0755) != 0 && errno != EEXIST) { rc = nb_err(NBTF_IOERR, "mkdir %s: %s", p, strerror(errno)); break; }
+                if ((rc = make_parents(dir, name)) != NBTF_OK) break;
+                if (mkdir(p, 0755) != 0 && errno != EEXIST) { rc = make_err("mkdir", p); break; }
             }
             if (fseeko(f, (off_t)padded, SEEK_CUR) != 0) { rc = nb_err(NBTF_CORRUPT, "capture set: tar truncated"); break; }
             continue;
@@ -95,12 +107,12 @@ int nb_captar_extract(const char *tar, const char *dir) {
         char p[2048];
         snprintf(p, sizeof p, "%s/%s", dir, name);
         FILE *o = fopen(p, "wb");
-        if (!o) { rc = nb_err(NBTF_IOERR, "create %s: %s", p, strerror(errno)); break; }
+        if (!o) { rc = make_err("create", p); break; }
         uint64_t left = size;
         while (left > 0 && rc == NBTF_OK) {
             size_t want_n = left < sizeof buf ? (size_t)left : sizeof buf;
             if (fread(buf, 1, want_n, f) != want_n) rc = nb_err(NBTF_CORRUPT, "capture set: tar entry '%s' truncated", name);
-            else if (fwrite(buf, 1, want_n, o) != want_n) rc = nb_err(NBTF_IOERR, "write %s: %s", p, strerror(errno));
+            else if (fwrite(buf, 1, want_n, o) != want_n) rc = nb_err(nb_errno_rc(errno), "write %s: %s", p, strerror(errno));
             left -= want_n;
         }
         if (fclose(o) != 0 && rc == NBTF_OK) rc = nb_err(NBTF_IOERR, "close %s", p);
