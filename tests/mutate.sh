@@ -51,9 +51,9 @@ M16|proto/frames.c|        if (!is_finite_bits(x + i)) return i;|        if (0) 
 M17|server/h_kserve.c|            if (!isfinite(q[i])) {|            if (0) {|test_kserve_input|KServe binary input: NaN/Inf check dropped
 M18|server/store.c|(!lru \|\| m->last_use < lru->last_use)|(!lru \|\| m->last_use > lru->last_use)|test_store_evict|eviction takes the most recently used material
 M19|server/store.c|            if (!m->refs && !m->pinned && !m->loading|            if (!m->refs && !m->loading|test_store_evict|scene-pinned materials evictable
-M20|server/store.c|    if (rc == NBTF_OK && fsync(fd) != 0) rc = nb_err(NBTF_IOERR, "store: fsync %s: %s", tmp, strerror(errno));|    ;|test_store_faults|store temp file not fsynced
-M21|server/store.c|    if (synced && rc == NBTF_OK) rc = sync_sub("materials");|    ;|test_store_faults|materials folder not fsynced after the rename
-M22|server/upload.c|    if (fsync(u->fd) != 0) return nb_err(NBTF_IOERR, "fsync %s: %s", u->part, strerror(errno));|    ;|test_store_faults|job input not fsynced before its rename
+M20|server/store.c|    if (rc == NBTF_OK && fsync(fd) != 0) rc = nb_err(nb_errno_rc(errno), "store: fsync %s: %s", tmp, strerror(errno));|    ;|test_store_faults|store temp file not fsynced
+M21|server/store.c|    int durable = synced && sync_sub("materials") == NBTF_OK;|    int durable = synced;|test_store_faults|materials folder not fsynced after the rename
+M22|server/upload.c|    if (fsync(u->fd) != 0) return nb_err(nb_errno_rc(errno), "fsync %s: %s", u->part, strerror(errno));|    ;|test_store_faults|job input not fsynced before its rename
 M23|server/jobs.c|    if (fputs(text, f) < 0 \|\| fflush(f) != 0 \|\| fsync(fileno(f)) != 0)|    if (fputs(text, f) < 0 \|\| fflush(f) != 0)|test_store_faults|job.json not fsynced
 M24|server/jobs.c|access(ck, F_OK) == 0 ? "resumed" : "restarted");|"resumed");|test_jobs|recovery claims a resume without a checkpoint
 M25|server/jobs.c|        j->attempts++;|        ;|test_jobs|attempts not counted
@@ -67,6 +67,15 @@ M32|server/variants.c|            else if (m) better = q > bqps \|\| (q == bqps 
 M33|server/h_eval.c|    if (v) snprintf(label, cap, "%s", v);|    if (v && !sc) snprintf(label, cap, "%s", v);|test_scene_targets|the scene's variant wins over the request's explicit one
 M34|core/matfile.c|        if (f32_core_psnr(vs[i]) > f32_core_psnr(vs[best])) best = i;|        if (f32_core_psnr(vs[i]) < f32_core_psnr(vs[best])) best = i;|test_figures test_scene_targets|the least accurate variant becomes the default
 M35|core/figures.c|        nbtf_acc *dst = b < nb_in ? in : out;|        nbtf_acc *dst = b <= nb_in ? in : out;|test_figures|a view range takes one bin too many
+M36|server/upload.c|    if (e == ENOSPC \|\| e == EDQUOT) return NBTF_NOSPACE;|    ;|test_store_faults|a full store answers 500 ioerr, not 507 nospace
+M37|server/upload.c|    if (e == EROFS \|\| e == EACCES \|\| e == EPERM) return NBTF_READONLY;|    ;|test_store_faults|a read-only store answers 500 ioerr, not 503 readonly
+M38|server/store.c|        json_object_set_new(*info, "durable", json_false());|        ;|test_store_faults|a replace that is live but not durable does not say so
+M39|core/fit.c|    if (nbtf_material_width(m) != (int)f->W \|\| nbtf_material_height(m) != (int)f->H \|\||    if (0 \&\&|test_fuzz_ckpt|a compression checkpoint of another size is resumed (heap corruption)
+M40|core/fit.c|        if (!isfinite(nbtf_adam_m(i < n1 ? p->adam : p->adam_ofs)[i < n1 ? i : i - n1]) \|\||        if (0 \&\&|test_fuzz_ckpt|NaN Adam moments of a compression checkpoint are resumed
+M41|core/train.c|    if ((rc = all_finite(nbtf_decoder_params(t->dec), np, "decoder parameter")) != NBTF_OK \|\||    if (0 \|\||test_fuzz_ckpt|a NaN decoder parameter of a training checkpoint is resumed
+M42|server/captar.c|    if (e == EISDIR \|\| e == ENOTDIR \|\| e == EEXIST \|\| e == ENAMETOOLONG \|\| e == ELOOP)|    if (0)|test_fuzz_captar|colliding tar entries fail as ioerr (a server error)
+M43|server/jobs.c|            j->state = NB_JOB_QUEUED;|            j->state = NB_JOB_FAILED;|test_kill9|a job interrupted by a crash is given up
+M44|server/store.c|    if ((rc = tmp_commit(tmp, "materials", name, ".nbtf")) != NBTF_OK) goto done;|    (void)tmp_commit;|test_kill9|an upload is answered but never renamed into place
 EOF
 )
 
