@@ -552,7 +552,11 @@ static int ck_load(fit *f, pfit *p, int *epoch_done) {
     for (size_t i = 0; i < 2 * na; i++) {          /* m then v, as written */
         float x;
         memcpy(&x, b + 48 + v32[2] + i * 4, 4);
-        if (!isfinite(x)) { rc = nb_err(NBTF_CORRUPT, "checkpoint: Adam moment %zu is not finite", i % na); goto done; }
+        /* v is a mean of squares: a negative one makes sqrt(v) NaN */
+        if (!isfinite(x) || (i >= na && x < 0)) {
+            rc = nb_err(NBTF_CORRUPT, "checkpoint: Adam moment %s[%zu] = %g", i < na ? "m" : "v", i % na, x);
+            goto done;
+        }
     }
     moments_io(p, b + 48 + v32[2], b + 48 + v32[2] + na * 4, 0);
     nbtf_adam_set_steps(p->adam, v64[1]);

@@ -471,6 +471,16 @@ static int all_finite(const float *p, size_t n, const char *what) {
     return NBTF_OK;
 }
 
+/* AdamW's v is a mean of squares: a negative one makes sqrt(v) NaN */
+static int adam_ok(nbtf_adam *a, size_t n, const char *what) {
+    const float *v = nbtf_adam_v(a);
+    int rc = all_finite(nbtf_adam_m(a), n, what);
+    if (rc == NBTF_OK) rc = all_finite(v, n, what);
+    for (size_t i = 0; rc == NBTF_OK && i < n; i++)
+        if (v[i] < 0) rc = nb_err(NBTF_CORRUPT, "checkpoint: %s AdamW v[%zu] = %g is negative", what, i, v[i]);
+    return rc;
+}
+
 int nbtf_train_resume(nbtf_trainer *t, const char *path) {
     FILE *f = fopen(path, "rb");
     u8 *buf = NULL;
@@ -516,8 +526,7 @@ int nbtf_train_resume(nbtf_trainer *t, const char *path) {
     /* a CRC only proves the bytes are the ones written: a NaN written by a
      * diverged run (or a forged file) would train on as NaN */
     if ((rc = all_finite(nbtf_decoder_params(t->dec), np, "decoder parameter")) != NBTF_OK ||
-        (rc = all_finite(nbtf_adam_m(t->adam), np, "decoder AdamW m")) != NBTF_OK ||
-        (rc = all_finite(nbtf_adam_v(t->adam), np, "decoder AdamW v")) != NBTF_OK) goto done;
+        (rc = adam_ok(t->adam, np, "decoder")) != NBTF_OK) goto done;
     nbtf_decoder_params_changed(t->dec);
     for (size_t i = 0; i < t->nm; i++) {
         corpus_mat *c = &t->m[i];
@@ -548,8 +557,7 @@ int nbtf_train_resume(nbtf_trainer *t, const char *path) {
             rc = nb_err(NBTF_CORRUPT, "checkpoint truncated in material '%s'", name); goto done;
         }
         if ((rc = all_finite(nbtf_material_params(c->mat), lay.n, name)) != NBTF_OK ||
-            (rc = all_finite(nbtf_adam_m(c->adam), lay.n_planes, name)) != NBTF_OK ||
-            (rc = all_finite(nbtf_adam_v(c->adam), lay.n_planes, name)) != NBTF_OK) goto done;
+            (rc = adam_ok(c->adam, lay.n_planes, name)) != NBTF_OK) goto done;
     }
     if (r.pos != r.len) { rc = nb_err(NBTF_CORRUPT, "checkpoint has %zu trailing bytes", r.len - r.pos); goto done; }
     t->step = step; t->rng = rng; t->seen = seen;
