@@ -1093,6 +1093,16 @@ int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src, const nbtf_fit_opts 
     }
     rep->steps = f.step;
     if (tuned && (rc = nbtf_material_set_decoder(p.m, tuned, 1)) != NBTF_OK) goto done;
+    /* a diverged fit (an absurd resumed optimiser state, pathological
+     * samples) fails here instead of handing out a material that every
+     * reader refuses */
+    {
+        nbtf_material_layout lay;
+        const float *pm = nbtf_material_params_const(p.m);
+        nbtf_material_layout_get(p.m, &lay);
+        for (size_t i = 0; i < lay.n; i++)
+            if (!isfinite(pm[i])) { rc = nb_err(NBTF_NONFINITE, "the fit diverged: material parameter %zu is not finite", i); goto done; }
+    }
     if (f.nhold && (rc = nb_figures_fit(p.m, f.dec, f.rec, f.hold, f.nhold, o, rep, now_s() - f.t0)) != NBTF_OK)
         goto done;
     m = p.m;

@@ -71,11 +71,12 @@ M36|server/upload.c|    if (e == ENOSPC \|\| e == EDQUOT) return NBTF_NOSPACE;| 
 M37|server/upload.c|    if (e == EROFS \|\| e == EACCES \|\| e == EPERM) return NBTF_READONLY;|    ;|test_store_faults|a read-only store answers 500 ioerr, not 503 readonly
 M38|server/store.c|        json_object_set_new(*info, "durable", json_false());|        ;|test_store_faults|a replace that is live but not durable does not say so
 M39|core/fit.c|    if (nbtf_material_width(m) != (int)f->W \|\| nbtf_material_height(m) != (int)f->H \|\||    if (0 \&\&|test_fuzz_ckpt|a compression checkpoint of another size is resumed (heap corruption)
-M40|core/fit.c|        if (!isfinite(nbtf_adam_m(i < n1 ? p->adam : p->adam_ofs)[i < n1 ? i : i - n1]) \|\||        if (0 \&\&|test_fuzz_ckpt|NaN Adam moments of a compression checkpoint are resumed
+M40|core/fit.c|        if (!isfinite(x) \|\| (i >= na \&\& x < 0)) {|        if (0) {|test_fuzz_ckpt|NaN or negative-v Adam moments of a compression checkpoint are resumed
 M41|core/train.c|    if ((rc = all_finite(nbtf_decoder_params(t->dec), np, "decoder parameter")) != NBTF_OK \|\||    if (0 \|\||test_fuzz_ckpt|a NaN decoder parameter of a training checkpoint is resumed
 M42|server/captar.c|    if (e == EISDIR \|\| e == ENOTDIR \|\| e == EEXIST \|\| e == ENAMETOOLONG \|\| e == ELOOP)|    if (0)|test_fuzz_captar|colliding tar entries fail as ioerr (a server error)
 M43|server/jobs.c|            j->state = NB_JOB_QUEUED;|            j->state = NB_JOB_FAILED;|test_kill9|a job interrupted by a crash is given up
 M44|server/store.c|    if ((rc = tmp_commit(tmp, "materials", name, ".nbtf")) != NBTF_OK) goto done;|    (void)tmp_commit;|test_kill9|an upload is answered but never renamed into place
+M45|core/fit.c|            if (!isfinite(pm[i])) { rc = nb_err(NBTF_NONFINITE, "the fit diverged: material parameter %zu is not finite", i); goto done; }|            ;|test_fuzz_ckpt|a diverged fit returns its non-finite material
 EOF
 )
 
