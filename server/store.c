@@ -499,27 +499,33 @@ static json_t *mat_json(const char *name, const nbtf_material_info *in, const nb
     return j;
 }
 
-int nb_store_mat_info(const char *name, json_t **out) {
-    char path[1200];
-    mapping mp;
+/* The info JSON of a material file's bytes (header facts and variants). */
+static int info_of(const char *name, const void *buf, size_t len, json_t **out) {
     nbtf_material_info in;
-    int rc;
-    if (!nb_name_ok(name)) return nb_err(NBTF_INVALID, "bad material name '%s'", name);
-    if ((rc = nb_store_mat_path(name, path, sizeof path)) != NBTF_OK) return rc;
-    if ((rc = map_file(path, &mp)) != NBTF_OK)
-        return rc == NBTF_NOTFOUND ? nb_err(rc, "material '%s' is not in the store", name) : rc;
     nbtf_variant_desc *vd = nb_malloc_array(16, sizeof *vd);
     size_t nv = 0;
-    if (!vd) { unmap_file(&mp); return nb_err(NBTF_NOMEM, "info"); }
-    rc = nbtf_material_info_mem(mp.p, mp.len, &in);
-    if (rc == NBTF_OK) rc = nbtf_material_variants_mem(mp.p, mp.len, vd, 16, &nv);
-    unmap_file(&mp);
+    if (!vd) return nb_err(NBTF_NOMEM, "info");
+    int rc = nbtf_material_info_mem(buf, len, &in);
+    if (rc == NBTF_OK) rc = nbtf_material_variants_mem(buf, len, vd, 16, &nv);
     if (rc != NBTF_OK) { nb_free(vd); return rc; }
     pthread_mutex_lock(&S.mu);
     *out = mat_json(name, &in, vd, NB_MIN(nv, (size_t)16));
     pthread_mutex_unlock(&S.mu);
     nb_free(vd);
     return *out ? NBTF_OK : nb_err(NBTF_NOMEM, "info");
+}
+
+int nb_store_mat_info(const char *name, json_t **out) {
+    char path[1200];
+    mapping mp;
+    int rc;
+    if (!nb_name_ok(name)) return nb_err(NBTF_INVALID, "bad material name '%s'", name);
+    if ((rc = nb_store_mat_path(name, path, sizeof path)) != NBTF_OK) return rc;
+    if ((rc = map_file(path, &mp)) != NBTF_OK)
+        return rc == NBTF_NOTFOUND ? nb_err(rc, "material '%s' is not in the store", name) : rc;
+    rc = info_of(name, mp.p, mp.len, out);
+    unmap_file(&mp);
+    return rc;
 }
 
 static int cmp_str(const void *a, const void *b) { return strcmp(*(char *const *)a, *(char *const *)b); }
@@ -624,12 +630,7 @@ done:
      * success marked "durable": false, not an error that would claim the
      * old material is still there. */
     int durable = synced && sync_sub("materials") == NBTF_OK;
-    nbtf_material_info in;
-    if (nbtf_material_info_mem(buf, len, &in) != NBTF_OK) return nb_err(NBTF_INTERNAL, "material '%s': info", name);
-    pthread_mutex_lock(&S.mu);
-    *info = mat_json(name, &in);
-    pthread_mutex_unlock(&S.mu);
-    if (!*info) return nb_err(NBTF_NOMEM, "info");
+    if ((rc = info_of(name, buf, len, info)) != NBTF_OK) return rc;
     if (!durable) {
         nb_log("material %s: live, but the fsync of the materials folder failed (%s)", name, nbtf_errdetail());
         json_object_set_new(*info, "durable", json_false());
