@@ -136,6 +136,18 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size) {
         nbtf_material *m = NULL;
         int rc = fit(p, NULL, &m);
         if (getenv("NBTF_FUZZ_VERBOSE")) fprintf(stderr, "fit resume: %s: %s\n", nbtf_errname(rc), rc ? nbtf_errdetail() : "");
+        /* moments (m then v, after the material) holding a NaN, an Inf or a
+         * negative v must be refused by the reader itself (CORRUPT), not
+         * left to poison the fit */
+        if (size >= 52 && !memcmp(b, "NBTFFIT", 8) && fz_get32(b + 16) <= size - 52 &&
+            (size - 52 - fz_get32(b + 16)) % 8 == 0 && (rc == NBTF_OK || rc == NBTF_NONFINITE)) {
+            size_t at = 48 + fz_get32(b + 16), na = (size - 52 - fz_get32(b + 16)) / 8;
+            for (size_t i = 0; i < 2 * na; i++) {
+                float x;
+                memcpy(&x, b + at + 4 * i, 4);
+                if (!isfinite(x) || (i >= na && x < 0)) abort();
+            }
+        }
         if (rc == NBTF_OK) {
             nbtf_material_layout lay;
             if (nbtf_material_width(m) != 2 || nbtf_material_height(m) != 2) abort();
