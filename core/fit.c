@@ -530,11 +530,34 @@ static int ck_load(fit *f, pfit *p, int *epoch_done) {
     }
     if ((size_t)v32[2] > n - 52) { rc = nb_err(NBTF_CORRUPT, "checkpoint material size"); goto done; }
     if ((rc = nbtf_material_load_mem(b + 48, v32[2], &m)) != NBTF_OK) goto done;
+    /* the fingerprint names the options, not the file: a material of
+     * another shape would be indexed with this fit's sizes */
+    if (nbtf_material_width(m) != (int)f->W || nbtf_material_height(m) != (int)f->H ||
+        nbtf_material_hres(m) != (f->o.hres ? f->o.hres : NBTF_HPLANE_RES) ||
+        nbtf_material_tier(m) != nbtf_decoder_tier(f->dec) ||
+        nbtf_material_has_offset(m) != (f->o.offset != NBTF_OFFSET_OFF) ||
+        v32[1] > (u32)f->o.epochs || v64[2] > f->steps) {
+        rc = nb_err(NBTF_CORRUPT, "checkpoint material %dx%d (H-plane %d, %s tier, offset %d) at epoch %u, "
+                    "step %llu does not fit this run (%ux%u, %d epochs)", nbtf_material_width(m),
+                    nbtf_material_height(m), nbtf_material_hres(m), nbtf_tier_name(nbtf_material_tier(m)),
+                    nbtf_material_has_offset(m), v32[1], (unsigned long long)v64[2], (unsigned)f->W,
+                    (unsigned)f->H, f->o.epochs);
+        goto done;
+    }
     pfit_free(p);
     if ((rc = pfit_init(p, m)) != NBTF_OK) { m = NULL; goto done; }
     m = NULL;
     size_t na = p->lay.n_planes;
     if (n != 48 + (size_t)v32[2] + 2 * na * 4 + 4) { rc = nb_err(NBTF_CORRUPT, "checkpoint size"); goto done; }
+    for (size_t i = 0; i < 2 * na; i++) {          /* m then v, as written */
+        float x;
+        memcpy(&x, b + 48 + v32[2] + i * 4, 4);
+        /* v is a mean of squares: a negative one makes sqrt(v) NaN */
+        if (!isfinite(x) || (i >= na && x < 0)) {
+            rc = nb_err(NBTF_CORRUPT, "checkpoint: Adam moment %s[%zu] = %g", i < na ? "m" : "v", i % na, x);
+            goto done;
+        }
+    }
     moments_io(p, b + 48 + v32[2], b + 48 + v32[2] + na * 4, 0);
     nbtf_adam_set_steps(p->adam, v64[1]);
     if (p->adam_ofs) nbtf_adam_set_steps(p->adam_ofs, v64[1]);
@@ -1070,6 +1093,16 @@ int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src, const nbtf_fit_opts 
     }
     rep->steps = f.step;
     if (tuned && (rc = nbtf_material_set_decoder(p.m, tuned, 1)) != NBTF_OK) goto done;
+    /* a diverged fit (an absurd resumed optimiser state, pathological
+     * samples) fails here instead of handing out a material that every
+     * reader refuses */
+    {
+        nbtf_material_layout lay;
+        const float *pm = nbtf_material_params_const(p.m);
+        nbtf_material_layout_get(p.m, &lay);
+        for (size_t i = 0; i < lay.n; i++)
+            if (!isfinite(pm[i])) { rc = nb_err(NBTF_NONFINITE, "the fit diverged: material parameter %zu is not finite", i); goto done; }
+    }
     if (f.nhold && (rc = nb_figures_fit(p.m, f.dec, f.rec, f.hold, f.nhold, o, rep, now_s() - f.t0)) != NBTF_OK)
         goto done;
     m = p.m;

@@ -78,8 +78,9 @@ int nb_store_mat_path(const char *name, char *path, size_t cap) {
 static int fsync_dir(const char *dir) {
     int fd = open(dir, O_RDONLY | O_DIRECTORY);
     if (fd < 0) return NBTF_IOERR;
-    int ok = fsync(fd) == 0;
+    int ok = fsync(fd) == 0, e = errno;
     close(fd);
+    errno = e;                  /* the caller names fsync's failure */
     return ok ? NBTF_OK : NBTF_IOERR;
 }
 
@@ -88,18 +89,18 @@ static int fsync_dir(const char *dir) {
 static int tmp_write(const char *name, const char *ext, const void *buf, size_t len, char *tmp, size_t cap) {
     int fd, rc = NBTF_OK;
     snprintf(tmp, cap, "%s/tmp/%s%s.XXXXXX", S.dir, name, ext);
-    if ((fd = mkstemp(tmp)) < 0) return nb_err(NBTF_IOERR, "store: cannot create %s: %s", tmp, strerror(errno));
+    if ((fd = mkstemp(tmp)) < 0) return nb_err(nb_errno_rc(errno), "store: cannot create %s: %s", tmp, strerror(errno));
     const char *p = buf;
     size_t left = len;
     while (left) {
         ssize_t w = write(fd, p, left);
         if (w < 0 && errno == EINTR) continue;
-        if (w <= 0) { rc = nb_err(NBTF_IOERR, "store: write %s: %s", tmp, strerror(errno)); break; }
+        if (w <= 0) { rc = nb_err(nb_errno_rc(errno), "store: write %s: %s", tmp, strerror(errno)); break; }
         p += w;
         left -= (size_t)w;
     }
-    if (rc == NBTF_OK && fsync(fd) != 0) rc = nb_err(NBTF_IOERR, "store: fsync %s: %s", tmp, strerror(errno));
-    if (close(fd) != 0 && rc == NBTF_OK) rc = nb_err(NBTF_IOERR, "store: close %s", tmp);
+    if (rc == NBTF_OK && fsync(fd) != 0) rc = nb_err(nb_errno_rc(errno), "store: fsync %s: %s", tmp, strerror(errno));
+    if (close(fd) != 0 && rc == NBTF_OK) rc = nb_err(nb_errno_rc(errno), "store: close %s", tmp);
     if (rc != NBTF_OK) unlink(tmp);
     return rc;
 }
@@ -112,7 +113,7 @@ static int tmp_commit(const char *tmp, const char *sub, const char *name, const 
     int rc;
     if ((rc = path_of(dst, sizeof dst, sub, name, ext)) != NBTF_OK) { unlink(tmp); return rc; }
     if (rename(tmp, dst) != 0) {
-        rc = nb_err(NBTF_IOERR, "store: rename to %s: %s", dst, strerror(errno));
+        rc = nb_err(nb_errno_rc(errno), "store: rename to %s: %s", dst, strerror(errno));
         unlink(tmp);
         return rc;
     }
@@ -122,7 +123,7 @@ static int tmp_commit(const char *tmp, const char *sub, const char *name, const 
 static int sync_sub(const char *sub) {
     char dir[1100];
     snprintf(dir, sizeof dir, "%s/%s", S.dir, sub);
-    return fsync_dir(dir) == NBTF_OK ? NBTF_OK : nb_err(NBTF_IOERR, "store: fsync %s", dir);
+    return fsync_dir(dir) == NBTF_OK ? NBTF_OK : nb_err(nb_errno_rc(errno), "store: fsync %s: %s", dir, strerror(errno));
 }
 
 /* temp file, fsync, rename, fsync of the directory: a crash leaves either
@@ -498,27 +499,33 @@ static json_t *mat_json(const char *name, const nbtf_material_info *in, const nb
     return j;
 }
 
-int nb_store_mat_info(const char *name, json_t **out) {
-    char path[1200];
-    mapping mp;
+/* The info JSON of a material file's bytes (header facts and variants). */
+static int info_of(const char *name, const void *buf, size_t len, json_t **out) {
     nbtf_material_info in;
-    int rc;
-    if (!nb_name_ok(name)) return nb_err(NBTF_INVALID, "bad material name '%s'", name);
-    if ((rc = nb_store_mat_path(name, path, sizeof path)) != NBTF_OK) return rc;
-    if ((rc = map_file(path, &mp)) != NBTF_OK)
-        return rc == NBTF_NOTFOUND ? nb_err(rc, "material '%s' is not in the store", name) : rc;
     nbtf_variant_desc *vd = nb_malloc_array(16, sizeof *vd);
     size_t nv = 0;
-    if (!vd) { unmap_file(&mp); return nb_err(NBTF_NOMEM, "info"); }
-    rc = nbtf_material_info_mem(mp.p, mp.len, &in);
-    if (rc == NBTF_OK) rc = nbtf_material_variants_mem(mp.p, mp.len, vd, 16, &nv);
-    unmap_file(&mp);
+    if (!vd) return nb_err(NBTF_NOMEM, "info");
+    int rc = nbtf_material_info_mem(buf, len, &in);
+    if (rc == NBTF_OK) rc = nbtf_material_variants_mem(buf, len, vd, 16, &nv);
     if (rc != NBTF_OK) { nb_free(vd); return rc; }
     pthread_mutex_lock(&S.mu);
     *out = mat_json(name, &in, vd, NB_MIN(nv, (size_t)16));
     pthread_mutex_unlock(&S.mu);
     nb_free(vd);
     return *out ? NBTF_OK : nb_err(NBTF_NOMEM, "info");
+}
+
+int nb_store_mat_info(const char *name, json_t **out) {
+    char path[1200];
+    mapping mp;
+    int rc;
+    if (!nb_name_ok(name)) return nb_err(NBTF_INVALID, "bad material name '%s'", name);
+    if ((rc = nb_store_mat_path(name, path, sizeof path)) != NBTF_OK) return rc;
+    if ((rc = map_file(path, &mp)) != NBTF_OK)
+        return rc == NBTF_NOTFOUND ? nb_err(rc, "material '%s' is not in the store", name) : rc;
+    rc = info_of(name, mp.p, mp.len, out);
+    unmap_file(&mp);
+    return rc;
 }
 
 static int cmp_str(const void *a, const void *b) { return strcmp(*(char *const *)a, *(char *const *)b); }
@@ -615,9 +622,20 @@ done:
         nbtf_material_free(m);
     }
     pthread_mutex_unlock(&S.mu);
-    if (synced && rc == NBTF_OK) rc = sync_sub("materials");
-    if (rc == NBTF_OK) rc = nb_store_mat_info(name, info);
-    return rc;
+    if (rc != NBTF_OK) return rc;
+    /* From the rename on, the new material is the one served: the answer
+     * says so, whatever follows. The facts come from the bytes in hand (no
+     * read that could fail), and a failed fsync of the folder -- the
+     * rename's durability across a power cut is then unknown -- is a
+     * success marked "durable": false, not an error that would claim the
+     * old material is still there. */
+    int durable = synced && sync_sub("materials") == NBTF_OK;
+    if ((rc = info_of(name, buf, len, info)) != NBTF_OK) return rc;
+    if (!durable) {
+        nb_log("material %s: live, but the fsync of the materials folder failed (%s)", name, nbtf_errdetail());
+        json_object_set_new(*info, "durable", json_false());
+    }
+    return NBTF_OK;
 }
 
 int nb_store_mat_delete(const char *name) {
@@ -1010,7 +1028,7 @@ static int mkdir_p(const char *path) {
     for (char *p = tmp + 1; *p; p++)
         if (*p == '/') { *p = 0; mkdir(tmp, 0755); *p = '/'; }
     if (mkdir(tmp, 0755) != 0 && errno != EEXIST)
-        return nb_err(NBTF_IOERR, "cannot create %s: %s", path, strerror(errno));
+        return nb_err(nb_errno_rc(errno), "cannot create %s: %s", path, strerror(errno));
     return NBTF_OK;
 }
 
@@ -1078,7 +1096,13 @@ static int lock_fd = -1;
 static int store_lock(const char *dir) {
     char p[1200], pid[32] = "";
     snprintf(p, sizeof p, "%s/lock", dir);
-    int fd = open(p, O_RDWR | O_CREAT | O_CLOEXEC, 0644);
+    /* the lock is held through a read-only descriptor: a daemon holds no
+     * file of the store open for writing while idle, so an operator can
+     * remount the store read-only under it (it then answers 503 readonly) */
+    int wfd = open(p, O_WRONLY | O_CREAT | O_CLOEXEC, 0644);
+    if (wfd < 0) return nb_err(nb_errno_rc(errno), "cannot open %s: %s", p, strerror(errno));
+    close(wfd);
+    int fd = open(p, O_RDONLY | O_CLOEXEC);
     if (fd < 0) return nb_err(NBTF_IOERR, "cannot open %s: %s", p, strerror(errno));
     if (flock(fd, LOCK_EX | LOCK_NB) != 0) {
         int e = errno;
@@ -1092,7 +1116,9 @@ static int store_lock(const char *dir) {
         return nb_err(NBTF_IOERR, "cannot lock %s: %s", p, strerror(e));
     }
     int n = snprintf(pid, sizeof pid, "%ld\n", (long)getpid());
-    if (ftruncate(fd, 0) != 0 || pwrite(fd, pid, (size_t)n, 0) != n) nb_log("cannot write the pid into %s", p);
+    wfd = open(p, O_WRONLY | O_TRUNC | O_CLOEXEC);
+    if (wfd < 0 || write(wfd, pid, (size_t)n) != n) nb_log("cannot write the pid into %s", p);
+    if (wfd >= 0) close(wfd);
     lock_fd = fd;
     return NBTF_OK;
 }
