@@ -57,9 +57,13 @@ done
 
 if [ $SHORT = 1 ]; then
     # two jobs for three replicas: one replica is free to take over at once
-    NJOBS=2; RES=16; SPT=32; EPOCHS=16; NEVAL=2; CLAIM_MS=1500; DEADLINE=150
+    # two jobs for three replicas: one replica is free to take over at once.
+    # A fit must outlast the 2 s between the runner's progress writes by
+    # several times, or on an idle machine it ends before the demo sees it
+    # two epochs in (16 x 16 x 32 samples in 16 epochs took under a second).
+    NJOBS=2; RES=32; SPT=64; EPOCHS=60; NEVAL=2; CLAIM_MS=1500; DEADLINE=240
     # a sanitizer build (make asan|ubsan set SAN) fits ten times slower
-    [ -n "${SAN:-}" ] && { RES=8; DEADLINE=600; }
+    [ -n "${SAN:-}" ] && { RES=16; DEADLINE=600; }
 else
     NJOBS=6; RES=24; SPT=64; EPOCHS=12; NEVAL=3; CLAIM_MS=3000; DEADLINE=900
 fi
