@@ -233,7 +233,7 @@ static void add_id(void *user, const char *id) {
 static int cmp_id(const void *a, const void *b) { return strcmp(a, b); }
 
 static int has_id(const id_set *s, const char *id) {
-    return bsearch(id, s->ids, s->n, sizeof *s->ids, cmp_id) != NULL;
+    return s->n && bsearch(id, s->ids, s->n, sizeof *s->ids, cmp_id) != NULL;   /* ids is NULL when empty */
 }
 
 /* The job ids in the folder, sorted (oldest first). */
