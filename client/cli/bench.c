@@ -34,19 +34,19 @@
 #include <time.h>
 #include "cli.h"
 
-static double now(void) {
+double cli_wall_s(void) {
     struct timespec ts;
     clock_gettime(CLOCK_MONOTONIC, &ts);
     return ts.tv_sec + ts.tv_nsec * 1e-9;
 }
 
-static double cpu_now(void) {
+double cli_cpu_s(void) {
     struct timespec ts;
     clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
     return ts.tv_sec + ts.tv_nsec * 1e-9;
 }
 
-static int cmp_d(const void *a, const void *b) {
+int cli_cmp_double(const void *a, const void *b) {
     double x = *(const double *)a, y = *(const double *)b;
     return x < y ? -1 : x > y;
 }
@@ -79,12 +79,12 @@ static int time_op(enum op op, const nbtf_decoder *d, const float *inp, float *z
     if (reps > 64) reps = 64;
     if ((rc = run_op(op, d, inp, z, N, dinp, dp, tgt)) != NBTF_OK) return rc;
     for (int r = 0; r < reps; r++) {
-        double t0 = now(), c0 = cpu_now();
+        double t0 = cli_wall_s(), c0 = cli_cpu_s();
         if ((rc = run_op(op, d, inp, z, N, dinp, dp, tgt)) != NBTF_OK) return rc;
-        t[r] = now() - t0;
-        if (cpu_now() - c0 < c) c = cpu_now() - c0;
+        t[r] = cli_wall_s() - t0;
+        if (cli_cpu_s() - c0 < c) c = cli_cpu_s() - c0;
     }
-    qsort(t, (size_t)reps, sizeof t[0], cmp_d);
+    qsort(t, (size_t)reps, sizeof t[0], cli_cmp_double);
     *sec = t[reps / 2];
     if (cpu) *cpu = c;
     return NBTF_OK;
@@ -101,20 +101,20 @@ static int time_pair(const nbtf_decoder *d, const float *inp, float *z, size_t N
     c[0] = c[1] = 1e300;
     if ((rc = nbtf_decoder_forward_prec(d, inp, z, N, NBTF_PREC_BF16)) != NBTF_OK) return rc;
     for (int r = 0; r < reps; r++) {
-        double t0 = now(), c0 = cpu_now();
+        double t0 = cli_wall_s(), c0 = cli_cpu_s();
         if ((rc = nbtf_decoder_forward_prec(d, inp, z, N, NBTF_PREC_F32)) != NBTF_OK) return rc;
-        double t1 = now(), c1 = cpu_now();
+        double t1 = cli_wall_s(), c1 = cli_cpu_s();
         if ((rc = nbtf_decoder_forward_prec(d, inp, z, N, NBTF_PREC_BF16)) != NBTF_OK) return rc;
-        double t2 = now(), c2 = cpu_now();
+        double t2 = cli_wall_s(), c2 = cli_cpu_s();
         a[r] = t1 - t0;
         b[r] = t2 - t1;
         q[r] = a[r] / b[r];
         if (c1 - c0 < c[0]) c[0] = c1 - c0;
         if (c2 - c1 < c[1]) c[1] = c2 - c1;
     }
-    qsort(a, (size_t)reps, sizeof a[0], cmp_d);
-    qsort(b, (size_t)reps, sizeof b[0], cmp_d);
-    qsort(q, (size_t)reps, sizeof q[0], cmp_d);
+    qsort(a, (size_t)reps, sizeof a[0], cli_cmp_double);
+    qsort(b, (size_t)reps, sizeof b[0], cli_cmp_double);
+    qsort(q, (size_t)reps, sizeof q[0], cli_cmp_double);
     t[0] = a[reps / 2];
     t[1] = b[reps / 2];
     ratio[0] = q[reps / 2]; ratio[1] = q[0]; ratio[2] = q[reps - 1];

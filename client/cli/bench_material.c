@@ -25,25 +25,8 @@
 #define CHUNK 16384          /* = EVAL_CHUNK of core/material.c */
 #define REPS_MAX 64
 
-static double now(void) {
-    struct timespec ts;
-    clock_gettime(CLOCK_MONOTONIC, &ts);
-    return ts.tv_sec + ts.tv_nsec * 1e-9;
-}
-
-static double cpu_now(void) {
-    struct timespec ts;
-    clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
-    return ts.tv_sec + ts.tv_nsec * 1e-9;
-}
-
-static int cmp_d(const void *a, const void *b) {
-    double x = *(const double *)a, y = *(const double *)b;
-    return x < y ? -1 : x > y;
-}
-
 static double median(double *v, int n) {
-    qsort(v, (size_t)n, sizeof v[0], cmp_d);
+    qsort(v, (size_t)n, sizeof v[0], cli_cmp_double);
     return v[n / 2];
 }
 
@@ -92,14 +75,14 @@ static int pipeline(const nbtf_material *m, const nbtf_decoder *dec, enum nbtf_p
     for (int s = 0; s < 6; s++) t[s] = 0;
     for (size_t n0 = 0; n0 < N && rc == NBTF_OK; n0 += CHUNK) {
         size_t nb = N - n0 < CHUNK ? N - n0 : CHUNK;
-        double t0 = now(), c0 = cpu_now();
+        double t0 = cli_wall_s(), c0 = cli_cpu_s();
         if ((rc = nbtf_isa_set(lookup_isa)) != NBTF_OK) break;
         rc = nbtf_mat_batch_fwd(b, mats, 1, NULL, q + n0 * 8, nb);
         int rc2 = nbtf_isa_set(best_isa);
         if (rc != NBTF_OK || (rc = rc2) != NBTF_OK) break;
-        double t1 = now(), c1 = cpu_now();
+        double t1 = cli_wall_s(), c1 = cli_cpu_s();
         if ((rc = nbtf_decoder_forward_prec(dec, nbtf_mat_batch_inp(b), z, nb, prec)) != NBTF_OK) break;
-        double t2 = now(), c2 = cpu_now();
+        double t2 = cli_wall_s(), c2 = cli_cpu_s();
         if ((rc = nbtf_isa_set(lookup_isa)) != NBTF_OK) break;
         const uint8_t *below = nbtf_mat_batch_below(b);
         #pragma omp parallel for schedule(static) num_threads(nbtf_get_threads()) if (nb >= 4096)
@@ -111,7 +94,7 @@ static int pipeline(const nbtf_material *m, const nbtf_decoder *dec, enum nbtf_p
                     rgb[(n0 + j) * 3 + c] = below[j] ? 0.0f : nbtf_z_to_rho(zp[3 * j + c]);
         }
         if ((rc = nbtf_isa_set(best_isa)) != NBTF_OK) break;
-        double t3 = now(), c3 = cpu_now();
+        double t3 = cli_wall_s(), c3 = cli_cpu_s();
         t[0] += t1 - t0; t[1] += t2 - t1; t[2] += t3 - t2;
         t[3] += c1 - c0; t[4] += c2 - c1; t[5] += c3 - c2;
     }
@@ -223,9 +206,9 @@ int cmd_bench_material(int argc, char **argv) {
     /* nbtf_material_eval, the real entry point, at the decoder's precision */
     if ((rc = nbtf_decoder_set_precision(dec, prec)) != NBTF_OK) goto fail;
     for (int r = 0; r < reps; r++) {
-        double t0 = now();
+        double t0 = cli_wall_s();
         if ((rc = nbtf_material_eval(m, dec, q, N, rgb)) != NBTF_OK) goto fail;
-        ev[r] = now() - t0;
+        ev[r] = cli_wall_s() - t0;
     }
     double load[1] = { -1 };
     getloadavg(load, 1);

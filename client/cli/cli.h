@@ -8,6 +8,10 @@
 
 int cmd_bench(int argc, char **argv);
 int cmd_bench_material(int argc, char **argv);   /* bench_material.c */
+/* bench.c: the clocks and the sort order both benches time with */
+double cli_wall_s(void);      /* CLOCK_MONOTONIC seconds */
+double cli_cpu_s(void);       /* process CPU seconds, all threads */
+int    cli_cmp_double(const void *a, const void *b);   /* qsort, ascending */
 void cmd_bench_material_usage(FILE *f);
 int cmd_synth(int argc, char **argv);
 int cmd_import_ubo(int argc, char **argv);
