@@ -290,7 +290,7 @@ int nb_figures_fit(nbtf_material *m, const nbtf_decoder *dec, const float *rec, 
         for (int c = 8; c < 11; c++) d[c] = expm1f(r[c]);
     }
     nb_figures_clear(&fig);
-    snprintf(fig.variant, sizeof fig.variant, "%s%s", nbtf_tier_name(nbtf_material_tier(m)), rep->tuned ? "-tuned" : "");
+    snprintf(fig.variant, sizeof fig.variant, "%s%s", nbtf_tier_name(nbtf_material_tier(m)), rep->scratch_kept ? "-scratch" : rep->tuned ? "-tuned" : "");
     fig.holdout = o->holdout;
     fig.tuned = rep->tuned;
     fig.offset_kept = nbtf_material_has_offset(m);

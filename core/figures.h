@@ -46,7 +46,7 @@ typedef struct {
 
 /* What a fit measured on its held-out records (never fitted). */
 typedef struct {
-    char variant[32];               /* label: TIER or TIER-tuned (NUL-terminated) */
+    char variant[32];               /* label: TIER, TIER-tuned or TIER-scratch (NUL-terminated) */
     float holdout;                  /* fraction of records held out */
     uint64_t records;               /* held-out records scored */
     int tuned;                      /* the material embeds a tuned decoder */

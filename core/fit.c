@@ -87,7 +87,23 @@ nbtf_fit_opts nbtf_fit_defaults(void) {
     o.tune_l2 = 0.0f;     /* early stopping is the guard (models/ACCURACY.md) */
     o.frame = NBTF_OFFSET_OFF;
     o.lr_frame = 1e-2f;
+    o.tune_init = NBTF_TUNE_AUTO;
+    o.scratch_epochs = 40;
+    o.scratch_max_records = (uint64_t)64 << 20;
+    o.lr_scratch = 3e-3f;
     return o;
+}
+
+static const char *const tune_init_names[] = { "auto", "universal", "scratch" };
+
+int nbtf_tune_init_parse(const char *s, enum nbtf_tune_init *out) {
+    for (int i = 0; i < (int)NB_COUNTOF(tune_init_names); i++)
+        if (s && !strcmp(s, tune_init_names[i])) { *out = (enum nbtf_tune_init)i; return NBTF_OK; }
+    return nb_err(NBTF_INVALID, "tuning start '%s' (auto|universal|scratch)", s ? s : "");
+}
+
+const char *nbtf_tune_init_name(enum nbtf_tune_init t) {
+    return (unsigned)t < NB_COUNTOF(tune_init_names) ? tune_init_names[t] : "?";
 }
 
 int nbtf_offset_mode_parse(const char *s, enum nbtf_offset_mode *out) {
@@ -916,6 +932,127 @@ done:
     return rc;
 }
 
+/* ---- a decoder of the material's own, from scratch ----
+ *
+ * Tuning moves the universal decoder only a little way: from its weights,
+ * velvet at 64^2 x 400 stalls at a held-out loss of 0.0105 however long it
+ * runs (lr 3e-3, 30 passes), while a randomly initialised decoder of the
+ * same size reaches 0.0017 (+4.5 dB core on the fixed views). Planes fitted
+ * to the universal decoder are a poor start for a fresh one as well
+ * (0.0119), so this pass fits its own: SCRATCH_PLANE_EPOCHS of stage 1
+ * (with the blur) for a seeded random decoder of the same tier, the
+ * adapter, then decoder, planes and adapter jointly as run_tune does, at
+ * lr_scratch for scratch_epochs passes (at most scratch_max_records) in
+ * batches of about 1/STEPS_TARGET of the set (more steps won: velvet 0.0019
+ * at 3113 queries, 0.0017 at 778). With few records per texel the prior
+ * wins instead (velvet 32^2 x 100: 21.1 dB from scratch, 21.9 tuned), so
+ * auto compares the two on the held-out records and keeps scratch only if
+ * it wins by SCRATCH_GAIN; scratch keeps this pass whatever the comparison
+ * says. */
+#define SCRATCH_PLANE_EPOCHS 1
+#define SCRATCH_SALT 0x5c7a7c4ull
+#define SCRATCH_GAIN 0.05            /* auto: the universal prior is the default; scratch must
+                                        beat it by this fraction (a 5 % held-out set at 32^2 x 100
+                                        is 5 k records: smaller differences are noise) */
+
+static size_t scratch_batch(const fit *f) {
+    size_t b = (size_t)NB_MAX(256.0, (double)f->ntrain * SCRATCH_PLANE_EPOCHS / STEPS_TARGET);
+    return NB_MIN(b, f->o.batch);      /* the batch buffers hold o.batch queries */
+}
+
+static uint64_t scratch_steps(const fit *f) {
+    nbtf_fit_opts so = f->o;
+    size_t B = NB_MIN(scratch_batch(f), f->ntrain), per_epoch = (f->ntrain + B - 1) / B;
+    so.tune_epochs = f->o.scratch_epochs;
+    so.tune_max_records = f->o.scratch_max_records;
+    return (uint64_t)per_epoch * SCRATCH_PLANE_EPOCHS + tune_steps(&so, per_epoch, B);
+}
+
+/* On entry p is the universal pass's material and *tuned its tuned decoder
+ * (NULL if it did not tune: tune_init scratch); on return they are the
+ * kept pass's. */
+static int run_scratch(fit *f, pfit *p, nbtf_decoder **tuned) {
+    const nbtf_fit_opts o0 = f->o;
+    nbtf_fit_report *rep = f->rep;
+    const nbtf_decoder *dec0 = f->dec;
+    nbtf_decoder *rd = NULL, *st = NULL;
+    nbtf_material *m = NULL;
+    pfit q;
+    memset(&q, 0, sizeof q);
+    const u32 *hidx = f->nhold ? f->hold : f->train;
+    size_t hn = f->nhold ? f->nhold : f->ntrain;
+    enum nbtf_tier tier = nbtf_decoder_tier(dec0);
+    int rc;
+    /* the universal pass's tuning figures stay in rep; this pass's go to scratch_* */
+    double l_frozen = rep->loss_holdout_frozen, l_tuned = rep->loss_holdout_tuned;
+    int best_epoch = rep->tune_best_epoch, epochs_run = rep->tune_epochs_run;
+    double loss_train = rep->loss_train;
+    if ((rc = nbtf_decoder_new(tier, o0.seed ^ SCRATCH_SALT, &rd)) != NBTF_OK) return rc;
+    /* no offset module and no frame unless forced on: with them this pass
+     * ran 2.5 times as long (their lookups take the scalar path; oren_nayar
+     * 64^2 x 400: 172 s against 70 s) and did worse there, and the
+     * universal pass, which has them where they paid (auto), is what it
+     * must beat. A forced frame starts where the universal pass left it. */
+    if ((rc = nbtf_material_new_hres(f->W, f->H, nbtf_material_hres(p->m), o0.offset == NBTF_OFFSET_ON, tier,
+                                     o0.seed ^ SCRATCH_SALT, &m)) != NBTF_OK) goto done;
+    if (o0.frame == NBTF_OFFSET_ON && nbtf_material_has_frame(p->m)) {
+        nbtf_material *mf = NULL;
+        nbtf_material_layout lay;
+        nbtf_material_layout_get(p->m, &lay);
+        rc = nbtf_material_set_frame(m, nbtf_material_params_const(p->m) + lay.frame, &mf);
+        nbtf_material_free(m);
+        m = mf;
+        if (rc != NBTF_OK) goto done;
+    }
+    if ((rc = nbtf_material_set_decoder(m, rd, 0)) != NBTF_OK) goto done;
+    rc = pfit_init(&q, m);
+    m = NULL;
+    if (rc != NBTF_OK) goto done;
+    f->dec = rd;
+    f->o.batch = scratch_batch(f);
+    f->o.tune_epochs = o0.scratch_epochs;
+    f->o.tune_max_records = o0.scratch_max_records;
+    f->o.lr_tune = o0.lr_scratch;
+    f->o.tune_l2 = 0;                  /* nothing to be pulled toward */
+    f->pr.stage = 1;
+    f->pr.scratch = 1;
+    if ((rc = run_planes(f, &q, 0, SCRATCH_PLANE_EPOCHS, o0.blur_sigma, o0.lr_planes, o0.lr_decay,
+                         SCRATCH_SALT, 0)) != NBTF_OK) goto done;
+    if (o0.epochs_adapter > 0 && (rc = fit_adapter(f, q.m)) != NBTF_OK) goto done;
+    if ((rc = run_tune(f, &q, &st)) != NBTF_OK) goto done;
+    rep->scratch_run = 1;
+    rep->loss_holdout_scratch = rep->loss_holdout_tuned;
+    rep->scratch_best_epoch = rep->tune_best_epoch;
+    rep->scratch_epochs_run = rep->tune_epochs_run;
+    rep->loss_holdout_frozen = l_frozen; rep->loss_holdout_tuned = l_tuned;
+    rep->tune_best_epoch = best_epoch; rep->tune_epochs_run = epochs_run;
+    rep->loss_train = loss_train;
+    double lu = INFINITY;
+    if (*tuned) {
+        f->dec = *tuned;
+        if ((rc = eval_loss(f, p->m, hidx, hn, &lu)) != NBTF_OK) goto done;
+    }
+    rep->loss_holdout_universal = lu;
+    if (o0.tune_init == NBTF_TUNE_SCRATCH || rep->loss_holdout_scratch < lu * (1.0 - SCRATCH_GAIN)) {
+        pfit_free(p);
+        *p = q;
+        memset(&q, 0, sizeof q);
+        nbtf_decoder_free(*tuned);
+        *tuned = st;
+        st = NULL;
+        rep->scratch_kept = 1;
+    }
+done:
+    f->o = o0;
+    f->pr.scratch = 0;
+    f->dec = *tuned ? *tuned : dec0;
+    nbtf_decoder_free(rd);
+    nbtf_decoder_free(st);
+    nbtf_material_free(m);
+    pfit_free(&q);
+    return rc;
+}
+
 int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src, const nbtf_fit_opts *opts,
              nbtf_material **out, nbtf_fit_report *rep) {
     fit f;
@@ -948,7 +1085,9 @@ int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src, const nbtf_fit_opts 
         !(o->loss_eps >= 1e-4f && o->loss_eps <= 1) ||   /* smaller: weights past 1e8 overflow the steps */
         (o->hres && (o->hres < NBTF_HPLANE_RES_MIN || o->hres > NBTF_HPLANE_RES_MAX)) ||
         (o->tune && (o->tune_epochs < 1 || o->tune_epochs > 10000 || !(o->lr_tune > 0 && o->lr_tune < 1) ||
-                     !(o->tune_l2 >= 0 && o->tune_l2 <= 1e6))))
+                     !(o->tune_l2 >= 0 && o->tune_l2 <= 1e6) || (int)o->tune_init < 0 ||
+                     o->tune_init > NBTF_TUNE_SCRATCH || o->scratch_epochs < 1 || o->scratch_epochs > 10000 ||
+                     !(o->lr_scratch > 0 && o->lr_scratch < 1))))
         return nb_err(NBTF_INVALID, "fit options out of range");
     if (o->threads > 0) nbtf_set_threads(o->threads);
     f.W = (int)src->width;
@@ -983,7 +1122,8 @@ int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src, const nbtf_fit_opts 
     size_t per_epoch = (f.ntrain + B - 1) / B;
     uint64_t S1 = (uint64_t)per_epoch * o->epochs;
     uint64_t SC = o->offset == NBTF_OFFSET_AUTO ? (uint64_t)ceil(S1 * CHECK_FRAC) : 0;
-    f.steps = S1 + SC + (o->tune ? tune_steps(o, per_epoch, B) : 0);
+    f.steps = S1 + SC + (o->tune && o->tune_init != NBTF_TUNE_SCRATCH ? tune_steps(o, per_epoch, B) : 0) +
+              (o->tune && o->tune_init != NBTF_TUNE_UNIVERSAL ? scratch_steps(&f) : 0);
     int epoch0 = 0;
     if (o->resume) {
         /* the checkpoint's material says whether it has a frame */
@@ -1083,10 +1223,17 @@ int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src, const nbtf_fit_opts 
         /* after the adapter: with the grey adapter every output channel is
          * the same, so a decoder tuned before it would only learn luminance */
         t = now_s();
-        if ((rc = run_tune(&f, &p, &tuned)) != NBTF_OK) goto done;
-        f.dec = tuned;
+        if (o->tune_init != NBTF_TUNE_SCRATCH) {
+            if ((rc = run_tune(&f, &p, &tuned)) != NBTF_OK) goto done;
+            f.dec = tuned;
+        }
         rep->tuned = 1;
         rep->seconds[4] = now_s() - t;
+        if (o->tune_init != NBTF_TUNE_UNIVERSAL) {
+            t = now_s();
+            if ((rc = run_scratch(&f, &p, &tuned)) != NBTF_OK) goto done;
+            rep->seconds_scratch = now_s() - t;
+        }
     }
     if (f.nhold) {
         if ((rc = eval_loss(&f, p.m, f.hold, f.nhold, &rep->loss_holdout)) != NBTF_OK) goto done;

@@ -219,9 +219,17 @@ void nbtf_sample_src_mem(nbtf_sample_src *src, nbtf_sample_mem *state,
 
 enum nbtf_offset_mode { NBTF_OFFSET_AUTO = 0, NBTF_OFFSET_ON = 1, NBTF_OFFSET_OFF = 2 };
 int nbtf_offset_mode_parse(const char *s, enum nbtf_offset_mode *out);
+/* Where tuning starts (nbtf_fit_opts.tune_init): the universal decoder's
+ * weights, a seeded random decoder of the same tier trained on this
+ * material alone ("scratch"), or both, keeping whichever predicts the
+ * held-out records better (auto, the default). */
+enum nbtf_tune_init { NBTF_TUNE_AUTO = 0, NBTF_TUNE_UNIVERSAL = 1, NBTF_TUNE_SCRATCH = 2 };
+int nbtf_tune_init_parse(const char *s, enum nbtf_tune_init *out);
+const char *nbtf_tune_init_name(enum nbtf_tune_init t);
 
 typedef struct {
     int stage;                  /* 0 loading, 1 planes, 2 adapter, 3 offset check, 4 tune */
+    int scratch;                /* 1: stages 1, 2 and 4 of the pass from scratch (tune_init) */
     int epoch, epochs;          /* within the stage */
     uint64_t step, steps;       /* within the whole fit (all stages) */
     double loss;                /* running training loss (log space, per channel) */
@@ -285,6 +293,15 @@ typedef struct {
                                    24 Mi; 0: no cap) */
     float lr_tune;              /* decoder learning rate at the start (default 1e-3) */
     float tune_l2;              /* pull toward the universal weights (default 0) */
+    /* From scratch (tune_init auto or scratch): one stage-1 epoch of planes
+     * for a random decoder, its adapter, then decoder, planes and adapter
+     * jointly, early-stopped like tuning. The universal decoder is a basin
+     * that tuning does not leave; with enough records per texel a decoder
+     * of the material's own beats it by several dB (models/ACCURACY.md). */
+    enum nbtf_tune_init tune_init; /* default auto */
+    int scratch_epochs;         /* joint passes over the kept samples (default 40) */
+    uint64_t scratch_max_records; /* ... but no more records than this (default 64 Mi; 0: no cap) */
+    float lr_scratch;           /* its decoder learning rate at the start (default 3e-3) */
     size_t figures_batch;       /* queries per throughput timing (0: NBTF_FIG_BATCH) */
     nbtf_fit_progress_fn progress;
     void *progress_user;
@@ -308,6 +325,13 @@ typedef struct {
     int tune_epochs_run;        /* tuning epochs run (the last maybe partial: tune_max_records) */
     double loss_holdout_frozen; /* held-out loss before tuning (grey adapter) */
     double loss_holdout_tuned;  /* ... after (best kept) */
+    /* tune_init auto|scratch: the pass from scratch */
+    int scratch_run;            /* the pass ran */
+    int scratch_kept;           /* the material's decoder is the one trained from scratch */
+    int scratch_best_epoch, scratch_epochs_run;   /* as tune_best_epoch, tune_epochs_run */
+    double loss_holdout_scratch;  /* its held-out loss (best kept) */
+    double loss_holdout_universal; /* auto: the universal pass's, against which it was chosen */
+    double seconds_scratch;
 } nbtf_fit_report;
 
 nbtf_fit_opts nbtf_fit_defaults(void);
@@ -342,7 +366,7 @@ int nbtf_material_info_mem(const void *buf, size_t len, nbtf_material_info *info
  * The file is the default variant (the most accurate: highest f32 PSNR on
  * the held-out core records), readable by any reader as a plain material;
  * the others are nested in its "variants" section. A variant is named by
- * the label of its figures (TIER or TIER-tuned). */
+ * the label of its figures (TIER, TIER-tuned or TIER-scratch). */
 typedef struct {
     char label[32];             /* "" when the variant has no figures */
     nbtf_material_info info;

@@ -10,8 +10,11 @@
 #   frozen  the paper tier, frozen, every record (`--no-tune --decoder paper`)
 #   shipped the same with the old default of 100 records per texel
 #           (only where SPT > 100: otherwise it is "frozen")
-#   tuned   the default of `nbtf compress`: the small tier tuned to the
-#           material, 64 x 64 H-plane
+#   universal  the small tier's decoder tuned to the material, 64 x 64
+#           H-plane (`--tune-init universal`)
+#   tuned   the default of `nbtf compress`: the above, and a decoder of the
+#           small tier's shape trained from scratch, the better on held-out
+#           records kept (its label, TIER-tuned or TIER-scratch, is recorded)
 # One JSON line per family and config in models/accuracy-RES-SPT.jsonl
 # (compress seconds, bytes per texel, the compare objects); with RENDER=1
 # also sphere renders of every tuned material beside its reference
@@ -38,12 +41,13 @@ for cfg in $CONFIGS; do
         s="$OUT/$fam-$VSEED-$RES-$SPT.nbs"
         [ -s "$s" ] || $NBTF synth "$fam" --res "$RES" --spt "$SPT" --seed "$VSEED" -o "$s" 2>/dev/null
         line="{\"family\": \"$fam\", \"seed\": $VSEED, \"res\": $RES, \"spt\": $SPT, \"threads\": $THREADS"
-        variants="frozen tuned"
+        variants="frozen universal tuned"
         [ "$SPT" -gt 100 ] && variants="shipped $variants"
         for v in $variants; do
             case $v in
                 frozen)  args="--no-tune --decoder paper" ;;
                 shipped) args="--no-tune --decoder paper --spt 100" ;;
+                universal) args="--tune-init universal" ;;
                 tuned)   args="" ;;
             esac
             m="$OUT/$fam-$VSEED-$RES-$SPT-$v.nbtf"
@@ -60,7 +64,8 @@ for cfg in $CONFIGS; do
                 echo "{\"compress_s\": $(secs "$t0" "$t1"), \"bytes_per_texel\": $bpt, \"compare\": $c}" > "$vj"
                 echo "accuracy: $fam ${RES}^2 x $SPT $v done ($(secs "$t0" "$t1")s)"
             fi
-            line="$line, \"$v\": $(cat "$vj")"
+            lab=$($NBTF info "$m" | /usr/bin/python3 -c 'import json,sys; print((json.load(sys.stdin).get("figures") or {}).get("variant", ""))')
+            line="$line, \"$v\": $(cat "$vj" | sed 's/}$//'), \"variant\": \"$lab\"}"
         done
         # the dense PCA depends on the family and size only; the PCA from
         # the records on the sample set too

@@ -12,14 +12,16 @@ import os
 import sys
 
 VARIANTS = [("shipped", "shipped (frozen paper, 100 spt)"), ("frozen", "frozen paper"),
-            ("tuned", "tuned small (default)")]
+            ("universal", "small tuned from the universal weights"),
+            ("tuned", "default: universal-tuned or scratch (S), the better on held-out")]
 
 
 CAP = 100.0     # dB, as `nbtf compare` caps PSNR (older lines may hold more)
 
 
-def cell(c):
-    return " / ".join("%.1f" % min(c[k]["psnr"], CAP) for k in ("core", "grazing", "all"))
+def cell(c, variant=None):
+    s = " / ".join("%.1f" % min(c[k]["psnr"], CAP) for k in ("core", "grazing", "all"))
+    return s + (" S" if variant and variant.endswith("-scratch") else "")
 
 
 def table(rows):
@@ -47,19 +49,21 @@ def table(rows):
         bpt = " / ".join("%.0f" % r[v]["bytes_per_texel"] for v, _ in have if v in r)
         yn = lambda b: "yes" if b else "no"  # noqa: E731
         out.append("| %s | %s |%s %s | %s | %s | %s |" % (
-            r["family"], " | ".join(cell(r[v]["compare"]) if v in r else "-" for v, _ in have),
+            r["family"], " | ".join(cell(r[v]["compare"], r[v].get("variant")) if v in r else "-" for v, _ in have),
             (" %s |" % (cell(r["pca_records"]) if pr is not None else "-")) if recs else "", cell(r["pca"]),
             ((yn(best > pr) if pr is not None else "-") + " / " if recs else "") + yn(best > p), secs, bpt))
     n = len(rows)
+    n_scratch = sum(1 for r in rows if r.get("tuned", {}).get("variant", "").endswith("-scratch"))
     mean = lambda x: sum(x) / len(x) if x else float("nan")  # noqa: E731
     out.append("")
     if recs:
         out.append("Best variant beats the PCA-18 fitted to the same records (all views) on %d of the %d "
                    "families where it was fitted." % (beats_rec, n_rec))
     out.append("Best variant beats the PCA-18 of the dense tabulation (all views) on %d of %d families; "
-               "tuned minus frozen paper: "
-               "mean %+.2f dB (min %+.2f, max %+.2f); tuned minus today's shipped default: mean %+.2f dB." % (
+               "default minus frozen paper: "
+               "mean %+.2f dB (min %+.2f, max %+.2f); default minus today's shipped default: mean %+.2f dB." % (
                    beats, n, mean(gains), min(gains or [0]), max(gains or [0]), mean(gains_ship)))
+    out.append("The default kept the decoder trained from scratch (S) on %d of %d families." % (n_scratch, n))
     return "\n".join(out)
 
 

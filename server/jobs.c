@@ -242,6 +242,7 @@ static int on_progress(void *user, const nbtf_fit_progress *p) {
      * computes it: reading ~2%, steps of planes, offset check and tuning
      * ~90%, adapter ~8%) */
     const char *stage = p->stage >= 0 && p->stage < (int)NB_COUNTOF(stages) ? stages[p->stage] : "fitting";
+    if (p->scratch) stage = "scratch";     /* the pass from scratch (tune_init) */
     int asked = nb_jobq && nbj_shared_cancel_asked(j);
     frac = NB_MIN(NB_MAX(p->frac, 0.0), 0.99);
     pthread_mutex_lock(&J.mu);
@@ -406,6 +407,12 @@ static int run_compress(nb_job *j, json_t **resp) {
         "steps", (json_int_t)rep.steps, "seconds", rep.seconds[0], rep.seconds[1], rep.seconds[2], rep.seconds[3],
         rep.seconds[4], "tuned", rep.tuned, "loss_holdout_frozen", rep.loss_holdout_frozen,
         "loss_holdout_tuned", rep.loss_holdout_tuned);
+    if (*resp && rep.scratch_run &&
+        json_object_set_new(*resp, "scratch", json_pack("{s:b, s:f, s:f, s:i, s:f}", "kept", rep.scratch_kept,
+            "loss_holdout", rep.loss_holdout_scratch, "loss_holdout_universal",
+            isfinite(rep.loss_holdout_universal) ? rep.loss_holdout_universal : -1.0,
+            "best_epoch", rep.scratch_best_epoch, "seconds", rep.seconds_scratch)))
+        rc = nb_err(NBTF_NOMEM, "job response");
     info = NULL;
     if (!*resp) rc = nb_err(NBTF_NOMEM, "job response");
     else nb_log("job %s: material %s %s (%zu bytes)", j->id, j->spec.material, created ? "created" : "replaced", len);

@@ -86,13 +86,13 @@ int nb_job_decoder_load(const char *name, nbtf_decoder **out) {
 static const char *const keys[] = {
     "kind", "material", "decoder", "tier", "epochs", "epochs_adapter", "spt", "batch", "lr",
     "lr_adapter", "blur", "holdout", "offset", "seed", "f16", "embed", "tune", "tune_epochs",
-    "lr_tune", "tune_l2", "hres", "frame", "tiers",
+    "lr_tune", "tune_l2", "hres", "frame", "tiers", "tune_init", "scratch_epochs", "lr_scratch",
     "res", "hplane", "exclude", "exposure", "adapter_steps",     /* kind=acquire */
 };
 /* which keys each kind takes (the common ones are both) */
 static const char *const compress_only[] = { "epochs_adapter", "spt", "blur", "holdout", "offset",
                                              "tune", "tune_epochs", "lr_tune", "tune_l2", "hres", "frame",
-                                             "tiers" };
+                                             "tiers", "tune_init", "scratch_epochs", "lr_scratch" };
 static const char *const acquire_only[] = { "res", "hplane", "exclude", "exposure", "adapter_steps" };
 
 static int key_in(const char *k, const char *const *set, size_t n) {
@@ -271,6 +271,8 @@ int nb_job_spec_parse(json_t *args, int check_decoder, nb_job_spec *spec, json_t
     NUM("tune_epochs", 1, 10000, 1, o->tune_epochs, int)
     NUM("lr_tune", 1e-7, 0.1, 0, o->lr_tune, float)
     NUM("tune_l2", 0, 1e6, 0, o->tune_l2, float)
+    NUM("scratch_epochs", 1, 10000, 1, o->scratch_epochs, int)
+    NUM("lr_scratch", 1e-7, 0.1, 0, o->lr_scratch, float)
     NUM("hres", NBTF_HPLANE_RES_MIN, NBTF_HPLANE_RES_MAX, 1, o->hres, int)
     NUM("batch", 0, 1 << 22, 1, o->batch, size_t)
     NUM("lr", 1e-6, 10, 0, o->lr_planes, float)
@@ -289,6 +291,9 @@ int nb_job_spec_parse(json_t *args, int check_decoder, nb_job_spec *spec, json_t
         (!str_of(v) || nbtf_offset_mode_parse(str_of(v), &o->frame) != NBTF_OK))
         return nb_err(NBTF_INVALID, "option frame: want auto|on|off");
     if ((v = json_object_get(args, "tune")) != NULL && (rc = bool_of(v, "tune", &o->tune)) != NBTF_OK) return rc;
+    if ((v = json_object_get(args, "tune_init")) != NULL &&
+        (!str_of(v) || nbtf_tune_init_parse(str_of(v), &o->tune_init) != NBTF_OK))
+        return nb_err(NBTF_INVALID, "option tune_init: want auto|universal|scratch");
     if ((v = json_object_get(args, "tiers")) != NULL && (rc = tiers_of(v, spec, args)) != NBTF_OK) return rc;
     /* the decoder must exist now, not after the upload (each tier's with tiers=) */
     for (int t = 0; t < (spec->ntiers ? spec->ntiers : 1); t++) {
@@ -309,6 +314,10 @@ int nb_job_spec_parse(json_t *args, int check_decoder, nb_job_spec *spec, json_t
             "tune", o->tune, "tune_epochs", o->tune_epochs, "lr_tune", (double)o->lr_tune,
             "tune_l2", (double)o->tune_l2, "hres", o->hres ? o->hres : NBTF_HPLANE_RES, "frame", offs[o->frame]);
         if (!*norm) return nb_err(NBTF_NOMEM, "job options");
+        if (json_object_set_new(*norm, "tune_init", json_string(nbtf_tune_init_name(o->tune_init))) ||
+            json_object_set_new(*norm, "scratch_epochs", json_integer(o->scratch_epochs)) ||
+            json_object_set_new(*norm, "lr_scratch", json_real(o->lr_scratch)))
+            return nb_err(NBTF_NOMEM, "job options");
         if (spec->ntiers) {     /* the tiers name the decoders */
             json_object_del(*norm, "decoder");
             json_object_set_new(*norm, "tiers", json_string(spec->tiers));

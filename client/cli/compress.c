@@ -53,16 +53,24 @@ static void usage(FILE *f) {
         "  --embed           embed the decoder so the file travels alone\n"
         "  --tune            (default) fine-tune a copy of the decoder with the planes\n"
         "                    on this material's samples (early-stopped on the held-out\n"
-        "                    ones); the tuned decoder is embedded in the material\n"
+        "                    ones), and train one from scratch (--tune-init); the kept\n"
+        "                    decoder is embedded in the material\n"
         "  --no-tune         the frozen fit: planes only, the shared decoder by hash\n"
         "  --tune-epochs N   tuning passes over the kept samples (default 8)\n"
         "  --tune-max M      ... but at most M million records in all (default 24; 0: no\n"
         "                    cap): bounds the tuning time of large sets\n"
         "  --lr-tune X       decoder learning rate while tuning (default 0.001)\n"
         "  --tune-l2 X       pull toward the universal weights (default 0)\n"
+        "  --tune-init I     auto|universal|scratch: where tuning starts. universal: the\n"
+        "                    shipped decoder's weights; scratch: a random decoder of the\n"
+        "                    same tier, trained on this material alone (it needs records:\n"
+        "                    it wins from a few hundred per texel); auto (default): both,\n"
+        "                    keeping the one better on the held-out records\n"
+        "  --scratch-epochs N  joint passes from scratch (default 40)\n"
+        "  --scratch-max M   ... but at most M million records in all (default 64; 0: no cap)\n"
+        "  --lr-scratch X    its decoder learning rate (default 0.003)\n"
         "  --hres N          H-plane side, %d..%d (default 64 tuned, %d frozen); finer\n"
-        "                    resolves sharper\n"
-        "                    specular lobes at 24*N*N bytes per material\n"
+        "                    resolves sharper specular lobes, at 24*N*N bytes per material\n"
         "  --tiers T1,T2,..  several variants in one file, one fit each: for every tier\n"
         "                    a frozen fit (H-plane %d unless --hres), and with tuning on\n"
         "                    (the default) also a tuned one (TUNED: H-plane 64); e.g.\n"
@@ -71,7 +79,7 @@ static void usage(FILE *f) {
         "                    default a plain reader loads (nbtf info lists them all)\n"
         "  --holdout F       fraction of records held out for early stopping and the\n"
         "                    figures, never fitted (default 0.05)\n"
-        "  --quiet           no progress output\n", NBTF_HPLANE_RES, NBTF_HPLANE_RES_MIN, NBTF_HPLANE_RES_MAX, NBTF_HPLANE_RES);
+        "  --quiet           no progress output\n", NBTF_HPLANE_RES_MIN, NBTF_HPLANE_RES_MAX, NBTF_HPLANE_RES, NBTF_HPLANE_RES);
 }
 
 /* ---- shared helpers ---- */
@@ -141,9 +149,13 @@ static int on_progress(void *user, const nbtf_fit_progress *p) {
     char msg[160];
     int n;
     if (g->quiet) return 0;
-    if (p->stage != g->last_stage && p->stage == 2)
-        nb_progress_note(&g->bar, "planes done after %.1fs; fitting the adapter", p->elapsed_s);
-    g->last_stage = p->stage;
+    int stage = p->stage + 10 * p->scratch;
+    if (stage != g->last_stage && p->stage == 2)
+        nb_progress_note(&g->bar, "%splanes done after %.1fs; fitting the adapter", p->scratch ? "from scratch: " : "",
+                         p->elapsed_s);
+    if (stage != g->last_stage && p->scratch && p->stage == 1)
+        nb_progress_note(&g->bar, "tuned after %.1fs; now a decoder from scratch", p->elapsed_s);
+    g->last_stage = stage;
     /* one bar for the whole fit; the fit computes the fraction */
     double frac = p->frac, eta = -1;
     switch (p->stage) {
@@ -151,7 +163,8 @@ static int on_progress(void *user, const nbtf_fit_progress *p) {
         snprintf(msg, sizeof msg, "reading %llu records", (unsigned long long)p->records_read);
         break;
     case 4:     /* the loss only once a step has produced one */
-        n = snprintf(msg, sizeof msg, "tune epoch %d/%d step %llu/%llu", p->epoch + 1, p->epochs,
+        n = snprintf(msg, sizeof msg, "%s epoch %d/%d step %llu/%llu", p->scratch ? "scratch" : "tune",
+                     p->epoch + 1, p->epochs,
                      (unsigned long long)p->step, (unsigned long long)p->steps);
         if (p->step > 0 && n > 0) snprintf(msg + n, sizeof msg - n, " loss %.5f", p->loss);
         break;
@@ -182,7 +195,9 @@ static const cli_optspec opts[] = {
     { "--mem-max", "a number of GiB 0.001..1024" }, { "--frame", "auto|on|off" },
     { "--lr-frame", "a number 0..0.5" }, { "--frame-init", "flat|peak" },
     { "--tune-epochs", "an integer 1..10000" }, { "--tune-max", "a number 0..1e6 (million records)" }, { "--lr-tune", "a number 1e-7..0.1" },
-    { "--tune-l2", "a number 0..1e6" }, { "--hres", "an integer (H-plane side, 2..128)" },
+    { "--tune-l2", "a number 0..1e6" }, { "--tune-init", "auto|universal|scratch" },
+    { "--scratch-epochs", "an integer 1..10000" }, { "--scratch-max", "a number 0..1e6 (million records)" },
+    { "--lr-scratch", "a number 1e-7..0.1" }, { "--hres", "an integer (H-plane side, 2..128)" },
     { "--tiers", "a list of tiers, e.g. small,medium,paper" }, { "--holdout", "a number 0.001..0.4" },
     { NULL, NULL }
 };
@@ -232,10 +247,14 @@ static int fit_one(const char *in, const char *outp, nbtf_nbs_reader *r, const n
                 rep.seconds[0], rep.seconds[1], rep.seconds[3], rep.seconds[2], (unsigned long long)rep.steps);
         fprintf(stderr, "  loss (log1p space, per channel): train %.5f, held-out %.5f\n",
                 rep.loss_train, rep.loss_holdout);
-        if (rep.tuned)
-            fprintf(stderr, "  tune: %.1fs; held-out %.5f frozen -> %.5f tuned (best after epoch %d of %d; "
-                    "decoder embedded)\n", rep.seconds[4], rep.loss_holdout_frozen, rep.loss_holdout_tuned,
+        if (rep.tuned && o.tune_init != NBTF_TUNE_SCRATCH)
+            fprintf(stderr, "  tune: %.1fs; held-out %.5f frozen -> %.5f tuned (best after epoch %d of %d)\n",
+                    rep.seconds[4], rep.loss_holdout_frozen, rep.loss_holdout_tuned,
                     rep.tune_best_epoch, rep.tune_epochs_run);
+        if (rep.scratch_run)
+            fprintf(stderr, "  from scratch: %.1fs; held-out %.5f (best after epoch %d of %d): %s\n",
+                    rep.seconds_scratch, rep.loss_holdout_scratch, rep.scratch_best_epoch, rep.scratch_epochs_run,
+                    rep.scratch_kept ? "kept, its decoder embedded" : "the tuned universal decoder kept, embedded");
         fprintf(stderr, "  frame: %s (", rep.frame_kept ? "kept" : "none");
         if (o.frame_estimate) fprintf(stderr, "%.0f%% of texels with a clear peak", 100 * rep.frame_confident);
         else fprintf(stderr, "learned from the macro normal");
@@ -330,6 +349,16 @@ int cmd_compress(int argc, char **argv) {
         else if (!strcmp(a, "--tune-max") && NUM(0, 1e6)) o.tune_max_records = (uint64_t)(x * 1048576);
         else if (!strcmp(a, "--lr-tune") && NUM(1e-7, 0.1)) o.lr_tune = (float)x;
         else if (!strcmp(a, "--tune-l2") && NUM(0, 1e6)) o.tune_l2 = (float)x;
+        else if (!strcmp(a, "--tune-init") && v) {
+            if (nbtf_tune_init_parse(v, &o.tune_init) != NBTF_OK) {
+                fprintf(stderr, "nbtf compress: --tune-init %s: expected auto|universal|scratch\n", v);
+                return 2;
+            }
+            i++;
+        }
+        else if (!strcmp(a, "--scratch-epochs") && NUM(1, 10000)) o.scratch_epochs = (int)x;
+        else if (!strcmp(a, "--scratch-max") && NUM(0, 1e6)) o.scratch_max_records = (uint64_t)(x * 1048576);
+        else if (!strcmp(a, "--lr-scratch") && NUM(1e-7, 0.1)) o.lr_scratch = (float)x;
         else if (!strcmp(a, "--hres") && NUM(NBTF_HPLANE_RES_MIN, NBTF_HPLANE_RES_MAX)) o.hres = (int)x;
         else if (!strcmp(a, "--quiet")) quiet = 1;
         else if (!strcmp(a, "--tiers") && v) {

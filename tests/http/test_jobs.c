@@ -203,6 +203,10 @@ static void test_submit_finish(nbd *d) {
     CHECK(resp_o && !strcmp(json_string_value(json_object_get(resp_o, "material")) ?: "", "fit1"));
     CHECK(resp_o && json_number_value(json_object_get(resp_o, "loss_holdout")) > 0);
     CHECK(!json_object_get(j, "error"));
+    json_t *opts = json_object_get(json_object_get(j, "metadata"), "options");
+    CHECK(opts && !strcmp(json_string_value(json_object_get(opts, "tune_init")) ?: "", "auto") &&
+          json_integer_value(json_object_get(opts, "scratch_epochs")) == 40);
+    CHECK(resp_o && !json_object_get(resp_o, "scratch"));      /* a frozen job runs no pass from scratch */
     json_decref(j);
     /* the material is in the store and evaluates */
     CHECK(http_get(d, "/v1/materials/fit1", &r) == 200 && detail_has(&r, dec_name)); resp_free(&r);
@@ -298,6 +302,11 @@ static void test_bad_input(nbd *d) {
     CHECK(submit(d, q, set, set_len, NULL, &r) == 400 && is_err(&r, 400, NBTF_RANGE)); resp_free(&r);
     snprintf(q, sizeof q, "material=x&decoder=%s&offset=sideways", dec_name);
     CHECK(submit(d, q, set, set_len, NULL, &r) == 400); resp_free(&r);
+    snprintf(q, sizeof q, "material=x&decoder=%s&tune=1&tune_init=random", dec_name);
+    CHECK(submit(d, q, set, set_len, NULL, &r) == 400 && is_err(&r, 400, NBTF_INVALID) &&
+          detail_has(&r, "tune_init")); resp_free(&r);
+    snprintf(q, sizeof q, "material=x&decoder=%s&tune=1&scratch_epochs=0", dec_name);
+    CHECK(submit(d, q, set, set_len, NULL, &r) == 400 && is_err(&r, 400, NBTF_RANGE)); resp_free(&r);
     CHECK(submit(d, "material=x&decoder=small-00000000000000ff", set, set_len, NULL, &r) == 404 &&
           is_err(&r, 404, NBTF_NOTFOUND)); resp_free(&r);
     CHECK(submit(d, "material=..&decoder=small", set, set_len, NULL, &r) == 400); resp_free(&r);

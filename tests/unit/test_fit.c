@@ -345,6 +345,7 @@ static void test_tune(nbtf_decoder *dec) {
     nbtf_sample_src_mem(&src, &st, 8, 8, rec, n);
     CHECK_RC(nbtf_fit(dec, &src, &o, &fr, &rf), NBTF_OK);
     o.tune = 1; o.tune_epochs = 6; o.lr_tune = 2e-3f; o.tune_l2 = 0;
+    o.tune_init = NBTF_TUNE_UNIVERSAL;       /* the pass from scratch: test_scratch */
     nbtf_sample_src_mem(&src, &st, 8, 8, rec, n);
     CHECK_RC(nbtf_fit(dec, &src, &o, &tu, &rt), NBTF_OK);
     printf("tune 8x8: held-out frozen %.5f, tuned %.5f (start %.5f, best after epoch %d), %.2fs\n",
@@ -427,7 +428,7 @@ static void test_frame_learn(nbtf_decoder *dec) {
     }
     /* tuning stops at tune_max_records: 2 epochs' worth of the ~n kept records */
     nbtf_material *tu = NULL;
-    o.frame = NBTF_OFFSET_OFF; o.epochs = 2; o.tune = 1; o.tune_epochs = 50;
+    o.frame = NBTF_OFFSET_OFF; o.epochs = 2; o.tune = 1; o.tune_epochs = 50; o.tune_init = NBTF_TUNE_UNIVERSAL;
     o.tune_max_records = (uint64_t)(2 * n * 0.95);
     nbtf_sample_src_mem(&src, &st, W, H, rec, n);
     CHECK_RC(nbtf_fit(dec, &src, &o, &tu, &rw), NBTF_OK);
@@ -436,6 +437,91 @@ static void test_frame_learn(nbtf_decoder *dec) {
     CHECK(rw.tune_epochs_run == 2);
     nbtf_material_free(tu);
     nbtf_material_free(with); nbtf_material_free(without); nbtf_material_free(t); nbtf_material_free(t0);
+    free(rec);
+}
+
+/* The pass from scratch (tune_init). The samples come from a teacher
+ * decoder unrelated to the "universal" one. With the universal decoder
+ * held still (lr_tune ~ 0), a decoder trained from scratch must win the
+ * held-out comparison and be kept; with the scratch decoder held still,
+ * auto must keep the universal pass, bit for bit what tune_init universal
+ * gives; scratch keeps its pass whatever the comparison says. */
+static int last_step_cb(void *user, const nbtf_fit_progress *p) {
+    uint64_t *s = user;
+    s[0] = p->step; s[1] = p->steps; s[2] |= (uint64_t)p->scratch;
+    return 0;
+}
+
+static void test_scratch(nbtf_decoder *dec) {
+    nbtf_decoder *tdec = NULL;
+    CHECK_RC(nbtf_decoder_new(NBTF_TIER_SMALL, 4242, &tdec), NBTF_OK);
+    nbtf_material *t = make_teacher(8, 8, tdec), *a = NULL, *b = NULL, *c = NULL, *d = NULL;
+    size_t n;
+    float *rec = make_samples(t, tdec, 400, &n);
+    nbtf_sample_src src;
+    nbtf_sample_mem st;
+    nbtf_fit_opts o = nbtf_fit_defaults();
+    o.epochs = 4; o.offset = NBTF_OFFSET_OFF; o.blur_sigma = 1; o.lr_planes = 0.01f; o.hres = 16;
+    o.tune = 1; o.tune_epochs = 4; o.lr_tune = 1e-7f; o.scratch_epochs = 30;
+    uint64_t prog[3] = { 0 };
+    o.progress = last_step_cb; o.progress_user = prog;
+    nbtf_fit_report ra, rb, rc, rd;
+    nbtf_sample_src_mem(&src, &st, 8, 8, rec, n);
+    CHECK_RC(nbtf_fit(dec, &src, &o, &a, &ra), NBTF_OK);
+    printf("scratch (universal held still): held-out universal %.5f, scratch %.5f (best after epoch %d of %d), "
+           "kept %d, %.2fs\n", ra.loss_holdout_universal, ra.loss_holdout_scratch, ra.scratch_best_epoch,
+           ra.scratch_epochs_run, ra.scratch_kept, ra.seconds_scratch);
+    CHECK(ra.scratch_run && ra.scratch_kept && ra.tuned);
+    CHECK(ra.loss_holdout_scratch < 0.5 * ra.loss_holdout_universal);
+    CHECK(fabs(ra.loss_holdout - ra.loss_holdout_scratch) <= 1e-6 * ra.loss_holdout_scratch);
+    CHECK(ra.scratch_epochs_run == 30 && ra.scratch_best_epoch > 1);
+    CHECK(prog[0] == prog[1] && prog[0] == ra.steps && prog[2] == 1);   /* the progress counted the pass */
+    if (a) {
+        const nbtf_decoder *e = nbtf_material_embedded_decoder(a);
+        CHECK(e && nbtf_decfile_hash(e) != nbtf_decfile_hash(dec) && nbtf_material_hres(a) == 16);
+    }
+    /* the scratch decoder held still: auto keeps the universal pass */
+    o.lr_tune = 2e-3f; o.lr_scratch = 1e-7f; o.scratch_epochs = 1;
+    nbtf_sample_src_mem(&src, &st, 8, 8, rec, n);
+    CHECK_RC(nbtf_fit(dec, &src, &o, &b, &rb), NBTF_OK);
+    printf("scratch (scratch held still): held-out universal %.5f, scratch %.5f, kept %d\n",
+           rb.loss_holdout_universal, rb.loss_holdout_scratch, rb.scratch_kept);
+    CHECK(rb.scratch_run && !rb.scratch_kept && rb.loss_holdout_scratch > rb.loss_holdout_universal);
+    CHECK(fabs(rb.loss_holdout - rb.loss_holdout_universal) <= 1e-6 * rb.loss_holdout_universal);
+    o.tune_init = NBTF_TUNE_UNIVERSAL;
+    nbtf_sample_src_mem(&src, &st, 8, 8, rec, n);
+    CHECK_RC(nbtf_fit(dec, &src, &o, &c, &rc), NBTF_OK);
+    CHECK(!rc.scratch_run && !rc.scratch_kept && rc.steps < rb.steps);
+    if (b && c) {
+        nbtf_material_layout l;
+        nbtf_material_layout_get(b, &l);
+        CHECK(memcmp(nbtf_material_params_const(b), nbtf_material_params_const(c), l.n * sizeof(float)) == 0);
+        CHECK(nbtf_material_decoder_hash(b) == nbtf_material_decoder_hash(c));
+    }
+    /* scratch: kept even though it lost */
+    o.tune_init = NBTF_TUNE_SCRATCH;
+    nbtf_sample_src_mem(&src, &st, 8, 8, rec, n);
+    CHECK_RC(nbtf_fit(dec, &src, &o, &d, &rd), NBTF_OK);
+    CHECK(rd.scratch_run && rd.scratch_kept && rd.loss_holdout > rb.loss_holdout);
+    /* out of range */
+    nbtf_material *bad = NULL;
+    o.scratch_epochs = 0;
+    nbtf_sample_src_mem(&src, &st, 8, 8, rec, n);
+    CHECK_RC(nbtf_fit(dec, &src, &o, &bad, NULL), NBTF_INVALID);
+    o.scratch_epochs = 2; o.tune_init = (enum nbtf_tune_init)3;
+    nbtf_sample_src_mem(&src, &st, 8, 8, rec, n);
+    CHECK_RC(nbtf_fit(dec, &src, &o, &bad, NULL), NBTF_INVALID);
+    o.tune_init = NBTF_TUNE_AUTO; o.lr_scratch = 0;
+    nbtf_sample_src_mem(&src, &st, 8, 8, rec, n);
+    CHECK_RC(nbtf_fit(dec, &src, &o, &bad, NULL), NBTF_INVALID);
+    CHECK(bad == NULL);
+    enum nbtf_tune_init ti;
+    CHECK_RC(nbtf_tune_init_parse("scratch", &ti), NBTF_OK);
+    CHECK(ti == NBTF_TUNE_SCRATCH && !strcmp(nbtf_tune_init_name(ti), "scratch"));
+    CHECK_RC(nbtf_tune_init_parse("random", &ti), NBTF_INVALID);
+    nbtf_material_free(a); nbtf_material_free(b); nbtf_material_free(c); nbtf_material_free(d);
+    nbtf_material_free(t);
+    nbtf_decoder_free(tdec);
     free(rec);
 }
 
@@ -448,6 +534,7 @@ int main(void) {
     test_resume(dec);
     test_tune(dec);
     test_frame_learn(dec);
+    test_scratch(dec);
     test_faults(dec);
     nbtf_decoder_free(dec);
     TEST_MAIN_END();
