@@ -937,7 +937,7 @@ done:
  * Tuning moves the universal decoder only a little way: from its weights,
  * velvet at 64^2 x 400 stalls at a held-out loss of 0.0105 however long it
  * runs (lr 3e-3, 30 passes), while a randomly initialised decoder of the
- * same size reaches 0.0017 (+4.5 dB core on the fixed views). Planes fitted
+ * same size reaches 0.0017 (+5 dB core on the fixed views). Planes fitted
  * to the universal decoder are a poor start for a fresh one as well
  * (0.0119), so this pass fits its own: SCRATCH_PLANE_EPOCHS of stage 1
  * (with the blur) for a seeded random decoder of the same tier, the

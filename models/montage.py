@@ -18,7 +18,7 @@ for path in glob.glob("models/accuracy-%s-*.jsonl" % res):
     for line in open(path):
         r = json.loads(line)
         scores[r["family"]] = {v: r[v]["compare"]["all"]["psnr"] for v in ("frozen", "tuned") if v in r}
-cols = [("ref", "reference"), ("frozen", "frozen paper"), ("tuned", "tuned (default)")]
+cols = [("ref", "reference"), ("frozen", "frozen paper"), ("tuned", "default")]
 fig, axes = plt.subplots(len(fams), 3, figsize=(6.6, 2.25 * len(fams)), squeeze=False)
 for i, fam in enumerate(fams):
     for j, (key, title) in enumerate(cols):
