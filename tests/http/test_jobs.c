@@ -237,6 +237,26 @@ static void test_submit_finish(nbd *d) {
     CHECK(access(path, F_OK) != 0);
 }
 
+/* a tuned job runs the pass from scratch too (tune_init auto) and says
+ * which decoder it kept; the material embeds that one */
+static void test_tuned_job(nbd *d) {
+    resp r;
+    char id[64], q[300];
+    snprintf(q, sizeof q, "material=tuned1&decoder=%s&epochs=2&epochs_adapter=1&offset=off&tune=1&tune_epochs=1"
+             "&scratch_epochs=2", dec_name);
+    CHECK(submit(d, q, set, set_len, id, &r) == 202); resp_free(&r);
+    json_t *j = wait_job(d, id, 0, 120);
+    CHECK(job_state_is(j, "succeeded"));
+    json_t *ro = json_object_get(j, "response"), *sc = json_object_get(ro, "scratch");
+    CHECK(json_is_true(json_object_get(ro, "tuned")) && json_is_object(sc));
+    CHECK(json_is_boolean(json_object_get(sc, "kept")) &&
+          json_number_value(json_object_get(sc, "loss_holdout")) > 0 &&
+          json_number_value(json_object_get(sc, "loss_holdout_universal")) > 0);
+    const char *want = json_is_true(json_object_get(sc, "kept")) ? "-scratch" : "-tuned";
+    json_decref(j);
+    CHECK(http_get(d, "/v1/materials/tuned1", &r) == 200 && detail_has(&r, want)); resp_free(&r);
+}
+
 static void test_paging(nbd *d) {
     /* three quick failing jobs (all records below the horizon): they pass
      * the upload, and only the fit can tell */
@@ -779,6 +799,7 @@ int main(void) {
     if (nbd_start(&A, extra) != 0) { fprintf(stderr, "cannot start nbtfd\n"); return 1; }
     CHECK(upload_decoder(&A));
     test_submit_finish(&A);
+    test_tuned_job(&A);
     test_bad_input(&A);
     test_paging(&A);
     test_cancel(&A);
