@@ -840,7 +840,11 @@ static uint64_t tune_steps(const nbtf_fit_opts *o, size_t per_epoch, size_t B) {
     return S;
 }
 
-static int run_tune(fit *f, pfit *p, nbtf_decoder **out) {
+/* What one tuning run reports (the universal pass's go to the fit report's
+ * tune fields, the pass from scratch's to its scratch fields). */
+typedef struct { double loss_frozen, loss_tuned; int best_epoch, epochs_run; } tune_result;
+
+static int run_tune(fit *f, pfit *p, nbtf_decoder **out, tune_result *res) {
     const nbtf_fit_opts *o = &f->o;
     nbtf_decoder *td = NULL;
     nbtf_adam *adam = NULL, *adam_a = NULL;
@@ -868,13 +872,13 @@ static int run_tune(fit *f, pfit *p, nbtf_decoder **out) {
     if ((rc = nbtf_adam_new(p->lay.n_adapter, cfg, &adam_a)) != NBTF_OK) goto done;
     double best;
     if ((rc = eval_loss(f, p->m, hidx, hn, &best)) != NBTF_OK) goto done;
-    f->rep->loss_holdout_frozen = best;
-    f->rep->tune_best_epoch = 0;
+    res->loss_frozen = best;
+    res->best_epoch = 0;
     size_t B = NB_MIN(o->batch, f->ntrain);
     size_t per_epoch = (f->ntrain + B - 1) / B;
     uint64_t S = tune_steps(o, per_epoch, B);
     int epochs = (int)((S + per_epoch - 1) / per_epoch);
-    f->rep->tune_epochs_run = epochs;
+    res->epochs_run = epochs;
     size_t every = NB_MAX((size_t)1, per_epoch / TUNE_EVALS);
     /* the planes restart at the stage-1 rate's midpoint: they are already
      * fitted, and must follow the decoder, not wander */
@@ -910,7 +914,7 @@ static int run_tune(fit *f, pfit *p, nbtf_decoder **out) {
                 if (rc != NBTF_OK) goto done;
                 if (isfinite(l) && l < best) {
                     best = l;
-                    f->rep->tune_best_epoch = e + 1;
+                    res->best_epoch = e + 1;
                     memcpy(best_w, w, np * sizeof(float));
                     memcpy(best_p, nbtf_material_params(p->m), npl * sizeof(float));
                 }
@@ -921,7 +925,7 @@ static int run_tune(fit *f, pfit *p, nbtf_decoder **out) {
     memcpy(nbtf_decoder_params(td), best_w, np * sizeof(float));
     nbtf_decoder_params_changed(td);
     memcpy(nbtf_material_params(p->m), best_p, npl * sizeof(float));
-    f->rep->loss_holdout_tuned = best;
+    res->loss_tuned = best;
     *out = td;
     td = NULL;
 done:
@@ -983,10 +987,8 @@ static int run_scratch(fit *f, pfit *p, nbtf_decoder **tuned) {
     size_t hn = f->nhold ? f->nhold : f->ntrain;
     enum nbtf_tier tier = nbtf_decoder_tier(dec0);
     int rc;
-    /* the universal pass's tuning figures stay in rep; this pass's go to scratch_* */
-    double l_frozen = rep->loss_holdout_frozen, l_tuned = rep->loss_holdout_tuned;
-    int best_epoch = rep->tune_best_epoch, epochs_run = rep->tune_epochs_run;
-    double loss_train = rep->loss_train;
+    tune_result tr;
+    double loss_train = rep->loss_train;   /* the universal pass's stage 1, as reported */
     if ((rc = nbtf_decoder_new(tier, o0.seed ^ SCRATCH_SALT, &rd)) != NBTF_OK) return rc;
     /* no offset module and no frame unless forced on: with them this pass
      * ran 2.5 times as long (their lookups take the scalar path; oren_nayar
@@ -1019,13 +1021,11 @@ static int run_scratch(fit *f, pfit *p, nbtf_decoder **tuned) {
     if ((rc = run_planes(f, &q, 0, SCRATCH_PLANE_EPOCHS, o0.blur_sigma, o0.lr_planes, o0.lr_decay,
                          SCRATCH_SALT, 0)) != NBTF_OK) goto done;
     if (o0.epochs_adapter > 0 && (rc = fit_adapter(f, q.m)) != NBTF_OK) goto done;
-    if ((rc = run_tune(f, &q, &st)) != NBTF_OK) goto done;
+    if ((rc = run_tune(f, &q, &st, &tr)) != NBTF_OK) goto done;
     rep->scratch_run = 1;
-    rep->loss_holdout_scratch = rep->loss_holdout_tuned;
-    rep->scratch_best_epoch = rep->tune_best_epoch;
-    rep->scratch_epochs_run = rep->tune_epochs_run;
-    rep->loss_holdout_frozen = l_frozen; rep->loss_holdout_tuned = l_tuned;
-    rep->tune_best_epoch = best_epoch; rep->tune_epochs_run = epochs_run;
+    rep->loss_holdout_scratch = tr.loss_tuned;
+    rep->scratch_best_epoch = tr.best_epoch;
+    rep->scratch_epochs_run = tr.epochs_run;
     rep->loss_train = loss_train;
     double lu = INFINITY;
     if (*tuned) {
@@ -1224,7 +1224,12 @@ int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src, const nbtf_fit_opts 
          * the same, so a decoder tuned before it would only learn luminance */
         t = now_s();
         if (o->tune_init != NBTF_TUNE_SCRATCH) {
-            if ((rc = run_tune(&f, &p, &tuned)) != NBTF_OK) goto done;
+            tune_result tr;
+            if ((rc = run_tune(&f, &p, &tuned, &tr)) != NBTF_OK) goto done;
+            rep->loss_holdout_frozen = tr.loss_frozen;
+            rep->loss_holdout_tuned = tr.loss_tuned;
+            rep->tune_best_epoch = tr.best_epoch;
+            rep->tune_epochs_run = tr.epochs_run;
             f.dec = tuned;
         }
         rep->tuned = 1;
