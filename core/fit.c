@@ -151,6 +151,7 @@ typedef struct {
     uint64_t step, steps;       /* progress over stage 1 + check + tune */
     uint64_t count;             /* records in the source, 0 if unknown */
     int adapter_done;
+    float plane_decay;          /* o.plane_decay scaled by records per texel */
     nbtf_fit_progress pr;
     nbtf_fit_report *rep;
 } fit;
@@ -339,8 +340,8 @@ static void pfit_free(pfit *p) {
     memset(p, 0, sizeof *p);
 }
 
-/* Takes ownership of m. */
-static int pfit_init(pfit *p, nbtf_material *m) {
+/* Takes ownership of m. The U- and H-planes decay at f->plane_decay. */
+static int pfit_init(const fit *f, pfit *p, nbtf_material *m) {
     int rc;
     memset(p, 0, sizeof *p);
     p->m = m;
@@ -354,7 +355,9 @@ static int pfit_init(pfit *p, nbtf_material *m) {
     /* layout order: U, H, offset plane + MLP, frame, adapter */
     p->n_ofs_end = p->lay.n_frame ? p->lay.frame : p->lay.n_planes;
     p->n_uh = p->lay.n_oplane ? p->lay.oplane : p->n_ofs_end;
-    if ((rc = nbtf_adam_new(p->n_uh, cfg, &p->adam)) != NBTF_OK) goto done;
+    nbtf_adam_cfg cfg_uh = cfg;
+    cfg_uh.weight_decay = f->plane_decay;
+    if ((rc = nbtf_adam_new(p->n_uh, cfg_uh, &p->adam)) != NBTF_OK) goto done;
     if (p->lay.n_oplane && (rc = nbtf_adam_new(p->n_ofs_end - p->n_uh, cfg, &p->adam_ofs)) != NBTF_OK) goto done;
     if (p->lay.n_frame) rc = nbtf_adam_new(p->lay.n_frame, cfg, &p->adam_frame);
 done:
@@ -561,7 +564,7 @@ static int ck_load(fit *f, pfit *p, int *epoch_done) {
         goto done;
     }
     pfit_free(p);
-    if ((rc = pfit_init(p, m)) != NBTF_OK) { m = NULL; goto done; }
+    if ((rc = pfit_init(f, p, m)) != NBTF_OK) { m = NULL; goto done; }
     m = NULL;
     size_t na = p->lay.n_planes;
     if (n != 48 + (size_t)v32[2] + 2 * na * 4 + 4) { rc = nb_err(NBTF_CORRUPT, "checkpoint size"); goto done; }
@@ -1007,7 +1010,7 @@ static int run_scratch(fit *f, pfit *p, nbtf_decoder **tuned) {
         if (rc != NBTF_OK) goto done;
     }
     if ((rc = nbtf_material_set_decoder(m, rd, 0)) != NBTF_OK) goto done;
-    rc = pfit_init(&q, m);
+    rc = pfit_init(f, &q, m);
     m = NULL;
     if (rc != NBTF_OK) goto done;
     f->dec = rd;
@@ -1084,6 +1087,7 @@ int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src, const nbtf_fit_opts 
         (int)o->frame < 0 || o->frame > NBTF_OFFSET_OFF || !(o->lr_frame >= 0 && o->lr_frame < 1) ||
         !(o->loss_eps >= 1e-4f && o->loss_eps <= 1) ||   /* smaller: weights past 1e8 overflow the steps */
         (o->hres && (o->hres < NBTF_HPLANE_RES_MIN || o->hres > NBTF_HPLANE_RES_MAX)) ||
+        !(o->plane_decay >= 0 && o->plane_decay <= NBTF_PLANE_DECAY_MAX) ||
         (o->tune && (o->tune_epochs < 1 || o->tune_epochs > 10000 || !(o->lr_tune > 0 && o->lr_tune < 1) ||
                      !(o->tune_l2 >= 0 && o->tune_l2 <= 1e6) || (int)o->tune_init < 0 ||
                      o->tune_init > NBTF_TUNE_SCRATCH || o->scratch_epochs < 1 || o->scratch_epochs > 10000 ||
@@ -1096,6 +1100,12 @@ int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src, const nbtf_fit_opts 
     double t = now_s();
     if ((rc = load_samples(&f, src)) != NBTF_OK) goto done;
     rep->seconds[0] = now_s() - t;
+    {
+        double per_texel = (double)f.ntrain / (double)f.T;
+        f.plane_decay = per_texel > NBTF_PLANE_DECAY_SPT
+                            ? (float)(o->plane_decay * NBTF_PLANE_DECAY_SPT / per_texel) : o->plane_decay;
+        rep->plane_decay_used = f.plane_decay;
+    }
     if (!o->batch) {
         /* auto: ~STEPS_TARGET stage-1 steps (Adam needs steps to move planes
          * from zero), within [256, 16384] queries: the decoder's kernels
@@ -1114,7 +1124,7 @@ int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src, const nbtf_fit_opts 
     if ((rc = nbtf_material_new_hres(f.W, f.H, o->hres ? o->hres : NBTF_HPLANE_RES, ofs, nbtf_decoder_tier(dec),
                                      o->seed, &m)) != NBTF_OK) goto done;
     if ((rc = nbtf_material_set_decoder(m, dec, 0)) != NBTF_OK) goto done;
-    rc = pfit_init(&p, m);
+    rc = pfit_init(&f, &p, m);
     m = NULL;
     if (rc != NBTF_OK) goto done;
 
@@ -1140,7 +1150,7 @@ int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src, const nbtf_fit_opts 
         nb_free(sl);
         if (rc != NBTF_OK) goto done;
         if (m) {
-            rc = pfit_init(&q, m);
+            rc = pfit_init(&f, &q, m);
             m = NULL;
             if (rc != NBTF_OK) goto done;
             if (o->frame == NBTF_OFFSET_AUTO && o->epochs > 1) {
@@ -1185,7 +1195,7 @@ int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src, const nbtf_fit_opts 
         size_t hn = f.nhold ? f.nhold : f.ntrain;
         if ((rc = eval_loss(&f, p.m, hidx, hn, &lon)) != NBTF_OK) goto done;
         if ((rc = nbtf_material_drop_offset(p.m, &m)) != NBTF_OK) goto done;
-        rc = pfit_init(&q, m);
+        rc = pfit_init(&f, &q, m);
         m = NULL;
         if (rc != NBTF_OK) goto done;
         int ce = (int)NB_MAX((uint64_t)1, (SC + per_epoch - 1) / per_epoch);

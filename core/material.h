@@ -51,6 +51,8 @@
  * 20 x 20 cell. The side is recorded in the file. */
 #define NBTF_HPLANE_RES_MIN 2
 #define NBTF_HPLANE_RES_MAX 128
+#define NBTF_PLANE_DECAY_SPT 100.0 /* records per texel at which plane_decay applies in full */
+#define NBTF_PLANE_DECAY_MAX 100.0 /* lr_planes * decay must stay far below 1 */
 #define NBTF_ADAPTER_F   12     /* 3x3 matrix + bias per texel */
 #define NBTF_OMLP_IN     (NBTF_PLANE_F + 2)      /* offset features, wo.xy */
 #define NBTF_OMLP_HID    32
@@ -272,6 +274,11 @@ typedef struct {
     const char *resume;         /* checkpoint to continue from (NULL: none) */
     size_t mem_max;             /* bytes for kept samples (default 4 GiB) */
     int hres;                   /* H-plane side (0: NBTF_HPLANE_RES = 20) */
+    float plane_decay;          /* decoupled (AdamW) decay of the U- and H-planes in
+                                   every stage, at NBTF_PLANE_DECAY_SPT training records
+                                   per texel; the fit uses plane_decay * min(1,
+                                   NBTF_PLANE_DECAY_SPT / records per texel), as a MAP
+                                   prior's weight falls with the data (default 0) */
     /* Per-material fine-tuning (the accuracy variant): after the frozen
      * stage 1, the decoder and the planes are optimised jointly on the
      * material's own samples, pulled toward the universal weights by
@@ -315,6 +322,7 @@ typedef struct {
     double loss_holdout_offset;   /* auto mode, after stage 1 (grey adapter): with */
     double loss_holdout_nooffset; /* ... and without the offset module (0 if not run) */
     int offset_kept;
+    double plane_decay_used;    /* the planes' decay after scaling by records per texel */
     double seconds[5];          /* load, stage 1, stage 2, offset check, tune */
     uint64_t steps;
     int tuned;                  /* the material embeds a tuned decoder */

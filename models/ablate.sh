@@ -22,17 +22,28 @@
 #   paper60  the paper tier on the whole corpus
 #   paperwd  the paper tier with ten times the weight decay (0.1): does
 #            regularising the larger decoder carry it to unseen materials?
+#   lrw1e-3  decoder weights at lr 1e-3 instead of 3e-4 (nbtf train --lr-weights)
+#   lrw3e-3  decoder weights at lr 3e-3
+#   lrp3e-3  decoder weights and planes at lr 3e-3 (planes: 1e-3 shipped)
+#   q2048    steps of 4 x 2048 queries instead of 4 x 8192, four times the
+#            steps (the same samples seen, four times the updates)
+#
+# Every compression is frozen (--no-tune): the ablation asks what the
+# universal decoder can do unaided, which is the path acquisition, shared
+# decoders and `--no-tune` take.
 #
 # Build-time variants are built into build/ablate-NAME (make XDEFS=...);
 # their files are not readable by the default build (FORMATS.md records
 # the feature count and H-plane side). Writes one JSON line per variant
 # and family to models/ablation.jsonl (replacing the lines of the variants
-# it runs, keeping the others) and prints the table (summarize_ablation.py).
+# it runs, keeping the others; RESULTS=FILE writes there instead) and prints
+# the table (summarize_ablation.py).
 # On 2 cores: about 7 minutes for the six small-tier variants, and 6 more
 # for each paper-tier one.
 #
 #   sh models/ablate.sh                 # all variants
 #   VARIANTS="base hres40" sh models/ablate.sh
+#   RESULTS=models/ablation-schedule.jsonl VARIANTS="base lrw1e-3 lrw3e-3 lrp3e-3 q2048" sh models/ablate.sh
 set -e
 VARIANTS=${VARIANTS:-"base hres40 feat12 centre spt1000 ubo2000 corpus60 paper paper60 paperwd"}
 FAMILIES=${FAMILIES:-"lambert ggx_dielectric ggx_conductor brushed_metal velvet bricks stones knit leather"}
@@ -50,7 +61,7 @@ if [ ! -s "$CORPUS_ALL/bricks-1.nbs" ]; then
 fi
 for f in "$CORPUS_ALL"/*-1.nbs; do ln -sf "$(cd "$(dirname "$f")" && pwd)/$(basename "$f")" "$OUT/corpus/"; done
 
-res=models/ablation.jsonl
+res=${RESULTS:-models/ablation.jsonl}
 touch "$res"
 for v in $VARIANTS; do
     bin=$NBTF; xdefs=""; dec=base; vopt=""; spt=100; tier=small; corpus="$OUT/corpus"; targs=""
@@ -65,6 +76,10 @@ for v in $VARIANTS; do
         paper) tier=paper; dec=$v ;;
         paper60) tier=paper; corpus=$CORPUS_ALL; dec=$v ;;
         paperwd) tier=paper; targs="--weight-decay 0.1"; dec=$v ;;
+        lrw1e-3) targs="--lr-weights 1e-3"; dec=$v ;;
+        lrw3e-3) targs="--lr-weights 3e-3"; dec=$v ;;
+        lrp3e-3) targs="--lr-weights 3e-3 --lr-planes 3e-3"; dec=$v ;;
+        q2048) targs="--queries 2048"; dec=$v ;;
         *) echo "ablate: unknown variant $v" >&2; exit 2 ;;
     esac
     if [ -n "$xdefs" ]; then
@@ -72,10 +87,12 @@ for v in $VARIANTS; do
         bin="build/ablate-$v/bin/nbtf"
     fi
     d="$OUT/dec-$dec.nbd"
+    steps=$STEPS
+    [ "$v" = q2048 ] && steps=$((STEPS * 4))
     if [ ! -s "$d" ]; then
         echo "ablate: training $dec ($STEPS steps, $tier tier)"
         rm -f "$OUT/ck-$dec.ckpt" "$OUT/log-$dec.csv"
-        $bin train --corpus "$corpus" -o "$d" --tier "$tier" --steps "$STEPS" --loss-eps 0.3 \
+        $bin train --corpus "$corpus" -o "$d" --tier "$tier" --steps "$steps" --loss-eps 0.3 \
             --threads "$THREADS" --checkpoint "$OUT/ck-$dec.ckpt" --log "$OUT/log-$dec.csv" --every 500 $targs \
             > "$OUT/train-$dec.log" 2>&1
     fi
@@ -87,7 +104,7 @@ for v in $VARIANTS; do
         s="$OUT/val/$fam-101-32-$spt$tag.nbs"
         [ -s "$s" ] || $NBTF synth "$fam" --res 32 --spt "$spt" --seed 101 $vopt -o "$s" --quiet
         m="$OUT/val/$fam-$v.nbtf"
-        $bin compress "$s" -o "$m" --decoder "$d" --epochs 4 --spt "$spt" --threads "$THREADS" --quiet
+        $bin compress "$s" -o "$m" --decoder "$d" --no-tune --epochs 4 --spt "$spt" --threads "$THREADS" --quiet
         $bin compare "$m" --synth "$fam:101" --decoder "$d" | $PY -c '
 import json, sys
 c = json.load(sys.stdin)

@@ -87,12 +87,14 @@ static const char *const keys[] = {
     "kind", "material", "decoder", "tier", "epochs", "epochs_adapter", "spt", "batch", "lr",
     "lr_adapter", "blur", "holdout", "offset", "seed", "f16", "embed", "tune", "tune_epochs",
     "lr_tune", "tune_l2", "hres", "frame", "tiers", "tune_init", "scratch_epochs", "lr_scratch",
+    "plane_decay",
     "res", "hplane", "exclude", "exposure", "adapter_steps",     /* kind=acquire */
 };
 /* which keys each kind takes (the common ones are both) */
 static const char *const compress_only[] = { "epochs_adapter", "spt", "blur", "holdout", "offset",
                                              "tune", "tune_epochs", "lr_tune", "tune_l2", "hres", "frame",
-                                             "tiers", "tune_init", "scratch_epochs", "lr_scratch" };
+                                             "tiers", "tune_init", "scratch_epochs", "lr_scratch",
+                                             "plane_decay" };
 static const char *const acquire_only[] = { "res", "hplane", "exclude", "exposure", "adapter_steps" };
 
 static int key_in(const char *k, const char *const *set, size_t n) {
@@ -273,6 +275,7 @@ int nb_job_spec_parse(json_t *args, int check_decoder, nb_job_spec *spec, json_t
     NUM("tune_l2", 0, 1e6, 0, o->tune_l2, float)
     NUM("scratch_epochs", 1, 10000, 1, o->scratch_epochs, int)
     NUM("lr_scratch", 1e-7, 0.1, 0, o->lr_scratch, float)
+    NUM("plane_decay", 0, NBTF_PLANE_DECAY_MAX, 0, o->plane_decay, float)
     NUM("hres", NBTF_HPLANE_RES_MIN, NBTF_HPLANE_RES_MAX, 1, o->hres, int)
     NUM("batch", 0, 1 << 22, 1, o->batch, size_t)
     NUM("lr", 1e-6, 10, 0, o->lr_planes, float)
@@ -316,7 +319,8 @@ int nb_job_spec_parse(json_t *args, int check_decoder, nb_job_spec *spec, json_t
         if (!*norm) return nb_err(NBTF_NOMEM, "job options");
         if (json_object_set_new(*norm, "tune_init", json_string(nbtf_tune_init_name(o->tune_init))) ||
             json_object_set_new(*norm, "scratch_epochs", json_integer(o->scratch_epochs)) ||
-            json_object_set_new(*norm, "lr_scratch", json_real(o->lr_scratch)))
+            json_object_set_new(*norm, "lr_scratch", json_real(o->lr_scratch)) ||
+            json_object_set_new(*norm, "plane_decay", json_real(o->plane_decay)))
             return nb_err(NBTF_NOMEM, "job options");
         if (spec->ntiers) {     /* the tiers name the decoders */
             json_object_del(*norm, "decoder");

@@ -43,6 +43,9 @@ static void usage(FILE *f) {
         "                    off; auto: kept if a first-epoch probe with it wins on\n"
         "                    held-out samples)\n"
         "  --lr-frame X      the frame's learning rate (default 0.01)\n"
+        "  --plane-decay X   decoupled weight decay of the U- and H-planes in every\n"
+        "                    stage, at 100 records per texel; scaled by 100/records per\n"
+        "                    texel above that (default %g)\n"
         "  --frame-init I    flat|peak: start the frame at the macro normal (default) or\n"
         "                    at each texel's brightest half-vectors\n"
         "  --threads N       worker threads (default: all)\n"
@@ -79,7 +82,7 @@ static void usage(FILE *f) {
         "                    default a plain reader loads (nbtf info lists them all)\n"
         "  --holdout F       fraction of records held out for early stopping and the\n"
         "                    figures, never fitted (default 0.05)\n"
-        "  --quiet           no progress output\n", NBTF_HPLANE_RES_MIN, NBTF_HPLANE_RES_MAX, NBTF_HPLANE_RES, NBTF_HPLANE_RES);
+        "  --quiet           no progress output\n", (double)nbtf_fit_defaults().plane_decay, NBTF_HPLANE_RES_MIN, NBTF_HPLANE_RES_MAX, NBTF_HPLANE_RES, NBTF_HPLANE_RES);
 }
 
 /* ---- shared helpers ---- */
@@ -193,7 +196,7 @@ static const cli_optspec opts[] = {
     { "--threads", "an integer 1..1024" }, { "--seed", "an integer >= 0" },
     { "--offset", "auto|on|off" }, { "--checkpoint", "a file" }, { "--resume", "a checkpoint file" },
     { "--mem-max", "a number of GiB 0.001..1024" }, { "--frame", "auto|on|off" },
-    { "--lr-frame", "a number 0..0.5" }, { "--frame-init", "flat|peak" },
+    { "--lr-frame", "a number 0..0.5" }, { "--plane-decay", "a number 0..100" }, { "--frame-init", "flat|peak" },
     { "--tune-epochs", "an integer 1..10000" }, { "--tune-max", "a number 0..1e6 (million records)" }, { "--lr-tune", "a number 1e-7..0.1" },
     { "--tune-l2", "a number 0..1e6" }, { "--tune-init", "auto|universal|scratch" },
     { "--scratch-epochs", "an integer 1..10000" }, { "--scratch-max", "a number 0..1e6 (million records)" },
@@ -360,6 +363,7 @@ int cmd_compress(int argc, char **argv) {
         else if (!strcmp(a, "--scratch-max") && NUM(0, 1e6)) o.scratch_max_records = (uint64_t)(x * 1048576);
         else if (!strcmp(a, "--lr-scratch") && NUM(1e-7, 0.1)) o.lr_scratch = (float)x;
         else if (!strcmp(a, "--hres") && NUM(NBTF_HPLANE_RES_MIN, NBTF_HPLANE_RES_MAX)) o.hres = (int)x;
+        else if (!strcmp(a, "--plane-decay") && NUM(0, NBTF_PLANE_DECAY_MAX)) o.plane_decay = (float)x;
         else if (!strcmp(a, "--quiet")) quiet = 1;
         else if (!strcmp(a, "--tiers") && v) {
             if (!parse_tiers(v, tl, &nt)) return cli_bad_arg("compress", opts, a, v);

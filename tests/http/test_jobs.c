@@ -205,7 +205,9 @@ static void test_submit_finish(nbd *d) {
     CHECK(!json_object_get(j, "error"));
     json_t *opts = json_object_get(json_object_get(j, "metadata"), "options");
     CHECK(opts && !strcmp(json_string_value(json_object_get(opts, "tune_init")) ?: "", "auto") &&
-          json_integer_value(json_object_get(opts, "scratch_epochs")) == 40);
+          json_integer_value(json_object_get(opts, "scratch_epochs")) == 40 &&
+          json_is_real(json_object_get(opts, "plane_decay")) &&
+          json_real_value(json_object_get(opts, "plane_decay")) == 0);
     CHECK(resp_o && !json_object_get(resp_o, "scratch"));      /* a frozen job runs no pass from scratch */
     json_decref(j);
     /* the material is in the store and evaluates */
@@ -327,6 +329,9 @@ static void test_bad_input(nbd *d) {
           detail_has(&r, "tune_init")); resp_free(&r);
     snprintf(q, sizeof q, "material=x&decoder=%s&tune=1&scratch_epochs=0", dec_name);
     CHECK(submit(d, q, set, set_len, NULL, &r) == 400 && is_err(&r, 400, NBTF_RANGE)); resp_free(&r);
+    snprintf(q, sizeof q, "material=x&decoder=%s&plane_decay=-1", dec_name);
+    CHECK(submit(d, q, set, set_len, NULL, &r) == 400 && is_err(&r, 400, NBTF_RANGE) &&
+          detail_has(&r, "plane_decay")); resp_free(&r);
     CHECK(submit(d, "material=x&decoder=small-00000000000000ff", set, set_len, NULL, &r) == 404 &&
           is_err(&r, 404, NBTF_NOTFOUND)); resp_free(&r);
     CHECK(submit(d, "material=..&decoder=small", set, set_len, NULL, &r) == 400); resp_free(&r);

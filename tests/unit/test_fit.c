@@ -525,6 +525,65 @@ static void test_scratch(nbtf_decoder *dec) {
     free(rec);
 }
 
+/* Plane decay: the U- and H-planes shrink toward zero under it (a prior
+ * that holds texels with few records near the plane's mean), at full
+ * strength up to NBTF_PLANE_DECAY_SPT training records per texel and
+ * scaled down by that over the records per texel above it; out-of-range
+ * values are refused. */
+static double uplane_rms(const nbtf_material *m) {
+    nbtf_material_layout l;
+    nbtf_material_layout_get(m, &l);
+    const float *p = nbtf_material_params_const(m);
+    double s = 0;
+    for (size_t i = 0; i < l.n_uplane; i++) s += (double)p[l.uplane + i] * p[l.uplane + i];
+    return sqrt(s / (double)l.n_uplane);
+}
+
+static void test_plane_decay(nbtf_decoder *dec) {
+    nbtf_material *t = make_teacher(8, 8, dec);
+    const int spts[2] = { 50, 400 };
+    for (int k = 0; k < 2; k++) {
+        size_t n;
+        float *rec = make_samples(t, dec, spts[k], &n);
+        double rms[2];
+        for (int d = 0; d < 2; d++) {
+            nbtf_fit_opts o = nbtf_fit_defaults();
+            o.epochs = 8; o.offset = NBTF_OFFSET_OFF; o.threads = 2;
+            o.plane_decay = d ? 100.0f : 0.0f;
+            nbtf_sample_src src;
+            nbtf_sample_mem st;
+            nbtf_sample_src_mem(&src, &st, 8, 8, rec, n);
+            nbtf_material *m = NULL;
+            nbtf_fit_report rep;
+            CHECK_RC(nbtf_fit(dec, &src, &o, &m, &rep), NBTF_OK);
+            if (!m) continue;
+            double per_texel = (double)(rep.records_kept - rep.records_holdout) / 64.0;
+            double want = per_texel > NBTF_PLANE_DECAY_SPT ? o.plane_decay * NBTF_PLANE_DECAY_SPT / per_texel
+                                                           : o.plane_decay;
+            CHECK_NEAR(rep.plane_decay_used, want, 1e-6, 1e-5);
+            if (d && spts[k] > NBTF_PLANE_DECAY_SPT) CHECK(rep.plane_decay_used < 0.3 * o.plane_decay);
+            rms[d] = uplane_rms(m);
+            nbtf_material_free(m);
+        }
+        printf("plane decay, %d records per texel: U-plane rms %.4f without, %.4f with\n", spts[k], rms[0], rms[1]);
+        CHECK(rms[1] < 0.7 * rms[0]);
+        free(rec);
+    }
+    float rec[11] = { 0.5f, 0.5f, 0, 0, 1, 0, 0, 1, 0.1f, 0.1f, 0.1f };
+    const float bad[2] = { -0.1f, 1000.0f };
+    for (int i = 0; i < 2; i++) {
+        nbtf_fit_opts o = nbtf_fit_defaults();
+        o.plane_decay = bad[i];
+        nbtf_sample_src src;
+        nbtf_sample_mem st;
+        nbtf_sample_src_mem(&src, &st, 1, 1, rec, 1);
+        nbtf_material *m = NULL;
+        CHECK_RC(nbtf_fit(dec, &src, &o, &m, NULL), NBTF_INVALID);
+        CHECK(m == NULL);
+    }
+    nbtf_material_free(t);
+}
+
 int main(void) {
     nbtf_init();
     nbtf_decoder *dec = make_decoder();
@@ -535,6 +594,7 @@ int main(void) {
     test_tune(dec);
     test_frame_learn(dec);
     test_scratch(dec);
+    test_plane_decay(dec);
     test_faults(dec);
     nbtf_decoder_free(dec);
     TEST_MAIN_END();
