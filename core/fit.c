@@ -847,7 +847,9 @@ static uint64_t tune_steps(const nbtf_fit_opts *o, size_t per_epoch, size_t B) {
  * tune fields, the pass from scratch's to its scratch fields). */
 typedef struct { double loss_frozen, loss_tuned; int best_epoch, epochs_run; } tune_result;
 
-static int run_tune(fit *f, pfit *p, nbtf_decoder **out, tune_result *res) {
+/* patience: stop once that many epochs in a row brought no better held-out
+ * loss (0: run every epoch). */
+static int run_tune(fit *f, pfit *p, nbtf_decoder **out, tune_result *res, int patience) {
     const nbtf_fit_opts *o = &f->o;
     nbtf_decoder *td = NULL;
     nbtf_adam *adam = NULL, *adam_a = NULL;
@@ -924,6 +926,12 @@ static int run_tune(fit *f, pfit *p, nbtf_decoder **out, tune_result *res) {
             }
         }
         f->pr.epoch = e + 1;
+        if (patience && e + 1 - res->best_epoch >= patience && e + 1 < epochs) {
+            res->epochs_run = e + 1;
+            f->steps -= S - (uint64_t)(e + 1) * per_epoch;   /* progress: the plan shrinks (never goes back) */
+            if ((rc = report(f)) != NBTF_OK) goto done;
+            break;
+        }
     }
     memcpy(nbtf_decoder_params(td), best_w, np * sizeof(float));
     nbtf_decoder_params_changed(td);
@@ -955,9 +963,14 @@ done:
  * wins instead (velvet 32^2 x 100: 21.1 dB from scratch, 21.9 tuned), so
  * auto compares the two on the held-out records and keeps scratch only if
  * it wins by SCRATCH_GAIN; scratch keeps this pass whatever the comparison
- * says. */
+ * says. Early stopping keeps the best snapshot, and the pass ends once
+ * SCRATCH_PATIENCE_MIN or a quarter of its epochs in a row did not improve
+ * on it. */
 #define SCRATCH_PLANE_EPOCHS 1
 #define SCRATCH_SALT 0x5c7a7c4ull
+#define SCRATCH_PATIENCE_MIN 4       /* it stops after max(this, scratch_epochs / 4) epochs
+                                        without a better held-out loss: past that it overfits
+                                        (stones 64^2 x 400 with parallax: best after 12 of 40) */
 #define SCRATCH_GAIN 0.05            /* auto: the universal prior is the default; scratch must
                                         beat it by this fraction (a 5 % held-out set at 32^2 x 100
                                         is 5 k records: smaller differences are noise) */
@@ -975,31 +988,33 @@ static uint64_t scratch_steps(const fit *f) {
     return (uint64_t)per_epoch * SCRATCH_PLANE_EPOCHS + tune_steps(&so, per_epoch, B);
 }
 
-/* On entry p is the universal pass's material and *tuned its tuned decoder
- * (NULL if it did not tune: tune_init scratch); on return they are the
- * kept pass's. */
-static int run_scratch(fit *f, pfit *p, nbtf_decoder **tuned) {
+/* One pass from scratch into q / *st: a seeded random decoder of the tier,
+ * a fresh material of p's H-plane side with (ofs) or without the offset
+ * module, one stage-1 epoch of planes, the adapter, then run_tune with the
+ * scratch parameters. With ofs the offset module starts as p's: the
+ * universal pass learned the surface's depth (a fresh module beside a
+ * fresh decoder wandered: oren_nayar held-out 0.00144 against 0.00013).
+ * A forced frame starts where the universal pass left it. */
+static int scratch_pass(fit *f, const pfit *p, int ofs, pfit *q, nbtf_decoder **st, tune_result *tr) {
     const nbtf_fit_opts o0 = f->o;
-    nbtf_fit_report *rep = f->rep;
     const nbtf_decoder *dec0 = f->dec;
-    nbtf_decoder *rd = NULL, *st = NULL;
-    nbtf_material *m = NULL;
-    pfit q;
-    memset(&q, 0, sizeof q);
-    const u32 *hidx = f->nhold ? f->hold : f->train;
-    size_t hn = f->nhold ? f->nhold : f->ntrain;
     enum nbtf_tier tier = nbtf_decoder_tier(dec0);
+    nbtf_decoder *rd = NULL;
+    nbtf_material *m = NULL;
     int rc;
-    tune_result tr;
-    double loss_train = rep->loss_train;   /* the universal pass's stage 1, as reported */
+    memset(q, 0, sizeof *q);
     if ((rc = nbtf_decoder_new(tier, o0.seed ^ SCRATCH_SALT, &rd)) != NBTF_OK) return rc;
-    /* no offset module and no frame unless forced on: with them this pass
-     * ran 2.5 times as long (their lookups take the scalar path; oren_nayar
-     * 64^2 x 400: 172 s against 70 s) and did worse there, and the
-     * universal pass, which has them where they paid (auto), is what it
-     * must beat. A forced frame starts where the universal pass left it. */
-    if ((rc = nbtf_material_new_hres(f->W, f->H, nbtf_material_hres(p->m), o0.offset == NBTF_OFFSET_ON, tier,
+    if ((rc = nbtf_material_new_hres(f->W, f->H, nbtf_material_hres(p->m), ofs, tier,
                                      o0.seed ^ SCRATCH_SALT, &m)) != NBTF_OK) goto done;
+    if (ofs && nbtf_material_has_offset(p->m)) {
+        nbtf_material_layout ls, ld;
+        nbtf_material_layout_get(p->m, &ls);
+        nbtf_material_layout_get(m, &ld);
+        const float *ps = nbtf_material_params_const(p->m);
+        float *pd = nbtf_material_params(m);
+        memcpy(pd + ld.oplane, ps + ls.oplane, ld.n_oplane * sizeof(float));
+        memcpy(pd + ld.omlp, ps + ls.omlp, ld.n_omlp * sizeof(float));
+    }
     if (o0.frame == NBTF_OFFSET_ON && nbtf_material_has_frame(p->m)) {
         nbtf_material *mf = NULL;
         nbtf_material_layout lay;
@@ -1010,7 +1025,7 @@ static int run_scratch(fit *f, pfit *p, nbtf_decoder **tuned) {
         if (rc != NBTF_OK) goto done;
     }
     if ((rc = nbtf_material_set_decoder(m, rd, 0)) != NBTF_OK) goto done;
-    rc = pfit_init(f, &q, m);
+    rc = pfit_init(f, q, m);
     m = NULL;
     if (rc != NBTF_OK) goto done;
     f->dec = rd;
@@ -1021,10 +1036,42 @@ static int run_scratch(fit *f, pfit *p, nbtf_decoder **tuned) {
     f->o.tune_l2 = 0;                  /* nothing to be pulled toward */
     f->pr.stage = 1;
     f->pr.scratch = 1;
-    if ((rc = run_planes(f, &q, 0, SCRATCH_PLANE_EPOCHS, o0.blur_sigma, o0.lr_planes, o0.lr_decay,
+    if ((rc = run_planes(f, q, 0, SCRATCH_PLANE_EPOCHS, o0.blur_sigma, o0.lr_planes, o0.lr_decay,
                          SCRATCH_SALT, 0)) != NBTF_OK) goto done;
-    if (o0.epochs_adapter > 0 && (rc = fit_adapter(f, q.m)) != NBTF_OK) goto done;
-    if ((rc = run_tune(f, &q, &st, &tr)) != NBTF_OK) goto done;
+    if (o0.epochs_adapter > 0 && (rc = fit_adapter(f, q->m)) != NBTF_OK) goto done;
+    rc = run_tune(f, q, st, tr, NB_MAX(SCRATCH_PATIENCE_MIN, o0.scratch_epochs / 4));
+done:
+    f->o = o0;
+    f->dec = dec0;
+    if (rc != NBTF_OK) pfit_free(q);
+    nbtf_decoder_free(rd);
+    nbtf_material_free(m);
+    return rc;
+}
+
+/* On entry p is the universal pass's material and *tuned its tuned decoder
+ * (NULL if it did not tune: tune_init scratch); on return they are the
+ * kept pass's.
+ *
+ * The pass has the offset module only when it is forced on (then starting
+ * from the universal pass's). Where auto kept one, a pass with it lost on
+ * the materials without relief (oren_nayar 64^2 x 400: 32.4 dB against
+ * 35.2; velvet: held-out 0.0069 against 0.0018) and won on the
+ * heightfields (stones 18.0 against 16.0, bricks 21.0 against 19.6), and
+ * running both to choose on the held-out records costs the budget (velvet
+ * 226 s against 109 s: the offset lookups take the scalar path). A
+ * surface with relief is what `--offset on` is for (models/ACCURACY.md). */
+static int run_scratch(fit *f, pfit *p, nbtf_decoder **tuned) {
+    const nbtf_fit_opts o0 = f->o;
+    nbtf_fit_report *rep = f->rep;
+    nbtf_decoder *st = NULL;
+    pfit q;
+    const u32 *hidx = f->nhold ? f->hold : f->train;
+    size_t hn = f->nhold ? f->nhold : f->ntrain;
+    int rc;
+    tune_result tr;
+    double loss_train = rep->loss_train;   /* the universal pass's stage 1, as reported */
+    if ((rc = scratch_pass(f, p, o0.offset == NBTF_OFFSET_ON, &q, &st, &tr)) != NBTF_OK) goto done;
     rep->scratch_run = 1;
     rep->loss_holdout_scratch = tr.loss_tuned;
     rep->scratch_best_epoch = tr.best_epoch;
@@ -1048,10 +1095,8 @@ static int run_scratch(fit *f, pfit *p, nbtf_decoder **tuned) {
 done:
     f->o = o0;
     f->pr.scratch = 0;
-    f->dec = *tuned ? *tuned : dec0;
-    nbtf_decoder_free(rd);
+    f->dec = *tuned ? *tuned : f->dec;
     nbtf_decoder_free(st);
-    nbtf_material_free(m);
     pfit_free(&q);
     return rc;
 }
@@ -1235,7 +1280,7 @@ int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src, const nbtf_fit_opts 
         t = now_s();
         if (o->tune_init != NBTF_TUNE_SCRATCH) {
             tune_result tr;
-            if ((rc = run_tune(&f, &p, &tuned, &tr)) != NBTF_OK) goto done;
+            if ((rc = run_tune(&f, &p, &tuned, &tr, 0)) != NBTF_OK) goto done;
             rep->loss_holdout_frozen = tr.loss_frozen;
             rep->loss_holdout_tuned = tr.loss_tuned;
             rep->tune_best_epoch = tr.best_epoch;

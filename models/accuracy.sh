@@ -15,6 +15,8 @@
 #   tuned   the default of `nbtf compress`: the above, and a decoder of the
 #           small tier's shape trained from scratch, the better on held-out
 #           records kept (its label, TIER-tuned or TIER-scratch, is recorded)
+#   decay   the default with `--plane-decay 1` (only where SPT <= 100: a
+#           prior for sparse sets, ACCURACY.md)
 # One JSON line per family and config in models/accuracy-RES-SPT.jsonl
 # (compress seconds, bytes per texel, the compare objects); with RENDER=1
 # also sphere renders of every tuned material beside its reference
@@ -43,12 +45,14 @@ for cfg in $CONFIGS; do
         line="{\"family\": \"$fam\", \"seed\": $VSEED, \"res\": $RES, \"spt\": $SPT, \"threads\": $THREADS"
         variants="frozen universal tuned"
         [ "$SPT" -gt 100 ] && variants="shipped $variants"
+        [ "$SPT" -le 100 ] && variants="$variants decay"
         for v in $variants; do
             case $v in
                 frozen)  args="--no-tune --decoder paper" ;;
                 shipped) args="--no-tune --decoder paper --spt 100" ;;
                 universal) args="--tune-init universal" ;;
                 tuned)   args="" ;;
+                decay)   args="--plane-decay 1" ;;
             esac
             m="$OUT/$fam-$VSEED-$RES-$SPT-$v.nbtf"
             vj="$OUT/$fam-$VSEED-$RES-$SPT-$v.json"

@@ -2,7 +2,7 @@
 """Tables of the accuracy study (models/accuracy.sh): per config (texels,
 records per texel) and family, the tone-mapped PSNR (core / grazing / all
 views, as `nbtf compare` defines them) of the frozen paper tier, the tuned
-default and the UBO-style PCA-18 baselines (fitted to the same records,
+default (and, on sparse sets, the default with plane decay) and the UBO-style PCA-18 baselines (fitted to the same records,
 and to the dense tabulation), compression seconds and bytes per texel;
 then the counts the study is judged by. Prints the tables and
 writes them to models/accuracy-tables.md (ACCURACY.md includes them)."""
@@ -13,7 +13,8 @@ import sys
 
 VARIANTS = [("shipped", "shipped (frozen paper, 100 spt)"), ("frozen", "frozen paper"),
             ("universal", "small tuned from the universal weights"),
-            ("tuned", "default: universal-tuned or scratch (S), the better on held-out")]
+            ("tuned", "default: universal-tuned or scratch (S), the better on held-out"),
+            ("decay", "default with --plane-decay 1")]
 
 
 CAP = 100.0     # dB, as `nbtf compare` caps PSNR (older lines may hold more)
@@ -31,7 +32,7 @@ def table(rows):
            " | PCA-18, dense tabulation | best beats PCA (all)" + (": same records / dense" if recs else "") +
            " | seconds | bytes/texel |",
            "|---|" + "---|" * (len(have) + 4 + recs)]
-    beats = beats_rec = n_rec = 0
+    beats = beats_rec = n_rec = default_rec = 0
     gains, gains_ship = [], []
     for r in sorted(rows, key=lambda r: r["family"]):
         p = r["pca"]["all"]["psnr"]
@@ -39,6 +40,7 @@ def table(rows):
         beats += best > p
         pr = r["pca_records"]["all"]["psnr"] if "pca_records" in r else None
         beats_rec += pr is not None and best > pr
+        default_rec += pr is not None and "tuned" in r and r["tuned"]["compare"]["all"]["psnr"] > pr
         n_rec += pr is not None
         if "tuned" in r and "frozen" in r:
             gains.append(r["tuned"]["compare"]["all"]["psnr"] - r["frozen"]["compare"]["all"]["psnr"])
@@ -58,7 +60,7 @@ def table(rows):
     out.append("")
     if recs:
         out.append("Best variant beats the PCA-18 fitted to the same records (all views) on %d of the %d "
-                   "families where it was fitted." % (beats_rec, n_rec))
+                   "families where it was fitted; the default alone on %d." % (beats_rec, n_rec, default_rec))
     out.append("Best variant beats the PCA-18 of the dense tabulation (all views) on %d of %d families; "
                "default minus frozen paper: "
                "mean %+.2f dB (min %+.2f, max %+.2f); default minus today's shipped default: mean %+.2f dB." % (

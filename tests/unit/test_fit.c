@@ -503,6 +503,31 @@ static void test_scratch(nbtf_decoder *dec) {
     nbtf_sample_src_mem(&src, &st, 8, 8, rec, n);
     CHECK_RC(nbtf_fit(dec, &src, &o, &d, &rd), NBTF_OK);
     CHECK(rd.scratch_run && rd.scratch_kept && rd.loss_holdout > rb.loss_holdout);
+    /* a pass that stops improving stops: max(4, 40 / 4) epochs after its best
+     * (lr 0.5 wrecks the decoder within the first epochs), and its progress
+     * still ends at its last step */
+    nbtf_material *e2 = NULL;
+    nbtf_fit_report re;
+    o.lr_scratch = 0.5f; o.scratch_epochs = 40;
+    memset(prog, 0, sizeof prog);
+    nbtf_sample_src_mem(&src, &st, 8, 8, rec, n);
+    CHECK_RC(nbtf_fit(dec, &src, &o, &e2, &re), NBTF_OK);
+    printf("scratch (lr 0.5): best after epoch %d, stopped after %d of 40\n", re.scratch_best_epoch,
+           re.scratch_epochs_run);
+    CHECK(re.scratch_epochs_run < 40 && re.scratch_epochs_run == re.scratch_best_epoch + 10);
+    CHECK(prog[0] == prog[1] && prog[0] == re.steps);
+    nbtf_material_free(e2);
+    /* the offset module: in the pass from scratch only when forced on */
+    o.lr_scratch = 3e-3f; o.scratch_epochs = 2; o.progress = NULL;
+    for (int k = 0; k < 2; k++) {
+        o.offset = k ? NBTF_OFFSET_ON : NBTF_OFFSET_AUTO;
+        nbtf_sample_src_mem(&src, &st, 8, 8, rec, n);
+        e2 = NULL;
+        CHECK_RC(nbtf_fit(dec, &src, &o, &e2, &re), NBTF_OK);
+        CHECK(e2 && re.scratch_kept && nbtf_material_has_offset(e2) == k);
+        nbtf_material_free(e2);
+    }
+    o.offset = NBTF_OFFSET_OFF;
     /* out of range */
     nbtf_material *bad = NULL;
     o.scratch_epochs = 0;
