@@ -478,6 +478,7 @@ static u64 opts_print(const fit *f) {
         h = nb_splitmix64(h ^ (u64)(f->o.lr_frame * 1e6f) ^ (u64)f->o.frame_estimate << 32);
     h = nb_splitmix64(h ^ (u64)(f->o.loss_eps * 1e6f));
     if (f->o.hres && f->o.hres != NBTF_HPLANE_RES) h = nb_splitmix64(h ^ (u64)f->o.hres << 16);
+    if (f->o.plane_decay > 0) h = nb_splitmix64(h ^ (u64)(f->o.plane_decay * 1e6f) << 4);   /* 0 keeps old checkpoints */
     return h;
 }
 

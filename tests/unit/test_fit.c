@@ -249,6 +249,9 @@ static void test_resume(nbtf_decoder *dec) {
     o.seed = 99;
     nbtf_sample_src_mem(&src, &st, 8, 8, rec, n);
     CHECK_RC(nbtf_fit(dec, &src, &o, &c, NULL), NBTF_CONFLICT);
+    o.seed = 1; o.plane_decay = 1;           /* the planes' decay is one of those options */
+    nbtf_sample_src_mem(&src, &st, 8, 8, rec, n);
+    CHECK_RC(nbtf_fit(dec, &src, &o, &c, NULL), NBTF_CONFLICT);
     unlink(ck);
     /* offset auto on a flat (no parallax) teacher drops the module */
     o = nbtf_fit_defaults();
