@@ -392,10 +392,10 @@ static void jobs_usage(FILE *f) {
                "  epochs=N epochs_adapter=N spt=K batch=N lr=X lr_adapter=X blur=S holdout=F\n"
                "  offset=auto|on|off seed=S f16=0|1 embed=0|1\n"
                "  tune=0|1 tune_epochs=N lr_tune=X tune_l2=X hres=N frame=auto|on|off\n"
-               "  tune_init=auto|universal|scratch scratch_epochs=N lr_scratch=X\n"
+               "  tune_init=auto|universal|scratch scratch_epochs=N lr_scratch=X plane_decay=X\n"
                "                           (per-material tuning, where it starts, H-plane side,\n"
-               "                           shading frame: as nbtf compress --tune, --tune-init,\n"
-               "                           --hres, --frame)\n"
+               "                           shading frame, plane decay: as nbtf compress --tune,\n"
+               "                           --tune-init, --hres, --frame, --plane-decay)\n"
                "  tiers=small,medium,...   one material of several variants, as nbtf compress\n"
                "                           --tiers (every variant at the job's hres)\n"
                REMOTE_OPTS_HELP);
