@@ -989,25 +989,39 @@ static uint64_t scratch_steps(const fit *f) {
     return (uint64_t)per_epoch * SCRATCH_PLANE_EPOCHS + tune_steps(&so, per_epoch, B);
 }
 
-/* One pass from scratch into q / *st: a seeded random decoder of the tier,
- * a fresh material of p's H-plane side with (ofs) or without the offset
- * module, one stage-1 epoch of planes, the adapter, then run_tune with the
- * scratch parameters. With ofs the offset module starts as p's: the
- * universal pass learned the surface's depth (a fresh module beside a
- * fresh decoder wandered: oren_nayar held-out 0.00144 against 0.00013).
- * A forced frame starts where the universal pass left it. */
-static int scratch_pass(fit *f, const pfit *p, int ofs, pfit *q, nbtf_decoder **st, tune_result *tr) {
+/* On entry p is the universal pass's material and *tuned its tuned decoder
+ * (NULL if it did not tune: tune_init scratch); on return they are the
+ * kept pass's.
+ *
+ * The pass has the offset module only when it is forced on, and then starts
+ * from the universal pass's: that pass learned the surface's depth, and a
+ * fresh module beside a fresh decoder wandered (oren_nayar held-out
+ * 0.00144 against 0.00013). Where auto kept one, a pass with it lost on the
+ * materials without relief (oren_nayar 64^2 x 400: 32.4 dB against 35.2;
+ * velvet: held-out 0.0069 against 0.0018) and won on the heightfields
+ * (stones 18.0 against 16.0, bricks 21.0 against 19.6), and running both to
+ * choose on the held-out records costs the budget (velvet 226 s against
+ * 109 s: the offset lookups take the scalar path). A surface with relief is
+ * what `--offset on` is for (models/ACCURACY.md). No frame unless forced
+ * on; a forced frame starts where the universal pass left it. */
+static int run_scratch(fit *f, pfit *p, nbtf_decoder **tuned) {
     const nbtf_fit_opts o0 = f->o;
+    nbtf_fit_report *rep = f->rep;
     const nbtf_decoder *dec0 = f->dec;
-    enum nbtf_tier tier = nbtf_decoder_tier(dec0);
-    nbtf_decoder *rd = NULL;
+    nbtf_decoder *rd = NULL, *st = NULL;
     nbtf_material *m = NULL;
-    int rc;
-    memset(q, 0, sizeof *q);
+    pfit q;
+    memset(&q, 0, sizeof q);
+    const u32 *hidx = f->nhold ? f->hold : f->train;
+    size_t hn = f->nhold ? f->nhold : f->ntrain;
+    enum nbtf_tier tier = nbtf_decoder_tier(dec0);
+    int rc, ofs = o0.offset == NBTF_OFFSET_ON && nbtf_material_has_offset(p->m);
+    tune_result tr;
+    double loss_train = rep->loss_train;   /* the universal pass's stage 1, as reported */
     if ((rc = nbtf_decoder_new(tier, o0.seed ^ SCRATCH_SALT, &rd)) != NBTF_OK) return rc;
     if ((rc = nbtf_material_new_hres(f->W, f->H, nbtf_material_hres(p->m), ofs, tier,
                                      o0.seed ^ SCRATCH_SALT, &m)) != NBTF_OK) goto done;
-    if (ofs && nbtf_material_has_offset(p->m)) {
+    if (ofs) {
         nbtf_material_layout ls, ld;
         nbtf_material_layout_get(p->m, &ls);
         nbtf_material_layout_get(m, &ld);
@@ -1026,7 +1040,7 @@ static int scratch_pass(fit *f, const pfit *p, int ofs, pfit *q, nbtf_decoder **
         if (rc != NBTF_OK) goto done;
     }
     if ((rc = nbtf_material_set_decoder(m, rd, 0)) != NBTF_OK) goto done;
-    rc = pfit_init(f, q, m);
+    rc = pfit_init(f, &q, m);
     m = NULL;
     if (rc != NBTF_OK) goto done;
     f->dec = rd;
@@ -1037,42 +1051,11 @@ static int scratch_pass(fit *f, const pfit *p, int ofs, pfit *q, nbtf_decoder **
     f->o.tune_l2 = 0;                  /* nothing to be pulled toward */
     f->pr.stage = 1;
     f->pr.scratch = 1;
-    if ((rc = run_planes(f, q, 0, SCRATCH_PLANE_EPOCHS, o0.blur_sigma, o0.lr_planes, o0.lr_decay,
+    if ((rc = run_planes(f, &q, 0, SCRATCH_PLANE_EPOCHS, o0.blur_sigma, o0.lr_planes, o0.lr_decay,
                          SCRATCH_SALT, 0)) != NBTF_OK) goto done;
-    if (o0.epochs_adapter > 0 && (rc = fit_adapter(f, q->m)) != NBTF_OK) goto done;
-    rc = run_tune(f, q, st, tr, NB_MAX(SCRATCH_PATIENCE_MIN, o0.scratch_epochs / 4));
-done:
-    f->o = o0;
-    f->dec = dec0;
-    if (rc != NBTF_OK) pfit_free(q);
-    nbtf_decoder_free(rd);
-    nbtf_material_free(m);
-    return rc;
-}
-
-/* On entry p is the universal pass's material and *tuned its tuned decoder
- * (NULL if it did not tune: tune_init scratch); on return they are the
- * kept pass's.
- *
- * The pass has the offset module only when it is forced on (then starting
- * from the universal pass's). Where auto kept one, a pass with it lost on
- * the materials without relief (oren_nayar 64^2 x 400: 32.4 dB against
- * 35.2; velvet: held-out 0.0069 against 0.0018) and won on the
- * heightfields (stones 18.0 against 16.0, bricks 21.0 against 19.6), and
- * running both to choose on the held-out records costs the budget (velvet
- * 226 s against 109 s: the offset lookups take the scalar path). A
- * surface with relief is what `--offset on` is for (models/ACCURACY.md). */
-static int run_scratch(fit *f, pfit *p, nbtf_decoder **tuned) {
-    const nbtf_fit_opts o0 = f->o;
-    nbtf_fit_report *rep = f->rep;
-    nbtf_decoder *st = NULL;
-    pfit q;
-    const u32 *hidx = f->nhold ? f->hold : f->train;
-    size_t hn = f->nhold ? f->nhold : f->ntrain;
-    int rc;
-    tune_result tr;
-    double loss_train = rep->loss_train;   /* the universal pass's stage 1, as reported */
-    if ((rc = scratch_pass(f, p, o0.offset == NBTF_OFFSET_ON, &q, &st, &tr)) != NBTF_OK) goto done;
+    if (o0.epochs_adapter > 0 && (rc = fit_adapter(f, q.m)) != NBTF_OK) goto done;
+    if ((rc = run_tune(f, &q, &st, &tr, NB_MAX(SCRATCH_PATIENCE_MIN, o0.scratch_epochs / 4))) != NBTF_OK)
+        goto done;
     rep->scratch_run = 1;
     rep->loss_holdout_scratch = tr.loss_tuned;
     rep->scratch_best_epoch = tr.best_epoch;
@@ -1096,8 +1079,10 @@ static int run_scratch(fit *f, pfit *p, nbtf_decoder **tuned) {
 done:
     f->o = o0;
     f->pr.scratch = 0;
-    f->dec = *tuned ? *tuned : f->dec;
+    f->dec = *tuned ? *tuned : dec0;
+    nbtf_decoder_free(rd);
     nbtf_decoder_free(st);
+    nbtf_material_free(m);
     pfit_free(&q);
     return rc;
 }
