@@ -2,8 +2,9 @@
 """Tables of the accuracy study (models/accuracy.sh): per config (texels,
 records per texel) and family, the tone-mapped PSNR (core / grazing / all
 views, as `nbtf compare` defines them) of the frozen paper tier, the tuned
-default (and, on sparse sets, the default with plane decay) and the UBO-style PCA-18 baselines (fitted to the same records,
-and to the dense tabulation), compression seconds and bytes per texel;
+default (and, on sparse sets, the default with plane decay) and the
+UBO-style PCA-18 baselines (fitted to the same records, and to the dense
+tabulation), compression seconds and bytes per texel;
 then the counts the study is judged by. Prints the tables and
 writes them to models/accuracy-tables.md (ACCURACY.md includes them)."""
 import glob
