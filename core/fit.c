@@ -322,6 +322,21 @@ static void gather_batch(fit *f, const u32 *idx, size_t nb) {
     }
 }
 
+/* A fresh material for this fit: H-plane side R, the offset module if
+ * ofs, and the fine H-plane the options ask for. */
+static int new_material(const fit *f, int R, int ofs, enum nbtf_tier tier, u64 seed, nbtf_material **out) {
+    nbtf_material *m = NULL;
+    int rc = nbtf_material_new_hres(f->W, f->H, R, ofs, tier, seed, &m);
+    if (rc == NBTF_OK && f->o.hfine) {
+        nbtf_material *c = NULL;
+        rc = nbtf_material_set_hfine(m, f->o.hfine, &c);
+        nbtf_material_free(m);
+        m = c;
+    }
+    if (rc == NBTF_OK) *out = m;
+    return rc;
+}
+
 /* ---- stage 1 machinery: a material being fitted, its blurred view ---- */
 typedef struct {
     nbtf_material *m, *work;    /* parameters; what the decoder sees while blurring */
@@ -373,6 +388,13 @@ static int blur_view(fit *f, pfit *p, float sigma) {
     float sh = sigma * l->hres / (float)NB_MAX(f->W, f->H);
     int rc = nbtf_plane_blur(s + l->uplane, d + l->uplane, f->W, f->H, NBTF_PLANE_F, sigma, 1);
     if (rc == NBTF_OK) rc = nbtf_plane_blur(s + l->hplane, d + l->hplane, l->hres, l->hres, NBTF_PLANE_F, sh, 0);
+    if (rc == NBTF_OK && l->hfine_res) {
+        /* the gate like the U-plane, the fine H-plane like the H-plane (at its own cell size) */
+        float sf = sigma * l->hfine_res / (float)NB_MAX(f->W, f->H);
+        rc = nbtf_plane_blur(s + l->gate, d + l->gate, f->W, f->H, 1, sigma, 1);
+        if (rc == NBTF_OK)
+            rc = nbtf_plane_blur(s + l->hfine, d + l->hfine, l->hfine_res, l->hfine_res, NBTF_PLANE_F, sf, 0);
+    }
     if (rc == NBTF_OK && l->n_oplane) {
         rc = nbtf_plane_blur(s + l->oplane, d + l->oplane, f->W, f->H, NBTF_PLANE_F, sigma, 1);
         memcpy(d + l->omlp, s + l->omlp, l->n_omlp * sizeof(float));
@@ -390,6 +412,13 @@ static int blur_grad(fit *f, pfit *p, float sigma) {
     int rc = nbtf_plane_blur_adj(p->gw + l->uplane, p->g + l->uplane, f->W, f->H, NBTF_PLANE_F, sigma, 1);
     if (rc == NBTF_OK) rc = nbtf_plane_blur_adj(p->gw + l->hplane, p->g + l->hplane, l->hres, l->hres,
                                                 NBTF_PLANE_F, sh, 0);
+    if (rc == NBTF_OK && l->hfine_res) {
+        float sf = sigma * l->hfine_res / (float)NB_MAX(f->W, f->H);
+        rc = nbtf_plane_blur_adj(p->gw + l->gate, p->g + l->gate, f->W, f->H, 1, sigma, 1);
+        if (rc == NBTF_OK)
+            rc = nbtf_plane_blur_adj(p->gw + l->hfine, p->g + l->hfine, l->hfine_res, l->hfine_res,
+                                     NBTF_PLANE_F, sf, 0);
+    }
     if (rc == NBTF_OK && l->n_oplane) {
         rc = nbtf_plane_blur_adj(p->gw + l->oplane, p->g + l->oplane, f->W, f->H, NBTF_PLANE_F, sigma, 1);
         memcpy(p->g + l->omlp, p->gw + l->omlp, l->n_omlp * sizeof(float));
@@ -421,6 +450,12 @@ static int plane_step_dec(fit *f, pfit *p, const nbtf_decoder *dec, float *dpara
         if ((rc = blur_grad(f, p, sigma)) != NBTF_OK) return rc;
     }
     nbtf_adam_step(p->adam, nbtf_material_params(p->m), p->g, lr);
+    if (p->lay.hfine_res && f->o.hfine_decay > 0) {
+        /* decoupled decay of the fine H-plane toward zero: it keeps only
+         * what the records keep asking for (the residual of a sharp lobe) */
+        float k = 1.0f - lr * f->o.hfine_decay, *sp = nbtf_material_params(p->m) + p->lay.hfine;
+        for (size_t i = 0; i < p->lay.n_hfine; i++) sp[i] *= k;
+    }
     if (p->adam_ofs)
         nbtf_adam_step(p->adam_ofs, nbtf_material_params(p->m) + p->n_uh, p->g + p->n_uh,
                        lr * f->o.lr_offset_mult);
@@ -479,6 +514,7 @@ static u64 opts_print(const fit *f) {
     h = nb_splitmix64(h ^ (u64)(f->o.loss_eps * 1e6f));
     if (f->o.hres && f->o.hres != NBTF_HPLANE_RES) h = nb_splitmix64(h ^ (u64)f->o.hres << 16);
     if (f->o.plane_decay > 0) h = nb_splitmix64(h ^ (u64)(f->o.plane_decay * 1e6f) << 4);   /* 0 keeps old checkpoints */
+    if (f->o.hfine) h = nb_splitmix64(h ^ (u64)f->o.hfine << 40 ^ (u64)(f->o.hfine_decay * 1e6f));
     return h;
 }
 
@@ -554,6 +590,7 @@ static int ck_load(fit *f, pfit *p, int *epoch_done) {
      * another shape would be indexed with this fit's sizes */
     if (nbtf_material_width(m) != (int)f->W || nbtf_material_height(m) != (int)f->H ||
         nbtf_material_hres(m) != (f->o.hres ? f->o.hres : NBTF_HPLANE_RES) ||
+        nbtf_material_hfine(m) != f->o.hfine ||
         nbtf_material_tier(m) != nbtf_decoder_tier(f->dec) ||
         nbtf_material_has_offset(m) != (f->o.offset != NBTF_OFFSET_OFF) ||
         v32[1] > (u32)f->o.epochs || v64[2] > f->steps) {
@@ -1019,8 +1056,8 @@ static int run_scratch(fit *f, pfit *p, nbtf_decoder **tuned) {
     tune_result tr;
     double loss_train = rep->loss_train;   /* the universal pass's stage 1, as reported */
     if ((rc = nbtf_decoder_new(tier, o0.seed ^ SCRATCH_SALT, &rd)) != NBTF_OK) return rc;
-    if ((rc = nbtf_material_new_hres(f->W, f->H, nbtf_material_hres(p->m), ofs, tier,
-                                     o0.seed ^ SCRATCH_SALT, &m)) != NBTF_OK) goto done;
+    if ((rc = new_material(f, nbtf_material_hres(p->m), ofs, tier, o0.seed ^ SCRATCH_SALT, &m)) != NBTF_OK)
+        goto done;
     if (ofs) {
         nbtf_material_layout ls, ld;
         nbtf_material_layout_get(p->m, &ls);
@@ -1118,6 +1155,8 @@ int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src, const nbtf_fit_opts 
         (int)o->frame < 0 || o->frame > NBTF_OFFSET_OFF || !(o->lr_frame >= 0 && o->lr_frame < 1) ||
         !(o->loss_eps >= 1e-4f && o->loss_eps <= 1) ||   /* smaller: weights past 1e8 overflow the steps */
         (o->hres && (o->hres < NBTF_HPLANE_RES_MIN || o->hres > NBTF_HPLANE_RES_MAX)) ||
+        (o->hfine && (o->hfine < NBTF_HFINE_RES_MIN || o->hfine > NBTF_HFINE_RES_MAX)) ||
+        !(o->hfine_decay >= 0 && o->hfine_decay <= NBTF_HFINE_DECAY_MAX) ||
         !(o->plane_decay >= 0 && o->plane_decay <= NBTF_PLANE_DECAY_MAX) ||
         (o->tune && (o->tune_epochs < 1 || o->tune_epochs > 10000 || !(o->lr_tune > 0 && o->lr_tune < 1) ||
                      !(o->tune_l2 >= 0 && o->tune_l2 <= 1e6) || (int)o->tune_init < 0 ||
@@ -1152,8 +1191,8 @@ int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src, const nbtf_fit_opts 
     if (!f.qb || !f.yb || !f.dinp) { rc = nb_err(NBTF_NOMEM, "batch buffers"); goto done; }
 
     int ofs = o->offset != NBTF_OFFSET_OFF;
-    if ((rc = nbtf_material_new_hres(f.W, f.H, o->hres ? o->hres : NBTF_HPLANE_RES, ofs, nbtf_decoder_tier(dec),
-                                     o->seed, &m)) != NBTF_OK) goto done;
+    if ((rc = new_material(&f, o->hres ? o->hres : NBTF_HPLANE_RES, ofs, nbtf_decoder_tier(dec), o->seed, &m)) != NBTF_OK)
+        goto done;
     if ((rc = nbtf_material_set_decoder(m, dec, 0)) != NBTF_OK) goto done;
     rc = pfit_init(&f, &p, m);
     m = NULL;

@@ -11,7 +11,8 @@
 void   nb_material_set_hash(nbtf_material *m, uint64_t h);
 int    nb_material_adopt_decoder(nbtf_material *m, nbtf_decoder *dec);
 size_t nb_mat_batch_bad_index(const nbtf_mat_batch *b);
-int    nb_material_new_full(int W, int H, int R, int ofs, int frame, enum nbtf_tier tier, nbtf_material **out);
+int    nb_material_new_full(int W, int H, int R, int ofs, int frame, int R2, enum nbtf_tier tier,
+                            nbtf_material **out);
 
 /* Evaluation runs in chunks so the scratch (taps, decoder input, output:
  * ~150 bytes per query) stays a few MB whatever N the caller passes. */
@@ -19,6 +20,7 @@ int    nb_material_new_full(int W, int H, int R, int ofs, int frame, enum nbtf_t
 
 struct nbtf_material {
     int W, H, has_offset, hres, has_frame;
+    int hfine;                      /* fine H-plane side, 0: none */
     enum nbtf_tier tier;
     uint64_t dec_hash;              /* 0: unset */
     nbtf_material_layout lay;
@@ -29,17 +31,22 @@ struct nbtf_material {
 
 static size_t round16(size_t n) { return (n + 15) & ~(size_t)15; }
 
-static void layout_make(int W, int H, int R, int ofs, int frame, nbtf_material_layout *l) {
+static void layout_make(int W, int H, int R, int ofs, int frame, int R2, nbtf_material_layout *l) {
     size_t T = (size_t)W * H, at = 0;
     memset(l, 0, sizeof *l);
     l->hres = R;
+    l->hfine_res = R2;
     l->n_uplane = T * NBTF_PLANE_F;
     l->n_hplane = (size_t)R * R * NBTF_PLANE_F;
+    l->n_gate = R2 ? T : 0;
+    l->n_hfine = (size_t)R2 * R2 * NBTF_PLANE_F;
     l->n_oplane = ofs ? T * NBTF_PLANE_F : 0;
     l->n_omlp = ofs ? NBTF_OMLP_NPARAMS : 0;
     l->n_adapter = T * NBTF_ADAPTER_F;
     l->uplane = at; at = round16(at + l->n_uplane);
     l->hplane = at; at = round16(at + l->n_hplane);
+    l->gate = at;   at = round16(at + l->n_gate);
+    l->hfine = at;  at = round16(at + l->n_hfine);
     l->oplane = at; at = round16(at + l->n_oplane);
     l->omlp = at;   at = round16(at + l->n_omlp);
     l->n_frame = frame ? T * 2 : 0;
@@ -75,7 +82,7 @@ static void omlp_init(float *w, uint64_t seed) {
     for (int i = 0; i < OH + 1; i++) w[k++] = 0.0f;
 }
 
-static int mat_alloc(int W, int H, int R, int ofs, int frame, enum nbtf_tier tier, nbtf_material **out) {
+static int mat_alloc(int W, int H, int R, int ofs, int frame, int R2, enum nbtf_tier tier, nbtf_material **out) {
     nbtf_material *m = NULL;
     if (W < 1 || H < 1 || W > NBTF_MAT_SIDE_MAX || H > NBTF_MAT_SIDE_MAX ||
         (size_t)W * H > NBTF_MAT_TEXELS_MAX)
@@ -84,9 +91,12 @@ static int mat_alloc(int W, int H, int R, int ofs, int frame, enum nbtf_tier tie
     if ((int)tier < 0 || tier > NBTF_TIER_SMALL) return nb_err(NBTF_INVALID, "tier %d", (int)tier);
     if (R < NBTF_HPLANE_RES_MIN || R > NBTF_HPLANE_RES_MAX)
         return nb_err(NBTF_RANGE, "H-plane side %d outside %d..%d", R, NBTF_HPLANE_RES_MIN, NBTF_HPLANE_RES_MAX);
+    if (R2 && (R2 < NBTF_HFINE_RES_MIN || R2 > NBTF_HFINE_RES_MAX))
+        return nb_err(NBTF_RANGE, "fine H-plane side %d outside %d..%d", R2, NBTF_HFINE_RES_MIN, NBTF_HFINE_RES_MAX);
     if ((m = nb_calloc(1, sizeof *m)) == NULL) return nb_err(NBTF_NOMEM, "material");
     m->W = W; m->H = H; m->hres = R; m->has_offset = ofs != 0; m->has_frame = frame != 0; m->tier = tier;
-    layout_make(W, H, R, m->has_offset, m->has_frame, &m->lay);
+    m->hfine = R2;
+    layout_make(W, H, R, m->has_offset, m->has_frame, R2, &m->lay);
     if ((m->p = nb_aligned_alloc(64, m->lay.n * sizeof(float))) == NULL) {
         size_t n = m->lay.n;
         nb_free(m);
@@ -103,9 +113,10 @@ int nbtf_material_new(int width, int height, int offset, enum nbtf_tier tier,
 }
 
 /* For the file reader: every optional part as the file announces it. */
-int nb_material_new_full(int W, int H, int R, int ofs, int frame, enum nbtf_tier tier, nbtf_material **out) {
+int nb_material_new_full(int W, int H, int R, int ofs, int frame, int R2, enum nbtf_tier tier,
+                         nbtf_material **out) {
     nbtf_material *m = NULL;
-    int rc = mat_alloc(W, H, R, ofs, frame, tier, &m);
+    int rc = mat_alloc(W, H, R, ofs, frame, R2, tier, &m);
     if (rc != NBTF_OK) return rc;
     grey_adapter(m->p + m->lay.adapter, (size_t)W * H);
     *out = m;
@@ -115,7 +126,7 @@ int nb_material_new_full(int W, int H, int R, int ofs, int frame, enum nbtf_tier
 int nbtf_material_new_hres(int width, int height, int hres, int offset, enum nbtf_tier tier,
                            uint64_t seed, nbtf_material **out) {
     nbtf_material *m = NULL;
-    int rc = mat_alloc(width, height, hres, offset, 0, tier, &m);
+    int rc = mat_alloc(width, height, hres, offset, 0, 0, tier, &m);
     if (rc != NBTF_OK) return rc;
     grey_adapter(m->p + m->lay.adapter, (size_t)width * height);
     if (m->has_offset) omlp_init(m->p + m->lay.omlp, seed);
@@ -133,7 +144,7 @@ void nbtf_material_free(nbtf_material *m) {
 
 int nbtf_material_clone(const nbtf_material *m, nbtf_material **out) {
     nbtf_material *c = NULL;
-    int rc = mat_alloc(m->W, m->H, m->hres, m->has_offset, m->has_frame, m->tier, &c);
+    int rc = mat_alloc(m->W, m->H, m->hres, m->has_offset, m->has_frame, m->hfine, m->tier, &c);
     if (rc != NBTF_OK) return rc;
     memcpy(c->p, m->p, m->lay.n * sizeof(float));
     c->dec_hash = m->dec_hash;
@@ -162,13 +173,15 @@ int nbtf_material_set_figures(nbtf_material *m, const nbtf_figures *f) {
     return NBTF_OK;
 }
 
-/* Copy with another offset choice or H-plane side: U-plane, adapter and
- * decoder carried over; the H-plane copied or resampled; with ofs the
- * offset module too (only when m has one). */
-static int mat_copy_as(const nbtf_material *m, int R, int ofs, int frame, const float *slopes,
+/* Copy with another offset choice, H-plane side or fine H-plane side:
+ * U-plane, adapter and decoder carried over; the H-plane copied or
+ * resampled; with ofs the offset module too (only when m has one); the
+ * fine H-plane and gate copied when R2 is m's side, else a new fine plane
+ * of zeros and gates of 1 (a no-op until it has learned). */
+static int mat_copy_as(const nbtf_material *m, int R, int ofs, int frame, const float *slopes, int R2,
                        nbtf_material **out) {
     nbtf_material *c = NULL;
-    int rc = mat_alloc(m->W, m->H, R, ofs && m->has_offset, frame, m->tier, &c);
+    int rc = mat_alloc(m->W, m->H, R, ofs && m->has_offset, frame, R2, m->tier, &c);
     if (rc != NBTF_OK) return rc;
     memcpy(c->p + c->lay.uplane, m->p + m->lay.uplane, m->lay.n_uplane * sizeof(float));
     if (R == m->hres) {
@@ -191,6 +204,12 @@ static int mat_copy_as(const nbtf_material *m, int R, int ofs, int frame, const 
                            (1 - a.t) * b.t * p01[k] + a.t * b.t * p11[k];
             }
     }
+    if (R2 && R2 == m->hfine) {
+        memcpy(c->p + c->lay.gate, m->p + m->lay.gate, m->lay.n_gate * sizeof(float));
+        memcpy(c->p + c->lay.hfine, m->p + m->lay.hfine, m->lay.n_hfine * sizeof(float));
+    } else {
+        for (size_t t = 0; t < c->lay.n_gate; t++) c->p[c->lay.gate + t] = 1.0f;
+    }
     if (c->has_offset) {
         memcpy(c->p + c->lay.oplane, m->p + m->lay.oplane, m->lay.n_oplane * sizeof(float));
         memcpy(c->p + c->lay.omlp, m->p + m->lay.omlp, m->lay.n_omlp * sizeof(float));
@@ -208,18 +227,25 @@ done:
 }
 
 int nbtf_material_drop_offset(const nbtf_material *m, nbtf_material **out) {
-    return mat_copy_as(m, m->hres, 0, m->has_frame, NULL, out);
+    return mat_copy_as(m, m->hres, 0, m->has_frame, NULL, m->hfine, out);
 }
 
 int nbtf_material_set_frame(const nbtf_material *m, const float *slopes, nbtf_material **out) {
     if (slopes)
         for (size_t i = 0; i < (size_t)m->W * m->H * 2; i++)
             if (!isfinite(slopes[i])) return nb_err(NBTF_NONFINITE, "frame slope %zu is not finite", i);
-    return mat_copy_as(m, m->hres, 1, slopes != NULL, slopes, out);
+    return mat_copy_as(m, m->hres, 1, slopes != NULL, slopes, m->hfine, out);
 }
 
 int nbtf_material_resample_hplane(const nbtf_material *m, int hres, nbtf_material **out) {
-    return mat_copy_as(m, hres, 1, m->has_frame, NULL, out);
+    return mat_copy_as(m, hres, 1, m->has_frame, NULL, m->hfine, out);
+}
+
+int nbtf_material_set_hfine(const nbtf_material *m, int side, nbtf_material **out) {
+    if (side && (side < NBTF_HFINE_RES_MIN || side > NBTF_HFINE_RES_MAX))
+        return nb_err(NBTF_RANGE, "fine H-plane side %d outside %d..%d", side, NBTF_HFINE_RES_MIN,
+                      NBTF_HFINE_RES_MAX);
+    return mat_copy_as(m, m->hres, 1, m->has_frame, NULL, side, out);
 }
 
 int nbtf_material_width(const nbtf_material *m) { return m->W; }
@@ -227,6 +253,7 @@ int nbtf_material_height(const nbtf_material *m) { return m->H; }
 int nbtf_material_has_offset(const nbtf_material *m) { return m->has_offset; }
 int nbtf_material_hres(const nbtf_material *m) { return m->hres; }
 int nbtf_material_has_frame(const nbtf_material *m) { return m->has_frame; }
+int nbtf_material_hfine(const nbtf_material *m) { return m->hfine; }
 enum nbtf_tier nbtf_material_tier(const nbtf_material *m) { return m->tier; }
 uint64_t nbtf_material_decoder_hash(const nbtf_material *m) { return m->dec_hash; }
 void nbtf_material_layout_get(const nbtf_material *m, nbtf_material_layout *lay) { *lay = m->lay; }
@@ -235,7 +262,8 @@ const float *nbtf_material_params_const(const nbtf_material *m) { return m->p; }
 const nbtf_decoder *nbtf_material_embedded_decoder(const nbtf_material *m) { return m->dec; }
 
 size_t nbtf_material_floats_per_texel(const nbtf_material *m) {
-    return NBTF_PLANE_F + NBTF_ADAPTER_F + (m->has_offset ? NBTF_PLANE_F : 0) + (m->has_frame ? 2 : 0);
+    return NBTF_PLANE_F + NBTF_ADAPTER_F + (m->has_offset ? NBTF_PLANE_F : 0) + (m->has_frame ? 2 : 0) +
+           (m->hfine ? 1 : 0);
 }
 
 void nb_material_set_hash(nbtf_material *m, uint64_t h) { m->dec_hash = h; }

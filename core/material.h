@@ -10,7 +10,9 @@
  *             = u - depth * wo.xy / max(wo.z, NBTF_OFFSET_EPS) / (W, H)
  *     depth   = D tanh(mlp(O(u), wo.x, wo.y) / D)   in U-plane texels,
  *               D = NBTF_DEPTH_MAX, O = offset plane
- *   z         = D(U(u'), H(h.xy), d.xy)              decoder log space
+ *   z         = D(U(u'), H(h.xy) + g(u') S(h.xy), d.xy) decoder log space
+ *               (S, g: the optional fine H-plane and its per-texel gate;
+ *                without them the term is absent)
  *   z'        = A(u') z + B(u')                      colour adapter
  *   rho       = expm1(max(z', 0))
  * The adapter acts in the decoder's log space, not on rho: the decoder's
@@ -29,11 +31,13 @@
  *                        unless the material was made finer
  *   offset plane (H, W, 6), wraps; adapter (H, W, 12): A row-major, then B;
  *   frame (H, W, 2), wraps: the local normal's slope (n ~ (sx, sy, 1))
+ *   gate (H, W, 1), wraps; fine H-plane (R2, R2, 6), laid out and clamped
+ *     as the H-plane at its own side R2
  *   offset MLP 8-32-32-1, lrelu (NBTF_LRELU_SLOPE) on the hidden layers:
  *     W1 (32,8) b1 (32) W2 (32,32) b2 (32) W3 (1,32) b3 (1); input
  *     [O(u) (6), wo.x, wo.y]
  * All tensors of a material live in one 64-byte aligned parameter block,
- * in the order U, H, offset plane, offset MLP, frame, adapter (each starting on a
+ * in the order U, H, gate, fine H-plane, offset plane, offset MLP, frame, adapter (each starting on a
  * 16-float boundary), so an optimiser over "everything but the adapter" or
  * "only the adapter" is one flat range. */
 
@@ -51,6 +55,17 @@
  * 20 x 20 cell. The side is recorded in the file. */
 #define NBTF_HPLANE_RES_MIN 2
 #define NBTF_HPLANE_RES_MAX 128
+/* The fine H-plane (nbtf_material_set_hfine): a second, finer H-plane
+ * whose features are added to the H-plane's, scaled per texel by a gate
+ * (1 float per texel, bilinear at u' like the U-plane). A sharp lobe needs
+ * cells of a degree or less where it peaks, but cells that fine see too
+ * few records to learn alone: the coarse plane carries what is shared and
+ * smooth, the fine one only the residual (the fit decays it toward zero),
+ * and the gate lets matte texels switch it off, so a glossy region's
+ * sharp lobe does not leak onto its matte neighbours. */
+#define NBTF_HFINE_RES_MIN 8
+#define NBTF_HFINE_RES_MAX 256
+#define NBTF_HFINE_DECAY_MAX 1000.0  /* lr_planes * decay must stay below 1 */
 #define NBTF_PLANE_DECAY_SPT 100.0 /* records per texel at which plane_decay applies in full */
 #define NBTF_PLANE_DECAY_MAX 100.0 /* lr_planes * decay must stay far below 1 */
 #define NBTF_ADAPTER_F   12     /* 3x3 matrix + bias per texel */
@@ -69,6 +84,9 @@ typedef struct {        /* float offsets into the parameter block */
     size_t uplane, hplane, oplane, omlp, adapter;
     size_t n_uplane, n_hplane, n_oplane, n_omlp, n_adapter;
     size_t frame, n_frame;  /* shading frame (W*H*2), 0 floats without */
+    size_t gate, n_gate;    /* fine H-plane gate (W*H), 0 floats without */
+    size_t hfine, n_hfine;  /* fine H-plane (R2*R2*6), 0 floats without */
+    int hfine_res;          /* its side R2, 0 without */
     size_t n;           /* whole block */
     size_t n_planes;    /* = adapter: U, H and offset module come first */
     int hres;           /* H-plane side R */
@@ -86,6 +104,9 @@ int  nbtf_material_new_hres(int width, int height, int hres, int offset, enum nb
 /* Copy whose H-plane is resampled (bilinearly, at the new cell centres) to
  * hres x hres: the same material, with room for finer lobes. */
 int  nbtf_material_resample_hplane(const nbtf_material *m, int hres, nbtf_material **out);
+/* Copy with a fine H-plane of side x side cells (NBTF_HFINE_RES_MIN..MAX;
+ * 0 removes it): zeros, gates 1, so the copy evaluates as m until fitted. */
+int  nbtf_material_set_hfine(const nbtf_material *m, int side, nbtf_material **out);
 void nbtf_material_free(nbtf_material *m);
 /* Deep copy (embedded decoder included). */
 int  nbtf_material_clone(const nbtf_material *m, nbtf_material **out);
@@ -98,6 +119,7 @@ int    nbtf_material_height(const nbtf_material *m);
 int    nbtf_material_has_offset(const nbtf_material *m);
 int    nbtf_material_hres(const nbtf_material *m);
 int    nbtf_material_has_frame(const nbtf_material *m);
+int    nbtf_material_hfine(const nbtf_material *m);    /* fine H-plane side, 0: none */
 
 /* The per-texel shading frame (optional): a slope (sx, sy) per texel, the
  * local normal being n = normalize(sx, sy, 1); sampled bilinearly at u'
@@ -115,7 +137,8 @@ uint64_t nbtf_material_decoder_hash(const nbtf_material *m);
 void   nbtf_material_layout_get(const nbtf_material *m, nbtf_material_layout *lay);
 float *nbtf_material_params(nbtf_material *m);            /* the block (layout.n) */
 const float *nbtf_material_params_const(const nbtf_material *m);
-/* Floats stored per texel (6 + 12, + 6 with the offset module, + 2 with a frame). */
+/* Floats stored per texel (6 + 12, + 6 with the offset module, + 2 with a
+ * frame, + 1 with a fine H-plane's gate). */
 size_t nbtf_material_floats_per_texel(const nbtf_material *m);
 
 /* Records which decoder the material needs (tier + content hash). With
@@ -274,6 +297,10 @@ typedef struct {
     const char *resume;         /* checkpoint to continue from (NULL: none) */
     size_t mem_max;             /* bytes for kept samples (default 4 GiB) */
     int hres;                   /* H-plane side (0: NBTF_HPLANE_RES = 20) */
+    int hfine;                  /* fine H-plane side (0: none; material.h
+                                   NBTF_HFINE_RES_MIN..MAX), gated per texel */
+    float hfine_decay;          /* its decoupled decay toward zero, per unit of the
+                                   plane learning rate (default 0) */
     float plane_decay;          /* decoupled (AdamW) decay of the U- and H-planes in
                                    every stage, at NBTF_PLANE_DECAY_SPT training records
                                    per texel; the fit uses plane_decay * min(1,
@@ -365,6 +392,7 @@ typedef struct {
     enum nbtf_tier tier;
     uint64_t decoder_hash, file_bytes;
     int has_offset, has_decoder, has_frame;
+    uint32_t hfine;             /* fine H-plane side, 0: none */
     int has_figures;            /* a figures section (figures.h) */
     uint32_t variants;          /* 1 + the nested variants (FORMATS.md 1.7) */
 } nbtf_material_info;

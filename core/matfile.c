@@ -32,17 +32,19 @@ int  nb_file_write_atomic(const char *path, const void *buf, size_t len);
 #define FLAG_OFFSET 1u
 #define FLAG_DECODER 2u
 #define FLAG_FRAME 4u
+#define FLAG_HFINE 8u               /* a fine H-plane and its gate; side at byte 76 */
 #define DT_F32 0u
 #define DT_F16 1u
 
 /* figures and variants are byte sections stored as dtype-0 tensors of
  * 4-byte words: an older reader skips them as unknown tensors and still
  * reads the default variant. */
-enum { T_UPLANE, T_HPLANE, T_OPLANE, T_OMLP, T_ADAPTER, T_DECODER, T_FRAME, T_FIGURES, T_VARIANTS, T_COUNT };
+enum { T_UPLANE, T_HPLANE, T_OPLANE, T_OMLP, T_ADAPTER, T_DECODER, T_FRAME, T_FIGURES, T_VARIANTS,
+       T_GATE, T_HFINE, T_COUNT };
 static const char *tnames[T_COUNT] = { "uplane", "hplane", "oplane", "omlp", "adapter", "decoder", "frame",
-                                       "figures", "variants" };
+                                       "figures", "variants", "gate", "hfine" };
 /* tensors that may be stored as float16 */
-static const int tf16ok[T_COUNT] = { 1, 1, 1, 0, 1, 0, 1, 0, 0 };
+static const int tf16ok[T_COUNT] = { 1, 1, 1, 0, 1, 0, 1, 0, 0, 1, 1 };
 #define IS_BYTES(k) ((k) == T_FIGURES || (k) == T_VARIANTS)
 #define VAR_VERSION 1
 #define VARIANTS_MAX 15
@@ -115,6 +117,9 @@ static int save_one(const nbtf_material *m, unsigned flags, const u8 *vblob, siz
     if (dec) t[T_DECODER] = WT(nbtf_decoder_params_const(dec), nbtf_decoder_nparams(dec), 1);
     int frm = nbtf_material_has_frame(m);
     t[T_FRAME] = WT(p + lay.frame, lay.n_frame, frm);
+    int hf = nbtf_material_hfine(m);
+    t[T_GATE] = WT(p + lay.gate, lay.n_gate, hf > 0);
+    t[T_HFINE] = WT(p + lay.hfine, lay.n_hfine, hf > 0);
     const nbtf_figures *fig = nbtf_material_figures(m);
     u8 *figb = NULL;
     if (fig) {
@@ -149,13 +154,15 @@ static int save_one(const nbtf_material *m, unsigned flags, const u8 *vblob, siz
     put32(b + 28, (u32)nbtf_material_height(m));
     put32(b + 32, NBTF_PLANE_F);
     put32(b + 36, (u32)nbtf_material_hres(m));
-    put32(b + 40, (ofs ? FLAG_OFFSET : 0) | (dec ? FLAG_DECODER : 0) | (frm ? FLAG_FRAME : 0));
+    put32(b + 40, (ofs ? FLAG_OFFSET : 0) | (dec ? FLAG_DECODER : 0) | (frm ? FLAG_FRAME : 0) |
+                  (hf ? FLAG_HFINE : 0));
     put32(b + 44, (u32)nbtf_material_tier(m));
     put64(b + 48, nbtf_material_decoder_hash(m));
     put32(b + 56, tc);
     put32(b + 60, MAT_ALIGN);
     put64(b + 64, total);
     put32(b + 72, NBTF_OMLP_HID);
+    put32(b + 76, (u32)hf);
     put32(b + 92, nbtf_crc32(0, b, 92));
     u8 *e = b + MAT_HDR;
     for (int k = 0; k < T_COUNT; k++) {
@@ -227,7 +234,7 @@ static int parse_head(const u8 *b, size_t len, nbtf_material_info *info, rtensor
         return nb_err(NBTF_FORMAT, "material file: H-plane side %u outside %d..%d", info->hres,
                       NBTF_HPLANE_RES_MIN, NBTF_HPLANE_RES_MAX);
     info->flags = get32(b + 40);
-    if (info->flags & ~(FLAG_OFFSET | FLAG_DECODER | FLAG_FRAME))
+    if (info->flags & ~(FLAG_OFFSET | FLAG_DECODER | FLAG_FRAME | FLAG_HFINE))
         return nb_err(NBTF_FORMAT, "material file: unknown flags %08x", info->flags);
     info->has_offset = !!(info->flags & FLAG_OFFSET);
     info->has_frame = !!(info->flags & FLAG_FRAME);
@@ -243,7 +250,11 @@ static int parse_head(const u8 *b, size_t len, nbtf_material_info *info, rtensor
     if (info->file_bytes != len)
         return nb_err(NBTF_CORRUPT, "material file: header says %llu bytes, file has %zu",
                       (unsigned long long)info->file_bytes, len);
-    for (int i = 76; i < 92; i++)
+    info->hfine = info->flags & FLAG_HFINE ? get32(b + 76) : 0;
+    if ((info->flags & FLAG_HFINE) && (info->hfine < NBTF_HFINE_RES_MIN || info->hfine > NBTF_HFINE_RES_MAX))
+        return nb_err(NBTF_CORRUPT, "material file: fine H-plane side %u outside %d..%d", info->hfine,
+                      NBTF_HFINE_RES_MIN, NBTF_HFINE_RES_MAX);
+    for (int i = info->flags & FLAG_HFINE ? 80 : 76; i < 92; i++)
         if (b[i]) return nb_err(NBTF_CORRUPT, "material file: reserved byte %d is not 0", i);
     size_t tbytes = (size_t)tc * ENTRY;
     if (len - MAT_HDR < tbytes + 4)
@@ -253,9 +264,11 @@ static int parse_head(const u8 *b, size_t len, nbtf_material_info *info, rtensor
     size_t T = (size_t)info->width * info->height;
     u64 want[T_COUNT] = { T * NBTF_PLANE_F, (u64)info->hres * info->hres * NBTF_PLANE_F,
                           T * NBTF_PLANE_F, NBTF_OMLP_NPARAMS, T * NBTF_ADAPTER_F,
-                          nbtf_tier_nparams(info->tier), T * 2, 0, 0 };
+                          nbtf_tier_nparams(info->tier), T * 2, 0, 0, T, (u64)info->hfine * info->hfine * NBTF_PLANE_F };
     /* 2: optional (the byte sections) */
-    int need[T_COUNT] = { 1, 1, info->has_offset, info->has_offset, 1, info->has_decoder, info->has_frame, 2, 2 };
+    int hf = info->hfine > 0;
+    int need[T_COUNT] = { 1, 1, info->has_offset, info->has_offset, 1, info->has_decoder, info->has_frame, 2, 2,
+                          hf, hf };
     memset(rt, 0, sizeof(rtensor) * T_COUNT);
     size_t data_start = MAT_HDR + tbytes + 4;
     int pd = -1;            /* dtype shared by the plane tensors */
@@ -334,7 +347,8 @@ static int parse_head(const u8 *b, size_t len, nbtf_material_info *info, rtensor
     return NBTF_OK;
 }
 
-int nb_material_new_full(int W, int H, int R, int ofs, int frame, enum nbtf_tier tier, nbtf_material **out);
+int nb_material_new_full(int W, int H, int R, int ofs, int frame, int R2, enum nbtf_tier tier,
+                         nbtf_material **out);
 
 int nbtf_material_info_mem(const void *buf, size_t len, nbtf_material_info *info) {
     rtensor rt[T_COUNT];
@@ -366,11 +380,12 @@ int nbtf_material_load_mem(const void *buf, size_t len, nbtf_material **out) {
     int rc;
     if ((rc = parse_head(b, len, &info, rt)) != NBTF_OK) return rc;
     if ((rc = nb_material_new_full((int)info.width, (int)info.height, (int)info.hres, info.has_offset,
-                                   info.has_frame, info.tier, &m)) != NBTF_OK)
+                                   info.has_frame, (int)info.hfine, info.tier, &m)) != NBTF_OK)
         goto done;
     nbtf_material_layout_get(m, &lay);
     float *p = nbtf_material_params(m);
-    size_t dst[T_COUNT] = { lay.uplane, lay.hplane, lay.oplane, lay.omlp, lay.adapter, 0, lay.frame, 0, 0 };
+    size_t dst[T_COUNT] = { lay.uplane, lay.hplane, lay.oplane, lay.omlp, lay.adapter, 0, lay.frame, 0, 0,
+                            lay.gate, lay.hfine };
     for (int k = 0; k < T_COUNT; k++)
         if (k != T_DECODER && !IS_BYTES(k) && rt[k].seen && (rc = read_tensor(b, &rt[k], tnames[k], p + dst[k])) != NBTF_OK)
             goto done;

@@ -41,6 +41,7 @@ struct nbtf_mat_batch {
     size_t bad;                 /* index of the first rejected query */
     u32 *mid;                   /* (N) material of each query */
     btap *ut, *ht, *ot;         /* U/adapter at u', H at h, offset plane at u */
+    btap *ft;                   /* fine H-plane at h (materials that have one) */
     u8 *below;
     u8 *has_ofs;                /* (N) the query went through an offset module */
     u8 *redo;                   /* (N) left by the vector lookups to the scalar code */
@@ -62,7 +63,7 @@ struct nbtf_mat_batch {
 
 void nbtf_mat_batch_free(nbtf_mat_batch *b) {
     if (!b) return;
-    nb_free(b->mid); nb_free(b->ut); nb_free(b->ht); nb_free(b->ot);
+    nb_free(b->mid); nb_free(b->ut); nb_free(b->ht); nb_free(b->ot); nb_free(b->ft);
     nb_free(b->below); nb_free(b->has_ofs); nb_free(b->redo); nb_free(b->inp); nb_free(b->oin);
     nb_free(b->oh1); nb_free(b->oh2); nb_free(b->sxy); nb_free(b->uvp); nb_free(b->ddep); nb_free(b->z);
     nb_free(b->dzp); nb_free(b->dpos); nb_free(b->dmlp); nb_free(b->mats); nb_free(b->wt);
@@ -86,6 +87,7 @@ int nbtf_mat_batch_new(size_t max_n, nbtf_mat_batch **out) {
     b->ut = nb_malloc_array(max_n, sizeof *b->ut);
     b->ht = nb_malloc_array(max_n, sizeof *b->ht);
     b->ot = nb_malloc_array(max_n, sizeof *b->ot);
+    b->ft = nb_malloc_array(max_n, sizeof *b->ft);
     b->below = nb_malloc_array(max_n, 1);
     b->has_ofs = nb_malloc_array(max_n, 1);
     b->redo = nb_malloc_array(max_n, 1);
@@ -96,7 +98,7 @@ int nbtf_mat_batch_new(size_t max_n, nbtf_mat_batch **out) {
     b->z = nb_malloc_array(max_n, 3 * sizeof(float));
     b->dzp = nb_malloc_array(max_n, 3 * sizeof(float));
     b->dpos = nb_malloc_array(max_n, 2 * sizeof(float));
-    if (!b->mid || !b->ut || !b->ht || !b->ot || !b->below || !b->has_ofs || !b->redo || !b->inp ||
+    if (!b->mid || !b->ut || !b->ht || !b->ot || !b->ft || !b->below || !b->has_ofs || !b->redo || !b->inp ||
         !b->sxy || !b->uvp || !b->ddep || !b->z || !b->dzp || !b->dpos) rc = NBTF_NOMEM;
 done:
     if (rc == NBTF_OK) *out = b; else nbtf_mat_batch_free(b);
@@ -312,8 +314,24 @@ static void frame_bwd(const nbtf_mat_batch *b, size_t n, const nbtf_material_lay
     float cells = 0.5f * (float)lay->hres, lo = -1.0f + 1.0f / (float)lay->hres;
     float cx = fabsf(h[0]) < -lo ? cells : 0, cy = fabsf(h[1]) < -lo ? cells : 0;
     for (int k = 0; k < NBTF_PLANE_F; k++) {
-        g[0] += dn[NBTF_PLANE_F + k] * hx[k] * cx;
-        g[1] += dn[NBTF_PLANE_F + k] * hy[k] * cy;
+        hx[k] *= cx;
+        hy[k] *= cy;
+    }
+    if (lay->hfine_res) {
+        /* the fine plane moves with h too, at its own cell size, scaled by the gate */
+        float fx[NBTF_PLANE_F], fy[NBTF_PLANE_F], gv;
+        gather(p + lay->gate, b->ut[n], 1, &gv);
+        gather_dt(p + lay->hfine, b->ft[n], NBTF_PLANE_F, fx, fy);
+        float fc = 0.5f * (float)lay->hfine_res, flo = -1.0f + 1.0f / (float)lay->hfine_res;
+        float fcx = fabsf(h[0]) < -flo ? fc * gv : 0, fcy = fabsf(h[1]) < -flo ? fc * gv : 0;
+        for (int k = 0; k < NBTF_PLANE_F; k++) {
+            hx[k] += fx[k] * fcx;
+            hy[k] += fy[k] * fcy;
+        }
+    }
+    for (int k = 0; k < NBTF_PLANE_F; k++) {
+        g[0] += dn[NBTF_PLANE_F + k] * hx[k];
+        g[1] += dn[NBTF_PLANE_F + k] * hy[k];
     }
     g[2] = dn[2 * NBTF_PLANE_F];
     g[3] = dn[2 * NBTF_PLANE_F + 1];
@@ -379,6 +397,13 @@ static int lookup_one(nbtf_mat_batch *b, const nbtf_material *const *mats, const
     b->ht[n] = tap_clamp2(h[0], h[1], lay.hres);
     gather(p + lay.uplane, b->ut[n], NBTF_PLANE_F, in);
     gather(p + lay.hplane, b->ht[n], NBTF_PLANE_F, in + NBTF_PLANE_F);
+    if (lay.hfine_res) {
+        float sf[NBTF_PLANE_F], gv;
+        b->ft[n] = tap_clamp2(h[0], h[1], lay.hfine_res);
+        gather(p + lay.gate, b->ut[n], 1, &gv);
+        gather(p + lay.hfine, b->ft[n], NBTF_PLANE_F, sf);
+        for (int k = 0; k < NBTF_PLANE_F; k++) in[NBTF_PLANE_F + k] += gv * sf[k];
+    }
     in[2 * NBTF_PLANE_F] = d[0];
     in[2 * NBTF_PLANE_F + 1] = d[1];
     return 1;
@@ -406,8 +431,9 @@ int nbtf_mat_batch_fwd(nbtf_mat_batch *b, const nbtf_material *const *mats,
     const nb_kern *k = nb_kern_active();
     nbtf_material_layout lay0;
     nbtf_material_layout_get(mats[0], &lay0);
-    if (k->lookup && nmats == 1 && !nbtf_material_has_offset(mats[0]) && !lay0.n_frame) {
-        /* the common case (one material, no offset module, no frame): the
+    if (k->lookup && nmats == 1 && !nbtf_material_has_offset(mats[0]) && !lay0.n_frame && !lay0.hfine_res) {
+        /* the common case (one material, no offset module, no frame, no
+         * fine H-plane): the
          * table's vector lookups, bitwise equal to lookup_one; what they
          * leave (errors) goes through lookup_one */
         const float *p = nbtf_material_params_const(mats[0]);
@@ -620,6 +646,18 @@ int nbtf_mat_batch_bwd(nbtf_mat_batch *b, float *const *grads, const float *dinp
             scatter(g + lay.uplane, b->ut[n], NBTF_PLANE_F, dinp + n * NBTF_DEC_IN);
         if (what & NBTF_GRAD_HPLANE)
             scatter(g + lay.hplane, b->ht[n], NBTF_PLANE_F, dinp + n * NBTF_DEC_IN + NBTF_PLANE_F);
+        if ((what & (NBTF_GRAD_HPLANE | NBTF_GRAD_UPLANE)) && lay.hfine_res) {
+            /* H-plane input += gate(u') * S(h): S learns with the H-plane,
+             * the gate with the U-plane */
+            const float *p = nbtf_material_params_const(b->mats[b->mid[n]]);
+            const float *dh = dinp + n * NBTF_DEC_IN + NBTF_PLANE_F;
+            float sf[NBTF_PLANE_F], ds[NBTF_PLANE_F], gv, dg = 0;
+            gather(p + lay.gate, b->ut[n], 1, &gv);
+            gather(p + lay.hfine, b->ft[n], NBTF_PLANE_F, sf);
+            for (int k = 0; k < NBTF_PLANE_F; k++) { ds[k] = gv * dh[k]; dg += sf[k] * dh[k]; }
+            if (what & NBTF_GRAD_HPLANE) scatter(g + lay.hfine, b->ft[n], NBTF_PLANE_F, ds);
+            if (what & NBTF_GRAD_UPLANE) scatter(g + lay.gate, b->ut[n], 1, &dg);
+        }
         if (what & NBTF_GRAD_ADAPTER) {
             float dA[NBTF_ADAPTER_F];
             const float *zn = b->z + 3 * n, *gn = b->dzp + 3 * n;

@@ -44,6 +44,8 @@ const nb_family nb_families[] = {
         "anisotropic conductor; tiles brushed along u or v, or spun rings; streaks"),
     FAM(clearcoat, "nonsep", NS | REC,
         "clear coat (orange peel, tint) over paint, rough metal or striped wood"),
+    FAM(acrylic_patch, "nonsep", NS | REC,
+        "patchwork: sharp glossy acrylic (0.7-4 deg lobes), metallic paint, matte fabric, steel"),
     FAM(velvet, "nonsep", NS | REC,
         "sheen / velvet fabric; crushed pile normals, damask motif, sheen roughness varies"),
     FAM(retroreflective, "nonsep", NS | REC,

@@ -317,6 +317,57 @@ void nb_fam_clearcoat_point(const nbtf_synth *s, float u, float v, nb_sp *sp) {
 }
 
 /* ------------------------------------------------------------------ */
+/* acrylic_patch: flat squares of four measured-like materials laid side by
+ * side, as a patchwork of measured BRDFs: a glossy acrylic (a clear coat of
+ * GGX alpha a_lo..4 a_lo, about 0.7 to 4 degrees, over a coloured diffuse
+ * body), a metallic paint (a coat over a rough conductor), a matte fabric
+ * (Oren-Nayar with a faint sheen, no highlight) and an oxidised steel (a
+ * rough dark conductor). Sharp lobes with matte neighbours: what a shared
+ * H-plane must resolve without leaking the highlight across the seams. */
+void nb_fam_acrylic_patch_init(nbtf_synth *s, nb_rng *r) {
+    palette_any(r, s->p.c);
+    metal_pick(r, s->p.f0);
+    s->p.p0 = nb_rng_int(r, 2, 4);                  /* squares per tile side */
+    s->p.a_lo = nb_rng_in(r, 0.012f, 0.02f);       /* the sharpest acrylic */
+    s->p.a_hi = nb_rng_in(r, 0.25f, 0.4f);         /* paint base, steel */
+    s->p.k[0] = nb_rng_in(r, 0.6f, 1.0f);          /* fabric sigma (radians) */
+}
+void nb_fam_acrylic_patch_point(const nbtf_synth *s, float u, float v, nb_sp *sp) {
+    const nb_synth_par *p = &s->p;
+    float fa, fb;
+    int i = cell_of(u, p->p0, &fa), j = cell_of(v, p->p0, &fb);
+    u32 cell = (u32)(j * p->p0 + i);
+    int kind = (int)(cell + (u32)(hash01(s->ns, 7, 0) * 4.0f)) & 3;
+    float h = hash01(s->ns, cell, 1), t = nb_fbm(u, v, 4 * p->p0, 3, s->ns + 5, NULL);
+    nb_sp_init(sp);
+    switch (kind) {
+    case 0:                             /* glossy acrylic */
+        nb_mix3(sp->kd, p->c[cell & 3], p->c[(cell + 1) & 3], 0.2f * t);
+        sp->coat = 1.0f;
+        sp->coat_a = p->a_lo * powf(4.0f, h);
+        break;
+    case 1:                             /* metallic paint */
+        sp->spec = NB_SPEC_COND;
+        for (int c = 0; c < 3; c++) { sp->kd[c] = 0.05f * p->c[1][c]; sp->ks[c] = p->f0[c] * p->c[2][c]; }
+        sp->ax = sp->ay = p->a_hi;
+        sp->coat = 1.0f;
+        sp->coat_a = 4.0f * p->a_lo * (1.0f + h);
+        break;
+    case 2:                             /* matte fabric */
+        nb_mix3(sp->kd, p->c[3], p->c[0], 0.3f * t);
+        sp->sigma = p->k[0];
+        for (int c = 0; c < 3; c++) sp->sheen[c] = 0.08f * sp->kd[c];
+        sp->sheen_a = 0.5f;
+        break;
+    default:                            /* oxidised steel */
+        sp->spec = NB_SPEC_COND;
+        for (int c = 0; c < 3; c++) { sp->kd[c] = 0.08f * (0.6f + 0.4f * t); sp->ks[c] = 0.35f * (0.7f + 0.3f * t); }
+        sp->ax = sp->ay = NB_MIN(p->a_hi * 1.4f, 0.6f);
+        break;
+    }
+}
+
+/* ------------------------------------------------------------------ */
 /* velvet: sheen fabric; crushed pile (strong random normals), damask
  * motif with a different pile, sheen roughness varies */
 void nb_fam_velvet_init(nbtf_synth *s, nb_rng *r) {

@@ -192,7 +192,7 @@ extern const size_t nb_family_count;
     float nb_fam_##name##_height(const nbtf_synth *s, float u, float v);
 NB_FAM(white) NB_FAM(lambert) NB_FAM(oren_nayar) NB_FAM(ggx_dielectric)
 NB_FAM(ggx_aniso) NB_FAM(ggx_conductor) NB_FAM(brushed_metal) NB_FAM(clearcoat)
-NB_FAM(velvet) NB_FAM(retroreflective) NB_FAM(metallic_flakes) NB_FAM(woven)
+NB_FAM(acrylic_patch) NB_FAM(velvet) NB_FAM(retroreflective) NB_FAM(metallic_flakes) NB_FAM(woven)
 NB_FAM(leather)
 NB_FAM_HF(stones) NB_FAM_HF(bricks) NB_FAM_HF(bark) NB_FAM_HF(knit)
 #undef NB_FAM

@@ -5,7 +5,11 @@
  * Against a synthetic reference (--synth FAMILY:SEED) every view of a fixed
  * set is evaluated at every texel centre; views are "core" when both angles
  * are at most 60 degrees and "grazing" otherwise, and the set includes the
- * mirror configuration at normal incidence and wi = wo views. Figures:
+ * mirror configuration at normal incidence and wi = wo views. Two more
+ * groups split the core views: "mirror" (the mirror configurations at 0,
+ * 15, 30, 45 and 60 degrees, the extra ones scored there only) and
+ * "offspec" (the other core views), so a highlight's loss is not averaged
+ * away. Figures:
  * PSNR of tone-mapped values t(x) = (x/(1+x))^(1/2.2) (peak 1) over all
  * texels and channels of a group, capped at 100 dB, and RMSE of log(1+x).
  *
@@ -42,22 +46,30 @@
 #include "frames.h"
 #include "pca_baseline.h"
 
-typedef struct { float ti, pi, to, po; } view;      /* degrees */
+typedef struct { float ti, pi, to, po; int extra; } view;      /* degrees */
+/* The first 14 are the fixed set every figure since the first study uses
+ * (core, grazing, all). The extra ones are mirror configurations scored
+ * only in the "mirror" group, so that a sharp lobe's peak is measured at
+ * several incidences without moving the figures of the fixed set. */
 static const view views[] = {
-    { 0, 0, 0, 0 },         /* normal incidence mirror: wi = wo = n */
-    { 45, 0, 45, 0 },       /* wi = wo (retro) */
-    { 30, 0, 30, 180 },     /* mirror */
-    { 45, 90, 30, 270 },
-    { 20, 45, 50, 200 },
-    { 60, 0, 0, 0 },
-    { 0, 0, 60, 90 },
-    { 40, 120, 55, 330 },
-    { 75, 0, 75, 180 },     /* grazing mirror */
-    { 80, 30, 20, 210 },
-    { 30, 60, 80, 250 },
-    { 70, 90, 70, 90 },     /* grazing wi = wo */
-    { 85, 0, 85, 180 },
-    { 65, 200, 75, 100 },
+    { 0, 0, 0, 0, 0 },      /* normal incidence mirror: wi = wo = n */
+    { 45, 0, 45, 0, 0 },    /* wi = wo (retro) */
+    { 30, 0, 30, 180, 0 },  /* mirror */
+    { 45, 90, 30, 270, 0 },
+    { 20, 45, 50, 200, 0 },
+    { 60, 0, 0, 0, 0 },
+    { 0, 0, 60, 90, 0 },
+    { 40, 120, 55, 330, 0 },
+    { 75, 0, 75, 180, 0 },  /* grazing mirror */
+    { 80, 30, 20, 210, 0 },
+    { 30, 60, 80, 250, 0 },
+    { 70, 90, 70, 90, 0 },  /* grazing wi = wo */
+    { 85, 0, 85, 180, 0 },
+    { 65, 200, 75, 100, 0 },
+    { 15, 45, 15, 225, 1 }, /* mirrors, "mirror" group only */
+    { 45, 0, 45, 180, 1 },
+    { 45, 90, 45, 270, 1 },
+    { 60, 0, 60, 180, 1 },
 };
 #define NV ((int)(sizeof views / sizeof views[0]))
 
@@ -88,7 +100,9 @@ static void usage(FILE *f) {
         "                  its angles and PSNRs, reference | material [| PCA]\n"
         "  --decoder D     override the decoder (TIER or FILE)\n"
         "JSON on stdout: PSNR of tone-mapped values (capped at 100 dB) and RMSE of\n"
-        "log(1+x), core (both angles <= 60 deg) and grazing views separately, and per view.\n",
+        "log(1+x), core (both angles <= 60 deg) and grazing views separately; mirror (core\n"
+        "mirror configurations at 0 to 60 deg, four of them scored only there) and offspec\n"
+        "(the other core views); and per view.\n",
         PCA_RIDGE);
 }
 
@@ -102,6 +116,12 @@ static void dir_of(float th, float ph, float *w) {
  * are computed with the same ones. */
 /* the views' angles are exact degrees: the same 60-degree rule, on them */
 static int is_grazing(const view *v) { return v->ti > NBTF_CORE_DEG || v->to > NBTF_CORE_DEG; }
+/* the mirror configuration: equal angles, opposite azimuths (or both at
+ * the normal), where a glossy lobe peaks on a flat material */
+static int is_mirror(const view *v) {
+    float dp = fmodf(v->pi - v->po + 720.0f, 360.0f);
+    return v->ti == v->to && (v->ti == 0 || dp == 180.0f);
+}
 
 typedef nbtf_acc acc;
 static void acc_add(acc *a, float ref, float x) { nbtf_acc_add(a, ref, x); }
@@ -175,9 +195,9 @@ static int compare_synth(const nbtf_material *m, const nbtf_decoder *dec, const 
         }
     }
     /* [0] material, [1] UBO-style PCA, [2] oracle PCA, [3] UBO-style PCA of the records */
-    acc core[4], graz[4], all[4], per[4][NV];
+    acc core[4], graz[4], all[4], mirr[4], offs[4], per[4][NV];
     memset(core, 0, sizeof core); memset(graz, 0, sizeof graz); memset(all, 0, sizeof all);
-    memset(per, 0, sizeof per);
+    memset(mirr, 0, sizeof mirr); memset(offs, 0, sizeof offs); memset(per, 0, sizeof per);
     for (int v = 0; v < NV; v++)
         for (size_t t = 0; t < T; t++)
             for (int ch = 0; ch < 3; ch++) {
@@ -185,8 +205,11 @@ static int compare_synth(const nbtf_material *m, const nbtf_decoder *dec, const 
                 const float *val[4] = { got, pca, orc, prc };
                 for (int j = 0; j < (prc ? 4 : pca ? 3 : 1); j++) {
                     if ((j == 1 || j == 2) && pro->no_dense) continue;
+                    const view *vw = &views[v];
                     acc_add(&per[j][v], ref[i], val[j][i]);
-                    acc_add(is_grazing(&views[v]) ? &graz[j] : &core[j], ref[i], val[j][i]);
+                    if (!is_grazing(vw)) acc_add(is_mirror(vw) ? &mirr[j] : &offs[j], ref[i], val[j][i]);
+                    if (vw->extra) continue;
+                    acc_add(is_grazing(vw) ? &graz[j] : &core[j], ref[i], val[j][i]);
                     acc_add(&all[j], ref[i], val[j][i]);
                 }
             }
@@ -195,6 +218,11 @@ static int compare_synth(const nbtf_material *m, const nbtf_decoder *dec, const 
     acc_json("core", &core[0], 1);
     acc_json("grazing", &graz[0], 1);
     acc_json("all", &all[0], 1);
+    acc_json("mirror", &mirr[0], 1);
+    acc_json("offspec", &offs[0], 1);
+    if (prc) {
+        printf("  \"pca_records_mirror\": %.3f, \"pca_records_offspec\": %.3f,\n", psnr(&mirr[3]), psnr(&offs[3]));
+    }
     if (pca) {
         char meth[160];
         snprintf(meth, sizeof meth, "\"method\": \"ubo151-dfmf\", \"color_model\": %d, "
@@ -221,8 +249,9 @@ static int compare_synth(const nbtf_material *m, const nbtf_decoder *dec, const 
     printf("  \"views\": [\n");
     for (int v = 0; v < NV; v++) {
         printf("    {\"theta_i\": %g, \"phi_i\": %g, \"theta_o\": %g, \"phi_o\": %g, \"grazing\": %s, "
-               "\"psnr\": %.3f, \"rmse_log\": %.5f", views[v].ti, views[v].pi, views[v].to, views[v].po,
-               is_grazing(&views[v]) ? "true" : "false", psnr(&per[0][v]), rmsel(&per[0][v]));
+               "\"psnr\": %.3f, \"rmse_log\": %.5f%s", views[v].ti, views[v].pi, views[v].to, views[v].po,
+               is_grazing(&views[v]) ? "true" : "false", psnr(&per[0][v]), rmsel(&per[0][v]),
+               views[v].extra ? ", \"extra\": true" : "");
         if (pca && !pro->no_dense)
             printf(", \"pca_psnr\": %.3f, \"pca_oracle_psnr\": %.3f", psnr(&per[1][v]), psnr(&per[2][v]));
         if (prc) printf(", \"pca_records_psnr\": %.3f", psnr(&per[3][v]));

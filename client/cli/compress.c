@@ -74,6 +74,11 @@ static void usage(FILE *f) {
         "  --lr-scratch X    its decoder learning rate (default 0.003)\n"
         "  --hres N          H-plane side, %d..%d (default 64 tuned, %d frozen); finer\n"
         "                    resolves sharper specular lobes, at 24*N*N bytes per material\n"
+        "  --hfine N         a fine H-plane of N x N cells (%d..%d; default 0: none) added\n"
+        "                    to the H-plane's features, gated per texel (1 float per texel):\n"
+        "                    sharp lobes without a finer H-plane everywhere\n"
+        "  --hfine-decay X   its decay toward zero per unit of the plane learning rate\n"
+        "                    (0..1000, default %g)\n"
         "  --tiers T1,T2,..  several variants in one file, one fit each: for every tier\n"
         "                    a frozen fit (H-plane %d unless --hres), and with tuning on\n"
         "                    (the default) also a tuned one (TUNED: H-plane 64); e.g.\n"
@@ -82,7 +87,9 @@ static void usage(FILE *f) {
         "                    default a plain reader loads (nbtf info lists them all)\n"
         "  --holdout F       fraction of records held out for early stopping and the\n"
         "                    figures, never fitted (default 0.05)\n"
-        "  --quiet           no progress output\n", (double)nbtf_fit_defaults().plane_decay, NBTF_HPLANE_RES_MIN, NBTF_HPLANE_RES_MAX, NBTF_HPLANE_RES, NBTF_HPLANE_RES);
+        "  --quiet           no progress output\n", (double)nbtf_fit_defaults().plane_decay, NBTF_HPLANE_RES_MIN,
+        NBTF_HPLANE_RES_MAX, NBTF_HPLANE_RES, NBTF_HFINE_RES_MIN, NBTF_HFINE_RES_MAX,
+        (double)nbtf_fit_defaults().hfine_decay, NBTF_HPLANE_RES);
 }
 
 /* ---- shared helpers ---- */
@@ -201,6 +208,7 @@ static const cli_optspec opts[] = {
     { "--tune-l2", "a number 0..1e6" }, { "--tune-init", "auto|universal|scratch" },
     { "--scratch-epochs", "an integer 1..10000" }, { "--scratch-max", "a number 0..1e6 (million records)" },
     { "--lr-scratch", "a number 1e-7..0.1" }, { "--hres", "an integer (H-plane side, 2..128)" },
+    { "--hfine", "0 or an integer 8..256 (fine H-plane side)" }, { "--hfine-decay", "a number 0..1000" },
     { "--tiers", "a list of tiers, e.g. small,medium,paper" }, { "--holdout", "a number 0.001..0.4" },
     { NULL, NULL }
 };
@@ -364,6 +372,11 @@ int cmd_compress(int argc, char **argv) {
         else if (!strcmp(a, "--lr-scratch") && NUM(1e-7, 0.1)) o.lr_scratch = (float)x;
         else if (!strcmp(a, "--hres") && NUM(NBTF_HPLANE_RES_MIN, NBTF_HPLANE_RES_MAX)) o.hres = (int)x;
         else if (!strcmp(a, "--plane-decay") && NUM(0, NBTF_PLANE_DECAY_MAX)) o.plane_decay = (float)x;
+        else if (!strcmp(a, "--hfine") && NUM(0, NBTF_HFINE_RES_MAX)) {
+            if (x != 0 && x < NBTF_HFINE_RES_MIN) return cli_bad_arg("compress", opts, a, v);
+            o.hfine = (int)x;
+        }
+        else if (!strcmp(a, "--hfine-decay") && NUM(0, NBTF_HFINE_DECAY_MAX)) o.hfine_decay = (float)x;
         else if (!strcmp(a, "--quiet")) quiet = 1;
         else if (!strcmp(a, "--tiers") && v) {
             if (!parse_tiers(v, tl, &nt)) return cli_bad_arg("compress", opts, a, v);

@@ -49,7 +49,8 @@ int cmd_info(int argc, char **argv) {
     nbtf_free(buf);
     if (rc != NBTF_OK) return cli_fail("info", argv[1], rc);
     size_t T = (size_t)in.width * in.height;
-    int fpt = NBTF_PLANE_F + NBTF_ADAPTER_F + (in.has_offset ? NBTF_PLANE_F : 0) + (in.has_frame ? 2 : 0);
+    int fpt = NBTF_PLANE_F + NBTF_ADAPTER_F + (in.has_offset ? NBTF_PLANE_F : 0) + (in.has_frame ? 2 : 0) +
+              (in.hfine ? 1 : 0);
     int es = in.plane_dtype ? 2 : 4;
     size_t dec_bytes = in.has_decoder ? nbtf_tier_nparams(in.tier) * 4 : 0;
     printf("{\"file\": \"");
@@ -63,8 +64,8 @@ int cmd_info(int argc, char **argv) {
     printf(" \"decoder\": {\"tier\": \"%s\", \"hash\": \"%016llx\", \"embedded\": %s, \"params\": %zu},\n",
            nbtf_tier_name(in.tier), (unsigned long long)in.decoder_hash, in.has_decoder ? "true" : "false",
            nbtf_tier_nparams(in.tier));
-    printf(" \"offset\": %s, \"frame\": %s, \"hplane_res\": %u, \"plane_dtype\": \"%s\", \"floats_per_texel\": %d,\n",
-           in.has_offset ? "true" : "false", in.has_frame ? "true" : "false", in.hres,
+    printf(" \"offset\": %s, \"frame\": %s, \"hplane_res\": %u, \"hfine_res\": %u, \"plane_dtype\": \"%s\", \"floats_per_texel\": %d,\n",
+           in.has_offset ? "true" : "false", in.has_frame ? "true" : "false", in.hres, in.hfine,
            in.plane_dtype ? "f16" : "f32", fpt);       /* plane_dtype as the server spells it */
     printf(" \"file_bytes\": %llu, \"plane_bytes_per_texel\": %d, \"bytes_per_texel\": %.3f,"
            " \"decoder_bytes\": %zu,\n",

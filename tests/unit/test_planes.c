@@ -469,8 +469,10 @@ static double frame_loss(nbtf_mat_batch *b, const nbtf_material *m, const float 
     return s;
 }
 
-static void test_frame_grad(void) {
-    nbtf_material *m0 = NULL, *m = NULL;
+/* fine != 0: with a fine H-plane of that side (affine too) and random
+ * gates, whose share of dL/dh the frame must also see. */
+static void test_frame_grad(int fine) {
+    nbtf_material *m0 = NULL, *m = NULL, *mf = NULL;
     nbtf_mat_batch *b = NULL;
     enum { N = 48, R = 8 };
     float q[N * 8], c[N * 14], sl[5 * 4 * 2];
@@ -478,6 +480,11 @@ static void test_frame_grad(void) {
     rand_material(m0, 1.0f);
     for (int k = 0; k < 5 * 4 * 2; k++) sl[k] = rndpm(0.3f);
     CHECK_RC(nbtf_material_set_frame(m0, sl, &m), NBTF_OK);
+    if (fine) {
+        CHECK_RC(nbtf_material_set_hfine(m, fine, &mf), NBTF_OK);
+        nbtf_material_free(m);
+        m = mf;
+    }
     nbtf_material_layout l;
     nbtf_material_layout_get(m, &l);
     float *p = nbtf_material_params(m);
@@ -485,6 +492,11 @@ static void test_frame_grad(void) {
         for (int i = 0; i < R; i++)
             for (int k = 0; k < NBTF_PLANE_F; k++)
                 p[l.hplane + ((size_t)j * R + i) * NBTF_PLANE_F + k] = 0.3f * (k + 1) * i - 0.2f * (k - 2) * j;
+    for (int j = 0; j < fine; j++)
+        for (int i = 0; i < fine; i++)
+            for (int k = 0; k < NBTF_PLANE_F; k++)
+                p[l.hfine + ((size_t)j * fine + i) * NBTF_PLANE_F + k] = 0.05f * (k - 3) * i + 0.04f * (k + 1) * j;
+    for (size_t t = 0; t < l.n_gate; t++) p[l.gate + t] = 0.5f + rndpm(0.4f);
     for (size_t n = 0; n < N; n++) {
         float h[3], d[3];
         int below;
@@ -515,8 +527,8 @@ static void test_frame_grad(void) {
             if (off++ < 4) fprintf(stderr, "  frame[%zu]: fd %.6g analytic %.6g\n", i, fd, an);
         }
     }
-    printf("frame gradcheck: %zu slopes, %d non-zero, max |g| %.3g, max |fd - g| %.2e, %d off\n",
-           l.n_frame, nz, maxg, maxd, off);
+    printf("frame gradcheck%s: %zu slopes, %d non-zero, max |g| %.3g, max |fd - g| %.2e, %d off\n",
+           fine ? " (fine H-plane)" : "", l.n_frame, nz, maxg, maxd, off);
     CHECK(nz > (int)l.n_frame / 2);
     CHECK(off == 0);
     /* without the flag the frame gets nothing */
@@ -524,6 +536,104 @@ static void test_frame_grad(void) {
     CHECK(isfinite(frame_loss(b, m, q, c, N)));
     CHECK_RC(nbtf_mat_batch_bwd(b, &g, c, NBTF_GRAD_PLANES), NBTF_OK);
     for (size_t i = 0; i < l.n_frame; i++) CHECK(g[l.frame + i] == 0);
+    free(g);
+    nbtf_mat_batch_free(b);
+    nbtf_material_free(m);
+    nbtf_material_free(m0);
+}
+
+/* The fine H-plane: a fresh one (zeros, gates 1) changes no decoder
+ * input; then, randomised, the gate and fine-plane gradients of L = sum
+ * c . inp against central differences (L is bilinear in gate and plane,
+ * so the difference is exact up to rounding); the file keeps it whole,
+ * and a reader refuses a damaged side. */
+static void test_hfine(void) {
+    nbtf_material *m0 = NULL, *m = NULL, *back = NULL, *bad = NULL;
+    nbtf_mat_batch *b = NULL;
+    enum { N = 64, F2 = 16 };
+    float q[N * 8], c[N * 14], in0[N * 14];
+    CHECK_RC(nbtf_material_new_hres(6, 5, 8, 0, NBTF_TIER_SMALL, 5, &m0), NBTF_OK);
+    rand_material(m0, 1.0f);
+    CHECK_RC(nbtf_material_set_hfine(m0, 4, &bad), NBTF_RANGE);
+    CHECK_RC(nbtf_material_set_hfine(m0, NBTF_HFINE_RES_MAX + 1, &bad), NBTF_RANGE);
+    CHECK_RC(nbtf_material_set_hfine(m0, F2, &m), NBTF_OK);
+    CHECK(nbtf_material_hfine(m) == F2 && nbtf_material_hfine(m0) == 0);
+    CHECK(nbtf_material_floats_per_texel(m) == nbtf_material_floats_per_texel(m0) + 1);
+    for (size_t n = 0; n < N; n++) rand_query(q + 8 * n);
+    for (size_t i = 0; i < N * 14; i++) c[i] = rndpm(1);
+    CHECK_RC(nbtf_mat_batch_new(N, &b), NBTF_OK);
+    CHECK_RC(nbtf_mat_batch_fwd(b, (const nbtf_material *const *)&m0, 1, NULL, q, N), NBTF_OK);
+    memcpy(in0, nbtf_mat_batch_inp(b), sizeof in0);
+    CHECK_RC(nbtf_mat_batch_fwd(b, (const nbtf_material *const *)&m, 1, NULL, q, N), NBTF_OK);
+    int same = 1;
+    for (size_t i = 0; i < N * 14; i++) same &= in0[i] == nbtf_mat_batch_inp(b)[i];
+    CHECK(same);
+    nbtf_material_layout l;
+    nbtf_material_layout_get(m, &l);
+    CHECK(l.hfine_res == F2 && l.n_gate == 30 && l.n_hfine == (size_t)F2 * F2 * NBTF_PLANE_F);
+    float *p = nbtf_material_params(m);
+    for (size_t t = 0; t < l.n_gate; t++) p[l.gate + t] = 1.0f + rndpm(0.8f);
+    for (size_t i = 0; i < l.n_hfine; i++) p[l.hfine + i] = rndpm(1);
+    float *g = calloc(l.n, sizeof(float));
+    CHECK(isfinite(frame_loss(b, m, q, c, N)));
+    CHECK_RC(nbtf_mat_batch_bwd(b, &g, c, NBTF_GRAD_PLANES), NBTF_OK);
+    struct { const char *name; size_t at, n; } blk[2] = { { "gate", l.gate, l.n_gate }, { "hfine", l.hfine, l.n_hfine } };
+    for (int k = 0; k < 2; k++) {
+        int off = 0, nz = 0;
+        double maxg = 0, maxd = 0;
+        for (size_t i = 0; i < blk[k].n; i++) maxg = fmax(maxg, fabs(g[blk[k].at + i]));
+        for (size_t i = blk[k].at; i < blk[k].at + blk[k].n; i++) {
+            float save = p[i], e = 0.05f;
+            p[i] = save + e;
+            double lp = frame_loss(b, m, q, c, N);
+            p[i] = save - e;
+            double lm = frame_loss(b, m, q, c, N);
+            p[i] = save;
+            double fd = (lp - lm) / (2.0 * e);
+            nz += g[i] != 0;
+            maxd = fmax(maxd, fabs(fd - g[i]));
+            if (fabs(fd - g[i]) > 1e-4 * fabs(fd) + 1e-4 * maxg && off++ < 4)
+                fprintf(stderr, "  %s[%zu]: fd %.6g analytic %.6g\n", blk[k].name, i - blk[k].at, fd, g[i]);
+        }
+        printf("fine H-plane gradcheck: %-5s %4zu params, %3d non-zero, max |g| %.3g, max |fd - g| %.2e, %d off\n",
+               blk[k].name, blk[k].n, nz, maxg, maxd, off);
+        CHECK(nz > 0);
+        CHECK(off == 0);
+    }
+    /* the gate learns with the U-plane, the fine plane with the H-plane */
+    memset(g, 0, l.n * sizeof(float));
+    CHECK(isfinite(frame_loss(b, m, q, c, N)));
+    CHECK_RC(nbtf_mat_batch_bwd(b, &g, c, NBTF_GRAD_UPLANE), NBTF_OK);
+    for (size_t i = 0; i < l.n_hfine; i++) CHECK(g[l.hfine + i] == 0);
+    /* file round trip, float32 and float16 */
+    for (int f16 = 0; f16 < 2; f16++) {
+        void *buf = NULL;
+        size_t len = 0;
+        nbtf_material_info info;
+        CHECK_RC(nbtf_material_save_mem(m, f16 ? NBTF_SAVE_F16 : 0, &buf, &len), NBTF_OK);
+        CHECK_RC(nbtf_material_info_mem(buf, len, &info), NBTF_OK);
+        CHECK(info.hfine == F2);
+        CHECK_RC(nbtf_material_load_mem(buf, len, &back), NBTF_OK);
+        CHECK(nbtf_material_hfine(back) == F2);
+        const float *pb = nbtf_material_params_const(back);
+        double maxd = 0;
+        for (size_t i = 0; i < l.n; i++) maxd = fmax(maxd, fabs(pb[i] - p[i]));
+        CHECK(f16 ? maxd < 2e-3 : maxd == 0);
+        nbtf_material_free(back);
+        back = NULL;
+        /* a side outside the range, header CRC made good: refused, named */
+        uint8_t *hb = buf;
+        hb[76] = 3;
+        uint32_t crc = nbtf_crc32(0, hb, 92);
+        memcpy(hb + 92, &crc, 4);
+        CHECK_RC(nbtf_material_load_mem(buf, len, &back), NBTF_CORRUPT);
+        CHECK(strstr(nbtf_errdetail(), "fine H-plane side") != NULL);
+        nbtf_free(buf);
+    }
+    /* removing it gives m0's lookups back */
+    CHECK_RC(nbtf_material_set_hfine(m, 0, &back), NBTF_OK);
+    CHECK(nbtf_material_hfine(back) == 0);
+    nbtf_material_free(back);
     free(g);
     nbtf_mat_batch_free(b);
     nbtf_material_free(m);
@@ -667,7 +777,9 @@ int main(void) {
     test_one(1);
     test_two();
     test_chain();
-    test_frame_grad();
+    test_frame_grad(0);
+    test_frame_grad(24);
+    test_hfine();
     test_blur();
     TEST_MAIN_END();
 }
