@@ -277,15 +277,49 @@ int nb_figures_decode(const u8 *b, size_t len, nbtf_figures *f) {
 
 /* The fit's call (core/fit.c): rec holds the fit's records, targets in log
  * space (log1p), idx the n held-out ones. The label is TIER or TIER-tuned. */
+/* The held-out records of a fit, split in two: the random ones and the
+ * texels' held-out peaks (peak[idx] set; fit.c). Each is scored at every
+ * precision; the peaks' bins are then added with a weight that makes them
+ * count as much as all random core records together, so the stored core
+ * figure is the mean of the error at the highlights and elsewhere, as the
+ * fixed views of nbtf compare weigh them (half of those core views sit at
+ * or next to the mirror configuration). Readers and the scene chooser see
+ * ordinary bins; the two parts go to the fit report. */
+static void peak_fold(nbtf_figures *fig, const nbtf_figures *pk, nbtf_fit_report *rep) {
+    for (int k = 0; k < fig->nprec; k++) {
+        const nbtf_figures_prec *pp = nbtf_figures_find(pk, fig->prec[k].precision);
+        nbtf_acc rc, pc;
+        if (!pp) continue;
+        nbtf_figures_range(&fig->prec[k], NBTF_CORE_DEG, &rc, NULL);
+        nbtf_figures_range(pp, NBTF_CORE_DEG, &pc, NULL);
+        if (fig->prec[k].precision == NBTF_PREC_F32) {
+            rep->psnr_core_random = nbtf_acc_psnr(&rc);
+            rep->psnr_peak = nbtf_acc_psnr(&pc);
+        }
+        if (!pc.values || !rc.values) continue;
+        uint64_t w = NB_MAX((uint64_t)1, (rc.values + pc.values / 2) / pc.values);
+        for (int b = 0; b < NBTF_FIG_BINS; b++) {
+            nbtf_acc *d = &fig->prec[k].bins[b];
+            const nbtf_acc *a = &pp->bins[b];
+            d->values += w * a->values;
+            d->se_tone += (double)w * a->se_tone;
+            d->se_log += (double)w * a->se_log;
+        }
+    }
+}
+
 int nb_figures_fit(nbtf_material *m, const nbtf_decoder *dec, const float *rec, const u32 *idx, size_t n,
-                   const nbtf_fit_opts *o, const nbtf_fit_report *rep, double seconds) {
-    nbtf_figures fig;
+                   const u8 *peak, const nbtf_fit_opts *o, nbtf_fit_report *rep, double seconds) {
+    nbtf_figures fig, pk;
     float *lin = nb_malloc_array(NB_MAX(n, (size_t)1), 11 * sizeof(float));
     int rc;
+    size_t nr = 0, np = 0;
     if (!lin) return nb_err(NBTF_NOMEM, "figures: %zu held-out records", n);
+    /* random records from the front of lin, peaks from the back */
     for (size_t i = 0; i < n; i++) {
         const float *r = rec + (size_t)idx[i] * 11;
-        float *d = lin + 11 * i;
+        int is_peak = peak && peak[idx[i]];
+        float *d = lin + 11 * (is_peak ? n - 1 - np++ : nr++);
         memcpy(d, r, 8 * sizeof(float));
         for (int c = 8; c < 11; c++) d[c] = expm1f(r[c]);
     }
@@ -299,7 +333,15 @@ int nb_figures_fit(nbtf_material *m, const nbtf_decoder *dec, const float *rec, 
     fig.offset_bytes = ((uint64_t)nbtf_material_width(m) * nbtf_material_height(m) * NBTF_PLANE_F + NBTF_OMLP_NPARAMS) * 4;
     fig.offset_loss_with = rep->loss_holdout_offset;
     fig.offset_loss_without = rep->loss_holdout_nooffset;
-    rc = nbtf_figures_measure(m, dec, lin, n, o->figures_batch, &fig);
+    rc = nbtf_figures_measure(m, dec, lin, nr, o->figures_batch, &fig);
+    rep->peaks_holdout = np;
+    if (rc == NBTF_OK && np) {
+        /* a tiny throughput batch: only the accuracy of the peaks is used */
+        nb_figures_clear(&pk);
+        rc = nbtf_figures_measure(m, dec, lin + 11 * (n - np), np, 16, &pk);
+        if (rc == NBTF_OK) peak_fold(&fig, &pk, rep);
+    }
+    fig.records = n;
     if (rc == NBTF_OK) fig.fit_seconds = seconds;
     if (rc == NBTF_OK) rc = nbtf_material_set_figures(m, &fig);
     nb_free(lin);

@@ -61,7 +61,7 @@
 int  nb_file_slurp(const char *path, size_t max, void **out, size_t *len);
 int  nb_file_write_atomic(const char *path, const void *buf, size_t len);
 int  nb_figures_fit(nbtf_material *m, const nbtf_decoder *dec, const float *rec, const u32 *idx, size_t n,
-                    const nbtf_fit_opts *o, const nbtf_fit_report *rep, double seconds);
+                    const u8 *peak, const nbtf_fit_opts *o, nbtf_fit_report *rep, double seconds);
 
 nbtf_fit_opts nbtf_fit_defaults(void) {
     nbtf_fit_opts o;
@@ -144,6 +144,7 @@ typedef struct {
     size_t nrec;
     u32 *train, *hold;          /* indices into rec */
     u32 *tcnt;                  /* (T) kept records of each texel (rec is texel-sorted) */
+    u8 *peak;                   /* (nrec) 1: a held-out peak record (mark_peaks) */
     size_t ntrain, nhold;
     nbtf_mat_batch *b;
     float *qb, *yb, *dinp;      /* batch buffers */
@@ -199,8 +200,45 @@ static int report(fit *f) {
 /* Train / held-out split, in ascending order. Rebuilt before every
  * shuffle, so an epoch's order depends only on (seed, epoch): a resumed
  * fit sees the same batches as one that never stopped. */
+/* light and view within 60 degrees of the macro normal (records hold unit
+ * directions): a core record */
+static int peak_core(const float *r) {
+    return r[4] >= 0.5f * sqrtf(r[2] * r[2] + r[3] * r[3] + r[4] * r[4]) &&
+           r[7] >= 0.5f * sqrtf(r[5] * r[5] + r[6] * r[6] + r[7] * r[7]);
+}
+
 static int is_held_out(const fit *f, size_t i) {
-    return nb_splitmix64(f->o.seed * 0x9E3779B97F4A7C15ull + i) % 1000000 < (u64)(f->o.holdout * 1e6);
+    return nb_splitmix64(f->o.seed * 0x9E3779B97F4A7C15ull + i) % 1000000 < (u64)(f->o.holdout * 1e6) ||
+           (f->peak && f->peak[i]);
+}
+
+/* Held-out peaks. Random records almost never land in a lobe a few
+ * degrees wide (a texel's 400 records put about one in three texels'
+ * within it), so figures scored on random held-out records alone say a
+ * sharp glossy material is fine where its highlights are lost: 42 dB core
+ * on held-out records against 30 on the fixed views, 22 at their mirror
+ * configurations (acrylic_patch, 32^2 x 400). So a seeded sample of the
+ * texels (the held-out fraction of them) also holds out its brightest
+ * core record (both angles within 60 degrees, by mean log value): never
+ * fitted, scored apart and folded into the figures (figures.c). */
+#define PEAK_SALT 0x9ea4b0u
+static int mark_peaks(fit *f) {
+    if (!(f->o.holdout > 0)) return NBTF_OK;
+    if ((f->peak = nb_calloc(f->nrec, 1)) == NULL) return nb_err(NBTF_NOMEM, "held-out peaks");
+    for (size_t t = 0, i0 = 0; t < f->T; i0 += f->tcnt[t], t++) {
+        if (nb_splitmix64((f->o.seed ^ PEAK_SALT) * 0x9E3779B97F4A7C15ull + t) % 1000000 >=
+            (u64)(f->o.holdout * 1e6))
+            continue;
+        size_t best = SIZE_MAX;
+        float bl = -1;
+        for (size_t i = i0; i < i0 + f->tcnt[t]; i++) {
+            const float *r = f->rec + i * REC;
+            float l = (r[8] + r[9] + r[10]) / 3.0f;
+            if (peak_core(r) && l > bl) { bl = l; best = i; }
+        }
+        if (best != SIZE_MAX) f->peak[best] = 1;
+    }
+    return NBTF_OK;
 }
 
 static void split(fit *f) {
@@ -290,6 +328,7 @@ static int load_samples(fit *f, nbtf_sample_src *src) {
     f->rep->records_kept = n;
     if ((f->train = nb_malloc_array(n, sizeof(u32))) == NULL ||
         (f->hold = nb_malloc_array(n, sizeof(u32))) == NULL) { rc = nb_err(NBTF_NOMEM, "sample index"); goto done; }
+    if ((rc = mark_peaks(f)) != NBTF_OK) goto done;
     split(f);
     f->rep->records_holdout = f->nhold;
 done:
@@ -1335,7 +1374,7 @@ int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src, const nbtf_fit_opts 
         for (size_t i = 0; i < lay.n; i++)
             if (!isfinite(pm[i])) { rc = nb_err(NBTF_NONFINITE, "the fit diverged: material parameter %zu is not finite", i); goto done; }
     }
-    if (f.nhold && (rc = nb_figures_fit(p.m, f.dec, f.rec, f.hold, f.nhold, o, rep, now_s() - f.t0)) != NBTF_OK)
+    if (f.nhold && (rc = nb_figures_fit(p.m, f.dec, f.rec, f.hold, f.nhold, f.peak, o, rep, now_s() - f.t0)) != NBTF_OK)
         goto done;
     m = p.m;
     p.m = NULL;
@@ -1346,7 +1385,7 @@ done:
     pfit_free(&q);
     nbtf_mat_batch_free(f.b);
     nb_free(f.qb); nb_free(f.yb); nb_free(f.dinp);
-    nb_free(f.rec); nb_free(f.train); nb_free(f.hold); nb_free(f.tcnt);
+    nb_free(f.rec); nb_free(f.train); nb_free(f.hold); nb_free(f.tcnt); nb_free(f.peak);
     if (rc == NBTF_OK) *out = m; else nbtf_material_free(m);
     return rc;
 }

@@ -367,6 +367,11 @@ typedef struct {
     double loss_holdout_scratch;  /* its held-out loss (best kept) */
     double loss_holdout_universal; /* auto: the universal pass's, against which it was chosen */
     double seconds_scratch;
+    /* the stored figures' two parts (f32; figures.c): the random held-out
+     * records' core PSNR and the held-out peaks' (each texel's brightest
+     * core record, for the held-out fraction of the texels) */
+    uint64_t peaks_holdout;
+    double psnr_core_random, psnr_peak;
 } nbtf_fit_report;
 
 nbtf_fit_opts nbtf_fit_defaults(void);

@@ -276,6 +276,10 @@ static int fit_one(const char *in, const char *outp, nbtf_nbs_reader *r, const n
             fprintf(stderr, "  offset: %s (held-out after stage 1: %.5f with, %.5f without)\n",
                     rep.offset_kept ? "kept" : "dropped", rep.loss_holdout_offset, rep.loss_holdout_nooffset);
         const nbtf_figures *f = nbtf_material_figures(m);
+        if (rep.peaks_holdout)
+            fprintf(stderr, "  held-out f32 PSNR core: %.2f dB on the random records, %.2f dB on %llu texels' "
+                    "brightest (peaks); the figures weigh the two alike\n", rep.psnr_core_random, rep.psnr_peak,
+                    (unsigned long long)rep.peaks_holdout);
         for (int k = 0; f && k < f->nprec; k++) {
             nbtf_acc c, gz;
             nbtf_figures_range(&f->prec[k], NBTF_CORE_DEG, &c, &gz);

@@ -612,6 +612,51 @@ static void test_plane_decay(nbtf_decoder *dec) {
     nbtf_material_free(t);
 }
 
+/* hfine: the fit grows a fine H-plane (and gates) that both learn and stay
+ * finite, without a worse held-out loss; options out of range are
+ * refused. */
+static void test_hfine(nbtf_decoder *dec) {
+    enum { W = 8, H = 8 };
+    nbtf_material *t = make_teacher(W, H, dec), *a = NULL, *c = NULL;
+    size_t n;
+    float *rec = make_samples(t, dec, 24, &n);
+    nbtf_sample_src src;
+    nbtf_sample_mem st;
+    nbtf_fit_opts o = nbtf_fit_defaults();
+    o.epochs = 6; o.offset = NBTF_OFFSET_OFF; o.blur_sigma = 0; o.lr_planes = 0.01f;
+    nbtf_fit_report ra, rc;
+    nbtf_sample_src_mem(&src, &st, W, H, rec, n);
+    CHECK_RC(nbtf_fit(dec, &src, &o, &a, &ra), NBTF_OK);
+    o.hfine = 16; o.hfine_decay = 1;
+    nbtf_sample_src_mem(&src, &st, W, H, rec, n);
+    CHECK_RC(nbtf_fit(dec, &src, &o, &c, &rc), NBTF_OK);
+    CHECK(c && nbtf_material_hfine(c) == 16);
+    if (c) {
+        nbtf_material_layout l;
+        nbtf_material_layout_get(c, &l);
+        const float *p = nbtf_material_params_const(c);
+        double fine = 0, gdev = 0;
+        for (size_t i = 0; i < l.n_hfine; i++) fine = fmax(fine, fabs(p[l.hfine + i]));
+        for (size_t i = 0; i < l.n_gate; i++) gdev = fmax(gdev, fabs(p[l.gate + i] - 1));
+        printf("hfine 16: held-out %.5f (without %.5f), max |fine| %.3g, max |gate - 1| %.3g\n",
+               rc.loss_holdout, ra.loss_holdout, fine, gdev);
+        CHECK(fine > 0 && gdev > 0);            /* both learned */
+        CHECK(isfinite(rc.loss_holdout) && rc.loss_holdout < 1.5 * ra.loss_holdout);
+    }
+    static const struct { int hfine; float decay; } bad[] = {
+        { 4, 0 }, { NBTF_HFINE_RES_MAX + 1, 0 }, { 16, -1 }, { 16, 2000 } };
+    for (size_t i = 0; i < sizeof bad / sizeof bad[0]; i++) {
+        nbtf_material *m = NULL;
+        o = nbtf_fit_defaults();
+        o.hfine = bad[i].hfine; o.hfine_decay = bad[i].decay;
+        nbtf_sample_src_mem(&src, &st, W, H, rec, n);
+        CHECK_RC(nbtf_fit(dec, &src, &o, &m, NULL), NBTF_INVALID);
+        CHECK(m == NULL);
+    }
+    nbtf_material_free(a); nbtf_material_free(c); nbtf_material_free(t);
+    free(rec);
+}
+
 int main(void) {
     nbtf_init();
     nbtf_decoder *dec = make_decoder();
@@ -623,6 +668,7 @@ int main(void) {
     test_frame_learn(dec);
     test_scratch(dec);
     test_plane_decay(dec);
+    test_hfine(dec);
     test_faults(dec);
     nbtf_decoder_free(dec);
     TEST_MAIN_END();
