@@ -35,5 +35,7 @@ int h_info(nb_req *r) {
         "cpu", nbtf_cpu_model(), "threads", nbtf_get_threads(), "eval_workers", cfg.workers,
         "store", nb_store_dir(), "limits", lim, "memory", mem, "auth", cfg.token_file[0] != 0,
         "uptime_s", nb_uptime(), "queries_evaluated", (json_int_t)nb_metrics_queries());
+    /* a cluster's replicas name the one store of materials they share */
+    if (j) json_object_set_new(j, "shared_store", nb_store_shared_dir()[0] ? json_string(nb_store_shared_dir()) : json_null());
     return nb_reply_json(r, 200, j);
 }

@@ -40,6 +40,7 @@ typedef struct {
     /* jobs.queue redis: jobs shared by replicas (jobq_redis.c) */
     char jobs_queue[16], jobs_redis[256], jobs_redis_stream[128], jobs_redis_group[128];
     char jobs_replica[128], jobs_dir[1024];
+    char store_shared[1024];    /* store.shared: a cluster's materials and decoders (store.c) */
     int jobs_claim_idle_ms;
 } nb_config;
 extern nb_config cfg;
@@ -216,6 +217,7 @@ typedef struct nb_mat {
 int  nb_store_open(const char *dir, int demo);
 void nb_store_close(void);
 const char *nb_store_dir(void);
+const char *nb_store_shared_dir(void);                  /* store.shared, "" when alone */
 /* A counted handle on a loaded material (lazily loaded; may evict others).
  * NOTFOUND, CONFLICT (decoder missing), CORRUPT... with detail. */
 int  nb_store_mat_get(const char *name, nb_mat **out);

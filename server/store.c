@@ -14,7 +14,22 @@
  * what lets the scheduler batch their queries together. A material that
  * embeds its decoder gets an entry cloned from the embedded copy, shared
  * with any other material embedding the same weights. Shipped decoders
- * (models/TIER.nbd) are loaded at start and stay. */
+ * (models/TIER.nbd) are loaded at start and stay.
+ *
+ * A cluster's shared store (store.shared, PROTOCOL.md §11): the materials
+ * and decoders of every replica live in one folder they all mount; each
+ * replica keeps its own STORE (its lock, scenes, tmp) and its own resident
+ * copies and LRU. What makes sharing safe:
+ *   - every file appears by rename from SHARED/tmp after fsync, so a reader
+ *     on any replica sees one whole version, never a mix of two writers;
+ *   - a resident copy is used only while the file is the one it was loaded
+ *     from (inode, mtime, size: a new version is a new file, so this is its
+ *     version number), checked by one stat on each use: a replica holding
+ *     an old version notices the new one at its next request;
+ *   - writers of one material take flock(SHARED/locks/NAME.lock), one lock
+ *     per material, never one per store, so replicas write side by side;
+ *   - a shared store that cannot be reached keeps what is resident served
+ *     and refuses writes with 503 readonly (nothing was written). */
 #include <dirent.h>
 #include <errno.h>
 #include <fcntl.h>
@@ -49,6 +64,7 @@ typedef struct scene {
 
 static struct {
     char dir[1024];
+    char shared[1024];          /* store.shared ("": none): materials and decoders */
     pthread_mutex_t mu;
     pthread_cond_t cv;
     nb_mat *mats;
@@ -59,6 +75,7 @@ static struct {
 } S = { .mu = PTHREAD_MUTEX_INITIALIZER, .cv = PTHREAD_COND_INITIALIZER };
 
 const char *nb_store_dir(void) { return S.dir; }
+const char *nb_store_shared_dir(void) { return S.shared; }
 
 static void dec_name(enum nbtf_tier t, uint64_t h, char *out, size_t cap) {
     snprintf(out, cap, "%s-%016llx", nbtf_tier_name(t), (unsigned long long)h);
@@ -66,8 +83,17 @@ static void dec_name(enum nbtf_tier t, uint64_t h, char *out, size_t cap) {
 
 /* ---- files ---- */
 
+/* The folder that holds sub: materials, decoders (and the tmp and locks
+ * of their writes) are the cluster's when a shared store is set; scenes,
+ * the store lock and a local queue's jobs are always this daemon's. */
+static const char *root_of(const char *sub) {
+    if (S.shared[0] && (!strcmp(sub, "materials") || !strcmp(sub, "decoders") || !strcmp(sub, "locks")))
+        return S.shared;
+    return S.dir;
+}
+
 static int path_of(char *out, size_t cap, const char *sub, const char *name, const char *ext) {
-    int n = snprintf(out, cap, "%s/%s/%s%s", S.dir, sub, name, ext);
+    int n = snprintf(out, cap, "%s/%s/%s%s", root_of(sub), sub, name, ext);
     return n > 0 && (size_t)n < cap ? NBTF_OK : nb_err(NBTF_RANGE, "path too long");
 }
 
@@ -86,9 +112,11 @@ static int fsync_dir(const char *dir) {
 
 /* STORE/tmp/NAME.ext.XXXXXX, written and fsynced; tmp gets its path. The
  * slow half of an atomic write, done without the store lock. */
-static int tmp_write(const char *name, const char *ext, const void *buf, size_t len, char *tmp, size_t cap) {
+static int tmp_write(const char *sub, const char *name, const char *ext, const void *buf, size_t len,
+                     char *tmp, size_t cap) {
     int fd, rc = NBTF_OK;
-    snprintf(tmp, cap, "%s/tmp/%s%s.XXXXXX", S.dir, name, ext);
+    /* in the folder of sub: a rename never crosses file systems */
+    snprintf(tmp, cap, "%s/tmp/%s%s.XXXXXX", root_of(sub), name, ext);
     if ((fd = mkstemp(tmp)) < 0) return nb_err(nb_errno_rc(errno), "store: cannot create %s: %s", tmp, strerror(errno));
     const char *p = buf;
     size_t left = len;
@@ -122,7 +150,7 @@ static int tmp_commit(const char *tmp, const char *sub, const char *name, const 
 
 static int sync_sub(const char *sub) {
     char dir[1100];
-    snprintf(dir, sizeof dir, "%s/%s", S.dir, sub);
+    snprintf(dir, sizeof dir, "%s/%s", root_of(sub), sub);
     return fsync_dir(dir) == NBTF_OK ? NBTF_OK : nb_err(nb_errno_rc(errno), "store: fsync %s: %s", dir, strerror(errno));
 }
 
@@ -131,7 +159,7 @@ static int sync_sub(const char *sub) {
 static int write_atomic(const char *sub, const char *name, const char *ext, const void *buf, size_t len) {
     char tmp[1200];
     int rc;
-    if ((rc = tmp_write(name, ext, buf, len, tmp, sizeof tmp)) != NBTF_OK) return rc;
+    if ((rc = tmp_write(sub, name, ext, buf, len, tmp, sizeof tmp)) != NBTF_OK) return rc;
     if ((rc = tmp_commit(tmp, sub, name, ext)) != NBTF_OK) return rc;
     return sync_sub(sub);
 }
@@ -164,14 +192,84 @@ static void unmap_file(mapping *m) {
 /* Identity of a store file: a resident copy is used only while the file
  * is the one it was loaded from, so a store shared by several replicas
  * (or edited by hand) never serves a replaced or deleted material. */
-static int file_identity(const char *name, uint64_t id[3]) {
-    char path[1200];
+static int path_identity(const char *path, uint64_t id[3]) {
     struct stat st;
-    if (nb_store_mat_path(name, path, sizeof path) != NBTF_OK || stat(path, &st) != 0) return 0;
+    if (stat(path, &st) != 0) return 0;
     id[0] = (uint64_t)st.st_ino;
     id[1] = (uint64_t)st.st_mtim.tv_sec * 1000000000ull + (uint64_t)st.st_mtim.tv_nsec;
     id[2] = (uint64_t)st.st_size;
     return 1;
+}
+
+static int file_identity(const char *name, uint64_t id[3]) {
+    char path[1200];
+    return nb_store_mat_path(name, path, sizeof path) == NBTF_OK && path_identity(path, id);
+}
+
+/* ---- the shared store: reachability and the writer lock of a material ---- */
+
+/* A shared store is reachable while its materials folder can be looked
+ * at: an unmounted volume, a lost NFS server (mounted soft: EIO) or a
+ * folder taken away all fail here, while a material deleted by another
+ * replica does not. */
+static int shared_reachable(void) {
+    char p[1100];
+    struct stat st;
+    if (!S.shared[0]) return 1;
+    snprintf(p, sizeof p, "%s/materials", S.shared);
+    return stat(p, &st) == 0 && S_ISDIR(st.st_mode);
+}
+
+/* A write to the store that failed with rc: when the shared store is
+ * unreachable, say so as readonly (503: retry elsewhere or later), since
+ * nothing was written and what is resident is still served. */
+static int write_failed(int rc) {
+    if (rc == NBTF_OK || shared_reachable()) return rc;
+    return nb_err(NBTF_READONLY, "shared store %s is unreachable (%s): nothing was written; this replica "
+                  "still serves the materials it holds in memory", S.shared, nbtf_errdetail());
+}
+
+/* The writer lock of one material in a shared store: *fd holds
+ * flock(SHARED/locks/NAME.lock) until mat_unlock. Uploads, replaces,
+ * deletes and job results of one name on every replica take it in turn;
+ * other names are not held up. Lock files stay (removing one would let two
+ * writers lock two different files of one name). Alone, *fd = -1: the
+ * store lock already makes this daemon the only writer. */
+static int mat_lock(const char *name, int *fd) {
+    char p[1200];
+    *fd = -1;
+    if (!S.shared[0]) return NBTF_OK;
+    if (path_of(p, sizeof p, "locks", name, ".lock") != NBTF_OK) return NBTF_RANGE;
+    /* held through a read-only descriptor, created once if need be */
+    int f = open(p, O_RDONLY | O_CLOEXEC);
+    if (f < 0 && errno == ENOENT) {
+        int w = open(p, O_WRONLY | O_CREAT | O_CLOEXEC, 0644);
+        if (w < 0) return nb_err(nb_errno_rc(errno), "store: cannot create %s: %s", p, strerror(errno));
+        close(w);
+        f = open(p, O_RDONLY | O_CLOEXEC);
+    }
+    if (f < 0) return nb_err(nb_errno_rc(errno), "store: cannot open %s: %s", p, strerror(errno));
+    while (flock(f, LOCK_EX) != 0) {
+        if (errno == EINTR) continue;
+        int e = errno;
+        close(f);
+        return nb_err(NBTF_IOERR, "store: cannot lock %s: %s", p, strerror(e));
+    }
+    *fd = f;
+    return NBTF_OK;
+}
+
+static void mat_unlock(int fd) {
+    if (fd >= 0) close(fd);     /* drops the flock */
+}
+
+/* One log line a minute while resident copies are served without their
+ * shared store (lock held). */
+static void unreachable_note(void) {
+    static double last = -1e9;
+    if (nb_now() - last < 60) return;
+    last = nb_now();
+    nb_log("shared store %s is unreachable: serving the materials resident here", S.shared);
 }
 
 /* ---- decoders (lock held) ---- */
@@ -361,9 +459,13 @@ static int load_file(const char *name, nb_mat *e, nbtf_material **out, uint64_t 
     int rc;
     if ((rc = nb_store_mat_path(name, path, sizeof path)) != NBTF_OK) return rc;
     /* identity first: a file replaced while we read gives a mismatch later, never a stale hit */
-    if (!file_identity(name, id)) return nb_err(NBTF_NOTFOUND, "material '%s' is not in the store", name);
-    if ((rc = map_file(path, &mp)) != NBTF_OK)
-        return rc == NBTF_NOTFOUND ? nb_err(rc, "material '%s' is not in the store", name) : rc;
+    if (!file_identity(name, id) || (rc = map_file(path, &mp)) == NBTF_NOTFOUND) {
+        if (!shared_reachable())
+            return nb_err(NBTF_BUSY, "shared store %s is unreachable and material '%s' is not in this "
+                          "replica's memory: retry (another replica may hold it)", S.shared, name);
+        return nb_err(NBTF_NOTFOUND, "material '%s' is not in the store", name);
+    }
+    if (rc != NBTF_OK) return rc;
     rc = nbtf_material_variants_mem(mp.p, mp.len, &d0, 1, &nv);
     if (rc == NBTF_OK) rc = nbtf_material_load_variant_mem(mp.p, mp.len, e->want, out);
     unmap_file(&mp);
@@ -392,8 +494,13 @@ int nb_store_mat_get_variant(const char *name, const char *label, nb_mat **out) 
     }
     if (e) {
         uint64_t id[3];
-        if (!file_identity(name, id) || memcmp(id, e->file_id, sizeof id) != 0) {
-            /* replaced or deleted behind our back: drop the copy, reload */
+        int have = file_identity(name, id);
+        if (!have && !shared_reachable()) {
+            /* the shared store is away, not the material: serve what we hold */
+            unreachable_note();
+        } else if (!have || memcmp(id, e->file_id, sizeof id) != 0) {
+            /* replaced or deleted behind our back (another replica, or by
+             * hand): drop the copy, load the version that is there now */
             if (e->refs == 0) mat_unlink_free(e); else e->stale = 1;
             e = NULL;
         }
@@ -534,11 +641,13 @@ static int cmp_str(const void *a, const void *b) { return strcmp(*(char *const *
 static int list_dir(const char *sub, const char *ext, char ***names, size_t *n) {
     char dir[1100];
     size_t cap = 0, el = strlen(ext);
-    snprintf(dir, sizeof dir, "%s/%s", S.dir, sub);
+    snprintf(dir, sizeof dir, "%s/%s", root_of(sub), sub);
     DIR *d = opendir(dir);
     struct dirent *de;
     *names = NULL;
     *n = 0;
+    if (!d && !shared_reachable())
+        return nb_err(NBTF_BUSY, "shared store %s is unreachable: cannot list %s", S.shared, dir);
     if (!d) return nb_err(NBTF_IOERR, "store: cannot list %s", dir);
     while ((de = readdir(d)) != NULL) {
         size_t l = strlen(de->d_name);
@@ -585,23 +694,30 @@ int nb_store_mat_upload(const char *name, const void *buf, size_t len, int *crea
     nbtf_material *m = NULL;
     nb_mat *e = NULL;
     char path[1200], tmp[1200];
-    int rc, synced = 0;
+    uint64_t id[3] = { 0 };
+    int rc, synced = 0, lk = -1;
     if (!nb_name_ok(name)) return nb_err(NBTF_INVALID, "bad material name '%s' (want 1..%d of [A-Za-z0-9._-], not starting with '.')", name, NB_NAME_MAX);
     if ((rc = nbtf_material_load_mem(buf, len, &m)) != NBTF_OK) return rc;
     if ((e = calloc(1, sizeof *e)) == NULL) { nbtf_material_free(m); return nb_err(NBTF_NOMEM, "entry"); }
     /* the write and its fsync without the lock: evaluation goes on meanwhile */
-    if ((rc = tmp_write(name, ".nbtf", buf, len, tmp, sizeof tmp)) != NBTF_OK) {
+    if ((rc = tmp_write("materials", name, ".nbtf", buf, len, tmp, sizeof tmp)) == NBTF_OK &&
+        (rc = mat_lock(name, &lk)) != NBTF_OK)
+        unlink(tmp);
+    if (rc != NBTF_OK) {
         free(e);
         nbtf_material_free(m);
-        return rc;
+        return write_failed(rc);
     }
+    /* the identity of our file, before any other writer can rename over
+     * it (a rename keeps inode, mtime and size) */
+    path_identity(tmp, id);
     pthread_mutex_lock(&S.mu);
     if ((rc = dec_resolve(m, &e->dec)) != NBTF_OK) { unlink(tmp); goto done; }
     nb_store_mat_path(name, path, sizeof path);
     *created = access(path, F_OK) != 0;
     /* rename and insert together under the lock: of two uploads of one
      * name, the file that stays is the copy that stays resident */
-    if ((rc = tmp_commit(tmp, "materials", name, ".nbtf")) != NBTF_OK) goto done;
+    if ((rc = tmp_commit(tmp, "materials", name, ".nbtf")) != NBTF_OK) { rc = write_failed(rc); goto done; }
     synced = 1;
     snprintf(e->name, sizeof e->name, "%s", name);
     e->m = m;
@@ -609,7 +725,7 @@ int nb_store_mat_upload(const char *name, const void *buf, size_t len, int *crea
     e->last_use = ++S.tick;
     e->is_default = 1;
     snprintf(e->variant, sizeof e->variant, "%s", nbtf_material_figures(m) ? nbtf_material_figures(m)->variant : "");
-    file_identity(name, e->file_id);
+    memcpy(e->file_id, id, sizeof id);
     S.bytes += e->bytes;
     mat_drop_name(name);
     mat_insert(e);
@@ -622,7 +738,7 @@ done:
         nbtf_material_free(m);
     }
     pthread_mutex_unlock(&S.mu);
-    if (rc != NBTF_OK) return rc;
+    if (rc != NBTF_OK) { mat_unlock(lk); return rc; }
     /* From the rename on, the new material is the one served: the answer
      * says so, whatever follows. The facts come from the bytes in hand (no
      * read that could fail), and a failed fsync of the folder -- the
@@ -630,6 +746,7 @@ done:
      * success marked "durable": false, not an error that would claim the
      * old material is still there. */
     int durable = synced && sync_sub("materials") == NBTF_OK;
+    mat_unlock(lk);
     if ((rc = info_of(name, buf, len, info)) != NBTF_OK) return rc;
     if (!durable) {
         nb_log("material %s: live, but the fsync of the materials folder failed (%s)", name, nbtf_errdetail());
@@ -643,12 +760,16 @@ int nb_store_mat_delete(const char *name) {
     int rc = NBTF_OK;
     if (!nb_name_ok(name)) return nb_err(NBTF_INVALID, "bad material name '%s'", name);
     nb_store_mat_path(name, path, sizeof path);
+    int lk = -1;
+    if ((rc = mat_lock(name, &lk)) != NBTF_OK) return write_failed(rc);
     pthread_mutex_lock(&S.mu);
     if (unlink(path) != 0)
-        rc = errno == ENOENT ? nb_err(NBTF_NOTFOUND, "material '%s' is not in the store", name)
-                             : nb_err(NBTF_IOERR, "unlink %s: %s", path, strerror(errno));
-    mat_drop_name(name);
+        rc = errno == ENOENT && shared_reachable() ? nb_err(NBTF_NOTFOUND, "material '%s' is not in the store", name)
+             : write_failed(nb_err(nb_errno_rc(errno), "unlink %s: %s", path, strerror(errno)));
+    if (rc == NBTF_OK) mat_drop_name(name);     /* kept (and served) when nothing was deleted */
     pthread_mutex_unlock(&S.mu);
+    if (rc == NBTF_OK && S.shared[0]) sync_sub("materials");   /* the other replicas' next stat sees it gone */
+    mat_unlock(lk);
     return rc;
 }
 
@@ -682,7 +803,7 @@ int nb_store_dec_upload(const char *name, const void *buf, size_t len, int *crea
     }
     path_of(path, sizeof path, "decoders", nm, ".nbd");
     *created = access(path, F_OK) != 0;
-    if (*created) rc = write_atomic("decoders", nm, ".nbd", buf, len);
+    if (*created) rc = write_failed(write_atomic("decoders", nm, ".nbd", buf, len));
     if (rc == NBTF_OK) *info = dec_json(nm, nbtf_decoder_tier(d), h, nbtf_decoder_nparams(d), "store");
     pthread_mutex_unlock(&S.mu);
 done:
@@ -1032,9 +1153,9 @@ static int mkdir_p(const char *path) {
     return NBTF_OK;
 }
 
-static void clean_tmp(void) {
+static void clean_tmp(const char *root) {
     char dir[1100], p[1400];
-    snprintf(dir, sizeof dir, "%s/tmp", S.dir);
+    snprintf(dir, sizeof dir, "%s/tmp", root);
     DIR *d = opendir(dir);
     struct dirent *de;
     if (!d) return;
@@ -1123,10 +1244,35 @@ static int store_lock(const char *dir) {
     return NBTF_OK;
 }
 
+/* The cluster's shared store (store.shared): created by the first replica
+ * that finds it missing, with the demo materials; replicas starting
+ * together may each write them, by rename, with the same bytes. */
+static int shared_open(int demo) {
+    char p[1200];
+    int rc;
+    static const char *subs[] = { "", "/materials", "/decoders", "/tmp", "/locks" };
+    for (size_t i = 0; i < NB_COUNTOF(subs); i++) {
+        char d[1100];
+        snprintf(d, sizeof d, "%s%s", S.shared, subs[i]);
+        if ((rc = mkdir_p(d)) != NBTF_OK) return nb_err(rc, "store.shared: %s", nbtf_errdetail());
+    }
+    clean_tmp(S.shared);
+    snprintf(p, sizeof p, "%s/store.json", S.shared);
+    if (access(p, F_OK) == 0) return NBTF_OK;
+    const char *txt = "{\"format\": \"nbtf-shared-store-1\"}\n";
+    if (demo) {
+        if ((rc = nb_demo_write(NULL)) != NBTF_OK) return rc;
+        nb_log("new shared store %s: wrote the demo materials", S.shared);
+    }
+    if ((rc = nbtf_file_write_atomic(p, txt, strlen(txt))) != NBTF_OK) return nb_err(rc, "cannot write %s", p);
+    return NBTF_OK;
+}
+
 int nb_store_open(const char *dir, int demo) {
     char p[1200];
     int rc, fresh;
     snprintf(S.dir, sizeof S.dir, "%s", dir);
+    snprintf(S.shared, sizeof S.shared, "%s", cfg.store_shared);
     if ((rc = mkdir_p(dir)) != NBTF_OK || (rc = store_lock(dir)) != NBTF_OK) return rc;
     snprintf(p, sizeof p, "%s/store.json", dir);
     fresh = access(p, F_OK) != 0;
@@ -1136,11 +1282,12 @@ int nb_store_open(const char *dir, int demo) {
         snprintf(d, sizeof d, "%s%s", dir, subs[i]);
         if ((rc = mkdir_p(d)) != NBTF_OK) return rc;
     }
-    clean_tmp();
+    clean_tmp(S.dir);
+    if (S.shared[0] && (rc = shared_open(demo)) != NBTF_OK) return rc;
     load_shipped();
     if (fresh) {
         const char *txt = "{\"format\": \"nbtf-store-1\"}\n";
-        if (demo) {
+        if (demo && !S.shared[0]) {     /* a cluster's demo materials are the shared store's */
             char mp[1200];
             nb_store_mat_path("demo", mp, sizeof mp);
             if ((rc = nb_demo_write(mp)) != NBTF_OK) return rc;
