@@ -5,9 +5,10 @@
 #     0.0.0.0:8080 with the store in /var/lib/nbtf, and with the image's
 #     environment (the ENV lines of deploy/Dockerfile) nbtfd starts there
 #     with NBTFD_AUTH_INSECURE=1 alone, or with NBTFD_AUTH_TOKEN_FILE;
-#   - the Kubernetes ConfigMap of deploy/k8s.yaml (YAML-parsed) is what
-#     the daemon runs with under the image's environment: no NBTFD_*
-#     variable of the image overrides one of its keys;
+#   - the Kubernetes ConfigMaps of deploy/k8s.yaml and deploy/k8s-cluster.yaml
+#     (YAML-parsed) are what the daemon runs with under the image's
+#     environment: no NBTFD_* variable of the image overrides one of their
+#     keys; the cluster's shared store and jobs are on its RWX volume;
 #   - the image copies no training checkpoints and .dockerignore keeps
 #     .git, build outputs and checkpoints out of the build context;
 #   - deploy/nginx-replicas.conf sends every /v1/jobs path to one fixed
@@ -79,6 +80,40 @@ EOF
     grep -v '^[[:space:]]*\(#\|$\)' "$T/conf" | while read -r k v; do
         got=$(echo "$d" | value "$k")
         [ "$got" = "$v" ] || { echo "FAIL: ConfigMap $k = $v, but the image runs with $got"; exit 1; }
+    done || exit 1
+    # the cluster: one RWX volume holds the shared store and the jobs of
+    # every replica, each replica keeps its own store claim, and the
+    # router's nginx.conf routes and fails over as deploy/nginx-cluster.conf
+    python3 - "$T/cconf" <<'EOF' || fail "deploy/k8s-cluster.yaml"
+import sys, yaml
+docs = list(yaml.safe_load_all(open("deploy/k8s-cluster.yaml")))
+by = {(d["kind"], d["metadata"]["name"]): d for d in docs}
+conf = by[("ConfigMap", "nbtfd-cluster-config")]["data"]["nbtfd.conf"]
+open(sys.argv[1], "w").write(conf)
+kv = dict(l.split(None, 1) for l in conf.splitlines() if l.strip() and not l.startswith("#"))
+pvc = by[("PersistentVolumeClaim", "nbtf-shared")]
+assert pvc["spec"]["accessModes"] == ["ReadWriteMany"], "the shared claim is not RWX"
+sts = by[("StatefulSet", "nbtfd")]
+spec = sts["spec"]["template"]["spec"]
+vol = next(v["name"] for v in spec["volumes"] if v.get("persistentVolumeClaim", {}).get("claimName") == "nbtf-shared")
+mnt = next(m["mountPath"] for m in spec["containers"][0]["volumeMounts"] if m["name"] == vol)
+for k in ("store.shared", "jobs.dir"):
+    assert kv[k].strip().startswith(mnt + "/"), "%s %s is not on the shared volume %s" % (k, kv[k], mnt)
+assert not kv["store"].strip().startswith(mnt), "a replica's own store on the shared volume"
+assert any(t["metadata"]["name"] == "store" for t in sts["spec"]["volumeClaimTemplates"])
+assert sts["spec"]["replicas"] >= 2 and kv["jobs.queue"].strip() == "redis"
+ngx = by[("ConfigMap", "nbtfd-router")]["data"]["nginx.conf"]
+for line in ("hash $nbtf_route consistent;", "proxy_next_upstream error timeout http_502 http_503 http_504 non_idempotent;",
+             "~^/v1/materials/(?<m>[A-Za-z0-9._-]+)   $m;"):
+    assert line in ngx, "router nginx.conf lacks: " + line
+    assert line in open("deploy/nginx-cluster.conf").read(), "deploy/nginx-cluster.conf lacks: " + line
+assert ngx.count(" resolve ") == sts["spec"]["replicas"], "one upstream server per replica"
+EOF
+    cp "$T/cconf" "$T/conf"
+    d=$(dump) || fail "k8s-cluster ConfigMap config: $d"
+    grep -v '^[[:space:]]*\(#\|$\)' "$T/cconf" | while read -r k v; do
+        got=$(echo "$d" | value "$k")
+        [ "$got" = "$v" ] || { echo "FAIL: k8s-cluster ConfigMap $k = $v, but the image runs with $got"; exit 1; }
     done || exit 1
 else
     echo "skip: no python3 yaml, deploy/k8s.yaml not parsed"
