@@ -4,7 +4,11 @@
 # deploy/nginx-replicas.conf with its three upstream ports and its listen
 # port replaced by this run's; every replica gets its own temporary store
 # (with the demo material) and http.per_ip_connections 0, as that file asks.
-# Eval only: fit jobs across replicas need one shared job store, not set up here.
+# SHARED=1: a cluster instead -- the replicas share one store of materials
+# (store.shared) behind deploy/nginx-cluster.conf, and the names are
+# uploaded once, through nginx. NREP=1|2|3 (default 3): that many replicas
+# (the upstream lines of the others are dropped).
+# Eval only: fit jobs across replicas need Redis (deploy/cluster-demo.sh).
 #
 #   sh tests/load/replicas.sh [COMMAND]
 #
@@ -27,8 +31,12 @@ NBTF=${NBTF_BIN:-$BUILD/bin/nbtf}
 PROXY_PORT=${PROXY_PORT:-18080}
 NAMES=${NAMES:-"m0 m1 m2 m3 m4 m5 m6 m7"}
 REPLICA_SET=${REPLICA_SET:-}
+SHARED=${SHARED:-0}
+NREP=${NREP:-3}
 HERE=$(cd "$(dirname "$0")" && pwd)
 CONF=$HERE/../../deploy/nginx-replicas.conf
+[ "$SHARED" = 1 ] && CONF=$HERE/../../deploy/nginx-cluster.conf
+case $NREP in 1|2|3) ;; *) echo "replicas.sh: NREP is 1, 2 or 3"; exit 2 ;; esac
 NGINX=$(command -v nginx || echo /usr/sbin/nginx)
 [ -x "$NGINX" ] || { echo "replicas.sh: nginx not found (deploy/install-deps.sh --bench)"; exit 1; }
 export OMP_WAIT_POLICY=${OMP_WAIT_POLICY:-passive}
@@ -44,26 +52,32 @@ trap cleanup EXIT
 trap 'exit 130' INT TERM
 
 ports=""
-for i in 1 2 3; do
+SHARED_SET=""
+[ "$SHARED" = 1 ] && SHARED_SET="--set store.shared=$D/shared"
+for i in $(seq 1 $NREP); do
     # shellcheck disable=SC2086  # REPLICA_SET is a list of arguments
     "$NBTFD" --listen 127.0.0.1:0 --store "$D/store$i" --ready-file "$D/port$i" \
-        --set http.per_ip_connections=0 --set log.requests=0 $REPLICA_SET 2>"$D/nbtfd$i.log" &
+        --set http.per_ip_connections=0 --set log.requests=0 $SHARED_SET $REPLICA_SET 2>"$D/nbtfd$i.log" &
     pids="$pids $!"
 done
-for i in 1 2 3; do
+for i in $(seq 1 $NREP); do
     for t in $(seq 1 500); do [ -s "$D/port$i" ] && break; sleep 0.02; done
     [ -s "$D/port$i" ] || { echo "replicas.sh: replica $i did not start"; cat "$D/nbtfd$i.log"; exit 1; }
     ports="$ports $(cat "$D/port$i")"
 done
 
-set -- $ports "$@"
-p1=$1 p2=$2 p3=$3
-shift 3
+p1=0 p2=0 p3=0
+i=0
+for p in $ports; do i=$((i + 1)); eval "p$i=$p"; done
 mkdir -p "$D/tmp"
-# the shipped proxy config with this run's ports
-sed -e "s/127\.0\.0\.1:8081/127.0.0.1:$p1/; s/127\.0\.0\.1:8082/127.0.0.1:$p2/; s/127\.0\.0\.1:8083/127.0.0.1:$p3/" \
-    -e "s/listen 8080;/listen 127.0.0.1:$PROXY_PORT;/" "$CONF" > "$D/replicas.conf"
-grep -q "listen 127.0.0.1:$PROXY_PORT;" "$D/replicas.conf" && grep -q "127.0.0.1:$p3 " "$D/replicas.conf" ||
+# the shipped proxy config with this run's ports (and without the upstream
+# lines of replicas not started)
+drop=""
+[ $NREP -lt 3 ] && drop="/127\.0\.0\.1:8083/d"
+[ $NREP -lt 2 ] && drop="/127\.0\.0\.1:808[23]/d"
+sed -e "$drop" "$CONF" | sed -e "s/127\.0\.0\.1:8081/127.0.0.1:$p1/; s/127\.0\.0\.1:8082/127.0.0.1:$p2/; s/127\.0\.0\.1:8083/127.0.0.1:$p3/" \
+    -e "s/listen 8080;/listen 127.0.0.1:$PROXY_PORT;/" > "$D/replicas.conf"
+grep -q "listen 127.0.0.1:$PROXY_PORT;" "$D/replicas.conf" && grep -q "127.0.0.1:$p1 " "$D/replicas.conf" ||
     { echo "replicas.sh: $CONF no longer has the ports 8080-8083 this script replaces"; exit 1; }
 cat > "$D/nginx.conf" <<NGX
 worker_processes 1;
@@ -85,13 +99,17 @@ NGX
 PROXY=http://127.0.0.1:$PROXY_PORT
 for t in $(seq 1 250); do curl -sf "$PROXY/nginx-health" >/dev/null && break; sleep 0.02; done
 curl -sf "$PROXY/nginx-health" >/dev/null || { echo "replicas.sh: nginx does not answer on $PROXY"; exit 1; }
-REPLICAS="http://127.0.0.1:$p1 http://127.0.0.1:$p2 http://127.0.0.1:$p3"
+REPLICAS=""
+for p in $ports; do REPLICAS="$REPLICAS http://127.0.0.1:$p"; done
+REPLICAS=${REPLICAS# }
 PIDS=""
 for p in $pids; do PIDS="$PIDS --pid $p"; done
 NAMES_CSV=$(echo $NAMES | tr ' ' ,)
 "$NBTF" download demo -o "$D/demo.nbtf" --server "http://127.0.0.1:$p1" >/dev/null ||
     { echo "replicas.sh: cannot download the demo material"; exit 1; }
-for r in $REPLICAS; do
+UPLOAD_TO=$REPLICAS
+[ "$SHARED" = 1 ] && UPLOAD_TO=$PROXY       # once, into the shared store
+for r in $UPLOAD_TO; do
     for n in $NAMES; do
         "$NBTF" upload "$D/demo.nbtf" --name "$n" --server "$r" >/dev/null 2>"$D/upload.err" ||
             { echo "replicas.sh: upload $n to $r:"; cat "$D/upload.err"; exit 1; }
