@@ -1,37 +1,51 @@
 #!/bin/sh
-# cluster-demo.sh -- three nbtfd replicas sharing their fit jobs through
-# Redis (jobs.queue redis) behind nginx, on loopback, and what happens when
-# one of them is killed with SIGKILL in the middle of a fit.
+# cluster-demo.sh -- three nbtfd replicas behind nginx on loopback that
+# behave as one big nbtfd: one shared store of materials (store.shared),
+# fit jobs shared through Redis (jobs.queue redis), and what happens when
+# replicas are killed with SIGKILL under evaluation load.
 #
 #   sh deploy/cluster-demo.sh [--short] [--keep]
 #
 # It starts redis-server (its own port and folder, no persistence: the
-# demo never restarts it), three replicas (each its own store, one shared
-# jobs folder), nginx as the current user under a temporary prefix with
-# deploy/nginx-cluster.conf (consistent hash on the material name, failover
-# to the next replica), and a reference nbtfd with the embedded queue.
-# Then:
-#   1. uploads the materials to every replica (a failover lands on another
-#      replica, which must hold them too) and to the reference;
+# demo never restarts it), three replicas (each its own store, cache and
+# LRU; one shared folder holding the shared store and the jobs), nginx as
+# the current user under a temporary prefix with deploy/nginx-cluster.conf
+# (consistent hash on the material name, failover to the next replica),
+# and a reference nbtfd alone (its own store, the embedded queue). Then:
+#   1. uploads each material once, through nginx (never to each replica),
+#      and to the reference;
 #   2. runs evaluations through nginx without pause, each reply compared
 #      byte for byte with the reference daemon's reply to the same request;
+#      a client whose request fails retries it once, and both are counted;
 #   3. submits fit jobs through nginx, and the same jobs to the reference;
 #   4. kills -9 the replica that runs a fit once the fit is two epochs in;
 #   5. waits for every accepted job, and checks: all succeeded, the killed
 #      replica's job was taken over by another one and resumed from its
-#      checkpoint, and every job's material (result.nbtf in its folder, and
-#      the copy in the store of the replica that ran it) evaluates
-#      bit-identically to the reference's material for the same job, on 256
-#      queries. Bit-exact is the right bar: a fit is deterministic for a
+#      checkpoint, and every job's material, evaluated through nginx under
+#      its name as soon as the job is done (no copy by hand), and its
+#      result.nbtf, evaluate bit-identically to the reference's material
+#      for the same job, on 256 queries;
+#   6. restarts the killed replica (empty memory: it loads from the shared
+#      store, and the time of that cold load is measured), then kills -9 the
+#      replica that ran the most jobs, and evaluates every job's material
+#      through nginx again: the next replica of the ring loads it from the
+#      shared store, bit for bit the same. Bit-exact is the right bar: a fit is deterministic for a
 #      given input, options, seed and thread count (every daemon here runs
 #      fits on one thread), and a fit resumed from its checkpoint replays
 #      the batches it would have seen (PROTOCOL.md §4.8). The files
 #      themselves differ only in the figures they record about the fit (its
 #      running time), so their evaluations are compared, not their bytes;
-#   6. reads every job from every live replica, cancels a running job
+#   7. reads every job from every live replica, cancels a running job
 #      through a replica that does not run it, deletes a job through one
 #      replica and looks for it through another, and finds the stream empty.
-# It prints what it saw and exits non-zero when any check fails.
+# It prints what it saw and exits non-zero when any check fails; its last
+# line is one JSON object of what it measured, for other programs:
+#   {"jobs_ok", "jobs_failed", "router_evals_ok", "router_evals_failed"
+#    (first tries that failed: what a client without retry sees),
+#    "router_evals_failed_after_retry" (0: a client retrying once sees
+#    none), "results_via_router", "results_via_router_after_kill",
+#    "materials_uploaded_per_replica": false, "bit_identical",
+#    "cold_load_ms", "warm_eval_ms", "replicas_killed", "seconds", "ok"}
 # --short: small inputs and fewer jobs (the form tests/http/test_cluster.sh
 # runs in make test; smaller still, with more time, when SAN names a
 # sanitizer). --keep: leave the temporary folder (logs) behind.
@@ -61,7 +75,7 @@ if [ $SHORT = 1 ]; then
     # A fit must outlast the 2 s between the runner's progress writes by
     # several times, or on an idle machine it ends before the demo sees it
     # two epochs in (16 x 16 x 32 samples in 16 epochs took under a second).
-    NJOBS=2; RES=32; SPT=64; EPOCHS=60; NEVAL=2; CLAIM_MS=1500; DEADLINE=240
+    NJOBS=2; RES=32; SPT=64; EPOCHS=60; NEVAL=2; CLAIM_MS=1500; DEADLINE=420
     # a sanitizer build (make asan|ubsan set SAN) fits ten times slower
     [ -n "${SAN:-}" ] && { RES=16; DEADLINE=600; }
 else
@@ -86,7 +100,8 @@ cleanup() {
     done
     [ -s "$T/nginx/nginx.pid" ] && kill "$(cat "$T/nginx/nginx.pid")" 2>/dev/null
     wait 2>/dev/null
-    if [ $KEEP = 1 ] || [ $FAILS -gt 0 ]; then say "logs kept in $T"; else rm -rf "$T"; fi
+    # on stderr: the JSON summary stays the last line of stdout
+    if [ $KEEP = 1 ] || [ $FAILS -gt 0 ]; then say "logs kept in $T" >&2; else rm -rf "$T"; fi
 }
 trap cleanup EXIT
 trap 'exit 1' INT TERM
@@ -116,23 +131,29 @@ wait_for "redis-server" redis_up
 say "redis-server $(redis-server --version | sed 's/.*v=\([^ ]*\).*/\1/') on port $RPORT"
 
 # ---- the replicas and the reference ----
-start_daemon() {   # start_daemon NAME [--set ...]
+# jobs.nice 0: fits share the cores with the evaluations as equals, so that
+# other work on a busy machine (make -j) cannot starve them past the deadline
+start_daemon() {   # start_daemon NAME [--set ...]; $LISTEN (default 127.0.0.1:0)
     n=$1; shift
-    "$BIN" --listen 127.0.0.1:0 --store "$T/store-$n" --no-demo --ready-file "$T/$n.port" \
-        --set jobs.threads=1 --set jobs.workers=1 --set http.per_ip_connections=0 --set log.requests=0 \
+    rm -f "$T/$n.port"
+    "$BIN" --listen "${LISTEN:-127.0.0.1:0}" --store "$T/store-$n" --no-demo --ready-file "$T/$n.port" \
+        --set jobs.threads=1 --set jobs.workers=1 --set jobs.nice=0 --set http.per_ip_connections=0 --set log.requests=0 \
         "$@" >"$T/$n.log" 2>&1 &
     echo $! > "$T/$n.pid"
 }
-for r in $REPLICAS; do
-    start_daemon "$r" --set jobs.queue=redis --set jobs.redis="127.0.0.1:$RPORT" --set jobs.dir="$T/jobs" \
-        --set jobs.replica="$r" --set jobs.claim_idle_ms=$CLAIM_MS
-done
+# one shared folder, as a ReadWriteMany volume would be: the cluster's
+# store of materials and decoders, and the jobs
+start_replica() {   # start_replica NAME: a replica on the shared store and the shared queue
+    start_daemon "$1" --set store.shared="$T/shared/store" --set jobs.queue=redis --set jobs.redis="127.0.0.1:$RPORT" \
+        --set jobs.dir="$T/shared/jobs" --set jobs.replica="$1" --set jobs.claim_idle_ms=$CLAIM_MS
+}
+daemon_up() {
+    [ -s "$T/$1.port" ] || { kill -0 "$(cat "$T/$1.pid")" 2>/dev/null || die "$1 did not start: $(tail -n 3 "$T/$1.log")"; false; }
+}
+for r in $REPLICAS; do start_replica "$r"; done
 start_daemon ref
-for n in $REPLICAS ref; do
-    up() { [ -s "$T/$n.port" ] || { kill -0 "$(cat "$T/$n.pid")" 2>/dev/null || die "$n did not start: $(tail -n 3 "$T/$n.log")"; false; }; }
-    wait_for "$n" up
-done
-say "replicas r1 r2 r3 on ports $(port_of r1) $(port_of r2) $(port_of r3) (jobs.queue redis, jobs folder $T/jobs); reference on $(port_of ref) (jobs.queue local)"
+for n in $REPLICAS ref; do wait_for "$n" daemon_up "$n"; done
+say "replicas r1 r2 r3 on ports $(port_of r1) $(port_of r2) $(port_of r3) (store.shared and jobs in $T/shared, jobs.queue redis); reference on $(port_of ref) (its own store, jobs.queue local)"
 
 # ---- nginx ----
 NPORT=$(free_port)
@@ -171,18 +192,23 @@ wait_for nginx nginx_up
 NGX="http://127.0.0.1:$NPORT"
 say "nginx $(nginx -v 2>&1 | sed 's/.*\///') on port $NPORT"
 
-# ---- materials, on every replica and the reference ----
+# ---- materials: once through nginx (the cluster), once to the reference ----
 i=0
 while [ $i -lt $NMAT ]; do
     src=$MODELS/demo.nbtf
     [ $((i % 2)) = 1 ] && src=$MODELS/demo-floor.nbtf
-    for n in $REPLICAS ref; do
+    for u in "$NGX" "http://127.0.0.1:$(port_of ref)"; do
         c=$(curl -s -o /dev/null -w '%{http_code}' -X PUT --data-binary @"$src" \
-            -H 'Content-Type: application/octet-stream' "http://127.0.0.1:$(port_of $n)/v1/materials/m$i")
-        [ "$c" = 200 ] || [ "$c" = 201 ] || die "upload m$i to $n: HTTP $c"
+            -H 'Content-Type: application/octet-stream' "$u/v1/materials/m$i")
+        [ "$c" = 201 ] || die "upload m$i to $u: HTTP $c"
     done
     i=$((i + 1))
 done
+# each replica's own store holds none of them: the shared store holds each once
+for r in $REPLICAS; do
+    [ -z "$(ls "$T/store-$r/materials")" ] || die "materials landed in $r's own store: $(ls "$T/store-$r/materials")"
+done
+[ "$(ls "$T/shared/store/materials" | grep -c '^m[0-9]*\.nbtf$')" = $NMAT ] || die "the shared store does not hold m0..m$((NMAT - 1))"
 echo '{"queries": [[0.5, 0.5, 0, 0, 1, 0, 0, 1], [0.25, 0.75, 0.3, 0.1, 0.95, 0, 0, 1], [0.9, 0.1, -0.4, 0.2, 0.89, 0.1, 0.3, 0.95]]}' > "$T/q.json"
 # 256 queries spread over texels and directions, to compare fitted materials
 python3 -c 'import json, math, random
@@ -198,7 +224,7 @@ while [ $i -lt $NMAT ]; do
     [ "$c" = 200 ] || die "reference eval m$i: HTTP $c"
     i=$((i + 1))
 done
-say "$NMAT materials on every replica"
+say "$NMAT materials uploaded once, through nginx, into the shared store"
 
 # ---- evaluations through nginx, all the time ----
 eval_loop() {
@@ -208,12 +234,22 @@ eval_loop() {
         m=m$(((i + k) % NMAT))
         i=$((i + 1))
         ph=before
-        [ -e "$T/killed" ] && ph=after
-        c=$(curl -s -o "$T/ev$k.body" -w '%{http_code}' -H 'Content-Type: application/json' \
-            --data-binary @"$T/q.json" "$NGX/v1/materials/$m:eval")
-        if [ "$c" = 200 ] && cmp -s "$T/ev$k.body" "$T/expect-$m.json"; then echo "ok $ph"
-        else echo "err $ph HTTP $c $m $(head -c 200 "$T/ev$k.body" 2>/dev/null)"; fi >> "$T/ev$k.log"
+        [ -e "$T/killed" ] && ph=after1
+        [ -e "$T/killed2" ] && ph=after2
+        # a client that retries a failed request once: the first try is
+        # what a client without retries sees, the retry what one with sees
+        if ev_once "$k" "$m"; then echo "ok $ph"
+        else
+            first="HTTP $c $m $(head -c 200 "$T/ev$k.body" 2>/dev/null)"
+            if ev_once "$k" "$m"; then echo "retried $ph $first"
+            else echo "err $ph $first; retry: HTTP $c $(head -c 200 "$T/ev$k.body" 2>/dev/null)"; fi
+        fi >> "$T/ev$k.log"
     done
+}
+ev_once() {   # ev_once K MATERIAL: one eval through nginx, equal to the reference's reply
+    c=$(curl -s -o "$T/ev$1.body" -w '%{http_code}' -H 'Content-Type: application/json' \
+        --data-binary @"$T/q.json" "$NGX/v1/materials/$2:eval")
+    [ "$c" = 200 ] && cmp -s "$T/ev$1.body" "$T/expect-$2.json"
 }
 k=0
 while [ $k -lt $NEVAL ]; do
@@ -289,15 +325,9 @@ all_done() {
     done
 }
 wait_for "every accepted job to finish" all_done
-# evaluations keep going a little after the kill, then stop
-enough_after() { [ "$(count_ev 'ok after')" -ge 20 ]; }
-wait_for "evaluations after the kill" enough_after
-touch "$T/stop"
-for k in $(seq 0 $((NEVAL - 1))); do wait "$(cat "$T/eval$k.pid")" 2>/dev/null; rm -f "$T/eval$k.pid"; done
-okb=$(count_ev 'ok before'); oka=$(count_ev 'ok after'); errb=$(count_ev 'err before'); erra=$(count_ev 'err after')
-say "evaluations through nginx: $okb ok and $errb failed before the kill, $oka ok and $erra failed after it"
-[ "$erra" = 0 ] && [ "$errb" = 0 ] || { bad "failed evaluations:"; grep -h '^err' "$T"/ev*.log | head -n 5; }
-[ "$oka" -gt 0 ] || bad "no evaluation succeeded after the kill"
+# evaluations keep going a little after the kill
+enough_after() { [ "$(count_ev "ok $1")" -ge 20 ]; }
+wait_for "evaluations after the kill" enough_after after1
 
 lost=0
 for k in $ACCEPTED; do
@@ -319,7 +349,7 @@ else
     bad "job fit$VJOB of the killed replica: attempts, recovery, replica = '$vline' (want >= 2, resumed, not $VICTIM)"
 fi
 
-# ---- the same material as a single daemon's run of the same job ----
+# ---- every job's material, through nginx, as a single daemon's run of the same job ----
 ref_done() {
     for k in $ACCEPTED; do
         id=$(field .name < "$T/ref$k.json")
@@ -327,26 +357,76 @@ ref_done() {
     done
 }
 wait_for "the reference jobs" ref_done
-rgb() {   # rgb PORT MATERIAL: the material's colours for the 256 queries
+REF="http://127.0.0.1:$(port_of ref)"
+rgb() {   # rgb URL MATERIAL: the material's colours for the 256 queries
     curl -s -H 'Content-Type: application/json' --data-binary @"$T/q256.json" \
-        "http://127.0.0.1:$1/v1/materials/$2:eval" | field -c .rgb
+        "$1/v1/materials/$2:eval" | field -c .rgb
 }
+NACC=$(echo $ACCEPTED | wc -w)
 same=0
 for k in $ACCEPTED; do
     id=$(cat "$T/job$k.id")
-    c=$(curl -s -o /dev/null -w '%{http_code}' -X PUT --data-binary @"$T/jobs/$id/result.nbtf" \
-        -H 'Content-Type: application/octet-stream' "http://127.0.0.1:$(port_of ref)/v1/materials/job$k")
+    c=$(curl -s -o /dev/null -w '%{http_code}' -X PUT --data-binary @"$T/shared/jobs/$id/result.nbtf" \
+        -H 'Content-Type: application/octet-stream' "$REF/v1/materials/job$k")
     [ "$c" = 201 ] || [ "$c" = 200 ] || bad "upload of job $id's result.nbtf to the reference: HTTP $c"
-    want=$(rgb "$(port_of ref)" "fit$k")
-    [ -n "$want" ] || bad "the reference's fit$k does not evaluate"
-    if [ "$(rgb "$(port_of ref)" "job$k")" = "$want" ]; then same=$((same + 1))
+    rgb "$REF" "fit$k" > "$T/want$k"
+    [ -s "$T/want$k" ] || bad "the reference's fit$k does not evaluate"
+    if [ "$(rgb "$REF" "job$k")" = "$(cat "$T/want$k")" ]; then same=$((same + 1))
     else bad "job $id: result.nbtf evaluates differently from the reference's fit$k"; fi
-    ran=$(field .metadata.replica < "$T/final$k.json")
-    if [ "$ran" != "$VICTIM" ]; then
-        [ "$(rgb "$(port_of "$ran")" "fit$k")" = "$want" ] || bad "fit$k in $ran's store evaluates differently from the reference"
-    fi
 done
-say "$same of $(echo $ACCEPTED | wc -w) job materials evaluate bit-identically (256 queries) to the single-daemon run of the same job"
+say "$same of $NACC result.nbtf files evaluate bit-identically (256 queries) to the single-daemon run of the same job"
+via_router() {   # via_router WHEN: how many job materials nginx serves bit-identically to the reference
+    n=0
+    for k in $ACCEPTED; do
+        if [ "$(rgb "$NGX" "fit$k")" = "$(cat "$T/want$k")" ]; then n=$((n + 1))
+        else echo "cluster-demo: FAIL: fit$k through nginx $1 does not evaluate as the reference's" >&2; fi
+    done
+    echo $n
+}
+VIA=$(via_router "")
+[ "$VIA" = "$NACC" ] || bad "$VIA of $NACC job materials evaluate through nginx as the reference's"
+say "$VIA of $NACC job materials evaluate through nginx under their names, bit for bit, with no copy by hand"
+
+# ---- the killed replica comes back empty: a cold load from the shared store ----
+LISTEN=127.0.0.1:$(port_of $VICTIM) start_replica "$VICTIM"
+wait_for "$VICTIM to start again" daemon_up "$VICTIM"
+VURL="http://127.0.0.1:$(port_of $VICTIM)"
+[ "$(curl -s "$VURL/v1/info" | field .memory.resident_materials)" = 0 ] || bad "$VICTIM holds materials right after its start"
+timed_eval() {   # timed_eval MATERIAL: milliseconds of one eval on the restarted replica (body checked)
+    t=$(curl -s -o "$T/cold.body" -w '%{time_total}' -H 'Content-Type: application/json' \
+        --data-binary @"$T/q.json" "$VURL/v1/materials/$1:eval")
+    cmp -s "$T/cold.body" "$T/expect-$1.json" || bad "$1 on the restarted $VICTIM: $(head -c 200 "$T/cold.body")"
+    echo "$t" | awk '{ printf "%.2f", $1 * 1000 }'
+}
+COLD_MS=$(timed_eval m0)
+WARM_MS=$(timed_eval m0)
+say "$VICTIM restarted with an empty memory: m0 loaded from the shared store and evaluated in $COLD_MS ms (then $WARM_MS ms warm)"
+
+# ---- kill -9 the replica that ran the most jobs; its materials move on ----
+V2=$(cat "$T"/final*.json | field -r .metadata.replica | grep -v "^$VICTIM\$" | sort | uniq -c | sort -rn | awk 'NR == 1 { print $2 }')
+[ -n "$V2" ] || V2=$(echo $REPLICAS | tr ' ' '\n' | grep -v "^$VICTIM\$" | head -n 1)
+kill -9 "$(cat "$T/$V2.pid")"
+touch "$T/killed2"
+rm -f "$T/$V2.pid"
+ALIVE=$(echo $REPLICAS | tr ' ' '\n' | grep -v "^$V2\$" | tr '\n' ' ')
+say "kill -9 $V2 at $(elapsed) s (it ran $(cat "$T"/final*.json | field -r .metadata.replica | grep -c "^$V2\$") of the jobs)"
+AFTER=$(via_router "after the kill of $V2")
+[ "$AFTER" = "$NACC" ] || bad "$AFTER of $NACC job materials evaluate through nginx after the kill of $V2"
+say "$AFTER of $NACC job materials still evaluate through nginx, bit for bit, after the kill of $V2"
+wait_for "evaluations after the second kill" enough_after after2
+touch "$T/stop"
+for k in $(seq 0 $((NEVAL - 1))); do wait "$(cat "$T/eval$k.pid")" 2>/dev/null; rm -f "$T/eval$k.pid"; done
+EV_OK=$(($(count_ev ok) + $(count_ev retried)))
+EV_FIRST_FAILED=$(($(count_ev retried) + $(count_ev err)))
+EV_FAILED=$(count_ev err)
+for ph in before after1 after2; do
+    say "evaluations through nginx $ph: $(count_ev "ok $ph") ok at once, $(count_ev "retried $ph") ok when retried, $(count_ev "err $ph") failed twice"
+done
+[ "$EV_FAILED" = 0 ] || { bad "evaluations failed even when retried once:"; grep -h '^err' "$T"/ev*.log | head -n 5; }
+# only requests in flight on a killed replica may fail (nginx resends the
+# others): at most one per client per kill
+[ "$EV_FIRST_FAILED" -le $((2 * NEVAL)) ] || { bad "$EV_FIRST_FAILED first tries failed (more than the $((2 * NEVAL)) in flight at the kills)"; grep -h '^retried' "$T"/ev*.log | head -n 5; }
+[ "$(count_ev 'ok after2')" -gt 0 ] || bad "no evaluation succeeded after the second kill"
 
 # ---- any replica answers for any job ----
 disagree=0
@@ -387,5 +467,12 @@ stream_empty() { [ "$(redis-cli -p "$RPORT" xlen nbtf:jobs)" = 0 ]; }
 wait_for "the stream to empty" stream_empty
 say "deleted through $other, 404 through $runner; the stream holds no entry (every job acked)"
 
-if [ $FAILS -gt 0 ]; then say "$FAILS checks failed ($(elapsed) s)"; exit 1; fi
-say "all checks passed ($(elapsed) s)"
+JOK=$(cat "$T"/final*.json | field -r .metadata.state | grep -c '^succeeded$')
+BIT=false
+[ "$same" = "$NACC" ] && [ "$VIA" = "$NACC" ] && [ "$AFTER" = "$NACC" ] && [ "$EV_FAILED" = 0 ] && BIT=true
+OK=false
+[ $FAILS = 0 ] && OK=true
+if [ $FAILS -gt 0 ]; then say "$FAILS checks failed ($(elapsed) s)"; else say "all checks passed ($(elapsed) s)"; fi
+# the last line: what was measured, for other programs
+echo "{\"jobs_ok\": $JOK, \"jobs_failed\": $((NJOBS - JOK)), \"router_evals_ok\": $EV_OK, \"router_evals_failed\": $EV_FIRST_FAILED, \"router_evals_failed_after_retry\": $EV_FAILED, \"results_via_router\": $VIA, \"results_via_router_after_kill\": $AFTER, \"materials_uploaded_per_replica\": false, \"bit_identical\": $BIT, \"cold_load_ms\": $COLD_MS, \"warm_eval_ms\": $WARM_MS, \"replicas_killed\": 2, \"seconds\": $(elapsed), \"ok\": $OK}"
+[ $FAILS = 0 ] || exit 1
