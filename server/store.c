@@ -628,7 +628,9 @@ int nb_store_mat_info(const char *name, json_t **out) {
     int rc;
     if (!nb_name_ok(name)) return nb_err(NBTF_INVALID, "bad material name '%s'", name);
     if ((rc = nb_store_mat_path(name, path, sizeof path)) != NBTF_OK) return rc;
-    if ((rc = map_file(path, &mp)) != NBTF_OK)
+    if ((rc = map_file(path, &mp)) == NBTF_NOTFOUND && !shared_reachable())
+        return nb_err(NBTF_BUSY, "shared store %s is unreachable: no facts of material '%s'", S.shared, name);
+    if (rc != NBTF_OK)
         return rc == NBTF_NOTFOUND ? nb_err(rc, "material '%s' is not in the store", name) : rc;
     rc = info_of(name, mp.p, mp.len, out);
     unmap_file(&mp);
@@ -1257,15 +1259,20 @@ static int shared_open(int demo) {
         if ((rc = mkdir_p(d)) != NBTF_OK) return nb_err(rc, "store.shared: %s", nbtf_errdetail());
     }
     clean_tmp(S.shared);
+    /* replicas starting together create it once: the first to take the
+     * lock writes the demo materials and the marker, the others find it */
+    int lk = -1;
+    if ((rc = mat_lock(".create", &lk)) != NBTF_OK) return nb_err(rc, "store.shared: %s", nbtf_errdetail());
     snprintf(p, sizeof p, "%s/store.json", S.shared);
-    if (access(p, F_OK) == 0) return NBTF_OK;
-    const char *txt = "{\"format\": \"nbtf-shared-store-1\"}\n";
-    if (demo) {
-        if ((rc = nb_demo_write(NULL)) != NBTF_OK) return rc;
-        nb_log("new shared store %s: wrote the demo materials", S.shared);
+    if (access(p, F_OK) != 0) {
+        const char *txt = "{\"format\": \"nbtf-shared-store-1\"}\n";
+        if (demo && (rc = nb_demo_write(NULL)) == NBTF_OK)
+            nb_log("new shared store %s: wrote the demo materials", S.shared);
+        if (rc == NBTF_OK && (rc = nbtf_file_write_atomic(p, txt, strlen(txt))) != NBTF_OK)
+            rc = nb_err(rc, "cannot write %s", p);
     }
-    if ((rc = nbtf_file_write_atomic(p, txt, strlen(txt))) != NBTF_OK) return nb_err(rc, "cannot write %s", p);
-    return NBTF_OK;
+    mat_unlock(lk);
+    return rc;
 }
 
 int nb_store_open(const char *dir, int demo) {

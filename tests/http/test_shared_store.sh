@@ -29,24 +29,29 @@ MODELS=${NBTF_MODELS:-models}
 export OMP_WAIT_POLICY=passive
 T=$(mktemp -d /tmp/nbtf-shared-XXXXXX)
 cleanup() {
-    for n in a b; do [ -s "$T/$n.pid" ] && kill "$(cat "$T/$n.pid")" 2>/dev/null; done
+    for n in a b c d; do [ -s "$T/$n.pid" ] && kill "$(cat "$T/$n.pid")" 2>/dev/null; done
     wait 2>/dev/null
     rm -rf "$T"
 }
 trap cleanup EXIT
-fail() { echo "FAIL: $*"; for n in a b; do [ -f "$T/$n.log" ] && { echo "--- $n"; tail -n 15 "$T/$n.log"; }; done; exit 1; }
+fail() { echo "FAIL: $*"; for n in a b c d; do [ -f "$T/$n.log" ] && { echo "--- $n"; tail -n 15 "$T/$n.log"; }; done; exit 1; }
 [ -r "$SHIM" ] || fail "$SHIM is not built (make)"
 
+SH=$T/shared
 # the shared folder is reached through a link, so that the test can take
 # it away as an unmounted volume would be
 mkdir -p "$T/shared.real"
 ln -s "$T/shared.real" "$T/shared"
-start() {   # start NAME [env...]: a replica on the shared store
+launch() {   # launch NAME [env...]: a replica on the shared store $SH
     n=$1; shift
     rm -f "$T/$n.port"
     env "$@" "$BIN" --listen 127.0.0.1:0 --store "$T/store-$n" --ready-file "$T/$n.port" \
-        --set store.shared="$T/shared" --set log.requests=0 >"$T/$n.log" 2>&1 &
+        --set store.shared="$SH" --set log.requests=0 >"$T/$n.log" 2>&1 &
     echo $! > "$T/$n.pid"
+}
+start() { launch "$@"; up "$1"; }
+up() {   # up NAME: waits for its ready file
+    n=$1
     i=0
     until [ -s "$T/$n.port" ]; do
         kill -0 "$(cat "$T/$n.pid")" 2>/dev/null || fail "$n did not start"
@@ -116,7 +121,8 @@ echo "ok: 20 rounds of concurrent replaces left one whole version each (a's $a_w
 # ---- a read-only shared store ----
 kill "$(cat "$T/b.pid")"; wait "$(cat "$T/b.pid")" 2>/dev/null
 echo "1 -1" > "$T/fault.ctl"
-start b LD_PRELOAD="$SHIM" NBTF_FAULT_DIR="$T/shared" NBTF_FAULT_CTL="$T/fault.ctl" NBTF_FAULT_LOG="$T/fault.log"
+# (a sanitizer build wants its runtime first: the shim goes before it)
+start b ASAN_OPTIONS="${ASAN_OPTIONS:+$ASAN_OPTIONS:}verify_asan_link_order=0" LD_PRELOAD="$SHIM" NBTF_FAULT_DIR="$T/shared" NBTF_FAULT_CTL="$T/fault.ctl" NBTF_FAULT_LOG="$T/fault.log"
 put "$Ub" ro "$MODELS/demo.nbtf" >/dev/null
 [ "$(ev "$Ub" ro)" = "$DEMO" ] || fail "ro before the store went read-only"
 echo "2 -2 30" > "$T/fault.ctl"         # EROFS for every write under the shared folder
@@ -145,4 +151,12 @@ ln -s "$T/shared.real" "$T/shared"      # back
 [ "$(put "$Ua" demo "$MODELS/demo.nbtf")" = 200 ] || fail "upload once the store is back: $(cat "$T/put.out")"
 [ "$(ev "$Ub" demo)" = "$DEMO" ] || fail "b after the store came back"
 echo "ok: an unreachable shared store: resident materials served, writes 503 readonly, others 503 busy"
+
+# ---- replicas starting together on a new shared store: created once ----
+SH=$T/shared2
+launch c; launch d
+up c; up d
+[ "$(curl -s "$Uc/v1/materials" | jq -c '[.materials[].name]')" = '["demo","demo-floor"]' ] || fail "c's list on a store created by two"
+[ "$(ev "$Ud" demo)" = "$DEMO" ] || fail "d's demo on a store created by two"
+echo "ok: two replicas starting together create one shared store"
 echo "PASS"
