@@ -224,9 +224,18 @@ static int shared_reachable(void) {
  * unreachable, say so as readonly (503: retry elsewhere or later), since
  * nothing was written and what is resident is still served. */
 static int write_failed(int rc) {
+    char why[512];
     if (rc == NBTF_OK || shared_reachable()) return rc;
+    snprintf(why, sizeof why, "%s", nbtf_errdetail());     /* nb_err writes where detail is read */
     return nb_err(NBTF_READONLY, "shared store %s is unreachable (%s): nothing was written; this replica "
-                  "still serves the materials it holds in memory", S.shared, nbtf_errdetail());
+                  "still serves the materials it holds in memory", S.shared, why);
+}
+
+/* rc with "store.shared: " before the detail the failing call left */
+static int shared_err(int rc) {
+    char why[512];
+    snprintf(why, sizeof why, "%s", nbtf_errdetail());
+    return nb_err(rc, "store.shared %s: %s", S.shared, why);
 }
 
 /* The writer lock of one material in a shared store: *fd holds
@@ -1247,8 +1256,9 @@ static int store_lock(const char *dir) {
 }
 
 /* The cluster's shared store (store.shared): created by the first replica
- * that finds it missing, with the demo materials; replicas starting
- * together may each write them, by rename, with the same bytes. */
+ * that finds it missing, with the demo materials. Replicas starting
+ * together take a lock for it (".create" is no material name), so the
+ * demo files, whose temporary names are fixed, are written by one. */
 static int shared_open(int demo) {
     char p[1200];
     int rc;
@@ -1256,13 +1266,13 @@ static int shared_open(int demo) {
     for (size_t i = 0; i < NB_COUNTOF(subs); i++) {
         char d[1100];
         snprintf(d, sizeof d, "%s%s", S.shared, subs[i]);
-        if ((rc = mkdir_p(d)) != NBTF_OK) return nb_err(rc, "store.shared: %s", nbtf_errdetail());
+        if ((rc = mkdir_p(d)) != NBTF_OK) return shared_err(rc);
     }
     clean_tmp(S.shared);
     /* replicas starting together create it once: the first to take the
      * lock writes the demo materials and the marker, the others find it */
     int lk = -1;
-    if ((rc = mat_lock(".create", &lk)) != NBTF_OK) return nb_err(rc, "store.shared: %s", nbtf_errdetail());
+    if ((rc = mat_lock(".create", &lk)) != NBTF_OK) return shared_err(rc);
     snprintf(p, sizeof p, "%s/store.json", S.shared);
     if (access(p, F_OK) != 0) {
         const char *txt = "{\"format\": \"nbtf-shared-store-1\"}\n";
