@@ -29,9 +29,17 @@ MODELS=${NBTF_MODELS:-models}
 export OMP_WAIT_POLICY=passive
 T=$(mktemp -d /tmp/nbtf-shared-XXXXXX)
 cleanup() {
+    st=$?
     for n in a b c d; do [ -s "$T/$n.pid" ] && kill "$(cat "$T/$n.pid")" 2>/dev/null; done
     wait 2>/dev/null
+    # a sanitizer build reports into the daemons' logs (at exit, for leaks)
+    if grep -l "Sanitizer\|runtime error" "$T"/*.log 2>/dev/null; then
+        grep -h -A12 "Sanitizer\|runtime error" "$T"/*.log | head -n 40
+        echo "FAIL: a sanitizer reported in a daemon's log"
+        st=1
+    fi
     rm -rf "$T"
+    exit $st
 }
 trap cleanup EXIT
 fail() { echo "FAIL: $*"; for n in a b c d; do [ -f "$T/$n.log" ] && { echo "--- $n"; tail -n 15 "$T/$n.log"; }; done; exit 1; }
