@@ -243,7 +243,9 @@ static int shared_err(int rc) {
  * deletes and job results of one name on every replica take it in turn;
  * other names are not held up. Lock files stay (removing one would let two
  * writers lock two different files of one name). Alone, *fd = -1: the
- * store lock already makes this daemon the only writer. */
+ * store lock already makes this daemon the only writer. Within one replica
+ * S.mu orders writers anyway, so NFS, which emulates flock with locks owned
+ * by the process, still excludes what matters: the other replicas. */
 static int mat_lock(const char *name, int *fd) {
     char p[1200];
     *fd = -1;
