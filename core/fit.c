@@ -241,9 +241,13 @@ static int mark_peaks(fit *f) {
     return NBTF_OK;
 }
 
+/* The held-out peaks are in neither list: never fitted, and kept out of
+ * early stopping too (a few dozen records whose errors are tens of times
+ * the others' would decide it alone); only the figures score them. */
 static void split(fit *f) {
     f->ntrain = f->nhold = 0;
     for (size_t i = 0; i < f->nrec; i++) {
+        if (f->peak && f->peak[i]) continue;
         if (is_held_out(f, i)) f->hold[f->nhold++] = (u32)i;
         else f->train[f->ntrain++] = (u32)i;
     }
@@ -1374,8 +1378,14 @@ int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src, const nbtf_fit_opts 
         for (size_t i = 0; i < lay.n; i++)
             if (!isfinite(pm[i])) { rc = nb_err(NBTF_NONFINITE, "the fit diverged: material parameter %zu is not finite", i); goto done; }
     }
-    if (f.nhold && (rc = nb_figures_fit(p.m, f.dec, f.rec, f.hold, f.nhold, f.peak, o, rep, now_s() - f.t0)) != NBTF_OK)
-        goto done;
+    if (f.nhold) {
+        /* the figures score the random held-out records and the peaks */
+        size_t nf = f.nhold;
+        for (size_t i = 0; f.peak && i < f.nrec; i++)
+            if (f.peak[i]) f.hold[nf++] = (u32)i;        /* hold has room for every record */
+        rc = nb_figures_fit(p.m, f.dec, f.rec, f.hold, nf, f.peak, o, rep, now_s() - f.t0);
+        if (rc != NBTF_OK) goto done;
+    }
     m = p.m;
     p.m = NULL;
 done:
