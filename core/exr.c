@@ -183,7 +183,7 @@ static int pick_channels(const exr_attr_chlist_t *cl, const char *layer, const c
 struct unpack_dst {
     nbtf_image *img;
     int64_t x0, y0;             /* chunk corner, relative to the data window */
-    int chan[4];                /* decoder channel index of output channel o */
+    int chan[NB_EXR_MAX_CHANNELS];  /* decoder channel index of output channel o */
 };
 
 /* Our own unpack step. OpenEXR 3.1.5's specialised interleaving unpackers
@@ -234,7 +234,7 @@ static exr_result_t unpack_chunk(exr_decode_pipeline_t *d) {
 
 /* Decodes one chunk into img at (x0, y0) relative to the data window. */
 static int decode_chunk(exr_context_t ctx, const exr_chunk_info_t *ci, exr_decode_pipeline_t *dec,
-                        int *inited, const exr_attr_chlist_t *cl, const int idx[4],
+                        int *inited, const exr_attr_chlist_t *cl, const int *idx,
                         nbtf_image *img, int64_t x0, int64_t y0, const char *path) {
     struct unpack_dst u;
     exr_result_t r;
@@ -283,32 +283,96 @@ static int decode_chunk(exr_context_t ctx, const exr_chunk_info_t *ci, exr_decod
     return NBTF_OK;
 }
 
-int nbtf_exr_read_layer(const char *path, const char *layer, const nbtf_image_limits *lim,
-                        nbtf_image *out) {
+/* ---- sources: a file, or bytes in memory (a request body) ---- */
+
+/* OpenEXRCore reads through these when the file is in memory: pread
+ * semantics over the buffer; a read past its end is short, which the
+ * library reports as a truncated file. */
+struct mem_src { const u8 *p; size_t len; };
+
+static int64_t mem_read(exr_const_context_t ctxt, void *user, void *buf, uint64_t sz,
+                        uint64_t off, exr_stream_error_func_ptr_t err) {
+    const struct mem_src *m = user;
+    (void)ctxt; (void)err;
+    if (off >= m->len) return 0;
+    size_t n = (size_t)NB_MIN(sz, (uint64_t)(m->len - off));
+    memcpy(buf, m->p + off, n);
+    return (int64_t)n;
+}
+
+static int64_t mem_size(exr_const_context_t ctxt, void *user) {
+    (void)ctxt;
+    return (int64_t)((const struct mem_src *)user)->len;
+}
+
+/* The channel chooser of pick_channels (nbtf_exr_read_layer). */
+static int pick_layer(void *arg, const exr_attr_chlist_t *cl, const char *path, int *idx, int *c) {
+    int four[4] = { -1, -1, -1, -1 }, rc = pick_channels(cl, arg, path, four, c);
+    memcpy(idx, four, sizeof four);
+    return rc;
+}
+
+/* The chooser of nb_exr_read_chans: the caller's callback sees the names. */
+struct named_pick { nb_exr_pick_fn fn; void *arg; };
+
+static int pick_named(void *arg, const exr_attr_chlist_t *cl, const char *path, int *idx, int *c) {
+    const struct named_pick *np = arg;
+    const char **names = nb_malloc_array(cl->num_channels > 0 ? (size_t)cl->num_channels : 1, sizeof *names);
+    if (!names) return nb_err(NBTF_NOMEM, "%s: channel list", path);
+    for (int i = 0; i < cl->num_channels; i++) names[i] = cl->entries[i].name.str;
+    int rc = np->fn(np->arg, names, cl->num_channels, idx, c);
+    nb_free(names);
+    if (rc == NBTF_OK && (*c < 1 || *c > NB_EXR_MAX_CHANNELS))
+        rc = nb_err(NBTF_INTERNAL, "%s: %d channels picked", path, *c);
+    for (int k = 0; rc == NBTF_OK && k < *c; k++)
+        if (idx[k] < 0 || idx[k] >= cl->num_channels)
+            rc = nb_err(NBTF_INTERNAL, "%s: channel index %d picked", path, idx[k]);
+    return rc;
+}
+
+typedef int (*pick_fn)(void *arg, const exr_attr_chlist_t *cl, const char *path, int *idx, int *c);
+
+/* Reads the channels pick chooses from part 0 of path (mem NULL) or of the
+ * len bytes at mem (path then only names it in messages). */
+static int read_part0(const char *path, const void *mem, size_t len, pick_fn pick, void *pick_arg,
+                      const nbtf_image_limits *lim, nbtf_image *out) {
     exr_context_t ctx = NULL;
     exr_decode_pipeline_t dec = EXR_DECODE_PIPELINE_INITIALIZER;
     exr_context_initializer_t init;
     nbtf_image img = { 0, 0, 0, NULL };
-    int rc = NBTF_OK, inited = 0, idx[4] = { -1, -1, -1, -1 }, c = 0;
+    int rc = NBTF_OK, inited = 0, idx[NB_EXR_MAX_CHANNELS], c = 0;
     exr_result_t r;
     unsigned char magic[4] = {0};
-    if (!path || !out) return nb_err(NBTF_MISUSE, "nbtf_exr_read: NULL argument");
+    struct mem_src ms = { mem, len };
+    if (!path || !out || (!mem && len)) return nb_err(NBTF_MISUSE, "nbtf_exr_read: NULL argument");
     out->w = out->h = out->c = 0;
     out->px = NULL;
     exr_msg[0] = 0;
     exr_oom = 0;
+    for (int k = 0; k < NB_EXR_MAX_CHANNELS; k++) idx[k] = -1;
 
     /* Our own magic check first: it tells "not an EXR" (FORMAT) from a
      * damaged one (CORRUPT), and gives NOTFOUND for a missing file. */
-    FILE *f = fopen(path, "rb");
-    if (!f) return nb_image_open_err(path);
-    size_t got = fread(magic, 1, 4, f);
-    fclose(f);
+    size_t got;
+    if (mem) {
+        got = NB_MIN(len, sizeof magic);
+        memcpy(magic, mem, got);
+    } else {
+        FILE *f = fopen(path, "rb");
+        if (!f) return nb_image_open_err(path);
+        got = fread(magic, 1, 4, f);
+        fclose(f);
+    }
     if (got < 4 || magic[0] != 0x76 || magic[1] != 0x2f || magic[2] != 0x31 || magic[3] != 0x01)
         return nb_err(got < 4 ? NBTF_CORRUPT : NBTF_FORMAT,
                       "%s: not an OpenEXR file (bad magic number)", path);
 
     exr_init(&init);
+    if (mem) {
+        init.user_data = &ms;
+        init.read_fn = mem_read;
+        init.size_fn = mem_size;
+    }
     if ((r = exr_start_read(&ctx, path, &init)) != EXR_ERR_SUCCESS) {
         rc = exr_fail(r, 1, path, "header");
         goto done;
@@ -348,7 +412,7 @@ int nbtf_exr_read_layer(const char *path, const char *layer, const nbtf_image_li
     }
     int64_t w = (int64_t)dw.max.x - dw.min.x + 1, h = (int64_t)dw.max.y - dw.min.y + 1;
     if ((rc = nb_image_check_size(path, w, h, lim)) != NBTF_OK) goto done;
-    if ((rc = pick_channels(cl, layer, path, idx, &c)) != NBTF_OK) goto done;
+    if ((rc = pick(pick_arg, cl, path, idx, &c)) != NBTF_OK) goto done;
     for (int k = 0; k < c; k++) {
         const exr_attr_chlist_entry_t *e = &cl->entries[idx[k]];
         if (e->x_sampling != 1 || e->y_sampling != 1) {
@@ -370,7 +434,15 @@ int nbtf_exr_read_layer(const char *path, const char *layer, const nbtf_image_li
         }
         if ((rc = nb_image_check_size(path, tw, th, lim)) != NBTF_OK) goto done;
     }
-    if ((rc = nbtf_image_alloc(&img, (int)w, (int)h, c)) != NBTF_OK) goto done;
+    /* c may exceed the 1..4 of nbtf_image_alloc (a G-buffer's 12 channels) */
+    if ((img.px = nb_calloc((size_t)w * (size_t)h, (size_t)c * sizeof(float))) == NULL) {
+        rc = nb_err(NBTF_NOMEM, "%s: %lldx%lld image of %d channels", path, (long long)w,
+                    (long long)h, c);
+        goto done;
+    }
+    img.w = (int)w;
+    img.h = (int)h;
+    img.c = c;
 
     if (storage == EXR_STORAGE_SCANLINE) {
         int32_t spc = 0;
@@ -417,8 +489,20 @@ done:
     return rc;
 }
 
+int nbtf_exr_read_layer(const char *path, const char *layer, const nbtf_image_limits *lim,
+                        nbtf_image *out) {
+    return read_part0(path, NULL, 0, pick_layer, (void *)layer, lim, out);
+}
+
 int nbtf_exr_read(const char *path, const nbtf_image_limits *lim, nbtf_image *out) {
     return nbtf_exr_read_layer(path, NULL, lim, out);
+}
+
+int nb_exr_read_chans(const char *name, const void *mem, size_t len, nb_exr_pick_fn pick,
+                      void *arg, const nbtf_image_limits *lim, nbtf_image *out) {
+    struct named_pick np = { pick, arg };
+    if (!pick) return nb_err(NBTF_MISUSE, "nb_exr_read_chans: no chooser");
+    return read_part0(name, mem, len, pick_named, &np, lim, out);
 }
 
 /* ---- writing ---- */
@@ -443,8 +527,56 @@ static exr_result_t guarded_compress(exr_encode_pipeline_t *e) {
     return r;
 }
 
+/* Where a write goes when it is to memory: pwrite semantics into a buffer
+ * that grows by doubling (the chunk table is written last, at its offset
+ * near the start). */
+struct mem_dst { u8 *p; size_t len, cap; int oom; };
+
+static int64_t mem_write(exr_const_context_t ctxt, void *user, const void *buf, uint64_t sz,
+                         uint64_t off, exr_stream_error_func_ptr_t err) {
+    struct mem_dst *m = user;
+    (void)ctxt; (void)err;
+    if (off > SIZE_MAX / 2 || sz > SIZE_MAX / 2) { m->oom = 1; return -1; }
+    size_t end = (size_t)off + (size_t)sz;
+    if (end > m->cap) {
+        size_t cap = m->cap ? m->cap : 65536;
+        while (cap < end) cap *= 2;
+        u8 *q = nb_malloc(cap);
+        if (!q) { m->oom = 1; return -1; }
+        if (m->len) memcpy(q, m->p, m->len);
+        nb_free(m->p);
+        m->p = q;
+        m->cap = cap;
+    }
+    if (off > m->len) memset(m->p + m->len, 0, (size_t)off - m->len);
+    memcpy(m->p + off, buf, (size_t)sz);
+    if (end > m->len) m->len = end;
+    return (int64_t)sz;
+}
+
+static int write_exr(const char *path, struct mem_dst *mem, const nbtf_image *img, int half,
+                     enum nbtf_exr_compression compression);
+
 int nbtf_exr_write_opts(const char *path, const nbtf_image *img, int half,
                         enum nbtf_exr_compression compression) {
+    return write_exr(path, NULL, img, half, compression);
+}
+
+int nbtf_exr_write_mem(const nbtf_image *img, int half, enum nbtf_exr_compression compression,
+                     void **buf, size_t *len) {
+    struct mem_dst m = { NULL, 0, 0, 0 };
+    int rc = write_exr("(memory)", &m, img, half, compression);
+    if (rc == NBTF_OK && m.oom) rc = nb_err(NBTF_NOMEM, "exr write: %zu bytes", m.cap * 2);
+    if (rc != NBTF_OK) { nb_free(m.p); return m.oom ? NBTF_NOMEM : rc; }
+    *buf = m.p;
+    *len = m.len;
+    return NBTF_OK;
+}
+
+/* Writes img to path (atomically: path.tmp, fsync, rename) or, with mem,
+ * into mem (path then only names it in messages). */
+static int write_exr(const char *path, struct mem_dst *mem, const nbtf_image *img, int half,
+                     enum nbtf_exr_compression compression) {
     static const char *const names[4][4] = {
         { "Y" }, { "Y", "A" }, { "R", "G", "B" }, { "R", "G", "B", "A" } };
     exr_context_t ctx = NULL;
@@ -480,10 +612,16 @@ int nbtf_exr_write_opts(const char *path, const nbtf_image *img, int half,
         }
     }
     const uint8_t *base = half ? (const uint8_t *)hbuf : (const uint8_t *)img->px;
-    if ((tmp = nb_image_tmp_path(path)) == NULL) { rc = nb_err(NBTF_NOMEM, "exr write"); goto done; }
     exr_init(&init);
-    if ((r = exr_start_write(&ctx, tmp, EXR_WRITE_FILE_DIRECTLY, &init)) != EXR_ERR_SUCCESS) {
-        rc = exr_fail(r, 0, tmp, "open");
+    if (mem) {
+        init.user_data = mem;
+        init.write_fn = mem_write;
+    } else if ((tmp = nb_image_tmp_path(path)) == NULL) {
+        rc = nb_err(NBTF_NOMEM, "exr write");
+        goto done;
+    }
+    if ((r = exr_start_write(&ctx, mem ? path : tmp, EXR_WRITE_FILE_DIRECTLY, &init)) != EXR_ERR_SUCCESS) {
+        rc = exr_fail(r, 0, mem ? path : tmp, "open");
         if (rc == NBTF_INTERNAL) rc = NBTF_IOERR;
         goto done;
     }

@@ -61,6 +61,10 @@ enum nbtf_exr_compression { NBTF_EXR_ZIP = 0, NBTF_EXR_NONE = 1 };
  * saturate. All writers are atomic: path.tmp + fsync + rename. */
 int nbtf_exr_write_opts(const char *path, const nbtf_image *img, int half,
                         enum nbtf_exr_compression compression);
+/* nbtf_exr_write_opts into memory (a reply body): *buf of *len bytes,
+ * released with nbtf_free. */
+int nbtf_exr_write_mem(const nbtf_image *img, int half, enum nbtf_exr_compression compression,
+                       void **buf, size_t *len);
 int nbtf_png_write(const char *path, const nbtf_image *img, enum nbtf_encoding enc);
 int nbtf_jpeg_write(const char *path, const nbtf_image *img, enum nbtf_encoding enc, int quality);
 /* PNG: 8-bit gray (c=1), gray+alpha (2), RGB (3), RGBA (4); alpha is stored

@@ -29,4 +29,17 @@ void nb_image_lut(float *lut, int n, enum nbtf_encoding enc);
 /* Encodes one linear value to an n-bit code (0..maxval) after clamping to
  * [0,1]; NaN becomes 0. */
 unsigned nb_image_encode(float v, enum nbtf_encoding enc, unsigned maxval);
+
+/* exr.c, for readers of more than an image's 1..4 channels (core/gbuf.c).
+ * A chooser gets the file's channel names (names[0..n), as stored) and
+ * fills idx[0..*c) with the indices to read, in output order, *c at most
+ * NB_EXR_MAX_CHANNELS; or returns an error with the detail set. */
+#define NB_EXR_MAX_CHANNELS 16
+typedef int (*nb_exr_pick_fn)(void *arg, const char *const *names, int n, int *idx, int *c);
+/* nbtf_exr_read_layer with the chooser pick, from the len bytes at mem
+ * (name: what messages call it; mem NULL: read the file name). The image
+ * has the *c channels picked, each as float (c may exceed 4: free it with
+ * nbtf_image_free, but it is no image for the writers). */
+int nb_exr_read_chans(const char *name, const void *mem, size_t len, nb_exr_pick_fn pick,
+                      void *arg, const nbtf_image_limits *lim, nbtf_image *out);
 #endif

@@ -47,8 +47,8 @@ static int req_opt(nb_req *r, json_t *js, const char *key, const char *hdr, cons
 /* What serves material mat for this request (PROTOCOL.md §4.5): the
  * scene's choice when the request names a scene, then an explicit variant
  * and precision, which win. */
-static int eval_choice(nb_req *r, json_t *js, const char *mat, int allow_variant, char *label, size_t cap,
-                       enum nbtf_precision *prec) {
+int nb_eval_choice(nb_req *r, json_t *js, const char *mat, int allow_variant, char *label, size_t cap,
+                   enum nbtf_precision *prec) {
     const char *sc, *v, *p;
     int rc;
     label[0] = 0;
@@ -67,7 +67,7 @@ static int eval_choice(nb_req *r, json_t *js, const char *mat, int allow_variant
 }
 
 /* The variant and precision that served, in the reply's headers. */
-static void served_headers(nb_req *r, const nb_mat *m, enum nbtf_precision prec) {
+void nb_served_headers(nb_req *r, const nb_mat *m, enum nbtf_precision prec) {
     enum nbtf_precision eff = nbtf_precision_effective(prec ? prec : nbtf_decoder_precision(nb_mat_decoder(m)));
     nb_reply_header(r, "X-Nbtf-Variant", m->variant);
     nb_reply_header(r, "X-Nbtf-Precision", nbtf_precision_name(eff));
@@ -215,12 +215,12 @@ int h_material_eval(nb_req *r) {
     char label[32];
     enum nbtf_precision prec;
     if (is_json(r) && !(js = nb_req_json(r, &ret))) return ret;
-    if ((rc = eval_choice(r, js, r->param[0], 1, label, sizeof label, &prec)) != NBTF_OK ||
+    if ((rc = nb_eval_choice(r, js, r->param[0], 1, label, sizeof label, &prec)) != NBTF_OK ||
         (rc = nb_store_mat_get_variant(r->param[0], label, &m)) != NBTF_OK) {
         json_decref(js);
         return nb_reply_err(r, rc, "%s", nbtf_errdetail());
     }
-    served_headers(r, m, prec);
+    nb_served_headers(r, m, prec);
     if (js) ret = eval_json_one(r, m, js, prec);
     else {
         one_job j = { m, q, (size_t)n, prec };
@@ -437,7 +437,7 @@ int h_eval_multi(nb_req *r) {
     }
     for (got = 0; got < j.nmat; got++) {
         char label[32];
-        if ((rc = eval_choice(r, js, names[got], 0, label, sizeof label, &j.prec[got])) != NBTF_OK) goto fail;
+        if ((rc = nb_eval_choice(r, js, names[got], 0, label, sizeof label, &j.prec[got])) != NBTF_OK) goto fail;
         if ((rc = nb_store_mat_get_variant(names[got], label, &j.h[got])) != NBTF_OK) goto fail;
     }
     if (!js) {

@@ -106,7 +106,7 @@ static enum MHD_Result begin(nb_req *r) {
     if (r->head) r->mbit = M_GET;
     if (r->sink.write) return MHD_YES;      /* streamed: no buffer, the sink's own limits */
     if (!r->fail_rc && (r->route->fn == h_material_eval || r->route->fn == h_eval_multi ||
-                        r->route->fn == h_v2_infer)) {
+                        r->route->fn == h_v2_infer || r->route->fn == h_material_shade)) {
         r->incoming = 1;
         __atomic_add_fetch(&nb_eval_incoming, 1, __ATOMIC_RELAXED);
     }

@@ -310,6 +310,7 @@ int h_material(nb_req *r);
 int h_material_file(nb_req *r);
 int h_material_eval(nb_req *r);
 int h_eval_multi(nb_req *r);
+int h_material_shade(nb_req *r);                        /* h_shade.c */
 int h_decoders(nb_req *r);
 int h_decoder(nb_req *r);
 int h_scenes(nb_req *r);
@@ -327,6 +328,12 @@ int h_v2_infer(nb_req *r);
 int nb_eval_one(nb_mat *m, const float *q, size_t n, float *rgb, char *detail, size_t cap);
 int nb_eval_one_prec(nb_mat *m, enum nbtf_precision prec, const float *q, size_t n, float *rgb,
                      char *detail, size_t cap);
+/* What serves material mat for request r (PROTOCOL.md §4.5: scene, variant,
+ * precision from the query string, headers or the JSON body js), and the
+ * X-Nbtf-Variant/-Precision headers saying what served. */
+int  nb_eval_choice(nb_req *r, json_t *js, const char *mat, int allow_variant, char *label, size_t cap,
+                    enum nbtf_precision *prec);
+void nb_served_headers(nb_req *r, const nb_mat *m, enum nbtf_precision prec);
 
 /* The request parsers of the eval routes, callable without a daemon (the
  * fuzz harnesses of tests/fuzz): limits from cfg, errors through nb_err. */

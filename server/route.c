@@ -36,6 +36,7 @@ const nb_route nb_routes[] = {
     { "/v2/models/*/versions/*",      M_GET,           0,      h_v2_model,      22 },
     { "/v2/models/*/versions/*/ready", M_GET,          0,      h_v2_model_ready, 23 },
     { "/v2/models/*/versions/*/infer", M_POST,         0,      h_v2_infer,      24 },
+    { "/v1/materials/*:shade",        M_POST,          0,      h_material_shade, 25 },
 };
 const int nb_nroutes = (int)NB_COUNTOF(nb_routes);
 
@@ -100,7 +101,7 @@ const char *nb_route_label(const nb_req *r) {
         "/v1/jobs/{id}:cancel", "/v2", "/v2/health/live", "/v2/health/ready",
         "/v2/models/{name}", "/v2/models/{name}/ready", "/v2/models/{name}/infer",
         "/v2/models/{name}/versions/{v}", "/v2/models/{name}/versions/{v}/ready",
-        "/v2/models/{name}/versions/{v}/infer",
+        "/v2/models/{name}/versions/{v}/infer", "/v1/materials/{name}:shade",
     };
     if (!r->route) return "unknown";
     return labels[r->route->id];

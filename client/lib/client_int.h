@@ -66,7 +66,7 @@ void nc_buf_free(nc_buf *b);
 
 typedef struct {
     const char *method;         /* "GET", "PUT", "POST", "DELETE" */
-    char path[512];             /* below the base URL, already escaped */
+    char path[4096];            /* below the base URL, already escaped (a shade setup is long) */
     const char *ctype;          /* request body type, or NULL */
     const char *accept;         /* Accept header, or NULL */
     int expect;                 /* send "Expect: 100-continue" (job uploads) */

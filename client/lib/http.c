@@ -183,7 +183,7 @@ static int from_curl(nbtfc_conn *c, nc_xfer *x, CURLcode e, const char *ebuf) {
  * connection, so keep-alive survives it). */
 static int setup(nbtfc_conn *c, nc_xfer *x, struct curl_slist **hl, void **ctx, char *ebuf) {
     CURL *h = c->curl;
-    char url[1100], line[160];
+    char url[sizeof c->base + sizeof x->path], line[160];
     struct curl_slist *l = NULL;
     snprintf(url, sizeof url, "%s%s", c->base, x->path);
     curl_easy_reset(h);

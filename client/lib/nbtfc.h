@@ -191,6 +191,23 @@ int nbtfc_eval_multi(nbtfc_conn *c, const char *const *materials, size_t nmat,
                      const uint32_t *index, const float *q, size_t n,
                      float *rgb, unsigned flags);
 
+/* ---- G-buffer shading (PROTOCOL.md §4.9) ----
+ * A renderer's G-buffer (a multilayer OpenEXR with uv, normal, position and
+ * tangent per pixel; the layer contract is docs/CONVENTIONS.md) shaded by
+ * the server under point lights: the reply is an OpenEXR of the same size,
+ * linear R, G, B (float32, or half with NBTFC_EVAL_F16), uncompressed unless
+ * NBTFC_SHADE_ZIP. */
+#define NBTFC_SHADE_MAX_LIGHTS 16
+#define NBTFC_SHADE_ZIP 0x100           /* flags: a ZIP-compressed reply (default: none) */
+typedef struct {
+    double camera[3];                   /* the eye, world space */
+    size_t nlights;                     /* 1..NBTFC_SHADE_MAX_LIGHTS */
+    struct { double pos[3], intensity[3]; } light[NBTFC_SHADE_MAX_LIGHTS];
+} nbtfc_shade_setup;
+/* *exr_out malloc'd (nbtfc_free), *out_len bytes. */
+int nbtfc_shade(nbtfc_conn *c, const char *material, const void *gbuf_exr, size_t len,
+                const nbtfc_shade_setup *s, unsigned flags, void **exr_out, size_t *out_len);
+
 typedef struct nbtfc_req nbtfc_req;
 /* Asynchronous forms: queue the request and return. *out is freed by
  * nbtfc_req_wait. Argument errors are reported here; server errors by

@@ -1,0 +1,76 @@
+/* h_shade.c -- POST /v1/materials/{name}:shade (PROTOCOL.md §4.9): a
+ * renderer's G-buffer (a multilayer OpenEXR, the contract of
+ * docs/CONVENTIONS.md "G-buffers") in, the image those pixels show under
+ * the request's point lights out, as an OpenEXR of the same size.
+ *
+ * The G-buffer is read from the body buffer (core/gbuf.c over exr.c's
+ * checked reader, never a temporary file), its queries go through the
+ * scheduler like any eval request (so they batch with other requests and
+ * equal nbtf_material_eval bit for bit), and the reply is encoded into
+ * memory. A renderer that writes AOVs needs no nbtf code at all. */
+#include <string.h>
+#include "nbtfd.h"
+
+static int setup_from_args(nb_req *r, nbtf_shade_setup *s) {
+    const char *cam = nb_req_arg(r, "camera"), *light = nb_req_arg(r, "light");
+    memset(s, 0, sizeof *s);
+    if (!cam) return nb_err(NBTF_INVALID, "missing camera=X,Y,Z (the eye, in the G-buffer's world space)");
+    if (!light) return nb_err(NBTF_INVALID, "missing light=X,Y,Z[,I] (a point light; several: separated by ';')");
+    int rc = nbtf_shade_parse_vec(cam, 0, s->camera, "camera");
+    if (rc == NBTF_OK) rc = nbtf_shade_parse_lights(light, s);
+    return rc;
+}
+
+int h_material_shade(nb_req *r) {
+    nbtf_shade_setup s;
+    nbtf_gbuf g = { 0 };
+    nbtf_shade_queries sq = { 0 };
+    nbtf_image img = { 0 };
+    nb_mat *m = NULL;
+    float *rgb = NULL;
+    void *out = NULL;
+    size_t outlen = 0;
+    char label[32], detail[320] = "";
+    enum nbtf_precision prec;
+    const char *f = nb_req_arg(r, "format"), *comp = nb_req_arg(r, "compression");
+    int rc, half = f && !strcmp(f, "f16");
+    enum nbtf_exr_compression ct = NBTF_EXR_NONE;
+    /* every covered pixel is at least one query: eval.max_queries bounds
+     * the pixels before a pixel buffer exists */
+    nbtf_image_limits lim = { 0, cfg.max_queries };
+    if ((rc = setup_from_args(r, &s)) != NBTF_OK) goto fail;
+    if (f && !half && strcmp(f, "f32")) { rc = nb_err(NBTF_INVALID, "format '%s' (want f32 or f16)", f); goto fail; }
+    if (comp && !strcmp(comp, "zip")) ct = NBTF_EXR_ZIP;
+    else if (comp && strcmp(comp, "none")) { rc = nb_err(NBTF_INVALID, "compression '%s' (want none or zip)", comp); goto fail; }
+    if ((rc = nbtf_gbuf_read_mem(r->body.p, r->body.len, "G-buffer", &lim, &g)) != NBTF_OK) goto fail;
+    if ((rc = nbtf_shade_queries_make(&g, &s, &sq)) != NBTF_OK) goto fail;
+    if (sq.n > cfg.max_queries) {
+        rc = nb_err(NBTF_TOOBIG, "%zu pixels x %zu lights = %zu queries, limit %zu (eval.max_queries)",
+                    sq.npix, s.nlights, sq.n, cfg.max_queries);
+        goto fail;
+    }
+    if ((rc = nb_eval_choice(r, NULL, r->param[0], 1, label, sizeof label, &prec)) != NBTF_OK ||
+        (rc = nb_store_mat_get_variant(r->param[0], label, &m)) != NBTF_OK) goto fail;
+    nb_served_headers(r, m, prec);
+    if ((rgb = nb_buf_get(sq.n ? sq.n * 3 * sizeof(float) : 1)) == NULL) { rc = nb_err(NBTF_NOMEM, "results"); goto fail; }
+    if ((rc = nb_eval_one_prec(m, prec, sq.q, sq.n, rgb, detail, sizeof detail)) != NBTF_OK) {
+        rc = nb_err(rc, "%s", detail);
+        goto fail;
+    }
+    if ((rc = nbtf_shade_compose(&g, &s, &sq, rgb, &img)) != NBTF_OK) goto fail;
+    if ((rc = nbtf_exr_write_mem(&img, half, ct, &out, &outlen)) != NBTF_OK) goto fail;
+    nb_buf_put(rgb);
+    nbtf_image_free(&img);
+    nbtf_shade_queries_free(&sq);
+    nbtf_gbuf_free(&g);
+    nb_store_mat_put(m);
+    return nb_reply_owned(r, 200, "image/x-exr", out, outlen);
+fail:
+    snprintf(detail, sizeof detail, "%s", nbtf_errdetail());
+    nb_buf_put(rgb);
+    nbtf_image_free(&img);
+    nbtf_shade_queries_free(&sq);
+    nbtf_gbuf_free(&g);
+    if (m) nb_store_mat_put(m);
+    return nb_reply_err(r, rc, "%s", detail);
+}
