@@ -554,18 +554,18 @@ static int64_t mem_write(exr_const_context_t ctxt, void *user, const void *buf, 
     return (int64_t)sz;
 }
 
-static int write_exr(const char *path, struct mem_dst *mem, const nbtf_image *img, int half,
-                     enum nbtf_exr_compression compression);
+static int write_exr(const char *path, struct mem_dst *mem, const nbtf_image *img,
+                     const char *const *chan, int half, enum nbtf_exr_compression compression);
 
 int nbtf_exr_write_opts(const char *path, const nbtf_image *img, int half,
                         enum nbtf_exr_compression compression) {
-    return write_exr(path, NULL, img, half, compression);
+    return write_exr(path, NULL, img, NULL, half, compression);
 }
 
 int nbtf_exr_write_mem(const nbtf_image *img, int half, enum nbtf_exr_compression compression,
                      void **buf, size_t *len) {
     struct mem_dst m = { NULL, 0, 0, 0 };
-    int rc = write_exr("(memory)", &m, img, half, compression);
+    int rc = write_exr("(memory)", &m, img, NULL, half, compression);
     if (rc == NBTF_OK && m.oom) rc = nb_err(NBTF_NOMEM, "exr write: %zu bytes", m.cap * 2);
     if (rc != NBTF_OK) { nb_free(m.p); return m.oom ? NBTF_NOMEM : rc; }
     *buf = m.p;
@@ -573,10 +573,17 @@ int nbtf_exr_write_mem(const nbtf_image *img, int half, enum nbtf_exr_compressio
     return NBTF_OK;
 }
 
+int nb_exr_write_chans(const char *path, const nbtf_image *img, const char *const *names,
+                       int half, enum nbtf_exr_compression compression) {
+    if (!names) return nb_err(NBTF_MISUSE, "nb_exr_write_chans: no names");
+    return write_exr(path, NULL, img, names, half, compression);
+}
+
 /* Writes img to path (atomically: path.tmp, fsync, rename) or, with mem,
- * into mem (path then only names it in messages). */
-static int write_exr(const char *path, struct mem_dst *mem, const nbtf_image *img, int half,
-                     enum nbtf_exr_compression compression) {
+ * into mem (path then only names it in messages). chan: the img->c channel
+ * names (NULL: Y, Y A, R G B or R G B A). */
+static int write_exr(const char *path, struct mem_dst *mem, const nbtf_image *img,
+                     const char *const *chan, int half, enum nbtf_exr_compression compression) {
     static const char *const names[4][4] = {
         { "Y" }, { "Y", "A" }, { "R", "G", "B" }, { "R", "G", "B", "A" } };
     exr_context_t ctx = NULL;
@@ -588,7 +595,7 @@ static int write_exr(const char *path, struct mem_dst *mem, const nbtf_image *im
     int rc = NBTF_OK, inited = 0, part = 0;
     exr_result_t r;
     if (!path || !img || !img->px) return nb_err(NBTF_MISUSE, "nbtf_exr_write: NULL argument");
-    if (img->w < 1 || img->h < 1 || img->c < 1 || img->c > 4)
+    if (img->w < 1 || img->h < 1 || img->c < 1 || img->c > (chan ? NB_EXR_MAX_CHANNELS : 4))
         return nb_err(NBTF_INVALID, "exr write %s: image %dx%d with %d channels", path,
                       img->w, img->h, img->c);
     if (compression != NBTF_EXR_ZIP && compression != NBTF_EXR_NONE)
@@ -634,9 +641,10 @@ static int write_exr(const char *path, struct mem_dst *mem, const nbtf_image *im
     for (int k = 0; k < c; k++) {
         /* colour channels are perceptually logarithmic, alpha linear (this
          * only steers lossy codecs) */
-        exr_perceptual_treatment_t pt = names[c - 1][k][0] == 'A' ? EXR_PERCEPTUALLY_LINEAR
-                                                                    : EXR_PERCEPTUALLY_LOGARITHMIC;
-        if ((r = exr_add_channel(ctx, part, names[c - 1][k], half ? EXR_PIXEL_HALF : EXR_PIXEL_FLOAT,
+        const char *nm = chan ? chan[k] : names[c - 1][k];
+        exr_perceptual_treatment_t pt = !chan && nm[0] == 'A' ? EXR_PERCEPTUALLY_LINEAR
+                                                              : EXR_PERCEPTUALLY_LOGARITHMIC;
+        if ((r = exr_add_channel(ctx, part, nm, half ? EXR_PIXEL_HALF : EXR_PIXEL_FLOAT,
                                  pt, 1, 1)) != EXR_ERR_SUCCESS) {
             rc = exr_fail(r, 0, path, "channel");
             goto done;
@@ -670,7 +678,7 @@ static int write_exr(const char *path, struct mem_dst *mem, const nbtf_image *im
         for (int k = 0; k < enc.channel_count; k++) {
             exr_coding_channel_info_t *ch = &enc.channels[k];
             int o = 0;
-            while (o < c && strcmp(ch->channel_name, names[c - 1][o]) != 0) o++;
+            while (o < c && strcmp(ch->channel_name, chan ? chan[o] : names[c - 1][o]) != 0) o++;
             NB_ASSERT(o < c);
             ch->encode_from_ptr = base + ((size_t)y * img->w * c + (size_t)o) * es;
             ch->user_pixel_stride = (int32_t)(c * es);

@@ -42,4 +42,8 @@ typedef int (*nb_exr_pick_fn)(void *arg, const char *const *names, int n, int *i
  * nbtf_image_free, but it is no image for the writers). */
 int nb_exr_read_chans(const char *name, const void *mem, size_t len, nb_exr_pick_fn pick,
                       void *arg, const nbtf_image_limits *lim, nbtf_image *out);
+/* nbtf_exr_write_opts with the img->c (1..NB_EXR_MAX_CHANNELS) channels
+ * named names[k] (tests and fuzz seeds write G-buffers with it). */
+int nb_exr_write_chans(const char *path, const nbtf_image *img, const char *const *names,
+                       int half, enum nbtf_exr_compression compression);
 #endif
