@@ -4,6 +4,9 @@
 #   --bench  also installs the PyTorch reference used by make bench, and
 #            wrk and nginx for the load figures (docs/LOAD.md, tests/load/)
 #   --fuzz   also installs clang (libFuzzer) for make fuzz
+#   --blender also installs Debian's Blender (3.4, about 400 MB with its
+#            libraries): tests/http/test_blender.sh renders G-buffers with it
+#            (client/blender/); without it that test skips
 set -e
 PKGS="build-essential pkg-config libopenexr-dev libpng-dev libjpeg-dev
       libmicrohttpd-dev libjansson-dev libcurl4-openssl-dev libhiredis-dev
@@ -11,6 +14,7 @@ PKGS="build-essential pkg-config libopenexr-dev libpng-dev libjpeg-dev
       python3 python3-numpy python3-matplotlib"
 [ "${1:-}" = "--bench" ] && PKGS="$PKGS python3-torch wrk nginx"
 [ "${1:-}" = "--fuzz" ] && PKGS="$PKGS clang"
+[ "${1:-}" = "--blender" ] && PKGS="$PKGS blender"
 SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO=sudo
 missing=""
 for p in $PKGS; do
@@ -19,6 +23,6 @@ done
 if [ -n "$missing" ]; then
     echo "installing:$missing"
     $SUDO apt-get update -q
-    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -q $missing
+    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -q -o DPkg::Lock::Timeout=600 $missing
 fi
 echo "dependencies ok"

@@ -180,8 +180,8 @@ def scene_lights():
 
 
 def shade(a, camera, lights):
-    light = ";".join(",".join("%.9g" % x for x in l) for l in lights)
-    q = urllib.parse.urlencode({"camera": ",".join("%.9g" % x for x in camera), "light": light})
+    light = ";".join(",".join("%.17g" % x for x in l) for l in lights)
+    q = urllib.parse.urlencode({"camera": ",".join("%.17g" % x for x in camera), "light": light})
     url = "%s/v1/materials/%s:shade?%s" % (a["server"].rstrip("/"), urllib.parse.quote(a["material"]), q)
     with open(a["gbuf"], "rb") as f:
         body = f.read()
