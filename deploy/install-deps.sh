@@ -4,7 +4,7 @@
 #   --bench  also installs the PyTorch reference used by make bench, and
 #            wrk and nginx for the load figures (docs/LOAD.md, tests/load/)
 #   --fuzz   also installs clang (libFuzzer) for make fuzz
-#   --blender also installs Debian's Blender (3.4, about 400 MB with its
+#   --blender also installs Debian's Blender (3.4, about 770 MB with its
 #            libraries): tests/http/test_blender.sh renders G-buffers with it
 #            (client/blender/); without it that test skips
 set -e
