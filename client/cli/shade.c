@@ -59,51 +59,51 @@ typedef struct {
 } shade_args;
 
 /* 0, or 2 after the message */
-static int parse(int argc, char **argv, shade_args *a) {
-    memset(a, 0, sizeof *a);
-    a->exposure = 1;
+static int parse(int argc, char **argv, shade_args *sa) {
+    memset(sa, 0, sizeof *sa);
+    sa->exposure = 1;
     for (int i = 1; i < argc; i++) {
-        const char *o = argv[i], *v = i + 1 < argc ? argv[i + 1] : NULL;
-        if (!strcmp(o, "-o") && v) { a->out = v; i++; }
-        else if (!strcmp(o, "--camera") && v) {
-            if (nbtf_shade_parse_vec(v, 0, a->s.camera, "--camera") != NBTF_OK) return bad(o, v);
-            a->has_camera = 1;
+        const char *a = argv[i], *v = i + 1 < argc ? argv[i + 1] : NULL;
+        if (!strcmp(a, "-o") && v) { sa->out = v; i++; }
+        else if (!strcmp(a, "--camera") && v) {
+            if (nbtf_shade_parse_vec(v, 0, sa->s.camera, "--camera") != NBTF_OK) return bad(a, v);
+            sa->has_camera = 1;
             i++;
-        } else if (!strcmp(o, "--light") && v) {
-            if (a->s.nlights == NBTF_SHADE_MAX_LIGHTS) {
+        } else if (!strcmp(a, "--light") && v) {
+            if (sa->s.nlights == NBTF_SHADE_MAX_LIGHTS) {
                 fprintf(stderr, "nbtf shade: more than %d lights\n", NBTF_SHADE_MAX_LIGHTS);
                 return 2;
             }
-            nbtf_point_light *l = &a->s.light[a->s.nlights];
-            if (nbtf_shade_parse_vec(v, 0, l->pos, "--light") != NBTF_OK) return bad(o, v);
+            nbtf_point_light *l = &sa->s.light[sa->s.nlights];
+            if (nbtf_shade_parse_vec(v, 0, l->pos, "--light") != NBTF_OK) return bad(a, v);
             l->intensity[0] = l->intensity[1] = l->intensity[2] = 1;
-            a->s.nlights++;
+            sa->s.nlights++;
             i++;
-        } else if (!strcmp(o, "--intensity") && v) {
-            if (!a->s.nlights) {
+        } else if (!strcmp(a, "--intensity") && v) {
+            if (!sa->s.nlights) {
                 fprintf(stderr, "nbtf shade: --intensity %s: it sets the intensity of the --light before it, "
                         "and there is none\n", v);
                 return 2;
             }
-            if (nbtf_shade_parse_vec(v, 1, a->s.light[a->s.nlights - 1].intensity, "--intensity") != NBTF_OK)
-                return bad(o, v);
+            if (nbtf_shade_parse_vec(v, 1, sa->s.light[sa->s.nlights - 1].intensity, "--intensity") != NBTF_OK)
+                return bad(a, v);
             i++;
-        } else if (!strcmp(o, "--half")) a->half = 1;
-        else if (!strcmp(o, "--zip")) a->zip = 1;
-        else if (!strcmp(o, "--exposure") && v && cli_parse_num(v, 1e-30, 1e30, &a->exposure)) i++;
-        else if (!strcmp(o, "--decoder") && v) { a->dspec = v; i++; }
-        else if (!strcmp(o, "--queries") && v) { a->qout = v; i++; }
-        else if (!strcmp(o, "--threads") && v && atoi(v) >= 1 && atoi(v) <= 1024) { nbtf_set_threads(atoi(v)); i++; }
-        else if (o[0] != '-' && !a->mat) a->mat = o;
-        else if (o[0] != '-' && !a->gbuf) a->gbuf = o;
-        else return bad(o, v);
+        } else if (!strcmp(a, "--half")) sa->half = 1;
+        else if (!strcmp(a, "--zip")) sa->zip = 1;
+        else if (!strcmp(a, "--exposure") && v && cli_parse_num(v, 1e-30, 1e30, &sa->exposure)) i++;
+        else if (!strcmp(a, "--decoder") && v) { sa->dspec = v; i++; }
+        else if (!strcmp(a, "--queries") && v) { sa->qout = v; i++; }
+        else if (!strcmp(a, "--threads") && v && atoi(v) >= 1 && atoi(v) <= 1024) { nbtf_set_threads(atoi(v)); i++; }
+        else if (a[0] != '-' && !sa->mat) sa->mat = a;
+        else if (a[0] != '-' && !sa->gbuf) sa->gbuf = a;
+        else return bad(a, v);
     }
-    if (!a->mat) return cli_missing("shade", "the material MAT.nbtf (or a MATERIAL name with --server)");
-    if (!a->gbuf) return cli_missing("shade", "the G-buffer GBUF.exr");
-    if (!a->has_camera) return cli_missing("shade", "--camera X,Y,Z");
-    if (!a->s.nlights) return cli_missing("shade", "--light X,Y,Z");
-    if (!a->out) return cli_missing("shade", "-o OUT.exr");
-    return cli_image_check("shade", a->out);
+    if (!sa->mat) return cli_missing("shade", "the material MAT.nbtf (or a MATERIAL name with --server)");
+    if (!sa->gbuf) return cli_missing("shade", "the G-buffer GBUF.exr");
+    if (!sa->has_camera) return cli_missing("shade", "--camera X,Y,Z");
+    if (!sa->s.nlights) return cli_missing("shade", "--light X,Y,Z");
+    if (!sa->out) return cli_missing("shade", "-o OUT.exr");
+    return cli_image_check("shade", sa->out);
 }
 
 static int write_queries(const char *path, const nbtf_shade_queries *sq) {

@@ -26,7 +26,7 @@ check "nbtf help render = nbtf render --help" sh -c "'$NBTF' help render > '$T/a
 
 # every command's --help: exit 0 on stdout, and it names every option the
 # command's source compares an argument with
-cmds="bench synth import-ubo train compress eval info render compare materials decoders upload download delete jobs"
+cmds="bench synth import-ubo train compress eval info render shade compare materials decoders upload download delete jobs"
 for c in $cmds; do
     check "nbtf $c --help (no server)" sh -c "'$NBTF' $c --help > '$T/h-$c' 2>'$T/e' && test -s '$T/h-$c' && test ! -s '$T/e'"
 done
@@ -51,9 +51,10 @@ info.c info
 render.c render
 remote_render.c render
 compare.c compare
+shade.c shade
 remote.c materials decoders upload download delete jobs eval
 MAP
-for c in materials decoders upload download delete jobs eval render; do
+for c in materials decoders upload download delete jobs eval render shade; do
     for o in --server --token --token-file --timeout; do
         grep -q -- "$o\\b" "$T/h-$c" || bad "nbtf $c --help does not list $o"
     done
@@ -81,6 +82,11 @@ expect 2 "missing the material NAME" "$NBTF" download --server "$DEAD"
 expect 2 "frob: expected submit|watch|list|get|cancel|delete" "$NBTF" jobs frob --server "$DEAD"
 expect 2 "missing --material NAME" "$NBTF" jobs submit x.nbs --server "$DEAD"
 expect 2 "no server" "$NBTF" materials
+expect 2 "missing --camera X,Y,Z" "$NBTF" shade x.nbtf g.exr --light 1,2,3 -o a.exr
+expect 2 "it sets the intensity of the --light before it" "$NBTF" shade x.nbtf g.exr --intensity 3 --light 1,2,3
+expect 2 "--light 1,2: expected a position X,Y,Z" "$NBTF" shade x.nbtf g.exr --light 1,2
+expect 2 "-o a.gif: expected a .png, .jpg/.jpeg or .exr" "$NBTF" shade x.nbtf g.exr --camera 0,0,1 --light 1,2,3 -o a.gif
+expect 2 "a server writes OUT.exr" "$NBTF" shade m g.exr --camera 0,0,1 --light 1,2,3 -o a.png --server "$DEAD"
 # --decoder large: which tiers exist and where the shipped files are
 "$NBTF" synth white --res 4 --spt 4 -o "$T/w.nbs" --quiet
 expect 1 "--decoder large: neither a tier nor a file" "$NBTF" compress "$T/w.nbs" -o "$T/w.nbtf" --decoder large
