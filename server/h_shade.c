@@ -38,12 +38,15 @@ int h_material_shade(nb_req *r) {
     /* every covered pixel is at least one query: eval.max_queries bounds
      * the pixels before a pixel buffer exists */
     nbtf_image_limits lim = { 0, cfg.max_queries };
+    double t0 = nb_now(), t1, t2, t3;
     if ((rc = setup_from_args(r, &s)) != NBTF_OK) goto fail;
     if (f && !half && strcmp(f, "f32")) { rc = nb_err(NBTF_INVALID, "format '%s' (want f32 or f16)", f); goto fail; }
     if (comp && !strcmp(comp, "zip")) ct = NBTF_EXR_ZIP;
     else if (comp && strcmp(comp, "none")) { rc = nb_err(NBTF_INVALID, "compression '%s' (want none or zip)", comp); goto fail; }
     if ((rc = nbtf_gbuf_read_mem(r->body.p, r->body.len, "G-buffer", &lim, &g)) != NBTF_OK) goto fail;
+    t1 = nb_now();
     if ((rc = nbtf_shade_queries_make(&g, &s, &sq)) != NBTF_OK) goto fail;
+    t2 = nb_now();
     if (sq.n > cfg.max_queries) {
         rc = nb_err(NBTF_TOOBIG, "%zu pixels x %zu lights = %zu queries, limit %zu (eval.max_queries)",
                     sq.npix, s.nlights, sq.n, cfg.max_queries);
@@ -57,8 +60,15 @@ int h_material_shade(nb_req *r) {
         rc = nb_err(rc, "%s", detail);
         goto fail;
     }
+    t3 = nb_now();
     if ((rc = nbtf_shade_compose(&g, &s, &sq, rgb, &img)) != NBTF_OK) goto fail;
     if ((rc = nbtf_exr_write_mem(&img, half, ct, &out, &outlen)) != NBTF_OK) goto fail;
+    {   /* where the time went, for renderers tuning their side (PROTOCOL.md §4.9) */
+        char tm[96];
+        snprintf(tm, sizeof tm, "read=%.4f,queries=%.4f,eval=%.4f,write=%.4f", t1 - t0, t2 - t1,
+                 t3 - t2, nb_now() - t3);
+        nb_reply_header(r, "X-Nbtf-Shade-Seconds", tm);
+    }
     nb_buf_put(rgb);
     nbtf_image_free(&img);
     nbtf_shade_queries_free(&sq);

@@ -193,6 +193,7 @@ def shade(a, camera, lights):
     try:
         with urllib.request.urlopen(req, timeout=600) as r:
             out = r.read()
+            split = r.headers.get("X-Nbtf-Shade-Seconds", "")
     except urllib.error.HTTPError as e:
         msg = e.read().decode("utf-8", "replace")
         try:
@@ -204,7 +205,7 @@ def shade(a, camera, lights):
     dt = time.time() - t0
     with open(a["out"], "wb") as f:
         f.write(out)
-    return dt, len(body), len(out)
+    return dt, len(body), len(out), split
 
 
 def main():
@@ -226,8 +227,9 @@ def main():
     info = {"gbuf": a["gbuf"], "size": list(a["size"]), "render_s": round(t_render, 3),
             "camera": list(camera), "lights": [list(l) for l in lights]}
     if a["server"]:
-        dt, up, down = shade(a, camera, lights)
-        info.update({"shaded": a["out"], "shade_s": round(dt, 3), "upload_bytes": up, "reply_bytes": down})
+        dt, up, down, split = shade(a, camera, lights)
+        info.update({"shaded": a["out"], "shade_s": round(dt, 3), "upload_bytes": up, "reply_bytes": down,
+                     "server_s": split})
     print("nbtf_shade.py: " + json.dumps(info), flush=True)
 
 
