@@ -204,6 +204,7 @@ int h_material_eval(nb_req *r) {
     const float *q = NULL;
     uint64_t n = 0;
     int rc, ret;
+    if (r->stream) return nb_stream_reply(r);      /* evaluated while it arrived (stream.c) */
     if (!is_json(r)) {
         /* validate the frame before touching the store: a bad frame is 400 even for a missing material */
         if ((rc = nbtf_nbq_parse(r->body.p ? (const void *)r->body.p : (const void *)"", r->body.len, &q, &n)) != NBTF_OK)

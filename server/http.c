@@ -129,6 +129,7 @@ static enum MHD_Result begin(nb_req *r) {
             return (enum MHD_Result)nb_reply_err(r, NBTF_TOOBIG, "body of %llu bytes, limit %zu%s",
                                                  n, max, is_json(r) ? " (http.json_body_max)" : " (http.body_max)");
         } else if (n > 0) {
+            r->stream_want = !is_json(r) && nb_stream_wanted(r, n);
             if ((rc = nb_body_init(&r->body, (size_t)n, max)) != NBTF_OK) {
                 char d[320];
                 snprintf(d, sizeof d, "%s", nbtf_errdetail());
@@ -183,7 +184,8 @@ static enum MHD_Result on_request(void *cls, struct MHD_Connection *conn, const 
                 r->body_started = 1;
             }
             if (rc == NBTF_OK && !r->sink.write) rc = nb_body_append(&r->body, data, *size);
-            if (rc != NBTF_OK) { fail(r, rc, 0); nb_body_free(&r->body); }
+            if (rc == NBTF_OK && r->stream_want) nb_stream_feed(r);
+            if (rc != NBTF_OK) { fail(r, rc, 0); nb_stream_end(r); nb_body_free(&r->body); }
         } else if (nb_now() - r->t0 > cfg.request_timeout_s) {
             return MHD_NO;      /* discarding, but too slowly: stop reading */
         }
@@ -209,6 +211,7 @@ static void on_completed(void *cls, struct MHD_Connection *conn, void **con_cls,
         nb_log("%s %s %d %llu bytes %.3f ms%s", r->method, r->url, r->status,
                (unsigned long long)r->bytes_out, dt * 1e3,
                toe == MHD_REQUEST_TERMINATED_COMPLETED_OK ? "" : " (connection closed early)");
+    nb_stream_end(r);           /* its chunks read the body: before it goes */
     nb_body_free(&r->body);
     if (r->sink.close) r->sink.close(r->sink.ctx);
     /* a kept-alive connection now waits for its next head (bounded) */

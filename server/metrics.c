@@ -29,7 +29,7 @@ static struct {
     pthread_mutex_t mu;
     series s[SERIES_MAX];
     int n;
-    uint64_t queries, evals, rejected, evictions;
+    uint64_t queries, evals, rejected, evictions, streamed;
     uint64_t bq[NBQ], br[NBR], batches;
     double bq_sum, br_sum;
 } M = { .mu = PTHREAD_MUTEX_INITIALIZER };
@@ -68,6 +68,7 @@ void nb_metrics_batch(size_t queries, size_t requests) {
 }
 
 void nb_metrics_rejected(void) { __atomic_add_fetch(&M.rejected, 1, __ATOMIC_RELAXED); }
+void nb_metrics_streamed(void) { __atomic_add_fetch(&M.streamed, 1, __ATOMIC_RELAXED); }
 void nb_metrics_eviction(void) { __atomic_add_fetch(&M.evictions, 1, __ATOMIC_RELAXED); }
 uint64_t nb_metrics_queries(void) { return __atomic_load_n(&M.queries, __ATOMIC_RELAXED); }
 
@@ -168,6 +169,8 @@ char *nb_metrics_render(size_t *len) {
     sb_printf(&b, "# TYPE nbtfd_eval_queue_depth gauge\nnbtfd_eval_queue_depth %zu\n", depth);
     sb_printf(&b, "# TYPE nbtfd_eval_queue_queries gauge\nnbtfd_eval_queue_queries %zu\n", qq);
     sb_printf(&b, "# TYPE nbtfd_eval_rejected_total counter\nnbtfd_eval_rejected_total %llu\n", (unsigned long long)rejected);
+    sb_printf(&b, "# TYPE nbtfd_eval_streamed_total counter\nnbtfd_eval_streamed_total %llu\n",
+              (unsigned long long)__atomic_load_n(&M.streamed, __ATOMIC_RELAXED));
     sb_printf(&b, "# TYPE nbtfd_http_connections gauge\nnbtfd_http_connections %d\n", nb_http_connections());
     sb_printf(&b, "# TYPE nbtfd_materials_resident gauge\nnbtfd_materials_resident %d\n", nmat);
     sb_printf(&b, "# TYPE nbtfd_decoders_resident gauge\nnbtfd_decoders_resident %d\n", ndec);

@@ -32,7 +32,7 @@ typedef struct {
     int max_connections, per_ip_connections, connection_timeout_s, request_timeout_s;
     int shutdown_timeout_s, header_timeout_s, reuse_port;
     size_t max_queries, json_max_queries, max_materials, queue_max_queries;
-    size_t batch_max, batch_min;
+    size_t batch_max, batch_min, stream_min_queries;
     int batch_delay_us, workers, threads, eval_timeout_s;
     size_t mem_budget;
     int jobs_workers, jobs_queue_max, jobs_threads, jobs_nice;    /* jobs.c */
@@ -87,6 +87,7 @@ enum { M_GET = 1, M_PUT = 2, M_POST = 4, M_DELETE = 8, M_HEAD = 16 };
 
 typedef struct nb_req nb_req;
 typedef int (*nb_handler)(nb_req *r);
+typedef struct nb_stream nb_stream;     /* stream.c */
 
 /* A body taken as a stream instead of a buffer (job inputs can be
  * gigabytes): nb_stream_open (h_jobs.c) sets r->sink for the routes that
@@ -125,6 +126,8 @@ struct nb_req {
     int fail_status;            /* HTTP status when not the table's (405) */
     int head;                   /* a HEAD request, routed as GET */
     int incoming;               /* counted in nb_eval_incoming until dispatched */
+    int stream_want, stream_off;            /* streamed evaluation (stream.c) */
+    nb_stream *stream;
     char fail_detail[320];
     double t0;
     int status;
@@ -274,6 +277,14 @@ void nb_sched_stats(size_t *depth, size_t *queries);
  * company only while this is non-zero (a lone client pays no delay). */
 extern int nb_eval_incoming;
 
+/* ---- stream.c: large NBQ1 bodies evaluated in chunks as they arrive ---- */
+/* 1 when r (its route, Accept, format and Content-Length) takes the
+ * streamed path: http.c then feeds it every body chunk. */
+int  nb_stream_wanted(nb_req *r, unsigned long long content_length);
+void nb_stream_feed(nb_req *r);         /* after each append to r->body */
+int  nb_stream_reply(nb_req *r);        /* h_material_eval, once the body is in */
+void nb_stream_end(nb_req *r);          /* request completed: waits, frees */
+
 /* ---- variants.c: scene targets, the variant chooser, figures as JSON ---- */
 typedef struct {
     int any, has_db, has_qps, by_queries;
@@ -296,6 +307,7 @@ json_t *nb_figures_json(const nbtf_figures *f);
 void nb_metrics_request(const nb_req *r, double seconds);
 void nb_metrics_batch(size_t queries, size_t requests);
 void nb_metrics_rejected(void);
+void nb_metrics_streamed(void);                         /* a request took stream.c's path */
 void nb_metrics_eviction(void);
 char *nb_metrics_render(size_t *len);                   /* nb_malloc'd text */
 uint64_t nb_metrics_queries(void);
