@@ -10,5 +10,5 @@ BUILD=${BUILD:-build/release}
 out=$BUILD/tests/server_bench
 mkdir -p "$BUILD/tests"
 ${CC:-cc} -O2 -g -std=gnu11 -fopenmp -Icore -Iproto -Itests tests/bench/server_bench.c \
-    "$BUILD/lib/libnbtf.a" $(pkg-config --cflags --libs libcurl) -lm -lpthread -o "$out"
+    "$BUILD/lib/libnbtf.a" $(pkg-config --cflags --libs libcurl OpenEXR libpng libjpeg) -lm -lpthread -o "$out"
 NBTFD_BIN=${NBTFD_BIN:-$BUILD/bin/nbtfd} exec "$out" "$@"
