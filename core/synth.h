@@ -122,3 +122,40 @@ float nbtf_synth_photo_pixel(float size_cm, int n, int j, int i, const float cam
 void nbtf_synth_render_photo(const nbtf_synth *s, float size_cm, int n,
                              const float cam[3], const float light[3],
                              const float intensity[3], float *rgb);
+
+/* Phone-like degradations of synthetic photos (nbtf synth --capture
+ * --degrade, proto/FORMATS.md "Synthetic captures"): what real flash photos
+ * carry and clean renders do not. Applied in this order to the linear
+ * render of photo k: misregistration (the pixel grid rotated by up to
+ * misregister / (n/2) radians about the centre and shifted by up to
+ * misregister pixels, uniform draws), exposure jitter (times
+ * exp(exposure_jitter * N(0,1)) per photo), vignetting (times
+ * 1 - vignette r^2, r = 1 at the corners), flash falloff (times
+ * cos(angle off the flash axis)^falloff, the axis from the light to the
+ * centre of the square: acquisition assumes an isotropic point light),
+ * sensor noise (per channel, independent: + noise sqrt(x + 0.01) N(0,1),
+ * shot noise with a read floor; the colour noise of a raw sensor), then
+ * the writer's 8-bit quantisation clips what went above 1 and
+ * jpeg > 0 writes JPEG of that quality (4:2:0 chroma). hide_intensity
+ * leaves light_intensity out of capture.json. exposure is not applied
+ * here: nbtf synth renders with a light exposure times brighter and says
+ * so in capture.json (more highlights clip, the scale stays known). All zero: a clean capture.
+ * Draws are counter hashes of (seed, photo, pixel). */
+typedef struct {
+    float noise, vignette, falloff, misregister, exposure, exposure_jitter;
+    int jpeg;                   /* 0: PNG; 1..100: JPEG quality */
+    int hide_intensity;
+} nbtf_synth_degrade;
+/* "phone": noise 0.01, jpeg 85, vignette 0.2, falloff 8, misregister 1,
+ * exposure 1.3, exposure_jitter 0.1 (intensity kept). */
+nbtf_synth_degrade nbtf_synth_degrade_phone(void);
+/* "phone", "none" or KEY=VALUE, comma separated, later entries override
+ * ("phone,noise=0.02"). NBTF_INVALID names the bad entry. */
+int nbtf_synth_degrade_parse(const char *spec, nbtf_synth_degrade *d);
+int nbtf_synth_degrade_active(const nbtf_synth_degrade *d);
+/* Photo k's draws: out = { gain, shift x, shift y (px), rotation (px at
+ * the half side) }. */
+void nbtf_synth_degrade_draw(const nbtf_synth_degrade *d, uint64_t seed, int k, float out[4]);
+/* Degrades the n x n linear render rgb of photo k (light in cm) in place. */
+int nbtf_synth_degrade_photo(const nbtf_synth_degrade *d, uint64_t seed, int k, float size_cm, int n,
+                             const float light[3], float *rgb);

@@ -5,7 +5,8 @@
  *   nbtf synth FAMILY [--res N] [--spt K] [--seed S] [-o out.nbs]
  *                     [--views DIR_OR_PREFIX]
  *                     [--capture N_PHOTOS --out DIR [--size-cm 6.848]
- *                      [--photo-res 256] [--cameras FILE] [--intensity I]]
+ *                      [--photo-res 256] [--cameras FILE] [--intensity I]
+ *                      [--degrade phone|KEY=VALUE,...]]
  *
  * Sample sets are generated and written in chunks of texels, so memory
  * stays at one chunk whatever the size. */
@@ -28,7 +29,7 @@ static void usage(FILE *f) {
         "       nbtf synth FAMILY [--res N] [--spt K] [--seed S] [-o out.nbs]\n"
         "                  [--views DIR_OR_PREFIX]\n"
         "                  [--capture N_PHOTOS --out DIR [--size-cm 6.848] [--photo-res 256]\n"
-        "                   [--cameras FILE] [--intensity I]] [--quiet]\n"
+        "                   [--cameras FILE] [--intensity I] [--degrade SPEC]] [--quiet]\n"
         "  --res N         texels per side (default 128)\n"
         "  --spt K         random samples per texel (default 64)\n"
         "  --seed S        material seed (default 1); samples use a stream derived from it\n"
@@ -43,7 +44,20 @@ static void usage(FILE *f) {
         "  --capture N     N rectified flash photos + capture.json + truth.nbs into --out\n"
         "  --cameras FILE  lines 'cx cy cz [lx ly lz]' in cm (default: a spiral, theta\n"
         "                  5..60 deg, 30..50 cm, light collocated with the camera)\n"
-        "  --intensity I   point-light intensity (default 2500: white Lambert ~0.5 at 40 cm)\n");
+        "  --intensity I   point-light intensity (default 2500: white Lambert ~0.5 at 40 cm)\n"
+        "  --degrade SPEC  phone-like photos (seeded by --seed; the EXRs stay clean): 'phone' or\n"
+        "                  KEY=VALUE,... applied in this order, later keys override:\n"
+        "                    misregister=PX     grid shifted by up to PX pixels, rotated up to PX at\n"
+        "                                       the half side (phone: 1)\n"
+        "                    exposure=X         a flash X times --intensity (capture.json says so):\n"
+        "                                       more highlights clip (phone: 1.3)\n"
+        "                    exposure_jitter=S  per photo gain exp(S N(0,1)) (phone: 0.1)\n"
+        "                    vignette=V         times 1 - V r^2, r = 1 at the corners (phone: 0.2)\n"
+        "                    falloff=K          flash lobe cos^K off its axis (phone: 8)\n"
+        "                    noise=S            per channel + S sqrt(x + 0.01) N(0,1) (phone: 0.01)\n"
+        "                    jpeg=Q             JPEG photos of quality Q, 4:2:0 (phone: 85)\n"
+        "                    hide_intensity=1   no light_intensity in capture.json (phone: 0)\n"
+        "                  e.g. --degrade phone,noise=0.02 or --degrade noise=0.01,jpeg=90\n");
 }
 
 static double now(void) {
@@ -258,22 +272,42 @@ static float snap(float x) {
     return strtof(b, NULL);
 }
 
+/* deg NULL: a clean description (and light_intensity always given). With
+ * degradations, what was applied is recorded under "synth_degrade" and
+ * images[k].synth_draws (readers ignore both; the study scripts read them). */
 static int write_json(const char *path, float size_cm, const char *enc, float I, const char *ext,
-                      int n, float cam[][3], float light[][3]) {
+                      int n, float cam[][3], float light[][3], const nbtf_synth_degrade *deg,
+                      uint64_t dseed) {
     FILE *f = fopen(path, "w");
     if (!f) { fprintf(stderr, "nbtf synth: %s: %s\n", path, strerror(errno)); return NBTF_IOERR; }
-    fprintf(f, "{ \"format\": \"nbtf-capture-1\",\n  \"size_cm\": %.7g,\n  \"encoding\": \"%s\",\n"
-            "  \"light_intensity\": [%.7g, %.7g, %.7g],\n  \"images\": [\n", size_cm, enc, I, I, I);
-    for (int k = 0; k < n; k++)
+    fprintf(f, "{ \"format\": \"nbtf-capture-1\",\n  \"size_cm\": %.7g,\n  \"encoding\": \"%s\",\n",
+            size_cm, enc);
+    if (!deg || !deg->hide_intensity) fprintf(f, "  \"light_intensity\": [%.7g, %.7g, %.7g],\n", I, I, I);
+    if (deg)
+        fprintf(f, "  \"synth_degrade\": { \"noise\": %.7g, \"jpeg\": %d, \"vignette\": %.7g, \"falloff\": %.7g, "
+                "\"misregister\": %.7g, \"exposure\": %.7g, \"exposure_jitter\": %.7g, \"hide_intensity\": %d, "
+                "\"true_light_intensity\": %.7g },\n", deg->noise, deg->jpeg, deg->vignette, deg->falloff,
+                deg->misregister, deg->exposure, deg->exposure_jitter, deg->hide_intensity, I);
+    fprintf(f, "  \"images\": [\n");
+    for (int k = 0; k < n; k++) {
         fprintf(f, "    { \"file\": \"%02d.%s\", \"camera\": [%.7g, %.7g, %.7g], "
-                "\"light\": [%.7g, %.7g, %.7g] }%s\n", k, ext, cam[k][0], cam[k][1], cam[k][2],
-                light[k][0], light[k][1], light[k][2], k + 1 < n ? "," : "");
+                "\"light\": [%.7g, %.7g, %.7g]", k, ext, cam[k][0], cam[k][1], cam[k][2],
+                light[k][0], light[k][1], light[k][2]);
+        if (deg) {
+            float dr[4];
+            nbtf_synth_degrade_draw(deg, dseed, k, dr);
+            fprintf(f, ", \"synth_draws\": { \"gain\": %.7g, \"shift_px\": [%.4g, %.4g], \"rotation_px\": %.4g }",
+                    dr[0], dr[1], dr[2], dr[3]);
+        }
+        fprintf(f, " }%s\n", k + 1 < n ? "," : "");
+    }
     fprintf(f, "  ] }\n");
     return fclose(f) == 0 ? NBTF_OK : NBTF_IOERR;
 }
 
 static int write_capture(const nbtf_synth *s, int nphoto, const char *dir, float size_cm,
-                         int pres, const char *cams, float I, int quiet) {
+                         int pres, const char *cams, float I, const nbtf_synth_degrade *deg,
+                         uint64_t dseed, int quiet) {
     static float cam[MAX_PHOTOS][3], light[MAX_PHOTOS][3];
     nbtf_image img = { 0 };
     char path[4096];
@@ -289,26 +323,39 @@ static int write_capture(const nbtf_synth *s, int nphoto, const char *dir, float
         for (int c = 0; c < 3; c++) { cam[k][c] = snap(cam[k][c]); light[k][c] = snap(light[k][c]); }
     size_cm = snap(size_cm);
     if ((rc = nbtf_image_alloc(&img, pres, pres, 3)) != NBTF_OK) return cli_fail("synth", "photo", rc);
+    /* exposure: a flash that much brighter, and capture.json says so */
+    if (deg && deg->exposure > 0) I *= deg->exposure;
     float inten[3] = { I, I, I };
     for (int k = 0; k < n; k++) {
         nbtf_synth_render_photo(s, size_cm, pres, cam[k], light[k], inten, img.px);
         snprintf(path, sizeof path, "%s/%02d.exr", dir, k);
         if ((rc = nbtf_exr_write(path, &img, 0)) != NBTF_OK) { cli_fail("synth", path, rc); goto done; }
-        snprintf(path, sizeof path, "%s/%02d.png", dir, k);
-        if ((rc = nbtf_png_write(path, &img, NBTF_ENC_SRGB)) != NBTF_OK) {
+        /* the EXR stays the clean render: the truth a degraded photo came from */
+        if (deg && (rc = nbtf_synth_degrade_photo(deg, dseed, k, size_cm, pres, light[k], img.px)) != NBTF_OK) {
+            cli_fail("synth", "degrading a photo", rc);
+            goto done;
+        }
+        snprintf(path, sizeof path, "%s/%02d.%s", dir, k, deg && deg->jpeg ? "jpg" : "png");
+        rc = deg && deg->jpeg ? nbtf_jpeg_write(path, &img, NBTF_ENC_SRGB, deg->jpeg)
+                              : nbtf_png_write(path, &img, NBTF_ENC_SRGB);
+        if (rc != NBTF_OK) {
             cli_fail("synth", path, rc);
             goto done;
         }
     }
-    /* Two descriptions of the same photos: sRGB PNGs (what a phone gives)
-     * and the linear EXRs (no clipping of the highlights). */
+    /* Two descriptions of the same scene: 8-bit sRGB photos (what a phone
+     * gives, degraded when asked) and the clean linear EXRs (no clipping of
+     * the highlights, no degradation). */
     snprintf(path, sizeof path, "%s/capture.json", dir);
-    if ((rc = write_json(path, size_cm, "srgb", I, "png", n, cam, light)) != NBTF_OK) goto done;
+    if ((rc = write_json(path, size_cm, "srgb", I, deg && deg->jpeg ? "jpg" : "png", n, cam, light, deg,
+                         dseed)) != NBTF_OK)
+        goto done;
     snprintf(path, sizeof path, "%s/capture_exr.json", dir);
-    if ((rc = write_json(path, size_cm, "linear", I, "exr", n, cam, light)) != NBTF_OK) goto done;
+    if ((rc = write_json(path, size_cm, "linear", I, "exr", n, cam, light, NULL, 0)) != NBTF_OK) goto done;
     if (!quiet)
-        printf("capture %s: %d photos %dx%d of %.4g cm, capture.json (png, srgb), "
-               "capture_exr.json (exr, linear)\n", dir, n, pres, pres, size_cm);
+        printf("capture %s: %d photos %dx%d of %.4g cm, capture.json (%s, srgb%s), "
+               "capture_exr.json (exr, linear, clean)\n", dir, n, pres, pres, size_cm,
+               deg && deg->jpeg ? "jpeg" : "png", deg ? ", degraded" : "");
 done:
     nbtf_image_free(&img);
     return rc == NBTF_OK ? 0 : 1;
@@ -330,6 +377,7 @@ static const cli_optspec synth_opts[] = {
     { "--spt", "an integer 1..1048576" }, { "--seed", "an integer 0..2147483647" },
     { "--capture", "a number of photos >= 1" }, { "--photo-res", "an integer 8..8192" },
     { "--size-cm", "a number > 0 (cm)" }, { "--intensity", "a number > 0" },
+    { "--degrade", "phone|none|KEY=VALUE,..." },
     { NULL, NULL }
 };
 
@@ -342,6 +390,8 @@ int cmd_synth(int argc, char **argv) {
     enum nbtf_synth_positions positions = NBTF_SYNTH_POS_RANDOM;
     enum nbtf_synth_directions directions = NBTF_SYNTH_DIRS_UNIFORM;
     nbtf_synth *s = NULL;
+    nbtf_synth_degrade deg;
+    memset(&deg, 0, sizeof deg);
     for (int i = 1; i < argc; i++) {
         const char *a = argv[i];
         int more = i + 1 < argc;
@@ -352,7 +402,12 @@ int cmd_synth(int argc, char **argv) {
         else if (!strcmp(a, "--out") && more) cap_dir = argv[++i];
         else if (!strcmp(a, "--cameras") && more) cams = argv[++i];
         else if (!strcmp(a, "--quiet")) quiet = 1;
-        else if (!strcmp(a, "--filter") && more) {
+        else if (!strcmp(a, "--degrade") && more) {
+            if (nbtf_synth_degrade_parse(argv[++i], &deg) != NBTF_OK) {
+                fprintf(stderr, "nbtf synth: --degrade '%s': %s\n", argv[i], nbtf_errdetail());
+                return 2;
+            }
+        } else if (!strcmp(a, "--filter") && more) {
             if (nbtf_synth_filter_parse(argv[++i], &filter) != NBTF_OK) goto bad;
         } else if (!strcmp(a, "--positions") && more) {
             if (nbtf_synth_positions_parse(argv[++i], &positions) != NBTF_OK) goto bad;
@@ -383,8 +438,8 @@ bad:
         fprintf(stderr, "nbtf synth: unknown family '%s' (nbtf synth --list)\n", fam);
         return 2;
     }
-    if ((ncap || cams) && !cap_dir) {
-        fprintf(stderr, "nbtf synth: --capture needs --out DIR\n");
+    if ((ncap || cams || nbtf_synth_degrade_active(&deg)) && !cap_dir) {
+        fprintf(stderr, "nbtf synth: --capture and --degrade need --out DIR\n");
         return 2;
     }
     if (!out && !views_arg && !cap_dir) {
@@ -409,8 +464,10 @@ bad:
     if (out && write_samples(s, (int)spt, sseed, out, quiet, fam) != NBTF_OK) { ret = 1; goto done; }
     if (views_arg && write_views(s, views_arg, fam, quiet) != NBTF_OK) { ret = 1; goto done; }
     if (cap_dir) {
+        /* the degradations draw from their own stream of the material seed */
+        uint64_t dseed = (uint64_t)seed * 0x2545f4914f6cdd1dULL + 0xde9;
         if ((ret = write_capture(s, ncap ? (int)ncap : 12, cap_dir, size_cm, (int)pres, cams,
-                                 inten, quiet)) != 0)
+                                 inten, nbtf_synth_degrade_active(&deg) ? &deg : NULL, dseed, quiet)) != 0)
             goto done;
         char path[4096];
         snprintf(path, sizeof path, "%s/truth.nbs", cap_dir);
