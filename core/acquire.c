@@ -26,8 +26,10 @@
 #define BLUR_END 0.7
 #define GAIN_LR 0.003f
 #define GAIN_PRIOR 0.01f            /* L2 on log gains, per photo */
+#define VIG_PRIOR 0.01f             /* L2 on the radial coefficients, per photo */
 #define ADAPTER_BATCH 16384
 #define REPORT_EVERY 8
+#define ACQ_BLACK 1e-3f              /* linear; sRGB code 8 of 255: below it a pixel counts as black */
 
 nbtf_acquire_opts nbtf_acquire_defaults(void) {
     nbtf_acquire_opts o;
@@ -58,9 +60,11 @@ static double now_s(void) {
     return ts.tv_sec + ts.tv_nsec * 1e-9;
 }
 
-/* The per-value loss and its derivative d/dz'. */
-static inline float px_loss(float zp, float t, float eps, float huber, float *dl) {
+/* The per-value loss and its derivative d/dz'. A censored value (a clipped
+ * pixel under clip_censor) is a lower bound: above it costs nothing. */
+static inline float px_loss(float zp, float t, float eps, float huber, int cens, float *dl) {
     float w = nb_loss_weight(t, eps), e = zp - t, a = fabsf(e);
+    if (cens && e >= 0) { *dl = 0; return 0; }
     if (a <= huber) { *dl = 2 * w * e; return w * e * e; }
     *dl = 2 * w * huber * (e > 0 ? 1.0f : -1.0f);
     return w * (2 * huber * a - huber * huber);
@@ -69,6 +73,7 @@ static inline float px_loss(float zp, float t, float eps, float huber, float *dl
 typedef struct {
     nbtf_mat_batch *b;
     const float *t;             /* (nb,3) targets */
+    const u8 *cens;             /* (nb) 1 = lower bounds (may be NULL) */
     float *dzp;                 /* (nb,3) dL/dz' kept for the gain gradient (may be NULL) */
     float *zout;                /* (nb,3) z kept (may be NULL) */
     float scale, eps, huber;
@@ -83,9 +88,10 @@ static void loss_grad(void *user, size_t n0, size_t nb, const float *z, float *d
         size_t k = NB_MIN((size_t)256, nb - o);
         const float *t = c->t + 3 * (n0 + o);
         nbtf_mat_batch_adapt(c->b, n0 + o, k, z + 3 * o, zp);
+        const u8 *cs = c->cens ? c->cens + n0 + o : NULL;
         for (size_t i = 0; i < 3 * k; i++) {
             float d;
-            s += px_loss(zp[i], t[i], c->eps, c->huber, &d);
+            s += px_loss(zp[i], t[i], c->eps, c->huber, cs && cs[i / 3], &d);
             g[i] = d * c->scale;
         }
         if (c->dzp) memcpy(c->dzp + 3 * (n0 + o), g, 3 * k * sizeof(float));
@@ -111,7 +117,7 @@ int nbtf_acquire_mix_loss(const nbtf_decoder *dec, nbtf_material *m, const float
     if (!dinp || !g) { rc = nb_err(NBTF_NOMEM, "mix loss"); goto done; }
     const nbtf_material *mm[1] = { m };
     if ((rc = nbtf_mat_batch_fwd(b, mm, 1, NULL, q, N)) != NBTF_OK) goto done;
-    loss_ctx c = { b, t, NULL, NULL, 1.0f / (3.0f * N), loss_eps, huber, 0 };
+    loss_ctx c = { b, t, NULL, NULL, NULL, 1.0f / (3.0f * N), loss_eps, huber, 0 };
     if ((rc = nbtf_decoder_fwd_bwd(dec, nbtf_mat_batch_inp(b), N, loss_grad, &c, dinp, NULL)) != NBTF_OK)
         goto done;
     *loss = c.loss / (3.0 * N);
@@ -137,13 +143,16 @@ typedef struct {
     float *q;                   /* (N,8) */
     float *r;                   /* (N,3) raw rho (before the photo's gain) */
     u8 *pid;                    /* (N) photo */
+    u8 *cl;                     /* (N) 1 = clipped, a lower bound (clip_censor) */
+    float *r2;                  /* (N) squared image radius, 1 at the corners (vignette) */
     u32 *perm;
     float loggain[NBTF_CAPTURE_MAX_PHOTOS];
+    float vig[NBTF_CAPTURE_MAX_PHOTOS];
     nbtf_material *m;
     nbtf_material_layout lay;
     nbtf_mat_batch *b;
-    float *qb, *tb, *dzp, *dinp, *g, *zc;
-    u8 *pb;
+    float *qb, *tb, *dzp, *dinp, *g, *zc, *rb;
+    u8 *pb, *cb;
     nbtf_acquire_progress pr;
     double t0;
 } acq;
@@ -154,6 +163,46 @@ static int report(acq *a) {
         a->pr.eta_s = a->pr.elapsed_s / (double)a->pr.step * (double)(a->pr.steps - a->pr.step);
     if (a->o.progress && a->o.progress(a->o.progress_user, &a->pr))
         return nb_err(NBTF_CANCELLED, "acquisition cancelled");
+    return NBTF_OK;
+}
+
+/* The name a photo goes by in errors: its index and file. */
+static const char *photo_file(const nbtf_photo *p) {
+    const char *f = strrchr(p->file, '/');
+    return f ? f + 1 : p->file;
+}
+
+/* Every used photo must carry something: not black, not clipped all over
+ * its lit part; and at least NBTF_ACQ_MIN_PHOTOS of them. The error names
+ * the photo and what is wrong with it. */
+static int check_photos(const nbtf_capture *cap, const uint8_t *use) {
+    int n = cap->side, used = 0;
+    for (int k = 0; k < cap->n; k++) {
+        if (use && !use[k]) continue;
+        const nbtf_photo *p = &cap->photos[k];
+        size_t lit = 0, clipped = 0, bright = 0;
+        for (size_t t = 0; t < (size_t)n * n; t++) {
+            float q[8], d2, ci;
+            if (!nbtf_capture_pixel(cap->size_cm, n, (int)(t % n), (int)(t / n), p->camera, p->light, q, &d2, &ci))
+                continue;
+            lit++;
+            if (p->clipped && p->clipped[t]) { clipped++; continue; }
+            const float *px = p->img.px + 3 * t;
+            bright += px[0] > ACQ_BLACK || px[1] > ACQ_BLACK || px[2] > ACQ_BLACK;
+        }
+        if (lit == 0)
+            return nb_err(NBTF_INVALID, "photo %d (images[%d].file '%s'): no pixel is lit and seen from its "
+                          "camera and light (images[%d].camera, .light)", k, k, photo_file(p), k);
+        if (clipped == lit)
+            return nb_err(NBTF_INVALID, "photo %d (images[%d].file '%s'): every pixel is clipped (overexposed)",
+                          k, k, photo_file(p));
+        if (bright == 0)
+            return nb_err(NBTF_INVALID, "photo %d (images[%d].file '%s'): entirely black", k, k, photo_file(p));
+        used++;
+    }
+    if (used < NBTF_ACQ_MIN_PHOTOS)
+        return nb_err(NBTF_INVALID, "capture has %d usable photo%s (images, less those left out); acquisition "
+                      "needs at least %d", used, used == 1 ? "" : "s", NBTF_ACQ_MIN_PHOTOS);
     return NBTF_OK;
 }
 
@@ -171,7 +220,9 @@ static int load_pixels(acq *a, const float I[3]) {
     a->q = nb_malloc_array(cap_n, 8 * sizeof(float));
     a->r = nb_malloc_array(cap_n, 3 * sizeof(float));
     a->pid = nb_malloc(cap_n ? cap_n : 1);
-    if (!a->q || !a->r || !a->pid) return nb_err(NBTF_NOMEM, "acquisition pixels (%zu)", cap_n);
+    a->cl = nb_calloc(cap_n ? cap_n : 1, 1);
+    a->r2 = nb_malloc_array(cap_n ? cap_n : 1, sizeof(float));
+    if (!a->q || !a->r || !a->pid || !a->cl || !a->r2) return nb_err(NBTF_NOMEM, "acquisition pixels (%zu)", cap_n);
     size_t N = 0;
     for (int k = 0; k < cap->n; k++) {
         if (a->o.use && !a->o.use[k]) continue;
@@ -179,7 +230,11 @@ static int load_pixels(acq *a, const float I[3]) {
         a->rep->photos_used++;
         for (size_t t = 0; t < per; t++) {
             if (keep != UINT64_MAX && nb_splitmix64(a->o.seed ^ ((u64)k << 40) ^ t) > keep) continue;
-            if (p->clipped && p->clipped[t]) { a->rep->pixels_clipped++; continue; }
+            int clip = p->clipped && p->clipped[t];
+            if (clip) {
+                a->rep->pixels_clipped++;
+                if (!a->o.clip_censor) continue;
+            }
             float *q = a->q + 8 * N, d2, ci;
             if (!nbtf_capture_pixel(cap->size_cm, n, (int)(t % n), (int)(t / n), p->camera, p->light,
                                     q, &d2, &ci)) {
@@ -191,6 +246,9 @@ static int load_pixels(acq *a, const float I[3]) {
             for (int c = 0; c < 3; c++)
                 a->r[3 * N + c] = I[c] > 0 ? NB_MAX(px[c], 0.0f) * d2 / (I[c] * ci) : 0.0f;
             a->pid[N] = (u8)k;
+            a->cl[N] = (u8)clip;
+            float rx = ((float)(t % n) + 0.5f) / (float)n - 0.5f, ry = ((float)(t / n) + 0.5f) / (float)n - 0.5f;
+            a->r2[N] = 2.0f * (rx * rx + ry * ry);
             N++;
         }
     }
@@ -211,19 +269,27 @@ static void shuffle(acq *a, int epoch) {
     }
 }
 
+/* 1 / (photo gain x radial falloff) of pixel i: its raw rho times this is
+ * what the material should show. */
+static inline float inv_gain(const acq *a, size_t i) {
+    return expf(-a->loggain[a->pid[i]] + a->vig[a->pid[i]] * a->r2[i]);
+}
+
 static void gather(acq *a, const u32 *idx, size_t nb) {
     for (size_t k = 0; k < nb; k++) {
         u32 i = idx[k];
         memcpy(a->qb + 8 * k, a->q + 8 * (size_t)i, 8 * sizeof(float));
-        float gi = expf(-a->loggain[a->pid[i]]);
+        float gi = inv_gain(a, i);
         for (int c = 0; c < 3; c++) a->tb[3 * k + c] = log1pf(a->r[3 * (size_t)i + c] * gi);
         a->pb[k] = a->pid[i];
+        a->cb[k] = a->cl[i];
+        a->rb[k] = a->r2[i];
     }
 }
 
 typedef struct {
     float *uraw, *w;            /* parameters: U-plane (unblurred), mix weights */
-    nbtf_adam *au, *aw, *ah, *ag;
+    nbtf_adam *au, *aw, *ah, *ag, *av;
     float *gu, *gw;
 } stage1;
 
@@ -238,7 +304,7 @@ static int stage1_step(acq *a, stage1 *s, size_t nb, float sigma, float lr, doub
     if (a->o.hplane == NBTF_HPLANE_MIX) nbtf_hmix_apply(a->o.hbank, a->o.hbank_n, l->n_hplane, s->w, P + l->hplane);
     const nbtf_material *mm[1] = { a->m };
     if ((rc = nbtf_mat_batch_fwd(a->b, mm, 1, NULL, a->qb, nb)) != NBTF_OK) return rc;
-    loss_ctx c = { a->b, a->tb, a->dzp, NULL, 1.0f / (3.0f * nb), a->o.loss_eps, a->o.huber, 0 };
+    loss_ctx c = { a->b, a->tb, a->cb, a->dzp, NULL, 1.0f / (3.0f * nb), a->o.loss_eps, a->o.huber, 0 };
     if ((rc = nbtf_decoder_fwd_bwd(a->dec, nbtf_mat_batch_inp(a->b), nb, loss_grad, &c, a->dinp, NULL)) != NBTF_OK)
         return rc;
     memset(a->g, 0, l->n * sizeof(float));
@@ -259,26 +325,36 @@ static int stage1_step(acq *a, stage1 *s, size_t nb, float sigma, float lr, doub
     } else {
         nbtf_adam_step(s->ah, P + l->hplane, a->g + l->hplane, lr);
     }
-    if (s->ag) {
-        /* d t / d log g = -(r/g) / (1 + r/g) = expm1(t)/exp(t) - 1 ... = -(1 - exp(-t)) */
+    if (s->ag || s->av) {
+        /* t = log1p(r exp(-lg + c r2)): d t / d lg = -(1 - exp(-t)),
+         * d t / d c = r2 (1 - exp(-t)); dL/dt = -dL/dz' */
         int np = a->cap->n;
-        float gg[NBTF_CAPTURE_MAX_PHOTOS] = { 0 };
+        float gg[NBTF_CAPTURE_MAX_PHOTOS] = { 0 }, gv[NBTF_CAPTURE_MAX_PHOTOS] = { 0 };
         for (size_t k = 0; k < nb; k++)
             for (int ch = 0; ch < 3; ch++) {
-                float t = a->tb[3 * k + ch];
-                gg[a->pb[k]] += a->dzp[3 * k + ch] * (1.0f - expf(-t));   /* -dL/dt * -(dt/dlg) */
+                float t = a->tb[3 * k + ch], d = a->dzp[3 * k + ch] * (1.0f - expf(-t));
+                gg[a->pb[k]] += d;
+                gv[a->pb[k]] -= d * a->rb[k];
             }
-        double mean = 0;
-        int used = 0;
         for (int k = 0; k < np; k++) {
-            if (a->o.use && !a->o.use[k]) continue;
             gg[k] += 2 * GAIN_PRIOR * a->loggain[k];
-            used++;
+            gv[k] += 2 * VIG_PRIOR * a->vig[k];
         }
-        nbtf_adam_step(s->ag, a->loggain, gg, GAIN_LR);
-        for (int k = 0; k < np; k++) if (!a->o.use || a->o.use[k]) mean += a->loggain[k];
-        mean /= used ? used : 1;
-        for (int k = 0; k < np; k++) a->loggain[k] = (!a->o.use || a->o.use[k]) ? a->loggain[k] - (float)mean : 0;
+        if (s->ag) nbtf_adam_step(s->ag, a->loggain, gg, GAIN_LR);
+        if (s->av) nbtf_adam_step(s->av, a->vig, gv, GAIN_LR);
+        /* mean 0 over the used photos: a common gain trades against the
+         * intensity, a common falloff against the material's pattern */
+        double mg = 0, mv = 0;
+        int used = 0;
+        for (int k = 0; k < np; k++)
+            if (!a->o.use || a->o.use[k]) { mg += a->loggain[k]; mv += a->vig[k]; used++; }
+        mg /= used ? used : 1;
+        mv /= used ? used : 1;
+        for (int k = 0; k < np; k++) {
+            int u = !a->o.use || a->o.use[k];
+            a->loggain[k] = u ? a->loggain[k] - (float)mg : 0;
+            a->vig[k] = u ? a->vig[k] - (float)mv : 0;
+        }
     }
     *loss = c.loss / (3.0 * nb);
     return NBTF_OK;
@@ -308,6 +384,7 @@ static int run_stage1(acq *a) {
                                         nbtf_material_params(a->m) + l->hplane);
     }
     if (rc == NBTF_OK && a->o.exposure) rc = nbtf_adam_new((size_t)a->cap->n, cfg, &s.ag);
+    if (rc == NBTF_OK && a->o.vignette) rc = nbtf_adam_new((size_t)a->cap->n, cfg, &s.av);
     if (rc != NBTF_OK) goto done;
     a->pr.stage = 1;
     double run = 0;
@@ -318,6 +395,7 @@ static int run_stage1(acq *a) {
             size_t nb = NB_MIN(B, a->N - k0);
             double f = (double)a->pr.step / (double)steps;
             float sigma = f < BLUR_END ? a->o.blur_sigma * (float)(1.0 - f / BLUR_END) : 0.0f;
+            sigma = NB_MAX(sigma, a->o.blur_min);
             float lr = a->o.lr_planes * powf(a->o.lr_decay, (float)f);
             double loss;
             gather(a, a->perm + k0, nb);
@@ -334,13 +412,17 @@ static int run_stage1(acq *a) {
         }
     }
     float *P = nbtf_material_params(a->m);
-    memcpy(P + l->uplane, s.uraw, l->n_uplane * sizeof(float));
+    if (a->o.blur_min > 0.05f)
+        rc = nbtf_plane_blur(s.uraw, P + l->uplane, nbtf_material_width(a->m), nbtf_material_height(a->m),
+                             NBTF_PLANE_F, a->o.blur_min, 1);
+    else memcpy(P + l->uplane, s.uraw, l->n_uplane * sizeof(float));
     if (a->o.hplane == NBTF_HPLANE_MIX) nbtf_hmix_apply(a->o.hbank, a->o.hbank_n, l->n_hplane, s.w, P + l->hplane);
 done:
     nbtf_adam_free(s.au);
     nbtf_adam_free(s.aw);
     nbtf_adam_free(s.ah);
     nbtf_adam_free(s.ag);
+    nbtf_adam_free(s.av);
     nb_free(s.uraw);
     nb_free(s.gu);
     nb_free(s.w);
@@ -377,30 +459,44 @@ static double cached_loss(acq *a, const nbtf_material *m, int *rcp) {
             nbtf_mat_batch_adapt(a->b, o, k, a->zc + 3 * (k0 + o), zp);
             for (size_t i = 0; i < 3 * k; i++) {
                 size_t at = 3 * (k0 + o) + i;
-                float gi = expf(-a->loggain[a->pid[at / 3]]), d;
-                s += px_loss(zp[i], log1pf(a->r[at] * gi), a->o.loss_eps, a->o.huber, &d);
+                float gi = inv_gain(a, at / 3), d;
+                s += px_loss(zp[i], log1pf(a->r[at] * gi), a->o.loss_eps, a->o.huber, a->cl[at / 3], &d);
             }
         }
     }
     return s / (3.0 * a->N);
 }
 
+/* The adapter alone. With adapter_blur the parameters are a raw field
+ * whose Gaussian blur is the adapter: the colour transform varies smoothly
+ * and per-texel detail stays in the U-plane, so the few noisy values a
+ * texel sees cannot each pull its 12 floats their own way (colour
+ * speckle). */
 static int run_stage2(acq *a) {
     const nbtf_material_layout *l = &a->lay;
     size_t B = NB_MIN((size_t)ADAPTER_BATCH, a->N);
+    int W = nbtf_material_width(a->m), H = nbtf_material_height(a->m), blur = a->o.adapter_blur > 0.05f;
     nbtf_adam *ad = NULL;
-    float *a0 = NULL, *zb = NULL;
+    float *a0 = NULL, *zb = NULL, *araw = NULL, *graw = NULL, *qb = NULL, *tb = NULL;
+    u8 *cb = NULL;
     int rc;
     u64 s = nb_splitmix64(a->o.seed ^ 0xada9ull);
     nbtf_mat_batch *b2 = NULL;
     if ((rc = nbtf_mat_batch_new(B, &b2)) != NBTF_OK) return rc;
     a0 = nb_malloc_array(l->n_adapter, sizeof(float));
     zb = nb_malloc_array(B, 14 * sizeof(float));
-    float *qb = nb_malloc_array(B, 8 * sizeof(float));
-    float *tb = nb_malloc_array(B, 3 * sizeof(float));
-    if (!a0 || !zb || !qb || !tb) { rc = nb_err(NBTF_NOMEM, "stage 2"); goto done; }
+    qb = nb_malloc_array(B, 8 * sizeof(float));
+    tb = nb_malloc_array(B, 3 * sizeof(float));
+    cb = nb_malloc(B);
+    if (blur) {
+        araw = nb_malloc_array(l->n_adapter, sizeof(float));
+        graw = nb_malloc_array(l->n_adapter, sizeof(float));
+    }
+    if (!a0 || !zb || !qb || !tb || !cb || (blur && (!araw || !graw))) { rc = nb_err(NBTF_NOMEM, "stage 2"); goto done; }
     float *P = nbtf_material_params(a->m);
     memcpy(a0, P + l->adapter, l->n_adapter * sizeof(float));
+    if (blur) memcpy(araw, a0, l->n_adapter * sizeof(float));   /* a constant field blurs to itself */
+    float *theta = blur ? araw : P + l->adapter;
     if ((rc = nbtf_adam_new(l->n_adapter, nbtf_adam_defaults(), &ad)) != NBTF_OK) goto done;
     a->pr.stage = 2;
     const nbtf_material *mm[1] = { a->m };
@@ -411,23 +507,31 @@ static int run_stage2(acq *a) {
             size_t i = (size_t)(nb_splitmix_next(&s) % a->N);
             memcpy(qb + 8 * k, a->q + 8 * i, 8 * sizeof(float));
             memcpy(zb + 3 * k, a->zc + 3 * i, 3 * sizeof(float));
-            float gi = expf(-a->loggain[a->pid[i]]);
+            float gi = inv_gain(a, i);
             for (int c = 0; c < 3; c++) tb[3 * k + c] = log1pf(a->r[3 * i + c] * gi);
+            cb[k] = a->cl[i];
         }
+        if (blur && (rc = nbtf_plane_blur(araw, P + l->adapter, W, H, NBTF_ADAPTER_F, a->o.adapter_blur, 1)) != NBTF_OK)
+            goto done;
         if ((rc = nbtf_mat_batch_fwd(b2, mm, 1, NULL, qb, B)) != NBTF_OK) goto done;
-        loss_ctx c = { b2, tb, NULL, NULL, 1.0f / (3.0f * B), a->o.loss_eps, a->o.huber, 0 };
+        loss_ctx c = { b2, tb, cb, NULL, NULL, 1.0f / (3.0f * B), a->o.loss_eps, a->o.huber, 0 };
         float *dz = zb + 3 * B;
         loss_grad(&c, 0, B, zb, dz);
         float *ga = a->g;
         memset(ga, 0, l->n * sizeof(float));
         if ((rc = nbtf_mat_batch_bwd(b2, &ga, NULL, NBTF_GRAD_ADAPTER)) != NBTF_OK) goto done;
+        float *gt = ga + l->adapter;
+        if (blur) {
+            memset(graw, 0, l->n_adapter * sizeof(float));
+            if ((rc = nbtf_plane_blur_adj(gt, graw, W, H, NBTF_ADAPTER_F, a->o.adapter_blur, 1)) != NBTF_OK) goto done;
+            gt = graw;
+        }
         /* penalty (decay / T) sum |a - a0|^2: per texel it weighs like that
          * texel's share (1/T) of the mean loss */
         float dk = 2.0f * a->o.adapter_decay / (float)(l->n_adapter / NBTF_ADAPTER_F);
-        for (size_t e = 0; e < l->n_adapter; e++)
-            ga[l->adapter + e] += dk * (P[l->adapter + e] - a0[e]);
+        for (size_t e = 0; e < l->n_adapter; e++) gt[e] += dk * (theta[e] - a0[e]);
         float lr = a->o.lr_adapter * powf(a->o.lr_decay, (float)st / (float)a->o.steps_adapter);
-        nbtf_adam_step(ad, P + l->adapter, ga + l->adapter, lr);
+        nbtf_adam_step(ad, theta, gt, lr);
         run += c.loss / (3.0 * B);
         nrun++;
         a->pr.step++;
@@ -438,6 +542,7 @@ static int run_stage2(acq *a) {
             if ((rc = report(a)) != NBTF_OK) goto done;
         }
     }
+    if (blur) rc = nbtf_plane_blur(araw, P + l->adapter, W, H, NBTF_ADAPTER_F, a->o.adapter_blur, 1);
 done:
     nbtf_adam_free(ad);
     nbtf_mat_batch_free(b2);
@@ -445,6 +550,9 @@ done:
     nb_free(zb);
     nb_free(qb);
     nb_free(tb);
+    nb_free(cb);
+    nb_free(araw);
+    nb_free(graw);
     return rc;
 }
 
@@ -470,9 +578,12 @@ int nbtf_acquire(const nbtf_decoder *dec, const nbtf_capture *cap, const nbtf_ac
     if (a.o.res < 1 || a.o.res > NBTF_MAT_SIDE_MAX) return nb_err(NBTF_RANGE, "res %d", a.o.res);
     if (a.o.epochs < 1 || a.o.batch < 1 || a.o.steps_adapter < 0 || a.o.max_pixels < 1)
         return nb_err(NBTF_RANGE, "epochs, batch and max_pixels must be >= 1, steps_adapter >= 0");
+    if (!(a.o.adapter_blur >= 0 && a.o.adapter_blur <= 64) || !(a.o.blur_min >= 0 && a.o.blur_min <= 64))
+        return nb_err(NBTF_RANGE, "adapter_blur and blur_min must be in [0, 64] texels");
     int used = 0;
     for (int k = 0; k < cap->n; k++) used += !a.o.use || a.o.use[k];
     if (used == 0) return nb_err(NBTF_INVALID, "every photo of the capture is left out");
+    if ((rc = check_photos(cap, a.o.use)) != NBTF_OK) return rc;
     for (int k = 0; k < cap->n; k++) a.rep->gain[k] = 1.0f;
     if (a.o.threads > 0) nbtf_set_threads(a.o.threads);
 
@@ -504,7 +615,9 @@ int nbtf_acquire(const nbtf_decoder *dec, const nbtf_capture *cap, const nbtf_ac
     a.dinp = nb_malloc_array(B, NBTF_DEC_IN * sizeof(float));
     a.g = nb_malloc_array(a.lay.n, sizeof(float));
     a.pb = nb_malloc(B);
-    if (!a.perm || !a.qb || !a.tb || !a.dzp || !a.dinp || !a.g || !a.pb) { rc = nb_err(NBTF_NOMEM, "acquisition buffers"); goto done; }
+    a.cb = nb_malloc(B);
+    a.rb = nb_malloc_array(B, sizeof(float));
+    if (!a.perm || !a.qb || !a.tb || !a.dzp || !a.dinp || !a.g || !a.pb || !a.cb || !a.rb) { rc = nb_err(NBTF_NOMEM, "acquisition buffers"); goto done; }
     a.pr.steps = (u64)((a.N + B - 1) / B) * (u64)a.o.epochs + (u64)a.o.steps_adapter;
     double t1 = now_s();
     if ((rc = run_stage1(&a)) != NBTF_OK) goto done;
@@ -518,15 +631,19 @@ int nbtf_acquire(const nbtf_decoder *dec, const nbtf_capture *cap, const nbtf_ac
     if (rc != NBTF_OK) goto done;
     a.rep->seconds[2] = now_s() - t2;
     a.rep->steps = a.pr.step;
-    for (int k = 0; k < cap->n; k++) a.rep->gain[k] = expf(a.loggain[k]);
+    for (int k = 0; k < cap->n; k++) {
+        a.rep->gain[k] = expf(a.loggain[k]);
+        a.rep->vignette[k] = a.vig[k];
+    }
     *out = a.m;
     a.m = NULL;
 done:
     if (a.o.threads > 0) nbtf_set_threads(threads_before);
     nbtf_material_free(a.m);
     nbtf_mat_batch_free(a.b);
-    nb_free(a.q); nb_free(a.r); nb_free(a.pid); nb_free(a.perm);
+    nb_free(a.q); nb_free(a.r); nb_free(a.pid); nb_free(a.cl); nb_free(a.r2); nb_free(a.perm);
     nb_free(a.qb); nb_free(a.tb); nb_free(a.dzp); nb_free(a.dinp); nb_free(a.g); nb_free(a.pb);
+    nb_free(a.cb); nb_free(a.rb);
     nb_free(a.zc);
     return rc;
 }

@@ -21,6 +21,7 @@
  * in the rest consistently). */
 
 #define NBTF_CAPTURE_MAX_PHOTOS 256
+#define NBTF_ACQ_MIN_PHOTOS 3   /* usable photos acquisition needs (fewer: NBTF_INVALID) */
 
 /* Query of pixel (column j, row i) of an n x n rectified photo:
  * q = [u, v, wi.xyz, wo.xyz] (unit directions), *d2 = squared distance
@@ -102,6 +103,15 @@ typedef struct {
                                    the features only along what wi = wo shows; decay keeps the
                                    rest near 0, which generalises better to wi != wo */
     int exposure;               /* fit a gain per photo (default 1: phone exposure varies) */
+    int vignette;               /* fit a radial falloff per photo, gain exp(-c_k r^2) with r = 1
+                                   at the corners and the c_k of mean 0 (a field common to every
+                                   photo cannot be told from the material's own pattern); default 0 */
+    int clip_censor;            /* clipped pixels kept as lower bounds: a prediction above the
+                                   clipped value costs nothing, one below costs as usual
+                                   (0: clipped pixels are dropped) */
+    float adapter_blur;         /* stage 2 fits the adapter as a Gaussian-blurred field of this
+                                   sigma in texels (0: every texel its own 12 floats) */
+    float blur_min;             /* the U-plane blur never falls below this sigma (texels; default 0) */
     int adapter_grey;           /* start from the grey adapter, as compression (default 0:
                                    the identity the decoder was trained with, colour in the
                                    U-plane; 8 photos give a texel too few values to fit its
@@ -120,8 +130,10 @@ typedef struct {
     float intensity[3];         /* what the fit assumed */
     int intensity_estimated;    /* 1: capture.json had none */
     int photos_used;
-    uint64_t pixels_used, pixels_clipped, pixels_unlit;
+    uint64_t pixels_used, pixels_clipped, pixels_unlit;    /* clipped: dropped, or kept as
+                                                             lower bounds under clip_censor */
     float gain[NBTF_CAPTURE_MAX_PHOTOS];   /* per photo exposure (1 when off or left out) */
+    float vignette[NBTF_CAPTURE_MAX_PHOTOS]; /* per photo c_k (0 when off or left out) */
     double loss_stage1, loss_final;        /* mean loss over the used pixels */
     double seconds[3];          /* load, planes, adapter */
     uint64_t steps;
@@ -129,8 +141,10 @@ typedef struct {
 
 nbtf_acquire_opts nbtf_acquire_defaults(void);
 /* Fits a material for the frozen decoder dec (recorded by hash, not
- * embedded). Fails with NBTF_INVALID when no photo is used or no pixel is
- * usable, NBTF_CANCELLED when progress asks. rep may be NULL. */
+ * embedded). Fails with NBTF_INVALID when fewer than NBTF_ACQ_MIN_PHOTOS
+ * photos are used, when a used photo is entirely black, clipped all over
+ * or unlit (the detail names it: "photo 3 (images[3].file '03.jpg'): ..."),
+ * NBTF_CANCELLED when progress asks. rep may be NULL. */
 int nbtf_acquire(const nbtf_decoder *dec, const nbtf_capture *cap, const nbtf_acquire_opts *opts,
                  nbtf_material **out, nbtf_acquire_report *rep);
 

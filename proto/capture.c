@@ -228,6 +228,13 @@ int nbtf_capture_load(const char *dir, const nbtf_capture_load_opts *opts, nbtf_
             break;
         }
         files[k] = file;
+        /* one photo, one geometry: a file named twice is either a double
+         * weight or two contradicting positions for the same pixels */
+        for (size_t i = 0; i < k && rc == NBTF_OK; i++)
+            if (!strcmp(files[i], file))
+                rc = nb_err(NBTF_INVALID, "capture.json: images[%zu].file '%s': already images[%zu] (one "
+                            "entry per photo, with its own camera and light)", k, file, i);
+        if (rc != NBTF_OK) break;
         if ((v = json_object_get(e, "camera")) == NULL) {
             rc = nb_err(NBTF_INVALID, "capture.json: images[%zu].camera: missing", k);
             break;

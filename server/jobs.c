@@ -467,7 +467,7 @@ static int run_acquire(nb_job *j, json_t **resp) {
     float *bank = NULL;
     size_t M = 0, len = 0;
     void *buf = NULL;
-    json_t *info = NULL, *gains = NULL;
+    json_t *info = NULL, *gains = NULL, *vig = NULL;
     uint8_t use[NBTF_CAPTURE_MAX_PHOTOS];
     int rc, created = 0;
     nbtf_acquire_opts o = j->spec.acq;
@@ -509,17 +509,20 @@ static int run_acquire(nb_job *j, json_t **resp) {
     if ((rc = nb_store_mat_upload(j->spec.material, buf, len, &created, &info)) != NBTF_OK) goto done;
     if ((rc = keep_result(j, buf, len)) != NBTF_OK) goto done;
     gains = json_array();
+    vig = json_array();
     for (int k = 0; gains && k < cap.n; k++) json_array_append_new(gains, json_real(rep.gain[k]));
-    *resp = json_pack("{s:s, s:o, s:i, s:i, s:i, s:[f,f,f], s:s, s:I, s:I, s:I, s:f, s:f, s:o, s:I, s:[f,f,f]}",
+    for (int k = 0; vig && k < cap.n; k++) json_array_append_new(vig, json_real(rep.vignette[k]));
+    *resp = json_pack("{s:s, s:o, s:i, s:i, s:i, s:[f,f,f], s:s, s:I, s:I, s:I, s:f, s:f, s:o, s:o, s:I, s:[f,f,f]}",
         "material", j->spec.material, "material_info", info, "photos", cap.n, "photos_used", rep.photos_used,
         "side", cap.side, "light_intensity", rep.intensity[0], rep.intensity[1], rep.intensity[2],
         "light_intensity_source", rep.intensity_estimated ? "estimated" : "capture.json",
         "pixels_used", (json_int_t)rep.pixels_used, "pixels_clipped", (json_int_t)rep.pixels_clipped,
         "pixels_unlit", (json_int_t)rep.pixels_unlit, "loss_stage1", rep.loss_stage1, "loss", rep.loss_final,
-        "exposure_gain", gains, "steps", (json_int_t)rep.steps,
+        "exposure_gain", gains, "vignette", vig, "steps", (json_int_t)rep.steps,
         "seconds", rep.seconds[0], rep.seconds[1], rep.seconds[2]);
     info = NULL;
     gains = NULL;
+    vig = NULL;
     if (!*resp) rc = nb_err(NBTF_NOMEM, "job response");
     else nb_log("job %s: material %s %s (%zu bytes, acquired from %d photos)", j->id, j->spec.material,
                 created ? "created" : "replaced", len, rep.photos_used);
@@ -531,6 +534,7 @@ done:
     nb_free(buf);
     json_decref(info);
     json_decref(gains);
+    json_decref(vig);
     return rc;
 }
 

@@ -89,13 +89,16 @@ static const char *const keys[] = {
     "lr_tune", "tune_l2", "hres", "frame", "tiers", "tune_init", "scratch_epochs", "lr_scratch",
     "plane_decay",
     "res", "hplane", "exclude", "exposure", "adapter_steps",     /* kind=acquire */
+    "vignette", "clip_censor", "adapter_blur", "blur_min", "uplane_decay", "adapter_decay",
 };
 /* which keys each kind takes (the common ones are both) */
 static const char *const compress_only[] = { "epochs_adapter", "spt", "blur", "holdout", "offset",
                                              "tune", "tune_epochs", "lr_tune", "tune_l2", "hres", "frame",
                                              "tiers", "tune_init", "scratch_epochs", "lr_scratch",
                                              "plane_decay" };
-static const char *const acquire_only[] = { "res", "hplane", "exclude", "exposure", "adapter_steps" };
+static const char *const acquire_only[] = { "res", "hplane", "exclude", "exposure", "adapter_steps",
+                                            "vignette", "clip_censor", "adapter_blur", "blur_min",
+                                            "uplane_decay", "adapter_decay" };
 
 static int key_in(const char *k, const char *const *set, size_t n) {
     for (size_t i = 0; i < n; i++) if (!strcmp(set[i], k)) return 1;
@@ -150,7 +153,15 @@ static int acquire_opts(json_t *args, nb_job_spec *spec, json_t **exl) {
     NUM("lr", 1e-6, 10, 0, a->lr_planes, float)
     NUM("lr_adapter", 1e-6, 10, 0, a->lr_adapter, float)
     NUM("seed", 0, 9e15, 1, a->seed, uint64_t)
+    NUM("adapter_blur", 0, 64, 0, a->adapter_blur, float)
+    NUM("blur_min", 0, 64, 0, a->blur_min, float)
+    NUM("uplane_decay", 0, 1e3, 0, a->uplane_decay, float)
+    NUM("adapter_decay", 0, 1e6, 0, a->adapter_decay, float)
 #undef NUM
+    if ((v = json_object_get(args, "vignette")) != NULL && (rc = bool_of(v, "vignette", &a->vignette)) != NBTF_OK)
+        return rc;
+    if ((v = json_object_get(args, "clip_censor")) != NULL && (rc = bool_of(v, "clip_censor", &a->clip_censor)) != NBTF_OK)
+        return rc;
     if ((v = json_object_get(args, "hplane")) != NULL &&
         (!str_of(v) || nbtf_hplane_mode_parse(str_of(v), &a->hplane) != NBTF_OK))
         return nb_err(NBTF_INVALID, "option hplane: want mix|free");
@@ -252,12 +263,15 @@ int nb_job_spec_parse(json_t *args, int check_decoder, nb_job_spec *spec, json_t
         }
         if (rc == NBTF_OK && norm) {
             const nbtf_acquire_opts *a = &spec->acq;
-            *norm = json_pack("{s:s, s:s, s:s, s:i, s:i, s:i, s:I, s:f, s:f, s:s, s:b, s:O, s:I, s:b, s:b}",
+            *norm = json_pack("{s:s, s:s, s:s, s:i, s:i, s:i, s:I, s:f, s:f, s:s, s:b, s:O, s:I, s:b, s:b,"
+                              " s:b, s:b, s:f, s:f, s:f, s:f}",
                 "kind", "acquire", "material", spec->material, "decoder", spec->decoder, "res", a->res,
                 "epochs", a->epochs, "adapter_steps", a->steps_adapter, "batch", (json_int_t)a->batch,
                 "lr", (double)a->lr_planes, "lr_adapter", (double)a->lr_adapter, "hplane", hm[a->hplane],
                 "exposure", a->exposure, "exclude", exl, "seed", (json_int_t)a->seed, "f16", spec->f16,
-                "embed", spec->embed);
+                "embed", spec->embed, "vignette", a->vignette, "clip_censor", a->clip_censor,
+                "adapter_blur", (double)a->adapter_blur, "blur_min", (double)a->blur_min,
+                "uplane_decay", (double)a->uplane_decay, "adapter_decay", (double)a->adapter_decay);
             if (!*norm) rc = nb_err(NBTF_NOMEM, "job options");
         }
         json_decref(exl);

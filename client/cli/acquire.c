@@ -41,6 +41,13 @@ static void usage_acquire(FILE *f) {
         "                    (default: the identity, colour in the U-plane)\n"
         "  --lr X            U-plane learning rate (default 0.01)\n"
         "  --no-exposure     no per-photo exposure gain (fit one when photos vary)\n"
+        "  --vignette        fit a radial falloff per photo (vignetting, flash lobe; their\n"
+        "                    differences between photos), --no-vignette: none (default)\n"
+        "  --clip-censor     keep clipped pixels as lower bounds (the highlight was at least\n"
+        "                    that bright), --no-clip-censor: drop them (default)\n"
+        "  --adapter-blur S  fit the colour adapter as a field blurred by S texels (0: per\n"
+        "                    texel; default 0)\n"
+        "  --blur-min S      the U-plane blur never falls below S texels (default 0)\n"
         "  --threads N       OpenMP threads (default: all)\n"
         "  --seed S          pixel subset and shuffle seed (default 1)\n"
         "  --embed           embed the decoder so the file travels alone\n"
@@ -157,6 +164,12 @@ int cmd_acquire(int argc, char **argv) {
         else if (!strcmp(a, "--threads") && NUM(1, 1024)) o.threads = (int)x;
         else if (!strcmp(a, "--seed") && NUM(0, 1e18)) o.seed = (uint64_t)x;
         else if (!strcmp(a, "--no-exposure")) o.exposure = 0;
+        else if (!strcmp(a, "--vignette")) o.vignette = 1;
+        else if (!strcmp(a, "--no-vignette")) o.vignette = 0;
+        else if (!strcmp(a, "--clip-censor")) o.clip_censor = 1;
+        else if (!strcmp(a, "--no-clip-censor")) o.clip_censor = 0;
+        else if (!strcmp(a, "--adapter-blur") && NUM(0, 64)) o.adapter_blur = (float)x;
+        else if (!strcmp(a, "--blur-min") && NUM(0, 64)) o.blur_min = (float)x;
         else if (!strcmp(a, "--adapter-grey")) o.adapter_grey = 1;
         else if (!strcmp(a, "--uplane-decay") && NUM(0, 1e3)) o.uplane_decay = (float)x;
         else if (!strcmp(a, "--adapter-decay") && NUM(0, 1e6)) o.adapter_decay = (float)x;

@@ -386,6 +386,8 @@ static void jobs_usage(FILE *f) {
                "  cancel ID | delete ID\n"
                "--param keys of an acquisition: res=N epochs=N exclude=4,8 hplane=mix|free\n"
                "  exposure=X adapter_steps=N decoder=TIER seed=S f16=0|1 embed=0|1\n"
+               "  vignette=0|1 clip_censor=0|1 adapter_blur=S blur_min=S uplane_decay=X\n"
+               "  adapter_decay=X          (as nbtf acquire --vignette, --clip-censor, ...)\n"
                "--param keys of submit (PROTOCOL.md §4.8; defaults are nbtf compress's):\n"
                "  kind=compress|acquire    (default: from INPUT)\n"
                "  decoder=TIER|TIER-HASH   (or tier=TIER) the decoder, default paper\n"

@@ -3,6 +3,7 @@
  * gradient (finite differences), capture.json validation with the exact
  * field named, resampling and clip masks, the intensity estimate, and a
  * small synthetic capture fitted end to end with the shipped small decoder. */
+#include <math.h>
 #include <string.h>
 #include <sys/stat.h>
 #include "harness.h"
@@ -174,6 +175,10 @@ static void test_capture_errors(void) {
     CHECK(load_err("{ \"format\": \"nbtf-capture-1\", \"size_cm\": 5, \"images\": [{\"file\": \"a.png\", "
                    "\"camera\": [0,0,30]}, {\"file\": \"gone.png\", \"camera\": [0,0,30]}]}",
                    "images[1].file 'gone.png'") == NBTF_NOTFOUND);
+    /* one file, two geometries */
+    CHECK(load_err("{ \"format\": \"nbtf-capture-1\", \"size_cm\": 5, \"images\": [{\"file\": \"a.png\", "
+                   "\"camera\": [0,0,30]}, {\"file\": \"a.png\", \"camera\": [0,5,30]}]}",
+                   "images[1].file 'a.png': already images[0]") == NBTF_INVALID);
     /* photos of different sizes are resampled to one side */
     write_file(tpath("capture.json"), "{ \"format\": \"nbtf-capture-1\", \"size_cm\": 5, \"images\": ["
                "{\"file\": \"a.png\", \"camera\": [0,0,30]}, {\"file\": \"b.png\", \"camera\": [0,5,30], "
@@ -340,6 +345,90 @@ static void test_acquire_end_to_end(void) {
     nbtf_decoder_free(dec);
 }
 
+/* Photos that carry nothing are refused by name, and so is a capture with
+ * too few photos; the regularisers of a degraded capture run end to end. */
+static void test_bad_photos_and_options(void) {
+    nbtf_decoder *dec = NULL;
+    float *bank = NULL;
+    size_t M = 0;
+    if (nbtf_decfile_find(NBTF_TIER_SMALL, NULL, &dec) != NBTF_OK) { CHECK(0); return; }
+    CHECK_RC(nbtf_hbank_find(dec, NULL, &bank, &M), NBTF_OK);
+    nbtf_capture cap;
+    if (!make_capture("ggx_dielectric", 16, 5, 32, 2500, &cap)) { CHECK(0); return; }
+    nbtf_acquire_opts o = nbtf_acquire_defaults();
+    o.res = 16;
+    o.batch = 1024;
+    o.epochs = 2;
+    o.steps_adapter = 20;
+    o.hbank = bank;
+    o.hbank_n = M;
+    nbtf_material *m = NULL;
+    nbtf_acquire_report rep;
+    /* photo 2 black */
+    nbtf_image *im = &cap.photos[2].img;
+    float *keep = malloc((size_t)im->w * im->h * 3 * sizeof(float));
+    memcpy(keep, im->px, (size_t)im->w * im->h * 3 * sizeof(float));
+    memset(im->px, 0, (size_t)im->w * im->h * 3 * sizeof(float));
+    CHECK_RC(nbtf_acquire(dec, &cap, &o, &m, &rep), NBTF_INVALID);
+    CHECK(strstr(nbtf_errdetail(), "photo 2 (images[2].file") && strstr(nbtf_errdetail(), "black"));
+    CHECK(m == NULL);
+    /* left out, it does not matter */
+    uint8_t use[5] = { 1, 1, 0, 1, 1 };
+    o.use = use;
+    CHECK_RC(nbtf_acquire(dec, &cap, &o, &m, &rep), NBTF_OK);
+    nbtf_material_free(m);
+    m = NULL;
+    o.use = NULL;
+    memcpy(im->px, keep, (size_t)im->w * im->h * 3 * sizeof(float));
+    free(keep);
+    /* photo 3 clipped all over */
+    size_t np = (size_t)cap.side * cap.side;
+    cap.photos[3].clipped = malloc(np);
+    memset(cap.photos[3].clipped, 1, np);
+    CHECK_RC(nbtf_acquire(dec, &cap, &o, &m, &rep), NBTF_INVALID);
+    CHECK(strstr(nbtf_errdetail(), "photo 3 (images[3].file") && strstr(nbtf_errdetail(), "clipped"));
+    /* kept as lower bounds (clip_censor) it still is all clipped */
+    o.clip_censor = 1;
+    CHECK_RC(nbtf_acquire(dec, &cap, &o, &m, &rep), NBTF_INVALID);
+    /* a few clipped pixels: dropped, or kept as bounds under clip_censor */
+    memset(cap.photos[3].clipped, 0, np);
+    for (size_t t = 0; t < np; t += 7) cap.photos[3].clipped[t] = 1;
+    size_t nclip = (np + 6) / 7;
+    o.clip_censor = 0;
+    CHECK_RC(nbtf_acquire(dec, &cap, &o, &m, &rep), NBTF_OK);
+    CHECK(rep.pixels_clipped == nclip && rep.pixels_used == 5 * np - nclip);
+    nbtf_material_free(m);
+    m = NULL;
+    /* every regulariser at once */
+    o.clip_censor = 1;
+    o.vignette = 1;
+    o.adapter_blur = 2;
+    o.blur_min = 0.5f;
+    uint8_t use4[5] = { 1, 1, 1, 1, 0 };
+    o.use = use4;
+    CHECK_RC(nbtf_acquire(dec, &cap, &o, &m, &rep), NBTF_OK);
+    CHECK(rep.pixels_clipped == nclip && rep.pixels_used == 4 * np);
+    CHECK(rep.vignette[4] == 0.0f && rep.gain[4] == 1.0f);
+    double vs = 0;
+    for (int k = 0; k < 4; k++) { CHECK(isfinite(rep.vignette[k])); vs += rep.vignette[k]; }
+    CHECK_NEAR(vs, 0, 1e-5, 0);     /* mean 0 over the used photos */
+    CHECK(m && isfinite(rep.loss_final));
+    nbtf_material_free(m);
+    m = NULL;
+    o.adapter_blur = 65;
+    CHECK_RC(nbtf_acquire(dec, &cap, &o, &m, &rep), NBTF_RANGE);
+    o.adapter_blur = 0;
+    /* two photos are too few */
+    uint8_t two[5] = { 1, 0, 0, 1, 0 };
+    o.use = two;
+    CHECK_RC(nbtf_acquire(dec, &cap, &o, &m, &rep), NBTF_INVALID);
+    CHECK(strstr(nbtf_errdetail(), "2 usable photos") != NULL);
+    free(cap.photos[3].clipped);
+    free_capture(&cap);
+    nbtf_free(bank);
+    nbtf_decoder_free(dec);
+}
+
 int main(void) {
     nbtf_init();
     nbtf_set_threads(2);
@@ -351,6 +440,7 @@ int main(void) {
     test_clip_mask();
     test_intensity_estimate();
     test_acquire_end_to_end();
+    test_bad_photos_and_options();
     tmpdir_remove();
     TEST_MAIN_END();
 }
