@@ -29,6 +29,7 @@
 #define VIG_PRIOR 0.01f             /* L2 on the radial coefficients, per photo */
 #define ADAPTER_BATCH 16384
 #define REPORT_EVERY 8
+#define HULL_LR 30.0f               /* logit steps per weight step of the plain mix */
 #define ACQ_BLACK 1e-3f              /* linear; sRGB code 8 of 255: below it a pixel counts as black */
 
 nbtf_acquire_opts nbtf_acquire_defaults(void) {
@@ -289,6 +290,7 @@ static void gather(acq *a, const u32 *idx, size_t nb) {
 
 typedef struct {
     float *uraw, *w;            /* parameters: U-plane (unblurred), mix weights */
+    float *lw;                  /* HULL: the weights' logits (w = softmax(lw)) */
     nbtf_adam *au, *aw, *ah, *ag, *av;
     float *gu, *gw;
 } stage1;
@@ -301,7 +303,7 @@ static int stage1_step(acq *a, stage1 *s, size_t nb, float sigma, float lr, doub
                                    nbtf_material_height(a->m), NBTF_PLANE_F, sigma, 1);
     else { memcpy(P + l->uplane, s->uraw, l->n_uplane * sizeof(float)); rc = NBTF_OK; }
     if (rc != NBTF_OK) return rc;
-    if (a->o.hplane == NBTF_HPLANE_MIX) nbtf_hmix_apply(a->o.hbank, a->o.hbank_n, l->n_hplane, s->w, P + l->hplane);
+    if (a->o.hplane != NBTF_HPLANE_FREE) nbtf_hmix_apply(a->o.hbank, a->o.hbank_n, l->n_hplane, s->w, P + l->hplane);
     const nbtf_material *mm[1] = { a->m };
     if ((rc = nbtf_mat_batch_fwd(a->b, mm, 1, NULL, a->qb, nb)) != NBTF_OK) return rc;
     loss_ctx c = { a->b, a->tb, a->cb, a->dzp, NULL, 1.0f / (3.0f * nb), a->o.loss_eps, a->o.huber, 0 };
@@ -322,6 +324,18 @@ static int stage1_step(acq *a, stage1 *s, size_t nb, float sigma, float lr, doub
     if (a->o.hplane == NBTF_HPLANE_MIX) {
         nbtf_hmix_adjoint(a->o.hbank, a->o.hbank_n, l->n_hplane, a->g + l->hplane, s->gw);
         nbtf_adam_step(s->aw, s->w, s->gw, lr / a->o.lr_planes * a->o.lr_mix);
+    } else if (a->o.hplane == NBTF_HPLANE_HULL) {
+        /* w = softmax(lw): dL/dlw_k = w_k (dL/dw_k - sum_j w_j dL/dw_j) */
+        size_t M = a->o.hbank_n;
+        nbtf_hmix_adjoint(a->o.hbank, M, l->n_hplane, a->g + l->hplane, s->gw);
+        double dot = 0, mx = -1e30, z = 0;
+        for (size_t k = 0; k < M; k++) dot += (double)s->w[k] * s->gw[k];
+        for (size_t k = 0; k < M; k++) s->gw[k] = s->w[k] * (s->gw[k] - (float)dot);
+        /* logits move in units of 1, not of a weight: a larger step */
+        nbtf_adam_step(s->aw, s->lw, s->gw, lr / a->o.lr_planes * a->o.lr_mix * HULL_LR);
+        for (size_t k = 0; k < M; k++) mx = NB_MAX(mx, (double)s->lw[k]);
+        for (size_t k = 0; k < M; k++) z += exp((double)s->lw[k] - mx);
+        for (size_t k = 0; k < M; k++) s->w[k] = (float)(exp((double)s->lw[k] - mx) / z);
     } else {
         nbtf_adam_step(s->ah, P + l->hplane, a->g + l->hplane, lr);
     }
@@ -371,12 +385,13 @@ static int run_stage1(acq *a) {
     s.gu = nb_malloc_array(l->n_uplane, sizeof(float));
     s.w = nb_malloc_array(a->o.hbank_n + 1, sizeof(float));
     s.gw = nb_malloc_array(a->o.hbank_n + 1, sizeof(float));
-    if (!s.uraw || !s.gu || !s.w || !s.gw) { rc = nb_err(NBTF_NOMEM, "stage 1"); goto done; }
+    s.lw = nb_calloc(a->o.hbank_n + 1, sizeof(float));
+    if (!s.uraw || !s.gu || !s.w || !s.gw || !s.lw) { rc = nb_err(NBTF_NOMEM, "stage 1"); goto done; }
     for (size_t k = 0; k < a->o.hbank_n; k++) s.w[k] = 1.0f / (float)a->o.hbank_n;
     nbtf_adam_cfg cu = cfg;
     cu.weight_decay = a->o.uplane_decay;
     if ((rc = nbtf_adam_new(l->n_uplane, cu, &s.au)) != NBTF_OK) goto done;
-    if (a->o.hplane == NBTF_HPLANE_MIX) rc = nbtf_adam_new(a->o.hbank_n, cfg, &s.aw);
+    if (a->o.hplane != NBTF_HPLANE_FREE) rc = nbtf_adam_new(a->o.hbank_n, cfg, &s.aw);
     else {
         rc = nbtf_adam_new(l->n_hplane, cfg, &s.ah);
         /* free plane: start from the corpus mean when a bank is at hand */
@@ -416,7 +431,7 @@ static int run_stage1(acq *a) {
         rc = nbtf_plane_blur(s.uraw, P + l->uplane, nbtf_material_width(a->m), nbtf_material_height(a->m),
                              NBTF_PLANE_F, a->o.blur_min, 1);
     else memcpy(P + l->uplane, s.uraw, l->n_uplane * sizeof(float));
-    if (a->o.hplane == NBTF_HPLANE_MIX) nbtf_hmix_apply(a->o.hbank, a->o.hbank_n, l->n_hplane, s.w, P + l->hplane);
+    if (a->o.hplane != NBTF_HPLANE_FREE) nbtf_hmix_apply(a->o.hbank, a->o.hbank_n, l->n_hplane, s.w, P + l->hplane);
 done:
     nbtf_adam_free(s.au);
     nbtf_adam_free(s.aw);
@@ -427,6 +442,7 @@ done:
     nb_free(s.gu);
     nb_free(s.w);
     nb_free(s.gw);
+    nb_free(s.lw);
     return rc;
 }
 
@@ -573,8 +589,8 @@ int nbtf_acquire(const nbtf_decoder *dec, const nbtf_capture *cap, const nbtf_ac
         return nb_err(NBTF_MISUSE, "nbtf_acquire needs a decoder and a capture");
     if (cap->n > NBTF_CAPTURE_MAX_PHOTOS)
         return nb_err(NBTF_RANGE, "capture has %d photos (at most %d)", cap->n, NBTF_CAPTURE_MAX_PHOTOS);
-    if (a.o.hplane == NBTF_HPLANE_MIX && (!a.o.hbank || a.o.hbank_n == 0))
-        return nb_err(NBTF_MISUSE, "H-plane mode mix needs the corpus H-planes (hbank)");
+    if (a.o.hplane != NBTF_HPLANE_FREE && (!a.o.hbank || a.o.hbank_n == 0))
+        return nb_err(NBTF_MISUSE, "H-plane mode %s needs the corpus H-planes (hbank)", nbtf_hplane_mode_name(a.o.hplane));
     if (a.o.res < 1 || a.o.res > NBTF_MAT_SIDE_MAX) return nb_err(NBTF_RANGE, "res %d", a.o.res);
     if (a.o.epochs < 1 || a.o.batch < 1 || a.o.steps_adapter < 0 || a.o.max_pixels < 1)
         return nb_err(NBTF_RANGE, "epochs, batch and max_pixels must be >= 1, steps_adapter >= 0");

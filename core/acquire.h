@@ -73,8 +73,11 @@ void nbtf_hmix_adjoint(const float *bank, size_t M, size_t n, const float *dH, f
 enum nbtf_hplane_mode {
     NBTF_HPLANE_MIX = 0,        /* learned combination of the corpus planes (default) */
     NBTF_HPLANE_FREE = 1,       /* optimised directly, as in compression */
+    NBTF_HPLANE_HULL = 2,       /* a convex combination of the corpus planes (weights >= 0,
+                                   sum 1: softmax of logits), a tighter prior than MIX */
 };
-int nbtf_hplane_mode_parse(const char *s, enum nbtf_hplane_mode *out); /* "mix", "free" */
+int nbtf_hplane_mode_parse(const char *s, enum nbtf_hplane_mode *out); /* "mix", "free", "hull" */
+const char *nbtf_hplane_mode_name(enum nbtf_hplane_mode m);
 
 typedef struct {
     int stage;                  /* 0 loading, 1 planes, 2 adapter */

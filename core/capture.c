@@ -184,5 +184,10 @@ void nbtf_hmix_adjoint(const float *bank, size_t M, size_t n, const float *dH, f
 int nbtf_hplane_mode_parse(const char *s, enum nbtf_hplane_mode *out) {
     if (s && !strcmp(s, "mix")) { *out = NBTF_HPLANE_MIX; return NBTF_OK; }
     if (s && !strcmp(s, "free")) { *out = NBTF_HPLANE_FREE; return NBTF_OK; }
-    return nb_err(NBTF_INVALID, "H-plane mode '%s' (want mix|free)", s ? s : "");
+    if (s && !strcmp(s, "hull")) { *out = NBTF_HPLANE_HULL; return NBTF_OK; }
+    return nb_err(NBTF_INVALID, "H-plane mode '%s' (want mix|free|hull)", s ? s : "");
+}
+
+const char *nbtf_hplane_mode_name(enum nbtf_hplane_mode m) {
+    return m == NBTF_HPLANE_MIX ? "mix" : m == NBTF_HPLANE_FREE ? "free" : m == NBTF_HPLANE_HULL ? "hull" : "?";
 }

@@ -491,7 +491,7 @@ static int run_acquire(nb_job *j, json_t **resp) {
     if ((rc = nb_job_decoder_load(j->spec.decoder, &dec)) != NBTF_OK) goto done;
     exe_dir_of(hint, sizeof hint);
     rc = nbtf_hbank_find(dec, hint[0] ? hint : NULL, &bank, &M);
-    if (rc != NBTF_OK && o.hplane == NBTF_HPLANE_MIX) goto done;
+    if (rc != NBTF_OK && o.hplane != NBTF_HPLANE_FREE) goto done;
     rc = NBTF_OK;
     if (o.res > cap.side) o.res = cap.side;
     o.hbank = bank;

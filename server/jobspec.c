@@ -164,7 +164,7 @@ static int acquire_opts(json_t *args, nb_job_spec *spec, json_t **exl) {
         return rc;
     if ((v = json_object_get(args, "hplane")) != NULL &&
         (!str_of(v) || nbtf_hplane_mode_parse(str_of(v), &a->hplane) != NBTF_OK))
-        return nb_err(NBTF_INVALID, "option hplane: want mix|free");
+        return nb_err(NBTF_INVALID, "option hplane: want mix|free|hull");
     if ((v = json_object_get(args, "exposure")) != NULL && (rc = bool_of(v, "exposure", &a->exposure)) != NBTF_OK)
         return rc;
     v = json_object_get(args, "exclude");
@@ -253,7 +253,6 @@ int nb_job_spec_parse(json_t *args, int check_decoder, nb_job_spec *spec, json_t
     } else snprintf(spec->decoder, sizeof spec->decoder, "paper");
     if (spec->kind == NB_JOB_ACQUIRE) {
         json_t *exl = NULL;
-        static const char *hm[] = { "mix", "free" };
         rc = acquire_opts(args, spec, &exl);
         if (rc == NBTF_OK && (v = json_object_get(args, "f16")) != NULL) rc = bool_of(v, "f16", &spec->f16);
         if (rc == NBTF_OK && (v = json_object_get(args, "embed")) != NULL) rc = bool_of(v, "embed", &spec->embed);
@@ -267,7 +266,7 @@ int nb_job_spec_parse(json_t *args, int check_decoder, nb_job_spec *spec, json_t
                               " s:b, s:b, s:f, s:f, s:f, s:f}",
                 "kind", "acquire", "material", spec->material, "decoder", spec->decoder, "res", a->res,
                 "epochs", a->epochs, "adapter_steps", a->steps_adapter, "batch", (json_int_t)a->batch,
-                "lr", (double)a->lr_planes, "lr_adapter", (double)a->lr_adapter, "hplane", hm[a->hplane],
+                "lr", (double)a->lr_planes, "lr_adapter", (double)a->lr_adapter, "hplane", nbtf_hplane_mode_name(a->hplane),
                 "exposure", a->exposure, "exclude", exl, "seed", (json_int_t)a->seed, "f16", spec->f16,
                 "embed", spec->embed, "vignette", a->vignette, "clip_censor", a->clip_censor,
                 "adapter_blur", (double)a->adapter_blur, "blur_min", (double)a->blur_min,

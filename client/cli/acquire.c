@@ -2,7 +2,7 @@
  * and nbtf relight (what a photo of the capture would look like).
  *
  *   nbtf acquire CAPTURE_DIR -o out.nbtf [--res N] [--exclude 4,8]
- *                [--decoder paper|medium|small|FILE] [--hplane mix|free] ...
+ *                [--decoder paper|medium|small|FILE] [--hplane mix|free|hull] ...
  *   nbtf relight MATERIAL CAPTURE_DIR --image K -o pred.png [--exclude ...]
  */
 #include <errno.h>
@@ -30,7 +30,8 @@ static void usage_acquire(FILE *f) {
         "                    beside it, else the tier's)\n"
         "  --res N           material side in texels (default 256, at most the photo side)\n"
         "  --exclude LIST    photos left out, by index in capture.json (\"4,8\")\n"
-        "  --hplane M        mix (default: combination of the corpus H-planes) or free\n"
+        "  --hplane M        mix (default: combination of the corpus H-planes), hull (a convex\n"
+        "                    combination of them) or free\n"
         "  --max-side N      photos larger than N x N are resampled to it (default: the\n"
         "                    material side, one pixel per texel and photo)\n"
         "  --epochs N        passes over the pixels (default 8)\n"
@@ -210,7 +211,7 @@ int cmd_acquire(int argc, char **argv) {
         cli_fail("acquire", dspec, rc);
         goto done;
     }
-    if (o.hplane == NBTF_HPLANE_MIX) {
+    if (o.hplane != NBTF_HPLANE_FREE) {
         if ((rc = open_bank(dspec, dec, &bank, &M)) != NBTF_OK) {
             cli_fail("acquire", "corpus H-planes", rc);
             fprintf(stderr, "  (--hplane free fits the H-plane directly, without them)\n");
@@ -231,7 +232,7 @@ int cmd_acquire(int argc, char **argv) {
     if (!quiet)
         nb_progress_note(&g.bar, "%s: %d photos (%d used) at %dx%d, %.4g cm; material %dx%d; decoder %s; H-plane %s",
                          dir, cap.n, nused, cap.side, cap.side, cap.size_cm, o.res, o.res,
-                         nbtf_tier_name(nbtf_decoder_tier(dec)), o.hplane == NBTF_HPLANE_MIX ? "mix" : "free");
+                         nbtf_tier_name(nbtf_decoder_tier(dec)), nbtf_hplane_mode_name(o.hplane));
     rc = nbtf_acquire(dec, &cap, &o, &m, &rep);
     if (!quiet) nb_progress_done(&g.bar);
     if (rc != NBTF_OK) { cli_fail("acquire", dir, rc); goto done; }
@@ -240,7 +241,7 @@ int cmd_acquire(int argc, char **argv) {
         goto done;
     }
     if ((rc = nbtf_material_save(m, outp, save_flags)) != NBTF_OK) { cli_fail("acquire", outp, rc); goto done; }
-    if (repp && write_report(repp, &rep, &cap, o.hplane == NBTF_HPLANE_MIX ? "mix" : "free", o.res)) goto done;
+    if (repp && write_report(repp, &rep, &cap, nbtf_hplane_mode_name(o.hplane), o.res)) goto done;
     if (!quiet) {
         printf("%s: %dx%d from %d photos, %llu pixels (%llu clipped, %llu unlit); light intensity "
                "%.4g %.4g %.4g (%s); loss %.5f; %.1fs\n", outp, o.res, o.res, rep.photos_used,

@@ -384,7 +384,7 @@ static void jobs_usage(FILE *f) {
                "  list [--state STATE]     STATE: queued|running|succeeded|failed|cancelled\n"
                "  get ID [--json]          --json: the job resource as the server sends it\n"
                "  cancel ID | delete ID\n"
-               "--param keys of an acquisition: res=N epochs=N exclude=4,8 hplane=mix|free\n"
+               "--param keys of an acquisition: res=N epochs=N exclude=4,8 hplane=mix|free|hull\n"
                "  exposure=X adapter_steps=N decoder=TIER seed=S f16=0|1 embed=0|1\n"
                "  vignette=0|1 clip_censor=0|1 adapter_blur=S blur_min=S uplane_decay=X\n"
                "  adapter_decay=X          (as nbtf acquire --vignette, --clip-censor, ...)\n"

@@ -415,6 +415,16 @@ static void test_bad_photos_and_options(void) {
     CHECK(m && isfinite(rep.loss_final));
     nbtf_material_free(m);
     m = NULL;
+    /* the convex mix of the corpus planes */
+    o.hplane = NBTF_HPLANE_HULL;
+    CHECK_RC(nbtf_acquire(dec, &cap, &o, &m, &rep), NBTF_OK);
+    CHECK(m && isfinite(rep.loss_final) && rep.loss_final < 1);
+    nbtf_material_free(m);
+    m = NULL;
+    o.hbank = NULL;
+    CHECK_RC(nbtf_acquire(dec, &cap, &o, &m, &rep), NBTF_MISUSE);
+    o.hbank = bank;
+    o.hplane = NBTF_HPLANE_MIX;
     o.adapter_blur = 65;
     CHECK_RC(nbtf_acquire(dec, &cap, &o, &m, &rep), NBTF_RANGE);
     o.adapter_blur = 0;
