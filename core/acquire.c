@@ -25,8 +25,13 @@
 
 #define BLUR_END 0.7
 #define GAIN_LR 0.003f
-#define GAIN_PRIOR 0.01f            /* L2 on log gains, per photo */
-#define VIG_PRIOR 0.01f             /* L2 on the radial coefficients, per photo */
+/* L2 on the log gains and the radial coefficients, per photo. Weak: a
+ * photo's share of the batch gradient is small (1/photos of it, times
+ * (1 - exp(-t))^2 for values t of about 0.1), and a prior of 0.01 held
+ * drawn gains of +-20% at +-2% (models/ACQUIRE.md); the mean-0 constraint,
+ * not the prior, keeps them from trading against the intensity. */
+#define GAIN_PRIOR 1e-4f
+#define VIG_PRIOR 1e-4f
 #define ADAPTER_BATCH 16384
 #define REPORT_EVERY 8
 #define HULL_LR 30.0f               /* logit steps per weight step of the plain mix */

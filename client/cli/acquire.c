@@ -138,6 +138,8 @@ static int write_report(const char *path, const nbtf_acquire_report *r, const nb
             (unsigned long long)r->pixels_clipped, (unsigned long long)r->pixels_unlit, r->loss_stage1,
             r->loss_final, r->seconds[0], r->seconds[1], r->seconds[2], (unsigned long long)r->steps);
     for (int k = 0; k < cap->n; k++) fprintf(f, "%s%.5g", k ? "," : "", r->gain[k]);
+    fprintf(f, "],\"vignette\":[");
+    for (int k = 0; k < cap->n; k++) fprintf(f, "%s%.5g", k ? "," : "", r->vignette[k]);
     fprintf(f, "]}\n");
     return fclose(f) == 0 ? 0 : 1;
 }

@@ -30,7 +30,8 @@ S="http://127.0.0.1:$port"
 
 # 1. a whole acquisition, watched to the end
 out=$("$NBTF" jobs submit "$T/cap" --material card --param decoder=small --param res=16 --param epochs=4 \
-      --param adapter_steps=50 --param exclude=4 --watch --every 0.2 --server "$S" 2>&1) || fail "submit/watch: $out"
+      --param adapter_steps=50 --param exclude=4 --param vignette=1 --param clip_censor=1 --param adapter_blur=2 \
+      --param blur_min=0.5 --watch --every 0.2 --server "$S" 2>&1) || fail "submit/watch: $out"
 echo "$out" | grep -q "succeeded: material card" || fail "job did not succeed: $out"
 id=$(echo "$out" | sed -n 's/^submitted job \([^ ]*\) .*/\1/p')
 [ -n "$id" ] || fail "no job id in: $out"
@@ -39,6 +40,9 @@ echo "$job" | grep -q '"kind":"acquire"' || fail "resource: $job"
 echo "$job" | grep -q '"photos_used":4' || fail "exclude=4 not applied: $job"
 echo "$job" | grep -q '"light_intensity_source":"capture.json"' || fail "intensity source: $job"
 echo "$job" | grep -q '"exclude":\[4\]' || fail "options: $job"
+echo "$job" | grep -q '"vignette":true' && echo "$job" | grep -q '"clip_censor":true' &&
+    echo "$job" | grep -q '"adapter_blur":2' && echo "$job" | grep -q '"blur_min":0.5' || fail "regulariser options: $job"
+echo "$job" | grep -q '"vignette":\[[^]]*,0\.0\]' || fail "no per-photo vignette (0 for the photo left out): $job"
 [ -f "$T/store/materials/card.nbtf" ] || fail "material not stored"
 [ ! -e "$T/store/jobs/$id/input.tar" ] && [ ! -e "$T/store/jobs/$id/capture" ] || fail "input kept after the job ended"
 ev=$(curl -s -H 'Content-Type: application/json' -d '{"queries":[[0.5,0.5,0,0,1,0,0,1]]}' "$S/v1/materials/card:eval")
@@ -49,7 +53,24 @@ code=$(curl -s -o "$T/r" -w '%{http_code}' -X POST -H 'Content-Type: application
        "$S/v1/jobs?kind=acquire&material=x&spt=10")
 [ "$code" = 400 ] && grep -q "spt is for kind=compress" "$T/r" || fail "spt with kind=acquire: $code $(cat "$T/r")"
 
+code=$(curl -s -o "$T/r" -w '%{http_code}' -X POST -H 'Content-Type: application/x-tar' --data-binary @/dev/null \
+       "$S/v1/jobs?kind=acquire&material=x&adapter_blur=100")
+[ "$code" = 400 ] && grep -q "adapter_blur" "$T/r" || fail "adapter_blur=100: $code $(cat "$T/r")"
+
 # 3. a camera below the sample: the job fails and names the field
+# and one photo of three black: the job fails naming the photo
+mkdir -p "$T/dark"
+for k in 0 1 2; do cp "$T/cap/0$k.png" "$T/dark/"; done
+"$NBTF" synth lambert --res 16 --spt 1 --capture 3 --photo-res 32 --intensity 0.000001 --out "$T/black" --quiet ||
+    fail "synth black"
+cp "$T/black/01.png" "$T/dark/01.png"
+sed -n '1,/"images"/p' "$T/cap/capture.json" > "$T/dark/capture.json"
+grep '"0[012]\.png"' "$T/cap/capture.json" | sed '$ s/,$//' >> "$T/dark/capture.json"
+echo '  ] }' >> "$T/dark/capture.json"
+out=$("$NBTF" jobs submit "$T/dark" --material dark --param decoder=small --param res=16 --watch --every 0.2 \
+      --server "$S" 2>&1)
+echo "$out" | grep -q "photo 1 (images\[1\].file '01.png'): entirely black" || fail "black photo not named: $out"
+
 mkdir -p "$T/bad"
 cp "$T/cap/00.png" "$T/bad/"
 printf '{"format":"nbtf-capture-1","size_cm":6.848,"images":[{"file":"00.png","camera":[0,0,-30]}]}' > "$T/bad/capture.json"
