@@ -90,4 +90,5 @@ def main():
     print(f'{outp}: {w}x{len(rows)}, rows {" ".join(fams)}; per view: truth | mix | free')
 
 
-main()
+if __name__ == '__main__':
+    main()
