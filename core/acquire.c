@@ -55,7 +55,7 @@ nbtf_acquire_opts nbtf_acquire_defaults(void) {
     o.adapter_decay = 1e-3f;
     o.uplane_decay = 3.0f;
     o.exposure = 1;
-    o.hplane = NBTF_HPLANE_MIX;
+    o.hplane = NBTF_HPLANE_HULL;    /* models/ACQUIRE.md: the better prior on degraded photos */
     o.seed = 1;
     return o;
 }

@@ -15,7 +15,7 @@
  * light and wo toward the camera (wi = wo for a collocated flash); the BTF
  * value it shows is rho = pixel * d^2 / (intensity * cos theta_i), d the
  * light distance. The fit (core/acquire.c) optimises the U-plane and the
- * colour adapter as compression does, and the H-plane as a learned linear
+ * colour adapter as compression does, and the H-plane as a learned convex
  * combination of the corpus H-planes trained with the decoder (the photos
  * see only the wi = wo slice of half-vector space; the corpus planes fill
  * in the rest consistently). */
@@ -71,10 +71,10 @@ void nbtf_hmix_apply(const float *bank, size_t M, size_t n, const float *w, floa
 void nbtf_hmix_adjoint(const float *bank, size_t M, size_t n, const float *dH, float *dw);
 
 enum nbtf_hplane_mode {
-    NBTF_HPLANE_MIX = 0,        /* learned combination of the corpus planes (default) */
+    NBTF_HPLANE_MIX = 0,        /* learned linear combination of the corpus planes */
     NBTF_HPLANE_FREE = 1,       /* optimised directly, as in compression */
     NBTF_HPLANE_HULL = 2,       /* a convex combination of the corpus planes (weights >= 0,
-                                   sum 1: softmax of logits), a tighter prior than MIX */
+                                   sum 1: softmax of logits), a tighter prior than MIX (default) */
 };
 int nbtf_hplane_mode_parse(const char *s, enum nbtf_hplane_mode *out); /* "mix", "free", "hull" */
 const char *nbtf_hplane_mode_name(enum nbtf_hplane_mode m);
