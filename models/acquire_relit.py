@@ -1,11 +1,12 @@
 #!/usr/bin/env python3
 """acquire_relit.py -- the left-out photo of models/acquire.sh, relit, side by
-side: per family a row of the clean photo | the fit on clean photos | the
-degraded photo | the fit on degraded photos, default options | the fit on
-degraded photos with VARIANT. Tiles come from nbtf relight --pair (photo |
-prediction), the clean ones relit into the clean capture; every tile is
-downsampled by 2 unless FULL is given. Pure Python (zlib only).
-    python3 models/acquire_relit.py WORK OUT.png VARIANT [FAMILY ...]
+side: per family a row of the clean photo | the fit on clean photos (NEW) |
+the degraded photo | the fits on degraded photos OLD and NEW, relit into the
+clean capture (so that they compare with the clean photo, not the noise).
+OLD and NEW are acquire.sh tags after the capture: MODE-VARIANT ("mix-default",
+"hull-v4"). Tiles come from nbtf relight --pair (photo | prediction); every
+tile is downsampled by 2 unless FULL is given. Pure Python (zlib only).
+    python3 models/acquire_relit.py WORK OUT.png OLD NEW [FAMILY ...]
 """
 import os
 import sys
@@ -25,14 +26,15 @@ def half(img, col):
 
 
 def main():
-    work, outp, variant = sys.argv[1], sys.argv[2], sys.argv[3]
-    fams = sys.argv[4:] or ['lambert', 'ggx_dielectric', 'leather', 'woven', 'velvet', 'bricks']
+    work, outp, old, new = sys.argv[1], sys.argv[2], sys.argv[3], sys.argv[4]
+    fams = sys.argv[5:] or ['lambert', 'ggx_dielectric', 'leather', 'woven', 'velvet', 'bricks']
     pres, loo, gap, bands = os.environ.get('PRES', '256'), os.environ.get('LOO', '4'), 4, []
     for fam in fams:
-        clean = read_png(f'{work}/{fam}-{pres}-none-mix-default-pair{loo}.png')
-        deg = read_png(f'{work}/{fam}-{pres}-phone-mix-default-pair{loo}.png')
-        var = read_png(f'{work}/{fam}-{pres}-phone-mix-{variant}-pair{loo}.png')
-        cells = [half(clean, 0), half(clean, 1), half(deg, 0), half(deg, 1), half(var, 1)]
+        clean = read_png(f'{work}/{fam}-{pres}-none-{new}-pair{loo}.png')
+        deg = read_png(f'{work}/{fam}-{pres}-phone-{old}-pair{loo}.png')
+        a = read_png(f'{work}/{fam}-{pres}-phone-{old}-cpair{loo}.png')
+        b = read_png(f'{work}/{fam}-{pres}-phone-{new}-cpair{loo}.png')
+        cells = [half(clean, 0), half(clean, 1), half(deg, 0), half(a, 1), half(b, 1)]
         band = []
         for y in range(len(cells[0])):
             line = bytearray()
@@ -45,8 +47,8 @@ def main():
     for b in bands:
         rows += b + [bytearray([255] * 3 * w) for _ in range(gap)]
     write_png(outp, w, len(rows), rows)
-    print(f'{outp}: {w}x{len(rows)}, rows {" ".join(fams)}; clean photo | clean fit || '
-          f'phone photo | phone fit | phone fit, {variant}')
+    print(f'{outp}: {w}x{len(rows)}, rows {" ".join(fams)}; clean photo | clean fit {new} || '
+          f'phone photo | phone fit {old} | phone fit {new}')
 
 
 if __name__ == '__main__':

@@ -19,7 +19,9 @@ def main():
         r = json.loads(line)
         if 'degrade' not in r or r['photo_res'] != pres:
             continue
-        rows[(r['family'], r['degrade'], r['variant'], r['mode'])] = r    # the last run of each wins
+        # the variant names the H-plane mode too when it is not the linear mix
+        v = r['variant'] if r['mode'] == 'mix' else '%s-%s' % (r['mode'], r['variant'])
+        rows[(r['family'], r['degrade'], v, r['mode'])] = r    # the last run of each wins
     print('| family | capture | variant | left-out photo (dB) | vs clean photo (dB) | BTF core (dB) | BTF grazing (dB) | seconds |')
     print('|---|---|---|---|---|---|---|---|')
     for k in sorted(rows, key=lambda k: (k[0], k[1] != 'none', k[2] != 'default', k[2])):
@@ -31,14 +33,20 @@ def main():
     # per variant: the mean change against the degraded default, over the families both have
     base = {k[0]: v for k, v in rows.items() if k[1] != 'none' and k[2] == 'default'}
     clean = {k[0]: v for k, v in rows.items() if k[1] == 'none' and k[2] == 'default'}
+    clean_v4 = {k[0]: v for k, v in rows.items() if k[1] == 'none' and k[2] == 'hull-v4'}
     print()
     print('| variant (degraded) | families | d left-out | d vs clean photo | d core | d grazing |')
     print('|---|---|---|---|---|---|')
     variants = sorted({k[2] for k in rows if k[1] != 'none'})
-    for v in ['clean capture'] + variants:
+    for v in ['clean capture', 'clean capture, hull-v4'] + variants:
         d = [[], [], [], []]
         for fam, b in base.items():
-            r = clean.get(fam) if v == 'clean capture' else rows.get((fam, b['degrade'], v, b['mode']))
+            if v == 'clean capture':
+                r = clean.get(fam)
+            elif v == 'clean capture, hull-v4':
+                r = clean_v4.get(fam)
+            else:
+                r = next((x for k, x in rows.items() if k[:3] == (fam, b['degrade'], v)), None)
             if not r:
                 continue
             d[0].append(r['loo_psnr_8bit'] - b['loo_psnr_8bit'])
