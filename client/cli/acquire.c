@@ -2,7 +2,7 @@
  * and nbtf relight (what a photo of the capture would look like).
  *
  *   nbtf acquire CAPTURE_DIR -o out.nbtf [--res N] [--exclude 4,8]
- *                [--decoder paper|medium|small|FILE] [--hplane mix|free] ...
+ *                [--decoder paper|medium|small|FILE] [--hplane mix|free|hull] ...
  *   nbtf relight MATERIAL CAPTURE_DIR --image K -o pred.png [--exclude ...]
  */
 #include <errno.h>
@@ -30,7 +30,8 @@ static void usage_acquire(FILE *f) {
         "                    beside it, else the tier's)\n"
         "  --res N           material side in texels (default 256, at most the photo side)\n"
         "  --exclude LIST    photos left out, by index in capture.json (\"4,8\")\n"
-        "  --hplane M        mix (default: combination of the corpus H-planes) or free\n"
+        "  --hplane M        hull (default: a convex combination of the corpus H-planes),\n"
+        "                    mix (any linear combination of them) or free (fitted directly)\n"
         "  --max-side N      photos larger than N x N are resampled to it (default: the\n"
         "                    material side, one pixel per texel and photo)\n"
         "  --epochs N        passes over the pixels (default 8)\n"
@@ -41,6 +42,13 @@ static void usage_acquire(FILE *f) {
         "                    (default: the identity, colour in the U-plane)\n"
         "  --lr X            U-plane learning rate (default 0.01)\n"
         "  --no-exposure     no per-photo exposure gain (fit one when photos vary)\n"
+        "  --vignette        fit a radial falloff per photo (vignetting, flash lobe; their\n"
+        "                    differences between photos), --no-vignette: none (default)\n"
+        "  --clip-censor     keep clipped pixels as lower bounds (the highlight was at least\n"
+        "                    that bright), --no-clip-censor: drop them (default)\n"
+        "  --adapter-blur S  fit the colour adapter as a field blurred by S texels (0: per\n"
+        "                    texel; default 0)\n"
+        "  --blur-min S      the U-plane blur never falls below S texels (default 0)\n"
         "  --threads N       OpenMP threads (default: all)\n"
         "  --seed S          pixel subset and shuffle seed (default 1)\n"
         "  --embed           embed the decoder so the file travels alone\n"
@@ -130,6 +138,8 @@ static int write_report(const char *path, const nbtf_acquire_report *r, const nb
             (unsigned long long)r->pixels_clipped, (unsigned long long)r->pixels_unlit, r->loss_stage1,
             r->loss_final, r->seconds[0], r->seconds[1], r->seconds[2], (unsigned long long)r->steps);
     for (int k = 0; k < cap->n; k++) fprintf(f, "%s%.5g", k ? "," : "", r->gain[k]);
+    fprintf(f, "],\"vignette\":[");
+    for (int k = 0; k < cap->n; k++) fprintf(f, "%s%.5g", k ? "," : "", r->vignette[k]);
     fprintf(f, "]}\n");
     return fclose(f) == 0 ? 0 : 1;
 }
@@ -157,6 +167,12 @@ int cmd_acquire(int argc, char **argv) {
         else if (!strcmp(a, "--threads") && NUM(1, 1024)) o.threads = (int)x;
         else if (!strcmp(a, "--seed") && NUM(0, 1e18)) o.seed = (uint64_t)x;
         else if (!strcmp(a, "--no-exposure")) o.exposure = 0;
+        else if (!strcmp(a, "--vignette")) o.vignette = 1;
+        else if (!strcmp(a, "--no-vignette")) o.vignette = 0;
+        else if (!strcmp(a, "--clip-censor")) o.clip_censor = 1;
+        else if (!strcmp(a, "--no-clip-censor")) o.clip_censor = 0;
+        else if (!strcmp(a, "--adapter-blur") && NUM(0, 64)) o.adapter_blur = (float)x;
+        else if (!strcmp(a, "--blur-min") && NUM(0, 64)) o.blur_min = (float)x;
         else if (!strcmp(a, "--adapter-grey")) o.adapter_grey = 1;
         else if (!strcmp(a, "--uplane-decay") && NUM(0, 1e3)) o.uplane_decay = (float)x;
         else if (!strcmp(a, "--adapter-decay") && NUM(0, 1e6)) o.adapter_decay = (float)x;
@@ -197,7 +213,7 @@ int cmd_acquire(int argc, char **argv) {
         cli_fail("acquire", dspec, rc);
         goto done;
     }
-    if (o.hplane == NBTF_HPLANE_MIX) {
+    if (o.hplane != NBTF_HPLANE_FREE) {
         if ((rc = open_bank(dspec, dec, &bank, &M)) != NBTF_OK) {
             cli_fail("acquire", "corpus H-planes", rc);
             fprintf(stderr, "  (--hplane free fits the H-plane directly, without them)\n");
@@ -218,7 +234,7 @@ int cmd_acquire(int argc, char **argv) {
     if (!quiet)
         nb_progress_note(&g.bar, "%s: %d photos (%d used) at %dx%d, %.4g cm; material %dx%d; decoder %s; H-plane %s",
                          dir, cap.n, nused, cap.side, cap.side, cap.size_cm, o.res, o.res,
-                         nbtf_tier_name(nbtf_decoder_tier(dec)), o.hplane == NBTF_HPLANE_MIX ? "mix" : "free");
+                         nbtf_tier_name(nbtf_decoder_tier(dec)), nbtf_hplane_mode_name(o.hplane));
     rc = nbtf_acquire(dec, &cap, &o, &m, &rep);
     if (!quiet) nb_progress_done(&g.bar);
     if (rc != NBTF_OK) { cli_fail("acquire", dir, rc); goto done; }
@@ -227,7 +243,7 @@ int cmd_acquire(int argc, char **argv) {
         goto done;
     }
     if ((rc = nbtf_material_save(m, outp, save_flags)) != NBTF_OK) { cli_fail("acquire", outp, rc); goto done; }
-    if (repp && write_report(repp, &rep, &cap, o.hplane == NBTF_HPLANE_MIX ? "mix" : "free", o.res)) goto done;
+    if (repp && write_report(repp, &rep, &cap, nbtf_hplane_mode_name(o.hplane), o.res)) goto done;
     if (!quiet) {
         printf("%s: %dx%d from %d photos, %llu pixels (%llu clipped, %llu unlit); light intensity "
                "%.4g %.4g %.4g (%s); loss %.5f; %.1fs\n", outp, o.res, o.res, rep.photos_used,
