@@ -500,6 +500,22 @@ static int frame_check_len(size_t len, u64 n, u64 rec_bytes, const char *what) {
     return NBTF_OK;
 }
 
+/* The checks of every float32 record frame (frames.h), shared with the
+ * sampling frames of sample_frames.c. */
+int nbtf_recframe_check(const void *buf, size_t len, const char *magic, const char *what,
+                        size_t per, const char *const *field, uint64_t *count) {
+    u32 fl;
+    u64 n;
+    int rc;
+    if ((rc = frame_check(buf, len, magic, what, 0, &fl, &n)) != NBTF_OK) return rc;
+    if ((rc = frame_check_len(len, n, per * 4, what)) != NBTF_OK) return rc;
+    if (((uintptr_t)buf & 3u) != 0) return nb_err(NBTF_MISUSE, "%s parse: buffer not 4-byte aligned", what);
+    if ((rc = check_records((const float *)((const u8 *)buf + 16), (size_t)n, per, 0, field, what)) != NBTF_OK)
+        return rc;
+    *count = n;
+    return NBTF_OK;
+}
+
 static const char *const nbq_field[NBTF_NBQ_RECORD] = {
     "u", "v", "wi.x", "wi.y", "wi.z", "wo.x", "wo.y", "wo.z" };
 static const char *const nbr_field[3] = { "r", "g", "b" };

@@ -89,6 +89,13 @@ int nbtf_nbr_encode(const float *rgb, uint64_t count, uint32_t flags,
 int nbtf_nbr_parse(const void *buf, size_t len, float **rgb, uint64_t *count,
                    uint32_t *flags);
 
+/* Any frame of float32 records after the 16-byte header (magic, u32
+ * flags = 0, u64 count): the checks of nbtf_nbq_parse in that order, with
+ * what naming the frame and field[per] the fields in error details. The
+ * sampling frames (sample_frames.h) are such frames. */
+int nbtf_recframe_check(const void *buf, size_t len, const char *magic, const char *what,
+                        size_t per, const char *const *field, uint64_t *count);
+
 /* Whole-file helpers (limit: refuse files larger than max_bytes, 0 = 4 GiB,
  * NBTF_TOOBIG). *out is nb_malloc'd (nbtf_free) with one extra 0 byte after
  * the *len bytes, so a text file can be used as a C string. */
