@@ -210,6 +210,7 @@ typedef struct nb_mat {
     int refs, pinned, stale, loading, load_rc;
     uint64_t last_use, evals;
     uint64_t file_id[3];        /* inode, mtime ns, size of the file it came from */
+    nbtf_sampler *sampler;      /* built on the first :sample or :pdf (h_sample.c), freed with m */
     struct nb_mat *next;
 } nb_mat;
 
@@ -327,6 +328,14 @@ int h_v2_infer(nb_req *r);
 int nb_eval_one(nb_mat *m, const float *q, size_t n, float *rgb, char *detail, size_t cap);
 int nb_eval_one_prec(nb_mat *m, enum nbtf_precision prec, const float *q, size_t n, float *rgb,
                      char *detail, size_t cap);
+
+/* What serves material mat for request r (PROTOCOL.md §4.5: scene,
+ * variant, precision) and the headers saying so: the eval route's rules,
+ * for the sampling routes too. */
+int  nb_eval_choice(nb_req *r, json_t *js, const char *mat, char *label, size_t cap, enum nbtf_precision *prec);
+void nb_eval_served_headers(nb_req *r, const nb_mat *m, enum nbtf_precision prec);
+int  h_material_sample(nb_req *r);     /* h_sample.c */
+int  h_material_pdf(nb_req *r);
 
 /* The request parsers of the eval routes, callable without a daemon (the
  * fuzz harnesses of tests/fuzz): limits from cfg, errors through nb_err. */

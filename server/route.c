@@ -36,6 +36,8 @@ const nb_route nb_routes[] = {
     { "/v2/models/*/versions/*",      M_GET,           0,      h_v2_model,      22 },
     { "/v2/models/*/versions/*/ready", M_GET,          0,      h_v2_model_ready, 23 },
     { "/v2/models/*/versions/*/infer", M_POST,         0,      h_v2_infer,      24 },
+    { "/v1/materials/*:sample",       M_POST,          0,      h_material_sample, 25 },
+    { "/v1/materials/*:pdf",          M_POST,          0,      h_material_pdf,  26 },
 };
 const int nb_nroutes = (int)NB_COUNTOF(nb_routes);
 
@@ -101,7 +103,9 @@ const char *nb_route_label(const nb_req *r) {
         "/v2/models/{name}", "/v2/models/{name}/ready", "/v2/models/{name}/infer",
         "/v2/models/{name}/versions/{v}", "/v2/models/{name}/versions/{v}/ready",
         "/v2/models/{name}/versions/{v}/infer",
+        "/v1/materials/{name}:sample", "/v1/materials/{name}:pdf",
     };
+    _Static_assert(NB_COUNTOF(labels) == NB_COUNTOF(nb_routes), "a label per route");
     if (!r->route) return "unknown";
     return labels[r->route->id];
 }

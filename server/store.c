@@ -278,6 +278,7 @@ static void mat_unlink_free(nb_mat *e) {
         if (*pp == e) { *pp = e->next; break; }
     S.bytes -= e->bytes;
     dec_unref(e->dec);
+    nbtf_sampler_free(e->sampler);
     nbtf_material_free(e->m);
     free(e);
 }

@@ -20,6 +20,7 @@ int cmd_compress(int argc, char **argv);
 int cmd_eval(int argc, char **argv);
 int cmd_info(int argc, char **argv);
 int cmd_render(int argc, char **argv);
+int cmd_sample(int argc, char **argv);       /* sample.c: local, or --server */
 int cmd_compare(int argc, char **argv);
 int cmd_acquire(int argc, char **argv);
 int cmd_relight(int argc, char **argv);

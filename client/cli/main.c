@@ -17,6 +17,7 @@ static const struct {
     { "eval",       cmd_eval,       "evaluate a material on a query frame (NBQ1 -> NBR1)" },
     { "info",       cmd_info,       "describe a material file (JSON)" },
     { "render",     cmd_render,     "render a material on a plane or sphere (PNG/EXR)" },
+    { "sample",     cmd_sample,     "importance-sample incident directions of a material (CSV)" },
     { "acquire",    cmd_acquire,    "fit a material to a capture set of flash photos" },
     { "relight",    cmd_relight,    "render what a photo of a capture set would show" },
     { "compare",    cmd_compare,    "accuracy figures of a material against a reference" },

@@ -50,8 +50,13 @@ typedef struct {
     unsigned char half[2];      /* an f16 value split between two writes */
     int rc;                     /* CORRUPT / FORMAT once the frame is bad */
     char detail[160];
+    const char *magic;          /* "NBR1", or another float32 record frame */
+    unsigned per;               /* floats per record (3 for NBR1) */
 } nc_nbr_sink;
 void nc_nbr_sink_init(nc_nbr_sink *s, float *rgb, uint64_t want);
+/* The same sink for the float32 record frames of the sampling routes
+ * (NBD1: 7 floats, NBP1: 1), which have no flags. */
+void nc_rec_sink_init(nc_nbr_sink *s, float *out, uint64_t want, const char *magic, unsigned per);
 size_t nc_nbr_sink_write(nc_nbr_sink *s, const unsigned char *p, size_t n);
 int  nc_nbr_sink_finish(nc_nbr_sink *s);        /* NBTFC_OK when complete */
 float nc_f16_to_f32(uint16_t h);

@@ -207,6 +207,18 @@ int nbtfc_req_done(const nbtfc_req *r);
  * becomes the calling thread's nbtfc_errdetail(). t may be NULL. */
 int nbtfc_req_wait(nbtfc_req *r, nbtfc_timing *t);
 
+/* ---- importance sampling and its density (PROTOCOL.md §4.9) ----
+ * What a path tracer asks beside eval (docs/CONVENTIONS.md, "Sampling").
+ * nbtfc_sample: in (n,7) = u, v, wo.xyz, xi1, xi2 (xi in [0, 1)) -> out
+ * (n,7) = wi.xyz, pdf (per steradian), w.rgb = rho * wi.z / pdf, with rho
+ * bit-identical to nbtfc_eval of (u, v, wi, wo); wo below the horizon, or
+ * a draw that leaves the hemisphere, gives wi = 0, pdf 0, w 0.
+ * nbtfc_pdf: q (n,8) as for nbtfc_eval -> pdf (n), the density the
+ * sampler draws wi from (0 below the horizon). Batches are split as for
+ * nbtfc_eval. */
+int nbtfc_sample(nbtfc_conn *c, const char *material, const float *in, size_t n, float *out);
+int nbtfc_pdf(nbtfc_conn *c, const char *material, const float *q, size_t n, float *pdf);
+
 /* ---- fit jobs (PROTOCOL.md §4.8: long-running operations) ----
  * A server without jobs answers 501: NBTFC_UNSUPPORTED with its message. */
 enum nbtfc_job_state {

@@ -81,6 +81,14 @@ void nc_nbr_sink_init(nc_nbr_sink *s, float *rgb, uint64_t want) {
     memset(s, 0, sizeof *s);
     s->rgb = rgb;
     s->want = want;
+    s->magic = "NBR1";
+    s->per = 3;
+}
+
+void nc_rec_sink_init(nc_nbr_sink *s, float *out, uint64_t want, const char *magic, unsigned per) {
+    nc_nbr_sink_init(s, out, want);
+    s->magic = magic;
+    s->per = per;
 }
 
 static int sink_fail(nc_nbr_sink *s, int rc, const char *what) {
@@ -96,12 +104,13 @@ size_t nc_nbr_sink_write(nc_nbr_sink *s, const unsigned char *p, size_t n) {
     while (s->got < 16 && used < n) s->hdr[s->got++] = p[used++];
     if (s->got < 16) return n;
     if (s->got == 16 && used > 0) {         /* the header just completed */
-        if (memcmp(s->hdr, "NBR1", 4)) return sink_fail(s, NBTFC_FORMAT, "bad magic");
+        if (memcmp(s->hdr, s->magic, 4)) return sink_fail(s, NBTFC_FORMAT, "bad magic");
         s->flags = get32(s->hdr + 4);
-        if (s->flags & ~1u) return sink_fail(s, NBTFC_FORMAT, "unknown flags");
+        /* float16 (bit 0) exists for NBR1 only */
+        if (s->flags & ~(memcmp(s->magic, "NBR1", 4) ? 0u : 1u)) return sink_fail(s, NBTFC_FORMAT, "unknown flags");
         if (get64(s->hdr + 8) != s->want) return sink_fail(s, NBTFC_CORRUPT, "count differs from the request");
     }
-    size_t vsz = s->flags & 1 ? 2 : 4, body = (size_t)s->want * 3 * vsz, at = s->got - 16;
+    size_t vsz = s->flags & 1 ? 2 : 4, body = (size_t)s->want * s->per * vsz, at = s->got - 16;
     size_t take = n - used;
     if (take > body - at) return sink_fail(s, NBTFC_CORRUPT, "longer than its count");
     if (vsz == 4) memcpy((unsigned char *)s->rgb + at, p + used, take);
@@ -119,7 +128,7 @@ size_t nc_nbr_sink_write(nc_nbr_sink *s, const unsigned char *p, size_t n) {
 int nc_nbr_sink_finish(nc_nbr_sink *s) {
     if (s->rc) return nc_err(s->rc, "%s", s->detail);
     size_t vsz = s->flags & 1 ? 2 : 4;
-    if (s->got < 16 || s->got != 16 + (size_t)s->want * 3 * vsz)
+    if (s->got < 16 || s->got != 16 + (size_t)s->want * s->per * vsz)
         return nc_err(NBTFC_CORRUPT, "reply frame truncated: %zu bytes", s->got);
     return NBTFC_OK;
 }

@@ -26,7 +26,7 @@ check "nbtf help render = nbtf render --help" sh -c "'$NBTF' help render > '$T/a
 
 # every command's --help: exit 0 on stdout, and it names every option the
 # command's source compares an argument with
-cmds="bench synth import-ubo train compress eval info render compare materials decoders upload download delete jobs"
+cmds="bench synth import-ubo train compress eval info render sample compare materials decoders upload download delete jobs"
 for c in $cmds; do
     check "nbtf $c --help (no server)" sh -c "'$NBTF' $c --help > '$T/h-$c' 2>'$T/e' && test -s '$T/h-$c' && test ! -s '$T/e'"
 done
@@ -50,10 +50,11 @@ eval.c eval
 info.c info
 render.c render
 remote_render.c render
+sample.c sample
 compare.c compare
 remote.c materials decoders upload download delete jobs eval
 MAP
-for c in materials decoders upload download delete jobs eval render; do
+for c in materials decoders upload download delete jobs eval render sample; do
     for o in --server --token --token-file --timeout; do
         grep -q -- "$o\\b" "$T/h-$c" || bad "nbtf $c --help does not list $o"
     done
@@ -81,6 +82,10 @@ expect 2 "missing the material NAME" "$NBTF" download --server "$DEAD"
 expect 2 "frob: expected submit|watch|list|get|cancel|delete" "$NBTF" jobs frob --server "$DEAD"
 expect 2 "missing --material NAME" "$NBTF" jobs submit x.nbs --server "$DEAD"
 expect 2 "no server" "$NBTF" materials
+expect 2 "--wo 0,0,-1: expected X,Y,Z (three numbers, not all 0, Z > 0)" "$NBTF" sample x.nbtf --uv 0,0 --wo 0,0,-1 -n 4 -o a.csv
+expect 2 "--uv 0.5: expected U,V (two numbers)" "$NBTF" sample x.nbtf --uv 0.5 --wo 0,0,1 -n 4 -o a.csv
+expect 2 "missing -n N" "$NBTF" sample x.nbtf --uv 0,0 --wo 0,0,1 -o a.csv
+expect 2 "-n 0: expected an integer 1..16777216" "$NBTF" sample x.nbtf --uv 0,0 --wo 0,0,1 -n 0 -o a.csv
 # --decoder large: which tiers exist and where the shipped files are
 "$NBTF" synth white --res 4 --spt 4 -o "$T/w.nbs" --quiet
 expect 1 "--decoder large: neither a tier nor a file" "$NBTF" compress "$T/w.nbs" -o "$T/w.nbtf" --decoder large
