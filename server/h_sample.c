@@ -45,8 +45,8 @@ static int is_json(nb_req *r) {
     return ct && !strncmp(ct, "application/json", 16);
 }
 
-/* [[per numbers], ...] -> rows (n,per), nb_malloc'd */
-static int rows_json(json_t *qs, size_t per, const char *layout, float **rows, size_t *n) {
+/* [[per numbers], ...] -> rows (n,per), nb_malloc'd; *rows is NULL on failure */
+static int rows_json_fill(json_t *qs, size_t per, const char *layout, float **rows, size_t *n) {
     json_t *row, *v;
     size_t i, k;
     if (!json_is_array(qs)) return nb_err(NBTF_INVALID, "\"queries\" must be an array of [%s]", layout);
@@ -68,6 +68,13 @@ static int rows_json(json_t *qs, size_t per, const char *layout, float **rows, s
         }
     }
     return NBTF_OK;
+}
+
+static int rows_json(json_t *qs, size_t per, const char *layout, float **rows, size_t *n) {
+    *rows = NULL;
+    int rc = rows_json_fill(qs, per, layout, rows, n);
+    if (rc != NBTF_OK) *rows = NULL;    /* rows_json_fill freed it */
+    return rc;
 }
 
 static json_t *vec_json(const float *x, size_t n, size_t per, size_t stride) {

@@ -284,7 +284,7 @@ int nc_xfer_run(nbtfc_conn *c, nc_xfer *x) {
         x->status = 0; x->retry_after_s = -1; x->resp.len = 0; x->t_upload_done = 0; x->t_first = 0;
         x->request_id[0] = 0;
         x->detail[0] = 0;
-        if (x->nbr) nc_nbr_sink_init(x->nbr, x->nbr->rgb, x->nbr->want);
+        if (x->nbr) nc_rec_sink_init(x->nbr, x->nbr->rgb, x->nbr->want, x->nbr->magic, x->nbr->per);
         if (x->file && fseek(x->file, 0, SEEK_SET) != 0) {
             rc = NBTFC_IOERR;
             snprintf(x->detail, sizeof x->detail, "cannot rewind the upload: %s", strerror(errno));
