@@ -21,6 +21,10 @@ int cmd_eval(int argc, char **argv);
 int cmd_info(int argc, char **argv);
 int cmd_render(int argc, char **argv);
 int cmd_sample(int argc, char **argv);       /* sample.c: local, or --server */
+/* pathtrace.c: nbtf render --pt, the path tracer (its options are in
+ * render_usage) */
+int render_pt_wanted(int argc, char **argv);
+int cmd_render_pt(int argc, char **argv);
 int cmd_compare(int argc, char **argv);
 int cmd_acquire(int argc, char **argv);
 int cmd_relight(int argc, char **argv);

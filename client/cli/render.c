@@ -50,7 +50,19 @@ void render_usage(FILE *f) {
         "  --wavefront P         pixels traced per request (default 65536)\n"
         "  --sync                wait for each wavefront before tracing the next (no overlap)\n"
         "  --f16                 float16 results (half the download; the image is then not exact)\n"
-        "  --timing-json F       write the timing split as JSON\n", SC_ENV_DIRS);
+        "  --timing-json F       write the timing split as JSON\n"
+        "path tracing (in process; bounces, the materials' importance sampling):\n"
+        "       nbtf render --pt SPHERE.nbtf [--floor FLOOR.nbtf] -o OUT [options]\n"
+        "  --pt                  a sphere on a textured floor under the sky and the point\n"
+        "                        light, traced with --bounces, next-event estimation of both\n"
+        "                        lights, MIS with the environment and Russian roulette\n"
+        "  --floor F             the floor's material (default: the sphere's)\n"
+        "  --spp N               paths per pixel (default 16)\n"
+        "  --seconds S           instead: as many passes as fit in S seconds (equal-time)\n"
+        "  --bounces N           path length (default 4)\n"
+        "  --sampling S          material (default: the material's sampler) | cosine\n"
+        "  --floor-tiles N       floor repeats (default 6; --tiles: the sphere's, default 2)\n"
+        "  --seed S              random numbers (default 1); --size default 320x240\n", SC_ENV_DIRS);
 }
 
 static const cli_optspec render_opts[] = {
@@ -83,6 +95,7 @@ static int parse_v3(const char *s, sc_v3 *o) {
 int cmd_render(int argc, char **argv) {
     /* --server URL, and the mesh scenes: remote_render.c (same image) */
     if (cli_wants_help(argc, argv)) { render_usage(stdout); return 0; }
+    if (render_pt_wanted(argc, argv)) return cmd_render_pt(argc, argv);         /* pathtrace.c */
     if (render_remote_wanted(argc, argv)) return cmd_render_remote(argc, argv);
     const char *mp = NULL, *op = NULL, *dspec = NULL, *synth = NULL;
     int sphere = 1, W = 512, H = 512, env = 0, sres = 0;

@@ -50,6 +50,7 @@ eval.c eval
 info.c info
 render.c render
 remote_render.c render
+pathtrace.c render
 sample.c sample
 compare.c compare
 remote.c materials decoders upload download delete jobs eval
