@@ -27,12 +27,14 @@ static int build_eval(void *user, const float *q, size_t n, float *rgb) {
 
 static int sampler_get(nb_mat *m, const nbtf_sampler **out) {
     int rc = NBTF_OK;
+    /* built once, then only read: no lock once it is there */
+    if ((*out = __atomic_load_n(&m->sampler, __ATOMIC_ACQUIRE)) != NULL) return NBTF_OK;
     pthread_mutex_lock(&build_mu);
     if (!m->sampler) {
         build_ctx b = { .m = m };
         nbtf_sampler *s = NULL;
         rc = nbtf_sampler_new(m->m, nb_mat_decoder(m), NULL, build_eval, &b, &s);
-        if (rc == NBTF_OK) m->sampler = s;
+        if (rc == NBTF_OK) __atomic_store_n(&m->sampler, s, __ATOMIC_RELEASE);
         else rc = nb_err(rc, "building the sampler: %s", nbtf_errdetail());
     }
     *out = m->sampler;
