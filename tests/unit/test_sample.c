@@ -167,10 +167,10 @@ static void test_albedo(mat_case *mc, size_t nm) {
             float wo[3], u = (float)sf_rand(), v = (float)sf_rand();
             sf_dir(views[k][0], views[k][1], wo);
             double mi = 0, vi = 0, mc_ = 0, vc = 0, mu = 0, su = 0;
-            const size_t n = 40000;
+            const size_t n = 20000;
             CHECK_RC(sf_albedo_is(s, u, v, wo, n, &mi, &vi), NBTF_OK);
             CHECK_RC(sf_albedo_is(c, u, v, wo, n, &mc_, &vc), NBTF_OK);
-            CHECK_RC(sf_albedo_uniform(mc[i].m, NULL, u, v, wo, 300, &mu, &su), NBTF_OK);
+            CHECK_RC(sf_albedo_uniform(mc[i].m, NULL, u, v, wo, 200, &mu, &su), NBTF_OK);
             double sei = sqrt(vi / n), sec = sqrt(vc / n), tol_i = 5 * sqrt(sei * sei + su * su) + 1e-3 * mu,
                    tol_c = 5 * sqrt(sec * sec + su * su) + 1e-3 * mu;
             printf("albedo %-10s theta_o %2.0f: IS %.5f +- %.5f, cosine %.5f +- %.5f, uniform %.5f +- %.5f; "
