@@ -48,6 +48,7 @@ void nbtf_free(void *p);                /* frees memory the core returned */
 #include "figures.h"
 #include "material.h"
 #include "gbuf.h"
+#include "sample.h"
 #include "train.h"
 #include "acquire.h"
 

@@ -214,6 +214,7 @@ typedef struct nb_mat {
     int refs, pinned, stale, loading, load_rc;
     uint64_t last_use, evals;
     uint64_t file_id[3];        /* inode, mtime ns, size of the file it came from */
+    nbtf_sampler *sampler;      /* built on the first :sample or :pdf (h_sample.c), freed with m */
     struct nb_mat *next;
 } nb_mat;
 
@@ -348,6 +349,14 @@ int nb_eval_one_prec(nb_mat *m, enum nbtf_precision prec, const float *q, size_t
 int  nb_eval_choice(nb_req *r, json_t *js, const char *mat, int allow_variant, char *label, size_t cap,
                     enum nbtf_precision *prec);
 void nb_served_headers(nb_req *r, const nb_mat *m, enum nbtf_precision prec);
+
+/* What serves material mat for request r (PROTOCOL.md §4.5: scene,
+ * variant, precision) and the headers saying so: the eval route's rules,
+ * for the sampling routes too. */
+int  nb_eval_choice(nb_req *r, json_t *js, const char *mat, char *label, size_t cap, enum nbtf_precision *prec);
+void nb_eval_served_headers(nb_req *r, const nb_mat *m, enum nbtf_precision prec);
+int  h_material_sample(nb_req *r);     /* h_sample.c */
+int  h_material_pdf(nb_req *r);
 
 /* The request parsers of the eval routes, callable without a daemon (the
  * fuzz harnesses of tests/fuzz): limits from cfg, errors through nb_err. */

@@ -18,6 +18,7 @@ static const struct {
     { "info",       cmd_info,       "describe a material file (JSON)" },
     { "render",     cmd_render,     "render a material on a plane or sphere (PNG/EXR)" },
     { "shade",      cmd_shade,      "shade a renderer's G-buffer (multilayer EXR in, RGB EXR out)" },
+    { "sample",     cmd_sample,     "importance-sample incident directions of a material (CSV)" },
     { "acquire",    cmd_acquire,    "fit a material to a capture set of flash photos" },
     { "relight",    cmd_relight,    "render what a photo of a capture set would show" },
     { "compare",    cmd_compare,    "accuracy figures of a material against a reference" },

@@ -26,7 +26,7 @@ check "nbtf help render = nbtf render --help" sh -c "'$NBTF' help render > '$T/a
 
 # every command's --help: exit 0 on stdout, and it names every option the
 # command's source compares an argument with
-cmds="bench synth import-ubo train compress eval info render shade compare materials decoders upload download delete jobs"
+cmds="bench synth import-ubo train compress eval info render shade sample compare materials decoders upload download delete jobs"
 for c in $cmds; do
     check "nbtf $c --help (no server)" sh -c "'$NBTF' $c --help > '$T/h-$c' 2>'$T/e' && test -s '$T/h-$c' && test ! -s '$T/e'"
 done
@@ -50,11 +50,13 @@ eval.c eval
 info.c info
 render.c render
 remote_render.c render
+pathtrace.c render
+sample.c sample
 compare.c compare
 shade.c shade
 remote.c materials decoders upload download delete jobs eval
 MAP
-for c in materials decoders upload download delete jobs eval render shade; do
+for c in materials decoders upload download delete jobs eval render shade sample; do
     for o in --server --token --token-file --timeout; do
         grep -q -- "$o\\b" "$T/h-$c" || bad "nbtf $c --help does not list $o"
     done
@@ -87,6 +89,10 @@ expect 2 "it sets the intensity of the --light before it" "$NBTF" shade x.nbtf g
 expect 2 "--light 1,2: expected a position X,Y,Z" "$NBTF" shade x.nbtf g.exr --light 1,2
 expect 2 "-o a.gif: expected a .png, .jpg/.jpeg or .exr" "$NBTF" shade x.nbtf g.exr --camera 0,0,1 --light 1,2,3 -o a.gif
 expect 2 "a server writes OUT.exr" "$NBTF" shade m g.exr --camera 0,0,1 --light 1,2,3 -o a.png --server "$DEAD"
+expect 2 "--wo 0,0,-1: expected X,Y,Z (three numbers, not all 0, Z > 0)" "$NBTF" sample x.nbtf --uv 0,0 --wo 0,0,-1 -n 4 -o a.csv
+expect 2 "--uv 0.5: expected U,V (two numbers)" "$NBTF" sample x.nbtf --uv 0.5 --wo 0,0,1 -n 4 -o a.csv
+expect 2 "missing -n N" "$NBTF" sample x.nbtf --uv 0,0 --wo 0,0,1 -o a.csv
+expect 2 "-n 0: expected an integer 1..16777216" "$NBTF" sample x.nbtf --uv 0,0 --wo 0,0,1 -n 0 -o a.csv
 # --decoder large: which tiers exist and where the shipped files are
 "$NBTF" synth white --res 4 --spt 4 -o "$T/w.nbs" --quiet
 expect 1 "--decoder large: neither a tier nor a file" "$NBTF" compress "$T/w.nbs" -o "$T/w.nbtf" --decoder large
