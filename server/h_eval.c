@@ -465,13 +465,3 @@ out:
     json_decref(js);
     return ret;
 }
-
-/* ---- shared with h_sample.c: the same choice of variant and precision ---- */
-
-int nb_eval_choice(nb_req *r, json_t *js, const char *mat, char *label, size_t cap, enum nbtf_precision *prec) {
-    return eval_choice(r, js, mat, 1, label, cap, prec);
-}
-
-void nb_eval_served_headers(nb_req *r, const nb_mat *m, enum nbtf_precision prec) {
-    served_headers(r, m, prec);
-}

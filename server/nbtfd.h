@@ -350,11 +350,6 @@ int  nb_eval_choice(nb_req *r, json_t *js, const char *mat, int allow_variant, c
                     enum nbtf_precision *prec);
 void nb_served_headers(nb_req *r, const nb_mat *m, enum nbtf_precision prec);
 
-/* What serves material mat for request r (PROTOCOL.md §4.5: scene,
- * variant, precision) and the headers saying so: the eval route's rules,
- * for the sampling routes too. */
-int  nb_eval_choice(nb_req *r, json_t *js, const char *mat, char *label, size_t cap, enum nbtf_precision *prec);
-void nb_eval_served_headers(nb_req *r, const nb_mat *m, enum nbtf_precision prec);
 int  h_material_sample(nb_req *r);     /* h_sample.c */
 int  h_material_pdf(nb_req *r);
 
