@@ -26,7 +26,7 @@
 
 /* ---- config.c: every option in one table (deploy/nbtfd.conf) ---- */
 typedef struct {
-    char listen[256], store[1024], token_file[1024], models[1024];
+    char listen[256], store[1024], token_file[1024], models[1024], web[1024];
     int insecure, system, demo, auth_all, log_requests;
     size_t body_max, json_body_max, body_mem_max, buffer_cache;
     int max_connections, per_ip_connections, connection_timeout_s, request_timeout_s;
@@ -321,6 +321,11 @@ int h_v2_ready(nb_req *r);
 int h_v2_model(nb_req *r);
 int h_v2_model_ready(nb_req *r);
 int h_v2_infer(nb_req *r);
+int h_view_list(nb_req *r);          /* h_view.c */
+int h_view(nb_req *r);
+int h_web(nb_req *r);
+int h_jobs_page(nb_req *r);
+int h_material_shader(nb_req *r);
 
 /* h_eval.c helpers shared with h_kserve.c: evaluates n queries of one
  * material into rgb through the scheduler. */

@@ -3,6 +3,7 @@
  * name characters; it never matches '/' or ':' so "/v1/materials/x:eval"
  * cannot be taken for the material "x:eval". Order matters only between
  * patterns that could match the same path (none do today). */
+#include <ctype.h>
 #include <string.h>
 #include <strings.h>
 #include "nbtfd.h"
@@ -36,6 +37,12 @@ const nb_route nb_routes[] = {
     { "/v2/models/*/versions/*",      M_GET,           0,      h_v2_model,      22 },
     { "/v2/models/*/versions/*/ready", M_GET,          0,      h_v2_model_ready, 23 },
     { "/v2/models/*/versions/*/infer", M_POST,         0,      h_v2_infer,      24 },
+    /* the browser pages (h_view.c): no data in them, so no token */
+    { "/view",                        M_GET,           0,      h_view_list,     25 },
+    { "/view/*",                      M_GET,           0,      h_view,          26 },
+    { "/web/*",                       M_GET,           0,      h_web,           27 },
+    { "/jobs",                        M_GET,           0,      h_jobs_page,     28 },
+    { "/v1/materials/*:shader",       M_GET,           0,      h_material_shader, 29 },
 };
 const int nb_nroutes = (int)NB_COUNTOF(nb_routes);
 
@@ -100,7 +107,8 @@ const char *nb_route_label(const nb_req *r) {
         "/v1/jobs/{id}:cancel", "/v2", "/v2/health/live", "/v2/health/ready",
         "/v2/models/{name}", "/v2/models/{name}/ready", "/v2/models/{name}/infer",
         "/v2/models/{name}/versions/{v}", "/v2/models/{name}/versions/{v}/ready",
-        "/v2/models/{name}/versions/{v}/infer",
+        "/v2/models/{name}/versions/{v}/infer", "/view", "/view/{name}", "/web/{file}", "/jobs",
+        "/v1/materials/{name}:shader",
     };
     if (!r->route) return "unknown";
     return labels[r->route->id];
@@ -132,7 +140,7 @@ int nb_auth_load(void) {
 int nb_auth_check(nb_req *r) {
     if (!token_len) return NBTF_OK;
     int needs = (r->route->mut & r->mbit) ||
-                (cfg.auth_all && (r->url[1] == 'v'));   /* /v1, /v2: not health or metrics */
+                (cfg.auth_all && r->url[1] == 'v' && isdigit((unsigned char)r->url[2]));   /* /v1, /v2: not health, metrics or the pages */
     if (!needs) return NBTF_OK;
     const char *h = nb_req_header(r, "Authorization");
     /* the scheme is case-insensitive (RFC 9110 §11.1), then one or more spaces */
