@@ -23,6 +23,7 @@ int cmd_render(int argc, char **argv);
 int cmd_compare(int argc, char **argv);
 int cmd_acquire(int argc, char **argv);
 int cmd_relight(int argc, char **argv);
+int cmd_export(int argc, char **argv);          /* export.c */
 
 /* compress.c: the decoder of a spec (TIER: models/TIER.nbd, FILE, or
  * random:TIER[:SEED]); a material file with the decoder it names (its

@@ -412,9 +412,9 @@ async function fullPage(name, v) {
                                             tiles: Number(tiles.input.value) });
   function redraw() {
     if (!r || pending) return;
-    pending = true;
+    pending = window.nbtfView.pending = true;
     requestAnimationFrame(() => {
-      pending = false;
+      pending = window.nbtfView.pending = false;
       /* a moving view draws at half size (scaled up by the canvas) so the page keeps up */
       const k = lowRes ? 2 : 1, W = Math.max(1, Math.floor(S / k)), H = W;
       if (canvas.width !== W) { canvas.width = W; canvas.height = H; }

@@ -4,7 +4,7 @@
  * so Node's standard library is all it needs. WebGL2 is SwiftShader's
  * (software), the same on every machine.
  *
- *   const b = await Browser.launch(W, H);   // CHROMIUM overrides /usr/bin/chromium
+ *   const b = await Browser.launch(W, H, [flags]);   // CHROMIUM overrides /usr/bin/chromium
  *   await b.go(url);  await b.waitFor('expr'); await b.eval('expr');
  *   await b.screenshot(path, W, H); await b.drag(x0, y0, x1, y1, {shift}); b.close();
  *
@@ -17,7 +17,7 @@ const os = require('os');
 const path = require('path');
 
 class Browser {
-  static async launch(W, H) {
+  static async launch(W, H, extra) {
     const b = new Browser();
     b.dir = fs.mkdtempSync(path.join(os.tmpdir(), 'nbtf-chromium-'));
     const exe = process.env.CHROMIUM || '/usr/bin/chromium';
@@ -26,7 +26,7 @@ class Browser {
                          '--no-first-run', '--no-default-browser-check', '--disable-extensions',
                          '--disable-background-networking', '--disable-component-update', '--mute-audio',
                          `--window-size=${W},${H}`, `--user-data-dir=${b.dir}`, '--remote-debugging-pipe',
-                         'about:blank'],
+                         ...(extra || []), 'about:blank'],
                    { stdio: ['ignore', 'ignore', 'pipe', 'pipe', 'pipe'] });
     b.stderr = '';
     b.proc.stderr.on('data', d => { b.stderr = (b.stderr + d).slice(-4000); });
