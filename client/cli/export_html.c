@@ -17,7 +17,7 @@ const char nb_export_html_tail[] =
     "</script>\n<script>\n'use strict';\n"
     "const M = JSON.parse(document.getElementById('material').textContent);\n"
     "const gl = document.getElementById('c').getContext('webgl2');\n"
-    "const say = t => { document.getElementById('msg').textContent = t; };\n"
+    "const say = t => { document.getElementById('msg').textContent = t; window.nbtfExample = 'error'; };\n"
     "const FS = `#version 300 es\n` + M.glsl + `\n"
     "uniform vec3 u_light; uniform vec2 u_size; out vec4 o;\n"
     "void main() {\n"
@@ -67,6 +67,7 @@ const char nb_export_html_tail[] =
     "    el = Math.max(-1.5, Math.min(1.5, el + (e.clientY - drag[1]) * 0.01)); drag = [e.clientX, e.clientY]; requestAnimationFrame(draw); };\n"
     "  c.onpointerup = () => { drag = null; };\n"
     "  draw();\n"
+    "  window.nbtfExample = 'ready';\n"
     "}\n"
     "main();\n"
     "</script></body></html>\n";

@@ -54,8 +54,15 @@ function changed(a, b, tol) {
   return n / (a.W * a.H);
 }
 
-module.exports = { readPng, psnr, changed };
-if (require.main === module) {
+/* mean of the RGB values (0..255): a picture that is all black compares equal to anything */
+function mean(a) {
+  let s = 0;
+  for (let i = 0; i < a.W * a.H; i++) s += a.px[i * a.C] + a.px[i * a.C + 1] + a.px[i * a.C + 2];
+  return s / (3 * a.W * a.H);
+}
+
+module.exports = { readPng, psnr, changed, mean };
+if (require.main === module) {   /* node png.js A.png B.png: "PSNR MEAN_OF_B" */
   const [x, y] = process.argv.slice(2).map(readPng);
-  console.log(psnr(x, y).toFixed(2));
+  console.log(psnr(x, y).toFixed(2) + ' ' + mean(y).toFixed(1));
 }

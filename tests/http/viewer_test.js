@@ -1,12 +1,13 @@
 /* viewer_test.js -- the browser halves of test_viewer.sh and test_jobs_page.sh,
  * in a headless Chromium (cdp.js). One mode per run:
- *   bare URL OUT.png W H        bare-mode screenshot; prints the page's figures (JSON)
+ *   bare W H URL OUT.png...     bare-mode screenshots; prints each page's figures (JSON)
  *   bench URL W H N             ms per frame of a bare page (JSON)
  *   controls URL DIR [TOKEN]    the full viewer: answers the token form when one is
  *                               given, then drags the camera, shift-drags the light,
  *                               clicks the exposure slider and picks the plane; each
  *                               must change the picture (screenshots in DIR)
  *   nowebgl URL                 a browser without WebGL2 gets a message, not a blank canvas
+ *   example file://PAGE         the page nbtf export writes draws the material
  * Exit status 0 when every check passed; failures are printed "FAIL ...". */
 'use strict';
 const { Browser } = require('./cdp.js');
@@ -25,14 +26,19 @@ async function token(b, tk) {
   await b.send('Input.dispatchKeyEvent', { type: 'keyUp', key: 'Enter', code: 'Enter', windowsVirtualKeyCode: 13 });
 }
 
-async function bare(url, out, W, H) {
+/* every (url, out) pair in one browser: a launch costs seconds */
+async function bare(W, H, pairs) {
   const b = await Browser.launch(W, H);
   try {
-    await b.go(url);
-    const st = await b.waitFor(READY);
-    if (st !== 'ready') throw new Error('page: ' + await b.eval('window.nbtfView.error'));
-    await b.screenshot(out, W, H);
-    console.log(JSON.stringify(await b.eval('({ bytes: nbtfView.bytes, weights: nbtfView.weights, compile_ms: nbtfView.compile_ms })')));
+    for (let i = 0; i < pairs.length; i += 2) {
+      await b.go('about:blank');
+      await b.waitFor("location.href === 'about:blank'");
+      await b.go(pairs[i]);
+      const st = await b.waitFor(READY);
+      if (st !== 'ready') throw new Error(pairs[i] + ': ' + await b.eval('window.nbtfView.error'));
+      await b.screenshot(pairs[i + 1], W, H);
+      console.log(JSON.stringify(await b.eval('({ bytes: nbtfView.bytes, weights: nbtfView.weights, compile_ms: nbtfView.compile_ms })')));
+    }
   } finally { await b.close(); }
 }
 
@@ -105,12 +111,32 @@ async function nowebgl(url) {
   } finally { await b.close(); }
 }
 
+/* the page nbtf export writes, opened from disk: it compiles and draws something */
+async function example(url) {
+  const b = await Browser.launch(560, 600, ['--allow-file-access-from-files']);
+  try {
+    await b.go(url);
+    const st = await b.waitFor('window.nbtfExample');
+    if (st !== 'ready') throw new Error('example page: ' + await b.eval("document.getElementById('msg').textContent"));
+    const file = require('os').tmpdir() + `/nbtf-example-${process.pid}.png`;
+    await b.send('Page.captureScreenshot', { format: 'png' });
+    await b.screenshot(file, 528, 528);
+    const img = readPng(file);
+    require('fs').unlinkSync(file);
+    let lit = 0;
+    for (let i = 0; i < img.W * img.H; i++) if (img.px[i * img.C] + img.px[i * img.C + 1] + img.px[i * img.C + 2] > 30) lit++;
+    if (lit > 0.05 * img.W * img.H) ok(`the example page draws the material (${(100 * lit / (img.W * img.H)).toFixed(0)}% of the pixels lit)`);
+    else bad(`the example page drew ${lit} lit pixels`);
+  } finally { await b.close(); }
+}
+
 (async () => {
   const [mode, ...a] = process.argv.slice(2);
-  if (mode === 'bare') await bare(a[0], a[1], +a[2], +a[3]);
+  if (mode === 'bare') await bare(+a[0], +a[1], a.slice(2));
   else if (mode === 'bench') await bench(a[0], +a[1], +a[2], +a[3]);
   else if (mode === 'controls') await controls(a[0], a[1], a[2]);
   else if (mode === 'nowebgl') await nowebgl(a[0]);
-  else throw new Error('mode: bare|bench|controls|nowebgl');
+  else if (mode === 'example') await example(a[0]);
+  else throw new Error('mode: bare|bench|controls|nowebgl|example');
   process.exit(fails ? 1 : 0);
 })().catch(e => { console.log('FAIL ' + e.message); process.exit(1); });
