@@ -5,7 +5,7 @@
 #   make asan|ubsan the tests under AddressSanitizer / UBSan (own build dirs)
 #   make fuzz       the libFuzzer harnesses of tests/fuzz (clang; not in make test)
 #   make mutate     deliberate bugs that the tests must catch (tests/mutate.sh)
-#   make install PREFIX=/usr/local
+#   make install PREFIX=/usr/local   (binaries, libraries, headers, models, web pages, docs)
 #
 # No -march=native and no -ffast-math: files named *_avx2.c, *_avx512.c and
 # *_avx512bf16.c are compiled with their ISA's flags and chosen at run time (core/cpu.c).
@@ -214,6 +214,9 @@ PUB_HDR   := core/nbtf.h $(addprefix core/,$(shell sed -n 's/^\#include "\([a-z_
 # What nbtfd and nbtf load at run time: the trained decoders, their H-plane
 # initialisations and the demo materials (not models/checkpoints).
 MODEL_FILES := $(wildcard models/*.nbd models/*-hplanes.nbh models/demo*.nbtf)
+# The pages nbtfd serves (GET /view, /jobs, /web/FILE): found next to the
+# installed binary under share/nbtf/web.
+WEB_FILES := $(wildcard server/web/*.html server/web/*.js server/web/*.css)
 DOC_FILES := README.md $(wildcard docs/*.md) proto/PROTOCOL.md proto/FORMATS.md proto/UBO.md \
              proto/errors.def deploy/nbtfd.conf deploy/nbtfd.service $(wildcard models/CARD*.md)
 SHARE     := $(DESTDIR)$(PREFIX)/share
@@ -236,6 +239,8 @@ install: all
 	install -m 644 proto/errors.def $(DESTDIR)$(PREFIX)/include/proto/
 	install -d $(SHARE)/nbtf/models $(SHARE)/doc/nbtf
 	install -m 644 $(MODEL_FILES) $(SHARE)/nbtf/models/
+	install -d $(SHARE)/nbtf/web
+	install -m 644 $(WEB_FILES) $(SHARE)/nbtf/web/
 	install -m 644 $(DOC_FILES) $(SHARE)/doc/nbtf/
 
 clean:

@@ -4,13 +4,25 @@
 #   --bench  also installs the PyTorch reference used by make bench, and
 #            wrk and nginx for the load figures (docs/LOAD.md, tests/load/)
 #   --fuzz   also installs clang (libFuzzer) for make fuzz
+#   --no-browser  leaves out chromium and nodejs, which the browser tests of
+#            the viewer and the jobs page need (tests/http/test_viewer.sh,
+#            test_jobs_page.sh; they skip without them): a headless Chromium
+#            with software WebGL2, driven by Node over the DevTools pipe
 set -e
 PKGS="build-essential pkg-config libopenexr-dev libpng-dev libjpeg-dev
       libmicrohttpd-dev libjansson-dev libcurl4-openssl-dev libhiredis-dev
       redis-server nginx jq
       python3 python3-numpy python3-matplotlib"
-[ "${1:-}" = "--bench" ] && PKGS="$PKGS python3-torch wrk nginx"
-[ "${1:-}" = "--fuzz" ] && PKGS="$PKGS clang"
+browser=1
+for a in "$@"; do
+    case "$a" in
+    --bench) PKGS="$PKGS python3-torch wrk nginx";;
+    --fuzz) PKGS="$PKGS clang";;
+    --no-browser) browser=0;;
+    *) echo "install-deps.sh: unknown option $a (--bench, --fuzz, --no-browser)" >&2; exit 2;;
+    esac
+done
+[ $browser = 1 ] && PKGS="$PKGS chromium nodejs"
 SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO=sudo
 missing=""
 for p in $PKGS; do

@@ -41,6 +41,9 @@ for t in paper medium small; do
 done
 check "demo materials installed" test -s "$P/share/nbtf/models/demo.nbtf" -a -s "$P/share/nbtf/models/demo-floor.nbtf"
 check "no training checkpoints installed" test ! -e "$P/share/nbtf/models/checkpoints"
+for w in view.html view.js jobs.html jobs.js api.js style.css; do
+    check "web page $w installed" test -s "$P/share/nbtf/web/$w"
+done
 for d in README.md PROTOCOL.md FORMATS.md ARCHITECTURE.md CONTRIBUTING.md CONVENTIONS.md; do
     check "doc $d installed" test -s "$P/share/doc/nbtf/$d"
 done
@@ -112,6 +115,10 @@ for dm in demo demo-floor; do
         test -n \"\$d\" && '$P/bin/nbtf' decoders --server '$S' | awk -v d=\"\$d\" '\$1 == d && \$3 == \"shipped\" { f = 1 } END { exit !f }'"
 done
 check "static hello_eval runs" "$T/exs/hello_eval" "$S" demo
+# the installed nbtfd (run outside the tree) serves the installed pages
+check "the installed nbtfd serves its viewer and jobs pages" sh -c "
+    curl -sf '$S/view/demo' | grep -q '/web/view.js' && curl -sf '$S/web/view.js' | cmp -s - '$P/share/nbtf/web/view.js' &&
+    curl -sf '$S/jobs' | grep -q '/web/jobs.js'"
 check "remote_render runs" "$T/ex/remote_render" "$S" demo "$T/img.ppm" 96 64
 check "remote_render wrote a 96x64 PPM and a PFM" sh -c "head -c 15 '$T/img.ppm' | grep -q '96 64' && test \$(wc -c < '$T/img.ppm.pfm') -gt 73000"
 check "remote_render with a floor (one NBM1 request per band)" "$T/ex/remote_render" "$S" demo "$T/floor.ppm" 96 64 demo-floor

@@ -8,6 +8,7 @@
  *                               must change the picture (screenshots in DIR)
  *   nowebgl URL                 a browser without WebGL2 gets a message, not a blank canvas
  *   example file://PAGE         the page nbtf export writes draws the material
+ *   jobs URL SET.nbs [TOKEN]    the jobs page: submit, live progress, viewer link, cancel, delete
  * Exit status 0 when every check passed; failures are printed "FAIL ...". */
 'use strict';
 const { Browser } = require('./cdp.js');
@@ -130,6 +131,59 @@ async function example(url) {
   } finally { await b.close(); }
 }
 
+/* the jobs page: the token form, a submission through its file input,
+ * live progress to success and the viewer link, cancel, delete */
+async function jobs(url, nbs, tk) {
+  const b = await Browser.launch(1200, 800);
+  const rowState = id => b.eval(`(document.querySelector('tr[data-id="${id}"]') || {}).dataset?.state || ''`);
+  async function click(sel) {
+    const r = await b.eval(`(() => { const e = document.querySelector('${sel}'); if (!e) return null; e.scrollIntoView(); const r = e.getBoundingClientRect(); return [r.x + r.width / 2, r.y + r.height / 2]; })()`);
+    if (!r) throw new Error('nothing to click at ' + sel);
+    await b.send('Input.dispatchMouseEvent', { type: 'mousePressed', x: r[0], y: r[1], button: 'left', buttons: 1, clickCount: 1 });
+    await b.send('Input.dispatchMouseEvent', { type: 'mouseReleased', x: r[0], y: r[1], button: 'left', buttons: 0, clickCount: 1 });
+  }
+  async function type(sel, text) {
+    await b.eval(`(() => { const e = document.querySelector('${sel}'); e.value = ''; e.focus(); })()`);
+    await b.send('Input.insertText', { text });
+  }
+  /* submits nbs through the page's file input; the id of the new job */
+  async function submit(material, options) {
+    await type('#material', material);
+    await type('#options', options);
+    const n0 = await b.eval("document.querySelectorAll('tr[data-id]').length");
+    const o = await b.send('Runtime.evaluate', { expression: "document.getElementById('file')" });
+    await b.send('DOM.setFileInputFiles', { files: [nbs], objectId: o.result.objectId });
+    await b.waitFor(`document.querySelectorAll('tr[data-id]').length > ${n0} || /not submitted/.test(document.getElementById('status').textContent)`);
+    const st = await b.eval("document.getElementById('status').textContent");
+    if (!/^submitted/.test(st)) throw new Error('submission: ' + st);
+    return st.split(' ')[1].replace(/^jobs\//, '');
+  }
+  try {
+    await b.go(url);
+    if (tk) { await token(b, tk); ok('the jobs page asked for the token and took it'); }
+    await b.waitFor("window.nbtfJobs && nbtfJobs.state === 'ready'");
+    const id = await submit('page-fit', 'decoder=small&epochs=2&epochs_adapter=2');
+    ok(`a sample set submitted through the page's file input (job ${id})`);
+    await b.waitFor(`['succeeded', 'failed', 'cancelled'].includes(${JSON.stringify('')} + (document.querySelector('tr[data-id="${id}"]') || {}).dataset?.state)`, 300000);
+    const st = await rowState(id);
+    if (st === 'succeeded') ok('the job ran to success, the page showing it without a reload'); else bad(`the job ended ${st}`);
+    const link = await b.eval(`(document.querySelector('tr[data-id="${id}"] a') || {}).href || ''`);
+    if (/\/view\/page-fit$/.test(link)) ok('the finished job links to its material in the viewer'); else bad(`link: '${link}'`);
+    const bar = await b.eval(`document.querySelector('tr[data-id="${id}"] .bar div').style.width`);
+    if (/^100(\.0)?%$/.test(bar)) ok('its progress bar is full'); else bad(`its progress bar: ${bar}`);
+    /* a long job: seen running with progress, then cancelled from the page */
+    const id2 = await submit('page-long', 'decoder=small&epochs=100000');
+    await b.waitFor(`(document.querySelector('tr[data-id="${id2}"]') || {}).dataset?.state === 'running'`, 120000);
+    ok('a long job shows up running');
+    await click(`tr[data-id="${id2}"] button.cancel`);
+    await b.waitFor(`(document.querySelector('tr[data-id="${id2}"]') || {}).dataset?.state === 'cancelled'`, 120000);
+    ok('the cancel button cancelled it');
+    await click(`tr[data-id="${id2}"] button.delete`);
+    await b.waitFor(`!document.querySelector('tr[data-id="${id2}"]')`, 60000);
+    ok('the delete button removed it from the list');
+  } finally { await b.close(); }
+}
+
 (async () => {
   const [mode, ...a] = process.argv.slice(2);
   if (mode === 'bare') await bare(+a[0], +a[1], a.slice(2));
@@ -137,6 +191,7 @@ async function example(url) {
   else if (mode === 'controls') await controls(a[0], a[1], a[2]);
   else if (mode === 'nowebgl') await nowebgl(a[0]);
   else if (mode === 'example') await example(a[0]);
-  else throw new Error('mode: bare|bench|controls|nowebgl|example');
+  else if (mode === 'jobs') await jobs(a[0], a[1], a[2]);
+  else throw new Error('mode: bare|bench|controls|nowebgl|example|jobs');
   process.exit(fails ? 1 : 0);
 })().catch(e => { console.log('FAIL ' + e.message); process.exit(1); });
