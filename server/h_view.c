@@ -1,4 +1,4 @@
-/* h_view.c -- the browser side of nbtfd (PROTOCOL.md §4.10): the viewer
+/* h_view.c -- the browser side of nbtfd (PROTOCOL.md §4.9): the viewer
  * page (GET /view, /view/NAME), the jobs page (GET /jobs), their scripts
  * (GET /web/FILE), all read from the web folder installed with nbtfd, and
  * the compact shader form of a material the viewer draws
@@ -99,7 +99,7 @@ static int parse_num(const char *s, double lo, double hi, int lo_open) {
     return e != s && !*e && isfinite(x) && (lo_open ? x > lo : x >= lo) && x <= hi;
 }
 
-/* The parameters the page reads (view.js, PROTOCOL.md §4.10), each checked
+/* The parameters the page reads (view.js, PROTOCOL.md §4.9), each checked
  * here so that a test or a thumbnail service gets a 400 with the reason
  * instead of a page that draws something else. */
 typedef struct { nb_req *r; int bad; char why[200]; } argcheck;

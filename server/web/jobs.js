@@ -1,4 +1,4 @@
-/* jobs.js -- the jobs page (GET /jobs; PROTOCOL.md §4.8, §4.10): the fit
+/* jobs.js -- the jobs page (GET /jobs; PROTOCOL.md §4.8, §4.9): the fit
  * jobs with live progress (the list is polled every second: a job changes
  * on the order of seconds, and polling needs nothing of the server beyond
  * GET /v1/jobs), cancel and delete, and a drop zone that submits a sample

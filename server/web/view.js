@@ -1,4 +1,4 @@
-/* view.js -- the nbtf viewer (GET /view, /view/NAME; PROTOCOL.md §4.10).
+/* view.js -- the nbtf viewer (GET /view, /view/NAME; PROTOCOL.md §4.9).
  *
  * It fetches GET /v1/materials/NAME:shader: the material's shading function
  * nbtf_rho in GLSL ES 3.00 and its textures, made by the same generator as

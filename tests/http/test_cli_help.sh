@@ -26,7 +26,7 @@ check "nbtf help render = nbtf render --help" sh -c "'$NBTF' help render > '$T/a
 
 # every command's --help: exit 0 on stdout, and it names every option the
 # command's source compares an argument with
-cmds="bench synth import-ubo train compress eval info render compare materials decoders upload download delete jobs"
+cmds="bench synth import-ubo train compress eval info render compare export materials decoders upload download delete jobs"
 for c in $cmds; do
     check "nbtf $c --help (no server)" sh -c "'$NBTF' $c --help > '$T/h-$c' 2>'$T/e' && test -s '$T/h-$c' && test ! -s '$T/e'"
 done
@@ -51,6 +51,7 @@ info.c info
 render.c render
 remote_render.c render
 compare.c compare
+export.c export
 remote.c materials decoders upload download delete jobs eval
 MAP
 for c in materials decoders upload download delete jobs eval render; do
@@ -73,6 +74,9 @@ expect 2 "--offset maybe: expected auto|on|off" "$NBTF" compress x.nbs -o y.nbtf
 expect 2 "--epochs 0: expected an integer 1..100000" "$NBTF" compress x.nbs -o y.nbtf --epochs 0
 expect 2 "--epochs needs a value" "$NBTF" compress x.nbs --epochs
 expect 2 "missing -o MAT.nbtf" "$NBTF" compress x.nbs
+expect 2 "--weights fast: expected auto, const or texture" "$NBTF" export x.nbtf --glsl d --weights fast
+expect 2 "missing --glsl DIR" "$NBTF" export x.nbtf
+expect 1 "nosuch.nbtf" "$NBTF" export "$T/nosuch.nbtf" --glsl "$T/g"
 expect 2 "missing -o" "$NBTF" render x.nbtf
 expect 2 "unknown option '--frob'" "$NBTF" compare x.nbtf --frob
 expect 2 "-o a.gif: expected a .png, .jpg/.jpeg or .exr" "$NBTF" render x.nbtf -o a.gif

@@ -1,6 +1,6 @@
 #!/bin/sh
 # test_jobs_page.sh -- the jobs page nbtfd serves (GET /jobs, PROTOCOL.md
-# §4.10) in a headless Chromium, under auth.all: the page itself is served
+# §4.9) in a headless Chromium, under auth.all: the page itself is served
 # without the token while the API keeps asking for it; the page's token
 # form sends it; a sample set submitted through the page's file input runs
 # to success with live progress and links to the viewer; a long job shows

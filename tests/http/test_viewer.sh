@@ -1,11 +1,14 @@
 #!/bin/sh
 # test_viewer.sh -- the WebGL2 viewer nbtfd serves (GET /view/NAME,
-# PROTOCOL.md §4.10) in a real headless Chromium (software WebGL2,
+# PROTOCOL.md §4.9) in a real headless Chromium (software WebGL2,
 # SwiftShader): bare mode must draw what `nbtf render NAME --server URL`
-# writes for the same view, up to float rounding (PSNR >= 35 dB), for the
-# demo and for a tuned glossy material with every optional part (offset
-# module, shading frame, a finer H-plane), its decoder inlined and read
-# from a texture; the full page's controls must change the picture, under
+# writes for the same view, up to float rounding, for the demo, a tuned
+# glossy material with every optional part (offset module, shading frame, a
+# finer H-plane) and a material whose every part is random (test_glsl
+# --write), decoders inlined and read from a texture. The issue's goal is
+# 35 dB; float rounding alone gives 72 - 100 dB, and the test asks for 60,
+# which the deliberate bugs tried (a transposed adapter, the frame or the
+# offset's sign ignored: 29 - 57 dB) fall below; the full page's controls must change the picture, under
 # auth.all through the page's token form; a browser without WebGL2 gets a
 # message; bad bare-mode parameters get a 400 envelope, unknown names 404;
 # `nbtf export --glsl` writes the same shader and its textures.
@@ -44,8 +47,11 @@ stop() { kill "$pid"; wait "$pid" 2>/dev/null; pid=; }
 check "the tuned material has an offset module, a frame and its own decoder" \
     sh -c "'$NBTF' info '$T/glossy.nbtf' | grep -q '\"offset\": true, \"frame\": true' && '$NBTF' info '$T/glossy.nbtf' | grep -q '\"embedded\": true'"
 
+"$(dirname "$NBTF")/../tests/test_glsl" --write "$T/random.nbtf" || bad "test_glsl --write"
+
 start
 check "upload the tuned material" "$NBTF" upload "$T/glossy.nbtf" --server "$S"
+check "upload the random material" "$NBTF" upload "$T/random.nbtf" --server "$S"
 
 # bare mode against nbtf render: one view per material and weights storage
 # (under a sanitizer build only the demo's: the browser does not run the C
@@ -53,7 +59,9 @@ check "upload the tuned material" "$NBTF" upload "$T/glossy.nbtf" --server "$S"
 W=96; H=96
 views="demo auto sphere
 glossy const sphere camera=0.5,-2.5,2 light=1,-2,2.5 intensity=20 tiles=1
-glossy texture plane camera=0.3,-2.2,2.4 light=-1,-1,2 exposure=2"
+glossy texture plane camera=0.3,-2.2,2.4 light=-1,-1,2 exposure=2
+random const sphere light=1,-2,2.5 tiles=1
+random texture plane camera=0.2,-2.4,2.2 light=0.5,-1,2 intensity=8"
 [ -n "${SAN:-}" ] && views="demo auto sphere"
 k=0; pairs=""
 echo "$views" > "$T/views"
@@ -73,8 +81,8 @@ if node "$D/viewer_test.js" bare $W $H $pairs >"$T/bare.out" 2>&1; then
     while read -r name weights scene extra; do
         k=$((k + 1))
         set -- $(node "$D/png.js" "$T/bare-$k.png" "$T/ref-$k.png")
-        check "bare $name ($weights weights, $scene $extra) = nbtf render: PSNR $1 dB >= 35 (mean level $2 of 255)" \
-            awk -v p="$1" -v m="$2" 'BEGIN { exit !(p >= 35 && m >= 8) }'
+        check "bare $name ($weights weights, $scene $extra) = nbtf render: PSNR $1 dB >= 60 (mean level $2 of 255)" \
+            awk -v p="$1" -v m="$2" 'BEGIN { exit !(p >= 60 && m >= 8) }'
     done < "$T/views"
 else bad "bare mode: $(cat "$T/bare.out")"; fi
 

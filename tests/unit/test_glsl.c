@@ -110,8 +110,33 @@ static size_t literals(const char *src, float *out, size_t cap) {
     return n;
 }
 
-int main(void) {
+/* test_glsl --write FILE: a material whose every part is random (planes,
+ * adapter, offset MLP, frame, embedded small decoder), for the browser
+ * test: any difference between the shader and the core shows there, where
+ * a fitted material's near-grey adapter or smooth planes could hide one */
+static int write_random(const char *path) {
+    nbtf_decoder *d = NULL;
+    nbtf_material *m = make(12, 10, 1, 1, NBTF_TIER_SMALL);
+    int rc = m ? nbtf_decoder_new(NBTF_TIER_SMALL, 11, &d) : NBTF_NOMEM;
+    if (rc == NBTF_OK) {
+        nbtf_material_layout l;
+        nbtf_material_layout_get(m, &l);
+        float *p = nbtf_material_params(m);
+        /* a lively but not saturated picture: z' = A z + B around 0..2 */
+        for (size_t i = 0; i < l.n_adapter; i++) p[l.adapter + i] = (i % 12 < 9 ? 0.5f : 0.4f) * rnd() + (i % 12 < 9 && i % 4 == 0 ? 0.5f : 0.0f);
+        for (size_t i = 0; i < l.n_omlp; i++) p[l.omlp + i] *= 0.5f;
+        rc = nbtf_material_set_decoder(m, d, 1);
+    }
+    if (rc == NBTF_OK) rc = nbtf_material_save(m, path, 0);
+    if (rc != NBTF_OK) fprintf(stderr, "test_glsl --write %s: %s (%s)\n", path, nbtf_errstr(rc), nbtf_errdetail());
+    nbtf_decoder_free(d);
+    nbtf_material_free(m);
+    return rc == NBTF_OK ? 0 : 1;
+}
+
+int main(int argc, char **argv) {
     nbtf_init();
+    if (argc == 3 && !strcmp(argv[1], "--write")) return write_random(argv[2]);
     nbtf_decoder *small = NULL, *paper = NULL, *medium = NULL;
     CHECK_RC(nbtf_decoder_new(NBTF_TIER_SMALL, 5, &small), NBTF_OK);
     CHECK_RC(nbtf_decoder_new(NBTF_TIER_PAPER, 5, &paper), NBTF_OK);
