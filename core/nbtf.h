@@ -49,6 +49,7 @@ void nbtf_free(void *p);                /* frees memory the core returned */
 #include "material.h"
 #include "gbuf.h"
 #include "sample.h"
+#include "glsl.h"
 #include "train.h"
 #include "acquire.h"
 

@@ -3,6 +3,7 @@
  * name characters; it never matches '/' or ':' so "/v1/materials/x:eval"
  * cannot be taken for the material "x:eval". Order matters only between
  * patterns that could match the same path (none do today). */
+#include <ctype.h>
 #include <string.h>
 #include <strings.h>
 #include "nbtfd.h"
@@ -39,6 +40,12 @@ const nb_route nb_routes[] = {
     { "/v1/materials/*:shade",        M_POST,          0,      h_material_shade, 25 },
     { "/v1/materials/*:sample",       M_POST,          0,      h_material_sample, 26 },
     { "/v1/materials/*:pdf",          M_POST,          0,      h_material_pdf,  27 },
+    /* the browser pages (h_view.c): no data in them, so no token */
+    { "/view",                        M_GET,           0,      h_view_list,     28 },
+    { "/view/*",                      M_GET,           0,      h_view,          29 },
+    { "/web/*",                       M_GET,           0,      h_web,           30 },
+    { "/jobs",                        M_GET,           0,      h_jobs_page,     31 },
+    { "/v1/materials/*:shader",       M_GET,           0,      h_material_shader, 32 },
 };
 const int nb_nroutes = (int)NB_COUNTOF(nb_routes);
 
@@ -105,6 +112,8 @@ const char *nb_route_label(const nb_req *r) {
         "/v2/models/{name}/versions/{v}", "/v2/models/{name}/versions/{v}/ready",
         "/v2/models/{name}/versions/{v}/infer", "/v1/materials/{name}:shade",
         "/v1/materials/{name}:sample", "/v1/materials/{name}:pdf",
+        "/view", "/view/{name}", "/web/{file}", "/jobs",
+        "/v1/materials/{name}:shader",
     };
     _Static_assert(NB_COUNTOF(labels) == NB_COUNTOF(nb_routes), "a label per route");
     if (!r->route) return "unknown";
@@ -137,7 +146,7 @@ int nb_auth_load(void) {
 int nb_auth_check(nb_req *r) {
     if (!token_len) return NBTF_OK;
     int needs = (r->route->mut & r->mbit) ||
-                (cfg.auth_all && (r->url[1] == 'v'));   /* /v1, /v2: not health or metrics */
+                (cfg.auth_all && r->url[1] == 'v' && isdigit((unsigned char)r->url[2]));   /* /v1, /v2: not health, metrics or the pages */
     if (!needs) return NBTF_OK;
     const char *h = nb_req_header(r, "Authorization");
     /* the scheme is case-insensitive (RFC 9110 §11.1), then one or more spaces */
