@@ -47,6 +47,7 @@ void nbtf_free(void *p);                /* frees memory the core returned */
 #include "ubo.h"
 #include "figures.h"
 #include "material.h"
+#include "fitopt.h"
 #include "train.h"
 #include "acquire.h"
 

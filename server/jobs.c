@@ -312,9 +312,8 @@ static int run_compress_tiers(nb_job *j, json_t **resp) {
             if ((rc = nbtf_nbs_open(in, &r)) != NBTF_OK) break;
             nbtf_nbs_header(r, &W, &H, &count);
             nbtf_sample_src src = { W, H, count, nbs_read, r };
-            nbtf_fit_opts o = j->spec.fit;
+            nbtf_fit_opts o = nbtf_fit_variant(&j->spec.fit, tune);   /* as nbtf compress --tiers */
             tier_ctx tc = { &ctx, nv, nfit };
-            o.tune = tune;
             o.progress = on_tier_progress;
             o.progress_user = &tc;
             rc = nbtf_fit(dec, &src, &o, &vs[nv], &reps[nv]);
@@ -371,7 +370,7 @@ static int run_compress(nb_job *j, json_t **resp) {
         if ((rc = nbtf_nbs_open(in, &r)) != NBTF_OK) goto done;
         nbtf_nbs_header(r, &W, &H, &count);
         nbtf_sample_src src = { W, H, count, nbs_read, r };
-        nbtf_fit_opts o = j->spec.fit;
+        nbtf_fit_opts o = nbtf_fit_variant(&j->spec.fit, j->spec.fit.tune);   /* as nbtf compress */
         int resume = access(ck, F_OK) == 0;
         o.checkpoint = ck;
         o.resume = resume ? ck : NULL;

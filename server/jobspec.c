@@ -83,23 +83,37 @@ int nb_job_decoder_load(const char *name, nbtf_decoder **out) {
     return NBTF_OK;
 }
 
+/* The keys a job takes besides the fit options of core/fitopt.c (which a
+ * compression job takes all of, an acquisition only those it shares). */
 static const char *const keys[] = {
-    "kind", "material", "decoder", "tier", "epochs", "epochs_adapter", "spt", "batch", "lr",
-    "lr_adapter", "blur", "holdout", "offset", "seed", "f16", "embed", "tune", "tune_epochs",
-    "lr_tune", "tune_l2", "hres", "frame", "tiers", "tune_init", "scratch_epochs", "lr_scratch",
-    "plane_decay",
+    "kind", "material", "decoder", "tier", "f16", "embed", "tiers",
     "res", "hplane", "exclude", "exposure", "adapter_steps",     /* kind=acquire */
 };
-/* which keys each kind takes (the common ones are both) */
-static const char *const compress_only[] = { "epochs_adapter", "spt", "blur", "holdout", "offset",
-                                             "tune", "tune_epochs", "lr_tune", "tune_l2", "hres", "frame",
-                                             "tiers", "tune_init", "scratch_epochs", "lr_scratch",
-                                             "plane_decay" };
 static const char *const acquire_only[] = { "res", "hplane", "exclude", "exposure", "adapter_steps" };
+/* the fit-table keys an acquisition takes too, with its own meaning (core/acquire.h) */
+static const char *const acquire_shared[] = { "epochs", "batch", "lr", "lr_adapter", "seed" };
 
 static int key_in(const char *k, const char *const *set, size_t n) {
     for (size_t i = 0; i < n; i++) if (!strcmp(set[i], k)) return 1;
     return 0;
+}
+
+/* "unknown job option 'x'", naming the nearest key when one is close */
+static int unknown_key(const char *k) {
+    size_t n, m = 0;
+    const nbtf_fitopt *t = nbtf_fitopt_table(&n);
+    const char *names[NB_COUNTOF(keys) + 64];
+    for (size_t i = 0; i < NB_COUNTOF(keys); i++) names[m++] = keys[i];
+    for (size_t i = 0; i < n && m < NB_COUNTOF(names); i++) if (t[i].key) names[m++] = t[i].key;
+    const char *near = nbtf_nearest_name(k, names, m);
+    if (near) return nb_err(NBTF_INVALID, "unknown job option '%s' (did you mean %s?)", k, near);
+    return nb_err(NBTF_INVALID, "unknown job option '%s'", k);
+}
+
+/* tune= alone, before the rest: it decides the default decoder */
+static int tune_of(json_t *args, int *tune) {
+    json_t *v = json_object_get(args, "tune");
+    return v ? bool_of(v, "tune", tune) : NBTF_OK;
 }
 
 /* exclude: "4,8" (a string) or [4, 8] (job.json) -> flags; *list the
@@ -190,23 +204,21 @@ static int tiers_of(json_t *v, nb_job_spec *spec, json_t *args) {
 int nb_job_spec_parse(json_t *args, int check_decoder, nb_job_spec *spec, json_t **norm) {
     const char *k, *s;
     json_t *v;
-    double x;
     int rc = NBTF_OK;
     nbtf_decoder *dec = NULL;
     memset(spec, 0, sizeof *spec);
-    spec->fit = nbtf_fit_defaults();
+    spec->fit = nbtf_fit_compress_defaults();     /* nbtf compress's (core/fitopt.c) */
     nbtf_fit_opts *o = &spec->fit;
-    json_object_foreach(args, k, v) {
-        size_t i = 0;
-        while (i < NB_COUNTOF(keys) && strcmp(keys[i], k)) i++;
-        if (i == NB_COUNTOF(keys)) return nb_err(NBTF_INVALID, "unknown job option '%s'", k);
-    }
+    json_object_foreach(args, k, v)
+        if (!key_in(k, keys, NB_COUNTOF(keys)) && !nbtf_fitopt_by_key(k)) return unknown_key(k);
     s = str_of(json_object_get(args, "kind"));
     if (!s || !strcmp(s, "compress")) spec->kind = NB_JOB_COMPRESS;
     else if (!strcmp(s, "acquire")) spec->kind = NB_JOB_ACQUIRE;
     else return nb_err(NBTF_INVALID, "option kind: '%s' (want compress|acquire)", s);
     json_object_foreach(args, k, v) {
-        if (spec->kind == NB_JOB_ACQUIRE && key_in(k, compress_only, NB_COUNTOF(compress_only)))
+        int fit_only = (nbtf_fitopt_by_key(k) && !key_in(k, acquire_shared, NB_COUNTOF(acquire_shared))) ||
+                       !strcmp(k, "tiers");
+        if (spec->kind == NB_JOB_ACQUIRE && fit_only)
             return nb_err(NBTF_INVALID, "option %s is for kind=compress, not acquire", k);
         if (spec->kind == NB_JOB_COMPRESS && key_in(k, acquire_only, NB_COUNTOF(acquire_only)))
             return nb_err(NBTF_INVALID, "option %s is for kind=acquire, not compress", k);
@@ -224,12 +236,15 @@ int nb_job_spec_parse(json_t *args, int check_decoder, nb_job_spec *spec, json_t
         if (strlen(s) >= sizeof spec->decoder) return nb_err(NBTF_INVALID, "option decoder: too long");
         snprintf(spec->decoder, sizeof spec->decoder, "%s", s);
     } else if (check_decoder) {
-        /* none named: the most accurate tier this server ships, written
-         * into the options so a recovered job uses the same one */
+        /* none named: the tier nbtf compress uses (small when tuning, paper
+         * frozen; the small tier for acquisition, as nbtf acquire), else the
+         * most accurate one this server ships, written into the options so
+         * a recovered job uses the same one */
         static const char *tiers[] = { "paper", "medium", "small" };
-        /* acquisition: the small tier first (the default of nbtf acquire) */
-        if (spec->kind == NB_JOB_ACQUIRE && nb_job_decoder_load("small", &dec) == NBTF_OK)
-            snprintf(spec->decoder, sizeof spec->decoder, "small");
+        if (spec->kind == NB_JOB_ACQUIRE) snprintf(spec->decoder, sizeof spec->decoder, "small");
+        else if ((rc = tune_of(args, &o->tune)) != NBTF_OK) return rc;
+        else snprintf(spec->decoder, sizeof spec->decoder, "%s", nbtf_tier_name(nbtf_fit_default_tier(o->tune)));
+        if (nb_job_decoder_load(spec->decoder, &dec) != NBTF_OK) spec->decoder[0] = 0;
         nbtf_decoder_free(dec);
         dec = NULL;
         for (size_t i = 0; i < NB_COUNTOF(tiers) && !spec->decoder[0]; i++)
@@ -239,7 +254,11 @@ int nb_job_spec_parse(json_t *args, int check_decoder, nb_job_spec *spec, json_t
         if (!spec->decoder[0])
             return nb_err(NBTF_CONFLICT, "this server ships no decoder (models/TIER.nbd): name a stored one "
                           "with decoder=TIER-HASH (GET /v1/decoders) or upload one (POST /v1/decoders)");
-    } else snprintf(spec->decoder, sizeof spec->decoder, "paper");
+    } else if (spec->kind == NB_JOB_ACQUIRE) snprintf(spec->decoder, sizeof spec->decoder, "small");
+    else {
+        if ((rc = tune_of(args, &o->tune)) != NBTF_OK) return rc;
+        snprintf(spec->decoder, sizeof spec->decoder, "%s", nbtf_tier_name(nbtf_fit_default_tier(o->tune)));
+    }
     if (spec->kind == NB_JOB_ACQUIRE) {
         json_t *exl = NULL;
         static const char *hm[] = { "mix", "free" };
@@ -263,40 +282,21 @@ int nb_job_spec_parse(json_t *args, int check_decoder, nb_job_spec *spec, json_t
         json_decref(exl);
         return rc;
     }
-#define NUM(key, lo, hi, integer, dst, type) \
-    if ((v = json_object_get(args, key)) != NULL) { \
-        if ((rc = num_of(v, key, lo, hi, integer, &x)) != NBTF_OK) return rc; \
-        dst = (type)x; }
-    NUM("epochs", 1, 100000, 1, o->epochs, int)
-    NUM("epochs_adapter", 0, 100000, 1, o->epochs_adapter, int)
-    NUM("spt", 0, 1000000, 1, o->spt, int)
-    NUM("tune_epochs", 1, 10000, 1, o->tune_epochs, int)
-    NUM("lr_tune", 1e-7, 0.1, 0, o->lr_tune, float)
-    NUM("tune_l2", 0, 1e6, 0, o->tune_l2, float)
-    NUM("scratch_epochs", 1, 10000, 1, o->scratch_epochs, int)
-    NUM("lr_scratch", 1e-7, 0.1, 0, o->lr_scratch, float)
-    NUM("plane_decay", 0, NBTF_PLANE_DECAY_MAX, 0, o->plane_decay, float)
-    NUM("hres", NBTF_HPLANE_RES_MIN, NBTF_HPLANE_RES_MAX, 1, o->hres, int)
-    NUM("batch", 0, 1 << 22, 1, o->batch, size_t)
-    NUM("lr", 1e-6, 10, 0, o->lr_planes, float)
-    NUM("lr_adapter", 1e-6, 10, 0, o->lr_adapter, float)
-    NUM("blur", 0, 1000, 0, o->blur_sigma, float)
-    NUM("holdout", 0, 0.49, 0, o->holdout, float)
-    NUM("seed", 0, 9e15, 1, o->seed, uint64_t)
-#undef NUM
-    if (o->batch && o->batch < 16) return nb_err(NBTF_RANGE, "option batch: 0 (auto) or 16..4194304");
-    if ((v = json_object_get(args, "offset")) != NULL &&
-        (!str_of(v) || nbtf_offset_mode_parse(str_of(v), &o->offset) != NBTF_OK))
-        return nb_err(NBTF_INVALID, "option offset: want auto|on|off");
+    /* every fit option of the one table (core/fitopt.c) */
+    json_object_foreach(args, k, v) {
+        const nbtf_fitopt *d = nbtf_fitopt_by_key(k);
+        char name[64], txt[64];
+        if (!d) continue;
+        snprintf(name, sizeof name, "option %s", k);
+        if (json_is_string(v)) snprintf(txt, sizeof txt, "%s", json_string_value(v));
+        else if (json_is_boolean(v)) snprintf(txt, sizeof txt, "%d", json_is_true(v));
+        else if (json_is_integer(v)) snprintf(txt, sizeof txt, "%lld", (long long)json_integer_value(v));
+        else if (json_is_real(v)) snprintf(txt, sizeof txt, "%.17g", json_real_value(v));
+        else return nb_err(NBTF_INVALID, "option %s: want a value", k);
+        if ((rc = nbtf_fitopt_set(d, o, txt, name)) != NBTF_OK) return rc;
+    }
     if ((v = json_object_get(args, "f16")) != NULL && (rc = bool_of(v, "f16", &spec->f16)) != NBTF_OK) return rc;
     if ((v = json_object_get(args, "embed")) != NULL && (rc = bool_of(v, "embed", &spec->embed)) != NBTF_OK) return rc;
-    if ((v = json_object_get(args, "frame")) != NULL &&
-        (!str_of(v) || nbtf_offset_mode_parse(str_of(v), &o->frame) != NBTF_OK))
-        return nb_err(NBTF_INVALID, "option frame: want auto|on|off");
-    if ((v = json_object_get(args, "tune")) != NULL && (rc = bool_of(v, "tune", &o->tune)) != NBTF_OK) return rc;
-    if ((v = json_object_get(args, "tune_init")) != NULL &&
-        (!str_of(v) || nbtf_tune_init_parse(str_of(v), &o->tune_init) != NBTF_OK))
-        return nb_err(NBTF_INVALID, "option tune_init: want auto|universal|scratch");
     if ((v = json_object_get(args, "tiers")) != NULL && (rc = tiers_of(v, spec, args)) != NBTF_OK) return rc;
     /* the decoder must exist now, not after the upload (each tier's with tiers=) */
     for (int t = 0; t < (spec->ntiers ? spec->ntiers : 1); t++) {
@@ -306,22 +306,23 @@ int nb_job_spec_parse(json_t *args, int check_decoder, nb_job_spec *spec, json_t
         dec = NULL;
     }
     if (norm) {
-        static const char *offs[] = { "auto", "on", "off" };
-        *norm = json_pack("{s:s, s:s, s:s, s:i, s:i, s:i, s:I, s:f, s:f, s:f, s:f, s:s, s:I, s:b, s:b, "
-                          "s:b, s:i, s:f, s:f, s:i, s:s}",
-            "kind", spec->kind == NB_JOB_ACQUIRE ? "acquire" : "compress", "material", spec->material,
-            "decoder", spec->decoder, "epochs", o->epochs, "epochs_adapter", o->epochs_adapter, "spt", o->spt,
-            "batch", (json_int_t)o->batch, "lr", (double)o->lr_planes, "lr_adapter", (double)o->lr_adapter,
-            "blur", (double)o->blur_sigma, "holdout", (double)o->holdout, "offset", offs[o->offset],
-            "seed", (json_int_t)o->seed, "f16", spec->f16, "embed", spec->embed,
-            "tune", o->tune, "tune_epochs", o->tune_epochs, "lr_tune", (double)o->lr_tune,
-            "tune_l2", (double)o->tune_l2, "hres", o->hres ? o->hres : NBTF_HPLANE_RES, "frame", offs[o->frame]);
+        size_t n;
+        const nbtf_fitopt *t = nbtf_fitopt_table(&n);
+        *norm = json_pack("{s:s, s:s, s:s, s:b, s:b}", "kind", "compress", "material", spec->material,
+                          "decoder", spec->decoder, "f16", spec->f16, "embed", spec->embed);
         if (!*norm) return nb_err(NBTF_NOMEM, "job options");
-        if (json_object_set_new(*norm, "tune_init", json_string(nbtf_tune_init_name(o->tune_init))) ||
-            json_object_set_new(*norm, "scratch_epochs", json_integer(o->scratch_epochs)) ||
-            json_object_set_new(*norm, "lr_scratch", json_real(o->lr_scratch)) ||
-            json_object_set_new(*norm, "plane_decay", json_real(o->plane_decay)))
-            return nb_err(NBTF_NOMEM, "job options");
+        /* every option of the table, as the value it parses back from */
+        for (size_t i = 0; i < n; i++) {
+            char txt[64];
+            json_t *jv;
+            if (!t[i].key) continue;
+            nbtf_fitopt_format(&t[i], o, txt, sizeof txt);
+            if (t[i].kind == NBTF_FITOPT_CHOICE) jv = json_string(txt);
+            else if (t[i].kind == NBTF_FITOPT_BOOL) jv = json_boolean(txt[0] == '1');
+            else if (t[i].kind == NBTF_FITOPT_FLOAT || t[i].kind == NBTF_FITOPT_MREC) jv = json_real(strtod(txt, NULL));
+            else jv = json_integer(strtoll(txt, NULL, 10));
+            if (json_object_set_new(*norm, t[i].key, jv)) return nb_err(NBTF_NOMEM, "job options");
+        }
         if (spec->ntiers) {     /* the tiers name the decoders */
             json_object_del(*norm, "decoder");
             json_object_set_new(*norm, "tiers", json_string(spec->tiers));

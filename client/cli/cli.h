@@ -74,6 +74,13 @@ int  cli_material_width(const char *path, int *width);
 void eval_usage(FILE *f);
 int  eval_bad_arg(const char *a, const char *v);
 
+/* fitopt_help.c: the fit options of the one table (core/fitopt.c) as help
+ * lines, flags (job 0: nbtf compress) or KEY=VALUE (job 1: nbtf jobs), each
+ * with its default; and a compress flag of that table: *taken = the argv
+ * entries it used (0: not a fit flag), 2 after a message on a bad value. */
+void cli_fitopt_help(FILE *f, int job);
+int  cli_fitopt_take(const char *cmd, const char *a, const char *v, nbtf_fit_opts *o, int *taken);
+
 /* sniff.c: the kind of a file from its first bytes, and in words (what). */
 enum { CLI_SNIFF_MISSING, CLI_SNIFF_DIR, CLI_SNIFF_NBS, CLI_SNIFF_TAR, CLI_SNIFF_UBO, CLI_SNIFF_OTHER };
 int cli_sniff(const char *path, char *what, size_t cap);

@@ -15,74 +15,37 @@
 #include "frames.h"
 #include "progress.h"
 
-#define TUNED_HRES 64
-
 static void usage(FILE *f) {
     fprintf(f,
         "usage: nbtf compress SAMPLES.nbs -o MAT.nbtf [options]\n"
+        "Without options: the small tier tuned to the material and one trained from\n"
+        "scratch, the better on held-out records kept, 64 x 64 H-plane: the material\n"
+        "a fit job without options makes too (nbtf jobs --help).\n"
         "  --decoder D       TIER (paper|medium|small: models/TIER.nbd, found in\n"
         "                    $NBTF_MODELS, next to the binary or ./models), a .nbd FILE,\n"
         "                    or random:TIER[:SEED] (untrained, for tests; embedded)\n"
-        "                    (default: small when tuning, paper with --no-tune)\n"
-        "  --epochs N        stage 1 (planes) passes over the kept samples (default 4)\n"
-        "  --epochs-adapter N  stage 2 passes (default 10; cheap, decoder output cached)\n"
-        "  --spt K           keep at most K samples per texel (default: all of them,\n"
-        "                    within --mem-max). The input is streamed once through a\n"
-        "                    per-texel reservoir: memory is W*H*K*44 bytes\n"
-        "  --mem-max GB      memory for kept samples (default 4)\n"
-        "  --batch N         queries per step (default auto: ~2000 steps, 256..16384)\n"
-        "  --lr X            stage 1 learning rate (default 0.001)\n"
-        "  --loss-eps E      loss weight ((1+y)/(y+E))^2 on (z - log1p y)^2 (default 0.3,\n"
-        "                    as the shipped decoders were trained; 1 = plain log1p loss)\n"
-        "  --blur S          initial blur sigma in texels (default 6.67 = radius ~20)\n"
-        "  --lr-offset M     offset module lr = M x the plane lr (default 1)\n"
-        "  --offset M        auto|on|off (default auto: keep the parallax module only if\n"
-        "                    it lowers the held-out loss by 2%%)\n"
-        "  --frame M         auto|on|off: a per-texel shading frame (the local normal's\n"
-        "                    slope, 2 floats per texel) learned with the planes (default\n"
-        "                    off; auto: kept if a first-epoch probe with it wins on\n"
-        "                    held-out samples)\n"
-        "  --lr-frame X      the frame's learning rate (default 0.01)\n"
-        "  --plane-decay X   decoupled weight decay of the U- and H-planes in every\n"
-        "                    stage, at 100 records per texel; scaled by 100/records per\n"
-        "                    texel above that (default %g)\n"
-        "  --frame-init I    flat|peak: start the frame at the macro normal (default) or\n"
-        "                    at each texel's brightest half-vectors\n"
-        "  --threads N       worker threads (default: all)\n"
-        "  --seed S          subsampling, split and initialisation seed (default 1)\n"
-        "  --checkpoint F    write a checkpoint after every stage-1 epoch\n"
-        "  --resume F        continue from a checkpoint (same samples and options)\n"
-        "  --f16             store planes and adapter as float16 (half the size)\n"
-        "  --embed           embed the decoder so the file travels alone\n"
+        "                    (default: %s when tuning, %s with --no-tune)\n"
         "  --tune            (default) fine-tune a copy of the decoder with the planes\n"
         "                    on this material's samples (early-stopped on the held-out\n"
         "                    ones), and train one from scratch (--tune-init); the kept\n"
         "                    decoder is embedded in the material\n"
         "  --no-tune         the frozen fit: planes only, the shared decoder by hash\n"
-        "  --tune-epochs N   tuning passes over the kept samples (default 8)\n"
-        "  --tune-max M      ... but at most M million records in all (default 24; 0: no\n"
-        "                    cap): bounds the tuning time of large sets\n"
-        "  --lr-tune X       decoder learning rate while tuning (default 0.001)\n"
-        "  --tune-l2 X       pull toward the universal weights (default 0)\n"
-        "  --tune-init I     auto|universal|scratch: where tuning starts. universal: the\n"
-        "                    shipped decoder's weights; scratch: a random decoder of the\n"
-        "                    same tier, trained on this material alone (it needs records:\n"
-        "                    it wins from a few hundred per texel); auto (default): both,\n"
-        "                    keeping the one better on the held-out records\n"
-        "  --scratch-epochs N  joint passes from scratch (default 40)\n"
-        "  --scratch-max M   ... but at most M million records in all (default 64; 0: no cap)\n"
-        "  --lr-scratch X    its decoder learning rate (default 0.003)\n"
-        "  --hres N          H-plane side, %d..%d (default 64 tuned, %d frozen); finer\n"
-        "                    resolves sharper specular lobes, at 24*N*N bytes per material\n"
         "  --tiers T1,T2,..  several variants in one file, one fit each: for every tier\n"
         "                    a frozen fit (H-plane %d unless --hres), and with tuning on\n"
-        "                    (the default) also a tuned one (TUNED: H-plane 64); e.g.\n"
+        "                    (the default) also a tuned one (TUNED: H-plane %d); e.g.\n"
         "                    small,medium,paper = 6 variants, 3 with --no-tune. Each\n"
         "                    carries its held-out figures; the most accurate is the\n"
         "                    default a plain reader loads (nbtf info lists them all)\n"
-        "  --holdout F       fraction of records held out for early stopping and the\n"
-        "                    figures, never fitted (default 0.05)\n"
-        "  --quiet           no progress output\n", (double)nbtf_fit_defaults().plane_decay, NBTF_HPLANE_RES_MIN, NBTF_HPLANE_RES_MAX, NBTF_HPLANE_RES, NBTF_HPLANE_RES);
+        "  --threads N       worker threads (default: all)\n"
+        "  --checkpoint F    write a checkpoint after every stage-1 epoch\n"
+        "  --resume F        continue from a checkpoint (same samples and options)\n"
+        "  --f16             store planes and adapter as float16 (half the size)\n"
+        "  --embed           embed the decoder so the file travels alone\n"
+        "  --quiet           no progress output\n"
+        "fit options (the same table as a fit job's --param keys, core/fitopt.c):\n",
+        nbtf_tier_name(nbtf_fit_default_tier(1)), nbtf_tier_name(nbtf_fit_default_tier(0)),
+        NBTF_HPLANE_RES, NBTF_FIT_TUNED_HRES);
+    cli_fitopt_help(f, 0);
 }
 
 /* ---- shared helpers ---- */
@@ -189,19 +152,8 @@ static int on_progress(void *user, const nbtf_fit_progress *p) {
 static const cli_optspec opts[] = {
     { "-o", "the output material file (MAT.nbtf)" },
     { "--decoder", "paper|medium|small, a .nbd file, or random:TIER[:SEED]" },
-    { "--epochs", "an integer 1..100000" }, { "--epochs-adapter", "an integer 0..100000" },
-    { "--spt", "an integer 1..1000000" }, { "--batch", "an integer 16..4194304" },
-    { "--lr", "a number 1e-6..10" }, { "--loss-eps", "a number 1e-4..1" },
-    { "--blur", "a number 0..1000 (texels)" }, { "--lr-offset", "a number 1e-3..1000" },
-    { "--threads", "an integer 1..1024" }, { "--seed", "an integer >= 0" },
-    { "--offset", "auto|on|off" }, { "--checkpoint", "a file" }, { "--resume", "a checkpoint file" },
-    { "--mem-max", "a number of GiB 0.001..1024" }, { "--frame", "auto|on|off" },
-    { "--lr-frame", "a number 0..0.5" }, { "--plane-decay", "a number 0..100" }, { "--frame-init", "flat|peak" },
-    { "--tune-epochs", "an integer 1..10000" }, { "--tune-max", "a number 0..1e6 (million records)" }, { "--lr-tune", "a number 1e-7..0.1" },
-    { "--tune-l2", "a number 0..1e6" }, { "--tune-init", "auto|universal|scratch" },
-    { "--scratch-epochs", "an integer 1..10000" }, { "--scratch-max", "a number 0..1e6 (million records)" },
-    { "--lr-scratch", "a number 1e-7..0.1" }, { "--hres", "an integer (H-plane side, 2..128)" },
-    { "--tiers", "a list of tiers, e.g. small,medium,paper" }, { "--holdout", "a number 0.001..0.4" },
+    { "--threads", "an integer 1..1024" }, { "--checkpoint", "a file" }, { "--resume", "a checkpoint file" },
+    { "--tiers", "a list of tiers, e.g. small,medium,paper" },
     { NULL, NULL }
 };
 
@@ -302,78 +254,33 @@ int cmd_compress(int argc, char **argv) {
     int nt = 0;
     unsigned save_flags = 0;
     int embed = 0, quiet = 0, threads = 0, rc, is_random = 0;
-    nbtf_fit_opts o = nbtf_fit_defaults();
-    /* The command's default is the accuracy variant: the small tier tuned
-     * to the material with a 64 x 64 H-plane (models/ACCURACY.md: more
-     * accurate than the frozen paper tier on every family measured, and
-     * faster to fit and to evaluate). --no-tune gives the frozen fit. */
-    o.tune = 1;
+    /* the defaults every front end shares (core/fitopt.c): the small tier
+     * tuned to the material, 64 x 64 H-plane (models/ACCURACY.md) */
+    nbtf_fit_opts o = nbtf_fit_compress_defaults();
     for (int i = 1; i < argc; i++) {
         const char *a = argv[i], *v = i + 1 < argc ? argv[i + 1] : NULL;
         double x;
-#define NUM(lo, hi) (v && cli_parse_num(v, lo, hi, &x) && ++i)
+        int taken;
+        if ((rc = cli_fitopt_take("compress", a, v, &o, &taken)) != 0) return rc;
+        if (taken) { i += taken - 1; continue; }
         if (!strcmp(a, "--help") || !strcmp(a, "-h")) { usage(stdout); return 0; }
         else if (!strcmp(a, "-o") && v) { outp = v; i++; }
         else if (!strcmp(a, "--decoder") && v) { dspec = v; i++; }
-        else if (!strcmp(a, "--epochs") && NUM(1, 100000)) o.epochs = (int)x;
-        else if (!strcmp(a, "--epochs-adapter") && NUM(0, 100000)) o.epochs_adapter = (int)x;
-        else if (!strcmp(a, "--spt") && NUM(1, 1000000)) o.spt = (int)x;
-        else if (!strcmp(a, "--mem-max") && NUM(0.001, 1024)) o.mem_max = (size_t)(x * (1 << 30));
-        else if (!strcmp(a, "--batch") && NUM(16, 1 << 22)) o.batch = (size_t)x;
-        else if (!strcmp(a, "--lr") && NUM(1e-6, 10)) o.lr_planes = (float)x;
-        else if (!strcmp(a, "--loss-eps") && NUM(1e-4, 1)) o.loss_eps = (float)x;
-        else if (!strcmp(a, "--blur") && NUM(0, 1000)) o.blur_sigma = (float)x;
-        else if (!strcmp(a, "--lr-offset") && NUM(1e-3, 1000)) o.lr_offset_mult = (float)x;
-        else if (!strcmp(a, "--threads") && NUM(1, 1024)) threads = (int)x;
-        else if (!strcmp(a, "--seed") && NUM(0, 1e18)) o.seed = (uint64_t)x;
-        else if (!strcmp(a, "--offset") && v) {
-            if (nbtf_offset_mode_parse(v, &o.offset) != NBTF_OK) return cli_bad_arg("compress", opts, a, v);
-            i++;
-        }
-        else if (!strcmp(a, "--frame") && v) {
-            if (nbtf_offset_mode_parse(v, &o.frame) != NBTF_OK) {
-                fprintf(stderr, "nbtf compress: --frame %s: expected auto|on|off\n", v);
-                return 2;
-            }
-            i++;
-        }
-        else if (!strcmp(a, "--lr-frame") && NUM(0, 0.5)) o.lr_frame = (float)x;
-        else if (!strcmp(a, "--frame-init") && v && (!strcmp(v, "flat") || !strcmp(v, "peak"))) {
-            o.frame_estimate = !strcmp(v, "peak");
-            i++;
-        }
+        else if (!strcmp(a, "--threads") && v && cli_parse_num(v, 1, 1024, &x) && ++i) threads = (int)x;
         else if (!strcmp(a, "--checkpoint") && v) { o.checkpoint = v; i++; }
         else if (!strcmp(a, "--resume") && v) { o.resume = v; i++; }
         else if (!strcmp(a, "--f16")) save_flags |= NBTF_SAVE_F16;
         else if (!strcmp(a, "--embed")) embed = 1;
         else if (!strcmp(a, "--tune")) o.tune = 1;
         else if (!strcmp(a, "--no-tune")) o.tune = 0;
-        else if (!strcmp(a, "--tune-epochs") && NUM(1, 10000)) o.tune_epochs = (int)x;
-        else if (!strcmp(a, "--tune-max") && NUM(0, 1e6)) o.tune_max_records = (uint64_t)(x * 1048576);
-        else if (!strcmp(a, "--lr-tune") && NUM(1e-7, 0.1)) o.lr_tune = (float)x;
-        else if (!strcmp(a, "--tune-l2") && NUM(0, 1e6)) o.tune_l2 = (float)x;
-        else if (!strcmp(a, "--tune-init") && v) {
-            if (nbtf_tune_init_parse(v, &o.tune_init) != NBTF_OK) {
-                fprintf(stderr, "nbtf compress: --tune-init %s: expected auto|universal|scratch\n", v);
-                return 2;
-            }
-            i++;
-        }
-        else if (!strcmp(a, "--scratch-epochs") && NUM(1, 10000)) o.scratch_epochs = (int)x;
-        else if (!strcmp(a, "--scratch-max") && NUM(0, 1e6)) o.scratch_max_records = (uint64_t)(x * 1048576);
-        else if (!strcmp(a, "--lr-scratch") && NUM(1e-7, 0.1)) o.lr_scratch = (float)x;
-        else if (!strcmp(a, "--hres") && NUM(NBTF_HPLANE_RES_MIN, NBTF_HPLANE_RES_MAX)) o.hres = (int)x;
-        else if (!strcmp(a, "--plane-decay") && NUM(0, NBTF_PLANE_DECAY_MAX)) o.plane_decay = (float)x;
         else if (!strcmp(a, "--quiet")) quiet = 1;
         else if (!strcmp(a, "--tiers") && v) {
             if (!parse_tiers(v, tl, &nt)) return cli_bad_arg("compress", opts, a, v);
             tiers = v;
             i++;
         }
-        else if (!strcmp(a, "--holdout") && NUM(0.001, 0.4)) o.holdout = (float)x;
         else if (a[0] != '-' && !in) in = a;
         else return cli_bad_arg("compress", opts, a, v);
-#undef NUM
     }
     if (!in) return cli_missing("compress", "the sample set SAMPLES.nbs");
     if (!outp) return cli_missing("compress", "-o MAT.nbtf");
@@ -389,11 +296,11 @@ int cmd_compress(int argc, char **argv) {
     nbtf_nbs_reader *r = NULL;
     nbtf_material *vs[6] = { 0 };
     nbtf_decoder *dec = NULL;
-    int nv = 0, ret = 1, hres_given = o.hres;
+    int nv = 0, ret = 1;
     if ((rc = nbtf_nbs_open(in, &r)) != NBTF_OK) { cli_fail("compress", in, rc); goto done; }
     if (!tiers) {
-        if (!dspec) dspec = o.tune ? "small" : "paper";
-        if (o.tune && !o.hres) o.hres = TUNED_HRES;
+        if (!dspec) dspec = nbtf_tier_name(nbtf_fit_default_tier(o.tune));
+        o = nbtf_fit_variant(&o, o.tune);
         if ((rc = cli_decoder_open(dspec, &dec, &is_random)) != NBTF_OK) {
             cli_fail("compress", dspec, rc);
             cli_decoder_explain("compress", dspec);
@@ -413,9 +320,7 @@ int cmd_compress(int argc, char **argv) {
                 goto done;
             }
             for (int tune = 0; tune <= o.tune; tune++) {
-                nbtf_fit_opts ov = o;
-                ov.tune = tune;
-                ov.hres = hres_given ? hres_given : tune ? TUNED_HRES : 0;
+                nbtf_fit_opts ov = nbtf_fit_variant(&o, tune);
                 if (fit_one(in, outp, r, dec, is_random, embed, quiet, ov, &vs[nv])) goto done;
                 nv++;
             }

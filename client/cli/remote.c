@@ -386,19 +386,18 @@ static void jobs_usage(FILE *f) {
                "  cancel ID | delete ID\n"
                "--param keys of an acquisition: res=N epochs=N exclude=4,8 hplane=mix|free\n"
                "  exposure=X adapter_steps=N decoder=TIER seed=S f16=0|1 embed=0|1\n"
-               "--param keys of submit (PROTOCOL.md §4.8; defaults are nbtf compress's):\n"
+               "--param keys of a compression (PROTOCOL.md §4.8): without any, the job makes\n"
+               "the material nbtf compress makes without options (one table, core/fitopt.c;\n"
+               "GET /v1/jobs/options serves it)\n"
                "  kind=compress|acquire    (default: from INPUT)\n"
-               "  decoder=TIER|TIER-HASH   (or tier=TIER) the decoder, default paper\n"
-               "  epochs=N epochs_adapter=N spt=K batch=N lr=X lr_adapter=X blur=S holdout=F\n"
-               "  offset=auto|on|off seed=S f16=0|1 embed=0|1\n"
-               "  tune=0|1 tune_epochs=N lr_tune=X tune_l2=X hres=N frame=auto|on|off\n"
-               "  tune_init=auto|universal|scratch scratch_epochs=N lr_scratch=X plane_decay=X\n"
-               "                           (per-material tuning, where it starts, H-plane side,\n"
-               "                           shading frame, plane decay: as nbtf compress --tune,\n"
-               "                           --tune-init, --hres, --frame, --plane-decay)\n"
+               "  decoder=TIER|TIER-HASH   (or tier=TIER) the decoder (default %s when tuning,\n"
+               "                           %s with tune=0, as nbtf compress)\n"
                "  tiers=small,medium,...   one material of several variants, as nbtf compress\n"
-               "                           --tiers (every variant at the job's hres)\n"
-               REMOTE_OPTS_HELP);
+               "                           --tiers\n"
+               "  f16=0|1 embed=0|1        as nbtf compress --f16, --embed (default 0)\n",
+            nbtf_tier_name(nbtf_fit_default_tier(1)), nbtf_tier_name(nbtf_fit_default_tier(0)));
+    cli_fitopt_help(f, 1);
+    fprintf(f, "%s", REMOTE_OPTS_HELP);
 }
 
 /* jobs submit INPUT: what INPUT is decides what is sent: a sample set or a

@@ -60,7 +60,10 @@ for c in materials decoders upload download delete jobs eval render; do
 done
 ok "the remote options are in every remote command's help"
 # the keys the server accepts (server/jobspec.c) must all be in the help
-keys=$(sed -n '/^static const char \*const keys\[\] = {/,/^};/p' server/jobspec.c | grep -o '"[a-z_0-9]*"' | tr -d '"' | grep -v '^material$\|^kind$\|^tier$')
+# (server/jobspec.c's own keys and every job key of the fit-option table, core/fitopt.c)
+keys=$( { sed -n '/^static const char \*const keys\[\] = {/,/^};/p' server/jobspec.c | grep -o '"[a-z_0-9]*"';
+          sed -n '/^static const nbtf_fitopt table\[\] = {/,/^};/p' core/fitopt.c | grep -o '^    { "[a-z_0-9]*"'; } |
+        grep -o '"[a-z_0-9]*"' | tr -d '"' | grep -v '^material$\|^kind$\|^tier$')
 [ -n "$keys" ] || bad "no job option keys found in server/jobspec.c"
 for k in $keys; do
     grep -q "\\b$k=" "$T/h-jobs" || bad "nbtf jobs --help does not list --param $k="
