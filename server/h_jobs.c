@@ -108,6 +108,11 @@ int h_jobs(nb_req *r) {
     int rc;
     if (r->nparam == 0) return r->mbit == M_POST ? submit(r) : list(r);
     const char *id = r->param[0];
+    /* the fit options and their defaults (core/fitopt.c); no job id is "options" */
+    if (r->mbit == M_GET && !strcmp(id, "options")) {
+        if (!(j = nb_job_options_json())) return reply_rc(r, nb_err(NBTF_NOMEM, "job options"));
+        return nb_reply_json(r, 200, j);
+    }
     if (strstr(r->route->pattern, ":cancel")) {
         if ((rc = nb_jobs_cancel(id, &j)) != NBTF_OK) return reply_rc(r, rc);
         return nb_reply_json(r, 200, j);

@@ -55,6 +55,9 @@ typedef struct {
  * with a detail naming the option; with check_decoder, NOTFOUND/CONFLICT
  * for a decoder the server cannot load. */
 int nb_job_spec_parse(json_t *args, int check_decoder, nb_job_spec *spec, json_t **norm);
+/* GET /v1/jobs/options: every fit option of core/fitopt.c with its key, flag,
+ * default (nbtf_fit_compress_defaults), range and help (new reference). */
+json_t *nb_job_options_json(void);
 /* Loads the spec's decoder (STORE/decoders/TIER-HASH.nbd or the shipped
  * TIER.nbd); *out freed with nbtf_decoder_free. */
 int nb_job_decoder_load(const char *name, nbtf_decoder **out);

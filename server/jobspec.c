@@ -201,6 +201,38 @@ static int tiers_of(json_t *v, nb_job_spec *spec, json_t *args) {
     return NBTF_OK;
 }
 
+/* A fit option's value in o as JSON (new reference; NULL out of memory):
+ * a string for a choice, a bool, a real for fractions, else an integer. */
+static json_t *fitopt_value(const nbtf_fitopt *d, const nbtf_fit_opts *o) {
+    char txt[64];
+    nbtf_fitopt_format(d, o, txt, sizeof txt);
+    if (d->kind == NBTF_FITOPT_CHOICE) return json_string(txt);
+    if (d->kind == NBTF_FITOPT_BOOL) return json_boolean(txt[0] == '1');
+    if (d->kind == NBTF_FITOPT_FLOAT || d->kind == NBTF_FITOPT_MREC || d->kind == NBTF_FITOPT_GIB)
+        return json_real(strtod(txt, NULL));
+    return json_integer(strtoll(txt, NULL, 10));
+}
+
+json_t *nb_job_options_json(void) {
+    size_t n;
+    const nbtf_fitopt *t = nbtf_fitopt_table(&n);
+    nbtf_fit_opts o = nbtf_fit_compress_defaults();
+    json_t *list = json_array();
+    for (size_t i = 0; list && i < n; i++) {
+        char want[96];
+        if (!t[i].key) continue;
+        nbtf_fitopt_expect(&t[i], want, sizeof want);
+        json_t *e = json_pack("{s:s, s:o, s:s, s:s}", "key", t[i].key, "default", fitopt_value(&t[i], &o),
+                              "expect", want, "help", t[i].help);
+        if (e && t[i].flag) json_object_set_new(e, "flag", json_string(t[i].flag));
+        if (e && t[i].zero) json_object_set_new(e, "zero", json_string(t[i].zero));
+        if (!e || json_array_append_new(list, e)) { json_decref(list); return NULL; }
+    }
+    return list ? json_pack("{s:o, s:{s:s, s:s}}", "options", list, "decoder_default",
+                            "tuned", nbtf_tier_name(nbtf_fit_default_tier(1)),
+                            "frozen", nbtf_tier_name(nbtf_fit_default_tier(0))) : NULL;
+}
+
 int nb_job_spec_parse(json_t *args, int check_decoder, nb_job_spec *spec, json_t **norm) {
     const char *k, *s;
     json_t *v;
@@ -312,17 +344,9 @@ int nb_job_spec_parse(json_t *args, int check_decoder, nb_job_spec *spec, json_t
                           "decoder", spec->decoder, "f16", spec->f16, "embed", spec->embed);
         if (!*norm) return nb_err(NBTF_NOMEM, "job options");
         /* every option of the table, as the value it parses back from */
-        for (size_t i = 0; i < n; i++) {
-            char txt[64];
-            json_t *jv;
-            if (!t[i].key) continue;
-            nbtf_fitopt_format(&t[i], o, txt, sizeof txt);
-            if (t[i].kind == NBTF_FITOPT_CHOICE) jv = json_string(txt);
-            else if (t[i].kind == NBTF_FITOPT_BOOL) jv = json_boolean(txt[0] == '1');
-            else if (t[i].kind == NBTF_FITOPT_FLOAT || t[i].kind == NBTF_FITOPT_MREC) jv = json_real(strtod(txt, NULL));
-            else jv = json_integer(strtoll(txt, NULL, 10));
-            if (json_object_set_new(*norm, t[i].key, jv)) return nb_err(NBTF_NOMEM, "job options");
-        }
+        for (size_t i = 0; i < n; i++)
+            if (t[i].key && json_object_set_new(*norm, t[i].key, fitopt_value(&t[i], o)))
+                return nb_err(NBTF_NOMEM, "job options");
         if (spec->ntiers) {     /* the tiers name the decoders */
             json_object_del(*norm, "decoder");
             json_object_set_new(*norm, "tiers", json_string(spec->tiers));
