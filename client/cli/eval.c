@@ -18,7 +18,11 @@ void eval_usage(FILE *f) {
                "remote (MATERIAL is a name on the server: nbtf materials --server URL):\n"
                "  --server URL   the server (default $NBTF_SERVER; HOST:PORT means http://)\n"
                "  --token T | --token-file F   bearer token (default $NBTF_TOKEN)\n"
-               "  --timeout S    seconds per request\n");
+               "  --timeout S    seconds per request\n"
+               "  --scene NAME   serve with what the server's scene NAME chose for the\n"
+               "                 material (nbtf scene; PROTOCOL.md §4.7)\n"
+               "  --variant L    one of the material's variants (nbtf info lists them)\n"
+               "  --precision P  f32|bf16|default\n");
 }
 
 static const cli_optspec eval_opts[] = {

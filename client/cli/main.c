@@ -13,7 +13,7 @@ static const struct {
     { "synth",      cmd_synth,      "generate a synthetic BTF sample set / capture set" },
     { "import-ubo", cmd_import_ubo, "sample a UBO2014 (Bonn) .btf file into a sample set" },
     { "train",      cmd_train,      "train a universal decoder on a corpus of sample sets" },
-    { "compress",   cmd_compress,   "fit a material to a sample set (frozen decoder)" },
+    { "compress",   cmd_compress,   "fit a material to a sample set (a decoder of its own by default)" },
     { "eval",       cmd_eval,       "evaluate a material on a query frame (NBQ1 -> NBR1)" },
     { "info",       cmd_info,       "describe a material file (JSON)" },
     { "render",     cmd_render,     "render a material on a plane or sphere (PNG/EXR)" },
@@ -27,6 +27,7 @@ static const struct {
     { "download",   cmd_download,   "download a material file from a server" },
     { "delete",     cmd_delete,     "delete a material, decoder or scene on a server" },
     { "jobs",       cmd_jobs,       "fit jobs on a server: submit, watch, list, get, cancel, delete" },
+    { "scene",      cmd_scene,      "declare a scene on a server with its targets (PSNR, view range, queries/s)" },
 };
 
 int cli_fail(const char *cmd, const char *what, int rc) {

@@ -281,11 +281,16 @@ int cmd_eval_remote(int argc, char **argv) {
     const float *q = NULL;
     uint64_t n = 0;
     int rc, ret = 1;
+    nbtfc_eval_opts eo;
+    nbtfc_eval_opts_init(&eo);
     if (remote_opts_take("eval", &argc, argv, &ro)) return 2;
     for (int i = 1; i < argc; i++) {
         const char *a = argv[i];
         if (!strcmp(a, "-o") && i + 1 < argc) op = argv[++i];
         else if (!strcmp(a, "--f16")) flags |= NBTFC_EVAL_F16;
+        else if (!strcmp(a, "--scene") && i + 1 < argc) eo.scene = argv[++i];
+        else if (!strcmp(a, "--variant") && i + 1 < argc) eo.variant = argv[++i];
+        else if (!strcmp(a, "--precision") && i + 1 < argc) eo.precision = argv[++i];
         else if (a[0] != '-' && !name) name = a;
         else if (a[0] != '-' && !qp) qp = a;
         else return eval_bad_arg(a, i + 1 < argc ? argv[i + 1] : NULL);
@@ -297,7 +302,8 @@ int cmd_eval_remote(int argc, char **argv) {
     if ((rc = nbtf_nbq_parse(qbuf, qlen, &q, &n)) != NBTF_OK) { cli_fail("eval", qp, rc); goto done; }
     if ((rgb = malloc(n ? n * 12 : 1)) == NULL) { cli_fail("eval", "results", NBTF_NOMEM); goto done; }
     if (remote_connect("eval", &ro, &c)) goto done;
-    if ((rc = nbtfc_eval(c, name, q, n, rgb, flags)) != NBTFC_OK) { remote_fail("eval", name, rc); goto done; }
+    eo.flags = flags;
+    if ((rc = nbtfc_eval_ex(c, name, q, n, rgb, &eo)) != NBTFC_OK) { remote_fail("eval", name, rc); goto done; }
     nbtfc_timing t;
     nbtfc_last_timing(&t);
     fprintf(stderr, "nbtf eval: %llu queries on %s: %.3f s (upload %.3f, server %.3f, download %.3f; %d request%s)\n",

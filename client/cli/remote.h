@@ -32,6 +32,7 @@ int cmd_upload(int argc, char **argv);
 int cmd_download(int argc, char **argv);
 int cmd_delete(int argc, char **argv);
 int cmd_jobs(int argc, char **argv);
+int cmd_scene(int argc, char **argv);       /* scenes.c */
 int cmd_eval_remote(int argc, char **argv);
 /* remote_render.c: nbtf render --server URL, and the mesh scenes (cloth,
  * OBJ) locally or remotely. */

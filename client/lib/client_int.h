@@ -140,6 +140,7 @@ struct nbtfc_req {
     float *rgb;
     size_t n;
     unsigned flags;
+    char query[3 * (NC_NAME_MAX + 16)];   /* ?scene=&variant=&precision= (eval.c) */
 };
 int  nc_conn_submit(nbtfc_conn *c, nc_job *j);
 void nc_req_finish(nbtfc_req *r, int rc, const char *detail, int http, const nbtfc_timing *t);

@@ -3,6 +3,7 @@
  * connection's worker thread. A batch larger than the server accepts is
  * split into requests of at most batch_max queries; each chunk's reply is
  * streamed into its slice of rgb, so nothing is copied on either side. */
+#include <stddef.h>
 #include <stdlib.h>
 #include <string.h>
 #include "client_int.h"
@@ -16,6 +17,7 @@ typedef struct {
     float *rgb;
     size_t n;
     unsigned flags;
+    const char *query;              /* "?scene=...&..." or "" (eval_query) */
 } eval_args;
 
 static size_t chunk_max(const nbtfc_conn *c, size_t head) {
@@ -48,7 +50,7 @@ static int eval_run(nbtfc_conn *c, const eval_args *a, nbtfc_timing *t, char *de
         nc_xfer x;
         nc_nbr_sink sink;
         if (a->names) {
-            nc_xfer_init(&x, "POST", "/v1/eval");
+            nc_xfer_init(&x, "POST", "/v1/eval%s", a->query ? a->query : "");
             free(head);
             head = NULL;
             if ((rc = nc_nbm_head(a->names, a->nmat, k, &head, &head_len, &pad)) != NBTFC_OK) {
@@ -61,7 +63,7 @@ static int eval_run(nbtfc_conn *c, const eval_args *a, nbtfc_timing *t, char *de
             x.seg[3] = (nc_seg){ a->q + 8 * off, 32 * k };
             x.nseg = 4;
         } else {
-            nc_xfer_init(&x, "POST", "/v1/materials/%s:eval", a->material);
+            nc_xfer_init(&x, "POST", "/v1/materials/%s:eval%s", a->material, a->query ? a->query : "");
             nc_nbq_header(hdr, k);
             x.seg[0] = (nc_seg){ hdr, 16 };
             x.seg[1] = (nc_seg){ a->q + 8 * off, 32 * k };
@@ -113,10 +115,46 @@ static int eval_sync(nbtfc_conn *c, const eval_args *a) {
     return rc;
 }
 
+void nbtfc_eval_opts_init(nbtfc_eval_opts *o) {
+    memset(o, 0, sizeof *o);
+    o->size = sizeof *o;
+}
+
+/* The options as a query string into buf (PROTOCOL.md §4.5); names are
+ * checked here, so a typo fails before a byte is sent. */
+static int eval_query(const nbtfc_eval_opts *o, char *buf, size_t cap, unsigned *flags) {
+    size_t k = 0;
+    buf[0] = 0;
+    if (!o) return NBTFC_OK;
+    if (o->size < offsetof(nbtfc_eval_opts, footprint) || o->size > sizeof *o)
+        return nc_err(NBTFC_MISUSE, "nbtfc_eval_opts not initialised with nbtfc_eval_opts_init");
+    *flags |= o->flags;
+    if (o->footprint)
+        return nc_err(NBTFC_UNSUPPORTED, "per-query footprints are not in this protocol version yet");
+    const char *keys[3] = { "scene", "variant", "precision" }, *vals[3] = { o->scene, o->variant, o->precision };
+    if (o->precision && strcmp(o->precision, "f32") && strcmp(o->precision, "bf16") && strcmp(o->precision, "default"))
+        return nc_err(NBTFC_INVALID, "precision '%s' (want f32, bf16 or default)", o->precision);
+    for (int i = 0; i < 3; i++) {
+        if (!vals[i]) continue;
+        if (i < 2 && !nc_name_ok(vals[i])) return nc_err(NBTFC_INVALID, "bad %s name '%s'", keys[i], vals[i]);
+        k += (size_t)snprintf(buf + k, cap - k, "%c%s=%s", k ? '&' : '?', keys[i], vals[i]);
+    }
+    return NBTFC_OK;
+}
+
 int nbtfc_eval(nbtfc_conn *c, const char *material, const float *q, size_t n,
                float *rgb, unsigned flags) {
     eval_args a = { .material = material, .q = q, .rgb = rgb, .n = n, .flags = flags };
     return eval_sync(c, &a);
+}
+
+int nbtfc_eval_ex(nbtfc_conn *c, const char *material, const float *q, size_t n, float *rgb,
+                  const nbtfc_eval_opts *o) {
+    char query[sizeof ((nbtfc_req *)0)->query];
+    eval_args a = { .material = material, .q = q, .rgb = rgb, .n = n, .query = query };
+    nc_clear_last();
+    int rc = eval_query(o, query, sizeof query, &a.flags);
+    return rc != NBTFC_OK ? rc : eval_sync(c, &a);
 }
 
 int nbtfc_eval_multi(nbtfc_conn *c, const char *const *materials, size_t nmat,
@@ -125,6 +163,16 @@ int nbtfc_eval_multi(nbtfc_conn *c, const char *const *materials, size_t nmat,
                     .n = n, .flags = flags };
     if (!materials) return nc_err(NBTFC_INVALID, "no materials");
     return eval_sync(c, &a);
+}
+
+int nbtfc_eval_multi_ex(nbtfc_conn *c, const char *const *materials, size_t nmat, const uint32_t *index,
+                        const float *q, size_t n, float *rgb, const nbtfc_eval_opts *o) {
+    char query[sizeof ((nbtfc_req *)0)->query];
+    eval_args a = { .names = materials, .nmat = nmat, .index = index, .q = q, .rgb = rgb, .n = n, .query = query };
+    nc_clear_last();
+    if (!materials) return nc_err(NBTFC_INVALID, "no materials");
+    int rc = eval_query(o, query, sizeof query, &a.flags);
+    return rc != NBTFC_OK ? rc : eval_sync(c, &a);
 }
 
 /* ---- asynchronous requests ---- */
@@ -144,7 +192,7 @@ static int run_eval(nbtfc_conn *c, nc_job *j) {
     nbtfc_req *r = j->req;
     eval_args a = { .material = r->names ? NULL : r->material, .names = (const char *const *)r->names,
                     .nmat = r->nmat, .index = r->index, .q = r->q, .rgb = r->rgb, .n = r->n,
-                    .flags = r->flags };
+                    .flags = r->flags, .query = r->query };
     nbtfc_timing t;
     char detail[NC_DETAIL_MAX];
     int http, rc = eval_run(c, &a, &t, detail, &http);
@@ -172,6 +220,7 @@ static int eval_start(nbtfc_conn *c, const eval_args *a, nbtfc_req **out) {
     r->job.run = run_eval;
     r->job.req = r;
     r->q = a->q; r->rgb = a->rgb; r->n = a->n; r->flags = a->flags; r->index = a->index;
+    snprintf(r->query, sizeof r->query, "%s", a->query ? a->query : "");
     if (a->names) {
         /* the name table is copied: a renderer's strings may be temporaries */
         if ((r->names = calloc(a->nmat, sizeof *r->names)) == NULL) { rc = nc_err(NBTFC_NOMEM, "names"); goto done; }
@@ -198,6 +247,25 @@ int nbtfc_eval_multi_start(nbtfc_conn *c, const char *const *materials, size_t n
                     .n = n, .flags = flags };
     if (!materials) return nc_err(NBTFC_INVALID, "no materials");
     return eval_start(c, &a, out);
+}
+
+int nbtfc_eval_start_ex(nbtfc_conn *c, const char *material, const float *q, size_t n, float *rgb,
+                        const nbtfc_eval_opts *o, nbtfc_req **out) {
+    char query[sizeof ((nbtfc_req *)0)->query];
+    eval_args a = { .material = material, .q = q, .rgb = rgb, .n = n, .query = query };
+    nc_clear_last();
+    int rc = eval_query(o, query, sizeof query, &a.flags);
+    return rc != NBTFC_OK ? rc : eval_start(c, &a, out);
+}
+
+int nbtfc_eval_multi_start_ex(nbtfc_conn *c, const char *const *materials, size_t nmat, const uint32_t *index,
+                              const float *q, size_t n, float *rgb, const nbtfc_eval_opts *o, nbtfc_req **out) {
+    char query[sizeof ((nbtfc_req *)0)->query];
+    eval_args a = { .names = materials, .nmat = nmat, .index = index, .q = q, .rgb = rgb, .n = n, .query = query };
+    nc_clear_last();
+    if (!materials) return nc_err(NBTFC_INVALID, "no materials");
+    int rc = eval_query(o, query, sizeof query, &a.flags);
+    return rc != NBTFC_OK ? rc : eval_start(c, &a, out);
 }
 
 int nbtfc_req_done(const nbtfc_req *r) {

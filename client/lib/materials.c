@@ -1,6 +1,7 @@
 /* materials.c -- the store's resources: materials, decoders and scenes
  * (PROTOCOL.md §4.3, §4.4, §4.7). Names are checked here before anything
  * is sent, so a name can be put into a path unescaped. */
+#include <stddef.h>
 #include <errno.h>
 #include <stdlib.h>
 #include <string.h>
@@ -175,14 +176,31 @@ int nbtfc_material_delete(nbtfc_conn *c, const char *name) { return delete(c, "m
 int nbtfc_decoder_delete(nbtfc_conn *c, const char *name) { return delete(c, "decoders", name); }
 int nbtfc_scene_delete(nbtfc_conn *c, const char *name) { return delete(c, "scenes", name); }
 
+void nbtfc_scene_opts_init(nbtfc_scene_opts *o) {
+    memset(o, 0, sizeof *o);
+    o->size = sizeof *o;
+}
+
 int nbtfc_scene_declare(nbtfc_conn *c, const char *name, const char *const *materials,
                         size_t nmat, const char *const *tiers, size_t ntiers) {
+    nbtfc_scene_opts o;
+    nbtfc_scene_opts_init(&o);
+    o.tiers = tiers;
+    o.ntiers = ntiers;
+    return nbtfc_scene_declare_ex(c, name, materials, nmat, &o, NULL);
+}
+
+int nbtfc_scene_declare_ex(nbtfc_conn *c, const char *name, const char *const *materials,
+                           size_t nmat, const nbtfc_scene_opts *o, char **status) {
     nc_xfer x;
     json_t *spec = NULL, *mats = NULL, *tl = NULL, *reply = NULL;
     char *body = NULL;
     int rc = NBTFC_OK;
     nc_clear_last();
+    if (status) *status = NULL;
     CHECK_NAME(name);
+    if (o && (o->size < offsetof(nbtfc_scene_opts, min_qps) + sizeof o->min_qps || o->size > sizeof *o))
+        return nc_err(NBTFC_MISUSE, "nbtfc_scene_opts not initialised with nbtfc_scene_opts_init");
     nc_xfer_init(&x, "POST", "/v1/scenes");
     if (!(spec = json_object()) || !(mats = json_array()) || !(tl = json_array())) {
         rc = nc_err(NBTFC_NOMEM, "scene");
@@ -192,15 +210,20 @@ int nbtfc_scene_declare(nbtfc_conn *c, const char *name, const char *const *mate
         if (!nc_name_ok(materials[i])) { rc = nc_err(NBTFC_INVALID, "bad material name"); goto done; }
         json_array_append_new(mats, json_string(materials[i]));
     }
-    for (size_t i = 0; i < ntiers; i++) json_array_append_new(tl, json_string(tiers[i]));
+    for (size_t i = 0; o && i < o->ntiers; i++) json_array_append_new(tl, json_string(o->tiers[i]));
     json_object_set_new(spec, "name", json_string(name));
     json_object_set(spec, "materials", mats);
     json_object_set(spec, "tiers", tl);
+    /* the targets go as given: the server checks their ranges, one place */
+    if (o && o->target_db) json_object_set_new(spec, "target_db", json_real(o->target_db));
+    if (o && o->max_theta) json_object_set_new(spec, "max_theta", json_real(o->max_theta));
+    if (o && o->min_qps) json_object_set_new(spec, "min_qps", json_real(o->min_qps));
     if ((body = json_dumps(spec, JSON_COMPACT)) == NULL) { rc = nc_err(NBTFC_NOMEM, "scene"); goto done; }
     x.ctype = "application/json";
     x.seg[0] = (nc_seg){ body, strlen(body) };
     x.nseg = 1;
     rc = nc_request_json(c, &x, &reply);
+    if (rc == NBTFC_OK && status && !(*status = json_dumps(reply, JSON_COMPACT))) rc = nc_err(NBTFC_NOMEM, "scene");
 done:
     free(body);
     json_decref(spec);

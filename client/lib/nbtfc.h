@@ -155,6 +155,25 @@ int nbtfc_decoder_delete(nbtfc_conn *c, const char *name);
 int nbtfc_scene_declare(nbtfc_conn *c, const char *name, const char *const *materials,
                         size_t nmat, const char *const *tiers, size_t ntiers);
 int nbtfc_scene_delete(nbtfc_conn *c, const char *name);
+/* The full declaration (§4.7 "Scene targets"): what the scene needs, so the
+ * server serves each material with its cheapest variant and precision that
+ * meets it. Initialise with nbtfc_scene_opts_init (sets size; appended to
+ * only). Zero fields are not sent. */
+typedef struct {
+    unsigned size;              /* sizeof(nbtfc_scene_opts) at the caller's build */
+    const char *const *tiers;   /* shipped decoder tiers to keep resident */
+    size_t ntiers;
+    double target_db;           /* tone-mapped PSNR the scene needs (0 < x <= 100) */
+    double max_theta;           /* its view range: both angles within this many
+                                   degrees (5..90; needs target_db) */
+    double min_qps;             /* queries/s it needs, as the figures measured */
+} nbtfc_scene_opts;
+void nbtfc_scene_opts_init(nbtfc_scene_opts *o);
+/* Declares (or replaces) scene name; status (may be NULL) receives the
+ * server's reply as JSON text (each material's chosen variant, precision,
+ * expected PSNR and queries/s, and the unmet list), malloc'd (nbtfc_free). */
+int nbtfc_scene_declare_ex(nbtfc_conn *c, const char *name, const char *const *materials,
+                           size_t nmat, const nbtfc_scene_opts *o, char **status);
 
 /* ---- evaluation (PROTOCOL.md §4.5, §4.6) ----
  * q (n,8) = u, v, wi.xyz, wo.xyz per query (local tangent frame,
@@ -191,6 +210,34 @@ int nbtfc_eval_multi(nbtfc_conn *c, const char *const *materials, size_t nmat,
                      const uint32_t *index, const float *q, size_t n,
                      float *rgb, unsigned flags);
 
+/* Per-request options (PROTOCOL.md §4.5): which of a material's variants
+ * and which precision serve it. Initialise with nbtfc_eval_opts_init (it
+ * sets size: the struct is only ever appended to, and the library reads
+ * only the fields the caller's version has). */
+typedef struct {
+    unsigned size;              /* sizeof(nbtfc_eval_opts) at the caller's build */
+    unsigned flags;             /* NBTFC_EVAL_F16 */
+    const char *scene;          /* serve with what scene NAME chose for each
+                                   material (nbtfc_scene_declare_ex targets);
+                                   NULL: none */
+    const char *variant;        /* one material's variant label ("small-tuned",
+                                   nbtf info lists them); not for _multi */
+    const char *precision;      /* "f32", "bf16" or "default" (the material's;
+                                   NULL is the same) */
+    const float *footprint;     /* reserved for per-query footprints (an NBQ1
+                                   flag, not in this protocol version): must be
+                                   NULL, else NBTFC_UNSUPPORTED */
+} nbtfc_eval_opts;
+void nbtfc_eval_opts_init(nbtfc_eval_opts *o);
+/* nbtfc_eval / nbtfc_eval_multi with options (o NULL: as those). A bad
+ * name or precision is NBTFC_INVALID before anything is sent; an unknown
+ * scene or variant is the server's NBTFC_NOTFOUND. */
+int nbtfc_eval_ex(nbtfc_conn *c, const char *material, const float *q, size_t n,
+                  float *rgb, const nbtfc_eval_opts *o);
+int nbtfc_eval_multi_ex(nbtfc_conn *c, const char *const *materials, size_t nmat,
+                        const uint32_t *index, const float *q, size_t n,
+                        float *rgb, const nbtfc_eval_opts *o);
+
 typedef struct nbtfc_req nbtfc_req;
 /* Asynchronous forms: queue the request and return. *out is freed by
  * nbtfc_req_wait. Argument errors are reported here; server errors by
@@ -201,6 +248,12 @@ int nbtfc_eval_start(nbtfc_conn *c, const char *material, const float *q, size_t
 int nbtfc_eval_multi_start(nbtfc_conn *c, const char *const *materials, size_t nmat,
                            const uint32_t *index, const float *q, size_t n,
                            float *rgb, unsigned flags, nbtfc_req **out);
+/* The same with options (the option strings are copied). */
+int nbtfc_eval_start_ex(nbtfc_conn *c, const char *material, const float *q, size_t n,
+                        float *rgb, const nbtfc_eval_opts *o, nbtfc_req **out);
+int nbtfc_eval_multi_start_ex(nbtfc_conn *c, const char *const *materials, size_t nmat,
+                              const uint32_t *index, const float *q, size_t n,
+                              float *rgb, const nbtfc_eval_opts *o, nbtfc_req **out);
 /* 1 when the request has finished (nbtfc_req_wait will not block), else 0. */
 int nbtfc_req_done(const nbtfc_req *r);
 /* Blocks until r has finished, frees it and returns its code; its detail

@@ -794,10 +794,10 @@ int main(void) {
     snprintf(dec_name, sizeof dec_name, "small-%016llx", (unsigned long long)nbtf_decfile_hash(dec));
     set = make_set((size_t)W * H * SPT, &set_len);
     CHECK(set != NULL);
-    snprintf(query_small, sizeof query_small, "material=fit1&decoder=%s&epochs=3&epochs_adapter=2&offset=off"
+    snprintf(query_small, sizeof query_small, "material=fit1&decoder=%s&epochs=3&epochs_adapter=2&offset=off&tune=0"
              "&spt=%d&batch=1024", dec_name, SPT);
     /* long enough to be caught running (a checkpoint per epoch), short enough for a test */
-    snprintf(query_long, sizeof query_long, "material=long&decoder=%s&epochs=150&epochs_adapter=2&offset=off"
+    snprintf(query_long, sizeof query_long, "material=long&decoder=%s&epochs=150&epochs_adapter=2&offset=off&tune=0"
              "&spt=%d&blur=2&batch=1024", dec_name, SPT);
 
     const char *extra[] = { "--no-demo", NULL };

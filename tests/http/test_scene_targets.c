@@ -9,8 +9,8 @@
  * explicit variant or precision in the request wins. After a scene is
  * declared only its chosen variant of the material is resident.
  *
- * A fit job with tiers=small,medium stores one material of those two
- * variants, each with its figures.
+ * A fit job with tiers=small,medium&tune=0 stores one material of those two
+ * (frozen) variants, each with its figures.
  *
  * The throughputs of the two variants are set here (cheap 2e6, accurate
  * 5e5 queries/s, f32 only) so the choice does not hang on how loaded the
@@ -18,6 +18,7 @@
 #include <jansson.h>
 #include "harness.h"
 #include "nbtf.h"
+#include "nbtfc.h"
 #pragma GCC diagnostic ignored "-Wunused-function"   /* util.h helpers not used here */
 #include "util.h"
 
@@ -113,9 +114,7 @@ static const char *str(json_t *o, const char *k) { const char *s = json_string_v
 
 /* evaluates 16 queries with extra query-string arguments; the variant that
  * answered (X-Nbtf-Variant) into served, its precision into prec */
-static int eval(const char *args, float *rgb, char *served, char *prec) {
-    unsigned char frame[16 + 16 * 32];
-    float q[16 * 8];
+static void queries16(float *q) {
     uint64_t st = 77;
     for (int i = 0; i < 16; i++) {
         q[8 * i] = (float)((rnd64(&st) >> 11) / 9007199254740992.0);
@@ -124,6 +123,12 @@ static int eval(const char *args, float *rgb, char *served, char *prec) {
         memcpy(q + 8 * i + 2, wi, 12);
         memcpy(q + 8 * i + 5, wo, 12);
     }
+}
+
+static int eval(const char *args, float *rgb, char *served, char *prec) {
+    unsigned char frame[16 + 16 * 32];
+    float q[16 * 8];
+    queries16(q);
     memcpy(frame, "NBQ1", 4);
     memset(frame + 4, 0, 4);
     uint64_t n = 16;
@@ -172,7 +177,7 @@ static void test_job_tiers(const float *rec, size_t n, int W) {
     memcpy(b + 16, &cnt, 8);
     memcpy(b + 32, rec, n * 44);
     resp r;
-    long st = http_bin(&D, "POST", "/v1/jobs?material=jt&tiers=small,medium&epochs=1&epochs_adapter=1&offset=off", b, len, &r);
+    long st = http_bin(&D, "POST", "/v1/jobs?material=jt&tiers=small,medium&epochs=1&epochs_adapter=1&offset=off&tune=0", b, len, &r);
     free(b);
     char id[64] = "";
     json_t *j = st == 202 ? json_loadb(r.body, r.len, 0, NULL) : NULL;
@@ -210,6 +215,65 @@ static void test_job_tiers(const float *rec, size_t n, int W) {
     }
     CHECK(small == 1 && medium == 1);
     json_decref(info);
+}
+
+/* the same through libnbtfclient: nbtfc_scene_declare_ex with targets,
+ * nbtfc_eval_ex / nbtfc_eval_start_ex with scene, variant and precision;
+ * each result bit-equal to the library's evaluation of what should serve */
+static void test_client_options(double lo) {
+    char url[64], *status = NULL;
+    float q[16 * 8], got[16 * 3], want[16 * 3], dummy = 1;
+    const char *mats[] = { "mat" };
+    nbtfc_conn *c = NULL;
+    nbtfc_req *req = NULL;
+    nbtfc_scene_opts so;
+    nbtfc_eval_opts eo;
+    queries16(q);
+    snprintf(url, sizeof url, "http://127.0.0.1:%d", D.port);
+    CHECK_RC(nbtfc_connect(url, NULL, NULL, &c), NBTFC_OK);
+    if (!c) return;
+    nbtfc_scene_opts_init(&so);
+    so.target_db = lo - 1;
+    CHECK_RC(nbtfc_scene_declare_ex(c, "clow", mats, 1, &so, &status), NBTFC_OK);
+    CHECK(status && strstr(status, "\"variant\":\"small\"") && strstr(status, "\"target_db\""));
+    nbtfc_free(status);
+    status = NULL;
+    nbtfc_eval_opts_init(&eo);
+    eo.scene = "clow";
+    CHECK_RC(nbtfc_eval_ex(c, "mat", q, 16, got, &eo), NBTFC_OK);
+    nbtf_material_eval_prec(cheap, NULL, q, 16, want, NBTF_PREC_F32);
+    CHECK(memcmp(got, want, sizeof want) == 0);         /* the scene's choice served */
+    eo.variant = "medium";                              /* an explicit variant wins */
+    CHECK_RC(nbtfc_eval_start_ex(c, "mat", q, 16, got, &eo, &req), NBTFC_OK);
+    CHECK_RC(nbtfc_req_wait(req, NULL), NBTFC_OK);
+    nbtf_material_eval_prec(accurate, NULL, q, 16, want, NBTF_PREC_F32);
+    CHECK(memcmp(got, want, sizeof want) == 0);
+    eo.variant = "paper";
+    CHECK_RC(nbtfc_eval_ex(c, "mat", q, 16, got, &eo), NBTFC_NOTFOUND);
+    eo.variant = NULL;
+    eo.precision = "f64";                               /* refused before sending */
+    CHECK_RC(nbtfc_eval_ex(c, "mat", q, 16, got, &eo), NBTFC_INVALID);
+    CHECK(nbtfc_last_http() == 0);
+    eo.precision = NULL;
+    eo.footprint = &dummy;                              /* the slot i25's NBQ1 flag fills */
+    CHECK_RC(nbtfc_eval_ex(c, "mat", q, 16, got, &eo), NBTFC_UNSUPPORTED);
+    eo.footprint = NULL;
+    eo.scene = "bad/name";
+    CHECK_RC(nbtfc_eval_ex(c, "mat", q, 16, got, &eo), NBTFC_INVALID);
+    eo.size = 0;                                        /* not initialised */
+    CHECK_RC(nbtfc_eval_ex(c, "mat", q, 16, got, &eo), NBTFC_MISUSE);
+    /* an impossible speed: the fastest, reported unmet; max_theta without a target: INVALID */
+    nbtfc_scene_opts_init(&so);
+    so.min_qps = 1e12;
+    CHECK_RC(nbtfc_scene_declare_ex(c, "crush", mats, 1, &so, &status), NBTFC_OK);
+    CHECK(status && strstr(status, "\"variant\":\"small\"") && strstr(status, "\"unmet\":[\"mat\"]"));
+    nbtfc_free(status);
+    nbtfc_scene_opts_init(&so);
+    so.max_theta = 30;
+    CHECK_RC(nbtfc_scene_declare_ex(c, "cbad", mats, 1, &so, NULL), NBTFC_INVALID);
+    CHECK_RC(nbtfc_scene_delete(c, "clow"), NBTFC_OK);
+    CHECK_RC(nbtfc_scene_delete(c, "crush"), NBTFC_OK);
+    nbtfc_close(c);
 }
 
 int main(void) {
@@ -303,6 +367,7 @@ int main(void) {
     CHECK(!eval("?variant=paper", rgb, served, prec));
     CHECK(!eval("?scene=nosuch", rgb, served, prec));
     CHECK(!eval("?precision=f64", rgb, served, prec));
+    test_client_options(lo);
     test_job_tiers(rec, n, W);
     free(rec);
 
