@@ -56,7 +56,7 @@ CLIB := $(BUILD)/lib/libnbtfclient.a
 # The shared client library: it links libcurl, jansson and pthreads only (not
 # libnbtf), exports only nbtfc_* (client/lib/nbtfc.map); SONAME = ABI major.
 CLIB_SONAME := libnbtfclient.so.0
-CLIB_SO := $(BUILD)/lib/$(CLIB_SONAME).1.0
+CLIB_SO := $(BUILD)/lib/$(CLIB_SONAME).2.0
 NBTF := $(BUILD)/bin/nbtf
 NBTFD := $(if $(SRV_SRC),$(BUILD)/bin/nbtfd)
 # the load generator (tests/load/nbtf_load.c, docs/LOAD.md): libnbtfclient only
@@ -215,7 +215,8 @@ PUB_HDR   := core/nbtf.h $(addprefix core/,$(shell sed -n 's/^\#include "\([a-z_
 # initialisations and the demo materials (not models/checkpoints).
 MODEL_FILES := $(wildcard models/*.nbd models/*-hplanes.nbh models/demo*.nbtf)
 DOC_FILES := README.md $(wildcard docs/*.md) proto/PROTOCOL.md proto/FORMATS.md proto/UBO.md \
-             proto/errors.def deploy/nbtfd.conf deploy/nbtfd.service $(wildcard models/CARD*.md)
+             proto/errors.def deploy/nbtfd.conf deploy/nbtfd.service $(wildcard models/CARD*.md) \
+             models/ACCURACY.md
 SHARE     := $(DESTDIR)$(PREFIX)/share
 
 install: all

@@ -10,9 +10,9 @@ CFLAGS  ?= -O2 -g -Wall -Wextra
 PKG     := nbtfclient
 ifeq ($(STATIC),1)
 # the client statically, what it requires (libcurl, jansson) as shared
-# libraries: `pkg-config --static` would want static builds of all of curl's
+# libraries: pkg-config --static lists exactly those (nbtfclient.pc)
 LIBS    := $(shell pkg-config --variable=libdir $(PKG))/libnbtfclient.a \
-           $(shell pkg-config --libs $$(pkg-config --print-requires-private $(PKG))) -lpthread
+           $(filter-out -lnbtfclient,$(shell pkg-config --static --libs $(PKG)))
 else
 # the rpath lets the programs run from a private PREFIX without LD_LIBRARY_PATH
 LIBS    := $(shell pkg-config --libs $(PKG)) -Wl,-rpath,$(shell pkg-config --variable=libdir $(PKG))

@@ -1,6 +1,7 @@
 /* hello_eval.c -- the smallest libnbtfclient program: connect, list the
  * materials, evaluate a few shading queries on one, evaluate two materials
- * in one request, and show what an error looks like.
+ * in one request, declare a scene with an accuracy target and evaluate
+ * under it in float16 results, and show what an error looks like.
  *
  *   hello_eval http://127.0.0.1:8080 [MATERIAL [SECOND]]
  *
@@ -46,6 +47,24 @@ int main(int argc, char **argv) {
     if ((rc = nbtfc_eval_multi(c, names, 2, index, q, 3, rgb, 0)) != NBTFC_OK) goto fail;
     for (int i = 0; i < 3; i++)
         printf("multi query %d (%s): rgb %.6g %.6g %.6g\n", i, names[index[i]], rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]);
+
+    /* a scene that states what it needs: the server serves each material
+     * with its cheapest variant and precision meeting the target */
+    nbtfc_scene_opts so;
+    nbtfc_scene_opts_init(&so);
+    so.target_db = 20;
+    so.max_theta = 60;
+    char *status = NULL;
+    if ((rc = nbtfc_scene_declare_ex(c, "hello", names, 2, &so, &status)) != NBTFC_OK) goto fail;
+    printf("scene hello: %s\n", status);
+    nbtfc_free(status);
+    nbtfc_eval_opts eo;
+    nbtfc_eval_opts_init(&eo);
+    eo.scene = "hello";
+    eo.flags = NBTFC_EVAL_F16;          /* half the download, ~3 digits */
+    if ((rc = nbtfc_eval_ex(c, mat, q, 3, rgb, &eo)) != NBTFC_OK) goto fail;
+    printf("scene query 0: rgb %.4g %.4g %.4g\n", rgb[0], rgb[1], rgb[2]);
+    if ((rc = nbtfc_scene_delete(c, "hello")) != NBTFC_OK) goto fail;
 
     /* errors carry the server's code and message */
     rc = nbtfc_eval(c, "no-such-material", q, 3, rgb, 0);

@@ -49,7 +49,7 @@
 extern "C" {
 #endif
 
-#define NBTFC_VERSION "0.1.0"
+#define NBTFC_VERSION "0.2.0"
 
 /* The codes of proto/errors.def (checked against it at build time). */
 enum nbtfc_rc {

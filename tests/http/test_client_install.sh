@@ -41,7 +41,8 @@ for t in paper medium small; do
 done
 check "demo materials installed" test -s "$P/share/nbtf/models/demo.nbtf" -a -s "$P/share/nbtf/models/demo-floor.nbtf"
 check "no training checkpoints installed" test ! -e "$P/share/nbtf/models/checkpoints"
-for d in README.md PROTOCOL.md FORMATS.md ARCHITECTURE.md CONTRIBUTING.md CONVENTIONS.md; do
+# ACCURACY.md: the README cites it
+for d in README.md PROTOCOL.md FORMATS.md ARCHITECTURE.md CONTRIBUTING.md CONVENTIONS.md ACCURACY.md; do
     check "doc $d installed" test -s "$P/share/doc/nbtf/$d"
 done
 # the systemd unit's binary and models folder, relative to its prefix
@@ -87,6 +88,13 @@ rm -f "$T/exs/hello_eval" "$T/exs/remote_render"
 # time: build the static examples with the same flags (make test exports SAN).
 if make -s -C "$T/exs" STATIC=1 CC="${CC:-cc} ${SAN:-}" >"$T/builds.log" 2>&1; then ok "examples build STATIC=1"
 else bad "examples build STATIC=1"; cat "$T/builds.log"; fi
+# what the README's install section says: pkg-config --static links (the
+# client statically, libcurl and jansson shared), and so does the shared way
+# with an rpath
+if (cd "$T/exs" && ${CC:-cc} ${SAN:-} -o hello_pc hello_eval.c $(pkg-config --cflags nbtfclient) \
+        "$P/lib/libnbtfclient.a" $(pkg-config --static --libs nbtfclient | sed 's/-lnbtfclient//')) >"$T/pc.log" 2>&1
+then ok "pkg-config --static --libs nbtfclient links"
+else bad "pkg-config --static --libs nbtfclient links"; cat "$T/pc.log"; fi
 check "the shared example needs libnbtfclient.so.0" sh -c "readelf -d '$T/ex/hello_eval' | grep -q 'NEEDED.*libnbtfclient.so.0'"
 check "the static example does not" sh -c "test -x '$T/exs/hello_eval' && ! readelf -d '$T/exs/hello_eval' | grep -q 'libnbtfclient'"
 
