@@ -508,6 +508,26 @@ bad_addr:
     return nb_err(NBTF_INVALID, "listen address '%s': want HOST:PORT", s);
 }
 
+int nb_front_probe(void) {
+    struct addrinfo *ai = NULL;
+    int rc, one = 1;
+    if ((rc = parse_listen(cfg.listen, &ai)) != NBTF_OK) return rc;
+    int fd = socket(ai->ai_family, SOCK_STREAM | SOCK_CLOEXEC, 0);
+    if (fd < 0) { freeaddrinfo(ai); return nb_err(NBTF_IOERR, "socket: %s", strerror(errno)); }
+    setsockopt(fd, SOL_SOCKET, SO_REUSEADDR, &one, sizeof one);
+    if (cfg.reuse_port) setsockopt(fd, SOL_SOCKET, SO_REUSEPORT, &one, sizeof one);
+    if (ai->ai_family == AF_INET6) setsockopt(fd, IPPROTO_IPV6, IPV6_V6ONLY, &one, sizeof one);
+    /* a bind without listen: the port is only tried, nothing is accepted */
+    int e = bind(fd, ai->ai_addr, ai->ai_addrlen) == 0 ? 0 : errno;
+    close(fd);
+    freeaddrinfo(ai);
+    if (e == EADDRINUSE)
+        return nb_err(NBTF_CONFLICT, "cannot listen on %s: the address is in use (another nbtfd, or "
+                      "another program, holds the port; http.reuse_port shares it on purpose)", cfg.listen);
+    if (e) return nb_err(NBTF_IOERR, "cannot listen on %s: %s", cfg.listen, strerror(e));
+    return NBTF_OK;
+}
+
 int nb_front_start(struct MHD_Daemon *d) {
     struct addrinfo *ai = NULL;
     int rc, one = 1;

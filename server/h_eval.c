@@ -44,6 +44,30 @@ static int req_opt(nb_req *r, json_t *js, const char *key, const char *hdr, cons
     return NBTF_OK;
 }
 
+/* The query-string options an evaluation takes (PROTOCOL.md §4.5); any
+ * other is refused, as a fit job refuses one, so "?precison=bf16" is not
+ * silently evaluated in float32. */
+static const char *const eval_args[] = { "scene", "variant", "precision", "format" };
+
+typedef struct { const char *bad; } arg_check;
+
+static enum MHD_Result on_eval_arg(void *cls, enum MHD_ValueKind kind, const char *key, const char *value) {
+    arg_check *a = cls;
+    (void)kind; (void)value;
+    for (size_t i = 0; i < NB_COUNTOF(eval_args); i++) if (!strcmp(key, eval_args[i])) return MHD_YES;
+    a->bad = key;
+    return MHD_NO;
+}
+
+static int eval_args_check(nb_req *r) {
+    arg_check a = { NULL };
+    MHD_get_connection_values(r->conn, MHD_GET_ARGUMENT_KIND, on_eval_arg, &a);
+    if (!a.bad) return NBTF_OK;
+    const char *near = nbtf_nearest_name(a.bad, eval_args, NB_COUNTOF(eval_args));
+    if (near) return nb_err(NBTF_INVALID, "unknown evaluation option '%s' (did you mean %s?)", a.bad, near);
+    return nb_err(NBTF_INVALID, "unknown evaluation option '%s' (scene, variant, precision, format)", a.bad);
+}
+
 /* What serves material mat for this request (PROTOCOL.md §4.5): the
  * scene's choice when the request names a scene, then an explicit variant
  * and precision, which win. */
@@ -53,6 +77,7 @@ static int eval_choice(nb_req *r, json_t *js, const char *mat, int allow_variant
     int rc;
     label[0] = 0;
     *prec = NBTF_PREC_DEFAULT;
+    if ((rc = eval_args_check(r)) != NBTF_OK) return rc;
     if ((rc = req_opt(r, js, "scene", "X-Nbtf-Scene", &sc)) != NBTF_OK ||
         (rc = req_opt(r, js, "variant", "X-Nbtf-Variant", &v)) != NBTF_OK ||
         (rc = req_opt(r, js, "precision", "X-Nbtf-Precision", &p)) != NBTF_OK) return rc;

@@ -4,7 +4,7 @@
  *         [--insecure] [--system] [--no-demo] [--set key=value]...
  *         [--ready-file F] [--dump-config] [--help] [--version]
  *
- * Start order: config, token, store (creates it, with the demo material,
+ * Start order: config, token, a probe of the listen port, store (creates it, with the demo material,
  * when new), compute workers, then the listener; --ready-file gets the
  * bound port once requests can be served (tests start on port 0).
  * SIGTERM/SIGINT: stop accepting, finish in-flight requests
@@ -130,6 +130,9 @@ int main(int argc, char **argv) {
     pthread_sigmask(SIG_BLOCK, &sigs, NULL);
     signal(SIGPIPE, SIG_IGN);
 
+    /* the port first: a taken one must not leave a new store (and its demo
+     * materials) behind */
+    if ((rc = nb_front_probe()) != NBTF_OK) return die("http", rc);
     if ((rc = nb_store_open(cfg.store, cfg.demo)) != NBTF_OK) return die("store", rc);
     if ((rc = nb_sched_start()) != NBTF_OK) return die("scheduler", rc);
     if ((rc = nb_jobs_start()) != NBTF_OK) { nb_sched_stop(); return die("jobs", rc); }

@@ -157,6 +157,9 @@ typedef struct {
 } nb_head_verdict;
 int  nb_head_check(const char *b, size_t n, nb_head_verdict *v);
 int  nb_front_start(struct MHD_Daemon *d);
+/* Tries to bind cfg.listen and lets it go: run before the store is
+ * created, so a taken port fails before anything is written. */
+int  nb_front_probe(void);
 void nb_front_quiesce(void);
 void nb_front_stop(void);
 nb_conn_slot *nb_front_adopt(struct MHD_Connection *c);     /* NOTIFY_CONNECTION started */

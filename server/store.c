@@ -352,6 +352,8 @@ static void mat_insert(nb_mat *e) {
     S.mats = e;
 }
 
+static int mat_notfound(const char *name);
+
 /* Loads variant e->want of name; sets e->variant and e->is_default. */
 static int load_file(const char *name, nb_mat *e, nbtf_material **out, uint64_t id[3]) {
     char path[1200];
@@ -361,9 +363,9 @@ static int load_file(const char *name, nb_mat *e, nbtf_material **out, uint64_t 
     int rc;
     if ((rc = nb_store_mat_path(name, path, sizeof path)) != NBTF_OK) return rc;
     /* identity first: a file replaced while we read gives a mismatch later, never a stale hit */
-    if (!file_identity(name, id)) return nb_err(NBTF_NOTFOUND, "material '%s' is not in the store", name);
+    if (!file_identity(name, id)) return mat_notfound(name);
     if ((rc = map_file(path, &mp)) != NBTF_OK)
-        return rc == NBTF_NOTFOUND ? nb_err(rc, "material '%s' is not in the store", name) : rc;
+        return rc == NBTF_NOTFOUND ? mat_notfound(name) : rc;
     rc = nbtf_material_variants_mem(mp.p, mp.len, &d0, 1, &nv);
     if (rc == NBTF_OK) rc = nbtf_material_load_variant_mem(mp.p, mp.len, e->want, out);
     unmap_file(&mp);
@@ -522,7 +524,7 @@ int nb_store_mat_info(const char *name, json_t **out) {
     if (!nb_name_ok(name)) return nb_err(NBTF_INVALID, "bad material name '%s'", name);
     if ((rc = nb_store_mat_path(name, path, sizeof path)) != NBTF_OK) return rc;
     if ((rc = map_file(path, &mp)) != NBTF_OK)
-        return rc == NBTF_NOTFOUND ? nb_err(rc, "material '%s' is not in the store", name) : rc;
+        return rc == NBTF_NOTFOUND ? mat_notfound(name) : rc;
     rc = info_of(name, mp.p, mp.len, out);
     unmap_file(&mp);
     return rc;
@@ -559,6 +561,22 @@ static int list_dir(const char *sub, const char *ext, char ***names, size_t *n) 
     closedir(d);
     if (*n) qsort(*names, *n, sizeof **names, cmp_str);
     return NBTF_OK;
+}
+
+/* NOTFOUND for material name, naming the nearest stored one when a typo
+ * is likely ("demo-flor": did you mean demo-floor?). */
+static int mat_notfound(const char *name) {
+    char **names = NULL;
+    size_t n = 0;
+    const char *near = NULL;
+    int rc;
+    if (list_dir("materials", ".nbtf", &names, &n) == NBTF_OK)
+        near = nbtf_nearest_name(name, (const char *const *)names, n);
+    if (near) rc = nb_err(NBTF_NOTFOUND, "material '%s' is not in the store (did you mean %s?)", name, near);
+    else rc = nb_err(NBTF_NOTFOUND, "material '%s' is not in the store", name);
+    for (size_t i = 0; i < n; i++) free(names[i]);
+    free(names);
+    return rc;
 }
 
 static void free_names(char **names, size_t n) {
@@ -645,7 +663,7 @@ int nb_store_mat_delete(const char *name) {
     nb_store_mat_path(name, path, sizeof path);
     pthread_mutex_lock(&S.mu);
     if (unlink(path) != 0)
-        rc = errno == ENOENT ? nb_err(NBTF_NOTFOUND, "material '%s' is not in the store", name)
+        rc = errno == ENOENT ? mat_notfound(name)
                              : nb_err(NBTF_IOERR, "unlink %s: %s", path, strerror(errno));
     mat_drop_name(name);
     pthread_mutex_unlock(&S.mu);
@@ -852,7 +870,7 @@ static int scene_choose(const char *name, const nb_target *tg, json_t **out) {
     int rc;
     if ((rc = nb_store_mat_path(name, path, sizeof path)) != NBTF_OK) return rc;
     if ((rc = map_file(path, &mp)) != NBTF_OK)
-        return rc == NBTF_NOTFOUND ? nb_err(rc, "material '%s' is not in the store", name) : rc;
+        return rc == NBTF_NOTFOUND ? mat_notfound(name) : rc;
     if ((vd = nb_malloc_array(16, sizeof *vd)) == NULL) { unmap_file(&mp); return nb_err(NBTF_NOMEM, "scene"); }
     rc = nbtf_material_variants_mem(mp.p, mp.len, vd, 16, &nv);
     unmap_file(&mp);

@@ -84,6 +84,9 @@ int  cli_fitopt_take(const char *cmd, const char *a, const char *v, nbtf_fit_opt
 /* sniff.c: the kind of a file from its first bytes, and in words (what). */
 enum { CLI_SNIFF_MISSING, CLI_SNIFF_DIR, CLI_SNIFF_NBS, CLI_SNIFF_TAR, CLI_SNIFF_UBO, CLI_SNIFF_OTHER };
 int cli_sniff(const char *path, char *what, size_t cap);
+/* After a material file failed to open: says what path is instead (a name
+ * that needs --server, a sample set, an image, ...) or the error. Returns 1. */
+int cli_material_fail(const char *cmd, const char *path, int rc);
 
 #define NBTF_CLI_VERSION "0.1.0"
 

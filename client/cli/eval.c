@@ -60,7 +60,7 @@ int cmd_eval(int argc, char **argv) {
     uint64_t n = 0;
     int rc, ret = 1;
     if ((rc = cli_material_open(mp, dspec, &m, &own, &dec)) != NBTF_OK) {
-        cli_fail("eval", mp, rc);
+        cli_material_fail("eval", mp, rc);
         if (dspec) cli_decoder_explain("eval", dspec);
         goto done;
     }

@@ -198,6 +198,13 @@ int cmd_upload(int argc, char **argv) {
     }
     if (!path) return cli_missing("upload", "the file to upload (FILE.nbtf or FILE.nbd)");
     decoder |= has_ext(path, ".nbd");
+    char what[96];      /* refused here, in words, not as the server's "bad magic" */
+    cli_sniff(path, what, sizeof what);
+    if (strcmp(what, decoder ? "an nbtf decoder file (.nbd)" : "an nbtf material file (.nbtf)")) {
+        fprintf(stderr, "nbtf upload: %s: %s, not %s\n", path, what,
+                decoder ? "a decoder file (.nbd)" : "a material file (.nbtf)");
+        return 1;
+    }
     if (!name && !decoder) {      /* the file's base name without its extension */
         const char *b = strrchr(path, '/');
         snprintf(defname, sizeof defname, "%s", b ? b + 1 : path);
@@ -389,7 +396,9 @@ static void jobs_usage(FILE *f) {
                "                           off a terminal one line per poll)\n"
                "  list [--state STATE]     STATE: queued|running|succeeded|failed|cancelled\n"
                "  get ID [--json]          --json: the job resource as the server sends it\n"
-               "  cancel ID | delete ID\n"
+               "  cancel ID                stops a queued or running job and prints it once stopped\n"
+               "                           (a finished job: exit 1, nothing to cancel)\n"
+               "  delete ID\n"
                "--param keys of an acquisition: res=N epochs=N exclude=4,8 hplane=mix|free\n"
                "  exposure=X adapter_steps=N decoder=TIER seed=S f16=0|1 embed=0|1\n"
                "--param keys of a compression (PROTOCOL.md §4.8): without any, the job makes\n"
@@ -505,11 +514,23 @@ int cmd_jobs(int argc, char **argv) {
         for (size_t i = 0; i < n; i++) job_print(&list[i]);
         nbtfc_free(list);
         ret = 0;
-    } else if (!strcmp(sub, "get") || !strcmp(sub, "cancel")) {
-        rc = sub[0] == 'g' ? nbtfc_job_get(c, arg, &j) : nbtfc_job_cancel(c, arg, &j);
-        if (rc != NBTFC_OK) { remote_fail("jobs", arg, rc); goto done; }
+    } else if (!strcmp(sub, "get")) {
+        if ((rc = nbtfc_job_get(c, arg, &j)) != NBTFC_OK) { remote_fail("jobs", arg, rc); goto done; }
         job_print(&j);
         ret = 0;
+    } else if (!strcmp(sub, "cancel")) {
+        /* a finished job has nothing to cancel: say so rather than "succeed" again */
+        if ((rc = nbtfc_job_get(c, arg, &j)) != NBTFC_OK) { remote_fail("jobs", arg, rc); goto done; }
+        if (j.done) {
+            fprintf(stderr, "nbtf jobs: job %s already %s: nothing to cancel\n", arg, nbtfc_job_state_name(j.state));
+            goto done;
+        }
+        if ((rc = nbtfc_job_cancel(c, arg, &j)) != NBTFC_OK) { remote_fail("jobs", arg, rc); goto done; }
+        /* a running fit stops at its next step: print the job once it has */
+        rc = nbtfc_job_watch(c, arg, 0.1, NULL, NULL, &j);
+        if (rc != NBTFC_OK && rc != NBTFC_CANCELLED && !j.done) { remote_fail("jobs", arg, rc); goto done; }
+        job_print(&j);
+        ret = j.state == NBTFC_JOB_CANCELLED ? 0 : 1;
     } else if (!strcmp(sub, "delete")) {
         if ((rc = nbtfc_job_delete(c, arg)) != NBTFC_OK) { remote_fail("jobs", arg, rc); goto done; }
         printf("deleted job %s\n", arg);

@@ -131,7 +131,7 @@ int cmd_render(int argc, char **argv) {
         if (!sres && mp && (rc = cli_material_width(mp, &sres)) != NBTF_OK) { cli_fail("render", mp, rc); goto done; }
         if ((rc = nbtf_synth_new(fam, seed, sres ? sres : 128, &syn)) != NBTF_OK) { cli_fail("render", synth, rc); goto done; }
     } else if ((rc = cli_material_open(mp, dspec, &m, &own, &dec)) != NBTF_OK) {
-        cli_fail("render", mp, rc);
+        cli_material_fail("render", mp, rc);
         if (dspec) cli_decoder_explain("render", dspec);
         goto done;
     }

@@ -48,3 +48,19 @@ int cli_sniff(const char *path, char *what, size_t cap) {
     snprintf(what, cap, "not a file nbtf knows (%lld bytes)", (long long)st.st_size);
     return CLI_SNIFF_OTHER;
 }
+
+int cli_material_fail(const char *cmd, const char *path, int rc) {
+    char what[96];
+    int kind = cli_sniff(path, what, sizeof what);
+    if (kind == CLI_SNIFF_MISSING && !strchr(path, '/') && !strchr(path, '.')) {
+        fprintf(stderr, "nbtf %s: %s: no such file; a material on a server needs the server: set "
+                "NBTF_SERVER=URL or pass --server URL (nbtf materials --server URL lists its names)\n", cmd, path);
+        return 1;
+    }
+    if (kind != CLI_SNIFF_MISSING && strcmp(what, "an nbtf material file (.nbtf)")) {
+        fprintf(stderr, "nbtf %s: %s: %s, not a material (.nbtf)%s\n", cmd, path, what,
+                kind == CLI_SNIFF_NBS ? "; nbtf compress makes one from it" : "");
+        return 1;
+    }
+    return cli_fail(cmd, path, rc);
+}

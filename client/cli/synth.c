@@ -14,6 +14,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <strings.h>
 #include <sys/stat.h>
 #include <time.h>
 #include "cli.h"
@@ -29,7 +30,7 @@ static void usage(FILE *f) {
         "                  [--views DIR_OR_PREFIX]\n"
         "                  [--capture N_PHOTOS --out DIR [--size-cm 6.848] [--photo-res 256]\n"
         "                   [--cameras FILE] [--intensity I]] [--quiet]\n"
-        "  --res N         texels per side (default 128)\n"
+        "  --res N         texels per side (default 128, at most 16384)\n"
         "  --spt K         random samples per texel (default 64)\n"
         "  --seed S        material seed (default 1); samples use a stream derived from it\n"
         "  -o FILE         write the NBS1 sample set\n"
@@ -326,7 +327,7 @@ static const cli_optspec synth_opts[] = {
     { "-o", "the sample set to write (out.nbs)" }, { "--views", "a folder or a file prefix" },
     { "--out", "the capture folder" }, { "--cameras", "a camera file" },
     { "--filter", "bilinear|point" }, { "--positions", "random|centre" },
-    { "--directions", "uniform|ubo151" }, { "--res", "an integer 1..65536" },
+    { "--directions", "uniform|ubo151" }, { "--res", "an integer 1..16384 (a sample set holds at most 16384 x 16384 texels)" },
     { "--spt", "an integer 1..1048576" }, { "--seed", "an integer 0..2147483647" },
     { "--capture", "a number of photos >= 1" }, { "--photo-res", "an integer 8..8192" },
     { "--size-cm", "a number > 0 (cm)" }, { "--intensity", "a number > 0" },
@@ -359,7 +360,8 @@ int cmd_synth(int argc, char **argv) {
         } else if (!strcmp(a, "--directions") && more) {
             if (nbtf_synth_directions_parse(argv[++i], &directions) != NBTF_OK) goto bad;
         } else if (!strcmp(a, "--res") && more) {
-            if (!parse_long(argv[++i], 1, 65536, &res)) goto bad;
+            /* a square sample set holds at most NBTF_NBS_MAX_TEXELS: 16384 per side */
+            if (!parse_long(argv[++i], 1, 16384, &res)) goto bad;
         } else if (!strcmp(a, "--spt") && more) {
             if (!parse_long(argv[++i], 1, 1 << 20, &spt)) goto bad;
         } else if (!strcmp(a, "--seed") && more) {
@@ -386,6 +388,16 @@ bad:
     if ((ncap || cams) && !cap_dir) {
         fprintf(stderr, "nbtf synth: --capture needs --out DIR\n");
         return 2;
+    }
+    if (out) {      /* -o writes NBS1 bytes whatever the name: refuse a name that promises else */
+        static const char *wrong[] = { ".png", ".jpg", ".jpeg", ".exr", ".nbtf", ".nbd", ".nbq", ".nbr", ".tar" };
+        const char *dot = strrchr(out, '.');
+        for (size_t k = 0; dot && k < sizeof wrong / sizeof wrong[0]; k++)
+            if (!strcasecmp(dot, wrong[k])) {
+                fprintf(stderr, "nbtf synth: -o %s: -o writes an NBS1 sample set (.nbs); %s\n", out,
+                        k < 4 ? "--views P writes the pictures (P.png, P.exr)" : "nbtf compress makes the material");
+                return 2;
+            }
     }
     if (!out && !views_arg && !cap_dir) {
         fprintf(stderr, "nbtf synth: nothing to do (give -o, --views or --capture)\n");
