@@ -26,7 +26,7 @@ check "nbtf help render = nbtf render --help" sh -c "'$NBTF' help render > '$T/a
 
 # every command's --help: exit 0 on stdout, and it names every option the
 # command's source compares an argument with
-cmds="bench synth import-ubo train compress eval info render compare materials decoders upload download delete jobs"
+cmds="bench synth import-ubo train compress eval info render compare materials decoders upload download delete jobs scene"
 for c in $cmds; do
     check "nbtf $c --help (no server)" sh -c "'$NBTF' $c --help > '$T/h-$c' 2>'$T/e' && test -s '$T/h-$c' && test ! -s '$T/e'"
 done
@@ -52,8 +52,9 @@ render.c render
 remote_render.c render
 compare.c compare
 remote.c materials decoders upload download delete jobs eval
+scenes.c scene
 MAP
-for c in materials decoders upload download delete jobs eval render; do
+for c in materials decoders upload download delete jobs eval render scene; do
     for o in --server --token --token-file --timeout; do
         grep -q -- "$o\\b" "$T/h-$c" || bad "nbtf $c --help does not list $o"
     done
