@@ -19,7 +19,7 @@ XDEFS   ?=
 CC      ?= cc
 
 PKGS    := OpenEXR libpng libjpeg
-NET_PKGS := libmicrohttpd jansson libcurl
+NET_PKGS := libmicrohttpd jansson libcurl libarchive
 CFLAGS  := $(OPT) -g -std=gnu11 -Wall -Wextra -Wshadow -Wno-unused-parameter \
            -fopenmp -fPIC -Icore -Iproto -Iclient/lib $(SAN) $(XDEFS) \
            $(shell pkg-config --cflags $(PKGS) $(NET_PKGS))

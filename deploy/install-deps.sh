@@ -6,7 +6,7 @@
 #   --fuzz   also installs clang (libFuzzer) for make fuzz
 set -e
 PKGS="build-essential pkg-config libopenexr-dev libpng-dev libjpeg-dev
-      libmicrohttpd-dev libjansson-dev libcurl4-openssl-dev libhiredis-dev
+      libmicrohttpd-dev libjansson-dev libcurl4-openssl-dev libhiredis-dev libarchive-dev
       redis-server nginx jq
       python3 python3-numpy python3-matplotlib"
 [ "${1:-}" = "--bench" ] && PKGS="$PKGS python3-torch wrk nginx"

@@ -6,8 +6,9 @@
  *         length is known), then every float of every record (NaN/Inf are
  *         refused with the record's index), and at the end the length;
  *   tar   the first 512-byte header (ustar magic, checksum) and a length
- *         that is whole blocks; the archive's members are the acquisition
- *         fit's business.
+ *         that is whole blocks; a zip or a compressed tar only by its magic
+ *         bytes (libarchive checks the rest when captar.c unpacks it); the
+ *         archive's members are the acquisition fit's business.
  * Writes go through a 1 MiB buffer (MHD hands us chunks of a few KB). The
  * file is input.X.part until nb_upload_finish fsyncs it and renames it. */
 #include <errno.h>
@@ -30,6 +31,7 @@ struct nb_upload {
     uint64_t got, expect, max;
     unsigned char hdr[512];     /* NBS1: 32 bytes, tar: one block */
     size_t hlen;
+    int packed;                 /* a zip or compressed tar (packed_magic) */
     uint64_t count;             /* NBS1 records, from the header */
     unsigned char carry[4];     /* a float split across two chunks */
     size_t ncarry;
@@ -170,20 +172,32 @@ static int tar_header(const unsigned char *h) {
     unsigned sum = 0, want = 0;
     for (int i = 0; i < 512; i++) sum += (i >= 148 && i < 156) ? ' ' : h[i];
     for (int i = 148; i < 156 && h[i] >= '0' && h[i] <= '7'; i++) want = want * 8 + (unsigned)(h[i] - '0');
-    if (memcmp(h + 257, "ustar", 5)) return nb_err(NBTF_FORMAT, "capture set: not a tar archive (no ustar header)");
+    if (memcmp(h + 257, "ustar", 5))
+        return nb_err(NBTF_FORMAT, "capture set: not a tar archive (no ustar header), nor a zip, .tar.gz, "
+                      ".tar.bz2, .tar.xz or .tar.zst");
     if (sum != want) return nb_err(NBTF_CORRUPT, "capture set: tar header checksum mismatch");
     return NBTF_OK;
+}
+
+/* A zip, or a tar compressed with gzip, bzip2, xz or zstd: its first bytes
+ * (6 are enough). captar.c unpacks it with libarchive; its integrity is
+ * checked there, a damaged one failing the job as corrupt. */
+static int packed_magic(const unsigned char *h, size_t n) {
+    return n >= 6 && (!memcmp(h, "PK\x03\x04", 4) || !memcmp(h, "\x1f\x8b", 2) || !memcmp(h, "BZh", 3) ||
+                      !memcmp(h, "\xfd" "7zXZ\0", 6) || !memcmp(h, "\x28\xb5\x2f\xfd", 4));
 }
 
 static int validate(nb_upload *u, const unsigned char *d, size_t n) {
     size_t need = u->kind == NB_JOB_ACQUIRE ? 512 : NBTF_NBS_HEADER;
     int rc;
+    if (u->packed) return NBTF_OK;
     if (u->hlen < need) {
         size_t k = NB_MIN(need - u->hlen, n);
         memcpy(u->hdr + u->hlen, d, k);
         u->hlen += k;
         d += k;
         n -= k;
+        if (u->kind == NB_JOB_ACQUIRE && packed_magic(u->hdr, u->hlen)) { u->packed = 1; return NBTF_OK; }
         if (u->hlen < need) return NBTF_OK;
         if ((rc = u->kind == NB_JOB_ACQUIRE ? tar_header(u->hdr) : nbs_header(u)) != NBTF_OK) return rc;
     }
@@ -216,7 +230,7 @@ int nb_upload_finish(nb_upload *u, uint64_t *records, uint64_t *bytes) {
     if (u->got == 0) return nb_err(NBTF_CORRUPT, "empty body: POST the %s as the body",
                                    u->kind == NB_JOB_ACQUIRE ? "capture-set tar" : "NBS1 sample set");
     if (u->kind == NB_JOB_ACQUIRE) {
-        if (u->hlen < 512 || u->got % 512)
+        if (!u->packed && (u->hlen < 512 || u->got % 512))
             return nb_err(NBTF_CORRUPT, "capture set: a tar archive is whole 512-byte blocks (got %llu bytes)",
                           (unsigned long long)u->got);
     } else {

@@ -82,7 +82,9 @@ void cli_fitopt_help(FILE *f, int job);
 int  cli_fitopt_take(const char *cmd, const char *a, const char *v, nbtf_fit_opts *o, int *taken);
 
 /* sniff.c: the kind of a file from its first bytes, and in words (what). */
-enum { CLI_SNIFF_MISSING, CLI_SNIFF_DIR, CLI_SNIFF_NBS, CLI_SNIFF_TAR, CLI_SNIFF_UBO, CLI_SNIFF_OTHER };
+/* ARCHIVE: a zip or a compressed file (a capture set as people send it) */
+enum { CLI_SNIFF_MISSING, CLI_SNIFF_DIR, CLI_SNIFF_NBS, CLI_SNIFF_TAR, CLI_SNIFF_UBO, CLI_SNIFF_OTHER,
+       CLI_SNIFF_ARCHIVE };
 int cli_sniff(const char *path, char *what, size_t cap);
 /* After a material file failed to open: says what path is instead (a name
  * that needs --server, a sample set, an image, ...) or the error. Returns 1. */

@@ -422,7 +422,7 @@ static int submit_input(const char *in, char *send, size_t cap, int *is_dir) {
     char what[96];
     *is_dir = 0;
     int kind = cli_sniff(in, what, sizeof what);
-    if (kind == CLI_SNIFF_NBS || kind == CLI_SNIFF_TAR) { snprintf(send, cap, "%s", in); return 0; }
+    if (kind == CLI_SNIFF_NBS || kind == CLI_SNIFF_TAR || kind == CLI_SNIFF_ARCHIVE) { snprintf(send, cap, "%s", in); return 0; }
     if (kind == CLI_SNIFF_DIR) {
         char cj[4200];
         snprintf(cj, sizeof cj, "%s/capture.json", in);

@@ -35,8 +35,11 @@ int cli_sniff(const char *path, char *what, size_t cap) {
         { 0, "\x89PNG\r\n\x1a\n", 8, CLI_SNIFF_OTHER, "a PNG image" },
         { 0, "\xff\xd8\xff", 3, CLI_SNIFF_OTHER, "a JPEG image" },
         { 0, "\x76\x2f\x31\x01", 4, CLI_SNIFF_OTHER, "an OpenEXR image" },
-        { 0, "\x1f\x8b", 2, CLI_SNIFF_OTHER, "a gzip-compressed file (unpack it first)" },
-        { 0, "PK\x03\x04", 4, CLI_SNIFF_OTHER, "a zip archive" },
+        { 0, "\x1f\x8b", 2, CLI_SNIFF_ARCHIVE, "a gzip-compressed file" },
+        { 0, "PK\x03\x04", 4, CLI_SNIFF_ARCHIVE, "a zip archive" },
+        { 0, "BZh", 3, CLI_SNIFF_ARCHIVE, "a bzip2-compressed file" },
+        { 0, "\xfd" "7zXZ", 5, CLI_SNIFF_ARCHIVE, "an xz-compressed file" },
+        { 0, "\x28\xb5\x2f\xfd", 4, CLI_SNIFF_ARCHIVE, "a zstd-compressed file" },
         { 0, "\x7f" "ELF", 4, CLI_SNIFF_OTHER, "a program (ELF)" },
     };
     for (size_t i = 0; i < sizeof k / sizeof k[0]; i++)

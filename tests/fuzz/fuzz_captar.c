@@ -1,7 +1,8 @@
 /* fuzz_captar.c -- the capture-set tar of an acquire job
  * (server/captar.c, PROTOCOL.md §4.8), then the capture set it unpacked
  * (proto/capture.c) as an acquire job reads it. Properties: no crash; a
- * damaged or hostile archive is CORRUPT or INVALID, never IOERR (that
+ * damaged or hostile archive (tar, zip, compressed tar: libarchive) is
+ * CORRUPT, INVALID or TOOBIG (an archive bomb), never IOERR (that
  * would answer 500 for the client's mistake); what is extracted is only
  * regular files and folders, all below the job folder; nb_captar_remove
  * leaves nothing. */
@@ -30,7 +31,7 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size) {
     snprintf(tar, sizeof tar, "%s", t);
     snprintf(dir, sizeof dir, "%s/job", fz_dir());
     int rc = nb_captar_extract(tar, dir);
-    if (rc != NBTF_OK && rc != NBTF_CORRUPT && rc != NBTF_INVALID) {
+    if (rc != NBTF_OK && rc != NBTF_CORRUPT && rc != NBTF_INVALID && rc != NBTF_TOOBIG) {
         fprintf(stderr, "captar: code %d (%s): %s\n", rc, nbtf_errname(rc), nbtf_errdetail());
         abort();
     }
