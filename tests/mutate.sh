@@ -18,8 +18,16 @@
 #   sh tests/mutate.sh M07 M18    just those
 #   KEEP=1 sh tests/mutate.sh     keep the scratch folder
 #
-# Ends with "N caught, N survived". It runs under nice -n 19 and is not
-# part of `make test` or CI (`make mutate`).
+# Ends with "N caught, N survived". It runs under nice -n 19; not part of
+# `make test`, but .ci/run runs it (`make mutate`) after the tests, so a
+# mutation whose text the code no longer has (BROKEN) fails CI at once.
+# A test of a mutation is a binary of build/*/tests or a script NAME.sh
+# of tests/*/ (run with the built nbtf and nbtfd).
+#
+# Why no mutation sends the direction-rotation sign error to test_fit: the
+# fit and the evaluation share that rotation, so a consistently wrong sign
+# is only a different parameterisation the fit adapts to (test_dirs,
+# test_planes and test_material catch it, M07-M09).
 set -u
 ROOT=$(cd "$(dirname "$0")/.." && pwd)
 BUILD=build/release
@@ -35,13 +43,12 @@ MUTATIONS=$(cat <<'EOF'
 M01|core/planes.c|    dw[OB3] += g;|    dw[OB3] -= g;|test_planes|offset-MLP output-bias gradient sign flipped
 M02|core/planes.c|            din[i] += d1[o] * w[OW1 + o * OI + i];|            din[i] += 0.97f * d1[o] * w[OW1 + o * OI + i];|test_planes|offset-feature gradient 3% low
 M03|core/planes.c|        a[k] += w00 * dout[k]; b[k] += w10 * dout[k];|        a[k] += w00 * dout[k]; b[k] += w01 * dout[k];|test_planes|bilinear scatter: a corner gets the wrong weight
-M04|core/planes.c|            b->ddep[n] = 1.0f - th * th;|            b->ddep[n] = 1.0f;|test_planes|derivative of the tanh depth bound dropped
-M05|core/planes.c|            u -= depth * b->sxy[2 * n];|            u += depth * b->sxy[2 * n];|test_planes|parallax shifts u the wrong way
+M04|core/planes.c|        b->ddep[n] = 1.0f - th * th;|        b->ddep[n] = 1.0f;|test_planes|derivative of the tanh depth bound dropped
+M05|core/planes.c|        u -= depth * b->sxy[2 * n];|        u += depth * b->sxy[2 * n];|test_planes|parallax shifts u the wrong way
 M06|core/planes.c|            b->dpos[2 * n + 1] = gy * (float)nbtf_material_height(mt);|            b->dpos[2 * n + 1] = gy * (float)nbtf_material_width(mt);|test_planes|adapter share of dL/dv' scaled by the width
 M07|core/dirs.c|    double y1 = -sp * a[0] + cp * a[1];|    double y1 = sp * a[0] + cp * a[1];|test_dirs|sign error in the direction rotation (test_dirs)
 M08|core/dirs.c|    double y1 = -sp * a[0] + cp * a[1];|    double y1 = sp * a[0] + cp * a[1];|test_planes|sign error in the direction rotation (test_planes)
 M09|core/dirs.c|    double y1 = -sp * a[0] + cp * a[1];|    double y1 = sp * a[0] + cp * a[1];|test_material|sign error in the direction rotation (test_material)
-M10|core/dirs.c|    double y1 = -sp * a[0] + cp * a[1];|    double y1 = sp * a[0] + cp * a[1];|test_fit|sign error in the direction rotation (test_fit)
 M11|core/dirs.c|    if (b[2] < 0.0) b[2] = -b[2];|    ;|test_planes|below-horizon wo no longer mirrored
 M12|core/fit.c|    if ((size_t)v32[2] > n - 52) { rc = nb_err(NBTF_CORRUPT, "checkpoint material size"); goto done; }|    goto done;  /* validated: start over */|test_fit|resume validates the checkpoint, then restarts from epoch 0
 M13|core/fit.c|    f->step = v64[2];|    f->step = 0;|test_fit|resume does not restore the step counter
@@ -56,7 +63,7 @@ M21|server/store.c|    int durable = synced && sync_sub("materials") == NBTF_OK;
 M22|server/upload.c|    if (fsync(u->fd) != 0) return nb_err(nb_errno_rc(errno), "fsync %s: %s", u->part, strerror(errno));|    ;|test_store_faults|job input not fsynced before its rename
 M23|server/jobs.c|    if (fputs(text, f) < 0 \|\| fflush(f) != 0 \|\| fsync(fileno(f)) != 0)|    if (fputs(text, f) < 0 \|\| fflush(f) != 0)|test_store_faults|job.json not fsynced
 M24|server/jobs.c|access(ck, F_OK) == 0 ? "resumed" : "restarted");|"resumed");|test_jobs|recovery claims a resume without a checkpoint
-M25|server/jobs.c|        j->attempts++;|        ;|test_jobs|attempts not counted
+M25|server/jobs.c|    j->attempts++;|    ;|test_jobs|attempts not counted
 M26|server/sched.c|Q.queries + t->n > cfg.queue_max_queries)|Q.queries + t->n > 2 * cfg.queue_max_queries)|test_server|eval queue admits twice its limit
 M27|client/lib/http.c|            long ms = x->retry_after_s >= 0 ? x->retry_after_s * 1000 : 1000;|            long ms = c->opts.retry_wait_max_ms;|test_client_faults|client ignores Retry-After below the cap
 M28|client/lib/http.c|            if (ms > c->opts.retry_wait_max_ms) ms = c->opts.retry_wait_max_ms;|            ;|test_client_faults|client does not cap Retry-After
@@ -76,6 +83,12 @@ M41|core/train.c|    if ((rc = all_finite(nbtf_decoder_params(t->dec), np, "deco
 M42|server/captar.c|    if (e == EISDIR \|\| e == ENOTDIR \|\| e == EEXIST \|\| e == ENAMETOOLONG \|\| e == ELOOP)|    if (0)|test_fuzz_captar|colliding tar entries fail as ioerr (a server error)
 M43|server/jobs.c|            j->state = NB_JOB_QUEUED;|            j->state = NB_JOB_FAILED;|test_kill9|a job interrupted by a crash is given up
 M44|server/store.c|    if ((rc = tmp_commit(tmp, "materials", name, ".nbtf")) != NBTF_OK) goto done;|    (void)tmp_commit;|test_kill9|an upload is answered but never renamed into place
+M46|core/fitopt.c|    o.tune = 1;             /* a decoder of the material's own (models/ACCURACY.md) */|    o.tune = 0;|test_fit_defaults.sh|fit jobs and nbtf compress default to the frozen fit
+M47|server/jobs.c|        nbtf_fit_opts o = nbtf_fit_variant(\&j->spec.fit, j->spec.fit.tune);   /* as nbtf compress */|        nbtf_fit_opts o = j->spec.fit;|test_fit_defaults.sh|a job's tuned fit keeps a 20 x 20 H-plane where nbtf compress uses 64
+M48|server/captar.c|        if (!name_ok(name)) {|        if (0) {|test_capture_archives.sh|capture archive entries may point outside the job folder
+M49|server/captar.c|        if (archive_entry_hardlink(e) \|\| type == AE_IFLNK) {|        if (0) {|test_capture_archives.sh|links in a capture archive are extracted
+M50|server/h_eval.c|    if ((rc = eval_args_check(r)) != NBTF_OK) return rc;|    ;|test_cli_defects.sh|a misspelt eval option is evaluated silently with the default
+M51|client/lib/eval.c|        if (!vals[i]) continue;|        if (1) continue;|test_scene_targets|libnbtfclient eval options are not sent
 M45|core/fit.c|            if (!isfinite(pm[i])) { rc = nb_err(NBTF_NONFINITE, "the fit diverged: material parameter %zu is not finite", i); goto done; }|            ;|test_fuzz_ckpt|a diverged fit returns its non-finite material
 EOF
 )
@@ -100,9 +113,13 @@ sel() {
     done
 }
 
-run_tests() {   # test binaries...; prints the first that fails, returns 1 then
+run_tests() {   # test binaries or scripts (NAME.sh under tests/*/)...; prints the first that fails, returns 1 then
     for t in "$@"; do
-        if ! NBTF_BIN="$BUILD/bin/nbtf" NBTFD_BIN="$BUILD/bin/nbtfd" timeout 900 $NICE "$BUILD/tests/$t" \
+        case "$t" in
+        *.sh) cmd="sh $(ls tests/*/"$t" | head -n 1)" ;;
+        *)    cmd="$BUILD/tests/$t" ;;
+        esac
+        if ! NBTF_BIN="$BUILD/bin/nbtf" NBTFD_BIN="$BUILD/bin/nbtfd" timeout 900 $NICE $cmd \
                 >"$SCRATCH/last-$t.log" 2>&1 </dev/null; then
             echo "$t"; return 1
         fi
@@ -115,7 +132,8 @@ sel > "$SCRATCH/list"
 # (read without -r: a '\|' inside a field is a literal '|', not a separator)
 tests=$(while IFS='|' read id file old new ts what; do for t in $ts; do echo "$t"; done; done \
         < "$SCRATCH/list" | sort -u)
-$NICE make -j2 $(for t in $tests; do printf '%s/tests/%s ' "$BUILD" "$t"; done) >>"$SCRATCH/build.log" 2>&1
+$NICE make -j2 $(for t in $tests; do case "$t" in *.sh) ;; *) printf '%s/tests/%s ' "$BUILD" "$t";; esac; done) \
+    >>"$SCRATCH/build.log" 2>&1
 if bad=$(run_tests $tests); then say "baseline: $(echo $tests | wc -w) test binaries pass unmutated"
 else say "baseline: $bad fails on the unmutated tree (log: $SCRATCH/last-$bad.log)"; KEEP=1; exit 2; fi
 
@@ -137,7 +155,9 @@ PY
         say "BROKEN   $id $file: the text to mutate is not there exactly once (update the list)"
         broken=$((broken + 1)); continue
     fi
-    if ! $NICE make -j2 $(for t in $ts; do printf '%s/tests/%s ' "$BUILD" "$t"; done) >"$SCRATCH/build-$id.log" 2>&1 </dev/null; then
+    # the binaries the tests run: the named test binaries, or all of them for a script
+    targets=$(for t in $ts; do case "$t" in *.sh) echo all;; *) printf '%s/tests/%s ' "$BUILD" "$t";; esac; done | sort -u)
+    if ! $NICE make -j2 $targets >"$SCRATCH/build-$id.log" 2>&1 </dev/null; then
         say "BROKEN   $id: the mutated tree does not build (log: $SCRATCH/build-$id.log)"
         broken=$((broken + 1))
     elif by=$(run_tests $ts); then
