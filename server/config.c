@@ -32,7 +32,7 @@ static const opt opts[] = {
     S("store", store, "", "store directory (default: $XDG_DATA_HOME/nbtf or ~/.local/share/nbtf)"),
     B("system", system, "0", "default store /var/lib/nbtf instead of the user's"),
     S("models", models, "", "directory of shipped decoders TIER.nbd (default: search, see nbtf_decfile_find)"),
-    B("store.demo", demo, "1", "write the demo material when creating a new store"),
+    B("store.demo", demo, "1", "write the two demo materials (demo, demo-floor) when creating a new store"),
     Z("store.mem_budget", mem_budget, 1 << 20, 1e15, "1073741824", "bytes of resident materials and decoders before LRU eviction"),
     S("auth.token_file", token_file, "", "bearer token file; empty: auth off"),
     B("auth.all", auth_all, "0", "require the token on every /v1 and /v2 route, not only mutating ones"),

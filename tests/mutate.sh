@@ -35,7 +35,7 @@ ONLY="$*"
 SCRATCH=$(mktemp -d /tmp/nbtf-mutate.XXXXXX)
 LOG="$SCRATCH/mutate.log"
 trap '[ -n "${KEEP:-}" ] || rm -rf "$SCRATCH"' EXIT
-NICE="nice -n 19"
+NICE=${NICE:-nice -n 19}   # NICE="nice -n 10" where the timing tests need a little more
 
 # ---- the mutations: ID | file | text | replacement | test binaries | what
 # (fields split on '|'; the text must occur exactly once in the file)
