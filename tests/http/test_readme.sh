@@ -3,9 +3,9 @@
 # taken from README.md as written and run, line by line, in a scratch
 # folder against a real nbtfd (port 0, fresh store; the README's
 # NBTF_SERVER line is pointed at it). Only `nbtf bench` is left out (a
-# benchmark, not a check), and the sample set is made at 16 instead of 64
-# texels a side so that the fits stay quick under the sanitizers (the same
-# commands, flags and files). Every command must succeed and the files the
+# benchmark, not a check), and the sample set is made at 16 texels a side
+# and 64 records per texel so that the fits stay quick under the
+# sanitizers (the same commands, flags and files). Every command must succeed and the files the
 # block names must exist afterwards.
 set -u
 NBTF=${NBTF_BIN:-build/release/bin/nbtf}
@@ -45,14 +45,14 @@ cd "$T/tree" || exit 1
 n=0
 while IFS= read -r line; do
     case "$line" in ''|*'bin/nbtf bench'*) continue;; esac
-    cmd=$(printf '%s\n' "$line" | sed -e "s|NBTF_SERVER=http://127.0.0.1:8080|NBTF_SERVER=$S|" -e 's|--res 64 |--res 16 |')
+    cmd=$(printf '%s\n' "$line" | sed -e "s|NBTF_SERVER=http://127.0.0.1:8080|NBTF_SERVER=$S|" -e 's|--res [0-9]* |--res 16 |' -e 's|--spt [0-9]* |--spt 64 |')
     n=$((n + 1))
     printf '%s\n' "$cmd" >> "$T/script"
     if sh -c ". '$T/env' 2>/dev/null; $cmd" >"$T/o.$n" 2>&1; then ok "$line"
     else bad "$line"; tail -5 "$T/o.$n"; fi
     case "$cmd" in export*) printf '%s\n' "$cmd" >> "$T/env";; esac
 done < "$T/block"
-for f in out/demo.png out/bricks.nbs out/bricks.nbtf out/bricks.png out/truth.png out/bricks-fit.png; do
+for f in out/demo.png out/velvet.nbs out/velvet.nbtf out/velvet.png out/truth.png out/velvet-fit.png; do
     [ -s "$f" ] && ok "wrote $f" || bad "no $f"
 done
 grep -q '"rgb"' "$T/o.$(grep -n ':eval' "$T/script" | cut -d: -f1)" && ok "the remote evaluation answered" || bad "the remote evaluation"
