@@ -233,7 +233,8 @@ for f in $fams $fams; do
     echo "$f" > "$T/in$k.family"
     k=$((k + 1))
 done
-opts() { echo "material=fit$1&decoder=small&epochs=$EPOCHS&epochs_adapter=2&seed=$(($1 + 1))"; }
+# frozen fits (tune=0): the demo is about failover, the fits must be short
+opts() { echo "material=fit$1&decoder=small&tune=0&epochs=$EPOCHS&epochs_adapter=2&seed=$(($1 + 1))"; }
 submit() {   # submit URL K OUT: prints the HTTP code
     curl -s -o "$3" -w '%{http_code}' -X POST --data-binary @"$T/in$2.nbs" \
         -H 'Content-Type: application/octet-stream' "$1/v1/jobs?$(opts $2)"
@@ -364,7 +365,7 @@ n=$(curl -s "http://127.0.0.1:$(port_of ${ALIVE%% *})/v1/jobs?state=succeeded&pa
 R1=${ALIVE%% *}
 c=$(curl -s -o "$T/long.json" -w '%{http_code}' -X POST --data-binary @"$T/in0.nbs" \
     -H 'Content-Type: application/octet-stream' \
-    "http://127.0.0.1:$(port_of $R1)/v1/jobs?material=long&decoder=small&epochs=100000")
+    "http://127.0.0.1:$(port_of $R1)/v1/jobs?material=long&decoder=small&tune=0&epochs=100000")
 [ "$c" = 202 ] || die "long job: HTTP $c"
 LID=$(field '.name[5:]' < "$T/long.json")
 long_running() { [ "$(curl -s "$NGX/v1/jobs/$LID" | field .metadata.stage)" = planes ]; }
