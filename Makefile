@@ -19,7 +19,7 @@ XDEFS   ?=
 CC      ?= cc
 
 PKGS    := OpenEXR libpng libjpeg
-NET_PKGS := libmicrohttpd jansson libcurl
+NET_PKGS := libmicrohttpd jansson libcurl libarchive
 CFLAGS  := $(OPT) -g -std=gnu11 -Wall -Wextra -Wshadow -Wno-unused-parameter \
            -fopenmp -fPIC -Icore -Iproto -Iclient/lib $(SAN) $(XDEFS) \
            $(shell pkg-config --cflags $(PKGS) $(NET_PKGS))
@@ -56,7 +56,7 @@ CLIB := $(BUILD)/lib/libnbtfclient.a
 # The shared client library: it links libcurl, jansson and pthreads only (not
 # libnbtf), exports only nbtfc_* (client/lib/nbtfc.map); SONAME = ABI major.
 CLIB_SONAME := libnbtfclient.so.0
-CLIB_SO := $(BUILD)/lib/$(CLIB_SONAME).1.0
+CLIB_SO := $(BUILD)/lib/$(CLIB_SONAME).2.0
 NBTF := $(BUILD)/bin/nbtf
 NBTFD := $(if $(SRV_SRC),$(BUILD)/bin/nbtfd)
 # the load generator (tests/load/nbtf_load.c, docs/LOAD.md): libnbtfclient only
@@ -218,7 +218,8 @@ MODEL_FILES := $(wildcard models/*.nbd models/*-hplanes.nbh models/demo*.nbtf)
 # installed binary under share/nbtf/web.
 WEB_FILES := $(wildcard server/web/*.html server/web/*.js server/web/*.css)
 DOC_FILES := README.md $(wildcard docs/*.md) proto/PROTOCOL.md proto/FORMATS.md proto/UBO.md \
-             proto/errors.def deploy/nbtfd.conf deploy/nbtfd.service $(wildcard models/CARD*.md)
+             proto/errors.def deploy/nbtfd.conf deploy/nbtfd.service $(wildcard models/CARD*.md) \
+             models/ACCURACY.md
 SHARE     := $(DESTDIR)$(PREFIX)/share
 
 install: all

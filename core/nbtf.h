@@ -50,6 +50,7 @@ void nbtf_free(void *p);                /* frees memory the core returned */
 #include "gbuf.h"
 #include "sample.h"
 #include "glsl.h"
+#include "fitopt.h"
 #include "train.h"
 #include "acquire.h"
 

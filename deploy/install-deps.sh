@@ -13,7 +13,7 @@
 #            with software WebGL2, driven by Node over the DevTools pipe
 set -e
 PKGS="build-essential pkg-config libopenexr-dev libpng-dev libjpeg-dev
-      libmicrohttpd-dev libjansson-dev libcurl4-openssl-dev libhiredis-dev
+      libmicrohttpd-dev libjansson-dev libcurl4-openssl-dev libhiredis-dev libarchive-dev
       redis-server nginx jq
       python3 python3-numpy python3-matplotlib"
 browser=1

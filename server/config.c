@@ -34,7 +34,7 @@ static const opt opts[] = {
     S("models", models, "", "directory of shipped decoders TIER.nbd (default: search, see nbtf_decfile_find)"),
     S("store.shared", store_shared, "", "a folder every replica of a cluster mounts: their one store of materials and decoders (empty: the store's own)"),
     S("web", web, "", "directory of the web pages (view.html, jobs.html, their scripts; default: share/nbtf/web next to the binary, or server/web of the source tree)"),
-    B("store.demo", demo, "1", "write the demo material when creating a new store"),
+    B("store.demo", demo, "1", "write the two demo materials (demo, demo-floor) when creating a new store"),
     Z("store.mem_budget", mem_budget, 1 << 20, 1e15, "1073741824", "bytes of resident materials and decoders before LRU eviction"),
     S("auth.token_file", token_file, "", "bearer token file; empty: auth off"),
     B("auth.all", auth_all, "0", "require the token on every /v1 and /v2 route, not only mutating ones"),

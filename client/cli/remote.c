@@ -198,6 +198,13 @@ int cmd_upload(int argc, char **argv) {
     }
     if (!path) return cli_missing("upload", "the file to upload (FILE.nbtf or FILE.nbd)");
     decoder |= has_ext(path, ".nbd");
+    char what[96];      /* refused here, in words, not as the server's "bad magic" */
+    cli_sniff(path, what, sizeof what);
+    if (strcmp(what, decoder ? "an nbtf decoder file (.nbd)" : "an nbtf material file (.nbtf)")) {
+        fprintf(stderr, "nbtf upload: %s: %s, not %s\n", path, what,
+                decoder ? "a decoder file (.nbd)" : "a material file (.nbtf)");
+        return 1;
+    }
     if (!name && !decoder) {      /* the file's base name without its extension */
         const char *b = strrchr(path, '/');
         snprintf(defname, sizeof defname, "%s", b ? b + 1 : path);
@@ -281,11 +288,16 @@ int cmd_eval_remote(int argc, char **argv) {
     const float *q = NULL;
     uint64_t n = 0;
     int rc, ret = 1;
+    nbtfc_eval_opts eo;
+    nbtfc_eval_opts_init(&eo);
     if (remote_opts_take("eval", &argc, argv, &ro)) return 2;
     for (int i = 1; i < argc; i++) {
         const char *a = argv[i];
         if (!strcmp(a, "-o") && i + 1 < argc) op = argv[++i];
         else if (!strcmp(a, "--f16")) flags |= NBTFC_EVAL_F16;
+        else if (!strcmp(a, "--scene") && i + 1 < argc) eo.scene = argv[++i];
+        else if (!strcmp(a, "--variant") && i + 1 < argc) eo.variant = argv[++i];
+        else if (!strcmp(a, "--precision") && i + 1 < argc) eo.precision = argv[++i];
         else if (a[0] != '-' && !name) name = a;
         else if (a[0] != '-' && !qp) qp = a;
         else return eval_bad_arg(a, i + 1 < argc ? argv[i + 1] : NULL);
@@ -297,7 +309,8 @@ int cmd_eval_remote(int argc, char **argv) {
     if ((rc = nbtf_nbq_parse(qbuf, qlen, &q, &n)) != NBTF_OK) { cli_fail("eval", qp, rc); goto done; }
     if ((rgb = malloc(n ? n * 12 : 1)) == NULL) { cli_fail("eval", "results", NBTF_NOMEM); goto done; }
     if (remote_connect("eval", &ro, &c)) goto done;
-    if ((rc = nbtfc_eval(c, name, q, n, rgb, flags)) != NBTFC_OK) { remote_fail("eval", name, rc); goto done; }
+    eo.flags = flags;
+    if ((rc = nbtfc_eval_ex(c, name, q, n, rgb, &eo)) != NBTFC_OK) { remote_fail("eval", name, rc); goto done; }
     nbtfc_timing t;
     nbtfc_last_timing(&t);
     fprintf(stderr, "nbtf eval: %llu queries on %s: %.3f s (upload %.3f, server %.3f, download %.3f; %d request%s)\n",
@@ -383,24 +396,25 @@ static void jobs_usage(FILE *f) {
                "                           off a terminal one line per poll)\n"
                "  list [--state STATE]     STATE: queued|running|succeeded|failed|cancelled\n"
                "  get ID [--json]          --json: the job resource as the server sends it\n"
-               "  cancel ID | delete ID\n"
+               "  cancel ID                stops a queued or running job and prints it once stopped\n"
+               "                           (a finished job: exit 1, nothing to cancel)\n"
+               "  delete ID\n"
                "--param keys of an acquisition: res=N epochs=N exclude=4,8 hplane=mix|free|hull\n"
                "  exposure=X adapter_steps=N decoder=TIER seed=S f16=0|1 embed=0|1\n"
                "  vignette=0|1 clip_censor=0|1 adapter_blur=S blur_min=S uplane_decay=X\n"
                "  adapter_decay=X          (as nbtf acquire --vignette, --clip-censor, ...)\n"
-               "--param keys of submit (PROTOCOL.md §4.8; defaults are nbtf compress's):\n"
+               "--param keys of a compression (PROTOCOL.md §4.8): without any, the job makes\n"
+               "the material nbtf compress makes without options (one table, core/fitopt.c;\n"
+               "GET /v1/jobs/options serves it)\n"
                "  kind=compress|acquire    (default: from INPUT)\n"
-               "  decoder=TIER|TIER-HASH   (or tier=TIER) the decoder, default paper\n"
-               "  epochs=N epochs_adapter=N spt=K batch=N lr=X lr_adapter=X blur=S holdout=F\n"
-               "  offset=auto|on|off seed=S f16=0|1 embed=0|1\n"
-               "  tune=0|1 tune_epochs=N lr_tune=X tune_l2=X hres=N frame=auto|on|off\n"
-               "  tune_init=auto|universal|scratch scratch_epochs=N lr_scratch=X plane_decay=X\n"
-               "                           (per-material tuning, where it starts, H-plane side,\n"
-               "                           shading frame, plane decay: as nbtf compress --tune,\n"
-               "                           --tune-init, --hres, --frame, --plane-decay)\n"
+               "  decoder=TIER|TIER-HASH   (or tier=TIER) the decoder (default %s when tuning,\n"
+               "                           %s with tune=0, as nbtf compress)\n"
                "  tiers=small,medium,...   one material of several variants, as nbtf compress\n"
-               "                           --tiers (every variant at the job's hres)\n"
-               REMOTE_OPTS_HELP);
+               "                           --tiers\n"
+               "  f16=0|1 embed=0|1        as nbtf compress --f16, --embed (default 0)\n",
+            nbtf_tier_name(nbtf_fit_default_tier(1)), nbtf_tier_name(nbtf_fit_default_tier(0)));
+    cli_fitopt_help(f, 1);
+    fprintf(f, "%s", REMOTE_OPTS_HELP);
 }
 
 /* jobs submit INPUT: what INPUT is decides what is sent: a sample set or a
@@ -410,7 +424,7 @@ static int submit_input(const char *in, char *send, size_t cap, int *is_dir) {
     char what[96];
     *is_dir = 0;
     int kind = cli_sniff(in, what, sizeof what);
-    if (kind == CLI_SNIFF_NBS || kind == CLI_SNIFF_TAR) { snprintf(send, cap, "%s", in); return 0; }
+    if (kind == CLI_SNIFF_NBS || kind == CLI_SNIFF_TAR || kind == CLI_SNIFF_ARCHIVE) { snprintf(send, cap, "%s", in); return 0; }
     if (kind == CLI_SNIFF_DIR) {
         char cj[4200];
         snprintf(cj, sizeof cj, "%s/capture.json", in);
@@ -502,11 +516,23 @@ int cmd_jobs(int argc, char **argv) {
         for (size_t i = 0; i < n; i++) job_print(&list[i]);
         nbtfc_free(list);
         ret = 0;
-    } else if (!strcmp(sub, "get") || !strcmp(sub, "cancel")) {
-        rc = sub[0] == 'g' ? nbtfc_job_get(c, arg, &j) : nbtfc_job_cancel(c, arg, &j);
-        if (rc != NBTFC_OK) { remote_fail("jobs", arg, rc); goto done; }
+    } else if (!strcmp(sub, "get")) {
+        if ((rc = nbtfc_job_get(c, arg, &j)) != NBTFC_OK) { remote_fail("jobs", arg, rc); goto done; }
         job_print(&j);
         ret = 0;
+    } else if (!strcmp(sub, "cancel")) {
+        /* a finished job has nothing to cancel: say so rather than "succeed" again */
+        if ((rc = nbtfc_job_get(c, arg, &j)) != NBTFC_OK) { remote_fail("jobs", arg, rc); goto done; }
+        if (j.done) {
+            fprintf(stderr, "nbtf jobs: job %s already %s: nothing to cancel\n", arg, nbtfc_job_state_name(j.state));
+            goto done;
+        }
+        if ((rc = nbtfc_job_cancel(c, arg, &j)) != NBTFC_OK) { remote_fail("jobs", arg, rc); goto done; }
+        /* a running fit stops at its next step: print the job once it has */
+        rc = nbtfc_job_watch(c, arg, 0.1, NULL, NULL, &j);
+        if (rc != NBTFC_OK && rc != NBTFC_CANCELLED && !j.done) { remote_fail("jobs", arg, rc); goto done; }
+        job_print(&j);
+        ret = j.state == NBTFC_JOB_CANCELLED ? 0 : 1;
     } else if (!strcmp(sub, "delete")) {
         if ((rc = nbtfc_job_delete(c, arg)) != NBTFC_OK) { remote_fail("jobs", arg, rc); goto done; }
         printf("deleted job %s\n", arg);

@@ -26,7 +26,7 @@ check "nbtf help render = nbtf render --help" sh -c "'$NBTF' help render > '$T/a
 
 # every command's --help: exit 0 on stdout, and it names every option the
 # command's source compares an argument with
-cmds="bench synth import-ubo train compress eval info render shade sample compare export materials decoders upload download delete jobs"
+cmds="bench synth import-ubo train compress eval info render shade sample compare export materials decoders upload download delete jobs scene"
 for c in $cmds; do
     check "nbtf $c --help (no server)" sh -c "'$NBTF' $c --help > '$T/h-$c' 2>'$T/e' && test -s '$T/h-$c' && test ! -s '$T/e'"
 done
@@ -56,15 +56,19 @@ compare.c compare
 shade.c shade
 export.c export
 remote.c materials decoders upload download delete jobs eval
+scenes.c scene
 MAP
-for c in materials decoders upload download delete jobs eval render shade sample; do
+for c in materials decoders upload download delete jobs eval render shade sample scene; do
     for o in --server --token --token-file --timeout; do
         grep -q -- "$o\\b" "$T/h-$c" || bad "nbtf $c --help does not list $o"
     done
 done
 ok "the remote options are in every remote command's help"
 # the keys the server accepts (server/jobspec.c) must all be in the help
-keys=$(sed -n '/^static const char \*const keys\[\] = {/,/^};/p' server/jobspec.c | grep -o '"[a-z_0-9]*"' | tr -d '"' | grep -v '^material$\|^kind$\|^tier$')
+# (server/jobspec.c's own keys and every job key of the fit-option table, core/fitopt.c)
+keys=$( { sed -n '/^static const char \*const keys\[\] = {/,/^};/p' server/jobspec.c | grep -o '"[a-z_0-9]*"';
+          sed -n '/^static const nbtf_fitopt table\[\] = {/,/^};/p' core/fitopt.c | grep -o '^    { "[a-z_0-9]*"'; } |
+        grep -o '"[a-z_0-9]*"' | tr -d '"' | grep -v '^material$\|^kind$\|^tier$')
 [ -n "$keys" ] || bad "no job option keys found in server/jobspec.c"
 for k in $keys; do
     grep -q "\\b$k=" "$T/h-jobs" || bad "nbtf jobs --help does not list --param $k="
