@@ -283,8 +283,9 @@ int nb_figures_decode(const u8 *b, size_t len, nbtf_figures *f) {
  * count as much as all random core records together, so the stored core
  * figure is the mean of the error at the highlights and elsewhere, as the
  * fixed views of nbtf compare weigh them (half of those core views sit at
- * or next to the mirror configuration). Readers and the scene chooser see
- * ordinary bins; the two parts go to the fit report. */
+ * or next to the mirror configuration) (fit.c holds out at least
+ * NBTF_FIG_PEAKS_MIN, or none). Readers and the scene chooser see ordinary
+ * bins; the two parts go to the fit report. */
 static void peak_fold(nbtf_figures *fig, const nbtf_figures *pk, nbtf_fit_report *rep) {
     for (int k = 0; k < fig->nprec; k++) {
         const nbtf_figures_prec *pp = nbtf_figures_find(pk, fig->prec[k].precision);
@@ -335,13 +336,14 @@ int nb_figures_fit(nbtf_material *m, const nbtf_decoder *dec, const float *rec, 
     fig.offset_loss_without = rep->loss_holdout_nooffset;
     rc = nbtf_figures_measure(m, dec, lin, nr, o->figures_batch, &fig);
     rep->peaks_holdout = np;
+    fig.records = nr;
     if (rc == NBTF_OK && np) {
         /* a tiny throughput batch: only the accuracy of the peaks is used */
         nb_figures_clear(&pk);
         rc = nbtf_figures_measure(m, dec, lin + 11 * (n - np), np, 16, &pk);
         if (rc == NBTF_OK) peak_fold(&fig, &pk, rep);
+        fig.records = n;
     }
-    fig.records = n;
     if (rc == NBTF_OK) fig.fit_seconds = seconds;
     if (rc == NBTF_OK) rc = nbtf_material_set_figures(m, &fig);
     nb_free(lin);

@@ -23,6 +23,10 @@ typedef struct nbtf_material nbtf_material;    /* material.h */
 #define NBTF_FIG_BIN_DEG 5.0
 #define NBTF_FIG_PREC_MAX 2
 #define NBTF_FIG_BATCH 262144        /* throughput batch (queries) */
+/* A fit holds out peak records (its texels' brightest, models/HIGHLIGHT.md)
+ * only when there are at least this many: fewer cannot carry the weight the
+ * figures give them, and would only cost small materials records. */
+#define NBTF_FIG_PEAKS_MIN 32
 
 typedef struct { uint64_t values; double se_tone, se_log; } nbtf_acc;
 void   nbtf_acc_add(nbtf_acc *a, float ref, float x);

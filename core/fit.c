@@ -144,7 +144,8 @@ typedef struct {
     size_t nrec;
     u32 *train, *hold;          /* indices into rec */
     u32 *tcnt;                  /* (T) kept records of each texel (rec is texel-sorted) */
-    u8 *peak;                   /* (nrec) 1: a held-out peak record (mark_peaks) */
+    u8 *peak;                   /* (nrec) 1: a held-out peak record (mark_peaks), or NULL */
+    size_t npeak;
     size_t ntrain, nhold;
     nbtf_mat_batch *b;
     float *qb, *yb, *dinp;      /* batch buffers */
@@ -220,7 +221,8 @@ static int is_held_out(const fit *f, size_t i) {
  * configurations (acrylic_patch, 32^2 x 400). So a seeded sample of the
  * texels (the held-out fraction of them) also holds out its brightest
  * core record (both angles within 60 degrees, by mean log value): never
- * fitted, scored apart and folded into the figures (figures.c). */
+ * fitted, scored apart and folded into the figures (figures.c); at least
+ * NBTF_FIG_PEAKS_MIN of them, or none. */
 #define PEAK_SALT 0x9ea4b0u
 static int mark_peaks(fit *f) {
     if (!(f->o.holdout > 0)) return NBTF_OK;
@@ -236,7 +238,12 @@ static int mark_peaks(fit *f) {
             float l = (r[8] + r[9] + r[10]) / 3.0f;
             if (peak_core(r) && l > bl) { bl = l; best = i; }
         }
-        if (best != SIZE_MAX) f->peak[best] = 1;
+        if (best != SIZE_MAX) { f->peak[best] = 1; f->npeak++; }
+    }
+    if (f->npeak < NBTF_FIG_PEAKS_MIN) {     /* a small material: none (figures.h) */
+        nb_free(f->peak);
+        f->peak = NULL;
+        f->npeak = 0;
     }
     return NBTF_OK;
 }

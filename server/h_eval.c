@@ -47,25 +47,30 @@ static int req_opt(nb_req *r, json_t *js, const char *key, const char *hdr, cons
 /* The query-string options an evaluation takes (PROTOCOL.md §4.5); any
  * other is refused, as a fit job refuses one, so "?precison=bf16" is not
  * silently evaluated in float32. */
+/* the query options of the eval routes; :shade takes its setup too */
 static const char *const eval_args[] = { "scene", "variant", "precision", "format" };
+static const char *const shade_args[] = { "scene", "variant", "precision", "format", "camera", "light", "compression" };
 
-typedef struct { const char *bad; } arg_check;
+typedef struct { const char *bad; const char *const *ok; size_t nok; } arg_check;
 
 static enum MHD_Result on_eval_arg(void *cls, enum MHD_ValueKind kind, const char *key, const char *value) {
     arg_check *a = cls;
     (void)kind; (void)value;
-    for (size_t i = 0; i < NB_COUNTOF(eval_args); i++) if (!strcmp(key, eval_args[i])) return MHD_YES;
+    for (size_t i = 0; i < a->nok; i++) if (!strcmp(key, a->ok[i])) return MHD_YES;
     a->bad = key;
     return MHD_NO;
 }
 
 static int eval_args_check(nb_req *r) {
-    arg_check a = { NULL };
+    int shade = r->route && r->route->fn == h_material_shade;
+    arg_check a = { NULL, shade ? shade_args : eval_args, shade ? NB_COUNTOF(shade_args) : NB_COUNTOF(eval_args) };
     MHD_get_connection_values(r->conn, MHD_GET_ARGUMENT_KIND, on_eval_arg, &a);
     if (!a.bad) return NBTF_OK;
-    const char *near = nbtf_nearest_name(a.bad, eval_args, NB_COUNTOF(eval_args));
+    const char *near = nbtf_nearest_name(a.bad, a.ok, a.nok);
     if (near) return nb_err(NBTF_INVALID, "unknown evaluation option '%s' (did you mean %s?)", a.bad, near);
-    return nb_err(NBTF_INVALID, "unknown evaluation option '%s' (scene, variant, precision, format)", a.bad);
+    return nb_err(NBTF_INVALID, "unknown evaluation option '%s' (%s)", a.bad,
+                  shade ? "scene, variant, precision, format, camera, light, compression"
+                        : "scene, variant, precision, format");
 }
 
 /* What serves material mat for this request (PROTOCOL.md §4.5): the

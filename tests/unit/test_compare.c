@@ -91,7 +91,7 @@ int main(void) {
         CHECK(core > 50);
         CHECK(num(p, "grazing", "psnr") > 50);      /* constant in angle: held past 75 deg too */
         json_t *v = json_object_get(j, "views");
-        CHECK(json_array_size(v) == 14);
+        CHECK(json_array_size(v) == 18);
         for (size_t i = 0; i < json_array_size(v); i++) {
             CHECK(isfinite(num(json_array_get(v, i), "pca_psnr", NULL)));
             CHECK(isfinite(num(json_array_get(v, i), "pca_oracle_psnr", NULL)));
@@ -110,7 +110,7 @@ int main(void) {
     j = compare("ggx_dielectric", "");
     if (j) {
         json_t *v = json_object_get(j, "views");
-        CHECK(json_array_size(v) == 14);
+        CHECK(json_array_size(v) == 18);
         for (size_t i = 0; i < json_array_size(v); i++) {
             json_t *w = json_array_get(v, i);
             double ti = num(w, "theta_i", NULL), pi = num(w, "phi_i", NULL);
@@ -124,6 +124,16 @@ int main(void) {
         }
         json_t *p = json_object_get(j, "pca"), *o = json_object_get(j, "pca_oracle");
         CHECK(num(p, "all", "psnr") < num(o, "all", "psnr"));
+        /* mirror: 2 of the 8 core views and the 4 extra ones; offspec: the
+         * other 6 core views; the extra views count nowhere else */
+        double cv = num(j, "core", "values"), gv = num(j, "grazing", "values"), av = num(j, "all", "values");
+        CHECK(num(j, "mirror", "values") == cv * 6 / 8 && num(j, "offspec", "values") == cv * 6 / 8);
+        CHECK(av == cv + gv && cv == gv * 8 / 6);
+        size_t extra = 0;
+        for (size_t i = 0; i < json_array_size(v); i++)
+            extra += json_is_true(json_object_get(json_array_get(v, i), "extra"));
+        CHECK(extra == 4);
+        CHECK(num(j, "mirror", "psnr") < num(j, "offspec", "psnr"));   /* the glossy lobe */
         json_decref(j);
     }
 

@@ -99,7 +99,8 @@ static nbtf_material *fit_one(const nbtf_decoder *dec, const float *rec, size_t 
         const nbtf_figures *f = nbtf_material_figures(m);
         CHECK(f != NULL);
         if (f) {
-            CHECK(f->records == rep.records_holdout && f->records > 0);
+            /* an 8 x 8 material is too small for held-out peaks (figures.h) */
+            CHECK(f->records == rep.records_holdout && f->records > 0 && rep.peaks_holdout == 0);
             CHECK(fabsf(f->holdout - 0.05f) < 1e-7f);
             CHECK(!strcmp(f->variant, nbtf_tier_name(nbtf_decoder_tier(dec))));
             CHECK(f->nprec == (nbtf_precision_effective(NBTF_PREC_BF16) == NBTF_PREC_BF16 ? 2 : 1));

@@ -120,7 +120,8 @@ static void test_corruption(nbtf_decoder *dec) {
         { 24, 0, NBTF_CORRUPT },        /* width 0 */
         { 24, 100000, NBTF_CORRUPT },   /* width over the limit */
         { 28, 16384, NBTF_CORRUPT },    /* 5 x 16384 claims more data than there is */
-        { 40, 8, NBTF_FORMAT },         /* unknown flag */
+        { 40, 16, NBTF_FORMAT },        /* unknown flag */
+        { 40, 9, NBTF_CORRUPT },        /* a fine H-plane of side 0 (byte 76) */
         { 40, 0, NBTF_CORRUPT },        /* flags drop the offset: its tensors unannounced */
         { 44, 9, NBTF_FORMAT },         /* unknown tier */
         { 56, 1000, NBTF_CORRUPT },     /* tensor count */

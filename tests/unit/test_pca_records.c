@@ -76,7 +76,7 @@ static int finite_all(json_t *j) {
     json_t *v = json_object_get(j, "views");
     for (size_t i = 0; i < json_array_size(v); i++)
         ok &= isfinite(num(json_array_get(v, i), "pca_records_psnr", NULL));
-    return ok && json_array_size(v) == 14;
+    return ok && json_array_size(v) == 18 && isfinite(num(j, "pca_records_mirror", NULL));
 }
 
 static double view_psnr(json_t *j, const char *key, float ti, float pi, float to, float po) {
