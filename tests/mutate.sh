@@ -89,6 +89,8 @@ M48|server/captar.c|        if (!name_ok(name)) {|        if (0) {|test_capture_
 M49|server/captar.c|        if (archive_entry_hardlink(e) \|\| type == AE_IFLNK) {|        if (0) {|test_capture_archives.sh|links in a capture archive are extracted
 M50|server/h_eval.c|    if ((rc = eval_args_check(r)) != NBTF_OK) return rc;|    ;|test_cli_defects.sh|a misspelt eval option is evaluated silently with the default
 M51|client/lib/eval.c|        if (!vals[i]) continue;|        if (1) continue;|test_scene_targets|libnbtfclient eval options are not sent
+M52|core/planes.c|            for (int k = 0; k < NBTF_PLANE_F; k++) { ds[k] = gv * dh[k]; dg += sf[k] * dh[k]; }|            for (int k = 0; k < NBTF_PLANE_F; k++) { ds[k] = dh[k]; dg += sf[k] * dh[k]; }|test_planes|the fine H-plane's gradient ignores its gate
+M53|client/cli/compare.c|    return v->ti == v->to \&\& (v->ti == 0 \|\| dp == 180.0f);|    return v->ti == v->to;|test_compare|nbtf compare counts wi = wo views as mirror views
 M45|core/fit.c|            if (!isfinite(pm[i])) { rc = nb_err(NBTF_NONFINITE, "the fit diverged: material parameter %zu is not finite", i); goto done; }|            ;|test_fuzz_ckpt|a diverged fit returns its non-finite material
 EOF
 )

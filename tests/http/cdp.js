@@ -27,7 +27,7 @@ class Browser {
                          '--disable-background-networking', '--disable-component-update', '--mute-audio',
                          `--window-size=${W},${H}`, `--user-data-dir=${b.dir}`, '--remote-debugging-pipe',
                          ...(extra || []), 'about:blank'],
-                   { stdio: ['ignore', 'ignore', 'pipe', 'pipe', 'pipe'] });
+                   { stdio: ['ignore', 'ignore', 'pipe', 'pipe', 'pipe'], detached: true });
     b.stderr = '';
     b.proc.stderr.on('data', d => { b.stderr = (b.stderr + d).slice(-4000); });
     b.out = b.proc.stdio[3];
@@ -107,14 +107,22 @@ class Browser {
     await this.send('Input.dispatchMouseEvent', { type: 'mouseReleased', x: x1, y: y1, button: 'left', buttons: 0, clickCount: 1, modifiers: mod });
   }
 
-  /* kills chromium and removes its profile once it has exited */
+  /* kills chromium with its helper processes (its own process group: the
+   * renderer and GPU processes outlive a killed browser process for a
+   * moment and keep writing into the profile) and removes the profile */
   async close() {
     if (this.proc.exitCode === null && this.proc.signalCode === null) {
       const gone = new Promise(r => this.proc.once('exit', r));
-      this.proc.kill('SIGKILL');
+      try { process.kill(-this.proc.pid, 'SIGKILL'); } catch (e) { this.proc.kill('SIGKILL'); }
       await gone;
     }
-    fs.rmSync(this.dir, { recursive: true, force: true, maxRetries: 5 });
+    for (let i = 0; ; i++) {
+      try { fs.rmSync(this.dir, { recursive: true, force: true }); return; }
+      catch (e) {
+        if (i >= 50) return;            /* a temporary profile left behind fails nothing */
+        await new Promise(r => setTimeout(r, 100));
+      }
+    }
   }
 }
 
