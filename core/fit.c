@@ -198,14 +198,14 @@ static int report(fit *f) {
     return NBTF_OK;
 }
 
-/* Train / held-out split, in ascending order. Rebuilt before every
- * shuffle, so an epoch's order depends only on (seed, epoch): a resumed
- * fit sees the same batches as one that never stopped. */
-/* light and view within 60 degrees of the macro normal (records hold unit
- * directions): a core record */
-static int peak_core(const float *r) {
-    return r[4] >= 0.5f * sqrtf(r[2] * r[2] + r[3] * r[3] + r[4] * r[4]) &&
-           r[7] >= 0.5f * sqrtf(r[5] * r[5] + r[6] * r[6] + r[7] * r[7]);
+#define PEAK_COS_MIN 0.5f
+
+/* light and view within acos(PEAK_COS_MIN) = 60 degrees of the macro
+ * normal (records hold unit directions): a core record, where the frame
+ * estimate and the held-out peaks look for a texel's lobe */
+static int peak_usable(const float *r) {
+    return r[4] >= PEAK_COS_MIN * sqrtf(r[2] * r[2] + r[3] * r[3] + r[4] * r[4]) &&
+           r[7] >= PEAK_COS_MIN * sqrtf(r[5] * r[5] + r[6] * r[6] + r[7] * r[7]);
 }
 
 static int is_held_out(const fit *f, size_t i) {
@@ -236,7 +236,7 @@ static int mark_peaks(fit *f) {
         for (size_t i = i0; i < i0 + f->tcnt[t]; i++) {
             const float *r = f->rec + i * REC;
             float l = (r[8] + r[9] + r[10]) / 3.0f;
-            if (peak_core(r) && l > bl) { bl = l; best = i; }
+            if (peak_usable(r) && l > bl) { bl = l; best = i; }
         }
         if (best != SIZE_MAX) { f->peak[best] = 1; f->npeak++; }
     }
@@ -248,8 +248,10 @@ static int mark_peaks(fit *f) {
     return NBTF_OK;
 }
 
-/* The held-out peaks are in neither list: never fitted, and kept out of
- * early stopping too (a few dozen records whose errors are tens of times
+/* Train / held-out split, in ascending order. Rebuilt before every
+ * shuffle, so an epoch's order depends only on (seed, epoch): a resumed
+ * fit sees the same batches as one that never stopped. The held-out peaks
+ * are in neither list: never fitted, and kept out of early stopping too (a few dozen records whose errors are tens of times
  * the others' would decide it alone); only the figures score them. */
 static void split(fit *f) {
     f->ntrain = f->nhold = 0;
@@ -845,7 +847,6 @@ static int run_planes(fit *f, pfit *p, int epoch0, int epochs, float sigma0, flo
  * the macro normal count: at grazing angles Fresnel and masking make the
  * brightest samples of a smooth dielectric grazing ones, not its peak. */
 #define PEAK_RATIO 4.0
-#define PEAK_COS_MIN 0.5f
 #define SLOPE_MAX 1.732f
 
 static int cmp_float(const void *a, const void *b) {
@@ -853,12 +854,6 @@ static int cmp_float(const void *a, const void *b) {
     return (x > y) - (x < y);
 }
 
-/* light and view within acos(PEAK_COS_MIN) of the macro normal (records
- * hold unit directions) */
-static int peak_usable(const float *r) {
-    return r[4] >= PEAK_COS_MIN * sqrtf(r[2] * r[2] + r[3] * r[3] + r[4] * r[4]) &&
-           r[7] >= PEAK_COS_MIN * sqrtf(r[5] * r[5] + r[6] * r[6] + r[7] * r[7]);
-}
 
 static int estimate_frame(fit *f, float *slopes, double *confident) {
     size_t nconf = 0, maxc = 0;

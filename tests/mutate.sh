@@ -157,8 +157,10 @@ PY
         say "BROKEN   $id $file: the text to mutate is not there exactly once (update the list)"
         broken=$((broken + 1)); continue
     fi
-    # the binaries the tests run: the named test binaries, or all of them for a script
+    # the binaries the tests run: the named test binaries, or all of them for
+    # a script or for a mutation of the CLI (test binaries run bin/nbtf too)
     targets=$(for t in $ts; do case "$t" in *.sh) echo all;; *) printf '%s/tests/%s ' "$BUILD" "$t";; esac; done | sort -u)
+    case "$file" in client/cli/*) targets=all;; esac
     if ! $NICE make -j2 $targets >"$SCRATCH/build-$id.log" 2>&1 </dev/null; then
         say "BROKEN   $id: the mutated tree does not build (log: $SCRATCH/build-$id.log)"
         broken=$((broken + 1))
