@@ -82,7 +82,7 @@ M40|core/fit.c|        if (!isfinite(x) \|\| (i >= na \&\& x < 0)) {|        if 
 M41|core/train.c|    if ((rc = all_finite(nbtf_decoder_params(t->dec), np, "decoder parameter")) != NBTF_OK \|\||    if (0 \|\||test_fuzz_ckpt|a NaN decoder parameter of a training checkpoint is resumed
 M42|server/captar.c|    if (e == EISDIR \|\| e == ENOTDIR \|\| e == EEXIST \|\| e == ENAMETOOLONG \|\| e == ELOOP)|    if (0)|test_fuzz_captar|colliding tar entries fail as ioerr (a server error)
 M43|server/jobs.c|            j->state = NB_JOB_QUEUED;|            j->state = NB_JOB_FAILED;|test_kill9|a job interrupted by a crash is given up
-M44|server/store.c|    if ((rc = tmp_commit(tmp, "materials", name, ".nbtf")) != NBTF_OK) goto done;|    (void)tmp_commit;|test_kill9|an upload is answered but never renamed into place
+M44|server/store.c|    if ((rc = tmp_commit(tmp, "materials", name, ".nbtf")) != NBTF_OK) { rc = write_failed(rc); goto done; }|    (void)tmp_commit;|test_kill9|an upload is answered but never renamed into place
 M46|core/fitopt.c|    o.tune = 1;             /* a decoder of the material's own (models/ACCURACY.md) */|    o.tune = 0;|test_fit_defaults.sh|fit jobs and nbtf compress default to the frozen fit
 M47|server/jobs.c|        nbtf_fit_opts o = nbtf_fit_variant(\&j->spec.fit, j->spec.fit.tune);   /* as nbtf compress */|        nbtf_fit_opts o = j->spec.fit;|test_fit_defaults.sh|a job's tuned fit keeps a 20 x 20 H-plane where nbtf compress uses 64
 M48|server/captar.c|        if (!name_ok(name)) {|        if (0) {|test_capture_archives.sh|capture archive entries may point outside the job folder
