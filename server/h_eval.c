@@ -47,11 +47,12 @@ static int req_opt(nb_req *r, json_t *js, const char *key, const char *hdr, cons
 /* The query-string options an evaluation takes (PROTOCOL.md §4.5); any
  * other is refused, as a fit job refuses one, so "?precison=bf16" is not
  * silently evaluated in float32. */
-/* the query options of the eval routes; :shade takes its setup too */
+/* the query options every eval route takes; a route with more of its own
+ * (:shade's setup) names them to nb_eval_choice */
 static const char *const eval_args[] = { "scene", "variant", "precision", "format" };
-static const char *const shade_args[] = { "scene", "variant", "precision", "format", "camera", "light", "compression" };
+#define ARGS_MAX 16
 
-typedef struct { const char *bad; const char *const *ok; size_t nok; } arg_check;
+typedef struct { const char *bad; const char *ok[ARGS_MAX]; size_t nok; } arg_check;
 
 static enum MHD_Result on_eval_arg(void *cls, enum MHD_ValueKind kind, const char *key, const char *value) {
     arg_check *a = cls;
@@ -61,28 +62,31 @@ static enum MHD_Result on_eval_arg(void *cls, enum MHD_ValueKind kind, const cha
     return MHD_NO;
 }
 
-static int eval_args_check(nb_req *r) {
-    int shade = r->route && r->route->fn == h_material_shade;
-    arg_check a = { NULL, shade ? shade_args : eval_args, shade ? NB_COUNTOF(shade_args) : NB_COUNTOF(eval_args) };
+/* extra: the route's own options, NULL-terminated (or NULL) */
+static int eval_args_check(nb_req *r, const char *const *extra) {
+    arg_check a = { NULL, { NULL }, 0 };
+    for (size_t i = 0; i < NB_COUNTOF(eval_args); i++) a.ok[a.nok++] = eval_args[i];
+    for (size_t i = 0; extra && extra[i] && a.nok < ARGS_MAX; i++) a.ok[a.nok++] = extra[i];
     MHD_get_connection_values(r->conn, MHD_GET_ARGUMENT_KIND, on_eval_arg, &a);
     if (!a.bad) return NBTF_OK;
     const char *near = nbtf_nearest_name(a.bad, a.ok, a.nok);
     if (near) return nb_err(NBTF_INVALID, "unknown evaluation option '%s' (did you mean %s?)", a.bad, near);
-    return nb_err(NBTF_INVALID, "unknown evaluation option '%s' (%s)", a.bad,
-                  shade ? "scene, variant, precision, format, camera, light, compression"
-                        : "scene, variant, precision, format");
+    char list[256] = "";
+    for (size_t i = 0; i < a.nok; i++)
+        snprintf(list + strlen(list), sizeof list - strlen(list), "%s%s", i ? ", " : "", a.ok[i]);
+    return nb_err(NBTF_INVALID, "unknown evaluation option '%s' (%s)", a.bad, list);
 }
 
 /* What serves material mat for this request (PROTOCOL.md §4.5): the
  * scene's choice when the request names a scene, then an explicit variant
  * and precision, which win. */
-int nb_eval_choice(nb_req *r, json_t *js, const char *mat, int allow_variant, char *label, size_t cap,
-                   enum nbtf_precision *prec) {
+int nb_eval_choice(nb_req *r, json_t *js, const char *mat, int allow_variant, const char *const *extra,
+                   char *label, size_t cap, enum nbtf_precision *prec) {
     const char *sc, *v, *p;
     int rc;
     label[0] = 0;
     *prec = NBTF_PREC_DEFAULT;
-    if ((rc = eval_args_check(r)) != NBTF_OK) return rc;
+    if ((rc = eval_args_check(r, extra)) != NBTF_OK) return rc;
     if ((rc = req_opt(r, js, "scene", "X-Nbtf-Scene", &sc)) != NBTF_OK ||
         (rc = req_opt(r, js, "variant", "X-Nbtf-Variant", &v)) != NBTF_OK ||
         (rc = req_opt(r, js, "precision", "X-Nbtf-Precision", &p)) != NBTF_OK) return rc;
@@ -246,7 +250,7 @@ int h_material_eval(nb_req *r) {
     char label[32];
     enum nbtf_precision prec;
     if (is_json(r) && !(js = nb_req_json(r, &ret))) return ret;
-    if ((rc = nb_eval_choice(r, js, r->param[0], 1, label, sizeof label, &prec)) != NBTF_OK ||
+    if ((rc = nb_eval_choice(r, js, r->param[0], 1, NULL, label, sizeof label, &prec)) != NBTF_OK ||
         (rc = nb_store_mat_get_variant(r->param[0], label, &m)) != NBTF_OK) {
         json_decref(js);
         return nb_reply_err(r, rc, "%s", nbtf_errdetail());
@@ -468,7 +472,7 @@ int h_eval_multi(nb_req *r) {
     }
     for (got = 0; got < j.nmat; got++) {
         char label[32];
-        if ((rc = nb_eval_choice(r, js, names[got], 0, label, sizeof label, &j.prec[got])) != NBTF_OK) goto fail;
+        if ((rc = nb_eval_choice(r, js, names[got], 0, NULL, label, sizeof label, &j.prec[got])) != NBTF_OK) goto fail;
         if ((rc = nb_store_mat_get_variant(names[got], label, &j.h[got])) != NBTF_OK) goto fail;
     }
     if (!js) {

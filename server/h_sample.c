@@ -122,7 +122,7 @@ static int open_request(nb_req *r, const nbtf_recframe *frame, const char *layou
     *m = NULL;
     if (is_json(r) && !(*js = nb_req_json(r, ret))) return -1;
     if ((rc = body_rows(r, *js, frame, layout, rec, own, n)) != NBTF_OK ||
-        (rc = nb_eval_choice(r, *js, r->param[0], 1, label, sizeof label, prec)) != NBTF_OK ||
+        (rc = nb_eval_choice(r, *js, r->param[0], 1, NULL, label, sizeof label, prec)) != NBTF_OK ||
         (rc = nb_store_mat_get_variant(r->param[0], label, m)) != NBTF_OK) {
         *ret = nb_reply_err(r, rc, "%s", nbtf_errdetail());
         json_decref(*js);

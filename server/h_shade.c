@@ -11,6 +11,9 @@
 #include <string.h>
 #include "nbtfd.h"
 
+/* its query options beside the eval routes' (nb_eval_choice checks them) */
+static const char *const shade_args[] = { "camera", "light", "compression", NULL };
+
 static int setup_from_args(nb_req *r, nbtf_shade_setup *s) {
     const char *cam = nb_req_arg(r, "camera"), *light = nb_req_arg(r, "light");
     memset(s, 0, sizeof *s);
@@ -52,7 +55,7 @@ int h_material_shade(nb_req *r) {
                     sq.npix, s.nlights, sq.n, cfg.max_queries);
         goto fail;
     }
-    if ((rc = nb_eval_choice(r, NULL, r->param[0], 1, label, sizeof label, &prec)) != NBTF_OK ||
+    if ((rc = nb_eval_choice(r, NULL, r->param[0], 1, shade_args, label, sizeof label, &prec)) != NBTF_OK ||
         (rc = nb_store_mat_get_variant(r->param[0], label, &m)) != NBTF_OK) goto fail;
     nb_served_headers(r, m, prec);
     if ((rgb = nb_buf_get(sq.n ? sq.n * 3 * sizeof(float) : 1)) == NULL) { rc = nb_err(NBTF_NOMEM, "results"); goto fail; }

@@ -354,8 +354,8 @@ int nb_eval_one_prec(nb_mat *m, enum nbtf_precision prec, const float *q, size_t
 /* What serves material mat for request r (PROTOCOL.md §4.5: scene, variant,
  * precision from the query string, headers or the JSON body js), and the
  * X-Nbtf-Variant/-Precision headers saying what served. */
-int  nb_eval_choice(nb_req *r, json_t *js, const char *mat, int allow_variant, char *label, size_t cap,
-                    enum nbtf_precision *prec);
+int  nb_eval_choice(nb_req *r, json_t *js, const char *mat, int allow_variant, const char *const *extra,
+                    char *label, size_t cap, enum nbtf_precision *prec);
 void nb_served_headers(nb_req *r, const nb_mat *m, enum nbtf_precision prec);
 
 int  h_material_sample(nb_req *r);     /* h_sample.c */

@@ -78,7 +78,7 @@ static nb_stream *start(nb_req *r) {
         16 + 32 * n != r->body.cap) return NULL;         /* the whole-body path says what is wrong */
     if ((s = nb_calloc(1, sizeof *s)) == NULL) return NULL;
     s->n = n;
-    if (nb_eval_choice(r, NULL, r->param[0], 1, label, sizeof label, &s->prec) != NBTF_OK ||
+    if (nb_eval_choice(r, NULL, r->param[0], 1, NULL, label, sizeof label, &s->prec) != NBTF_OK ||
         nb_store_mat_get_variant(r->param[0], label, &s->m) != NBTF_OK) {
         nb_free(s);
         return NULL;

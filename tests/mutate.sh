@@ -87,7 +87,7 @@ M46|core/fitopt.c|    o.tune = 1;             /* a decoder of the material's own
 M47|server/jobs.c|        nbtf_fit_opts o = nbtf_fit_variant(\&j->spec.fit, j->spec.fit.tune);   /* as nbtf compress */|        nbtf_fit_opts o = j->spec.fit;|test_fit_defaults.sh|a job's tuned fit keeps a 20 x 20 H-plane where nbtf compress uses 64
 M48|server/captar.c|        if (!name_ok(name)) {|        if (0) {|test_capture_archives.sh|capture archive entries may point outside the job folder
 M49|server/captar.c|        if (archive_entry_hardlink(e) \|\| type == AE_IFLNK) {|        if (0) {|test_capture_archives.sh|links in a capture archive are extracted
-M50|server/h_eval.c|    if ((rc = eval_args_check(r)) != NBTF_OK) return rc;|    ;|test_cli_defects.sh|a misspelt eval option is evaluated silently with the default
+M50|server/h_eval.c|    if ((rc = eval_args_check(r, extra)) != NBTF_OK) return rc;|    ;|test_cli_defects.sh|a misspelt eval option is evaluated silently with the default
 M51|client/lib/eval.c|        if (!vals[i]) continue;|        if (1) continue;|test_scene_targets|libnbtfclient eval options are not sent
 M52|core/planes.c|            for (int k = 0; k < NBTF_PLANE_F; k++) { ds[k] = gv * dh[k]; dg += sf[k] * dh[k]; }|            for (int k = 0; k < NBTF_PLANE_F; k++) { ds[k] = dh[k]; dg += sf[k] * dh[k]; }|test_planes|the fine H-plane's gradient ignores its gate
 M53|client/cli/compare.c|    return v->ti == v->to \&\& (v->ti == 0 \|\| dp == 180.0f);|    return v->ti == v->to;|test_compare|nbtf compare counts wi = wo views as mirror views
