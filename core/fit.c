@@ -45,6 +45,7 @@
 #include <omp.h>
 #endif
 #include "nb_int.h"
+#include "share.h"
 
 #define REC 11                       /* u v wi wo r g b */
 #define READ_CHUNK 65536
@@ -91,6 +92,10 @@ nbtf_fit_opts nbtf_fit_defaults(void) {
     o.scratch_epochs = 40;
     o.scratch_max_records = (uint64_t)64 << 20;
     o.lr_scratch = 3e-3f;
+    o.share_k = 0;
+    o.share_records = 8;
+    o.share_tol = 0.25f;
+    o.share_weight = 1.0f;
     return o;
 }
 
@@ -145,10 +150,12 @@ typedef struct {
     u32 *train, *hold;          /* indices into rec */
     u32 *tcnt;                  /* (T) kept records of each texel (rec is texel-sorted) */
     u8 *peak;                   /* (nrec) 1: a held-out peak record (mark_peaks), or NULL */
+    size_t nown;                /* records of the source; those past it were lent by
+                                   peak sharing (share_peaks) and are always trained on */
     size_t npeak;
     size_t ntrain, nhold;
     nbtf_mat_batch *b;
-    float *qb, *yb, *dinp;      /* batch buffers */
+    float *qb, *yb, *wb, *dinp; /* batch buffers: queries, targets, record weights, input grads */
     double t0;
     uint64_t step, steps;       /* progress over stage 1 + check + tune */
     uint64_t count;             /* records in the source, 0 if unknown */
@@ -158,7 +165,7 @@ typedef struct {
     nbtf_fit_report *rep;
 } fit;
 
-typedef struct { nbtf_mat_batch *b; const float *y; float scale, eps; double loss; } loss_ctx;
+typedef struct { nbtf_mat_batch *b; const float *y, *wr; float scale, eps; double loss; } loss_ctx;
 
 /* dL/dz' = 2 w (z' - y) / (3 N), mean over the batch and channels */
 static void loss_grad(void *user, size_t n0, size_t nb, const float *z, float *dz) {
@@ -167,10 +174,10 @@ static void loss_grad(void *user, size_t n0, size_t nb, const float *z, float *d
     double s = 0;
     for (size_t o = 0; o < nb; o += 256) {
         size_t k = NB_MIN((size_t)256, nb - o);
-        const float *y = c->y + 3 * (n0 + o);
+        const float *y = c->y + 3 * (n0 + o), *wr = c->wr + n0 + o;
         nbtf_mat_batch_adapt(c->b, n0 + o, k, z + 3 * o, zp);
         for (size_t i = 0; i < 3 * k; i++) {
-            float e = zp[i] - y[i], w = nb_loss_weight(y[i], c->eps);
+            float e = zp[i] - y[i], w = nb_loss_weight(y[i], c->eps) * wr[i / 3];
             s += (double)w * e * e;
             g[i] = 2 * w * e * c->scale;
         }
@@ -257,7 +264,8 @@ static void split(fit *f) {
     f->ntrain = f->nhold = 0;
     for (size_t i = 0; i < f->nrec; i++) {
         if (f->peak && f->peak[i]) continue;
-        if (is_held_out(f, i)) f->hold[f->nhold++] = (u32)i;
+        if (i >= f->nown) f->train[f->ntrain++] = (u32)i;
+        else if (is_held_out(f, i)) f->hold[f->nhold++] = (u32)i;
         else f->train[f->ntrain++] = (u32)i;
     }
     if (f->ntrain == 0) f->train[f->ntrain++] = f->hold[--f->nhold];
@@ -337,7 +345,7 @@ static int load_samples(fit *f, nbtf_sample_src *src) {
         for (int c = 8; c < 11; c++) slots[i * REC + c] = log1pf(NB_MAX(slots[i * REC + c], 0.0f));
     f->rec = slots;
     slots = NULL;
-    f->nrec = n;
+    f->nrec = f->nown = n;
     f->rep->records_kept = n;
     if ((f->train = nb_malloc_array(n, sizeof(u32))) == NULL ||
         (f->hold = nb_malloc_array(n, sizeof(u32))) == NULL) { rc = nb_err(NBTF_NOMEM, "sample index"); goto done; }
@@ -371,6 +379,7 @@ static void gather_batch(fit *f, const u32 *idx, size_t nb) {
         const float *r = f->rec + (size_t)idx[k] * REC;
         memcpy(f->qb + k * 8, r, 8 * sizeof(float));
         memcpy(f->yb + k * 3, r + 8, 3 * sizeof(float));
+        f->wb[k] = idx[k] >= f->nown ? f->o.share_weight : 1.0f;   /* a lent record weighs less */
     }
 }
 
@@ -488,7 +497,7 @@ static int plane_step_dec(fit *f, pfit *p, const nbtf_decoder *dec, float *dpara
     const nbtf_material *mm[1] = { blur ? p->work : p->m };
     if (blur && (rc = blur_view(f, p, sigma)) != NBTF_OK) return rc;
     if ((rc = nbtf_mat_batch_fwd(f->b, mm, 1, NULL, f->qb, nb)) != NBTF_OK) return rc;
-    loss_ctx c = { f->b, f->yb, 1.0f / (3.0f * nb), f->o.loss_eps, 0 };
+    loss_ctx c = { f->b, f->yb, f->wb, 1.0f / (3.0f * nb), f->o.loss_eps, 0 };
     if ((rc = nbtf_decoder_fwd_bwd(dec, nbtf_mat_batch_inp(f->b), nb, loss_grad, &c, f->dinp, dparams)) != NBTF_OK)
         return rc;
     float *g = blur ? p->gw : p->g;
@@ -567,6 +576,9 @@ static u64 opts_print(const fit *f) {
     if (f->o.hres && f->o.hres != NBTF_HPLANE_RES) h = nb_splitmix64(h ^ (u64)f->o.hres << 16);
     if (f->o.plane_decay > 0) h = nb_splitmix64(h ^ (u64)(f->o.plane_decay * 1e6f) << 4);   /* 0 keeps old checkpoints */
     if (f->o.hfine) h = nb_splitmix64(h ^ (u64)f->o.hfine << 40 ^ (u64)(f->o.hfine_decay * 1e6f));
+    if (f->o.share_k)
+        h = nb_splitmix64(h ^ (u64)f->o.share_k << 48 ^ (u64)f->o.share_records << 40 ^ (u64)(f->o.share_tol * 1e6f) ^
+                           (u64)(f->o.share_weight * 1e6f) << 20);
     return h;
 }
 
@@ -1071,6 +1083,150 @@ static uint64_t scratch_steps(const fit *f) {
     return (uint64_t)per_epoch * SCRATCH_PLANE_EPOCHS + tune_steps(&so, per_epoch, B);
 }
 
+/* *p to a new block of nbytes, its first obytes kept and the rest zero */
+static int grow(void **p, size_t obytes, size_t nbytes) {
+    void *q = nb_calloc(nbytes, 1);
+    if (!q) return nb_err(NBTF_NOMEM, "peak sharing: %zu bytes", nbytes);
+    memcpy(q, *p, obytes);
+    nb_free(*p);
+    *p = q;
+    return NBTF_OK;
+}
+
+/* out (n x 3, log1p space) = m's predictions with f->dec at queries q (n x 8) */
+static int predict(fit *f, const nbtf_material *m, const float *q, size_t n, float *out) {
+    const nbtf_material *mm[1] = { m };
+    size_t B = f->o.batch;
+    float *z = nb_malloc_array(B, 3 * sizeof(float));
+    int rc = NBTF_OK;
+    if (!z) return nb_err(NBTF_NOMEM, "peak sharing");
+    for (size_t k0 = 0; k0 < n && rc == NBTF_OK; k0 += B) {
+        size_t nb = NB_MIN(B, n - k0);
+        memcpy(f->qb, q + 8 * k0, nb * 8 * sizeof(float));
+        if ((rc = nbtf_mat_batch_fwd(f->b, mm, 1, NULL, f->qb, nb)) == NBTF_OK &&
+            (rc = nbtf_decoder_forward(f->dec, nbtf_mat_batch_inp(f->b), z, nb)) == NBTF_OK)
+            nbtf_mat_batch_adapt(f->b, 0, nb, z, out + 3 * k0);
+    }
+    nb_free(z);
+    return rc;
+}
+
+#define SHARE_BLOCK 512              /* texels per block of the cross-prediction test */
+#define SHARE_ABS 0.005              /* RMS log1p slack of the test: a texel fitted exactly
+                                        still lends to and borrows from its look-alikes */
+
+/* Peak sharing (share.h). The material m (the universal pass's, with
+ * f->dec) proposes, for every texel t, the NB_SHARE_CAND texels nearby
+ * that look most like it at off-specular directions; a candidate s lends
+ * only if m at s's position predicts t's own records (its brightest and
+ * some others) within (1 + share_tol) of m's error at t itself, plus
+ * SHARE_ABS: the cross-prediction says s is the same material, not only a
+ * similar colour. The share_k best lenders each lend their share_records
+ * brightest training records, appended to rec and trained on like the
+ * texel's own (never held out: the figures stay on the source's records). */
+static int share_peaks(fit *f, const nbtf_material *m) {
+    nbtf_fit_report *rep = f->rep;
+    size_t T = f->T, nq = T * NB_SHARE_DIRS;
+    const int KC = NB_SHARE_CAND, NT = NB_SHARE_TEST, NB0 = NT / 3;
+    int K = f->o.share_k, rc = NBTF_OK;
+    float *q = nb_malloc_array(nq, 8 * sizeof(float)), *desc = nb_malloc_array(nq, 3 * sizeof(float));
+    float *lent = NULL, *tq = nb_malloc_array((size_t)SHARE_BLOCK * NT * (KC + 1), 8 * sizeof(float));
+    float *tp = nb_malloc_array((size_t)SHARE_BLOCK * NT * (KC + 1), 3 * sizeof(float));
+    u32 *cand = nb_malloc_array(T * KC, sizeof(u32)), *lend = nb_malloc_array(T * (size_t)K, sizeof(u32));
+    u32 *test = nb_malloc_array((size_t)SHARE_BLOCK * NT, sizeof(u32));
+    int *ncand = nb_malloc_array(T, sizeof(int)), *nlend = nb_calloc(T, sizeof(int)), *ntest = nb_malloc_array(SHARE_BLOCK, sizeof(int));
+    size_t *i0 = nb_malloc_array(T + 1, sizeof(size_t));
+    u8 *usable = nb_calloc(f->nrec, 1);
+    size_t nlent = 0;
+    if (!q || !desc || !tq || !tp || !cand || !lend || !test || !ncand || !nlend || !ntest || !i0 || !usable) {
+        rc = nb_err(NBTF_NOMEM, "peak sharing");
+        goto done;
+    }
+    for (size_t t = 0; t < T; t++)
+        nb_share_queries(((float)(t % f->W) + 0.5f) / f->W, ((float)(t / f->W) + 0.5f) / f->H, q + t * NB_SHARE_DIRS * 8);
+    if ((rc = predict(f, m, q, nq, desc)) != NBTF_OK) goto done;
+    if ((rc = nb_share_candidates(desc, f->W, f->H, KC, cand, ncand, &rep->share_nn_median)) != NBTF_OK) goto done;
+    for (size_t i = 0; i < f->ntrain; i++) usable[f->train[i]] = 1;
+    i0[0] = 0;
+    for (size_t t = 0; t < T; t++) i0[t + 1] = i0[t] + f->tcnt[t];
+    for (size_t b0 = 0; b0 < T; b0 += SHARE_BLOCK) {
+        size_t nbk = NB_MIN((size_t)SHARE_BLOCK, T - b0), nqk = 0;
+        for (size_t k = 0; k < nbk; k++) {          /* each texel's test records and their queries */
+            size_t t = b0 + k;
+            u32 *ts = test + k * NT;
+            /* the test leaves out the texel's brightest: the lent records are
+             * those, and where a lobe is sharp no model knows them yet */
+            u32 br[NB_SHARE_N_MAX];
+            int nbr = nb_share_brightest(f->rec, i0[t], f->tcnt[t], usable, NB0, br), n = 0;
+            for (size_t i = i0[t]; i < i0[t + 1] && n < NT; i++) {
+                int seen = 0;
+                for (int j = 0; j < nbr; j++) seen |= br[j] == i;
+                if (usable[i] && !seen) ts[n++] = (u32)i;
+            }
+            ntest[k] = n;
+            for (int c = -1; c < ncand[t]; c++)
+                for (int j = 0; j < n; j++, nqk++) {
+                    const float *r = f->rec + (size_t)ts[j] * REC;
+                    float *d = tq + nqk * 8;
+                    memcpy(d, r, 8 * sizeof(float));
+                    if (c >= 0) nb_share_move(r[0], r[1], f->W, f->H, (u32)t, cand[t * KC + c], &d[0], &d[1]);
+                }
+        }
+        if ((rc = predict(f, m, tq, nqk, tp)) != NBTF_OK) goto done;
+        nqk = 0;
+        for (size_t k = 0; k < nbk; k++) {
+            size_t t = b0 + k;
+            int n = ntest[k];
+            double own = 0, err[NB_SHARE_CAND];
+            for (int c = -1; c < ncand[t]; c++) {
+                double e = 0;
+                for (int j = 0; j < n; j++, nqk++)
+                    for (int ch = 0; ch < 3; ch++) {
+                        double d = (double)tp[nqk * 3 + ch] - f->rec[(size_t)test[k * NT + j] * REC + 8 + ch];
+                        e += d * d;
+                    }
+                e = n ? sqrt(e / (3.0 * n)) : INFINITY;
+                if (c < 0) own = e; else err[c] = e;
+            }
+            /* the K best candidates that pass, best first (ranks into cand) */
+            int rk[NB_SHARE_K_MAX], nk = 0;
+            for (int c = 0; c < ncand[t]; c++) {
+                if (!(err[c] <= (1.0 + f->o.share_tol) * own + SHARE_ABS)) continue;
+                int j;
+                if (nk < K) j = nk++;
+                else if (err[c] < err[rk[K - 1]]) j = K - 1;
+                else continue;
+                while (j > 0 && err[rk[j - 1]] > err[c]) { rk[j] = rk[j - 1]; j--; }
+                rk[j] = c;
+            }
+            nlend[t] = nk;
+            for (int j = 0; j < nk; j++) lend[t * K + j] = cand[t * KC + rk[j]];
+            if (nlend[t]) { rep->share_texels++; rep->share_lenders += nlend[t]; }
+        }
+    }
+    if (rep->share_texels) rep->share_lenders /= (double)rep->share_texels;
+    if ((rc = nb_share_records(f->rec, f->nrec, f->tcnt, f->W, f->H, usable, lend, nlend, K, f->o.share_records,
+                               &lent, &nlent)) != NBTF_OK) goto done;
+    rep->share_lent = nlent;
+    if (nlent) {
+        size_t n = f->nrec + nlent;
+        if ((rc = grow((void **)&f->rec, f->nrec * REC * sizeof(float), n * REC * sizeof(float))) != NBTF_OK ||
+            (rc = grow((void **)&f->train, f->nrec * sizeof(u32), n * sizeof(u32))) != NBTF_OK ||
+            (rc = grow((void **)&f->hold, f->nrec * sizeof(u32), n * sizeof(u32))) != NBTF_OK ||
+            (f->peak && (rc = grow((void **)&f->peak, f->nrec, n)) != NBTF_OK))
+            goto done;
+        memcpy(f->rec + f->nrec * REC, lent, nlent * REC * sizeof(float));
+        f->nrec = n;
+        uint64_t before = scratch_steps(f);
+        split(f);
+        f->steps = f->steps - before + scratch_steps(f);
+    }
+done:
+    nb_free(q); nb_free(desc); nb_free(lent); nb_free(tq); nb_free(tp); nb_free(cand); nb_free(lend);
+    nb_free(test); nb_free(ncand); nb_free(nlend); nb_free(ntest); nb_free(i0); nb_free(usable);
+    return rc;
+}
+
 /* On entry p is the universal pass's material and *tuned its tuned decoder
  * (NULL if it did not tune: tune_init scratch); on return they are the
  * kept pass's.
@@ -1203,6 +1359,9 @@ int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src, const nbtf_fit_opts 
         (o->hfine && (o->hfine < NBTF_HFINE_RES_MIN || o->hfine > NBTF_HFINE_RES_MAX)) ||
         !(o->hfine_decay >= 0 && o->hfine_decay <= NBTF_HFINE_DECAY_MAX) ||
         !(o->plane_decay >= 0 && o->plane_decay <= NBTF_PLANE_DECAY_MAX) ||
+        o->share_k < 0 || o->share_k > NB_SHARE_K_MAX || o->share_records < 0 ||
+        o->share_records > NB_SHARE_N_MAX || !(o->share_tol >= 0 && o->share_tol <= NB_SHARE_TOL_MAX) ||
+        !(o->share_weight > 0 && o->share_weight <= 1) ||
         (o->tune && (o->tune_epochs < 1 || o->tune_epochs > 10000 || !(o->lr_tune > 0 && o->lr_tune < 1) ||
                      !(o->tune_l2 >= 0 && o->tune_l2 <= 1e6) || (int)o->tune_init < 0 ||
                      o->tune_init > NBTF_TUNE_SCRATCH || o->scratch_epochs < 1 || o->scratch_epochs > 10000 ||
@@ -1232,8 +1391,9 @@ int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src, const nbtf_fit_opts 
     if ((rc = nbtf_mat_batch_new(o->batch, &f.b)) != NBTF_OK) goto done;
     f.qb = nb_malloc_array(o->batch, 8 * sizeof(float));
     f.yb = nb_malloc_array(o->batch, 3 * sizeof(float));
+    f.wb = nb_malloc_array(o->batch, sizeof(float));
     f.dinp = nb_malloc_array(o->batch, NBTF_DEC_IN * sizeof(float));
-    if (!f.qb || !f.yb || !f.dinp) { rc = nb_err(NBTF_NOMEM, "batch buffers"); goto done; }
+    if (!f.qb || !f.yb || !f.wb || !f.dinp) { rc = nb_err(NBTF_NOMEM, "batch buffers"); goto done; }
 
     int ofs = o->offset != NBTF_OFFSET_OFF;
     if ((rc = new_material(&f, o->hres ? o->hres : NBTF_HPLANE_RES, ofs, nbtf_decoder_tier(dec), o->seed, &m)) != NBTF_OK)
@@ -1361,6 +1521,7 @@ int nbtf_fit(const nbtf_decoder *dec, nbtf_sample_src *src, const nbtf_fit_opts 
         rep->seconds[4] = now_s() - t;
         if (o->tune_init != NBTF_TUNE_UNIVERSAL) {
             t = now_s();
+            if (o->share_k && (rc = share_peaks(&f, p.m)) != NBTF_OK) goto done;
             if ((rc = run_scratch(&f, &p, &tuned)) != NBTF_OK) goto done;
             rep->seconds_scratch = now_s() - t;
         }
@@ -1396,7 +1557,7 @@ done:
     pfit_free(&p);
     pfit_free(&q);
     nbtf_mat_batch_free(f.b);
-    nb_free(f.qb); nb_free(f.yb); nb_free(f.dinp);
+    nb_free(f.qb); nb_free(f.yb); nb_free(f.wb); nb_free(f.dinp);
     nb_free(f.rec); nb_free(f.train); nb_free(f.hold); nb_free(f.tcnt); nb_free(f.peak);
     if (rc == NBTF_OK) *out = m; else nbtf_material_free(m);
     return rc;

@@ -12,6 +12,7 @@
 #include "nb_int.h"
 #include "nbtf.h"
 #include "fitopt.h"
+#include "share.h"
 
 nbtf_fit_opts nbtf_fit_compress_defaults(void) {
     nbtf_fit_opts o = nbtf_fit_defaults();
@@ -103,6 +104,16 @@ static const nbtf_fitopt table[] = {
       "gated per texel (1 float per texel; 0: none; models/HIGHLIGHT.md)" },
     { "hfine_decay", "--hfine-decay", NBTF_FITOPT_FLOAT, 0, NBTF_HFINE_DECAY_MAX, 0, F(hfine_decay), NULL, "X", NULL,
       "the fine H-plane's decay toward zero per unit of the plane\nlearning rate" },
+    { "share_peaks", "--share-peaks", NBTF_FITOPT_INT, 1, NB_SHARE_K_MAX, NBTF_FITOPT_ZERO_OK, F(share_k), NULL, "K",
+      "off",
+      "before the pass from scratch, each texel borrows the brightest\n"
+      "records of up to K look-alike texels nearby (0: off; models/HIGHLIGHT.md)" },
+    { "share_records", "--share-records", NBTF_FITOPT_INT, 0, NB_SHARE_N_MAX, 0, F(share_records), NULL, "N", NULL,
+      "brightest records each of them lends, besides those whose half\nvector is within 4 degrees of the normal" },
+    { "share_tol", "--share-tol", NBTF_FITOPT_FLOAT, 0, NB_SHARE_TOL_MAX, 0, F(share_tol), NULL, "X", NULL,
+      "a lender must predict the texel's own records within (1 + X)\ntimes the texel's own error" },
+    { "share_weight", "--share-weight", NBTF_FITOPT_FLOAT, 1e-3, 1, 0, F(share_weight), NULL, "X", NULL,
+      "a lent record's weight in the loss, against 1 for the texel's own" },
 };
 #undef F
 

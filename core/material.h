@@ -336,6 +336,17 @@ typedef struct {
     int scratch_epochs;         /* joint passes over the kept samples (default 40) */
     uint64_t scratch_max_records; /* ... but no more records than this (default 64 Mi; 0: no cap) */
     float lr_scratch;           /* its decoder learning rate at the start (default 3e-3) */
+    /* Peak sharing (core/share.h): before the pass from scratch, each texel
+     * borrows the share_records brightest training records of up to
+     * share_k texels within 6 that look like it at off-specular directions
+     * and whose universal-pass prediction explains its own records within
+     * (1 + share_tol) of its own prediction's error: a sharp lobe that
+     * random records hit at one texel in three is then learned at every
+     * texel of its region (models/HIGHLIGHT.md). */
+    int share_k;                /* lenders (0: off; 1..32) */
+    int share_records;          /* records each lends (1..64; default 8) */
+    float share_tol;            /* relative slack of the test (default 0.25) */
+    float share_weight;         /* a lent record's weight in the loss (0..1]; default 1) */
     size_t figures_batch;       /* queries per throughput timing (0: NBTF_FIG_BATCH) */
     nbtf_fit_progress_fn progress;
     void *progress_user;
@@ -372,6 +383,10 @@ typedef struct {
      * core record, for the held-out fraction of the texels) */
     uint64_t peaks_holdout;
     double psnr_core_random, psnr_peak;
+    /* peak sharing (share_k): records lent, to how many texels, their mean
+     * number of lenders, the median distance to a texel's nearest look-alike */
+    uint64_t share_lent, share_texels;
+    double share_lenders, share_nn_median;
 } nbtf_fit_report;
 
 nbtf_fit_opts nbtf_fit_defaults(void);

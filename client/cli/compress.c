@@ -219,6 +219,10 @@ static int fit_one(const char *in, const char *outp, nbtf_nbs_reader *r, const n
         if (o.offset == NBTF_OFFSET_AUTO)
             fprintf(stderr, "  offset: %s (held-out after stage 1: %.5f with, %.5f without)\n",
                     rep.offset_kept ? "kept" : "dropped", rep.loss_holdout_offset, rep.loss_holdout_nooffset);
+        if (o.share_k)
+            fprintf(stderr, "  peak sharing: %llu records lent to %llu texels (%.1f lenders each; median descriptor "
+                    "distance to the nearest %.4f; tolerance %.2f)\n", (unsigned long long)rep.share_lent,
+                    (unsigned long long)rep.share_texels, rep.share_lenders, rep.share_nn_median, o.share_tol);
         const nbtf_figures *f = nbtf_material_figures(m);
         if (rep.peaks_holdout)
             fprintf(stderr, "  held-out f32 PSNR core: %.2f dB on the random records, %.2f dB on %llu texels' "

@@ -10,6 +10,7 @@
 #include <unistd.h>
 #include "harness.h"
 #include "nb_int.h"
+#include "share.h"
 #include "lookup_ref.h"
 
 static uint64_t rs = 2024;
@@ -657,6 +658,53 @@ static void test_hfine(nbtf_decoder *dec) {
     free(rec);
 }
 
+/* Peak sharing: a pass from scratch that borrows records lends some to
+ * every texel of a smooth teacher (every texel looks like its neighbours),
+ * holds out exactly the records the fit without it holds out (the figures
+ * stay on the source's records), keeps its progress plan exact and ends
+ * finite; options out of range are refused. */
+static void test_share(nbtf_decoder *dec) {
+    enum { W = 8, H = 8 };
+    nbtf_material *t = make_teacher(W, H, dec), *a = NULL, *b = NULL;
+    size_t n;
+    float *rec = make_samples(t, dec, 100, &n);
+    nbtf_sample_src src;
+    nbtf_sample_mem st;
+    nbtf_fit_opts o = nbtf_fit_defaults();
+    o.epochs = 2; o.offset = NBTF_OFFSET_OFF; o.blur_sigma = 1; o.lr_planes = 0.01f; o.hres = 16;
+    o.tune = 1; o.tune_init = NBTF_TUNE_SCRATCH; o.scratch_epochs = 3;
+    nbtf_fit_report ra, rb;
+    uint64_t prog[3] = { 0 };
+    nbtf_sample_src_mem(&src, &st, W, H, rec, n);
+    CHECK_RC(nbtf_fit(dec, &src, &o, &a, &ra), NBTF_OK);
+    CHECK(ra.share_lent == 0 && ra.share_texels == 0);
+    o.share_k = 4; o.share_records = 2; o.share_tol = 10;
+    o.progress = last_step_cb; o.progress_user = prog;
+    nbtf_sample_src_mem(&src, &st, W, H, rec, n);
+    CHECK_RC(nbtf_fit(dec, &src, &o, &b, &rb), NBTF_OK);
+    printf("share 4: %llu records lent to %llu texels (%.1f lenders), held-out %.5f (without %.5f)\n",
+           (unsigned long long)rb.share_lent, (unsigned long long)rb.share_texels, rb.share_lenders,
+           rb.loss_holdout, ra.loss_holdout);
+    CHECK(rb.share_texels == W * H && rb.share_lenders == 4);          /* tolerance 10: all pass */
+    CHECK(rb.share_lent >= (uint64_t)W * H * 4 * 2);                  /* 2 brightest + any near the mirror */
+    CHECK(rb.records_holdout == ra.records_holdout && rb.records_kept == ra.records_kept);
+    CHECK(prog[0] == prog[1] && prog[0] == rb.steps);
+    CHECK(b && isfinite(rb.loss_holdout) && rb.loss_holdout < 4 * ra.loss_holdout + 1e-3);
+    static const struct { int k, n; float tol; } bad[] = {
+        { -1, 8, 0.25f }, { NB_SHARE_K_MAX + 1, 8, 0.25f }, { 8, -1, 0.25f }, { 8, NB_SHARE_N_MAX + 1, 0.25f },
+        { 8, 8, -0.1f }, { 8, 8, 11 }, { 8, 8, NAN } };
+    for (size_t i = 0; i < sizeof bad / sizeof bad[0]; i++) {
+        nbtf_material *m = NULL;
+        o = nbtf_fit_defaults();
+        o.share_k = bad[i].k; o.share_records = bad[i].n; o.share_tol = bad[i].tol;
+        nbtf_sample_src_mem(&src, &st, W, H, rec, n);
+        CHECK_RC(nbtf_fit(dec, &src, &o, &m, NULL), NBTF_INVALID);
+        CHECK(m == NULL);
+    }
+    nbtf_material_free(a); nbtf_material_free(b); nbtf_material_free(t);
+    free(rec);
+}
+
 int main(void) {
     nbtf_init();
     nbtf_decoder *dec = make_decoder();
@@ -669,6 +717,7 @@ int main(void) {
     test_scratch(dec);
     test_plane_decay(dec);
     test_hfine(dec);
+    test_share(dec);
     test_faults(dec);
     nbtf_decoder_free(dec);
     TEST_MAIN_END();
