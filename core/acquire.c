@@ -55,6 +55,7 @@ nbtf_acquire_opts nbtf_acquire_defaults(void) {
     o.adapter_decay = 1e-3f;
     o.uplane_decay = 3.0f;
     o.exposure = 1;
+    o.confidence = 1;
     o.hplane = NBTF_HPLANE_HULL;    /* models/ACQUIRE.md: the better prior on degraded photos */
     o.seed = 1;
     return o;
@@ -655,6 +656,18 @@ int nbtf_acquire(const nbtf_decoder *dec, const nbtf_capture *cap, const nbtf_ac
     for (int k = 0; k < cap->n; k++) {
         a.rep->gain[k] = expf(a.loggain[k]);
         a.rep->vignette[k] = a.vig[k];
+    }
+    if (a.o.confidence) {
+        nbtf_confidence *cf = NULL;
+        double t3 = now_s();
+        if ((rc = nbtf_confidence_compute(dec, a.m, cap, a.o.use, &cf)) != NBTF_OK) goto done;
+        rc = nbtf_material_set_confidence(a.m, cf);
+        a.rep->has_confidence = 1;
+        a.rep->confidence_mean = cf->mean;
+        memcpy(a.rep->confidence_ring, cf->ring, sizeof a.rep->confidence_ring);
+        nbtf_confidence_free(cf);
+        a.rep->confidence_seconds = now_s() - t3;
+        if (rc != NBTF_OK) goto done;
     }
     *out = a.m;
     a.m = NULL;

@@ -119,6 +119,8 @@ typedef struct {
                                    the identity the decoder was trained with, colour in the
                                    U-plane; 8 photos give a texel too few values to fit its
                                    12 adapter floats well) */
+    int confidence;             /* compute the confidence (confidence.h) and store it with the
+                                   material (default 1; a few seconds at 256 x 256) */
     enum nbtf_hplane_mode hplane;
     const float *hbank;         /* MIX: the corpus planes (required), M = hbank_n */
     size_t hbank_n;
@@ -140,6 +142,10 @@ typedef struct {
     double loss_stage1, loss_final;        /* mean loss over the used pixels */
     double seconds[3];          /* load, planes, adapter */
     uint64_t steps;
+    int has_confidence;         /* opts.confidence: the next two are set */
+    float confidence_mean;      /* nbtf_confidence.mean, .ring */
+    float confidence_ring[3];
+    double confidence_seconds;
 } nbtf_acquire_report;
 
 nbtf_acquire_opts nbtf_acquire_defaults(void);

@@ -27,7 +27,9 @@ struct nbtf_material {
     float *p;                       /* lay.n floats, 64-byte aligned */
     nbtf_decoder *dec;              /* embedded copy, or NULL */
     nbtf_figures *fig;              /* measured figures (figures.h), or NULL */
+    nbtf_confidence *conf;          /* acquisition's confidence (confidence.h), or NULL */
 };
+nbtf_confidence *nb_confidence_copy(const nbtf_confidence *c);
 
 static size_t round16(size_t n) { return (n + 15) & ~(size_t)15; }
 
@@ -138,6 +140,7 @@ void nbtf_material_free(nbtf_material *m) {
     if (!m) return;
     nbtf_decoder_free(m->dec);
     nb_free(m->fig);
+    nbtf_confidence_free(m->conf);
     nb_free(m->p);
     nb_free(m);
 }
@@ -152,6 +155,7 @@ int nbtf_material_clone(const nbtf_material *m, nbtf_material **out) {
                                                  nbtf_decoder_nparams(m->dec), &c->dec)) != NBTF_OK)
         goto done;
     rc = nbtf_material_set_figures(c, m->fig);
+    if (rc == NBTF_OK) rc = nbtf_material_set_confidence(c, m->conf);
 done:
     if (rc == NBTF_OK) *out = c; else nbtf_material_free(c);
     return rc;
@@ -170,6 +174,17 @@ int nbtf_material_set_figures(nbtf_material *m, const nbtf_figures *f) {
     }
     nb_free(m->fig);
     m->fig = c;
+    return NBTF_OK;
+}
+
+/* Like the figures, the confidence describes these exact parameters. */
+const nbtf_confidence *nbtf_material_confidence(const nbtf_material *m) { return m->conf; }
+
+int nbtf_material_set_confidence(nbtf_material *m, const nbtf_confidence *c) {
+    nbtf_confidence *d = NULL;
+    if (c && (d = nb_confidence_copy(c)) == NULL) return nb_err(NBTF_NOMEM, "confidence");
+    nbtf_confidence_free(m->conf);
+    m->conf = d;
     return NBTF_OK;
 }
 

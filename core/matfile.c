@@ -40,18 +40,23 @@ int  nb_file_write_atomic(const char *path, const void *buf, size_t len);
  * 4-byte words: an older reader skips them as unknown tensors and still
  * reads the default variant. */
 enum { T_UPLANE, T_HPLANE, T_OPLANE, T_OMLP, T_ADAPTER, T_DECODER, T_FRAME, T_FIGURES, T_VARIANTS,
-       T_GATE, T_HFINE, T_COUNT };
+       T_GATE, T_HFINE, T_CONFID, T_COUNT };
 static const char *tnames[T_COUNT] = { "uplane", "hplane", "oplane", "omlp", "adapter", "decoder", "frame",
-                                       "figures", "variants", "gate", "hfine" };
+                                       "figures", "variants", "gate", "hfine", "confid" };
 /* tensors that may be stored as float16 */
-static const int tf16ok[T_COUNT] = { 1, 1, 1, 0, 1, 0, 1, 0, 0, 1, 1 };
-#define IS_BYTES(k) ((k) == T_FIGURES || (k) == T_VARIANTS)
+static const int tf16ok[T_COUNT] = { 1, 1, 1, 0, 1, 0, 1, 0, 0, 1, 1, 0 };
+/* confid (acquisition's confidence, confidence.c) is a byte section too:
+ * evaluation never reads it, so a reader that predates it may skip it */
+#define IS_BYTES(k) ((k) == T_FIGURES || (k) == T_VARIANTS || (k) == T_CONFID)
 #define VAR_VERSION 1
 #define VARIANTS_MAX 15
 
 size_t nb_figures_encoded_size(const nbtf_figures *f);
 void nb_figures_encode(const nbtf_figures *f, u8 *out);
 int  nb_figures_decode(const u8 *b, size_t len, nbtf_figures *f);
+size_t nb_confidence_encoded_size(const nbtf_confidence *c);
+void nb_confidence_encode(const nbtf_confidence *c, u8 *out);
+int nb_confidence_decode(const u8 *b, size_t len, nbtf_confidence **out);
 
 static void put32(u8 *p, u32 v) { for (int i = 0; i < 4; i++) p[i] = (u8)(v >> (8 * i)); }
 static void put64(u8 *p, u64 v) { for (int i = 0; i < 8; i++) p[i] = (u8)(v >> (8 * i)); }
@@ -129,6 +134,14 @@ static int save_one(const nbtf_material *m, unsigned flags, const u8 *vblob, siz
         t[T_FIGURES] = (wtensor){ NULL, fl / 4, 0, 1, figb };
     }
     if (vblob) t[T_VARIANTS] = (wtensor){ NULL, vlen / 4, 0, 1, vblob };
+    const nbtf_confidence *cf = nbtf_material_confidence(m);
+    u8 *cfb = NULL;
+    if (cf) {
+        size_t cl = nb_confidence_encoded_size(cf);
+        if ((cfb = nb_malloc(cl)) == NULL) { nb_free(figb); return nb_err(NBTF_NOMEM, "confid section"); }
+        nb_confidence_encode(cf, cfb);
+        t[T_CONFID] = (wtensor){ NULL, cl / 4, 0, 1, cfb };
+    }
     u32 tc = 0;
     for (int k = 0; k < T_COUNT; k++) {
         if (!t[k].present) continue;
@@ -194,6 +207,7 @@ static int save_one(const nbtf_material *m, unsigned flags, const u8 *vblob, siz
     put32(e, nbtf_crc32(0, b + MAT_HDR, (size_t)tc * ENTRY));
 done:
     nb_free(figb);
+    nb_free(cfb);
     if (rc == NBTF_OK) { *buf = b; *len = total; } else nb_free(b);
     return rc;
 }
@@ -264,11 +278,11 @@ static int parse_head(const u8 *b, size_t len, nbtf_material_info *info, rtensor
     size_t T = (size_t)info->width * info->height;
     u64 want[T_COUNT] = { T * NBTF_PLANE_F, (u64)info->hres * info->hres * NBTF_PLANE_F,
                           T * NBTF_PLANE_F, NBTF_OMLP_NPARAMS, T * NBTF_ADAPTER_F,
-                          nbtf_tier_nparams(info->tier), T * 2, 0, 0, T, (u64)info->hfine * info->hfine * NBTF_PLANE_F };
+                          nbtf_tier_nparams(info->tier), T * 2, 0, 0, T, (u64)info->hfine * info->hfine * NBTF_PLANE_F, 0 };
     /* 2: optional (the byte sections) */
     int hf = info->hfine > 0;
     int need[T_COUNT] = { 1, 1, info->has_offset, info->has_offset, 1, info->has_decoder, info->has_frame, 2, 2,
-                          hf, hf };
+                          hf, hf, 2 };
     memset(rt, 0, sizeof(rtensor) * T_COUNT);
     size_t data_start = MAT_HDR + tbytes + 4;
     int pd = -1;            /* dtype shared by the plane tensors */
@@ -369,6 +383,23 @@ static int read_tensor(const u8 *b, const rtensor *t, const char *name, float *d
     return NBTF_OK;
 }
 
+static int read_confid(const u8 *b, const rtensor *t, nbtf_confidence **out) {
+    const u8 *cb = b + t->off;
+    size_t cl = t->count * 4;
+    if (nbtf_crc32(0, cb, cl) != t->crc) return nb_err(NBTF_CORRUPT, "material file: confid CRC mismatch");
+    return nb_confidence_decode(cb, cl, out);
+}
+
+int nbtf_material_confidence_mem(const void *buf, size_t len, nbtf_confidence **out) {
+    nbtf_material_info info;
+    rtensor rt[T_COUNT];
+    int rc;
+    *out = NULL;
+    if ((rc = parse_head(buf, len, &info, rt)) != NBTF_OK) return rc;
+    if (!rt[T_CONFID].seen) return nb_err(NBTF_NOTFOUND, "material file: no confid section");
+    return read_confid(buf, &rt[T_CONFID], out);
+}
+
 int nbtf_material_load_mem(const void *buf, size_t len, nbtf_material **out) {
     const u8 *b = buf;
     nbtf_material_info info;
@@ -385,7 +416,7 @@ int nbtf_material_load_mem(const void *buf, size_t len, nbtf_material **out) {
     nbtf_material_layout_get(m, &lay);
     float *p = nbtf_material_params(m);
     size_t dst[T_COUNT] = { lay.uplane, lay.hplane, lay.oplane, lay.omlp, lay.adapter, 0, lay.frame, 0, 0,
-                            lay.gate, lay.hfine };
+                            lay.gate, lay.hfine, 0 };
     for (int k = 0; k < T_COUNT; k++)
         if (k != T_DECODER && !IS_BYTES(k) && rt[k].seen && (rc = read_tensor(b, &rt[k], tnames[k], p + dst[k])) != NBTF_OK)
             goto done;
@@ -396,6 +427,13 @@ int nbtf_material_load_mem(const void *buf, size_t len, nbtf_material **out) {
         if (nbtf_crc32(0, fb, fl) != rt[T_FIGURES].crc) { rc = nb_err(NBTF_CORRUPT, "material file: figures CRC mismatch"); goto done; }
         if ((rc = nb_figures_decode(fb, fl, &fig)) != NBTF_OK) goto done;
         if ((rc = nbtf_material_set_figures(m, &fig)) != NBTF_OK) goto done;
+    }
+    if (rt[T_CONFID].seen) {
+        nbtf_confidence *cf = NULL;
+        if ((rc = read_confid(b, &rt[T_CONFID], &cf)) != NBTF_OK) goto done;
+        rc = nbtf_material_set_confidence(m, cf);
+        nbtf_confidence_free(cf);
+        if (rc != NBTF_OK) goto done;
     }
     nb_material_set_hash(m, info.decoder_hash);
     if (info.has_decoder) {

@@ -53,6 +53,7 @@ void nbtf_free(void *p);                /* frees memory the core returned */
 #include "fitopt.h"
 #include "train.h"
 #include "acquire.h"
+#include "confidence.h"
 
 #ifdef __cplusplus
 }

@@ -457,6 +457,33 @@ static void exe_dir_of(char *buf, size_t n) {
     if (s) *s = 0;
 }
 
+/* The confidence the fit stored ({"mean", "rings"}; NULL when off) and,
+ * with suggest=K, the K next photos (nbtf acquire --suggest). */
+static int acquire_guide(nb_job *j, const nbtf_decoder *dec, const nbtf_material *m, const nbtf_capture *cap,
+                         const uint8_t *use, const nbtf_acquire_report *rep, json_t **conf, json_t **sugg) {
+    nbtf_suggestion s[NBTF_SUGGEST_MAX];
+    float before = 0;
+    int rc, K = j->spec.acq_suggest;
+    if (!rep->has_confidence) return NBTF_OK;
+    *conf = json_pack("{s:f, s:[f,f,f], s:f}", "mean", rep->confidence_mean, "rings", rep->confidence_ring[0],
+                      rep->confidence_ring[1], rep->confidence_ring[2], "seconds", rep->confidence_seconds);
+    if (!*conf) return nb_err(NBTF_NOMEM, "job response");
+    if (K <= 0) return NBTF_OK;
+    pthread_mutex_lock(&J.mu);
+    snprintf(j->stage, sizeof j->stage, "suggesting");
+    pthread_mutex_unlock(&J.mu);
+    if ((rc = nbtf_acquire_suggest(dec, m, cap, use, K, s, &before)) != NBTF_OK) return rc;
+    if ((*sugg = json_array()) == NULL) return nb_err(NBTF_NOMEM, "job response");
+    for (int k = 0; k < K; k++) {
+        json_t *e = json_pack("{s:[f,f,f], s:[f,f,f], s:f, s:f, s:f, s:f, s:f}", "camera", s[k].camera[0],
+                              s[k].camera[1], s[k].camera[2], "light", s[k].light[0], s[k].light[1], s[k].light[2],
+                              "theta_deg", s[k].theta_deg, "phi_deg", s[k].phi_deg, "distance_cm", s[k].distance_cm,
+                              "confidence_before", k ? s[k - 1].mean_after : before, "confidence_after", s[k].mean_after);
+        if (!e || json_array_append_new(*sugg, e)) return nb_err(NBTF_NOMEM, "job response");
+    }
+    return NBTF_OK;
+}
+
 static int run_acquire(nb_job *j, json_t **resp) {
     char in[1400], cdir[1400], hint[1024];
     nbtf_decoder *dec = NULL;
@@ -466,7 +493,7 @@ static int run_acquire(nb_job *j, json_t **resp) {
     float *bank = NULL;
     size_t M = 0, len = 0;
     void *buf = NULL;
-    json_t *info = NULL, *gains = NULL, *vig = NULL;
+    json_t *info = NULL, *gains = NULL, *vig = NULL, *conf = NULL, *sugg = NULL;
     uint8_t use[NBTF_CAPTURE_MAX_PHOTOS];
     int rc, created = 0;
     nbtf_acquire_opts o = j->spec.acq;
@@ -503,6 +530,7 @@ static int run_acquire(nb_job *j, json_t **resp) {
     snprintf(j->stage, sizeof j->stage, "saving");
     j->progress = 0.99;
     pthread_mutex_unlock(&J.mu);
+    if ((rc = acquire_guide(j, dec, m, &cap, use, &rep, &conf, &sugg)) != NBTF_OK) goto done;
     if (j->spec.embed && (rc = nbtf_material_set_decoder(m, dec, 1)) != NBTF_OK) goto done;
     if ((rc = nbtf_material_save_mem(m, j->spec.f16 ? NBTF_SAVE_F16 : 0, &buf, &len)) != NBTF_OK) goto done;
     if ((rc = nb_store_mat_upload(j->spec.material, buf, len, &created, &info)) != NBTF_OK) goto done;
@@ -522,6 +550,12 @@ static int run_acquire(nb_job *j, json_t **resp) {
     info = NULL;
     gains = NULL;
     vig = NULL;
+    if (*resp) {           /* set_new takes the reference even when it fails */
+        int bad = json_object_set_new(*resp, "confidence", conf ? conf : json_null());
+        if (sugg) bad |= json_object_set_new(*resp, "suggestions", sugg);
+        conf = sugg = NULL;
+        if (bad) { json_decref(*resp); *resp = NULL; }
+    }
     if (!*resp) rc = nb_err(NBTF_NOMEM, "job response");
     else nb_log("job %s: material %s %s (%zu bytes, acquired from %d photos)", j->id, j->spec.material,
                 created ? "created" : "replaced", len, rep.photos_used);
@@ -534,6 +568,8 @@ done:
     json_decref(info);
     json_decref(gains);
     json_decref(vig);
+    json_decref(conf);
+    json_decref(sugg);
     return rc;
 }
 

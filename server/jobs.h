@@ -47,6 +47,7 @@ typedef struct {
      * photos left out (exclude=4,8) */
     nbtf_acquire_opts acq;
     uint8_t acq_exclude[NBTF_CAPTURE_MAX_PHOTOS];
+    int acq_suggest;            /* kind=acquire: propose this many next photos (0: none) */
 } nb_job_spec;
 
 /* args: a JSON object of option values (strings from a query string, or

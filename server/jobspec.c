@@ -89,10 +89,11 @@ static const char *const keys[] = {
     "kind", "material", "decoder", "tier", "f16", "embed", "tiers",
     "res", "hplane", "exclude", "exposure", "adapter_steps",     /* kind=acquire */
     "vignette", "clip_censor", "adapter_blur", "blur_min", "uplane_decay", "adapter_decay",
+    "confidence", "suggest",
 };
 static const char *const acquire_only[] = { "res", "hplane", "exclude", "exposure", "adapter_steps",
                                             "vignette", "clip_censor", "adapter_blur", "blur_min",
-                                            "uplane_decay", "adapter_decay" };
+                                            "uplane_decay", "adapter_decay", "confidence", "suggest" };
 /* the fit-table keys an acquisition takes too, with its own meaning (core/acquire.h) */
 static const char *const acquire_shared[] = { "epochs", "batch", "lr", "lr_adapter", "seed" };
 
@@ -156,6 +157,7 @@ static int acquire_opts(json_t *args, nb_job_spec *spec, json_t **exl) {
     double x;
     int rc;
     *a = nbtf_acquire_defaults();
+    spec->acq_suggest = 0;
 #define NUM(key, lo, hi, integer, dst, type) \
     if ((v = json_object_get(args, key)) != NULL) { \
         if ((rc = num_of(v, key, lo, hi, integer, &x)) != NBTF_OK) return rc; \
@@ -171,7 +173,12 @@ static int acquire_opts(json_t *args, nb_job_spec *spec, json_t **exl) {
     NUM("blur_min", 0, 64, 0, a->blur_min, float)
     NUM("uplane_decay", 0, 1e3, 0, a->uplane_decay, float)
     NUM("adapter_decay", 0, 1e6, 0, a->adapter_decay, float)
+    NUM("suggest", 0, NBTF_SUGGEST_MAX, 1, spec->acq_suggest, int)
 #undef NUM
+    if ((v = json_object_get(args, "confidence")) != NULL && (rc = bool_of(v, "confidence", &a->confidence)) != NBTF_OK)
+        return rc;
+    if (spec->acq_suggest > 0 && !a->confidence)
+        return nb_err(NBTF_INVALID, "option suggest needs the confidence (confidence=false: no suggestions)");
     if ((v = json_object_get(args, "vignette")) != NULL && (rc = bool_of(v, "vignette", &a->vignette)) != NBTF_OK)
         return rc;
     if ((v = json_object_get(args, "clip_censor")) != NULL && (rc = bool_of(v, "clip_censor", &a->clip_censor)) != NBTF_OK)
@@ -314,14 +321,15 @@ int nb_job_spec_parse(json_t *args, int check_decoder, nb_job_spec *spec, json_t
         if (rc == NBTF_OK && norm) {
             const nbtf_acquire_opts *a = &spec->acq;
             *norm = json_pack("{s:s, s:s, s:s, s:i, s:i, s:i, s:I, s:f, s:f, s:s, s:b, s:O, s:I, s:b, s:b,"
-                              " s:b, s:b, s:f, s:f, s:f, s:f}",
+                              " s:b, s:b, s:f, s:f, s:f, s:f, s:b, s:i}",
                 "kind", "acquire", "material", spec->material, "decoder", spec->decoder, "res", a->res,
                 "epochs", a->epochs, "adapter_steps", a->steps_adapter, "batch", (json_int_t)a->batch,
                 "lr", (double)a->lr_planes, "lr_adapter", (double)a->lr_adapter, "hplane", nbtf_hplane_mode_name(a->hplane),
                 "exposure", a->exposure, "exclude", exl, "seed", (json_int_t)a->seed, "f16", spec->f16,
                 "embed", spec->embed, "vignette", a->vignette, "clip_censor", a->clip_censor,
                 "adapter_blur", (double)a->adapter_blur, "blur_min", (double)a->blur_min,
-                "uplane_decay", (double)a->uplane_decay, "adapter_decay", (double)a->adapter_decay);
+                "uplane_decay", (double)a->uplane_decay, "adapter_decay", (double)a->adapter_decay,
+                "confidence", a->confidence, "suggest", spec->acq_suggest);
             if (!*norm) rc = nb_err(NBTF_NOMEM, "job options");
         }
         json_decref(exl);

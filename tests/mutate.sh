@@ -91,6 +91,8 @@ M50|server/h_eval.c|    if ((rc = eval_args_check(r, extra)) != NBTF_OK) return 
 M51|client/lib/eval.c|        if (!vals[i]) continue;|        if (1) continue;|test_scene_targets|libnbtfclient eval options are not sent
 M52|core/planes.c|            for (int k = 0; k < NBTF_PLANE_F; k++) { ds[k] = gv * dh[k]; dg += sf[k] * dh[k]; }|            for (int k = 0; k < NBTF_PLANE_F; k++) { ds[k] = dh[k]; dg += sf[k] * dh[k]; }|test_planes|the fine H-plane's gradient ignores its gate
 M53|client/cli/compare.c|    return v->ti == v->to \&\& (v->ti == 0 \|\| dp == 180.0f);|    return v->ti == v->to;|test_compare|nbtf compare counts wi = wo views as mirror views
+M61|core/confidence.c|        for (int j = 0; j < 3; j++) dz[3 * k + j] = A[3 * c->r + j];|        for (int j = 0; j < 3; j++) dz[3 * k + j] = A[3 * j + c->r];|test_confidence|the confidence's derivatives go through the transposed colour adapter
+M62|core/confidence.c|        bad = !(c->v[i] >= 0 \&\& c->v[i] <= 1);|        bad = 0;|test_confidence|a confid section with values outside [0, 1] is read
 M45|core/fit.c|            if (!isfinite(pm[i])) { rc = nb_err(NBTF_NONFINITE, "the fit diverged: material parameter %zu is not finite", i); goto done; }|            ;|test_fuzz_ckpt|a diverged fit returns its non-finite material
 EOF
 )

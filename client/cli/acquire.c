@@ -3,6 +3,7 @@
  *
  *   nbtf acquire CAPTURE_DIR -o out.nbtf [--res N] [--exclude 4,8]
  *                [--decoder paper|medium|small|FILE] [--hplane mix|free|hull] ...
+ *                [--suggest K [--suggest-out capture.json]] [--from MAT.nbtf]
  *   nbtf relight MATERIAL CAPTURE_DIR --image K -o pred.png [--exclude ...]
  */
 #include <errno.h>
@@ -54,6 +55,15 @@ static void usage_acquire(FILE *f) {
         "  --embed           embed the decoder so the file travels alone\n"
         "  --f16             store planes and adapter as float16\n"
         "  --report FILE     write the fit report as JSON\n"
+        "  --no-confidence   do not estimate and store the confidence (default: stored in\n"
+        "                    the file, shown by nbtf info; models/ACQUIRE.md)\n"
+        "  --suggest K       then propose the K photos (1..16; collocated flash, the capture's\n"
+        "                    geometry) that would constrain the material most: one JSON line\n"
+        "                    each on stdout, best first\n"
+        "  --suggest-out F   also write F, a capture.json of the capture's photos plus the\n"
+        "                    suggested ones (files suggest-NN.jpg, to be taken)\n"
+        "  --from MAT.nbtf   suggest for this material (acquired from CAPTURE_DIR with the\n"
+        "                    same --exclude) instead of fitting one; -o not needed\n"
         "  --quiet           no progress output\n");
 }
 
@@ -125,6 +135,40 @@ static int on_progress(void *user, const nbtf_acquire_progress *p) {
     return 0;
 }
 
+/* The capture's own photos and the suggested ones, as a capture.json of
+ * the same folder: files relative to it (the loader gave dir/FILE). */
+static int write_stub(const char *path, const char *dir, const nbtf_capture *cap, const nbtf_suggestion *s, int K) {
+    FILE *f = fopen(path, "w");
+    size_t dl = strlen(dir);
+    if (!f) { fprintf(stderr, "nbtf acquire: %s: %s\n", path, strerror(errno)); return 1; }
+    fprintf(f, "{ \"format\": \"nbtf-capture-1\",\n  \"size_cm\": %.7g,\n  \"encoding\": \"%s\",\n", cap->size_cm,
+            nbtf_encoding_name(cap->encoding));
+    if (cap->has_intensity)
+        fprintf(f, "  \"light_intensity\": [%.7g, %.7g, %.7g],\n", cap->intensity[0], cap->intensity[1], cap->intensity[2]);
+    fprintf(f, "  \"images\": [\n");
+    for (int k = 0; k < cap->n + K; k++) {
+        const float *c = k < cap->n ? cap->photos[k].camera : s[k - cap->n].camera;
+        const float *l = k < cap->n ? cap->photos[k].light : s[k - cap->n].light;
+        char name[4096];
+        if (k < cap->n) {
+            const char *fp = cap->photos[k].file;
+            if (!strncmp(fp, dir, dl) && fp[dl] == '/') fp += dl + 1;
+            snprintf(name, sizeof name, "%s", fp);
+        } else {
+            snprintf(name, sizeof name, "suggest-%02d.jpg", k - cap->n);
+        }
+        fputs("    { \"file\": \"", f);
+        for (const char *p = name; *p; p++) {
+            if (*p == '"' || *p == '\\') fputc('\\', f);
+            if ((unsigned char)*p >= 0x20) fputc(*p, f);
+        }
+        fprintf(f, "\", \"camera\": [%.7g, %.7g, %.7g], \"light\": [%.7g, %.7g, %.7g] }%s\n", c[0], c[1], c[2],
+                l[0], l[1], l[2], k + 1 < cap->n + K ? "," : "");
+    }
+    fprintf(f, "  ] }\n");
+    return fclose(f) == 0 ? 0 : 1;
+}
+
 static int write_report(const char *path, const nbtf_acquire_report *r, const nbtf_capture *cap,
                         const char *hmode, int res) {
     FILE *f = fopen(path, "w");
@@ -140,12 +184,34 @@ static int write_report(const char *path, const nbtf_acquire_report *r, const nb
     for (int k = 0; k < cap->n; k++) fprintf(f, "%s%.5g", k ? "," : "", r->gain[k]);
     fprintf(f, "],\"vignette\":[");
     for (int k = 0; k < cap->n; k++) fprintf(f, "%s%.5g", k ? "," : "", r->vignette[k]);
-    fprintf(f, "]}\n");
+    fprintf(f, "]");
+    if (r->has_confidence)
+        fprintf(f, ",\"confidence\":{\"mean\":%.5f,\"rings\":[%.5f,%.5f,%.5f],\"seconds\":%.3f}",
+                r->confidence_mean, r->confidence_ring[0], r->confidence_ring[1], r->confidence_ring[2],
+                r->confidence_seconds);
+    fprintf(f, "}\n");
     return fclose(f) == 0 ? 0 : 1;
 }
 
+/* --suggest: K JSON lines on stdout, and the stub. Nonzero on failure. */
+static int do_suggest(const nbtf_decoder *dec, const nbtf_material *m, const nbtf_capture *cap, const uint8_t *use,
+                      const char *dir, int K, const char *stubp) {
+    nbtf_suggestion s[NBTF_SUGGEST_MAX];
+    float before = 0;
+    int rc = nbtf_acquire_suggest(dec, m, cap, use, K, s, &before);
+    if (rc != NBTF_OK) { cli_fail("acquire", "--suggest", rc); return 1; }
+    for (int k = 0; k < K; k++)
+        printf("{\"suggest\": %d, \"camera\": [%.4f, %.4f, %.4f], \"light\": [%.4f, %.4f, %.4f], "
+               "\"theta_deg\": %.0f, \"phi_deg\": %.0f, \"distance_cm\": %.3f, \"confidence_before\": %.5f, "
+               "\"confidence_after\": %.5f}\n", k, s[k].camera[0], s[k].camera[1], s[k].camera[2],
+               s[k].light[0], s[k].light[1], s[k].light[2], s[k].theta_deg, s[k].phi_deg, s[k].distance_cm,
+               k ? s[k - 1].mean_after : before, s[k].mean_after);
+    return stubp ? write_stub(stubp, dir, cap, s, K) : 0;
+}
+
 int cmd_acquire(int argc, char **argv) {
-    const char *dir = NULL, *outp = NULL, *dspec = NULL, *repp = NULL;
+    const char *dir = NULL, *outp = NULL, *dspec = NULL, *repp = NULL, *stubp = NULL, *fromp = NULL;
+    int suggest = 0;
     uint8_t excl[NBTF_CAPTURE_MAX_PHOTOS] = { 0 }, use[NBTF_CAPTURE_MAX_PHOTOS];
     int quiet = 0, embed = 0, ret = 1, rc, is_random = 0, res_given = 0;
     unsigned save_flags = 0;
@@ -159,6 +225,10 @@ int cmd_acquire(int argc, char **argv) {
         else if (!strcmp(a, "-o") && v) { outp = v; i++; }
         else if (!strcmp(a, "--decoder") && v) { dspec = v; i++; }
         else if (!strcmp(a, "--report") && v) { repp = v; i++; }
+        else if (!strcmp(a, "--suggest-out") && v) { stubp = v; i++; }
+        else if (!strcmp(a, "--from") && v) { fromp = v; i++; }
+        else if (!strcmp(a, "--suggest") && NUM(1, NBTF_SUGGEST_MAX)) suggest = (int)x;
+        else if (!strcmp(a, "--no-confidence")) o.confidence = 0;
         else if (!strcmp(a, "--res") && NUM(1, NBTF_MAT_SIDE_MAX)) { o.res = (int)x; res_given = 1; }
         else if (!strcmp(a, "--max-side") && NUM(8, 16384)) lo.max_side = (int)x;
         else if (!strcmp(a, "--epochs") && NUM(1, 10000)) o.epochs = (int)x;
@@ -192,12 +262,23 @@ int cmd_acquire(int argc, char **argv) {
         else { fprintf(stderr, "nbtf acquire: bad option '%s'\n", a); usage_acquire(stderr); return 2; }
 #undef NUM
     }
-    if (!dir || !outp) { usage_acquire(stderr); return 2; }
+    if (!dir || (!outp && !fromp)) { usage_acquire(stderr); return 2; }
+    if ((stubp || fromp) && !suggest) {
+        fprintf(stderr, "nbtf acquire: %s needs --suggest K\n", stubp ? "--suggest-out" : "--from");
+        return 2;
+    }
+    if (fromp && outp) { fprintf(stderr, "nbtf acquire: --from suggests for a material, -o fits one: not both\n"); return 2; }
     nbtf_capture cap = { 0 };
     nbtf_decoder *dec = NULL;
     nbtf_material *m = NULL;
+    nbtf_decoder *fdec = NULL;
+    const nbtf_decoder *fd = NULL;          /* --from: the material's decoder */
     float *bank = NULL;
     size_t M = 0;
+    if (fromp) {
+        if ((rc = cli_material_open(fromp, dspec, &m, &fdec, &fd)) != NBTF_OK) { cli_fail("acquire", fromp, rc); goto done; }
+        if (!lo.max_side) lo.max_side = nbtf_material_width(m);   /* as the fit loaded the photos */
+    }
     if (!lo.max_side) lo.max_side = o.res;
     if ((rc = nbtf_capture_load(dir, &lo, &cap)) != NBTF_OK) { cli_fail("acquire", dir, rc); goto done; }
     for (int k = cap.n; k < NBTF_CAPTURE_MAX_PHOTOS; k++)
@@ -208,6 +289,10 @@ int cmd_acquire(int argc, char **argv) {
         }
     int nused = 0;
     for (int k = 0; k < cap.n; k++) nused += use[k] = !excl[k];
+    if (fromp) {
+        ret = do_suggest(fd, m, &cap, use, dir, suggest, stubp) ? 1 : 0;
+        goto done;
+    }
     if (!dspec) dspec = "small";
     if ((rc = cli_decoder_open(dspec, &dec, &is_random)) != NBTF_OK) {
         cli_fail("acquire", dspec, rc);
@@ -256,9 +341,14 @@ int cmd_acquire(int argc, char **argv) {
             for (int k = 0; k < cap.n; k++) printf(" %.3f", rep.gain[k]);
             printf("\n");
         }
+        if (rep.has_confidence)
+            printf("confidence %.3f (rings theta_h 0-20 %.3f, 20-40 %.3f, 40-60 %.3f; %.1fs)\n", rep.confidence_mean,
+                   rep.confidence_ring[0], rep.confidence_ring[1], rep.confidence_ring[2], rep.confidence_seconds);
     }
+    if (suggest && do_suggest(dec, m, &cap, use, dir, suggest, stubp)) goto done;
     ret = 0;
 done:
+    nbtf_decoder_free(fdec);
     nbtf_free(bank);
     nbtf_material_free(m);
     nbtf_decoder_free(dec);

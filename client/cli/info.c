@@ -33,7 +33,10 @@ int cmd_info(int argc, char **argv) {
                "       plane_dtype (f32|f16, as the server spells it), bytes per texel; the\n"
                "       figures a fit measured on its held-out records (PSNR and log-RMSE on\n"
                "       core and grazing records, queries/s per precision) and every variant\n"
-               "       of the file (nbtf compress --tiers), the default first\n");
+               "       of the file (nbtf compress --tiers), the default first; for an\n"
+               "       acquired material its confidence (nbtf acquire: mean over texels and\n"
+               "       half-vector cells, and per ring of theta_h 0-20, 20-40, 40-60 degrees;\n"
+               "       models/ACQUIRE.md), else null\n");
         return 0;
     }
     if (argc < 2) return cli_missing("info", "the material MAT.nbtf");
@@ -42,10 +45,12 @@ int cmd_info(int argc, char **argv) {
     size_t len = 0;
     nbtf_material_info in;
     nbtf_variant_desc vd[16];
+    nbtf_confidence *cf = NULL;
     size_t nv = 0;
     int rc = nbtf_file_read_all(argv[1], 0, &buf, &len);
     if (rc == NBTF_OK) rc = nbtf_material_info_mem(buf, len, &in);
     if (rc == NBTF_OK) rc = nbtf_material_variants_mem(buf, len, vd, 16, &nv);
+    if (rc == NBTF_OK && (rc = nbtf_material_confidence_mem(buf, len, &cf)) == NBTF_NOTFOUND) rc = NBTF_OK;
     nbtf_free(buf);
     if (rc != NBTF_OK) return cli_fail("info", argv[1], rc);
     size_t T = (size_t)in.width * in.height;
@@ -71,6 +76,13 @@ int cmd_info(int argc, char **argv) {
            " \"decoder_bytes\": %zu,\n",
            (unsigned long long)in.file_bytes, fpt * es,
            (double)(in.file_bytes - dec_bytes) / (double)T, dec_bytes);
+    printf(" \"confidence\": ");
+    if (cf)
+        printf("{\"mean\": %.4f, \"rings\": [%.4f, %.4f, %.4f], \"grid\": [%d, %d], \"cells\": %d, "
+               "\"photos\": %d, \"prior\": %.4g},\n", cf->mean, cf->ring[0], cf->ring[1], cf->ring[2], cf->gw, cf->gh,
+               cf->cells, cf->photos, cf->prior);
+    else printf("null,\n");
+    nbtf_confidence_free(cf);
     printf(" \"figures\": ");
     if (vd[0].has_figures) figures_json(&vd[0].figures); else printf("null");
     /* every variant, the default first */
