@@ -5,7 +5,8 @@
 # watched until the material is in the store and evaluates; the job's input
 # stays on disk while it runs and is gone when it ends (cancel included); a
 # capture whose camera is below the sample fails the job naming the field;
-# compress-only options are refused before the upload.
+# compress-only options are refused before the upload; the result carries the
+# material's confidence and, with suggest=K, the K photos to take next.
 set -u
 NBTF=${NBTF_BIN:-build/release/bin/nbtf}
 BIN=${NBTFD_BIN:-build/release/bin/nbtfd}
@@ -31,7 +32,7 @@ S="http://127.0.0.1:$port"
 # 1. a whole acquisition, watched to the end
 out=$("$NBTF" jobs submit "$T/cap" --material card --param decoder=small --param res=16 --param epochs=4 \
       --param adapter_steps=50 --param exclude=4 --param vignette=1 --param clip_censor=1 --param adapter_blur=2 \
-      --param blur_min=0.5 --watch --every 0.2 --server "$S" 2>&1) || fail "submit/watch: $out"
+      --param blur_min=0.5 --param suggest=2 --watch --every 0.2 --server "$S" 2>&1) || fail "submit/watch: $out"
 echo "$out" | grep -q "succeeded: material card" || fail "job did not succeed: $out"
 id=$(echo "$out" | sed -n 's/^submitted job \([^ ]*\) .*/\1/p')
 [ -n "$id" ] || fail "no job id in: $out"
@@ -43,7 +44,13 @@ echo "$job" | grep -q '"exclude":\[4\]' || fail "options: $job"
 echo "$job" | grep -q '"vignette":true' && echo "$job" | grep -q '"clip_censor":true' &&
     echo "$job" | grep -q '"adapter_blur":2' && echo "$job" | grep -q '"blur_min":0.5' || fail "regulariser options: $job"
 echo "$job" | grep -q '"vignette":\[[^]]*,0\.0\]' || fail "no per-photo vignette (0 for the photo left out): $job"
+# the confidence the fit stored and the two photos suggested (nbtf acquire --suggest)
+echo "$job" | grep -q '"confidence":{"mean":0\.[0-9]*,"rings":\[' || fail "no confidence in the result: $job"
+echo "$job" | grep -q '"confidence":true' && echo "$job" | grep -q '"suggest":2' || fail "guide options: $job"
+n=$(echo "$job" | grep -o '"confidence_after"' | wc -l)
+[ "$n" -eq 2 ] && echo "$job" | grep -q '"suggestions":\[{"camera":\[' || fail "not 2 suggestions: $job"
 [ -f "$T/store/materials/card.nbtf" ] || fail "material not stored"
+"$NBTF" info "$T/store/materials/card.nbtf" | grep -q '"confidence": {"mean": ' || fail "stored material has no confidence"
 [ ! -e "$T/store/jobs/$id/input.tar" ] && [ ! -e "$T/store/jobs/$id/capture" ] || fail "input kept after the job ended"
 ev=$(curl -s -H 'Content-Type: application/json' -d '{"queries":[[0.5,0.5,0,0,1,0,0,1]]}' "$S/v1/materials/card:eval")
 echo "$ev" | grep -q '"count":1' || fail "eval of the acquired material: $ev"
@@ -56,6 +63,13 @@ code=$(curl -s -o "$T/r" -w '%{http_code}' -X POST -H 'Content-Type: application
 code=$(curl -s -o "$T/r" -w '%{http_code}' -X POST -H 'Content-Type: application/x-tar' --data-binary @/dev/null \
        "$S/v1/jobs?kind=acquire&material=x&adapter_blur=100")
 [ "$code" = 400 ] && grep -q "adapter_blur" "$T/r" || fail "adapter_blur=100: $code $(cat "$T/r")"
+
+code=$(curl -s -o "$T/r" -w '%{http_code}' -X POST -H 'Content-Type: application/x-tar' --data-binary @/dev/null \
+       "$S/v1/jobs?kind=acquire&material=x&suggest=17")
+[ "$code" = 400 ] && grep -q "suggest" "$T/r" || fail "suggest=17: $code $(cat "$T/r")"
+code=$(curl -s -o "$T/r" -w '%{http_code}' -X POST -H 'Content-Type: application/x-tar' --data-binary @/dev/null \
+       "$S/v1/jobs?kind=acquire&material=x&suggest=2&confidence=false")
+[ "$code" = 400 ] && grep -q "suggest needs the confidence" "$T/r" || fail "suggest without confidence: $code $(cat "$T/r")"
 
 # 3. a camera below the sample: the job fails and names the field
 # and one photo of three black: the job fails naming the photo

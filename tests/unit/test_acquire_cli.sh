@@ -4,7 +4,9 @@
 # left-out photo is relit at its own size with a PSNR line, 3 photos still
 # give a material, an unknown light intensity is estimated and said so,
 # photos of different sizes are resampled, and bad captures get a clear
-# error naming the file and field (exit status 1).
+# error naming the file and field (exit status 1); the confidence is in the
+# file and the report, --suggest prints the next photos and --suggest-out
+# writes a capture.json the loader reads.
 set -u
 NBTF=${NBTF_BIN:-build/release/bin/nbtf}
 T=$(mktemp -d /tmp/nbtf-acqcli-XXXXXX)
@@ -24,6 +26,23 @@ out=$("$NBTF" relight "$T/m.nbtf" "$T/cap" --image 4 --exclude 4 -o "$T/p4.png" 
 psnr=$(echo "$out" | sed -n 's/.*psnr_8bit \([0-9.]*\) dB.*/\1/p')
 [ -n "$psnr" ] || fail "no PSNR line: $out"
 awk "BEGIN { exit !($psnr > 25) }" || fail "left-out photo PSNR $psnr dB"
+
+# the confidence: stored in the file and in the report; suggestions for the fit
+"$NBTF" info "$T/m.nbtf" | grep -q '"confidence": {"mean": 0\.[0-9]*, "rings": \[' || fail "info: no confidence"
+grep -q '"confidence":{"mean":0\.' "$T/rep.json" || fail "report: no confidence: $(cat "$T/rep.json")"
+out=$("$NBTF" acquire "$T/cap" --from "$T/m.nbtf" --exclude 4 --suggest 2 --suggest-out "$T/stub.json" 2>&1) \
+    || fail "--from --suggest: $out"
+[ "$(echo "$out" | grep -c '^{"suggest": [01], "camera": \[')" -eq 2 ] || fail "not 2 suggestion lines: $out"
+[ "$(grep -c '"file"' "$T/stub.json")" -eq 8 ] && grep -q '"file": "05.png"' "$T/stub.json" &&
+    grep -q '"file": "suggest-01.jpg"' "$T/stub.json" || fail "stub: $(cat "$T/stub.json")"
+# the stub is a capture.json the loader reads (the suggested photos not taken yet: named missing)
+mkdir "$T/stubcap" && cp "$T/cap/"*.png "$T/stubcap/" && cp "$T/stub.json" "$T/stubcap/capture.json"
+out=$("$NBTF" acquire "$T/stubcap" -o "$T/x.nbtf" --decoder small --res 16 --quiet 2>&1)
+echo "$out" | grep -q "images\[6\].file 'suggest-00.jpg'" || fail "stub not a capture.json: $out"
+out=$("$NBTF" acquire "$T/cap" --from "$T/m.nbtf" --suggest 17 2>&1); [ $? -eq 2 ] || fail "--suggest 17 accepted: $out"
+out=$("$NBTF" acquire "$T/cap" -o "$T/x.nbtf" --suggest-out "$T/s.json" 2>&1); [ $? -eq 2 ] || fail "--suggest-out alone: $out"
+"$NBTF" acquire "$T/cap" -o "$T/nc.nbtf" --decoder small --res 16 --epochs 2 --no-confidence --quiet || fail "--no-confidence"
+"$NBTF" info "$T/nc.nbtf" | grep -q '"confidence": null' || fail "--no-confidence stored one"
 
 # 3 photos, no light intensity in the file: a material, intensity estimated
 mkdir "$T/three"
