@@ -493,15 +493,28 @@ static double cached_loss(acq *a, const nbtf_material *m, int *rcp) {
  * whose Gaussian blur is the adapter: the colour transform varies smoothly
  * and per-texel detail stays in the U-plane, so the few noisy values a
  * texel sees cannot each pull its 12 floats their own way (colour
- * speckle). */
+ * speckle). adapter_gain adds one log gain per texel that scales its
+ * whole blurred adapter: z' = exp(g_t) (A z + B), the same factor on
+ * every channel, so a texel can be brighter or darker than its
+ * neighbourhood but not of another colour. */
+/* adapter (T,12) *= exp(lg) per texel */
+static void gain_apply(float *ad, const float *lg, size_t T) {
+    for (size_t t = 0; t < T; t++) {
+        float e = expf(lg[t]);
+        for (int k = 0; k < NBTF_ADAPTER_F; k++) ad[t * NBTF_ADAPTER_F + k] *= e;
+    }
+}
+
 static int run_stage2(acq *a) {
     const nbtf_material_layout *l = &a->lay;
     size_t B = NB_MIN((size_t)ADAPTER_BATCH, a->N);
     int W = nbtf_material_width(a->m), H = nbtf_material_height(a->m), blur = a->o.adapter_blur > 0.05f;
     nbtf_adam *ad = NULL;
-    float *a0 = NULL, *zb = NULL, *araw = NULL, *graw = NULL, *qb = NULL, *tb = NULL;
+    float *a0 = NULL, *zb = NULL, *araw = NULL, *graw = NULL, *qb = NULL, *tb = NULL, *lg = NULL, *glg = NULL;
+    nbtf_adam *agn = NULL;
     u8 *cb = NULL;
-    int rc;
+    int rc, gain = blur && a->o.adapter_gain;
+    size_t T = l->n_adapter / NBTF_ADAPTER_F;
     u64 s = nb_splitmix64(a->o.seed ^ 0xada9ull);
     nbtf_mat_batch *b2 = NULL;
     if ((rc = nbtf_mat_batch_new(B, &b2)) != NBTF_OK) return rc;
@@ -514,7 +527,15 @@ static int run_stage2(acq *a) {
         araw = nb_malloc_array(l->n_adapter, sizeof(float));
         graw = nb_malloc_array(l->n_adapter, sizeof(float));
     }
-    if (!a0 || !zb || !qb || !tb || !cb || (blur && (!araw || !graw))) { rc = nb_err(NBTF_NOMEM, "stage 2"); goto done; }
+    if (gain) {
+        lg = nb_calloc(T, sizeof(float));
+        glg = nb_malloc_array(T, sizeof(float));
+    }
+    if (!a0 || !zb || !qb || !tb || !cb || (blur && (!araw || !graw)) || (gain && (!lg || !glg))) {
+        rc = nb_err(NBTF_NOMEM, "stage 2");
+        goto done;
+    }
+    if (gain && (rc = nbtf_adam_new(T, nbtf_adam_defaults(), &agn)) != NBTF_OK) goto done;
     float *P = nbtf_material_params(a->m);
     memcpy(a0, P + l->adapter, l->n_adapter * sizeof(float));
     if (blur) memcpy(araw, a0, l->n_adapter * sizeof(float));   /* a constant field blurs to itself */
@@ -535,6 +556,7 @@ static int run_stage2(acq *a) {
         }
         if (blur && (rc = nbtf_plane_blur(araw, P + l->adapter, W, H, NBTF_ADAPTER_F, a->o.adapter_blur, 1)) != NBTF_OK)
             goto done;
+        if (gain) gain_apply(P + l->adapter, lg, T);
         if ((rc = nbtf_mat_batch_fwd(b2, mm, 1, NULL, qb, B)) != NBTF_OK) goto done;
         loss_ctx c = { b2, tb, cb, NULL, NULL, 1.0f / (3.0f * B), a->o.loss_eps, a->o.huber, 0 };
         float *dz = zb + 3 * B;
@@ -543,6 +565,20 @@ static int run_stage2(acq *a) {
         memset(ga, 0, l->n * sizeof(float));
         if ((rc = nbtf_mat_batch_bwd(b2, &ga, NULL, NBTF_GRAD_ADAPTER)) != NBTF_OK) goto done;
         float *gt = ga + l->adapter;
+        if (gain) {
+            /* z' = e^g (A z + B): dL/dg = <dL/dadapter, adapter>, and the
+             * blurred field's gradient is e^g times the adapter's */
+            const float *eff = P + l->adapter;
+            for (size_t t = 0; t < T; t++) {
+                double d = 0;
+                float e = expf(lg[t]);
+                for (int k = 0; k < NBTF_ADAPTER_F; k++) {
+                    d += (double)gt[t * NBTF_ADAPTER_F + k] * eff[t * NBTF_ADAPTER_F + k];
+                    gt[t * NBTF_ADAPTER_F + k] *= e;
+                }
+                glg[t] = (float)d + 2.0f * a->o.adapter_decay / (float)T * lg[t];
+            }
+        }
         if (blur) {
             memset(graw, 0, l->n_adapter * sizeof(float));
             if ((rc = nbtf_plane_blur_adj(gt, graw, W, H, NBTF_ADAPTER_F, a->o.adapter_blur, 1)) != NBTF_OK) goto done;
@@ -554,6 +590,7 @@ static int run_stage2(acq *a) {
         for (size_t e = 0; e < l->n_adapter; e++) gt[e] += dk * (theta[e] - a0[e]);
         float lr = a->o.lr_adapter * powf(a->o.lr_decay, (float)st / (float)a->o.steps_adapter);
         nbtf_adam_step(ad, theta, gt, lr);
+        if (gain) nbtf_adam_step(agn, lg, glg, lr);
         run += c.loss / (3.0 * B);
         nrun++;
         a->pr.step++;
@@ -565,8 +602,12 @@ static int run_stage2(acq *a) {
         }
     }
     if (blur) rc = nbtf_plane_blur(araw, P + l->adapter, W, H, NBTF_ADAPTER_F, a->o.adapter_blur, 1);
+    if (rc == NBTF_OK && gain) gain_apply(P + l->adapter, lg, T);
 done:
     nbtf_adam_free(ad);
+    nbtf_adam_free(agn);
+    nb_free(lg);
+    nb_free(glg);
     nbtf_mat_batch_free(b2);
     nb_free(a0);
     nb_free(zb);
@@ -602,6 +643,9 @@ int nbtf_acquire(const nbtf_decoder *dec, const nbtf_capture *cap, const nbtf_ac
         return nb_err(NBTF_RANGE, "epochs, batch and max_pixels must be >= 1, steps_adapter >= 0");
     if (!(a.o.adapter_blur >= 0 && a.o.adapter_blur <= 64) || !(a.o.blur_min >= 0 && a.o.blur_min <= 64))
         return nb_err(NBTF_RANGE, "adapter_blur and blur_min must be in [0, 64] texels");
+    if (a.o.adapter_gain && !(a.o.adapter_blur > 0.05f))
+        return nb_err(NBTF_INVALID, "adapter_gain scales the blurred adapter: it needs adapter_blur > 0 (%g)",
+                      (double)a.o.adapter_blur);
     int used = 0;
     for (int k = 0; k < cap->n; k++) used += !a.o.use || a.o.use[k];
     if (used == 0) return nb_err(NBTF_INVALID, "every photo of the capture is left out");

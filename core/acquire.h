@@ -114,6 +114,9 @@ typedef struct {
                                    (0: clipped pixels are dropped) */
     float adapter_blur;         /* stage 2 fits the adapter as a Gaussian-blurred field of this
                                    sigma in texels (0: every texel its own 12 floats) */
+    int adapter_gain;           /* with adapter_blur: each texel also scales the blurred adapter
+                                   (A and B) by a gain of its own, exp(g_t): per-texel brightness
+                                   stays free, per-texel colour does not (default 0) */
     float blur_min;             /* the U-plane blur never falls below this sigma (texels; default 0) */
     int adapter_grey;           /* start from the grey adapter, as compression (default 0:
                                    the identity the decoder was trained with, colour in the

@@ -79,7 +79,7 @@ import json, sys
 c = json.load(sys.stdin); print(c["core"]["psnr"], c["grazing"]["psnr"])')
     set -- $cmp
     conf=$(python3 -c 'import json,sys; print(json.load(open(sys.argv[1])).get("confidence",{}).get("mean","null"))' "$dir.json")
-    echo "{\"family\":\"$fam\",\"variant\":\"$var\",\"degrade\":\"$DEGRADE\",\"photos\":$nfit,\"photo_res\":$PRES,\"res\":$RES,\"test_psnr_8bit\":[$tl],\"test_psnr_mean\":$(printf %.3f "$mean"),\"core_psnr\":$1,\"grazing_psnr\":$2,\"confidence\":$conf,\"acquire_s\":$(echo "$t1 - $t0" | bc),\"load\":\"$(cut -d' ' -f1-3 /proc/loadavg)\"}" >> "$OUT"
+    echo "{\"family\":\"$fam\",\"variant\":\"$var\",\"degrade\":\"$DEGRADE\",\"photos\":$nfit,\"photo_res\":$PRES,\"res\":$RES,\"test_psnr_8bit\":[$tl],\"test_psnr_mean\":$(printf %.3f "$mean"),\"core_psnr\":$1,\"grazing_psnr\":$2,\"confidence\":$conf,\"acquire_s\":$(printf %.3f "$(echo "$t1 - $t0" | bc)"),\"load\":\"$(cut -d' ' -f1-3 /proc/loadavg)\"}" >> "$OUT"
     echo "$fam $var: test $(printf %.2f "$mean") dB, core $1, grazing $2, confidence $conf"
 }
 

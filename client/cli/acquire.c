@@ -49,6 +49,8 @@ static void usage_acquire(FILE *f) {
         "                    that bright), --no-clip-censor: drop them (default)\n"
         "  --adapter-blur S  fit the colour adapter as a field blurred by S texels (0: per\n"
         "                    texel; default 0)\n"
+        "  --adapter-gain    with --adapter-blur: a brightness gain per texel on the blurred\n"
+        "                    adapter (its colour stays smooth), --no-adapter-gain: none (default)\n"
         "  --blur-min S      the U-plane blur never falls below S texels (default 0)\n"
         "  --threads N       OpenMP threads (default: all)\n"
         "  --seed S          pixel subset and shuffle seed (default 1)\n"
@@ -242,6 +244,8 @@ int cmd_acquire(int argc, char **argv) {
         else if (!strcmp(a, "--clip-censor")) o.clip_censor = 1;
         else if (!strcmp(a, "--no-clip-censor")) o.clip_censor = 0;
         else if (!strcmp(a, "--adapter-blur") && NUM(0, 64)) o.adapter_blur = (float)x;
+        else if (!strcmp(a, "--adapter-gain")) o.adapter_gain = 1;
+        else if (!strcmp(a, "--no-adapter-gain")) o.adapter_gain = 0;
         else if (!strcmp(a, "--blur-min") && NUM(0, 64)) o.blur_min = (float)x;
         else if (!strcmp(a, "--adapter-grey")) o.adapter_grey = 1;
         else if (!strcmp(a, "--uplane-decay") && NUM(0, 1e3)) o.uplane_decay = (float)x;

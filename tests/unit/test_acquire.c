@@ -413,8 +413,22 @@ static void test_bad_photos_and_options(void) {
     for (int k = 0; k < 4; k++) { CHECK(isfinite(rep.vignette[k])); vs += rep.vignette[k]; }
     CHECK_NEAR(vs, 0, 1e-5, 0);     /* mean 0 over the used photos */
     CHECK(m && isfinite(rep.loss_final));
+    double loss_blur = rep.loss_final;
     nbtf_material_free(m);
     m = NULL;
+    /* a brightness gain per texel on the blurred adapter: more freedom, a
+     * lower loss; it needs the blur */
+    o.adapter_gain = 1;
+    CHECK_RC(nbtf_acquire(dec, &cap, &o, &m, &rep), NBTF_OK);
+    CHECK(m && isfinite(rep.loss_final) && rep.loss_final < loss_blur);
+    printf("adapter blur 2: loss %.6f, with a gain per texel %.6f\n", loss_blur, rep.loss_final);
+    nbtf_material_free(m);
+    m = NULL;
+    o.adapter_blur = 0;
+    CHECK_RC(nbtf_acquire(dec, &cap, &o, &m, &rep), NBTF_INVALID);
+    CHECK(strstr(nbtf_errdetail(), "needs adapter_blur > 0") != NULL);
+    o.adapter_blur = 2;
+    o.adapter_gain = 0;
     /* the convex mix of the corpus planes */
     o.hplane = NBTF_HPLANE_HULL;
     CHECK_RC(nbtf_acquire(dec, &cap, &o, &m, &rep), NBTF_OK);
