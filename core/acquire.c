@@ -160,9 +160,68 @@ typedef struct {
     nbtf_mat_batch *b;
     float *qb, *tb, *dzp, *dinp, *g, *zc, *rb;
     u8 *pb, *cb;
+    float *ew;                  /* edge_smooth: (T,2) weights to the right and upper neighbour */
     nbtf_acquire_progress pr;
     double t0;
 } acq;
+
+#define EDGE_SCALE 0.03f            /* log1p(rho) difference at which an edge stops the smoothing */
+
+/* The edge weights of edge_smooth from the texels' mean log1p(rho) over
+ * every kept pixel (the photos' consensus, less noisy than any one). */
+static int edge_weights(acq *a) {
+    int W = nbtf_material_width(a->m), H = nbtf_material_height(a->m);
+    size_t T = (size_t)W * H;
+    float *g = nb_calloc(T, 4 * sizeof(float));
+    a->ew = nb_calloc(T, 2 * sizeof(float));
+    if (!g || !a->ew) { nb_free(g); return nb_err(NBTF_NOMEM, "edge weights"); }
+    for (size_t i = 0; i < a->N; i++) {
+        int x = (int)(a->q[8 * i] * W), y = (int)(a->q[8 * i + 1] * H);
+        x = NB_MIN(NB_MAX(x, 0), W - 1);
+        y = NB_MIN(NB_MAX(y, 0), H - 1);
+        float *gt = g + 4 * ((size_t)y * W + x);
+        for (int c = 0; c < 3; c++) gt[c] += log1pf(a->r[3 * i + c]);
+        gt[3] += 1;
+    }
+    for (size_t t = 0; t < T; t++)
+        for (int c = 0; c < 3; c++) g[4 * t + c] /= g[4 * t + 3] > 0 ? g[4 * t + 3] : 1;
+    for (int y = 0; y < H; y++)
+        for (int x = 0; x < W; x++) {
+            size_t t = (size_t)y * W + x;
+            for (int k = 0; k < 2; k++) {
+                int nx = x + (k == 0), ny = y + (k == 1);
+                if (nx >= W || ny >= H) continue;         /* the photos do not wrap */
+                size_t n = (size_t)ny * W + nx;
+                if (g[4 * t + 3] == 0 || g[4 * n + 3] == 0) continue;
+                double d2 = 0;
+                for (int c = 0; c < 3; c++) d2 += (double)(g[4 * t + c] - g[4 * n + c]) * (g[4 * t + c] - g[4 * n + c]);
+                a->ew[2 * t + k] = (float)exp(-d2 / (2.0 * EDGE_SCALE * EDGE_SCALE));
+            }
+        }
+    nb_free(g);
+    return NBTF_OK;
+}
+
+/* gu += d/du of (edge_smooth / T) sum_edges w |u_t - u_n|^2: per texel
+ * it weighs like that texel's share of the mean loss */
+static void edge_grad(const acq *a, const float *u, float *gu) {
+    int W = nbtf_material_width(a->m), H = nbtf_material_height(a->m);
+    float c = 2.0f * a->o.edge_smooth / (float)((size_t)W * H);
+    for (int y = 0; y < H; y++)
+        for (int x = 0; x < W; x++) {
+            size_t t = (size_t)y * W + x;
+            for (int k = 0; k < 2; k++) {
+                float w = a->ew[2 * t + k];
+                if (w <= 0) continue;
+                size_t n = k == 0 ? t + 1 : t + (size_t)W;
+                for (int f = 0; f < NBTF_PLANE_F; f++) {
+                    float d = c * w * (u[t * NBTF_PLANE_F + f] - u[n * NBTF_PLANE_F + f]);
+                    gu[t * NBTF_PLANE_F + f] += d;
+                    gu[n * NBTF_PLANE_F + f] -= d;
+                }
+            }
+        }
+}
 
 static int report(acq *a) {
     a->pr.elapsed_s = now_s() - a->t0;
@@ -323,8 +382,10 @@ static int stage1_step(acq *a, stage1 *s, size_t nb, float sigma, float lr, doub
         rc = nbtf_plane_blur_adj(a->g + l->uplane, s->gu, nbtf_material_width(a->m),
                                  nbtf_material_height(a->m), NBTF_PLANE_F, sigma, 1);
         if (rc != NBTF_OK) return rc;
+        if (a->ew) edge_grad(a, s->uraw, s->gu);
         nbtf_adam_step(s->au, s->uraw, s->gu, lr);
     } else {
+        if (a->ew) edge_grad(a, s->uraw, a->g + l->uplane);
         nbtf_adam_step(s->au, s->uraw, a->g + l->uplane, lr);
     }
     if (a->o.hplane == NBTF_HPLANE_MIX) {
@@ -643,6 +704,8 @@ int nbtf_acquire(const nbtf_decoder *dec, const nbtf_capture *cap, const nbtf_ac
         return nb_err(NBTF_RANGE, "epochs, batch and max_pixels must be >= 1, steps_adapter >= 0");
     if (!(a.o.adapter_blur >= 0 && a.o.adapter_blur <= 64) || !(a.o.blur_min >= 0 && a.o.blur_min <= 64))
         return nb_err(NBTF_RANGE, "adapter_blur and blur_min must be in [0, 64] texels");
+    if (!(a.o.edge_smooth >= 0 && a.o.edge_smooth <= 1e6))
+        return nb_err(NBTF_RANGE, "edge_smooth %g (0..1e6)", (double)a.o.edge_smooth);
     if (a.o.adapter_gain && !(a.o.adapter_blur > 0.05f))
         return nb_err(NBTF_INVALID, "adapter_gain scales the blurred adapter: it needs adapter_blur > 0 (%g)",
                       (double)a.o.adapter_blur);
@@ -685,6 +748,7 @@ int nbtf_acquire(const nbtf_decoder *dec, const nbtf_capture *cap, const nbtf_ac
     a.rb = nb_malloc_array(B, sizeof(float));
     if (!a.perm || !a.qb || !a.tb || !a.dzp || !a.dinp || !a.g || !a.pb || !a.cb || !a.rb) { rc = nb_err(NBTF_NOMEM, "acquisition buffers"); goto done; }
     a.pr.steps = (u64)((a.N + B - 1) / B) * (u64)a.o.epochs + (u64)a.o.steps_adapter;
+    if (a.o.edge_smooth > 0 && (rc = edge_weights(&a)) != NBTF_OK) goto done;
     double t1 = now_s();
     if ((rc = run_stage1(&a)) != NBTF_OK) goto done;
     if ((rc = cache_z(&a)) != NBTF_OK) goto done;
@@ -723,5 +787,6 @@ done:
     nb_free(a.qb); nb_free(a.tb); nb_free(a.dzp); nb_free(a.dinp); nb_free(a.g); nb_free(a.pb);
     nb_free(a.cb); nb_free(a.rb);
     nb_free(a.zc);
+    nb_free(a.ew);
     return rc;
 }

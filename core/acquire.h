@@ -117,6 +117,11 @@ typedef struct {
     int adapter_gain;           /* with adapter_blur: each texel also scales the blurred adapter
                                    (A and B) by a gain of its own, exp(g_t): per-texel brightness
                                    stays free, per-texel colour does not (default 0) */
+    float edge_smooth;          /* stage 1: weight of an edge-aware smoothness of the U-plane,
+                                   sum over neighbouring texels of w |U_t - U_n|^2 with
+                                   w = exp(-|g_t - g_n|^2 / (2 * 0.03^2)), g the texel's mean
+                                   log1p(rho) over the photos: flat regions are smoothed, edges
+                                   the photos agree on are kept (0: off, the default) */
     float blur_min;             /* the U-plane blur never falls below this sigma (texels; default 0) */
     int adapter_grey;           /* start from the grey adapter, as compression (default 0:
                                    the identity the decoder was trained with, colour in the

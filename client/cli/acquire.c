@@ -51,6 +51,8 @@ static void usage_acquire(FILE *f) {
         "                    texel; default 0)\n"
         "  --adapter-gain    with --adapter-blur: a brightness gain per texel on the blurred\n"
         "                    adapter (its colour stays smooth), --no-adapter-gain: none (default)\n"
+        "  --edge-smooth X   smooth the U-plane between neighbouring texels with weight X,\n"
+        "                    stopped at the edges the photos agree on (default 0: off)\n"
         "  --blur-min S      the U-plane blur never falls below S texels (default 0)\n"
         "  --threads N       OpenMP threads (default: all)\n"
         "  --seed S          pixel subset and shuffle seed (default 1)\n"
@@ -244,6 +246,7 @@ int cmd_acquire(int argc, char **argv) {
         else if (!strcmp(a, "--clip-censor")) o.clip_censor = 1;
         else if (!strcmp(a, "--no-clip-censor")) o.clip_censor = 0;
         else if (!strcmp(a, "--adapter-blur") && NUM(0, 64)) o.adapter_blur = (float)x;
+        else if (!strcmp(a, "--edge-smooth") && NUM(0, 1e6)) o.edge_smooth = (float)x;
         else if (!strcmp(a, "--adapter-gain")) o.adapter_gain = 1;
         else if (!strcmp(a, "--no-adapter-gain")) o.adapter_gain = 0;
         else if (!strcmp(a, "--blur-min") && NUM(0, 64)) o.blur_min = (float)x;

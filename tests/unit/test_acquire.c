@@ -345,6 +345,20 @@ static void test_acquire_end_to_end(void) {
     nbtf_decoder_free(dec);
 }
 
+/* Mean |U_t - U_right| over the U-plane (no wrap). */
+static double uplane_tv(const nbtf_material *m) {
+    nbtf_material_layout lay;
+    nbtf_material_layout_get(m, &lay);
+    const float *U = nbtf_material_params_const(m) + lay.uplane;
+    int W = nbtf_material_width(m), H = nbtf_material_height(m);
+    double s = 0;
+    for (int y = 0; y < H; y++)
+        for (int x = 0; x + 1 < W; x++)
+            for (int f = 0; f < NBTF_PLANE_F; f++)
+                s += fabs(U[((size_t)y * W + x) * NBTF_PLANE_F + f] - U[((size_t)y * W + x + 1) * NBTF_PLANE_F + f]);
+    return s / ((double)H * (W - 1) * NBTF_PLANE_F);
+}
+
 /* Photos that carry nothing are refused by name, and so is a capture with
  * too few photos; the regularisers of a degraded capture run end to end. */
 static void test_bad_photos_and_options(void) {
@@ -429,6 +443,22 @@ static void test_bad_photos_and_options(void) {
     CHECK(strstr(nbtf_errdetail(), "needs adapter_blur > 0") != NULL);
     o.adapter_blur = 2;
     o.adapter_gain = 0;
+    /* edge-aware smoothness: a U-plane of less variation between
+     * neighbours than without it, on the same photos */
+    double tv[2];
+    for (int k = 0; k < 2; k++) {
+        o.edge_smooth = k ? 100.0f : 0.0f;
+        CHECK_RC(nbtf_acquire(dec, &cap, &o, &m, &rep), NBTF_OK);
+        tv[k] = m ? uplane_tv(m) : 0;
+        CHECK(m && isfinite(rep.loss_final));
+        nbtf_material_free(m);
+        m = NULL;
+    }
+    printf("U-plane variation between neighbours: %.4f, with edge_smooth 100 %.4f\n", tv[0], tv[1]);
+    CHECK(tv[1] < 0.8 * tv[0]);
+    o.edge_smooth = -1;
+    CHECK_RC(nbtf_acquire(dec, &cap, &o, &m, &rep), NBTF_RANGE);
+    o.edge_smooth = 0;
     /* the convex mix of the corpus planes */
     o.hplane = NBTF_HPLANE_HULL;
     CHECK_RC(nbtf_acquire(dec, &cap, &o, &m, &rep), NBTF_OK);
