@@ -89,12 +89,12 @@ static const char *const keys[] = {
     "kind", "material", "decoder", "tier", "f16", "embed", "tiers",
     "res", "hplane", "exclude", "exposure", "adapter_steps",     /* kind=acquire */
     "vignette", "clip_censor", "adapter_blur", "blur_min", "uplane_decay", "adapter_decay",
-    "confidence", "suggest", "adapter_gain",
+    "confidence", "suggest", "adapter_gain", "edge_smooth",
 };
 static const char *const acquire_only[] = { "res", "hplane", "exclude", "exposure", "adapter_steps",
                                             "vignette", "clip_censor", "adapter_blur", "blur_min",
                                             "uplane_decay", "adapter_decay", "confidence", "suggest",
-                                            "adapter_gain" };
+                                            "adapter_gain", "edge_smooth" };
 /* the fit-table keys an acquisition takes too, with its own meaning (core/acquire.h) */
 static const char *const acquire_shared[] = { "epochs", "batch", "lr", "lr_adapter", "seed" };
 
@@ -175,6 +175,7 @@ static int acquire_opts(json_t *args, nb_job_spec *spec, json_t **exl) {
     NUM("uplane_decay", 0, 1e3, 0, a->uplane_decay, float)
     NUM("adapter_decay", 0, 1e6, 0, a->adapter_decay, float)
     NUM("suggest", 0, NBTF_SUGGEST_MAX, 1, spec->acq_suggest, int)
+    NUM("edge_smooth", 0, 1e6, 0, a->edge_smooth, float)
 #undef NUM
     if ((v = json_object_get(args, "confidence")) != NULL && (rc = bool_of(v, "confidence", &a->confidence)) != NBTF_OK)
         return rc;
@@ -326,7 +327,7 @@ int nb_job_spec_parse(json_t *args, int check_decoder, nb_job_spec *spec, json_t
         if (rc == NBTF_OK && norm) {
             const nbtf_acquire_opts *a = &spec->acq;
             *norm = json_pack("{s:s, s:s, s:s, s:i, s:i, s:i, s:I, s:f, s:f, s:s, s:b, s:O, s:I, s:b, s:b,"
-                              " s:b, s:b, s:f, s:f, s:f, s:f, s:b, s:i, s:b}",
+                              " s:b, s:b, s:f, s:f, s:f, s:f, s:b, s:i, s:b, s:f}",
                 "kind", "acquire", "material", spec->material, "decoder", spec->decoder, "res", a->res,
                 "epochs", a->epochs, "adapter_steps", a->steps_adapter, "batch", (json_int_t)a->batch,
                 "lr", (double)a->lr_planes, "lr_adapter", (double)a->lr_adapter, "hplane", nbtf_hplane_mode_name(a->hplane),
@@ -334,7 +335,8 @@ int nb_job_spec_parse(json_t *args, int check_decoder, nb_job_spec *spec, json_t
                 "embed", spec->embed, "vignette", a->vignette, "clip_censor", a->clip_censor,
                 "adapter_blur", (double)a->adapter_blur, "blur_min", (double)a->blur_min,
                 "uplane_decay", (double)a->uplane_decay, "adapter_decay", (double)a->adapter_decay,
-                "confidence", a->confidence, "suggest", spec->acq_suggest, "adapter_gain", a->adapter_gain);
+                "confidence", a->confidence, "suggest", spec->acq_suggest, "adapter_gain", a->adapter_gain,
+                "edge_smooth", (double)a->edge_smooth);
             if (!*norm) rc = nb_err(NBTF_NOMEM, "job options");
         }
         json_decref(exl);

@@ -93,6 +93,7 @@ M52|core/planes.c|            for (int k = 0; k < NBTF_PLANE_F; k++) { ds[k] = g
 M53|client/cli/compare.c|    return v->ti == v->to \&\& (v->ti == 0 \|\| dp == 180.0f);|    return v->ti == v->to;|test_compare|nbtf compare counts wi = wo views as mirror views
 M61|core/confidence.c|        for (int j = 0; j < 3; j++) dz[3 * k + j] = A[3 * c->r + j];|        for (int j = 0; j < 3; j++) dz[3 * k + j] = A[3 * j + c->r];|test_confidence|the confidence's derivatives go through the transposed colour adapter
 M62|core/confidence.c|        bad = !(c->v[i] >= 0 \&\& c->v[i] <= 1);|        bad = 0;|test_confidence|a confid section with values outside [0, 1] is read
+M63|core/acquire.c|        if (a->ew) edge_grad(a, s->uraw, s->gu);|        ;|test_acquire|edge_smooth does not smooth while the U-plane is blurred
 M45|core/fit.c|            if (!isfinite(pm[i])) { rc = nb_err(NBTF_NONFINITE, "the fit diverged: material parameter %zu is not finite", i); goto done; }|            ;|test_fuzz_ckpt|a diverged fit returns its non-finite material
 EOF
 )

@@ -402,7 +402,7 @@ static void jobs_usage(FILE *f) {
                "--param keys of an acquisition: res=N epochs=N exclude=4,8 hplane=mix|free|hull\n"
                "  exposure=X adapter_steps=N decoder=TIER seed=S f16=0|1 embed=0|1\n"
                "  vignette=0|1 clip_censor=0|1 adapter_blur=S blur_min=S uplane_decay=X\n"
-               "  adapter_decay=X adapter_gain=0|1 confidence=0|1 suggest=K\n"
+               "  adapter_decay=X adapter_gain=0|1 edge_smooth=X confidence=0|1 suggest=K\n"
                "                           (as nbtf acquire --vignette, --clip-censor, ...,\n"
                "                           --no-confidence, --suggest K: the result lists them)\n"
                "--param keys of a compression (PROTOCOL.md §4.8): without any, the job makes\n"

@@ -32,7 +32,7 @@ S="http://127.0.0.1:$port"
 # 1. a whole acquisition, watched to the end
 out=$("$NBTF" jobs submit "$T/cap" --material card --param decoder=small --param res=16 --param epochs=4 \
       --param adapter_steps=50 --param exclude=4 --param vignette=1 --param clip_censor=1 --param adapter_blur=2 \
-      --param blur_min=0.5 --param suggest=2 --watch --every 0.2 --server "$S" 2>&1) || fail "submit/watch: $out"
+      --param blur_min=0.5 --param edge_smooth=1 --param suggest=2 --watch --every 0.2 --server "$S" 2>&1) || fail "submit/watch: $out"
 echo "$out" | grep -q "succeeded: material card" || fail "job did not succeed: $out"
 id=$(echo "$out" | sed -n 's/^submitted job \([^ ]*\) .*/\1/p')
 [ -n "$id" ] || fail "no job id in: $out"
@@ -42,7 +42,8 @@ echo "$job" | grep -q '"photos_used":4' || fail "exclude=4 not applied: $job"
 echo "$job" | grep -q '"light_intensity_source":"capture.json"' || fail "intensity source: $job"
 echo "$job" | grep -q '"exclude":\[4\]' || fail "options: $job"
 echo "$job" | grep -q '"vignette":true' && echo "$job" | grep -q '"clip_censor":true' &&
-    echo "$job" | grep -q '"adapter_blur":2' && echo "$job" | grep -q '"blur_min":0.5' || fail "regulariser options: $job"
+    echo "$job" | grep -q '"adapter_blur":2' && echo "$job" | grep -q '"blur_min":0.5' &&
+    echo "$job" | grep -q '"edge_smooth":1' || fail "regulariser options: $job"
 echo "$job" | grep -q '"vignette":\[[^]]*,0\.0\]' || fail "no per-photo vignette (0 for the photo left out): $job"
 # the confidence the fit stored and the two photos suggested (nbtf acquire --suggest)
 echo "$job" | grep -q '"confidence":{"mean":0\.[0-9]*,"rings":\[' || fail "no confidence in the result: $job"
