@@ -349,6 +349,7 @@ static void stage_words(const nbtfc_job *j, char *out, size_t cap) {
     const char *st = j->stage;
     if (!st[0]) snprintf(out, cap, "waiting in the queue");
     else if (!strcmp(st, "loading")) snprintf(out, cap, "loading the input");
+    else if (!strcmp(st, "suggesting")) snprintf(out, cap, "suggesting the next photos (acquire suggest=K)");
     else if (!strcmp(st, "planes") || !strcmp(st, "offset_check") || !strcmp(st, "adapter")) {
         int n = snprintf(out, cap, "%s epoch %d/%d", !strcmp(st, "planes") ? "planes" :
                          !strcmp(st, "adapter") ? "adapter" : "offset check", j->epoch, j->epochs);
