@@ -550,14 +550,6 @@ static double cached_loss(acq *a, const nbtf_material *m, int *rcp) {
     return s / (3.0 * a->N);
 }
 
-/* The adapter alone. With adapter_blur the parameters are a raw field
- * whose Gaussian blur is the adapter: the colour transform varies smoothly
- * and per-texel detail stays in the U-plane, so the few noisy values a
- * texel sees cannot each pull its 12 floats their own way (colour
- * speckle). adapter_gain adds one log gain per texel that scales its
- * whole blurred adapter: z' = exp(g_t) (A z + B), the same factor on
- * every channel, so a texel can be brighter or darker than its
- * neighbourhood but not of another colour. */
 /* adapter (T,12) *= exp(lg) per texel */
 static void gain_apply(float *ad, const float *lg, size_t T) {
     for (size_t t = 0; t < T; t++) {
@@ -566,6 +558,14 @@ static void gain_apply(float *ad, const float *lg, size_t T) {
     }
 }
 
+/* The adapter alone. With adapter_blur the parameters are a raw field
+ * whose Gaussian blur is the adapter: the colour transform varies smoothly
+ * and per-texel detail stays in the U-plane, so the few noisy values a
+ * texel sees cannot each pull its 12 floats their own way (colour
+ * speckle). adapter_gain adds one log gain per texel that scales its
+ * whole blurred adapter: z' = exp(g_t) (A z + B), the same factor on
+ * every channel, so a texel can be brighter or darker than its
+ * neighbourhood but not of another colour. */
 static int run_stage2(acq *a) {
     const nbtf_material_layout *l = &a->lay;
     size_t B = NB_MIN((size_t)ADAPTER_BATCH, a->N);
