@@ -55,6 +55,7 @@ nbtf_acquire_opts nbtf_acquire_defaults(void) {
     o.adapter_decay = 1e-3f;
     o.uplane_decay = 3.0f;
     o.exposure = 1;
+    o.confidence = 1;
     o.hplane = NBTF_HPLANE_HULL;    /* models/ACQUIRE.md: the better prior on degraded photos */
     o.seed = 1;
     return o;
@@ -159,9 +160,68 @@ typedef struct {
     nbtf_mat_batch *b;
     float *qb, *tb, *dzp, *dinp, *g, *zc, *rb;
     u8 *pb, *cb;
+    float *ew;                  /* edge_smooth: (T,2) weights to the right and upper neighbour */
     nbtf_acquire_progress pr;
     double t0;
 } acq;
+
+#define EDGE_SCALE 0.03f            /* log1p(rho) difference at which an edge stops the smoothing */
+
+/* The edge weights of edge_smooth from the texels' mean log1p(rho) over
+ * every kept pixel (the photos' consensus, less noisy than any one). */
+static int edge_weights(acq *a) {
+    int W = nbtf_material_width(a->m), H = nbtf_material_height(a->m);
+    size_t T = (size_t)W * H;
+    float *g = nb_calloc(T, 4 * sizeof(float));
+    a->ew = nb_calloc(T, 2 * sizeof(float));
+    if (!g || !a->ew) { nb_free(g); return nb_err(NBTF_NOMEM, "edge weights"); }
+    for (size_t i = 0; i < a->N; i++) {
+        int x = (int)(a->q[8 * i] * W), y = (int)(a->q[8 * i + 1] * H);
+        x = NB_MIN(NB_MAX(x, 0), W - 1);
+        y = NB_MIN(NB_MAX(y, 0), H - 1);
+        float *gt = g + 4 * ((size_t)y * W + x);
+        for (int c = 0; c < 3; c++) gt[c] += log1pf(a->r[3 * i + c]);
+        gt[3] += 1;
+    }
+    for (size_t t = 0; t < T; t++)
+        for (int c = 0; c < 3; c++) g[4 * t + c] /= g[4 * t + 3] > 0 ? g[4 * t + 3] : 1;
+    for (int y = 0; y < H; y++)
+        for (int x = 0; x < W; x++) {
+            size_t t = (size_t)y * W + x;
+            for (int k = 0; k < 2; k++) {
+                int nx = x + (k == 0), ny = y + (k == 1);
+                if (nx >= W || ny >= H) continue;         /* the photos do not wrap */
+                size_t n = (size_t)ny * W + nx;
+                if (g[4 * t + 3] == 0 || g[4 * n + 3] == 0) continue;
+                double d2 = 0;
+                for (int c = 0; c < 3; c++) d2 += (double)(g[4 * t + c] - g[4 * n + c]) * (g[4 * t + c] - g[4 * n + c]);
+                a->ew[2 * t + k] = (float)exp(-d2 / (2.0 * EDGE_SCALE * EDGE_SCALE));
+            }
+        }
+    nb_free(g);
+    return NBTF_OK;
+}
+
+/* gu += d/du of (edge_smooth / T) sum_edges w |u_t - u_n|^2: per texel
+ * it weighs like that texel's share of the mean loss */
+static void edge_grad(const acq *a, const float *u, float *gu) {
+    int W = nbtf_material_width(a->m), H = nbtf_material_height(a->m);
+    float c = 2.0f * a->o.edge_smooth / (float)((size_t)W * H);
+    for (int y = 0; y < H; y++)
+        for (int x = 0; x < W; x++) {
+            size_t t = (size_t)y * W + x;
+            for (int k = 0; k < 2; k++) {
+                float w = a->ew[2 * t + k];
+                if (w <= 0) continue;
+                size_t n = k == 0 ? t + 1 : t + (size_t)W;
+                for (int f = 0; f < NBTF_PLANE_F; f++) {
+                    float d = c * w * (u[t * NBTF_PLANE_F + f] - u[n * NBTF_PLANE_F + f]);
+                    gu[t * NBTF_PLANE_F + f] += d;
+                    gu[n * NBTF_PLANE_F + f] -= d;
+                }
+            }
+        }
+}
 
 static int report(acq *a) {
     a->pr.elapsed_s = now_s() - a->t0;
@@ -322,8 +382,10 @@ static int stage1_step(acq *a, stage1 *s, size_t nb, float sigma, float lr, doub
         rc = nbtf_plane_blur_adj(a->g + l->uplane, s->gu, nbtf_material_width(a->m),
                                  nbtf_material_height(a->m), NBTF_PLANE_F, sigma, 1);
         if (rc != NBTF_OK) return rc;
+        if (a->ew) edge_grad(a, s->uraw, s->gu);
         nbtf_adam_step(s->au, s->uraw, s->gu, lr);
     } else {
+        if (a->ew) edge_grad(a, s->uraw, a->g + l->uplane);
         nbtf_adam_step(s->au, s->uraw, a->g + l->uplane, lr);
     }
     if (a->o.hplane == NBTF_HPLANE_MIX) {
@@ -488,19 +550,32 @@ static double cached_loss(acq *a, const nbtf_material *m, int *rcp) {
     return s / (3.0 * a->N);
 }
 
+/* adapter (T,12) *= exp(lg) per texel */
+static void gain_apply(float *ad, const float *lg, size_t T) {
+    for (size_t t = 0; t < T; t++) {
+        float e = expf(lg[t]);
+        for (int k = 0; k < NBTF_ADAPTER_F; k++) ad[t * NBTF_ADAPTER_F + k] *= e;
+    }
+}
+
 /* The adapter alone. With adapter_blur the parameters are a raw field
  * whose Gaussian blur is the adapter: the colour transform varies smoothly
  * and per-texel detail stays in the U-plane, so the few noisy values a
  * texel sees cannot each pull its 12 floats their own way (colour
- * speckle). */
+ * speckle). adapter_gain adds one log gain per texel that scales its
+ * whole blurred adapter: z' = exp(g_t) (A z + B), the same factor on
+ * every channel, so a texel can be brighter or darker than its
+ * neighbourhood but not of another colour. */
 static int run_stage2(acq *a) {
     const nbtf_material_layout *l = &a->lay;
     size_t B = NB_MIN((size_t)ADAPTER_BATCH, a->N);
     int W = nbtf_material_width(a->m), H = nbtf_material_height(a->m), blur = a->o.adapter_blur > 0.05f;
     nbtf_adam *ad = NULL;
-    float *a0 = NULL, *zb = NULL, *araw = NULL, *graw = NULL, *qb = NULL, *tb = NULL;
+    float *a0 = NULL, *zb = NULL, *araw = NULL, *graw = NULL, *qb = NULL, *tb = NULL, *lg = NULL, *glg = NULL;
+    nbtf_adam *agn = NULL;
     u8 *cb = NULL;
-    int rc;
+    int rc, gain = blur && a->o.adapter_gain;
+    size_t T = l->n_adapter / NBTF_ADAPTER_F;
     u64 s = nb_splitmix64(a->o.seed ^ 0xada9ull);
     nbtf_mat_batch *b2 = NULL;
     if ((rc = nbtf_mat_batch_new(B, &b2)) != NBTF_OK) return rc;
@@ -513,7 +588,15 @@ static int run_stage2(acq *a) {
         araw = nb_malloc_array(l->n_adapter, sizeof(float));
         graw = nb_malloc_array(l->n_adapter, sizeof(float));
     }
-    if (!a0 || !zb || !qb || !tb || !cb || (blur && (!araw || !graw))) { rc = nb_err(NBTF_NOMEM, "stage 2"); goto done; }
+    if (gain) {
+        lg = nb_calloc(T, sizeof(float));
+        glg = nb_malloc_array(T, sizeof(float));
+    }
+    if (!a0 || !zb || !qb || !tb || !cb || (blur && (!araw || !graw)) || (gain && (!lg || !glg))) {
+        rc = nb_err(NBTF_NOMEM, "stage 2");
+        goto done;
+    }
+    if (gain && (rc = nbtf_adam_new(T, nbtf_adam_defaults(), &agn)) != NBTF_OK) goto done;
     float *P = nbtf_material_params(a->m);
     memcpy(a0, P + l->adapter, l->n_adapter * sizeof(float));
     if (blur) memcpy(araw, a0, l->n_adapter * sizeof(float));   /* a constant field blurs to itself */
@@ -534,6 +617,7 @@ static int run_stage2(acq *a) {
         }
         if (blur && (rc = nbtf_plane_blur(araw, P + l->adapter, W, H, NBTF_ADAPTER_F, a->o.adapter_blur, 1)) != NBTF_OK)
             goto done;
+        if (gain) gain_apply(P + l->adapter, lg, T);
         if ((rc = nbtf_mat_batch_fwd(b2, mm, 1, NULL, qb, B)) != NBTF_OK) goto done;
         loss_ctx c = { b2, tb, cb, NULL, NULL, 1.0f / (3.0f * B), a->o.loss_eps, a->o.huber, 0 };
         float *dz = zb + 3 * B;
@@ -542,6 +626,20 @@ static int run_stage2(acq *a) {
         memset(ga, 0, l->n * sizeof(float));
         if ((rc = nbtf_mat_batch_bwd(b2, &ga, NULL, NBTF_GRAD_ADAPTER)) != NBTF_OK) goto done;
         float *gt = ga + l->adapter;
+        if (gain) {
+            /* z' = e^g (A z + B): dL/dg = <dL/dadapter, adapter>, and the
+             * blurred field's gradient is e^g times the adapter's */
+            const float *eff = P + l->adapter;
+            for (size_t t = 0; t < T; t++) {
+                double d = 0;
+                float e = expf(lg[t]);
+                for (int k = 0; k < NBTF_ADAPTER_F; k++) {
+                    d += (double)gt[t * NBTF_ADAPTER_F + k] * eff[t * NBTF_ADAPTER_F + k];
+                    gt[t * NBTF_ADAPTER_F + k] *= e;
+                }
+                glg[t] = (float)d + 2.0f * a->o.adapter_decay / (float)T * lg[t];
+            }
+        }
         if (blur) {
             memset(graw, 0, l->n_adapter * sizeof(float));
             if ((rc = nbtf_plane_blur_adj(gt, graw, W, H, NBTF_ADAPTER_F, a->o.adapter_blur, 1)) != NBTF_OK) goto done;
@@ -553,6 +651,7 @@ static int run_stage2(acq *a) {
         for (size_t e = 0; e < l->n_adapter; e++) gt[e] += dk * (theta[e] - a0[e]);
         float lr = a->o.lr_adapter * powf(a->o.lr_decay, (float)st / (float)a->o.steps_adapter);
         nbtf_adam_step(ad, theta, gt, lr);
+        if (gain) nbtf_adam_step(agn, lg, glg, lr);
         run += c.loss / (3.0 * B);
         nrun++;
         a->pr.step++;
@@ -564,8 +663,12 @@ static int run_stage2(acq *a) {
         }
     }
     if (blur) rc = nbtf_plane_blur(araw, P + l->adapter, W, H, NBTF_ADAPTER_F, a->o.adapter_blur, 1);
+    if (rc == NBTF_OK && gain) gain_apply(P + l->adapter, lg, T);
 done:
     nbtf_adam_free(ad);
+    nbtf_adam_free(agn);
+    nb_free(lg);
+    nb_free(glg);
     nbtf_mat_batch_free(b2);
     nb_free(a0);
     nb_free(zb);
@@ -601,6 +704,11 @@ int nbtf_acquire(const nbtf_decoder *dec, const nbtf_capture *cap, const nbtf_ac
         return nb_err(NBTF_RANGE, "epochs, batch and max_pixels must be >= 1, steps_adapter >= 0");
     if (!(a.o.adapter_blur >= 0 && a.o.adapter_blur <= 64) || !(a.o.blur_min >= 0 && a.o.blur_min <= 64))
         return nb_err(NBTF_RANGE, "adapter_blur and blur_min must be in [0, 64] texels");
+    if (!(a.o.edge_smooth >= 0 && a.o.edge_smooth <= 1e6))
+        return nb_err(NBTF_RANGE, "edge_smooth %g (0..1e6)", (double)a.o.edge_smooth);
+    if (a.o.adapter_gain && !(a.o.adapter_blur > 0.05f))
+        return nb_err(NBTF_INVALID, "adapter_gain scales the blurred adapter: it needs adapter_blur > 0 (%g)",
+                      (double)a.o.adapter_blur);
     int used = 0;
     for (int k = 0; k < cap->n; k++) used += !a.o.use || a.o.use[k];
     if (used == 0) return nb_err(NBTF_INVALID, "every photo of the capture is left out");
@@ -640,6 +748,7 @@ int nbtf_acquire(const nbtf_decoder *dec, const nbtf_capture *cap, const nbtf_ac
     a.rb = nb_malloc_array(B, sizeof(float));
     if (!a.perm || !a.qb || !a.tb || !a.dzp || !a.dinp || !a.g || !a.pb || !a.cb || !a.rb) { rc = nb_err(NBTF_NOMEM, "acquisition buffers"); goto done; }
     a.pr.steps = (u64)((a.N + B - 1) / B) * (u64)a.o.epochs + (u64)a.o.steps_adapter;
+    if (a.o.edge_smooth > 0 && (rc = edge_weights(&a)) != NBTF_OK) goto done;
     double t1 = now_s();
     if ((rc = run_stage1(&a)) != NBTF_OK) goto done;
     if ((rc = cache_z(&a)) != NBTF_OK) goto done;
@@ -656,6 +765,18 @@ int nbtf_acquire(const nbtf_decoder *dec, const nbtf_capture *cap, const nbtf_ac
         a.rep->gain[k] = expf(a.loggain[k]);
         a.rep->vignette[k] = a.vig[k];
     }
+    if (a.o.confidence) {
+        nbtf_confidence *cf = NULL;
+        double t3 = now_s();
+        if ((rc = nbtf_confidence_compute(dec, a.m, cap, a.o.use, &cf)) != NBTF_OK) goto done;
+        rc = nbtf_material_set_confidence(a.m, cf);
+        a.rep->has_confidence = 1;
+        a.rep->confidence_mean = cf->mean;
+        memcpy(a.rep->confidence_ring, cf->ring, sizeof a.rep->confidence_ring);
+        nbtf_confidence_free(cf);
+        a.rep->confidence_seconds = now_s() - t3;
+        if (rc != NBTF_OK) goto done;
+    }
     *out = a.m;
     a.m = NULL;
 done:
@@ -666,5 +787,6 @@ done:
     nb_free(a.qb); nb_free(a.tb); nb_free(a.dzp); nb_free(a.dinp); nb_free(a.g); nb_free(a.pb);
     nb_free(a.cb); nb_free(a.rb);
     nb_free(a.zc);
+    nb_free(a.ew);
     return rc;
 }

@@ -114,11 +114,21 @@ typedef struct {
                                    (0: clipped pixels are dropped) */
     float adapter_blur;         /* stage 2 fits the adapter as a Gaussian-blurred field of this
                                    sigma in texels (0: every texel its own 12 floats) */
+    int adapter_gain;           /* with adapter_blur: each texel also scales the blurred adapter
+                                   (A and B) by a gain of its own, exp(g_t): per-texel brightness
+                                   stays free, per-texel colour does not (default 0) */
+    float edge_smooth;          /* stage 1: weight of an edge-aware smoothness of the U-plane,
+                                   sum over neighbouring texels of w |U_t - U_n|^2 with
+                                   w = exp(-|g_t - g_n|^2 / (2 * 0.03^2)), g the texel's mean
+                                   log1p(rho) over the photos: flat regions are smoothed, edges
+                                   the photos agree on are kept (0: off, the default) */
     float blur_min;             /* the U-plane blur never falls below this sigma (texels; default 0) */
     int adapter_grey;           /* start from the grey adapter, as compression (default 0:
                                    the identity the decoder was trained with, colour in the
                                    U-plane; 8 photos give a texel too few values to fit its
                                    12 adapter floats well) */
+    int confidence;             /* compute the confidence (confidence.h) and store it with the
+                                   material (default 1; a few seconds at 256 x 256) */
     enum nbtf_hplane_mode hplane;
     const float *hbank;         /* MIX: the corpus planes (required), M = hbank_n */
     size_t hbank_n;
@@ -140,6 +150,10 @@ typedef struct {
     double loss_stage1, loss_final;        /* mean loss over the used pixels */
     double seconds[3];          /* load, planes, adapter */
     uint64_t steps;
+    int has_confidence;         /* opts.confidence: the next two are set */
+    float confidence_mean;      /* nbtf_confidence.mean, .ring */
+    float confidence_ring[3];
+    double confidence_seconds;
 } nbtf_acquire_report;
 
 nbtf_acquire_opts nbtf_acquire_defaults(void);

@@ -349,6 +349,7 @@ static void stage_words(const nbtfc_job *j, char *out, size_t cap) {
     const char *st = j->stage;
     if (!st[0]) snprintf(out, cap, "waiting in the queue");
     else if (!strcmp(st, "loading")) snprintf(out, cap, "loading the input");
+    else if (!strcmp(st, "suggesting")) snprintf(out, cap, "suggesting the next photos (acquire suggest=K)");
     else if (!strcmp(st, "planes") || !strcmp(st, "offset_check") || !strcmp(st, "adapter")) {
         int n = snprintf(out, cap, "%s epoch %d/%d", !strcmp(st, "planes") ? "planes" :
                          !strcmp(st, "adapter") ? "adapter" : "offset check", j->epoch, j->epochs);
@@ -402,7 +403,9 @@ static void jobs_usage(FILE *f) {
                "--param keys of an acquisition: res=N epochs=N exclude=4,8 hplane=mix|free|hull\n"
                "  exposure=X adapter_steps=N decoder=TIER seed=S f16=0|1 embed=0|1\n"
                "  vignette=0|1 clip_censor=0|1 adapter_blur=S blur_min=S uplane_decay=X\n"
-               "  adapter_decay=X          (as nbtf acquire --vignette, --clip-censor, ...)\n"
+               "  adapter_decay=X adapter_gain=0|1 edge_smooth=X confidence=0|1 suggest=K\n"
+               "                           (as nbtf acquire --vignette, --clip-censor, ...,\n"
+               "                           --no-confidence, --suggest K: the result lists them)\n"
                "--param keys of a compression (PROTOCOL.md §4.8): without any, the job makes\n"
                "the material nbtf compress makes without options (one table, core/fitopt.c;\n"
                "GET /v1/jobs/options serves it)\n"
