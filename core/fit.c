@@ -93,9 +93,9 @@ nbtf_fit_opts nbtf_fit_defaults(void) {
     o.scratch_max_records = (uint64_t)64 << 20;
     o.lr_scratch = 3e-3f;
     o.share_k = 0;
-    o.share_records = 8;
+    o.share_records = 0;
     o.share_tol = 0.25f;
-    o.share_weight = 1.0f;
+    o.share_weight = 0.3f;
     return o;
 }
 

@@ -337,16 +337,18 @@ typedef struct {
     uint64_t scratch_max_records; /* ... but no more records than this (default 64 Mi; 0: no cap) */
     float lr_scratch;           /* its decoder learning rate at the start (default 3e-3) */
     /* Peak sharing (core/share.h): before the pass from scratch, each texel
-     * borrows the share_records brightest training records of up to
-     * share_k texels within 6 that look like it at off-specular directions
+     * borrows the training records whose half vector is within 4 degrees
+     * of the normal (and the share_records brightest) of up to share_k
+     * texels within 6 that look like it at off-specular directions
      * and whose universal-pass prediction explains its own records within
      * (1 + share_tol) of its own prediction's error: a sharp lobe that
      * random records hit at one texel in three is then learned at every
      * texel of its region (models/HIGHLIGHT.md). */
     int share_k;                /* lenders (0: off; 1..32) */
-    int share_records;          /* records each lends (1..64; default 8) */
+    int share_records;          /* brightest records each lends besides those whose half
+                                   vector is within 4 degrees of the normal (0..64; default 0) */
     float share_tol;            /* relative slack of the test (default 0.25) */
-    float share_weight;         /* a lent record's weight in the loss (0..1]; default 1) */
+    float share_weight;         /* a lent record's weight in the loss ((0, 1]; default 0.3) */
     size_t figures_batch;       /* queries per throughput timing (0: NBTF_FIG_BATCH) */
     nbtf_fit_progress_fn progress;
     void *progress_user;

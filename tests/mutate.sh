@@ -91,6 +91,8 @@ M50|server/h_eval.c|    if ((rc = eval_args_check(r, extra)) != NBTF_OK) return 
 M51|client/lib/eval.c|        if (!vals[i]) continue;|        if (1) continue;|test_scene_targets|libnbtfclient eval options are not sent
 M52|core/planes.c|            for (int k = 0; k < NBTF_PLANE_F; k++) { ds[k] = gv * dh[k]; dg += sf[k] * dh[k]; }|            for (int k = 0; k < NBTF_PLANE_F; k++) { ds[k] = dh[k]; dg += sf[k] * dh[k]; }|test_planes|the fine H-plane's gradient ignores its gate
 M53|client/cli/compare.c|    return v->ti == v->to \&\& (v->ti == 0 \|\| dp == 180.0f);|    return v->ti == v->to;|test_compare|nbtf compare counts wi = wo views as mirror views
+M54|core/fit.c|        if (i >= f->nown) f->train[f->ntrain++] = (u32)i;|        if (0) f->train[f->ntrain++] = (u32)i;|test_fit|records lent by peak sharing can be held out (the figures leave the source's records)
+M55|core/share.c|        if (!usable[i]) continue;|        ;|test_share|peak sharing lends held-out records
 M61|core/confidence.c|        for (int j = 0; j < 3; j++) dz[3 * k + j] = A[3 * c->r + j];|        for (int j = 0; j < 3; j++) dz[3 * k + j] = A[3 * j + c->r];|test_confidence|the confidence's derivatives go through the transposed colour adapter
 M62|core/confidence.c|        bad = !(c->v[i] >= 0 \&\& c->v[i] <= 1);|        bad = 0;|test_confidence|a confid section with values outside [0, 1] is read
 M63|core/acquire.c|        if (a->ew) edge_grad(a, s->uraw, s->gu);|        ;|test_acquire|edge_smooth does not smooth while the U-plane is blurred
