@@ -332,15 +332,115 @@ static int pick_named(void *arg, const exr_attr_chlist_t *cl, const char *path, 
 
 typedef int (*pick_fn)(void *arg, const exr_attr_chlist_t *cl, const char *path, int *idx, int *c);
 
+/* ---- chunks, decoded in parallel ---- */
+
+/* One chunk of part 0 and where it goes (relative to the data window). */
+struct chunk { exr_chunk_info_t ci; int64_t x0, y0; };
+
+/* The chunk list of part 0 at full resolution, in file order of y (then x).
+ * Each chunk's size is checked against the tiling, so that together they
+ * cover the data window exactly once: the image is not cleared before
+ * decoding. OUT: *out, freed with nb_free. */
+static int list_chunks(exr_context_t ctx, exr_storage_t storage, const exr_attr_box2i_t *dw,
+                       int64_t w, int64_t h, const char *path, struct chunk **out, size_t *n) {
+    exr_result_t r;
+    int32_t sw = 0, sh = 0;     /* a chunk's size: (w, scanlines) or a tile's */
+    if (storage == EXR_STORAGE_SCANLINE) {
+        sw = (int32_t)w;
+        if ((r = exr_get_scanlines_per_chunk(ctx, 0, &sh)) != EXR_ERR_SUCCESS || sh < 1)
+            return exr_fail(r ? r : EXR_ERR_INVALID_ATTR, 1, path, "scanlines per chunk");
+    } else {
+        exr_get_tile_sizes(ctx, 0, 0, 0, &sw, &sh);     /* checked by the caller */
+    }
+    const int64_t ncx = (w + sw - 1) / sw, ncy = (h + sh - 1) / sh;
+    struct chunk *ch = nb_malloc_array((size_t)(ncx * ncy), sizeof *ch);
+    if (!ch) return nb_err(NBTF_NOMEM, "%s: %lld chunks", path, (long long)(ncx * ncy));
+    size_t k = 0;
+    int rc = NBTF_OK;
+    for (int64_t cy = 0; cy < ncy && rc == NBTF_OK; cy++)
+        for (int64_t cx = 0; cx < ncx && rc == NBTF_OK; cx++, k++) {
+            struct chunk *c = &ch[k];
+            c->x0 = cx * sw;
+            c->y0 = cy * sh;
+            if (storage == EXR_STORAGE_SCANLINE)
+                r = exr_read_scanline_chunk_info(ctx, 0, (int)(dw->min.y + c->y0), &c->ci);
+            else
+                r = exr_read_tile_chunk_info(ctx, 0, (int)cx, (int)cy, 0, 0, &c->ci);
+            if (r != EXR_ERR_SUCCESS) {
+                rc = exr_fail(r, 1, path, storage == EXR_STORAGE_SCANLINE ? "scanline chunk" : "tile chunk");
+                break;
+            }
+            int64_t ew = NB_MIN((int64_t)sw, w - c->x0), eh = NB_MIN((int64_t)sh, h - c->y0);
+            if (c->ci.width != ew || c->ci.height != eh ||
+                (storage == EXR_STORAGE_SCANLINE && c->ci.start_y != dw->min.y + c->y0))
+                rc = nb_err(NBTF_CORRUPT, "%s: chunk %d is %dx%d at row %d, the tiling wants "
+                            "%lldx%lld at %lld", path, c->ci.idx, c->ci.width, c->ci.height,
+                            c->ci.start_y, (long long)ew, (long long)eh,
+                            (long long)(dw->min.y + c->y0));
+        }
+    if (rc != NBTF_OK) { nb_free(ch); return rc; }
+    *out = ch;
+    *n = k;
+    return NBTF_OK;
+}
+
+/* Decodes every chunk into img, on nbtf_get_threads() threads: inflating a
+ * ZIP-compressed G-buffer is most of a shade's time, and chunks are
+ * independent (OpenEXRCore reads one context from many threads; each
+ * thread owns a decode pipeline). The error reported is that of the first
+ * failing chunk in file order, whatever the threads' timing: a chunk after
+ * a known failure is skipped, one before it still runs. */
+static int decode_all(exr_context_t ctx, const struct chunk *ch, size_t n,
+                      const exr_attr_chlist_t *cl, const int *idx, nbtf_image *img,
+                      const char *path) {
+    size_t first_bad = n;       /* the lowest failing chunk so far */
+    int bad_rc = NBTF_OK, nt = nbtf_get_threads();
+    char bad_msg[512] = "";
+    #pragma omp parallel num_threads(nt) if (n > 1 && nt > 1)
+    {
+        exr_decode_pipeline_t dec = EXR_DECODE_PIPELINE_INITIALIZER;
+        int inited = 0;
+        exr_msg[0] = 0;         /* thread-locals: this thread's own failure only */
+        exr_oom = 0;
+        #pragma omp for schedule(dynamic, 1)
+        for (size_t k = 0; k < n; k++) {
+            size_t fb;
+            #pragma omp atomic read
+            fb = first_bad;
+            if (k > fb) continue;
+            int rc = decode_chunk(ctx, &ch[k].ci, &dec, &inited, cl, idx, img, ch[k].x0,
+                                  ch[k].y0, path);
+            if (rc != NBTF_OK) {
+                #pragma omp critical(nb_exr_bad)
+                if (k < first_bad) {
+                    #pragma omp atomic write
+                    first_bad = k;
+                    bad_rc = rc;
+                    snprintf(bad_msg, sizeof bad_msg, "%s", nbtf_errdetail());
+                }
+            }
+        }
+        if (inited) exr_decoding_destroy(ctx, &dec);
+    }
+    if (first_bad < n) {
+        const struct chunk *b = &ch[first_bad];
+        return nb_err(bad_rc, "%s (chunk %zu of %zu: %dx%d at column %lld, row %lld of the "
+                      "data window)", bad_msg, first_bad, n, b->ci.width, b->ci.height,
+                      (long long)b->x0, (long long)b->y0);
+    }
+    return NBTF_OK;
+}
+
 /* Reads the channels pick chooses from part 0 of path (mem NULL) or of the
  * len bytes at mem (path then only names it in messages). */
 static int read_part0(const char *path, const void *mem, size_t len, pick_fn pick, void *pick_arg,
                       const nbtf_image_limits *lim, nbtf_image *out) {
     exr_context_t ctx = NULL;
-    exr_decode_pipeline_t dec = EXR_DECODE_PIPELINE_INITIALIZER;
     exr_context_initializer_t init;
     nbtf_image img = { 0, 0, 0, NULL };
-    int rc = NBTF_OK, inited = 0, idx[NB_EXR_MAX_CHANNELS], c = 0;
+    struct chunk *chunks = NULL;
+    size_t nchunks = 0;
+    int rc = NBTF_OK, idx[NB_EXR_MAX_CHANNELS], c = 0;
     exr_result_t r;
     unsigned char magic[4] = {0};
     struct mem_src ms = { mem, len };
@@ -434,8 +534,11 @@ static int read_part0(const char *path, const void *mem, size_t len, pick_fn pic
         }
         if ((rc = nb_image_check_size(path, tw, th, lim)) != NBTF_OK) goto done;
     }
-    /* c may exceed the 1..4 of nbtf_image_alloc (a G-buffer's 12 channels) */
-    if ((img.px = nb_calloc((size_t)w * (size_t)h, (size_t)c * sizeof(float))) == NULL) {
+    /* c may exceed the 1..4 of nbtf_image_alloc (a G-buffer's 12 channels).
+     * Not cleared: the chunks cover the data window (list_chunks), and the
+     * decoding threads' first touch of their rows is what maps the pages,
+     * instead of a serial memset of up to a hundred megabytes. */
+    if ((img.px = nb_malloc_array((size_t)w * (size_t)h, (size_t)c * sizeof(float))) == NULL) {
         rc = nb_err(NBTF_NOMEM, "%s: %lldx%lld image of %d channels", path, (long long)w,
                     (long long)h, c);
         goto done;
@@ -444,46 +547,10 @@ static int read_part0(const char *path, const void *mem, size_t len, pick_fn pic
     img.h = (int)h;
     img.c = c;
 
-    if (storage == EXR_STORAGE_SCANLINE) {
-        int32_t spc = 0;
-        if ((r = exr_get_scanlines_per_chunk(ctx, 0, &spc)) != EXR_ERR_SUCCESS || spc < 1) {
-            rc = exr_fail(r ? r : EXR_ERR_INVALID_ATTR, 1, path, "scanlines per chunk");
-            goto done;
-        }
-        for (int64_t y = dw.min.y; y <= dw.max.y; y += spc) {
-            exr_chunk_info_t ci;
-            if ((r = exr_read_scanline_chunk_info(ctx, 0, (int)y, &ci)) != EXR_ERR_SUCCESS) {
-                rc = exr_fail(r, 1, path, "scanline chunk");
-                goto done;
-            }
-            if (ci.width != w) {
-                rc = nb_err(NBTF_CORRUPT, "%s: scanline chunk %d is %d wide, the data window "
-                            "%lld", path, ci.idx, ci.width, (long long)w);
-                goto done;
-            }
-            if ((rc = decode_chunk(ctx, &ci, &dec, &inited, cl, idx, &img, 0,
-                                   (int64_t)ci.start_y - dw.min.y, path)) != NBTF_OK)
-                goto done;
-        }
-    } else {
-        int32_t tw = 0, th = 0;
-        exr_get_tile_sizes(ctx, 0, 0, 0, &tw, &th);
-        int64_t ntx = (w + tw - 1) / tw, nty = (h + th - 1) / th;
-        for (int64_t ty = 0; ty < nty; ty++)
-            for (int64_t tx = 0; tx < ntx; tx++) {
-                exr_chunk_info_t ci;
-                r = exr_read_tile_chunk_info(ctx, 0, (int)tx, (int)ty, 0, 0, &ci);
-                if (r != EXR_ERR_SUCCESS) {
-                    rc = exr_fail(r, 1, path, "tile chunk");
-                    goto done;
-                }
-                if ((rc = decode_chunk(ctx, &ci, &dec, &inited, cl, idx, &img, tx * tw,
-                                       ty * th, path)) != NBTF_OK)
-                    goto done;
-            }
-    }
+    if ((rc = list_chunks(ctx, storage, &dw, w, h, path, &chunks, &nchunks)) != NBTF_OK) goto done;
+    rc = decode_all(ctx, chunks, nchunks, cl, idx, &img, path);
 done:
-    if (inited) exr_decoding_destroy(ctx, &dec);
+    nb_free(chunks);
     if (ctx) exr_finish(&ctx);
     if (rc == NBTF_OK) *out = img; else nbtf_image_free(&img);
     return rc;
@@ -515,6 +582,7 @@ int nb_exr_read_chans(const char *name, const void *mem, size_t len, nb_exr_pick
  * hits this often. We put the raw bytes back. */
 struct compress_guard {
     exr_result_t (*compress)(exr_encode_pipeline_t *);
+    struct enc_slot *slot;      /* where keep_chunk puts this chunk's bytes */
 };
 
 static exr_result_t guarded_compress(exr_encode_pipeline_t *e) {
@@ -527,10 +595,159 @@ static exr_result_t guarded_compress(exr_encode_pipeline_t *e) {
     return r;
 }
 
+/* ---- chunks, encoded in parallel ---- */
+
+/* One encoded chunk, held until the chunks before it are written. */
+struct enc_slot { void *p; size_t len; };
+
+/* The pipeline's last step: instead of writing (OpenEXRCore 3.1 has one
+ * writer per part, in chunk order), keep the chunk's bytes. With no
+ * compression the pipeline's compressed buffer is the packed one. */
+static exr_result_t keep_chunk(exr_encode_pipeline_t *e) {
+    const struct compress_guard *g = e->encoding_user_data;
+    const void *src = e->compressed_buffer ? e->compressed_buffer : e->packed_buffer;
+    size_t len = (size_t)(e->compressed_buffer ? e->compressed_bytes : e->packed_bytes);
+    if (!src || !len) return EXR_ERR_INVALID_ARGUMENT;
+    if ((g->slot->p = nb_malloc(len)) == NULL) { exr_oom = 1; return EXR_ERR_OUT_OF_MEMORY; }
+    memcpy(g->slot->p, src, len);
+    g->slot->len = len;
+    return EXR_ERR_SUCCESS;
+}
+
+/* The source pixels of a write and their channel names. */
+struct enc_layout {
+    const nbtf_image *img;
+    const uint8_t *base;        /* img->px, or its half-float copy */
+    const char *const *names;   /* img->c names */
+    int c;
+    size_t es;                  /* bytes per element: 2 or 4 */
+    int half;
+    int raw;                    /* no compression: packed here, not by the pipeline */
+    int order[NB_EXR_MAX_CHANNELS];     /* file channel k = image channel order[k] */
+};
+
+/* The chunk at row y packed as an uncompressed file stores it: per line,
+ * each channel's samples in the file's channel order, little-endian. Done
+ * here because OpenEXRCore 3.1 packs under the context's lock, which would
+ * make an uncompressed write serial whatever the threads. */
+static int pack_raw(const struct enc_layout *L, int y, int rows, struct enc_slot *slot,
+                    const char *path) {
+    const size_t w = (size_t)L->img->w, c = (size_t)L->c, es = L->es;
+    size_t len = (size_t)rows * w * c * es;
+    u8 *d = nb_malloc(len);
+    if (!d) return nb_err(NBTF_NOMEM, "exr write %s: chunk of %zu bytes", path, len);
+    for (int r = 0; r < rows; r++) {
+        const u8 *line = L->base + (size_t)(y + r) * w * c * es;
+        for (size_t k = 0; k < c; k++) {
+            const u8 *src = line + (size_t)L->order[k] * es;
+            if (es == 4)
+                for (size_t x = 0; x < w; x++, d += 4) memcpy(d, src + x * c * 4, 4);
+            else
+                for (size_t x = 0; x < w; x++, d += 2) memcpy(d, src + x * c * 2, 2);
+        }
+    }
+    slot->p = d - len;
+    slot->len = len;
+    return NBTF_OK;
+}
+
+/* Packs and compresses one chunk (starting at row y) into *slot. */
+static int encode_chunk(exr_context_t ctx, int part, int y, const struct enc_layout *L,
+                        exr_encode_pipeline_t *enc, int *inited, struct compress_guard *guard,
+                        struct enc_slot *slot, const char *path) {
+    exr_chunk_info_t ci;
+    exr_result_t r;
+    const nbtf_image *img = L->img;
+    if ((r = exr_write_scanline_chunk_info(ctx, part, y, &ci)) != EXR_ERR_SUCCESS)
+        return exr_fail(r, 0, path, "chunk");
+    if (!*inited) {
+        if ((r = exr_encoding_initialize(ctx, part, &ci, enc)) != EXR_ERR_SUCCESS)
+            return exr_fail(r, 0, path, "encoder");
+        *inited = 1;
+    } else if ((r = exr_encoding_update(ctx, part, &ci, enc)) != EXR_ERR_SUCCESS) {
+        return exr_fail(r, 0, path, "encoder");
+    }
+    for (int k = 0; k < enc->channel_count; k++) {
+        exr_coding_channel_info_t *ch = &enc->channels[k];
+        int o = 0;
+        while (o < L->c && strcmp(ch->channel_name, L->names[o]) != 0) o++;
+        NB_ASSERT(o < L->c);
+        ch->encode_from_ptr = L->base + ((size_t)y * img->w * L->c + (size_t)o) * L->es;
+        ch->user_pixel_stride = (int32_t)(L->c * L->es);
+        ch->user_line_stride = (int32_t)((size_t)img->w * L->c * L->es);
+        ch->user_data_type = L->half ? EXR_PIXEL_HALF : EXR_PIXEL_FLOAT;
+        ch->user_bytes_per_element = (int16_t)L->es;
+    }
+    if ((r = exr_encoding_choose_default_routines(ctx, part, enc)) != EXR_ERR_SUCCESS)
+        return exr_fail(r, 0, path, "encoding");
+    if (enc->compress_fn && enc->compress_fn != guarded_compress) {
+        guard->compress = enc->compress_fn;
+        enc->compress_fn = guarded_compress;
+    }
+    guard->slot = slot;
+    enc->encoding_user_data = guard;
+    enc->yield_until_ready_fn = NULL;   /* its order check is for writers; keep_chunk does not write */
+    enc->write_fn = keep_chunk;
+    if ((r = exr_encoding_run(ctx, part, enc)) != EXR_ERR_SUCCESS)
+        return exr_fail(r, 0, path, "encoding");
+    return NBTF_OK;
+}
+
+/* Encodes every chunk on nbtf_get_threads() threads (compression is most
+ * of a ZIP write), then writes them in order on this thread. As in
+ * decode_all, the error is the first failing chunk's. */
+static int encode_all(exr_context_t ctx, int part, int spc, const struct enc_layout *L,
+                      const char *path) {
+    const size_t n = ((size_t)L->img->h + (size_t)spc - 1) / (size_t)spc;
+    struct enc_slot *slot = nb_calloc(n, sizeof *slot);
+    size_t first_bad = n;
+    int bad_rc = NBTF_OK, nt = nbtf_get_threads(), rc = NBTF_OK;
+    char bad_msg[512] = "";
+    if (!slot) return nb_err(NBTF_NOMEM, "exr write %s: %zu chunks", path, n);
+    #pragma omp parallel num_threads(nt) if (n > 1 && nt > 1)
+    {
+        exr_encode_pipeline_t enc = EXR_ENCODE_PIPELINE_INITIALIZER;
+        struct compress_guard guard = { NULL, NULL };
+        int inited = 0;
+        exr_msg[0] = 0;
+        exr_oom = 0;
+        #pragma omp for schedule(dynamic, 1)
+        for (size_t k = 0; k < n; k++) {
+            size_t fb;
+            #pragma omp atomic read
+            fb = first_bad;
+            if (k > fb) continue;
+            int y = (int)(k * (size_t)spc);
+            int crc = L->raw ? pack_raw(L, y, NB_MIN(spc, L->img->h - y), &slot[k], path)
+                             : encode_chunk(ctx, part, y, L, &enc, &inited, &guard, &slot[k], path);
+            if (crc != NBTF_OK) {
+                #pragma omp critical(nb_exr_bad)
+                if (k < first_bad) {
+                    #pragma omp atomic write
+                    first_bad = k;
+                    bad_rc = crc;
+                    snprintf(bad_msg, sizeof bad_msg, "%s", nbtf_errdetail());
+                }
+            }
+        }
+        if (inited) exr_encoding_destroy(ctx, &enc);
+    }
+    exr_msg[0] = 0;
+    if (first_bad < n) rc = nb_err(bad_rc, "%s", bad_msg);
+    for (size_t k = 0; rc == NBTF_OK && k < n; k++) {
+        exr_result_t r = exr_write_scanline_chunk(ctx, part, (int)(k * (size_t)spc), slot[k].p,
+                                                  slot[k].len);
+        if (r != EXR_ERR_SUCCESS) rc = exr_fail(r, 0, path, "chunk write");
+    }
+    for (size_t k = 0; k < n; k++) nb_free(slot[k].p);
+    nb_free(slot);
+    return rc;
+}
+
 /* Where a write goes when it is to memory: pwrite semantics into a buffer
  * that grows by doubling (the chunk table is written last, at its offset
  * near the start). */
-struct mem_dst { u8 *p; size_t len, cap; int oom; };
+struct mem_dst { u8 *p; size_t len, cap; int oom; size_t hint; };
 
 static int64_t mem_write(exr_const_context_t ctxt, void *user, const void *buf, uint64_t sz,
                          uint64_t off, exr_stream_error_func_ptr_t err) {
@@ -539,7 +756,7 @@ static int64_t mem_write(exr_const_context_t ctxt, void *user, const void *buf, 
     if (off > SIZE_MAX / 2 || sz > SIZE_MAX / 2) { m->oom = 1; return -1; }
     size_t end = (size_t)off + (size_t)sz;
     if (end > m->cap) {
-        size_t cap = m->cap ? m->cap : 65536;
+        size_t cap = m->cap ? m->cap : NB_MAX((size_t)65536, m->hint);
         while (cap < end) cap *= 2;
         u8 *q = nb_malloc(cap);
         if (!q) { m->oom = 1; return -1; }
@@ -564,7 +781,13 @@ int nbtf_exr_write_opts(const char *path, const nbtf_image *img, int half,
 
 int nbtf_exr_write_mem(const nbtf_image *img, int half, enum nbtf_exr_compression compression,
                      void **buf, size_t *len) {
-    struct mem_dst m = { NULL, 0, 0, 0 };
+    /* the uncompressed size plus header and chunk table: no regrowth (a
+     * copy of everything so far each time) for an uncompressed write, and
+     * pages a ZIP write leaves untouched are never mapped */
+    struct mem_dst m = { NULL, 0, 0, 0, 0 };
+    if (img && img->w > 0 && img->h > 0 && img->c > 0)
+        m.hint = (size_t)img->w * (size_t)img->h * (size_t)img->c * (half ? 2 : 4) +
+                 65536 + 16 * (size_t)img->h;
     int rc = write_exr("(memory)", &m, img, NULL, half, compression);
     if (rc == NBTF_OK && m.oom) rc = nb_err(NBTF_NOMEM, "exr write: %zu bytes", m.cap * 2);
     if (rc != NBTF_OK) { nb_free(m.p); return m.oom ? NBTF_NOMEM : rc; }
@@ -587,12 +810,10 @@ static int write_exr(const char *path, struct mem_dst *mem, const nbtf_image *im
     static const char *const names[4][4] = {
         { "Y" }, { "Y", "A" }, { "R", "G", "B" }, { "R", "G", "B", "A" } };
     exr_context_t ctx = NULL;
-    exr_encode_pipeline_t enc = EXR_ENCODE_PIPELINE_INITIALIZER;
     exr_context_initializer_t init;
     uint16_t *hbuf = NULL;
     char *tmp = NULL;
-    struct compress_guard guard = { NULL };
-    int rc = NBTF_OK, inited = 0, part = 0;
+    int rc = NBTF_OK, part = 0;
     exr_result_t r;
     if (!path || !img || !img->px) return nb_err(NBTF_MISUSE, "nbtf_exr_write: NULL argument");
     if (img->w < 1 || img->h < 1 || img->c < 1 || img->c > (chan ? NB_EXR_MAX_CHANNELS : 4))
@@ -611,6 +832,7 @@ static int write_exr(const char *path, struct mem_dst *mem, const nbtf_image *im
             rc = nb_err(NBTF_NOMEM, "exr write %s: %zu halves", path, n);
             goto done;
         }
+        #pragma omp parallel for schedule(static) num_threads(nbtf_get_threads()) if (n > 65536)
         for (size_t i = 0; i < n; i++) {
             float v = img->px[i];
             if (v > 65504.0f && v < INFINITY) v = 65504.0f;
@@ -659,49 +881,23 @@ static int write_exr(const char *path, struct mem_dst *mem, const nbtf_image *im
         rc = exr_fail(r ? r : EXR_ERR_INVALID_ATTR, 0, path, "scanlines per chunk");
         goto done;
     }
-    for (int y = 0; y < img->h; y += spc) {
-        exr_chunk_info_t ci;
-        if ((r = exr_write_scanline_chunk_info(ctx, part, y, &ci)) != EXR_ERR_SUCCESS) {
-            rc = exr_fail(r, 0, path, "chunk");
+    {
+        struct enc_layout L = { img, base, chan ? chan : names[c - 1], c, es, half,
+                                compression == NBTF_EXR_NONE, { 0 } };
+        const exr_attr_chlist_t *cl = NULL;
+        if ((r = exr_get_channels(ctx, part, &cl)) != EXR_ERR_SUCCESS || !cl || cl->num_channels != c) {
+            rc = exr_fail(r ? r : EXR_ERR_INVALID_ATTR, 0, path, "channel list");
             goto done;
         }
-        if (!inited) {
-            if ((r = exr_encoding_initialize(ctx, part, &ci, &enc)) != EXR_ERR_SUCCESS) {
-                rc = exr_fail(r, 0, path, "encoder");
-                goto done;
-            }
-            inited = 1;
-        } else if ((r = exr_encoding_update(ctx, part, &ci, &enc)) != EXR_ERR_SUCCESS) {
-            rc = exr_fail(r, 0, path, "encoder");
-            goto done;
-        }
-        for (int k = 0; k < enc.channel_count; k++) {
-            exr_coding_channel_info_t *ch = &enc.channels[k];
+        for (int k = 0; k < c; k++) {
             int o = 0;
-            while (o < c && strcmp(ch->channel_name, chan ? chan[o] : names[c - 1][o]) != 0) o++;
+            while (o < c && strcmp(cl->entries[k].name.str, L.names[o]) != 0) o++;
             NB_ASSERT(o < c);
-            ch->encode_from_ptr = base + ((size_t)y * img->w * c + (size_t)o) * es;
-            ch->user_pixel_stride = (int32_t)(c * es);
-            ch->user_line_stride = (int32_t)((size_t)img->w * c * es);
-            ch->user_data_type = half ? EXR_PIXEL_HALF : EXR_PIXEL_FLOAT;
-            ch->user_bytes_per_element = (int16_t)es;
+            L.order[k] = o;
         }
-        if ((r = exr_encoding_choose_default_routines(ctx, part, &enc)) != EXR_ERR_SUCCESS) {
-            rc = exr_fail(r, 0, path, "encoding");
-            goto done;
-        }
-        if (enc.compress_fn && enc.compress_fn != guarded_compress) {
-            guard.compress = enc.compress_fn;
-            enc.compress_fn = guarded_compress;
-            enc.encoding_user_data = &guard;
-        }
-        if ((r = exr_encoding_run(ctx, part, &enc)) != EXR_ERR_SUCCESS) {
-            rc = exr_fail(r, 0, path, "encoding");
-            goto done;
-        }
+        rc = encode_all(ctx, part, spc, &L, path);
     }
 done:
-    if (inited) exr_encoding_destroy(ctx, &enc);
     if (ctx) {
         r = exr_finish(&ctx);
         if (rc == NBTF_OK && r != EXR_ERR_SUCCESS) rc = exr_fail(r, 0, path, "finish");

@@ -573,6 +573,67 @@ static void test_write_ioerr(void) {
     CHECK(nb_mem_used() == m0);
 }
 
+/* Chunks are decoded and encoded on several threads: the bytes written
+ * and the pixels read do not depend on the thread count, and of two damaged
+ * chunks the error always names the first, however the threads ran. */
+static void test_threads(void) {
+    size_t m0 = nb_mem_used();
+    const int w = 97, h = 403, c = 4;
+    nbtf_image a, b1 = { 0 }, b3 = { 0 };
+    CHECK_RC(nbtf_image_alloc(&a, w, h, c), NBTF_OK);
+    for (size_t i = 0; i < (size_t)w * h * c; i++)
+        a.px[i] = (float)((i * 2654435761u) % 1000) * 0.01f + (float)(i / 4000);
+    int threads_before = nbtf_get_threads();
+    for (int half = 0; half < 2; half++)
+        for (int comp = 0; comp < 2; comp++) {
+            enum nbtf_exr_compression ct = comp ? NBTF_EXR_ZIP : NBTF_EXR_NONE;
+            void *f1 = NULL, *f3 = NULL;
+            size_t l1 = 0, l3 = 0;
+            nbtf_set_threads(1);
+            CHECK_RC(nbtf_exr_write_mem(&a, half, ct, &f1, &l1), NBTF_OK);
+            nbtf_set_threads(3);
+            CHECK_RC(nbtf_exr_write_mem(&a, half, ct, &f3, &l3), NBTF_OK);
+            CHECK(l1 == l3 && f1 && f3 && memcmp(f1, f3, l1) == 0);
+            put_file(tpath("thr.exr"), f3, l3);
+            nbtf_set_threads(1);
+            CHECK_RC(nbtf_exr_read(tpath("thr.exr"), NULL, &b1), NBTF_OK);
+            nbtf_set_threads(3);
+            CHECK_RC(nbtf_exr_read(tpath("thr.exr"), NULL, &b3), NBTF_OK);
+            CHECK(b1.px && b3.px && b1.w == w && b1.h == h && b1.c == c &&
+                  memcmp(b1.px, b3.px, (size_t)w * h * c * sizeof(float)) == 0);
+            if (!half && b3.px) CHECK(memcmp(b3.px, a.px, (size_t)w * h * c * sizeof(float)) == 0);
+            nbtf_image_free(&b1);
+            nbtf_image_free(&b3);
+            if (comp && !half) {
+                /* spoil the data of chunks 5 and 11 (of 26): zlib refuses both */
+                exr_context_t ctx = NULL;
+                exr_context_initializer_t init = EXR_DEFAULT_CONTEXT_INITIALIZER;
+                exr_chunk_info_t ci5, ci11;
+                int ok = exr_start_read(&ctx, tpath("thr.exr"), &init) == 0 &&
+                         exr_read_scanline_chunk_info(ctx, 0, 5 * 16, &ci5) == 0 &&
+                         exr_read_scanline_chunk_info(ctx, 0, 11 * 16, &ci11) == 0;
+                if (ctx) exr_finish(&ctx);
+                CHECK(ok);
+                if (ok) {
+                    memset((uint8_t *)f3 + ci5.data_offset, 0xA5, (size_t)ci5.packed_size);
+                    memset((uint8_t *)f3 + ci11.data_offset, 0xA5, (size_t)ci11.packed_size);
+                    put_file(tpath("thr.exr"), f3, l3);
+                    for (int rep = 0; rep < 8; rep++) {
+                        nbtf_set_threads(rep ? 4 : 1);
+                        CHECK_RC(nbtf_exr_read(tpath("thr.exr"), NULL, &b3), NBTF_CORRUPT);
+                        CHECK(strstr(nbtf_errdetail(), "(chunk 5 of 26: 97x16 at column 0, row 80 "));
+                        nbtf_image_free(&b3);
+                    }
+                }
+            }
+            nbtf_free(f1);
+            nbtf_free(f3);
+        }
+    nbtf_set_threads(threads_before);
+    nbtf_image_free(&a);
+    CHECK(nb_mem_used() == m0);
+}
+
 int main(void) {
     if (!tmpdir_make("exr")) return 1;
     test_real_files();
@@ -581,6 +642,7 @@ int main(void) {
     test_writer();
     test_damage();
     test_write_ioerr();
+    test_threads();
     tmpdir_remove();
     TEST_MAIN_END();
 }
