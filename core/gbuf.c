@@ -229,15 +229,39 @@ int nbtf_shade_queries_make(const nbtf_gbuf *g, const nbtf_shade_setup *s, nbtf_
     if (s->nlights < 1 || s->nlights > NBTF_SHADE_MAX_LIGHTS)
         return nb_err(NBTF_INVALID, "%zu lights: want 1..%d", s->nlights, NBTF_SHADE_MAX_LIGHTS);
     const size_t np = (size_t)g->w * (size_t)g->h, C = NBTF_GBUF_CHANNELS;
-    size_t npix = 0;
-    /* in order, so the first bad pixel is the one named */
-    for (size_t i = 0; i < np; i++) {
-        const float *p = g->px + i * C;
-        if (!(p[NBTF_GBUF_A] >= 0.5f)) continue;
-        int rc = check_pixel(p, (int)(i % (size_t)g->w), (int)(i / (size_t)g->w));
-        if (rc != NBTF_OK) return rc;
-        npix++;
+    /* Checked and counted in row bands on all threads (a 1080p frame is 2M
+     * pixels); the band with the first bad pixel names it, so the message
+     * is the one a serial scan gives. */
+    const int nthr = nbtf_get_threads();
+    enum { MAX_BANDS = 256 };
+    const size_t nband = (size_t)NB_MIN(nthr > 1 ? 4 * nthr : 1, MAX_BANDS),
+                 band = (np + nband - 1) / nband;
+    size_t cnt[MAX_BANDS + 1] = { 0 }, first_bad = np;
+    int bad_rc = NBTF_OK;
+    char bad_msg[512] = "";
+    #pragma omp parallel for schedule(dynamic, 1) num_threads(nthr) if (nband > 1 && np > 65536)
+    for (size_t b = 0; b < nband; b++) {
+        size_t n = 0;
+        for (size_t i = b * band; i < NB_MIN(np, (b + 1) * band); i++) {
+            const float *p = g->px + i * C;
+            if (!(p[NBTF_GBUF_A] >= 0.5f)) continue;
+            int rc = check_pixel(p, (int)(i % (size_t)g->w), (int)(i / (size_t)g->w));
+            if (rc != NBTF_OK) {
+                #pragma omp critical(nb_gbuf_bad)
+                if (i < first_bad) {
+                    first_bad = i;
+                    bad_rc = rc;
+                    snprintf(bad_msg, sizeof bad_msg, "%s", nbtf_errdetail());
+                }
+                break;
+            }
+            n++;
+        }
+        cnt[b + 1] = n;
     }
+    if (first_bad < np) return nb_err(bad_rc, "%s", bad_msg);
+    for (size_t b = 0; b < nband; b++) cnt[b + 1] += cnt[b];    /* band b's pixels start at cnt[b] */
+    const size_t npix = cnt[nband];
     out->npix = npix;
     out->n = npix * s->nlights;
     out->pix = nb_malloc_array(npix ? npix : 1, sizeof *out->pix);
@@ -247,11 +271,15 @@ int nbtf_shade_queries_make(const nbtf_gbuf *g, const nbtf_shade_setup *s, nbtf_
         nbtf_shade_queries_free(out);
         return nb_err(NBTF_NOMEM, "queries of %zu pixels", npix);
     }
-    for (size_t i = 0, k = 0; i < np; i++)
-        if (g->px[i * C + NBTF_GBUF_A] >= 0.5f) out->pix[k++] = (uint32_t)i;
+    #pragma omp parallel for schedule(dynamic, 1) num_threads(nthr) if (nband > 1 && np > 65536)
+    for (size_t b = 0; b < nband; b++) {
+        size_t k = cnt[b];
+        for (size_t i = b * band; i < NB_MIN(np, (b + 1) * band); i++)
+            if (g->px[i * C + NBTF_GBUF_A] >= 0.5f) out->pix[k++] = (uint32_t)i;
+    }
     int bad = 0;
     size_t bad_k = 0;
-    #pragma omp parallel for schedule(static) reduction(|:bad)
+    #pragma omp parallel for schedule(static) reduction(|:bad) num_threads(nthr)
     for (size_t k = 0; k < npix; k++) {
         const float *p = g->px + (size_t)out->pix[k] * C;
         double n[3] = { p[NBTF_GBUF_NX], p[NBTF_GBUF_NY], p[NBTF_GBUF_NZ] };

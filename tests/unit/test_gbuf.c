@@ -267,6 +267,57 @@ static void test_bad_input(void) {
     CHECK_RC(nbtf_shade_parse_vec("1,2,3x", 0, v, "camera"), NBTF_INVALID);
 }
 
+/* A large G-buffer is checked and turned into queries on several threads:
+ * the queries equal the one-thread ones bit for bit, and of two bad pixels
+ * in different bands the first (row-major) is the one named. */
+static void test_threads(void) {
+    const int w = 400, h = 300;
+    nbtf_gbuf g = { w, h, 1, NULL };
+    nbtf_shade_setup s;
+    nbtf_shade_queries q1 = { 0 }, q3 = { 0 };
+    memset(&s, 0, sizeof s);
+    s.camera[2] = 5;
+    s.nlights = 2;
+    s.light[0].pos[0] = 1; s.light[0].pos[2] = 3;
+    s.light[1].pos[1] = -2; s.light[1].pos[2] = 1;
+    g.px = nb_malloc_array((size_t)w * h, NBTF_GBUF_CHANNELS * sizeof(float));
+    CHECK(g.px != NULL);
+    if (!g.px) return;
+    for (int y = 0; y < h; y++)
+        for (int x = 0; x < w; x++) {
+            float *p = g.px + ((size_t)y * w + x) * NBTF_GBUF_CHANNELS;
+            memset(p, 0, NBTF_GBUF_CHANNELS * sizeof(float));
+            p[NBTF_GBUF_U] = (float)x / w; p[NBTF_GBUF_V] = (float)y / h;
+            p[NBTF_GBUF_A] = (x * 7 + y * 3) % 11 ? 1.0f : 0.0f;     /* some holes */
+            p[NBTF_GBUF_NZ] = 1; p[NBTF_GBUF_TX] = 1;
+            p[NBTF_GBUF_PX] = (float)(x - w / 2) / w; p[NBTF_GBUF_PY] = (float)(y - h / 2) / h;
+        }
+    int before = nbtf_get_threads();
+    nbtf_set_threads(1);
+    CHECK_RC(nbtf_shade_queries_make(&g, &s, &q1), NBTF_OK);
+    nbtf_set_threads(3);
+    CHECK_RC(nbtf_shade_queries_make(&g, &s, &q3), NBTF_OK);
+    CHECK(q1.npix == q3.npix && q1.n == q3.n && q1.n == 2 * q1.npix && q1.npix > 100000);
+    if (q1.n == q3.n && q1.pix && q3.pix) {
+        CHECK(memcmp(q1.pix, q3.pix, q1.npix * sizeof *q1.pix) == 0);
+        CHECK(memcmp(q1.q, q3.q, q1.n * 8 * sizeof(float)) == 0);
+        CHECK(memcmp(q1.wt, q3.wt, q1.n * sizeof(float)) == 0);
+    }
+    nbtf_shade_queries_free(&q1);
+    nbtf_shade_queries_free(&q3);
+    /* pixel (10, 250) is in the last band of 12, (1, 40) in the second */
+    g.px[((size_t)250 * w + 10) * NBTF_GBUF_CHANNELS + NBTF_GBUF_PZ] = NAN;
+    g.px[((size_t)40 * w + 1) * NBTF_GBUF_CHANNELS + NBTF_GBUF_NX] = INFINITY;
+    for (int rep = 0; rep < 6; rep++) {
+        nbtf_set_threads(rep ? 3 : 1);
+        CHECK_RC(nbtf_shade_queries_make(&g, &s, &q3), NBTF_NONFINITE);
+        CHECK(strstr(nbtf_errdetail(), "pixel (1, 40): Normal.X is infinite"));
+        nbtf_shade_queries_free(&q3);
+    }
+    nbtf_set_threads(before);
+    nb_free(g.px);
+}
+
 int main(void) {
     nbtf_material *m = NULL;
     nbtf_decoder *dec = NULL;
@@ -283,6 +334,7 @@ int main(void) {
         test_contract_and_values(m, dec);
     }
     test_bad_input();
+    test_threads();
     nbtf_material_free(m);
     nbtf_decoder_free(dec);
     tmpdir_remove();
