@@ -565,6 +565,12 @@ int nbtf_exr_read(const char *path, const nbtf_image_limits *lim, nbtf_image *ou
     return nbtf_exr_read_layer(path, NULL, lim, out);
 }
 
+int nbtf_exr_read_mem(const void *buf, size_t len, const char *name,
+                      const nbtf_image_limits *lim, nbtf_image *out) {
+    if (!buf && len) return nb_err(NBTF_MISUSE, "nbtf_exr_read_mem: NULL buffer");
+    return read_part0(name ? name : "(memory)", buf ? buf : "", len, pick_layer, NULL, lim, out);
+}
+
 int nb_exr_read_chans(const char *name, const void *mem, size_t len, nb_exr_pick_fn pick,
                       void *arg, const nbtf_image_limits *lim, nbtf_image *out) {
     struct named_pick np = { pick, arg };

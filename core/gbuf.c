@@ -215,6 +215,20 @@ static int check_pixel(const float *p, int x, int y) {
     return NBTF_OK;
 }
 
+void nb_gbuf_frame(const float *p, double x[3], double y[3], double n[3]) {
+    double t[3] = { p[NBTF_GBUF_TX], p[NBTF_GBUF_TY], p[NBTF_GBUF_TZ] };
+    n[0] = p[NBTF_GBUF_NX]; n[1] = p[NBTF_GBUF_NY]; n[2] = p[NBTF_GBUF_NZ];
+    double ln = sqrt(dot3(n, n));
+    for (int c = 0; c < 3; c++) n[c] /= ln;
+    double nt = dot3(n, t);
+    for (int c = 0; c < 3; c++) x[c] = t[c] - nt * n[c];
+    double lx = sqrt(dot3(x, x));
+    for (int c = 0; c < 3; c++) x[c] /= lx;
+    y[0] = n[1] * x[2] - n[2] * x[1];
+    y[1] = n[2] * x[0] - n[0] * x[2];
+    y[2] = n[0] * x[1] - n[1] * x[0];
+}
+
 /* to (unit) and its length; 0 length -> 0 */
 static double toward(const double from[3], const double to[3], double d[3]) {
     for (int c = 0; c < 3; c++) d[c] = to[c] - from[c];
@@ -226,8 +240,9 @@ static double toward(const double from[3], const double to[3], double d[3]) {
 int nbtf_shade_queries_make(const nbtf_gbuf *g, const nbtf_shade_setup *s, nbtf_shade_queries *out) {
     if (!g || !s || !out || !g->px) return nb_err(NBTF_MISUSE, "nbtf_shade_queries_make: NULL argument");
     memset(out, 0, sizeof *out);
-    if (s->nlights < 1 || s->nlights > NBTF_SHADE_MAX_LIGHTS)
-        return nb_err(NBTF_INVALID, "%zu lights: want 1..%d", s->nlights, NBTF_SHADE_MAX_LIGHTS);
+    /* no lights is fine: the pixels alone, for nbtf_env_shade */
+    if (s->nlights > NBTF_SHADE_MAX_LIGHTS)
+        return nb_err(NBTF_INVALID, "%zu lights: want 0..%d", s->nlights, NBTF_SHADE_MAX_LIGHTS);
     const size_t np = (size_t)g->w * (size_t)g->h, C = NBTF_GBUF_CHANNELS;
     /* Checked and counted in row bands on all threads (a 1080p frame is 2M
      * pixels); the band with the first bad pixel names it, so the message
@@ -277,33 +292,26 @@ int nbtf_shade_queries_make(const nbtf_gbuf *g, const nbtf_shade_setup *s, nbtf_
         for (size_t i = b * band; i < NB_MIN(np, (b + 1) * band); i++)
             if (g->px[i * C + NBTF_GBUF_A] >= 0.5f) out->pix[k++] = (uint32_t)i;
     }
-    int bad = 0;
-    size_t bad_k = 0;
-    #pragma omp parallel for schedule(static) reduction(|:bad) num_threads(nthr)
+    /* the lowest bad covered index, shared: the message names the first */
+    size_t bad_k = SIZE_MAX;
+    #pragma omp parallel for schedule(static) num_threads(nthr)
     for (size_t k = 0; k < npix; k++) {
         const float *p = g->px + (size_t)out->pix[k] * C;
-        double n[3] = { p[NBTF_GBUF_NX], p[NBTF_GBUF_NY], p[NBTF_GBUF_NZ] };
-        double t[3] = { p[NBTF_GBUF_TX], p[NBTF_GBUF_TY], p[NBTF_GBUF_TZ] };
-        double P[3] = { p[NBTF_GBUF_PX], p[NBTF_GBUF_PY], p[NBTF_GBUF_PZ] };
-        double ln = sqrt(dot3(n, n));
-        for (int c = 0; c < 3; c++) n[c] /= ln;
-        double nt = dot3(n, t), x[3], y[3];
-        for (int c = 0; c < 3; c++) x[c] = t[c] - nt * n[c];
-        double lx = sqrt(dot3(x, x));
-        for (int c = 0; c < 3; c++) x[c] /= lx;
-        y[0] = n[1] * x[2] - n[2] * x[1];
-        y[1] = n[2] * x[0] - n[0] * x[2];
-        y[2] = n[0] * x[1] - n[1] * x[0];
+        double P[3] = { p[NBTF_GBUF_PX], p[NBTF_GBUF_PY], p[NBTF_GBUF_PZ] }, x[3], y[3], n[3];
+        nb_gbuf_frame(p, x, y, n);
         double wo[3], ro = toward(P, s->camera, wo);
         float u = p[NBTF_GBUF_U], v = 1.0f - p[NBTF_GBUF_V];
+        if (!(ro > 0)) {
+            #pragma omp critical(nb_gbuf_bad)
+            if (k < bad_k) bad_k = k;
+        }
         for (size_t l = 0; l < s->nlights; l++) {
             double wi[3], r = toward(P, s->light[l].pos, wi);
             size_t j = l * npix + k;
             float *q = out->q + j * 8;
-            if (!(r > 0) || !(ro > 0)) {
+            if (!(r > 0)) {
                 #pragma omp critical(nb_gbuf_bad)
-                if (!bad || k < bad_k) bad_k = k;
-                bad |= 1;
+                if (k < bad_k) bad_k = k;
             }
             double wiz = dot3(wi, n);
             q[0] = u; q[1] = v;
@@ -312,7 +320,7 @@ int nbtf_shade_queries_make(const nbtf_gbuf *g, const nbtf_shade_setup *s, nbtf_
             out->wt[j] = r > 0 && wiz > 0 ? (float)(wiz / (r * r)) : 0.0f;
         }
     }
-    if (bad) {
+    if (bad_k != SIZE_MAX) {
         uint32_t i = out->pix[bad_k];
         nbtf_shade_queries_free(out);
         return nb_err(NBTF_INVALID, "pixel (%u, %u): a light or the camera is at the surface point",

@@ -45,6 +45,10 @@ int nbtf_exr_read(const char *path, const nbtf_image_limits *lim, nbtf_image *ou
  * data window's min corner; the display window is ignored. */
 int nbtf_exr_read_layer(const char *path, const char *layer,
                         const nbtf_image_limits *lim, nbtf_image *out);
+/* nbtf_exr_read of the len bytes at buf (a request body); name labels
+ * messages. */
+int nbtf_exr_read_mem(const void *buf, size_t len, const char *name,
+                      const nbtf_image_limits *lim, nbtf_image *out);
 int nbtf_png_read(const char *path, enum nbtf_encoding enc,
                   const nbtf_image_limits *lim, nbtf_image *out);
 int nbtf_jpeg_read(const char *path, enum nbtf_encoding enc,

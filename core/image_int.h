@@ -46,4 +46,8 @@ int nb_exr_read_chans(const char *name, const void *mem, size_t len, nb_exr_pick
  * named names[k] (tests and fuzz seeds write G-buffers with it). */
 int nb_exr_write_chans(const char *path, const nbtf_image *img, const char *const *names,
                        int half, enum nbtf_exr_compression compression);
+/* The tangent frame of a checked G-buffer pixel p (NBTF_GBUF_CHANNELS
+ * floats): n normalised, x the tangent orthonormalised against it, y = n x x
+ * (docs/CONVENTIONS.md "G-buffers"). */
+void nb_gbuf_frame(const float *p, double x[3], double y[3], double n[3]);
 #endif

@@ -49,6 +49,7 @@ void nbtf_free(void *p);                /* frees memory the core returned */
 #include "material.h"
 #include "gbuf.h"
 #include "sample.h"
+#include "envmap.h"
 #include "glsl.h"
 #include "fitopt.h"
 #include "train.h"

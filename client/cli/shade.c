@@ -13,16 +13,24 @@
 
 static void shade_usage(FILE *f) {
     fprintf(f,
-        "usage: nbtf shade MAT.nbtf GBUF.exr --camera X,Y,Z --light X,Y,Z [--intensity I]... -o OUT\n"
+        "usage: nbtf shade MAT.nbtf GBUF.exr --camera X,Y,Z (--light X,Y,Z [--intensity I]... |\n"
+        "                  --env ENV.exr) -o OUT\n"
         "       nbtf shade MATERIAL GBUF.exr ... --server URL         shaded by a server\n"
         "  GBUF.exr              a multilayer OpenEXR G-buffer: UV.U, UV.V [, UV.A], Normal.XYZ,\n"
         "                        Position.XYZ and a tangent AOV tangent.RGB (Blender's pass names,\n"
         "                        under any view layer) or uv.u/v/a, N.x/y/z, P.x/y/z, T.x/y/z;\n"
         "                        world space; pixels with UV.A < 0.5 are not shaded (0)\n"
         "  --camera X,Y,Z        the eye, in the G-buffer's world space (required)\n"
-        "  --light X,Y,Z         a point light (required; repeat for more, at most %d)\n"
+        "  --light X,Y,Z         a point light (repeat for more, at most %d; a light or --env\n"
+        "                        is required)\n"
         "  --intensity I|R,G,B   the intensity of the --light before it (default 1):\n"
         "                        radiance = rho * I * wi.z / r^2\n"
+        "  --env ENV.exr         image-based light: a lat-long map of linear RGB radiance, z up,\n"
+        "                        column 0.5 facing -x (docs/CONVENTIONS.md \"Environment maps\");\n"
+        "                        added to the lights\n"
+        "  --env-spp N           draws per pixel from the material's sampler and as many from\n"
+        "                        the map's, combined by MIS (default 16; 2N evaluations)\n"
+        "  --env-seed S          the draws' seed (default 1): same seed, same image\n"
         "  -o OUT                out.exr (linear R, G, B, float32), or .png/.jpg (tone-mapped\n"
         "                        with t(x) = (x/(1+x))^(1/2.2); local only)\n"
         "  --half                write the EXR in half floats\n"
@@ -46,14 +54,18 @@ static const cli_optspec shade_opts[] = {
     { "--intensity", "I or R,G,B, after its --light" }, { "--exposure", "a number > 0" },
     { "--decoder", "paper|medium|small or a .nbd file" }, { "--threads", "an integer 1..1024" },
     { "--queries", "a query frame to write (Q.nbq)" },
+    { "--env", "a lat-long environment map (ENV.exr)" },
+    { "--env-spp", "an integer 1..4096" }, { "--env-seed", "an integer >= 0" },
     { NULL, NULL }
 };
 
 static int bad(const char *a, const char *v) { return cli_bad_arg("shade", shade_opts, a, v); }
 
 typedef struct {
-    const char *mat, *gbuf, *out, *dspec, *qout;
+    const char *mat, *gbuf, *out, *dspec, *qout, *env;
     int has_camera, half, zip;
+    unsigned env_spp;
+    unsigned long long env_seed;
     double exposure;
     nbtf_shade_setup s;
 } shade_args;
@@ -62,6 +74,8 @@ typedef struct {
 static int parse(int argc, char **argv, shade_args *sa) {
     memset(sa, 0, sizeof *sa);
     sa->exposure = 1;
+    sa->env_spp = 16;
+    sa->env_seed = 1;
     for (int i = 1; i < argc; i++) {
         const char *a = argv[i], *v = i + 1 < argc ? argv[i + 1] : NULL;
         if (!strcmp(a, "-o") && v) { sa->out = v; i++; }
@@ -93,6 +107,17 @@ static int parse(int argc, char **argv, shade_args *sa) {
         else if (!strcmp(a, "--exposure") && v && cli_parse_num(v, 1e-30, 1e30, &sa->exposure)) i++;
         else if (!strcmp(a, "--decoder") && v) { sa->dspec = v; i++; }
         else if (!strcmp(a, "--queries") && v) { sa->qout = v; i++; }
+        else if (!strcmp(a, "--env") && v) { sa->env = v; i++; }
+        else if (!strcmp(a, "--env-spp") && v) {
+            double n;
+            if (!cli_parse_num(v, 1, NBTF_ENV_SPP_MAX, &n) || n != (unsigned)n) return bad(a, v);
+            sa->env_spp = (unsigned)n;
+            i++;
+        } else if (!strcmp(a, "--env-seed") && v) {
+            char *end;
+            if (v[0] == '-' || (sa->env_seed = strtoull(v, &end, 10), *end) || end == v) return bad(a, v);
+            i++;
+        }
         else if (!strcmp(a, "--threads") && v && atoi(v) >= 1 && atoi(v) <= 1024) { nbtf_set_threads(atoi(v)); i++; }
         else if (a[0] != '-' && !sa->mat) sa->mat = a;
         else if (a[0] != '-' && !sa->gbuf) sa->gbuf = a;
@@ -101,7 +126,7 @@ static int parse(int argc, char **argv, shade_args *sa) {
     if (!sa->mat) return cli_missing("shade", "the material MAT.nbtf (or a MATERIAL name with --server)");
     if (!sa->gbuf) return cli_missing("shade", "the G-buffer GBUF.exr");
     if (!sa->has_camera) return cli_missing("shade", "--camera X,Y,Z");
-    if (!sa->s.nlights) return cli_missing("shade", "--light X,Y,Z");
+    if (!sa->s.nlights && !sa->env) return cli_missing("shade", "--light X,Y,Z or --env ENV.exr");
     if (!sa->out) return cli_missing("shade", "-o OUT.exr");
     return cli_image_check("shade", sa->out);
 }
@@ -115,6 +140,29 @@ static int write_queries(const char *path, const nbtf_shade_queries *sq) {
     return rc;
 }
 
+typedef struct { const nbtf_material *m; const nbtf_decoder *dec; } eval_ctx;
+
+static int eval_in_process(void *user, const float *q, size_t n, float *rgb) {
+    const eval_ctx *e = user;
+    return nbtf_material_eval(e->m, e->dec, q, n, rgb);
+}
+
+/* The map's light added to img (already holding the point lights'). */
+static int shade_env(shade_args *a, const nbtf_material *m, const nbtf_decoder *dec,
+                     const nbtf_gbuf *g, const nbtf_shade_queries *sq, nbtf_image *img) {
+    nbtf_envmap *e = NULL;
+    nbtf_sampler *smp = NULL;
+    eval_ctx ec = { m, dec };
+    int rc = nbtf_envmap_read(a->env, NULL, &e);
+    if (rc != NBTF_OK) { cli_fail("shade", a->env, rc); return rc; }
+    if ((rc = nbtf_sampler_new(m, dec, NULL, NULL, NULL, &smp)) != NBTF_OK) cli_fail("shade", "the material's sampler", rc);
+    else if ((rc = nbtf_env_shade(g, &a->s, sq, e, smp, a->env_spp, a->env_seed, eval_in_process, &ec, img)) != NBTF_OK)
+        cli_fail("shade", a->env, rc);
+    nbtf_sampler_free(smp);
+    nbtf_envmap_free(e);
+    return rc;
+}
+
 static int shade_local(shade_args *a) {
     nbtf_material *m = NULL;
     nbtf_decoder *own = NULL;
@@ -124,7 +172,7 @@ static int shade_local(shade_args *a) {
     nbtf_image img = { 0 };
     float *rgb = NULL;
     int rc, ret = 1;
-    double t0 = cli_wall_s(), t1, t2, t3, t4;
+    double t0 = cli_wall_s(), t1, t2, t3, t4, t_env = 0;
     if ((rc = cli_material_open(a->mat, a->dspec, &m, &own, &dec)) != NBTF_OK) {
         cli_fail("shade", a->mat, rc);
         if (a->dspec) cli_decoder_explain("shade", a->dspec);
@@ -140,6 +188,11 @@ static int shade_local(shade_args *a) {
     if ((rc = nbtf_material_eval(m, dec, sq.q, sq.n, rgb)) != NBTF_OK) { cli_fail("shade", a->mat, rc); goto done; }
     t3 = cli_wall_s();
     if ((rc = nbtf_shade_compose(&g, &a->s, &sq, rgb, &img)) != NBTF_OK) { cli_fail("shade", "compose", rc); goto done; }
+    if (a->env) {
+        double te = cli_wall_s();
+        if (shade_env(a, m, dec, &g, &sq, &img) != NBTF_OK) goto done;
+        t_env = cli_wall_s() - te;
+    }
     if (cli_image_kind(a->out) == CLI_IMG_EXR) {
         /* what the server writes, byte for byte, at exposure 1 */
         if (a->exposure != 1)
@@ -149,8 +202,10 @@ static int shade_local(shade_args *a) {
     if (rc != NBTF_OK) { cli_fail("shade", a->out, rc); goto done; }
     t4 = cli_wall_s();
     fprintf(stderr, "nbtf shade: %dx%d, %zu pixels shaded, %zu queries: %.3f s (read %.3f, queries %.3f, "
-            "eval %.3f, compose+write %.3f)\n", g.w, g.h, sq.npix, sq.n, t4 - t0, t1 - t0, t2 - t1,
-            t3 - t2, t4 - t3);
+            "eval %.3f, compose+write %.3f", g.w, g.h, sq.npix, sq.n, t4 - t0, t1 - t0, t2 - t1,
+            t3 - t2, t4 - t3 - t_env);
+    if (a->env) fprintf(stderr, "; env %.3f at %u+%u draws a pixel", t_env, a->env_spp, a->env_spp);
+    fprintf(stderr, ")\n");
     ret = 0;
 done:
     free(rgb);
