@@ -25,7 +25,7 @@ static int build_eval(void *user, const float *q, size_t n, float *rgb) {
     return rc == NBTF_OK ? rc : nb_err(rc, "%s", b->detail);
 }
 
-static int sampler_get(nb_mat *m, const nbtf_sampler **out) {
+int nb_mat_sampler(nb_mat *m, const nbtf_sampler **out) {
     int rc = NBTF_OK;
     /* built once, then only read: no lock once it is there */
     if ((*out = __atomic_load_n(&m->sampler, __ATOMIC_ACQUIRE)) != NULL) return NBTF_OK;
@@ -154,7 +154,7 @@ int h_material_sample(nb_req *r) {
     reply = js ? NULL : nb_buf_get(len);
     res = js ? nb_malloc_array(n ? n : 1, NBTF_SAMPLE_OUT * sizeof(float)) : (float *)(reply + 16);
     if (!drawn || !q || !rgb || !res || (!js && !reply)) { rc = nb_err(NBTF_NOMEM, "sample of %zu queries", n); goto fail; }
-    if ((rc = sampler_get(m, &s)) != NBTF_OK) goto fail;
+    if ((rc = nb_mat_sampler(m, &s)) != NBTF_OK) goto fail;
     if ((rc = nbtf_sampler_draw(s, in, n, drawn)) != NBTF_OK) goto fail;
     nbtf_sample_queries(in, drawn, n, q);
     if ((rc = nb_eval_one_prec(m, prec, q, n, rgb, detail, sizeof detail)) != NBTF_OK) { rc = nb_err(rc, "%s", detail); goto fail; }
@@ -201,7 +201,7 @@ int h_material_pdf(nb_req *r) {
     reply = js ? NULL : nb_buf_get(len);
     pdf = js ? nb_malloc_array(n ? n : 1, sizeof(float)) : (float *)(reply + 16);
     if (!pdf || (!js && !reply)) { rc = nb_err(NBTF_NOMEM, "pdf of %zu queries", n); goto fail; }
-    if ((rc = sampler_get(m, &s)) != NBTF_OK) goto fail;
+    if ((rc = nb_mat_sampler(m, &s)) != NBTF_OK) goto fail;
     if ((rc = nbtf_material_pdf(s, q, n, pdf)) != NBTF_OK) goto fail;
     if (js) {
         json_t *a = vec_json(pdf, n, 1, 1);

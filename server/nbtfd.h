@@ -359,6 +359,9 @@ int  nb_eval_choice(nb_req *r, json_t *js, const char *mat, int allow_variant, c
 void nb_served_headers(nb_req *r, const nb_mat *m, enum nbtf_precision prec);
 
 int  h_material_sample(nb_req *r);     /* h_sample.c */
+/* m's importance sampler, built on first use (its evaluations through the
+ * scheduler) and kept until m leaves memory; read-only once built. */
+int  nb_mat_sampler(nb_mat *m, const nbtf_sampler **out);
 int  h_material_pdf(nb_req *r);
 
 /* The request parsers of the eval routes, callable without a daemon (the

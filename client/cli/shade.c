@@ -222,8 +222,8 @@ static int shade_remote(int argc, char **argv) {
     nbtfc_conn *c = NULL;
     shade_args a;
     nbtfc_shade_setup s;
-    void *in = NULL, *out = NULL;
-    size_t inlen = 0, outlen = 0;
+    void *in = NULL, *out = NULL, *env = NULL;
+    size_t inlen = 0, outlen = 0, envlen = 0;
     int rc, ret = 1;
     if (remote_opts_take("shade", &argc, argv, &ro)) return 2;
     if ((rc = parse(argc, argv, &a)) != 0) return rc;
@@ -241,9 +241,13 @@ static int shade_remote(int argc, char **argv) {
     }
     double t0 = cli_wall_s();
     if ((rc = nbtf_file_read_all(a.gbuf, 0, &in, &inlen)) != NBTF_OK) { cli_fail("shade", a.gbuf, rc); goto done; }
+    if (a.env && (rc = nbtf_file_read_all(a.env, 0, &env, &envlen)) != NBTF_OK) { cli_fail("shade", a.env, rc); goto done; }
     if (remote_connect("shade", &ro, &c)) goto done;
     double t1 = cli_wall_s();
-    if ((rc = nbtfc_shade(c, a.mat, in, inlen, &s, (a.half ? NBTFC_EVAL_F16 : 0) | (a.zip ? NBTFC_SHADE_ZIP : 0), &out, &outlen)) != NBTFC_OK) {
+    unsigned fl = (a.half ? NBTFC_EVAL_F16 : 0) | (a.zip ? NBTFC_SHADE_ZIP : 0);
+    rc = a.env ? nbtfc_shade_env(c, a.mat, in, inlen, env, envlen, a.env_spp, a.env_seed, &s, fl, &out, &outlen)
+               : nbtfc_shade(c, a.mat, in, inlen, &s, fl, &out, &outlen);
+    if (rc != NBTFC_OK) {
         remote_fail("shade", a.mat, rc);
         goto done;
     }
@@ -258,6 +262,7 @@ static int shade_remote(int argc, char **argv) {
 done:
     nbtfc_close(c);
     nbtf_free(in);
+    nbtf_free(env);
     nbtfc_free(out);
     return ret;
 }

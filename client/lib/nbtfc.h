@@ -226,6 +226,14 @@ typedef struct {
 /* *exr_out malloc'd (nbtfc_free), *out_len bytes. */
 int nbtfc_shade(nbtfc_conn *c, const char *material, const void *gbuf_exr, size_t len,
                 const nbtfc_shade_setup *s, unsigned flags, void **exr_out, size_t *out_len);
+/* nbtfc_shade with image-based light too: env_exr (env_len bytes) is a
+ * lat-long environment map (docs/CONVENTIONS.md "Environment maps"), sent
+ * after the G-buffer in one body; env_spp draws per pixel from the
+ * material's sampler and as many from the map's (1..4096), seeded by
+ * env_seed (the same seed gives the same image). s->nlights may be 0. */
+int nbtfc_shade_env(nbtfc_conn *c, const char *material, const void *gbuf_exr, size_t len,
+                    const void *env_exr, size_t env_len, unsigned env_spp, uint64_t env_seed,
+                    const nbtfc_shade_setup *s, unsigned flags, void **exr_out, size_t *out_len);
 
 /* Per-request options (PROTOCOL.md §4.5): which of a material's variants
  * and which precision serve it. Initialise with nbtfc_eval_opts_init (it

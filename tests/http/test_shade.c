@@ -44,6 +44,11 @@ static int gbuf_bytes(const char *path, int nan_at, int nchan, void **buf, size_
 
 static int has(const resp *r, const char *s) { return r->body && strstr(r->body, s) != NULL; }
 
+static int env_eval(void *user, const float *q, size_t n, float *rgb) {
+    const nbtf_material *m = user;
+    return nbtf_material_eval(m, nbtf_material_embedded_decoder(m), q, n, rgb);
+}
+
 int main(void) {
     nbd d;
     char path[512], gpath[400];
@@ -108,6 +113,96 @@ int main(void) {
     CHECK(nbtfc_shade(c, "demo", spoilt, slen, &cs, 0, &got, &gotlen) == NBTFC_NONFINITE);
     CHECK(strstr(nbtfc_errdetail(), "pixel (5, 2)") != NULL);
     CHECK(nbtfc_shade(c, "nosuch", gb, glen, &cs, 0, &got, &gotlen) == NBTFC_NOTFOUND);
+
+    /* an environment map after the G-buffer: the reply equals the core's
+     * nbtf_env_shade in process (the same draws from the same seed), with
+     * the lights and without */
+    nbtf_image envimg;
+    void *envb = NULL, *body = NULL, *want_env = NULL, *want_env0 = NULL;
+    size_t envlen = 0, bodylen = 0, welen = 0, we0len = 0;
+    CHECK_RC(nbtf_image_alloc(&envimg, 16, 8, 3), NBTF_OK);
+    for (int i = 0; i < 16 * 8 * 3; i++) envimg.px[i] = 0.2f + (float)(i % 7) * 0.3f;
+    CHECK_RC(nbtf_exr_write_mem(&envimg, 0, NBTF_EXR_ZIP, &envb, &envlen), NBTF_OK);
+    if (m && envb && (body = malloc(glen + envlen)) != NULL) {
+        memcpy(body, gb, glen);
+        memcpy((char *)body + glen, envb, envlen);
+        bodylen = glen + envlen;
+        nbtf_envmap *e = NULL;
+        nbtf_sampler *smp = NULL;
+        CHECK_RC(nbtf_envmap_from_image(&envimg, "env", &e), NBTF_OK);
+        CHECK_RC(nbtf_sampler_new(m, NULL, NULL, NULL, NULL, &smp), NBTF_OK);
+        for (int with_lights = 1; with_lights >= 0 && e && smp; with_lights--) {
+            nbtf_shade_setup s2 = s;
+            nbtf_shade_queries sq = { 0 };
+            nbtf_image im2 = { 0 };
+            float *rgb = NULL;
+            if (!with_lights) s2.nlights = 0;
+            CHECK_RC(nbtf_gbuf_read_mem(gb, glen, "g", NULL, &g), NBTF_OK);
+            CHECK_RC(nbtf_shade_queries_make(&g, &s2, &sq), NBTF_OK);
+            rgb = malloc(sq.n ? sq.n * 12 : 12);
+            if (sq.n) CHECK_RC(nbtf_material_eval(m, nbtf_material_embedded_decoder(m), sq.q, sq.n, rgb), NBTF_OK);
+            CHECK_RC(nbtf_shade_compose(&g, &s2, &sq, rgb, &im2), NBTF_OK);
+            CHECK_RC(nbtf_env_shade(&g, &s2, &sq, e, smp, 8, 42, env_eval, m, &im2), NBTF_OK);
+            CHECK_RC(nbtf_exr_write_mem(&im2, 0, NBTF_EXR_NONE, with_lights ? &want_env : &want_env0,
+                                        with_lights ? &welen : &we0len), NBTF_OK);
+            free(rgb);
+            nbtf_image_free(&im2);
+            nbtf_shade_queries_free(&sq);
+            nbtf_gbuf_free(&g);
+        }
+        nbtf_sampler_free(smp);
+        nbtf_envmap_free(e);
+        snprintf(path, sizeof path, "/v1/materials/demo:shade?%s&env_bytes=%zu&env_spp=8&env_seed=42", q, envlen);
+        CHECK(http_bin(&d, "POST", path, body, bodylen, &r) == 200);
+        CHECK(want_env && r.len == welen && !memcmp(r.body, want_env, welen));
+        CHECK(want_env && wlen == welen && memcmp(want, want_env, wlen) != 0);     /* the map adds light */
+        resp_free(&r);
+        snprintf(path, sizeof path, "/v1/materials/demo:shade?camera=0.3,-2,3&env_bytes=%zu&env_spp=8&env_seed=42", envlen);
+        CHECK(http_bin(&d, "POST", path, body, bodylen, &r) == 200);
+        CHECK(want_env0 && r.len == we0len && !memcmp(r.body, want_env0, we0len));
+        resp_free(&r);
+        CHECK(nbtfc_shade_env(c, "demo", gb, glen, envb, envlen, 8, 42, &cs, 0, &got, &gotlen) == NBTFC_OK);
+        CHECK(got && want_env && gotlen == welen && !memcmp(got, want_env, welen));
+        nbtfc_free(got);
+        got = NULL;
+        /* refusals of the map's part */
+        static const struct { const char *args; const char *detail; } ebad[] = {
+            { "env_bytes=999999999", "env_bytes '999999999': want an integer 1.." },
+            { "env_bytes=0", "env_bytes '0'" },
+            { "env_bytes=-5", "env_bytes '-5'" },
+            { "env_spp=4", "env_spp and env_seed need env_bytes" },
+        };
+        for (size_t i = 0; i < sizeof ebad / sizeof ebad[0]; i++) {
+            snprintf(path, sizeof path, "/v1/materials/demo:shade?%s&%s", q, ebad[i].args);
+            long st = http_bin(&d, "POST", path, body, bodylen, &r);
+            int ok = st == 400 && has(&r, "\"invalid\"") && has(&r, ebad[i].detail);
+            if (!ok) fprintf(stderr, "env case %zu: %ld %s\n", i, st, r.body ? r.body : "");
+            CHECK(ok);
+            resp_free(&r);
+        }
+        snprintf(path, sizeof path, "/v1/materials/demo:shade?%s&env_bytes=%zu&env_spp=0", q, envlen);
+        CHECK(http_bin(&d, "POST", path, body, bodylen, &r) == 400 && has(&r, "env_spp '0'"));
+        resp_free(&r);
+        envimg.px[(3 * 16 + 5) * 3 + 2] = NAN;
+        nbtf_free(envb);
+        envb = NULL;
+        CHECK_RC(nbtf_exr_write_mem(&envimg, 0, NBTF_EXR_NONE, &envb, &envlen), NBTF_OK);
+        free(body);
+        body = malloc(glen + envlen);
+        if (body && envb) {
+            memcpy(body, gb, glen);
+            memcpy((char *)body + glen, envb, envlen);
+            snprintf(path, sizeof path, "/v1/materials/demo:shade?%s&env_bytes=%zu", q, envlen);
+            CHECK(http_bin(&d, "POST", path, body, glen + envlen, &r) == 400);
+            CHECK(has(&r, "\"nonfinite\"") && has(&r, "environment map: texel (5, 3) channel 2 is NaN"));
+            resp_free(&r);
+        }
+    }
+    free(body);
+    nbtf_free(envb);
+    nbtf_free(want_env);
+    nbtf_free(want_env0);
+    nbtf_image_free(&envimg);
     nbtfc_close(c);
 
     /* refusals: code, envelope, detail */
