@@ -192,6 +192,10 @@ int  nb_reply_err_status(nb_req *r, int status, int rc, const char *detail);
 int  nb_reply_owned(nb_req *r, int status, const char *ctype, void *buf, size_t len);
 /* The same for a buffer from nb_buf_get (returned to the pool when sent). */
 int  nb_reply_pooled(nb_req *r, int status, const char *ctype, void *buf, size_t len);
+/* A reply of len bytes that reader produces as they become ready (it may
+ * block: one thread per connection); cls must live until the request's end. */
+int  nb_reply_callback(nb_req *r, int status, const char *ctype, uint64_t len, size_t block,
+                       MHD_ContentReaderCallback reader, void *cls);
 int  nb_reply_text(nb_req *r, int status, const char *ctype, const char *text);
 int  nb_reply_empty(nb_req *r, int status);
 /* Header or query-string value, or NULL. */

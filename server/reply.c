@@ -26,6 +26,13 @@ static int queue(nb_req *r, int status, const char *ctype, struct MHD_Response *
     return ok;
 }
 
+int nb_reply_callback(nb_req *r, int status, const char *ctype, uint64_t len, size_t block,
+                      MHD_ContentReaderCallback reader, void *cls) {
+    /* no free callback: cls belongs to the request (freed at its end) */
+    struct MHD_Response *resp = MHD_create_response_from_callback(len, block, reader, cls, NULL);
+    return queue(r, status, ctype, resp, (size_t)len);
+}
+
 int nb_reply_owned(nb_req *r, int status, const char *ctype, void *buf, size_t len) {
     struct MHD_Response *resp =
         MHD_create_response_from_buffer_with_free_callback(len, buf, nb_free);

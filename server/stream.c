@@ -14,7 +14,17 @@
  * chunks were already evaluated; a failing chunk's index is moved back to
  * the frame's). Only requests of at least eval.stream_min_queries queries
  * with a Content-Length, float32 replies and no JSON stream: small requests
- * take the path they always took. */
+ * take the path they always took.
+ *
+ * The reply streams too: once the body is in and the whole frame is known
+ * to be good (nbtf_nbq_parse finds NaN/Inf, and the zero-length directions
+ * that eval would refuse are looked for here), the 200 and the header go
+ * out, and each chunk's results follow as soon as that chunk is done, so
+ * the tail's compute overlaps the send. Everything a query can cause is
+ * thus a clean 400 before the first byte; what can still fail later (the
+ * scheduler itself) ends the reply early, which PROTOCOL.md §9 defines as
+ * the error: the connection closes before Content-Length bytes. */
+#include <math.h>
 #include <string.h>
 #include "nbtfd.h"
 
@@ -32,6 +42,8 @@ struct nb_stream {
     size_t nt, waited;
     int stopped, submit_rc;     /* no more chunks: a submit failed */
     char submit_detail[320];
+    size_t ready;               /* reply bytes known done (header + waited chunks) */
+    int failed;                 /* a chunk failed after the reply began */
 };
 
 static uint32_t get32(const unsigned char *p) { uint32_t v; memcpy(&v, p, 4); return v; }
@@ -125,6 +137,46 @@ static int wait_all(nb_stream *s, char *detail, size_t cap) {
     return rc;
 }
 
+/* The first query of q (n) whose wi or wo eval refuses as (near) zero
+ * length, the same test as core/dirs.c (NaN/Inf is nbtf_nbq_parse's);
+ * SIZE_MAX when none. Threaded: about 3 ns a query. */
+static size_t first_zero_dir(const float *q, size_t n) {
+    size_t bad = SIZE_MAX;
+    #pragma omp parallel for schedule(static) reduction(min:bad) num_threads(nbtf_get_threads()) if (n >= 65536)
+    for (size_t i = 0; i < n; i++) {
+        const float *w = q + i * 8;
+        double a = sqrt((double)w[2] * w[2] + (double)w[3] * w[3] + (double)w[4] * w[4]);
+        double b = sqrt((double)w[5] * w[5] + (double)w[6] * w[6] + (double)w[7] * w[7]);
+        if (!(a >= NBTF_DIR_EPS) || !(b >= NBTF_DIR_EPS)) bad = NB_MIN(bad, i);
+    }
+    return bad;
+}
+
+/* MHD's reader of the streamed reply: the bytes from pos, waiting for the
+ * chunk that holds them (this connection's own thread). */
+static ssize_t read_reply(void *cls, uint64_t pos, char *buf, size_t max) {
+    nb_stream *s = cls;
+    if (pos >= s->outlen) return MHD_CONTENT_READER_END_OF_STREAM;
+    if (s->failed) return MHD_CONTENT_READER_END_WITH_ERROR;
+    while (pos >= s->ready && s->waited < s->nt) {
+        nb_task *t = &s->t[s->waited];
+        int trc = nb_sched_wait(t);
+        s->waited++;            /* waited once, whatever it returned */
+        if (trc != NBTF_OK) {
+            nb_log("streamed reply of %llu queries cut at byte %llu: %s",
+                   (unsigned long long)s->n, (unsigned long long)pos, t->detail);
+            s->failed = 1;
+        }
+        if (s->failed) return MHD_CONTENT_READER_END_WITH_ERROR;
+        s->ready = s->waited == s->nt ? s->outlen
+                                      : NBTF_NBR_HEADER + (size_t)(s->t[s->waited].rgb - (float *)(s->out + NBTF_NBR_HEADER)) * sizeof(float);
+    }
+    if (pos >= s->ready) return MHD_CONTENT_READER_END_WITH_ERROR;     /* cannot happen */
+    size_t k = NB_MIN(max, s->ready - (size_t)pos);
+    memcpy(buf, s->out + pos, k);
+    return (ssize_t)k;
+}
+
 int nb_stream_reply(nb_req *r) {
     nb_stream *s = r->stream;
     const float *q;
@@ -138,20 +190,31 @@ int nb_stream_reply(nb_req *r) {
         return nb_reply_err(r, rc, "%s", detail);
     }
     while (!s->stopped && s->sub < s->n) submit(s, r->body.p, (size_t)NB_MIN((uint64_t)SCH, s->n - s->sub));
-    rc = wait_all(s, detail, sizeof detail);
-    if (rc == NBTF_OK && s->stopped) {
-        rc = s->submit_rc;
-        snprintf(detail, sizeof detail, "%s", s->submit_detail);
+    size_t bad = first_zero_dir(q, (size_t)n);
+    if (bad != SIZE_MAX) {
+        /* eval's own message for it, as the chunk would have failed */
+        float h[3], d[3];
+        int below;
+        rc = nbtf_dir_halfdiff(q + bad * 8 + 2, q + bad * 8 + 5, h, d, &below);
+        snprintf(detail, sizeof detail, "query %zu: %s", bad, rc != NBTF_OK ? nbtf_errdetail() : "zero-length direction");
+        char ignore[320];
+        wait_all(s, ignore, sizeof ignore);
+        return nb_reply_err(r, rc != NBTF_OK ? rc : NBTF_INVALID, "%s", detail);
     }
-    if (rc != NBTF_OK) return nb_reply_err(r, rc, "%s", detail);
+    if (s->stopped) {           /* a chunk was never submitted: nothing is sent */
+        char ignore[320];
+        wait_all(s, ignore, sizeof ignore);
+        return nb_reply_err(r, s->submit_rc, "%s", s->submit_detail);
+    }
+    /* every query is good: the reply starts now and each chunk follows as
+     * it is done (read_reply) */
     __atomic_add_fetch(&s->m->evals, s->n, __ATOMIC_RELAXED);
     memcpy(s->out, "NBR1", 4);
     memset(s->out + 4, 0, 4);
     memcpy(s->out + 8, &s->n, 8);
+    s->ready = s->nt ? NBTF_NBR_HEADER : s->outlen;
     nb_served_headers(r, s->m, s->prec);
-    unsigned char *out = s->out;
-    s->out = NULL;                      /* the reply owns it now */
-    return nb_reply_pooled(r, 200, "application/octet-stream", out, s->outlen);
+    return nb_reply_callback(r, 200, "application/octet-stream", s->outlen, 256 * 1024, read_reply, s);
 }
 
 void nb_stream_end(nb_req *r) {

@@ -6,7 +6,10 @@
  * streamed path (nbtfd_eval_streamed_total) while a small one and an f16
  * one did not; a NaN or a zero-length direction anywhere (in a chunk that
  * was already evaluated, or in the tail) answers 400 naming the frame's
- * index, exactly as without streaming; an unknown material is 404; an
+ * index, exactly as without streaming, and so does a zero-length direction
+ * in the tail (checked before the streamed reply starts); the reply of
+ * 200003 queries streams chunk by chunk and still equals eval; an unknown
+ * material is 404; an
  * upload cut off in the middle, with chunks running, leaves a daemon that
  * still serves (under make asan: no use of the freed body). */
 #include <arpa/inet.h>
@@ -111,6 +114,27 @@ int main(void) {
         CHECK(ok);
         resp_free(&r);
         q[bad[i].at * 8 + bad[i].field] = keep;
+    }
+    /* zero-length directions, which only eval refuses: in the first chunk
+     * and in the tail, which is evaluated only after the body is in. The
+     * reply streams, so these must be found before it starts: a clean 400
+     * naming the query, never a 200 cut short. */
+    static const struct { size_t at; int off; const char *detail; } zero[] = {
+        { 5, 2, "query 5: wi has (near) zero length" },
+        { 199990, 5, "query 199990: wo has (near) zero length" },
+        { 196610, 2, "query 196610: wi has (near) zero length" },
+    };
+    for (size_t i = 0; i < sizeof zero / sizeof zero[0]; i++) {
+        float keep[3];
+        float *w = q + zero[i].at * 8 + zero[i].off;
+        memcpy(keep, w, sizeof keep);
+        w[0] = 1e-13f; w[1] = 0; w[2] = 0;
+        long st = http_bin(&d, "POST", "/v1/materials/demo:eval", body, len, &r);
+        int ok = st == 400 && r.body && strstr(r.body, "\"invalid\"") && strstr(r.body, zero[i].detail);
+        if (!ok) fprintf(stderr, "zero %zu: %ld %s\n", i, st, r.body ? r.body : "");
+        CHECK(ok);
+        resp_free(&r);
+        memcpy(w, keep, sizeof keep);
     }
     {   /* zero-length wo in the second chunk */
         float keep[3];
