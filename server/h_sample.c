@@ -135,6 +135,110 @@ static int open_request(nb_req *r, const nbtf_recframe *frame, const char *layou
 
 #define SAMPLE_LAYOUT "u, v, wo.x, wo.y, wo.z, xi1, xi2"
 
+/* ---- a streamed NBD1 reply (PROTOCOL.md §9) ----
+ * A binary :sample of at least eval.stream_min_queries draws: every input
+ * has been checked by the draw itself before the reply starts, the
+ * evaluations go to the scheduler in chunks, and each chunk's weights are
+ * computed and sent as soon as its task is done, so the send overlaps the
+ * compute. The results are those of the whole-frame path, bit for bit. */
+#define SCHUNK 65536
+
+typedef struct {
+    nb_mat *m;                  /* its own reference */
+    const nbtf_material *mp;
+    size_t n, len, ready, waited, nt;
+    float *drawn, *q, *rgb;     /* (n,4), (n,8), (n,3) */
+    unsigned char *reply;       /* NBD1: header, then (n,7) */
+    nb_task *t;
+    int failed;
+} sample_stream;
+
+static void sample_stream_end(void *arg) {
+    sample_stream *ss = arg;
+    if (!ss) return;
+    for (; ss->waited < ss->nt; ss->waited++) nb_sched_wait(&ss->t[ss->waited]);
+    nb_free(ss->drawn); nb_free(ss->q); nb_free(ss->rgb); nb_free(ss->t);
+    nb_buf_put(ss->reply);
+    nb_store_mat_put(ss->m);
+    nb_free(ss);
+}
+
+static ssize_t read_sample(void *cls, uint64_t pos, char *buf, size_t max) {
+    sample_stream *ss = cls;
+    if (pos >= ss->len) return MHD_CONTENT_READER_END_OF_STREAM;
+    while (pos >= ss->ready && !ss->failed && ss->waited < ss->nt) {
+        size_t k = ss->waited, b = k * SCHUNK, cnt = ss->t[k].n;
+        int rc = nb_sched_wait(&ss->t[k]);
+        ss->waited++;
+        if (rc != NBTF_OK) {
+            nb_log("streamed :sample reply of %zu draws cut at byte %llu: %s", ss->n,
+                   (unsigned long long)pos, ss->t[k].detail);
+            ss->failed = 1;
+            break;
+        }
+        nbtf_sample_weights(ss->drawn + b * 4, ss->rgb + b * 3, cnt,
+                            (float *)(ss->reply + 16) + b * NBTF_SAMPLE_OUT);
+        ss->ready = ss->waited == ss->nt ? ss->len : 16 + (b + cnt) * NBTF_SAMPLE_OUT * sizeof(float);
+    }
+    if (ss->failed || pos >= ss->ready) return MHD_CONTENT_READER_END_WITH_ERROR;
+    size_t k = NB_MIN(max, ss->ready - (size_t)pos);
+    memcpy(buf, ss->reply + pos, k);
+    return (ssize_t)k;
+}
+
+/* Takes *m, the checked draws and the buffers (drawn, q, rgb: nb_malloc;
+ * reply: nb_buf_get); replies. */
+static int sample_streamed(nb_req *r, nb_mat **m, enum nbtf_precision prec, const float *in,
+                           float *drawn, float *q, float *rgb, unsigned char *reply, size_t n) {
+    sample_stream *ss = nb_calloc(1, sizeof *ss);
+    size_t nt = (n + SCHUNK - 1) / SCHUNK;
+    int rc = NBTF_OK;
+    if (!ss) {
+        nb_free(drawn); nb_free(q); nb_free(rgb); nb_buf_put(reply);
+        return nb_reply_err(r, NBTF_NOMEM, "sample of %zu queries", n);
+    }
+    ss->m = *m;
+    *m = NULL;
+    ss->mp = ss->m->m;
+    ss->n = n;
+    ss->drawn = drawn;
+    ss->len = nbtf_recframe_size(&nbtf_frame_nbd, n);
+    ss->q = q;
+    ss->rgb = rgb;
+    ss->t = nb_calloc(nt, sizeof *ss->t);
+    ss->reply = reply;
+    if (!ss->t) {
+        sample_stream_end(ss);
+        return nb_reply_err(r, NBTF_NOMEM, "sample of %zu queries", n);
+    }
+    nbtf_sample_queries(in, drawn, n, ss->q);
+    for (size_t k = 0; k < nt && rc == NBTF_OK; k++) {
+        nb_task *t = &ss->t[k];
+        nb_task_init(t);
+        t->q = ss->q + k * SCHUNK * 8;
+        t->n = NB_MIN((size_t)SCHUNK, n - k * SCHUNK);
+        t->rgb = ss->rgb + k * SCHUNK * 3;
+        t->mats = &ss->mp;
+        t->nmats = 1;
+        t->dec = nb_mat_decoder(ss->m);
+        t->prec = prec;
+        if ((rc = nb_sched_submit(t)) != NBTF_OK) pthread_cond_destroy(&t->cv);
+        else ss->nt++;
+    }
+    if (rc != NBTF_OK) {        /* nothing sent yet: a clean error */
+        char d[320];
+        snprintf(d, sizeof d, "%s", nbtf_errdetail());
+        sample_stream_end(ss);
+        return nb_reply_err(r, rc, "%s", d);
+    }
+    __atomic_add_fetch(&ss->m->evals, n, __ATOMIC_RELAXED);
+    nbtf_recframe_header(&nbtf_frame_nbd, n, ss->reply);
+    ss->ready = 16;
+    r->reply_state = ss;
+    r->reply_end = sample_stream_end;
+    return nb_reply_callback(r, 200, "application/octet-stream", ss->len, 256 * 1024, read_sample, ss);
+}
+
 int h_material_sample(nb_req *r) {
     json_t *js = NULL, *out = NULL;
     const float *in = NULL;
@@ -156,6 +260,12 @@ int h_material_sample(nb_req *r) {
     if (!drawn || !q || !rgb || !res || (!js && !reply)) { rc = nb_err(NBTF_NOMEM, "sample of %zu queries", n); goto fail; }
     if ((rc = nb_mat_sampler(m, &s)) != NBTF_OK) goto fail;
     if ((rc = nbtf_sampler_draw(s, in, n, drawn)) != NBTF_OK) goto fail;
+    if (!js && cfg.stream_min_queries && n >= cfg.stream_min_queries) {
+        ret = sample_streamed(r, &m, prec, in, drawn, q, rgb, reply, n);
+        drawn = q = rgb = NULL;
+        reply = NULL;
+        goto done;
+    }
     nbtf_sample_queries(in, drawn, n, q);
     if ((rc = nb_eval_one_prec(m, prec, q, n, rgb, detail, sizeof detail)) != NBTF_OK) { rc = nb_err(rc, "%s", detail); goto fail; }
     nbtf_sample_weights(drawn, rgb, n, res);

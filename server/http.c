@@ -212,6 +212,7 @@ static void on_completed(void *cls, struct MHD_Connection *conn, void **con_cls,
                (unsigned long long)r->bytes_out, dt * 1e3,
                toe == MHD_REQUEST_TERMINATED_COMPLETED_OK ? "" : " (connection closed early)");
     nb_stream_end(r);           /* its chunks read the body: before it goes */
+    if (r->reply_end) r->reply_end(r->reply_state);
     nb_body_free(&r->body);
     if (r->sink.close) r->sink.close(r->sink.ctx);
     /* a kept-alive connection now waits for its next head (bounded) */

@@ -129,6 +129,8 @@ struct nb_req {
     int incoming;               /* counted in nb_eval_incoming until dispatched */
     int stream_want, stream_off;            /* streamed evaluation (stream.c) */
     nb_stream *stream;
+    void *reply_state;          /* what a streamed reply reads (h_sample.c), */
+    void (*reply_end)(void *);  /* ended in the request-completed callback */
     char fail_detail[320];
     double t0;
     int status;

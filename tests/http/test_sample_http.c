@@ -165,6 +165,9 @@ int main(void) {
         CHECK_RC(nbtfc_material_upload_file(c, "gloss", path, NULL, NULL), NBTFC_OK);
         check_same(c, "gloss", gloss, 3000);
         check_same(c, "demo", demo, 2000);
+        /* over eval.stream_min_queries (131072): the streamed reply, three
+         * chunks' weights sent as each is done, still the library's bits */
+        check_same(c, "gloss", gloss, 140003);
         nbtfc_opts o;
         nbtfc_opts_init(&o);
         o.batch_max = 700;              /* five requests for one call */
