@@ -58,7 +58,7 @@ static const opt opts[] = {
     Z("eval.batch_max", batch_max, 1, 1 << 30, "1048576", "most queries coalesced into one decoder batch"),
     Z("eval.batch_min", batch_min, 0, 1 << 30, "16384", "a smaller batch waits up to batch_delay_us for company"),
     I("eval.batch_delay_us", batch_delay_us, 0, 1000000, "1000", "longest wait to fill a batch"),
-    Z("eval.stream_min_queries", stream_min_queries, 0, 1 << 30, "131072", "NBQ1 requests of this many queries or more are evaluated in chunks while they arrive (0: never)"),
+    Z("eval.stream_min_queries", stream_min_queries, 0, 1 << 30, "131072", "NBQ1 requests (and binary :sample requests) of this many queries or more are evaluated in chunks while they arrive and their replies streamed (0: never)"),
     I("eval.workers", workers, 1, 64, "1", "scheduler threads (each drives the whole OpenMP pool)"),
     I("eval.threads", threads, 0, 1024, "0", "OpenMP threads per batch (0: all cores)"),
     I("eval.timeout_s", eval_timeout_s, 1, 86400, "120", "a task queued longer than this fails with 504"),

@@ -92,6 +92,11 @@ M51|client/lib/eval.c|        if (!vals[i]) continue;|        if (1) continue;|t
 M52|core/planes.c|            for (int k = 0; k < NBTF_PLANE_F; k++) { ds[k] = gv * dh[k]; dg += sf[k] * dh[k]; }|            for (int k = 0; k < NBTF_PLANE_F; k++) { ds[k] = dh[k]; dg += sf[k] * dh[k]; }|test_planes|the fine H-plane's gradient ignores its gate
 M53|client/cli/compare.c|    return v->ti == v->to \&\& (v->ti == 0 \|\| dp == 180.0f);|    return v->ti == v->to;|test_compare|nbtf compare counts wi = wo views as mirror views
 M45|core/fit.c|            if (!isfinite(pm[i])) { rc = nb_err(NBTF_NONFINITE, "the fit diverged: material parameter %zu is not finite", i); goto done; }|            ;|test_fuzz_ckpt|a diverged fit returns its non-finite material
+M80|core/envmap.c|                double pa = (double)drawn[a * 4 + 3] + ra->pe, pb = (double)pm[a] + rb->pe;|                double pa = (double)drawn[a * 4 + 3], pb = (double)pm[a] + rb->pe;|test_envmap|env MIS: the material draws' weights ignore the map's density
+M81|core/envmap.c|    double a = atan2(d[1], -d[0]) / (2 * M_PI) + 0.5;|    double a = atan2(-d[1], -d[0]) / (2 * M_PI) + 0.5;|test_envmap|the environment map is read mirrored
+M82|server/stream.c|    size_t bad = first_zero_dir(q, (size_t)n);|    size_t bad = SIZE_MAX;|test_stream|a zero-length direction is found only after the streamed reply began
+M83|core/gbuf.c|                if (i < first_bad) {|                if (1) {|test_gbuf|the bad G-buffer pixel named is any band's, not the first
+M84|server/h_sample.c|        nbtf_sample_weights(ss->drawn + b * 4, ss->rgb + b * 3, cnt,|        if (k) nbtf_sample_weights(ss->drawn + b * 4, ss->rgb + b * 3, cnt,|test_sample_http|the streamed :sample reply leaves the first chunk's weights out
 EOF
 )
 
