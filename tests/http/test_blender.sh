@@ -53,5 +53,16 @@ for scene in sphere plane; do
     check "blender $scene: shaded = eval of the same passes (gbuf_check.py)" \
         "$PY" tests/http/gbuf_check.py "$NBTF" "$T/demo.nbtf" "$T/$scene-gbuf.exr" "$T/$scene-shaded.exr" "$cam" "$lights"
 done
+# image-based light: the plane's shaded image serves as an environment map
+# (any non-negative RGB EXR is one); local and server agree byte for byte
+if [ -s "$T/sphere-gbuf.exr" ] && [ -s "$T/plane-local.exr" ]; then
+    "$NBTF" shade "$T/demo.nbtf" "$T/sphere-gbuf.exr" --camera 0,-3,2.2 --env "$T/plane-local.exr" \
+        --env-spp 4 --env-seed 9 -o "$T/env-local.exr" 2>"$T/env-local.err" || { bad "nbtf shade --env"; cat "$T/env-local.err"; }
+    "$NBTF" shade demo "$T/sphere-gbuf.exr" --camera 0,-3,2.2 --env "$T/plane-local.exr" \
+        --env-spp 4 --env-seed 9 -o "$T/env-server.exr" --server "$S" 2>"$T/env-server.err" ||
+        { bad "nbtf shade --env --server"; cat "$T/env-server.err"; }
+    check "shade --env: the server's image = nbtf shade --env in process, byte for byte" \
+        cmp -s "$T/env-local.exr" "$T/env-server.exr"
+fi
 echo "$fails failed"
 [ "$fails" -eq 0 ]
