@@ -3,7 +3,12 @@
  * limits passed (a small side and pixel cap, so that a forged size is
  * refused rather than allocated); an accepted image has a size within
  * them, 1..4 channels and every pixel written (the pixel walk below reads
- * them all under the sanitizers); a failure leaves the image empty. */
+ * them all under the sanitizers); a failure leaves the image empty. The
+ * reader from memory (:shade's body) and the environment map built on it
+ * (nbtf_envmap_read_mem: texels checked, its sampler's tables) get the same
+ * bytes: an accepted map draws unit directions with a finite density >= 0
+ * and finite radiance >= 0. */
+#include <math.h>
 #include "fuzz_util.h"
 
 const char *fuzz_corpus = "tests/fuzz/corpus/exr";
@@ -29,6 +34,22 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size) {
     check(nbtf_exr_read_layer(p, "diffuse", &lim, &img), &img, &lim);
     memset(&img, 0, sizeof img);
     check(nbtf_image_read(p, NBTF_ENC_SRGB, &lim, &img), &img, &lim);
+    memset(&img, 0, sizeof img);
+    check(nbtf_exr_read_mem(data, size, "fuzz", &lim, &img), &img, &lim);
+    nbtf_envmap *e = NULL;
+    if (nbtf_envmap_read_mem(data, size, "fuzz", &lim, &e) == NBTF_OK) {
+        for (int k = 0; k < 16; k++) {
+            double d[3], pdf;
+            float L[3];
+            nbtf_envmap_draw(e, (k + 0.5) / 16, (k * 7 % 16 + 0.25) / 16, d, &pdf);
+            double len = sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
+            if (!(fabs(len - 1) < 1e-9) || !(pdf >= 0) || !isfinite(pdf)) abort();
+            nbtf_envmap_radiance(e, d, L);
+            for (int c = 0; c < 3; c++) if (!(L[c] >= 0) || !isfinite(L[c])) abort();
+            if (!(nbtf_envmap_pdf(e, d) >= 0)) abort();
+        }
+        nbtf_envmap_free(e);
+    } else if (e) abort();
     return 0;
 }
 
