@@ -167,6 +167,25 @@ int main(void) {
         }
         close(s);
     }
+    /* a client that reads the first bytes of a streamed reply and hangs up */
+    for (int k = 0; k < 2; k++) {
+        int s = connect_to(d.port);
+        CHECK(s >= 0);
+        if (s < 0) break;
+        char h[256], got[4096];
+        int hl = snprintf(h, sizeof h, "POST /v1/materials/demo:eval HTTP/1.1\r\nHost: x\r\n"
+                          "Content-Type: application/octet-stream\r\nContent-Length: %zu\r\n\r\n", len);
+        size_t sent = 0;
+        CHECK(send(s, h, (size_t)hl, 0) == hl);
+        while (sent < len) {
+            ssize_t w = send(s, body + sent, len - sent, MSG_NOSIGNAL);
+            if (w <= 0) break;
+            sent += (size_t)w;
+        }
+        ssize_t g = recv(s, got, sizeof got - 1, 0);
+        CHECK(g > 12 && !memcmp(got, "HTTP/1.1 200", 12));
+        close(s);
+    }
     /* the daemon serves on, with the same numbers */
     CHECK(http_bin(&d, "POST", "/v1/materials/demo:eval", body, len, &r) == 200);
     CHECK(r.len == 16 + (size_t)N * 12 && !memcmp(r.body + 16, want, (size_t)N * 12));
