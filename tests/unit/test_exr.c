@@ -634,8 +634,39 @@ static void test_threads(void) {
     CHECK(nb_mem_used() == m0);
 }
 
+/* Large blocks (a G-buffer's pixels) ask for transparent huge pages
+ * (core/mem.c): where THP is in "madvise" mode, a fresh 32 MiB block,
+ * touched, is partly backed by huge pages. Elsewhere there is nothing the
+ * hint changes, and nothing to check. */
+static void test_huge_pages(void) {
+    char mode[128] = "";
+    FILE *f = fopen("/sys/kernel/mm/transparent_hugepage/enabled", "r");
+    if (f) { if (!fgets(mode, sizeof mode, f)) mode[0] = 0; fclose(f); }
+    if (!strstr(mode, "[madvise]")) { printf("huge pages: THP mode '%s', not checked\n", mode); return; }
+    size_t n = (size_t)32 << 20, huge_kb = 0;
+    unsigned char *p = nb_malloc(n);
+    CHECK(p != NULL);
+    if (!p) return;
+    memset(p, 1, n);
+    char line[256];
+    if ((f = fopen("/proc/self/smaps", "r")) != NULL) {
+        int in = 0;
+        while (fgets(line, sizeof line, f)) {
+            unsigned long a, b;
+            /* the hint splits the mapping: every piece that overlaps the block */
+            if (sscanf(line, "%lx-%lx ", &a, &b) == 2) in = a < (uintptr_t)p + n && b > (uintptr_t)p;
+            else if (in && !strncmp(line, "AnonHugePages:", 14)) huge_kb += strtoul(line + 14, NULL, 10);
+        }
+        fclose(f);
+    }
+    printf("huge pages: %zu kB of a 32 MiB block\n", huge_kb);
+    CHECK(huge_kb >= 2048);
+    nb_free(p);
+}
+
 int main(void) {
     if (!tmpdir_make("exr")) return 1;
+    test_huge_pages();
     test_real_files();
     test_custom_files();
     test_subsampled();
