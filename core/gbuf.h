@@ -45,7 +45,7 @@ typedef struct {
 
 typedef struct {
     double camera[3];       /* the eye, world space (wo points to it) */
-    size_t nlights;         /* 1..NBTF_SHADE_MAX_LIGHTS */
+    size_t nlights;         /* 0..NBTF_SHADE_MAX_LIGHTS (0: an environment map's light only, envmap.h) */
     nbtf_point_light light[NBTF_SHADE_MAX_LIGHTS];
 } nbtf_shade_setup;
 
@@ -67,7 +67,8 @@ typedef struct {
     float *wt;              /* (n) max(wi.z, 0) / r^2 */
 } nbtf_shade_queries;
 
-/* Checks every covered pixel and builds its queries. Frame: z = n, x = the
+/* Checks every covered pixel and builds its queries (none with no lights:
+ * then only the pixel list, for nbtf_env_shade). Frame: z = n, x = the
  * tangent orthonormalised against n, y = z x x; (u, v) = (U, 1 - V).
  * NBTF_NONFINITE for a NaN/Inf channel, NBTF_INVALID for a normal or tangent
  * whose length is not 1 within 0.01, a tangent along the normal, or a light

@@ -220,7 +220,7 @@ int nbtfc_eval_multi(nbtfc_conn *c, const char *const *materials, size_t nmat,
 #define NBTFC_SHADE_ZIP 0x100           /* flags: a ZIP-compressed reply (default: none) */
 typedef struct {
     double camera[3];                   /* the eye, world space */
-    size_t nlights;                     /* 1..NBTFC_SHADE_MAX_LIGHTS */
+    size_t nlights;                     /* 1..NBTFC_SHADE_MAX_LIGHTS (0.. with nbtfc_shade_env) */
     struct { double pos[3], intensity[3]; } light[NBTFC_SHADE_MAX_LIGHTS];
 } nbtfc_shade_setup;
 /* *exr_out malloc'd (nbtfc_free), *out_len bytes. */
