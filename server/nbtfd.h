@@ -129,6 +129,8 @@ struct nb_req {
     int incoming;               /* counted in nb_eval_incoming until dispatched */
     int stream_want, stream_off;            /* streamed evaluation (stream.c) */
     nb_stream *stream;
+    void *reply_state;          /* what a streamed reply reads (h_sample.c), */
+    void (*reply_end)(void *);  /* ended in the request-completed callback */
     char fail_detail[320];
     double t0;
     int status;
@@ -192,6 +194,10 @@ int  nb_reply_err_status(nb_req *r, int status, int rc, const char *detail);
 int  nb_reply_owned(nb_req *r, int status, const char *ctype, void *buf, size_t len);
 /* The same for a buffer from nb_buf_get (returned to the pool when sent). */
 int  nb_reply_pooled(nb_req *r, int status, const char *ctype, void *buf, size_t len);
+/* A reply of len bytes that reader produces as they become ready (it may
+ * block: one thread per connection); cls must live until the request's end. */
+int  nb_reply_callback(nb_req *r, int status, const char *ctype, uint64_t len, size_t block,
+                       MHD_ContentReaderCallback reader, void *cls);
 int  nb_reply_text(nb_req *r, int status, const char *ctype, const char *text);
 int  nb_reply_empty(nb_req *r, int status);
 /* Header or query-string value, or NULL. */
@@ -359,6 +365,9 @@ int  nb_eval_choice(nb_req *r, json_t *js, const char *mat, int allow_variant, c
 void nb_served_headers(nb_req *r, const nb_mat *m, enum nbtf_precision prec);
 
 int  h_material_sample(nb_req *r);     /* h_sample.c */
+/* m's importance sampler, built on first use (its evaluations through the
+ * scheduler) and kept until m leaves memory; read-only once built. */
+int  nb_mat_sampler(nb_mat *m, const nbtf_sampler **out);
 int  h_material_pdf(nb_req *r);
 
 /* The request parsers of the eval routes, callable without a daemon (the

@@ -220,12 +220,20 @@ int nbtfc_eval_multi(nbtfc_conn *c, const char *const *materials, size_t nmat,
 #define NBTFC_SHADE_ZIP 0x100           /* flags: a ZIP-compressed reply (default: none) */
 typedef struct {
     double camera[3];                   /* the eye, world space */
-    size_t nlights;                     /* 1..NBTFC_SHADE_MAX_LIGHTS */
+    size_t nlights;                     /* 1..NBTFC_SHADE_MAX_LIGHTS (0.. with nbtfc_shade_env) */
     struct { double pos[3], intensity[3]; } light[NBTFC_SHADE_MAX_LIGHTS];
 } nbtfc_shade_setup;
 /* *exr_out malloc'd (nbtfc_free), *out_len bytes. */
 int nbtfc_shade(nbtfc_conn *c, const char *material, const void *gbuf_exr, size_t len,
                 const nbtfc_shade_setup *s, unsigned flags, void **exr_out, size_t *out_len);
+/* nbtfc_shade with image-based light too: env_exr (env_len bytes) is a
+ * lat-long environment map (docs/CONVENTIONS.md "Environment maps"), sent
+ * after the G-buffer in one body; env_spp draws per pixel from the
+ * material's sampler and as many from the map's (1..4096), seeded by
+ * env_seed (the same seed gives the same image). s->nlights may be 0. */
+int nbtfc_shade_env(nbtfc_conn *c, const char *material, const void *gbuf_exr, size_t len,
+                    const void *env_exr, size_t env_len, unsigned env_spp, uint64_t env_seed,
+                    const nbtfc_shade_setup *s, unsigned flags, void **exr_out, size_t *out_len);
 
 /* Per-request options (PROTOCOL.md §4.5): which of a material's variants
  * and which precision serve it. Initialise with nbtfc_eval_opts_init (it
