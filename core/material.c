@@ -2,17 +2,16 @@
  * parameter layout, construction, the decoder it belongs to, and batched
  * evaluation through the lookups of planes.c and the decoder. */
 #include <math.h>
+#include <pthread.h>
 #include <stdio.h>
 #include <string.h>
 #include "nb_int.h"
+#include "mips.h"
 
 /* Declared here rather than in a header: only matfile.c and planes.c use
  * them. */
 void   nb_material_set_hash(nbtf_material *m, uint64_t h);
 int    nb_material_adopt_decoder(nbtf_material *m, nbtf_decoder *dec);
-size_t nb_mat_batch_bad_index(const nbtf_mat_batch *b);
-int    nb_material_new_full(int W, int H, int R, int ofs, int frame, int R2, enum nbtf_tier tier,
-                            nbtf_material **out);
 
 /* Evaluation runs in chunks so the scratch (taps, decoder input, output:
  * ~150 bytes per query) stays a few MB whatever N the caller passes. */
@@ -27,6 +26,13 @@ struct nbtf_material {
     float *p;                       /* lay.n floats, 64-byte aligned */
     nbtf_decoder *dec;              /* embedded copy, or NULL */
     nbtf_figures *fig;              /* measured figures (figures.h), or NULL */
+    /* The footprint pyramid (mips.c): levels 1..n_mips of the per-texel
+     * planes, built at the first filtered eval and dropped when the
+     * parameters may change (nbtf_material_params). Coarse levels measure
+     * parallax depth in the full-resolution texels ofs_W x ofs_H. */
+    nbtf_material **mips;
+    int n_mips;
+    int ofs_W, ofs_H;               /* 0: W, H (every level-0 material) */
 };
 
 static size_t round16(size_t n) { return (n + 15) & ~(size_t)15; }
@@ -136,6 +142,7 @@ int nbtf_material_new_hres(int width, int height, int hres, int offset, enum nbt
 
 void nbtf_material_free(nbtf_material *m) {
     if (!m) return;
+    nb_material_drop_mips(m);
     nbtf_decoder_free(m->dec);
     nb_free(m->fig);
     nb_free(m->p);
@@ -257,7 +264,9 @@ int nbtf_material_hfine(const nbtf_material *m) { return m->hfine; }
 enum nbtf_tier nbtf_material_tier(const nbtf_material *m) { return m->tier; }
 uint64_t nbtf_material_decoder_hash(const nbtf_material *m) { return m->dec_hash; }
 void nbtf_material_layout_get(const nbtf_material *m, nbtf_material_layout *lay) { *lay = m->lay; }
-float *nbtf_material_params(nbtf_material *m) { return m->p; }
+/* A caller holding the mutable block may change the planes: the pyramid
+ * built from them would go stale, so it goes (and is rebuilt on demand). */
+float *nbtf_material_params(nbtf_material *m) { nb_material_drop_mips(m); return m->p; }
 const float *nbtf_material_params_const(const nbtf_material *m) { return m->p; }
 const nbtf_decoder *nbtf_material_embedded_decoder(const nbtf_material *m) { return m->dec; }
 
@@ -267,6 +276,58 @@ size_t nbtf_material_floats_per_texel(const nbtf_material *m) {
 }
 
 void nb_material_set_hash(nbtf_material *m, uint64_t h) { m->dec_hash = h; }
+
+/* ---- the footprint pyramid's storage (built by mips.c) ---- */
+
+/* One lock for every material's lazy build: builds are rare (once per
+ * material) and short, and a lock per material would cost a field and an
+ * init in every constructor for nothing. */
+static pthread_mutex_t mips_mu = PTHREAD_MUTEX_INITIALIZER;
+
+void nb_material_drop_mips(nbtf_material *m) {
+    nbtf_material **lv = __atomic_exchange_n(&m->mips, NULL, __ATOMIC_ACQ_REL);
+    for (int k = 0; lv && k < m->n_mips; k++) nbtf_material_free(lv[k]);
+    nb_free(lv);
+    m->n_mips = 0;
+}
+
+/* Levels 1..*n of m, building them on first use (thread-safe: the first
+ * caller builds under the lock, the rest see the published pointer). The
+ * pointer stays valid while m lives and nbtf_material_params is not
+ * called, the same rule as for evaluating m at all. */
+int nb_material_mips(const nbtf_material *cm, nbtf_material *const **lv, int *n) {
+    nbtf_material *m = (nbtf_material *)cm;   /* a cache, not a change of the material */
+    nbtf_material **p = __atomic_load_n(&m->mips, __ATOMIC_ACQUIRE);
+    int rc = NBTF_OK;
+    if (!p) {
+        pthread_mutex_lock(&mips_mu);
+        if ((p = m->mips) == NULL) {
+            int k = 0;
+            if ((rc = nb_mips_build(m, &p, &k)) == NBTF_OK) {
+                m->n_mips = k;
+                __atomic_store_n(&m->mips, p, __ATOMIC_RELEASE);
+            }
+        }
+        pthread_mutex_unlock(&mips_mu);
+        if (rc != NBTF_OK) return rc;
+    }
+    *lv = p;
+    *n = m->n_mips;
+    return NBTF_OK;
+}
+
+/* Replaces m's levels with lv[0..n) (taken over): nbtf_material_fit_mips. */
+void nb_material_set_mips(nbtf_material *m, nbtf_material **lv, int n) {
+    pthread_mutex_lock(&mips_mu);
+    nb_material_drop_mips(m);
+    m->n_mips = n;
+    __atomic_store_n(&m->mips, lv, __ATOMIC_RELEASE);
+    pthread_mutex_unlock(&mips_mu);
+}
+
+void nb_material_set_offset_size(nbtf_material *m, int W, int H) { m->ofs_W = W; m->ofs_H = H; }
+int  nb_material_offset_width(const nbtf_material *m) { return m->ofs_W ? m->ofs_W : m->W; }
+int  nb_material_offset_height(const nbtf_material *m) { return m->ofs_H ? m->ofs_H : m->H; }
 
 /* Takes ownership of dec (also on failure). */
 int nb_material_adopt_decoder(nbtf_material *m, nbtf_decoder *dec) {

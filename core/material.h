@@ -164,6 +164,36 @@ int nbtf_material_eval(const nbtf_material *m, const nbtf_decoder *dec,
 int nbtf_material_eval_prec(const nbtf_material *m, const nbtf_decoder *dec,
                             const float *q, size_t N, float *rgb, enum nbtf_precision prec);
 
+/* ---- Filtered lookups (core/mips.c; docs/CONVENTIONS.md "Footprints") ----
+ * A query's footprint is the pixel's size in texels of the U-plane
+ * (isotropic): the side of the square of texels the pixel covers. The
+ * material's pyramid (level k: max(1, W>>k) x max(1, H>>k) texels, down to
+ * 1 x 1, the area averages of the U-plane, adapter, offset plane, gate and
+ * frame; built on the first filtered eval and kept with the material) is
+ * read at level log2(footprint), trilinearly: decoder features and adapter
+ * output blended between the two nearest levels.
+ *   footprint 0 .. 1   level 0: exactly nbtf_material_eval's result
+ *   footprint >= 2^K   the coarsest (1 x 1) level, K = levels - 1: any
+ *                      larger value clamps there (no error)
+ *   NaN, +-Inf         NBTF_NONFINITE, negative NBTF_RANGE, with the query
+ *                      index in nbtf_errdetail ("query 3: footprint is NaN")
+ * fp (N) beside q (N,8); fp NULL is nbtf_material_eval. Thread-safe on a
+ * shared material as eval is (the first call builds the pyramid under a
+ * lock); uses the OpenMP pool; any N. */
+int nbtf_material_eval_filtered(const nbtf_material *m, const nbtf_decoder *dec, const float *q,
+                                const float *fp, size_t N, float *rgb);
+int nbtf_material_eval_filtered_prec(const nbtf_material *m, const nbtf_decoder *dec, const float *q,
+                                     const float *fp, size_t N, float *rgb, enum nbtf_precision prec);
+/* The footprint checks alone (what the server does before queueing). */
+int nbtf_footprint_check(const float *fp, size_t N);
+/* *count = levels of m's pyramid, 1 + K (1 for a 1 x 1 material). */
+int nbtf_material_mip_count(const nbtf_material *m, int *count);
+/* Level k (0: m itself) as a material of its own (owned by m; valid while
+ * m is and nbtf_material_params(m) is not called): tests and studies. */
+int nbtf_material_mip_level(const nbtf_material *m, int k, const nbtf_material **out);
+/* The (fractional) level footprint f reads: 0 for f <= 1, clamped at K. */
+int nbtf_material_footprint_level(const nbtf_material *m, float f, float *level);
+
 /* ---- Batched lookups with backward passes (fit, joint training) ----
  *
  * A batch holds, for up to max_n queries, everything the backward pass

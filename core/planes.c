@@ -18,6 +18,7 @@
 #endif
 #include "nb_int.h"
 #include "kern.h"
+#include "mips.h"
 
 /* Bilinear taps on a (H,W) texel grid: corner texel indices and weights'
  * fractions. value = (1-ty)((1-tx) a00 + tx a10) + ty((1-tx) a01 + tx a11)
@@ -382,8 +383,10 @@ static int lookup_one(nbtf_mat_batch *b, const nbtf_material *const *mats, const
         float th = tanhf(raw / NBTF_DEPTH_MAX), depth = NBTF_DEPTH_MAX * th;
         b->ddep[n] = 1.0f - th * th;
         float iz = 1.0f / NB_MAX(wz, NBTF_OFFSET_EPS);
-        b->sxy[2 * n] = wx * iz / (float)W;
-        b->sxy[2 * n + 1] = wy * iz / (float)H;
+        /* depth is in full-resolution texels at every pyramid level
+         * (mips.c), so the shift in (u, v) is the same at each */
+        b->sxy[2 * n] = wx * iz / (float)nb_material_offset_width(mt);
+        b->sxy[2 * n + 1] = wy * iz / (float)nb_material_offset_height(mt);
         u -= depth * b->sxy[2 * n];
         v -= depth * b->sxy[2 * n + 1];
     }
