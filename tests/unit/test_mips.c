@@ -171,12 +171,12 @@ static void test_trilinear(nbtf_decoder *dec) {
     CHECK_RC(nbtf_material_eval_filtered(m, dec, q, fp, N, b), NBTF_OK);
     CHECK_RC(nbtf_material_eval(l1, dec, q, N, a), NBTF_OK);
     CHECK(same_bits(a, b, 3 * N));
-    /* level 1.5: footprint 2^1.5 */
-    for (int i = 0; i < N; i++) fp[i] = 2.8284271f;
+    /* level 1.25: footprint 2^1.25 (not 1.5: a blend with its weights swapped must fail) */
+    for (int i = 0; i < N; i++) fp[i] = 2.3784142f;
     float lvl;
     CHECK_RC(nbtf_material_footprint_level(m, fp[0], &lvl), NBTF_OK);
     float t = lvl - 1.0f;
-    CHECK_NEAR(t, 0.5, 1e-6, 0);
+    CHECK_NEAR(t, 0.25, 1e-6, 0);
     CHECK_RC(nbtf_material_eval_filtered(m, dec, q, fp, N, b), NBTF_OK);
     nbtf_mat_batch *b1 = NULL, *b2 = NULL;
     CHECK_RC(nbtf_mat_batch_new(N, &b1), NBTF_OK);
