@@ -537,6 +537,60 @@ int nbtf_nbq_parse(const void *buf, size_t len, const float **q, uint64_t *count
     return NBTF_OK;
 }
 
+/* Footprint frames (flags bit 0): 9 floats a record, the footprint last. */
+static const char *const nbq_fp_field[NBTF_NBQ_RECORD + 1] = {
+    "u", "v", "wi.x", "wi.y", "wi.z", "wo.x", "wo.y", "wo.z", "footprint" };
+
+int nbtf_nbq_parse_fp(const void *buf, size_t len, const float **rec, uint64_t *count, uint32_t *flags) {
+    u32 fl;
+    u64 n;
+    int rc;
+    if (!rec || !count || !flags) return nb_err(NBTF_MISUSE, "nbtf_nbq_parse_fp: NULL output");
+    if ((rc = frame_check(buf, len, "NBQ1", "nbq", NBTF_NBQ_FOOTPRINT, &fl, &n)) != NBTF_OK) return rc;
+    size_t per = NBTF_NBQ_RECORD + ((fl & NBTF_NBQ_FOOTPRINT) ? 1 : 0);
+    if ((rc = frame_check_len(len, n, per * 4, "nbq")) != NBTF_OK) return rc;
+    if (((uintptr_t)buf & 3u) != 0)
+        return nb_err(NBTF_MISUSE, "nbq parse: buffer not 4-byte aligned");
+    const float *f = (const float *)((const u8 *)buf + 16);
+    if ((rc = check_records(f, (size_t)n, per, 0, per == NBTF_NBQ_RECORD ? nbq_field : nbq_fp_field, "nbq")) != NBTF_OK)
+        return rc;
+    *rec = f;
+    *count = n;
+    *flags = fl;
+    return NBTF_OK;
+}
+
+void nbtf_nbq_split(const float *rec, uint64_t count, float *q, float *fp) {
+    for (uint64_t i = 0; i < count; i++) {
+        memcpy(q + i * NBTF_NBQ_RECORD, rec + i * (NBTF_NBQ_RECORD + 1), NBTF_NBQ_RECORD * sizeof(float));
+        fp[i] = rec[i * (NBTF_NBQ_RECORD + 1) + NBTF_NBQ_RECORD];
+    }
+}
+
+int nbtf_nbq_encode_fp(const float *q, const float *fp, uint64_t count, void **out, size_t *len) {
+    u8 *buf = NULL;
+    int rc;
+    if (!fp) return nbtf_nbq_encode(q, count, out, len);
+    if (!out || !len || (!q && count)) return nb_err(NBTF_MISUSE, "nbtf_nbq_encode_fp: NULL argument");
+    if (count > NBTF_FRAME_MAX_COUNT)
+        return nb_err(NBTF_TOOBIG, "nbq encode: count %llu, the limit is %llu",
+                      (unsigned long long)count, (unsigned long long)NBTF_FRAME_MAX_COUNT);
+    if ((rc = check_records(q, (size_t)count, NBTF_NBQ_RECORD, 0, nbq_field, "nbq")) != NBTF_OK) return rc;
+    if ((rc = check_records(fp, (size_t)count, 1, 0, nbq_fp_field + NBTF_NBQ_RECORD, "nbq")) != NBTF_OK) return rc;
+    size_t per = (NBTF_NBQ_RECORD + 1) * 4, sz = 16 + (size_t)count * per;
+    if ((buf = nb_malloc(sz)) == NULL) return nb_err(NBTF_NOMEM, "nbq encode: %zu bytes", sz);
+    memcpy(buf, "NBQ1", 4);
+    st32(buf + 4, NBTF_NBQ_FOOTPRINT);
+    st64(buf + 8, count);
+    for (uint64_t i = 0; i < count; i++) {
+        memcpy(buf + 16 + i * per, q + i * NBTF_NBQ_RECORD, NBTF_NBQ_RECORD * 4);
+        memcpy(buf + 16 + i * per + NBTF_NBQ_RECORD * 4, fp + i, 4);
+    }
+    *out = buf;
+    *len = sz;
+    return NBTF_OK;
+}
+
 int nbtf_nbq_encode(const float *q, uint64_t count, void **out, size_t *len) {
     u8 *buf = NULL;
     int rc;

@@ -75,6 +75,20 @@ uint64_t nbtf_nbs_written(const nbtf_nbs_writer *w);  /* records accepted so far
 int nbtf_nbq_parse(const void *buf, size_t len, const float **q, uint64_t *count);
 /* Encodes a frame: *out is nb_malloc'd (free with nbtf_free), *len bytes. */
 int nbtf_nbq_encode(const float *q, uint64_t count, void **out, size_t *len);
+/* Footprint frames (flags bit 0, NBTF_NBQ_FOOTPRINT): each record is the 8
+ * query floats and the pixel's footprint in texels (FORMATS.md). nbtf_nbq_parse
+ * refuses them (an unknown flag to a reader that takes no footprints);
+ * nbtf_nbq_parse_fp takes both: *rec points INTO buf at count records of
+ * 8 floats (*flags 0) or 9 (*flags NBTF_NBQ_FOOTPRINT); the same checks in
+ * the same order, "footprint" naming the 9th field. Footprint values are
+ * checked for sign by the evaluator (nbtf_footprint_check), not here. */
+#define NBTF_NBQ_FOOTPRINT 1u
+int nbtf_nbq_parse_fp(const void *buf, size_t len, const float **rec, uint64_t *count, uint32_t *flags);
+/* rec (count, 9) -> q (count, 8) and fp (count). */
+void nbtf_nbq_split(const float *rec, uint64_t count, float *q, float *fp);
+/* A footprint frame of q (count, 8) and fp (count); fp NULL: a flags-0
+ * frame, as nbtf_nbq_encode. *out nb_malloc'd (nbtf_free). */
+int nbtf_nbq_encode_fp(const float *q, const float *fp, uint64_t count, void **out, size_t *len);
 /* Result frames, float32 (flags 0) or float16 (flags NBTF_NBR_F16).
  * float16 encoding saturates finite values at +-65504 (so that HDR peaks do
  * not become Inf); non-finite input is refused (NBTF_NONFINITE). */

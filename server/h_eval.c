@@ -109,12 +109,17 @@ void nb_served_headers(nb_req *r, const nb_mat *m, enum nbtf_precision prec) {
 
 int nb_eval_one_prec(nb_mat *m, enum nbtf_precision prec, const float *q, size_t n, float *rgb,
                      char *detail, size_t cap) {
+    return nb_eval_one_fp(m, prec, q, NULL, n, rgb, detail, cap);
+}
+
+int nb_eval_one_fp(nb_mat *m, enum nbtf_precision prec, const float *q, const float *fp, size_t n,
+                   float *rgb, char *detail, size_t cap) {
     nb_task t;
     const nbtf_material *mp = m->m;
     int rc;
     if (n == 0) return NBTF_OK;
     nb_task_init(&t);
-    t.q = q; t.n = n; t.rgb = rgb;
+    t.q = q; t.fp = fp; t.n = n; t.rgb = rgb;
     t.mats = &mp; t.nmats = 1; t.mid = NULL;
     t.dec = nb_mat_decoder(m);
     t.prec = prec;
@@ -168,50 +173,66 @@ static json_t *rgb_json(const float *rgb, size_t n) {
     return a;
 }
 
-/* [[8 numbers], ...] -> q (n,8), nb_malloc'd */
-static int queries_json(json_t *qs, size_t max, float **q, size_t *n) {
+/* [[8 numbers], ...] -> q (n,8), nb_malloc'd. With fp not NULL a row may
+ * carry a 9th number, the footprint in texels (PROTOCOL.md §4.5): *fp is
+ * then nb_malloc'd (n), 0 for the rows of 8; it stays NULL when no row has
+ * one, so such a body is evaluated exactly as before. */
+static int queries_json(json_t *qs, size_t max, float **q, float **fp, size_t *n) {
     json_t *row, *v;
     size_t i, k;
+    if (fp) *fp = NULL;
     if (!json_is_array(qs)) return nb_err(NBTF_INVALID, "\"queries\" must be an array of [u, v, wi.x, wi.y, wi.z, wo.x, wo.y, wo.z]");
     *n = json_array_size(qs);
     if (*n > max) return nb_err(NBTF_TOOBIG, "%zu queries in JSON, limit %zu (eval.json_max_queries); use NBQ1 frames", *n, max);
     if ((*q = nb_malloc_array(*n ? *n : 1, 8 * sizeof(float))) == NULL) return nb_err(NBTF_NOMEM, "queries");
+    int rc = NBTF_OK;
     json_array_foreach(qs, i, row) {
-        if (!json_is_array(row) || json_array_size(row) != 8) {
-            nb_free(*q);
-            return nb_err(NBTF_INVALID, "query %zu: want an array of 8 numbers", i);
+        size_t len = json_is_array(row) ? json_array_size(row) : 0;
+        if (len != 8 && !(fp && len == 9)) {
+            rc = fp ? nb_err(NBTF_INVALID, "query %zu: want an array of 8 numbers, or 9 with a footprint", i)
+                    : nb_err(NBTF_INVALID, "query %zu: want an array of 8 numbers", i);
+            goto fail;
         }
+        if (len == 9 && !*fp && (*fp = nb_calloc(*n, sizeof(float))) == NULL) { rc = nb_err(NBTF_NOMEM, "footprints"); goto fail; }
         json_array_foreach(row, k, v) {
             float f = (float)json_number_value(v);
-            if (!json_is_number(v)) { nb_free(*q); return nb_err(NBTF_INVALID, "query %zu: element %zu is not a number", i, k); }
-            if (!isfinite(f)) { nb_free(*q); return nb_err(NBTF_NONFINITE, "query %zu: element %zu is not finite as float32", i, k); }
-            (*q)[i * 8 + k] = f;
+            if (!json_is_number(v)) { rc = nb_err(NBTF_INVALID, "query %zu: element %zu is not a number", i, k); goto fail; }
+            if (!isfinite(f)) { rc = nb_err(NBTF_NONFINITE, "query %zu: element %zu is not finite as float32", i, k); goto fail; }
+            if (k < 8) (*q)[i * 8 + k] = f;
+            else (*fp)[i] = f;
         }
     }
+    if (fp && *fp && (rc = nbtf_footprint_check(*fp, *n)) != NBTF_OK) goto fail;
     return NBTF_OK;
+fail:
+    nb_free(*q);
+    *q = NULL;
+    if (fp) { nb_free(*fp); *fp = NULL; }
+    return rc;
 }
 
 /* ---- one material ---- */
 
-typedef struct { nb_mat *m; const float *q; size_t n; enum nbtf_precision prec; } one_job;
+typedef struct { nb_mat *m; const float *q, *fp; size_t n; enum nbtf_precision prec; } one_job;
 
 static int fill_one(void *user, float *rgb, char *detail, size_t cap) {
     one_job *j = user;
-    return nb_eval_one_prec(j->m, j->prec, j->q, j->n, rgb, detail, cap);
+    return nb_eval_one_fp(j->m, j->prec, j->q, j->fp, j->n, rgb, detail, cap);
 }
 
 /* j: the parsed body (kept by the caller) */
 static int eval_json_one(nb_req *r, nb_mat *m, json_t *j, enum nbtf_precision prec) {
     int rc;
-    float *q = NULL, *rgb = NULL;
+    float *q = NULL, *fp = NULL, *rgb = NULL;
     size_t n = 0;
     char detail[320] = "";
     json_t *out = NULL;
-    if ((rc = queries_json(json_object_get(j, "queries"), cfg.json_max_queries, &q, &n)) != NBTF_OK)
+    if ((rc = queries_json(json_object_get(j, "queries"), cfg.json_max_queries, &q, &fp, &n)) != NBTF_OK)
         return nb_reply_err(r, rc, "%s", nbtf_errdetail());
-    if (!(rgb = nb_malloc_array(n ? n : 1, 3 * sizeof(float)))) { nb_free(q); return nb_reply_err(r, NBTF_NOMEM, "results"); }
-    rc = nb_eval_one_prec(m, prec, q, n, rgb, detail, sizeof detail);
+    if (!(rgb = nb_malloc_array(n ? n : 1, 3 * sizeof(float)))) { nb_free(q); nb_free(fp); return nb_reply_err(r, NBTF_NOMEM, "results"); }
+    rc = nb_eval_one_fp(m, prec, q, fp, n, rgb, detail, sizeof detail);
     nb_free(q);
+    nb_free(fp);
     if (rc == NBTF_OK) {
         json_t *a = rgb_json(rgb, n);
         enum nbtf_precision eff = nbtf_precision_effective(prec ? prec : nbtf_decoder_precision(nb_mat_decoder(m)));
@@ -236,15 +257,27 @@ static int looks_json(const nb_req *r) {
 int h_material_eval(nb_req *r) {
     nb_mat *m = NULL;
     const float *q = NULL;
+    float *qfp = NULL;          /* footprint frames: the queries and footprints, split */
     uint64_t n = 0;
+    uint32_t fl = 0;
     int rc, ret;
     if (r->stream) return nb_stream_reply(r);      /* evaluated while it arrived (stream.c) */
     if (!is_json(r)) {
         /* validate the frame before touching the store: a bad frame is 400 even for a missing material */
-        if ((rc = nbtf_nbq_parse(r->body.p ? (const void *)r->body.p : (const void *)"", r->body.len, &q, &n)) != NBTF_OK)
+        if ((rc = nbtf_nbq_parse_fp(r->body.p ? (const void *)r->body.p : (const void *)"", r->body.len, &q, &n, &fl)) != NBTF_OK)
             return nb_reply_err(r, rc, "%s%s", nbtf_errdetail(), looks_json(r) ? JSON_CT_HINT : "");
         if (n > cfg.max_queries)
             return nb_reply_err(r, NBTF_TOOBIG, "%llu queries, limit %zu (eval.max_queries)", (unsigned long long)n, cfg.max_queries);
+        if (fl & NBTF_NBQ_FOOTPRINT) {
+            if ((qfp = nb_malloc_array(n ? n : 1, 9 * sizeof(float))) == NULL)
+                return nb_reply_err(r, NBTF_NOMEM, "footprints of %llu queries", (unsigned long long)n);
+            nbtf_nbq_split(q, n, qfp, qfp + 8 * n);
+            if ((rc = nbtf_footprint_check(qfp + 8 * n, n)) != NBTF_OK) {
+                nb_free(qfp);
+                return nb_reply_err(r, rc, "%s", nbtf_errdetail());
+            }
+            q = qfp;
+        }
     }
     json_t *js = NULL;
     char label[32];
@@ -253,14 +286,16 @@ int h_material_eval(nb_req *r) {
     if ((rc = nb_eval_choice(r, js, r->param[0], 1, NULL, label, sizeof label, &prec)) != NBTF_OK ||
         (rc = nb_store_mat_get_variant(r->param[0], label, &m)) != NBTF_OK) {
         json_decref(js);
+        nb_free(qfp);
         return nb_reply_err(r, rc, "%s", nbtf_errdetail());
     }
     nb_served_headers(r, m, prec);
     if (js) ret = eval_json_one(r, m, js, prec);
     else {
-        one_job j = { m, q, (size_t)n, prec };
+        one_job j = { m, q, qfp ? qfp + 8 * n : NULL, (size_t)n, prec };
         ret = reply_nbr(r, (size_t)n, fill_one, &j);
     }
+    nb_free(qfp);
     json_decref(js);
     nb_store_mat_put(m);
     return ret;
@@ -443,7 +478,7 @@ int h_eval_multi(nb_req *r) {
         }
         j.nmat = json_array_size(ms);
         if (j.nmat > cfg.max_materials) { rc = nb_err(NBTF_TOOBIG, "%zu materials, limit %zu", j.nmat, cfg.max_materials); goto fail; }
-        if ((rc = queries_json(json_object_get(js, "queries"), cfg.json_max_queries, &jq, &j.n)) != NBTF_OK) goto fail;
+        if ((rc = queries_json(json_object_get(js, "queries"), cfg.json_max_queries, &jq, NULL, &j.n)) != NBTF_OK) goto fail;
         if (json_array_size(ix) != j.n) { rc = nb_err(NBTF_INVALID, "\"index\" has %zu entries, \"queries\" %zu", json_array_size(ix), j.n); goto fail; }
         names = nb_malloc_array(j.nmat, sizeof *names);
         jmid = nb_malloc_array(j.n ? j.n : 1, sizeof *jmid);

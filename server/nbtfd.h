@@ -258,6 +258,8 @@ int  nb_demo_write(const char *path);                   /* demo.c */
 /* ---- sched.c: the eval queue, dynamic batching, the compute workers ---- */
 typedef struct nb_task {
     const float *q;             /* (n,8), in the request body */
+    const float *fp;            /* (n) footprints, or NULL: runs alone, through
+                                   nbtf_material_eval_filtered (never coalesced) */
     size_t n;
     float *rgb;                 /* (n,3) OUT */
     const nbtf_material **mats; /* nmats materials; mid NULL: all mats[0] */
@@ -351,6 +353,9 @@ int h_material_shader(nb_req *r);
 int nb_eval_one(nb_mat *m, const float *q, size_t n, float *rgb, char *detail, size_t cap);
 int nb_eval_one_prec(nb_mat *m, enum nbtf_precision prec, const float *q, size_t n, float *rgb,
                      char *detail, size_t cap);
+/* The same with footprints fp (n) (NULL: nb_eval_one_prec). */
+int nb_eval_one_fp(nb_mat *m, enum nbtf_precision prec, const float *q, const float *fp, size_t n,
+                   float *rgb, char *detail, size_t cap);
 /* What serves material mat for request r (PROTOCOL.md §4.5: scene, variant,
  * precision from the query string, headers or the JSON body js), and the
  * X-Nbtf-Variant/-Precision headers saying what served. */

@@ -131,6 +131,12 @@ static void run_batch(scratch *w, nb_task **ts, size_t nt) {
     enum nbtf_precision prec = ts[0]->prec;
     size_t ti = 0, off = 0;
     int rc = NBTF_OK;
+    if (ts[0]->fp) {            /* collect() keeps it alone */
+        nb_task *t = ts[0];
+        rc = nbtf_material_eval_filtered_prec(t->mats[0], dec, t->q, t->fp, t->n, t->rgb, prec);
+        if (rc != NBTF_OK) { t->rc = rc; snprintf(t->detail, sizeof t->detail, "%s", nbtf_errdetail()); }
+        return;
+    }
     while (ti < nt) {
         nb_task *t = ts[ti];
         size_t rem = t->n - off;
@@ -203,6 +209,9 @@ static void collect(scratch *w, const nbtf_decoder *dec, enum nbtf_precision pre
     nb_task **pp = &Q.head;
     while (*pp) {
         nb_task *t = *pp;
+        /* a task with footprints runs alone: its filtered eval reads the
+         * material's pyramid, which no other task's chunk shares */
+        if (*n && (t->fp || w->batch[0]->fp)) { pp = &t->next; continue; }
         if (t->dec == dec && t->prec == prec && (*n == 0 || *total + t->n <= cfg.batch_max)) {
             if (*n == w->batch_cap) {
                 nb_task **nbt = nb_malloc_array(w->batch_cap * 2, sizeof *nbt);

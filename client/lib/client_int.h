@@ -142,6 +142,7 @@ struct nbtfc_req {
     size_t nmat;
     const uint32_t *index;
     const float *q;
+    const float *fp;            /* footprints (n), or NULL */
     float *rgb;
     size_t n;
     unsigned flags;

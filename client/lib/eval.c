@@ -14,6 +14,7 @@ typedef struct {
     size_t nmat;
     const uint32_t *index;
     const float *q;
+    const float *fp;                /* one material: footprints (n), or NULL */
     float *rgb;
     size_t n;
     unsigned flags;
@@ -33,6 +34,7 @@ static size_t chunk_max(const nbtfc_conn *c, size_t head) {
 static int eval_run(nbtfc_conn *c, const eval_args *a, nbtfc_timing *t, char *detail, int *http) {
     static const unsigned char zeros[8];
     unsigned char hdr[16], *head = NULL;
+    float *rec = NULL;              /* footprint frames: a chunk's records, interleaved */
     size_t head_len = 16, pad = 0;
     int rc = NBTFC_OK;
     memset(t, 0, sizeof *t);
@@ -67,6 +69,23 @@ static int eval_run(nbtfc_conn *c, const eval_args *a, nbtfc_timing *t, char *de
             nc_nbq_header(hdr, k);
             x.seg[0] = (nc_seg){ hdr, 16 };
             x.seg[1] = (nc_seg){ a->q + 8 * off, 32 * k };
+            if (a->fp) {
+                /* NBQ1 flags bit 0: each record is the query and its
+                 * footprint (FORMATS.md), so the chunk is copied once */
+                free(rec);
+                if ((rec = malloc(k ? 36 * k : 1)) == NULL) {
+                    rc = NBTFC_NOMEM;
+                    snprintf(detail, NC_DETAIL_MAX, "footprint frame of %zu queries", k);
+                    nc_xfer_free(&x);
+                    break;
+                }
+                for (size_t i = 0; i < k; i++) {
+                    memcpy(rec + 9 * i, a->q + 8 * (off + i), 32);
+                    rec[9 * i + 8] = a->fp[off + i];
+                }
+                hdr[4] = 1;                     /* little-endian u32 flags = 1 */
+                x.seg[1] = (nc_seg){ rec, 36 * k };
+            }
             x.nseg = 2;
         }
         x.ctype = "application/octet-stream";
@@ -89,6 +108,7 @@ static int eval_run(nbtfc_conn *c, const eval_args *a, nbtfc_timing *t, char *de
         off += k;
     } while (rc == NBTFC_OK && off < a->n);
     free(head);
+    free(rec);
     return rc;
 }
 
@@ -122,15 +142,22 @@ void nbtfc_eval_opts_init(nbtfc_eval_opts *o) {
 
 /* The options as a query string into buf (PROTOCOL.md §4.5); names are
  * checked here, so a typo fails before a byte is sent. */
-static int eval_query(const nbtfc_eval_opts *o, char *buf, size_t cap, unsigned *flags) {
+/* *fp gets the footprints (NULL when the caller's struct has none); multi
+ * NULL means the request is NBM1, which takes none. */
+static int eval_query(const nbtfc_eval_opts *o, char *buf, size_t cap, unsigned *flags, const float **fp) {
     size_t k = 0;
     buf[0] = 0;
+    if (fp) *fp = NULL;
     if (!o) return NBTFC_OK;
     if (o->size < offsetof(nbtfc_eval_opts, footprint) || o->size > sizeof *o)
         return nc_err(NBTFC_MISUSE, "nbtfc_eval_opts not initialised with nbtfc_eval_opts_init");
     *flags |= o->flags;
-    if (o->footprint)
-        return nc_err(NBTFC_UNSUPPORTED, "per-query footprints are not in this protocol version yet");
+    /* the struct is only appended to: a caller built before the slot has no footprint */
+    const float *f = o->size >= offsetof(nbtfc_eval_opts, footprint) + sizeof o->footprint ? o->footprint : NULL;
+    if (f && !fp)
+        return nc_err(NBTFC_UNSUPPORTED, "per-query footprints go to one material's eval (nbtfc_eval_ex), "
+                      "not to a multi-material one");
+    if (fp) *fp = f;
     const char *keys[3] = { "scene", "variant", "precision" }, *vals[3] = { o->scene, o->variant, o->precision };
     if (o->precision && strcmp(o->precision, "f32") && strcmp(o->precision, "bf16") && strcmp(o->precision, "default"))
         return nc_err(NBTFC_INVALID, "precision '%s' (want f32, bf16 or default)", o->precision);
@@ -153,7 +180,7 @@ int nbtfc_eval_ex(nbtfc_conn *c, const char *material, const float *q, size_t n,
     char query[sizeof ((nbtfc_req *)0)->query];
     eval_args a = { .material = material, .q = q, .rgb = rgb, .n = n, .query = query };
     nc_clear_last();
-    int rc = eval_query(o, query, sizeof query, &a.flags);
+    int rc = eval_query(o, query, sizeof query, &a.flags, &a.fp);
     return rc != NBTFC_OK ? rc : eval_sync(c, &a);
 }
 
@@ -171,7 +198,7 @@ int nbtfc_eval_multi_ex(nbtfc_conn *c, const char *const *materials, size_t nmat
     eval_args a = { .names = materials, .nmat = nmat, .index = index, .q = q, .rgb = rgb, .n = n, .query = query };
     nc_clear_last();
     if (!materials) return nc_err(NBTFC_INVALID, "no materials");
-    int rc = eval_query(o, query, sizeof query, &a.flags);
+    int rc = eval_query(o, query, sizeof query, &a.flags, NULL);
     return rc != NBTFC_OK ? rc : eval_sync(c, &a);
 }
 
@@ -191,7 +218,7 @@ void nc_req_finish(nbtfc_req *r, int rc, const char *detail, int http, const nbt
 static int run_eval(nbtfc_conn *c, nc_job *j) {
     nbtfc_req *r = j->req;
     eval_args a = { .material = r->names ? NULL : r->material, .names = (const char *const *)r->names,
-                    .nmat = r->nmat, .index = r->index, .q = r->q, .rgb = r->rgb, .n = r->n,
+                    .nmat = r->nmat, .index = r->index, .q = r->q, .fp = r->fp, .rgb = r->rgb, .n = r->n,
                     .flags = r->flags, .query = r->query };
     nbtfc_timing t;
     char detail[NC_DETAIL_MAX];
@@ -219,7 +246,7 @@ static int eval_start(nbtfc_conn *c, const eval_args *a, nbtfc_req **out) {
     pthread_cond_init(&r->cv, NULL);
     r->job.run = run_eval;
     r->job.req = r;
-    r->q = a->q; r->rgb = a->rgb; r->n = a->n; r->flags = a->flags; r->index = a->index;
+    r->q = a->q; r->fp = a->fp; r->rgb = a->rgb; r->n = a->n; r->flags = a->flags; r->index = a->index;
     snprintf(r->query, sizeof r->query, "%s", a->query ? a->query : "");
     if (a->names) {
         /* the name table is copied: a renderer's strings may be temporaries */
@@ -254,7 +281,7 @@ int nbtfc_eval_start_ex(nbtfc_conn *c, const char *material, const float *q, siz
     char query[sizeof ((nbtfc_req *)0)->query];
     eval_args a = { .material = material, .q = q, .rgb = rgb, .n = n, .query = query };
     nc_clear_last();
-    int rc = eval_query(o, query, sizeof query, &a.flags);
+    int rc = eval_query(o, query, sizeof query, &a.flags, &a.fp);
     return rc != NBTFC_OK ? rc : eval_start(c, &a, out);
 }
 
@@ -264,7 +291,7 @@ int nbtfc_eval_multi_start_ex(nbtfc_conn *c, const char *const *materials, size_
     eval_args a = { .names = materials, .nmat = nmat, .index = index, .q = q, .rgb = rgb, .n = n, .query = query };
     nc_clear_last();
     if (!materials) return nc_err(NBTFC_INVALID, "no materials");
-    int rc = eval_query(o, query, sizeof query, &a.flags);
+    int rc = eval_query(o, query, sizeof query, &a.flags, NULL);
     return rc != NBTFC_OK ? rc : eval_start(c, &a, out);
 }
 

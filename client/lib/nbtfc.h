@@ -241,9 +241,12 @@ typedef struct {
                                    nbtf info lists them); not for _multi */
     const char *precision;      /* "f32", "bf16" or "default" (the material's;
                                    NULL is the same) */
-    const float *footprint;     /* reserved for per-query footprints (an NBQ1
-                                   flag, not in this protocol version): must be
-                                   NULL, else NBTFC_UNSUPPORTED */
+    const float *footprint;     /* per-query footprints (n floats, the pixel's
+                                   size in texels; docs/CONVENTIONS.md
+                                   "Footprints"), sent as NBQ1 footprint frames:
+                                   nbtfc_eval_ex and _start_ex only (_multi:
+                                   NBTFC_UNSUPPORTED); NULL: unfiltered. Must
+                                   stay alive until an async request's wait */
 } nbtfc_eval_opts;
 void nbtfc_eval_opts_init(nbtfc_eval_opts *o);
 /* nbtfc_eval / nbtfc_eval_multi with options (o NULL: as those). A bad

@@ -222,7 +222,8 @@ static void test_job_tiers(const float *rec, size_t n, int W) {
  * each result bit-equal to the library's evaluation of what should serve */
 static void test_client_options(double lo) {
     char url[64], *status = NULL;
-    float q[16 * 8], got[16 * 3], want[16 * 3], dummy = 1;
+    float q[16 * 8], got[16 * 3], want[16 * 3], fp0[16] = { 0 };
+    uint32_t ix0[16] = { 0 };
     const char *mats[] = { "mat" };
     nbtfc_conn *c = NULL;
     nbtfc_req *req = NULL;
@@ -255,8 +256,9 @@ static void test_client_options(double lo) {
     CHECK_RC(nbtfc_eval_ex(c, "mat", q, 16, got, &eo), NBTFC_INVALID);
     CHECK(nbtfc_last_http() == 0);
     eo.precision = NULL;
-    eo.footprint = &dummy;                              /* the slot i25's NBQ1 flag fills */
-    CHECK_RC(nbtfc_eval_ex(c, "mat", q, 16, got, &eo), NBTFC_UNSUPPORTED);
+    eo.footprint = fp0;                                 /* footprints: one material's eval only */
+    CHECK_RC(nbtfc_eval_multi_ex(c, mats, 1, ix0, q, 16, got, &eo), NBTFC_UNSUPPORTED);
+    CHECK(nbtfc_last_http() == 0);
     eo.footprint = NULL;
     eo.scene = "bad/name";
     CHECK_RC(nbtfc_eval_ex(c, "mat", q, 16, got, &eo), NBTFC_INVALID);
