@@ -113,7 +113,12 @@ static void test_frames(const nbtf_material *m) {
         if (!has(&r, bad[k].detail)) printf("got: %s\n", r.body ? r.body : "");
         resp_free(&r);
     }
+    /* checked before the store: a bad footprint is 400 even for a missing material */
+    CHECK(http_bin(&D, "POST", "/v1/materials/nosuch:eval", buf, len, &r) == 400 && has(&r, "\"range\""));
+    resp_free(&r);
     rec[3 * 9 + 8] = 1.0f;
+    CHECK(http_bin(&D, "POST", "/v1/materials/nosuch:eval", buf, len, &r) == 404);
+    resp_free(&r);
     CHECK(post_frame(buf, len, "eval", &r) == 200);
     resp_free(&r);
     /* :pdf takes no footprints: the flag is unknown to it */
