@@ -40,6 +40,11 @@ void render_usage(FILE *f) {
         "  --env                 add a sky environment (%d directions)\n"
         "  --exposure E          multiply radiance before writing (default 1)\n"
         "  --decoder D           override the decoder (TIER or FILE; local shading)\n"
+        "  --filter              filtered lookups: each pixel's footprint in texels (from the\n"
+        "                        hits of its neighbours' rays) picks the level of the material's\n"
+        "                        pyramid it reads (local shading, plane and sphere)\n"
+        "  --supersample N       N x N stratified rays per pixel, averaged (default 1; the\n"
+        "                        64-spp reference of models/FILTER.md is N = 8)\n"
         "remote shading (--server), also the mesh scenes:\n"
         "  --server URL          the server (default $NBTF_SERVER; http:// is assumed)\n"
         "  --token T | --token-file F   bearer token (default $NBTF_TOKEN)\n"
@@ -73,7 +78,7 @@ static const cli_optspec render_opts[] = {
     { "--intensity", "a number >= 0" }, { "--exposure", "a number > 0" },
     { "--decoder", "paper|medium|small or a .nbd file" }, { "--synth", "FAMILY:SEED" },
     { "--res", "an integer 1..4096" }, { "--wavefront", "an integer > 0 (pixels)" },
-    { "--timing-json", "a file" },
+    { "--timing-json", "a file" }, { "--supersample", "an integer 1..16" },
     { NULL, NULL }
 };
 
@@ -98,7 +103,7 @@ int cmd_render(int argc, char **argv) {
     if (render_pt_wanted(argc, argv)) return cmd_render_pt(argc, argv);         /* pathtrace.c */
     if (render_remote_wanted(argc, argv)) return cmd_render_remote(argc, argv);
     const char *mp = NULL, *op = NULL, *dspec = NULL, *synth = NULL;
-    int sphere = 1, W = 512, H = 512, env = 0, sres = 0;
+    int sphere = 1, W = 512, H = 512, env = 0, sres = 0, filter = 0, ss = 1;
     double tiles = 2, inten = 12, expo = 1;
     sc_v3 light = { 2, -1.5, 3 }, cam = { 0, -3, 2.2 };
     for (int i = 1; i < argc; i++) {
@@ -115,6 +120,8 @@ int cmd_render(int argc, char **argv) {
         else if (!strcmp(a, "--intensity") && v && (inten = atof(v)) >= 0) i++;
         else if (!strcmp(a, "--exposure") && v && (expo = atof(v)) > 0) i++;
         else if (!strcmp(a, "--env")) env = 1;
+        else if (!strcmp(a, "--filter")) filter = 1;
+        else if (!strcmp(a, "--supersample") && v && (ss = atoi(v)) >= 1 && ss <= 16) i++;
         else if (!strcmp(a, "--decoder") && v) { dspec = v; i++; }
         else if (!strcmp(a, "--synth") && v) { synth = v; i++; }
         else if (!strcmp(a, "--res") && v && (sres = atoi(v)) >= 1 && sres <= 4096) i++;
@@ -124,6 +131,10 @@ int cmd_render(int argc, char **argv) {
     if (!mp && !synth) return cli_missing("render", "a material (MAT.nbtf) or --synth FAMILY:SEED");
     if (!op) return cli_missing("render", "-o OUT.png|OUT.jpg|OUT.exr");
     if (cli_image_check("render", op)) return 2;
+    if (filter && synth) {
+        fprintf(stderr, "nbtf render: --filter reads a material's pyramid; the --synth reference has none\n");
+        return 2;
+    }
     nbtf_material *m = NULL;
     nbtf_synth *syn = NULL;
     nbtf_decoder *own = NULL;
@@ -131,7 +142,7 @@ int cmd_render(int argc, char **argv) {
     nbtf_image img = { 0 };
     sc_hit *hits = NULL;
     int *pix = NULL;
-    float *q = NULL, *rgb = NULL;
+    float *q = NULL, *rgb = NULL, *fp = NULL;
     int rc, ret = 1;
     if (synth) {
         char fam[64];
@@ -154,56 +165,69 @@ int cmd_render(int argc, char **argv) {
     pix = malloc(np * sizeof *pix);
     q = malloc(np * 8 * sizeof(float));
     rgb = malloc(np * 3 * sizeof(float));
-    if (!hits || !pix || !q || !rgb) { cli_fail("render", "buffers", NBTF_NOMEM); goto done; }
+    fp = filter ? malloc(np * sizeof(float)) : NULL;
+    if (!hits || !pix || !q || !rgb || (filter && !fp)) { cli_fail("render", "buffers", NBTF_NOMEM); goto done; }
     sc_scene scene = { sphere ? SC_SPHERE : SC_PLANE, NULL, tiles };
     sc_camera camera;
     sc_camera_init(&camera, cam, W, H);
-    size_t nh = 0;
-    for (int y = 0; y < H; y++)
-        for (int x = 0; x < W; x++) {
-            sc_v3 d = sc_camera_ray(&camera, x, y);
-            float *px = img.px + ((size_t)y * W + x) * 3;
-            sc_hit h;
-            if (sc_intersect(&scene, cam, d, &h)) { hits[nh] = h; pix[nh++] = y * W + x; }
-            else if (env) { sc_v3 s = sc_sky(d); px[0] = (float)s.x; px[1] = (float)s.y; px[2] = (float)s.z; }
-        }
-    /* lights: 0 = the point light, then the environment directions */
-    int nl = 1 + (env ? SC_ENV_DIRS : 0);
-    for (int l = 0; l < nl; l++) {
-        sc_v3 wl = { 0, 0, 0 }, Le = { 0, 0, 0 };
-        if (l > 0) sc_env_light(l - 1, &wl, &Le);
-        for (size_t i = 0; i < nh; i++) {
-            const sc_hit *h = &hits[i];
-            sc_v3 wo = sc_to_local(h, sc_norm(sc_sub(cam, h->p)));
-            sc_v3 wi = l == 0 ? sc_to_local(h, sc_norm(sc_sub(light, h->p))) : sc_to_local(h, wl);
-            float *qi = q + 8 * i;
-            qi[0] = (float)h->u; qi[1] = (float)h->v;
-            qi[2] = (float)wi.x; qi[3] = (float)wi.y; qi[4] = (float)wi.z;
-            qi[5] = (float)wo.x; qi[6] = (float)wo.y; qi[7] = (float)wo.z;
-        }
-        if (syn) nbtf_synth_eval(syn, q, nh, rgb);
-        else if ((rc = nbtf_material_eval(m, dec, q, nh, rgb)) != NBTF_OK) { cli_fail("render", "eval", rc); goto done; }
-        for (size_t i = 0; i < nh; i++) {
-            const sc_hit *h = &hits[i];
-            double cosi = q[8 * i + 4], e[3];
-            if (cosi <= 0) continue;
-            if (l == 0) {
-                sc_v3 dl = sc_sub(light, h->p);
-                double irr = inten * cosi / sc_dot(dl, dl);
-                e[0] = e[1] = e[2] = irr;
-            } else {
-                e[0] = Le.x * cosi; e[1] = Le.y * cosi; e[2] = Le.z * cosi;
+    /* one pass per sub-pixel position (ss x ss strata, their centres);
+     * ss = 1 is the pixel centre, sc_camera_ray's ray bit for bit */
+    for (int sp = 0; sp < ss * ss; sp++) {
+        double ox = (sp % ss + 0.5) / ss, oy = (sp / ss + 0.5) / ss;
+        size_t nh = 0;
+        for (int y = 0; y < H; y++)
+            for (int x = 0; x < W; x++) {
+                sc_v3 d = sc_camera_ray_at(&camera, x + ox, y + oy);
+                float *px = img.px + ((size_t)y * W + x) * 3;
+                sc_hit h;
+                if (sc_intersect(&scene, cam, d, &h)) {
+                    if (filter)
+                        fp[nh] = (float)sc_footprint(&scene, &camera, x + ox, y + oy, 1.0 / ss, &h,
+                                                     nbtf_material_width(m), nbtf_material_height(m));
+                    hits[nh] = h;
+                    pix[nh++] = y * W + x;
+                } else if (env) { sc_v3 s = sc_sky(d); px[0] += (float)s.x; px[1] += (float)s.y; px[2] += (float)s.z; }
             }
-            float *px = img.px + (size_t)pix[i] * 3;
-            for (int c = 0; c < 3; c++) px[c] += (float)(rgb[3 * i + c] * e[c]);
+        /* lights: 0 = the point light, then the environment directions */
+        int nl = 1 + (env ? SC_ENV_DIRS : 0);
+        for (int l = 0; l < nl; l++) {
+            sc_v3 wl = { 0, 0, 0 }, Le = { 0, 0, 0 };
+            if (l > 0) sc_env_light(l - 1, &wl, &Le);
+            for (size_t i = 0; i < nh; i++) {
+                const sc_hit *h = &hits[i];
+                sc_v3 wo = sc_to_local(h, sc_norm(sc_sub(cam, h->p)));
+                sc_v3 wi = l == 0 ? sc_to_local(h, sc_norm(sc_sub(light, h->p))) : sc_to_local(h, wl);
+                float *qi = q + 8 * i;
+                qi[0] = (float)h->u; qi[1] = (float)h->v;
+                qi[2] = (float)wi.x; qi[3] = (float)wi.y; qi[4] = (float)wi.z;
+                qi[5] = (float)wo.x; qi[6] = (float)wo.y; qi[7] = (float)wo.z;
+            }
+            if (syn) nbtf_synth_eval(syn, q, nh, rgb);
+            else if ((rc = nbtf_material_eval_filtered(m, dec, q, fp, nh, rgb)) != NBTF_OK) { cli_fail("render", "eval", rc); goto done; }
+            for (size_t i = 0; i < nh; i++) {
+                const sc_hit *h = &hits[i];
+                double cosi = q[8 * i + 4], e[3];
+                if (cosi <= 0) continue;
+                if (l == 0) {
+                    sc_v3 dl = sc_sub(light, h->p);
+                    double irr = inten * cosi / sc_dot(dl, dl);
+                    e[0] = e[1] = e[2] = irr;
+                } else {
+                    e[0] = Le.x * cosi; e[1] = Le.y * cosi; e[2] = Le.z * cosi;
+                }
+                float *px = img.px + (size_t)pix[i] * 3;
+                for (int c = 0; c < 3; c++) px[c] += (float)(rgb[3 * i + c] * e[c]);
+            }
         }
     }
+    if (ss > 1)
+        for (size_t i = 0; i < np * 3; i++) img.px[i] = (float)(img.px[i] / (ss * ss));
     rc = cli_image_write(op, &img, expo, 0);
     if (rc != NBTF_OK) { cli_fail("render", op, rc); goto done; }
     ret = 0;
 done:
     nbtf_image_free(&img);
-    free(hits); free(pix); free(q); free(rgb);
+    free(hits); free(pix); free(q); free(rgb); free(fp);
     nbtf_decoder_free(own);
     nbtf_material_free(m);
     nbtf_synth_free(syn);

@@ -28,6 +28,35 @@ sc_v3 sc_camera_ray(const sc_camera *c, int x, int y) {
     return sc_norm(sc_add(c->fw, sc_add(sc_mul(c->rt, sx), sc_mul(c->cu, sy))));
 }
 
+sc_v3 sc_camera_ray_at(const sc_camera *c, double fx, double fy) {
+    double sx = (fx / c->W * 2 - 1) * c->th * c->W / c->H, sy = (1 - fy / c->H * 2) * c->th;
+    return sc_norm(sc_add(c->fw, sc_add(sc_mul(c->rt, sx), sc_mul(c->cu, sy))));
+}
+
+/* (du, dv) from h to the hit of the ray through (fx, fy), 0 on a miss. The
+ * sphere's u jumps by its whole range (2 tiles) at the seam: unwrapped. */
+static int uv_step(const sc_scene *s, const sc_camera *c, double fx, double fy, const sc_hit *h,
+                   double *du, double *dv) {
+    sc_hit g;
+    if (!sc_intersect(s, c->pos, sc_camera_ray_at(c, fx, fy), &g)) return 0;
+    *du = g.u - h->u;
+    *dv = g.v - h->v;
+    if (s->kind == SC_SPHERE) *du -= 2 * s->tiles * floor(*du / (2 * s->tiles) + 0.5);
+    return 1;
+}
+
+double sc_footprint(const sc_scene *s, const sc_camera *c, double fx, double fy, double step,
+                    const sc_hit *h, int tw, int th) {
+    double ux = 0, vx = 0, uy = 0, vy = 0;
+    int hx = uv_step(s, c, fx + step, fy, h, &ux, &vx) || uv_step(s, c, fx - step, fy, h, &ux, &vx);
+    int hy = uv_step(s, c, fx, fy + step, h, &uy, &vy) || uv_step(s, c, fx, fy - step, h, &uy, &vy);
+    ux *= tw; uy *= tw; vx *= th; vy *= th;
+    double lx = sqrt(ux * ux + vx * vx), ly = sqrt(uy * uy + vy * vy);
+    if (!hx && !hy) return 0;
+    if (!hx || !hy) return hx ? lx : ly;         /* one axis known: a square of that side */
+    return sqrt(fabs(ux * vy - uy * vx));
+}
+
 sc_v3 sc_sky(sc_v3 w) {
     if (w.z < 0) return (sc_v3){ 0.08, 0.07, 0.06 };
     double a = w.z;

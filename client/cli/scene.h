@@ -35,6 +35,19 @@ typedef struct { sc_v3 pos, fw, rt, cu; double th; int W, H; } sc_camera;
 /* Looking at the origin, z up, 40 degree vertical field of view. */
 void  sc_camera_init(sc_camera *c, sc_v3 pos, int W, int H);
 sc_v3 sc_camera_ray(const sc_camera *c, int x, int y);
+/* The ray through continuous pixel coordinates (fx, fy): pixel x's centre
+ * is fx = x + 0.5, where this is sc_camera_ray bit for bit. */
+sc_v3 sc_camera_ray_at(const sc_camera *c, double fx, double fy);
+/* A pixel's footprint (docs/CONVENTIONS.md "Footprints") at the hit h of
+ * the ray through (fx, fy): the side, in texels of a tw x th texture, of
+ * the square of texture that a pixel of step pixels covers. From the hits
+ * of the rays step pixels to the right and below (left or above where
+ * those miss the object, e.g. at its edge): the texel-space Jacobian J of
+ * (x, y) -> (u, v), and the side sqrt(|det J|) (the pixel's area in
+ * texels; FILTER.md measures it against the longer axis). 0 (unfiltered)
+ * where no neighbour hits. */
+double sc_footprint(const sc_scene *s, const sc_camera *c, double fx, double fy, double step,
+                    const sc_hit *h, int tw, int th);
 
 #define SC_ENV_DIRS 24
 /* Radiance of the sky gradient + dim ground, and environment light k
