@@ -194,6 +194,27 @@ int nbtf_material_mip_level(const nbtf_material *m, int k, const nbtf_material *
 /* The (fractional) level footprint f reads: 0 for f <= 1, clamped at K. */
 int nbtf_material_footprint_level(const nbtf_material *m, float f, float *level);
 
+/* Coarse levels fitted to the averaged reflectance (core/mipfit.c; NeuMIP's
+ * point, models/FILTER.md): each level k >= 1 starts from the feature
+ * averages and its U-plane and adapter are fitted, decoder frozen, to
+ * log1p of level 0's reflectance averaged over its texels, for dirs random
+ * (wi, wo) pairs; steps Adam steps of up to 4096 queries a level. The
+ * fitted levels replace m's pyramid in memory (files never hold one; the
+ * pyramid that loading builds is the feature average). The report holds,
+ * per level 1.., the mean log-space squared error against the averaged
+ * reflectance of dirs_holdout other pairs, before (feature average) and
+ * after the fit. */
+#define NBTF_MIP_REPORT_MAX 16
+typedef struct { int dirs, dirs_holdout, steps; float lr; uint64_t seed; } nbtf_mip_fit_opts;
+typedef struct {
+    int levels;                                 /* 1 + K */
+    double mse_avg[NBTF_MIP_REPORT_MAX];        /* level k at [k-1] */
+    double mse_fit[NBTF_MIP_REPORT_MAX];
+} nbtf_mip_fit_report;
+nbtf_mip_fit_opts nbtf_mip_fit_defaults(void);  /* 96 pairs, 48 held out, 150 steps, lr 3e-3 */
+int nbtf_material_fit_mips(nbtf_material *m, const nbtf_decoder *dec, const nbtf_mip_fit_opts *o,
+                           nbtf_mip_fit_report *rep);
+
 /* ---- Batched lookups with backward passes (fit, joint training) ----
  *
  * A batch holds, for up to max_n queries, everything the backward pass

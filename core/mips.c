@@ -33,7 +33,7 @@
  * ones by their overlap. Sums in double, so a constant plane stays exactly
  * constant at every size (the weights' rounding stays far below a float's
  * last bit). tmp holds Hi*Wo*F floats. */
-static void area_down(const float *in, float *out, int Wi, int Hi, int Wo, int Ho, int F, float *tmp) {
+void nb_area_down(const float *in, float *out, int Wi, int Hi, int Wo, int Ho, int F, float *tmp) {
     /* x pass: in (Hi,Wi) -> tmp (Hi,Wo); in units of 1/(Wi Wo), input
      * texel i spans [i Wo, (i+1) Wo), output texel x spans [x Wi, (x+1) Wi) */
     for (int y = 0; y < Hi; y++)
@@ -71,11 +71,11 @@ static void level_down(const nbtf_material *f, nbtf_material *c, float *tmp) {
     float *pc = nbtf_material_params(c);
     int Wf = nbtf_material_width(f), Hf = nbtf_material_height(f);
     int Wc = nbtf_material_width(c), Hc = nbtf_material_height(c);
-    area_down(pf + lf.uplane, pc + lc.uplane, Wf, Hf, Wc, Hc, NBTF_PLANE_F, tmp);
-    area_down(pf + lf.adapter, pc + lc.adapter, Wf, Hf, Wc, Hc, NBTF_ADAPTER_F, tmp);
-    if (lf.n_oplane) area_down(pf + lf.oplane, pc + lc.oplane, Wf, Hf, Wc, Hc, NBTF_PLANE_F, tmp);
-    if (lf.n_gate) area_down(pf + lf.gate, pc + lc.gate, Wf, Hf, Wc, Hc, 1, tmp);
-    if (lf.n_frame) area_down(pf + lf.frame, pc + lc.frame, Wf, Hf, Wc, Hc, 2, tmp);
+    nb_area_down(pf + lf.uplane, pc + lc.uplane, Wf, Hf, Wc, Hc, NBTF_PLANE_F, tmp);
+    nb_area_down(pf + lf.adapter, pc + lc.adapter, Wf, Hf, Wc, Hc, NBTF_ADAPTER_F, tmp);
+    if (lf.n_oplane) nb_area_down(pf + lf.oplane, pc + lc.oplane, Wf, Hf, Wc, Hc, NBTF_PLANE_F, tmp);
+    if (lf.n_gate) nb_area_down(pf + lf.gate, pc + lc.gate, Wf, Hf, Wc, Hc, 1, tmp);
+    if (lf.n_frame) nb_area_down(pf + lf.frame, pc + lc.frame, Wf, Hf, Wc, Hc, 2, tmp);
     memcpy(pc + lc.hplane, pf + lf.hplane, lf.n_hplane * sizeof(float));
     memcpy(pc + lc.hfine, pf + lf.hfine, lf.n_hfine * sizeof(float));
     memcpy(pc + lc.omlp, pf + lf.omlp, lf.n_omlp * sizeof(float));

@@ -8,6 +8,9 @@
 
 /* Builds levels 1..*n of m (each a material of max(1, W>>k) x max(1, H>>k)
  * texels): *lv nb_malloc'd, each level freed with nbtf_material_free. */
+/* out (Ho,Wo,F) = the area average of in (Hi,Wi,F) (mips.c); tmp holds
+ * Hi*Wo*F floats. */
+void nb_area_down(const float *in, float *out, int Wi, int Hi, int Wo, int Ho, int F, float *tmp);
 int  nb_mips_build(const nbtf_material *m, nbtf_material ***lv, int *n);
 /* material.c: the cached levels (built on first use), replacing them, and
  * dropping them. */

@@ -43,6 +43,9 @@ void render_usage(FILE *f) {
         "  --filter              filtered lookups: each pixel's footprint in texels (from the\n"
         "                        hits of its neighbours' rays) picks the level of the material's\n"
         "                        pyramid it reads (local shading, plane and sphere)\n"
+        "  --fit-mips            with --filter: fit the pyramid's coarse levels to the averaged\n"
+        "                        reflectance first (nbtf_material_fit_mips; a few seconds to\n"
+        "                        minutes, the per-level errors on stderr; models/FILTER.md)\n"
         "  --supersample N       N x N stratified rays per pixel, averaged (default 1; the\n"
         "                        64-spp reference of models/FILTER.md is N = 8)\n"
         "remote shading (--server), also the mesh scenes:\n"
@@ -103,7 +106,7 @@ int cmd_render(int argc, char **argv) {
     if (render_pt_wanted(argc, argv)) return cmd_render_pt(argc, argv);         /* pathtrace.c */
     if (render_remote_wanted(argc, argv)) return cmd_render_remote(argc, argv);
     const char *mp = NULL, *op = NULL, *dspec = NULL, *synth = NULL;
-    int sphere = 1, W = 512, H = 512, env = 0, sres = 0, filter = 0, ss = 1;
+    int sphere = 1, W = 512, H = 512, env = 0, sres = 0, filter = 0, ss = 1, fitmips = 0;
     double tiles = 2, inten = 12, expo = 1;
     sc_v3 light = { 2, -1.5, 3 }, cam = { 0, -3, 2.2 };
     for (int i = 1; i < argc; i++) {
@@ -121,6 +124,7 @@ int cmd_render(int argc, char **argv) {
         else if (!strcmp(a, "--exposure") && v && (expo = atof(v)) > 0) i++;
         else if (!strcmp(a, "--env")) env = 1;
         else if (!strcmp(a, "--filter")) filter = 1;
+        else if (!strcmp(a, "--fit-mips")) fitmips = 1;
         else if (!strcmp(a, "--supersample") && v && (ss = atoi(v)) >= 1 && ss <= 16) i++;
         else if (!strcmp(a, "--decoder") && v) { dspec = v; i++; }
         else if (!strcmp(a, "--synth") && v) { synth = v; i++; }
@@ -131,6 +135,10 @@ int cmd_render(int argc, char **argv) {
     if (!mp && !synth) return cli_missing("render", "a material (MAT.nbtf) or --synth FAMILY:SEED");
     if (!op) return cli_missing("render", "-o OUT.png|OUT.jpg|OUT.exr");
     if (cli_image_check("render", op)) return 2;
+    if (fitmips && !filter) {
+        fprintf(stderr, "nbtf render: --fit-mips fits the levels that --filter reads: give both\n");
+        return 2;
+    }
     if (filter && synth) {
         fprintf(stderr, "nbtf render: --filter reads a material's pyramid; the --synth reference has none\n");
         return 2;
@@ -158,6 +166,13 @@ int cmd_render(int argc, char **argv) {
         cli_material_fail("render", mp, rc);
         if (dspec) cli_decoder_explain("render", dspec);
         goto done;
+    }
+    if (fitmips) {
+        nbtf_mip_fit_report fr;
+        if ((rc = nbtf_material_fit_mips(m, dec, NULL, &fr)) != NBTF_OK) { cli_fail("render", "--fit-mips", rc); goto done; }
+        for (int k = 1; k < fr.levels && k <= NBTF_MIP_REPORT_MAX; k++)
+            fprintf(stderr, "nbtf render: level %d: held-out log-space MSE %.3g feature average, %.3g fitted\n",
+                    k, fr.mse_avg[k - 1], fr.mse_fit[k - 1]);
     }
     if ((rc = nbtf_image_alloc(&img, W, H, 3)) != NBTF_OK) { cli_fail("render", "image", rc); goto done; }
     size_t np = (size_t)W * H;
