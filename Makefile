@@ -219,7 +219,7 @@ MODEL_FILES := $(wildcard models/*.nbd models/*-hplanes.nbh models/demo*.nbtf)
 WEB_FILES := $(wildcard server/web/*.html server/web/*.js server/web/*.css)
 DOC_FILES := README.md $(wildcard docs/*.md) proto/PROTOCOL.md proto/FORMATS.md proto/UBO.md \
              proto/errors.def deploy/nbtfd.conf deploy/nbtfd.service $(wildcard models/CARD*.md) \
-             models/ACCURACY.md models/HIGHLIGHT.md
+             models/ACCURACY.md models/HIGHLIGHT.md models/FILTER.md
 SHARE     := $(DESTDIR)$(PREFIX)/share
 
 install: all
