@@ -92,6 +92,12 @@ M51|client/lib/eval.c|        if (!vals[i]) continue;|        if (1) continue;|t
 M52|core/planes.c|            for (int k = 0; k < NBTF_PLANE_F; k++) { ds[k] = gv * dh[k]; dg += sf[k] * dh[k]; }|            for (int k = 0; k < NBTF_PLANE_F; k++) { ds[k] = dh[k]; dg += sf[k] * dh[k]; }|test_planes|the fine H-plane's gradient ignores its gate
 M53|client/cli/compare.c|    return v->ti == v->to \&\& (v->ti == 0 \|\| dp == 180.0f);|    return v->ti == v->to;|test_compare|nbtf compare counts wi = wo views as mirror views
 M45|core/fit.c|            if (!isfinite(pm[i])) { rc = nb_err(NBTF_NONFINITE, "the fit diverged: material parameter %zu is not finite", i); goto done; }|            ;|test_fuzz_ckpt|a diverged fit returns its non-finite material
+FP1|core/mips.c|    *hi = *t > 0 ? *lo + 1 : *lo;|    *hi = *lo;|test_mips|filtered lookups never blend toward the coarser level
+FP2|core/planes.c|        b->sxy[2 * n] = wx * iz / (float)nb_material_offset_width(mt);|        b->sxy[2 * n] = wx * iz / (float)W;|test_mips|a coarse level's parallax measured in its own (larger) texels
+FP3|core/mips.c|        if (f < 0)|        if (f < -1)|test_mips|small negative footprints accepted
+FP4|proto/frames.c|    size_t per = NBTF_NBQ_RECORD + ((fl \& NBTF_NBQ_FOOTPRINT) ? 1 : 0);|    size_t per = NBTF_NBQ_RECORD;|test_footprint_http|footprint frames read as 8-float records
+FP5|client/lib/eval.c|                hdr[4] = 1;                     /* little-endian u32 flags = 1 */|                ;|test_footprint_http|libnbtfclient sends footprints under a flags-0 header
+FP6|core/mipfit.c|dzp[j] = 2.0f * (zp[j] - c->t[3 * (n0 + k) + j]);|dzp[j] = -2.0f * (zp[j] - c->t[3 * (n0 + k) + j]);|test_mips|the mip fit climbs its loss
 EOF
 )
 

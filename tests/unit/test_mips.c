@@ -6,6 +6,7 @@
  * pyramid's area averages (even and odd sizes); a coarse level's parallax
  * shift in (u, v) equals level 0's; bad footprints rejected with the
  * query's index. */
+#include <stdlib.h>
 #include <string.h>
 #include "harness.h"
 #include "nb_int.h"
@@ -299,6 +300,54 @@ static void test_bad(nbtf_decoder *dec) {
     nbtf_material_free(m);
 }
 
+/* fitted levels (mipfit.c): lower held-out error than the feature
+ * averages at every level, level 0 untouched, used by the filtered eval,
+ * dropped with the mutable parameters; bad options refused */
+static void test_fit(nbtf_decoder *dec) {
+    nbtf_material *m = NULL;
+    enum { N = 200 };
+    float q[N * 8], fp[N], a[N * 3], b[N * 3], c[N * 3];
+    CHECK_RC(nbtf_material_new(16, 16, 0, NBTF_TIER_SMALL, 3, &m), NBTF_OK);
+    fill(m);
+    queries(q, N);
+    for (int i = 0; i < N; i++) fp[i] = 16.0f;
+    CHECK_RC(nbtf_material_eval_filtered(m, dec, q, fp, N, a), NBTF_OK);
+    nbtf_mip_fit_opts o = nbtf_mip_fit_defaults();
+    o.dirs = 24; o.dirs_holdout = 12; o.steps = 60;
+    nbtf_mip_fit_report rep;
+    nbtf_material_layout l;
+    nbtf_material_layout_get(m, &l);
+    float *before = malloc(l.n * sizeof(float));
+    memcpy(before, nbtf_material_params_const(m), l.n * sizeof(float));
+    CHECK_RC(nbtf_material_fit_mips(m, dec, &o, &rep), NBTF_OK);
+    CHECK(rep.levels == 5);
+    int better = 1;
+    for (int k = 1; k < rep.levels; k++) {
+        printf("level %d: held-out mse %.3g averaged, %.3g fitted\n", k, rep.mse_avg[k - 1], rep.mse_fit[k - 1]);
+        better &= rep.mse_fit[k - 1] < rep.mse_avg[k - 1] && rep.mse_avg[k - 1] > 0;
+    }
+    CHECK(better);
+    CHECK(memcmp(before, nbtf_material_params_const(m), l.n * sizeof(float)) == 0);
+    CHECK_RC(nbtf_material_eval_filtered(m, dec, q, fp, N, b), NBTF_OK);
+    CHECK(!same_bits(a, b, 3 * N));                 /* the fitted 1x1 level serves */
+    for (int i = 0; i < N; i++) fp[i] = 0.75f;
+    CHECK_RC(nbtf_material_eval(m, dec, q, N, a), NBTF_OK);
+    CHECK_RC(nbtf_material_eval_filtered(m, dec, q, fp, N, c), NBTF_OK);
+    CHECK(same_bits(a, c, 3 * N));                  /* level 0 is still the material */
+    /* the mutable block drops the fitted pyramid: the averages again */
+    (void)nbtf_material_params(m);
+    for (int i = 0; i < N; i++) fp[i] = 16.0f;
+    CHECK_RC(nbtf_material_eval_filtered(m, dec, q, fp, N, c), NBTF_OK);
+    CHECK(!same_bits(b, c, 3 * N));
+    o.steps = -1;
+    CHECK_RC(nbtf_material_fit_mips(m, dec, &o, NULL), NBTF_RANGE);
+    o = nbtf_mip_fit_defaults();
+    o.lr = NAN;
+    CHECK_RC(nbtf_material_fit_mips(m, dec, &o, NULL), NBTF_RANGE);
+    free(before);
+    nbtf_material_free(m);
+}
+
 int main(void) {
     nbtf_decoder *dec = NULL;
     CHECK_RC(nbtf_decoder_new(NBTF_TIER_SMALL, 42, &dec), NBTF_OK);
@@ -311,6 +360,7 @@ int main(void) {
     test_area();
     test_offset_scale();
     test_bad(dec);
+    test_fit(dec);
     nbtf_decoder_free(dec);
     TEST_MAIN_END();
 }
