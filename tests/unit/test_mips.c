@@ -348,6 +348,46 @@ static void test_fit(nbtf_decoder *dec) {
     nbtf_material_free(m);
 }
 
+/* thread-count independence, and allocation faults: every failure is
+ * NOMEM and leaks nothing, the pyramid is not cached half-built */
+static void test_threads_faults(nbtf_decoder *dec) {
+    nbtf_material *m = NULL;
+    enum { N = 5000 };
+    static float q[N * 8], fp[N], a[N * 3], b[N * 3];
+    uint64_t seed = rs;
+    CHECK_RC(nbtf_material_new(20, 12, 1, NBTF_TIER_SMALL, 3, &m), NBTF_OK);
+    fill(m);
+    queries(q, N);
+    for (int i = 0; i < N; i++) fp[i] = (float)(i % 50) * 0.7f;
+    nbtf_set_threads(1);
+    CHECK_RC(nbtf_material_eval_filtered(m, dec, q, fp, N, a), NBTF_OK);
+    nbtf_set_threads(0);
+    CHECK_RC(nbtf_material_eval_filtered(m, dec, q, fp, N, b), NBTF_OK);
+    CHECK(same_bits(a, b, 3 * N));
+    nbtf_material_free(m);
+    int done = 0;
+    for (long n = 0; n < 400 && !done; n++) {
+        size_t used = nb_mem_used();      /* a built pyramid is the material's: count after its free */
+        CHECK_RC(nbtf_material_new(20, 12, 1, NBTF_TIER_SMALL, 3, &m), NBTF_OK);
+        rs = seed;
+        fill(m);
+        nb_fault_fail_alloc_after(n);
+        int rc = nbtf_material_eval_filtered(m, dec, q, fp, 300, b);
+        nb_fault_off();
+        if (rc == NBTF_OK) {
+            done = 1;
+            CHECK(same_bits(a, b, 3 * 300));
+        } else {
+            CHECK_RC(rc, NBTF_NOMEM);
+            CHECK_RC(nbtf_material_eval_filtered(m, dec, q, fp, 300, b), NBTF_OK);   /* and it recovers */
+            CHECK(same_bits(a, b, 3 * 300));
+        }
+        nbtf_material_free(m);
+        CHECK(nb_mem_used() == used);
+    }
+    CHECK(done);
+}
+
 int main(void) {
     nbtf_decoder *dec = NULL;
     CHECK_RC(nbtf_decoder_new(NBTF_TIER_SMALL, 42, &dec), NBTF_OK);
@@ -361,6 +401,7 @@ int main(void) {
     test_offset_scale();
     test_bad(dec);
     test_fit(dec);
+    test_threads_faults(dec);
     nbtf_decoder_free(dec);
     TEST_MAIN_END();
 }
