@@ -534,6 +534,57 @@ static void test_files(void) {
     CHECK(nb_mem_used() == m0);
 }
 
+/* footprint frames (flags bit 0): the byte layout, both layouts through
+ * nbtf_nbq_parse_fp, the checks in order, nbtf_nbq_parse refusing bit 0 */
+static void test_nbq_fp(void) {
+    size_t m0 = nb_mem_used();
+    float q[3 * 8], fp[3] = { 0, 4.0f, 1e30f }, qs[3 * 8], fs[3];
+    for (int i = 0; i < 24; i++) q[i] = (float)i / 7.0f;
+    void *buf = NULL;
+    size_t len = 0;
+    CHECK_RC(nbtf_nbq_encode_fp(q, fp, 3, &buf, &len), NBTF_OK);
+    CHECK(len == 16 + 3 * 36);
+    uint8_t *b = buf;
+    CHECK(!memcmp(b, "NBQ1\x01\0\0\0\x03\0\0\0\0\0\0\0", 16));
+    CHECK(!memcmp(b + 16 + 36 + 32, "\0\0\x80\x40", 4));       /* query 1's footprint, 4.0f at 48 + 36 */
+    const float *rec = NULL;
+    uint64_t n = 0;
+    uint32_t fl = 9;
+    CHECK_RC(nbtf_nbq_parse_fp(buf, len, &rec, &n, &fl), NBTF_OK);
+    CHECK(n == 3 && fl == NBTF_NBQ_FOOTPRINT && rec == (const float *)(b + 16));
+    nbtf_nbq_split(rec, n, qs, fs);
+    CHECK(!memcmp(qs, q, sizeof q) && !memcmp(fs, fp, sizeof fp));
+    const float *qq = NULL;
+    CHECK_RC(nbtf_nbq_parse(buf, len, &qq, &n), NBTF_FORMAT);     /* no footprints there */
+    CHECK(strstr(nbtf_errdetail(), "unknown flags 0x1"));
+    CHECK_RC(nbtf_nbq_parse_fp(buf, len - 4, &rec, &n, &fl), NBTF_CORRUPT);
+    CHECK(strstr(nbtf_errdetail(), "truncated: count 3 needs 124 bytes, got 120"));
+    CHECK_RC(nbtf_nbq_parse_fp(buf, 16 + 3 * 32, &rec, &n, &fl), NBTF_CORRUPT);   /* 8-float records */
+    put32(b + 4, 3);
+    CHECK_RC(nbtf_nbq_parse_fp(buf, len, &rec, &n, &fl), NBTF_FORMAT);
+    CHECK(strstr(nbtf_errdetail(), "unknown flags 0x2 (this build knows 0x1)"));
+    put32(b + 4, 1);
+    float nan = NAN, inf = -INFINITY;
+    memcpy(b + 16 + 2 * 36 + 32, &nan, 4);
+    CHECK_RC(nbtf_nbq_parse_fp(buf, len, &rec, &n, &fl), NBTF_NONFINITE);
+    CHECK(strstr(nbtf_errdetail(), "nbq record 2: footprint is NaN"));
+    memcpy(b + 16 + 2 * 36 + 32, &inf, 4);
+    CHECK_RC(nbtf_nbq_parse_fp(buf, len, &rec, &n, &fl), NBTF_NONFINITE);
+    CHECK(strstr(nbtf_errdetail(), "nbq record 2: footprint is -Inf"));
+    nbtf_free(buf);
+    /* a flags-0 frame through parse_fp: 8-float records, flags 0 */
+    CHECK_RC(nbtf_nbq_encode_fp(q, NULL, 3, &buf, &len), NBTF_OK);
+    CHECK(len == 16 + 3 * 32);
+    CHECK_RC(nbtf_nbq_parse_fp(buf, len, &rec, &n, &fl), NBTF_OK);
+    CHECK(n == 3 && fl == 0 && !memcmp(rec, q, sizeof q));
+    nbtf_free(buf);
+    /* the encoder refuses a non-finite footprint */
+    fp[1] = NAN;
+    CHECK_RC(nbtf_nbq_encode_fp(q, fp, 3, &buf, &len), NBTF_NONFINITE);
+    CHECK(strstr(nbtf_errdetail(), "record 1: footprint is NaN"));
+    CHECK(nb_mem_used() == m0);
+}
+
 int main(void) {
     if (!tmpdir_make("frames")) return 1;
     test_f16();
@@ -542,6 +593,7 @@ int main(void) {
     test_nbs_faults();
     test_nbs_ioerr();
     test_nbq();
+    test_nbq_fp();
     test_nbr();
     test_files();
     tmpdir_remove();
