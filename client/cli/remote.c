@@ -283,10 +283,11 @@ int cmd_eval_remote(int argc, char **argv) {
     const char *name = NULL, *qp = NULL, *op = NULL;
     unsigned flags = 0;
     void *qbuf = NULL, *obuf = NULL;
-    float *rgb = NULL;
+    float *rgb = NULL, *split = NULL;
     size_t qlen = 0, olen = 0;
     const float *q = NULL;
     uint64_t n = 0;
+    uint32_t qfl = 0;
     int rc, ret = 1;
     nbtfc_eval_opts eo;
     nbtfc_eval_opts_init(&eo);
@@ -306,10 +307,11 @@ int cmd_eval_remote(int argc, char **argv) {
     if (!qp) return cli_missing("eval", "the query frame QUERIES.nbq");
     if (!op) return cli_missing("eval", "-o RESULT.nbr");
     if ((rc = nbtf_file_read_all(qp, 0, &qbuf, &qlen)) != NBTF_OK) { cli_fail("eval", qp, rc); goto done; }
-    if ((rc = nbtf_nbq_parse(qbuf, qlen, &q, &n)) != NBTF_OK) { cli_fail("eval", qp, rc); goto done; }
+    if ((rc = cli_nbq_read(qbuf, qlen, &q, &split, &n, &qfl)) != NBTF_OK) { cli_fail("eval", qp, rc); goto done; }
     if ((rgb = malloc(n ? n * 12 : 1)) == NULL) { cli_fail("eval", "results", NBTF_NOMEM); goto done; }
     if (remote_connect("eval", &ro, &c)) goto done;
     eo.flags = flags;
+    eo.footprint = split ? split + 8 * n : NULL;
     if ((rc = nbtfc_eval_ex(c, name, q, n, rgb, &eo)) != NBTFC_OK) { remote_fail("eval", name, rc); goto done; }
     nbtfc_timing t;
     nbtfc_last_timing(&t);
@@ -326,6 +328,7 @@ int cmd_eval_remote(int argc, char **argv) {
 done:
     nbtfc_close(c);
     free(rgb);
+    free(split);
     nbtf_free(qbuf);
     nbtf_free(obuf);
     return ret;

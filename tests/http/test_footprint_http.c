@@ -10,7 +10,9 @@
  *    and a negative footprint, each with its code and the query it names;
  *    :pdf refuses the flag;
  *  - JSON: a 9th number per row is the footprint (rows of 8 are 0), a 10th
- *    is refused, a negative 9th names its query. */
+ *    is refused, a negative 9th names its query;
+ *  - nbtf eval takes footprint frames, locally and with --server: the same
+ *    bytes, the library's values. */
 #include <jansson.h>
 #include "harness.h"
 #include "nbtf.h"
@@ -163,6 +165,36 @@ static void test_json(const nbtf_material *m) {
     resp_free(&r);
 }
 
+/* nbtf eval takes footprint frames, locally and with --server: the same
+ * bytes, and the library's values */
+static void test_cli(const nbtf_material *m) {
+    enum { N = 400 };
+    float q[N * 8], fp[N], want[N * 3];
+    char path[600], qf[300], a[300], b[300], cmd[4096];
+    void *buf = NULL, *ra = NULL;
+    size_t len = 0, rlen = 0;
+    const char *bin = getenv("NBTF_BIN") ? getenv("NBTF_BIN") : "build/release/bin/nbtf";
+    CHECK(nbtf_models_find("demo.nbtf", NULL, path, sizeof path));
+    make(N, q, fp);
+    CHECK_RC(nbtf_material_eval_filtered(m, NULL, q, fp, N, want), NBTF_OK);
+    snprintf(qf, sizeof qf, "%s/fp.nbq", D.dir);
+    snprintf(a, sizeof a, "%s/local.nbr", D.dir);
+    snprintf(b, sizeof b, "%s/remote.nbr", D.dir);
+    CHECK_RC(nbtf_nbq_encode_fp(q, fp, N, &buf, &len), NBTF_OK);
+    CHECK_RC(nbtf_file_write_atomic(qf, buf, len), NBTF_OK);
+    snprintf(cmd, sizeof cmd, "%s eval %s %s -o %s 2>/dev/null && %s eval demo %s --server %s -o %s 2>/dev/null && cmp -s %s %s",
+             bin, path, qf, a, bin, qf, D.base, b, a, b);
+    CHECK(system(cmd) == 0);
+    float *rgb = NULL;
+    uint64_t cnt = 0;
+    CHECK_RC(nbtf_file_read_all(a, 0, &ra, &rlen), NBTF_OK);
+    CHECK_RC(nbtf_nbr_parse(ra, rlen, &rgb, &cnt, NULL), NBTF_OK);
+    CHECK(cnt == N && rgb && !memcmp(rgb, want, sizeof want));
+    nbtf_free(rgb);
+    nbtf_free(ra);
+    nbtf_free(buf);
+}
+
 int main(void) {
     nbtf_material *demo = NULL, *floor = NULL;
     nbtfc_conn *c = NULL, *c2 = NULL;
@@ -183,6 +215,7 @@ int main(void) {
         if (c2) check_same(c2, "demo", demo, 3000);
         test_frames(demo);
         test_json(demo);
+        test_cli(demo);
     }
     nbtfc_close(c);
     nbtfc_close(c2);
