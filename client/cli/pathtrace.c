@@ -13,7 +13,10 @@
  *                 to the sky adds the sky weighted against the
  *                 environment strategy's pdf of its direction.
  * Russian roulette from the third bounce. Passes repeat until --spp are
- * done or --seconds have passed (equal-time comparisons). */
+ * done or --seconds have passed (equal-time comparisons). With --filter the
+ * primary hits' light and environment evaluations read the materials'
+ * pyramids at the pixel's footprint (docs/CONVENTIONS.md "Footprints");
+ * sampling, pdfs and every later bounce stay unfiltered. */
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -30,7 +33,7 @@ typedef struct {
     int W, H, spp, bounces;
     double seconds, floor_tiles, sphere_tiles, intensity;
     sc_v3 light, camera;
-    int cosine;
+    int cosine, filter;
     uint64_t seed;
 } pt_opts;
 
@@ -82,6 +85,7 @@ static double rnd(uint64_t *s) {
 static float rndf(uint64_t *s) { float x = (float)rnd(s); return x < 1.0f ? x : 0.99999994f; }
 
 typedef struct {            /* one path */
+    float fp;               /* the primary hit's footprint in texels (--filter), else 0 */
     sc_v3 o, d, beta;
     sc_hit h;
     int mat, alive;
@@ -96,6 +100,7 @@ typedef struct {
     float *qL, *rgbL;       /* point light (n,8), (n,3) */
     float *qE, *rgbE, *pdfE; /* environment */
     float *in, *out;        /* continuation (n,7) each */
+    float *fp;              /* (n) footprints of the primary bounce (--filter) */
 } batch;
 
 static int batch_alloc(batch *b, size_t n) {
@@ -103,14 +108,41 @@ static int batch_alloc(batch *b, size_t n) {
     b->pix = malloc(n * sizeof(size_t));
     b->qL = malloc(n * 32); b->rgbL = malloc(n * 12);
     b->qE = malloc(n * 32); b->rgbE = malloc(n * 12); b->pdfE = malloc(n * 4);
-    b->in = malloc(n * 28); b->out = malloc(n * 28);
-    return b->pix && b->qL && b->rgbL && b->qE && b->rgbE && b->pdfE && b->in && b->out;
+    b->in = malloc(n * 28); b->out = malloc(n * 28); b->fp = malloc(n * 4);
+    return b->pix && b->qL && b->rgbL && b->qE && b->rgbE && b->pdfE && b->in && b->out && b->fp;
 }
 static void batch_free(batch *b) {
-    free(b->pix); free(b->qL); free(b->rgbL); free(b->qE); free(b->rgbE); free(b->pdfE); free(b->in); free(b->out);
+    free(b->pix); free(b->qL); free(b->rgbL); free(b->qE); free(b->rgbE); free(b->pdfE); free(b->in); free(b->out); free(b->fp);
 }
 
 static double power_w(double a, double b) { return a * a / (a * a + b * b); }
+
+/* (du, dv) from h to where the centre ray of pixel (x, y) hits material
+ * mat; 0 when it misses it. The sphere's u wraps at its seam. */
+static int pt_uv_step(const pt_opts *po, const sc_camera *cam, int x, int y, int mat, const sc_hit *h,
+                      double *du, double *dv) {
+    sc_hit g;
+    if (x < 0 || y < 0 || x >= po->W || y >= po->H) return 0;
+    if (pt_hit(cam->pos, sc_camera_ray(cam, x, y), po, &g, 1e30) != mat) return 0;
+    *du = g.u - h->u;
+    *dv = g.v - h->v;
+    if (mat == 0) *du -= po->sphere_tiles * floor(*du / po->sphere_tiles + 0.5);
+    return 1;
+}
+
+/* The footprint of pixel (x, y) on its primary hit h (material mat, tw x th
+ * texels): as sc_footprint, sqrt(|det J|) of the pixel-to-texel Jacobian
+ * from the neighbours' hits on the same object. */
+static float pt_footprint(const pt_opts *po, const sc_camera *cam, int x, int y, int mat, const sc_hit *h,
+                          int tw, int th) {
+    double ux = 0, vx = 0, uy = 0, vy = 0;
+    int hx = pt_uv_step(po, cam, x + 1, y, mat, h, &ux, &vx) || pt_uv_step(po, cam, x - 1, y, mat, h, &ux, &vx);
+    int hy = pt_uv_step(po, cam, x, y + 1, mat, h, &uy, &vy) || pt_uv_step(po, cam, x, y - 1, mat, h, &uy, &vy);
+    ux *= tw; uy *= tw; vx *= th; vy *= th;
+    if (!hx && !hy) return 0;
+    if (!hx || !hy) return (float)(hx ? sqrt(ux * ux + vx * vx) : sqrt(uy * uy + vy * vy));
+    return (float)sqrt(fabs(ux * vy - uy * vx));
+}
 
 /* One pass: a path per pixel, added into acc (W*H*3). */
 static int pt_pass(const pt_opts *po, const sc_camera *cam, nbtf_material *const *mats, nbtf_sampler *const *smp,
@@ -132,6 +164,14 @@ static int pt_pass(const pt_opts *po, const sc_camera *cam, nbtf_material *const
         p->beta = (sc_v3){ 1, 1, 1 };
         p->alive = 1;
         p->pdf_prev = -1;               /* camera ray: the sky counts in full */
+        p->fp = 0;
+        if (po->filter) {
+            sc_hit h0;
+            int m0 = pt_hit(cam->pos, d0, po, &h0, 1e30);
+            if (m0 >= 0)
+                p->fp = pt_footprint(po, cam, x, y, m0, &h0, nbtf_material_width(mats[m0]),
+                                     nbtf_material_height(mats[m0]));
+        }
     }
     for (int bounce = 0; bounce <= po->bounces && rc == NBTF_OK; bounce++) {
         /* intersect; escapes take the sky, MIS-weighted against the environment strategy */
@@ -174,10 +214,12 @@ static int pt_pass(const pt_opts *po, const sc_camera *cam, nbtf_material *const
                     ql[5 + j] = qe[5 + j] = in[2 + j] = w;
                 }
                 in[5] = rndf(&p->rng); in[6] = rndf(&p->rng);
+                b->fp[k] = p->fp;
             }
             if (!b->n) continue;
-            if ((rc = nbtf_material_eval(mats[m], NULL, b->qL, b->n, b->rgbL)) != NBTF_OK ||
-                (rc = nbtf_material_eval(mats[m], NULL, b->qE, b->n, b->rgbE)) != NBTF_OK ||
+            const float *fp = po->filter && bounce == 0 ? b->fp : NULL;     /* NULL: the unfiltered eval */
+            if ((rc = nbtf_material_eval_filtered(mats[m], NULL, b->qL, fp, b->n, b->rgbL)) != NBTF_OK ||
+                (rc = nbtf_material_eval_filtered(mats[m], NULL, b->qE, fp, b->n, b->rgbE)) != NBTF_OK ||
                 (rc = nbtf_material_pdf(smp[m], b->qE, b->n, b->pdfE)) != NBTF_OK ||
                 (rc = nbtf_material_sample(smp[m], b->in, b->n, b->out)) != NBTF_OK) break;
             #pragma omp parallel for schedule(static)
@@ -252,6 +294,7 @@ int cmd_render_pt(int argc, char **argv) {
         else if (!strcmp(a, "--tiles") && v && cli_parse_num(v, 1e-6, 1e6, &x)) { po.sphere_tiles = x; i++; }
         else if (!strcmp(a, "--floor-tiles") && v && cli_parse_num(v, 1e-6, 1e6, &x)) { po.floor_tiles = x; i++; }
         else if (!strcmp(a, "--exposure") && v && cli_parse_num(v, 1e-9, 1e9, &x)) { expo = x; i++; }
+        else if (!strcmp(a, "--filter")) po.filter = 1;
         else if (a[0] != '-' && !sphere) sphere = a;
         else return cli_bad_arg("render", pt_optspec, a, v);
     }
@@ -286,8 +329,9 @@ int cmd_render_pt(int argc, char **argv) {
     if ((rc = nbtf_image_alloc(&img, po.W, po.H, 3)) != NBTF_OK) { cli_fail("render", "image", rc); goto done; }
     for (size_t i = 0; i < N * 3; i++) img.px[i] = (float)(acc[i] / done_spp);
     if ((rc = cli_image_write(op, &img, expo, 0)) != NBTF_OK) { cli_fail("render", op, rc); goto done; }
-    fprintf(stderr, "nbtf render: %s, %dx%d, %d spp (%s sampling), %d bounces: %.2f s, %.3f s per spp\n", op, po.W, po.H,
-            done_spp, po.cosine ? "cosine" : "material", po.bounces, el, el / done_spp);
+    fprintf(stderr, "nbtf render: %s, %dx%d, %d spp (%s sampling), %d bounces%s: %.2f s, %.3f s per spp\n", op, po.W,
+            po.H, done_spp, po.cosine ? "cosine" : "material", po.bounces, po.filter ? ", filtered primary hits" : "",
+            el, el / done_spp);
     ret = 0;
 done:
     nbtf_image_free(&img);

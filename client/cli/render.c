@@ -70,7 +70,9 @@ void render_usage(FILE *f) {
         "  --bounces N           path length (default 4)\n"
         "  --sampling S          material (default: the material's sampler) | cosine\n"
         "  --floor-tiles N       floor repeats (default 6; --tiles: the sphere's, default 2)\n"
-        "  --seed S              random numbers (default 1); --size default 320x240\n", SC_ENV_DIRS);
+        "  --seed S              random numbers (default 1); --size default 320x240\n"
+        "  --filter              the primary hits' light and sky evaluations read the\n"
+        "                        materials' pyramids at each pixel's footprint\n", SC_ENV_DIRS);
 }
 
 static const cli_optspec render_opts[] = {

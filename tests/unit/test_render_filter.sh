@@ -4,7 +4,7 @@
 # old render byte for byte; where every footprint is a texel or less
 # (a close view) --filter changes nothing; at grazing view it does, and it
 # comes closer to a supersampled reference than the unfiltered render; bad
-# combinations are refused by name.
+# combinations are refused by name; --pt --filter filters its primary hits.
 set -u
 NBTF=${NBTF_BIN:-build/release/bin/nbtf}
 T=$(mktemp -d /tmp/nbtf-filter-XXXXXX)
@@ -35,5 +35,11 @@ else echo "skip PSNR (no python3)"; fi
 [ $? -eq 2 ] && grep -q "the --synth reference has none" "$T/err" && ok "--filter --synth refused" || bad "--filter --synth: $(cat "$T/err")"
 "$NBTF" render models/demo.nbtf --supersample 0 -o "$T/x.png" 2>"$T/err"
 [ $? -eq 2 ] && grep -q "\-\-supersample" "$T/err" && ok "--supersample 0 refused" || bad "--supersample 0: $(cat "$T/err")"
+# --pt --filter: the primary hits filtered, the run says so, the image differs
+# from the unfiltered one of the same seed where the floor is tiled finely
+PT="--pt models/demo.nbtf --floor models/demo-floor.nbtf --spp 1 --bounces 1 --size 40x30 --floor-tiles 30 --seed 3"
+"$NBTF" render $PT -o "$T/pt0.png" 2>/dev/null && "$NBTF" render $PT --filter -o "$T/pt1.png" 2>"$T/err" &&
+    grep -q "filtered primary hits" "$T/err" && ! cmp -s "$T/pt0.png" "$T/pt1.png" && ok "--pt --filter" ||
+    bad "--pt --filter: $(cat "$T/err")"
 echo "test_render_filter.sh: $fails failed"
 [ "$fails" -eq 0 ]
