@@ -24,7 +24,10 @@
 #include "nb_int.h"
 #include "mips.h"
 
-#define FILT_CHUNK 8192     /* two batches of taps per chunk: ~4 MB of scratch */
+/* as nbtf_material_eval's chunk: each chunk forks the OpenMP team a few
+ * times, and under CPU contention a fork/join costs milliseconds; two
+ * batches of taps per chunk are ~8 MB of scratch */
+#define FILT_CHUNK 16384
 
 /* ---- building ---- */
 
@@ -250,18 +253,22 @@ int nbtf_material_eval_filtered_prec(const nbtf_material *m, const nbtf_decoder 
             level_of(fp[n0 + j], K, &s.m0[j], &s.m1[j], &s.t[j]);
             two |= s.t[j] > 0;
         }
-        if ((rc = nbtf_mat_batch_fwd(s.b0, mats, (size_t)K + 1, s.m0, q + n0 * 8, nb)) != NBTF_OK) {
+        int one0 = 1, one1 = 1;
+        for (size_t j = 1; j < nb; j++) { one0 &= s.m0[j] == s.m0[0]; one1 &= s.m1[j] == s.m1[0]; }
+        if ((rc = one0 ? nbtf_mat_batch_fwd(s.b0, mats + s.m0[0], 1, NULL, q + n0 * 8, nb)
+                       : nbtf_mat_batch_fwd(s.b0, mats, (size_t)K + 1, s.m0, q + n0 * 8, nb)) != NBTF_OK) {
             rc = anchor(rc, s.b0, n0);
             goto done;
         }
-        if (two && (rc = nbtf_mat_batch_fwd(s.b1, mats, (size_t)K + 1, s.m1, q + n0 * 8, nb)) != NBTF_OK) {
+        if (two && (rc = one1 ? nbtf_mat_batch_fwd(s.b1, mats + s.m1[0], 1, NULL, q + n0 * 8, nb)
+                              : nbtf_mat_batch_fwd(s.b1, mats, (size_t)K + 1, s.m1, q + n0 * 8, nb)) != NBTF_OK) {
             rc = anchor(rc, s.b1, n0);
             goto done;
         }
         const float *i0 = nbtf_mat_batch_inp(s.b0), *i1 = two ? nbtf_mat_batch_inp(s.b1) : NULL;
         /* blend the features (U and H inputs; d.xy is the same at every
-         * level and is copied, not re-rounded) */
-        #pragma omp parallel for schedule(static) num_threads(nbtf_get_threads()) if (nb >= 4096)
+         * level and is copied, not re-rounded); serial: a copy's worth of
+         * work, less than a fork/join */
         for (size_t j = 0; j < nb; j++) {
             const float *a = i0 + j * NBTF_DEC_IN;
             float *o = s.inp + j * NBTF_DEC_IN, t = s.t[j];
