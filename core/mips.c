@@ -35,33 +35,53 @@
  * output texel x covers input texels [x Wi/Wo, (x+1) Wi/Wo), the partial
  * ones by their overlap. Sums in double, so a constant plane stays exactly
  * constant at every size (the weights' rounding stays far below a float's
- * last bit). tmp holds Hi*Wo*F floats. */
+ * last bit). tmp holds Hi*Wo*F floats. Both passes run over contiguous
+ * rows (the y pass as weighted sums of whole rows), in parallel by output
+ * row: a 2048 x 2048 material's pyramid is a first filtered eval's wait. */
 void nb_area_down(const float *in, float *out, int Wi, int Hi, int Wo, int Ho, int F, float *tmp) {
     /* x pass: in (Hi,Wi) -> tmp (Hi,Wo); in units of 1/(Wi Wo), input
      * texel i spans [i Wo, (i+1) Wo), output texel x spans [x Wi, (x+1) Wi) */
-    for (int y = 0; y < Hi; y++)
+    #pragma omp parallel for schedule(static) num_threads(nbtf_get_threads()) if ((size_t)Hi * Wi * F >= 65536)
+    for (int y = 0; y < Hi; y++) {
+        double acc[NBTF_ADAPTER_F];
         for (int x = 0; x < Wo; x++) {
             long a = (long)x * Wi, b = (long)(x + 1) * Wi;
-            for (int c = 0; c < F; c++) {
-                double s = 0;
-                for (long i = a / Wo; i < Wi && i * Wo < b; i++) {
-                    long lo = NB_MAX(a, i * Wo), hi = NB_MIN(b, (i + 1) * Wo);
-                    s += (double)(hi - lo) * in[((size_t)y * Wi + i) * F + c];
-                }
-                tmp[((size_t)y * Wo + x) * F + c] = (float)(s / (double)Wi);
+            for (int c = 0; c < F; c++) acc[c] = 0;
+            for (long i = a / Wo; i < Wi && i * Wo < b; i++) {
+                double w = (double)(NB_MIN(b, (i + 1) * Wo) - NB_MAX(a, i * Wo));
+                const float *p = in + ((size_t)y * Wi + i) * F;
+                for (int c = 0; c < F; c++) acc[c] += w * p[c];
             }
+            float *o = tmp + ((size_t)y * Wo + x) * F;
+            for (int c = 0; c < F; c++) o[c] = (float)(acc[c] / (double)Wi);
         }
-    for (int y = 0; y < Ho; y++) {
-        long a = (long)y * Hi, b = (long)(y + 1) * Hi;
-        for (int x = 0; x < Wo; x++)
-            for (int c = 0; c < F; c++) {
-                double s = 0;
-                for (long j = a / Ho; j < Hi && j * Ho < b; j++) {
-                    long lo = NB_MAX(a, j * Ho), hi = NB_MIN(b, (j + 1) * Ho);
-                    s += (double)(hi - lo) * tmp[((size_t)j * Wo + x) * F + c];
+    }
+    size_t row = (size_t)Wo * F;
+    #pragma omp parallel num_threads(nbtf_get_threads()) if ((size_t)Hi * row >= 65536)
+    {
+        double *acc = nb_malloc_array(row, sizeof(double));
+        #pragma omp for schedule(static)
+        for (int y = 0; y < Ho; y++) {
+            long a = (long)y * Hi, b = (long)(y + 1) * Hi;
+            float *o = out + (size_t)y * row;
+            if (!acc) {                 /* no scratch: the same sums, column by column */
+                for (size_t k = 0; k < row; k++) {
+                    double s = 0;
+                    for (long j = a / Ho; j < Hi && j * Ho < b; j++)
+                        s += (double)(NB_MIN(b, (j + 1) * Ho) - NB_MAX(a, j * Ho)) * tmp[(size_t)j * row + k];
+                    o[k] = (float)(s / (double)Hi);
                 }
-                out[((size_t)y * Wo + x) * F + c] = (float)(s / (double)Hi);
+                continue;
             }
+            for (size_t k = 0; k < row; k++) acc[k] = 0;
+            for (long j = a / Ho; j < Hi && j * Ho < b; j++) {
+                double w = (double)(NB_MIN(b, (j + 1) * Ho) - NB_MAX(a, j * Ho));
+                const float *r = tmp + (size_t)j * row;
+                for (size_t k = 0; k < row; k++) acc[k] += w * r[k];
+            }
+            for (size_t k = 0; k < row; k++) o[k] = (float)(acc[k] / (double)Hi);
+        }
+        nb_free(acc);
     }
 }
 
