@@ -32,6 +32,8 @@ struct nbtf_material {
      * parallax depth in the full-resolution texels ofs_W x ofs_H. */
     nbtf_material **mips;
     int n_mips;
+    int mips_fitted;                /* the levels came from nbtf_material_fit_mips or a
+                                       file's "mips" tensor: files keep them */
     int ofs_W, ofs_H;               /* 0: W, H (every level-0 material) */
 };
 
@@ -289,6 +291,7 @@ void nb_material_drop_mips(nbtf_material *m) {
     for (int k = 0; lv && k < m->n_mips; k++) nbtf_material_free(lv[k]);
     nb_free(lv);
     m->n_mips = 0;
+    m->mips_fitted = 0;
 }
 
 /* Levels 1..*n of m, building them on first use (thread-safe: the first
@@ -321,8 +324,22 @@ void nb_material_set_mips(nbtf_material *m, nbtf_material **lv, int n) {
     pthread_mutex_lock(&mips_mu);
     nb_material_drop_mips(m);
     m->n_mips = n;
+    m->mips_fitted = 1;
     __atomic_store_n(&m->mips, lv, __ATOMIC_RELEASE);
     pthread_mutex_unlock(&mips_mu);
+}
+
+/* The fitted levels (what a file keeps), or 0 when m has none. */
+int nb_material_fitted_mips(const nbtf_material *m, nbtf_material *const **lv) {
+    nbtf_material **p = __atomic_load_n(&m->mips, __ATOMIC_ACQUIRE);
+    if (!p || !m->mips_fitted) return 0;
+    *lv = p;
+    return m->n_mips;
+}
+
+int nbtf_material_has_fitted_mips(const nbtf_material *m) {
+    nbtf_material *const *lv;
+    return nb_material_fitted_mips(m, &lv) > 0;
 }
 
 void nb_material_set_offset_size(nbtf_material *m, int W, int H) { m->ofs_W = W; m->ofs_H = H; }

@@ -199,8 +199,8 @@ int nbtf_material_footprint_level(const nbtf_material *m, float f, float *level)
  * averages and its U-plane and adapter are fitted, decoder frozen, to
  * log1p of level 0's reflectance averaged over its texels, for dirs random
  * (wi, wo) pairs; steps Adam steps of up to 4096 queries a level. The
- * fitted levels replace m's pyramid in memory (files never hold one; the
- * pyramid that loading builds is the feature average). The report holds,
+ * fitted levels replace m's pyramid (and a save keeps them: `nbtf filter`;
+ * a file without them gets the feature averages on first use). The report holds,
  * per level 1.., the mean log-space squared error against the averaged
  * reflectance of dirs_holdout other pairs, before (feature average) and
  * after the fit. */
@@ -214,6 +214,10 @@ typedef struct {
 nbtf_mip_fit_opts nbtf_mip_fit_defaults(void);  /* 96 pairs, 48 held out, 150 steps, lr 3e-3 */
 int nbtf_material_fit_mips(nbtf_material *m, const nbtf_decoder *dec, const nbtf_mip_fit_opts *o,
                            nbtf_mip_fit_report *rep);
+/* 1 when m's pyramid holds fitted levels (nbtf_material_fit_mips, or a file
+ * saved after it: the file's "mips" tensor, FORMATS.md). Saving such a
+ * material writes them; loading reads them instead of averaging. */
+int nbtf_material_has_fitted_mips(const nbtf_material *m);
 
 /* ---- Batched lookups with backward passes (fit, joint training) ----
  *
@@ -450,6 +454,7 @@ typedef struct {
     int has_offset, has_decoder, has_frame;
     uint32_t hfine;             /* fine H-plane side, 0: none */
     int has_figures;            /* a figures section (figures.h) */
+    int has_mips;               /* fitted pyramid levels (nbtf filter; "mips" tensor) */
     uint32_t variants;          /* 1 + the nested variants (FORMATS.md 1.7) */
 } nbtf_material_info;
 int nbtf_material_info_mem(const void *buf, size_t len, nbtf_material_info *info);

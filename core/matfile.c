@@ -16,6 +16,7 @@
 #include <stdio.h>
 #include <string.h>
 #include "nb_int.h"
+#include "mips.h"
 
 void nb_material_set_hash(nbtf_material *m, uint64_t h);
 int  nb_material_adopt_decoder(nbtf_material *m, nbtf_decoder *dec);
@@ -39,12 +40,26 @@ int  nb_file_write_atomic(const char *path, const void *buf, size_t len);
 /* figures and variants are byte sections stored as dtype-0 tensors of
  * 4-byte words: an older reader skips them as unknown tensors and still
  * reads the default variant. */
+/* "mips": fitted pyramid levels (nbtf_material_fit_mips), optional: for
+ * k = 1..K, level k's U-plane then its adapter (FORMATS.md); a plane
+ * tensor (the planes' dtype). */
 enum { T_UPLANE, T_HPLANE, T_OPLANE, T_OMLP, T_ADAPTER, T_DECODER, T_FRAME, T_FIGURES, T_VARIANTS,
-       T_GATE, T_HFINE, T_COUNT };
+       T_GATE, T_HFINE, T_MIPS, T_COUNT };
 static const char *tnames[T_COUNT] = { "uplane", "hplane", "oplane", "omlp", "adapter", "decoder", "frame",
-                                       "figures", "variants", "gate", "hfine" };
+                                       "figures", "variants", "gate", "hfine", "mips" };
 /* tensors that may be stored as float16 */
-static const int tf16ok[T_COUNT] = { 1, 1, 1, 0, 1, 0, 1, 0, 0, 1, 1 };
+static const int tf16ok[T_COUNT] = { 1, 1, 1, 0, 1, 0, 1, 0, 0, 1, 1, 1 };
+
+/* floats of the "mips" tensor of a W x H material: levels 1..K of
+ * max(1, W>>k) x max(1, H>>k) texels, U-plane and adapter each */
+static u64 mips_floats(u64 W, u64 H) {
+    u64 n = 0;
+    for (int k = 1; (W >> (k - 1)) > 1 || (H >> (k - 1)) > 1; k++) {
+        u64 w = W >> k ? W >> k : 1, h = H >> k ? H >> k : 1;
+        n += w * h * (NBTF_PLANE_F + NBTF_ADAPTER_F);
+    }
+    return n;
+}
 #define IS_BYTES(k) ((k) == T_FIGURES || (k) == T_VARIANTS)
 #define VAR_VERSION 1
 #define VARIANTS_MAX 15
@@ -122,9 +137,28 @@ static int save_one(const nbtf_material *m, unsigned flags, const u8 *vblob, siz
     t[T_HFINE] = WT(p + lay.hfine, lay.n_hfine, hf > 0);
     const nbtf_figures *fig = nbtf_material_figures(m);
     u8 *figb = NULL;
+    float *mipb = NULL;
+    nbtf_material *const *lv = NULL;
+    int nlv = nb_material_fitted_mips(m, &lv);
+    if (nlv > 0) {
+        /* the fitted levels' U-planes and adapters, level by level */
+        size_t nf = (size_t)mips_floats((u64)nbtf_material_width(m), (u64)nbtf_material_height(m)), at = 0;
+        if ((mipb = nb_malloc_array(nf, sizeof(float))) == NULL) return nb_err(NBTF_NOMEM, "mips tensor");
+        for (int k = 0; k < nlv; k++) {
+            nbtf_material_layout ll;
+            nbtf_material_layout_get(lv[k], &ll);
+            const float *lp = nbtf_material_params_const(lv[k]);
+            memcpy(mipb + at, lp + ll.uplane, ll.n_uplane * sizeof(float));
+            at += ll.n_uplane;
+            memcpy(mipb + at, lp + ll.adapter, ll.n_adapter * sizeof(float));
+            at += ll.n_adapter;
+        }
+        NB_ASSERT(at == nf);
+        t[T_MIPS] = WT(mipb, nf, 1);
+    }
     if (fig) {
         size_t fl = nb_figures_encoded_size(fig);
-        if ((figb = nb_malloc(fl)) == NULL) return nb_err(NBTF_NOMEM, "figures section");
+        if ((figb = nb_malloc(fl)) == NULL) { nb_free(mipb); return nb_err(NBTF_NOMEM, "figures section"); }
         nb_figures_encode(fig, figb);
         t[T_FIGURES] = (wtensor){ NULL, fl / 4, 0, 1, figb };
     }
@@ -194,6 +228,7 @@ static int save_one(const nbtf_material *m, unsigned flags, const u8 *vblob, siz
     put32(e, nbtf_crc32(0, b + MAT_HDR, (size_t)tc * ENTRY));
 done:
     nb_free(figb);
+    nb_free(mipb);
     if (rc == NBTF_OK) { *buf = b; *len = total; } else nb_free(b);
     return rc;
 }
@@ -264,11 +299,12 @@ static int parse_head(const u8 *b, size_t len, nbtf_material_info *info, rtensor
     size_t T = (size_t)info->width * info->height;
     u64 want[T_COUNT] = { T * NBTF_PLANE_F, (u64)info->hres * info->hres * NBTF_PLANE_F,
                           T * NBTF_PLANE_F, NBTF_OMLP_NPARAMS, T * NBTF_ADAPTER_F,
-                          nbtf_tier_nparams(info->tier), T * 2, 0, 0, T, (u64)info->hfine * info->hfine * NBTF_PLANE_F };
+                          nbtf_tier_nparams(info->tier), T * 2, 0, 0, T, (u64)info->hfine * info->hfine * NBTF_PLANE_F,
+                          mips_floats(info->width, info->height) };
     /* 2: optional (the byte sections) */
     int hf = info->hfine > 0;
     int need[T_COUNT] = { 1, 1, info->has_offset, info->has_offset, 1, info->has_decoder, info->has_frame, 2, 2,
-                          hf, hf };
+                          hf, hf, 2 };
     memset(rt, 0, sizeof(rtensor) * T_COUNT);
     size_t data_start = MAT_HDR + tbytes + 4;
     int pd = -1;            /* dtype shared by the plane tensors */
@@ -335,6 +371,7 @@ static int parse_head(const u8 *b, size_t len, nbtf_material_info *info, rtensor
     }
     info->plane_dtype = pd < 0 ? 0 : (u32)pd;
     info->has_figures = rt[T_FIGURES].seen;
+    info->has_mips = rt[T_MIPS].seen;
     info->variants = 1;
     if (rt[T_VARIANTS].seen) {
         const u8 *v = b + rt[T_VARIANTS].off;
@@ -369,6 +406,36 @@ static int read_tensor(const u8 *b, const rtensor *t, const char *name, float *d
     return NBTF_OK;
 }
 
+/* The fitted levels of a "mips" tensor: the feature-averaged pyramid of m
+ * (offset plane, gate and frame levels), its U-planes and adapters then
+ * replaced by the stored ones. */
+static int read_mips(const u8 *b, const rtensor *t, nbtf_material *m) {
+    nbtf_material **lv = NULL;
+    float *v = NULL;
+    int K = 0, rc;
+    if ((v = nb_malloc_array(t->count, sizeof(float))) == NULL) return nb_err(NBTF_NOMEM, "mips tensor");
+    if ((rc = read_tensor(b, t, "mips", v)) != NBTF_OK) goto done;
+    if ((rc = nb_mips_build(m, &lv, &K)) != NBTF_OK) goto done;
+    size_t at = 0;
+    for (int k = 0; k < K; k++) {
+        nbtf_material_layout ll;
+        nbtf_material_layout_get(lv[k], &ll);
+        float *lp = nbtf_material_params(lv[k]);
+        memcpy(lp + ll.uplane, v + at, ll.n_uplane * sizeof(float));
+        at += ll.n_uplane;
+        memcpy(lp + ll.adapter, v + at, ll.n_adapter * sizeof(float));
+        at += ll.n_adapter;
+    }
+    NB_ASSERT(at == t->count);
+    nb_material_set_mips(m, lv, K);
+    lv = NULL;
+done:
+    for (int k = 0; lv && k < K; k++) nbtf_material_free(lv[k]);
+    nb_free(lv);
+    nb_free(v);
+    return rc;
+}
+
 int nbtf_material_load_mem(const void *buf, size_t len, nbtf_material **out) {
     const u8 *b = buf;
     nbtf_material_info info;
@@ -385,10 +452,12 @@ int nbtf_material_load_mem(const void *buf, size_t len, nbtf_material **out) {
     nbtf_material_layout_get(m, &lay);
     float *p = nbtf_material_params(m);
     size_t dst[T_COUNT] = { lay.uplane, lay.hplane, lay.oplane, lay.omlp, lay.adapter, 0, lay.frame, 0, 0,
-                            lay.gate, lay.hfine };
+                            lay.gate, lay.hfine, 0 };
     for (int k = 0; k < T_COUNT; k++)
-        if (k != T_DECODER && !IS_BYTES(k) && rt[k].seen && (rc = read_tensor(b, &rt[k], tnames[k], p + dst[k])) != NBTF_OK)
+        if (k != T_DECODER && k != T_MIPS && !IS_BYTES(k) && rt[k].seen &&
+            (rc = read_tensor(b, &rt[k], tnames[k], p + dst[k])) != NBTF_OK)
             goto done;
+    if (rt[T_MIPS].seen && (rc = read_mips(b, &rt[T_MIPS], m)) != NBTF_OK) goto done;
     if (rt[T_FIGURES].seen) {
         nbtf_figures fig;
         const u8 *fb = b + rt[T_FIGURES].off;

@@ -17,6 +17,8 @@ int  nb_mips_build(const nbtf_material *m, nbtf_material ***lv, int *n);
 int  nb_material_mips(const nbtf_material *m, nbtf_material *const **lv, int *n);
 void nb_material_set_mips(nbtf_material *m, nbtf_material **lv, int n);
 void nb_material_drop_mips(nbtf_material *m);
+/* The fitted levels 1..n (return value n; 0: none fitted). */
+int  nb_material_fitted_mips(const nbtf_material *m, nbtf_material *const **lv);
 void nb_material_set_offset_size(nbtf_material *m, int W, int H);
 int  nb_material_offset_width(const nbtf_material *m);
 int  nb_material_offset_height(const nbtf_material *m);

@@ -20,6 +20,7 @@ int cmd_compress(int argc, char **argv);
 int cmd_eval(int argc, char **argv);
 int cmd_info(int argc, char **argv);
 int cmd_render(int argc, char **argv);
+int cmd_filter(int argc, char **argv);     /* filter.c */
 /* eval.c: a query frame of either NBQ1 layout (footprints split out into
  * *split, malloc'd, else NULL): nbtf eval, local and remote */
 int cli_nbq_read(const void *buf, size_t len, const float **q, float **split, uint64_t *n, uint32_t *flags);

@@ -68,9 +68,9 @@ int cmd_info(int argc, char **argv) {
            in.has_offset ? "true" : "false", in.has_frame ? "true" : "false", in.hres, in.hfine,
            in.plane_dtype ? "f16" : "f32", fpt);       /* plane_dtype as the server spells it */
     printf(" \"file_bytes\": %llu, \"plane_bytes_per_texel\": %d, \"bytes_per_texel\": %.3f,"
-           " \"decoder_bytes\": %zu,\n",
+           " \"decoder_bytes\": %zu, \"fitted_mips\": %s,\n",
            (unsigned long long)in.file_bytes, fpt * es,
-           (double)(in.file_bytes - dec_bytes) / (double)T, dec_bytes);
+           (double)(in.file_bytes - dec_bytes) / (double)T, dec_bytes, in.has_mips ? "true" : "false");
     printf(" \"figures\": ");
     if (vd[0].has_figures) figures_json(&vd[0].figures); else printf("null");
     /* every variant, the default first */

@@ -23,6 +23,7 @@ static const struct {
     { "relight",    cmd_relight,    "render what a photo of a capture set would show" },
     { "compare",    cmd_compare,    "accuracy figures of a material against a reference" },
     { "export",     cmd_export,     "write a material as a GLSL ES 3.00 shader with its textures" },
+    { "filter",     cmd_filter,     "fit a material's footprint pyramid (filtered lookups) and save it" },
     /* remote.c: commands that reach a server (--server URL or $NBTF_SERVER) */
     { "materials",  cmd_materials,  "list a server's materials" },
     { "decoders",   cmd_decoders,   "list a server's decoders" },

@@ -26,7 +26,7 @@ check "nbtf help render = nbtf render --help" sh -c "'$NBTF' help render > '$T/a
 
 # every command's --help: exit 0 on stdout, and it names every option the
 # command's source compares an argument with
-cmds="bench synth import-ubo train compress eval info render shade sample compare export materials decoders upload download delete jobs scene"
+cmds="bench synth import-ubo train compress eval info render shade sample compare export filter materials decoders upload download delete jobs scene"
 for c in $cmds; do
     check "nbtf $c --help (no server)" sh -c "'$NBTF' $c --help > '$T/h-$c' 2>'$T/e' && test -s '$T/h-$c' && test ! -s '$T/e'"
 done
@@ -55,6 +55,7 @@ sample.c sample
 compare.c compare
 shade.c shade
 export.c export
+filter.c filter
 remote.c materials decoders upload download delete jobs eval
 scenes.c scene
 MAP

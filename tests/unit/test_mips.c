@@ -388,6 +388,60 @@ static void test_threads_faults(nbtf_decoder *dec) {
     CHECK(done);
 }
 
+/* a material with fitted levels saves them ("mips" tensor) and a load
+ * serves them, bit for bit at f32; a file without them gets averages */
+static void test_file(nbtf_decoder *dec) {
+    nbtf_material *m = NULL, *r = NULL, *plain = NULL;
+    enum { N = 300 };
+    float q[N * 8], fp[N], a[N * 3], b[N * 3];
+    void *buf = NULL;
+    size_t len = 0;
+    nbtf_material_info info;
+    CHECK_RC(nbtf_material_new(13, 8, 1, NBTF_TIER_SMALL, 3, &m), NBTF_OK);
+    fill(m);
+    queries(q, N);
+    for (int i = 0; i < N; i++) fp[i] = 0.5f + (float)(i % 31);
+    CHECK_RC(nbtf_material_save_mem(m, 0, &buf, &len), NBTF_OK);
+    CHECK_RC(nbtf_material_info_mem(buf, len, &info), NBTF_OK);
+    CHECK(!info.has_mips);
+    CHECK_RC(nbtf_material_load_mem(buf, len, &plain), NBTF_OK);
+    CHECK(!nbtf_material_has_fitted_mips(plain));
+    nbtf_free(buf);
+    nbtf_mip_fit_opts o = nbtf_mip_fit_defaults();
+    o.dirs = 8; o.dirs_holdout = 4; o.steps = 20;
+    CHECK_RC(nbtf_material_fit_mips(m, dec, &o, NULL), NBTF_OK);
+    CHECK(nbtf_material_has_fitted_mips(m));
+    CHECK_RC(nbtf_material_eval_filtered(m, dec, q, fp, N, a), NBTF_OK);
+    CHECK_RC(nbtf_material_save_mem(m, 0, &buf, &len), NBTF_OK);
+    CHECK_RC(nbtf_material_info_mem(buf, len, &info), NBTF_OK);
+    CHECK(info.has_mips);
+    CHECK_RC(nbtf_material_load_mem(buf, len, &r), NBTF_OK);
+    CHECK(nbtf_material_has_fitted_mips(r));
+    CHECK_RC(nbtf_material_eval_filtered(r, dec, q, fp, N, b), NBTF_OK);
+    CHECK(same_bits(a, b, 3 * N));
+    CHECK_RC(nbtf_material_eval_filtered(plain, dec, q, fp, N, b), NBTF_OK);
+    CHECK(!same_bits(a, b, 3 * N));                 /* the averages differ */
+    /* a corrupt count in the mips tensor is refused */
+    uint8_t *f = buf;
+    int found = 0;
+    for (size_t e = 96; e + 32 <= len && e < 96 + 16 * 32; e += 32)
+        if (!memcmp(f + e, "mips", 5)) { f[e + 24] ^= 1; found = 1; break; }
+    CHECK(found);
+    nbtf_material *bad = NULL;
+    CHECK(nbtf_material_load_mem(buf, len, &bad) != NBTF_OK);
+    nbtf_free(buf);
+    /* f16 files keep them too, rounded */
+    CHECK_RC(nbtf_material_save_mem(m, NBTF_SAVE_F16, &buf, &len), NBTF_OK);
+    nbtf_material_free(r);
+    r = NULL;
+    CHECK_RC(nbtf_material_load_mem(buf, len, &r), NBTF_OK);
+    CHECK(nbtf_material_has_fitted_mips(r));
+    nbtf_free(buf);
+    nbtf_material_free(r);
+    nbtf_material_free(plain);
+    nbtf_material_free(m);
+}
+
 int main(void) {
     nbtf_decoder *dec = NULL;
     CHECK_RC(nbtf_decoder_new(NBTF_TIER_SMALL, 42, &dec), NBTF_OK);
@@ -402,6 +456,7 @@ int main(void) {
     test_bad(dec);
     test_fit(dec);
     test_threads_faults(dec);
+    test_file(dec);
     nbtf_decoder_free(dec);
     TEST_MAIN_END();
 }
