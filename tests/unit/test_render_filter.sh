@@ -4,7 +4,8 @@
 # old render byte for byte; where every footprint is a texel or less
 # (a close view) --filter changes nothing; at grazing view it does, and it
 # comes closer to a supersampled reference than the unfiltered render; bad
-# combinations are refused by name; --pt --filter filters its primary hits.
+# combinations are refused by name; --pt --filter filters its primary hits;
+# nbtf filter saves fitted levels that a filtered render then reads.
 set -u
 NBTF=${NBTF_BIN:-build/release/bin/nbtf}
 T=$(mktemp -d /tmp/nbtf-filter-XXXXXX)
@@ -41,5 +42,19 @@ PT="--pt models/demo.nbtf --floor models/demo-floor.nbtf --spp 1 --bounces 1 --s
 "$NBTF" render $PT -o "$T/pt0.png" 2>/dev/null && "$NBTF" render $PT --filter -o "$T/pt1.png" 2>"$T/err" &&
     grep -q "filtered primary hits" "$T/err" && ! cmp -s "$T/pt0.png" "$T/pt1.png" && ok "--pt --filter" ||
     bad "--pt --filter: $(cat "$T/err")"
+# nbtf filter: fits and saves the levels; info says so; a filtered render of
+# the result reads them (differs from the averages' render); the unfiltered
+# render is unchanged byte for byte; bad values refused by name
+"$NBTF" filter models/demo.nbtf -o "$T/f.nbtf" --dirs 8 --holdout 4 --steps 20 2>"$T/err" &&
+    grep -q "level 6: held-out log-space MSE" "$T/err" && "$NBTF" info "$T/f.nbtf" | grep -q '"fitted_mips": true' &&
+    "$NBTF" info models/demo.nbtf | grep -q '"fitted_mips": false' && ok "nbtf filter writes fitted levels" ||
+    bad "nbtf filter: $(cat "$T/err")"
+"$NBTF" render "$T/f.nbtf" $FAR --filter -o "$T/ffilt.png" && "$NBTF" render "$T/f.nbtf" $FAR -o "$T/fplain.png" || bad "renders of the filtered file"
+cmp -s "$T/ffilt.png" "$T/filt.png" && bad "the fitted levels were not read" || ok "a filtered render reads the fitted levels"
+cmp -s "$T/fplain.png" "$T/plain.png" && ok "the unfiltered render of the filtered file is unchanged" || bad "nbtf filter changed level 0"
+"$NBTF" filter models/demo.nbtf -o "$T/x.nbtf" --steps -1 2>"$T/err"
+[ $? -eq 2 ] && grep -q "\-\-steps" "$T/err" && ok "--steps -1 refused" || bad "--steps -1: $(cat "$T/err")"
+"$NBTF" filter models/demo.nbtf 2>"$T/err"
+[ $? -eq 2 ] && grep -q "missing -o OUT.nbtf" "$T/err" && ok "filter without -o refused" || bad "filter without -o: $(cat "$T/err")"
 echo "test_render_filter.sh: $fails failed"
 [ "$fails" -eq 0 ]
