@@ -594,7 +594,7 @@ static json_t *mat_json(const char *name, const nbtf_material_info *in, const nb
     int resident = e && !e->loading;
     if (in->decoder_hash) dec_name(in->tier, in->decoder_hash, dn, sizeof dn);
     else snprintf(dn, sizeof dn, "%s", resident ? e->dec->name : nbtf_tier_name(in->tier));
-    json_t *j = json_pack("{s:s, s:i, s:i, s:s, s:s, s:s, s:b, s:s, s:I, s:i, s:b, s:I, s:b, s:I, s:i, s:i, s:b, s:b}",
+    json_t *j = json_pack("{s:s, s:i, s:i, s:s, s:s, s:s, s:b, s:s, s:I, s:i, s:b, s:I, s:b, s:I, s:i, s:i, s:b, s:b, s:b}",
         "name", name, "width", (int)in->width, "height", (int)in->height,
         "tier", nbtf_tier_name(in->tier), "decoder", dn, "decoder_source", dec_source_for(in),
         "has_offset", in->has_offset, "plane_dtype", in->plane_dtype ? "f16" : "f32",
@@ -602,7 +602,8 @@ static json_t *mat_json(const char *name, const nbtf_material_info *in, const nb
         "floats_per_texel", 18 + (in->has_offset ? 6 : 0) + (in->has_frame ? 2 : 0) + (in->hfine ? 1 : 0),
         "resident", resident, "resident_bytes", (json_int_t)(resident ? e->bytes : 0),
         "pinned", scene_pins(name) > 0, "evaluations", (json_int_t)(e ? e->evals : 0),
-        "hplane_res", (int)in->hres, "hfine_res", (int)in->hfine, "has_frame", in->has_frame, "decoder_embedded", in->has_decoder);
+        "hplane_res", (int)in->hres, "hfine_res", (int)in->hfine, "has_frame", in->has_frame, "decoder_embedded", in->has_decoder,
+        "fitted_mips", in->has_mips);
     json_t *vs = json_array();
     for (size_t i = 0; j && i < nv; i++) {
         nb_mat *r = mat_find_v(name, vd[i].label[0] ? vd[i].label : NULL);

@@ -2,8 +2,9 @@
  * (PROTOCOL.md §4.5, FORMATS.md "Footprint frames"):
  *  - libnbtfclient with nbtfc_eval_opts.footprint equals
  *    nbtf_material_eval_filtered of the same file bit for bit, whole and
- *    split into several requests, sync and async, for the demo material
- *    and the demo floor (offset module);
+ *    split into several requests, sync and async, for the demo material,
+ *    the demo floor (offset module) and a file with fitted levels (served
+ *    with them; its info says fitted_mips);
  *  - footprints of 0 give exactly the unfiltered (flags 0) answer;
  *  - raw NBQ1 frames: a good footprint frame; unknown flag bits, a length
  *    that fits the 8-float layout but not the 9-float one, a NaN, an Inf
@@ -158,6 +159,11 @@ static void test_json(const nbtf_material *m) {
                    "{\"queries\":[[0.25,0.5,0,0,1,0,0,1,1],[0.25,0.5,0,0,1,0,0,1,-0.5]]}", &r);
     CHECK(st == 400 && has(&r, "\"range\"") && has(&r, "query 1: footprint -0.5 is negative"));
     resp_free(&r);
+    /* the material's info says whether its pyramid was fitted */
+    CHECK(http_get(&D, "/v1/materials/demo", &r) == 200 && has(&r, "\"fitted_mips\":false"));
+    resp_free(&r);
+    CHECK(http_get(&D, "/v1/materials/fitted", &r) == 200 && has(&r, "\"fitted_mips\":true"));
+    resp_free(&r);
     /* the multi-material route takes no footprints */
     st = http_json(&D, "POST", "/v1/eval",
                    "{\"materials\":[\"demo\"],\"index\":[0],\"queries\":[[0.25,0.5,0,0,1,0,0,1,1]]}", &r);
@@ -208,6 +214,21 @@ int main(void) {
     if (c) {
         check_same(c, "demo", demo, 3000);
         check_same(c, "demo-floor", floor, 2000);
+        /* a file with fitted levels (nbtf filter's output): served with them */
+        char path[600];
+        nbtf_material *fit = NULL, *fitf = NULL;
+        nbtf_mip_fit_opts fo = nbtf_mip_fit_defaults();
+        fo.dirs = 8; fo.dirs_holdout = 4; fo.steps = 20;
+        snprintf(path, sizeof path, "%s/fitted.nbtf", D.dir);
+        CHECK_RC(nbtf_material_clone(demo, &fit), NBTF_OK);
+        CHECK_RC(nbtf_material_fit_mips(fit, NULL, &fo, NULL), NBTF_OK);
+        CHECK_RC(nbtf_material_save(fit, path, 0), NBTF_OK);
+        CHECK_RC(nbtf_material_load(path, &fitf), NBTF_OK);
+        CHECK(fitf && nbtf_material_has_fitted_mips(fitf));
+        CHECK_RC(nbtfc_material_upload_file(c, "fitted", path, NULL, NULL), NBTFC_OK);
+        if (fitf) check_same(c, "fitted", fitf, 2000);
+        nbtf_material_free(fit);
+        nbtf_material_free(fitf);
         nbtfc_opts o;
         nbtfc_opts_init(&o);
         o.batch_max = 700;              /* five requests for one call */
