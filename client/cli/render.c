@@ -1,8 +1,9 @@
 /* render.c -- nbtf render: a small renderer for looking at materials. It
- * traces one primary ray per pixel against a plane or a sphere, builds the
- * local-frame (u, wi, wo) query of every hit pixel and shades them all in
- * one batched nbtf_material_eval per light, the same path the server
- * serves. A point light (irradiance I cos / d^2) and optionally a simple
+ * traces one primary ray per pixel (or --supersample N x N) against a plane
+ * or a sphere, builds the local-frame (u, wi, wo) query of every hit pixel
+ * and shades them all in one batched nbtf_material_eval_filtered per light
+ * (footprints only with --filter: without, the unfiltered eval), the same
+ * path the server serves. A point light (irradiance I cos / d^2) and optionally a simple
  * sky environment (fixed stratified directions, sky gradient + dim
  * ground). Scene units: the plane is [-1,1]^2 at z = 0, the sphere has
  * radius 1 at the origin, z is up.
