@@ -249,7 +249,8 @@ static void *worker(void *arg) {
         double deadline = nb_now() + cfg.batch_delay_us * 1e-6;
         for (;;) {
             collect(&w, dec, prec, &n, &total);
-            if (total >= cfg.batch_min || total >= cfg.batch_max || Q.stop) break;
+            /* a footprint task runs alone (collect): waiting adds nothing to it */
+            if (total >= cfg.batch_min || total >= cfg.batch_max || Q.stop || (n && w.batch[0]->fp)) break;
             /* no other eval request arriving: waiting only adds latency */
             if (!__atomic_load_n(&nb_eval_incoming, __ATOMIC_RELAXED)) break;
             double now = nb_now();
