@@ -525,7 +525,13 @@ int nbtf_nbq_parse(const void *buf, size_t len, const float **q, uint64_t *count
     u64 n;
     int rc;
     if (!q || !count) return nb_err(NBTF_MISUSE, "nbtf_nbq_parse: NULL output");
-    if ((rc = frame_check(buf, len, "NBQ1", "nbq", 0, &fl, &n)) != NBTF_OK) return rc;
+    if ((rc = frame_check(buf, len, "NBQ1", "nbq", 0, &fl, &n)) != NBTF_OK) {
+        /* a footprint frame sent where footprints mean nothing: say where they go */
+        if (rc == NBTF_FORMAT && len >= 8 && !memcmp(buf, "NBQ1", 4) && ld32((const u8 *)buf + 4) == NBTF_NBQ_FOOTPRINT)
+            return nb_err(NBTF_FORMAT, "nbq frame: unknown flags 0x1 for this reader (footprints: only a "
+                          "material's :eval and nbtf eval take them)");
+        return rc;
+    }
     if ((rc = frame_check_len(len, n, NBTF_NBQ_RECORD * 4, "nbq")) != NBTF_OK) return rc;
     if (((uintptr_t)buf & 3u) != 0)
         return nb_err(NBTF_MISUSE, "nbq parse: buffer not 4-byte aligned");

@@ -125,7 +125,8 @@ static void test_frames(const nbtf_material *m) {
     CHECK(post_frame(buf, len, "eval", &r) == 200);
     resp_free(&r);
     /* :pdf takes no footprints: the flag is unknown to it */
-    CHECK(post_frame(buf, len, "pdf", &r) == 400 && has(&r, "\"format\""));
+    CHECK(post_frame(buf, len, "pdf", &r) == 400 && has(&r, "\"format\"") &&
+          has(&r, "unknown flags 0x1 for this reader (footprints: only a material's :eval"));
     resp_free(&r);
     nbtf_free(buf);
     /* a footprint frame of 0 queries is valid */
