@@ -28,6 +28,7 @@
  * times, and under CPU contention a fork/join costs milliseconds; two
  * batches of taps per chunk are ~8 MB of scratch */
 #define FILT_CHUNK 16384
+#define SORT_BLOCK ((size_t)1 << 18)   /* queries sorted by level at a time: 12 MB of copies */
 
 /* ---- building ---- */
 
@@ -241,31 +242,13 @@ int nbtf_material_eval_filtered(const nbtf_material *m, const nbtf_decoder *dec,
     return nbtf_material_eval_filtered_prec(m, dec, q, fp, N, rgb, NBTF_PREC_DEFAULT);
 }
 
-int nbtf_material_eval_filtered_prec(const nbtf_material *m, const nbtf_decoder *dec, const float *q,
-                                     const float *fp, size_t N, float *rgb, enum nbtf_precision prec) {
-    filt_scratch s = { 0 };
-    nbtf_material *const *lv = NULL;
-    const nbtf_material **mats = NULL;
-    int K = 0, rc;
-    if (!fp) return nbtf_material_eval_prec(m, dec, q, N, rgb, prec);
-    if (!dec) dec = nbtf_material_embedded_decoder(m);
-    if (!dec) return nb_err(NBTF_MISUSE, "material has no embedded decoder and none was given");
-    if (nbtf_decoder_tier(dec) != nbtf_material_tier(m))
-        return nb_err(NBTF_CONFLICT, "decoder tier %s, material needs %s",
-                      nbtf_tier_name(nbtf_decoder_tier(dec)), nbtf_tier_name(nbtf_material_tier(m)));
-    if ((rc = nbtf_footprint_check(fp, N)) != NBTF_OK) return rc;
-    /* a batch of footprints of a texel or less is the unfiltered eval:
-     * the same code path, so the same bits (and no pyramid built) */
-    size_t n1 = 0;
-    while (n1 < N && !(fp[n1] > 1.0f)) n1++;
-    if (n1 == N) return nbtf_material_eval_prec(m, dec, q, N, rgb, prec);
-    if ((rc = nb_material_mips(m, &lv, &K)) != NBTF_OK) return rc;
-    size_t ch = NB_MIN(N, (size_t)FILT_CHUNK);
-    if ((rc = scratch_new(&s, ch)) != NBTF_OK) goto done;
-    if ((mats = nb_malloc_array((size_t)K + 1, sizeof *mats)) == NULL) { rc = nb_err(NBTF_NOMEM, "levels"); goto done; }
-    mats[0] = m;
-    for (int k = 0; k < K; k++) mats[k + 1] = lv[k];
-    if (!prec) prec = nbtf_decoder_precision(dec);
+/* rgb (N,3) of q (N,8) at footprints fp (N) over the levels mats[0..K],
+ * in chunks (errors name the chunk's query through anchor). */
+static int eval_levels(filt_scratch *sp, const nbtf_decoder *dec, const nbtf_material *const *mats, int K,
+                       const float *q, const float *fp, size_t N, float *rgb, enum nbtf_precision prec) {
+    filt_scratch s = *sp;
+    size_t ch = FILT_CHUNK;
+    int rc = NBTF_OK;
     for (size_t n0 = 0; n0 < N; n0 += ch) {
         size_t nb = NB_MIN(ch, N - n0);
         int two = 0;
@@ -319,7 +302,76 @@ int nbtf_material_eval_filtered_prec(const nbtf_material *m, const nbtf_decoder 
         }
     }
 done:
-    nb_free(mats);
+    return rc;
+}
+
+int nbtf_material_eval_filtered_prec(const nbtf_material *m, const nbtf_decoder *dec, const float *q,
+                                     const float *fp, size_t N, float *rgb, enum nbtf_precision prec) {
+    filt_scratch s = { 0 };
+    nbtf_material *const *lv = NULL;
+    const nbtf_material **mats = NULL;
+    u32 *ord = NULL, *cnt = NULL;
+    float *qs = NULL, *fs = NULL, *rs = NULL;
+    int K = 0, rc;
+    if (!fp) return nbtf_material_eval_prec(m, dec, q, N, rgb, prec);
+    if (!dec) dec = nbtf_material_embedded_decoder(m);
+    if (!dec) return nb_err(NBTF_MISUSE, "material has no embedded decoder and none was given");
+    if (nbtf_decoder_tier(dec) != nbtf_material_tier(m))
+        return nb_err(NBTF_CONFLICT, "decoder tier %s, material needs %s",
+                      nbtf_tier_name(nbtf_decoder_tier(dec)), nbtf_tier_name(nbtf_material_tier(m)));
+    if ((rc = nbtf_footprint_check(fp, N)) != NBTF_OK) return rc;
+    /* a batch of footprints of a texel or less is the unfiltered eval:
+     * the same code path, so the same bits (and no pyramid built) */
+    size_t n1 = 0;
+    while (n1 < N && !(fp[n1] > 1.0f)) n1++;
+    if (n1 == N) return nbtf_material_eval_prec(m, dec, q, N, rgb, prec);
+    if ((rc = nb_material_mips(m, &lv, &K)) != NBTF_OK) return rc;
+    size_t blk = NB_MIN(N, (size_t)SORT_BLOCK), nk = (size_t)(K + 1) * (K + 1);
+    if ((rc = scratch_new(&s, NB_MIN(N, (size_t)FILT_CHUNK))) != NBTF_OK) goto done;
+    mats = nb_malloc_array((size_t)K + 1, sizeof *mats);
+    ord = nb_malloc_array(blk, sizeof *ord);
+    cnt = nb_malloc_array(nk + 1, sizeof *cnt);
+    qs = nb_malloc_array(blk, 8 * sizeof(float));
+    fs = nb_malloc_array(blk, sizeof(float));
+    rs = nb_malloc_array(blk, 3 * sizeof(float));
+    if (!mats || !ord || !cnt || !qs || !fs || !rs) { rc = nb_err(NBTF_NOMEM, "filtered eval of %zu queries", N); goto done; }
+    mats[0] = m;
+    for (int k = 0; k < K; k++) mats[k + 1] = lv[k];
+    if (!prec) prec = nbtf_decoder_precision(dec);
+    /* Queries sorted (stably, per block) by the level pair they read: most
+     * chunks then read one pair and take the one-material vector lookups,
+     * whatever order a renderer's footprints come in. Each query's result
+     * does not depend on its neighbours, so the order changes no bits. */
+    for (size_t b0 = 0; b0 < N; b0 += blk) {
+        size_t nb = NB_MIN(blk, N - b0);
+        memset(cnt, 0, (nk + 1) * sizeof *cnt);
+        for (size_t j = 0; j < nb; j++) {
+            u32 lo, hi;
+            float t;
+            level_of(fp[b0 + j], K, &lo, &hi, &t);
+            ord[j] = lo * (u32)(K + 1) + hi;        /* the key, for now */
+            cnt[ord[j] + 1]++;
+        }
+        for (size_t k = 1; k <= nk; k++) cnt[k] += cnt[k - 1];
+        for (size_t j = 0; j < nb; j++) {
+            size_t at = cnt[ord[j]]++;
+            memcpy(qs + 8 * at, q + 8 * (b0 + j), 8 * sizeof(float));
+            fs[at] = fp[b0 + j];
+            ord[j] = (u32)at;                       /* now: where query j went */
+        }
+        rc = eval_levels(&s, dec, mats, K, qs, fs, nb, rs, prec);
+        if (rc == NBTF_NONFINITE || rc == NBTF_INVALID) {
+            /* a bad query: the unfiltered eval finds the first in the
+             * caller's order, with its index and the same code */
+            int r2 = nbtf_material_eval_prec(m, dec, q, N, rgb, prec);
+            if (r2 != NBTF_OK) rc = r2;
+            goto done;
+        }
+        if (rc != NBTF_OK) goto done;
+        for (size_t j = 0; j < nb; j++) memcpy(rgb + 3 * (b0 + j), rs + 3 * ord[j], 3 * sizeof(float));
+    }
+done:
+    nb_free(mats); nb_free(ord); nb_free(cnt); nb_free(qs); nb_free(fs); nb_free(rs);
     scratch_free(&s);
     return rc;
 }

@@ -297,6 +297,18 @@ static void test_bad(nbtf_decoder *dec) {
     q[8 * 7 + 5] = NAN;
     CHECK_RC(nbtf_material_eval_filtered(m, dec, q, fp, N, rgb), NBTF_NONFINITE);
     CHECK(strstr(nbtf_errdetail(), "query 7") != NULL);
+    /* two bad ones at different levels: the first in the caller's order is
+     * named, though the levels' order (queries are sorted by level) differs */
+    fp[7] = 100.0f;
+    fp[8] = 2.0f;
+    q[8 * 8 + 0] = INFINITY;
+    CHECK_RC(nbtf_material_eval_filtered(m, dec, q, fp, N, rgb), NBTF_NONFINITE);
+    CHECK(strstr(nbtf_errdetail(), "query 7: ") != NULL);
+    q[8 * 7 + 5] = 0.3f;
+    q[8 * 8 + 0] = 0.5f;
+    q[8 * 8 + 2] = q[8 * 8 + 3] = q[8 * 8 + 4] = 0;     /* a zero-length wi: INVALID, named */
+    CHECK_RC(nbtf_material_eval_filtered(m, dec, q, fp, N, rgb), NBTF_INVALID);
+    CHECK(strstr(nbtf_errdetail(), "query 8: ") != NULL);
     nbtf_material_free(m);
 }
 
