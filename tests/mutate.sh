@@ -100,6 +100,7 @@ FP5|client/lib/eval.c|                hdr[4] = 1;                     /* little-
 FP6|core/mipfit.c|dzp[j] = 2.0f * (zp[j] - c->t[3 * (n0 + k) + j]);|dzp[j] = -2.0f * (zp[j] - c->t[3 * (n0 + k) + j]);|test_mips|the mip fit climbs its loss
 FP7|core/matfile.c|    if (rt[T_MIPS].seen && (rc = read_mips(b, &rt[T_MIPS], m)) != NBTF_OK) goto done;|    ;|test_mips|a file's fitted levels are not read (averages served)
 FP8|core/mips.c|            int r2 = nbtf_material_eval_prec(m, dec, q, N, rgb, prec);|            int r2 = NBTF_OK;|test_mips|a bad query among level-sorted ones is named by its sorted position
+FP9|core/mips.c|            for (int c = 0; c < F; c++) o[c] = (float)(acc[c] / (double)Wi);|            for (int c = 0; c < F; c++) o[c] = (float)(acc[c] / (double)Wi * 1.00001);|test_mips|the pyramid's area weights sum to a little more than 1
 EOF
 )
 

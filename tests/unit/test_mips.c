@@ -95,7 +95,9 @@ static void test_constant(nbtf_decoder *dec, int W, int H, int ofs) {
     for (float f = 1.5f; f < 4.0f * (float)NB_MAX(W, H); f *= 1.7f) {
         for (int i = 0; i < N; i++) fp[i] = f;
         CHECK_RC(nbtf_material_eval_filtered(m, dec, q, fp, N, b), NBTF_OK);
-        for (int i = 0; i < 3 * N; i++) ok &= fabsf(a[i] - b[i]) <= 1e-6f * (1 + fabsf(a[i]));
+        /* 1e-5: the bilinear weights' rounding differs per level size and
+         * the decoder amplifies it a few times (more without FMA, NBTF_ISA=ref) */
+        for (int i = 0; i < 3 * N; i++) ok &= fabsf(a[i] - b[i]) <= 1e-5f * (1 + fabsf(a[i]));
     }
     CHECK(ok);
     CHECK(count == 5);
@@ -103,7 +105,7 @@ static void test_constant(nbtf_decoder *dec, int W, int H, int ofs) {
         const nbtf_material *lk = NULL;
         CHECK_RC(nbtf_material_mip_level(m, k, &lk), NBTF_OK);
         CHECK_RC(nbtf_material_eval(lk, dec, q, N, b), NBTF_OK);
-        for (int i = 0; i < 3 * N; i++) ok &= fabsf(a[i] - b[i]) <= 1e-6f * (1 + fabsf(a[i]));
+        for (int i = 0; i < 3 * N; i++) ok &= fabsf(a[i] - b[i]) <= 1e-5f * (1 + fabsf(a[i]));
         /* its planes are the constant exactly (sums in double); only the
          * bilinear weights' rounding differs between sizes */
         nbtf_material_layout lk_l;
