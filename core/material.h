@@ -164,6 +164,61 @@ int nbtf_material_eval(const nbtf_material *m, const nbtf_decoder *dec,
 int nbtf_material_eval_prec(const nbtf_material *m, const nbtf_decoder *dec,
                             const float *q, size_t N, float *rgb, enum nbtf_precision prec);
 
+/* ---- Filtered lookups (core/mips.c; docs/CONVENTIONS.md "Footprints") ----
+ * A query's footprint is the pixel's size in texels of the U-plane
+ * (isotropic): the side of the square of texels the pixel covers. The
+ * material's pyramid (level k: max(1, W>>k) x max(1, H>>k) texels, down to
+ * 1 x 1, the area averages of the U-plane, adapter, offset plane, gate and
+ * frame; built on the first filtered eval and kept with the material) is
+ * read at level log2(footprint), trilinearly: decoder features and adapter
+ * output blended between the two nearest levels.
+ *   footprint 0 .. 1   level 0: exactly nbtf_material_eval's result
+ *   footprint >= 2^K   the coarsest (1 x 1) level, K = levels - 1: any
+ *                      larger value clamps there (no error)
+ *   NaN, +-Inf         NBTF_NONFINITE, negative NBTF_RANGE, with the query
+ *                      index in nbtf_errdetail ("query 3: footprint is NaN")
+ * fp (N) beside q (N,8); fp NULL is nbtf_material_eval. Thread-safe on a
+ * shared material as eval is (the first call builds the pyramid under a
+ * lock); uses the OpenMP pool; any N. */
+int nbtf_material_eval_filtered(const nbtf_material *m, const nbtf_decoder *dec, const float *q,
+                                const float *fp, size_t N, float *rgb);
+int nbtf_material_eval_filtered_prec(const nbtf_material *m, const nbtf_decoder *dec, const float *q,
+                                     const float *fp, size_t N, float *rgb, enum nbtf_precision prec);
+/* The footprint checks alone (what the server does before queueing). */
+int nbtf_footprint_check(const float *fp, size_t N);
+/* *count = levels of m's pyramid, 1 + K (1 for a 1 x 1 material). */
+int nbtf_material_mip_count(const nbtf_material *m, int *count);
+/* Level k (0: m itself) as a material of its own (owned by m; valid while
+ * m is and nbtf_material_params(m) is not called): tests and studies. */
+int nbtf_material_mip_level(const nbtf_material *m, int k, const nbtf_material **out);
+/* The (fractional) level footprint f reads: 0 for f <= 1, clamped at K. */
+int nbtf_material_footprint_level(const nbtf_material *m, float f, float *level);
+
+/* Coarse levels fitted to the averaged reflectance (core/mipfit.c; NeuMIP's
+ * point, models/FILTER.md): each level k >= 1 starts from the feature
+ * averages and its U-plane and adapter are fitted, decoder frozen, to
+ * log1p of level 0's reflectance averaged over its texels, for dirs random
+ * (wi, wo) pairs; steps Adam steps of up to 4096 queries a level. The
+ * fitted levels replace m's pyramid (and a save keeps them: `nbtf filter`;
+ * a file without them gets the feature averages on first use). The report holds,
+ * per level 1.., the mean log-space squared error against the averaged
+ * reflectance of dirs_holdout other pairs, before (feature average) and
+ * after the fit. */
+#define NBTF_MIP_REPORT_MAX 16
+typedef struct { int dirs, dirs_holdout, steps; float lr; uint64_t seed; } nbtf_mip_fit_opts;
+typedef struct {
+    int levels;                                 /* 1 + K */
+    double mse_avg[NBTF_MIP_REPORT_MAX];        /* level k at [k-1] */
+    double mse_fit[NBTF_MIP_REPORT_MAX];
+} nbtf_mip_fit_report;
+nbtf_mip_fit_opts nbtf_mip_fit_defaults(void);  /* 96 pairs, 48 held out, 150 steps, lr 3e-3 */
+int nbtf_material_fit_mips(nbtf_material *m, const nbtf_decoder *dec, const nbtf_mip_fit_opts *o,
+                           nbtf_mip_fit_report *rep);
+/* 1 when m's pyramid holds fitted levels (nbtf_material_fit_mips, or a file
+ * saved after it: the file's "mips" tensor, FORMATS.md). Saving such a
+ * material writes them; loading reads them instead of averaging. */
+int nbtf_material_has_fitted_mips(const nbtf_material *m);
+
 /* ---- Batched lookups with backward passes (fit, joint training) ----
  *
  * A batch holds, for up to max_n queries, everything the backward pass
@@ -416,6 +471,7 @@ typedef struct {
     int has_offset, has_decoder, has_frame;
     uint32_t hfine;             /* fine H-plane side, 0: none */
     int has_figures;            /* a figures section (figures.h) */
+    int has_mips;               /* fitted pyramid levels (nbtf filter; "mips" tensor) */
     uint32_t variants;          /* 1 + the nested variants (FORMATS.md 1.7) */
 } nbtf_material_info;
 int nbtf_material_info_mem(const void *buf, size_t len, nbtf_material_info *info);

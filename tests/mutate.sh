@@ -103,6 +103,15 @@ M82|server/stream.c|    size_t bad = first_zero_dir(q, (size_t)n);|    size_t ba
 M83|core/gbuf.c|                if (i < first_bad) {|                if (1) {|test_gbuf|the bad G-buffer pixel named is any band's, not the first
 M84|server/h_sample.c|        nbtf_sample_weights(ss->drawn + b * 4, ss->rgb + b * 3, cnt,|        if (k) nbtf_sample_weights(ss->drawn + b * 4, ss->rgb + b * 3, cnt,|test_sample_http|the streamed :sample reply leaves the first chunk's weights out
 M85|core/mem.c|    hint_huge(raw, size + HDR);|    (void)hint_huge;|test_exr|large blocks no longer ask for transparent huge pages (a G-buffer read maps 4 KiB pages)
+FP1|core/mips.c|    *hi = *t > 0 ? *lo + 1 : *lo;|    *hi = *lo;|test_mips|filtered lookups never blend toward the coarser level
+FP2|core/planes.c|        b->sxy[2 * n] = wx * iz / (float)nb_material_offset_width(mt);|        b->sxy[2 * n] = wx * iz / (float)W;|test_mips|a coarse level's parallax measured in its own (larger) texels
+FP3|core/mips.c|        if (f < 0)|        if (f < -1)|test_mips|small negative footprints accepted
+FP4|proto/frames.c|    size_t per = NBTF_NBQ_RECORD + ((fl \& NBTF_NBQ_FOOTPRINT) ? 1 : 0);|    size_t per = NBTF_NBQ_RECORD;|test_footprint_http|footprint frames read as 8-float records
+FP5|client/lib/eval.c|                hdr[4] = 1;                     /* little-endian u32 flags = 1 */|                ;|test_footprint_http|libnbtfclient sends footprints under a flags-0 header
+FP6|core/mipfit.c|dzp[j] = 2.0f * (zp[j] - c->t[3 * (n0 + k) + j]);|dzp[j] = -2.0f * (zp[j] - c->t[3 * (n0 + k) + j]);|test_mips|the mip fit climbs its loss
+FP7|core/matfile.c|    if (rt[T_MIPS].seen && (rc = read_mips(b, &rt[T_MIPS], m)) != NBTF_OK) goto done;|    ;|test_mips|a file's fitted levels are not read (averages served)
+FP8|core/mips.c|            int r2 = nbtf_material_eval_prec(m, dec, q, N, rgb, prec);|            int r2 = NBTF_OK;|test_mips|a bad query among level-sorted ones is named by its sorted position
+FP9|core/mips.c|            for (int c = 0; c < F; c++) o[c] = (float)(acc[c] / (double)Wi);|            for (int c = 0; c < F; c++) o[c] = (float)(acc[c] / (double)Wi * 1.00001);|test_mips|the pyramid's area weights sum to a little more than 1
 EOF
 )
 
