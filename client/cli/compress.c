@@ -15,6 +15,10 @@
 #include "frames.h"
 #include "progress.h"
 
+/* held-out peaks this far below the other held-out records (dB): the
+ * highlights are sharper than the records resolve (models/HIGHLIGHT.md) */
+#define SHARE_HINT_DB 8.0
+
 static void usage(FILE *f) {
     fprintf(f,
         "usage: nbtf compress SAMPLES.nbs -o MAT.nbtf [options]\n"
@@ -228,6 +232,11 @@ static int fit_one(const char *in, const char *outp, nbtf_nbs_reader *r, const n
             fprintf(stderr, "  held-out f32 PSNR core: %.2f dB on the random records, %.2f dB on %llu texels' "
                     "brightest (peaks); the figures weigh the two alike\n", rep.psnr_core_random, rep.psnr_peak,
                     (unsigned long long)rep.peaks_holdout);
+        if (rep.peaks_holdout && !o.share_k && o.tune && o.tune_init != NBTF_TUNE_UNIVERSAL &&
+            rep.psnr_core_random - rep.psnr_peak > SHARE_HINT_DB)
+            fprintf(stderr, "  hint: the held-out peaks score %.1f dB below the other records: highlights sharper "
+                    "than the records resolve; try --share-peaks 8, which lends such records between "
+                    "look-alike texels, and compare (models/HIGHLIGHT.md)\n", rep.psnr_core_random - rep.psnr_peak);
         for (int k = 0; f && k < f->nprec; k++) {
             nbtf_acc c, gz;
             nbtf_figures_range(&f->prec[k], NBTF_CORE_DEG, &c, &gz);
