@@ -1118,12 +1118,13 @@ static int predict(fit *f, const nbtf_material *m, const float *q, size_t n, flo
 /* Peak sharing (share.h). The material m (the universal pass's, with
  * f->dec) proposes, for every texel t, the NB_SHARE_CAND texels nearby
  * that look most like it at off-specular directions; a candidate s lends
- * only if m at s's position predicts t's own records (its brightest and
- * some others) within (1 + share_tol) of m's error at t itself, plus
- * SHARE_ABS: the cross-prediction says s is the same material, not only a
- * similar colour. The share_k best lenders each lend their share_records
- * brightest training records, appended to rec and trained on like the
- * texel's own (never held out: the figures stay on the source's records). */
+ * only if m at s's position predicts t's own records (NB_SHARE_TEST of
+ * them, its brightest left out) within (1 + share_tol) of m's error at t
+ * itself, plus SHARE_ABS: the cross-prediction says s is the same
+ * material, not only a similar colour. The share_k best lenders each lend
+ * their records near the mirror configuration (and their share_records
+ * brightest), appended to rec and trained on at weight share_weight,
+ * never held out: the figures stay on the source's records. */
 static int share_peaks(fit *f, const nbtf_material *m) {
     nbtf_fit_report *rep = f->rep;
     size_t T = f->T, nq = T * NB_SHARE_DIRS;
@@ -1210,6 +1211,11 @@ static int share_peaks(fit *f, const nbtf_material *m) {
     rep->share_lent = nlent;
     if (nlent) {
         size_t n = f->nrec + nlent;
+        if (n * REC * sizeof(float) > f->o.mem_max) {
+            rc = nb_err(NBTF_TOOBIG, "peak sharing: %zu records lent to %zu kept need %.1f GB, limit %.1f GB: "
+                        "lower --share-peaks", nlent, f->nrec, (double)n * REC * 4 / 1e9, f->o.mem_max / 1e9);
+            goto done;
+        }
         if ((rc = grow((void **)&f->rec, f->nrec * REC * sizeof(float), n * REC * sizeof(float))) != NBTF_OK ||
             (rc = grow((void **)&f->train, f->nrec * sizeof(u32), n * sizeof(u32))) != NBTF_OK ||
             (rc = grow((void **)&f->hold, f->nrec * sizeof(u32), n * sizeof(u32))) != NBTF_OK ||
