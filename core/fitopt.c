@@ -106,8 +106,8 @@ static const nbtf_fitopt table[] = {
       "the fine H-plane's decay toward zero per unit of the plane\nlearning rate" },
     { "share_peaks", "--share-peaks", NBTF_FITOPT_INT, 1, NB_SHARE_K_MAX, NBTF_FITOPT_ZERO_OK, F(share_k), NULL, "K",
       "off",
-      "before the pass from scratch, each texel borrows the brightest\n"
-      "records of up to K look-alike texels nearby (0: off; models/HIGHLIGHT.md)" },
+      "before the pass from scratch, each texel borrows the records near\n"
+      "the mirror direction of up to K look-alike texels nearby (0: off;\nmodels/HIGHLIGHT.md)" },
     { "share_records", "--share-records", NBTF_FITOPT_INT, 0, NB_SHARE_N_MAX, 0, F(share_records), NULL, "N", NULL,
       "brightest records each of them lends, besides those whose half\nvector is within 4 degrees of the normal" },
     { "share_tol", "--share-tol", NBTF_FITOPT_FLOAT, 0, NB_SHARE_TOL_MAX, 0, F(share_tol), NULL, "X", NULL,
