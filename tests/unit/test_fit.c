@@ -688,6 +688,8 @@ static void test_share(nbtf_decoder *dec) {
     CHECK(rb.share_texels == W * H && rb.share_lenders == 4);          /* tolerance 10: all pass */
     CHECK(rb.share_lent >= (uint64_t)W * H * 4 * 2);                  /* 2 brightest + any near the mirror */
     CHECK(rb.records_holdout == ra.records_holdout && rb.records_kept == ra.records_kept);
+    const nbtf_figures *fa = a ? nbtf_material_figures(a) : NULL, *fb = b ? nbtf_material_figures(b) : NULL;
+    CHECK(fa && fb && fa->records > 0 && fb->records == fa->records);   /* scored on the same records */
     CHECK(prog[0] == prog[1] && prog[0] == rb.steps);
     CHECK(b && isfinite(rb.loss_holdout) && rb.loss_holdout < 4 * ra.loss_holdout + 1e-3);
     static const struct { int k, n; float tol; } bad[] = {
