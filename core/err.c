@@ -49,3 +49,26 @@ int nb_err(int rc, const char *fmt, ...) {
     va_end(ap);
     return rc;
 }
+
+void nb_first_fail_init(nb_first_fail *f, size_t n) {
+    f->first = n;
+    f->rc = NBTF_OK;
+    f->msg[0] = 0;
+}
+
+int nb_first_fail_past(nb_first_fail *f, size_t i) {
+    size_t fb;
+    #pragma omp atomic read
+    fb = f->first;
+    return i > fb;
+}
+
+void nb_first_fail_note(nb_first_fail *f, size_t i, int rc) {
+    #pragma omp critical(nb_first_fail)
+    if (i < f->first) {
+        #pragma omp atomic write
+        f->first = i;
+        f->rc = rc;
+        snprintf(f->msg, sizeof f->msg, "%s", nbtf_errdetail());
+    }
+}

@@ -393,9 +393,9 @@ static int list_chunks(exr_context_t ctx, exr_storage_t storage, const exr_attr_
 static int decode_all(exr_context_t ctx, const struct chunk *ch, size_t n,
                       const exr_attr_chlist_t *cl, const int *idx, nbtf_image *img,
                       const char *path) {
-    size_t first_bad = n;       /* the lowest failing chunk so far */
-    int bad_rc = NBTF_OK, nt = nbtf_get_threads();
-    char bad_msg[512] = "";
+    nb_first_fail bad;
+    int nt = nbtf_get_threads();
+    nb_first_fail_init(&bad, n);
     #pragma omp parallel num_threads(nt) if (n > 1 && nt > 1)
     {
         exr_decode_pipeline_t dec = EXR_DECODE_PIPELINE_INITIALIZER;
@@ -404,28 +404,17 @@ static int decode_all(exr_context_t ctx, const struct chunk *ch, size_t n,
         exr_oom = 0;
         #pragma omp for schedule(dynamic, 1)
         for (size_t k = 0; k < n; k++) {
-            size_t fb;
-            #pragma omp atomic read
-            fb = first_bad;
-            if (k > fb) continue;
+            if (nb_first_fail_past(&bad, k)) continue;
             int rc = decode_chunk(ctx, &ch[k].ci, &dec, &inited, cl, idx, img, ch[k].x0,
                                   ch[k].y0, path);
-            if (rc != NBTF_OK) {
-                #pragma omp critical(nb_exr_bad)
-                if (k < first_bad) {
-                    #pragma omp atomic write
-                    first_bad = k;
-                    bad_rc = rc;
-                    snprintf(bad_msg, sizeof bad_msg, "%s", nbtf_errdetail());
-                }
-            }
+            if (rc != NBTF_OK) nb_first_fail_note(&bad, k, rc);
         }
         if (inited) exr_decoding_destroy(ctx, &dec);
     }
-    if (first_bad < n) {
-        const struct chunk *b = &ch[first_bad];
-        return nb_err(bad_rc, "%s (chunk %zu of %zu: %dx%d at column %lld, row %lld of the "
-                      "data window)", bad_msg, first_bad, n, b->ci.width, b->ci.height,
+    if (bad.first < n) {
+        const struct chunk *b = &ch[bad.first];
+        return nb_err(bad.rc, "%s (chunk %zu of %zu: %dx%d at column %lld, row %lld of the "
+                      "data window)", bad.msg, bad.first, n, b->ci.width, b->ci.height,
                       (long long)b->x0, (long long)b->y0);
     }
     return NBTF_OK;
@@ -706,9 +695,9 @@ static int encode_all(exr_context_t ctx, int part, int spc, const struct enc_lay
                       const char *path) {
     const size_t n = ((size_t)L->img->h + (size_t)spc - 1) / (size_t)spc;
     struct enc_slot *slot = nb_calloc(n, sizeof *slot);
-    size_t first_bad = n;
-    int bad_rc = NBTF_OK, nt = nbtf_get_threads(), rc = NBTF_OK;
-    char bad_msg[512] = "";
+    nb_first_fail bad;
+    int nt = nbtf_get_threads(), rc = NBTF_OK;
+    nb_first_fail_init(&bad, n);
     if (!slot) return nb_err(NBTF_NOMEM, "exr write %s: %zu chunks", path, n);
     #pragma omp parallel num_threads(nt) if (n > 1 && nt > 1)
     {
@@ -719,27 +708,16 @@ static int encode_all(exr_context_t ctx, int part, int spc, const struct enc_lay
         exr_oom = 0;
         #pragma omp for schedule(dynamic, 1)
         for (size_t k = 0; k < n; k++) {
-            size_t fb;
-            #pragma omp atomic read
-            fb = first_bad;
-            if (k > fb) continue;
+            if (nb_first_fail_past(&bad, k)) continue;
             int y = (int)(k * (size_t)spc);
             int crc = L->raw ? pack_raw(L, y, NB_MIN(spc, L->img->h - y), &slot[k], path)
                              : encode_chunk(ctx, part, y, L, &enc, &inited, &guard, &slot[k], path);
-            if (crc != NBTF_OK) {
-                #pragma omp critical(nb_exr_bad)
-                if (k < first_bad) {
-                    #pragma omp atomic write
-                    first_bad = k;
-                    bad_rc = crc;
-                    snprintf(bad_msg, sizeof bad_msg, "%s", nbtf_errdetail());
-                }
-            }
+            if (crc != NBTF_OK) nb_first_fail_note(&bad, k, crc);
         }
         if (inited) exr_encoding_destroy(ctx, &enc);
     }
     exr_msg[0] = 0;
-    if (first_bad < n) rc = nb_err(bad_rc, "%s", bad_msg);
+    if (bad.first < n) rc = nb_err(bad.rc, "%s", bad.msg);
     for (size_t k = 0; rc == NBTF_OK && k < n; k++) {
         exr_result_t r = exr_write_scanline_chunk(ctx, part, (int)(k * (size_t)spc), slot[k].p,
                                                   slot[k].len);

@@ -120,19 +120,27 @@ void nbtf_gbuf_free(nbtf_gbuf *g) {
 
 /* ---- the setup ---- */
 
-int nbtf_shade_parse_vec(const char *s, int allow_one, double v[3], const char *what) {
-    double t[3];
+/* Up to max comma-separated finite numbers of p into v: how many were read;
+ * *end is the first character not taken (NUL when the list was all of p). */
+static int parse_numbers(const char *p, double *v, int max, const char **end) {
     int k = 0;
-    const char *p = s ? s : "";
-    while (k < 3) {
-        char *end;
-        t[k] = strtod(p, &end);
-        if (end == p || !isfinite(t[k])) break;
+    while (k < max) {
+        char *e;
+        v[k] = strtod(p, &e);
+        if (e == p || !isfinite(v[k])) break;
         k++;
-        p = end;
+        p = e;
         if (*p != ',') break;
         p++;
     }
+    *end = p;
+    return k;
+}
+
+int nbtf_shade_parse_vec(const char *s, int allow_one, double v[3], const char *what) {
+    double t[3];
+    const char *p;
+    int k = parse_numbers(s ? s : "", t, 3, &p);
     if (*p || !(k == 3 || (allow_one && k == 1)))
         return nb_err(NBTF_INVALID, "%s '%s': want %s", what, s ? s : "",
                       allow_one ? "I or R,G,B (finite numbers)" : "X,Y,Z (three finite numbers)");
@@ -144,20 +152,11 @@ int nbtf_shade_parse_vec(const char *s, int allow_one, double v[3], const char *
 static int parse_light(const char *s, size_t len, nbtf_point_light *l) {
     char buf[256];
     double v[6];
-    int k = 0;
     if (len >= sizeof buf) return nb_err(NBTF_INVALID, "light '%.40s...': too long", s);
     memcpy(buf, s, len);
     buf[len] = 0;
-    const char *p = buf;
-    while (k < 6) {
-        char *end;
-        v[k] = strtod(p, &end);
-        if (end == p || !isfinite(v[k])) break;
-        k++;
-        p = end;
-        if (*p != ',') break;
-        p++;
-    }
+    const char *p;
+    int k = parse_numbers(buf, v, 6, &p);
     if (*p || !(k == 3 || k == 4 || k == 6))
         return nb_err(NBTF_INVALID, "light '%s': want X,Y,Z or X,Y,Z,I or X,Y,Z,R,G,B (finite numbers)", buf);
     for (int c = 0; c < 3; c++) {
@@ -251,9 +250,9 @@ int nbtf_shade_queries_make(const nbtf_gbuf *g, const nbtf_shade_setup *s, nbtf_
     enum { MAX_BANDS = 256 };
     const size_t nband = (size_t)NB_MIN(nthr > 1 ? 4 * nthr : 1, MAX_BANDS),
                  band = (np + nband - 1) / nband;
-    size_t cnt[MAX_BANDS + 1] = { 0 }, first_bad = np;
-    int bad_rc = NBTF_OK;
-    char bad_msg[512] = "";
+    size_t cnt[MAX_BANDS + 1] = { 0 };
+    nb_first_fail bad;
+    nb_first_fail_init(&bad, np);
     #pragma omp parallel for schedule(dynamic, 1) num_threads(nthr) if (nband > 1 && np > 65536)
     for (size_t b = 0; b < nband; b++) {
         size_t n = 0;
@@ -262,19 +261,14 @@ int nbtf_shade_queries_make(const nbtf_gbuf *g, const nbtf_shade_setup *s, nbtf_
             if (!(p[NBTF_GBUF_A] >= 0.5f)) continue;
             int rc = check_pixel(p, (int)(i % (size_t)g->w), (int)(i / (size_t)g->w));
             if (rc != NBTF_OK) {
-                #pragma omp critical(nb_gbuf_bad)
-                if (i < first_bad) {
-                    first_bad = i;
-                    bad_rc = rc;
-                    snprintf(bad_msg, sizeof bad_msg, "%s", nbtf_errdetail());
-                }
+                nb_first_fail_note(&bad, i, rc);
                 break;
             }
             n++;
         }
         cnt[b + 1] = n;
     }
-    if (first_bad < np) return nb_err(bad_rc, "%s", bad_msg);
+    if (bad.first < np) return nb_err(bad.rc, "%s", bad.msg);
     for (size_t b = 0; b < nband; b++) cnt[b + 1] += cnt[b];    /* band b's pixels start at cnt[b] */
     const size_t npix = cnt[nband];
     out->npix = npix;

@@ -66,6 +66,17 @@ static inline float nb_loss_weight(float t, float eps) {
  * rc, so a failure path reads:  return nb_err(NBTF_CORRUPT, "count %zu ...", n); */
 int nb_err(int rc, const char *fmt, ...) __attribute__((format(printf, 2, 3)));
 
+/* The failure of a parallel loop over items 0..n-1 that is reported: the
+ * lowest failing item's, whatever the threads' timing (err.c). A worker
+ * skips an item past a known failure (nb_first_fail_past) and notes its
+ * own (nb_first_fail_note, which keeps the thread's error detail if i is
+ * the lowest so far); after the loop, first < n says one failed and
+ * nb_err(f.rc, "%s", f.msg) reports it. */
+typedef struct { size_t first; int rc; char msg[512]; } nb_first_fail;
+void nb_first_fail_init(nb_first_fail *f, size_t n);
+int  nb_first_fail_past(nb_first_fail *f, size_t i);
+void nb_first_fail_note(nb_first_fail *f, size_t i, int rc);
+
 /* Allocation with usage accounting and fault injection (nb_mem.c). Memory
  * that the core hands to callers is allocated here and released with
  * nbtf_free(). Sizes are checked for overflow by nb_malloc_array. */

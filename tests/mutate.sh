@@ -100,7 +100,7 @@ M45|core/fit.c|            if (!isfinite(pm[i])) { rc = nb_err(NBTF_NONFINITE, "
 M80|core/envmap.c|                double pa = (double)drawn[a * 4 + 3] + ra->pe, pb = (double)pm[a] + rb->pe;|                double pa = (double)drawn[a * 4 + 3], pb = (double)pm[a] + rb->pe;|test_envmap|env MIS: the material draws' weights ignore the map's density
 M81|core/envmap.c|    double a = atan2(d[1], -d[0]) / (2 * M_PI) + 0.5;|    double a = atan2(-d[1], -d[0]) / (2 * M_PI) + 0.5;|test_envmap|the environment map is read mirrored
 M82|server/stream.c|    size_t bad = first_zero_dir(q, (size_t)n);|    size_t bad = SIZE_MAX;|test_stream|a zero-length direction is found only after the streamed reply began
-M83|core/gbuf.c|                if (i < first_bad) {|                if (1) {|test_gbuf|the bad G-buffer pixel named is any band's, not the first
+M83|core/err.c|    if (i < f->first) {|    if (1) {|test_gbuf test_exr|a parallel loop reports any failing item's error, not the first's (the bad G-buffer pixel, the damaged EXR chunk)
 M84|server/h_sample.c|        nbtf_sample_weights(ss->drawn + b * 4, ss->rgb + b * 3, cnt,|        if (k) nbtf_sample_weights(ss->drawn + b * 4, ss->rgb + b * 3, cnt,|test_sample_http|the streamed :sample reply leaves the first chunk's weights out
 M85|core/mem.c|    hint_huge(raw, size + HDR);|    (void)hint_huge;|test_exr|large blocks no longer ask for transparent huge pages (a G-buffer read maps 4 KiB pages)
 FP1|core/mips.c|    *hi = *t > 0 ? *lo + 1 : *lo;|    *hi = *lo;|test_mips|filtered lookups never blend toward the coarser level
