@@ -17,14 +17,7 @@ command -v blender >/dev/null 2>&1 || { echo "SKIP: blender is not installed (sh
 PY=/usr/bin/python3
 [ -x "$PY" ] || PY=python3
 "$PY" -c 'import numpy' 2>/dev/null || { echo "SKIP: $PY has no numpy (python3-numpy, deploy/install-deps.sh)"; exit 77; }
-T=$(mktemp -d /tmp/nbtf-blender-XXXXXX)
-fails=0
-pid=
-cleanup() { [ -n "$pid" ] && kill "$pid" 2>/dev/null && wait "$pid" 2>/dev/null; rm -rf "$T"; }
-trap cleanup EXIT
-ok() { echo "ok   $*"; }
-bad() { echo "FAIL $*"; fails=$((fails + 1)); }
-check() { desc=$1; shift; if "$@"; then ok "$desc"; else bad "$desc"; fi; }
+NB_TEST=blender; . tests/http/harness.sh
 
 "$NBTFD" --listen 127.0.0.1:0 --store "$T/store" --ready-file "$T/port" 2>"$T/log" &
 pid=$!

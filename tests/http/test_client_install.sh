@@ -10,14 +10,7 @@
 set -u
 NBTFD=${NBTFD_BIN:-build/release/bin/nbtfd}
 BUILD=${BUILD:-build/release}
-T=$(mktemp -d /tmp/nbtf-install-XXXXXX)
-fails=0
-pid=
-cleanup() { [ -n "$pid" ] && kill "$pid" 2>/dev/null && wait "$pid" 2>/dev/null; rm -rf "$T"; }
-trap cleanup EXIT
-ok() { echo "ok   $*"; }
-bad() { echo "FAIL $*"; fails=$((fails + 1)); }
-check() { desc=$1; shift; if "$@"; then ok "$desc"; else bad "$desc"; fi; }
+NB_TEST=install; . tests/http/harness.sh
 
 # an ASan build's library wants the runtime first; the examples are plain
 export ASAN_OPTIONS=${ASAN_OPTIONS:-}:verify_asan_link_order=0

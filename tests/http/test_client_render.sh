@@ -14,14 +14,7 @@
 set -u
 NBTF=${NBTF_BIN:-build/release/bin/nbtf}
 NBTFD=${NBTFD_BIN:-build/release/bin/nbtfd}
-T=$(mktemp -d /tmp/nbtf-render-XXXXXX)
-fails=0
-pid=
-cleanup() { [ -n "$pid" ] && kill "$pid" 2>/dev/null && wait "$pid" 2>/dev/null; rm -rf "$T"; }
-trap cleanup EXIT
-ok() { echo "ok   $*"; }
-bad() { echo "FAIL $*"; fails=$((fails + 1)); }
-check() { desc=$1; shift; if "$@"; then ok "$desc"; else bad "$desc"; fi; }
+NB_TEST=render; . tests/http/harness.sh
 
 echo "token-for-the-render-test-0123456789" > "$T/token"
 "$NBTFD" --listen 127.0.0.1:0 --store "$T/store" --ready-file "$T/port" --token-file "$T/token" 2>"$T/log" &

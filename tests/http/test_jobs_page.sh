@@ -11,13 +11,7 @@ NBTFD=${NBTFD_BIN:-build/release/bin/nbtfd}
 for b in node "${CHROMIUM:-/usr/bin/chromium}"; do
     command -v "$b" >/dev/null 2>&1 || { echo "SKIP: $b not installed (deploy/install-deps.sh installs it)"; exit 77; }
 done
-T=$(mktemp -d /tmp/nbtf-jobs-page-XXXXXX)
-fails=0
-pid=
-cleanup() { [ -n "$pid" ] && kill "$pid" 2>/dev/null && wait "$pid" 2>/dev/null; rm -rf "$T"; }
-trap cleanup EXIT
-ok() { echo "ok   $*"; }
-bad() { echo "FAIL $*"; fails=$((fails + 1)); }
+NB_TEST=jobs-page; . tests/http/harness.sh
 
 echo "token-for-the-jobs-page-test-0123456789" > "$T/token"
 "$NBTFD" --listen 127.0.0.1:0 --store "$T/store" --ready-file "$T/port" --token-file "$T/token" \

@@ -11,13 +11,7 @@ set -u
 NBTF=${NBTF_BIN:-build/release/bin/nbtf}
 NBTFD=${NBTFD_BIN:-build/release/bin/nbtfd}
 ROOT=$(pwd)
-T=$(mktemp -d /tmp/nbtf-readme-XXXXXX)
-fails=0
-pid=
-cleanup() { [ -n "$pid" ] && kill "$pid" 2>/dev/null && wait "$pid" 2>/dev/null; rm -rf "$T"; }
-trap cleanup EXIT
-ok() { echo "ok   $*"; }
-bad() { echo "FAIL $*"; fails=$((fails + 1)); }
+NB_TEST=readme; . tests/http/harness.sh
 
 # the block: indented lines after "## First steps" up to the next heading,
 # continuation lines joined

@@ -18,14 +18,7 @@ NBTFD=${NBTFD_BIN:-build/release/bin/nbtfd}
 for b in node "${CHROMIUM:-/usr/bin/chromium}"; do
     command -v "$b" >/dev/null 2>&1 || { echo "SKIP: $b not installed (deploy/install-deps.sh installs it)"; exit 77; }
 done
-T=$(mktemp -d /tmp/nbtf-viewer-XXXXXX)
-fails=0
-pid=
-cleanup() { [ -n "$pid" ] && kill "$pid" 2>/dev/null && wait "$pid" 2>/dev/null; rm -rf "$T"; }
-trap cleanup EXIT
-ok() { echo "ok   $*"; }
-bad() { echo "FAIL $*"; fails=$((fails + 1)); }
-check() { desc=$1; shift; if "$@"; then ok "$desc"; else bad "$desc"; fi; }
+NB_TEST=viewer; . tests/http/harness.sh
 D=$(dirname "$0")
 
 start() {   # start [nbtfd options]: a fresh daemon on a free port, $S its URL

@@ -13,13 +13,7 @@
 set -u
 NBTFD=${NBTFD_BIN:-build/release/bin/nbtfd}
 LOAD=$(dirname "$NBTFD")/nbtf_load
-T=$(mktemp -d /tmp/nbtf-load-XXXXXX)
-fails=0
-pid=
-cleanup() { [ -n "$pid" ] && kill "$pid" 2>/dev/null && wait "$pid" 2>/dev/null; rm -rf "$T"; }
-trap cleanup EXIT
-ok() { echo "ok   $*"; }
-bad() { echo "FAIL $*"; fails=$((fails + 1)); }
+NB_TEST=load; . tests/http/harness.sh
 # field NAME FILE: the number after "NAME": in a one-line JSON report
 field() { grep -o "\"$1\":[0-9.]*" "$2" | head -n 1 | cut -d: -f2; }
 
